@@ -86,7 +86,12 @@ impl Camera {
 
     /// Checks the camera describes a usable image of at most `max_side` pixels a side.
     pub fn validate(&self, max_side: u32) -> Result<(), String> {
-        let finite = self.origin.iter().chain(&self.target).chain(&self.up).all(|v| v.is_finite());
+        let finite = self
+            .origin
+            .iter()
+            .chain(&self.target)
+            .chain(&self.up)
+            .all(|v| v.is_finite());
         if !finite || !self.fov_x_deg.is_finite() {
             return Err("camera has a non-finite value".into());
         }
@@ -101,7 +106,9 @@ impl Camera {
         }
         let f = Vec3::from(self.target) - Vec3::from(self.origin);
         if f.length() < 1e-6 || f.normalize().cross(Vec3::from(self.up)).length() < 1e-6 {
-            return Err("camera target coincides with the origin or the view is parallel to up".into());
+            return Err(
+                "camera target coincides with the origin or the view is parallel to up".into(),
+            );
         }
         Ok(())
     }
@@ -136,7 +143,14 @@ mod tests {
 
     #[test]
     fn projection_inverts_rays() {
-        let cam = Camera { origin: [1.0, 2.0, 3.0], target: [0.0, 0.5, 0.0], up: [0.0, 1.0, 0.0], fov_x_deg: 50.0, width: 320, height: 200 };
+        let cam = Camera {
+            origin: [1.0, 2.0, 3.0],
+            target: [0.0, 0.5, 0.0],
+            up: [0.0, 1.0, 0.0],
+            fov_x_deg: 50.0,
+            width: 320,
+            height: 200,
+        };
         let frame = cam.frame();
         for (px, py) in [(10.5f32, 20.5f32), (160.0, 100.0), (300.0, 190.0)] {
             let p = frame.origin + 2.5 * cam.ray_direction(&frame, px, py);

@@ -133,7 +133,11 @@ impl CubemapLayout {
         let (a, b) = self.face_coords(s, t, u, v);
         let d = face.direction(a, b);
         let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        Vec3::new((d[0] / len) as f32, (d[1] / len) as f32, (d[2] / len) as f32)
+        Vec3::new(
+            (d[0] / len) as f32,
+            (d[1] / len) as f32,
+            (d[2] / len) as f32,
+        )
     }
 
     /// Unit world direction through the centre of texel `index`.
@@ -180,7 +184,8 @@ impl CubemapLayout {
             (CubeFace::NegZ, -x / az, -y / az)
         };
         let n = self.resolution as f64;
-        let to_texel = |c: f64| (((c + 1.0) * 0.5 * n).floor() as i64).clamp(0, n as i64 - 1) as u32;
+        let to_texel =
+            |c: f64| (((c + 1.0) * 0.5 * n).floor() as i64).clamp(0, n as i64 - 1) as u32;
         self.texel_index(face, to_texel(a), to_texel(b))
     }
 
@@ -257,7 +262,12 @@ mod tests {
         let mut q = 0.0;
         for u in 0..m {
             for v in 0..m {
-                let (a, b) = l.face_coords(s, t, (u as f64 + 0.5) / m as f64, (v as f64 + 0.5) / m as f64);
+                let (a, b) = l.face_coords(
+                    s,
+                    t,
+                    (u as f64 + 0.5) / m as f64,
+                    (v as f64 + 0.5) / m as f64,
+                );
                 q += CubemapLayout::solid_angle_density(a, b);
             }
         }

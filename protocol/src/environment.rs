@@ -78,7 +78,11 @@ impl LatLongImage {
     /// World direction of `(u, v)` under a rotation of `rotation_deg` about +Y.
     pub fn uv_to_direction(u: f64, v: f64, rotation_deg: f32) -> Vec3 {
         let (phi, theta) = (2.0 * std::f64::consts::PI * u, std::f64::consts::PI * v);
-        let dl = [theta.sin() * phi.sin(), theta.cos(), -theta.sin() * phi.cos()];
+        let dl = [
+            theta.sin() * phi.sin(),
+            theta.cos(),
+            -theta.sin() * phi.cos(),
+        ];
         let (s, c) = (rotation_deg as f64).to_radians().sin_cos();
         Vec3::new(
             (c * dl[0] + s * dl[2]) as f32,
@@ -117,7 +121,11 @@ impl LatLongImage {
     /// the environment over the texel, from `k × k` stratified samples (k chosen from the two
     /// resolutions so that every environment texel is sampled about twice along each axis), with
     /// `transform` applied.
-    pub fn to_cubemap(&self, layout: CubemapLayout, transform: EnvironmentTransform) -> HaarCubemap {
+    pub fn to_cubemap(
+        &self,
+        layout: CubemapLayout,
+        transform: EnvironmentTransform,
+    ) -> HaarCubemap {
         let n = layout.resolution();
         // A cube face spans a quarter of the lat-long width.
         let k = ((2 * self.width).div_ceil(4 * n)).clamp(2, 16);
@@ -163,13 +171,18 @@ mod tests {
                 [x as f32 / width as f32, y as f32 / height as f32, 1.0]
             })
             .collect();
-        LatLongImage { width, height, texels }
+        LatLongImage {
+            width,
+            height,
+            texels,
+        }
     }
 
     #[test]
     fn mapping_matches_mitsuba_convention() {
         let uv = |d: Vec3, r: f32| LatLongImage::direction_to_uv(d, r);
-        let close = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-6 && (a.1 - b.1).abs() < 1e-6;
+        let close =
+            |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs() < 1e-6 && (a.1 - b.1).abs() < 1e-6;
         assert!(close(uv(Vec3::Z, 0.0), (0.5, 0.5)));
         assert!(close(uv(Vec3::X, 0.0), (0.25, 0.5)));
         assert!(close(uv(Vec3::NEG_X, 0.0), (0.75, 0.5)));
@@ -186,9 +199,22 @@ mod tests {
 
     #[test]
     fn constant_environment_projects_exactly() {
-        let env = LatLongImage { width: 64, height: 32, texels: vec![[2.0, 1.0, 0.5]; 64 * 32] };
-        let cube = env.to_cubemap(CubemapLayout::new(8).unwrap(), EnvironmentTransform { rotation_deg: 10.0, exposure_ev: 1.0 });
-        assert!(cube.texels.iter().all(|t| (t[0] - 4.0).abs() < 1e-5 && (t[2] - 1.0).abs() < 1e-5));
+        let env = LatLongImage {
+            width: 64,
+            height: 32,
+            texels: vec![[2.0, 1.0, 0.5]; 64 * 32],
+        };
+        let cube = env.to_cubemap(
+            CubemapLayout::new(8).unwrap(),
+            EnvironmentTransform {
+                rotation_deg: 10.0,
+                exposure_ev: 1.0,
+            },
+        );
+        assert!(cube
+            .texels
+            .iter()
+            .all(|t| (t[0] - 4.0).abs() < 1e-5 && (t[2] - 1.0).abs() < 1e-5));
     }
 
     #[test]
@@ -196,10 +222,18 @@ mod tests {
         let env = gradient(128, 64);
         let reference = env.power(4);
         for n in [8, 32] {
-            let cube = env.to_cubemap(CubemapLayout::new(n).unwrap(), EnvironmentTransform::default());
+            let cube = env.to_cubemap(
+                CubemapLayout::new(n).unwrap(),
+                EnvironmentTransform::default(),
+            );
             let p = cube.power();
             for c in 0..3 {
-                assert!((p[c] / reference[c] - 1.0).abs() < 5e-3, "n={n} c={c}: {} vs {}", p[c], reference[c]);
+                assert!(
+                    (p[c] / reference[c] - 1.0).abs() < 5e-3,
+                    "n={n} c={c}: {} vs {}",
+                    p[c],
+                    reference[c]
+                );
             }
         }
     }

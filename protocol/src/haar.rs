@@ -83,7 +83,8 @@ impl BasisFunction {
         let level = (31 - local.leading_zeros()) / 2; // floor(log4(local))
         let rem = local - (1 << (2 * level));
         let pos = rem / 3;
-        let kind = [HaarKind::Horizontal, HaarKind::Vertical, HaarKind::Diagonal][(rem % 3) as usize];
+        let kind =
+            [HaarKind::Horizontal, HaarKind::Vertical, HaarKind::Diagonal][(rem % 3) as usize];
         let side = 1 << level;
         Some(Self {
             face,
@@ -119,7 +120,11 @@ impl BasisFunction {
 /// Support fractions ([`BasisFunction::support_fraction`]) of every index of a layout, in index order.
 pub fn support_fractions(layout: CubemapLayout) -> Vec<f32> {
     (0..layout.texel_count() as u32)
-        .map(|i| BasisFunction::from_index(layout, i).unwrap().support_fraction())
+        .map(|i| {
+            BasisFunction::from_index(layout, i)
+                .unwrap()
+                .support_fraction()
+        })
         .collect()
 }
 
@@ -281,10 +286,14 @@ mod tests {
     use super::*;
 
     fn pseudo_random(n: usize, seed: u64) -> Vec<f64> {
-        let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (0..n)
             .map(|_| {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((x >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 0.5
             })
             .collect()
@@ -309,7 +318,11 @@ mod tests {
             let brute: f64 = (0..layout.texel_count())
                 .map(|t| basis_value(layout, i as u32, t) * x[t])
                 .sum();
-            assert!((brute - fast[i]).abs() < 1e-12, "index {i}: {brute} vs {}", fast[i]);
+            assert!(
+                (brute - fast[i]).abs() < 1e-12,
+                "index {i}: {brute} vs {}",
+                fast[i]
+            );
         }
     }
 
@@ -317,14 +330,29 @@ mod tests {
     fn round_trip_and_parseval() {
         for n in [8u32, 32, 128] {
             let layout = CubemapLayout::new(n).unwrap();
-            let x: Vec<f32> = pseudo_random(layout.texel_count(), n as u64).iter().map(|&v| v as f32).collect();
+            let x: Vec<f32> = pseudo_random(layout.texel_count(), n as u64)
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
             let c = forward_cubemap(layout, &x);
             let y = inverse_cubemap(layout, &c);
             let norm: f64 = x.iter().map(|&v| (v as f64).powi(2)).sum();
             let cnorm: f64 = c.iter().map(|&v| (v as f64).powi(2)).sum();
-            let err: f64 = x.iter().zip(&y).map(|(&a, &b)| ((a - b) as f64).powi(2)).sum();
-            assert!((err / norm).sqrt() < 1e-5, "n={n} round trip {}", (err / norm).sqrt());
-            assert!((cnorm / norm - 1.0).abs() < 1e-5, "n={n} parseval {}", cnorm / norm);
+            let err: f64 = x
+                .iter()
+                .zip(&y)
+                .map(|(&a, &b)| ((a - b) as f64).powi(2))
+                .sum();
+            assert!(
+                (err / norm).sqrt() < 1e-5,
+                "n={n} round trip {}",
+                (err / norm).sqrt()
+            );
+            assert!(
+                (cnorm / norm - 1.0).abs() < 1e-5,
+                "n={n} parseval {}",
+                cnorm / norm
+            );
         }
     }
 
@@ -332,7 +360,10 @@ mod tests {
     fn rgb_matches_scalar_channels() {
         let layout = CubemapLayout::new(8).unwrap();
         let r = pseudo_random(layout.texel_count(), 1);
-        let rgb: Vec<[f32; 3]> = r.iter().map(|&v| [v as f32, 2.0 * v as f32, -(v as f32)]).collect();
+        let rgb: Vec<[f32; 3]> = r
+            .iter()
+            .map(|&v| [v as f32, 2.0 * v as f32, -(v as f32)])
+            .collect();
         let scalar = forward_cubemap(layout, &r.iter().map(|&v| v as f32).collect::<Vec<_>>());
         let c = forward_cubemap(layout, &rgb);
         for (a, b) in c.iter().zip(&scalar) {

@@ -45,7 +45,9 @@ pub enum LightingError {
     #[error("{count} lighting terms exceed the maximum of {max}")]
     TooManyTerms { count: usize, max: usize },
     /// An index `≥ 6 N²`.
-    #[error("term {position}: index {index} is out of range for resolution {resolution} (< {limit})")]
+    #[error(
+        "term {position}: index {index} is out of range for resolution {resolution} (< {limit})"
+    )]
     IndexOutOfRange {
         position: usize,
         index: u32,
@@ -133,7 +135,10 @@ impl SparseLighting {
                 .iter()
                 .enumerate()
                 .filter(|(_, c)| c.iter().any(|&v| v != 0.0))
-                .map(|(i, &rgb)| LightingTerm { index: i as u32, rgb })
+                .map(|(i, &rgb)| LightingTerm {
+                    index: i as u32,
+                    rgb,
+                })
                 .collect(),
         }
     }
@@ -174,7 +179,9 @@ impl std::str::FromStr for Weighting {
         Weighting::ALL
             .into_iter()
             .find(|w| w.name() == s)
-            .ok_or_else(|| format!("unknown weighting {s:?}: expected magnitude, area or transport"))
+            .ok_or_else(|| {
+                format!("unknown weighting {s:?}: expected magnitude, area or transport")
+            })
     }
 }
 
@@ -284,7 +291,10 @@ mod tests {
             resolution,
             terms: terms
                 .iter()
-                .map(|&(index, v)| LightingTerm { index, rgb: [v, v, v] })
+                .map(|&(index, v)| LightingTerm {
+                    index,
+                    rgb: [v, v, v],
+                })
                 .collect(),
         }
     }
@@ -292,28 +302,53 @@ mod tests {
     #[test]
     fn validation_errors_are_specific() {
         assert!(msg(8, &[(0, 1.0), (383, 2.0)]).validate().is_ok());
-        assert_eq!(msg(12, &[]).validate(), Err(LightingError::UnsupportedResolution(12)));
+        assert_eq!(
+            msg(12, &[]).validate(),
+            Err(LightingError::UnsupportedResolution(12))
+        );
         assert!(matches!(
             msg(8, &[(384, 1.0)]).validate(),
-            Err(LightingError::IndexOutOfRange { index: 384, limit: 384, .. })
+            Err(LightingError::IndexOutOfRange {
+                index: 384,
+                limit: 384,
+                ..
+            })
         ));
         assert_eq!(
             msg(8, &[(3, f32::NAN)]).validate(),
-            Err(LightingError::NonFinite { position: 0, index: 3 })
+            Err(LightingError::NonFinite {
+                position: 0,
+                index: 3
+            })
         );
         assert_eq!(
             msg(8, &[(3, f32::INFINITY)]).validate(),
-            Err(LightingError::NonFinite { position: 0, index: 3 })
+            Err(LightingError::NonFinite {
+                position: 0,
+                index: 3
+            })
         );
         assert_eq!(
             msg(8, &[(3, 1.0), (4, 1.0), (3, 2.0)]).validate(),
-            Err(LightingError::DuplicateIndex { index: 3, first: 0, second: 2 })
+            Err(LightingError::DuplicateIndex {
+                index: 3,
+                first: 0,
+                second: 2
+            })
         );
-        let many: Vec<(u32, f32)> = (0..(MAX_LIGHTING_TERMS as u32 + 1)).map(|i| (i, 1.0)).collect();
-        assert!(matches!(msg(128, &many).validate(), Err(LightingError::TooManyTerms { .. })));
+        let many: Vec<(u32, f32)> = (0..(MAX_LIGHTING_TERMS as u32 + 1))
+            .map(|i| (i, 1.0))
+            .collect();
+        assert!(matches!(
+            msg(128, &many).validate(),
+            Err(LightingError::TooManyTerms { .. })
+        ));
         assert_eq!(
             msg(8, &[]).validate_for(16),
-            Err(LightingError::ResolutionMismatch { expected: 16, got: 8 })
+            Err(LightingError::ResolutionMismatch {
+                expected: 16,
+                got: 8
+            })
         );
     }
 
@@ -322,8 +357,14 @@ mod tests {
         let m = msg(16, &[(5, 0.25), (1000, -3.5)]);
         let text = serde_json::to_string(&m).unwrap();
         assert_eq!(serde_json::from_str::<SparseLighting>(&text).unwrap(), m);
-        assert!(serde_json::from_str::<SparseLighting>(r#"{"resolution":16,"terms":[],"x":1}"#).is_err());
-        assert!(serde_json::from_str::<SparseLighting>(r#"{"resolution":16,"terms":[{"index":1}]}"#).is_err());
+        assert!(
+            serde_json::from_str::<SparseLighting>(r#"{"resolution":16,"terms":[],"x":1}"#)
+                .is_err()
+        );
+        assert!(serde_json::from_str::<SparseLighting>(
+            r#"{"resolution":16,"terms":[{"index":1}]}"#
+        )
+        .is_err());
     }
 
     #[test]
@@ -334,7 +375,12 @@ mod tests {
         coeffs[20] = [3.0, 3.0, 3.0]; // level 2: area 1/16
         coeffs[5] = [1.0, 1.0, 1.0]; // level 1: area 1/4
         let top = |w, n| -> Vec<u32> {
-            approximate(layout, &coeffs, n, w, None).unwrap().terms.iter().map(|t| t.index).collect()
+            approximate(layout, &coeffs, n, w, None)
+                .unwrap()
+                .terms
+                .iter()
+                .map(|t| t.index)
+                .collect()
         };
         assert_eq!(top(Weighting::Magnitude, 1), vec![20]);
         assert_eq!(top(Weighting::Area, 1), vec![0]);

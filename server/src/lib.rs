@@ -1,1 +1,16 @@
+//! The Relight server library: relighting evaluators, the brute-force reference, frame
+//! rasterization and image encoding. The `relight` binary (src/main.rs) drives it.
+//!
+//! Flow of one frame: a [`protocol::SparseLighting`] (validated against the transport's basis) →
+//! [`evaluate::relight`] (sparse lighting × sparse transport, per receiver RGB radiance) →
+//! [`raster::rasterize`] for vertex receivers, or the pixels themselves for pixel receivers →
+//! [`encode`] (tone map and PNG, or linear EXR).
 
+pub mod encode;
+pub mod evaluate;
+pub mod lighting;
+pub mod raster;
+pub mod reference;
+
+pub use evaluate::{relight, RelightError};
+pub use raster::{Frame, RasterMesh};

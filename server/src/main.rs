@@ -1,1 +1,497 @@
-fn main(){}
+//! `relight`: bake, render, approximate lighting, run the demo and benchmarks.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use protocol::environment::EnvironmentTransform;
+use protocol::{CubemapLayout, Weighting};
+use relight_server::encode::{write_exr, write_png, ToneMap};
+use relight_server::lighting::ProjectedEnvironment;
+use relight_server::raster::{rasterize, Frame, RasterMesh};
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
+use scenes::{load_environment, Scene};
+
+mod bench;
+
+#[derive(Parser)]
+#[command(
+    name = "relight",
+    version,
+    about = "All-frequency relighting: bake light transport, relight it under environment maps."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct BakeArgs {
+    /// Cubemap face resolution of the lighting basis (8..=128, power of two).
+    #[arg(long, default_value_t = 32)]
+    resolution: u32,
+    /// Jittered rays per receiver and cubemap texel.
+    #[arg(long, default_value_t = 2)]
+    samples: u32,
+    /// Camera rays per pixel (pixel receivers).
+    #[arg(long, default_value_t = 4)]
+    pixel_samples: u32,
+    /// Diffuse interreflection bounces.
+    #[arg(long, default_value_t = 0)]
+    bounces: u32,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// none | threshold:X | topk:K
+    #[arg(long, default_value = "threshold:1e-6")]
+    truncation: Truncation,
+    /// Store values as f32 or i16.
+    #[arg(long, default_value = "i16", value_parser = parse_quantization)]
+    quantization: Quantization,
+}
+
+fn parse_quantization(s: &str) -> Result<Quantization, String> {
+    match s {
+        "f32" => Ok(Quantization::F32),
+        "i16" => Ok(Quantization::I16),
+        _ => Err(format!("quantization {s:?}: expected f32 or i16")),
+    }
+}
+
+impl BakeArgs {
+    fn settings(&self) -> BakeSettings {
+        BakeSettings {
+            resolution: self.resolution,
+            samples_per_texel: self.samples,
+            pixel_samples: self.pixel_samples,
+            bounces: self.bounces,
+            seed: self.seed,
+            truncation: self.truncation,
+            quantization: self.quantization,
+            ..BakeSettings::default()
+        }
+    }
+}
+
+#[derive(clap::Args, Clone)]
+struct LightArgs {
+    /// Environment: a path to an .exr/.hdr file, or a name from the scene manifest.
+    #[arg(long)]
+    env: String,
+    /// Rotation about +Y, degrees.
+    #[arg(long, default_value_t = 0.0)]
+    rotation: f32,
+    /// Environment exposure, stops.
+    #[arg(long, default_value_t = 0.0)]
+    env_exposure: f32,
+    /// Lighting terms kept (0: all).
+    #[arg(long, default_value_t = 200)]
+    terms: usize,
+    /// magnitude | area | transport
+    #[arg(long, default_value = "area")]
+    weighting: Weighting,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Bake a scene's light transport to a transport file.
+    Bake {
+        /// Scene manifest (TOML).
+        #[arg(long)]
+        scene: PathBuf,
+        /// vertices | pixels
+        #[arg(long, default_value = "vertices")]
+        receivers: String,
+        /// Camera preset for pixel receivers.
+        #[arg(long)]
+        camera: Option<String>,
+        #[command(flatten)]
+        bake: BakeArgs,
+        /// Output transport file (.rlt).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Relight a baked transport under an environment and write an image.
+    Render {
+        /// Transport file.
+        #[arg(long)]
+        transport: PathBuf,
+        /// Scene manifest: resolves environment names and checks the transport is current.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[command(flatten)]
+        light: LightArgs,
+        /// Camera preset (vertex receivers).
+        #[arg(long)]
+        camera: Option<String>,
+        /// Override the image size, WIDTHxHEIGHT (vertex receivers).
+        #[arg(long)]
+        size: Option<String>,
+        /// Display exposure for the PNG, stops.
+        #[arg(long, default_value_t = 0.0)]
+        exposure: f32,
+        /// Output PNG.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Output linear EXR.
+        #[arg(long)]
+        exr: Option<PathBuf>,
+    },
+    /// Approximate an environment with its largest Haar terms and print the error.
+    Light {
+        /// Environment file (.exr or .hdr).
+        #[arg(long)]
+        env: PathBuf,
+        /// Cubemap face resolution.
+        #[arg(long, default_value_t = 32)]
+        resolution: u32,
+        /// Comma-separated term counts.
+        #[arg(long, default_value = "50,100,200,500,1000,2000")]
+        terms: String,
+        /// Rotation about +Y, degrees.
+        #[arg(long, default_value_t = 0.0)]
+        rotation: f32,
+    },
+    /// Bake the bundled demo scene if needed and render it under its environments.
+    Demo {
+        /// Where the bake is cached.
+        #[arg(long, default_value = "cache")]
+        cache: PathBuf,
+        /// Where images go.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Lighting terms per image.
+        #[arg(long, default_value_t = 200)]
+        terms: usize,
+    },
+    /// Benchmarks; print figures and ratios (see docs/BENCHMARKS.md).
+    Bench {
+        #[command(subcommand)]
+        which: bench::Which,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Bake {
+            scene,
+            receivers,
+            camera,
+            bake: args,
+            out,
+        } => {
+            let scene = Scene::load(&scene)?;
+            let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
+            let file = run_bake(&scene, &spec, &args.settings())?;
+            file.write(&out)?;
+            println!(
+                "wrote {} ({} receivers, {} entries, {:.1} MB, {:.1} s)",
+                out.display(),
+                file.meta.receivers,
+                file.transport.entries(),
+                file.transport.bytes() as f64 / 1e6,
+                file.meta.bake_seconds
+            );
+        }
+        Command::Render {
+            transport,
+            scene,
+            light,
+            camera,
+            size,
+            exposure,
+            out,
+            exr,
+        } => {
+            let file = TransportFile::read(&transport)?;
+            let scene = scene.map(|s| Scene::load(&s)).transpose()?;
+            if let Some(s) = &scene {
+                file.check_scene(s)?;
+            }
+            let env_path = resolve_env(&light.env, scene.as_ref())?;
+            let size = size.map(|s| parse_size(&s)).transpose()?;
+            let frame = render(&file, &env_path, &light, camera.as_deref(), size)?;
+            if out.is_none() && exr.is_none() {
+                bail!("nothing to write: give --out FILE.png and/or --exr FILE.exr");
+            }
+            if let Some(p) = out {
+                write_png(
+                    &frame,
+                    ToneMap {
+                        exposure_ev: exposure,
+                    },
+                    &p,
+                )?;
+                println!("wrote {}", p.display());
+            }
+            if let Some(p) = exr {
+                write_exr(&frame, &p)?;
+                println!("wrote {}", p.display());
+            }
+        }
+        Command::Light {
+            env,
+            resolution,
+            terms,
+            rotation,
+        } => {
+            let layout = CubemapLayout::new(resolution)?;
+            let loaded = load_environment(&env)?;
+            let proj = ProjectedEnvironment::new(
+                &loaded.image,
+                layout,
+                EnvironmentTransform {
+                    rotation_deg: rotation,
+                    exposure_ev: 0.0,
+                },
+            );
+            let reference = loaded.image.power(4);
+            let power = proj.cubemap.power();
+            println!(
+                "{}: {}x{}, {} texels clamped; cubemap {}² power ratio {:.5} {:.5} {:.5}",
+                env.display(),
+                loaded.image.width,
+                loaded.image.height,
+                loaded.clamped_texels,
+                resolution,
+                power[0] / reference[0],
+                power[1] / reference[1],
+                power[2] / reference[2]
+            );
+            println!("{:>6}  {:>10}  {:>10}", "terms", "magnitude", "area");
+            for n in terms.split(',') {
+                let n: usize = n
+                    .trim()
+                    .parse()
+                    .context("--terms takes comma-separated counts")?;
+                let e = |w| {
+                    protocol::lighting::relative_error(
+                        &proj.coefficients,
+                        &proj.approximate(n, w, None).unwrap(),
+                    )
+                };
+                println!(
+                    "{n:>6}  {:>10.5}  {:>10.5}",
+                    e(Weighting::Magnitude),
+                    e(Weighting::Area)
+                );
+            }
+        }
+        Command::Demo { cache, out, terms } => demo(&cache, &out, terms)?,
+        Command::Bench { which } => bench::run(which)?,
+    }
+    Ok(())
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s.split_once('x').context("--size takes WIDTHxHEIGHT")?;
+    Ok((w.parse()?, h.parse()?))
+}
+
+fn receiver_spec(scene: &Scene, kind: &str, camera: Option<&str>) -> Result<ReceiverSpec> {
+    Ok(match kind {
+        "vertices" => ReceiverSpec::Vertices,
+        "pixels" => {
+            let (_, c) = scene
+                .manifest
+                .camera(camera)
+                .context("pixel receivers need a camera preset in the manifest")?;
+            ReceiverSpec::Pixels(*c)
+        }
+        other => bail!("unknown receiver kind {other:?}: expected vertices or pixels"),
+    })
+}
+
+/// Bakes with a progress bar on stderr.
+pub fn run_bake(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+) -> Result<TransportFile> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("baking {bar:40} {pos}/{len} receivers, {per_sec}, eta {eta}")
+            .unwrap(),
+    );
+    let file = bake(scene, spec, settings, &bar)?;
+    bar.finish_and_clear();
+    Ok(file)
+}
+
+fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
+    if let Some(s) = scene {
+        if let Some(p) = s.manifest.environments.get(env) {
+            return Ok(s.manifest.resolve(p));
+        }
+    }
+    let p = PathBuf::from(env);
+    if p.exists() {
+        Ok(p)
+    } else {
+        bail!("environment {env:?} is neither a file nor a name in the scene manifest")
+    }
+}
+
+/// Relights `file` under the environment at `env_path` and returns the frame.
+fn render(
+    file: &TransportFile,
+    env_path: &Path,
+    light: &LightArgs,
+    camera: Option<&str>,
+    size: Option<(u32, u32)>,
+) -> Result<Frame> {
+    let layout = file.transport.layout;
+    let env = load_environment(env_path)?;
+    let proj = ProjectedEnvironment::new(
+        &env.image,
+        layout,
+        EnvironmentTransform {
+            rotation_deg: light.rotation,
+            exposure_ev: light.env_exposure,
+        },
+    );
+    let lighting = if light.terms == 0 {
+        proj.exact()
+    } else {
+        proj.approximate(
+            light.terms,
+            light.weighting,
+            Some(&file.transport.column_weights),
+        )?
+    };
+    let radiance = relight_server::relight(&file.transport, &file.tints, &lighting)?;
+    Ok(match &file.geometry {
+        ReceiverGeometry::Pixels { camera } => Frame {
+            width: camera.width,
+            height: camera.height,
+            rgb: radiance,
+        },
+        ReceiverGeometry::Vertices {
+            positions,
+            triangles,
+            ..
+        } => {
+            let name = camera.or(file.meta.default_camera.as_deref());
+            let mut cam = match name {
+                Some(n) => *file
+                    .meta
+                    .cameras
+                    .get(n)
+                    .with_context(|| format!("unknown camera {n:?}"))?,
+                None => *file
+                    .meta
+                    .cameras
+                    .values()
+                    .next()
+                    .context("the transport has no camera presets")?,
+            };
+            if let Some((w, h)) = size {
+                cam.width = w;
+                cam.height = h;
+            }
+            cam.validate(4096).map_err(anyhow::Error::msg)?;
+            rasterize(
+                RasterMesh {
+                    positions,
+                    triangles,
+                },
+                &radiance,
+                &cam,
+            )
+        }
+    })
+}
+
+/// The demo scene's manifest, found beside the executable's source tree.
+pub fn demo_manifest() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo/scene.toml")
+}
+
+fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
+    let scene = Scene::load(&demo_manifest())?;
+    let settings = BakeSettings {
+        samples_per_texel: 2,
+        ..BakeSettings::default()
+    };
+    let path = cache.join("bunny-demo.vertices.rlt");
+    let fresh = match TransportFile::read(&path) {
+        Ok(f) if f.check_scene(&scene).is_ok() && f.meta.bake == settings => Some(f),
+        Ok(_) => {
+            println!("cached bake {} is stale; rebaking", path.display());
+            None
+        }
+        Err(e) => {
+            if path.exists() {
+                println!("cached bake unusable ({e}); rebaking");
+            }
+            None
+        }
+    };
+    let file = match fresh {
+        Some(f) => f,
+        None => {
+            let start = Instant::now();
+            println!(
+                "baking {} vertices at {}² per face...",
+                scene.mesh.positions.len(),
+                settings.resolution
+            );
+            let f = run_bake(&scene, &ReceiverSpec::Vertices, &settings)?;
+            f.write(&path)?;
+            println!(
+                "baked in {:.1} s -> {}",
+                start.elapsed().as_secs_f64(),
+                path.display()
+            );
+            f
+        }
+    };
+    std::fs::create_dir_all(out)?;
+    for (name, env) in &scene.manifest.environments {
+        for rotation in [0.0f32, 90.0] {
+            let light = LightArgs {
+                env: name.clone(),
+                rotation,
+                env_exposure: 0.0,
+                terms,
+                weighting: Weighting::Area,
+            };
+            let start = Instant::now();
+            let frame = render(&file, &scene.manifest.resolve(env), &light, None, None)?;
+            let stem = format!("{name}_rot{rotation}");
+            // Expose for the mean of the image.
+            let mean = frame
+                .rgb
+                .iter()
+                .map(|p| (p[0] + p[1] + p[2]) / 3.0)
+                .sum::<f32>()
+                / frame.rgb.len() as f32;
+            let ev = if mean > 0.0 {
+                (0.18 / mean).log2()
+            } else {
+                0.0
+            };
+            write_png(
+                &frame,
+                ToneMap { exposure_ev: ev },
+                &out.join(format!("{stem}.png")),
+            )?;
+            write_exr(&frame, &out.join(format!("{stem}.exr")))?;
+            println!(
+                "{stem}: {terms} terms, {:.0} ms -> {}",
+                start.elapsed().as_secs_f64() * 1e3,
+                out.join(format!("{stem}.png")).display()
+            );
+        }
+    }
+    Ok(())
+}

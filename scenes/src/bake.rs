@@ -1,0 +1,693 @@
+//! The precompute baker: ray-traced light transport for vertex or pixel receivers.
+//!
+//! For receiver `r` and cubemap texel `t` the baker estimates the texel-domain transport
+//! `T_rt = ∫_texel f(ω, ω_o) V(x, ω) max(0, n·ω) dω` with `samples_per_texel` jittered (stratified
+//! where the count is a square) directions in the texel. Visibility uses first-hit-and-stop shadow
+//! rays; with `bounces > 0` closest-hit rays instead, whose hits gather the hit surface's own transport
+//! (diffuse interreflection, Sloan 2002's gather, in the texel domain). Each row is then transformed to
+//! Haar, truncated and quantized into a [`SparseTransport`].
+//!
+//! * **Vertex receivers** shade every material as Lambertian with its mean albedo (view-independent).
+//! * **Pixel receivers** average `pixel_samples` camera rays over the pixel square (a box filter) and
+//!   include the full BRDF towards the camera, so glossy materials work for that fixed view.
+//!
+//! The scalar transport holds the material's mean albedo; the receiver's RGB tint is the albedo's
+//! chromaticity (albedo / mean albedo). Results are deterministic for a fixed seed, whatever the
+//! thread count.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use glam::{Vec3, Vec3A};
+use indicatif::ProgressBar;
+use obvhs::cwbvh::builder::build_cwbvh_from_tris;
+use obvhs::cwbvh::CwBvh;
+use obvhs::ray::{Ray, RayHit};
+use obvhs::triangle::Triangle;
+use obvhs::BvhBuildParams;
+use protocol::{haar, Camera, CubemapLayout};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::brdf::{Brdf, Material};
+use crate::mesh::Scene;
+use crate::transport::{
+    Quantization, ReceiverGeometry, ReceiverKind, SparseTransport, TransportFile, TransportMeta,
+    Truncation,
+};
+
+/// Everything that controls a bake. Recorded in the transport file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BakeSettings {
+    /// Cubemap face resolution N of the lighting basis.
+    pub resolution: u32,
+    /// Jittered directions per (receiver, texel).
+    pub samples_per_texel: u32,
+    /// Camera rays per pixel (pixel receivers only).
+    pub pixel_samples: u32,
+    /// Diffuse interreflection bounces (0: direct lighting only).
+    pub bounces: u32,
+    /// Random seed.
+    pub seed: u64,
+    /// Which Haar coefficients of each row are kept.
+    pub truncation: Truncation,
+    /// How kept values are stored.
+    pub quantization: Quantization,
+    /// Receivers per transport block (≤ 65,536).
+    pub block_size: u32,
+}
+
+impl Default for BakeSettings {
+    fn default() -> Self {
+        Self {
+            resolution: 32,
+            samples_per_texel: 2,
+            pixel_samples: 4,
+            bounces: 0,
+            seed: 1,
+            truncation: Truncation::Threshold(1e-6),
+            quantization: Quantization::I16,
+            block_size: 4096,
+        }
+    }
+}
+
+/// Which receivers to bake.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ReceiverSpec {
+    /// Every vertex of the scene mesh.
+    Vertices,
+    /// Every pixel of this camera.
+    Pixels(Camera),
+}
+
+/// Why a bake was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum BakeError {
+    /// A setting is out of range.
+    #[error("invalid bake settings: {0}")]
+    Settings(String),
+}
+
+impl BakeSettings {
+    /// Checks every setting's range.
+    pub fn validate(&self) -> Result<CubemapLayout, BakeError> {
+        let layout =
+            CubemapLayout::new(self.resolution).map_err(|e| BakeError::Settings(e.to_string()))?;
+        let check = |ok: bool, msg: &str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(BakeError::Settings(msg.into()))
+            }
+        };
+        check(
+            (1..=1024).contains(&self.samples_per_texel),
+            "samples_per_texel must be 1..=1024",
+        )?;
+        check(
+            (1..=256).contains(&self.pixel_samples),
+            "pixel_samples must be 1..=256",
+        )?;
+        check(self.bounces <= 8, "bounces must be at most 8")?;
+        check(
+            (1..=crate::transport::MAX_BLOCK).contains(&self.block_size),
+            "block_size must be 1..=65536",
+        )?;
+        Ok(layout)
+    }
+}
+
+/// Texel-domain transport rows before the Haar transform: the brute-force reference's input.
+#[derive(Clone, Debug)]
+pub struct TexelTransport {
+    /// Basis layout.
+    pub layout: CubemapLayout,
+    /// `receivers × 6N²` values, row-major (`rows[r · 6N² + t]`), sr⁻¹·sr = unitless.
+    pub rows: Vec<f32>,
+    /// Per receiver RGB tint.
+    pub tints: Vec<[f32; 3]>,
+}
+
+impl TexelTransport {
+    /// Number of receivers.
+    pub fn receivers(&self) -> usize {
+        self.tints.len()
+    }
+    /// Row of receiver `r`.
+    pub fn row(&self, r: usize) -> &[f32] {
+        let n = self.layout.texel_count();
+        &self.rows[r * n..(r + 1) * n]
+    }
+}
+
+/// Ray casting against the scene (obvhs CWBVH).
+pub struct Tracer {
+    bvh: CwBvh,
+    tris: Vec<Triangle>,
+    /// Ray origin offset, world units.
+    pub epsilon: f32,
+}
+
+/// A closest hit.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    /// Triangle index in the scene mesh.
+    pub triangle: u32,
+    /// Distance along the (unit) ray.
+    pub t: f32,
+}
+
+impl Tracer {
+    /// Builds the BVH over the scene's triangles.
+    pub fn new(scene: &Scene) -> Self {
+        let m = &scene.mesh;
+        let tris: Vec<Triangle> = m
+            .triangles
+            .iter()
+            .map(|t| Triangle {
+                v0: Vec3A::from(m.positions[t[0] as usize]),
+                v1: Vec3A::from(m.positions[t[1] as usize]),
+                v2: Vec3A::from(m.positions[t[2] as usize]),
+            })
+            .collect();
+        let bvh = build_cwbvh_from_tris(
+            &tris,
+            BvhBuildParams::medium_build(),
+            &mut std::time::Duration::default(),
+        );
+        let (lo, hi) = m.positions.iter().fold(
+            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+            |(a, b), &p| (a.min(p), b.max(p)),
+        );
+        let diag = (hi - lo).length().max(1e-3);
+        Self {
+            bvh,
+            tris,
+            epsilon: 1e-4 * diag,
+        }
+    }
+
+    /// True when the ray from `origin` along `dir` (unit) hits nothing beyond `epsilon`.
+    #[inline]
+    pub fn unoccluded(&self, origin: Vec3, dir: Vec3) -> bool {
+        let ray = Ray::new(
+            Vec3A::from(origin),
+            Vec3A::from(dir),
+            self.epsilon,
+            f32::INFINITY,
+        );
+        self.bvh.ray_traverse_miss(ray, |r, id| {
+            self.tris[self.bvh.primitive_indices[id] as usize].intersect(r)
+        })
+    }
+
+    /// The closest hit beyond `epsilon`, if any.
+    #[inline]
+    pub fn closest(&self, origin: Vec3, dir: Vec3) -> Option<Hit> {
+        let ray = Ray::new(
+            Vec3A::from(origin),
+            Vec3A::from(dir),
+            self.epsilon,
+            f32::INFINITY,
+        );
+        let mut hit = RayHit::none();
+        if self.bvh.ray_traverse(ray, &mut hit, |r, id| {
+            self.tris[self.bvh.primitive_indices[id] as usize].intersect(r)
+        }) {
+            Some(Hit {
+                triangle: self.bvh.primitive_indices[hit.primitive_id as usize],
+                t: hit.t,
+            })
+        } else {
+            None
+        }
+    }
+
+    /// Triangles in the BVH.
+    pub fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+}
+
+/// A point a receiver is shaded at.
+#[derive(Clone, Copy, Debug)]
+struct ShadingPoint {
+    position: Vec3,
+    normal: Vec3,
+    /// Geometric normal (ray offsets).
+    offset_normal: Vec3,
+    /// Towards the viewer (pixel receivers), or `None` for view-independent diffuse.
+    wo: Option<Vec3>,
+    material: u16,
+}
+
+/// Barycentric coordinates of `p` in triangle `tri`.
+fn barycentric(scene: &Scene, tri: u32, p: Vec3) -> [f32; 3] {
+    let t = scene.mesh.triangles[tri as usize];
+    let [a, b, c] = t.map(|i| scene.mesh.positions[i as usize]);
+    let (v0, v1, v2) = (b - a, c - a, p - a);
+    let (d00, d01, d11, d20, d21) = (v0.dot(v0), v0.dot(v1), v1.dot(v1), v2.dot(v0), v2.dot(v1));
+    let den = d00 * d11 - d01 * d01;
+    if den.abs() < 1e-30 {
+        return [1.0, 0.0, 0.0];
+    }
+    let v = ((d11 * d20 - d01 * d21) / den).clamp(0.0, 1.0);
+    let w = ((d00 * d21 - d01 * d20) / den).clamp(0.0, 1.0 - v);
+    [1.0 - v - w, v, w]
+}
+
+/// Per-material scalar factor and tint: `(mean albedo folded into the transport, chromaticity)`.
+fn material_split(m: &Material) -> (f32, [f32; 3]) {
+    match m {
+        Material::Lambertian { albedo } => {
+            let mean = (albedo[0] + albedo[1] + albedo[2]) / 3.0;
+            if mean > 0.0 {
+                (mean, albedo.map(|a| a / mean))
+            } else {
+                (0.0, [1.0; 3])
+            }
+        }
+        Material::RoughPlastic { .. } => (1.0, [1.0; 3]),
+    }
+}
+
+struct Context<'a> {
+    scene: &'a Scene,
+    tracer: &'a Tracer,
+    layout: CubemapLayout,
+    settings: &'a BakeSettings,
+    solid_angles: Vec<f32>,
+    /// Per material: BRDF for pixel receivers, and the scalar factor.
+    brdfs: Vec<Brdf>,
+    factors: Vec<f32>,
+    /// `cos` below which a whole texel is below the horizon.
+    horizon: f32,
+}
+
+/// Sparse weights of hits on scene vertices, for the interreflection gather.
+type GatherRow = Vec<(u32, f32)>;
+
+impl Context<'_> {
+    fn new<'a>(
+        scene: &'a Scene,
+        tracer: &'a Tracer,
+        layout: CubemapLayout,
+        settings: &'a BakeSettings,
+    ) -> Context<'a> {
+        Context {
+            scene,
+            tracer,
+            layout,
+            settings,
+            solid_angles: layout
+                .solid_angles()
+                .into_iter()
+                .map(|w| w as f32)
+                .collect(),
+            brdfs: scene.materials.iter().map(|(_, m)| Brdf::new(m)).collect(),
+            factors: scene
+                .materials
+                .iter()
+                .map(|(_, m)| material_split(m).0)
+                .collect(),
+            horizon: -2.0 / layout.resolution() as f32,
+        }
+    }
+
+    /// The scalar BRDF of a shading point (mean albedo included).
+    #[inline]
+    fn brdf(&self, p: &ShadingPoint, wi: Vec3) -> f32 {
+        match p.wo {
+            None => {
+                if p.normal.dot(wi) <= 0.0 {
+                    0.0
+                } else {
+                    self.factors[p.material as usize] * std::f32::consts::FRAC_1_PI
+                }
+            }
+            Some(wo) => {
+                self.factors[p.material as usize]
+                    * self.brdfs[p.material as usize].eval(p.normal, wi, wo)
+            }
+        }
+    }
+
+    /// Direct texel-domain row of one receiver (`points`: its shading points; `None` for a camera ray
+    /// that missed), plus the interreflection gather weights when `gather` is set.
+    fn trace_row(
+        &self,
+        points: &[Option<ShadingPoint>],
+        rng: &mut Pcg64Mcg,
+        row: &mut [f32],
+        gather: bool,
+    ) -> GatherRow {
+        row.fill(0.0);
+        let spt = self.settings.samples_per_texel;
+        let mut hits: HashMap<u32, f32> = HashMap::new();
+        let mut k = 0usize;
+        let np = points.len();
+        if points.iter().all(|p| p.is_none()) {
+            return Vec::new();
+        }
+        for (t, out) in row.iter_mut().enumerate() {
+            let centre = self.layout.texel_direction(t);
+            if points
+                .iter()
+                .flatten()
+                .all(|p| p.normal.dot(centre) < self.horizon)
+            {
+                continue;
+            }
+            let w = self.solid_angles[t] / spt as f32;
+            let mut acc = 0.0f32;
+            for s in 0..spt {
+                let (u, v) = stratified_sample(s, spt, rng);
+                let p = points[k % np];
+                k += 1;
+                let Some(p) = p else { continue };
+                let dir = self.layout.texel_direction_at(t, u as f64, v as f64);
+                let f = self.brdf(&p, dir);
+                if f == 0.0 {
+                    continue;
+                }
+                let weight = f * p.normal.dot(dir) * w;
+                let origin = p.position + p.offset_normal * self.tracer.epsilon;
+                if gather {
+                    match self.tracer.closest(origin, dir) {
+                        None => acc += weight,
+                        Some(hit) => {
+                            let x = origin + dir * hit.t;
+                            let bary = barycentric(self.scene, hit.triangle, x);
+                            let tri = self.scene.mesh.triangles[hit.triangle as usize];
+                            for (vi, b) in tri.iter().zip(bary) {
+                                *hits.entry(*vi).or_default() += weight * b;
+                            }
+                        }
+                    }
+                } else if self.tracer.unoccluded(origin, dir) {
+                    acc += weight;
+                }
+            }
+            *out = acc;
+        }
+        let mut g: GatherRow = hits.into_iter().collect();
+        g.sort_unstable_by_key(|e| e.0);
+        g
+    }
+
+    fn vertex_point(&self, v: usize) -> ShadingPoint {
+        let m = &self.scene.mesh;
+        ShadingPoint {
+            position: m.positions[v],
+            normal: m.normals[v],
+            offset_normal: m.normals[v],
+            wo: None,
+            material: m.vertex_material[v],
+        }
+    }
+
+    /// Camera-ray shading points of pixel `(i, j)`, stratified over the pixel square.
+    fn pixel_points(
+        &self,
+        camera: &Camera,
+        frame: &protocol::camera::CameraFrame,
+        i: u32,
+        j: u32,
+        rng: &mut Pcg64Mcg,
+    ) -> Vec<Option<ShadingPoint>> {
+        let n = self.settings.pixel_samples;
+        (0..n)
+            .map(|s| {
+                let (x, y) = stratified_sample(s, n, rng);
+                let d = camera.ray_direction(frame, i as f32 + x, j as f32 + y);
+                let hit = self.tracer.closest(frame.origin, d)?;
+                let m = &self.scene.mesh;
+                let p = frame.origin + d * hit.t;
+                let tri = m.triangles[hit.triangle as usize];
+                let bary = barycentric(self.scene, hit.triangle, p);
+                let [a, b, c] = tri.map(|v| m.positions[v as usize]);
+                let geo = (b - a).cross(c - a).normalize_or_zero();
+                let shading = (m.normals[tri[0] as usize] * bary[0]
+                    + m.normals[tri[1] as usize] * bary[1]
+                    + m.normals[tri[2] as usize] * bary[2])
+                    .normalize_or(geo);
+                Some(ShadingPoint {
+                    position: p,
+                    normal: shading,
+                    offset_normal: geo,
+                    wo: Some(-d),
+                    material: m.triangle_material[hit.triangle as usize],
+                })
+            })
+            .collect()
+    }
+}
+
+/// Sample `s` of `n` in the unit square: jittered in a √n × √n grid when `n` is a square, uniform
+/// otherwise.
+fn stratified_sample(s: u32, n: u32, rng: &mut Pcg64Mcg) -> (f32, f32) {
+    let strata = (n as f32).sqrt().round() as u32;
+    if strata * strata == n {
+        let (jx, jy): (f32, f32) = (rng.gen(), rng.gen());
+        (
+            ((s % strata) as f32 + jx) / strata as f32,
+            ((s / strata) as f32 + jy) / strata as f32,
+        )
+    } else {
+        (rng.gen(), rng.gen())
+    }
+}
+
+fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
+    let mix = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03))
+        .wrapping_add((r as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F));
+    Pcg64Mcg::seed_from_u64(mix)
+}
+
+/// Computes every receiver's texel-domain row (direct plus `bounces` of interreflection) and hands
+/// each, with its receiver index, to `sink`. Rows arrive in parallel and in no particular order.
+fn trace_rows(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    layout: CubemapLayout,
+    progress: &ProgressBar,
+    sink: &(dyn Fn(usize, &[f32]) + Sync),
+) -> Vec<[f32; 3]> {
+    let tracer = Tracer::new(scene);
+    let ctx = Context::new(scene, &tracer, layout, settings);
+    let texels = layout.texel_count();
+    let mesh = &scene.mesh;
+    let tint_of = |mat: u16| material_split(&scene.materials[mat as usize].1).1;
+    let gather = settings.bounces > 0;
+
+    // Vertex transport with interreflection, needed by both receiver kinds when bouncing: dense rows.
+    let vertex_total = |vertex_bounces: u32, progress: &ProgressBar| -> Vec<f32> {
+        let nv = mesh.positions.len();
+        let mut direct = vec![0f32; nv * texels];
+        let gathers: Vec<GatherRow> = direct
+            .par_chunks_mut(texels)
+            .enumerate()
+            .map(|(v, row)| {
+                let mut rng = receiver_rng(settings.seed, 1, v);
+                let g = ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, true);
+                progress.inc(1);
+                g
+            })
+            .collect();
+        let mut total = direct.clone();
+        let mut previous = direct;
+        for _ in 0..vertex_bounces {
+            let next: Vec<f32> = gathers
+                .par_iter()
+                .flat_map_iter(|g| {
+                    let mut row = vec![0f32; texels];
+                    for &(y, w) in g {
+                        for (o, &p) in row
+                            .iter_mut()
+                            .zip(&previous[y as usize * texels..(y as usize + 1) * texels])
+                        {
+                            *o += w * p;
+                        }
+                    }
+                    row
+                })
+                .collect();
+            total.par_iter_mut().zip(&next).for_each(|(t, n)| *t += n);
+            previous = next;
+        }
+        total
+    };
+
+    match spec {
+        ReceiverSpec::Vertices => {
+            progress.set_length(mesh.positions.len() as u64);
+            let tints: Vec<[f32; 3]> = mesh.vertex_material.iter().map(|&m| tint_of(m)).collect();
+            if gather {
+                let total = vertex_total(settings.bounces, progress);
+                total
+                    .par_chunks(texels)
+                    .enumerate()
+                    .for_each(|(v, row)| sink(v, row));
+            } else {
+                (0..mesh.positions.len()).into_par_iter().for_each_init(
+                    || vec![0f32; texels],
+                    |row, v| {
+                        let mut rng = receiver_rng(settings.seed, 1, v);
+                        ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, false);
+                        sink(v, row);
+                        progress.inc(1);
+                    },
+                );
+            }
+            tints
+        }
+        ReceiverSpec::Pixels(camera) => {
+            let frame = camera.frame();
+            let n = (camera.width * camera.height) as usize;
+            let vertices = if gather {
+                progress.set_length((n + mesh.positions.len()) as u64);
+                Some(vertex_total(settings.bounces - 1, progress))
+            } else {
+                progress.set_length(n as u64);
+                None
+            };
+            let tints: Vec<[f32; 3]> = (0..n)
+                .into_par_iter()
+                .map_init(
+                    || vec![0f32; texels],
+                    |row, p| {
+                        let mut rng = receiver_rng(settings.seed, 2, p);
+                        let (i, j) = (p as u32 % camera.width, p as u32 / camera.width);
+                        let points = ctx.pixel_points(camera, &frame, i, j, &mut rng);
+                        let g = ctx.trace_row(&points, &mut rng, row, gather);
+                        if let Some(vt) = &vertices {
+                            for (y, w) in g {
+                                for (o, &q) in row
+                                    .iter_mut()
+                                    .zip(&vt[y as usize * texels..(y as usize + 1) * texels])
+                                {
+                                    *o += w * q;
+                                }
+                            }
+                        }
+                        sink(p, row);
+                        progress.inc(1);
+                        points
+                            .iter()
+                            .flatten()
+                            .next()
+                            .map(|s| tint_of(s.material))
+                            .unwrap_or([1.0; 3])
+                    },
+                )
+                .collect();
+            tints
+        }
+    }
+}
+
+/// Bakes texel-domain rows, untransformed and untruncated (memory: receivers × 6N² floats). The
+/// brute-force reference evaluates these directly.
+pub fn bake_texel_rows(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+) -> Result<TexelTransport, BakeError> {
+    let layout = settings.validate()?;
+    let texels = layout.texel_count();
+    let count = match spec {
+        ReceiverSpec::Vertices => scene.mesh.positions.len(),
+        ReceiverSpec::Pixels(c) => (c.width * c.height) as usize,
+    };
+    let rows: Vec<std::sync::Mutex<Vec<f32>>> = (0..count)
+        .map(|_| std::sync::Mutex::new(Vec::new()))
+        .collect();
+    let tints = trace_rows(
+        scene,
+        spec,
+        settings,
+        layout,
+        &ProgressBar::hidden(),
+        &|r, row| {
+            *rows[r].lock().unwrap() = row.to_vec();
+        },
+    );
+    let mut flat = Vec::with_capacity(count * texels);
+    for r in rows {
+        flat.extend(r.into_inner().unwrap());
+    }
+    Ok(TexelTransport {
+        layout,
+        rows: flat,
+        tints,
+    })
+}
+
+/// Transforms one texel-domain row to Haar and truncates it.
+pub fn compress_row(layout: CubemapLayout, row: &[f32], truncation: Truncation) -> Vec<(u32, f32)> {
+    truncation.apply(&haar::forward_cubemap(layout, row))
+}
+
+/// Bakes a scene's transport for `spec` into a complete transport file.
+pub fn bake(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    progress: &ProgressBar,
+) -> Result<TransportFile, BakeError> {
+    let layout = settings.validate()?;
+    if let ReceiverSpec::Pixels(c) = spec {
+        c.validate(4096).map_err(BakeError::Settings)?;
+    }
+    let start = Instant::now();
+    let count = match spec {
+        ReceiverSpec::Vertices => scene.mesh.positions.len(),
+        ReceiverSpec::Pixels(c) => (c.width * c.height) as usize,
+    };
+    let rows: Vec<std::sync::Mutex<Vec<(u32, f32)>>> = (0..count)
+        .map(|_| std::sync::Mutex::new(Vec::new()))
+        .collect();
+    let tints = trace_rows(scene, spec, settings, layout, progress, &|r, row| {
+        *rows[r].lock().unwrap() = compress_row(layout, row, settings.truncation);
+    });
+    let rows: Vec<Vec<(u32, f32)>> = rows.into_iter().map(|m| m.into_inner().unwrap()).collect();
+    let transport =
+        SparseTransport::from_rows(layout, &rows, settings.block_size, settings.quantization);
+    let m = &scene.manifest;
+    let geometry = match spec {
+        ReceiverSpec::Vertices => ReceiverGeometry::Vertices {
+            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+            triangles: scene.mesh.triangles.clone(),
+        },
+        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels { camera: *camera },
+    };
+    Ok(TransportFile {
+        meta: TransportMeta {
+            scene: m.name.clone(),
+            scene_hash: scene.hash.clone(),
+            resolution: settings.resolution,
+            receiver_kind: match spec {
+                ReceiverSpec::Vertices => ReceiverKind::Vertices,
+                ReceiverSpec::Pixels(_) => ReceiverKind::Pixels,
+            },
+            receivers: count as u32,
+            bake: settings.clone(),
+            cameras: m.cameras.clone(),
+            default_camera: m.default_camera.clone(),
+            environments: m.environments.keys().cloned().collect(),
+            default_environment: m.default_environment.clone(),
+            bake_seconds: start.elapsed().as_secs_f64(),
+        },
+        geometry,
+        tints,
+        transport,
+    })
+}

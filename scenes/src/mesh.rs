@@ -1,0 +1,394 @@
+//! Scene geometry: glTF loading, built-in planes, transforms, normals and subdivision.
+
+use std::collections::HashMap;
+use std::ops::Range;
+use std::path::Path;
+
+use glam::{Mat4, Quat, Vec3};
+
+use crate::brdf::Material;
+use crate::manifest::{NormalSource, ObjectSpec, SceneManifest};
+
+/// All triangles of a scene in world space, objects concatenated.
+#[derive(Clone, Debug, Default)]
+pub struct SceneMesh {
+    /// World-space positions.
+    pub positions: Vec<Vec3>,
+    /// Unit shading normals, world space.
+    pub normals: Vec<Vec3>,
+    /// Counter-clockwise (seen from the front) vertex triples.
+    pub triangles: Vec<[u32; 3]>,
+    /// Material index (into [`Scene::materials`]) of each vertex.
+    pub vertex_material: Vec<u16>,
+    /// Material index of each triangle.
+    pub triangle_material: Vec<u16>,
+    /// Per object: its name and vertex and triangle ranges.
+    pub objects: Vec<ObjectRange>,
+}
+
+/// Where one object lives in a [`SceneMesh`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ObjectRange {
+    /// Object name.
+    pub name: String,
+    /// Its vertices.
+    pub vertices: Range<u32>,
+    /// Its triangles.
+    pub triangles: Range<u32>,
+}
+
+/// Why geometry could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum MeshError {
+    /// The glTF file could not be imported.
+    #[error("cannot load glTF {path}: {message}")]
+    Gltf { path: String, message: String },
+    /// The glTF has no triangles or lacks a required attribute.
+    #[error("glTF {path}: {message}")]
+    Content { path: String, message: String },
+    /// More vertices than the 32-bit indices allow.
+    #[error("scene has too many vertices")]
+    TooLarge,
+}
+
+/// Geometry of one object in its own frame, before the manifest transform.
+#[derive(Clone, Debug, Default)]
+pub struct ObjectGeometry {
+    /// Positions.
+    pub positions: Vec<Vec3>,
+    /// Normals, when the source has them.
+    pub normals: Option<Vec<Vec3>>,
+    /// Triangles.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// Loads every triangle primitive of every mesh node of a glTF file, node transforms applied.
+pub fn load_gltf(path: &Path) -> Result<ObjectGeometry, MeshError> {
+    let name = path.display().to_string();
+    let (doc, buffers, _) = gltf::import(path).map_err(|e| MeshError::Gltf {
+        path: name.clone(),
+        message: e.to_string(),
+    })?;
+    let mut out = ObjectGeometry {
+        normals: Some(Vec::new()),
+        ..Default::default()
+    };
+    let scene = doc.default_scene().or_else(|| doc.scenes().next());
+    let mut stack: Vec<(gltf::Node, Mat4)> = match scene {
+        Some(s) => s.nodes().map(|n| (n, Mat4::IDENTITY)).collect(),
+        None => doc.nodes().map(|n| (n, Mat4::IDENTITY)).collect(),
+    };
+    while let Some((node, parent)) = stack.pop() {
+        let m = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
+        stack.extend(node.children().map(|c| (c, m)));
+        let Some(mesh) = node.mesh() else { continue };
+        let normal_m = m.inverse().transpose();
+        for prim in mesh.primitives() {
+            if prim.mode() != gltf::mesh::Mode::Triangles {
+                continue;
+            }
+            let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+            let Some(pos) = reader.read_positions() else {
+                return Err(MeshError::Content {
+                    path: name,
+                    message: "primitive without POSITION".into(),
+                });
+            };
+            let base = out.positions.len() as u32;
+            out.positions
+                .extend(pos.map(|p| m.transform_point3(Vec3::from(p))));
+            let count = out.positions.len() - base as usize;
+            match (reader.read_normals(), out.normals.as_mut()) {
+                (Some(ns), Some(acc)) => acc.extend(ns.map(|n| {
+                    normal_m
+                        .transform_vector3(Vec3::from(n))
+                        .normalize_or_zero()
+                })),
+                _ => out.normals = None,
+            }
+            let indices: Vec<u32> = match reader.read_indices() {
+                Some(i) => i.into_u32().collect(),
+                None => (0..count as u32).collect(),
+            };
+            if indices.iter().any(|&i| i as usize >= count) {
+                return Err(MeshError::Content {
+                    path: name,
+                    message: "index out of range".into(),
+                });
+            }
+            out.triangles.extend(
+                indices
+                    .chunks_exact(3)
+                    .map(|t| [base + t[0], base + t[1], base + t[2]]),
+            );
+        }
+    }
+    if out.triangles.is_empty() {
+        return Err(MeshError::Content {
+            path: name,
+            message: "no triangles".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// A square of side `size` in the xz plane centred at the origin, normal +Y, `k × k` quads.
+pub fn plane(size: f32, k: u32) -> ObjectGeometry {
+    let mut g = ObjectGeometry::default();
+    for j in 0..=k {
+        for i in 0..=k {
+            let x = size * (i as f32 / k as f32 - 0.5);
+            let z = size * (j as f32 / k as f32 - 0.5);
+            g.positions.push(Vec3::new(x, 0.0, z));
+        }
+    }
+    let idx = |i: u32, j: u32| j * (k + 1) + i;
+    for j in 0..k {
+        for i in 0..k {
+            // Counter-clockwise seen from +Y: (x, z) → (x, z+1) → (x+1, z+1).
+            let (a, b, c, d) = (idx(i, j), idx(i, j + 1), idx(i + 1, j + 1), idx(i + 1, j));
+            g.triangles.push([a, b, c]);
+            g.triangles.push([a, c, d]);
+        }
+    }
+    g.normals = Some(vec![Vec3::Y; g.positions.len()]);
+    g
+}
+
+/// Vertex normals weighted by each face's angle at the vertex (Thürmer and Wüthrich), as Mitsuba
+/// computes them.
+pub fn angle_weighted_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut n = vec![Vec3::ZERO; positions.len()];
+    for t in triangles {
+        let p = t.map(|i| positions[i as usize]);
+        let face = (p[1] - p[0]).cross(p[2] - p[0]);
+        if face.length_squared() == 0.0 {
+            continue;
+        }
+        let face = face.normalize();
+        for k in 0..3 {
+            let e1 = (p[(k + 1) % 3] - p[k]).normalize_or_zero();
+            let e2 = (p[(k + 2) % 3] - p[k]).normalize_or_zero();
+            let angle = e1.dot(e2).clamp(-1.0, 1.0).acos();
+            n[t[k] as usize] += face * angle;
+        }
+    }
+    n.into_iter().map(|v| v.normalize_or_zero()).collect()
+}
+
+/// Splits every triangle into four at its edge midpoints until the mesh has at least `target`
+/// vertices. The surface is unchanged (midpoints lie on the edges); new normals are the normalized
+/// mean of the edge's end normals.
+pub fn subdivide(g: &mut ObjectGeometry, normals: &mut Vec<Vec3>, target: u32) {
+    while (g.positions.len() as u32) < target {
+        let mut midpoint: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut tris = Vec::with_capacity(g.triangles.len() * 4);
+        for t in &g.triangles {
+            let mut mid = |a: u32, b: u32| -> u32 {
+                let key = (a.min(b), a.max(b));
+                *midpoint.entry(key).or_insert_with(|| {
+                    let (pa, pb) = (g.positions[a as usize], g.positions[b as usize]);
+                    g.positions.push(0.5 * (pa + pb));
+                    let (na, nb) = (normals[a as usize], normals[b as usize]);
+                    normals.push((na + nb).normalize_or(na));
+                    (g.positions.len() - 1) as u32
+                })
+            };
+            let (ab, bc, ca) = (mid(t[0], t[1]), mid(t[1], t[2]), mid(t[2], t[0]));
+            tris.extend([[t[0], ab, ca], [ab, t[1], bc], [ca, bc, t[2]], [ab, bc, ca]]);
+        }
+        g.triangles = tris;
+    }
+}
+
+/// A scene ready to bake: manifest, world-space geometry and materials.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// The manifest it came from.
+    pub manifest: SceneManifest,
+    /// World-space geometry.
+    pub mesh: SceneMesh,
+    /// Materials, indexed by [`SceneMesh::vertex_material`].
+    pub materials: Vec<(String, Material)>,
+    /// SHA-256 (hex) of the geometry and materials: bakes record it to detect stale transport.
+    pub hash: String,
+}
+
+/// Why a scene could not be assembled.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The manifest.
+    #[error(transparent)]
+    Manifest(#[from] crate::manifest::ManifestError),
+    /// An object's geometry.
+    #[error("object {object:?}: {source}")]
+    Mesh { object: String, source: MeshError },
+}
+
+impl Scene {
+    /// Loads a manifest file and everything it references.
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        Self::from_manifest(SceneManifest::load(path)?)
+    }
+
+    /// Loads the geometry of a parsed manifest.
+    pub fn from_manifest(manifest: SceneManifest) -> Result<Self, SceneError> {
+        let materials: Vec<(String, Material)> = manifest
+            .materials
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        let mut mesh = SceneMesh::default();
+        for o in &manifest.objects {
+            let mat = materials
+                .iter()
+                .position(|(n, _)| *n == o.material)
+                .unwrap() as u16;
+            let err = |source| SceneError::Mesh {
+                object: o.name.clone(),
+                source,
+            };
+            let g = object_geometry(&manifest, o).map_err(err)?;
+            append(&mut mesh, o, g, mat).map_err(err)?;
+        }
+        let hash = geometry_hash(&mesh, &materials);
+        Ok(Self {
+            manifest,
+            mesh,
+            materials,
+            hash,
+        })
+    }
+}
+
+fn object_geometry(manifest: &SceneManifest, o: &ObjectSpec) -> Result<ObjectGeometry, MeshError> {
+    let mut g = match (&o.mesh, o.plane) {
+        (Some(path), _) => load_gltf(&manifest.resolve(path))?,
+        (None, Some(p)) => plane(p.size, p.subdivisions),
+        (None, None) => unreachable!("validated manifest"),
+    };
+    let mut normals = match (o.normals, g.normals.take()) {
+        (NormalSource::File, Some(n)) => n,
+        _ => angle_weighted_normals(&g.positions, &g.triangles),
+    };
+    if let Some(target) = o.subdivide_to {
+        subdivide(&mut g, &mut normals, target);
+    }
+    g.normals = Some(normals);
+    Ok(g)
+}
+
+fn append(
+    mesh: &mut SceneMesh,
+    o: &ObjectSpec,
+    g: ObjectGeometry,
+    mat: u16,
+) -> Result<(), MeshError> {
+    let m = Mat4::from_scale_rotation_translation(
+        Vec3::splat(o.scale),
+        Quat::from_rotation_y(o.rotation_y_deg.to_radians()),
+        Vec3::from(o.translation),
+    );
+    let base = mesh.positions.len();
+    if base + g.positions.len() >= u32::MAX as usize {
+        return Err(MeshError::TooLarge);
+    }
+    let tri_base = mesh.triangles.len() as u32;
+    mesh.positions
+        .extend(g.positions.iter().map(|&p| m.transform_point3(p)));
+    let rot = Quat::from_rotation_y(o.rotation_y_deg.to_radians());
+    mesh.normals
+        .extend(g.normals.unwrap().iter().map(|&n| rot * n));
+    mesh.vertex_material
+        .extend(std::iter::repeat_n(mat, g.positions.len()));
+    mesh.triangles
+        .extend(g.triangles.iter().map(|t| t.map(|i| i + base as u32)));
+    mesh.triangle_material
+        .extend(std::iter::repeat_n(mat, g.triangles.len()));
+    mesh.objects.push(ObjectRange {
+        name: o.name.clone(),
+        vertices: base as u32..mesh.positions.len() as u32,
+        triangles: tri_base..mesh.triangles.len() as u32,
+    });
+    Ok(())
+}
+
+fn geometry_hash(mesh: &SceneMesh, materials: &[(String, Material)]) -> String {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for p in &mesh.positions {
+        h.update(bytemuck_vec3(*p));
+    }
+    for n in &mesh.normals {
+        h.update(bytemuck_vec3(*n));
+    }
+    for t in &mesh.triangles {
+        for i in t {
+            h.update(i.to_le_bytes());
+        }
+    }
+    for m in &mesh.vertex_material {
+        h.update(m.to_le_bytes());
+    }
+    h.update(serde_json::to_vec(materials).unwrap_or_default());
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn bytemuck_vec3(v: Vec3) -> [u8; 12] {
+    let mut b = [0u8; 12];
+    b[..4].copy_from_slice(&v.x.to_le_bytes());
+    b[4..8].copy_from_slice(&v.y.to_le_bytes());
+    b[8..].copy_from_slice(&v.z.to_le_bytes());
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plane_is_ccw_from_above() {
+        let g = plane(2.0, 3);
+        assert_eq!(g.positions.len(), 16);
+        for t in &g.triangles {
+            let p = t.map(|i| g.positions[i as usize]);
+            assert!((p[1] - p[0]).cross(p[2] - p[0]).y > 0.0);
+        }
+    }
+
+    #[test]
+    fn subdivision_keeps_the_surface() {
+        let mut g = plane(2.0, 1);
+        let mut n = g.normals.take().unwrap();
+        subdivide(&mut g, &mut n, 20);
+        assert!(g.positions.len() >= 20);
+        assert_eq!(g.positions.len(), n.len());
+        // 2 → 8 → 32 triangles; total area unchanged.
+        assert_eq!(g.triangles.len(), 32);
+        let area: f32 = g
+            .triangles
+            .iter()
+            .map(|t| {
+                let p = t.map(|i| g.positions[i as usize]);
+                0.5 * (p[1] - p[0]).cross(p[2] - p[0]).length()
+            })
+            .sum();
+        assert!((area - 4.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn bundled_bunny_loads_and_matches_the_reference_bounds() {
+        let g = load_gltf(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/assets/models/bunny.gltf"
+        )))
+        .unwrap();
+        assert_eq!(g.positions.len(), 2826);
+        assert_eq!(g.triangles.len(), 5648);
+        let min = g
+            .positions
+            .iter()
+            .fold(Vec3::splat(f32::MAX), |a, &b| a.min(b));
+        assert!((min - Vec3::new(-0.91377079, -0.89104164, -0.69637245)).length() < 1e-6);
+    }
+}

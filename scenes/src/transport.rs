@@ -1,0 +1,816 @@
+//! Sparse light transport and its versioned file format.
+//!
+//! # The matrix
+//! Transport maps lighting coefficients to receiver radiance: `radiance_r = tint_r · Σ_i T_ri · L_i`
+//! (`L_i` RGB Haar coefficients of texel radiance, `T_ri` the Haar transform of receiver `r`'s texel
+//! transport `∫_texel f V cos dω`, scalar; `tint_r` RGB). Receivers are split into blocks of at most
+//! 65,536; each block stores its entries **column-major** (by lighting coefficient), so relighting
+//! with `n` lighting terms reads exactly `n` columns per block and nothing else, and accumulates into a
+//! block-sized buffer that stays in cache.
+//!
+//! # The file (`.rlt`, little-endian)
+//! ```text
+//! magic      8 bytes  "RLTRANS\0"
+//! version    u32      TransportFile::VERSION
+//! header_len u32      bytes of the JSON header
+//! header     JSON     TransportMeta (scene, scene hash, basis, receivers, bake settings, presets)
+//! payload    arrays   each a u64 element count followed by the elements (see write_payload)
+//! checksum   u32      CRC-32 (IEEE) of every byte before it
+//! ```
+//! Files are written to a temporary file beside the target and renamed into place.
+
+use std::io::Write;
+use std::path::Path;
+
+use protocol::{Camera, CubemapLayout};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// How transport values are stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Quantization {
+    /// 32-bit floats (exact).
+    F32,
+    /// 16-bit signed codes with one scale per block column: `value = code · scale`, relative error at
+    /// most `1/65534` of the column's largest entry.
+    I16,
+}
+
+/// Which Haar coefficients of a transport row are kept.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "value")]
+pub enum Truncation {
+    /// Keep every non-zero coefficient.
+    None,
+    /// Drop coefficients of magnitude below this (transport units, sr).
+    Threshold(f32),
+    /// Keep the k largest coefficients of each row.
+    TopK(u32),
+}
+
+impl std::str::FromStr for Truncation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "none" {
+            return Ok(Truncation::None);
+        }
+        let (kind, v) = s
+            .split_once(':')
+            .ok_or_else(|| format!("truncation {s:?}: expected none, threshold:X or topk:K"))?;
+        match kind {
+            "threshold" => v
+                .parse::<f32>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .map(Truncation::Threshold),
+            "topk" => v
+                .parse::<u32>()
+                .ok()
+                .filter(|&k| k > 0)
+                .map(Truncation::TopK),
+            _ => None,
+        }
+        .ok_or_else(|| {
+            format!("truncation {s:?}: expected none, threshold:X (X ≥ 0) or topk:K (K > 0)")
+        })
+    }
+}
+
+impl Truncation {
+    /// Applies the rule to a dense Haar row, returning `(index, value)` of the kept coefficients in
+    /// index order.
+    pub fn apply(self, row: &[f32]) -> Vec<(u32, f32)> {
+        let nonzero = row
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v != 0.0)
+            .map(|(i, &v)| (i as u32, v));
+        match self {
+            Truncation::None => nonzero.collect(),
+            Truncation::Threshold(t) => nonzero.filter(|(_, v)| v.abs() >= t).collect(),
+            Truncation::TopK(k) => {
+                let mut all: Vec<(u32, f32)> = nonzero.collect();
+                if all.len() > k as usize {
+                    all.select_nth_unstable_by(k as usize, |a, b| {
+                        b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0))
+                    });
+                    all.truncate(k as usize);
+                    all.sort_unstable_by_key(|e| e.0);
+                }
+                all
+            }
+        }
+    }
+}
+
+/// Values of one block's entries.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BlockValues {
+    /// Exact.
+    F32(Vec<f32>),
+    /// Quantized codes with one scale per column.
+    I16 {
+        /// Per column: the value of code 1.
+        scales: Vec<f32>,
+        /// Per entry.
+        codes: Vec<i16>,
+    },
+}
+
+/// The transport of up to 65,536 consecutive receivers, column-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TransportBlock {
+    /// Global index of the block's first receiver.
+    pub first_receiver: u32,
+    /// Receivers in the block.
+    pub receivers: u32,
+    /// `column_offsets[i] .. column_offsets[i + 1]` are coefficient `i`'s entries (`6N² + 1` offsets).
+    pub column_offsets: Vec<u32>,
+    /// Per entry: receiver index within the block, ascending within a column.
+    pub rows: Vec<u16>,
+    /// Per entry: the transport value.
+    pub values: BlockValues,
+}
+
+impl TransportBlock {
+    /// Stored entries.
+    pub fn entries(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Bytes the entries of column `i` occupy (what relighting reads for that coefficient).
+    pub fn column_bytes(&self, i: usize) -> usize {
+        let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
+        let per = match self.values {
+            BlockValues::F32(_) => 6,
+            BlockValues::I16 { .. } => 4,
+        };
+        n * per + 8
+    }
+}
+
+/// A sparse transport matrix in the Haar basis: receivers × `6N²` coefficients.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SparseTransport {
+    /// The lighting basis.
+    pub layout: CubemapLayout,
+    /// Number of receivers (rows).
+    pub receivers: u32,
+    /// Blocks, covering the receivers in order.
+    pub blocks: Vec<TransportBlock>,
+    /// Per coefficient: mean |T_ri| over receivers (the weights of transport-weighted selection).
+    pub column_weights: Vec<f32>,
+}
+
+/// Largest receiver block (the `u16` row index bound).
+pub const MAX_BLOCK: u32 = 65_536;
+
+impl SparseTransport {
+    /// Builds the matrix from sparse Haar rows (`(index, value)`, indices ascending), one per receiver.
+    pub fn from_rows(
+        layout: CubemapLayout,
+        rows: &[Vec<(u32, f32)>],
+        block_size: u32,
+        quantization: Quantization,
+    ) -> Self {
+        let block_size = block_size.clamp(1, MAX_BLOCK);
+        let coeffs = layout.texel_count();
+        let blocks: Vec<TransportBlock> = rows
+            .par_chunks(block_size as usize)
+            .enumerate()
+            .map(|(b, chunk)| build_block(coeffs, (b as u32) * block_size, chunk, quantization))
+            .collect();
+        let mut column_weights = vec![0.0f64; coeffs];
+        for row in rows {
+            for &(i, v) in row {
+                column_weights[i as usize] += v.abs() as f64;
+            }
+        }
+        let n = rows.len().max(1) as f64;
+        Self {
+            layout,
+            receivers: rows.len() as u32,
+            blocks,
+            column_weights: column_weights.into_iter().map(|w| (w / n) as f32).collect(),
+        }
+    }
+
+    /// Total stored entries.
+    pub fn entries(&self) -> usize {
+        self.blocks.iter().map(|b| b.entries()).sum()
+    }
+
+    /// Bytes of the matrix in memory (entries, offsets and scales).
+    pub fn bytes(&self) -> usize {
+        self.blocks
+            .iter()
+            .map(|b| {
+                let vals = match &b.values {
+                    BlockValues::F32(v) => v.len() * 4,
+                    BlockValues::I16 { scales, codes } => scales.len() * 4 + codes.len() * 2,
+                };
+                b.rows.len() * 2 + vals + b.column_offsets.len() * 4
+            })
+            .sum()
+    }
+
+    /// The stored value of entry `(receiver, coefficient)`, decoded (zero when absent). For tests.
+    pub fn get(&self, receiver: u32, coefficient: u32) -> f32 {
+        let b = &self.blocks[(receiver / self.blocks[0].receivers.max(1)) as usize];
+        let local = (receiver - b.first_receiver) as u16;
+        let (s, e) = (
+            b.column_offsets[coefficient as usize] as usize,
+            b.column_offsets[coefficient as usize + 1] as usize,
+        );
+        match b.rows[s..e].binary_search(&local) {
+            Ok(k) => match &b.values {
+                BlockValues::F32(v) => v[s + k],
+                BlockValues::I16 { scales, codes } => {
+                    codes[s + k] as f32 * scales[coefficient as usize]
+                }
+            },
+            Err(_) => 0.0,
+        }
+    }
+}
+
+fn build_block(
+    coeffs: usize,
+    first: u32,
+    rows: &[Vec<(u32, f32)>],
+    q: Quantization,
+) -> TransportBlock {
+    let mut counts = vec![0u32; coeffs + 1];
+    for row in rows {
+        for &(i, _) in row {
+            counts[i as usize + 1] += 1;
+        }
+    }
+    for i in 0..coeffs {
+        counts[i + 1] += counts[i];
+    }
+    let total = counts[coeffs] as usize;
+    let mut cursor = counts.clone();
+    let mut local = vec![0u16; total];
+    let mut vals = vec![0f32; total];
+    // Rows are visited in receiver order, so each column's entries come out ascending.
+    for (r, row) in rows.iter().enumerate() {
+        for &(i, v) in row {
+            let k = cursor[i as usize] as usize;
+            local[k] = r as u16;
+            vals[k] = v;
+            cursor[i as usize] += 1;
+        }
+    }
+    let values = match q {
+        Quantization::F32 => BlockValues::F32(vals),
+        Quantization::I16 => {
+            let mut scales = vec![0f32; coeffs];
+            let mut codes = vec![0i16; total];
+            for i in 0..coeffs {
+                let range = counts[i] as usize..counts[i + 1] as usize;
+                let max = vals[range.clone()].iter().fold(0f32, |m, v| m.max(v.abs()));
+                if max == 0.0 {
+                    continue;
+                }
+                let scale = max / i16::MAX as f32;
+                scales[i] = scale;
+                for k in range {
+                    codes[k] = (vals[k] / scale).round().clamp(-32767.0, 32767.0) as i16;
+                }
+            }
+            BlockValues::I16 { scales, codes }
+        }
+    };
+    TransportBlock {
+        first_receiver: first,
+        receivers: rows.len() as u32,
+        column_offsets: counts,
+        rows: local,
+        values,
+    }
+}
+
+/// What a receiver is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReceiverKind {
+    /// Mesh vertices: view-independent diffuse transport; rasterized from any camera.
+    Vertices,
+    /// Pixels of one fixed camera: transport includes the BRDF towards that camera.
+    Pixels,
+}
+
+/// The receivers' geometry, so that a transport file is enough to render.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ReceiverGeometry {
+    /// World-space mesh whose vertices are the receivers.
+    Vertices {
+        /// Positions.
+        positions: Vec<[f32; 3]>,
+        /// Unit shading normals.
+        normals: Vec<[f32; 3]>,
+        /// Triangles.
+        triangles: Vec<[u32; 3]>,
+    },
+    /// The fixed camera whose pixels (row-major, top row first) are the receivers.
+    Pixels {
+        /// The camera, with the image size.
+        camera: Camera,
+    },
+}
+
+/// The JSON header of a transport file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransportMeta {
+    /// Scene name from the manifest.
+    pub scene: String,
+    /// [`crate::mesh::Scene::hash`] at bake time.
+    pub scene_hash: String,
+    /// Cubemap face resolution of the basis.
+    pub resolution: u32,
+    /// Receiver kind.
+    pub receiver_kind: ReceiverKind,
+    /// Number of receivers.
+    pub receivers: u32,
+    /// The settings the transport was baked with.
+    pub bake: crate::bake::BakeSettings,
+    /// Camera presets of the scene.
+    pub cameras: std::collections::BTreeMap<String, Camera>,
+    /// Default camera name.
+    pub default_camera: Option<String>,
+    /// Environment names the scene suggests (files are not embedded).
+    pub environments: Vec<String>,
+    /// Default environment name.
+    pub default_environment: Option<String>,
+    /// Seconds the bake took.
+    pub bake_seconds: f64,
+}
+
+/// A whole transport file in memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TransportFile {
+    /// Header.
+    pub meta: TransportMeta,
+    /// Receiver geometry.
+    pub geometry: ReceiverGeometry,
+    /// Per receiver: the RGB factor applied after the scalar transport.
+    pub tints: Vec<[f32; 3]>,
+    /// The matrix.
+    pub transport: SparseTransport,
+}
+
+/// Why a transport file could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The operating system.
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    /// Not a transport file.
+    #[error("{0}: not a Relight transport file (bad magic)")]
+    BadMagic(String),
+    /// Written by another format version.
+    #[error("{path}: transport format version {found}, this build reads version {expected}; rebake the scene")]
+    Version {
+        path: String,
+        found: u32,
+        expected: u32,
+    },
+    /// Shorter than its structure says.
+    #[error("{path}: truncated transport file ({len} bytes): {what}")]
+    Truncated {
+        path: String,
+        len: usize,
+        what: String,
+    },
+    /// The checksum does not match.
+    #[error("{path}: checksum mismatch (stored {stored:08x}, computed {computed:08x}): the file is corrupt")]
+    Checksum {
+        path: String,
+        stored: u32,
+        computed: u32,
+    },
+    /// The structure is inconsistent.
+    #[error("{path}: malformed transport file: {what}")]
+    Malformed { path: String, what: String },
+    /// The file was baked from another version of the scene.
+    #[error("transport for scene {scene:?} was baked from different geometry or materials (hash {found}, scene now {expected}); rebake it")]
+    SceneMismatch {
+        scene: String,
+        expected: String,
+        found: String,
+    },
+}
+
+impl TransportFile {
+    /// Magic bytes.
+    pub const MAGIC: [u8; 8] = *b"RLTRANS\0";
+    /// Format version this build writes and reads.
+    pub const VERSION: u32 = 1;
+
+    /// Serializes the whole file.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.meta).expect("meta serializes");
+        let mut out = Vec::with_capacity(self.transport.bytes() + header.len() + 1024);
+        out.extend_from_slice(&Self::MAGIC);
+        out.extend_from_slice(&Self::VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        write_payload(&mut out, self);
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    /// Writes atomically: a temporary file in the same directory, synced, then renamed over `path`.
+    pub fn write(&self, path: &Path) -> Result<(), TransportError> {
+        let io = |source| TransportError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let tmp = dir.join(format!(
+            ".{}.tmp-{}",
+            path.file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("transport"),
+            std::process::id()
+        ));
+        let result = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(&self.to_bytes())?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, path)
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result.map_err(io)
+    }
+
+    /// Reads and fully validates a file.
+    pub fn read(path: &Path) -> Result<Self, TransportError> {
+        let name = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| TransportError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, &name)
+    }
+
+    /// Parses and validates bytes; `name` is used in messages.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, TransportError> {
+        let truncated = |what: &str| TransportError::Truncated {
+            path: name.into(),
+            len: bytes.len(),
+            what: what.into(),
+        };
+        if bytes.len() < 8 {
+            return Err(if Self::MAGIC.starts_with(bytes) {
+                truncated("no header")
+            } else {
+                TransportError::BadMagic(name.into())
+            });
+        }
+        if bytes[..8] != Self::MAGIC {
+            return Err(TransportError::BadMagic(name.into()));
+        }
+        if bytes.len() < 20 {
+            return Err(truncated("no header"));
+        }
+        let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+        if version != Self::VERSION {
+            return Err(TransportError::Version {
+                path: name.into(),
+                found: version,
+                expected: Self::VERSION,
+            });
+        }
+        let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        if 16 + header_len + 4 > bytes.len() {
+            return Err(truncated("header runs past the end"));
+        }
+        let body = &bytes[..bytes.len() - 4];
+        let stored = u32::from_le_bytes(bytes[bytes.len() - 4..].try_into().unwrap());
+        let computed = crc32fast::hash(body);
+        let meta: Result<TransportMeta, _> = serde_json::from_slice(&bytes[16..16 + header_len]);
+        if stored != computed {
+            // A cut-off file fails its checksum too: tell the two apart by whether the arrays the
+            // header announces still fit in what is left.
+            if let Ok(meta) = meta {
+                let mut r = Reader {
+                    bytes: &bytes[16 + header_len..],
+                    pos: 0,
+                };
+                if let Err(what) = read_payload(&mut r, meta) {
+                    if what.contains("past the end") || what.contains("missing count") {
+                        return Err(truncated(&what));
+                    }
+                }
+            }
+            return Err(TransportError::Checksum {
+                path: name.into(),
+                stored,
+                computed,
+            });
+        }
+        let meta = meta.map_err(|e| TransportError::Malformed {
+            path: name.into(),
+            what: format!("header: {e}"),
+        })?;
+        let mut r = Reader {
+            bytes: &body[16 + header_len..],
+            pos: 0,
+        };
+        read_payload(&mut r, meta).map_err(|what| TransportError::Malformed {
+            path: name.into(),
+            what,
+        })
+    }
+
+    /// Refuses the file if it was baked from a different version of `scene`.
+    pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
+        if self.meta.scene_hash != scene.hash {
+            return Err(TransportError::SceneMismatch {
+                scene: self.meta.scene.clone(),
+                expected: scene.hash.clone(),
+                found: self.meta.scene_hash.clone(),
+            });
+        }
+        Ok(())
+    }
+}
+
+// Payload, in order: tints (f32 ×3), geometry (vertices: positions f32×3, normals f32×3, triangles
+// u32×3; pixels: camera in the header's JSON is not enough, so a JSON blob), column weights (f32),
+// block count (u64 array of one), then per block: [first, receivers] (u32), column offsets (u32), rows
+// (u16), values tag (u32 array of one: 0 f32, 1 i16), values (f32) or scales (f32) + codes (i16).
+
+fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
+    put(
+        out,
+        f.tints.as_flattened().iter().copied(),
+        4,
+        f32::to_le_bytes,
+    );
+    match &f.geometry {
+        ReceiverGeometry::Vertices {
+            positions,
+            normals,
+            triangles,
+        } => {
+            put(
+                out,
+                positions.as_flattened().iter().copied(),
+                4,
+                f32::to_le_bytes,
+            );
+            put(
+                out,
+                normals.as_flattened().iter().copied(),
+                4,
+                f32::to_le_bytes,
+            );
+            put(
+                out,
+                triangles.as_flattened().iter().copied(),
+                4,
+                u32::to_le_bytes,
+            );
+        }
+        ReceiverGeometry::Pixels { camera } => {
+            put(
+                out,
+                serde_json::to_vec(camera).unwrap().into_iter(),
+                1,
+                |b: u8| [b],
+            );
+        }
+    }
+    let t = &f.transport;
+    put(out, t.column_weights.iter().copied(), 4, f32::to_le_bytes);
+    put(
+        out,
+        [t.blocks.len() as u64].into_iter(),
+        8,
+        u64::to_le_bytes,
+    );
+    for b in &t.blocks {
+        put(
+            out,
+            [b.first_receiver, b.receivers].into_iter(),
+            4,
+            u32::to_le_bytes,
+        );
+        put(out, b.column_offsets.iter().copied(), 4, u32::to_le_bytes);
+        put(out, b.rows.iter().copied(), 2, u16::to_le_bytes);
+        match &b.values {
+            BlockValues::F32(v) => {
+                put(out, [0u32].into_iter(), 4, u32::to_le_bytes);
+                put(out, v.iter().copied(), 4, f32::to_le_bytes);
+            }
+            BlockValues::I16 { scales, codes } => {
+                put(out, [1u32].into_iter(), 4, u32::to_le_bytes);
+                put(out, scales.iter().copied(), 4, f32::to_le_bytes);
+                put(out, codes.iter().copied(), 2, i16::to_le_bytes);
+            }
+        }
+    }
+}
+
+fn put<T, const N: usize>(
+    out: &mut Vec<u8>,
+    items: impl ExactSizeIterator<Item = T>,
+    _size: usize,
+    enc: impl Fn(T) -> [u8; N],
+) {
+    out.extend_from_slice(&(items.len() as u64).to_le_bytes());
+    out.reserve(items.len() * N);
+    for x in items {
+        out.extend_from_slice(&enc(x));
+    }
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl Reader<'_> {
+    fn array<T, const N: usize>(
+        &mut self,
+        what: &str,
+        dec: impl Fn([u8; N]) -> T,
+    ) -> Result<Vec<T>, String> {
+        let count_bytes = self
+            .bytes
+            .get(self.pos..self.pos + 8)
+            .ok_or_else(|| format!("{what}: missing count"))?;
+        let n = u64::from_le_bytes(count_bytes.try_into().unwrap()) as usize;
+        self.pos += 8;
+        let len = n
+            .checked_mul(N)
+            .ok_or_else(|| format!("{what}: absurd count {n}"))?;
+        let data = self
+            .bytes
+            .get(self.pos..self.pos + len)
+            .ok_or_else(|| format!("{what}: {n} elements run past the end"))?;
+        self.pos += len;
+        Ok(data
+            .chunks_exact(N)
+            .map(|c| dec(c.try_into().unwrap()))
+            .collect())
+    }
+    fn f32s(&mut self, what: &str) -> Result<Vec<f32>, String> {
+        self.array(what, f32::from_le_bytes)
+    }
+    fn u32s(&mut self, what: &str) -> Result<Vec<u32>, String> {
+        self.array(what, u32::from_le_bytes)
+    }
+}
+
+fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, String> {
+    if v.len() % 3 != 0 {
+        return Err(format!("{what}: length {} is not a multiple of 3", v.len()));
+    }
+    Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
+fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
+    let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
+    let coeffs = layout.texel_count();
+    let n = meta.receivers as usize;
+    let tints = triples(r.f32s("tints")?, "tints")?;
+    if tints.len() != n {
+        return Err(format!("{} tints for {n} receivers", tints.len()));
+    }
+    let geometry = match meta.receiver_kind {
+        ReceiverKind::Vertices => {
+            let positions = triples(r.f32s("positions")?, "positions")?;
+            let normals = triples(r.f32s("normals")?, "normals")?;
+            let triangles = triples(r.u32s("triangles")?, "triangles")?;
+            if positions.len() != n || normals.len() != n {
+                return Err(format!(
+                    "{} positions and {} normals for {n} vertex receivers",
+                    positions.len(),
+                    normals.len()
+                ));
+            }
+            if triangles.iter().flatten().any(|&i| i as usize >= n) {
+                return Err("triangle index out of range".into());
+            }
+            ReceiverGeometry::Vertices {
+                positions,
+                normals,
+                triangles,
+            }
+        }
+        ReceiverKind::Pixels => {
+            let json = r.array("camera", |b: [u8; 1]| b[0])?;
+            let camera: Camera =
+                serde_json::from_slice(&json).map_err(|e| format!("camera: {e}"))?;
+            if (camera.width * camera.height) as usize != n {
+                return Err(format!(
+                    "camera {}x{} for {n} pixel receivers",
+                    camera.width, camera.height
+                ));
+            }
+            ReceiverGeometry::Pixels { camera }
+        }
+    };
+    let column_weights = r.f32s("column weights")?;
+    if column_weights.len() != coeffs {
+        return Err(format!(
+            "{} column weights for {coeffs} coefficients",
+            column_weights.len()
+        ));
+    }
+    let count = r.array("block count", u64::from_le_bytes)?;
+    let count = *count.first().ok_or("block count missing")? as usize;
+    let mut blocks = Vec::with_capacity(count.min(1 << 16));
+    let mut next = 0u32;
+    for bi in 0..count {
+        let head = r.u32s("block head")?;
+        let (first, receivers) = match head[..] {
+            [f, k] => (f, k),
+            _ => return Err(format!("block {bi}: bad head")),
+        };
+        if first != next || receivers == 0 || receivers > MAX_BLOCK {
+            return Err(format!(
+                "block {bi}: receivers {first}+{receivers} do not follow {next}"
+            ));
+        }
+        next = first + receivers;
+        let column_offsets = r.u32s("column offsets")?;
+        let rows = r.array("rows", u16::from_le_bytes)?;
+        if column_offsets.len() != coeffs + 1
+            || column_offsets[0] != 0
+            || column_offsets.windows(2).any(|w| w[0] > w[1])
+            || column_offsets[coeffs] as usize != rows.len()
+        {
+            return Err(format!("block {bi}: inconsistent column offsets"));
+        }
+        if rows.iter().any(|&l| l as u32 >= receivers) {
+            return Err(format!("block {bi}: receiver index out of range"));
+        }
+        let tag = r.u32s("values tag")?;
+        let values = match tag[..] {
+            [0] => BlockValues::F32(r.f32s("values")?),
+            [1] => {
+                let scales = r.f32s("scales")?;
+                let codes = r.array("codes", i16::from_le_bytes)?;
+                if scales.len() != coeffs {
+                    return Err(format!("block {bi}: {} scales", scales.len()));
+                }
+                BlockValues::I16 { scales, codes }
+            }
+            _ => return Err(format!("block {bi}: unknown value encoding")),
+        };
+        let len = match &values {
+            BlockValues::F32(v) => v.len(),
+            BlockValues::I16 { codes, .. } => codes.len(),
+        };
+        if len != rows.len() {
+            return Err(format!(
+                "block {bi}: {len} values for {} entries",
+                rows.len()
+            ));
+        }
+        blocks.push(TransportBlock {
+            first_receiver: first,
+            receivers,
+            column_offsets,
+            rows,
+            values,
+        });
+    }
+    if next as usize != n {
+        return Err(format!("blocks cover {next} of {n} receivers"));
+    }
+    if r.pos != r.bytes.len() {
+        return Err(format!(
+            "{} unexpected trailing bytes",
+            r.bytes.len() - r.pos
+        ));
+    }
+    Ok(TransportFile {
+        transport: SparseTransport {
+            layout,
+            receivers: meta.receivers,
+            blocks,
+            column_weights,
+        },
+        meta,
+        geometry,
+        tints,
+    })
+}
