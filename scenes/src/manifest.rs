@@ -208,8 +208,7 @@ impl SceneManifest {
                     o.name, o.material
                 ));
             }
-            if !(o.scale.is_finite() && o.scale > 0.0)
-                || !o.translation.iter().all(|v| v.is_finite())
+            if !(o.scale.is_finite() && o.scale > 0.0 && o.translation.iter().all(|v| v.is_finite()))
             {
                 return Err(format!(
                     "object {:?} has a non-finite or non-positive transform",
@@ -217,7 +216,7 @@ impl SceneManifest {
                 ));
             }
             if let Some(p) = o.plane {
-                if !(p.size.is_finite() && p.size > 0.0) || !(1..=1024).contains(&p.subdivisions) {
+                if !(p.size.is_finite() && p.size > 0.0 && (1..=1024).contains(&p.subdivisions)) {
                     return Err(format!(
                         "object {:?}: plane size must be > 0, subdivisions 1..=1024",
                         o.name

@@ -389,6 +389,6 @@ mod tests {
             .positions
             .iter()
             .fold(Vec3::splat(f32::MAX), |a, &b| a.min(b));
-        assert!((min - Vec3::new(-0.91377079, -0.89104164, -0.69637245)).length() < 1e-6);
+        assert!((min - Vec3::new(-0.913_770_8, -0.891_041_6, -0.696_372_4)).length() < 1e-6);
     }
 }

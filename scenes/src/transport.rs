@@ -679,7 +679,7 @@ impl Reader<'_> {
 }
 
 fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, String> {
-    if v.len() % 3 != 0 {
+    if !v.len().is_multiple_of(3) {
         return Err(format!("{what}: length {} is not a multiple of 3", v.len()));
     }
     Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())

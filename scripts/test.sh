@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Runs every check Relight's CI runs: formatting, clippy (warnings are errors) and all tests, in release
+# mode (the bake-based end-to-end tests ray-trace millions of rays and are slow unoptimized).
+# Slow suites would go behind RELIGHT_SLOW=1; none is slow enough yet.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TERM_COLOR=never
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy"
+cargo clippy --release --all-targets --locked -- -D warnings
+echo "== cargo test"
+cargo test --release --workspace --locked

@@ -1,0 +1,316 @@
+//! End-to-end checks of the bake and the CPU relighting against brute-force references.
+
+use glam::Vec3;
+use indicatif::ProgressBar;
+use protocol::environment::EnvironmentTransform;
+use protocol::{
+    CubemapLayout, HaarCubemap, LatLongImage, LightingError, SparseLighting, Weighting,
+};
+use relight_tests::data;
+use scenes::bake::{bake, bake_texel_rows, BakeSettings, ReceiverSpec};
+use scenes::manifest::SceneManifest;
+use scenes::transport::{Quantization, TransportError, TransportFile, Truncation};
+use scenes::{load_environment, Scene};
+use server::lighting::ProjectedEnvironment;
+use server::reference::{brute_force, relative_l2};
+use server::RelightError;
+
+fn exact_settings(resolution: u32) -> BakeSettings {
+    BakeSettings {
+        resolution,
+        samples_per_texel: 1,
+        truncation: Truncation::None,
+        quantization: Quantization::F32,
+        block_size: 1000,
+        ..BakeSettings::default()
+    }
+}
+
+fn scene_from(text: &str) -> Scene {
+    Scene::from_manifest(SceneManifest::parse(text, data("mitsuba"), "inline").unwrap()).unwrap()
+}
+
+fn sunset(layout: CubemapLayout, rotation: f32) -> ProjectedEnvironment {
+    let env = load_environment(&data("../../scenes/assets/envs/sunset.exr")).unwrap();
+    ProjectedEnvironment::new(
+        &env.image,
+        layout,
+        EnvironmentTransform {
+            rotation_deg: rotation,
+            exposure_ev: 0.0,
+        },
+    )
+}
+
+#[test]
+fn full_lighting_without_truncation_equals_brute_force() {
+    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+    let settings = exact_settings(16);
+    let dense = bake_texel_rows(&scene, &ReceiverSpec::Vertices, &settings).unwrap();
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let proj = sunset(file.transport.layout, 30.0);
+    let fast = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let reference = brute_force(&dense, &proj.cubemap);
+    let err = relative_l2(&fast, &reference);
+    assert!(err < 1e-4, "relative error {err}");
+    // 16-bit quantization stays close.
+    let q = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            quantization: Quantization::I16,
+            ..settings
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let err = relative_l2(
+        &server::relight(&q.transport, &q.tints, &proj.exact()).unwrap(),
+        &reference,
+    );
+    assert!(err < 1e-3, "i16 relative error {err}");
+}
+
+const PLANE: &str = r#"
+name = "plane"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 8 }
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.3, 0.5, 0.7]
+"#;
+
+#[test]
+fn unoccluded_convex_object_under_unit_radiance_returns_its_albedo() {
+    let scene = scene_from(PLANE);
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 16,
+            samples_per_texel: 4,
+            ..exact_settings(16)
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let layout = file.transport.layout;
+    let cube = HaarCubemap::constant(layout, [1.0; 3]);
+    let lighting = SparseLighting::from_dense(
+        layout,
+        &protocol::haar::forward_cubemap(layout, &cube.texels),
+    );
+    // A constant cubemap has only the six scaling coefficients.
+    assert_eq!(lighting.terms.len(), 6);
+    let out = server::relight(&file.transport, &file.tints, &lighting).unwrap();
+    for r in out {
+        for (c, a) in [0.3f32, 0.5, 0.7].iter().enumerate() {
+            assert!((r[c] / a - 1.0).abs() < 5e-3, "{r:?}");
+        }
+    }
+}
+
+#[test]
+fn shadow_falls_where_the_geometry_says() {
+    // A 4x4 floor, a 1x1 roof at height 1 above its centre, and light only from a small cap around the
+    // zenith: the floor under the roof is in shadow, the rest is lit.
+    let text = format!(
+        "{}\n[[objects]]\nname = \"roof\"\nplane = {{ size = 1.0 }}\ntranslation = [0.0, 1.0, 0.0]\nmaterial = \"m\"\n",
+        PLANE.replace("size = 2.0, subdivisions = 8", "size = 4.0, subdivisions = 40")
+    );
+    let scene = scene_from(&text);
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 32,
+            samples_per_texel: 4,
+            ..exact_settings(32)
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let (w, h) = (256u32, 128u32);
+    let texels = (0..w * h)
+        .map(|i| if (i / w) < 4 { [100.0; 3] } else { [0.0; 3] })
+        .collect();
+    let env = LatLongImage {
+        width: w,
+        height: h,
+        texels,
+    };
+    let proj =
+        ProjectedEnvironment::new(&env, file.transport.layout, EnvironmentTransform::default());
+    let out = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let floor = &scene.mesh.objects[0];
+    let (mut shadow, mut lit) = (Vec::new(), Vec::new());
+    for v in floor.vertices.clone() {
+        let p: Vec3 = scene.mesh.positions[v as usize];
+        let l = out[v as usize][1];
+        if p.x.abs() < 0.35 && p.z.abs() < 0.35 {
+            shadow.push(l);
+        } else if p.x.abs() > 1.0 || p.z.abs() > 1.0 {
+            lit.push(l);
+        }
+    }
+    let max_shadow = shadow.iter().cloned().fold(0.0f32, f32::max);
+    let min_lit = lit.iter().cloned().fold(f32::MAX, f32::min);
+    assert!(!shadow.is_empty() && !lit.is_empty());
+    assert!(
+        max_shadow < 0.02 * min_lit,
+        "shadow {max_shadow} vs lit {min_lit}"
+    );
+}
+
+#[test]
+fn relit_error_falls_as_lighting_terms_rise() {
+    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &exact_settings(32),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let proj = sunset(file.transport.layout, 0.0);
+    let exact = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    for w in Weighting::ALL {
+        let errors: Vec<f64> = [50, 200, 1000, 4000]
+            .iter()
+            .map(|&n| {
+                let l = proj
+                    .approximate(n, w, Some(&file.transport.column_weights))
+                    .unwrap();
+                relative_l2(
+                    &server::relight(&file.transport, &file.tints, &l).unwrap(),
+                    &exact,
+                )
+            })
+            .collect();
+        println!("{}: {errors:?}", w.name());
+        assert!(
+            errors.windows(2).all(|p| p[1] < p[0]),
+            "{}: {errors:?}",
+            w.name()
+        );
+        assert!(errors[3] < 0.01, "{}: {errors:?}", w.name());
+    }
+}
+
+#[test]
+fn bad_lighting_gets_its_own_error() {
+    let scene = scene_from(PLANE);
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &exact_settings(8),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let t = |index, v: f32| protocol::LightingTerm { index, rgb: [v; 3] };
+    let run = |resolution, terms| {
+        server::relight(
+            &file.transport,
+            &file.tints,
+            &SparseLighting { resolution, terms },
+        )
+    };
+    assert!(matches!(
+        run(16, vec![]),
+        Err(RelightError::Lighting(LightingError::ResolutionMismatch {
+            expected: 8,
+            got: 16
+        }))
+    ));
+    assert!(matches!(
+        run(8, vec![t(384, 1.0)]),
+        Err(RelightError::Lighting(
+            LightingError::IndexOutOfRange { .. }
+        ))
+    ));
+    assert!(matches!(
+        run(8, vec![t(1, f32::NAN)]),
+        Err(RelightError::Lighting(LightingError::NonFinite { .. }))
+    ));
+    assert!(matches!(
+        run(8, vec![t(1, 1.0), t(1, 2.0)]),
+        Err(RelightError::Lighting(LightingError::DuplicateIndex { .. }))
+    ));
+    assert!(run(8, vec![t(1, 1.0)]).is_ok());
+}
+
+#[test]
+fn transport_files_round_trip_and_refuse_damage() {
+    let scene = scene_from(PLANE);
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("relight-transport-{}", std::process::id()));
+    let path = dir.join("plane.rlt");
+    file.write(&path).unwrap();
+    // Nothing but the file is left behind.
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+    let back = TransportFile::read(&path).unwrap();
+    assert_eq!(back, file);
+    back.check_scene(&scene).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let parse = |b: &[u8]| TransportFile::from_bytes(b, "t");
+    assert!(matches!(
+        parse(&bytes[..bytes.len() - 100]),
+        Err(TransportError::Truncated { .. })
+    ));
+    assert!(matches!(
+        parse(&bytes[..5]),
+        Err(TransportError::Truncated { .. })
+    ));
+    let mut flipped = bytes.clone();
+    let k = bytes.len() - 50;
+    flipped[k] ^= 0x40;
+    assert!(matches!(
+        parse(&flipped),
+        Err(TransportError::Checksum { .. })
+    ));
+    assert!(matches!(
+        parse(b"GIF89a not a transport file"),
+        Err(TransportError::BadMagic(_))
+    ));
+    let mut version = bytes.clone();
+    version[8] = 99;
+    assert!(matches!(
+        parse(&version),
+        Err(TransportError::Version { found: 99, .. })
+    ));
+    let other = scene_from(&PLANE.replace("0.3, 0.5, 0.7", "0.3, 0.5, 0.6"));
+    assert!(matches!(
+        back.check_scene(&other),
+        Err(TransportError::SceneMismatch { .. })
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bake_is_deterministic_for_a_seed() {
+    let scene = scene_from(PLANE);
+    let s = BakeSettings {
+        resolution: 8,
+        ..BakeSettings::default()
+    };
+    let a = bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
+    let b = bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
+    assert_eq!(a.transport, b.transport);
+}
