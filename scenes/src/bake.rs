@@ -16,6 +16,7 @@
 //! thread count.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use glam::{Vec3, Vec3A};
@@ -286,6 +287,8 @@ struct Context<'a> {
     factors: Vec<f32>,
     /// `cos` below which a whole texel is below the horizon.
     horizon: f32,
+    /// Rays traced so far (shadow, closest-hit and camera rays).
+    rays: AtomicU64,
 }
 
 /// Sparse weights of hits on scene vertices, for the interreflection gather.
@@ -315,6 +318,7 @@ impl Context<'_> {
                 .map(|(_, m)| material_split(m).0)
                 .collect(),
             horizon: -2.0 / layout.resolution() as f32,
+            rays: AtomicU64::new(0),
         }
     }
 
@@ -349,6 +353,7 @@ impl Context<'_> {
         let spt = self.settings.samples_per_texel;
         let mut hits: HashMap<u32, f32> = HashMap::new();
         let mut k = 0usize;
+        let mut rays = 0u64;
         let np = points.len();
         if points.iter().all(|p| p.is_none()) {
             return Vec::new();
@@ -376,6 +381,7 @@ impl Context<'_> {
                 }
                 let weight = f * p.normal.dot(dir) * w;
                 let origin = p.position + p.offset_normal * self.tracer.epsilon;
+                rays += 1;
                 if gather {
                     match self.tracer.closest(origin, dir) {
                         None => acc += weight,
@@ -394,6 +400,7 @@ impl Context<'_> {
             }
             *out = acc;
         }
+        self.rays.fetch_add(rays, Ordering::Relaxed);
         let mut g: GatherRow = hits.into_iter().collect();
         g.sort_unstable_by_key(|e| e.0);
         g
@@ -420,6 +427,7 @@ impl Context<'_> {
         rng: &mut Pcg64Mcg,
     ) -> Vec<Option<ShadingPoint>> {
         let n = self.settings.pixel_samples;
+        self.rays.fetch_add(n as u64, Ordering::Relaxed);
         (0..n)
             .map(|s| {
                 let (x, y) = stratified_sample(s, n, rng);
@@ -479,7 +487,7 @@ fn trace_rows(
     layout: CubemapLayout,
     progress: &ProgressBar,
     sink: &(dyn Fn(usize, &[f32]) + Sync),
-) -> Vec<[f32; 3]> {
+) -> (Vec<[f32; 3]>, u64) {
     let tracer = Tracer::new(scene);
     let ctx = Context::new(scene, &tracer, layout, settings);
     let texels = layout.texel_count();
@@ -546,7 +554,7 @@ fn trace_rows(
                     },
                 );
             }
-            tints
+            (tints, ctx.rays.load(Ordering::Relaxed))
         }
         ReceiverSpec::Pixels(camera) => {
             let frame = camera.frame();
@@ -588,7 +596,7 @@ fn trace_rows(
                     },
                 )
                 .collect();
-            tints
+            (tints, ctx.rays.load(Ordering::Relaxed))
         }
     }
 }
@@ -609,7 +617,7 @@ pub fn bake_texel_rows(
     let rows: Vec<std::sync::Mutex<Vec<f32>>> = (0..count)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
-    let tints = trace_rows(
+    let (tints, _rays) = trace_rows(
         scene,
         spec,
         settings,
@@ -654,7 +662,7 @@ pub fn bake(
     let rows: Vec<std::sync::Mutex<Vec<(u32, f32)>>> = (0..count)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
-    let tints = trace_rows(scene, spec, settings, layout, progress, &|r, row| {
+    let (tints, rays) = trace_rows(scene, spec, settings, layout, progress, &|r, row| {
         *rows[r].lock().unwrap() = compress_row(layout, row, settings.truncation);
     });
     let rows: Vec<Vec<(u32, f32)>> = rows.into_iter().map(|m| m.into_inner().unwrap()).collect();
@@ -685,6 +693,7 @@ pub fn bake(
             environments: m.environments.keys().cloned().collect(),
             default_environment: m.default_environment.clone(),
             bake_seconds: start.elapsed().as_secs_f64(),
+            rays,
         },
         geometry,
         tints,

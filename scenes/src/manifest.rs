@@ -208,7 +208,9 @@ impl SceneManifest {
                     o.name, o.material
                 ));
             }
-            if !(o.scale.is_finite() && o.scale > 0.0 && o.translation.iter().all(|v| v.is_finite()))
+            if !(o.scale.is_finite()
+                && o.scale > 0.0
+                && o.translation.iter().all(|v| v.is_finite()))
             {
                 return Err(format!(
                     "object {:?} has a non-finite or non-positive transform",

@@ -347,6 +347,8 @@ pub struct TransportMeta {
     pub default_environment: Option<String>,
     /// Seconds the bake took.
     pub bake_seconds: f64,
+    /// Rays the bake traced (camera, shadow and bounce rays).
+    pub rays: u64,
 }
 
 /// A whole transport file in memory.

@@ -5,6 +5,7 @@
 //! `rgb · value` into a block-local accumulator (at most 65,536 RGB floats, cache resident). The work
 //! and the bytes read are proportional to the entries of the lit columns only.
 
+use glam::Vec4;
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
 use scenes::transport::{BlockValues, SparseTransport, TransportBlock};
@@ -48,39 +49,37 @@ pub fn relight(
         .blocks
         .par_iter()
         .zip(slices)
-        .for_each(|(block, acc)| {
+        .for_each_init(Vec::new, |acc, (block, out)| {
+            acc.clear();
+            acc.resize(block.receivers as usize, Vec4::ZERO);
             relight_block(block, &terms, acc);
-            let first = block.first_receiver as usize;
-            for (k, a) in acc.iter_mut().enumerate() {
-                let t = tints[first + k];
-                *a = [a[0] * t[0], a[1] * t[1], a[2] * t[2]];
+            let tints = &tints[block.first_receiver as usize..][..out.len()];
+            for ((o, a), t) in out.iter_mut().zip(acc.iter()).zip(tints) {
+                *o = [a.x * t[0], a.y * t[1], a.z * t[2]];
             }
         });
     Ok(out)
 }
 
-/// Accumulates one block's radiance (before tints) for sorted, validated `terms`.
-pub fn relight_block(
-    block: &TransportBlock,
-    terms: &[protocol::LightingTerm],
-    acc: &mut [[f32; 3]],
-) {
+/// Accumulates one block's radiance (before tints; RGB in `xyz`, `w` unused) for sorted, validated
+/// `terms`. `acc` holds one entry per receiver of the block.
+pub fn relight_block(block: &TransportBlock, terms: &[protocol::LightingTerm], acc: &mut [Vec4]) {
     match &block.values {
-        BlockValues::F32(values) => accumulate(block, terms, acc, |k, _| values[k]),
-        BlockValues::I16 { scales, codes } => {
-            // Fold the column scale into the lighting value once per column.
-            accumulate_scaled(block, terms, acc, scales, codes)
-        }
+        BlockValues::F32(values) => accumulate(block, terms, acc, values, |_| 1.0),
+        // The column scale is folded into the lighting value once per column.
+        BlockValues::I16 { scales, codes } => accumulate(block, terms, acc, codes, |i| scales[i]),
     }
 }
 
-/// The one kernel: for each term, scatter `rgb · value(entry)` over the column's entries.
+/// The one kernel, for every value encoding: for each term, scatter `rgb · scale · value` over the
+/// column's entries. Accumulators are 16-byte `Vec4`s, so each entry is one SIMD multiply-add.
 #[inline(always)]
-fn accumulate(
+fn accumulate<V: Copy + Into<f32>>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
-    acc: &mut [[f32; 3]],
-    value: impl Fn(usize, usize) -> f32,
+    acc: &mut [Vec4],
+    values: &[V],
+    column_scale: impl Fn(usize) -> f32,
 ) {
     for t in terms {
         let i = t.index as usize;
@@ -88,35 +87,11 @@ fn accumulate(
             block.column_offsets[i] as usize,
             block.column_offsets[i + 1] as usize,
         );
-        let rgb = t.rgb;
-        for k in s..e {
-            let v = value(k, i);
-            let a = &mut acc[block.rows[k] as usize];
-            a[0] += rgb[0] * v;
-            a[1] += rgb[1] * v;
-            a[2] += rgb[2] * v;
+        let rgb = Vec4::new(t.rgb[0], t.rgb[1], t.rgb[2], 0.0) * column_scale(i);
+        for (&r, &v) in block.rows[s..e].iter().zip(&values[s..e]) {
+            acc[r as usize] += rgb * v.into();
         }
     }
-}
-
-fn accumulate_scaled(
-    block: &TransportBlock,
-    terms: &[protocol::LightingTerm],
-    acc: &mut [[f32; 3]],
-    scales: &[f32],
-    codes: &[i16],
-) {
-    let scaled: Vec<protocol::LightingTerm> = terms
-        .iter()
-        .map(|t| {
-            let s = scales[t.index as usize];
-            protocol::LightingTerm {
-                index: t.index,
-                rgb: t.rgb.map(|c| c * s),
-            }
-        })
-        .collect();
-    accumulate(block, &scaled, acc, |k, _| codes[k] as f32);
 }
 
 /// Bytes of transport a frame with these lighting indices reads (entries, offsets), for benchmarks.
