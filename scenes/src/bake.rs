@@ -385,6 +385,8 @@ impl Context<'_> {
                 if gather {
                     match self.tracer.closest(origin, dir) {
                         None => acc += weight,
+                        // One-sided surfaces are black from behind: a back-face hit only occludes.
+                        Some(hit) if self.back_facing(hit.triangle, dir) => {}
                         Some(hit) => {
                             let x = origin + dir * hit.t;
                             let bary = barycentric(self.scene, hit.triangle, x);
@@ -404,6 +406,13 @@ impl Context<'_> {
         let mut g: GatherRow = hits.into_iter().collect();
         g.sort_unstable_by_key(|e| e.0);
         g
+    }
+
+    /// Whether a ray along `dir` meets triangle `tri` from behind (against its winding normal).
+    fn back_facing(&self, tri: u32, dir: Vec3) -> bool {
+        let m = &self.scene.mesh;
+        let [a, b, c] = m.triangles[tri as usize].map(|v| m.positions[v as usize]);
+        (b - a).cross(c - a).dot(dir) > 0.0
     }
 
     fn vertex_point(&self, v: usize) -> ShadingPoint {

@@ -81,3 +81,62 @@ fn pixel_relighting_matches_mitsuba_references() {
         );
     }
 }
+
+/// The glossy configuration: Mitsuba's `roughplastic` (GGX α = 0.2) on the bunny, for the fixed view.
+///
+/// Known discrepancy, tracked in the foundation issue: our bunny is 4.8% brighter on average than the
+/// reference (relative L2 5.1%), while the diffuse ground in the same render matches to its noise. The
+/// likely cause is the coat transmittance: we tabulate `T = 1 − albedo of the coat` as the reference
+/// README describes, while Mitsuba integrates the rough transmission lobe, which loses more energy to
+/// shadowing. The bounds hold today's figures so that a regression fails; tighten them once fixed.
+#[test]
+fn glossy_pixel_relighting_matches_mitsuba_reference() {
+    let text = std::fs::read_to_string(data("mitsuba/scene.toml")).unwrap();
+    let text = text.replacen("material = \"diffuse\"", "material = \"roughplastic\"", 1);
+    let manifest =
+        scenes::manifest::SceneManifest::parse(&text, data("mitsuba"), "glossy").unwrap();
+    let scene = Scene::from_manifest(manifest).unwrap();
+    let camera = *scene.manifest.camera(None).unwrap().1;
+    let settings = BakeSettings {
+        resolution: 32,
+        samples_per_texel: 4,
+        pixel_samples: 4,
+        truncation: Truncation::None,
+        quantization: Quantization::F32,
+        ..BakeSettings::default()
+    };
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Pixels(camera),
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
+    let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
+    let env = load_environment(
+        &scene
+            .manifest
+            .resolve(&scene.manifest.environments["sunset"]),
+    )
+    .unwrap();
+    let proj = ProjectedEnvironment::new(
+        &env.image,
+        file.transport.layout,
+        EnvironmentTransform::default(),
+    );
+    let ours = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let reference = read_exr(&data(
+        "mitsuba/renders/bunny_roughplastic_a0.2_sunset_rot0.exr",
+    ))
+    .unwrap();
+    let eb = masked_relative_l2(&ours, &reference.rgb, &bunny);
+    let eg = masked_relative_l2(&ours, &reference.rgb, &ground);
+    let mb = green_mean(&ours, &bunny) / green_mean(&reference.rgb, &bunny);
+    println!("glossy: rel L2 bunny {eb:.4} ground {eg:.4}; mean ratio bunny {mb:.4}");
+    assert!(eg < 0.013, "ground {eg}");
+    assert!(
+        eb < 0.06 && (mb - 1.0).abs() < 0.06,
+        "bunny {eb}, mean ratio {mb}"
+    );
+}

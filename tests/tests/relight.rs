@@ -314,3 +314,48 @@ fn bake_is_deterministic_for_a_seed() {
     let b = bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
     assert_eq!(a.transport, b.transport);
 }
+
+#[test]
+fn interreflection_adds_light_within_the_furnace_bound() {
+    // Under constant unit radiance a receiver of albedo a that sees a fraction f of other surfaces
+    // (radiance at most a) gets a(1 - f) directly and at most a·f·a more from one bounce: the bounce
+    // must add light and stay below a.
+    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+    let s0 = BakeSettings {
+        resolution: 16,
+        samples_per_texel: 4,
+        ..exact_settings(16)
+    };
+    let s1 = BakeSettings {
+        bounces: 1,
+        ..s0.clone()
+    };
+    let direct = bake(&scene, &ReceiverSpec::Vertices, &s0, &ProgressBar::hidden()).unwrap();
+    let bounced = bake(&scene, &ReceiverSpec::Vertices, &s1, &ProgressBar::hidden()).unwrap();
+    let layout = direct.transport.layout;
+    let cube = HaarCubemap::constant(layout, [1.0; 3]);
+    let lighting = SparseLighting::from_dense(
+        layout,
+        &protocol::haar::forward_cubemap(layout, &cube.texels),
+    );
+    let a = server::relight(&direct.transport, &direct.tints, &lighting).unwrap();
+    let b = server::relight(&bounced.transport, &bounced.tints, &lighting).unwrap();
+    let bunny = &scene.mesh.objects[0];
+    let mut gained = 0;
+    for v in bunny.vertices.clone() {
+        let (d, i) = (a[v as usize][0], b[v as usize][0]);
+        assert!(
+            i >= d - 1e-6 && i <= 0.8 * 1.005,
+            "vertex {v}: direct {d}, with bounce {i}"
+        );
+        if i > d + 0.01 {
+            gained += 1;
+        }
+    }
+    // Most of the bunny sees the ground or itself.
+    assert!(
+        gained > bunny.vertices.len() / 4,
+        "{gained} of {} vertices gained light",
+        bunny.vertices.len()
+    );
+}
