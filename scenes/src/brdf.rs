@@ -253,30 +253,34 @@ pub fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
     0.5 * (rs * rs + rp * rp)
 }
 
-/// Directional albedo `∫ F D G1 G1 / (4 cos_i cos_o) cos_i dω_i` of a rough dielectric reflection
-/// lobe, for the view at cosine `mu`, by midpoint quadrature over the hemisphere.
-fn coat_albedo(alpha: f32, eta: f32, mu: f32) -> f32 {
-    let wo = glam::Vec3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
-    let n = glam::Vec3::Z;
-    let (nt, np) = (96, 192);
+/// `∫ f(ω) dω` over the hemisphere around +Z, by a midpoint rule with `nt` steps in cos θ (an even
+/// spread of solid angle) and `np` in φ.
+pub fn hemisphere_integral(nt: u32, np: u32, f: impl Fn(glam::Vec3) -> f32) -> f32 {
     let mut sum = 0.0f64;
     for it in 0..nt {
-        // Quadrature in cos θ_i for an even spread of solid angle.
         let ci = (it as f32 + 0.5) / nt as f32;
         let si = (1.0 - ci * ci).sqrt();
         for ip in 0..np {
             let phi = 2.0 * std::f32::consts::PI * (ip as f32 + 0.5) / np as f32;
-            let wi = glam::Vec3::new(si * phi.cos(), si * phi.sin(), ci);
-            let h = (wi + wo).normalize();
-            let f = fresnel_dielectric(wi.dot(h), eta)
-                * ggx_d(n.dot(h), alpha)
-                * smith_g1(ci, alpha)
-                * smith_g1(mu, alpha)
-                / (4.0 * ci * mu);
-            sum += (f * ci) as f64;
+            sum += f(glam::Vec3::new(si * phi.cos(), si * phi.sin(), ci)) as f64;
         }
     }
     (sum * (2.0 * std::f64::consts::PI) / (nt * np) as f64) as f32
+}
+
+/// Directional albedo `∫ F D G1 G1 / (4 cos_i cos_o) cos_i dω_i` of a rough dielectric reflection
+/// lobe, for the view at cosine `mu`.
+fn coat_albedo(alpha: f32, eta: f32, mu: f32) -> f32 {
+    let wo = glam::Vec3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
+    hemisphere_integral(96, 192, |wi| {
+        let ci = wi.z;
+        let h = (wi + wo).normalize();
+        fresnel_dielectric(wi.dot(h), eta)
+            * ggx_d(h.z, alpha)
+            * smith_g1(ci, alpha)
+            * smith_g1(mu, alpha)
+            / (4.0 * mu)
+    })
 }
 
 #[cfg(test)]
@@ -284,20 +288,9 @@ mod tests {
     use super::*;
     use glam::Vec3;
 
-    /// `∫ f cos dω` over the hemisphere by quadrature.
+    /// `∫ f cos dω` over the hemisphere.
     fn albedo(b: &Brdf, wo: Vec3) -> f32 {
-        let (nt, np) = (256, 256);
-        let mut s = 0.0f64;
-        for it in 0..nt {
-            let ci = (it as f32 + 0.5) / nt as f32;
-            let si = (1.0 - ci * ci).sqrt();
-            for ip in 0..np {
-                let phi = 2.0 * std::f32::consts::PI * (ip as f32 + 0.5) / np as f32;
-                let wi = Vec3::new(si * phi.cos(), si * phi.sin(), ci);
-                s += (b.eval(Vec3::Z, wi, wo) * ci) as f64;
-            }
-        }
-        (s * 2.0 * std::f64::consts::PI / (nt * np) as f64) as f32
+        hemisphere_integral(256, 256, |wi| b.eval(Vec3::Z, wi, wo) * wi.z)
     }
 
     #[test]

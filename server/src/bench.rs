@@ -60,6 +60,21 @@ fn demo_scene(subdivide_to: Option<u32>) -> Result<Scene> {
     Ok(Scene::from_manifest(m)?)
 }
 
+/// Bakes vertex transport with default settings and `samples_per_texel` rays per texel.
+fn bake_vertices(scene: &Scene, samples_per_texel: u32) -> Result<(TransportFile, BakeSettings)> {
+    let settings = BakeSettings {
+        samples_per_texel,
+        ..BakeSettings::default()
+    };
+    let file = bake(
+        scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )?;
+    Ok((file, settings))
+}
+
 /// Incoherent occlusion rays from random surface points in random upper-hemisphere directions,
 /// rays per second over all cores.
 fn raw_occlusion_throughput(scene: &Scene, tracer: &Tracer, rays: usize) -> f64 {
@@ -99,18 +114,9 @@ fn bench_bake() -> Result<()> {
     println!("## bake (demo scene, vertex receivers)");
     let scene = demo_scene(None)?;
     let tracer = Tracer::new(&scene);
-    let settings = BakeSettings {
-        samples_per_texel: 2,
-        ..BakeSettings::default()
-    };
     let raw_before = raw_occlusion_throughput(&scene, &tracer, 8 << 20);
     let start = Instant::now();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )?;
+    let (file, settings) = bake_vertices(&scene, 2)?;
     let secs = start.elapsed().as_secs_f64();
     let raw_after = raw_occlusion_throughput(&scene, &tracer, 8 << 20);
     let raw = 0.5 * (raw_before + raw_after);
@@ -168,16 +174,7 @@ fn read_bandwidth() -> f64 {
 fn bench_relight(vertices: u32) -> Result<()> {
     println!("## relight (bunny subdivided to {vertices} vertices + ground, resolution 32, i16)");
     let scene = demo_scene(Some(vertices))?;
-    let settings = BakeSettings {
-        samples_per_texel: 1,
-        ..BakeSettings::default()
-    };
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )?;
+    let (file, _) = bake_vertices(&scene, 1)?;
     let env = load_environment(
         &scene
             .manifest
@@ -232,16 +229,7 @@ fn bench_approximation() -> Result<()> {
         "## relit-image error against lighting terms (demo scene, front camera, vs all terms)"
     );
     let scene = demo_scene(None)?;
-    let settings = BakeSettings {
-        samples_per_texel: 1,
-        ..BakeSettings::default()
-    };
-    let file: TransportFile = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )?;
+    let (file, _) = bake_vertices(&scene, 1)?;
     let ReceiverGeometry::Vertices {
         positions,
         triangles,

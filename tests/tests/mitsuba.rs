@@ -26,9 +26,9 @@ fn green_mean(v: &[[f32; 3]], mask: &[f32]) -> f64 {
         .sum()
 }
 
-#[test]
-fn pixel_relighting_matches_mitsuba_references() {
-    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+/// Pixel transport of the reference camera: 32² basis, 4 rays per texel, 4 camera rays per pixel
+/// (box filter), untruncated and exact.
+fn bake_reference_view(scene: &Scene) -> scenes::TransportFile {
     let camera = *scene.manifest.camera(None).unwrap().1;
     let settings = BakeSettings {
         resolution: 32,
@@ -38,13 +38,19 @@ fn pixel_relighting_matches_mitsuba_references() {
         quantization: Quantization::F32,
         ..BakeSettings::default()
     };
-    let file = bake(
-        &scene,
+    bake(
+        scene,
         &ReceiverSpec::Pixels(camera),
         &settings,
         &ProgressBar::hidden(),
     )
-    .unwrap();
+    .unwrap()
+}
+
+#[test]
+fn pixel_relighting_matches_mitsuba_references() {
+    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+    let file = bake_reference_view(&scene);
     let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
     let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
     // (config, env, rotation, bound on the bunny, bound on the ground)
@@ -96,22 +102,7 @@ fn glossy_pixel_relighting_matches_mitsuba_reference() {
     let manifest =
         scenes::manifest::SceneManifest::parse(&text, data("mitsuba"), "glossy").unwrap();
     let scene = Scene::from_manifest(manifest).unwrap();
-    let camera = *scene.manifest.camera(None).unwrap().1;
-    let settings = BakeSettings {
-        resolution: 32,
-        samples_per_texel: 4,
-        pixel_samples: 4,
-        truncation: Truncation::None,
-        quantization: Quantization::F32,
-        ..BakeSettings::default()
-    };
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Pixels(camera),
-        &settings,
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = bake_reference_view(&scene);
     let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
     let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
     let env = load_environment(
