@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::cubemap::CubemapLayout;
-use crate::haar::{support_fractions, BasisFunction};
+use crate::haar::support_fractions;
 
 /// Most terms one lighting message may carry (a quarter of the coefficients of a 128² cubemap).
 pub const MAX_LIGHTING_TERMS: usize = 24_576;
@@ -270,16 +270,6 @@ pub fn relative_error(exact: &[[f32; 3]], approx: &SparseLighting) -> f64 {
     } else {
         (sq(&residual) / denom).sqrt()
     }
-}
-
-/// Decodes the basis function of each term (convenience for clients that draw them).
-pub fn basis_functions(lighting: &SparseLighting) -> Option<Vec<BasisFunction>> {
-    let layout = CubemapLayout::new(lighting.resolution).ok()?;
-    lighting
-        .terms
-        .iter()
-        .map(|t| BasisFunction::from_index(layout, t.index))
-        .collect()
 }
 
 #[cfg(test)]

@@ -85,6 +85,16 @@ pub enum ReceiverSpec {
     Pixels(Camera),
 }
 
+impl ReceiverSpec {
+    /// How many receivers this spec has in `scene`.
+    pub fn receiver_count(&self, scene: &Scene) -> usize {
+        match self {
+            ReceiverSpec::Vertices => scene.mesh.positions.len(),
+            ReceiverSpec::Pixels(c) => (c.width * c.height) as usize,
+        }
+    }
+}
+
 /// Why a bake was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum BakeError {
@@ -619,10 +629,7 @@ pub fn bake_texel_rows(
 ) -> Result<TexelTransport, BakeError> {
     let layout = settings.validate()?;
     let texels = layout.texel_count();
-    let count = match spec {
-        ReceiverSpec::Vertices => scene.mesh.positions.len(),
-        ReceiverSpec::Pixels(c) => (c.width * c.height) as usize,
-    };
+    let count = spec.receiver_count(scene);
     let rows: Vec<std::sync::Mutex<Vec<f32>>> = (0..count)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
@@ -664,10 +671,7 @@ pub fn bake(
         c.validate(4096).map_err(BakeError::Settings)?;
     }
     let start = Instant::now();
-    let count = match spec {
-        ReceiverSpec::Vertices => scene.mesh.positions.len(),
-        ReceiverSpec::Pixels(c) => (c.width * c.height) as usize,
-    };
+    let count = spec.receiver_count(scene);
     let rows: Vec<std::sync::Mutex<Vec<(u32, f32)>>> = (0..count)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();

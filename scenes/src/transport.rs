@@ -214,25 +214,6 @@ impl SparseTransport {
             })
             .sum()
     }
-
-    /// The stored value of entry `(receiver, coefficient)`, decoded (zero when absent). For tests.
-    pub fn get(&self, receiver: u32, coefficient: u32) -> f32 {
-        let b = &self.blocks[(receiver / self.blocks[0].receivers.max(1)) as usize];
-        let local = (receiver - b.first_receiver) as u16;
-        let (s, e) = (
-            b.column_offsets[coefficient as usize] as usize,
-            b.column_offsets[coefficient as usize + 1] as usize,
-        );
-        match b.rows[s..e].binary_search(&local) {
-            Ok(k) => match &b.values {
-                BlockValues::F32(v) => v[s + k],
-                BlockValues::I16 { scales, codes } => {
-                    codes[s + k] as f32 * scales[coefficient as usize]
-                }
-            },
-            Err(_) => 0.0,
-        }
-    }
 }
 
 fn build_block(
@@ -561,7 +542,6 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
     put(
         out,
         f.tints.as_flattened().iter().copied(),
-        4,
         f32::to_le_bytes,
     );
     match &f.geometry {
@@ -573,19 +553,16 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
             put(
                 out,
                 positions.as_flattened().iter().copied(),
-                4,
                 f32::to_le_bytes,
             );
             put(
                 out,
                 normals.as_flattened().iter().copied(),
-                4,
                 f32::to_le_bytes,
             );
             put(
                 out,
                 triangles.as_flattened().iter().copied(),
-                4,
                 u32::to_le_bytes,
             );
         }
@@ -593,37 +570,30 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
             put(
                 out,
                 serde_json::to_vec(camera).unwrap().into_iter(),
-                1,
                 |b: u8| [b],
             );
         }
     }
     let t = &f.transport;
-    put(out, t.column_weights.iter().copied(), 4, f32::to_le_bytes);
-    put(
-        out,
-        [t.blocks.len() as u64].into_iter(),
-        8,
-        u64::to_le_bytes,
-    );
+    put(out, t.column_weights.iter().copied(), f32::to_le_bytes);
+    put(out, [t.blocks.len() as u64].into_iter(), u64::to_le_bytes);
     for b in &t.blocks {
         put(
             out,
             [b.first_receiver, b.receivers].into_iter(),
-            4,
             u32::to_le_bytes,
         );
-        put(out, b.column_offsets.iter().copied(), 4, u32::to_le_bytes);
-        put(out, b.rows.iter().copied(), 2, u16::to_le_bytes);
+        put(out, b.column_offsets.iter().copied(), u32::to_le_bytes);
+        put(out, b.rows.iter().copied(), u16::to_le_bytes);
         match &b.values {
             BlockValues::F32(v) => {
-                put(out, [0u32].into_iter(), 4, u32::to_le_bytes);
-                put(out, v.iter().copied(), 4, f32::to_le_bytes);
+                put(out, [0u32].into_iter(), u32::to_le_bytes);
+                put(out, v.iter().copied(), f32::to_le_bytes);
             }
             BlockValues::I16 { scales, codes } => {
-                put(out, [1u32].into_iter(), 4, u32::to_le_bytes);
-                put(out, scales.iter().copied(), 4, f32::to_le_bytes);
-                put(out, codes.iter().copied(), 2, i16::to_le_bytes);
+                put(out, [1u32].into_iter(), u32::to_le_bytes);
+                put(out, scales.iter().copied(), f32::to_le_bytes);
+                put(out, codes.iter().copied(), i16::to_le_bytes);
             }
         }
     }
@@ -632,7 +602,6 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
 fn put<T, const N: usize>(
     out: &mut Vec<u8>,
     items: impl ExactSizeIterator<Item = T>,
-    _size: usize,
     enc: impl Fn(T) -> [u8; N],
 ) {
     out.extend_from_slice(&(items.len() as u64).to_le_bytes());

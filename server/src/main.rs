@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use protocol::environment::EnvironmentTransform;
-use protocol::{CubemapLayout, Weighting};
+use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::encode::{write_exr, write_png, ToneMap};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::{rasterize, Frame, RasterMesh};
@@ -219,7 +219,8 @@ fn main() -> Result<()> {
             }
             let env_path = resolve_env(&light.env, scene.as_ref())?;
             let size = size.map(|s| parse_size(&s)).transpose()?;
-            let frame = render(&file, &env_path, &light, camera.as_deref(), size)?;
+            let env = load_environment(&env_path)?.image;
+            let frame = render(&file, &env, &light, camera.as_deref(), size)?;
             if out.is_none() && exr.is_none() {
                 bail!("nothing to write: give --out FILE.png and/or --exr FILE.exr");
             }
@@ -341,18 +342,17 @@ fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
     }
 }
 
-/// Relights `file` under the environment at `env_path` and returns the frame.
+/// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the frame.
 fn render(
     file: &TransportFile,
-    env_path: &Path,
+    env: &LatLongImage,
     light: &LightArgs,
     camera: Option<&str>,
     size: Option<(u32, u32)>,
 ) -> Result<Frame> {
     let layout = file.transport.layout;
-    let env = load_environment(env_path)?;
     let proj = ProjectedEnvironment::new(
-        &env.image,
+        env,
         layout,
         EnvironmentTransform {
             rotation_deg: light.rotation,
@@ -456,7 +456,8 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
         }
     };
     std::fs::create_dir_all(out)?;
-    for (name, env) in &scene.manifest.environments {
+    for (name, env_path) in &scene.manifest.environments {
+        let env = load_environment(&scene.manifest.resolve(env_path))?.image;
         for rotation in [0.0f32, 90.0] {
             let light = LightArgs {
                 env: name.clone(),
@@ -466,7 +467,7 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
                 weighting: Weighting::Area,
             };
             let start = Instant::now();
-            let frame = render(&file, &scene.manifest.resolve(env), &light, None, None)?;
+            let frame = render(&file, &env, &light, None, None)?;
             let stem = format!("{name}_rot{rotation}");
             // Expose for the mean of the image.
             let mean = frame

@@ -98,15 +98,15 @@ pub fn rasterize(mesh: RasterMesh, radiance: &[[f32; 3]], camera: &Camera) -> Fr
                         if wa < 0.0 || wb < 0.0 || wc < 0.0 {
                             continue;
                         }
-                        // Perspective-correct weights: screen weights divided by view depth.
+                        // Perspective-correct weights: screen weights divided by view depth; `inv` is the
+                        // interpolated view depth itself.
                         let (pa, pb, pc) = (wa / a.2, wb / b.2, wc / c.2);
                         let inv = 1.0 / (pa + pb + pc);
-                        let z = inv;
                         let k = (j - y0) * w + i;
-                        if z >= depth[k] {
+                        if inv >= depth[k] {
                             continue;
                         }
-                        depth[k] = z;
+                        depth[k] = inv;
                         pixels[k] = if front {
                             std::array::from_fn(|ch| {
                                 (pa * ra[ch] + pb * rb[ch] + pc * rc[ch]) * inv
