@@ -143,14 +143,14 @@ impl Brdf {
 }
 
 /// Mitsuba's `roughplastic` (GGX, separable Smith shadowing, dielectric Fresnel) with tabulated
-/// interface transmittance.
+/// interface transmittance and internal reflectance, computed as Mitsuba computes them.
 #[derive(Clone, Debug)]
 pub struct RoughPlastic {
     alpha: f32,
     eta: f32,
     diffuse: f32,
     specular: f32,
-    /// `T(cos) = 1 − albedo of the coat` at `cos = i / (len − 1)`.
+    /// Coat transmittance ([`coat_transmittance`]) at `cos = i / (len − 1)`.
     transmittance: Vec<f32>,
     /// Internal diffuse reflectance of the coat, seen from inside.
     internal_reflectance: f32,
@@ -165,17 +165,21 @@ impl RoughPlastic {
         let transmittance = (0..TABLE)
             .map(|i| {
                 let mu = (i as f32 / (TABLE - 1) as f32).max(1e-4);
-                1.0 - coat_albedo(alpha, eta, mu)
+                coat_transmittance(alpha, eta, mu)
             })
             .collect();
-        // R_int = 2 ∫₀¹ R_{1/η}(μ) μ dμ, the coat's hemispherical reflectance from inside.
-        let m = 64;
-        let internal_reflectance = (0..m)
-            .map(|i| {
-                let mu = (i as f32 + 0.5) / m as f32;
-                2.0 * coat_albedo(alpha, 1.0 / eta, mu) * mu / m as f32
-            })
-            .sum();
+        // R_int ≈ 2 ∫₀¹ R_{1/η}(μ) μ dμ, the coat's hemispherical reflectance from inside, discretized
+        // exactly as Mitsuba does: twice the plain mean over the same 64 equally spaced cosines as the
+        // transmittance table (endpoints included). The mean is about 1.5% below the integral, and
+        // 1/(1 − R_int) scales the whole diffuse base, so matching the reference needs the same sum.
+        let internal_reflectance = 2.0
+            * (0..TABLE)
+                .map(|i| {
+                    let mu = (i as f32 / (TABLE - 1) as f32).max(1e-6);
+                    coat_albedo(alpha, 1.0 / eta, mu) * mu
+                })
+                .sum::<f32>()
+            / TABLE as f32;
         Self {
             alpha,
             eta,
@@ -253,19 +257,43 @@ pub fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
     0.5 * (rs * rs + rp * rp)
 }
 
-/// `∫ f(ω) dω` over the hemisphere around +Z, by a midpoint rule with `nt` steps in cos θ (an even
-/// spread of solid angle) and `np` in φ.
+/// `∫ f(ω) dω` over the hemisphere around +Z, by a midpoint rule with `nt` steps in θ (fine enough
+/// near the pole for peaked microfacet lobes) and `np` in φ.
 pub fn hemisphere_integral(nt: u32, np: u32, f: impl Fn(glam::Vec3) -> f32) -> f32 {
+    let dt = std::f64::consts::FRAC_PI_2 / nt as f64;
+    let dp = 2.0 * std::f64::consts::PI / np as f64;
     let mut sum = 0.0f64;
     for it in 0..nt {
-        let ci = (it as f32 + 0.5) / nt as f32;
-        let si = (1.0 - ci * ci).sqrt();
+        let theta = (it as f64 + 0.5) * dt;
+        let (st, ct) = theta.sin_cos();
+        let mut ring = 0.0f64;
         for ip in 0..np {
-            let phi = 2.0 * std::f32::consts::PI * (ip as f32 + 0.5) / np as f32;
-            sum += f(glam::Vec3::new(si * phi.cos(), si * phi.sin(), ci)) as f64;
+            let phi = (ip as f64 + 0.5) * dp;
+            let w = glam::Vec3::new((st * phi.cos()) as f32, (st * phi.sin()) as f32, ct as f32);
+            ring += f(w) as f64;
         }
+        sum += ring * st;
     }
-    (sum * (2.0 * std::f64::consts::PI) / (nt * np) as f64) as f32
+    (sum * dt * dp) as f32
+}
+
+/// Fraction of light arriving at cosine `mu` that the rough coat transmits into the base, as Mitsuba
+/// tabulates it: `∫ (1 − F(ω·m)) G1(ω_t) D_ω(m) dm` over microfacet normals `m` distributed as the
+/// normals visible from `ω` (`D_ω(m) = G1(ω) (ω·m) D(m) / cos θ`), `ω_t` the refracted direction.
+fn coat_transmittance(alpha: f32, eta: f32, mu: f32) -> f32 {
+    let wi = glam::Vec3::new((1.0 - mu * mu).max(0.0).sqrt(), 0.0, mu);
+    let g1_i = smith_g1(mu, alpha);
+    hemisphere_integral(192, 192, |m| {
+        let c = wi.dot(m);
+        if c <= 0.0 {
+            return 0.0;
+        }
+        let sin2_t = (1.0 - c * c).max(0.0) / (eta * eta);
+        let cos_t = (1.0 - sin2_t).sqrt();
+        let wt = -wi / eta + (c / eta - cos_t) * m;
+        (1.0 - fresnel_dielectric(c, eta)) * smith_g1(-wt.z, alpha) * g1_i * c * ggx_d(m.z, alpha)
+            / mu
+    })
 }
 
 /// Directional albedo `∫ F D G1 G1 / (4 cos_i cos_o) cos_i dω_i` of a rough dielectric reflection

@@ -90,11 +90,9 @@ fn pixel_relighting_matches_mitsuba_references() {
 
 /// The glossy configuration: Mitsuba's `roughplastic` (GGX α = 0.2) on the bunny, for the fixed view.
 ///
-/// Known discrepancy, tracked in the foundation issue: our bunny is 4.8% brighter on average than the
-/// reference (relative L2 5.1%), while the diffuse ground in the same render matches to its noise. The
-/// likely cause is the coat transmittance: we tabulate `T = 1 − albedo of the coat` as the reference
-/// README describes, while Mitsuba integrates the rough transmission lobe, which loses more energy to
-/// shadowing. The bounds hold today's figures so that a regression fails; tighten them once fixed.
+/// The coat's transmittance and internal reflectance are tabulated as Mitsuba tabulates them (see
+/// `scenes::brdf::RoughPlastic`); with the `1 − albedo` shortcut the bunny came out 4.8% too bright.
+/// Same bounds as the diffuse sunset configuration.
 #[test]
 fn glossy_pixel_relighting_matches_mitsuba_reference() {
     let text = std::fs::read_to_string(data("mitsuba/scene.toml")).unwrap();
