@@ -31,6 +31,9 @@ pub enum Which {
         /// Target vertex count of the subdivided bunny.
         #[arg(long, default_value_t = 100_000)]
         vertices: u32,
+        /// Receivers per transport block.
+        #[arg(long, default_value_t = BakeSettings::default().block_size)]
+        block_size: u32,
     },
     /// Relit-image error against the number of lighting terms, per weighting, on the demo scene.
     Approximation,
@@ -42,21 +45,38 @@ pub fn run(which: Which) -> Result<()> {
         Which::All => {
             bench_bake()?;
             bench_approximation()?;
-            bench_relight(100_000)?;
+            bench_relight(100_000, BakeSettings::default().block_size)?;
         }
         Which::Bake => bench_bake()?,
-        Which::Relight { vertices } => bench_relight(vertices)?,
+        Which::Relight {
+            vertices,
+            block_size,
+        } => bench_relight(vertices, block_size)?,
         Which::Approximation => bench_approximation()?,
     }
     Ok(())
 }
 
-fn demo_scene(subdivide_to: Option<u32>) -> Result<Scene> {
+/// The demo scene, or with `vertices` set, the demo scene grown to about that many vertices: the
+/// bunny subdivided (1-to-4 splits) to about 45% of them, the ground grid refined to the rest.
+fn demo_scene(vertices: Option<u32>) -> Result<Scene> {
     let path = crate::demo_manifest();
     let mut m = SceneManifest::load(&path)?;
-    if let Some(n) = subdivide_to {
-        m.objects[0].subdivide_to = Some(n);
-    }
+    let Some(n) = vertices else {
+        return Ok(Scene::from_manifest(m)?);
+    };
+    m.objects[0].subdivide_to = Some(n * 45 / 100);
+    let bunny = Scene::from_manifest(m.clone())?.mesh.objects[0]
+        .vertices
+        .len() as u32;
+    let ground = n.saturating_sub(bunny).max(4);
+    let plane = m.objects[1]
+        .plane
+        .as_mut()
+        .expect("the demo's second object is the ground plane");
+    plane.subdivisions = ((ground as f64).sqrt() as u32)
+        .saturating_sub(1)
+        .clamp(1, 1024);
     Ok(Scene::from_manifest(m)?)
 }
 
@@ -171,10 +191,20 @@ fn read_bandwidth() -> f64 {
     best
 }
 
-fn bench_relight(vertices: u32) -> Result<()> {
-    println!("## relight (bunny subdivided to {vertices} vertices + ground, resolution 32, i16)");
+fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
+    println!("## relight (demo scene grown to about {vertices} vertices, resolution 32, i16, blocks of {block_size})");
     let scene = demo_scene(Some(vertices))?;
-    let (file, _) = bake_vertices(&scene, 1)?;
+    let settings = BakeSettings {
+        samples_per_texel: 1,
+        block_size,
+        ..BakeSettings::default()
+    };
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )?;
     let env = load_environment(
         &scene
             .manifest

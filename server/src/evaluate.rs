@@ -8,7 +8,7 @@
 use glam::Vec4;
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
-use scenes::transport::{BlockValues, SparseTransport, TransportBlock};
+use scenes::transport::{BlockValues, SparseTransport, TransportBlock, MAX_BLOCK};
 
 /// Why a frame could not be evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -49,21 +49,55 @@ pub fn relight(
         .blocks
         .par_iter()
         .zip(slices)
-        .for_each_init(Vec::new, |acc, (block, out)| {
-            acc.clear();
-            acc.resize(block.receivers as usize, Vec4::ZERO);
-            relight_block(block, &terms, acc);
-            let tints = &tints[block.first_receiver as usize..][..out.len()];
-            for ((o, a), t) in out.iter_mut().zip(acc.iter()).zip(tints) {
-                *o = [a.x * t[0], a.y * t[1], a.z * t[2]];
-            }
+        .for_each(|(block, out)| {
+            ACCUMULATOR.with_borrow_mut(|acc| {
+                let acc = acc.reset(block.receivers as usize);
+                relight_block(block, &terms, acc);
+                let tints = &tints[block.first_receiver as usize..][..out.len()];
+                for ((o, a), t) in out.iter_mut().zip(acc.iter()).zip(tints) {
+                    *o = [a.x * t[0], a.y * t[1], a.z * t[2]];
+                }
+            })
         });
     Ok(out)
 }
 
+thread_local! {
+    /// Each rayon worker keeps its accumulator across frames (allocated once per thread).
+    static ACCUMULATOR: std::cell::RefCell<BlockAccumulator> = std::cell::RefCell::new(BlockAccumulator::new());
+}
+
+/// One worker's accumulator: room for the largest block, so that the kernel's `u16` receiver
+/// indices address it without bounds checks. 1 MiB per worker; only a block's prefix is touched.
+pub struct BlockAccumulator(Box<[Vec4; MAX_BLOCK as usize]>);
+
+impl BlockAccumulator {
+    /// A zeroed accumulator.
+    pub fn new() -> Self {
+        let v = vec![Vec4::ZERO; MAX_BLOCK as usize].into_boxed_slice();
+        Self(v.try_into().expect("length is MAX_BLOCK"))
+    }
+
+    /// Zeroes the first `receivers` entries and hands out the whole array.
+    pub fn reset(&mut self, receivers: usize) -> &mut [Vec4; MAX_BLOCK as usize] {
+        self.0[..receivers].fill(Vec4::ZERO);
+        &mut self.0
+    }
+}
+
+impl Default for BlockAccumulator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// Accumulates one block's radiance (before tints; RGB in `xyz`, `w` unused) for sorted, validated
-/// `terms`. `acc` holds one entry per receiver of the block.
-pub fn relight_block(block: &TransportBlock, terms: &[protocol::LightingTerm], acc: &mut [Vec4]) {
+/// `terms`. Entries past the block's receivers are never touched.
+pub fn relight_block(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut [Vec4; MAX_BLOCK as usize],
+) {
     match &block.values {
         BlockValues::F32(values) => accumulate(block, terms, acc, values, |_| 1.0),
         // The column scale is folded into the lighting value once per column.
@@ -77,7 +111,7 @@ pub fn relight_block(block: &TransportBlock, terms: &[protocol::LightingTerm], a
 fn accumulate<V: Copy + Into<f32>>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
-    acc: &mut [Vec4],
+    acc: &mut [Vec4; MAX_BLOCK as usize],
     values: &[V],
     column_scale: impl Fn(usize) -> f32,
 ) {
@@ -89,6 +123,7 @@ fn accumulate<V: Copy + Into<f32>>(
         );
         let rgb = Vec4::new(t.rgb[0], t.rgb[1], t.rgb[2], 0.0) * column_scale(i);
         for (&r, &v) in block.rows[s..e].iter().zip(&values[s..e]) {
+            // A u16 index into a 65,536-entry array needs no bounds check.
             acc[r as usize] += rgb * v.into();
         }
     }
