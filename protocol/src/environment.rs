@@ -128,7 +128,7 @@ impl LatLongImage {
     ) -> HaarCubemap {
         let n = layout.resolution();
         // A cube face spans a quarter of the lat-long width.
-        let k = ((2 * self.width).div_ceil(4 * n)).clamp(2, 16);
+        let k = ((2 * self.width).div_ceil(4 * n)).clamp(2, 64);
         let scale = 2f32.powf(transform.exposure_ev);
         let texels = (0..layout.texel_count())
             .map(|t| {

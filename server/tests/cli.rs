@@ -1,0 +1,177 @@
+//! The `relight` binary end to end: bake, render, light, and its errors on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn relight(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args(args)
+        .env("RUST_LOG", "error")
+        .output()
+        .expect("run relight")
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+const SCENE: &str = r#"
+name = "cli-plane"
+default_camera = "top"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 4 }
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.5, 0.5, 0.5]
+[cameras.top]
+origin = [0.0, 2.0, 2.0]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov_x_deg = 60.0
+width = 64
+height = 48
+"#;
+
+#[test]
+fn bake_render_and_refuse_bad_input() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let transport = dir.join("plane.rlt");
+    let env = repo().join("scenes/assets/envs/city.exr");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--resolution",
+        "8",
+        "--samples",
+        "1",
+        "--out",
+        &s(&transport),
+    ]);
+    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+
+    let png = dir.join("f.png");
+    let exr = dir.join("f.exr");
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&transport),
+        "--scene",
+        &s(&scene),
+        "--env",
+        &s(&env),
+        "--terms",
+        "50",
+        "--out",
+        &s(&png),
+        "--exr",
+        &s(&exr),
+    ]);
+    assert!(o.status.success(), "render failed: {}", stderr(&o));
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (64, 48));
+    let frame = relight_server::encode::read_exr(&exr).unwrap();
+    // The plane fills the image centre and is lit.
+    assert!(frame.rgb[24 * 64 + 32]
+        .iter()
+        .all(|&v| v > 0.0 && v.is_finite()));
+
+    let o = relight(&[
+        "light",
+        "--env",
+        &s(&env),
+        "--resolution",
+        "16",
+        "--terms",
+        "10,100",
+    ]);
+    assert!(o.status.success(), "light failed: {}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("power ratio") && out.lines().count() >= 4,
+        "{out}"
+    );
+
+    // A truncated transport file: refused with its own message, non-zero exit.
+    let bytes = std::fs::read(&transport).unwrap();
+    let cut = dir.join("cut.rlt");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&cut),
+        "--env",
+        &s(&env),
+        "--out",
+        &s(&png),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("truncated"),
+        "{}",
+        stderr(&o)
+    );
+    // An unknown environment name.
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&transport),
+        "--scene",
+        &s(&scene),
+        "--env",
+        "nowhere",
+        "--out",
+        &s(&png),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("neither a file nor a name"),
+        "{}",
+        stderr(&o)
+    );
+    // Lighting terms for another basis are impossible from the CLI; a bad weighting is caught by clap.
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&transport),
+        "--env",
+        &s(&env),
+        "--weighting",
+        "loudest",
+        "--out",
+        &s(&png),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("unknown weighting"),
+        "{}",
+        stderr(&o)
+    );
+    // A manifest whose geometry changed since the bake.
+    std::fs::write(&scene, SCENE.replace("0.5, 0.5, 0.5", "0.5, 0.5, 0.4")).unwrap();
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&transport),
+        "--scene",
+        &s(&scene),
+        "--env",
+        &s(&env),
+        "--out",
+        &s(&png),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("rebake"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
