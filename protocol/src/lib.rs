@@ -16,6 +16,7 @@
 //!   [`environment::LatLongImage`].
 //! * **Cameras** ([`camera`]): pinhole, horizontal field of view, pixel (0, 0) top-left.
 
+pub mod api;
 pub mod camera;
 pub mod cubemap;
 pub mod environment;

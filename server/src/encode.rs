@@ -2,6 +2,9 @@
 
 use std::path::Path;
 
+use image::ImageEncoder;
+use protocol::api::ImageFormat;
+
 use crate::raster::Frame;
 
 /// Display settings for 8-bit output.
@@ -39,34 +42,86 @@ pub enum EncodeError {
     Encode { path: String, message: String },
 }
 
-/// Writes an 8-bit sRGB PNG.
-pub fn write_png(frame: &Frame, tone: ToneMap, path: &Path) -> Result<(), EncodeError> {
-    let bytes = to_srgb8(frame, tone);
-    image::save_buffer_with_format(
-        path,
-        &bytes,
-        frame.width,
-        frame.height,
-        image::ColorType::Rgb8,
-        image::ImageFormat::Png,
-    )
-    .map_err(|e| EncodeError::Encode {
+/// Encodes a frame: 8-bit sRGB PNG or JPEG (tone mapped with `tone`; `quality` 1..=100 for JPEG), or
+/// linear 32-bit float OpenEXR (tone mapping ignored).
+pub fn encode(
+    frame: &Frame,
+    format: ImageFormat,
+    quality: u8,
+    tone: ToneMap,
+) -> Result<Vec<u8>, EncodeError> {
+    let err = |message: String| EncodeError::Encode {
+        path: format!("{format:?} frame"),
+        message,
+    };
+    let mut out = Vec::new();
+    match format {
+        ImageFormat::Png => {
+            let rgb = to_srgb8(frame, tone);
+            image::codecs::png::PngEncoder::new_with_quality(
+                &mut out,
+                image::codecs::png::CompressionType::Fast,
+                image::codecs::png::FilterType::Sub,
+            )
+            .write_image(
+                &rgb,
+                frame.width,
+                frame.height,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| err(e.to_string()))?;
+        }
+        ImageFormat::Jpeg => {
+            let rgb = to_srgb8(frame, tone);
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+                .write_image(
+                    &rgb,
+                    frame.width,
+                    frame.height,
+                    image::ExtendedColorType::Rgb8,
+                )
+                .map_err(|e| err(e.to_string()))?;
+        }
+        ImageFormat::Exr => {
+            use exr::prelude::*;
+            let w = frame.width as usize;
+            let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
+                let p = frame.rgb[pos.y() * w + pos.x()];
+                (p[0], p[1], p[2])
+            });
+            let layer = Layer::new(
+                (w, frame.height as usize),
+                LayerAttributes::default(),
+                Encoding::FAST_LOSSLESS,
+                channels,
+            );
+            Image::from_layer(layer)
+                .write()
+                .to_buffered(std::io::Cursor::new(&mut out))
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    Ok(out)
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), EncodeError> {
+    std::fs::write(path, bytes).map_err(|e| EncodeError::Encode {
         path: path.display().to_string(),
         message: e.to_string(),
     })
 }
 
+/// Writes an 8-bit sRGB PNG.
+pub fn write_png(frame: &Frame, tone: ToneMap, path: &Path) -> Result<(), EncodeError> {
+    write_file(path, &encode(frame, ImageFormat::Png, 100, tone)?)
+}
+
 /// Writes linear radiance as a 32-bit float RGB OpenEXR.
 pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), EncodeError> {
-    let w = frame.width as usize;
-    exr::prelude::write_rgb_file(path, w, frame.height as usize, |x, y| {
-        let p = frame.rgb[y * w + x];
-        (p[0], p[1], p[2])
-    })
-    .map_err(|e| EncodeError::Encode {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
+    write_file(
+        path,
+        &encode(frame, ImageFormat::Exr, 100, ToneMap { exposure_ev: 0.0 })?,
+    )
 }
 
 /// Reads the RGB channels of an OpenEXR file as a frame (for tests and comparisons).

@@ -8,9 +8,11 @@
 
 pub mod encode;
 pub mod evaluate;
+pub mod http;
 pub mod lighting;
 pub mod raster;
 pub mod reference;
+pub mod render;
 
 pub use evaluate::{relight, RelightError};
 pub use raster::{Frame, RasterMesh};

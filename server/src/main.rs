@@ -6,11 +6,13 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use protocol::api::{LightingSpec, ViewSpec};
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::encode::{write_exr, write_png, ToneMap};
 use relight_server::lighting::ProjectedEnvironment;
-use relight_server::raster::{rasterize, Frame, RasterMesh};
+use relight_server::raster::Frame;
+use relight_server::render::{render_frame, resolve_lighting, EnvironmentLibrary, Timings};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
 use scenes::{load_environment, Scene};
@@ -61,6 +63,19 @@ fn parse_quantization(s: &str) -> Result<Quantization, String> {
     }
 }
 
+impl LightArgs {
+    /// The same lighting as an API request would name it.
+    fn spec(&self) -> LightingSpec {
+        LightingSpec::Environment {
+            name: self.env.clone(),
+            rotation_deg: self.rotation,
+            exposure_ev: self.env_exposure,
+            terms: self.terms as u32,
+            weighting: self.weighting,
+        }
+    }
+}
+
 impl BakeArgs {
     fn settings(&self) -> BakeSettings {
         BakeSettings {
@@ -93,6 +108,25 @@ struct LightArgs {
     /// magnitude | area | transport
     #[arg(long, default_value = "area")]
     weighting: Weighting,
+}
+
+#[derive(clap::Args, Clone)]
+struct ServeArgs {
+    /// Directory of transport files (.rlt) to load; each file's stem is its scene id.
+    #[arg(long)]
+    scenes: PathBuf,
+    /// Directory of environment maps (.exr, .hdr) requests may name [default: the bundled ones].
+    #[arg(long)]
+    environments: Option<PathBuf>,
+    /// Address to listen on. Without API keys (not implemented yet) only loopback is allowed.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: std::net::SocketAddr,
+    /// auto | cpu | gpu (the GPU backend is not built yet: auto uses the CPU).
+    #[arg(long, default_value = "auto")]
+    backend: String,
+    /// Largest request body, bytes.
+    #[arg(long, default_value_t = 1 << 20)]
+    max_body_bytes: usize,
 }
 
 #[derive(Subcommand)]
@@ -166,6 +200,17 @@ enum Command {
         /// Lighting terms per image.
         #[arg(long, default_value_t = 200)]
         terms: usize,
+        /// Render the images and exit instead of serving the demo afterwards.
+        #[arg(long)]
+        no_serve: bool,
+        /// Address to serve on.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+    },
+    /// Serve baked scenes over HTTP.
+    Serve {
+        #[command(flatten)]
+        serve: ServeArgs,
     },
     /// Benchmarks; print figures and ratios (see docs/BENCHMARKS.md).
     Bench {
@@ -287,7 +332,25 @@ fn main() -> Result<()> {
                 );
             }
         }
-        Command::Demo { cache, out, terms } => demo(&cache, &out, terms)?,
+        Command::Demo {
+            cache,
+            out,
+            terms,
+            no_serve,
+            addr,
+        } => {
+            demo(&cache, &out, terms)?;
+            if !no_serve {
+                serve(&ServeArgs {
+                    scenes: cache,
+                    environments: None,
+                    addr,
+                    backend: "auto".into(),
+                    max_body_bytes: 1 << 20,
+                })?;
+            }
+        }
+        Command::Serve { serve: args } => serve(&args)?,
         Command::Bench { which } => bench::run(which)?,
     }
     Ok(())
@@ -342,7 +405,8 @@ fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
     }
 }
 
-/// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the frame.
+/// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the frame,
+/// through the same pipeline as the HTTP API's render endpoint.
 fn render(
     file: &TransportFile,
     env: &LatLongImage,
@@ -350,64 +414,83 @@ fn render(
     camera: Option<&str>,
     size: Option<(u32, u32)>,
 ) -> Result<Frame> {
-    let layout = file.transport.layout;
-    let proj = ProjectedEnvironment::new(
-        env,
-        layout,
-        EnvironmentTransform {
-            rotation_deg: light.rotation,
-            exposure_ev: light.env_exposure,
-        },
-    );
-    let lighting = if light.terms == 0 {
-        proj.exact()
-    } else {
-        proj.approximate(
-            light.terms,
-            light.weighting,
-            Some(&file.transport.column_weights),
-        )?
+    let environments = EnvironmentLibrary::default();
+    environments.insert(&light.env, env.clone());
+    let spec = light.spec();
+    let lighting = resolve_lighting(file, &spec, &environments)?;
+    let view = match (camera, size, &file.geometry) {
+        (None, None, _) | (_, _, ReceiverGeometry::Pixels { .. }) => None,
+        (name, size, _) => Some(ViewSpec::Preset {
+            name: name
+                .or(file.meta.default_camera.as_deref())
+                .or(file.meta.cameras.keys().next().map(String::as_str))
+                .context("the transport has no camera presets")?
+                .to_string(),
+            width: size.map(|s| s.0),
+            height: size.map(|s| s.1),
+        }),
     };
-    let radiance = relight_server::relight(&file.transport, &file.tints, &lighting)?;
-    Ok(match &file.geometry {
-        ReceiverGeometry::Pixels { camera } => Frame {
-            width: camera.width,
-            height: camera.height,
-            rgb: radiance,
+    Ok(render_frame(
+        file,
+        &lighting,
+        view.as_ref(),
+        &mut Timings::default(),
+    )?)
+}
+
+fn serve(args: &ServeArgs) -> Result<()> {
+    use relight_server::http::{self, AppState, Limits};
+    match args.backend.as_str() {
+        "auto" | "cpu" => {}
+        "gpu" => bail!("--backend gpu: the GPU backend is not built yet; use cpu or auto"),
+        other => bail!("unknown backend {other:?}: expected auto, cpu or gpu"),
+    }
+    if !args.addr.ip().is_loopback() {
+        bail!("refusing to listen on {}: API keys are not implemented yet, so the server binds only to loopback", args.addr);
+    }
+    let env_dir = args
+        .environments
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"));
+    let environments = EnvironmentLibrary::from_dir(&env_dir)
+        .with_context(|| format!("reading environments from {}", env_dir.display()))?;
+    let state = std::sync::Arc::new(AppState::new(
+        environments,
+        Limits {
+            max_body_bytes: args.max_body_bytes,
+            ..Limits::default()
         },
-        ReceiverGeometry::Vertices {
-            positions,
-            triangles,
-            ..
-        } => {
-            let name = camera.or(file.meta.default_camera.as_deref());
-            let mut cam = match name {
-                Some(n) => *file
-                    .meta
-                    .cameras
-                    .get(n)
-                    .with_context(|| format!("unknown camera {n:?}"))?,
-                None => *file
-                    .meta
-                    .cameras
-                    .values()
-                    .next()
-                    .context("the transport has no camera presets")?,
-            };
-            if let Some((w, h)) = size {
-                cam.width = w;
-                cam.height = h;
-            }
-            cam.validate(4096).map_err(anyhow::Error::msg)?;
-            rasterize(
-                RasterMesh {
-                    positions,
-                    triangles,
-                },
-                &radiance,
-                &cam,
-            )
-        }
+    ));
+    let failed = state
+        .load_dir(&args.scenes)
+        .with_context(|| format!("reading scenes from {}", args.scenes.display()))?;
+    for (file, error) in &failed {
+        eprintln!("skipped {file}: {error}");
+    }
+    let runtime = tokio::runtime::Runtime::new()?;
+    runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind(args.addr)
+            .await
+            .with_context(|| format!("binding {}", args.addr))?;
+        let scenes = state
+            .scenes
+            .read()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ");
+        println!(
+            "relight serving {} on http://{} (CPU backend; API keys not configured, loopback only)",
+            if scenes.is_empty() {
+                "no scenes".to_string()
+            } else {
+                scenes
+            },
+            listener.local_addr()?
+        );
+        http::serve(listener, state, http::shutdown_signal()).await?;
+        anyhow::Ok(())
     })
 }
 

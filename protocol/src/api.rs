@@ -1,0 +1,172 @@
+//! HTTP API wire types (version 1, under `/v1`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Camera;
+use crate::lighting::{SparseLighting, Weighting};
+
+/// Largest image side the server renders.
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+
+/// `POST /v1/scenes/{id}/render`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderRequest {
+    /// The lighting.
+    pub lighting: LightingSpec,
+    /// The view; defaults to the scene's default camera.
+    #[serde(default)]
+    pub view: Option<ViewSpec>,
+    /// Output encoding; defaults to PNG at exposure 0.
+    #[serde(default)]
+    pub output: OutputSpec,
+}
+
+/// Where the lighting comes from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LightingSpec {
+    /// Explicit sparse Haar coefficients (validated against the scene's basis).
+    Coefficients {
+        /// The coefficients.
+        lighting: SparseLighting,
+    },
+    /// A named environment the server holds, projected and approximated on the server.
+    Environment {
+        /// Environment name (`GET /v1/scenes/{id}` lists them).
+        name: String,
+        /// Rotation about +Y, degrees.
+        #[serde(default)]
+        rotation_deg: f32,
+        /// Exposure, stops.
+        #[serde(default)]
+        exposure_ev: f32,
+        /// Terms kept; 0 keeps all.
+        #[serde(default = "default_terms")]
+        terms: u32,
+        /// Term selection.
+        #[serde(default = "default_weighting")]
+        weighting: Weighting,
+    },
+}
+
+fn default_terms() -> u32 {
+    200
+}
+fn default_weighting() -> Weighting {
+    Weighting::Area
+}
+
+/// The view of a frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ViewSpec {
+    /// A camera preset of the scene, optionally resized.
+    Preset {
+        /// Preset name.
+        name: String,
+        /// Width override, pixels.
+        #[serde(default)]
+        width: Option<u32>,
+        /// Height override, pixels.
+        #[serde(default)]
+        height: Option<u32>,
+    },
+    /// A free camera (vertex-receiver scenes only; pixel scenes have one fixed view).
+    Camera {
+        /// The camera.
+        camera: Camera,
+    },
+}
+
+/// Image encodings.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageFormat {
+    /// 8-bit sRGB PNG.
+    #[default]
+    Png,
+    /// 8-bit sRGB JPEG.
+    Jpeg,
+    /// Linear 32-bit float OpenEXR.
+    Exr,
+}
+
+impl ImageFormat {
+    /// The MIME type.
+    pub fn mime(self) -> &'static str {
+        match self {
+            ImageFormat::Png => "image/png",
+            ImageFormat::Jpeg => "image/jpeg",
+            ImageFormat::Exr => "image/x-exr",
+        }
+    }
+}
+
+/// How a frame is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Encoding.
+    #[serde(default)]
+    pub format: ImageFormat,
+    /// JPEG quality, 1..=100.
+    #[serde(default = "default_quality")]
+    pub quality: u8,
+    /// Display exposure for 8-bit formats, stops.
+    #[serde(default)]
+    pub exposure_ev: f32,
+}
+
+fn default_quality() -> u8 {
+    90
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        Self {
+            format: ImageFormat::Png,
+            quality: default_quality(),
+            exposure_ev: 0.0,
+        }
+    }
+}
+
+/// `GET /v1/scenes/{id}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneInfo {
+    /// Scene id (the transport file's stem).
+    pub id: String,
+    /// Scene name from its manifest.
+    pub name: String,
+    /// `vertices` or `pixels`.
+    pub receiver_kind: String,
+    /// Number of receivers.
+    pub receivers: u32,
+    /// Cubemap face resolution of the lighting basis.
+    pub basis_resolution: u32,
+    /// Rendering modes this scene supports.
+    pub modes: Vec<String>,
+    /// Camera presets.
+    pub cameras: std::collections::BTreeMap<String, Camera>,
+    /// Default camera.
+    pub default_camera: Option<String>,
+    /// Environments the server can light this scene with.
+    pub environments: Vec<String>,
+    /// Default environment.
+    pub default_environment: Option<String>,
+    /// Transport bytes in memory.
+    pub transport_bytes: u64,
+}
+
+/// Every error response body.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    /// Stable machine-readable code, e.g. `unknown_scene`.
+    pub code: String,
+    /// Human-readable explanation.
+    pub message: String,
+    /// Extra structured details.
+    #[serde(default)]
+    pub details: serde_json::Value,
+}

@@ -1,0 +1,418 @@
+//! The HTTP API (axum): scenes, rendering, health and metrics. Versioned under `/v1`; every error is
+//! JSON `{code, message, details}` with a stable `code`.
+//!
+//! Rendering runs on tokio's blocking pool behind a semaphore sized to the cores, never on the async
+//! workers; a request that cannot get a worker in time waits, it is never dropped silently.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
+use std::time::Instant;
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, Path as UrlPath, State};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
+use scenes::transport::{ReceiverKind, TransportFile};
+use tokio::sync::Semaphore;
+
+use crate::render::{render_encoded, EnvironmentLibrary, RenderError};
+
+/// Configurable limits, each answered with its own error.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Largest request body, bytes.
+    pub max_body_bytes: usize,
+    /// Concurrent renders (the worker pool).
+    pub render_workers: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_body_bytes: 1 << 20,
+            render_workers: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2),
+        }
+    }
+}
+
+/// Counters for `/metrics`.
+#[derive(Debug, Default)]
+pub struct Metrics {
+    requests: AtomicU64,
+    errors: AtomicU64,
+    frames: AtomicU64,
+    evaluate_us: AtomicU64,
+    rasterize_us: AtomicU64,
+    encode_us: AtomicU64,
+}
+
+/// Everything the handlers share.
+pub struct AppState {
+    /// Loaded scenes by id.
+    pub scenes: RwLock<BTreeMap<String, Arc<TransportFile>>>,
+    /// Environments requests may name.
+    pub environments: EnvironmentLibrary,
+    /// Limits.
+    pub limits: Limits,
+    workers: Semaphore,
+    metrics: Metrics,
+}
+
+impl AppState {
+    /// State with no scenes.
+    pub fn new(environments: EnvironmentLibrary, limits: Limits) -> Self {
+        Self {
+            scenes: RwLock::default(),
+            environments,
+            limits,
+            workers: Semaphore::new(limits.render_workers.max(1)),
+            metrics: Metrics::default(),
+        }
+    }
+
+    /// Loads every `.rlt` file in `dir` (id = file stem). Bad files are reported and skipped; returns
+    /// the `(file, error)` pairs that failed.
+    pub fn load_dir(&self, dir: &Path) -> std::io::Result<Vec<(String, String)>> {
+        let mut failed = Vec::new();
+        let mut entries: Vec<_> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .collect();
+        entries.sort();
+        for p in entries {
+            if p.extension().and_then(|e| e.to_str()) != Some("rlt") {
+                continue;
+            }
+            let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
+                continue;
+            };
+            match TransportFile::read(&p) {
+                Ok(f) => {
+                    tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport.bytes() as f64 / 1e6, "loaded scene");
+                    self.scenes.write().unwrap().insert(id, Arc::new(f));
+                }
+                Err(e) => {
+                    tracing::error!(file = %p.display(), error = %e, "skipping unreadable transport file");
+                    failed.push((p.display().to_string(), e.to_string()));
+                }
+            }
+        }
+        Ok(failed)
+    }
+
+    fn scene(&self, id: &str) -> Result<Arc<TransportFile>, ApiError> {
+        self.scenes.read().unwrap().get(id).cloned().ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                "unknown_scene",
+                format!("no scene {id:?}"),
+            )
+        })
+    }
+
+    fn info(&self, id: &str, f: &TransportFile) -> SceneInfo {
+        SceneInfo {
+            id: id.to_string(),
+            name: f.meta.scene.clone(),
+            receiver_kind: match f.meta.receiver_kind {
+                ReceiverKind::Vertices => "vertices",
+                ReceiverKind::Pixels => "pixels",
+            }
+            .to_string(),
+            receivers: f.meta.receivers,
+            basis_resolution: f.meta.resolution,
+            modes: vec!["wavelet".into()],
+            cameras: f.meta.cameras.clone(),
+            default_camera: f.meta.default_camera.clone(),
+            environments: self.environments.names(),
+            default_environment: f.meta.default_environment.clone(),
+            transport_bytes: f.transport.bytes() as u64,
+        }
+    }
+}
+
+/// An API error: status plus the JSON body.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    body: ErrorBody,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            body: ErrorBody {
+                code: code.into(),
+                message: message.into(),
+                details: serde_json::Value::Null,
+            },
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, Json(self.body)).into_response()
+    }
+}
+
+impl From<RenderError> for ApiError {
+    fn from(e: RenderError) -> Self {
+        use crate::evaluate::RelightError;
+        let (status, code) = match &e {
+            RenderError::UnknownEnvironment(_) => (StatusCode::NOT_FOUND, "unknown_environment"),
+            RenderError::EnvironmentUnavailable { .. } => {
+                (StatusCode::INTERNAL_SERVER_ERROR, "environment_unavailable")
+            }
+            RenderError::InvalidEnvironmentParameters(_) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_environment_parameters",
+            ),
+            RenderError::UnknownCamera(_) => (StatusCode::NOT_FOUND, "unknown_camera"),
+            RenderError::InvalidView(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_view"),
+            RenderError::Lighting(RelightError::Lighting(l)) => {
+                (StatusCode::UNPROCESSABLE_ENTITY, lighting_code(l))
+            }
+            RenderError::Lighting(RelightError::Tints { .. }) => {
+                (StatusCode::INTERNAL_SERVER_ERROR, "corrupt_scene")
+            }
+            RenderError::InvalidOutput(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_output"),
+            RenderError::Encode(_) => (StatusCode::INTERNAL_SERVER_ERROR, "encode_failed"),
+        };
+        ApiError::new(status, code, e.to_string())
+    }
+}
+
+fn lighting_code(e: &protocol::LightingError) -> &'static str {
+    use protocol::LightingError::*;
+    match e {
+        UnsupportedResolution(_) => "unsupported_resolution",
+        ResolutionMismatch { .. } => "resolution_mismatch",
+        TooManyTerms { .. } => "too_many_terms",
+        IndexOutOfRange { .. } => "index_out_of_range",
+        NonFinite { .. } => "non_finite_value",
+        DuplicateIndex { .. } => "duplicate_index",
+    }
+}
+
+/// The router over `state`.
+pub fn router(state: Arc<AppState>) -> Router {
+    let limit = state.limits.max_body_bytes;
+    Router::new()
+        .route("/healthz", get(|| async { "ok" }))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/v1/scenes", get(list_scenes))
+        .route("/v1/scenes/{id}", get(get_scene))
+        .route("/v1/scenes/{id}/render", post(render))
+        .fallback(|| async {
+            ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
+        })
+        .layer(DefaultBodyLimit::max(limit))
+        .with_state(state)
+}
+
+async fn readyz(State(s): State<Arc<AppState>>) -> Response {
+    let n = s.scenes.read().unwrap().len();
+    if n > 0 {
+        Json(serde_json::json!({ "scenes": n })).into_response()
+    } else {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "no_scenes",
+            "no scene is loaded",
+        )
+        .into_response()
+    }
+}
+
+async fn list_scenes(State(s): State<Arc<AppState>>) -> Json<Vec<SceneInfo>> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    let scenes = s
+        .scenes
+        .read()
+        .unwrap()
+        .iter()
+        .map(|(id, f)| (id.clone(), f.clone()))
+        .collect::<Vec<_>>();
+    Json(scenes.iter().map(|(id, f)| s.info(id, f)).collect())
+}
+
+async fn get_scene(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<SceneInfo>, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    let f = s.scene(&id)?;
+    Ok(Json(s.info(&id, &f)))
+}
+
+/// Parses a JSON body into `T`, with our error codes for every failure.
+fn parse_json<T: serde::de::DeserializeOwned>(
+    body: Result<Bytes, BytesRejection>,
+) -> Result<T, ApiError> {
+    let body = body.map_err(|r| {
+        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "body_too_large",
+                r.body_text(),
+            )
+        } else {
+            ApiError::new(r.status(), "bad_body", r.body_text())
+        }
+    })?;
+    serde_json::from_slice(&body).map_err(|e| {
+        let code = if e.is_syntax() || e.is_eof() {
+            "invalid_json"
+        } else {
+            "invalid_request"
+        };
+        let mut err = ApiError::new(StatusCode::BAD_REQUEST, code, e.to_string());
+        err.body.details = serde_json::json!({ "line": e.line(), "column": e.column() });
+        err
+    })
+}
+
+async fn render(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Response {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    let result = render_inner(&s, &id, body).await;
+    if result.is_err() {
+        s.metrics.errors.fetch_add(1, Ordering::Relaxed);
+    }
+    result.into_response()
+}
+
+async fn render_inner(
+    s: &Arc<AppState>,
+    id: &str,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let scene = s.scene(id)?;
+    let req: RenderRequest = parse_json(body)?;
+    let start = Instant::now();
+    let _permit = s.workers.acquire().await.map_err(|_| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "shutting_down",
+            "the server is shutting down",
+        )
+    })?;
+    let queued = start.elapsed();
+    let state = s.clone();
+    let format = req.output.format;
+    let (bytes, frame, t) = tokio::task::spawn_blocking(move || {
+        render_encoded(
+            &scene,
+            &req.lighting,
+            req.view.as_ref(),
+            &req.output,
+            &state.environments,
+        )
+    })
+    .await
+    .map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "render_panicked",
+            e.to_string(),
+        )
+    })??;
+    let (w, h) = (frame.width, frame.height);
+    let m = &s.metrics;
+    m.frames.fetch_add(1, Ordering::Relaxed);
+    m.evaluate_us
+        .fetch_add(t.evaluate.as_micros() as u64, Ordering::Relaxed);
+    m.rasterize_us
+        .fetch_add(t.rasterize.as_micros() as u64, Ordering::Relaxed);
+    m.encode_us
+        .fetch_add(t.encode.as_micros() as u64, Ordering::Relaxed);
+    let ms = |d: std::time::Duration| {
+        HeaderValue::from_str(&format!("{:.3}", d.as_secs_f64() * 1e3)).unwrap()
+    };
+    let mut resp = (
+        StatusCode::OK,
+        [(header::CONTENT_TYPE, format.mime())],
+        bytes,
+    )
+        .into_response();
+    let hm = resp.headers_mut();
+    hm.insert("x-relight-queue-ms", ms(queued));
+    hm.insert("x-relight-lighting-ms", ms(t.lighting));
+    hm.insert("x-relight-evaluate-ms", ms(t.evaluate));
+    hm.insert("x-relight-rasterize-ms", ms(t.rasterize));
+    hm.insert("x-relight-encode-ms", ms(t.encode));
+    hm.insert(
+        "x-relight-size",
+        HeaderValue::from_str(&format!("{w}x{h}")).unwrap(),
+    );
+    Ok(resp)
+}
+
+async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
+    let m = &s.metrics;
+    let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    let secs = |a: &AtomicU64| g(a) as f64 / 1e6;
+    let text = format!(
+        "# TYPE relight_requests_total counter\nrelight_requests_total {}\n\
+         # TYPE relight_request_errors_total counter\nrelight_request_errors_total {}\n\
+         # TYPE relight_frames_total counter\nrelight_frames_total {}\n\
+         # TYPE relight_evaluate_seconds_total counter\nrelight_evaluate_seconds_total {}\n\
+         # TYPE relight_rasterize_seconds_total counter\nrelight_rasterize_seconds_total {}\n\
+         # TYPE relight_encode_seconds_total counter\nrelight_encode_seconds_total {}\n\
+         # TYPE relight_scenes gauge\nrelight_scenes {}\n",
+        g(&m.requests),
+        g(&m.errors),
+        g(&m.frames),
+        secs(&m.evaluate_us),
+        secs(&m.rasterize_us),
+        secs(&m.encode_us),
+        s.scenes.read().unwrap().len()
+    );
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
+}
+
+/// Serves `state` on `listener` until `shutdown` resolves, then finishes in-flight requests.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: Arc<AppState>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        {
+            s.recv().await;
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+    tracing::info!("shutting down: finishing in-flight requests");
+}

@@ -1,0 +1,345 @@
+//! One frame, from a request to pixels: the pipeline the CLI and the HTTP API share, so that the same
+//! request gives the same pixels through either.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use protocol::api::{LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
+use protocol::environment::EnvironmentTransform;
+use protocol::{Camera, LatLongImage, SparseLighting};
+use scenes::transport::{ReceiverGeometry, TransportFile};
+
+use crate::encode::{encode, EncodeError, ToneMap};
+use crate::evaluate::{relight, RelightError};
+use crate::lighting::ProjectedEnvironment;
+use crate::raster::{rasterize, Frame, RasterMesh};
+
+/// Why a frame could not be made. Each case maps to its own API error code.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// No environment of that name.
+    #[error("unknown environment {0:?}")]
+    UnknownEnvironment(String),
+    /// The environment file could not be loaded.
+    #[error("environment {name:?} could not be loaded: {message}")]
+    EnvironmentUnavailable { name: String, message: String },
+    /// Rotation, exposure or term count out of range.
+    #[error("invalid environment parameters: {0}")]
+    InvalidEnvironmentParameters(String),
+    /// No camera preset of that name.
+    #[error("unknown camera preset {0:?}")]
+    UnknownCamera(String),
+    /// The camera or image size is unusable.
+    #[error("invalid view: {0}")]
+    InvalidView(String),
+    /// The lighting is invalid for the scene.
+    #[error(transparent)]
+    Lighting(#[from] RelightError),
+    /// An output parameter is out of range.
+    #[error("invalid output: {0}")]
+    InvalidOutput(String),
+    /// The encoder failed.
+    #[error(transparent)]
+    Encode(#[from] EncodeError),
+}
+
+/// Named environment maps, loaded on first use and kept.
+#[derive(Debug, Default)]
+pub struct EnvironmentLibrary {
+    paths: BTreeMap<String, PathBuf>,
+    loaded: Mutex<HashMap<String, Arc<LatLongImage>>>,
+    /// Recent projections by (name, rotation bits, exposure bits, resolution): projecting costs tens
+    /// of milliseconds, relighting a few.
+    projected: Mutex<HashMap<ProjectionKey, Arc<ProjectedEnvironment>>>,
+}
+
+/// Environment name, rotation and exposure bits, basis resolution.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+struct ProjectionKey(String, u32, u32, u32);
+
+/// Projections kept before the cache is cleared.
+const PROJECTION_CACHE: usize = 64;
+
+impl EnvironmentLibrary {
+    /// A library of `name → file` entries.
+    pub fn new(paths: BTreeMap<String, PathBuf>) -> Self {
+        Self {
+            paths,
+            ..Self::default()
+        }
+    }
+
+    /// Every `.exr` and `.hdr` file in `dir`, named by file stem.
+    pub fn from_dir(dir: &std::path::Path) -> std::io::Result<Self> {
+        let mut paths = BTreeMap::new();
+        for entry in std::fs::read_dir(dir)? {
+            let p = entry?.path();
+            let ext = p
+                .extension()
+                .and_then(|e| e.to_str())
+                .map(str::to_ascii_lowercase);
+            if matches!(ext.as_deref(), Some("exr" | "hdr")) {
+                if let Some(stem) = p.file_stem().and_then(|s| s.to_str()) {
+                    paths.insert(stem.to_string(), p.clone());
+                }
+            }
+        }
+        Ok(Self::new(paths))
+    }
+
+    /// Names, sorted.
+    pub fn names(&self) -> Vec<String> {
+        self.paths.keys().cloned().collect()
+    }
+
+    /// Adds (or replaces) an in-memory environment.
+    pub fn insert(&self, name: &str, image: LatLongImage) {
+        self.loaded
+            .lock()
+            .unwrap()
+            .insert(name.to_string(), Arc::new(image));
+        self.projected.lock().unwrap().retain(|k, _| k.0 != name);
+    }
+
+    /// The named environment projected onto `layout` under `transform`, cached.
+    pub fn projected(
+        &self,
+        name: &str,
+        layout: protocol::CubemapLayout,
+        transform: EnvironmentTransform,
+    ) -> Result<Arc<ProjectedEnvironment>, RenderError> {
+        let key = ProjectionKey(
+            name.to_string(),
+            transform.rotation_deg.to_bits(),
+            transform.exposure_ev.to_bits(),
+            layout.resolution(),
+        );
+        if let Some(p) = self.projected.lock().unwrap().get(&key) {
+            return Ok(p.clone());
+        }
+        let env = self.get(name)?;
+        let p = Arc::new(ProjectedEnvironment::new(&env, layout, transform));
+        let mut cache = self.projected.lock().unwrap();
+        if cache.len() >= PROJECTION_CACHE {
+            cache.clear();
+        }
+        cache.insert(key, p.clone());
+        Ok(p)
+    }
+
+    /// The named environment.
+    pub fn get(&self, name: &str) -> Result<Arc<LatLongImage>, RenderError> {
+        if let Some(img) = self.loaded.lock().unwrap().get(name) {
+            return Ok(img.clone());
+        }
+        let path = self
+            .paths
+            .get(name)
+            .ok_or_else(|| RenderError::UnknownEnvironment(name.to_string()))?;
+        let img = scenes::load_environment(path)
+            .map_err(|e| RenderError::EnvironmentUnavailable {
+                name: name.to_string(),
+                message: e.to_string(),
+            })?
+            .image;
+        let img = Arc::new(img);
+        self.loaded
+            .lock()
+            .unwrap()
+            .insert(name.to_string(), img.clone());
+        Ok(img)
+    }
+}
+
+/// Where the time of one frame went.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Timings {
+    /// Environment projection and approximation.
+    pub lighting: Duration,
+    /// Sparse transport × lighting.
+    pub evaluate: Duration,
+    /// Rasterization (vertex receivers).
+    pub rasterize: Duration,
+    /// Image encoding.
+    pub encode: Duration,
+}
+
+/// Turns a lighting spec into validated-ready sparse lighting for `file`'s basis.
+pub fn resolve_lighting(
+    file: &TransportFile,
+    spec: &LightingSpec,
+    environments: &EnvironmentLibrary,
+) -> Result<SparseLighting, RenderError> {
+    match spec {
+        LightingSpec::Coefficients { lighting } => Ok(lighting.clone()),
+        LightingSpec::Environment {
+            name,
+            rotation_deg,
+            exposure_ev,
+            terms,
+            weighting,
+        } => {
+            if !rotation_deg.is_finite() || !exposure_ev.is_finite() || exposure_ev.abs() > 64.0 {
+                return Err(RenderError::InvalidEnvironmentParameters(
+                    "rotation_deg and exposure_ev must be finite, exposure within ±64".into(),
+                ));
+            }
+            if *terms as usize > protocol::lighting::MAX_LIGHTING_TERMS {
+                return Err(RenderError::InvalidEnvironmentParameters(format!(
+                    "terms {terms} exceeds {}",
+                    protocol::lighting::MAX_LIGHTING_TERMS
+                )));
+            }
+            let proj = environments.projected(
+                name,
+                file.transport.layout,
+                EnvironmentTransform {
+                    rotation_deg: *rotation_deg,
+                    exposure_ev: *exposure_ev,
+                },
+            )?;
+            Ok(if *terms == 0 {
+                proj.exact()
+            } else {
+                proj.approximate(
+                    *terms as usize,
+                    *weighting,
+                    Some(&file.transport.column_weights),
+                )
+                .expect("column weights have one entry per coefficient")
+            })
+        }
+    }
+}
+
+/// The camera a view asks for in `file`.
+pub fn resolve_camera(
+    file: &TransportFile,
+    view: Option<&ViewSpec>,
+) -> Result<Camera, RenderError> {
+    let camera = match (&file.geometry, view) {
+        (ReceiverGeometry::Pixels { camera }, None) => *camera,
+        (
+            ReceiverGeometry::Pixels { camera },
+            Some(ViewSpec::Preset {
+                width: None,
+                height: None,
+                ..
+            }),
+        ) => *camera,
+        (ReceiverGeometry::Pixels { .. }, Some(_)) => {
+            return Err(RenderError::InvalidView(
+                "this scene's transport is for one fixed camera and image size".into(),
+            ))
+        }
+        (ReceiverGeometry::Vertices { .. }, Some(ViewSpec::Camera { camera })) => *camera,
+        (ReceiverGeometry::Vertices { .. }, preset) => {
+            let (name, w, h) = match preset {
+                Some(ViewSpec::Preset {
+                    name,
+                    width,
+                    height,
+                }) => (Some(name.as_str()), *width, *height),
+                _ => (None, None, None),
+            };
+            let name = name.or(file.meta.default_camera.as_deref());
+            let mut cam = match name {
+                Some(n) => *file
+                    .meta
+                    .cameras
+                    .get(n)
+                    .ok_or_else(|| RenderError::UnknownCamera(n.to_string()))?,
+                None => *file.meta.cameras.values().next().ok_or_else(|| {
+                    RenderError::InvalidView("the scene has no camera presets".into())
+                })?,
+            };
+            cam.width = w.unwrap_or(cam.width);
+            cam.height = h.unwrap_or(cam.height);
+            cam
+        }
+    };
+    camera
+        .validate(MAX_IMAGE_SIDE)
+        .map_err(RenderError::InvalidView)?;
+    Ok(camera)
+}
+
+/// Relights `file` and produces the linear frame for `view`.
+pub fn render_frame(
+    file: &TransportFile,
+    lighting: &SparseLighting,
+    view: Option<&ViewSpec>,
+    timings: &mut Timings,
+) -> Result<Frame, RenderError> {
+    let camera = resolve_camera(file, view)?;
+    let start = Instant::now();
+    let radiance = relight(&file.transport, &file.tints, lighting)?;
+    timings.evaluate = start.elapsed();
+    let start = Instant::now();
+    let frame = match &file.geometry {
+        ReceiverGeometry::Pixels { camera } => Frame {
+            width: camera.width,
+            height: camera.height,
+            rgb: radiance,
+        },
+        ReceiverGeometry::Vertices {
+            positions,
+            triangles,
+            ..
+        } => rasterize(
+            RasterMesh {
+                positions,
+                triangles,
+            },
+            &radiance,
+            &camera,
+        ),
+    };
+    timings.rasterize = start.elapsed();
+    Ok(frame)
+}
+
+/// Checks output parameters.
+pub fn validate_output(output: &OutputSpec) -> Result<(), RenderError> {
+    if !(1..=100).contains(&output.quality) {
+        return Err(RenderError::InvalidOutput(format!(
+            "JPEG quality {} outside 1..=100",
+            output.quality
+        )));
+    }
+    if !output.exposure_ev.is_finite() || output.exposure_ev.abs() > 64.0 {
+        return Err(RenderError::InvalidOutput(
+            "exposure_ev must be finite and within ±64".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The whole pipeline: lighting, frame and encoded image bytes.
+pub fn render_encoded(
+    file: &TransportFile,
+    lighting: &LightingSpec,
+    view: Option<&ViewSpec>,
+    output: &OutputSpec,
+    environments: &EnvironmentLibrary,
+) -> Result<(Vec<u8>, Frame, Timings), RenderError> {
+    validate_output(output)?;
+    let mut timings = Timings::default();
+    let start = Instant::now();
+    let lighting = resolve_lighting(file, lighting, environments)?;
+    timings.lighting = start.elapsed();
+    let frame = render_frame(file, &lighting, view, &mut timings)?;
+    let start = Instant::now();
+    let bytes = encode(
+        &frame,
+        output.format,
+        output.quality,
+        ToneMap {
+            exposure_ev: output.exposure_ev,
+        },
+    )?;
+    timings.encode = start.elapsed();
+    Ok((bytes, frame, timings))
+}

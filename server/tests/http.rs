@@ -1,0 +1,335 @@
+//! The HTTP API, driven by a real HTTP client against the real server on an ephemeral loopback port.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+use protocol::api::{ImageFormat, LightingSpec, OutputSpec, RenderRequest, SceneInfo};
+use protocol::Weighting;
+use relight_server::http::{serve, AppState, Limits};
+use relight_server::render::{render_encoded, EnvironmentLibrary};
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::manifest::SceneManifest;
+use scenes::Scene;
+use serde_json::{json, Value};
+
+const SCENE: &str = r#"
+name = "http-plane"
+default_camera = "top"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 4 }
+material = "m"
+[[objects]]
+name = "roof"
+plane = { size = 0.5 }
+translation = [0.0, 0.6, 0.0]
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.6, 0.5, 0.4]
+[cameras.top]
+origin = [0.0, 2.0, 2.0]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov_x_deg = 60.0
+width = 64
+height = 48
+"#;
+
+fn envs() -> EnvironmentLibrary {
+    EnvironmentLibrary::from_dir(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"),
+    )
+    .unwrap()
+}
+
+struct Server {
+    base: String,
+    state: Arc<AppState>,
+    client: reqwest::Client,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+async fn start() -> Server {
+    let manifest = SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap();
+    let scene = Scene::from_manifest(manifest).unwrap();
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let state = Arc::new(AppState::new(
+        envs(),
+        Limits {
+            max_body_bytes: 64 * 1024,
+            render_workers: 2,
+        },
+    ));
+    state
+        .scenes
+        .write()
+        .unwrap()
+        .insert("plane".into(), Arc::new(file));
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    let task = tokio::spawn(serve(listener, state.clone(), async {
+        let _ = rx.await;
+    }));
+    Server {
+        base,
+        state,
+        client: reqwest::Client::new(),
+        stop: Some(tx),
+        task,
+    }
+}
+
+impl Server {
+    async fn post(&self, path: &str, body: impl Into<reqwest::Body>) -> reqwest::Response {
+        self.client
+            .post(format!("{}{path}", self.base))
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+            .await
+            .unwrap()
+    }
+    async fn get(&self, path: &str) -> reqwest::Response {
+        self.client
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap()
+    }
+    async fn stop(mut self) {
+        self.stop.take().unwrap().send(()).unwrap();
+        self.task.await.unwrap().unwrap();
+    }
+}
+
+/// Status and error code of a failed request.
+async fn error(r: reqwest::Response) -> (u16, String) {
+    let status = r.status().as_u16();
+    let body: Value = r.json().await.unwrap();
+    assert!(
+        body["message"].as_str().is_some_and(|m| !m.is_empty()),
+        "{body}"
+    );
+    (status, body["code"].as_str().unwrap().to_string())
+}
+
+fn env_request(format: ImageFormat) -> RenderRequest {
+    RenderRequest {
+        lighting: LightingSpec::Environment {
+            name: "sunset".into(),
+            rotation_deg: 30.0,
+            exposure_ev: 0.0,
+            terms: 100,
+            weighting: Weighting::Area,
+        },
+        view: None,
+        output: OutputSpec {
+            format,
+            quality: 90,
+            exposure_ev: 1.0,
+        },
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scenes_render_and_errors() {
+    let s = start().await;
+    assert_eq!(s.get("/healthz").await.text().await.unwrap(), "ok");
+    assert_eq!(s.get("/readyz").await.status(), 200);
+
+    let list: Vec<SceneInfo> = s.get("/v1/scenes").await.json().await.unwrap();
+    assert_eq!(list.len(), 1);
+    assert_eq!(
+        (
+            list[0].id.as_str(),
+            list[0].basis_resolution,
+            list[0].receiver_kind.as_str()
+        ),
+        ("plane", 8, "vertices")
+    );
+    assert!(list[0].environments.contains(&"sunset".to_string()));
+    let one: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
+    assert_eq!(one, list[0]);
+    assert_eq!(
+        error(s.get("/v1/scenes/nope").await).await,
+        (404, "unknown_scene".into())
+    );
+    assert_eq!(
+        error(s.get("/v1/nothing").await).await,
+        (404, "not_found".into())
+    );
+
+    // A render over HTTP is byte-identical to the same request through the shared pipeline (the CLI's).
+    for format in [ImageFormat::Png, ImageFormat::Jpeg, ImageFormat::Exr] {
+        let req = env_request(format);
+        let r = s
+            .post("/v1/scenes/plane/render", serde_json::to_vec(&req).unwrap())
+            .await;
+        assert_eq!(r.status(), 200, "{format:?}");
+        assert_eq!(r.headers()["content-type"], format.mime());
+        for h in [
+            "x-relight-evaluate-ms",
+            "x-relight-rasterize-ms",
+            "x-relight-encode-ms",
+        ] {
+            assert!(r.headers()[h].to_str().unwrap().parse::<f64>().unwrap() >= 0.0);
+        }
+        assert_eq!(r.headers()["x-relight-size"], "64x48");
+        let bytes = r.bytes().await.unwrap();
+        let file = s.state.scenes.read().unwrap()["plane"].clone();
+        let (expected, _, _) = render_encoded(
+            &file,
+            &req.lighting,
+            None,
+            &req.output,
+            &s.state.environments,
+        )
+        .unwrap();
+        assert_eq!(bytes.as_ref(), expected.as_slice(), "{format:?}");
+    }
+    let png = s
+        .post(
+            "/v1/scenes/plane/render",
+            serde_json::to_vec(&env_request(ImageFormat::Png)).unwrap(),
+        )
+        .await
+        .bytes()
+        .await
+        .unwrap();
+    assert_eq!(image::load_from_memory(&png).unwrap().width(), 64);
+
+    // Explicit coefficients, and a resized preset.
+    let req = json!({"lighting": {"kind": "coefficients", "lighting": {"resolution": 8, "terms": [{"index": 128, "rgb": [1.0, 1.0, 1.0]}]}},
+                     "view": {"kind": "preset", "name": "top", "width": 32, "height": 16}});
+    let r = s.post("/v1/scenes/plane/render", req.to_string()).await;
+    assert_eq!(
+        (
+            r.status().as_u16(),
+            r.headers()["x-relight-size"].to_str().unwrap()
+        ),
+        (200, "32x16")
+    );
+
+    let req = json!({"lighting": {"kind": "environment", "name": "city"},
+                     "view": {"kind": "camera", "camera": {"origin": [1, 1, 1], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 50, "width": 40, "height": 30}}});
+    let r = s.post("/v1/scenes/plane/render", req.to_string()).await;
+    assert_eq!(
+        (
+            r.status().as_u16(),
+            r.headers()["x-relight-size"].to_str().unwrap()
+        ),
+        (200, "40x30")
+    );
+
+    // Every kind of bad input gets its own code, and the server keeps serving.
+    let coeff = |resolution: u32, terms: Value| {
+        json!({"lighting": {"kind": "coefficients", "lighting": {"resolution": resolution, "terms": terms}}}).to_string()
+    };
+    let cases: Vec<(String, u16, &str)> = vec![
+        ("{not json".into(), 400, "invalid_json"),
+        (r#"{"lighting": {"kind": "coefficients"}}"#.into(), 400, "invalid_request"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "colour": 1}"#.into(), 400, "invalid_request"),
+        (coeff(16, json!([])), 422, "resolution_mismatch"),
+        (coeff(12, json!([])), 422, "unsupported_resolution"),
+        (coeff(8, json!([{"index": 384, "rgb": [1, 1, 1]}])), 422, "index_out_of_range"),
+        (coeff(8, json!([{"index": 3, "rgb": [1, 1, 1]}, {"index": 3, "rgb": [1, 1, 1]}])), 422, "duplicate_index"),
+        // JSON has no NaN; a value beyond f32 range arrives as infinity and is refused as non-finite.
+        (coeff(8, json!([{"index": 3, "rgb": [1e39, 1, 1]}])), 422, "non_finite_value"),
+        (r#"{"lighting": {"kind": "environment", "name": "mars"}}"#.into(), 404, "unknown_environment"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset", "exposure_ev": 1000}}"#.into(), 422, "invalid_environment_parameters"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "side"}}"#.into(), 404, "unknown_camera"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "top", "width": 5000}}"#.into(), 422, "invalid_view"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "output": {"format": "jpeg", "quality": 0}}"#.into(), 422, "invalid_output"),
+        (format!(r#"{{"pad": "{}"}}"#, "x".repeat(70 * 1024)), 413, "body_too_large"),
+    ];
+    for (body, status, code) in cases {
+        let got = error(s.post("/v1/scenes/plane/render", body.clone()).await).await;
+        assert_eq!(
+            got,
+            (status, code.to_string()),
+            "{}",
+            &body[..body.len().min(120)]
+        );
+    }
+    assert_eq!(
+        error(s.post("/v1/scenes/nope/render", "{}").await).await,
+        (404, "unknown_scene".into())
+    );
+
+    let metrics = s.get("/metrics").await.text().await.unwrap();
+    let value = |name: &str| -> f64 {
+        metrics
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} ")))
+            .unwrap()
+            .split(' ')
+            .nth(1)
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert_eq!(value("relight_frames_total"), 6.0);
+    assert!(value("relight_request_errors_total") >= 15.0);
+    assert_eq!(value("relight_scenes"), 1.0);
+
+    // Still serving after all of that.
+    assert_eq!(
+        s.post(
+            "/v1/scenes/plane/render",
+            serde_json::to_vec(&env_request(ImageFormat::Png)).unwrap()
+        )
+        .await
+        .status(),
+        200
+    );
+    s.stop().await;
+}
+
+#[test]
+fn bad_transport_files_are_skipped_at_load() {
+    let dir = std::env::temp_dir().join(format!("relight-load-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let manifest = SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap();
+    let scene = Scene::from_manifest(manifest).unwrap();
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    file.write(&dir.join("good.rlt")).unwrap();
+    let bytes = std::fs::read(dir.join("good.rlt")).unwrap();
+    std::fs::write(dir.join("cut.rlt"), &bytes[..bytes.len() / 3]).unwrap();
+    std::fs::write(dir.join("notes.txt"), "not a scene").unwrap();
+    let state = AppState::new(envs(), Limits::default());
+    let failed = state.load_dir(&dir).unwrap();
+    assert_eq!(
+        state.scenes.read().unwrap().keys().collect::<Vec<_>>(),
+        vec!["good"]
+    );
+    assert_eq!(failed.len(), 1);
+    assert!(
+        failed[0].0.ends_with("cut.rlt") && failed[0].1.contains("truncated"),
+        "{failed:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
