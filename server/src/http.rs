@@ -12,6 +12,8 @@ use std::time::Instant;
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
+use axum::extract::ws::WebSocketUpgrade;
 use axum::extract::{DefaultBodyLimit, Path as UrlPath, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -30,6 +32,8 @@ pub struct Limits {
     pub max_body_bytes: usize,
     /// Concurrent renders (the worker pool).
     pub render_workers: usize,
+    /// Frames a WebSocket session sends ahead of the client's acks.
+    pub max_in_flight: u32,
 }
 
 impl Default for Limits {
@@ -39,6 +43,7 @@ impl Default for Limits {
             render_workers: std::thread::available_parallelism()
                 .map(|n| n.get())
                 .unwrap_or(2),
+            max_in_flight: 2,
         }
     }
 }
@@ -48,7 +53,9 @@ impl Default for Limits {
 pub struct Metrics {
     requests: AtomicU64,
     errors: AtomicU64,
-    frames: AtomicU64,
+    pub(crate) frames: AtomicU64,
+    pub(crate) dropped_frames: AtomicU64,
+    sessions: std::sync::atomic::AtomicI64,
     evaluate_us: AtomicU64,
     rasterize_us: AtomicU64,
     encode_us: AtomicU64,
@@ -62,8 +69,8 @@ pub struct AppState {
     pub environments: EnvironmentLibrary,
     /// Limits.
     pub limits: Limits,
-    workers: Semaphore,
-    metrics: Metrics,
+    pub(crate) workers: Semaphore,
+    pub(crate) metrics: Metrics,
 }
 
 impl AppState {
@@ -108,6 +115,10 @@ impl AppState {
         Ok(failed)
     }
 
+    pub(crate) fn sessions_changed(&self, by: i64) {
+        self.metrics.sessions.fetch_add(by, Ordering::Relaxed);
+    }
+
     fn scene(&self, id: &str) -> Result<Arc<TransportFile>, ApiError> {
         self.scenes.read().unwrap().get(id).cloned().ok_or_else(|| {
             ApiError::new(
@@ -118,7 +129,7 @@ impl AppState {
         })
     }
 
-    fn info(&self, id: &str, f: &TransportFile) -> SceneInfo {
+    pub(crate) fn info(&self, id: &str, f: &TransportFile) -> SceneInfo {
         SceneInfo {
             id: id.to_string(),
             name: f.meta.scene.clone(),
@@ -147,6 +158,16 @@ pub struct ApiError {
 }
 
 impl ApiError {
+    /// The stable error code.
+    pub fn code(&self) -> &str {
+        &self.body.code
+    }
+
+    /// The message.
+    pub fn message(&self) -> &str {
+        &self.body.message
+    }
+
     fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
         Self {
             status,
@@ -214,6 +235,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes", get(list_scenes))
         .route("/v1/scenes/{id}", get(get_scene))
         .route("/v1/scenes/{id}/render", post(render))
+        .route("/v1/scenes/{id}/stream", get(stream))
         .fallback(|| async {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
         })
@@ -362,6 +384,25 @@ async fn render_inner(
     Ok(resp)
 }
 
+async fn stream(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Response {
+    let scene = match s.scene(&id) {
+        Ok(scene) => scene,
+        Err(e) => return e.into_response(),
+    };
+    match ws {
+        Ok(ws) => ws
+            .max_message_size(s.limits.max_body_bytes)
+            .on_upgrade(move |socket| crate::session::run(socket, s, id, scene)),
+        Err(r) => {
+            ApiError::new(r.status(), "websocket_upgrade_required", r.body_text()).into_response()
+        }
+    }
+}
+
 async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
     let m = &s.metrics;
     let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
@@ -373,6 +414,8 @@ async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
          # TYPE relight_evaluate_seconds_total counter\nrelight_evaluate_seconds_total {}\n\
          # TYPE relight_rasterize_seconds_total counter\nrelight_rasterize_seconds_total {}\n\
          # TYPE relight_encode_seconds_total counter\nrelight_encode_seconds_total {}\n\
+         # TYPE relight_dropped_frames_total counter\nrelight_dropped_frames_total {}\n\
+         # TYPE relight_sessions gauge\nrelight_sessions {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n",
         g(&m.requests),
         g(&m.errors),
@@ -380,6 +423,8 @@ async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
         secs(&m.evaluate_us),
         secs(&m.rasterize_us),
         secs(&m.encode_us),
+        g(&m.dropped_frames),
+        m.sessions.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len()
     );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)

@@ -13,6 +13,7 @@ pub mod lighting;
 pub mod raster;
 pub mod reference;
 pub mod render;
+pub mod session;
 
 pub use evaluate::{relight, RelightError};
 pub use raster::{Frame, RasterMesh};

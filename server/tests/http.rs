@@ -71,6 +71,7 @@ async fn start() -> Server {
         Limits {
             max_body_bytes: 64 * 1024,
             render_workers: 2,
+            max_in_flight: 2,
         },
     ));
     state

@@ -1,0 +1,275 @@
+//! WebSocket session protocol (`/v1/scenes/{id}/stream`).
+//!
+//! The client sends JSON text [`ControlMessage`]s; the server answers with JSON text
+//! [`ServerMessage`]s and binary frames. A binary frame is a fixed [`FrameHeader`] of
+//! [`FrameHeader::LEN`] bytes, little-endian, followed by the encoded image:
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 4 | magic `RLFR` |
+//! | 4 | 2 | header version ([`FrameHeader::VERSION`]) |
+//! | 6 | 2 | header length in bytes ([`FrameHeader::LEN`]) |
+//! | 8 | 4 | frame sequence number (0, 1, 2, … per session) |
+//! | 12 | 4 | sequence number of the last control message the frame reflects |
+//! | 16 | 4 | width, pixels |
+//! | 20 | 4 | height, pixels |
+//! | 24 | 1 | image format: 0 PNG, 1 JPEG, 2 OpenEXR |
+//! | 25 | 3 | zero |
+//! | 28 | 4 | evaluate time, µs |
+//! | 32 | 4 | rasterize time, µs |
+//! | 36 | 4 | encode time, µs |
+
+use serde::{Deserialize, Serialize};
+
+use crate::api::{ImageFormat, LightingSpec, OutputSpec, SceneInfo, ViewSpec};
+use crate::lighting::LightingTerm;
+
+/// Client → server.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ControlMessage {
+    /// Must come first.
+    Hello {
+        /// [`crate::PROTOCOL_VERSION`].
+        protocol_version: u32,
+        /// API key, when the server requires one.
+        #[serde(default)]
+        token: Option<String>,
+    },
+    /// Replaces the lighting.
+    SetLighting {
+        /// Client's sequence number of this message.
+        seq: u32,
+        /// The lighting.
+        lighting: LightingSpec,
+    },
+    /// Changes some coefficients of the current lighting (incremental relighting). A change whose RGB
+    /// is all zero removes the term.
+    UpdateLighting {
+        /// Sequence number.
+        seq: u32,
+        /// Basis resolution the indices refer to.
+        resolution: u32,
+        /// New values.
+        changes: Vec<LightingTerm>,
+    },
+    /// Replaces the view.
+    SetView {
+        /// Sequence number.
+        seq: u32,
+        /// The view.
+        view: ViewSpec,
+    },
+    /// Replaces the output encoding.
+    SetOutput {
+        /// Sequence number.
+        seq: u32,
+        /// The output.
+        output: OutputSpec,
+    },
+    /// Changes material parameters (modes with swappable BRDFs).
+    SetMaterial {
+        /// Sequence number.
+        seq: u32,
+        /// Parameters, mode-specific.
+        material: serde_json::Value,
+    },
+    /// Selects the relighting mode.
+    SetMode {
+        /// Sequence number.
+        seq: u32,
+        /// Mode name (`GET /v1/scenes/{id}` lists them).
+        mode: String,
+    },
+    /// The client has received frame `frame` (and every frame before it).
+    Ack {
+        /// Frame sequence number.
+        frame: u32,
+    },
+}
+
+/// Server → client (text).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// Answer to hello.
+    Welcome {
+        /// The scene.
+        scene: Box<SceneInfo>,
+        /// Frames the server sends ahead of the client's acks.
+        max_in_flight: u32,
+    },
+    /// A recoverable error; the session stays open.
+    Error {
+        /// Stable code.
+        code: String,
+        /// Explanation.
+        message: String,
+        /// The control message it concerns, when known.
+        seq: Option<u32>,
+    },
+}
+
+/// The fixed header of a binary frame message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameHeader {
+    /// Frame sequence number.
+    pub frame: u32,
+    /// Last control message reflected.
+    pub control_seq: u32,
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Encoding of the payload.
+    pub format: ImageFormat,
+    /// Evaluate time, µs.
+    pub evaluate_us: u32,
+    /// Rasterize time, µs.
+    pub rasterize_us: u32,
+    /// Encode time, µs.
+    pub encode_us: u32,
+}
+
+/// Why a binary frame could not be parsed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameHeaderError {
+    /// Fewer bytes than a header.
+    #[error("frame message of {0} bytes is shorter than its {len}-byte header", len = FrameHeader::LEN)]
+    Truncated(usize),
+    /// Not a frame.
+    #[error("bad frame magic")]
+    BadMagic,
+    /// Unknown header version.
+    #[error("frame header version {0} is not supported")]
+    Version(u16),
+    /// Unknown image format code.
+    #[error("unknown image format code {0}")]
+    Format(u8),
+}
+
+impl FrameHeader {
+    /// Magic bytes.
+    pub const MAGIC: [u8; 4] = *b"RLFR";
+    /// Header version.
+    pub const VERSION: u16 = 1;
+    /// Header length, bytes.
+    pub const LEN: usize = 40;
+
+    /// The header's bytes.
+    pub fn encode(&self) -> [u8; Self::LEN] {
+        let mut b = [0u8; Self::LEN];
+        b[0..4].copy_from_slice(&Self::MAGIC);
+        b[4..6].copy_from_slice(&Self::VERSION.to_le_bytes());
+        b[6..8].copy_from_slice(&(Self::LEN as u16).to_le_bytes());
+        let words = [self.frame, self.control_seq, self.width, self.height];
+        for (i, w) in words.iter().enumerate() {
+            b[8 + 4 * i..12 + 4 * i].copy_from_slice(&w.to_le_bytes());
+        }
+        b[24] = match self.format {
+            ImageFormat::Png => 0,
+            ImageFormat::Jpeg => 1,
+            ImageFormat::Exr => 2,
+        };
+        let times = [self.evaluate_us, self.rasterize_us, self.encode_us];
+        for (i, w) in times.iter().enumerate() {
+            b[28 + 4 * i..32 + 4 * i].copy_from_slice(&w.to_le_bytes());
+        }
+        b
+    }
+
+    /// Parses a frame message into its header and image bytes.
+    pub fn decode(message: &[u8]) -> Result<(Self, &[u8]), FrameHeaderError> {
+        if message.len() < 8 {
+            return Err(FrameHeaderError::Truncated(message.len()));
+        }
+        if message[0..4] != Self::MAGIC {
+            return Err(FrameHeaderError::BadMagic);
+        }
+        let version = u16::from_le_bytes([message[4], message[5]]);
+        if version != Self::VERSION {
+            return Err(FrameHeaderError::Version(version));
+        }
+        let len = u16::from_le_bytes([message[6], message[7]]) as usize;
+        if len < Self::LEN || message.len() < len {
+            return Err(FrameHeaderError::Truncated(message.len()));
+        }
+        let word = |o: usize| u32::from_le_bytes(message[o..o + 4].try_into().unwrap());
+        let format = match message[24] {
+            0 => ImageFormat::Png,
+            1 => ImageFormat::Jpeg,
+            2 => ImageFormat::Exr,
+            f => return Err(FrameHeaderError::Format(f)),
+        };
+        Ok((
+            Self {
+                frame: word(8),
+                control_seq: word(12),
+                width: word(16),
+                height: word(20),
+                format,
+                evaluate_us: word(28),
+                rasterize_us: word(32),
+                encode_us: word(36),
+            },
+            &message[len..],
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_bytes_are_exact() {
+        let h = FrameHeader {
+            frame: 7,
+            control_seq: 0x0102_0304,
+            width: 512,
+            height: 256,
+            format: ImageFormat::Jpeg,
+            evaluate_us: 1500,
+            rasterize_us: 2,
+            encode_us: 0xAABB_CCDD,
+        };
+        let b = h.encode();
+        let expected: [u8; 40] = [
+            b'R', b'L', b'F', b'R', 1, 0, 40, 0, //
+            7, 0, 0, 0, 4, 3, 2, 1, 0, 2, 0, 0, 0, 1, 0, 0, //
+            1, 0, 0, 0, //
+            0xDC, 0x05, 0, 0, 2, 0, 0, 0, 0xDD, 0xCC, 0xBB, 0xAA,
+        ];
+        assert_eq!(b, expected);
+        let mut msg = b.to_vec();
+        msg.extend_from_slice(b"IMAGE");
+        assert_eq!(FrameHeader::decode(&msg).unwrap(), (h, &b"IMAGE"[..]));
+        assert_eq!(
+            FrameHeader::decode(&msg[..20]),
+            Err(FrameHeaderError::Truncated(20))
+        );
+        assert_eq!(
+            FrameHeader::decode(b"XXXX\x01\x00\x28\x00"),
+            Err(FrameHeaderError::BadMagic)
+        );
+        let mut v = msg.clone();
+        v[4] = 9;
+        assert_eq!(FrameHeader::decode(&v), Err(FrameHeaderError::Version(9)));
+        let mut f = msg.clone();
+        f[24] = 7;
+        assert_eq!(FrameHeader::decode(&f), Err(FrameHeaderError::Format(7)));
+    }
+
+    #[test]
+    fn control_messages_parse_and_refuse_unknown_fields() {
+        let m: ControlMessage = serde_json::from_str(r#"{"type":"update_lighting","seq":3,"resolution":32,"changes":[{"index":5,"rgb":[1,2,3]}]}"#).unwrap();
+        assert!(
+            matches!(m, ControlMessage::UpdateLighting { seq: 3, resolution: 32, ref changes } if changes.len() == 1)
+        );
+        assert!(
+            serde_json::from_str::<ControlMessage>(r#"{"type":"ack","frame":1,"extra":0}"#)
+                .is_err()
+        );
+        assert!(serde_json::from_str::<ControlMessage>(r#"{"type":"dance"}"#).is_err());
+    }
+}

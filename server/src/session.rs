@@ -1,0 +1,277 @@
+//! WebSocket relighting sessions: latest-wins rendering with bounded frames in flight.
+//!
+//! A session holds the current lighting (as sparse coefficients, so that deltas apply to it), view and
+//! output. Each control message updates that state and marks it dirty; whenever the session is dirty,
+//! no frame is rendering and fewer than `max_in_flight` frames are unacknowledged, the current state is
+//! rendered. Updates that arrive during a render are therefore coalesced into the next frame, and a
+//! slow client holds back only its own frames: nothing queues without bound.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::ws::{Message, WebSocket};
+use protocol::api::{OutputSpec, ViewSpec};
+use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
+use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
+use scenes::transport::TransportFile;
+
+use crate::encode::{encode, ToneMap};
+use crate::http::{ApiError, AppState};
+use crate::render::{render_frame, resolve_lighting, validate_output, RenderError, Timings};
+
+/// What a session renders.
+#[derive(Clone)]
+struct SessionState {
+    lighting: BTreeMap<u32, [f32; 3]>,
+    resolution: u32,
+    view: Option<ViewSpec>,
+    output: OutputSpec,
+    control_seq: u32,
+}
+
+impl SessionState {
+    fn sparse(&self) -> SparseLighting {
+        SparseLighting {
+            resolution: self.resolution,
+            terms: self
+                .lighting
+                .iter()
+                .map(|(&index, &rgb)| LightingTerm { index, rgb })
+                .collect(),
+        }
+    }
+}
+
+/// A rendered frame ready to send.
+type Rendered = Result<(Vec<u8>, u32, u32, Timings, u32), RenderError>;
+
+/// Runs one session until the client closes it or the server shuts down.
+pub async fn run(
+    mut socket: WebSocket,
+    state: Arc<AppState>,
+    id: String,
+    scene: Arc<TransportFile>,
+) {
+    let max_in_flight = state.limits.max_in_flight.max(1);
+    let mut hello = false;
+    let mut session = SessionState {
+        lighting: BTreeMap::new(),
+        resolution: scene.meta.resolution,
+        view: None,
+        output: OutputSpec::default(),
+        control_seq: 0,
+    };
+    let mut dirty = false;
+    let mut next_frame = 0u32;
+    let mut acked: Option<u32> = None;
+    let mut rendering: Option<tokio::task::JoinHandle<Rendered>> = None;
+    state.sessions_changed(1);
+    loop {
+        let in_flight = match acked {
+            Some(a) => next_frame.saturating_sub(a + 1),
+            None => next_frame,
+        };
+        if hello && dirty && rendering.is_none() && in_flight < max_in_flight {
+            dirty = false;
+            let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
+            rendering = Some(tokio::spawn(async move {
+                let _permit = st
+                    .workers
+                    .acquire()
+                    .await
+                    .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
+                tokio::task::spawn_blocking(move || render_snapshot(&sc, &snapshot))
+                    .await
+                    .unwrap_or_else(|e| {
+                        Err(RenderError::InvalidView(format!("render failed: {e}")))
+                    })
+            }));
+        }
+        tokio::select! {
+            msg = tokio::time::timeout(Duration::from_secs(300), socket.recv()) => {
+                let msg = match msg {
+                    Err(_) => { let _ = send_error(&mut socket, "idle_timeout", "no message for 300 s".into(), None).await; break; }
+                    Ok(None) | Ok(Some(Err(_))) => break,
+                    Ok(Some(Ok(m))) => m,
+                };
+                let text = match msg {
+                    Message::Text(t) => t,
+                    Message::Close(_) => break,
+                    Message::Binary(_) => { let _ = send_error(&mut socket, "binary_not_accepted", "control messages are JSON text".into(), None).await; continue; }
+                    _ => continue,
+                };
+                if text.len() > state.limits.max_body_bytes {
+                    let _ = send_error(&mut socket, "message_too_large", format!("{} bytes exceed {}", text.len(), state.limits.max_body_bytes), None).await;
+                    continue;
+                }
+                let control: ControlMessage = match serde_json::from_str(&text) {
+                    Ok(c) => c,
+                    Err(e) => { let _ = send_error(&mut socket, if e.is_syntax() || e.is_eof() { "invalid_json" } else { "invalid_message" }, e.to_string(), None).await; continue; }
+                };
+                let changes_frame = !matches!(control, ControlMessage::Ack { .. } | ControlMessage::Hello { .. });
+                match handle(control, &mut hello, &mut session, &mut acked, &state, &id, &scene).await {
+                    Ok(reply) => {
+                        if let Some(reply) = reply {
+                            if send_json(&mut socket, &reply).await.is_err() { break; }
+                        }
+                        if changes_frame {
+                            if dirty {
+                                // The previous update never got a frame of its own: coalesced.
+                                state.metrics.dropped_frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            }
+                            dirty = true;
+                        }
+                    }
+                    Err((code, message, seq)) => { if send_error(&mut socket, &code, message, seq).await.is_err() { break; } }
+                }
+            }
+            result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
+                rendering = None;
+                match result {
+                    Ok(Ok((bytes, width, height, t, control_seq))) => {
+                        let header = FrameHeader {
+                            frame: next_frame, control_seq, width, height, format: session.output.format,
+                            evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32,
+                        };
+                        let mut msg = header.encode().to_vec();
+                        msg.extend_from_slice(&bytes);
+                        next_frame += 1;
+                        state.metrics.frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if socket.send(Message::Binary(msg.into())).await.is_err() { break; }
+                    }
+                    Ok(Err(e)) => {
+                        let err = ApiError::from(e);
+                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
+                    }
+                    Err(e) => { tracing::error!(error = %e, "render task failed"); }
+                }
+            }
+        }
+    }
+    state.sessions_changed(-1);
+}
+
+fn render_snapshot(scene: &TransportFile, s: &SessionState) -> Rendered {
+    let mut t = Timings::default();
+    let frame = render_frame(scene, &s.sparse(), s.view.as_ref(), &mut t)?;
+    let start = std::time::Instant::now();
+    let bytes = encode(
+        &frame,
+        s.output.format,
+        s.output.quality,
+        ToneMap {
+            exposure_ev: s.output.exposure_ev,
+        },
+    )?;
+    t.encode = start.elapsed();
+    Ok((bytes, frame.width, frame.height, t, s.control_seq))
+}
+
+type HandleError = (String, String, Option<u32>);
+
+async fn handle(
+    msg: ControlMessage,
+    hello: &mut bool,
+    session: &mut SessionState,
+    acked: &mut Option<u32>,
+    state: &Arc<AppState>,
+    id: &str,
+    scene: &Arc<TransportFile>,
+) -> Result<Option<ServerMessage>, HandleError> {
+    if !*hello && !matches!(msg, ControlMessage::Hello { .. }) {
+        return Err(("hello_required".into(), "send hello first".into(), None));
+    }
+    match msg {
+        ControlMessage::Hello { protocol_version, .. } => {
+            if protocol_version != PROTOCOL_VERSION {
+                return Err(("protocol_version".into(), format!("server speaks protocol {PROTOCOL_VERSION}, client {protocol_version}"), None));
+            }
+            *hello = true;
+            Ok(Some(ServerMessage::Welcome { scene: Box::new(state.info(id, scene)), max_in_flight: state.limits.max_in_flight.max(1) }))
+        }
+        ControlMessage::SetLighting { seq, lighting } => {
+            let (st, sc) = (state.clone(), scene.clone());
+            let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc, &lighting, &st.environments))
+                .await
+                .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
+                .map_err(|e| error_of(e, seq))?;
+            resolved.validate_for(scene.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::UpdateLighting { seq, resolution, changes } => {
+            // Validate the delta as a message of its own (range, finiteness, duplicates), then apply.
+            let delta = SparseLighting { resolution, terms: changes };
+            delta.validate_for(scene.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            let mut next = session.lighting.clone();
+            for t in &delta.terms {
+                if t.rgb == [0.0; 3] {
+                    next.remove(&t.index);
+                } else {
+                    next.insert(t.index, t.rgb);
+                }
+            }
+            if next.len() > protocol::lighting::MAX_LIGHTING_TERMS {
+                return Err(error_of(RenderError::Lighting(protocol::LightingError::TooManyTerms { count: next.len(), max: protocol::lighting::MAX_LIGHTING_TERMS }.into()), seq));
+            }
+            session.lighting = next;
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::SetView { seq, view } => {
+            crate::render::resolve_camera(scene, Some(&view)).map_err(|e| error_of(e, seq))?;
+            session.view = Some(view);
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::SetOutput { seq, output } => {
+            validate_output(&output).map_err(|e| error_of(e, seq))?;
+            session.output = output;
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::SetMaterial { seq, .. } => Err(("unsupported_for_mode".into(), "the wavelet mode bakes materials into the transport; no material parameter can change at run time".into(), Some(seq))),
+        ControlMessage::SetMode { seq, mode } => {
+            if mode == "wavelet" {
+                session.control_seq = seq;
+                Ok(None)
+            } else {
+                Err(("unknown_mode".into(), format!("mode {mode:?} is not available for this scene (modes: wavelet)"), Some(seq)))
+            }
+        }
+        ControlMessage::Ack { frame } => {
+            *acked = Some(acked.map_or(frame, |a| a.max(frame)));
+            Ok(None)
+        }
+    }
+}
+
+fn error_of(e: RenderError, seq: u32) -> HandleError {
+    let api = ApiError::from(e);
+    (api.code().to_string(), api.message().to_string(), Some(seq))
+}
+
+async fn send_json(socket: &mut WebSocket, msg: &ServerMessage) -> Result<(), axum::Error> {
+    socket
+        .send(Message::Text(serde_json::to_string(msg).unwrap().into()))
+        .await
+}
+
+async fn send_error(
+    socket: &mut WebSocket,
+    code: &str,
+    message: String,
+    seq: Option<u32>,
+) -> Result<(), axum::Error> {
+    send_json(
+        socket,
+        &ServerMessage::Error {
+            code: code.to_string(),
+            message,
+            seq,
+        },
+    )
+    .await
+}

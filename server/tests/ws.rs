@@ -1,0 +1,257 @@
+//! WebSocket sessions against the real server on an ephemeral loopback port.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use indicatif::ProgressBar;
+use protocol::stream::{FrameHeader, ServerMessage};
+use relight_server::http::{serve, AppState, Limits};
+use relight_server::render::EnvironmentLibrary;
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::manifest::SceneManifest;
+use scenes::Scene;
+use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::Message;
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+const SCENE: &str = r#"
+name = "ws-plane"
+default_camera = "top"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 8 }
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.6, 0.5, 0.4]
+[cameras.top]
+origin = [0.0, 2.0, 2.0]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov_x_deg = 60.0
+width = 96
+height = 64
+"#;
+
+async fn start() -> String {
+    let scene =
+        Scene::from_manifest(SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap())
+            .unwrap();
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let envs = EnvironmentLibrary::from_dir(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"),
+    )
+    .unwrap();
+    let state = Arc::new(AppState::new(
+        envs,
+        Limits {
+            max_body_bytes: 64 * 1024,
+            render_workers: 2,
+            max_in_flight: 2,
+        },
+    ));
+    state
+        .scenes
+        .write()
+        .unwrap()
+        .insert("plane".into(), Arc::new(file));
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(serve(listener, state, std::future::pending()));
+    format!("ws://{addr}/v1/scenes/plane/stream")
+}
+
+async fn connect(url: &str) -> Socket {
+    tokio_tungstenite::connect_async(url).await.unwrap().0
+}
+
+async fn send(ws: &mut Socket, v: Value) {
+    ws.send(Message::Text(v.to_string().into())).await.unwrap();
+}
+
+enum Incoming {
+    Text(ServerMessage),
+    Frame(FrameHeader, Vec<u8>),
+}
+
+async fn recv(ws: &mut Socket) -> Incoming {
+    loop {
+        let m = tokio::time::timeout(Duration::from_secs(20), ws.next())
+            .await
+            .expect("a message within 20 s")
+            .unwrap()
+            .unwrap();
+        match m {
+            Message::Text(t) => return Incoming::Text(serde_json::from_str(&t).unwrap()),
+            Message::Binary(b) => {
+                let (h, img) = FrameHeader::decode(&b).unwrap();
+                return Incoming::Frame(h, img.to_vec());
+            }
+            _ => continue,
+        }
+    }
+}
+
+async fn expect_error(ws: &mut Socket, code: &str) {
+    match recv(ws).await {
+        Incoming::Text(ServerMessage::Error { code: c, .. }) => assert_eq!(c, code),
+        Incoming::Text(m) => panic!("expected error {code}, got {m:?}"),
+        Incoming::Frame(h, _) => panic!("expected error {code}, got frame {h:?}"),
+    }
+}
+
+async fn expect_frame(ws: &mut Socket) -> (FrameHeader, Vec<u8>) {
+    match recv(ws).await {
+        Incoming::Frame(h, img) => (h, img),
+        Incoming::Text(m) => panic!("expected a frame, got {m:?}"),
+    }
+}
+
+async fn hello(ws: &mut Socket) {
+    send(ws, json!({"type": "hello", "protocol_version": 1})).await;
+    match recv(ws).await {
+        Incoming::Text(ServerMessage::Welcome {
+            scene,
+            max_in_flight,
+        }) => {
+            assert_eq!((scene.id.as_str(), max_in_flight), ("plane", 2));
+        }
+        _ => panic!("expected welcome"),
+    }
+}
+
+fn coefficients(terms: &[(u32, f32)]) -> Value {
+    json!({"kind": "coefficients", "lighting": {"resolution": 8, "terms": terms.iter().map(|&(i, v)| json!({"index": i, "rgb": [v, v * 0.5, 0.25]})).collect::<Vec<_>>()}})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn session_flow_errors_and_delta_equals_full() {
+    let url = start().await;
+    let mut ws = connect(&url).await;
+    // Anything before hello is refused, and the session stays open.
+    send(&mut ws, json!({"type": "ack", "frame": 0})).await;
+    expect_error(&mut ws, "hello_required").await;
+    send(&mut ws, json!({"type": "hello", "protocol_version": 99})).await;
+    expect_error(&mut ws, "protocol_version").await;
+    hello(&mut ws).await;
+
+    send(&mut ws, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "environment", "name": "sunset", "terms": 64}})).await;
+    let (h, img) = expect_frame(&mut ws).await;
+    assert_eq!((h.frame, h.control_seq, h.width, h.height), (0, 1, 96, 64));
+    assert_eq!(image::load_from_memory(&img).unwrap().width(), 96);
+    send(&mut ws, json!({"type": "ack", "frame": 0})).await;
+
+    // Recoverable errors, each with its code and the message's seq.
+    ws.send(Message::Text("{oops".into())).await.unwrap();
+    expect_error(&mut ws, "invalid_json").await;
+    send(&mut ws, json!({"type": "levitate", "seq": 2})).await;
+    expect_error(&mut ws, "invalid_message").await;
+    send(&mut ws, json!({"type": "update_lighting", "seq": 3, "resolution": 8, "changes": [{"index": 999, "rgb": [1, 1, 1]}]})).await;
+    expect_error(&mut ws, "index_out_of_range").await;
+    send(
+        &mut ws,
+        json!({"type": "update_lighting", "seq": 4, "resolution": 16, "changes": []}),
+    )
+    .await;
+    expect_error(&mut ws, "resolution_mismatch").await;
+    send(
+        &mut ws,
+        json!({"type": "set_material", "seq": 5, "material": {"roughness": 0.3}}),
+    )
+    .await;
+    expect_error(&mut ws, "unsupported_for_mode").await;
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 6, "mode": "triple_product"}),
+    )
+    .await;
+    expect_error(&mut ws, "unknown_mode").await;
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 7, "view": {"kind": "preset", "name": "nope"}}),
+    )
+    .await;
+    expect_error(&mut ws, "unknown_camera").await;
+    ws.send(Message::Binary(vec![1, 2, 3].into()))
+        .await
+        .unwrap();
+    expect_error(&mut ws, "binary_not_accepted").await;
+
+    // Delta equals full: A then delta D in one session, A+D in a fresh one.
+    send(&mut ws, json!({"type": "set_lighting", "seq": 10, "lighting": coefficients(&[(0, 1.0), (70, 0.5), (200, 2.0)])})).await;
+    let (h, _) = expect_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 10);
+    send(&mut ws, json!({"type": "ack", "frame": h.frame})).await;
+    send(&mut ws, json!({"type": "update_lighting", "seq": 11, "resolution": 8, "changes": [{"index": 70, "rgb": [0, 0, 0]}, {"index": 5, "rgb": [0.3, 0.15, 0.25]}, {"index": 200, "rgb": [1.0, 0.5, 0.25]}]})).await;
+    let (h, delta_img) = expect_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 11);
+
+    let mut fresh = connect(&url).await;
+    hello(&mut fresh).await;
+    send(&mut fresh, json!({"type": "set_lighting", "seq": 1, "lighting": coefficients(&[(0, 1.0), (5, 0.3), (200, 1.0)])})).await;
+    let (_, full_img) = expect_frame(&mut fresh).await;
+    assert_eq!(
+        delta_img, full_img,
+        "a delta update and the equivalent full update give the same frame"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bursts_coalesce_and_frames_in_flight_are_bounded() {
+    let url = start().await;
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    // A burst of 60 updates, no acks: at most two frames come before an ack, and the last state is
+    // eventually rendered in far fewer than 60 frames.
+    for seq in 1..=60u32 {
+        send(&mut ws, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": seq % 50, "rgb": [1.0, 1.0, 1.0]}]})).await;
+    }
+    let (a, _) = expect_frame(&mut ws).await;
+    let (b, _) = expect_frame(&mut ws).await;
+    assert_eq!((a.frame, b.frame), (0, 1));
+    // Nothing more without an ack.
+    assert!(
+        tokio::time::timeout(Duration::from_millis(500), ws.next())
+            .await
+            .is_err(),
+        "a third frame arrived unacknowledged"
+    );
+    let mut frames = 2;
+    let mut last = b;
+    while last.control_seq != 60 {
+        send(&mut ws, json!({"type": "ack", "frame": last.frame})).await;
+        last = expect_frame(&mut ws).await.0;
+        frames += 1;
+    }
+    assert!(frames < 60, "{frames} frames for 60 updates");
+    // A slow client (this one, never acking now) does not slow another session.
+    let mut other = connect(&url).await;
+    hello(&mut other).await;
+    send(&mut other, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "environment", "name": "city"}})).await;
+    let (h, _) = expect_frame(&mut other).await;
+    assert_eq!(h.control_seq, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_scene_is_refused_before_upgrade() {
+    let url = start().await.replace("/plane/", "/nope/");
+    let err = tokio_tungstenite::connect_async(&url).await.unwrap_err();
+    match err {
+        tokio_tungstenite::tungstenite::Error::Http(resp) => assert_eq!(resp.status(), 404),
+        e => panic!("unexpected {e}"),
+    }
+}
