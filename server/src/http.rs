@@ -34,6 +34,10 @@ pub struct Limits {
     pub render_workers: usize,
     /// Frames a WebSocket session sends ahead of the client's acks.
     pub max_in_flight: u32,
+    /// Largest environment upload, bytes.
+    pub max_upload_bytes: usize,
+    /// Uploaded environments kept at once.
+    pub max_uploads: usize,
 }
 
 impl Default for Limits {
@@ -44,6 +48,8 @@ impl Default for Limits {
                 .map(|n| n.get())
                 .unwrap_or(2),
             max_in_flight: 2,
+            max_upload_bytes: 64 << 20,
+            max_uploads: 64,
         }
     }
 }
@@ -236,6 +242,16 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes/{id}", get(get_scene))
         .route("/v1/scenes/{id}/render", post(render))
         .route("/v1/scenes/{id}/stream", get(stream))
+        .route(
+            "/v1/environments",
+            get(list_environments)
+                .post(upload_environment)
+                .layer(DefaultBodyLimit::max(state.limits.max_upload_bytes)),
+        )
+        .route(
+            "/v1/environments/{id}/coefficients",
+            get(environment_coefficients),
+        )
         .fallback(|| async {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
         })
@@ -401,6 +417,195 @@ async fn stream(
             ApiError::new(r.status(), "websocket_upgrade_required", r.body_text()).into_response()
         }
     }
+}
+
+async fn list_environments(State(s): State<Arc<AppState>>) -> Json<Vec<String>> {
+    Json(s.environments.names())
+}
+
+/// Reply to an environment upload.
+#[derive(serde::Serialize)]
+struct Uploaded {
+    id: String,
+    width: u32,
+    height: u32,
+    clamped_texels: usize,
+}
+
+async fn upload_environment(
+    State(s): State<Arc<AppState>>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<Uploaded>, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    let body = body.map_err(|r| {
+        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "upload_too_large",
+                format!("uploads are limited to {} bytes", s.limits.max_upload_bytes),
+            )
+        } else {
+            ApiError::new(r.status(), "bad_body", r.body_text())
+        }
+    })?;
+    if scenes::environment::EnvironmentFormat::sniff(&body).is_none() {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_format",
+            "environments must be OpenEXR or Radiance HDR files",
+        ));
+    }
+    if s.environments.uploaded() >= s.limits.max_uploads {
+        return Err(ApiError::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "too_many_environments",
+            format!(
+                "the server keeps at most {} uploaded environments",
+                s.limits.max_uploads
+            ),
+        ));
+    }
+    use sha2::Digest;
+    let digest = sha2::Sha256::digest(&body);
+    let id = format!(
+        "upload-{}",
+        digest
+            .iter()
+            .take(8)
+            .map(|b| format!("{b:02x}"))
+            .collect::<String>()
+    );
+    let name = id.clone();
+    let loaded =
+        tokio::task::spawn_blocking(move || scenes::environment::decode_environment(&body, &name))
+            .await
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "decode_panicked",
+                    e.to_string(),
+                )
+            })?
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    "invalid_environment",
+                    e.to_string(),
+                )
+            })?;
+    let reply = Uploaded {
+        id: id.clone(),
+        width: loaded.image.width,
+        height: loaded.image.height,
+        clamped_texels: loaded.clamped_texels,
+    };
+    s.environments.insert(&id, loaded.image);
+    Ok(Json(reply))
+}
+
+/// Query of `GET /v1/environments/{id}/coefficients`.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CoefficientsQuery {
+    #[serde(default = "default_terms")]
+    terms: u32,
+    #[serde(default = "default_weighting")]
+    weighting: protocol::Weighting,
+    #[serde(default = "default_resolution")]
+    resolution: u32,
+    #[serde(default)]
+    rotation_deg: f32,
+    #[serde(default)]
+    exposure_ev: f32,
+    /// Scene whose transport weights transport weighting (and whose basis it uses).
+    #[serde(default)]
+    scene: Option<String>,
+}
+
+fn default_terms() -> u32 {
+    200
+}
+fn default_weighting() -> protocol::Weighting {
+    protocol::Weighting::Area
+}
+fn default_resolution() -> u32 {
+    32
+}
+
+async fn environment_coefficients(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    query: Result<
+        axum::extract::Query<CoefficientsQuery>,
+        axum::extract::rejection::QueryRejection,
+    >,
+) -> Result<Json<protocol::SparseLighting>, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    let q = query
+        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?
+        .0;
+    let scene = q.scene.as_deref().map(|id| s.scene(id)).transpose()?;
+    let resolution = scene.as_ref().map_or(q.resolution, |f| f.meta.resolution);
+    let layout = protocol::CubemapLayout::new(resolution).map_err(|e| {
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "unsupported_resolution",
+            e.to_string(),
+        )
+    })?;
+    if q.weighting == protocol::Weighting::Transport && scene.is_none() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "transport_weighting_needs_scene",
+            "transport weighting ranks by a scene's transport: pass scene=ID",
+        ));
+    }
+    if q.terms as usize > protocol::lighting::MAX_LIGHTING_TERMS {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "too_many_terms",
+            format!(
+                "terms is limited to {}",
+                protocol::lighting::MAX_LIGHTING_TERMS
+            ),
+        ));
+    }
+    if !q.rotation_deg.is_finite() || !q.exposure_ev.is_finite() || q.exposure_ev.abs() > 64.0 {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_environment_parameters",
+            "rotation_deg and exposure_ev must be finite, exposure within ±64",
+        ));
+    }
+    let st = s.clone();
+    let lighting =
+        tokio::task::spawn_blocking(move || -> Result<protocol::SparseLighting, RenderError> {
+            let proj = st.environments.projected(
+                &id,
+                layout,
+                protocol::environment::EnvironmentTransform {
+                    rotation_deg: q.rotation_deg,
+                    exposure_ev: q.exposure_ev,
+                },
+            )?;
+            Ok(if q.terms == 0 {
+                proj.exact()
+            } else {
+                proj.approximate(
+                    q.terms as usize,
+                    q.weighting,
+                    scene
+                        .as_ref()
+                        .map(|f| f.transport.column_weights.as_slice()),
+                )
+                .expect("weights match the basis")
+            })
+        })
+        .await
+        .map_err(|e| {
+            ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
+        })??;
+    Ok(Json(lighting))
 }
 
 async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {

@@ -91,7 +91,18 @@ impl EnvironmentLibrary {
 
     /// Names, sorted.
     pub fn names(&self) -> Vec<String> {
-        self.paths.keys().cloned().collect()
+        let mut names: std::collections::BTreeSet<String> = self.paths.keys().cloned().collect();
+        names.extend(self.loaded.lock().unwrap().keys().cloned());
+        names.into_iter().collect()
+    }
+
+    /// Environments held in memory without a file (uploads).
+    pub fn uploaded(&self) -> usize {
+        let loaded = self.loaded.lock().unwrap();
+        loaded
+            .keys()
+            .filter(|k| !self.paths.contains_key(*k))
+            .count()
     }
 
     /// Adds (or replaces) an in-memory environment.

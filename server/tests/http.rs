@@ -72,6 +72,8 @@ async fn start() -> Server {
             max_body_bytes: 64 * 1024,
             render_workers: 2,
             max_in_flight: 2,
+            max_upload_bytes: 1 << 20,
+            max_uploads: 4,
         },
     ));
     state
@@ -333,4 +335,116 @@ fn bad_transport_files_are_skipped_at_load() {
         "{failed:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn environments_upload_and_coefficients() {
+    let s = start().await;
+    let exr = std::fs::read(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs/city.exr"),
+    )
+    .unwrap();
+    let r = s
+        .client
+        .post(format!("{}/v1/environments", s.base))
+        .body(exr.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let up: Value = r.json().await.unwrap();
+    let id = up["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        (
+            up["width"].as_u64(),
+            up["height"].as_u64(),
+            up["clamped_texels"].as_u64()
+        ),
+        (Some(512), Some(256), Some(158))
+    );
+    let names: Vec<String> = s.get("/v1/environments").await.json().await.unwrap();
+    assert!(names.contains(&id) && names.contains(&"sunset".to_string()));
+
+    // The uploaded environment's coefficients, and lighting a scene with it by name.
+    let l: protocol::SparseLighting = s
+        .get(&format!(
+            "/v1/environments/{id}/coefficients?terms=50&weighting=magnitude"
+        ))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!((l.resolution, l.terms.len()), (32, 50));
+    l.validate().unwrap();
+    let l: protocol::SparseLighting = s
+        .get(&format!(
+            "/v1/environments/{id}/coefficients?terms=20&weighting=transport&scene=plane"
+        ))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!((l.resolution, l.terms.len()), (8, 20));
+    let req = json!({"lighting": {"kind": "environment", "name": id}});
+    assert_eq!(
+        s.post("/v1/scenes/plane/render", req.to_string())
+            .await
+            .status(),
+        200
+    );
+
+    // Refusals.
+    assert_eq!(
+        error(
+            s.get(&format!(
+                "/v1/environments/{id}/coefficients?weighting=transport"
+            ))
+            .await
+        )
+        .await,
+        (422, "transport_weighting_needs_scene".into())
+    );
+    assert_eq!(
+        error(
+            s.get(&format!("/v1/environments/{id}/coefficients?resolution=12"))
+                .await
+        )
+        .await,
+        (422, "unsupported_resolution".into())
+    );
+    assert_eq!(
+        error(
+            s.get(&format!(
+                "/v1/environments/{id}/coefficients?weighting=loud"
+            ))
+            .await
+        )
+        .await,
+        (400, "invalid_query".into())
+    );
+    assert_eq!(
+        error(s.get("/v1/environments/mars/coefficients").await).await,
+        (404, "unknown_environment".into())
+    );
+    let up = |body: Vec<u8>| {
+        s.client
+            .post(format!("{}/v1/environments", s.base))
+            .body(body)
+            .send()
+    };
+    assert_eq!(
+        error(up(b"GIF89a".to_vec()).await.unwrap()).await,
+        (415, "unsupported_format".into())
+    );
+    assert_eq!(
+        error(up(exr[..exr.len() / 2].to_vec()).await.unwrap()).await,
+        (400, "invalid_environment".into())
+    );
+    let mut big = exr.clone();
+    big.resize(2 << 20, 0);
+    assert_eq!(
+        error(up(big).await.unwrap()).await,
+        (413, "upload_too_large".into())
+    );
+    s.stop().await;
 }
