@@ -62,6 +62,7 @@ async fn start() -> String {
             max_body_bytes: 64 * 1024,
             render_workers: 2,
             max_in_flight: 2,
+            ..Limits::default()
         },
     ));
     state
