@@ -15,14 +15,15 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::WebSocketUpgrade;
 use axum::extract::{DefaultBodyLimit, Path as UrlPath, State};
-use axum::http::{header, HeaderValue, StatusCode};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
 use scenes::transport::{ReceiverKind, TransportFile};
 use tokio::sync::Semaphore;
 
+use crate::auth::{bearer, Auth, AuthError, Scope};
 use crate::render::{render_encoded, EnvironmentLibrary, RenderError};
 
 /// Configurable limits, each answered with its own error.
@@ -38,6 +39,8 @@ pub struct Limits {
     pub max_upload_bytes: usize,
     /// Uploaded environments kept at once.
     pub max_uploads: usize,
+    /// Control messages a WebSocket session may send per second (sustained; bursts of twice that).
+    pub max_messages_per_second: u32,
 }
 
 impl Default for Limits {
@@ -50,6 +53,7 @@ impl Default for Limits {
             max_in_flight: 2,
             max_upload_bytes: 64 << 20,
             max_uploads: 64,
+            max_messages_per_second: 100,
         }
     }
 }
@@ -77,6 +81,12 @@ pub struct AppState {
     pub limits: Limits,
     pub(crate) workers: Semaphore,
     pub(crate) metrics: Metrics,
+    /// API keys; `None` accepts every request (loopback only).
+    pub auth: Option<Auth>,
+    /// Origins WebSocket clients may connect from; empty allows only localhost origins.
+    pub allowed_origins: Vec<String>,
+    /// Directory the admin API loads transport files from.
+    pub scenes_dir: Option<std::path::PathBuf>,
 }
 
 impl AppState {
@@ -88,7 +98,50 @@ impl AppState {
             limits,
             workers: Semaphore::new(limits.render_workers.max(1)),
             metrics: Metrics::default(),
+            auth: None,
+            allowed_origins: Vec::new(),
+            scenes_dir: None,
         }
+    }
+
+    /// Checks the request's bearer token for `scope` (and `scene`) when keys are configured.
+    pub(crate) fn authorize(
+        &self,
+        headers: &HeaderMap,
+        scope: Scope,
+        scene: Option<&str>,
+    ) -> Result<(), ApiError> {
+        let Some(auth) = &self.auth else {
+            return Ok(());
+        };
+        let token = bearer(
+            headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok()),
+        );
+        auth.authorize(token, scope, scene)
+            .map(|_| ())
+            .map_err(ApiError::from)
+    }
+
+    /// Whether a WebSocket `Origin` header is acceptable.
+    fn origin_allowed(&self, origin: Option<&str>) -> bool {
+        let Some(origin) = origin else { return true };
+        if !self.allowed_origins.is_empty() {
+            return self.allowed_origins.iter().any(|o| o == origin);
+        }
+        let host = origin
+            .strip_prefix("http://")
+            .or_else(|| origin.strip_prefix("https://"))
+            .unwrap_or("");
+        let host = host.rsplit_once(':').map_or(host, |(h, port)| {
+            if port.chars().all(|c| c.is_ascii_digit()) {
+                h
+            } else {
+                host
+            }
+        });
+        matches!(host, "localhost" | "127.0.0.1" | "[::1]")
     }
 
     /// Loads every `.rlt` file in `dir` (id = file stem). Bad files are reported and skipped; returns
@@ -192,6 +245,19 @@ impl IntoResponse for ApiError {
     }
 }
 
+impl From<AuthError> for ApiError {
+    fn from(e: AuthError) -> Self {
+        let (status, code) = match e {
+            AuthError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
+            AuthError::Forbidden(_) => (StatusCode::FORBIDDEN, "forbidden"),
+            AuthError::TooManySessions { .. } => {
+                (StatusCode::TOO_MANY_REQUESTS, "too_many_sessions")
+            }
+        };
+        ApiError::new(status, code, e.to_string())
+    }
+}
+
 impl From<RenderError> for ApiError {
     fn from(e: RenderError) -> Self {
         use crate::evaluate::RelightError;
@@ -252,6 +318,8 @@ pub fn router(state: Arc<AppState>) -> Router {
             "/v1/environments/{id}/coefficients",
             get(environment_coefficients),
         )
+        .route("/v1/admin/scenes", post(admin_load_scene))
+        .route("/v1/admin/scenes/{id}", delete(admin_unload_scene))
         .fallback(|| async {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
         })
@@ -273,8 +341,12 @@ async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     }
 }
 
-async fn list_scenes(State(s): State<Arc<AppState>>) -> Json<Vec<SceneInfo>> {
+async fn list_scenes(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+) -> Result<Json<Vec<SceneInfo>>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, None)?;
     let scenes = s
         .scenes
         .read()
@@ -282,14 +354,23 @@ async fn list_scenes(State(s): State<Arc<AppState>>) -> Json<Vec<SceneInfo>> {
         .iter()
         .map(|(id, f)| (id.clone(), f.clone()))
         .collect::<Vec<_>>();
-    Json(scenes.iter().map(|(id, f)| s.info(id, f)).collect())
+    // A key limited to some scenes sees only those.
+    Ok(Json(
+        scenes
+            .iter()
+            .filter(|(id, _)| s.authorize(&headers, Scope::Render, Some(id)).is_ok())
+            .map(|(id, f)| s.info(id, f))
+            .collect(),
+    ))
 }
 
 async fn get_scene(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
 ) -> Result<Json<SceneInfo>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, Some(&id))?;
     let f = s.scene(&id)?;
     Ok(Json(s.info(&id, &f)))
 }
@@ -324,10 +405,14 @@ fn parse_json<T: serde::de::DeserializeOwned>(
 async fn render(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Response {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
-    let result = render_inner(&s, &id, body).await;
+    let result = match s.authorize(&headers, Scope::Render, Some(&id)) {
+        Ok(()) => render_inner(&s, &id, body).await,
+        Err(e) => Err(e),
+    };
     if result.is_err() {
         s.metrics.errors.fetch_add(1, Ordering::Relaxed);
     }
@@ -403,8 +488,18 @@ async fn render_inner(
 async fn stream(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Response {
+    let origin = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok());
+    if !s.origin_allowed(origin) {
+        return ApiError::new(
+            StatusCode::FORBIDDEN,
+            "origin_not_allowed",
+            format!("origin {origin:?} is not allowed"),
+        )
+        .into_response();
+    }
     let scene = match s.scene(&id) {
         Ok(scene) => scene,
         Err(e) => return e.into_response(),
@@ -419,8 +514,12 @@ async fn stream(
     }
 }
 
-async fn list_environments(State(s): State<Arc<AppState>>) -> Json<Vec<String>> {
-    Json(s.environments.names())
+async fn list_environments(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+) -> Result<Json<Vec<String>>, ApiError> {
+    s.authorize(&headers, Scope::Render, None)?;
+    Ok(Json(s.environments.names()))
 }
 
 /// Reply to an environment upload.
@@ -434,9 +533,11 @@ struct Uploaded {
 
 async fn upload_environment(
     State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<Uploaded>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Upload, None)?;
     let body = body.map_err(|r| {
         if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::new(
@@ -535,12 +636,14 @@ fn default_resolution() -> u32 {
 async fn environment_coefficients(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
     query: Result<
         axum::extract::Query<CoefficientsQuery>,
         axum::extract::rejection::QueryRejection,
     >,
 ) -> Result<Json<protocol::SparseLighting>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, None)?;
     let q = query
         .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?
         .0;
@@ -606,6 +709,83 @@ async fn environment_coefficients(
             ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
         })??;
     Ok(Json(lighting))
+}
+
+/// `POST /v1/admin/scenes`: load (or reload) a transport file from the scenes directory.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LoadScene {
+    /// File name inside the server's scenes directory, e.g. `bunny.rlt`.
+    file: String,
+}
+
+async fn admin_load_scene(
+    State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<SceneInfo>, ApiError> {
+    s.authorize(&headers, Scope::Admin, None)?;
+    let req: LoadScene = parse_json(body)?;
+    let dir = s.scenes_dir.clone().ok_or_else(|| {
+        ApiError::new(
+            StatusCode::CONFLICT,
+            "no_scenes_dir",
+            "the server was started without a scenes directory",
+        )
+    })?;
+    let name = Path::new(&req.file);
+    let plain =
+        name.components().count() == 1 && name.extension().and_then(|e| e.to_str()) == Some("rlt");
+    if !plain {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_file_name",
+            "give a bare file name ending in .rlt",
+        ));
+    }
+    let path = dir.join(name);
+    let id = name
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default()
+        .to_string();
+    let file = tokio::task::spawn_blocking(move || TransportFile::read(&path))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
+        .map_err(|e| match e {
+            scenes::transport::TransportError::Io { .. } => {
+                ApiError::new(StatusCode::NOT_FOUND, "file_not_found", e.to_string())
+            }
+            e => ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_transport",
+                e.to_string(),
+            ),
+        })?;
+    let file = Arc::new(file);
+    s.scenes.write().unwrap().insert(id.clone(), file.clone());
+    tracing::info!(scene = %id, "scene loaded through the admin API");
+    Ok(Json(s.info(&id, &file)))
+}
+
+async fn admin_unload_scene(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+) -> Result<StatusCode, ApiError> {
+    s.authorize(&headers, Scope::Admin, None)?;
+    // Sessions streaming this scene hold their own reference and finish undisturbed.
+    match s.scenes.write().unwrap().remove(&id) {
+        Some(_) => {
+            tracing::info!(scene = %id, "scene unloaded through the admin API");
+            Ok(StatusCode::NO_CONTENT)
+        }
+        None => Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "unknown_scene",
+            format!("no scene {id:?}"),
+        )),
+    }
 }
 
 async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {

@@ -6,6 +6,7 @@
 //! [`raster::rasterize`] for vertex receivers, or the pixels themselves for pixel receivers →
 //! [`encode`] (tone map and PNG, or linear EXR).
 
+pub mod auth;
 pub mod encode;
 pub mod evaluate;
 pub mod http;

@@ -118,7 +118,7 @@ struct ServeArgs {
     /// Directory of environment maps (.exr, .hdr) requests may name [default: the bundled ones].
     #[arg(long)]
     environments: Option<PathBuf>,
-    /// Address to listen on. Without API keys (not implemented yet) only loopback is allowed.
+    /// Address to listen on. Without API keys only loopback is allowed.
     #[arg(long, default_value = "127.0.0.1:8080")]
     addr: std::net::SocketAddr,
     /// auto | cpu | gpu (the GPU backend is not built yet: auto uses the CPU).
@@ -127,6 +127,13 @@ struct ServeArgs {
     /// Largest request body, bytes.
     #[arg(long, default_value_t = 1 << 20)]
     max_body_bytes: usize,
+    /// API key file (TOML, see server/src/auth.rs); the RELIGHT_API_KEYS environment variable may hold
+    /// the same text instead. With keys, non-loopback addresses are allowed.
+    #[arg(long)]
+    keys: Option<PathBuf>,
+    /// Origin a browser may open WebSocket sessions from (repeatable); default: localhost origins.
+    #[arg(long = "allowed-origin")]
+    allowed_origins: Vec<String>,
 }
 
 #[derive(Subcommand)]
@@ -347,6 +354,8 @@ fn main() -> Result<()> {
                     addr,
                     backend: "auto".into(),
                     max_body_bytes: 1 << 20,
+                    keys: None,
+                    allowed_origins: Vec::new(),
                 })?;
             }
         }
@@ -445,8 +454,24 @@ fn serve(args: &ServeArgs) -> Result<()> {
         "gpu" => bail!("--backend gpu: the GPU backend is not built yet; use cpu or auto"),
         other => bail!("unknown backend {other:?}: expected auto, cpu or gpu"),
     }
-    if !args.addr.ip().is_loopback() {
-        bail!("refusing to listen on {}: API keys are not implemented yet, so the server binds only to loopback", args.addr);
+    let keys = match (&args.keys, std::env::var("RELIGHT_API_KEYS")) {
+        (Some(path), _) => Some(
+            std::fs::read_to_string(path)
+                .with_context(|| format!("reading API keys from {}", path.display()))?,
+        ),
+        (None, Ok(text)) => Some(text),
+        (None, Err(_)) => None,
+    };
+    let auth = keys
+        .map(|text| {
+            relight_server::auth::Auth::parse(&text).map_err(|e| anyhow::anyhow!("API keys: {e}"))
+        })
+        .transpose()?;
+    if auth.is_none() && !args.addr.ip().is_loopback() {
+        bail!(
+            "refusing to listen on {}: without API keys (--keys or RELIGHT_API_KEYS) the server binds only to loopback",
+            args.addr
+        );
     }
     let env_dir = args
         .environments
@@ -454,13 +479,18 @@ fn serve(args: &ServeArgs) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"));
     let environments = EnvironmentLibrary::from_dir(&env_dir)
         .with_context(|| format!("reading environments from {}", env_dir.display()))?;
-    let state = std::sync::Arc::new(AppState::new(
+    let mut state = AppState::new(
         environments,
         Limits {
             max_body_bytes: args.max_body_bytes,
             ..Limits::default()
         },
-    ));
+    );
+    let keyed = auth.is_some();
+    state.auth = auth;
+    state.allowed_origins = args.allowed_origins.clone();
+    state.scenes_dir = Some(args.scenes.clone());
+    let state = std::sync::Arc::new(state);
     let failed = state
         .load_dir(&args.scenes)
         .with_context(|| format!("reading scenes from {}", args.scenes.display()))?;
@@ -481,13 +511,18 @@ fn serve(args: &ServeArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ");
         println!(
-            "relight serving {} on http://{} (CPU backend; API keys not configured, loopback only)",
+            "relight serving {} on http://{} (CPU backend; {})",
             if scenes.is_empty() {
                 "no scenes".to_string()
             } else {
                 scenes
             },
-            listener.local_addr()?
+            listener.local_addr()?,
+            if keyed {
+                "API keys required"
+            } else {
+                "no API keys: loopback only"
+            }
         );
         http::serve(listener, state, http::shutdown_signal()).await?;
         anyhow::Ok(())

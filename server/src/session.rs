@@ -16,6 +16,7 @@ use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
 use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 use scenes::transport::TransportFile;
 
+use crate::auth::{AuthError, Scope};
 use crate::encode::{encode, ToneMap};
 use crate::http::{ApiError, AppState};
 use crate::render::{render_frame, resolve_lighting, validate_output, RenderError, Timings};
@@ -43,6 +44,14 @@ impl SessionState {
     }
 }
 
+/// Who is on the other end: greeted yet, under which key, and how far it has acknowledged.
+#[derive(Default)]
+struct Peer {
+    greeted: bool,
+    key: Option<String>,
+    acked: Option<u32>,
+}
+
 /// A rendered frame ready to send.
 type Rendered = Result<(Vec<u8>, u32, u32, Timings, u32), RenderError>;
 
@@ -54,7 +63,10 @@ pub async fn run(
     scene: Arc<TransportFile>,
 ) {
     let max_in_flight = state.limits.max_in_flight.max(1);
-    let mut hello = false;
+    let mut peer = Peer::default();
+    let rate = state.limits.max_messages_per_second.max(1) as f64;
+    let mut budget = 2.0 * rate;
+    let mut last_refill = std::time::Instant::now();
     let mut session = SessionState {
         lighting: BTreeMap::new(),
         resolution: scene.meta.resolution,
@@ -64,15 +76,14 @@ pub async fn run(
     };
     let mut dirty = false;
     let mut next_frame = 0u32;
-    let mut acked: Option<u32> = None;
     let mut rendering: Option<tokio::task::JoinHandle<Rendered>> = None;
     state.sessions_changed(1);
     loop {
-        let in_flight = match acked {
+        let in_flight = match peer.acked {
             Some(a) => next_frame.saturating_sub(a + 1),
             None => next_frame,
         };
-        if hello && dirty && rendering.is_none() && in_flight < max_in_flight {
+        if peer.greeted && dirty && rendering.is_none() && in_flight < max_in_flight {
             dirty = false;
             let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
             rendering = Some(tokio::spawn(async move {
@@ -101,6 +112,14 @@ pub async fn run(
                     Message::Binary(_) => { let _ = send_error(&mut socket, "binary_not_accepted", "control messages are JSON text".into(), None).await; continue; }
                     _ => continue,
                 };
+                // Token bucket: `rate` messages a second sustained, bursts of twice that.
+                budget = (budget + last_refill.elapsed().as_secs_f64() * rate).min(2.0 * rate);
+                last_refill = std::time::Instant::now();
+                if budget < 1.0 {
+                    let _ = send_error(&mut socket, "rate_limited", format!("more than {rate} messages a second; message dropped"), None).await;
+                    continue;
+                }
+                budget -= 1.0;
                 if text.len() > state.limits.max_body_bytes {
                     let _ = send_error(&mut socket, "message_too_large", format!("{} bytes exceed {}", text.len(), state.limits.max_body_bytes), None).await;
                     continue;
@@ -110,7 +129,7 @@ pub async fn run(
                     Err(e) => { let _ = send_error(&mut socket, if e.is_syntax() || e.is_eof() { "invalid_json" } else { "invalid_message" }, e.to_string(), None).await; continue; }
                 };
                 let changes_frame = !matches!(control, ControlMessage::Ack { .. } | ControlMessage::Hello { .. });
-                match handle(control, &mut hello, &mut session, &mut acked, &state, &id, &scene).await {
+                match handle(control, &mut peer, &mut session, &state, &id, &scene).await {
                     Ok(reply) => {
                         if let Some(reply) = reply {
                             if send_json(&mut socket, &reply).await.is_err() { break; }
@@ -123,7 +142,15 @@ pub async fn run(
                             dirty = true;
                         }
                     }
-                    Err((code, message, seq)) => { if send_error(&mut socket, &code, message, seq).await.is_err() { break; } }
+                    Err((code, message, seq)) => {
+                        let fatal = matches!(code.as_str(), "unauthorized" | "forbidden" | "too_many_sessions");
+                        if send_error(&mut socket, &code, message, seq).await.is_err() || fatal {
+                            if fatal {
+                                let _ = socket.send(Message::Close(Some(axum::extract::ws::CloseFrame { code: 1008, reason: code.into() }))).await;
+                            }
+                            break;
+                        }
+                    }
                 }
             }
             result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
@@ -150,6 +177,9 @@ pub async fn run(
         }
     }
     state.sessions_changed(-1);
+    if let (Some(auth), Some(name)) = (&state.auth, &peer.key) {
+        auth.close_session(name);
+    }
 }
 
 fn render_snapshot(scene: &TransportFile, s: &SessionState) -> Rendered {
@@ -172,22 +202,33 @@ type HandleError = (String, String, Option<u32>);
 
 async fn handle(
     msg: ControlMessage,
-    hello: &mut bool,
+    peer: &mut Peer,
     session: &mut SessionState,
-    acked: &mut Option<u32>,
     state: &Arc<AppState>,
     id: &str,
     scene: &Arc<TransportFile>,
 ) -> Result<Option<ServerMessage>, HandleError> {
-    if !*hello && !matches!(msg, ControlMessage::Hello { .. }) {
+    if !peer.greeted && !matches!(msg, ControlMessage::Hello { .. }) {
         return Err(("hello_required".into(), "send hello first".into(), None));
     }
     match msg {
-        ControlMessage::Hello { protocol_version, .. } => {
+        ControlMessage::Hello { protocol_version, token } => {
+            if peer.greeted {
+                return Err(("already_greeted".into(), "hello was already received".into(), None));
+            }
             if protocol_version != PROTOCOL_VERSION {
                 return Err(("protocol_version".into(), format!("server speaks protocol {PROTOCOL_VERSION}, client {protocol_version}"), None));
             }
-            *hello = true;
+            if let Some(auth) = &state.auth {
+                let deny = |e: AuthError| {
+                    let api = ApiError::from(e);
+                    (api.code().to_string(), api.message().to_string(), None)
+                };
+                let name = auth.authorize(token.as_deref(), Scope::Render, Some(id)).map_err(deny)?;
+                auth.open_session(&name).map_err(deny)?;
+                peer.key = Some(name);
+            }
+            peer.greeted = true;
             Ok(Some(ServerMessage::Welcome { scene: Box::new(state.info(id, scene)), max_in_flight: state.limits.max_in_flight.max(1) }))
         }
         ControlMessage::SetLighting { seq, lighting } => {
@@ -242,7 +283,7 @@ async fn handle(
             }
         }
         ControlMessage::Ack { frame } => {
-            *acked = Some(acked.map_or(frame, |a| a.max(frame)));
+            peer.acked = Some(peer.acked.map_or(frame, |a| a.max(frame)));
             Ok(None)
         }
     }

@@ -1,48 +1,15 @@
 //! The HTTP API, driven by a real HTTP client against the real server on an ephemeral loopback port.
 
-use std::path::PathBuf;
+mod common;
+
 use std::sync::Arc;
 
-use indicatif::ProgressBar;
 use protocol::api::{ImageFormat, LightingSpec, OutputSpec, RenderRequest, SceneInfo};
 use protocol::Weighting;
 use relight_server::http::{serve, AppState, Limits};
-use relight_server::render::{render_encoded, EnvironmentLibrary};
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
-use scenes::manifest::SceneManifest;
-use scenes::Scene;
+use relight_server::render::render_encoded;
 use serde_json::{json, Value};
-
-const SCENE: &str = r#"
-name = "http-plane"
-default_camera = "top"
-[[objects]]
-name = "floor"
-plane = { size = 2.0, subdivisions = 4 }
-material = "m"
-[[objects]]
-name = "roof"
-plane = { size = 0.5 }
-translation = [0.0, 0.6, 0.0]
-material = "m"
-[materials.m]
-type = "lambertian"
-albedo = [0.6, 0.5, 0.4]
-[cameras.top]
-origin = [0.0, 2.0, 2.0]
-target = [0.0, 0.0, 0.0]
-up = [0.0, 1.0, 0.0]
-fov_x_deg = 60.0
-width = 64
-height = 48
-"#;
-
-fn envs() -> EnvironmentLibrary {
-    EnvironmentLibrary::from_dir(
-        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"),
-    )
-    .unwrap()
-}
+use std::path::PathBuf;
 
 struct Server {
     base: String,
@@ -53,34 +20,14 @@ struct Server {
 }
 
 async fn start() -> Server {
-    let manifest = SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap();
-    let scene = Scene::from_manifest(manifest).unwrap();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &BakeSettings {
-            resolution: 8,
-            samples_per_texel: 1,
-            ..BakeSettings::default()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
-    let state = Arc::new(AppState::new(
-        envs(),
-        Limits {
-            max_body_bytes: 64 * 1024,
-            render_workers: 2,
-            max_in_flight: 2,
-            max_upload_bytes: 1 << 20,
-            max_uploads: 4,
-        },
-    ));
-    state
-        .scenes
-        .write()
-        .unwrap()
-        .insert("plane".into(), Arc::new(file));
+    let state = Arc::new(common::plane_state(Limits {
+        max_body_bytes: 64 * 1024,
+        render_workers: 2,
+        max_in_flight: 2,
+        max_upload_bytes: 1 << 20,
+        max_uploads: 4,
+        ..Limits::default()
+    }));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let (tx, rx) = tokio::sync::oneshot::channel();
@@ -306,24 +253,12 @@ async fn scenes_render_and_errors() {
 fn bad_transport_files_are_skipped_at_load() {
     let dir = std::env::temp_dir().join(format!("relight-load-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let manifest = SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap();
-    let scene = Scene::from_manifest(manifest).unwrap();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &BakeSettings {
-            resolution: 8,
-            samples_per_texel: 1,
-            ..BakeSettings::default()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = common::plane_transport();
     file.write(&dir.join("good.rlt")).unwrap();
     let bytes = std::fs::read(dir.join("good.rlt")).unwrap();
     std::fs::write(dir.join("cut.rlt"), &bytes[..bytes.len() / 3]).unwrap();
     std::fs::write(dir.join("notes.txt"), "not a scene").unwrap();
-    let state = AppState::new(envs(), Limits::default());
+    let state = AppState::new(common::bundled_environments(), Limits::default());
     let failed = state.load_dir(&dir).unwrap();
     assert_eq!(
         state.scenes.read().unwrap().keys().collect::<Vec<_>>(),

@@ -1,78 +1,27 @@
 //! WebSocket sessions against the real server on an ephemeral loopback port.
 
-use std::path::PathBuf;
+mod common;
+
 use std::sync::Arc;
 use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
-use indicatif::ProgressBar;
 use protocol::stream::{FrameHeader, ServerMessage};
-use relight_server::http::{serve, AppState, Limits};
-use relight_server::render::EnvironmentLibrary;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
-use scenes::manifest::SceneManifest;
-use scenes::Scene;
+use relight_server::http::Limits;
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;
 
 type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-const SCENE: &str = r#"
-name = "ws-plane"
-default_camera = "top"
-[[objects]]
-name = "floor"
-plane = { size = 2.0, subdivisions = 8 }
-material = "m"
-[materials.m]
-type = "lambertian"
-albedo = [0.6, 0.5, 0.4]
-[cameras.top]
-origin = [0.0, 2.0, 2.0]
-target = [0.0, 0.0, 0.0]
-up = [0.0, 1.0, 0.0]
-fov_x_deg = 60.0
-width = 96
-height = 64
-"#;
-
 async fn start() -> String {
-    let scene =
-        Scene::from_manifest(SceneManifest::parse(SCENE, PathBuf::from("."), "inline").unwrap())
-            .unwrap();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &BakeSettings {
-            resolution: 8,
-            samples_per_texel: 1,
-            ..BakeSettings::default()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
-    let envs = EnvironmentLibrary::from_dir(
-        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"),
-    )
-    .unwrap();
-    let state = Arc::new(AppState::new(
-        envs,
-        Limits {
-            max_body_bytes: 64 * 1024,
-            render_workers: 2,
-            max_in_flight: 2,
-            ..Limits::default()
-        },
-    ));
-    state
-        .scenes
-        .write()
-        .unwrap()
-        .insert("plane".into(), Arc::new(file));
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(serve(listener, state, std::future::pending()));
+    let state = common::plane_state(Limits {
+        max_body_bytes: 64 * 1024,
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
     format!("ws://{addr}/v1/scenes/plane/stream")
 }
 
@@ -152,8 +101,8 @@ async fn session_flow_errors_and_delta_equals_full() {
 
     send(&mut ws, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "environment", "name": "sunset", "terms": 64}})).await;
     let (h, img) = expect_frame(&mut ws).await;
-    assert_eq!((h.frame, h.control_seq, h.width, h.height), (0, 1, 96, 64));
-    assert_eq!(image::load_from_memory(&img).unwrap().width(), 96);
+    assert_eq!((h.frame, h.control_seq, h.width, h.height), (0, 1, 64, 48));
+    assert_eq!(image::load_from_memory(&img).unwrap().width(), 64);
     send(&mut ws, json!({"type": "ack", "frame": 0})).await;
 
     // Recoverable errors, each with its code and the message's seq.

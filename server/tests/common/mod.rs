@@ -1,0 +1,85 @@
+//! Shared set-up of the server integration tests: a small baked scene and a server on an ephemeral
+//! loopback port. Each test binary uses a different part of it.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+use relight_server::http::{serve, AppState, Limits};
+use relight_server::render::EnvironmentLibrary;
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::manifest::SceneManifest;
+use scenes::transport::TransportFile;
+use scenes::Scene;
+
+/// A floor with a roof above it, a 64×48 preset camera, baked at 8² per face.
+pub const PLANE_SCENE: &str = r#"
+name = "test-plane"
+default_camera = "top"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 4 }
+material = "m"
+[[objects]]
+name = "roof"
+plane = { size = 0.5 }
+translation = [0.0, 0.6, 0.0]
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.6, 0.5, 0.4]
+[cameras.top]
+origin = [0.0, 2.0, 2.0]
+target = [0.0, 0.0, 0.0]
+up = [0.0, 1.0, 0.0]
+fov_x_deg = 60.0
+width = 64
+height = 48
+"#;
+
+/// The baked plane scene.
+pub fn plane_transport() -> TransportFile {
+    let scene = Scene::from_manifest(
+        SceneManifest::parse(PLANE_SCENE, PathBuf::from("."), "inline").unwrap(),
+    )
+    .unwrap();
+    bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
+/// The bundled environments.
+pub fn bundled_environments() -> EnvironmentLibrary {
+    EnvironmentLibrary::from_dir(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/assets/envs"),
+    )
+    .unwrap()
+}
+
+/// A state with the plane scene loaded as `plane`.
+pub fn plane_state(limits: Limits) -> AppState {
+    let state = AppState::new(bundled_environments(), limits);
+    state
+        .scenes
+        .write()
+        .unwrap()
+        .insert("plane".into(), Arc::new(plane_transport()));
+    state
+}
+
+/// Serves `state` on an ephemeral loopback port until the test ends; returns `host:port`.
+pub async fn spawn(state: Arc<AppState>) -> String {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    tokio::spawn(serve(listener, state, std::future::pending()));
+    addr
+}

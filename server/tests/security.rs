@@ -1,0 +1,327 @@
+//! API keys, origins, rate limits and the admin API, over real HTTP and WebSocket connections.
+
+mod common;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use relight_server::auth::Auth;
+use relight_server::http::{AppState, Limits};
+use serde_json::{json, Value};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::Message;
+
+const KEYS: &str = r#"
+[[keys]]
+name = "viewer"
+token = "viewer-token-0123456789"
+scopes = ["render"]
+scenes = ["plane"]
+max_sessions = 1
+[[keys]]
+name = "ops"
+token = "ops-token-0123456789abc"
+scopes = ["render", "upload", "admin"]
+"#;
+
+const VIEWER: &str = "viewer-token-0123456789";
+const OPS: &str = "ops-token-0123456789abc";
+
+async fn keyed_server(dir: Option<std::path::PathBuf>) -> (String, Arc<AppState>) {
+    let mut state = common::plane_state(Limits {
+        max_messages_per_second: 5,
+        ..Limits::default()
+    });
+    state.auth = Some(Auth::parse(KEYS).unwrap());
+    state.scenes_dir = dir;
+    let state = Arc::new(state);
+    (common::spawn(state.clone()).await, state)
+}
+
+async fn code(r: reqwest::Response) -> (u16, String) {
+    let status = r.status().as_u16();
+    let v: Value = r.json().await.unwrap();
+    (status, v["code"].as_str().unwrap_or_default().to_string())
+}
+
+fn render_body() -> String {
+    json!({"lighting": {"kind": "environment", "name": "sunset", "terms": 20}}).to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn http_requests_need_a_key_with_the_right_scope() {
+    let (addr, _) = keyed_server(None).await;
+    let c = reqwest::Client::new();
+    let url = |p: &str| format!("http://{addr}{p}");
+    // Health stays open for probes.
+    assert_eq!(c.get(url("/healthz")).send().await.unwrap().status(), 200);
+    assert_eq!(
+        code(c.get(url("/v1/scenes")).send().await.unwrap()).await,
+        (401, "unauthorized".into())
+    );
+    assert_eq!(
+        code(
+            c.get(url("/v1/scenes"))
+                .bearer_auth("wrong-token-0123456789")
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (401, "unauthorized".into())
+    );
+    let list: Vec<Value> = c
+        .get(url("/v1/scenes"))
+        .bearer_auth(VIEWER)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(list.len(), 1);
+    let render = |token: &'static str| {
+        c.post(url("/v1/scenes/plane/render"))
+            .bearer_auth(token)
+            .body(render_body())
+            .send()
+    };
+    assert_eq!(render(VIEWER).await.unwrap().status(), 200);
+    assert_eq!(
+        code(
+            c.post(url("/v1/scenes/plane/render"))
+                .body(render_body())
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (401, "unauthorized".into())
+    );
+    // Scope: the viewer may not upload or administer.
+    assert_eq!(
+        code(
+            c.post(url("/v1/environments"))
+                .bearer_auth(VIEWER)
+                .body(vec![0u8; 16])
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (403, "forbidden".into())
+    );
+    assert_eq!(
+        code(
+            c.delete(url("/v1/admin/scenes/plane"))
+                .bearer_auth(VIEWER)
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (403, "forbidden".into())
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
+    let (addr, _) = keyed_server(None).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let hello =
+        |token: &str| json!({"type": "hello", "protocol_version": 1, "token": token}).to_string();
+
+    // A wrong token: an error, then the server closes the session.
+    let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    ws.send(Message::Text(hello("nope-nope-nope-nope").into()))
+        .await
+        .unwrap();
+    let m = ws.next().await.unwrap().unwrap();
+    assert!(m.to_text().unwrap().contains("unauthorized"), "{m:?}");
+    let closed = tokio::time::timeout(Duration::from_secs(5), ws.next())
+        .await
+        .unwrap();
+    assert!(
+        matches!(closed, Some(Ok(Message::Close(_))) | None),
+        "{closed:?}"
+    );
+
+    // The viewer's quota is one session.
+    let (mut a, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    a.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+    assert!(a
+        .next()
+        .await
+        .unwrap()
+        .unwrap()
+        .to_text()
+        .unwrap()
+        .contains("welcome"));
+    let (mut b, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    b.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+    assert!(b
+        .next()
+        .await
+        .unwrap()
+        .unwrap()
+        .to_text()
+        .unwrap()
+        .contains("too_many_sessions"));
+    // Closing the first frees the slot.
+    a.close(None).await.unwrap();
+    drop(a);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (mut c, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+    c.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+    assert!(c
+        .next()
+        .await
+        .unwrap()
+        .unwrap()
+        .to_text()
+        .unwrap()
+        .contains("welcome"));
+
+    // Rate limit: 5 messages a second with bursts of 10; a flood gets rate_limited and the session
+    // stays usable.
+    for seq in 0..30 {
+        c.send(Message::Text(
+            json!({"type": "set_mode", "seq": seq, "mode": "wavelet"})
+                .to_string()
+                .into(),
+        ))
+        .await
+        .unwrap();
+    }
+    let mut limited = 0;
+    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_millis(800), c.next()).await {
+        if m.to_text().is_ok_and(|t| t.contains("rate_limited")) {
+            limited += 1;
+        }
+    }
+    assert!(limited >= 15, "{limited} of 30 messages were rate limited");
+
+    // A foreign Origin is refused before the upgrade.
+    let mut req = url.as_str().into_client_request().unwrap();
+    req.headers_mut()
+        .insert("origin", "https://evil.example".parse().unwrap());
+    match tokio_tungstenite::connect_async(req).await.unwrap_err() {
+        tokio_tungstenite::tungstenite::Error::Http(resp) => assert_eq!(resp.status(), 403),
+        e => panic!("unexpected {e}"),
+    }
+    let mut req = url.as_str().into_client_request().unwrap();
+    req.headers_mut()
+        .insert("origin", "http://localhost:5173".parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(req).await.is_ok());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scenes_load_and_unload_while_another_streams() {
+    let dir = std::env::temp_dir().join(format!("relight-admin-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    common::plane_transport()
+        .write(&dir.join("second.rlt"))
+        .unwrap();
+    std::fs::write(dir.join("broken.rlt"), b"RLTRANS\0 nope").unwrap();
+    let (addr, _) = keyed_server(Some(dir.clone())).await;
+    let c = reqwest::Client::new();
+    let url = |p: &str| format!("http://{addr}{p}");
+
+    // A session streams `plane` throughout.
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))
+            .await
+            .unwrap();
+    ws.send(Message::Text(
+        json!({"type": "hello", "protocol_version": 1, "token": OPS})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    ws.next().await.unwrap().unwrap();
+    let frame = |seq: u32| {
+        json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "city", "terms": 10 + seq}}).to_string()
+    };
+    ws.send(Message::Text(frame(1).into())).await.unwrap();
+    assert!(matches!(
+        ws.next().await.unwrap().unwrap(),
+        Message::Binary(_)
+    ));
+
+    let load = |file: &str| {
+        c.post(url("/v1/admin/scenes"))
+            .bearer_auth(OPS)
+            .body(json!({"file": file}).to_string())
+            .send()
+    };
+    let r = load("second.rlt").await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(
+        c.post(url("/v1/scenes/second/render"))
+            .bearer_auth(OPS)
+            .body(render_body())
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
+    assert_eq!(
+        code(load("broken.rlt").await.unwrap()).await,
+        (422, "invalid_transport".into())
+    );
+    assert_eq!(
+        code(load("missing.rlt").await.unwrap()).await,
+        (404, "file_not_found".into())
+    );
+    assert_eq!(
+        code(load("../etc/passwd").await.unwrap()).await,
+        (422, "invalid_file_name".into())
+    );
+
+    // Unload the streamed scene: new requests see it gone, the open session keeps streaming.
+    assert_eq!(
+        c.delete(url("/v1/admin/scenes/plane"))
+            .bearer_auth(OPS)
+            .send()
+            .await
+            .unwrap()
+            .status(),
+        204
+    );
+    assert_eq!(
+        code(
+            c.get(url("/v1/scenes/plane"))
+                .bearer_auth(OPS)
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (404, "unknown_scene".into())
+    );
+    assert_eq!(
+        code(
+            c.delete(url("/v1/admin/scenes/plane"))
+                .bearer_auth(OPS)
+                .send()
+                .await
+                .unwrap()
+        )
+        .await,
+        (404, "unknown_scene".into())
+    );
+    ws.send(Message::Text(
+        json!({"type": "ack", "frame": 0}).to_string().into(),
+    ))
+    .await
+    .unwrap();
+    ws.send(Message::Text(frame(2).into())).await.unwrap();
+    assert!(matches!(
+        ws.next().await.unwrap().unwrap(),
+        Message::Binary(_)
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
