@@ -87,6 +87,8 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// Directory the admin API loads transport files from.
     pub scenes_dir: Option<std::path::PathBuf>,
+    /// Becomes `true` when the server starts shutting down.
+    pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
 }
 
 impl AppState {
@@ -101,6 +103,7 @@ impl AppState {
             auth: None,
             allowed_origins: Vec::new(),
             scenes_dir: None,
+            shutdown: tokio::sync::watch::Sender::new(false),
         }
     }
 
@@ -821,6 +824,12 @@ pub async fn serve(
     state: Arc<AppState>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    let st = state.clone();
+    let shutdown = async move {
+        shutdown.await;
+        // Sessions see this, finish the frame they render and close with a reason.
+        let _ = st.shutdown.send(true);
+    };
     axum::serve(listener, router(state))
         .with_graceful_shutdown(shutdown)
         .await

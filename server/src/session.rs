@@ -78,6 +78,7 @@ pub async fn run(
     let mut next_frame = 0u32;
     let mut rendering: Option<tokio::task::JoinHandle<Rendered>> = None;
     state.sessions_changed(1);
+    let mut shutdown = state.shutdown.subscribe();
     loop {
         let in_flight = match peer.acked {
             Some(a) => next_frame.saturating_sub(a + 1),
@@ -100,6 +101,14 @@ pub async fn run(
             }));
         }
         tokio::select! {
+            _ = shutdown.changed() => {
+                // Let the frame in progress finish, then say why the session ends.
+                if let Some(task) = rendering.take() {
+                    let _ = task.await;
+                }
+                let _ = socket.send(Message::Close(Some(axum::extract::ws::CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
+                break;
+            }
             msg = tokio::time::timeout(Duration::from_secs(300), socket.recv()) => {
                 let msg = match msg {
                     Err(_) => { let _ = send_error(&mut socket, "idle_timeout", "no message for 300 s".into(), None).await; break; }

@@ -205,3 +205,30 @@ async fn unknown_scene_is_refused_before_upgrade() {
         e => panic!("unexpected {e}"),
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_closes_sessions_with_a_reason() {
+    let state = Arc::new(common::plane_state(Limits::default()));
+    let (addr, stop, task) = common::spawn_stoppable(state).await;
+    let mut ws = connect(&format!("ws://{addr}/v1/scenes/plane/stream")).await;
+    hello(&mut ws).await;
+    stop.send(()).unwrap();
+    let m = tokio::time::timeout(Duration::from_secs(10), ws.next())
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    match m {
+        Message::Close(Some(frame)) => {
+            assert_eq!(u16::from(frame.code), 1001);
+            assert_eq!(frame.reason.as_str(), "server shutting down");
+        }
+        other => panic!("expected a close frame, got {other:?}"),
+    }
+    drop(ws);
+    tokio::time::timeout(Duration::from_secs(10), task)
+        .await
+        .expect("server stops")
+        .unwrap()
+        .unwrap();
+}

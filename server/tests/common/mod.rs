@@ -83,3 +83,20 @@ pub async fn spawn(state: Arc<AppState>) -> String {
     tokio::spawn(serve(listener, state, std::future::pending()));
     addr
 }
+
+/// Like [`spawn`], with a trigger for graceful shutdown and the server task to await.
+pub async fn spawn_stoppable(
+    state: Arc<AppState>,
+) -> (
+    String,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<std::io::Result<()>>,
+) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(serve(listener, state, async {
+        let _ = rx.await;
+    }));
+    (addr, tx, task)
+}
