@@ -132,6 +132,42 @@ impl Default for OutputSpec {
     }
 }
 
+/// Most requests one `POST /v1/scenes/{id}/render-batch` may carry.
+pub const MAX_BATCH: usize = 64;
+
+/// `POST /v1/scenes/{id}/render-batch`: rendered in parallel, answered as newline-delimited JSON
+/// [`BatchItem`]s in the order they finish.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatchRequest {
+    /// The renders, at most [`MAX_BATCH`].
+    pub requests: Vec<RenderRequest>,
+}
+
+/// One line of a batch response.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BatchItem {
+    /// Position of the request in the batch.
+    pub index: usize,
+    /// HTTP status the request alone would have had.
+    pub status: u16,
+    /// MIME type of the image (success only).
+    #[serde(default)]
+    pub content_type: Option<String>,
+    /// Image size (success only).
+    #[serde(default)]
+    pub width: u32,
+    /// Image size (success only).
+    #[serde(default)]
+    pub height: u32,
+    /// The encoded image, base64 (standard alphabet, padded).
+    #[serde(default)]
+    pub image_base64: Option<String>,
+    /// The error (failure only).
+    #[serde(default)]
+    pub error: Option<ErrorBody>,
+}
+
 /// `GET /v1/scenes/{id}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneInfo {

@@ -310,6 +310,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes", get(list_scenes))
         .route("/v1/scenes/{id}", get(get_scene))
         .route("/v1/scenes/{id}/render", post(render))
+        .route("/v1/scenes/{id}/render-batch", post(render_batch))
         .route("/v1/scenes/{id}/stream", get(stream))
         .route(
             "/v1/environments",
@@ -422,13 +423,22 @@ async fn render(
     result.into_response()
 }
 
-async fn render_inner(
+/// One finished render.
+struct Rendered {
+    bytes: Vec<u8>,
+    width: u32,
+    height: u32,
+    format: protocol::api::ImageFormat,
+    queued: std::time::Duration,
+    timings: crate::render::Timings,
+}
+
+/// Renders one request on the worker pool and counts it.
+async fn render_one(
     s: &Arc<AppState>,
-    id: &str,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<Response, ApiError> {
-    let scene = s.scene(id)?;
-    let req: RenderRequest = parse_json(body)?;
+    scene: Arc<TransportFile>,
+    req: RenderRequest,
+) -> Result<Rendered, ApiError> {
     let start = Instant::now();
     let _permit = s.workers.acquire().await.map_err(|_| {
         ApiError::new(
@@ -457,7 +467,6 @@ async fn render_inner(
             e.to_string(),
         )
     })??;
-    let (w, h) = (frame.width, frame.height);
     let m = &s.metrics;
     m.frames.fetch_add(1, Ordering::Relaxed);
     m.evaluate_us
@@ -466,26 +475,105 @@ async fn render_inner(
         .fetch_add(t.rasterize.as_micros() as u64, Ordering::Relaxed);
     m.encode_us
         .fetch_add(t.encode.as_micros() as u64, Ordering::Relaxed);
+    Ok(Rendered {
+        bytes,
+        width: frame.width,
+        height: frame.height,
+        format,
+        queued,
+        timings: t,
+    })
+}
+
+async fn render_inner(
+    s: &Arc<AppState>,
+    id: &str,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    let scene = s.scene(id)?;
+    let req: RenderRequest = parse_json(body)?;
+    let r = render_one(s, scene, req).await?;
     let ms = |d: std::time::Duration| {
         HeaderValue::from_str(&format!("{:.3}", d.as_secs_f64() * 1e3)).unwrap()
     };
     let mut resp = (
         StatusCode::OK,
-        [(header::CONTENT_TYPE, format.mime())],
-        bytes,
+        [(header::CONTENT_TYPE, r.format.mime())],
+        r.bytes,
     )
         .into_response();
     let hm = resp.headers_mut();
-    hm.insert("x-relight-queue-ms", ms(queued));
-    hm.insert("x-relight-lighting-ms", ms(t.lighting));
-    hm.insert("x-relight-evaluate-ms", ms(t.evaluate));
-    hm.insert("x-relight-rasterize-ms", ms(t.rasterize));
-    hm.insert("x-relight-encode-ms", ms(t.encode));
+    hm.insert("x-relight-queue-ms", ms(r.queued));
+    hm.insert("x-relight-lighting-ms", ms(r.timings.lighting));
+    hm.insert("x-relight-evaluate-ms", ms(r.timings.evaluate));
+    hm.insert("x-relight-rasterize-ms", ms(r.timings.rasterize));
+    hm.insert("x-relight-encode-ms", ms(r.timings.encode));
     hm.insert(
         "x-relight-size",
-        HeaderValue::from_str(&format!("{w}x{h}")).unwrap(),
+        HeaderValue::from_str(&format!("{}x{}", r.width, r.height)).unwrap(),
     );
     Ok(resp)
+}
+
+async fn render_batch(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, Some(&id))?;
+    let scene = s.scene(&id)?;
+    let batch: protocol::api::BatchRequest = parse_json(body)?;
+    if batch.requests.is_empty() || batch.requests.len() > protocol::api::MAX_BATCH {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_batch_size",
+            format!("a batch holds 1 to {} requests", protocol::api::MAX_BATCH),
+        ));
+    }
+    let (tx, rx) =
+        tokio::sync::mpsc::channel::<Result<Bytes, std::convert::Infallible>>(batch.requests.len());
+    for (index, req) in batch.requests.into_iter().enumerate() {
+        let (s, scene, tx) = (s.clone(), scene.clone(), tx.clone());
+        tokio::spawn(async move {
+            let item = match render_one(&s, scene, req).await {
+                Ok(r) => protocol::api::BatchItem {
+                    index,
+                    status: 200,
+                    content_type: Some(r.format.mime().into()),
+                    width: r.width,
+                    height: r.height,
+                    image_base64: Some(base64::Engine::encode(
+                        &base64::engine::general_purpose::STANDARD,
+                        &r.bytes,
+                    )),
+                    error: None,
+                },
+                Err(e) => protocol::api::BatchItem {
+                    index,
+                    status: e.status.as_u16(),
+                    content_type: None,
+                    width: 0,
+                    height: 0,
+                    image_base64: None,
+                    error: Some(e.body),
+                },
+            };
+            let mut line = serde_json::to_vec(&item).expect("batch items serialize");
+            line.push(b'\n');
+            let _ = tx.send(Ok(Bytes::from(line))).await;
+        });
+    }
+    drop(tx);
+    let stream = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|item| (item, rx))
+    });
+    Ok((
+        [(header::CONTENT_TYPE, "application/x-ndjson")],
+        axum::body::Body::from_stream(stream),
+    )
+        .into_response())
 }
 
 async fn stream(

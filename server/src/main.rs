@@ -18,6 +18,7 @@ use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncatio
 use scenes::{load_environment, Scene};
 
 mod bench;
+mod client;
 
 #[derive(Parser)]
 #[command(
@@ -219,6 +220,11 @@ enum Command {
         #[command(flatten)]
         serve: ServeArgs,
     },
+    /// Drive a running server (studio pipelines).
+    Client {
+        #[command(subcommand)]
+        command: client::ClientCommand,
+    },
     /// Benchmarks; print figures and ratios (see docs/BENCHMARKS.md).
     Bench {
         #[command(subcommand)]
@@ -360,6 +366,7 @@ fn main() -> Result<()> {
             }
         }
         Command::Serve { serve: args } => serve(&args)?,
+        Command::Client { command } => client::run(command)?,
         Command::Bench { which } => bench::run(which)?,
     }
     Ok(())

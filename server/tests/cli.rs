@@ -175,3 +175,115 @@ fn bake_render_and_refuse_bad_input() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `relight serve` and `relight client render` end to end, and the same frame through `relight render`.
+#[test]
+fn studio_client_renders_through_the_server_like_the_cli() {
+    use std::io::BufRead;
+    let dir = std::env::temp_dir().join(format!("relight-client-{}", std::process::id()));
+    let scenes_dir = dir.join("scenes");
+    std::fs::create_dir_all(&scenes_dir).unwrap();
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let transport = scenes_dir.join("plane.rlt");
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--resolution",
+        "8",
+        "--samples",
+        "1",
+        "--out",
+        &s(&transport),
+    ]);
+    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+
+    let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args([
+            "serve",
+            "--scenes",
+            &s(&scenes_dir),
+            "--addr",
+            "127.0.0.1:0",
+        ])
+        .env("RUST_LOG", "error")
+        .env_remove("RELIGHT_API_KEYS")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+
+    let env = repo().join("scenes/assets/envs/sunset.exr");
+    let out = dir.join("out");
+    let o = relight(&[
+        "client",
+        "render",
+        "--server",
+        &url,
+        "--scene",
+        "plane",
+        "--env",
+        &s(&env),
+        "--rotations",
+        "0,90",
+        "--terms",
+        "40",
+        "--out",
+        &s(&out),
+    ]);
+    let failed = relight(&[
+        "client",
+        "render",
+        "--server",
+        &url,
+        "--scene",
+        "nope",
+        "--env",
+        "sunset",
+        "--attempts",
+        "2",
+        "--out",
+        &s(&out),
+    ]);
+    server.kill().unwrap();
+    let _ = server.wait();
+    assert!(o.status.success(), "client failed: {}", stderr(&o));
+    let via_server = std::fs::read(out.join("plane_rot0.png")).unwrap();
+    assert!(out.join("plane_rot90.png").exists());
+    // A permanent error fails at once, with the server's code, and a non-zero exit.
+    assert!(
+        !failed.status.success() && stderr(&failed).contains("unknown_scene"),
+        "{}",
+        stderr(&failed)
+    );
+
+    let local = dir.join("local.png");
+    let o = relight(&[
+        "render",
+        "--transport",
+        &s(&transport),
+        "--env",
+        &s(&env),
+        "--terms",
+        "40",
+        "--out",
+        &s(&local),
+    ]);
+    assert!(o.status.success(), "render failed: {}", stderr(&o));
+    assert_eq!(
+        via_server,
+        std::fs::read(&local).unwrap(),
+        "the server and the CLI give the same pixels"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

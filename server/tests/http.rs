@@ -383,3 +383,73 @@ async fn environments_upload_and_coefficients() {
     );
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn batches_render_in_parallel_and_report_each_result() {
+    let s = start().await;
+    let ok = |rot: f32| json!({"lighting": {"kind": "environment", "name": "sunset", "rotation_deg": rot, "terms": 30}});
+    let batch = json!({"requests": [ok(0.0), {"lighting": {"kind": "environment", "name": "mars"}}, ok(90.0)]});
+    let r = s
+        .post("/v1/scenes/plane/render-batch", batch.to_string())
+        .await;
+    assert_eq!(
+        (
+            r.status().as_u16(),
+            r.headers()["content-type"].to_str().unwrap()
+        ),
+        (200, "application/x-ndjson")
+    );
+    let text = r.text().await.unwrap();
+    let mut items: Vec<protocol::api::BatchItem> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    items.sort_by_key(|i| i.index);
+    assert_eq!(
+        items
+            .iter()
+            .map(|i| (i.index, i.status))
+            .collect::<Vec<_>>(),
+        vec![(0, 200), (1, 404), (2, 200)]
+    );
+    assert_eq!(items[1].error.as_ref().unwrap().code, "unknown_environment");
+    // Each image is the one the single-render endpoint gives.
+    for (item, rot) in [(&items[0], 0.0), (&items[2], 90.0)] {
+        use base64::Engine;
+        let img = base64::engine::general_purpose::STANDARD
+            .decode(item.image_base64.as_ref().unwrap())
+            .unwrap();
+        let single = s
+            .post("/v1/scenes/plane/render", ok(rot).to_string())
+            .await
+            .bytes()
+            .await
+            .unwrap();
+        assert_eq!(img, single.to_vec());
+        assert_eq!((item.width, item.height), (64, 48));
+    }
+    assert_eq!(
+        error(
+            s.post(
+                "/v1/scenes/plane/render-batch",
+                json!({"requests": []}).to_string()
+            )
+            .await
+        )
+        .await,
+        (422, "invalid_batch_size".into())
+    );
+    let many: Vec<Value> = (0..65).map(|_| ok(0.0)).collect();
+    assert_eq!(
+        error(
+            s.post(
+                "/v1/scenes/plane/render-batch",
+                json!({"requests": many}).to_string()
+            )
+            .await
+        )
+        .await,
+        (422, "invalid_batch_size".into())
+    );
+    s.stop().await;
+}
