@@ -37,6 +37,9 @@ pub enum Which {
     },
     /// Relit-image error against the number of lighting terms, per weighting, on the demo scene.
     Approximation,
+    /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
+    /// comparison of image encoders.
+    Latency,
 }
 
 /// Runs a benchmark.
@@ -46,6 +49,7 @@ pub fn run(which: Which) -> Result<()> {
             bench_bake()?;
             bench_approximation()?;
             bench_relight(100_000, BakeSettings::default().block_size)?;
+            bench_latency()?;
         }
         Which::Bake => bench_bake()?,
         Which::Relight {
@@ -53,6 +57,7 @@ pub fn run(which: Which) -> Result<()> {
             block_size,
         } => bench_relight(vertices, block_size)?,
         Which::Approximation => bench_approximation()?,
+        Which::Latency => bench_latency()?,
     }
     Ok(())
 }
@@ -318,6 +323,180 @@ fn bench_approximation() -> Result<()> {
                 cells[0], cells[1], cells[2]
             );
         }
+    }
+    println!();
+    Ok(())
+}
+
+/// Median of a sample.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn bench_latency() -> Result<()> {
+    use futures_util::{SinkExt, StreamExt};
+    use protocol::api::ImageFormat;
+    use protocol::stream::FrameHeader;
+    use relight_server::encode::{encode, ToneMap};
+    use relight_server::http::{serve, AppState, Limits};
+    use relight_server::render::EnvironmentLibrary;
+    use std::sync::Arc;
+    use tokio_tungstenite::tungstenite::Message;
+
+    println!("## frame latency over a loopback WebSocket (demo scene, 200 terms, update_lighting -> frame)");
+    let scene = demo_scene(None)?;
+    let (file, _) = bake_vertices(&scene, 1)?;
+    let envs = EnvironmentLibrary::from_dir(
+        &scene
+            .manifest
+            .resolve(std::path::Path::new("../assets/envs")),
+    )?;
+    let env = envs.get("sunset")?;
+    let proj =
+        ProjectedEnvironment::new(&env, file.transport.layout, EnvironmentTransform::default());
+    let lighting = proj.approximate(200, Weighting::Area, None)?;
+    let state = AppState::new(envs, Limits::default());
+    state
+        .scenes
+        .write()
+        .unwrap()
+        .insert("demo".into(), Arc::new(file));
+    let state = Arc::new(state);
+    let runtime = tokio::runtime::Runtime::new()?;
+    let session_lighting = lighting.clone();
+    let rows = runtime.block_on(async move {
+        let lighting = session_lighting;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        tokio::spawn(serve(listener, state, std::future::pending()));
+        // A browser sends small control messages without Nagle delays; so does this client.
+        let (mut ws, _) = tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/v1/scenes/demo/stream"), None, true).await?;
+        let text = |v: serde_json::Value| Message::Text(v.to_string().into());
+        ws.send(text(serde_json::json!({"type": "hello", "protocol_version": 1}))).await?;
+        ws.next().await;
+        ws.send(text(serde_json::json!({"type": "set_lighting", "seq": 0, "lighting": {"kind": "coefficients", "lighting": lighting}}))).await?;
+        // Wait for the first frame.
+        let mut last_frame = loop {
+            if let Some(Ok(Message::Binary(b))) = ws.next().await {
+                break FrameHeader::decode(&b)?.0.frame;
+            }
+        };
+        let mut rows = Vec::new();
+        let mut seq = 1u32;
+        for side in [512u32, 1024] {
+            for (format, name) in [(ImageFormat::Png, "png"), (ImageFormat::Jpeg, "jpeg q90")] {
+                ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": side, "height": side}}))).await?;
+                seq += 1;
+                ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": {"format": format, "quality": 90}}))).await?;
+                seq += 1;
+                let (mut total, mut eval, mut raster, mut enc, mut bytes) = (vec![], vec![], vec![], vec![], 0usize);
+                for i in 0..12 {
+                    ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
+                    let start = Instant::now();
+                    let v = if i % 2 == 0 { 0.5 } else { 0.7 };
+                    ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [v, v, v]}]}))).await?;
+                    // Frames for the view/output changes may arrive first; wait for this update's.
+                    loop {
+                        if let Some(Ok(Message::Binary(b))) = ws.next().await {
+                            let (h, img) = FrameHeader::decode(&b)?;
+                            last_frame = h.frame;
+                            if h.control_seq == seq {
+                                total.push(start.elapsed().as_secs_f64() * 1e3);
+                                eval.push(h.evaluate_us as f64 / 1e3);
+                                raster.push(h.rasterize_us as f64 / 1e3);
+                                enc.push(h.encode_us as f64 / 1e3);
+                                bytes = img.len();
+                                break;
+                            }
+                            ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
+                        }
+                    }
+                    seq += 1;
+                }
+                let (t, e, r, c) = (median(total), median(eval), median(raster), median(enc));
+                rows.push(format!("| {side}² | {name} | {t:.1} | {e:.2} | {r:.2} | {c:.2} | {:.2} | {:.0} |", t - e - r - c, bytes as f64 / 1024.0));
+            }
+        }
+        anyhow::Ok(rows)
+    })?;
+    println!("| image | format | total ms | evaluate | rasterize | encode | rest (transfer, queueing) | KiB |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        println!("{r}");
+    }
+
+    println!("\n## encoders on one 1024² frame of the demo (best of 5)");
+    let (file, _) = bake_vertices(&scene, 1)?;
+    let ReceiverGeometry::Vertices {
+        positions,
+        triangles,
+        ..
+    } = &file.geometry
+    else {
+        unreachable!()
+    };
+    let mut camera = file.meta.cameras["front"];
+    camera.width = 1024;
+    camera.height = 1024;
+    let radiance = relight_server::relight(&file.transport, &file.tints, &lighting)?;
+    let frame = rasterize(
+        RasterMesh {
+            positions,
+            triangles,
+        },
+        &radiance,
+        &camera,
+    );
+    let rgb = relight_server::encode::to_srgb8(&frame, ToneMap { exposure_ev: 1.0 });
+    use image::ImageEncoder;
+    type Enc<'a> = Box<dyn Fn() -> Vec<u8> + 'a>;
+    let png = |c: image::codecs::png::CompressionType, f: image::codecs::png::FilterType| -> Enc {
+        let rgb = &rgb;
+        Box::new(move || {
+            let mut out = Vec::new();
+            image::codecs::png::PngEncoder::new_with_quality(&mut out, c, f)
+                .write_image(rgb, 1024, 1024, image::ExtendedColorType::Rgb8)
+                .unwrap();
+            out
+        })
+    };
+    let jpeg = |q: u8| -> Enc {
+        let rgb = &rgb;
+        Box::new(move || {
+            let mut out = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, q)
+                .write_image(rgb, 1024, 1024, image::ExtendedColorType::Rgb8)
+                .unwrap();
+            out
+        })
+    };
+    use image::codecs::png::{CompressionType as C, FilterType as F};
+    let encoders: Vec<(&str, Enc)> = vec![
+        ("png fast, sub filter (served)", png(C::Fast, F::Sub)),
+        ("png fast, adaptive filter", png(C::Fast, F::Adaptive)),
+        ("png default", png(C::Default, F::Adaptive)),
+        ("png best", png(C::Best, F::Adaptive)),
+        ("jpeg q75", jpeg(75)),
+        ("jpeg q90 (served)", jpeg(90)),
+        (
+            "exr (served, linear f32)",
+            Box::new(|| {
+                encode(&frame, ImageFormat::Exr, 90, ToneMap { exposure_ev: 0.0 }).unwrap()
+            }),
+        ),
+    ];
+    println!("| encoder | ms | KiB |");
+    println!("|---|---|---|");
+    for (name, enc) in encoders {
+        let mut best = f64::MAX;
+        let mut size = 0;
+        for _ in 0..5 {
+            let start = Instant::now();
+            size = enc().len();
+            best = best.min(start.elapsed().as_secs_f64() * 1e3);
+        }
+        println!("| {name} | {best:.1} | {:.0} |", size as f64 / 1024.0);
     }
     println!();
     Ok(())

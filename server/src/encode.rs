@@ -24,14 +24,41 @@ pub fn srgb_encode(x: f32) -> f32 {
     }
 }
 
-/// Tone maps a frame to 8-bit sRGB, row-major RGB bytes.
+/// Entries of the sRGB lookup table over linear [0, 1].
+const SRGB_LUT_SIZE: usize = 1 << 16;
+
+/// 8-bit sRGB codes of linear values `i / (SRGB_LUT_SIZE − 1)`, rounded to nearest. The step is fine
+/// enough that the table's code differs from the exact curve's by at most one (tested).
+fn srgb_lut() -> &'static [u8; SRGB_LUT_SIZE] {
+    static LUT: std::sync::OnceLock<Box<[u8; SRGB_LUT_SIZE]>> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| {
+        let mut t = Box::new([0u8; SRGB_LUT_SIZE]);
+        for (i, v) in t.iter_mut().enumerate() {
+            *v = (srgb_encode(i as f32 / (SRGB_LUT_SIZE - 1) as f32) * 255.0 + 0.5) as u8;
+        }
+        t
+    })
+}
+
+/// Tone maps a frame to 8-bit sRGB, row-major RGB bytes: `clip(2^ev · radiance)` through the sRGB
+/// curve (by table), rows in parallel.
 pub fn to_srgb8(frame: &Frame, tone: ToneMap) -> Vec<u8> {
-    let scale = 2f32.powf(tone.exposure_ev);
-    frame
-        .rgb
-        .iter()
-        .flat_map(|p| p.map(|c| (srgb_encode(c * scale) * 255.0 + 0.5) as u8))
-        .collect()
+    use rayon::prelude::*;
+    let scale = 2f32.powf(tone.exposure_ev) * (SRGB_LUT_SIZE - 1) as f32;
+    let lut = srgb_lut();
+    let mut out = vec![0u8; frame.rgb.len() * 3];
+    out.par_chunks_mut(3 * 4096)
+        .zip(frame.rgb.par_chunks(4096))
+        .for_each(|(o, px)| {
+            for (o, p) in o.chunks_exact_mut(3).zip(px) {
+                for c in 0..3 {
+                    // NaN and negatives map to 0, values above 1 clip to white.
+                    let i = (p[c] * scale + 0.5).clamp(0.0, (SRGB_LUT_SIZE - 1) as f32) as usize;
+                    o[c] = lut[i];
+                }
+            }
+        });
+    out
 }
 
 /// Why a frame could not be written.
@@ -157,6 +184,35 @@ mod tests {
         assert_eq!(srgb_encode(0.0), 0.0);
         assert!((srgb_encode(1.0) - 1.0).abs() < 1e-6);
         assert!((srgb_encode(0.5) - 0.7354).abs() < 1e-3);
+    }
+
+    #[test]
+    fn srgb_table_is_within_one_code_of_the_curve() {
+        let tone = ToneMap { exposure_ev: 0.0 };
+        let values: Vec<[f32; 3]> = (0..20_000)
+            .map(|i| {
+                let x = (i as f32 / 20_000.0).powi(3) * 1.2;
+                [x, x * 0.5, f32::NAN]
+            })
+            .collect();
+        let frame = Frame {
+            width: values.len() as u32,
+            height: 1,
+            rgb: values.clone(),
+        };
+        let table = to_srgb8(&frame, tone);
+        for (i, v) in values.iter().enumerate() {
+            for c in 0..2 {
+                let exact = (srgb_encode(v[c]) * 255.0 + 0.5) as u8;
+                assert!(
+                    (table[3 * i + c] as i32 - exact as i32).abs() <= 1,
+                    "{} -> {} vs {exact}",
+                    v[c],
+                    table[3 * i + c]
+                );
+            }
+            assert_eq!(table[3 * i + 2], 0, "NaN maps to black");
+        }
     }
 
     #[test]

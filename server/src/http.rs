@@ -918,6 +918,10 @@ pub async fn serve(
         // Sessions see this, finish the frame they render and close with a reason.
         let _ = st.shutdown.send(true);
     };
+    // Frames are latency-bound: never let Nagle's algorithm hold back the tail of one.
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
     axum::serve(listener, router(state))
         .with_graceful_shutdown(shutdown)
         .await
