@@ -9,6 +9,7 @@ use crate::lighting::{SparseLighting, Weighting};
 pub const MAX_IMAGE_SIDE: u32 = 4096;
 
 /// `POST /v1/scenes/{id}/render`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RenderRequest {
@@ -23,6 +24,7 @@ pub struct RenderRequest {
 }
 
 /// Where the lighting comes from.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum LightingSpec {
@@ -58,6 +60,7 @@ fn default_weighting() -> Weighting {
 }
 
 /// The view of a frame.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ViewSpec {
@@ -80,6 +83,7 @@ pub enum ViewSpec {
 }
 
 /// Image encodings.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageFormat {
@@ -104,6 +108,7 @@ impl ImageFormat {
 }
 
 /// How a frame is encoded.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutputSpec {
@@ -137,6 +142,7 @@ pub const MAX_BATCH: usize = 64;
 
 /// `POST /v1/scenes/{id}/render-batch`: rendered in parallel, answered as newline-delimited JSON
 /// [`BatchItem`]s in the order they finish.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BatchRequest {
@@ -145,6 +151,7 @@ pub struct BatchRequest {
 }
 
 /// One line of a batch response.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BatchItem {
     /// Position of the request in the batch.
@@ -169,6 +176,7 @@ pub struct BatchItem {
 }
 
 /// `GET /v1/scenes/{id}`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneInfo {
     /// Scene id (the transport file's stem).
@@ -196,6 +204,7 @@ pub struct SceneInfo {
 }
 
 /// Every error response body.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ErrorBody {
     /// Stable machine-readable code, e.g. `unknown_scene`.
@@ -204,5 +213,6 @@ pub struct ErrorBody {
     pub message: String,
     /// Extra structured details.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub details: serde_json::Value,
 }

@@ -13,6 +13,7 @@ use crate::haar::support_fractions;
 pub const MAX_LIGHTING_TERMS: usize = 24_576;
 
 /// One Haar coefficient of the lighting, RGB.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LightingTerm {
@@ -23,6 +24,7 @@ pub struct LightingTerm {
 }
 
 /// Lighting as a sparse set of Haar coefficients over a cubemap of `resolution`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SparseLighting {
@@ -146,6 +148,7 @@ impl SparseLighting {
 
 /// How the non-linear approximation ranks coefficients. RGB triples are ranked (and kept) together, by
 /// the Euclidean norm of the triple times the weight.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Weighting {

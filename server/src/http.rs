@@ -300,13 +300,51 @@ fn lighting_code(e: &protocol::LightingError) -> &'static str {
     }
 }
 
+/// The OpenAPI document, generated from the handlers' annotations and the wire types.
+#[derive(utoipa::OpenApi)]
+#[openapi(
+    info(
+        title = "Relight",
+        description = "All-frequency relighting as a service. Errors are JSON {code, message, details}; with API keys configured, send Authorization: Bearer <key>."
+    ),
+    paths(
+        healthz,
+        readyz,
+        metrics,
+        list_scenes,
+        get_scene,
+        render,
+        render_batch,
+        stream,
+        list_environments,
+        upload_environment,
+        environment_coefficients,
+        admin_load_scene,
+        admin_unload_scene
+    ),
+    components(schemas(
+        RenderRequest,
+        SceneInfo,
+        ErrorBody,
+        protocol::SparseLighting,
+        protocol::api::BatchRequest,
+        protocol::api::BatchItem
+    ))
+)]
+pub struct ApiDoc;
+
+async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+    Json(<ApiDoc as utoipa::OpenApi>::openapi())
+}
+
 /// The router over `state`.
 pub fn router(state: Arc<AppState>) -> Router {
     let limit = state.limits.max_body_bytes;
     Router::new()
-        .route("/healthz", get(|| async { "ok" }))
+        .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
+        .route("/v1/openapi.json", get(openapi))
         .route("/v1/scenes", get(list_scenes))
         .route("/v1/scenes/{id}", get(get_scene))
         .route("/v1/scenes/{id}/render", post(render))
@@ -331,6 +369,12 @@ pub fn router(state: Arc<AppState>) -> Router {
         .with_state(state)
 }
 
+#[utoipa::path(get, path = "/healthz", responses((status = 200, description = "the process serves requests", content_type = "text/plain")))]
+async fn healthz() -> &'static str {
+    "ok"
+}
+
+#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "at least one scene is loaded"), (status = 503, description = "no scene is loaded", body = ErrorBody)))]
 async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     let n = s.scenes.read().unwrap().len();
     if n > 0 {
@@ -345,6 +389,7 @@ async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     }
 }
 
+#[utoipa::path(get, path = "/v1/scenes", responses((status = 200, description = "the scenes this key may use", body = Vec<SceneInfo>), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn list_scenes(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -368,6 +413,7 @@ async fn list_scenes(
     ))
 }
 
+#[utoipa::path(get, path = "/v1/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 200, body = SceneInfo), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn get_scene(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -406,6 +452,7 @@ fn parse_json<T: serde::de::DeserializeOwned>(
     })
 }
 
+#[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image (PNG, JPEG or EXR); x-relight-*-ms headers carry timings", content_type = "image/png"), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn render(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -515,6 +562,7 @@ async fn render_inner(
     Ok(resp)
 }
 
+#[utoipa::path(post, path = "/v1/scenes/{id}/render-batch", params(("id" = String, Path, description = "scene id")), request_body = protocol::api::BatchRequest, responses((status = 200, description = "one BatchItem JSON per line, in the order the renders finish", content_type = "application/x-ndjson", body = protocol::api::BatchItem), (status = 422, description = "invalid_batch_size", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn render_batch(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -576,6 +624,7 @@ async fn render_batch(
         .into_response())
 }
 
+#[utoipa::path(get, path = "/v1/scenes/{id}/stream", params(("id" = String, Path, description = "scene id")), responses((status = 101, description = "WebSocket session; messages in protocol::stream"), (status = 403, description = "origin_not_allowed", body = ErrorBody), (status = 404, description = "unknown_scene", body = ErrorBody)))]
 async fn stream(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -605,6 +654,7 @@ async fn stream(
     }
 }
 
+#[utoipa::path(get, path = "/v1/environments", responses((status = 200, description = "environment names", body = Vec<String>), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn list_environments(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -622,6 +672,7 @@ struct Uploaded {
     clamped_texels: usize,
 }
 
+#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload"), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn upload_environment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -724,6 +775,7 @@ fn default_resolution() -> u32 {
     32
 }
 
+#[utoipa::path(get, path = "/v1/environments/{id}/coefficients", params(("id" = String, Path, description = "environment name"), ("terms" = Option<u32>, Query, description = "terms kept (default 200, 0 for all)"), ("weighting" = Option<String>, Query, description = "magnitude, area (default) or transport"), ("resolution" = Option<u32>, Query, description = "cubemap face resolution (default 32, or the scene's)"), ("rotation_deg" = Option<f32>, Query, description = "rotation about +Y"), ("exposure_ev" = Option<f32>, Query, description = "exposure, stops"), ("scene" = Option<String>, Query, description = "scene whose transport weights transport weighting")), responses((status = 200, body = protocol::SparseLighting), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 422, description = "unsupported_resolution, transport_weighting_needs_scene, too_many_terms", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn environment_coefficients(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -810,6 +862,7 @@ struct LoadScene {
     file: String,
 }
 
+#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -859,6 +912,7 @@ async fn admin_load_scene(
     Ok(Json(s.info(&id, &file)))
 }
 
+#[utoipa::path(delete, path = "/v1/admin/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 204, description = "unloaded"), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 async fn admin_unload_scene(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -879,6 +933,7 @@ async fn admin_unload_scene(
     }
 }
 
+#[utoipa::path(get, path = "/metrics", responses((status = 200, description = "Prometheus text exposition", content_type = "text/plain")))]
 async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
     let m = &s.metrics;
     let g = |a: &AtomicU64| a.load(Ordering::Relaxed);

@@ -453,3 +453,59 @@ async fn batches_render_in_parallel_and_report_each_result() {
     );
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_document_covers_every_route() {
+    let s = start().await;
+    let doc: Value = s.get("/v1/openapi.json").await.json().await.unwrap();
+    assert!(doc["openapi"].as_str().unwrap().starts_with('3'));
+    let routes = [
+        ("get", "/healthz"),
+        ("get", "/readyz"),
+        ("get", "/metrics"),
+        ("get", "/v1/scenes"),
+        ("get", "/v1/scenes/{id}"),
+        ("post", "/v1/scenes/{id}/render"),
+        ("post", "/v1/scenes/{id}/render-batch"),
+        ("get", "/v1/scenes/{id}/stream"),
+        ("get", "/v1/environments"),
+        ("post", "/v1/environments"),
+        ("get", "/v1/environments/{id}/coefficients"),
+        ("post", "/v1/admin/scenes"),
+        ("delete", "/v1/admin/scenes/{id}"),
+    ];
+    for (method, path) in routes {
+        assert!(
+            doc["paths"][path][method].is_object(),
+            "{method} {path} is not documented"
+        );
+    }
+    assert_eq!(
+        doc["paths"].as_object().unwrap().len(),
+        12,
+        "documented paths: {:?}",
+        doc["paths"].as_object().unwrap().keys().collect::<Vec<_>>()
+    );
+    for schema in [
+        "RenderRequest",
+        "LightingSpec",
+        "ViewSpec",
+        "OutputSpec",
+        "SceneInfo",
+        "ErrorBody",
+        "SparseLighting",
+        "Camera",
+    ] {
+        assert!(
+            doc["components"]["schemas"][schema].is_object(),
+            "schema {schema} missing"
+        );
+    }
+    // The render request's lighting is the tagged union the handler parses.
+    let spec = serde_json::to_string(&doc["components"]["schemas"]["LightingSpec"]).unwrap();
+    assert!(
+        spec.contains("coefficients") && spec.contains("environment"),
+        "{spec}"
+    );
+    s.stop().await;
+}
