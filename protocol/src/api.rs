@@ -191,6 +191,10 @@ pub struct SceneInfo {
     pub basis_resolution: u32,
     /// Rendering modes this scene supports.
     pub modes: Vec<String>,
+    /// Materials by name, as baked into the transport (scene-format objects such as
+    /// `{"type": "lambertian", "albedo": [0.8, 0.8, 0.8]}`).
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
+    pub materials: std::collections::BTreeMap<String, serde_json::Value>,
     /// Camera presets.
     pub cameras: std::collections::BTreeMap<String, Camera>,
     /// Default camera.

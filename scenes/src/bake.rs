@@ -707,6 +707,7 @@ pub fn bake(
             default_environment: m.default_environment.clone(),
             bake_seconds: start.elapsed().as_secs_f64(),
             rays,
+            materials: m.materials.clone(),
         },
         geometry,
         tints,

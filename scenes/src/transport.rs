@@ -330,6 +330,8 @@ pub struct TransportMeta {
     pub bake_seconds: f64,
     /// Rays the bake traced (camera, shadow and bounce rays).
     pub rays: u64,
+    /// The scene's materials by name, as baked.
+    pub materials: std::collections::BTreeMap<String, crate::brdf::Material>,
 }
 
 /// A whole transport file in memory.

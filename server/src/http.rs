@@ -66,9 +66,64 @@ pub struct Metrics {
     pub(crate) frames: AtomicU64,
     pub(crate) dropped_frames: AtomicU64,
     sessions: std::sync::atomic::AtomicI64,
-    evaluate_us: AtomicU64,
-    rasterize_us: AtomicU64,
-    encode_us: AtomicU64,
+    evaluate: Histogram,
+    rasterize: Histogram,
+    encode: Histogram,
+}
+
+/// A Prometheus histogram of durations with fixed buckets.
+#[derive(Debug, Default)]
+pub struct Histogram {
+    /// Observations per bucket (not cumulative), the last for +Inf.
+    counts: [AtomicU64; Histogram::BOUNDS.len() + 1],
+    sum_us: AtomicU64,
+}
+
+impl Histogram {
+    /// Bucket upper bounds, seconds.
+    const BOUNDS: [f64; 12] = [
+        0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 5.0,
+    ];
+
+    fn observe(&self, d: std::time::Duration) {
+        let secs = d.as_secs_f64();
+        let i = Self::BOUNDS
+            .iter()
+            .position(|&b| secs <= b)
+            .unwrap_or(Self::BOUNDS.len());
+        self.counts[i].fetch_add(1, Ordering::Relaxed);
+        self.sum_us
+            .fetch_add(d.as_micros() as u64, Ordering::Relaxed);
+    }
+
+    fn render(&self, name: &str, help: &str, out: &mut String) {
+        use std::fmt::Write;
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} histogram");
+        let mut cumulative = 0;
+        for (i, c) in self.counts.iter().enumerate() {
+            cumulative += c.load(Ordering::Relaxed);
+            let le = Self::BOUNDS
+                .get(i)
+                .map_or("+Inf".to_string(), |b| b.to_string());
+            let _ = writeln!(out, "{name}_bucket{{le=\"{le}\"}} {cumulative}");
+        }
+        let _ = writeln!(
+            out,
+            "{name}_sum {}",
+            self.sum_us.load(Ordering::Relaxed) as f64 / 1e6
+        );
+        let _ = writeln!(out, "{name}_count {cumulative}");
+    }
+}
+
+impl Metrics {
+    /// Counts a rendered frame and its timings.
+    pub(crate) fn record_frame(&self, t: &crate::render::Timings) {
+        self.frames.fetch_add(1, Ordering::Relaxed);
+        self.evaluate.observe(t.evaluate);
+        self.rasterize.observe(t.rasterize);
+        self.encode.observe(t.encode);
+    }
 }
 
 /// Everything the handlers share.
@@ -203,6 +258,12 @@ impl AppState {
             receivers: f.meta.receivers,
             basis_resolution: f.meta.resolution,
             modes: vec!["wavelet".into()],
+            materials: f
+                .meta
+                .materials
+                .iter()
+                .map(|(k, m)| (k.clone(), serde_json::to_value(m).unwrap_or_default()))
+                .collect(),
             cameras: f.meta.cameras.clone(),
             default_camera: f.meta.default_camera.clone(),
             environments: self.environments.names(),
@@ -366,6 +427,16 @@ pub fn router(state: Arc<AppState>) -> Router {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
         })
         .layer(DefaultBodyLimit::max(limit))
+        // One structured log span per request: method, path, status, latency.
+        .layer(
+            tower_http::trace::TraceLayer::new_for_http()
+                .make_span_with(
+                    tower_http::trace::DefaultMakeSpan::new().level(tracing::Level::INFO),
+                )
+                .on_response(
+                    tower_http::trace::DefaultOnResponse::new().level(tracing::Level::INFO),
+                ),
+        )
         .with_state(state)
 }
 
@@ -514,14 +585,7 @@ async fn render_one(
             e.to_string(),
         )
     })??;
-    let m = &s.metrics;
-    m.frames.fetch_add(1, Ordering::Relaxed);
-    m.evaluate_us
-        .fetch_add(t.evaluate.as_micros() as u64, Ordering::Relaxed);
-    m.rasterize_us
-        .fetch_add(t.rasterize.as_micros() as u64, Ordering::Relaxed);
-    m.encode_us
-        .fetch_add(t.encode.as_micros() as u64, Ordering::Relaxed);
+    s.metrics.record_frame(&t);
     Ok(Rendered {
         bytes,
         width: frame.width,
@@ -937,26 +1001,34 @@ async fn admin_unload_scene(
 async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
     let m = &s.metrics;
     let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
-    let secs = |a: &AtomicU64| g(a) as f64 / 1e6;
-    let text = format!(
+    let mut text = format!(
         "# TYPE relight_requests_total counter\nrelight_requests_total {}\n\
          # TYPE relight_request_errors_total counter\nrelight_request_errors_total {}\n\
          # TYPE relight_frames_total counter\nrelight_frames_total {}\n\
-         # TYPE relight_evaluate_seconds_total counter\nrelight_evaluate_seconds_total {}\n\
-         # TYPE relight_rasterize_seconds_total counter\nrelight_rasterize_seconds_total {}\n\
-         # TYPE relight_encode_seconds_total counter\nrelight_encode_seconds_total {}\n\
          # TYPE relight_dropped_frames_total counter\nrelight_dropped_frames_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n",
         g(&m.requests),
         g(&m.errors),
         g(&m.frames),
-        secs(&m.evaluate_us),
-        secs(&m.rasterize_us),
-        secs(&m.encode_us),
         g(&m.dropped_frames),
         m.sessions.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len()
+    );
+    m.evaluate.render(
+        "relight_evaluate_seconds",
+        "time to relight one frame (sparse transport × lighting)",
+        &mut text,
+    );
+    m.rasterize.render(
+        "relight_rasterize_seconds",
+        "time to rasterize one frame",
+        &mut text,
+    );
+    m.encode.render(
+        "relight_encode_seconds",
+        "time to tone map and encode one frame",
+        &mut text,
     );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
 }

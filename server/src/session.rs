@@ -173,7 +173,7 @@ pub async fn run(
                         let mut msg = header.encode().to_vec();
                         msg.extend_from_slice(&bytes);
                         next_frame += 1;
-                        state.metrics.frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        state.metrics.record_frame(&t);
                         if socket.send(Message::Binary(msg.into())).await.is_err() { break; }
                     }
                     Ok(Err(e)) => {

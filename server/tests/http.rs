@@ -112,6 +112,8 @@ async fn scenes_render_and_errors() {
         ("plane", 8, "vertices")
     );
     assert!(list[0].environments.contains(&"sunset".to_string()));
+    assert_eq!(list[0].materials["m"]["type"], "lambertian");
+    assert!(list[0].modes.contains(&"wavelet".to_string()) && list[0].cameras.contains_key("top"));
     let one: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
     assert_eq!(one, list[0]);
     assert_eq!(
@@ -235,6 +237,16 @@ async fn scenes_render_and_errors() {
     assert_eq!(value("relight_frames_total"), 6.0);
     assert!(value("relight_request_errors_total") >= 15.0);
     assert_eq!(value("relight_scenes"), 1.0);
+    // Timing histograms count every frame, cumulatively up to +Inf.
+    assert_eq!(
+        value("relight_evaluate_seconds_count"),
+        value("relight_frames_total")
+    );
+    assert_eq!(
+        value("relight_encode_seconds_count"),
+        value("relight_frames_total")
+    );
+    assert!(metrics.contains("relight_rasterize_seconds_bucket{le=\"+Inf\"}"));
 
     // Still serving after all of that.
     assert_eq!(
