@@ -21,6 +21,11 @@ pub struct RenderRequest {
     /// Output encoding; defaults to PNG at exposure 0.
     #[serde(default)]
     pub output: OutputSpec,
+    /// Material parameters, for modes with swappable BRDFs (refused by the wavelet mode, which bakes
+    /// materials into the transport).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<Object>))]
+    pub material: Option<serde_json::Value>,
 }
 
 /// Where the lighting comes from.

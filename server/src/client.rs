@@ -185,6 +185,7 @@ async fn render(args: RenderArgs) -> Result<()> {
                 quality: 90,
                 exposure_ev: args.exposure,
             },
+            material: None,
         };
         let stem = format!(
             "{}_{}rot{rotation}",

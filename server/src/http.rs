@@ -41,6 +41,20 @@ pub struct Limits {
     pub max_uploads: usize,
     /// Control messages a WebSocket session may send per second (sustained; bursts of twice that).
     pub max_messages_per_second: u32,
+    /// Lighting terms one frame may use.
+    pub max_terms: usize,
+    /// Largest image side, pixels.
+    pub max_image_side: u32,
+}
+
+impl Limits {
+    /// The per-frame part.
+    pub fn frame(&self) -> crate::render::FrameLimits {
+        crate::render::FrameLimits {
+            max_terms: self.max_terms,
+            max_image_side: self.max_image_side,
+        }
+    }
 }
 
 impl Default for Limits {
@@ -54,6 +68,8 @@ impl Default for Limits {
             max_upload_bytes: 64 << 20,
             max_uploads: 64,
             max_messages_per_second: 100,
+            max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
+            max_image_side: protocol::api::MAX_IMAGE_SIDE,
         }
     }
 }
@@ -327,6 +343,12 @@ impl From<RenderError> for ApiError {
         use crate::evaluate::RelightError;
         let (status, code) = match &e {
             RenderError::UnknownEnvironment(_) => (StatusCode::NOT_FOUND, "unknown_environment"),
+            RenderError::ImageTooLarge { .. } => {
+                (StatusCode::UNPROCESSABLE_ENTITY, "image_too_large")
+            }
+            RenderError::UnsupportedForMode(_) => {
+                (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_for_mode")
+            }
             RenderError::EnvironmentUnavailable { .. } => {
                 (StatusCode::INTERNAL_SERVER_ERROR, "environment_unavailable")
             }
@@ -566,6 +588,9 @@ async fn render_one(
         )
     })?;
     let queued = start.elapsed();
+    if req.material.is_some() {
+        return Err(RenderError::UnsupportedForMode("the wavelet mode bakes materials into the transport; no material parameter can change at run time".into()).into());
+    }
     let state = s.clone();
     let format = req.output.format;
     let (bytes, frame, t) = tokio::task::spawn_blocking(move || {
@@ -575,6 +600,7 @@ async fn render_one(
             req.view.as_ref(),
             &req.output,
             &state.environments,
+            &state.limits.frame(),
         )
     })
     .await

@@ -12,7 +12,9 @@ use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::encode::{write_exr, write_png, ToneMap};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::Frame;
-use relight_server::render::{render_frame, resolve_lighting, EnvironmentLibrary, Timings};
+use relight_server::render::{
+    render_frame, resolve_lighting, EnvironmentLibrary, FrameLimits, Timings,
+};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
 use scenes::{load_environment, Scene};
@@ -132,6 +134,21 @@ struct ServeArgs {
     /// the same text instead. With keys, non-loopback addresses are allowed.
     #[arg(long)]
     keys: Option<PathBuf>,
+    /// Largest environment upload, bytes.
+    #[arg(long, default_value_t = 64 << 20)]
+    max_upload_bytes: usize,
+    /// Lighting terms one frame may use.
+    #[arg(long, default_value_t = protocol::lighting::MAX_LIGHTING_TERMS)]
+    max_terms: usize,
+    /// Largest image side, pixels (at most 4096).
+    #[arg(long, default_value_t = protocol::api::MAX_IMAGE_SIDE)]
+    max_image_side: u32,
+    /// Frames a WebSocket session gets ahead of its acks.
+    #[arg(long, default_value_t = 2)]
+    max_in_flight: u32,
+    /// Control messages per second per WebSocket session.
+    #[arg(long, default_value_t = 100)]
+    max_messages_per_second: u32,
     /// Origin a browser may open WebSocket sessions from (repeatable); default: localhost origins.
     #[arg(long = "allowed-origin")]
     allowed_origins: Vec<String>,
@@ -360,6 +377,11 @@ fn main() -> Result<()> {
                     addr,
                     backend: "auto".into(),
                     max_body_bytes: 1 << 20,
+                    max_upload_bytes: 64 << 20,
+                    max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
+                    max_image_side: protocol::api::MAX_IMAGE_SIDE,
+                    max_in_flight: 2,
+                    max_messages_per_second: 100,
                     keys: None,
                     allowed_origins: Vec::new(),
                 })?;
@@ -450,6 +472,7 @@ fn render(
         file,
         &lighting,
         view.as_ref(),
+        &FrameLimits::default(),
         &mut Timings::default(),
     )?)
 }
@@ -490,6 +513,11 @@ fn serve(args: &ServeArgs) -> Result<()> {
         environments,
         Limits {
             max_body_bytes: args.max_body_bytes,
+            max_upload_bytes: args.max_upload_bytes,
+            max_terms: args.max_terms,
+            max_image_side: args.max_image_side,
+            max_in_flight: args.max_in_flight,
+            max_messages_per_second: args.max_messages_per_second,
             ..Limits::default()
         },
     );

@@ -31,6 +31,12 @@ pub enum RenderError {
     /// No camera preset of that name.
     #[error("unknown camera preset {0:?}")]
     UnknownCamera(String),
+    /// The image is larger than the server allows.
+    #[error("image {width}x{height} exceeds the limit of {max} pixels a side")]
+    ImageTooLarge { width: u32, height: u32, max: u32 },
+    /// The request asks for something the scene's relighting mode cannot do.
+    #[error("{0}")]
+    UnsupportedForMode(String),
     /// The camera or image size is unusable.
     #[error("invalid view: {0}")]
     InvalidView(String),
@@ -164,6 +170,24 @@ impl EnvironmentLibrary {
     }
 }
 
+/// Per-frame limits a server enforces (the CLI uses the defaults, the protocol's maxima).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameLimits {
+    /// Most lighting terms one frame may use.
+    pub max_terms: usize,
+    /// Largest image side, pixels (at most [`MAX_IMAGE_SIDE`]).
+    pub max_image_side: u32,
+}
+
+impl Default for FrameLimits {
+    fn default() -> Self {
+        Self {
+            max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
+            max_image_side: MAX_IMAGE_SIDE,
+        }
+    }
+}
+
 /// Where the time of one frame went.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Timings {
@@ -229,6 +253,7 @@ pub fn resolve_lighting(
 pub fn resolve_camera(
     file: &TransportFile,
     view: Option<&ViewSpec>,
+    max_side: u32,
 ) -> Result<Camera, RenderError> {
     let camera = match (&file.geometry, view) {
         (ReceiverGeometry::Pixels { camera }, None) => *camera,
@@ -271,6 +296,14 @@ pub fn resolve_camera(
             cam
         }
     };
+    let max = max_side.min(MAX_IMAGE_SIDE);
+    if camera.width > max || camera.height > max {
+        return Err(RenderError::ImageTooLarge {
+            width: camera.width,
+            height: camera.height,
+            max,
+        });
+    }
     camera
         .validate(MAX_IMAGE_SIDE)
         .map_err(RenderError::InvalidView)?;
@@ -282,9 +315,18 @@ pub fn render_frame(
     file: &TransportFile,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
+    limits: &FrameLimits,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
-    let camera = resolve_camera(file, view)?;
+    let camera = resolve_camera(file, view, limits.max_image_side)?;
+    if lighting.terms.len() > limits.max_terms {
+        return Err(RenderError::Lighting(RelightError::Lighting(
+            protocol::LightingError::TooManyTerms {
+                count: lighting.terms.len(),
+                max: limits.max_terms,
+            },
+        )));
+    }
     let start = Instant::now();
     let radiance = relight(&file.transport, &file.tints, lighting)?;
     timings.evaluate = start.elapsed();
@@ -335,13 +377,14 @@ pub fn render_encoded(
     view: Option<&ViewSpec>,
     output: &OutputSpec,
     environments: &EnvironmentLibrary,
+    limits: &FrameLimits,
 ) -> Result<(Vec<u8>, Frame, Timings), RenderError> {
     validate_output(output)?;
     let mut timings = Timings::default();
     let start = Instant::now();
     let lighting = resolve_lighting(file, lighting, environments)?;
     timings.lighting = start.elapsed();
-    let frame = render_frame(file, &lighting, view, &mut timings)?;
+    let frame = render_frame(file, &lighting, view, limits, &mut timings)?;
     let start = Instant::now();
     let bytes = encode(
         &frame,

@@ -19,7 +19,9 @@ use scenes::transport::TransportFile;
 use crate::auth::{AuthError, Scope};
 use crate::encode::{encode, ToneMap};
 use crate::http::{ApiError, AppState};
-use crate::render::{render_frame, resolve_lighting, validate_output, RenderError, Timings};
+use crate::render::{
+    render_frame, resolve_lighting, validate_output, FrameLimits, RenderError, Timings,
+};
 
 /// What a session renders.
 #[derive(Clone)]
@@ -93,7 +95,8 @@ pub async fn run(
                     .acquire()
                     .await
                     .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
-                tokio::task::spawn_blocking(move || render_snapshot(&sc, &snapshot))
+                let limits = st.limits.frame();
+                tokio::task::spawn_blocking(move || render_snapshot(&sc, &snapshot, &limits))
                     .await
                     .unwrap_or_else(|e| {
                         Err(RenderError::InvalidView(format!("render failed: {e}")))
@@ -191,9 +194,9 @@ pub async fn run(
     }
 }
 
-fn render_snapshot(scene: &TransportFile, s: &SessionState) -> Rendered {
+fn render_snapshot(scene: &TransportFile, s: &SessionState, limits: &FrameLimits) -> Rendered {
     let mut t = Timings::default();
-    let frame = render_frame(scene, &s.sparse(), s.view.as_ref(), &mut t)?;
+    let frame = render_frame(scene, &s.sparse(), s.view.as_ref(), limits, &mut t)?;
     let start = std::time::Instant::now();
     let bytes = encode(
         &frame,
@@ -271,7 +274,7 @@ async fn handle(
             Ok(None)
         }
         ControlMessage::SetView { seq, view } => {
-            crate::render::resolve_camera(scene, Some(&view)).map_err(|e| error_of(e, seq))?;
+            crate::render::resolve_camera(scene, Some(&view), state.limits.max_image_side).map_err(|e| error_of(e, seq))?;
             session.view = Some(view);
             session.control_seq = seq;
             Ok(None)

@@ -26,6 +26,8 @@ async fn start() -> Server {
         max_in_flight: 2,
         max_upload_bytes: 1 << 20,
         max_uploads: 4,
+        max_terms: 300,
+        max_image_side: 128,
         ..Limits::default()
     }));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -92,6 +94,7 @@ fn env_request(format: ImageFormat) -> RenderRequest {
             quality: 90,
             exposure_ev: 1.0,
         },
+        material: None,
     }
 }
 
@@ -149,6 +152,7 @@ async fn scenes_render_and_errors() {
             None,
             &req.output,
             &s.state.environments,
+            &s.state.limits.frame(),
         )
         .unwrap();
         assert_eq!(bytes.as_ref(), expected.as_slice(), "{format:?}");
@@ -204,7 +208,12 @@ async fn scenes_render_and_errors() {
         (r#"{"lighting": {"kind": "environment", "name": "mars"}}"#.into(), 404, "unknown_environment"),
         (r#"{"lighting": {"kind": "environment", "name": "sunset", "exposure_ev": 1000}}"#.into(), 422, "invalid_environment_parameters"),
         (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "side"}}"#.into(), 404, "unknown_camera"),
-        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "top", "width": 5000}}"#.into(), 422, "invalid_view"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "top", "width": 5000}}"#.into(), 422, "image_too_large"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "preset", "name": "top", "width": 200}}"#.into(), 422, "image_too_large"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "view": {"kind": "camera", "camera": {"origin": [0, 0, 1], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 500, "width": 8, "height": 8}}}"#.into(), 422, "invalid_view"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset", "terms": 0}}"#.into(), 422, "too_many_terms"),
+        (coeff(8, Value::Array((0..301).map(|i| json!({"index": i, "rgb": [1, 1, 1]})).collect())), 422, "too_many_terms"),
+        (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "material": {"roughness": 0.2}}"#.into(), 422, "unsupported_for_mode"),
         (r#"{"lighting": {"kind": "environment", "name": "sunset"}, "output": {"format": "jpeg", "quality": 0}}"#.into(), 422, "invalid_output"),
         (format!(r#"{{"pad": "{}"}}"#, "x".repeat(70 * 1024)), 413, "body_too_large"),
     ];
