@@ -161,6 +161,31 @@ impl Auth {
         Ok(())
     }
 
+    /// Fails with [`AuthError::TooManySessions`] when key `name` could not open one more session now.
+    pub fn check_session_capacity(&self, name: &str) -> Result<(), AuthError> {
+        let max = self
+            .keys
+            .iter()
+            .find(|(k, _)| k.name == name)
+            .map_or(0, |(k, _)| k.max_sessions);
+        if self
+            .sessions
+            .lock()
+            .unwrap()
+            .get(name)
+            .copied()
+            .unwrap_or(0)
+            < max
+        {
+            Ok(())
+        } else {
+            Err(AuthError::TooManySessions {
+                name: name.to_string(),
+                max,
+            })
+        }
+    }
+
     /// Closes a session opened with [`Auth::open_session`].
     pub fn close_session(&self, name: &str) {
         if let Some(n) = self.sessions.lock().unwrap().get_mut(name) {

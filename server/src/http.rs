@@ -734,6 +734,23 @@ async fn stream(
         Ok(scene) => scene,
         Err(e) => return e.into_response(),
     };
+    // Scripts can authenticate before the upgrade (browsers cannot set headers and do it in hello):
+    // then a full session quota is an HTTP 429 rather than an error message after the upgrade.
+    if let (Some(auth), Some(token)) = (
+        &s.auth,
+        bearer(
+            headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok()),
+        ),
+    ) {
+        if let Err(e) = auth
+            .authorize(Some(token), Scope::Render, Some(&id))
+            .and_then(|name| auth.check_session_capacity(&name))
+        {
+            return ApiError::from(e).into_response();
+        }
+    }
     match ws {
         Ok(ws) => ws
             .max_message_size(s.limits.max_body_bytes)

@@ -168,6 +168,14 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         .to_text()
         .unwrap()
         .contains("too_many_sessions"));
+    // A script that authenticates on the upgrade itself gets HTTP 429 while the quota is full.
+    let mut req = url.as_str().into_client_request().unwrap();
+    req.headers_mut()
+        .insert("authorization", format!("Bearer {VIEWER}").parse().unwrap());
+    match tokio_tungstenite::connect_async(req).await.unwrap_err() {
+        tokio_tungstenite::tungstenite::Error::Http(resp) => assert_eq!(resp.status(), 429),
+        e => panic!("unexpected {e}"),
+    }
     // Closing the first frees the slot.
     a.close(None).await.unwrap();
     drop(a);
