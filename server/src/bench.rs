@@ -16,7 +16,7 @@ use relight_server::raster::{rasterize, RasterMesh};
 use relight_server::reference::relative_l2;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
 use scenes::manifest::SceneManifest;
-use scenes::transport::{ReceiverGeometry, TransportFile};
+use scenes::transport::TransportFile;
 use scenes::{load_environment, Scene};
 
 /// Which benchmark.
@@ -265,19 +265,8 @@ fn bench_approximation() -> Result<()> {
     );
     let scene = demo_scene(None)?;
     let (file, _) = bake_vertices(&scene, 1)?;
-    let ReceiverGeometry::Vertices {
-        positions,
-        triangles,
-        ..
-    } = &file.geometry
-    else {
-        unreachable!()
-    };
+    let mesh = RasterMesh::of(&file.geometry).expect("the demo bakes vertex receivers");
     let camera = file.meta.cameras["front"];
-    let mesh = RasterMesh {
-        positions,
-        triangles,
-    };
     for env_name in ["sunset", "studio", "city", "apartment"] {
         let env = load_environment(
             &scene
@@ -428,26 +417,12 @@ fn bench_latency() -> Result<()> {
 
     println!("\n## encoders on one 1024² frame of the demo (best of 5)");
     let (file, _) = bake_vertices(&scene, 1)?;
-    let ReceiverGeometry::Vertices {
-        positions,
-        triangles,
-        ..
-    } = &file.geometry
-    else {
-        unreachable!()
-    };
+    let mesh = RasterMesh::of(&file.geometry).expect("the demo bakes vertex receivers");
     let mut camera = file.meta.cameras["front"];
     camera.width = 1024;
     camera.height = 1024;
     let radiance = relight_server::relight(&file.transport, &file.tints, &lighting)?;
-    let frame = rasterize(
-        RasterMesh {
-            positions,
-            triangles,
-        },
-        &radiance,
-        &camera,
-    );
+    let frame = rasterize(mesh, &radiance, &camera);
     let rgb = relight_server::encode::to_srgb8(&frame, ToneMap { exposure_ev: 1.0 });
     use image::ImageEncoder;
     type Enc<'a> = Box<dyn Fn() -> Vec<u8> + 'a>;

@@ -30,6 +30,23 @@ pub struct RasterMesh<'a> {
     pub triangles: &'a [[u32; 3]],
 }
 
+impl<'a> RasterMesh<'a> {
+    /// The mesh of vertex receivers; `None` for pixel receivers, which have no mesh.
+    pub fn of(geometry: &'a scenes::transport::ReceiverGeometry) -> Option<Self> {
+        match geometry {
+            scenes::transport::ReceiverGeometry::Vertices {
+                positions,
+                triangles,
+                ..
+            } => Some(Self {
+                positions,
+                triangles,
+            }),
+            scenes::transport::ReceiverGeometry::Pixels { .. } => None,
+        }
+    }
+}
+
 /// Rasterizes `mesh` with per-vertex `radiance` from `camera` (whose size sets the frame's).
 pub fn rasterize(mesh: RasterMesh, radiance: &[[f32; 3]], camera: &Camera) -> Frame {
     let (w, h) = (camera.width as usize, camera.height as usize);

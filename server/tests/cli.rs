@@ -1,5 +1,7 @@
 //! The `relight` binary end to end: bake, render, light, and its errors on bad input.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -19,24 +21,7 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-const SCENE: &str = r#"
-name = "cli-plane"
-default_camera = "top"
-[[objects]]
-name = "floor"
-plane = { size = 2.0, subdivisions = 4 }
-material = "m"
-[materials.m]
-type = "lambertian"
-albedo = [0.5, 0.5, 0.5]
-[cameras.top]
-origin = [0.0, 2.0, 2.0]
-target = [0.0, 0.0, 0.0]
-up = [0.0, 1.0, 0.0]
-fov_x_deg = 60.0
-width = 64
-height = 48
-"#;
+use common::PLANE_SCENE as SCENE;
 
 #[test]
 fn bake_render_and_refuse_bad_input() {
@@ -156,7 +141,7 @@ fn bake_render_and_refuse_bad_input() {
         stderr(&o)
     );
     // A manifest whose geometry changed since the bake.
-    std::fs::write(&scene, SCENE.replace("0.5, 0.5, 0.5", "0.5, 0.5, 0.4")).unwrap();
+    std::fs::write(&scene, SCENE.replace("0.6, 0.5, 0.4", "0.6, 0.5, 0.3")).unwrap();
     let o = relight(&[
         "render",
         "--transport",
