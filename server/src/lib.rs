@@ -9,6 +9,7 @@
 pub mod auth;
 pub mod encode;
 pub mod evaluate;
+pub mod gpu;
 pub mod http;
 pub mod lighting;
 pub mod raster;

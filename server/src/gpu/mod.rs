@@ -1,0 +1,482 @@
+//! The wgpu backend: transport in GPU storage buffers, relit by a compute kernel, rasterized and tone
+//! mapped on the GPU, read back for encoding.
+//!
+//! - [`GpuContext`]: one device and queue, the compiled pipelines every scene shares, the memory
+//!   budget and the device-loss flag.
+//! - [`layout`]: how a transport is laid out in buffers (tiles, chunks), with a CPU replica of the
+//!   kernel's arithmetic.
+//! - [`GpuScene`]: one scene's buffers and its frame slots (double buffering).
+//!
+//! A relighting mode adds its own kernel to [`Pipelines`] and its own buffer layout beside
+//! [`layout::TiledTransport`]; frame slots, rasterization, tone mapping and readback are shared.
+
+pub mod layout;
+mod scene;
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+pub use scene::{GpuFrame, GpuOutput, GpuPixels, GpuScene};
+
+/// Which evaluator the server uses (`--backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU when one is present, otherwise the CPU.
+    Auto,
+    /// The CPU evaluator only.
+    Cpu,
+    /// A GPU, hardware or software (lavapipe); an error when there is none.
+    Gpu,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "gpu" => Ok(Self::Gpu),
+            other => Err(format!(
+                "unknown backend {other:?}: expected auto, cpu or gpu"
+            )),
+        }
+    }
+}
+
+/// GPU failures. None is fatal to the server: scenes fall back to the CPU evaluator.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter of the kind asked for.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// The adapter refused a device.
+    #[error("the GPU adapter refused a device: {0}")]
+    RequestDevice(String),
+    /// The scene does not fit the GPU memory budget.
+    #[error("scene needs {needed} bytes of GPU memory, {available} of the {budget}-byte budget are free")]
+    OutOfMemory {
+        needed: u64,
+        available: u64,
+        budget: u64,
+    },
+    /// The transport cannot be laid out within the device's limits.
+    #[error(transparent)]
+    Layout(#[from] layout::LayoutError),
+    /// The device was lost (driver reset, destroyed); the CPU path takes over.
+    #[error("GPU device lost: {0}")]
+    DeviceLost(String),
+    /// A GPU operation failed (validation, allocation, readback).
+    #[error("GPU operation failed: {0}")]
+    Failed(String),
+}
+
+/// The adapter in use, as `GET /v1/scenes` and the logs report it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct AdapterSummary {
+    /// Adapter name, e.g. "NVIDIA H100 80GB HBM3" or "llvmpipe (LLVM 15.0.6, 256 bits)".
+    pub name: String,
+    /// Driver name and version.
+    pub driver: String,
+    /// Whether this is a software rasterizer (lavapipe).
+    pub software: bool,
+}
+
+/// Compiled pipelines, shared by every scene on the device.
+pub(crate) struct Pipelines {
+    pub relight: wgpu::ComputePipeline,
+    pub relight_layout: wgpu::BindGroupLayout,
+    pub scatter: wgpu::ComputePipeline,
+    pub scatter_layout: wgpu::BindGroupLayout,
+    pub raster: wgpu::RenderPipeline,
+    pub raster_layout: wgpu::BindGroupLayout,
+    pub tonemap: wgpu::ComputePipeline,
+    pub tonemap_layout: wgpu::BindGroupLayout,
+}
+
+/// Colour target of the vertex rasterizer: linear radiance.
+pub(crate) const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
+/// Depth target (reversed: near/depth, greater is nearer).
+pub(crate) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+
+/// One GPU device with its queue, pipelines and memory budget.
+pub struct GpuContext {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub(crate) pipelines: Pipelines,
+    pub(crate) limits: wgpu::Limits,
+    summary: AdapterSummary,
+    budget: u64,
+    allocated: AtomicU64,
+    lost: Arc<Mutex<Option<String>>>,
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuContext")
+            .field("adapter", &self.summary)
+            .field("budget", &self.budget)
+            .finish()
+    }
+}
+
+impl GpuContext {
+    /// Opens a Vulkan device. `allow_software` admits CPU adapters (lavapipe); otherwise only
+    /// discrete, integrated or virtual GPUs are taken. `budget_bytes` caps the memory scenes may use.
+    pub fn new(allow_software: bool, budget_bytes: u64) -> Result<Self, GpuError> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = wgpu::Backends::VULKAN;
+        // Fail allocations (rather than lose the device) close to the driver's memory budget.
+        desc.memory_budget_thresholds = wgpu::MemoryBudgetThresholds {
+            for_resource_creation: Some(90),
+            for_device_loss: Some(97),
+        };
+        let instance = wgpu::Instance::new(desc);
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN));
+        let rank = |t: wgpu::DeviceType| match t {
+            wgpu::DeviceType::DiscreteGpu => Some(0),
+            wgpu::DeviceType::IntegratedGpu => Some(1),
+            wgpu::DeviceType::VirtualGpu => Some(2),
+            wgpu::DeviceType::Other => Some(3),
+            wgpu::DeviceType::Cpu => allow_software.then_some(4),
+        };
+        let seen: Vec<String> = adapters
+            .iter()
+            .map(|a| {
+                let i = a.get_info();
+                format!("{} ({:?})", i.name, i.device_type)
+            })
+            .collect();
+        let adapter = adapters
+            .into_iter()
+            .filter_map(|a| rank(a.get_info().device_type).map(|r| (r, a)))
+            .min_by_key(|(r, _)| *r)
+            .map(|(_, a)| a)
+            .ok_or_else(|| {
+                GpuError::NoAdapter(if seen.is_empty() {
+                    "no Vulkan adapter (install a driver; for software rendering, Debian's mesa-vulkan-drivers)".into()
+                } else {
+                    format!(
+                        "only {} found{}",
+                        seen.join(", "),
+                        if allow_software {
+                            ""
+                        } else {
+                            "; software adapters need --backend gpu"
+                        }
+                    )
+                })
+            })?;
+        let info = adapter.get_info();
+        // Ask for what the adapter offers: real GPUs bind far more than the 128 MiB default.
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("relight"),
+            // Timestamps split a frame's GPU time into evaluation and rasterization where offered.
+            required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| GpuError::RequestDevice(e.to_string()))?;
+        let lost = Arc::new(Mutex::new(None::<String>));
+        {
+            let lost = lost.clone();
+            device.set_device_lost_callback(move |reason, message| {
+                tracing::error!(?reason, %message, "GPU device lost; scenes fall back to the CPU");
+                *lost.lock().unwrap() = Some(format!("{reason:?}: {message}"));
+            });
+        }
+        {
+            // wgpu's default handler panics; an error here is reported on the frame that caused it.
+            let lost = lost.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                tracing::error!(error = %e, "GPU error; scenes fall back to the CPU");
+                let mut l = lost.lock().unwrap();
+                if l.is_none() {
+                    *l = Some(e.to_string());
+                }
+            }));
+        }
+        let pipelines = Pipelines::new(&device);
+        let summary = AdapterSummary {
+            name: info.name.clone(),
+            driver: format!("{} {}", info.driver, info.driver_info),
+            software: info.device_type == wgpu::DeviceType::Cpu,
+        };
+        tracing::info!(adapter = %summary.name, driver = %summary.driver, max_binding = limits.max_storage_buffer_binding_size, "GPU backend ready");
+        Ok(Self {
+            device,
+            queue,
+            pipelines,
+            limits,
+            summary,
+            budget: budget_bytes,
+            allocated: AtomicU64::new(0),
+            lost,
+        })
+    }
+
+    /// The backend `choice` asks for: `Ok(None)` means the CPU path (chosen, or `auto` found no
+    /// hardware GPU); `Err` only for `gpu` without any adapter.
+    pub fn for_choice(choice: BackendChoice, budget_bytes: u64) -> Result<Option<Self>, GpuError> {
+        match choice {
+            BackendChoice::Cpu => Ok(None),
+            BackendChoice::Gpu => Self::new(true, budget_bytes).map(Some),
+            BackendChoice::Auto => match Self::new(false, budget_bytes) {
+                Ok(c) => Ok(Some(c)),
+                Err(e) => {
+                    tracing::info!(reason = %e, "no hardware GPU; using the CPU evaluator");
+                    Ok(None)
+                }
+            },
+        }
+    }
+
+    /// Lowers the largest storage binding scenes are laid out for (never raises it): tests use it to
+    /// split small transports into several chunks, as large ones are on any device.
+    pub fn limit_binding_size(&mut self, bytes: u64) {
+        let l = &mut self.limits.max_storage_buffer_binding_size;
+        *l = (*l).min(bytes);
+    }
+
+    /// The adapter.
+    pub fn adapter(&self) -> &AdapterSummary {
+        &self.summary
+    }
+
+    /// Why the device is unusable, if it is.
+    pub fn lost(&self) -> Option<String> {
+        self.lost.lock().unwrap().clone()
+    }
+
+    /// Destroys the device, as a driver reset would: every later frame falls back to the CPU. For
+    /// tests of the fallback and for operators (`relight serve` never calls it on its own).
+    pub fn destroy_device(&self) {
+        self.device.destroy();
+        let mut l = self.lost.lock().unwrap();
+        if l.is_none() {
+            *l = Some("device destroyed".into());
+        }
+    }
+
+    /// Bytes of the memory budget in use by scenes.
+    pub fn allocated(&self) -> u64 {
+        self.allocated.load(Ordering::Relaxed)
+    }
+
+    /// The memory budget, bytes.
+    pub fn budget(&self) -> u64 {
+        self.budget
+    }
+
+    /// Reserves `bytes` of the budget, or says how much is free.
+    pub(crate) fn reserve(&self, bytes: u64) -> Result<(), GpuError> {
+        self.allocated
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |used| {
+                (used + bytes <= self.budget).then_some(used + bytes)
+            })
+            .map(|_| ())
+            .map_err(|used| GpuError::OutOfMemory {
+                needed: bytes,
+                available: self.budget.saturating_sub(used),
+                budget: self.budget,
+            })
+    }
+
+    pub(crate) fn release(&self, bytes: u64) {
+        self.allocated.fetch_sub(bytes, Ordering::AcqRel);
+    }
+
+    /// Waits for submission `index` (or everything submitted); a lost device is an error.
+    pub(crate) fn wait(&self, index: Option<wgpu::SubmissionIndex>) -> Result<(), GpuError> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: index,
+                timeout: None,
+            })
+            .map_err(|e| GpuError::Failed(e.to_string()))?;
+        match self.lost() {
+            Some(reason) => Err(GpuError::DeviceLost(reason)),
+            None => Ok(()),
+        }
+    }
+}
+
+fn storage(
+    binding: u32,
+    read_only: bool,
+    visibility: wgpu::ShaderStages,
+) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn uniform(binding: u32, visibility: wgpu::ShaderStages) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+impl Pipelines {
+    fn new(device: &wgpu::Device) -> Self {
+        let compute = wgpu::ShaderStages::COMPUTE;
+        let layout = |label: &str, entries: &[wgpu::BindGroupLayoutEntry]| {
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries,
+            })
+        };
+        let relight_layout = layout(
+            "relight",
+            &[
+                uniform(0, compute),
+                storage(1, true, compute),
+                storage(2, true, compute),
+                storage(3, true, compute),
+                storage(4, true, compute),
+                storage(5, true, compute),
+                storage(6, true, compute),
+                storage(7, true, compute),
+                storage(8, false, compute),
+            ],
+        );
+        let scatter_layout = layout(
+            "scatter",
+            &[
+                uniform(0, compute),
+                storage(1, true, compute),
+                storage(2, false, compute),
+            ],
+        );
+        let tonemap_layout = layout(
+            "tonemap",
+            &[
+                uniform(0, compute),
+                storage(1, true, compute),
+                storage(2, false, compute),
+            ],
+        );
+        let raster_layout = layout("raster", &[uniform(0, wgpu::ShaderStages::VERTEX)]);
+        let compute_pipeline =
+            |label: &str, source: &str, entry: &str, bgl: &wgpu::BindGroupLayout| {
+                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(source.into()),
+                });
+                let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(label),
+                    bind_group_layouts: &[Some(bgl)],
+                    immediate_size: 0,
+                });
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&layout),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            };
+        let relight = compute_pipeline(
+            "relight",
+            include_str!("shaders/relight.wgsl"),
+            "relight",
+            &relight_layout,
+        );
+        let scatter = compute_pipeline(
+            "scatter",
+            include_str!("shaders/scatter.wgsl"),
+            "scatter",
+            &scatter_layout,
+        );
+        let tonemap = compute_pipeline(
+            "tonemap",
+            include_str!("shaders/tonemap.wgsl"),
+            "tonemap",
+            &tonemap_layout,
+        );
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("raster"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("shaders/raster.wgsl").into()),
+        });
+        let raster_pipeline_layout =
+            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("raster"),
+                bind_group_layouts: &[Some(&raster_layout)],
+                immediate_size: 0,
+            });
+        let raster = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("raster"),
+            layout: Some(&raster_pipeline_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs"),
+                compilation_options: Default::default(),
+                buffers: &[
+                    Some(wgpu::VertexBufferLayout {
+                        array_stride: 12,
+                        step_mode: wgpu::VertexStepMode::Vertex,
+                        attributes: &wgpu::vertex_attr_array![0 => Float32x3],
+                    }),
+                    Some(wgpu::VertexBufferLayout {
+                        array_stride: 16,
+                        step_mode: wgpu::VertexStepMode::Vertex,
+                        attributes: &wgpu::vertex_attr_array![1 => Float32x4],
+                    }),
+                ],
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                front_face: wgpu::FrontFace::Ccw,
+                cull_mode: None,
+                ..Default::default()
+            },
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Greater),
+                stencil: Default::default(),
+                bias: Default::default(),
+            }),
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState {
+                    format: COLOR_FORMAT,
+                    blend: None,
+                    write_mask: wgpu::ColorWrites::ALL,
+                })],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        Self {
+            relight,
+            relight_layout,
+            scatter,
+            scatter_layout,
+            raster,
+            raster_layout,
+            tonemap,
+            tonemap_layout,
+        }
+    }
+}

@@ -1,0 +1,939 @@
+//! One scene on the GPU: its transport and geometry in buffers, and two frame slots.
+//!
+//! A frame takes a free slot (there are two, so one frame's evaluation runs while another's readback
+//! is mapped and copied out), brings the slot's dense lighting vector up to date with a delta upload
+//! (only the coefficients that differ from what the slot last held), relights every tile, then either
+//! rasterizes the vertex radiance into an offscreen target or takes the pixel radiance as the image,
+//! tone maps on the GPU for 8-bit output, and reads the result back.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use protocol::lighting::MAX_LIGHTING_TERMS;
+use protocol::{Camera, SparseLighting};
+use scenes::transport::{ReceiverGeometry, TransportFile};
+use wgpu::util::DeviceExt;
+
+use super::layout::TiledTransport;
+use super::{GpuContext, GpuError, COLOR_FORMAT, DEPTH_FORMAT};
+
+/// What a frame's readback holds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GpuOutput {
+    /// Linear radiance (for EXR, or CPU-side encoding).
+    Linear,
+    /// 8-bit sRGB, tone mapped on the GPU with `clip(2^exposure_ev · radiance)`.
+    Srgb8 { exposure_ev: f32 },
+}
+
+/// Pixels read back from the GPU, rows top to bottom.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GpuPixels {
+    /// Linear RGB radiance.
+    Linear(Vec<[f32; 3]>),
+    /// 8-bit sRGB RGB bytes.
+    Srgb8(Vec<u8>),
+}
+
+/// One frame from the GPU.
+#[derive(Clone, Debug)]
+pub struct GpuFrame {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// The image.
+    pub pixels: GpuPixels,
+    /// Lighting coefficients written to the device for this frame (the delta against the slot).
+    pub coefficients_uploaded: usize,
+    /// GPU time of the delta upload and relighting (timestamp queries; wall time without them).
+    pub evaluate: Duration,
+    /// GPU time of rasterization and tone mapping (zero without timestamp queries).
+    pub rasterize: Duration,
+}
+
+/// Where the receivers are.
+enum Receivers {
+    Vertices {
+        positions: wgpu::Buffer,
+        indices: wgpu::Buffer,
+        index_count: u32,
+    },
+    Pixels {
+        camera: Camera,
+    },
+}
+
+/// A chunk's buffers (kept alive by its bind groups, counted in the scene's bytes).
+struct ChunkBuffers {
+    tiles: wgpu::Buffer,
+    offsets: wgpu::Buffer,
+    entries: wgpu::Buffer,
+    workgroups: u32,
+}
+
+/// `struct FrameParams` in the shaders.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FrameParams {
+    term_count: u32,
+    entry_words: u32,
+    change_count: u32,
+    _pad: u32,
+}
+
+/// `struct Change` in scatter.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Change {
+    index: u32,
+    rgb: [f32; 3],
+}
+
+/// `struct CameraUniform` in raster.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CameraUniform {
+    origin: [f32; 4],
+    right: [f32; 4],
+    up: [f32; 4],
+    forward: [f32; 4],
+}
+
+/// `struct ToneParams` in tonemap.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ToneParams {
+    width: u32,
+    height: u32,
+    row_stride: u32,
+    scale: f32,
+}
+
+/// Nearest depth the rasterizer keeps, in scene units.
+const NEAR: f32 = 1e-4;
+
+/// Per-size render targets of a slot.
+struct Targets {
+    width: u32,
+    height: u32,
+    /// Colour and depth (vertex receivers only).
+    color: Option<(wgpu::Texture, wgpu::Texture)>,
+    /// Padded linear rows (vertex receivers: the colour target copied out).
+    linear: Option<wgpu::Buffer>,
+    row_stride: u32,
+    display: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    tonemap_group: wgpu::BindGroup,
+    bytes: u64,
+}
+
+/// One frame's resources.
+struct FrameSlot {
+    params: wgpu::Buffer,
+    terms: wgpu::Buffer,
+    changes: wgpu::Buffer,
+    radiance: wgpu::Buffer,
+    camera: wgpu::Buffer,
+    tone: wgpu::Buffer,
+    relight_groups: Vec<wgpu::BindGroup>,
+    scatter_group: wgpu::BindGroup,
+    raster_group: wgpu::BindGroup,
+    targets: Option<Targets>,
+    timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
+    /// What the device's dense lighting vector holds, and which indices the terms list has.
+    mirror: Vec<[f32; 3]>,
+    mirror_terms: Vec<u32>,
+}
+
+/// A scene's transport and geometry on the GPU.
+pub struct GpuScene {
+    ctx: Arc<GpuContext>,
+    receivers: Receivers,
+    receiver_count: u32,
+    columns: u32,
+    resolution: u32,
+    entry_words: u32,
+    chunks: Vec<ChunkBuffers>,
+    slots: Vec<Mutex<FrameSlot>>,
+    last_slot: AtomicUsize,
+    bytes: u64,
+    /// Budget bytes held, including render targets grown since upload.
+    reserved: Mutex<u64>,
+}
+
+impl std::fmt::Debug for GpuScene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuScene")
+            .field("bytes", &self.bytes)
+            .field("chunks", &self.chunks.len())
+            .finish()
+    }
+}
+
+/// Frame slots per scene: two, so that evaluation and readback overlap.
+const SLOTS: usize = 2;
+
+impl GpuScene {
+    /// Uploads `file`'s transport and geometry, if they fit the device's budget and limits.
+    pub fn upload(ctx: &Arc<GpuContext>, file: &TransportFile) -> Result<Self, GpuError> {
+        if let Some(reason) = ctx.lost() {
+            return Err(GpuError::DeviceLost(reason));
+        }
+        let tiled =
+            TiledTransport::new(&file.transport, ctx.limits.max_storage_buffer_binding_size)?;
+        let receivers = file.transport.receivers as u64;
+        let columns = tiled.columns as u64;
+        let geometry_bytes = match &file.geometry {
+            ReceiverGeometry::Vertices {
+                positions,
+                triangles,
+                ..
+            } => positions.len() as u64 * 12 + triangles.len() as u64 * 12,
+            ReceiverGeometry::Pixels { .. } => 0,
+        };
+        let slot_bytes = 16
+            + columns * 16
+            + MAX_LIGHTING_TERMS as u64 * 4
+            + 2 * MAX_LIGHTING_TERMS as u64 * 16
+            + receivers * 16
+            + 64
+            + 16;
+        let bytes = tiled.bytes() + receivers * 16 + geometry_bytes + SLOTS as u64 * slot_bytes;
+        let largest = tiled
+            .chunks
+            .iter()
+            .map(|c| (c.entries.len().max(c.offsets.len()) * 4) as u64)
+            .max()
+            .unwrap_or(0)
+            .max(receivers * 16);
+        if largest > ctx.limits.max_buffer_size {
+            return Err(GpuError::Failed(format!(
+                "a {largest}-byte buffer exceeds the device's maximum buffer size {}",
+                ctx.limits.max_buffer_size
+            )));
+        }
+        ctx.reserve(bytes)?;
+        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let built = Self::build(ctx, file, &tiled, bytes);
+        let oom = pollster::block_on(scope.pop());
+        match (built, oom) {
+            (Ok(scene), None) => Ok(scene),
+            (Ok(scene), Some(e)) => {
+                drop(scene);
+                Err(GpuError::Failed(format!("allocating the scene: {e}")))
+            }
+            (Err(e), _) => {
+                ctx.release(bytes);
+                Err(e)
+            }
+        }
+    }
+
+    fn build(
+        ctx: &Arc<GpuContext>,
+        file: &TransportFile,
+        tiled: &TiledTransport,
+        bytes: u64,
+    ) -> Result<Self, GpuError> {
+        let device = &ctx.device;
+        let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
+            // Zero-sized bindings are invalid: pad empty arrays to one word.
+            let contents = if contents.is_empty() {
+                &[0u8; 4][..]
+            } else {
+                contents
+            };
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage,
+            })
+        };
+        let storage = wgpu::BufferUsages::STORAGE;
+        let chunks: Vec<ChunkBuffers> = tiled
+            .chunks
+            .iter()
+            .map(|c| ChunkBuffers {
+                tiles: init("tiles", bytemuck::cast_slice(&c.tiles), storage),
+                offsets: init("offsets", bytemuck::cast_slice(&c.offsets), storage),
+                entries: init("entries", bytemuck::cast_slice(&c.entries), storage),
+                workgroups: c.tiles.len() as u32,
+            })
+            .collect();
+        let scales = init("scales", bytemuck::cast_slice(&tiled.scales), storage);
+        let tints: Vec<[f32; 4]> = file.tints.iter().map(|t| [t[0], t[1], t[2], 0.0]).collect();
+        let tints = init("tints", bytemuck::cast_slice(&tints), storage);
+        let receivers = match &file.geometry {
+            ReceiverGeometry::Vertices {
+                positions,
+                triangles,
+                ..
+            } => Receivers::Vertices {
+                positions: init(
+                    "positions",
+                    bytemuck::cast_slice(positions),
+                    wgpu::BufferUsages::VERTEX,
+                ),
+                indices: init(
+                    "indices",
+                    bytemuck::cast_slice(triangles),
+                    wgpu::BufferUsages::INDEX,
+                ),
+                index_count: triangles.len() as u32 * 3,
+            },
+            ReceiverGeometry::Pixels { camera } => Receivers::Pixels { camera: *camera },
+        };
+        let columns = tiled.columns as usize;
+        let timestamps = device.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let slots = (0..SLOTS)
+            .map(|_| {
+                let buffer = |label: &str, size: u64, usage: wgpu::BufferUsages| {
+                    device.create_buffer(&wgpu::BufferDescriptor {
+                        label: Some(label),
+                        size: size.max(16),
+                        usage,
+                        mapped_at_creation: false,
+                    })
+                };
+                let dst = wgpu::BufferUsages::COPY_DST;
+                let params = buffer("params", 16, wgpu::BufferUsages::UNIFORM | dst);
+                let lighting = buffer("lighting", columns as u64 * 16, storage | dst);
+                let terms = buffer("terms", MAX_LIGHTING_TERMS as u64 * 4, storage | dst);
+                let changes = buffer("changes", 2 * MAX_LIGHTING_TERMS as u64 * 16, storage | dst);
+                let radiance = buffer(
+                    "radiance",
+                    tiled.receivers as u64 * 16,
+                    storage | wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_SRC,
+                );
+                let camera = buffer("camera", 64, wgpu::BufferUsages::UNIFORM | dst);
+                let tone = buffer("tone", 16, wgpu::BufferUsages::UNIFORM | dst);
+                let relight_groups = chunks
+                    .iter()
+                    .map(|c| {
+                        let buffers = [
+                            &params, &c.tiles, &c.offsets, &c.entries, &scales, &terms, &lighting,
+                            &tints, &radiance,
+                        ];
+                        let entries: Vec<wgpu::BindGroupEntry> = buffers
+                            .iter()
+                            .enumerate()
+                            .map(|(i, b)| wgpu::BindGroupEntry {
+                                binding: i as u32,
+                                resource: b.as_entire_binding(),
+                            })
+                            .collect();
+                        device.create_bind_group(&wgpu::BindGroupDescriptor {
+                            label: Some("relight"),
+                            layout: &ctx.pipelines.relight_layout,
+                            entries: &entries,
+                        })
+                    })
+                    .collect();
+                let group = |layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
+                    let entries: Vec<wgpu::BindGroupEntry> = buffers
+                        .iter()
+                        .enumerate()
+                        .map(|(i, b)| wgpu::BindGroupEntry {
+                            binding: i as u32,
+                            resource: b.as_entire_binding(),
+                        })
+                        .collect();
+                    device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: None,
+                        layout,
+                        entries: &entries,
+                    })
+                };
+                let scatter_group = group(
+                    &ctx.pipelines.scatter_layout,
+                    &[&params, &changes, &lighting],
+                );
+                let raster_group = group(&ctx.pipelines.raster_layout, &[&camera]);
+                let timestamps = timestamps.then(|| {
+                    let set = device.create_query_set(&wgpu::QuerySetDescriptor {
+                        label: Some("frame timestamps"),
+                        ty: wgpu::QueryType::Timestamp,
+                        count: 4,
+                    });
+                    let resolve = buffer(
+                        "timestamps",
+                        32,
+                        wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    );
+                    let read = buffer(
+                        "timestamps readback",
+                        32,
+                        wgpu::BufferUsages::MAP_READ | dst,
+                    );
+                    (set, resolve, read)
+                });
+                Mutex::new(FrameSlot {
+                    params,
+
+                    terms,
+                    changes,
+                    radiance,
+                    camera,
+                    tone,
+                    relight_groups,
+                    scatter_group,
+                    raster_group,
+                    targets: None,
+                    timestamps,
+                    mirror: vec![[0.0; 3]; columns],
+                    mirror_terms: Vec::new(),
+                })
+            })
+            .collect();
+        Ok(Self {
+            ctx: ctx.clone(),
+            receivers,
+            receiver_count: tiled.receivers,
+            columns: tiled.columns,
+            resolution: file.transport.layout.resolution(),
+            entry_words: tiled.entry_words,
+            chunks,
+            slots,
+            last_slot: AtomicUsize::new(0),
+            bytes,
+            reserved: Mutex::new(bytes),
+        })
+    }
+
+    /// Device memory the scene's transport, geometry and frame slots occupy, bytes (render targets,
+    /// which depend on the image size, come on top: see [`GpuScene::reserved_bytes`]).
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Budget bytes the scene holds now, render targets included.
+    pub fn reserved_bytes(&self) -> u64 {
+        *self.reserved.lock().unwrap()
+    }
+
+    /// The device the scene lives on.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    /// Renders one frame: `lighting` must be valid for the scene's basis; `camera` is the view for
+    /// vertex receivers (ignored for pixel receivers, whose camera is baked).
+    pub fn render(
+        &self,
+        lighting: &SparseLighting,
+        camera: &Camera,
+        output: GpuOutput,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(lighting, Some(camera), Some(output))
+    }
+
+    /// Relights only (no rasterization or readback) and waits for the GPU: for benchmarks.
+    pub fn evaluate(&self, lighting: &SparseLighting) -> Result<GpuFrame, GpuError> {
+        self.frame(lighting, None, None)
+    }
+
+    /// The radiance of every receiver (RGB), read back: for tests against the CPU evaluator.
+    pub fn radiance(&self, lighting: &SparseLighting) -> Result<Vec<[f32; 3]>, GpuError> {
+        let mut slot = self.acquire();
+        let frame = self.encode_frame(&mut slot, lighting, None, None)?;
+        let size = self.receiver_count as u64 * 16;
+        let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("radiance readback"),
+            size: size.max(16),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = frame.0;
+        encoder.copy_buffer_to_buffer(&slot.radiance, 0, &read, 0, size.max(16));
+        let index = self.ctx.queue.submit([encoder.finish()]);
+        let bytes = self.map(&read, size, index)?;
+        let rgba: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+        Ok(rgba.iter().map(|p| [p[0], p[1], p[2]]).collect())
+    }
+
+    /// Takes the slot the previous frame used when it is free (its lighting is the nearest to the
+    /// next frame's, so the delta is smallest), else the other one, else waits for the former.
+    fn acquire(&self) -> std::sync::MutexGuard<'_, FrameSlot> {
+        let last = self.last_slot.load(Ordering::Relaxed);
+        for k in 0..SLOTS {
+            let i = (last + k) % SLOTS;
+            if let Ok(slot) = self.slots[i].try_lock() {
+                self.last_slot.store(i, Ordering::Relaxed);
+                return slot;
+            }
+        }
+        self.slots[last].lock().unwrap()
+    }
+
+    /// Writes the delta between `slot`'s lighting and `lighting`; returns the changes written.
+    fn upload_lighting(
+        &self,
+        slot: &mut FrameSlot,
+        lighting: &SparseLighting,
+    ) -> Result<usize, GpuError> {
+        if lighting.resolution != self.resolution || lighting.terms.len() > MAX_LIGHTING_TERMS {
+            return Err(GpuError::Failed(format!(
+                "lighting for {}² with {} terms does not fit this scene's {}² basis and {} terms",
+                lighting.resolution,
+                lighting.terms.len(),
+                self.resolution,
+                MAX_LIGHTING_TERMS
+            )));
+        }
+        let mut terms: Vec<(u32, [f32; 3])> =
+            lighting.terms.iter().map(|t| (t.index, t.rgb)).collect();
+        terms.sort_unstable_by_key(|t| t.0);
+        if terms.iter().any(|t| t.0 >= self.columns) {
+            return Err(GpuError::Failed("lighting index out of range".into()));
+        }
+        let mut changes = Vec::new();
+        let (mut a, mut b) = (0, 0);
+        // Merge the old index list with the new one: removed indices become zero.
+        while a < slot.mirror_terms.len() || b < terms.len() {
+            let old = slot.mirror_terms.get(a).copied().unwrap_or(u32::MAX);
+            let new = terms.get(b).map_or(u32::MAX, |t| t.0);
+            if old < new {
+                changes.push(Change {
+                    index: old,
+                    rgb: [0.0; 3],
+                });
+                a += 1;
+            } else {
+                let rgb = terms[b].1;
+                if slot.mirror[new as usize] != rgb || old != new {
+                    changes.push(Change { index: new, rgb });
+                }
+                if old == new {
+                    a += 1;
+                }
+                b += 1;
+            }
+        }
+        for c in &changes {
+            slot.mirror[c.index as usize] = c.rgb;
+        }
+        let indices: Vec<u32> = terms.iter().map(|t| t.0).collect();
+        if indices != slot.mirror_terms {
+            if !indices.is_empty() {
+                self.ctx
+                    .queue
+                    .write_buffer(&slot.terms, 0, bytemuck::cast_slice(&indices));
+            }
+            slot.mirror_terms = indices;
+        }
+        if !changes.is_empty() {
+            self.ctx
+                .queue
+                .write_buffer(&slot.changes, 0, bytemuck::cast_slice(&changes));
+        }
+        let params = FrameParams {
+            term_count: slot.mirror_terms.len() as u32,
+            entry_words: self.entry_words,
+            change_count: changes.len() as u32,
+            _pad: 0,
+        };
+        self.ctx
+            .queue
+            .write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
+        Ok(changes.len())
+    }
+
+    /// Records the delta upload and relighting (and, with `output`, rasterization, tone mapping and
+    /// the copy to the slot's readback buffer). Returns the encoder and the changes written.
+    fn encode_frame(
+        &self,
+        slot: &mut FrameSlot,
+        lighting: &SparseLighting,
+        camera: Option<&Camera>,
+        output: Option<GpuOutput>,
+    ) -> Result<(wgpu::CommandEncoder, usize), GpuError> {
+        if let Some(reason) = self.ctx.lost() {
+            return Err(GpuError::DeviceLost(reason));
+        }
+        let changes = self.upload_lighting(slot, lighting)?;
+        let camera = match (&self.receivers, output) {
+            (_, None) => None,
+            (Receivers::Pixels { camera }, Some(_)) => Some(*camera),
+            (Receivers::Vertices { .. }, Some(_)) => {
+                Some(*camera.expect("a view for vertex receivers"))
+            }
+        };
+        if let Some(c) = &camera {
+            self.ensure_targets(slot, c.width, c.height)?;
+        }
+        let device = &self.ctx.device;
+        let pipelines = &self.ctx.pipelines;
+        let mut encoder = device.create_command_encoder(&Default::default());
+        let ts = slot.timestamps.as_ref().map(|t| &t.0);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("relight"),
+                timestamp_writes: ts.map(|set| wgpu::ComputePassTimestampWrites {
+                    query_set: set,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
+            });
+            if changes > 0 {
+                pass.set_pipeline(&pipelines.scatter);
+                pass.set_bind_group(0, &slot.scatter_group, &[]);
+                pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
+            }
+            pass.set_pipeline(&pipelines.relight);
+            for (chunk, group) in self.chunks.iter().zip(&slot.relight_groups) {
+                pass.set_bind_group(0, group, &[]);
+                pass.dispatch_workgroups(chunk.workgroups, 1, 1);
+            }
+        }
+        let (Some(output), Some(camera)) = (output, camera) else {
+            return Ok((encoder, changes));
+        };
+        let targets = slot.targets.as_ref().expect("targets were just made");
+        let (w, h) = (camera.width, camera.height);
+        if let Receivers::Vertices {
+            positions,
+            indices,
+            index_count,
+        } = &self.receivers
+        {
+            let f = camera.frame();
+            let t = f.tan_half_fov;
+            let aspect = h as f32 / w as f32;
+            let uniform = CameraUniform {
+                origin: f.origin.extend(0.0).into(),
+                right: (f.right / t).extend(0.0).into(),
+                up: (f.image_up / (t * aspect)).extend(0.0).into(),
+                forward: f.forward.extend(NEAR).into(),
+            };
+            self.ctx
+                .queue
+                .write_buffer(&slot.camera, 0, bytemuck::bytes_of(&uniform));
+            let (color, depth) = targets.color.as_ref().expect("vertex targets have colour");
+            let color_view = color.create_view(&Default::default());
+            let depth_view = depth.create_view(&Default::default());
+            {
+                let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                    label: Some("raster"),
+                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                        view: &color_view,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                            store: wgpu::StoreOp::Store,
+                        },
+                    })],
+                    depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                        view: &depth_view,
+                        depth_ops: Some(wgpu::Operations {
+                            load: wgpu::LoadOp::Clear(0.0),
+                            store: wgpu::StoreOp::Discard,
+                        }),
+                        stencil_ops: None,
+                    }),
+                    timestamp_writes: ts.map(|set| wgpu::RenderPassTimestampWrites {
+                        query_set: set,
+                        beginning_of_pass_write_index: Some(2),
+                        end_of_pass_write_index: Some(3),
+                    }),
+                    occlusion_query_set: None,
+                    multiview_mask: None,
+                });
+                pass.set_pipeline(&pipelines.raster);
+                pass.set_bind_group(0, &slot.raster_group, &[]);
+                pass.set_vertex_buffer(0, positions.slice(..));
+                pass.set_vertex_buffer(1, slot.radiance.slice(..));
+                pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(0..*index_count, 0, 0..1);
+            }
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: color,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: targets
+                        .linear
+                        .as_ref()
+                        .expect("vertex targets have linear rows"),
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(targets.row_stride * 16),
+                        rows_per_image: Some(h),
+                    },
+                },
+                wgpu::Extent3d {
+                    width: w,
+                    height: h,
+                    depth_or_array_layers: 1,
+                },
+            );
+        }
+        let linear = targets.linear.as_ref().unwrap_or(&slot.radiance);
+        match output {
+            GpuOutput::Srgb8 { exposure_ev } => {
+                let params = ToneParams {
+                    width: w,
+                    height: h,
+                    row_stride: targets.row_stride,
+                    scale: 2f32.powf(exposure_ev),
+                };
+                self.ctx
+                    .queue
+                    .write_buffer(&slot.tone, 0, bytemuck::bytes_of(&params));
+                {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("tonemap"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_pipeline(&pipelines.tonemap);
+                    pass.set_bind_group(0, &targets.tonemap_group, &[]);
+                    pass.dispatch_workgroups(w.div_ceil(16), h.div_ceil(16), 1);
+                }
+                encoder.copy_buffer_to_buffer(
+                    &targets.display,
+                    0,
+                    &targets.readback,
+                    0,
+                    w as u64 * h as u64 * 4,
+                );
+            }
+            GpuOutput::Linear => {
+                encoder.copy_buffer_to_buffer(
+                    linear,
+                    0,
+                    &targets.readback,
+                    0,
+                    targets.row_stride as u64 * h as u64 * 16,
+                );
+            }
+        }
+        Ok((encoder, changes))
+    }
+
+    fn frame(
+        &self,
+        lighting: &SparseLighting,
+        camera: Option<&Camera>,
+        output: Option<GpuOutput>,
+    ) -> Result<GpuFrame, GpuError> {
+        let start = Instant::now();
+        let mut slot = self.acquire();
+        let (mut encoder, changes) = self.encode_frame(&mut slot, lighting, camera, output)?;
+        if let Some((set, resolve, read)) = &slot.timestamps {
+            encoder.resolve_query_set(set, 0..4, resolve, 0);
+            encoder.copy_buffer_to_buffer(resolve, 0, read, 0, 32);
+        }
+        let index = self.ctx.queue.submit([encoder.finish()]);
+        let (width, height, pixels) = match (output, &slot.targets) {
+            (Some(output), Some(t)) => {
+                let (w, h) = (t.width, t.height);
+                let pixels = match output {
+                    GpuOutput::Srgb8 { .. } => {
+                        let bytes =
+                            self.map(&t.readback, w as u64 * h as u64 * 4, index.clone())?;
+                        let mut rgb = Vec::with_capacity(w as usize * h as usize * 3);
+                        for p in bytes.chunks_exact(4) {
+                            rgb.extend_from_slice(&p[..3]);
+                        }
+                        GpuPixels::Srgb8(rgb)
+                    }
+                    GpuOutput::Linear => {
+                        let stride = t.row_stride as usize;
+                        let bytes =
+                            self.map(&t.readback, stride as u64 * h as u64 * 16, index.clone())?;
+                        let rgba: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+                        let mut rgb = Vec::with_capacity(w as usize * h as usize);
+                        for row in rgba.chunks_exact(stride) {
+                            rgb.extend(row[..w as usize].iter().map(|p| [p[0], p[1], p[2]]));
+                        }
+                        GpuPixels::Linear(rgb)
+                    }
+                };
+                (w, h, pixels)
+            }
+            _ => {
+                self.ctx.wait(Some(index.clone()))?;
+                (0, 0, GpuPixels::Linear(Vec::new()))
+            }
+        };
+        let wall = start.elapsed();
+        let (evaluate, rasterize) = match &slot.timestamps {
+            Some((_, _, read)) => {
+                let bytes = self.map(read, 32, index)?;
+                let t: &[u64] = bytemuck::cast_slice(&bytes);
+                let period = self.ctx.queue.get_timestamp_period() as f64;
+                let span = |a: u64, b: u64| {
+                    Duration::from_nanos((b.saturating_sub(a) as f64 * period) as u64)
+                };
+                let raster =
+                    if output.is_some() && matches!(self.receivers, Receivers::Vertices { .. }) {
+                        span(t[2], t[3])
+                    } else {
+                        Duration::ZERO
+                    };
+                (span(t[0], t[1]), raster)
+            }
+            None => (wall, Duration::ZERO),
+        };
+        Ok(GpuFrame {
+            width,
+            height,
+            pixels,
+            coefficients_uploaded: changes,
+            evaluate,
+            rasterize,
+        })
+    }
+
+    /// Maps `buffer`'s first `size` bytes once `index` has completed, copies them out and unmaps.
+    fn map(
+        &self,
+        buffer: &wgpu::Buffer,
+        size: u64,
+        index: wgpu::SubmissionIndex,
+    ) -> Result<Vec<u8>, GpuError> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        buffer.map_async(wgpu::MapMode::Read, ..size, move |r| {
+            let _ = tx.send(r);
+        });
+        self.ctx.wait(Some(index))?;
+        rx.recv()
+            .map_err(|_| GpuError::Failed("readback callback dropped".into()))?
+            .map_err(|e| GpuError::Failed(format!("readback: {e}")))?;
+        let bytes = buffer
+            .get_mapped_range(..size)
+            .map_err(|e| GpuError::Failed(format!("readback: {e}")))?
+            .to_vec();
+        buffer.unmap();
+        Ok(bytes)
+    }
+
+    /// Makes `slot`'s targets `width × height`, reserving their memory.
+    fn ensure_targets(
+        &self,
+        slot: &mut FrameSlot,
+        width: u32,
+        height: u32,
+    ) -> Result<(), GpuError> {
+        if slot
+            .targets
+            .as_ref()
+            .is_some_and(|t| t.width == width && t.height == height)
+        {
+            return Ok(());
+        }
+        let vertices = matches!(self.receivers, Receivers::Vertices { .. });
+        // Texture-to-buffer copies need 256-byte rows: 16 pixels of RGBA f32.
+        let row_stride = if vertices {
+            width.next_multiple_of(16)
+        } else {
+            width
+        };
+        let pixels = width as u64 * height as u64;
+        let linear_bytes = row_stride as u64 * height as u64 * 16;
+        let bytes = if vertices {
+            pixels * (16 + 4) + linear_bytes
+        } else {
+            0
+        } + pixels * 4
+            + linear_bytes.max(pixels * 4);
+        let old = slot.targets.take().map_or(0, |t| t.bytes);
+        self.ctx.release(old);
+        *self.reserved.lock().unwrap() -= old;
+        self.ctx.reserve(bytes)?;
+        *self.reserved.lock().unwrap() += bytes;
+        let device = &self.ctx.device;
+        let extent = wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        };
+        let texture = |format, usage| {
+            device.create_texture(&wgpu::TextureDescriptor {
+                label: None,
+                size: extent,
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage,
+                view_formats: &[],
+            })
+        };
+        let buffer = |size: u64, usage| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: None,
+                size: size.max(16),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let color = vertices.then(|| {
+            (
+                texture(
+                    COLOR_FORMAT,
+                    wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                ),
+                texture(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT),
+            )
+        });
+        let linear = vertices.then(|| {
+            buffer(
+                linear_bytes,
+                wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_DST
+                    | wgpu::BufferUsages::COPY_SRC,
+            )
+        });
+        let display = buffer(
+            pixels * 4,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        );
+        let readback = buffer(
+            linear_bytes.max(pixels * 4),
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        let input = linear.as_ref().unwrap_or(&slot.radiance);
+        let tonemap_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("tonemap"),
+            layout: &self.ctx.pipelines.tonemap_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: slot.tone.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: input.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: display.as_entire_binding(),
+                },
+            ],
+        });
+        slot.targets = Some(Targets {
+            width,
+            height,
+            color,
+            linear,
+            row_stride,
+            display,
+            readback,
+            tonemap_group,
+            bytes,
+        });
+        Ok(())
+    }
+}
+
+impl Drop for GpuScene {
+    fn drop(&mut self) {
+        self.ctx.release(*self.reserved.lock().unwrap());
+    }
+}

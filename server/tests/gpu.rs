@@ -1,0 +1,345 @@
+//! The wgpu backend against the CPU evaluator and rasterizer, on whatever Vulkan adapter the machine
+//! has (lavapipe in CI: Debian's mesa-vulkan-drivers, which `.ci/run` installs).
+//!
+//! Without an adapter these tests fail when `CI` or `RELIGHT_REQUIRE_GPU` is set, and otherwise skip
+//! with a notice on stderr.
+
+mod common;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+use protocol::{LightingTerm, SparseLighting};
+use rand::{Rng, SeedableRng};
+use relight_server::encode::{to_srgb8, ToneMap};
+use relight_server::gpu::layout::TiledTransport;
+use relight_server::gpu::{GpuContext, GpuError, GpuOutput, GpuPixels, GpuScene};
+use relight_server::raster::{rasterize, Frame, RasterMesh};
+use relight_server::relight;
+use relight_server::render::resolve_camera;
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::transport::{Quantization, SparseTransport, TransportFile};
+
+/// A device, or `None` (with a notice) where none exists and none is required.
+fn device(budget: u64) -> Option<GpuContext> {
+    match GpuContext::new(true, budget) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            let required = std::env::var_os("CI").is_some()
+                || std::env::var_os("RELIGHT_REQUIRE_GPU").is_some();
+            if required {
+                panic!("GPU tests need a Vulkan adapter (apt-get install mesa-vulkan-drivers gives lavapipe): {e}");
+            }
+            eprintln!("NOTICE: skipping GPU test, no Vulkan adapter: {e}");
+            None
+        }
+    }
+}
+
+const BUDGET: u64 = 4 << 30;
+
+/// Largest relative difference per receiver, against the receiver's own magnitude (floored at
+/// `floor` of the largest value, so that near-black receivers are compared absolutely).
+fn max_relative(a: &[[f32; 3]], b: &[[f32; 3]], floor: f32) -> f32 {
+    let peak = b.iter().flatten().fold(0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .flat_map(|(x, y)| (0..3).map(move |c| (x[c] - y[c]).abs() / y[c].abs().max(floor * peak)))
+        .fold(0.0, f32::max)
+}
+
+fn random_lighting(columns: usize, resolution: u32, terms: usize, seed: u64) -> SparseLighting {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    let mut idx: Vec<u32> = (0..columns as u32).collect();
+    for k in 0..terms {
+        let j = rng.gen_range(k..idx.len());
+        idx.swap(k, j);
+    }
+    SparseLighting {
+        resolution,
+        terms: idx[..terms]
+            .iter()
+            .map(|&index| LightingTerm {
+                index,
+                rgb: [rng.gen_range(-1.0..2.0), rng.gen(), rng.gen()],
+            })
+            .collect(),
+    }
+}
+
+/// A file around a random transport (vertex receivers with no triangles).
+fn random_file(receivers: usize, block: u32, q: Quantization) -> TransportFile {
+    let mut file = common::plane_transport();
+    let layout = file.transport.layout;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+    let rows: Vec<Vec<(u32, f32)>> = (0..receivers)
+        .map(|_| {
+            let mut row = Vec::new();
+            for i in 0..layout.texel_count() as u32 {
+                if rng.gen_bool(0.3) {
+                    row.push((i, rng.gen_range(-1.0..1.0)));
+                }
+            }
+            row
+        })
+        .collect();
+    file.transport = SparseTransport::from_rows(layout, &rows, block, q);
+    file.tints = (0..receivers)
+        .map(|r| [0.9, 0.5, 0.1 + (r % 7) as f32 * 0.1])
+        .collect();
+    if let scenes::transport::ReceiverGeometry::Vertices {
+        positions,
+        normals,
+        triangles,
+    } = &mut file.geometry
+    {
+        *positions = vec![[0.0; 3]; receivers];
+        *normals = vec![[0.0, 1.0, 0.0]; receivers];
+        triangles.clear();
+    }
+    file.meta.receivers = receivers as u32;
+    file
+}
+
+#[test]
+fn relight_kernel_matches_the_cpu_evaluator() {
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    // Small bindings: the transport spans several chunks (dispatches), as large scenes do anywhere.
+    ctx.limit_binding_size(1 << 20);
+    let ctx = Arc::new(ctx);
+    for q in [Quantization::I16, Quantization::F32] {
+        // Blocks of 3,000 receivers: tiles straddle no block, and the last tile of each is partial.
+        let file = random_file(7_000, 3_000, q);
+        let tiled = TiledTransport::new(&file.transport, 1 << 20).unwrap();
+        assert!(tiled.chunks.len() > 1);
+        let scene = GpuScene::upload(&ctx, &file).unwrap();
+        for terms in [1, 37, 200, 384] {
+            let lighting = random_lighting(384, 8, terms, terms as u64);
+            let cpu = relight(&file.transport, &file.tints, &lighting).unwrap();
+            let gpu = scene.radiance(&lighting).unwrap();
+            let err = max_relative(&gpu, &cpu, 1e-3);
+            assert!(
+                err < 1e-4,
+                "{q:?}, {terms} terms: max relative difference {err}"
+            );
+        }
+    }
+}
+
+#[test]
+fn delta_uploads_write_only_the_changed_coefficients() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = random_file(1_500, 65_536, Quantization::I16);
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let a = random_lighting(384, 8, 100, 1);
+    let first = scene.evaluate(&a).unwrap();
+    assert_eq!(first.coefficients_uploaded, 100);
+    assert_eq!(scene.evaluate(&a).unwrap().coefficients_uploaded, 0);
+    // Change 3 values, drop 2 terms, add 1.
+    let mut b = a.clone();
+    for t in &mut b.terms[..3] {
+        t.rgb[1] += 0.5;
+    }
+    b.terms.truncate(98);
+    let unused = (0..384u32)
+        .find(|i| !a.terms.iter().any(|t| t.index == *i))
+        .unwrap();
+    b.terms.push(LightingTerm {
+        index: unused,
+        rgb: [0.3, 0.2, 0.1],
+    });
+    assert_eq!(scene.evaluate(&b).unwrap().coefficients_uploaded, 3 + 2 + 1);
+    let cpu = relight(&file.transport, &file.tints, &b).unwrap();
+    let gpu = scene.radiance(&b).unwrap();
+    assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
+}
+
+/// The demo scene baked small (vertex receivers at 8² per face) and its pixel-receiver twin.
+fn demo(receivers: ReceiverSpec) -> TransportFile {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let manifest =
+        scenes::manifest::SceneManifest::load(&root.join("scenes/demo/scene.toml")).unwrap();
+    let scene = scenes::Scene::from_manifest(manifest).unwrap();
+    bake(
+        &scene,
+        &receivers,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            pixel_samples: 1,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
+fn sunset(file: &TransportFile) -> SparseLighting {
+    let envs = common::bundled_environments();
+    relight_server::render::resolve_lighting(
+        file,
+        &protocol::api::LightingSpec::Environment {
+            name: "sunset".into(),
+            rotation_deg: 30.0,
+            exposure_ev: 0.0,
+            terms: 150,
+            weighting: protocol::Weighting::Area,
+        },
+        &envs,
+    )
+    .unwrap()
+}
+
+#[test]
+fn gpu_rasterized_images_match_the_cpu_rasterizer() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = demo(ReceiverSpec::Vertices);
+    let lighting = sunset(&file);
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let mut camera = resolve_camera(&file, None, 4096).unwrap();
+    for (w, h) in [(256, 192), (333, 250)] {
+        camera.width = w;
+        camera.height = h;
+        let radiance = relight(&file.transport, &file.tints, &lighting).unwrap();
+        let cpu = rasterize(RasterMesh::of(&file.geometry).unwrap(), &radiance, &camera);
+        let GpuPixels::Linear(gpu) = scene
+            .render(&lighting, &camera, GpuOutput::Linear)
+            .unwrap()
+            .pixels
+        else {
+            panic!("linear output asked for")
+        };
+        // Interiors agree to float precision; pixels on triangle edges may take the neighbour's
+        // value (the GPU's top-left fill rule against the CPU's inclusive edges) and silhouette
+        // pixels may differ in coverage. Tolerance: 99% of pixels within 1e-3 relative, and the
+        // image's relative L2 difference under 1%.
+        let peak = cpu.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
+        let close = gpu
+            .iter()
+            .zip(&cpu.rgb)
+            .filter(|(g, c)| {
+                (0..3).all(|k| (g[k] - c[k]).abs() <= 1e-3 * c[k].abs().max(1e-3 * peak))
+            })
+            .count();
+        let frac = close as f64 / gpu.len() as f64;
+        let (num, den) = gpu
+            .iter()
+            .zip(&cpu.rgb)
+            .fold((0f64, 0f64), |(n, d), (g, c)| {
+                (
+                    n + (0..3).map(|k| ((g[k] - c[k]) as f64).powi(2)).sum::<f64>(),
+                    d + (0..3).map(|k| (c[k] as f64).powi(2)).sum::<f64>(),
+                )
+            });
+        let l2 = (num / den).sqrt();
+        eprintln!("{w}x{h}: {frac:.4} of pixels within 1e-3, relative L2 {l2:.2e}");
+        assert!(
+            frac > 0.99 && l2 < 0.01,
+            "{w}x{h}: {:.4} of pixels close, relative L2 {l2:.5}",
+            frac
+        );
+        // Tone mapping on the GPU: within one 8-bit code of the CPU's table on the GPU's own pixels.
+        let tone = ToneMap { exposure_ev: 0.5 };
+        let GpuPixels::Srgb8(bytes) = scene
+            .render(&lighting, &camera, GpuOutput::Srgb8 { exposure_ev: 0.5 })
+            .unwrap()
+            .pixels
+        else {
+            panic!("sRGB output asked for")
+        };
+        let expected = to_srgb8(
+            &Frame {
+                width: w,
+                height: h,
+                rgb: gpu.clone(),
+            },
+            tone,
+        );
+        let worst = bytes
+            .iter()
+            .zip(&expected)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap();
+        assert!(worst <= 1, "tone mapping differs by {worst} codes");
+    }
+}
+
+#[test]
+fn pixel_receivers_are_the_image() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let plane = common::plane_transport();
+    let camera = *plane.meta.cameras.get("top").unwrap();
+    let scene_file = {
+        let root = PathBuf::from(".");
+        let scene = scenes::Scene::from_manifest(
+            scenes::manifest::SceneManifest::parse(common::PLANE_SCENE, root, "inline").unwrap(),
+        )
+        .unwrap();
+        bake(
+            &scene,
+            &ReceiverSpec::Pixels(camera),
+            &BakeSettings {
+                resolution: 8,
+                samples_per_texel: 1,
+                pixel_samples: 1,
+                ..BakeSettings::default()
+            },
+            &ProgressBar::hidden(),
+        )
+        .unwrap()
+    };
+    let lighting = random_lighting(384, 8, 120, 5);
+    let scene = GpuScene::upload(&ctx, &scene_file).unwrap();
+    let cpu = relight(&scene_file.transport, &scene_file.tints, &lighting).unwrap();
+    let frame = scene.render(&lighting, &camera, GpuOutput::Linear).unwrap();
+    assert_eq!((frame.width, frame.height), (64, 48));
+    let GpuPixels::Linear(gpu) = frame.pixels else {
+        panic!()
+    };
+    assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
+}
+
+#[test]
+fn scenes_beyond_the_memory_budget_are_refused() {
+    let Some(ctx) = device(4 << 20) else { return };
+    let ctx = Arc::new(ctx);
+    let file = random_file(20_000, 65_536, Quantization::I16);
+    match GpuScene::upload(&ctx, &file) {
+        Err(GpuError::OutOfMemory { needed, budget, .. }) => {
+            assert!(needed > budget);
+            assert_eq!(ctx.allocated(), 0, "a refused scene holds no budget");
+        }
+        other => panic!("expected OutOfMemory, got {other:?}"),
+    }
+    let small = random_file(50, 65_536, Quantization::I16);
+    let scene = GpuScene::upload(&ctx, &small).unwrap();
+    assert_eq!(ctx.allocated(), scene.reserved_bytes());
+    drop(scene);
+    assert_eq!(ctx.allocated(), 0);
+}
+
+#[test]
+fn a_lost_device_is_reported() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = random_file(500, 65_536, Quantization::I16);
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let lighting = random_lighting(384, 8, 20, 2);
+    scene.evaluate(&lighting).unwrap();
+    ctx.destroy_device();
+    assert!(matches!(
+        scene.evaluate(&lighting),
+        Err(GpuError::DeviceLost(_))
+    ));
+    assert!(matches!(
+        GpuScene::upload(&ctx, &file),
+        Err(GpuError::DeviceLost(_))
+    ));
+}
