@@ -210,6 +210,16 @@ pub struct SceneInfo {
     pub default_environment: Option<String>,
     /// Transport bytes in memory.
     pub transport_bytes: u64,
+    /// Where frames of this scene are evaluated now: `gpu` or `cpu`.
+    #[serde(default)]
+    pub backend: String,
+    /// Device memory the scene holds, bytes (0 on the CPU backend).
+    #[serde(default)]
+    pub gpu_bytes: u64,
+    /// The GPU adapter the scene is on, or why it is on the CPU although the server has a GPU
+    /// (over the memory budget, device lost).
+    #[serde(default)]
+    pub backend_note: Option<String>,
 }
 
 /// Every error response body.

@@ -14,6 +14,7 @@ use relight_server::evaluate::bytes_read;
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::{rasterize, RasterMesh};
 use relight_server::reference::relative_l2;
+use relight_server::render::LoadedScene;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
 use scenes::manifest::SceneManifest;
 use scenes::transport::TransportFile;
@@ -40,6 +41,16 @@ pub enum Which {
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
+    /// GPU against CPU relighting at 100K and 300K vertices and 512×512 pixel receivers, 200 and
+    /// 1000 terms, with the device's copy bandwidth measured in the same run.
+    Gpu {
+        /// gpu (any adapter, lavapipe included) | auto (hardware only)
+        #[arg(long, default_value = "gpu")]
+        backend: relight_server::gpu::BackendChoice,
+        /// Frames timed per figure (the best is reported).
+        #[arg(long, default_value_t = 10)]
+        frames: usize,
+    },
 }
 
 /// Runs a benchmark.
@@ -58,13 +69,14 @@ pub fn run(which: Which) -> Result<()> {
         } => bench_relight(vertices, block_size)?,
         Which::Approximation => bench_approximation()?,
         Which::Latency => bench_latency()?,
+        Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())
 }
 
 /// The demo scene, or with `vertices` set, the demo scene grown to about that many vertices: the
 /// bunny subdivided (1-to-4 splits) to about 45% of them, the ground grid refined to the rest.
-fn demo_scene(vertices: Option<u32>) -> Result<Scene> {
+pub(crate) fn demo_scene(vertices: Option<u32>) -> Result<Scene> {
     let path = crate::demo_manifest();
     let mut m = SceneManifest::load(&path)?;
     let Some(n) = vertices else {
@@ -181,7 +193,7 @@ fn bench_bake() -> Result<()> {
 }
 
 /// Read-only memory bandwidth, bytes/s, all cores: the best of five parallel sums over 512 MiB.
-fn read_bandwidth() -> f64 {
+pub(crate) fn read_bandwidth() -> f64 {
     let data: Vec<u64> = (0..(64u64 << 20)).collect();
     let mut best = 0f64;
     for _ in 0..5 {
@@ -350,7 +362,7 @@ fn bench_latency() -> Result<()> {
         .scenes
         .write()
         .unwrap()
-        .insert("demo".into(), Arc::new(file));
+        .insert("demo".into(), Arc::new(LoadedScene::cpu(file)));
     let state = Arc::new(state);
     let runtime = tokio::runtime::Runtime::new()?;
     let session_lighting = lighting.clone();

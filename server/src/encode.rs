@@ -81,36 +81,17 @@ pub fn encode(
         path: format!("{format:?} frame"),
         message,
     };
-    let mut out = Vec::new();
     match format {
-        ImageFormat::Png => {
-            let rgb = to_srgb8(frame, tone);
-            image::codecs::png::PngEncoder::new_with_quality(
-                &mut out,
-                image::codecs::png::CompressionType::Fast,
-                image::codecs::png::FilterType::Sub,
-            )
-            .write_image(
-                &rgb,
-                frame.width,
-                frame.height,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| err(e.to_string()))?;
-        }
-        ImageFormat::Jpeg => {
-            let rgb = to_srgb8(frame, tone);
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
-                .write_image(
-                    &rgb,
-                    frame.width,
-                    frame.height,
-                    image::ExtendedColorType::Rgb8,
-                )
-                .map_err(|e| err(e.to_string()))?;
-        }
+        ImageFormat::Png | ImageFormat::Jpeg => encode_srgb8(
+            &to_srgb8(frame, tone),
+            frame.width,
+            frame.height,
+            format,
+            quality,
+        ),
         ImageFormat::Exr => {
             use exr::prelude::*;
+            let mut out = Vec::new();
             let w = frame.width as usize;
             let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
                 let p = frame.rgb[pos.y() * w + pos.x()];
@@ -126,8 +107,39 @@ pub fn encode(
                 .write()
                 .to_buffered(std::io::Cursor::new(&mut out))
                 .map_err(|e| err(e.to_string()))?;
+            Ok(out)
         }
     }
+}
+
+/// Encodes 8-bit sRGB RGB rows (`3 · width · height` bytes) as PNG (fast compression, Sub filter) or
+/// JPEG (`quality` 1..=100). EXR needs linear radiance: [`encode`] it from a [`Frame`] instead.
+pub fn encode_srgb8(
+    rgb: &[u8],
+    width: u32,
+    height: u32,
+    format: ImageFormat,
+    quality: u8,
+) -> Result<Vec<u8>, EncodeError> {
+    let err = |message: String| EncodeError::Encode {
+        path: format!("{format:?} frame"),
+        message,
+    };
+    let mut out = Vec::new();
+    match format {
+        ImageFormat::Png => image::codecs::png::PngEncoder::new_with_quality(
+            &mut out,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Sub,
+        )
+        .write_image(rgb, width, height, image::ExtendedColorType::Rgb8),
+        ImageFormat::Jpeg => {
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+                .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+        }
+        ImageFormat::Exr => return Err(err("EXR holds linear radiance, not sRGB bytes".into())),
+    }
+    .map_err(|e| err(e.to_string()))?;
     Ok(out)
 }
 

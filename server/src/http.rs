@@ -24,7 +24,8 @@ use scenes::transport::{ReceiverKind, TransportFile};
 use tokio::sync::Semaphore;
 
 use crate::auth::{bearer, Auth, AuthError, Scope};
-use crate::render::{render_encoded, EnvironmentLibrary, RenderError};
+use crate::gpu::GpuContext;
+use crate::render::{render_encoded, EnvironmentLibrary, LoadedScene, RenderError};
 
 /// Configurable limits, each answered with its own error.
 #[derive(Clone, Copy, Debug)]
@@ -81,6 +82,8 @@ pub struct Metrics {
     errors: AtomicU64,
     pub(crate) frames: AtomicU64,
     pub(crate) dropped_frames: AtomicU64,
+    gpu_frames: AtomicU64,
+    gpu_fallbacks: AtomicU64,
     sessions: std::sync::atomic::AtomicI64,
     evaluate: Histogram,
     rasterize: Histogram,
@@ -136,6 +139,12 @@ impl Metrics {
     /// Counts a rendered frame and its timings.
     pub(crate) fn record_frame(&self, t: &crate::render::Timings) {
         self.frames.fetch_add(1, Ordering::Relaxed);
+        if t.gpu {
+            self.gpu_frames.fetch_add(1, Ordering::Relaxed);
+        }
+        if t.gpu_fallback.is_some() {
+            self.gpu_fallbacks.fetch_add(1, Ordering::Relaxed);
+        }
         self.evaluate.observe(t.evaluate);
         self.rasterize.observe(t.rasterize);
         self.encode.observe(t.encode);
@@ -145,7 +154,9 @@ impl Metrics {
 /// Everything the handlers share.
 pub struct AppState {
     /// Loaded scenes by id.
-    pub scenes: RwLock<BTreeMap<String, Arc<TransportFile>>>,
+    pub scenes: RwLock<BTreeMap<String, Arc<LoadedScene>>>,
+    /// The GPU scenes are uploaded to; `None` serves everything from the CPU.
+    pub gpu: Option<Arc<GpuContext>>,
     /// Environments requests may name.
     pub environments: EnvironmentLibrary,
     /// Limits.
@@ -167,6 +178,7 @@ impl AppState {
     pub fn new(environments: EnvironmentLibrary, limits: Limits) -> Self {
         Self {
             scenes: RwLock::default(),
+            gpu: None,
             environments,
             limits,
             workers: Semaphore::new(limits.render_workers.max(1)),
@@ -237,7 +249,7 @@ impl AppState {
             match TransportFile::read(&p) {
                 Ok(f) => {
                     tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport.bytes() as f64 / 1e6, "loaded scene");
-                    self.scenes.write().unwrap().insert(id, Arc::new(f));
+                    self.insert_scene(&id, f);
                 }
                 Err(e) => {
                     tracing::error!(file = %p.display(), error = %e, "skipping unreadable transport file");
@@ -248,11 +260,22 @@ impl AppState {
         Ok(failed)
     }
 
+    /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits.
+    /// Blocking: the upload copies the whole transport.
+    pub fn insert_scene(&self, id: &str, file: TransportFile) -> Arc<LoadedScene> {
+        let scene = Arc::new(LoadedScene::place(file, self.gpu.as_ref()));
+        self.scenes
+            .write()
+            .unwrap()
+            .insert(id.to_string(), scene.clone());
+        scene
+    }
+
     pub(crate) fn sessions_changed(&self, by: i64) {
         self.metrics.sessions.fetch_add(by, Ordering::Relaxed);
     }
 
-    fn scene(&self, id: &str) -> Result<Arc<TransportFile>, ApiError> {
+    fn scene(&self, id: &str) -> Result<Arc<LoadedScene>, ApiError> {
         self.scenes.read().unwrap().get(id).cloned().ok_or_else(|| {
             ApiError::new(
                 StatusCode::NOT_FOUND,
@@ -262,7 +285,8 @@ impl AppState {
         })
     }
 
-    pub(crate) fn info(&self, id: &str, f: &TransportFile) -> SceneInfo {
+    pub(crate) fn info(&self, id: &str, scene: &LoadedScene) -> SceneInfo {
+        let f = &scene.file;
         SceneInfo {
             id: id.to_string(),
             name: f.meta.scene.clone(),
@@ -285,6 +309,9 @@ impl AppState {
             environments: self.environments.names(),
             default_environment: f.meta.default_environment.clone(),
             transport_bytes: f.transport.bytes() as u64,
+            backend: scene.backend().to_string(),
+            gpu_bytes: scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes()),
+            backend_note: scene.backend_note(),
         }
     }
 }
@@ -576,7 +603,7 @@ struct Rendered {
 /// Renders one request on the worker pool and counts it.
 async fn render_one(
     s: &Arc<AppState>,
-    scene: Arc<TransportFile>,
+    scene: Arc<LoadedScene>,
     req: RenderRequest,
 ) -> Result<Rendered, ApiError> {
     let start = Instant::now();
@@ -593,7 +620,7 @@ async fn render_one(
     }
     let state = s.clone();
     let format = req.output.format;
-    let (bytes, frame, t) = tokio::task::spawn_blocking(move || {
+    let (bytes, (width, height), t) = tokio::task::spawn_blocking(move || {
         render_encoded(
             &scene,
             &req.lighting,
@@ -614,8 +641,8 @@ async fn render_one(
     s.metrics.record_frame(&t);
     Ok(Rendered {
         bytes,
-        width: frame.width,
-        height: frame.height,
+        width,
+        height,
         format,
         queued,
         timings: t,
@@ -898,7 +925,9 @@ async fn environment_coefficients(
         .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?
         .0;
     let scene = q.scene.as_deref().map(|id| s.scene(id)).transpose()?;
-    let resolution = scene.as_ref().map_or(q.resolution, |f| f.meta.resolution);
+    let resolution = scene
+        .as_ref()
+        .map_or(q.resolution, |f| f.file.meta.resolution);
     let layout = protocol::CubemapLayout::new(resolution).map_err(|e| {
         ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -949,7 +978,7 @@ async fn environment_coefficients(
                     q.weighting,
                     scene
                         .as_ref()
-                        .map(|f| f.transport.column_weights.as_slice()),
+                        .map(|f| f.file.transport.column_weights.as_slice()),
                 )
                 .expect("weights match the basis")
             })
@@ -1013,10 +1042,12 @@ async fn admin_load_scene(
                 e.to_string(),
             ),
         })?;
-    let file = Arc::new(file);
-    s.scenes.write().unwrap().insert(id.clone(), file.clone());
-    tracing::info!(scene = %id, "scene loaded through the admin API");
-    Ok(Json(s.info(&id, &file)))
+    let (st, sid) = (s.clone(), id.clone());
+    let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file))
+        .await
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API");
+    Ok(Json(s.info(&id, &scene)))
 }
 
 #[utoipa::path(delete, path = "/v1/admin/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 204, description = "unloaded"), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
@@ -1058,6 +1089,35 @@ async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
         m.sessions.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len()
     );
+    {
+        use std::fmt::Write;
+        let _ = write!(
+            text,
+            "# TYPE relight_gpu_frames_total counter\nrelight_gpu_frames_total {}\n\
+             # HELP relight_gpu_fallbacks_total frames the GPU failed and the CPU rendered\n\
+             # TYPE relight_gpu_fallbacks_total counter\nrelight_gpu_fallbacks_total {}\n",
+            g(&m.gpu_frames),
+            g(&m.gpu_fallbacks)
+        );
+        if let Some(gpu) = &s.gpu {
+            let _ = write!(
+                text,
+                "# TYPE relight_gpu_budget_bytes gauge\nrelight_gpu_budget_bytes {}\n\
+                 # TYPE relight_gpu_allocated_bytes gauge\nrelight_gpu_allocated_bytes {}\n\
+                 # TYPE relight_gpu_device_lost gauge\nrelight_gpu_device_lost {}\n",
+                gpu.budget(),
+                gpu.allocated(),
+                u8::from(gpu.lost().is_some())
+            );
+        }
+        let _ = writeln!(text, "# TYPE relight_scene_gpu_bytes gauge");
+        for (id, scene) in s.scenes.read().unwrap().iter() {
+            let bytes = scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes());
+            // Label values escape backslash, quote and newline (Prometheus text format).
+            let id = id.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n");
+            let _ = writeln!(text, "relight_scene_gpu_bytes{{scene=\"{id}\"}} {bytes}");
+        }
+    }
     m.evaluate.render(
         "relight_evaluate_seconds",
         "time to relight one frame (sparse transport × lighting)",

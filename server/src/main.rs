@@ -10,6 +10,7 @@ use protocol::api::{LightingSpec, ViewSpec};
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::encode::{write_exr, write_png, ToneMap};
+use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::Frame;
 use relight_server::render::{
@@ -20,6 +21,7 @@ use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncatio
 use scenes::{load_environment, Scene};
 
 mod bench;
+mod gpu_bench;
 mod client;
 
 #[derive(Parser)]
@@ -124,9 +126,13 @@ struct ServeArgs {
     /// Address to listen on. Without API keys only loopback is allowed.
     #[arg(long, default_value = "127.0.0.1:8080")]
     addr: std::net::SocketAddr,
-    /// auto | cpu | gpu (the GPU backend is not built yet: auto uses the CPU).
+    /// auto (a hardware GPU if there is one, else the CPU) | cpu | gpu (any Vulkan adapter,
+    /// software ones such as lavapipe included; an error without one).
     #[arg(long, default_value = "auto")]
-    backend: String,
+    backend: BackendChoice,
+    /// GPU memory scenes may occupy, MiB; a scene that would exceed it is served from the CPU.
+    #[arg(long, default_value_t = 4096)]
+    gpu_memory_mib: u64,
     /// Largest request body, bytes.
     #[arg(long, default_value_t = 1 << 20)]
     max_body_bytes: usize,
@@ -375,7 +381,8 @@ fn main() -> Result<()> {
                     scenes: cache,
                     environments: None,
                     addr,
-                    backend: "auto".into(),
+                    backend: BackendChoice::Auto,
+                    gpu_memory_mib: 4096,
                     max_body_bytes: 1 << 20,
                     max_upload_bytes: 64 << 20,
                     max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
@@ -479,11 +486,9 @@ fn render(
 
 fn serve(args: &ServeArgs) -> Result<()> {
     use relight_server::http::{self, AppState, Limits};
-    match args.backend.as_str() {
-        "auto" | "cpu" => {}
-        "gpu" => bail!("--backend gpu: the GPU backend is not built yet; use cpu or auto"),
-        other => bail!("unknown backend {other:?}: expected auto, cpu or gpu"),
-    }
+    let gpu = GpuContext::for_choice(args.backend, args.gpu_memory_mib << 20)
+        .context("--backend gpu")?
+        .map(std::sync::Arc::new);
     let keys = match (&args.keys, std::env::var("RELIGHT_API_KEYS")) {
         (Some(path), _) => Some(
             std::fs::read_to_string(path)
@@ -525,6 +530,11 @@ fn serve(args: &ServeArgs) -> Result<()> {
     state.auth = auth;
     state.allowed_origins = args.allowed_origins.clone();
     state.scenes_dir = Some(args.scenes.clone());
+    let backend = match &gpu {
+        Some(g) => format!("GPU backend: {}", g.adapter().name),
+        None => "CPU backend".to_string(),
+    };
+    state.gpu = gpu;
     let state = std::sync::Arc::new(state);
     let failed = state
         .load_dir(&args.scenes)
@@ -546,7 +556,7 @@ fn serve(args: &ServeArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ");
         println!(
-            "relight serving {} on http://{} (CPU backend; {})",
+            "relight serving {} on http://{} ({backend}; {})",
             if scenes.is_empty() {
                 "no scenes".to_string()
             } else {

@@ -6,13 +6,14 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use protocol::api::{LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
+use protocol::api::{ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
 use protocol::environment::EnvironmentTransform;
 use protocol::{Camera, LatLongImage, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
-use crate::encode::{encode, EncodeError, ToneMap};
+use crate::encode::{encode, encode_srgb8, EncodeError, ToneMap};
 use crate::evaluate::{relight, RelightError};
+use crate::gpu::{GpuContext, GpuOutput, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
 use crate::raster::{rasterize, Frame, RasterMesh};
 
@@ -188,8 +189,126 @@ impl Default for FrameLimits {
     }
 }
 
+/// A scene as a server holds it: the transport file (always: the CPU path serves it when the GPU
+/// cannot) and, when the server has a GPU and the scene fits it, its copy on the device.
+#[derive(Debug)]
+pub struct LoadedScene {
+    /// The transport, geometry and metadata.
+    pub file: Arc<TransportFile>,
+    /// The scene on the GPU.
+    pub gpu: Option<GpuScene>,
+    /// Why the scene is on the CPU although a GPU was offered.
+    pub refused: Option<String>,
+}
+
+impl LoadedScene {
+    /// A scene served by the CPU evaluator only.
+    pub fn cpu(file: impl Into<Arc<TransportFile>>) -> Self {
+        Self {
+            file: file.into(),
+            gpu: None,
+            refused: None,
+        }
+    }
+
+    /// Uploads the scene to `gpu` when there is one; a scene that does not fit (memory budget,
+    /// device limits) or a failed upload leaves it on the CPU, with the reason kept.
+    pub fn place(file: impl Into<Arc<TransportFile>>, gpu: Option<&Arc<GpuContext>>) -> Self {
+        let file = file.into();
+        let Some(ctx) = gpu else {
+            return Self::cpu(file);
+        };
+        match GpuScene::upload(ctx, &file) {
+            Ok(scene) => {
+                tracing::info!(scene = %file.meta.scene, gpu_mb = scene.bytes() as f64 / 1e6, "scene on the GPU");
+                Self {
+                    file,
+                    gpu: Some(scene),
+                    refused: None,
+                }
+            }
+            Err(e) => {
+                tracing::warn!(scene = %file.meta.scene, error = %e, "scene stays on the CPU");
+                Self {
+                    file,
+                    gpu: None,
+                    refused: Some(e.to_string()),
+                }
+            }
+        }
+    }
+
+    /// The GPU copy, while its device is usable.
+    pub fn live_gpu(&self) -> Option<&GpuScene> {
+        self.gpu.as_ref().filter(|g| g.context().lost().is_none())
+    }
+
+    /// `gpu` or `cpu`: where the next frame will be evaluated.
+    pub fn backend(&self) -> &'static str {
+        if self.live_gpu().is_some() {
+            "gpu"
+        } else {
+            "cpu"
+        }
+    }
+
+    /// The adapter the scene is on, or why it is on the CPU.
+    pub fn backend_note(&self) -> Option<String> {
+        match &self.gpu {
+            Some(g) => Some(match g.context().lost() {
+                None => g.context().adapter().name.clone(),
+                Some(reason) => format!("GPU device lost ({reason}); serving from the CPU"),
+            }),
+            None => self.refused.clone(),
+        }
+    }
+}
+
+/// A frame ready for the encoder.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FramePixels {
+    /// Linear radiance (the CPU path, and EXR output).
+    Linear(Frame),
+    /// 8-bit sRGB RGB rows, tone mapped on the GPU.
+    Srgb8 {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// `3 · width · height` bytes.
+        rgb: Vec<u8>,
+    },
+}
+
+impl FramePixels {
+    /// Columns and rows.
+    pub fn size(&self) -> (u32, u32) {
+        match self {
+            Self::Linear(f) => (f.width, f.height),
+            Self::Srgb8 { width, height, .. } => (*width, *height),
+        }
+    }
+
+    /// Encodes the frame for `output`.
+    pub fn encode(&self, output: &OutputSpec) -> Result<Vec<u8>, EncodeError> {
+        match self {
+            Self::Linear(frame) => encode(
+                frame,
+                output.format,
+                output.quality,
+                ToneMap {
+                    exposure_ev: output.exposure_ev,
+                },
+            ),
+            Self::Srgb8 { width, height, rgb } => {
+                encode_srgb8(rgb, *width, *height, output.format, output.quality)
+            }
+        }
+    }
+}
+
 /// Where the time of one frame went.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Timings {
     /// Environment projection and approximation.
     pub lighting: Duration,
@@ -199,6 +318,10 @@ pub struct Timings {
     pub rasterize: Duration,
     /// Image encoding.
     pub encode: Duration,
+    /// The frame was evaluated on the GPU.
+    pub gpu: bool,
+    /// The GPU failed this frame and the CPU rendered it instead: why.
+    pub gpu_fallback: Option<String>,
 }
 
 /// Turns a lighting spec into validated-ready sparse lighting for `file`'s basis.
@@ -310,14 +433,13 @@ pub fn resolve_camera(
     Ok(camera)
 }
 
-/// Relights `file` and produces the linear frame for `view`.
-pub fn render_frame(
+/// Checks `lighting` against the scene's basis and the frame limits, and resolves the camera.
+fn check_frame(
     file: &TransportFile,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
     limits: &FrameLimits,
-    timings: &mut Timings,
-) -> Result<Frame, RenderError> {
+) -> Result<Camera, RenderError> {
     let camera = resolve_camera(file, view, limits.max_image_side)?;
     if lighting.terms.len() > limits.max_terms {
         return Err(RenderError::Lighting(RelightError::Lighting(
@@ -327,6 +449,66 @@ pub fn render_frame(
             },
         )));
     }
+    lighting
+        .validate_for(file.transport.layout.resolution())
+        .map_err(|e| RenderError::Lighting(e.into()))?;
+    Ok(camera)
+}
+
+/// Renders a frame of `scene` for `output`: on the GPU when the scene is there (tone mapped on the
+/// device for 8-bit formats), otherwise, or when the GPU fails the frame, on the CPU.
+pub fn render_pixels(
+    scene: &LoadedScene,
+    lighting: &SparseLighting,
+    view: Option<&ViewSpec>,
+    output: &OutputSpec,
+    limits: &FrameLimits,
+    timings: &mut Timings,
+) -> Result<FramePixels, RenderError> {
+    let camera = check_frame(&scene.file, lighting, view, limits)?;
+    if let Some(gpu) = scene.live_gpu() {
+        let want = match output.format {
+            ImageFormat::Exr => GpuOutput::Linear,
+            ImageFormat::Png | ImageFormat::Jpeg => GpuOutput::Srgb8 {
+                exposure_ev: output.exposure_ev,
+            },
+        };
+        match gpu.render(lighting, &camera, want) {
+            Ok(f) => {
+                timings.evaluate = f.evaluate;
+                timings.rasterize = f.rasterize;
+                timings.gpu = true;
+                return Ok(match f.pixels {
+                    GpuPixels::Linear(rgb) => FramePixels::Linear(Frame {
+                        width: f.width,
+                        height: f.height,
+                        rgb,
+                    }),
+                    GpuPixels::Srgb8(rgb) => FramePixels::Srgb8 {
+                        width: f.width,
+                        height: f.height,
+                        rgb,
+                    },
+                });
+            }
+            Err(e) => {
+                tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU frame failed; rendering it on the CPU");
+                timings.gpu_fallback = Some(e.to_string());
+            }
+        }
+    }
+    render_frame(&scene.file, lighting, view, limits, timings).map(FramePixels::Linear)
+}
+
+/// Relights `file` on the CPU and produces the linear frame for `view`.
+pub fn render_frame(
+    file: &TransportFile,
+    lighting: &SparseLighting,
+    view: Option<&ViewSpec>,
+    limits: &FrameLimits,
+    timings: &mut Timings,
+) -> Result<Frame, RenderError> {
+    let camera = check_frame(file, lighting, view, limits)?;
     let start = Instant::now();
     let radiance = relight(&file.transport, &file.tints, lighting)?;
     timings.evaluate = start.elapsed();
@@ -370,30 +552,23 @@ pub fn validate_output(output: &OutputSpec) -> Result<(), RenderError> {
     Ok(())
 }
 
-/// The whole pipeline: lighting, frame and encoded image bytes.
+/// The whole pipeline: lighting, frame and encoded image bytes, with the image's size.
 pub fn render_encoded(
-    file: &TransportFile,
+    scene: &LoadedScene,
     lighting: &LightingSpec,
     view: Option<&ViewSpec>,
     output: &OutputSpec,
     environments: &EnvironmentLibrary,
     limits: &FrameLimits,
-) -> Result<(Vec<u8>, Frame, Timings), RenderError> {
+) -> Result<(Vec<u8>, (u32, u32), Timings), RenderError> {
     validate_output(output)?;
     let mut timings = Timings::default();
     let start = Instant::now();
-    let lighting = resolve_lighting(file, lighting, environments)?;
+    let lighting = resolve_lighting(&scene.file, lighting, environments)?;
     timings.lighting = start.elapsed();
-    let frame = render_frame(file, &lighting, view, limits, &mut timings)?;
+    let pixels = render_pixels(scene, &lighting, view, output, limits, &mut timings)?;
     let start = Instant::now();
-    let bytes = encode(
-        &frame,
-        output.format,
-        output.quality,
-        ToneMap {
-            exposure_ev: output.exposure_ev,
-        },
-    )?;
+    let bytes = pixels.encode(output)?;
     timings.encode = start.elapsed();
-    Ok((bytes, frame, timings))
+    Ok((bytes, pixels.size(), timings))
 }

@@ -14,13 +14,12 @@ use axum::extract::ws::{Message, WebSocket};
 use protocol::api::{OutputSpec, ViewSpec};
 use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
 use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
-use scenes::transport::TransportFile;
 
 use crate::auth::{AuthError, Scope};
-use crate::encode::{encode, ToneMap};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_frame, resolve_lighting, validate_output, FrameLimits, RenderError, Timings,
+    render_pixels, resolve_lighting, validate_output, FrameLimits, LoadedScene, RenderError,
+    Timings,
 };
 
 /// What a session renders.
@@ -58,12 +57,7 @@ struct Peer {
 type Rendered = Result<(Vec<u8>, u32, u32, Timings, u32), RenderError>;
 
 /// Runs one session until the client closes it or the server shuts down.
-pub async fn run(
-    mut socket: WebSocket,
-    state: Arc<AppState>,
-    id: String,
-    scene: Arc<TransportFile>,
-) {
+pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene: Arc<LoadedScene>) {
     let max_in_flight = state.limits.max_in_flight.max(1);
     let mut peer = Peer::default();
     let rate = state.limits.max_messages_per_second.max(1) as f64;
@@ -71,7 +65,7 @@ pub async fn run(
     let mut last_refill = std::time::Instant::now();
     let mut session = SessionState {
         lighting: BTreeMap::new(),
-        resolution: scene.meta.resolution,
+        resolution: scene.file.meta.resolution,
         view: None,
         output: OutputSpec::default(),
         control_seq: 0,
@@ -194,20 +188,21 @@ pub async fn run(
     }
 }
 
-fn render_snapshot(scene: &TransportFile, s: &SessionState, limits: &FrameLimits) -> Rendered {
+fn render_snapshot(scene: &LoadedScene, s: &SessionState, limits: &FrameLimits) -> Rendered {
     let mut t = Timings::default();
-    let frame = render_frame(scene, &s.sparse(), s.view.as_ref(), limits, &mut t)?;
-    let start = std::time::Instant::now();
-    let bytes = encode(
-        &frame,
-        s.output.format,
-        s.output.quality,
-        ToneMap {
-            exposure_ev: s.output.exposure_ev,
-        },
+    let pixels = render_pixels(
+        scene,
+        &s.sparse(),
+        s.view.as_ref(),
+        &s.output,
+        limits,
+        &mut t,
     )?;
+    let start = std::time::Instant::now();
+    let bytes = pixels.encode(&s.output)?;
     t.encode = start.elapsed();
-    Ok((bytes, frame.width, frame.height, t, s.control_seq))
+    let (width, height) = pixels.size();
+    Ok((bytes, width, height, t, s.control_seq))
 }
 
 type HandleError = (String, String, Option<u32>);
@@ -218,7 +213,7 @@ async fn handle(
     session: &mut SessionState,
     state: &Arc<AppState>,
     id: &str,
-    scene: &Arc<TransportFile>,
+    scene: &Arc<LoadedScene>,
 ) -> Result<Option<ServerMessage>, HandleError> {
     if !peer.greeted && !matches!(msg, ControlMessage::Hello { .. }) {
         return Err(("hello_required".into(), "send hello first".into(), None));
@@ -245,11 +240,11 @@ async fn handle(
         }
         ControlMessage::SetLighting { seq, lighting } => {
             let (st, sc) = (state.clone(), scene.clone());
-            let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc, &lighting, &st.environments))
+            let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc.file, &lighting, &st.environments))
                 .await
                 .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
                 .map_err(|e| error_of(e, seq))?;
-            resolved.validate_for(scene.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            resolved.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
             session.control_seq = seq;
             Ok(None)
@@ -257,7 +252,7 @@ async fn handle(
         ControlMessage::UpdateLighting { seq, resolution, changes } => {
             // Validate the delta as a message of its own (range, finiteness, duplicates), then apply.
             let delta = SparseLighting { resolution, terms: changes };
-            delta.validate_for(scene.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            delta.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             let mut next = session.lighting.clone();
             for t in &delta.terms {
                 if t.rgb == [0.0; 3] {
@@ -274,7 +269,7 @@ async fn handle(
             Ok(None)
         }
         ControlMessage::SetView { seq, view } => {
-            crate::render::resolve_camera(scene, Some(&view), state.limits.max_image_side).map_err(|e| error_of(e, seq))?;
+            crate::render::resolve_camera(&scene.file, Some(&view), state.limits.max_image_side).map_err(|e| error_of(e, seq))?;
             session.view = Some(view);
             session.control_seq = seq;
             Ok(None)

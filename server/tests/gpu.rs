@@ -343,3 +343,113 @@ fn a_lost_device_is_reported() {
         Err(GpuError::DeviceLost(_))
     ));
 }
+
+/// Decodes a PNG to RGB bytes.
+fn png_rgb(bytes: &[u8]) -> Vec<u8> {
+    image::load_from_memory(bytes).unwrap().to_rgb8().into_raw()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
+    use relight_server::http::{AppState, Limits};
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let mut state = AppState::new(common::bundled_environments(), Limits::default());
+    state.gpu = Some(ctx.clone());
+    let state = Arc::new(state);
+    let scene = state.insert_scene("plane", common::plane_transport());
+    assert_eq!(scene.backend(), "gpu");
+    let addr = common::spawn(state.clone()).await;
+    let client = reqwest::Client::new();
+    let info: protocol::api::SceneInfo = client
+        .get(format!("http://{addr}/v1/scenes/plane"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(info.backend, "gpu");
+    assert!(info.gpu_bytes > 0);
+    assert_eq!(
+        info.backend_note.as_deref(),
+        Some(ctx.adapter().name.as_str())
+    );
+    let body = serde_json::json!({
+        "lighting": {"kind": "environment", "name": "sunset", "terms": 100},
+        "output": {"format": "png"}
+    });
+    let render = || async {
+        let r = client
+            .post(format!("http://{addr}/v1/scenes/plane/render"))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        png_rgb(&r.bytes().await.unwrap())
+    };
+    let gpu = render().await;
+    let cpu_scene = relight_server::render::LoadedScene::cpu(scene.file.clone());
+    let req: protocol::api::RenderRequest = serde_json::from_value(body.clone()).unwrap();
+    let (cpu, _, _) = relight_server::render::render_encoded(
+        &cpu_scene,
+        &req.lighting,
+        None,
+        &req.output,
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    let cpu = png_rgb(&cpu);
+    // Same tolerance as the image test: edge pixels may differ, interiors within one code.
+    let close = gpu
+        .chunks(3)
+        .zip(cpu.chunks(3))
+        .filter(|(a, b)| a.iter().zip(*b).all(|(x, y)| x.abs_diff(*y) <= 1))
+        .count();
+    assert!(
+        close as f64 >= 0.99 * (gpu.len() / 3) as f64,
+        "{close} of {} pixels within one code",
+        gpu.len() / 3
+    );
+    // A lost device: the next frames come from the CPU, byte-identical to the CPU path.
+    ctx.destroy_device();
+    assert_eq!(render().await, cpu);
+    let info: protocol::api::SceneInfo = client
+        .get(format!("http://{addr}/v1/scenes/plane"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(info.backend, "cpu");
+    assert!(info.backend_note.unwrap().contains("lost"));
+    let metrics = client
+        .get(format!("http://{addr}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("relight_gpu_frames_total 1\n"),
+        "{metrics}"
+    );
+    assert!(metrics.contains("relight_gpu_device_lost 1\n"), "{metrics}");
+}
+
+#[test]
+fn a_scene_over_the_budget_is_served_from_the_cpu() {
+    use relight_server::http::{AppState, Limits};
+    let Some(ctx) = device(64 << 10) else { return };
+    let mut state = AppState::new(common::bundled_environments(), Limits::default());
+    state.gpu = Some(Arc::new(ctx));
+    let scene = state.insert_scene("plane", common::plane_transport());
+    assert_eq!(scene.backend(), "cpu");
+    let note = scene.backend_note().unwrap();
+    assert!(note.contains("GPU memory"), "{note}");
+    assert_eq!(state.gpu.as_ref().unwrap().allocated(), 0);
+}

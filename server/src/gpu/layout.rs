@@ -246,6 +246,29 @@ impl TiledTransport {
     }
 }
 
+/// Bytes the relight kernel reads for `lighting` on `transport`'s tiled layout: the lit columns'
+/// entry words, two offsets (and a scale) per tile and term, and the term list and lighting entries
+/// once (every tile reads the same ones, from cache). For benchmarks.
+pub fn bytes_read(transport: &SparseTransport, lighting: &protocol::SparseLighting) -> u64 {
+    let mut per_tile_term = 0u64;
+    let mut entry_bytes = 0u64;
+    for b in &transport.blocks {
+        let tiles = b.receivers.div_ceil(TILE_RECEIVERS) as u64;
+        // Two offsets per tile and term, and the column scale for quantized entries.
+        let (per, tile_term) = match b.values {
+            BlockValues::I16 { .. } => (4, 12),
+            BlockValues::F32(_) => (8, 8),
+        };
+        per_tile_term += tiles * tile_term;
+        for t in &lighting.terms {
+            let i = t.index as usize;
+            entry_bytes += (b.column_offsets[i + 1] - b.column_offsets[i]) as u64 * per;
+        }
+    }
+    let terms = lighting.terms.len() as u64;
+    entry_bytes + per_tile_term * terms + terms * (4 + 16)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -260,6 +260,35 @@ impl GpuContext {
         }
     }
 
+    /// Device copy bandwidth, bytes read plus written per second: the best of five copies of
+    /// `bytes` (capped at half the largest buffer) between two device buffers. The yardstick the GPU
+    /// benchmarks divide by.
+    pub fn copy_bandwidth(&self, bytes: u64) -> Result<f64, GpuError> {
+        let size = bytes.min(self.limits.max_buffer_size / 2) & !3;
+        let buffer = |usage| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("bandwidth"),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        let (src, dst) = (buffer(wgpu::BufferUsages::COPY_SRC), buffer(wgpu::BufferUsages::COPY_DST));
+        let mut best = f64::MAX;
+        for round in 0..6 {
+            let start = std::time::Instant::now();
+            let mut encoder = self.device.create_command_encoder(&Default::default());
+            encoder.copy_buffer_to_buffer(&src, 0, &dst, 0, size);
+            let index = self.queue.submit([encoder.finish()]);
+            self.wait(Some(index))?;
+            // The first round pays for first-touch allocation.
+            if round > 0 {
+                best = best.min(start.elapsed().as_secs_f64());
+            }
+        }
+        Ok(2.0 * size as f64 / best)
+    }
+
     /// Bytes of the memory budget in use by scenes.
     pub fn allocated(&self) -> u64 {
         self.allocated.load(Ordering::Relaxed)

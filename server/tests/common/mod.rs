@@ -68,11 +68,7 @@ pub fn bundled_environments() -> EnvironmentLibrary {
 /// A state with the plane scene loaded as `plane`.
 pub fn plane_state(limits: Limits) -> AppState {
     let state = AppState::new(bundled_environments(), limits);
-    state
-        .scenes
-        .write()
-        .unwrap()
-        .insert("plane".into(), Arc::new(plane_transport()));
+    state.insert_scene("plane", plane_transport());
     state
 }
 
