@@ -166,7 +166,12 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
     };
     let base = cached("vertices-25k.rlt", || {
         let scene = demo_scene(Some(25_000))?;
-        Ok(bake(&scene, &ReceiverSpec::Vertices, &settings, &ProgressBar::hidden())?)
+        Ok(bake(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &settings,
+            &ProgressBar::hidden(),
+        )?)
     })?;
     let pixels = cached("pixels-128.rlt", || {
         let scene = demo_scene(None)?;
@@ -178,11 +183,21 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
             .context("the demo has a camera")?;
         camera.width = 128;
         camera.height = 128;
-        Ok(bake(&scene, &ReceiverSpec::Pixels(camera), &settings, &ProgressBar::hidden())?)
+        Ok(bake(
+            &scene,
+            &ReceiverSpec::Pixels(camera),
+            &settings,
+            &ProgressBar::hidden(),
+        )?)
     })?;
     let demo = demo_scene(None)?;
-    let env = scenes::load_environment(&demo.manifest.resolve(&demo.manifest.environments["sunset"]))?;
-    let proj = ProjectedEnvironment::new(&env.image, base.transport.layout, EnvironmentTransform::default());
+    let env =
+        scenes::load_environment(&demo.manifest.resolve(&demo.manifest.environments["sunset"]))?;
+    let proj = ProjectedEnvironment::new(
+        &env.image,
+        base.transport.layout,
+        EnvironmentTransform::default(),
+    );
     let cases: Vec<(String, Box<dyn Fn() -> TransportFile>)> = vec![
         (
             format!("{}K vertices", base.meta.receivers * 4 / 1000),
@@ -192,7 +207,10 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
             format!("{}K vertices", base.meta.receivers * 12 / 1000),
             Box::new(|| replicate(&base, 12)),
         ),
-        ("512² pixels".to_string(), Box::new(|| tile_pixels(&pixels, 512, 512))),
+        (
+            "512² pixels".to_string(),
+            Box::new(|| tile_pixels(&pixels, 512, 512)),
+        ),
     ];
     println!(
         "| receivers | terms | CPU ms | GPU evaluate ms (device) | GPU evaluate ms (wall) | GPU 512² PNG frame ms (wall) | MB read | GB/s (device) | of device bandwidth | CPU / GPU wall |"
@@ -214,7 +232,13 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
         camera.height = 512;
         for terms in [200, 1000] {
             let lighting: SparseLighting = proj.approximate(terms, Weighting::Area, None)?;
-            let (cpu, _) = best_of(frames, || Ok(relight_server::relight(&file.transport, &file.tints, &lighting)?))?;
+            let (cpu, _) = best_of(frames, || {
+                Ok(relight_server::relight(
+                    &file.transport,
+                    &file.tints,
+                    &lighting,
+                )?)
+            })?;
             let mut device = f64::MAX;
             let (wall, _) = best_of(frames, || {
                 let f = scene.evaluate(&lighting)?;

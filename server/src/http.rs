@@ -1114,7 +1114,10 @@ async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
         for (id, scene) in s.scenes.read().unwrap().iter() {
             let bytes = scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes());
             // Label values escape backslash, quote and newline (Prometheus text format).
-            let id = id.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n");
+            let id = id
+                .replace('\\', "\\\\")
+                .replace('"', "\\\"")
+                .replace('\n', "\\n");
             let _ = writeln!(text, "relight_scene_gpu_bytes{{scene=\"{id}\"}} {bytes}");
         }
     }

@@ -21,8 +21,8 @@ use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncatio
 use scenes::{load_environment, Scene};
 
 mod bench;
-mod gpu_bench;
 mod client;
+mod gpu_bench;
 
 #[derive(Parser)]
 #[command(

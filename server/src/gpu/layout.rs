@@ -1,25 +1,35 @@
-//! The GPU layout of a sparse transport: tiles of [`TILE_RECEIVERS`] receivers, column-major within
-//! a tile, grouped into chunks that each fit one storage-buffer binding.
+//! The GPU layout of a sparse transport: tiles of [`TILE_RECEIVERS`] receivers, each tile column
+//! indexed by a bitmask of the receivers it has entries for, grouped into chunks that each fit one
+//! storage-buffer binding.
 //!
-//! The CPU blocks ([`scenes::transport::TransportBlock`]) hold up to 65,536 receivers, too many for
-//! one workgroup's shared accumulator. Here each block is cut into tiles; for tile `t` and coefficient
-//! `i`, `offsets[t.offset_base + i] .. offsets[t.offset_base + i + 1]` are the tile's entries of column
-//! `i`, consecutive in `entries`, so that a workgroup reads them with one coalesced load per thread.
-//! Rows within a tile column are distinct (a receiver has at most one entry per coefficient): the
-//! kernel relies on it to update its accumulator without atomics.
+//! The CPU blocks ([`scenes::transport::TransportBlock`]) hold up to 65,536 receivers with a `u16`
+//! row index per entry. On the GPU one thread owns one receiver, so an entry needs no row index at
+//! all: for tile `t` and coefficient `i` a [`RECORD_WORDS`]-word record holds
 //!
-//! Entry words: quantized transport packs one entry per `u32` (`row | (i16 code as u16) << 16`, with
-//! the block's per-column scale in `scales[t.scale_base + i]`); f32 transport uses two words
-//! (`row`, `value.to_bits()`), and `scales` is the single value 1.
+//! - words 0..8: the mask, bit `r % 32` of word `r / 32` set when receiver `r` of the tile has an
+//!   entry in column `i`;
+//! - words 8, 9: `prefix[w]`, the entries in mask words `0..w`, as bytes (word 8: `w` = 0..4, word 9:
+//!   `w` = 4..8; at most 224, so a byte holds it);
+//! - word 10: `base`, where the tile column's values start in the chunk's `values`;
+//! - word 11: `count`, the tile column's entries.
+//!
+//! The values follow in row order, so receiver `r`'s value is number
+//! `base + prefix[r / 32] + popcount(mask[r / 32] & ((1 << r % 32) − 1))`, and the 32 threads of a
+//! warp read consecutive values. Quantized values are `i16` codes, two per `u32` word (code `k` in
+//! the low half of word `k / 2` when `k` is even), scaled by the block's per-column scale in
+//! `scales[t.scale_base + i]`; f32 values are one word each and `scales` is the single value 1.
 
 use rayon::prelude::*;
 use scenes::transport::{BlockValues, SparseTransport};
 
-/// Receivers per tile: one workgroup's accumulator (16 bytes each in shared memory).
-pub const TILE_RECEIVERS: u32 = 512;
+/// Receivers per tile: one workgroup, one thread per receiver (`TILE` in relight.wgsl).
+pub const TILE_RECEIVERS: u32 = 256;
 
-/// Threads per relight workgroup; each handles `TILE_RECEIVERS / WORKGROUP_SIZE` rows of a column.
-pub const WORKGROUP_SIZE: u32 = 256;
+/// Mask words per record.
+const MASK_WORDS: usize = TILE_RECEIVERS as usize / 32;
+
+/// Words per (tile, column) record: the mask, two words of prefix bytes, base and count.
+pub const RECORD_WORDS: usize = MASK_WORDS + 4;
 
 /// Most workgroups one dispatch may launch in x (the WebGPU minimum limit).
 const MAX_WORKGROUPS: usize = 65_535;
@@ -32,21 +42,22 @@ pub struct TileDesc {
     pub first_receiver: u32,
     /// Receivers in the tile (at most [`TILE_RECEIVERS`]).
     pub receivers: u32,
-    /// Where the tile's `columns + 1` offsets start in its chunk's `offsets`.
-    pub offset_base: u32,
+    /// The tile's record for column 0 in its chunk's `records`, in records; column `i`'s is
+    /// `record_base + i`.
+    pub record_base: u32,
     /// Where the tile's block's column scales start in `scales` (0 for f32 transport).
     pub scale_base: u32,
 }
 
-/// Consecutive tiles whose entries fit one binding: one dispatch.
+/// Consecutive tiles whose records and values each fit one binding: one dispatch.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TileChunk {
     /// The chunk's tiles, in receiver order.
     pub tiles: Vec<TileDesc>,
-    /// Per tile, `columns + 1` entry offsets relative to this chunk's `entries`.
-    pub offsets: Vec<u32>,
-    /// Entry words (see the module documentation).
-    pub entries: Vec<u32>,
+    /// Per tile, per column: [`RECORD_WORDS`] words (see the module documentation).
+    pub records: Vec<u32>,
+    /// Values, in words (two i16 codes or one f32 each).
+    pub values: Vec<u32>,
 }
 
 /// Why a transport cannot be laid out for a device.
@@ -64,7 +75,7 @@ pub struct TiledTransport {
     pub columns: u32,
     /// Receivers.
     pub receivers: u32,
-    /// 1 for quantized entries, 2 for f32 entries.
+    /// 1 for quantized values (i16 codes), 2 for f32 values (the kernel's `entry_words` flag).
     pub entry_words: u32,
     /// Chunks covering the receivers in order.
     pub chunks: Vec<TileChunk>,
@@ -72,15 +83,16 @@ pub struct TiledTransport {
     pub scales: Vec<f32>,
 }
 
-/// One tile before it is placed in a chunk.
+/// One tile before it is placed in a chunk: records with tile-relative bases, and its values.
 struct BuiltTile {
     desc: TileDesc,
-    offsets: Vec<u32>,
-    entries: Vec<u32>,
+    records: Vec<u32>,
+    /// i16 codes or f32 bits, one per entry.
+    values: Vec<u32>,
 }
 
 impl TiledTransport {
-    /// Lays out `transport` in tiles, each chunk's `offsets` and `entries` at most
+    /// Lays out `transport` in tiles, each chunk's `records` and `values` at most
     /// `max_binding_bytes`.
     pub fn new(transport: &SparseTransport, max_binding_bytes: u64) -> Result<Self, LayoutError> {
         let columns = transport.layout.texel_count();
@@ -88,7 +100,6 @@ impl TiledTransport {
             .blocks
             .first()
             .is_none_or(|b| matches!(b.values, BlockValues::I16 { .. }));
-        let entry_words: u32 = if quantized { 1 } else { 2 };
         let mut scales = Vec::new();
         let mut jobs = Vec::new();
         for (b, block) in transport.blocks.iter().enumerate() {
@@ -107,48 +118,60 @@ impl TiledTransport {
             .map(|&(b, start)| {
                 let block = &transport.blocks[b];
                 let end = (start + TILE_RECEIVERS).min(block.receivers);
-                let mut offsets = Vec::with_capacity(columns + 1);
-                let mut entries = Vec::new();
-                offsets.push(0);
+                let mut records = Vec::with_capacity(columns * RECORD_WORDS);
+                let mut values = Vec::new();
                 for i in 0..columns {
                     let (s, e) = (
                         block.column_offsets[i] as usize,
                         block.column_offsets[i + 1] as usize,
                     );
                     let rows = &block.rows[s..e];
-                    // Rows ascend within a column: the tile's entries are one subrange.
+                    // Rows ascend within a column: the tile's entries are one subrange, in row order.
                     let lo = s + rows.partition_point(|&r| (r as u32) < start);
                     let hi = s + rows.partition_point(|&r| (r as u32) < end);
+                    let mut mask = [0u32; MASK_WORDS];
                     for k in lo..hi {
-                        let row = block.rows[k] as u32 - start;
-                        match &block.values {
-                            BlockValues::I16 { codes, .. } => {
-                                entries.push(row | ((codes[k] as u16 as u32) << 16));
-                            }
-                            BlockValues::F32(values) => {
-                                entries.push(row);
-                                entries.push(values[k].to_bits());
-                            }
-                        }
+                        let r = block.rows[k] as u32 - start;
+                        mask[r as usize / 32] |= 1 << (r % 32);
+                        values.push(match &block.values {
+                            BlockValues::I16 { codes, .. } => codes[k] as u16 as u32,
+                            BlockValues::F32(v) => v[k].to_bits(),
+                        });
                     }
-                    offsets.push((entries.len() / entry_words as usize) as u32);
+                    let mut prefix = [0u32; 2];
+                    let mut seen = 0u32;
+                    for (w, m) in mask.iter().enumerate() {
+                        prefix[w / 4] |= seen << (8 * (w % 4));
+                        seen += m.count_ones();
+                    }
+                    records.extend_from_slice(&mask);
+                    records.extend_from_slice(&prefix);
+                    records.push((values.len() - (hi - lo)) as u32);
+                    records.push((hi - lo) as u32);
                 }
                 BuiltTile {
                     desc: TileDesc {
                         first_receiver: block.first_receiver + start,
                         receivers: end - start,
-                        offset_base: 0,
+                        record_base: 0,
                         scale_base: if quantized { (b * columns) as u32 } else { 0 },
                     },
-                    offsets,
-                    entries,
+                    records,
+                    values,
                 }
             })
             .collect();
         let limit_words = (max_binding_bytes / 4) as usize;
+        // Values per word: two i16 codes, or one f32.
+        let per_word = if quantized { 2 } else { 1 };
         let mut chunks: Vec<TileChunk> = Vec::new();
+        // Values (not words) in the last chunk so far.
+        let mut chunk_values = 0usize;
         for tile in built {
-            let needed = tile.entries.len().max(tile.offsets.len());
+            // A tile's values start on a word boundary only if the chunk's count is even: round
+            // up when placing, so word counts below are exact upper bounds.
+            let words = tile.values.len().div_ceil(per_word) + 1;
+            let needed = words.max(tile.records.len());
             if needed > limit_words {
                 return Err(LayoutError::TileTooLarge {
                     needed: needed as u64 * 4,
@@ -156,46 +179,64 @@ impl TiledTransport {
                 });
             }
             let fits = chunks.last().is_some_and(|c| {
-                c.entries.len() + tile.entries.len() <= limit_words
-                    && c.offsets.len() + tile.offsets.len() <= limit_words
+                chunk_values.div_ceil(per_word) + words <= limit_words
+                    && c.records.len() + tile.records.len() <= limit_words
                     && c.tiles.len() < MAX_WORKGROUPS
             });
             if !fits {
                 chunks.push(TileChunk {
                     tiles: Vec::new(),
-                    offsets: Vec::new(),
-                    entries: Vec::new(),
+                    records: Vec::new(),
+                    values: Vec::new(),
                 });
+                chunk_values = 0;
             }
             let chunk = chunks.last_mut().expect("a chunk was just pushed");
-            let base = (chunk.entries.len() / entry_words as usize) as u32;
             let mut desc = tile.desc;
-            desc.offset_base = chunk.offsets.len() as u32;
+            desc.record_base = (chunk.records.len() / RECORD_WORDS) as u32;
             chunk.tiles.push(desc);
-            chunk.offsets.extend(tile.offsets.iter().map(|o| o + base));
-            chunk.entries.extend_from_slice(&tile.entries);
+            let base = chunk_values as u32;
+            chunk
+                .records
+                .extend(tile.records.chunks_exact(RECORD_WORDS).flat_map(|r| {
+                    let mut r: [u32; RECORD_WORDS] = r.try_into().expect("record length");
+                    r[MASK_WORDS + 2] += base;
+                    r
+                }));
+            for v in tile.values {
+                if per_word == 2 {
+                    if chunk_values % 2 == 0 {
+                        chunk.values.push(v);
+                    } else {
+                        *chunk.values.last_mut().expect("odd count has a word") |= v << 16;
+                    }
+                } else {
+                    chunk.values.push(v);
+                }
+                chunk_values += 1;
+            }
         }
         Ok(Self {
             columns: columns as u32,
             receivers: transport.receivers,
-            entry_words,
+            entry_words: if quantized { 1 } else { 2 },
             chunks,
             scales,
         })
     }
 
-    /// Bytes the layout occupies on the device (tiles, offsets, entries, scales).
+    /// Bytes the layout occupies on the device (tiles, records, values, scales).
     pub fn bytes(&self) -> u64 {
         let chunks: usize = self
             .chunks
             .iter()
-            .map(|c| c.tiles.len() * 16 + (c.offsets.len() + c.entries.len()) * 4)
+            .map(|c| c.tiles.len() * 16 + (c.records.len() + c.values.len()) * 4)
             .sum();
         (chunks + self.scales.len() * 4) as u64
     }
 
-    /// Relights on the CPU from this layout, exactly as the kernel does (same order of operations):
-    /// the reference that pins the layout down independently of any device.
+    /// Relights on the CPU from this layout, exactly as the kernel does (same indexing, same order
+    /// of operations): the reference that pins the layout down independently of any device.
     pub fn relight_reference(
         &self,
         tints: &[[f32; 3]],
@@ -210,35 +251,39 @@ impl TiledTransport {
         let mut out = vec![[0f32; 3]; self.receivers as usize];
         for chunk in &self.chunks {
             for tile in &chunk.tiles {
-                let mut acc = vec![[0f32; 3]; TILE_RECEIVERS as usize];
-                for &i in &terms {
-                    let i = i as usize;
-                    let o = tile.offset_base as usize + i;
-                    let (s, e) = (chunk.offsets[o] as usize, chunk.offsets[o + 1] as usize);
-                    let scale = if self.entry_words == 1 {
-                        self.scales[tile.scale_base as usize + i]
-                    } else {
-                        1.0
-                    };
-                    let l = dense[i].map(|c| c * scale);
-                    for k in s..e {
-                        let (row, v) = if self.entry_words == 1 {
-                            let w = chunk.entries[k];
-                            ((w & 0xffff) as usize, ((w as i32) >> 16) as f32)
-                        } else {
+                for lid in 0..tile.receivers as usize {
+                    let (word, bit) = (lid / 32, 1u32 << (lid % 32));
+                    let mut acc = [0f32; 3];
+                    for &i in &terms {
+                        let r = (tile.record_base as usize + i as usize) * RECORD_WORDS;
+                        let rec = &chunk.records[r..r + RECORD_WORDS];
+                        let mask = rec[word];
+                        if mask & bit == 0 {
+                            continue;
+                        }
+                        let prefix = (rec[MASK_WORDS + word / 4] >> (8 * (word % 4))) & 0xff;
+                        let k = (rec[MASK_WORDS + 2] + prefix + (mask & (bit - 1)).count_ones())
+                            as usize;
+                        let (scale, v) = if self.entry_words == 1 {
+                            let w = chunk.values[k / 2];
+                            let code = if k % 2 == 0 {
+                                w as u16
+                            } else {
+                                (w >> 16) as u16
+                            };
                             (
-                                chunk.entries[2 * k] as usize,
-                                f32::from_bits(chunk.entries[2 * k + 1]),
+                                self.scales[tile.scale_base as usize + i as usize],
+                                code as i16 as f32,
                             )
+                        } else {
+                            (1.0, f32::from_bits(chunk.values[k]))
                         };
                         for c in 0..3 {
-                            acc[row][c] += l[c] * v;
+                            acc[c] += dense[i as usize][c] * scale * v;
                         }
                     }
-                }
-                for r in 0..tile.receivers as usize {
-                    let g = tile.first_receiver as usize + r;
-                    out[g] = std::array::from_fn(|c| acc[r][c] * tints[g][c]);
+                    let g = tile.first_receiver as usize + lid;
+                    out[g] = std::array::from_fn(|c| acc[c] * tints[g][c]);
                 }
             }
         }
@@ -246,27 +291,27 @@ impl TiledTransport {
     }
 }
 
-/// Bytes the relight kernel reads for `lighting` on `transport`'s tiled layout: the lit columns'
-/// entry words, two offsets (and a scale) per tile and term, and the term list and lighting entries
-/// once (every tile reads the same ones, from cache). For benchmarks.
+/// Bytes the relight kernel reads for `lighting` on `transport`'s tiled layout: per tile and lit
+/// column its record (and its column scale for quantized values), the lit columns' values, and the
+/// term list and lighting entries once (every tile reads the same ones, from cache). For
+/// benchmarks.
 pub fn bytes_read(transport: &SparseTransport, lighting: &protocol::SparseLighting) -> u64 {
     let mut per_tile_term = 0u64;
-    let mut entry_bytes = 0u64;
+    let mut value_bytes = 0u64;
     for b in &transport.blocks {
         let tiles = b.receivers.div_ceil(TILE_RECEIVERS) as u64;
-        // Two offsets per tile and term, and the column scale for quantized entries.
         let (per, tile_term) = match b.values {
-            BlockValues::I16 { .. } => (4, 12),
-            BlockValues::F32(_) => (8, 8),
+            BlockValues::I16 { .. } => (2, RECORD_WORDS as u64 * 4 + 4),
+            BlockValues::F32(_) => (4, RECORD_WORDS as u64 * 4),
         };
         per_tile_term += tiles * tile_term;
         for t in &lighting.terms {
             let i = t.index as usize;
-            entry_bytes += (b.column_offsets[i + 1] - b.column_offsets[i]) as u64 * per;
+            value_bytes += (b.column_offsets[i + 1] - b.column_offsets[i]) as u64 * per;
         }
     }
     let terms = lighting.terms.len() as u64;
-    entry_bytes + per_tile_term * terms + terms * (4 + 16)
+    value_bytes + per_tile_term * terms + terms * (4 + 16)
 }
 
 #[cfg(test)]
@@ -324,7 +369,7 @@ mod tests {
             let lighting = random_lighting(t.layout.texel_count(), 100);
             let expected = crate::relight(&t, &tints, &lighting).unwrap();
             // A small binding forces several chunks.
-            let tiled = TiledTransport::new(&t, 1 << 20).unwrap();
+            let tiled = TiledTransport::new(&t, 256 << 10).unwrap();
             assert!(tiled.chunks.len() > 1, "{} chunks", tiled.chunks.len());
             let got = tiled.relight_reference(&tints, &lighting);
             for (g, e) in got.iter().zip(&expected) {

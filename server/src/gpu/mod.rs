@@ -83,7 +83,9 @@ pub struct AdapterSummary {
 
 /// Compiled pipelines, shared by every scene on the device.
 pub(crate) struct Pipelines {
-    pub relight: wgpu::ComputePipeline,
+    /// The relight kernel for quantized (i16) and for f32 values.
+    pub relight_i16: wgpu::ComputePipeline,
+    pub relight_f32: wgpu::ComputePipeline,
     pub relight_layout: wgpu::BindGroupLayout,
     pub scatter: wgpu::ComputePipeline,
     pub scatter_layout: wgpu::BindGroupLayout,
@@ -198,7 +200,12 @@ impl GpuContext {
                 }
             }));
         }
+        // A shader the device refuses fails here, not as a lost device on the first frame.
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let pipelines = Pipelines::new(&device);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Failed(format!("compiling the kernels: {e}")));
+        }
         let summary = AdapterSummary {
             name: info.name.clone(),
             driver: format!("{} {}", info.driver, info.driver_info),
@@ -273,7 +280,10 @@ impl GpuContext {
                 mapped_at_creation: false,
             })
         };
-        let (src, dst) = (buffer(wgpu::BufferUsages::COPY_SRC), buffer(wgpu::BufferUsages::COPY_DST));
+        let (src, dst) = (
+            buffer(wgpu::BufferUsages::COPY_SRC),
+            buffer(wgpu::BufferUsages::COPY_DST),
+        );
         let mut best = f64::MAX;
         for round in 0..6 {
             let start = std::time::Instant::now();
@@ -402,43 +412,55 @@ impl Pipelines {
             ],
         );
         let raster_layout = layout("raster", &[uniform(0, wgpu::ShaderStages::VERTEX)]);
-        let compute_pipeline =
-            |label: &str, source: &str, entry: &str, bgl: &wgpu::BindGroupLayout| {
-                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(label),
-                    source: wgpu::ShaderSource::Wgsl(source.into()),
-                });
-                let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some(label),
-                    bind_group_layouts: &[Some(bgl)],
-                    immediate_size: 0,
-                });
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(label),
-                    layout: Some(&layout),
-                    module: &module,
-                    entry_point: Some(entry),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
-            };
-        let relight = compute_pipeline(
-            "relight",
-            include_str!("shaders/relight.wgsl"),
-            "relight",
-            &relight_layout,
-        );
+        let compute_pipeline = |label: &str,
+                                source: &str,
+                                entry: &str,
+                                bgl: &wgpu::BindGroupLayout,
+                                constants: &[(&str, f64)]| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(label),
+                bind_group_layouts: &[Some(bgl)],
+                immediate_size: 0,
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(label),
+                layout: Some(&layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    ..Default::default()
+                },
+                cache: None,
+            })
+        };
+        let relight = |quantized: bool| {
+            compute_pipeline(
+                "relight",
+                include_str!("shaders/relight.wgsl"),
+                "relight",
+                &relight_layout,
+                &[("QUANTIZED", if quantized { 1.0 } else { 0.0 })],
+            )
+        };
+        let (relight_i16, relight_f32) = (relight(true), relight(false));
         let scatter = compute_pipeline(
             "scatter",
             include_str!("shaders/scatter.wgsl"),
             "scatter",
             &scatter_layout,
+            &[],
         );
         let tonemap = compute_pipeline(
             "tonemap",
             include_str!("shaders/tonemap.wgsl"),
             "tonemap",
             &tonemap_layout,
+            &[],
         );
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("raster"),
@@ -498,7 +520,8 @@ impl Pipelines {
             cache: None,
         });
         Self {
-            relight,
+            relight_i16,
+            relight_f32,
             relight_layout,
             scatter,
             scatter_layout,

@@ -68,8 +68,8 @@ enum Receivers {
 /// A chunk's buffers (kept alive by its bind groups, counted in the scene's bytes).
 struct ChunkBuffers {
     tiles: wgpu::Buffer,
-    offsets: wgpu::Buffer,
-    entries: wgpu::Buffer,
+    records: wgpu::Buffer,
+    values: wgpu::Buffer,
     workgroups: u32,
 }
 
@@ -204,7 +204,7 @@ impl GpuScene {
         let largest = tiled
             .chunks
             .iter()
-            .map(|c| (c.entries.len().max(c.offsets.len()) * 4) as u64)
+            .map(|c| (c.values.len().max(c.records.len()) * 4) as u64)
             .max()
             .unwrap_or(0)
             .max(receivers * 16);
@@ -257,8 +257,8 @@ impl GpuScene {
             .iter()
             .map(|c| ChunkBuffers {
                 tiles: init("tiles", bytemuck::cast_slice(&c.tiles), storage),
-                offsets: init("offsets", bytemuck::cast_slice(&c.offsets), storage),
-                entries: init("entries", bytemuck::cast_slice(&c.entries), storage),
+                records: init("records", bytemuck::cast_slice(&c.records), storage),
+                values: init("values", bytemuck::cast_slice(&c.values), storage),
                 workgroups: c.tiles.len() as u32,
             })
             .collect();
@@ -313,7 +313,7 @@ impl GpuScene {
                     .iter()
                     .map(|c| {
                         let buffers = [
-                            &params, &c.tiles, &c.offsets, &c.entries, &scales, &terms, &lighting,
+                            &params, &c.tiles, &c.records, &c.values, &scales, &terms, &lighting,
                             &tints, &radiance,
                         ];
                         let entries: Vec<wgpu::BindGroupEntry> = buffers
@@ -581,7 +581,11 @@ impl GpuScene {
                 pass.set_bind_group(0, &slot.scatter_group, &[]);
                 pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
             }
-            pass.set_pipeline(&pipelines.relight);
+            pass.set_pipeline(if self.entry_words == 1 {
+                &pipelines.relight_i16
+            } else {
+                &pipelines.relight_f32
+            });
             for (chunk, group) in self.chunks.iter().zip(&slot.relight_groups) {
                 pass.set_bind_group(0, group, &[]);
                 pass.dispatch_workgroups(chunk.workgroups, 1, 1);

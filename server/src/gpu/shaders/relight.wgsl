@@ -1,16 +1,17 @@
-// Sparse lighting × tiled sparse transport (see server/src/gpu/layout.rs for the layout).
+// Sparse lighting × tiled, bitmask-indexed sparse transport (layout: server/src/gpu/layout.rs).
 //
-// One workgroup per tile of TILE receivers. For each lit coefficient i (in ascending index order, as
-// on the CPU), the workgroup reads the tile's entries of column i: consecutive words, one per thread,
-// so the reads coalesce. The rows of one column are distinct, so the threads' accumulator updates
-// never collide within a term; a barrier separates terms.
+// One workgroup per tile of TILE receivers, one thread per receiver; warp-sized groups of 32
+// receivers share one mask word. For each lit coefficient i (ascending, as on the CPU), thread r
+// tests bit r of the tile-column's mask; if set, its value sits at `base + prefix[word] +
+// popcount(mask bits below r)` among the tile-column's values, which are stored in row order, so the
+// threads of a warp read consecutive values. Each thread accumulates its own receiver in registers:
+// no shared memory, no barriers, no atomics.
 
-const TILE: u32 = 512u;
-const WORKGROUP: u32 = 256u;
+const TILE: u32 = 256u;
 
 struct FrameParams {
     term_count: u32,
-    entry_words: u32, // 1: row | i16 code << 16; 2: row, f32 bits
+    entry_words: u32, // 1: i16 codes, two per word; 2: f32 values (QUANTIZED says the same)
     change_count: u32,
     _pad: u32,
 }
@@ -18,54 +19,74 @@ struct FrameParams {
 struct Tile {
     first_receiver: u32,
     receivers: u32,
-    offset_base: u32, // this tile's column offsets start here in `offsets`
-    scale_base: u32,  // this tile's block's column scales start here in `scales`
+    record_base: u32, // the tile's column-0 record, in records of 3 vec4s
+    scale_base: u32,  // the tile's block's column scales start here in `scales`
 }
 
 @group(0) @binding(0) var<uniform> params: FrameParams;
 @group(0) @binding(1) var<storage, read> tiles: array<Tile>;
-@group(0) @binding(2) var<storage, read> offsets: array<u32>;
-@group(0) @binding(3) var<storage, read> entries: array<u32>;
+// Per (tile, column): masks[0..8], prefix bytes (words 0-3, 4-7), base, count.
+@group(0) @binding(2) var<storage, read> records: array<vec4<u32>>;
+@group(0) @binding(3) var<storage, read> values: array<u32>;
 @group(0) @binding(4) var<storage, read> scales: array<f32>;
 @group(0) @binding(5) var<storage, read> terms: array<u32>;
 @group(0) @binding(6) var<storage, read> lighting: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read> tints: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read_write> radiance: array<vec4<f32>>;
 
-var<workgroup> acc: array<vec4<f32>, TILE>;
+// Quantized (i16 codes, two per word) or f32 values: a pipeline constant, so that each variant
+// compiles without the other's branch.
+override QUANTIZED: bool = true;
 
-@compute @workgroup_size(WORKGROUP)
+// Coefficient i's contribution to receiver `lid` of `tile` (zero when the tile column has no entry
+// for it). Branch-free, so that the loads of several terms can be in flight together: an absent
+// entry reads value 0 of the chunk (cached) and discards it.
+fn contribution(i: u32, tile: Tile, word: u32, bit: u32) -> vec4<f32> {
+    let r = (tile.record_base + i) * 3u;
+    let mask = records[r + word / 4u][word % 4u];
+    let info = records[r + 2u];
+    let present = (mask & bit) != 0u;
+    let prefix = (select(info.x, info.y, word >= 4u) >> (8u * (word % 4u))) & 0xffu;
+    let k = select(0u, info.z + prefix + countOneBits(mask & (bit - 1u)), present);
+    var l = lighting[i];
+    var v: f32;
+    if QUANTIZED {
+        l = l * scales[tile.scale_base + i];
+        // Code k is the low half of word k/2 when k is even: shift it to the top, then shift back
+        // arithmetically to sign-extend.
+        let w = values[k / 2u];
+        v = f32(bitcast<i32>(w << (16u * (1u - (k & 1u)))) >> 16u);
+    } else {
+        v = bitcast<f32>(values[k]);
+    }
+    return select(vec4<f32>(0.0), l * v, present);
+}
+
+@compute @workgroup_size(TILE)
 fn relight(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let tile = tiles[wg.x];
-    for (var r = lid; r < TILE; r += WORKGROUP) {
-        acc[r] = vec4<f32>(0.0);
+    let word = lid / 32u;
+    let bit = 1u << (lid % 32u);
+    let n = params.term_count;
+    var acc = vec4<f32>(0.0);
+    var t = 0u;
+    // Four terms per iteration: their loads are independent, so they overlap in memory. The sums
+    // stay in term order, as on the CPU.
+    for (; t + 4u <= n; t += 4u) {
+        let c0 = contribution(terms[t], tile, word, bit);
+        let c1 = contribution(terms[t + 1u], tile, word, bit);
+        let c2 = contribution(terms[t + 2u], tile, word, bit);
+        let c3 = contribution(terms[t + 3u], tile, word, bit);
+        acc += c0;
+        acc += c1;
+        acc += c2;
+        acc += c3;
     }
-    workgroupBarrier();
-    let quantized = params.entry_words == 1u;
-    for (var t = 0u; t < params.term_count; t++) {
-        let i = terms[t];
-        let start = offsets[tile.offset_base + i];
-        let end = offsets[tile.offset_base + i + 1u];
-        var l = lighting[i];
-        if quantized {
-            l = l * scales[tile.scale_base + i];
-        }
-        // At most TILE / WORKGROUP iterations: a column holds each row of the tile at most once.
-        for (var e = start + lid; e < end; e += WORKGROUP) {
-            if quantized {
-                let w = entries[e];
-                let v = f32(bitcast<i32>(w) >> 16u);
-                acc[w & 0xffffu] += l * v;
-            } else {
-                let row = entries[2u * e];
-                let v = bitcast<f32>(entries[2u * e + 1u]);
-                acc[row] += l * v;
-            }
-        }
-        workgroupBarrier();
+    for (; t < n; t++) {
+        acc += contribution(terms[t], tile, word, bit);
     }
-    for (var r = lid; r < tile.receivers; r += WORKGROUP) {
-        let g = tile.first_receiver + r;
-        radiance[g] = vec4<f32>(acc[r].xyz * tints[g].xyz, 0.0);
+    if lid < tile.receivers {
+        let g = tile.first_receiver + lid;
+        radiance[g] = vec4<f32>(acc.xyz * tints[g].xyz, 0.0);
     }
 }
