@@ -84,6 +84,7 @@ pub struct Metrics {
     pub(crate) dropped_frames: AtomicU64,
     gpu_frames: AtomicU64,
     gpu_fallbacks: AtomicU64,
+    gpu_coefficients_uploaded: AtomicU64,
     sessions: std::sync::atomic::AtomicI64,
     evaluate: Histogram,
     rasterize: Histogram,
@@ -141,6 +142,8 @@ impl Metrics {
         self.frames.fetch_add(1, Ordering::Relaxed);
         if t.gpu {
             self.gpu_frames.fetch_add(1, Ordering::Relaxed);
+            self.gpu_coefficients_uploaded
+                .fetch_add(t.gpu_coefficients_uploaded as u64, Ordering::Relaxed);
         }
         if t.gpu_fallback.is_some() {
             self.gpu_fallbacks.fetch_add(1, Ordering::Relaxed);
@@ -620,7 +623,7 @@ async fn render_one(
     }
     let state = s.clone();
     let format = req.output.format;
-    let (bytes, (width, height), t) = tokio::task::spawn_blocking(move || {
+    let frame = tokio::task::spawn_blocking(move || {
         render_encoded(
             &scene,
             &req.lighting,
@@ -638,14 +641,14 @@ async fn render_one(
             e.to_string(),
         )
     })??;
-    s.metrics.record_frame(&t);
+    s.metrics.record_frame(&frame.timings);
     Ok(Rendered {
-        bytes,
-        width,
-        height,
+        bytes: frame.bytes,
+        width: frame.width,
+        height: frame.height,
         format,
         queued,
-        timings: t,
+        timings: frame.timings,
     })
 }
 
@@ -1095,9 +1098,12 @@ async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
             text,
             "# TYPE relight_gpu_frames_total counter\nrelight_gpu_frames_total {}\n\
              # HELP relight_gpu_fallbacks_total frames the GPU failed and the CPU rendered\n\
-             # TYPE relight_gpu_fallbacks_total counter\nrelight_gpu_fallbacks_total {}\n",
+             # TYPE relight_gpu_fallbacks_total counter\nrelight_gpu_fallbacks_total {}\n\
+             # HELP relight_gpu_coefficients_uploaded_total lighting coefficients written to the GPU (deltas)\n\
+             # TYPE relight_gpu_coefficients_uploaded_total counter\nrelight_gpu_coefficients_uploaded_total {}\n",
             g(&m.gpu_frames),
-            g(&m.gpu_fallbacks)
+            g(&m.gpu_fallbacks),
+            g(&m.gpu_coefficients_uploaded)
         );
         if let Some(gpu) = &s.gpu {
             let _ = write!(

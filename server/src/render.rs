@@ -320,6 +320,8 @@ pub struct Timings {
     pub encode: Duration,
     /// The frame was evaluated on the GPU.
     pub gpu: bool,
+    /// Lighting coefficients written to the GPU for the frame (the delta against its frame slot).
+    pub gpu_coefficients_uploaded: usize,
     /// The GPU failed this frame and the CPU rendered it instead: why.
     pub gpu_fallback: Option<String>,
 }
@@ -478,6 +480,7 @@ pub fn render_pixels(
                 timings.evaluate = f.evaluate;
                 timings.rasterize = f.rasterize;
                 timings.gpu = true;
+                timings.gpu_coefficients_uploaded = f.coefficients_uploaded;
                 return Ok(match f.pixels {
                     GpuPixels::Linear(rgb) => FramePixels::Linear(Frame {
                         width: f.width,
@@ -552,7 +555,20 @@ pub fn validate_output(output: &OutputSpec) -> Result<(), RenderError> {
     Ok(())
 }
 
-/// The whole pipeline: lighting, frame and encoded image bytes, with the image's size.
+/// An encoded image and how it was made.
+#[derive(Clone, Debug)]
+pub struct EncodedFrame {
+    /// PNG, JPEG or EXR bytes.
+    pub bytes: Vec<u8>,
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Where the time went.
+    pub timings: Timings,
+}
+
+/// The whole pipeline: lighting, frame and encoded image bytes.
 pub fn render_encoded(
     scene: &LoadedScene,
     lighting: &LightingSpec,
@@ -560,7 +576,7 @@ pub fn render_encoded(
     output: &OutputSpec,
     environments: &EnvironmentLibrary,
     limits: &FrameLimits,
-) -> Result<(Vec<u8>, (u32, u32), Timings), RenderError> {
+) -> Result<EncodedFrame, RenderError> {
     validate_output(output)?;
     let mut timings = Timings::default();
     let start = Instant::now();
@@ -570,5 +586,11 @@ pub fn render_encoded(
     let start = Instant::now();
     let bytes = pixels.encode(output)?;
     timings.encode = start.elapsed();
-    Ok((bytes, pixels.size(), timings))
+    let (width, height) = pixels.size();
+    Ok(EncodedFrame {
+        bytes,
+        width,
+        height,
+        timings,
+    })
 }

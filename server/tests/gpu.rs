@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use indicatif::ProgressBar;
-use protocol::{LightingTerm, SparseLighting};
+use protocol::{Camera, LightingTerm, SparseLighting};
 use rand::{Rng, SeedableRng};
 use relight_server::encode::{to_srgb8, ToneMap};
 use relight_server::gpu::layout::TiledTransport;
@@ -392,7 +392,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     let gpu = render().await;
     let cpu_scene = relight_server::render::LoadedScene::cpu(scene.file.clone());
     let req: protocol::api::RenderRequest = serde_json::from_value(body.clone()).unwrap();
-    let (cpu, _, _) = relight_server::render::render_encoded(
+    let cpu = relight_server::render::render_encoded(
         &cpu_scene,
         &req.lighting,
         None,
@@ -401,7 +401,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         &state.limits.frame(),
     )
     .unwrap();
-    let cpu = png_rgb(&cpu);
+    let cpu = png_rgb(&cpu.bytes);
     // Same tolerance as the image test: edge pixels may differ, interiors within one code.
     let close = gpu
         .chunks(3)
@@ -452,4 +452,83 @@ fn a_scene_over_the_budget_is_served_from_the_cpu() {
     let note = scene.backend_note().unwrap();
     assert!(note.contains("GPU memory"), "{note}");
     assert_eq!(state.gpu.as_ref().unwrap().allocated(), 0);
+}
+
+#[test]
+fn concurrent_frames_share_the_two_slots_correctly() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = random_file(3_000, 65_536, Quantization::I16);
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let camera = Camera {
+        origin: [0.0, 1.0, 3.0],
+        target: [0.0, 0.0, 0.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 40.0,
+        width: 40,
+        height: 30,
+    };
+    // Four threads, different lighting each frame: every readback must be its own frame's, and
+    // each slot's delta state must stay consistent with what it last uploaded.
+    std::thread::scope(|s| {
+        for thread in 0..4u64 {
+            let (scene, file, camera) = (&scene, &file, &camera);
+            s.spawn(move || {
+                for frame in 0..6u64 {
+                    let lighting = random_lighting(384, 8, 20 + 30 * frame as usize, thread * 100 + frame);
+                    let cpu = relight(&file.transport, &file.tints, &lighting).unwrap();
+                    let gpu = scene.radiance(&lighting).unwrap();
+                    assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4, "thread {thread} frame {frame}");
+                    // A full frame through the same slots (no triangles: the image is black).
+                    let f = scene.render(&lighting, camera, GpuOutput::Linear).unwrap();
+                    assert_eq!((f.width, f.height), (40, 30));
+                }
+            });
+        }
+    });
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_websocket_session_uploads_only_its_lighting_deltas() {
+    use futures_util::{SinkExt, StreamExt};
+    use relight_server::http::{AppState, Limits};
+    use tokio_tungstenite::tungstenite::Message;
+    let Some(ctx) = device(BUDGET) else { return };
+    let mut state = AppState::new(common::bundled_environments(), Limits::default());
+    state.gpu = Some(Arc::new(ctx));
+    let state = Arc::new(state);
+    state.insert_scene("plane", common::plane_transport());
+    let addr = common::spawn(state.clone()).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))
+        .await
+        .unwrap();
+    let mut frames = 0;
+    let next_frame = async |ws: &mut tokio_tungstenite::WebSocketStream<_>| loop {
+        match tokio::time::timeout(std::time::Duration::from_secs(20), ws.next()).await.unwrap().unwrap().unwrap() {
+            Message::Binary(b) => {
+                let (h, png) = protocol::stream::FrameHeader::decode(&b).unwrap();
+                assert_eq!((h.width, h.height), (64, 48));
+                assert!(!png.is_empty());
+                ws.send(Message::Text(serde_json::json!({"type": "ack", "frame": h.frame}).to_string().into())).await.unwrap();
+                return;
+            }
+            Message::Text(t) => assert!(!t.contains("\"error\""), "{t}"),
+            _ => {}
+        }
+    };
+    let send = |v: serde_json::Value| Message::Text(v.to_string().into());
+    ws.send(send(serde_json::json!({"type": "hello", "protocol_version": 1}))).await.unwrap();
+    let lighting: Vec<serde_json::Value> = (0..40)
+        .map(|i| serde_json::json!({"index": i * 9, "rgb": [1.0, 0.5, 0.25]}))
+        .collect();
+    ws.send(send(serde_json::json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "coefficients", "lighting": {"resolution": 8, "terms": lighting}}}))).await.unwrap();
+    next_frame(&mut ws).await;
+    frames += 1;
+    // One value changed and one term added: two coefficients, not the whole lighting, go up.
+    ws.send(send(serde_json::json!({"type": "update_lighting", "seq": 2, "resolution": 8, "changes": [{"index": 9, "rgb": [2.0, 1.0, 0.5]}, {"index": 5, "rgb": [0.1, 0.1, 0.1]}]}))).await.unwrap();
+    next_frame(&mut ws).await;
+    frames += 1;
+    let metrics = reqwest::get(format!("http://{addr}/metrics")).await.unwrap().text().await.unwrap();
+    assert!(metrics.contains(&format!("relight_gpu_frames_total {frames}\n")), "{metrics}");
+    assert!(metrics.contains("relight_gpu_coefficients_uploaded_total 42\n"), "{metrics}");
 }

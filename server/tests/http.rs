@@ -146,7 +146,7 @@ async fn scenes_render_and_errors() {
         assert_eq!(r.headers()["x-relight-size"], "64x48");
         let bytes = r.bytes().await.unwrap();
         let file = s.state.scenes.read().unwrap()["plane"].clone();
-        let (expected, _, _) = render_encoded(
+        let expected = render_encoded(
             &file,
             &req.lighting,
             None,
@@ -154,7 +154,8 @@ async fn scenes_render_and_errors() {
             &s.state.environments,
             &s.state.limits.frame(),
         )
-        .unwrap();
+        .unwrap()
+        .bytes;
         assert_eq!(bytes.as_ref(), expected.as_slice(), "{format:?}");
     }
     let png = s

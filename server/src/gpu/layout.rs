@@ -205,7 +205,7 @@ impl TiledTransport {
                 }));
             for v in tile.values {
                 if per_word == 2 {
-                    if chunk_values % 2 == 0 {
+                    if chunk_values.is_multiple_of(2) {
                         chunk.values.push(v);
                     } else {
                         *chunk.values.last_mut().expect("odd count has a word") |= v << 16;
@@ -266,7 +266,7 @@ impl TiledTransport {
                             as usize;
                         let (scale, v) = if self.entry_words == 1 {
                             let w = chunk.values[k / 2];
-                            let code = if k % 2 == 0 {
+                            let code = if k.is_multiple_of(2) {
                                 w as u16
                             } else {
                                 (w >> 16) as u16
