@@ -272,3 +272,69 @@ fn studio_client_renders_through_the_server_like_the_cli() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `relight serve --backend`: which evaluator the server reports on its first line, per flag.
+#[test]
+fn the_backend_flag_picks_the_evaluator() {
+    use std::io::BufRead;
+    let dir = std::env::temp_dir().join(format!("relight-backend-{}", std::process::id()));
+    let scenes_dir = dir.join("scenes");
+    std::fs::create_dir_all(&scenes_dir).unwrap();
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--resolution",
+        "8",
+        "--samples",
+        "1",
+        "--out",
+        &s(&scenes_dir.join("plane.rlt")),
+    ]);
+    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    let any = relight_server::gpu::GpuContext::new(true, 1 << 30).is_ok();
+    let hardware = relight_server::gpu::GpuContext::new(false, 1 << 30).is_ok();
+    if !any && std::env::var_os("RELIGHT_REQUIRE_GPU").is_some() {
+        panic!("no Vulkan adapter: install mesa-vulkan-drivers");
+    }
+    let first_line = |backend: &str| {
+        let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
+            .args([
+                "serve",
+                "--scenes",
+                &s(&scenes_dir),
+                "--addr",
+                "127.0.0.1:0",
+                "--backend",
+                backend,
+            ])
+            .env("RUST_LOG", "error")
+            .env_remove("RELIGHT_API_KEYS")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        std::io::BufReader::new(server.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let _ = server.kill();
+        let out = server.wait_with_output().unwrap();
+        (line, String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    assert!(first_line("cpu").0.contains("(CPU backend;"));
+    let (auto, _) = first_line("auto");
+    assert_eq!(auto.contains("(GPU backend: "), hardware, "{auto}");
+    let (gpu, err) = first_line("gpu");
+    if any {
+        assert!(gpu.contains("(GPU backend: "), "{gpu}");
+    } else {
+        assert!(err.contains("no GPU adapter"), "{err}");
+    }
+    let (line, err) = first_line("quantum");
+    assert!(line.is_empty() && err.contains("unknown backend"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -475,10 +475,14 @@ fn concurrent_frames_share_the_two_slots_correctly() {
             let (scene, file, camera) = (&scene, &file, &camera);
             s.spawn(move || {
                 for frame in 0..6u64 {
-                    let lighting = random_lighting(384, 8, 20 + 30 * frame as usize, thread * 100 + frame);
+                    let lighting =
+                        random_lighting(384, 8, 20 + 30 * frame as usize, thread * 100 + frame);
                     let cpu = relight(&file.transport, &file.tints, &lighting).unwrap();
                     let gpu = scene.radiance(&lighting).unwrap();
-                    assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4, "thread {thread} frame {frame}");
+                    assert!(
+                        max_relative(&gpu, &cpu, 1e-3) < 1e-4,
+                        "thread {thread} frame {frame}"
+                    );
                     // A full frame through the same slots (no triangles: the image is black).
                     let f = scene.render(&lighting, camera, GpuOutput::Linear).unwrap();
                     assert_eq!((f.width, f.height), (40, 30));
@@ -499,17 +503,29 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
     let state = Arc::new(state);
     state.insert_scene("plane", common::plane_transport());
     let addr = common::spawn(state.clone()).await;
-    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))
-        .await
-        .unwrap();
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))
+            .await
+            .unwrap();
     let mut frames = 0;
     let next_frame = async |ws: &mut tokio_tungstenite::WebSocketStream<_>| loop {
-        match tokio::time::timeout(std::time::Duration::from_secs(20), ws.next()).await.unwrap().unwrap().unwrap() {
+        match tokio::time::timeout(std::time::Duration::from_secs(20), ws.next())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap()
+        {
             Message::Binary(b) => {
                 let (h, png) = protocol::stream::FrameHeader::decode(&b).unwrap();
                 assert_eq!((h.width, h.height), (64, 48));
                 assert!(!png.is_empty());
-                ws.send(Message::Text(serde_json::json!({"type": "ack", "frame": h.frame}).to_string().into())).await.unwrap();
+                ws.send(Message::Text(
+                    serde_json::json!({"type": "ack", "frame": h.frame})
+                        .to_string()
+                        .into(),
+                ))
+                .await
+                .unwrap();
                 return;
             }
             Message::Text(t) => assert!(!t.contains("\"error\""), "{t}"),
@@ -517,7 +533,11 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
         }
     };
     let send = |v: serde_json::Value| Message::Text(v.to_string().into());
-    ws.send(send(serde_json::json!({"type": "hello", "protocol_version": 1}))).await.unwrap();
+    ws.send(send(
+        serde_json::json!({"type": "hello", "protocol_version": 1}),
+    ))
+    .await
+    .unwrap();
     let lighting: Vec<serde_json::Value> = (0..40)
         .map(|i| serde_json::json!({"index": i * 9, "rgb": [1.0, 0.5, 0.25]}))
         .collect();
@@ -528,7 +548,18 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
     ws.send(send(serde_json::json!({"type": "update_lighting", "seq": 2, "resolution": 8, "changes": [{"index": 9, "rgb": [2.0, 1.0, 0.5]}, {"index": 5, "rgb": [0.1, 0.1, 0.1]}]}))).await.unwrap();
     next_frame(&mut ws).await;
     frames += 1;
-    let metrics = reqwest::get(format!("http://{addr}/metrics")).await.unwrap().text().await.unwrap();
-    assert!(metrics.contains(&format!("relight_gpu_frames_total {frames}\n")), "{metrics}");
-    assert!(metrics.contains("relight_gpu_coefficients_uploaded_total 42\n"), "{metrics}");
+    let metrics = reqwest::get(format!("http://{addr}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains(&format!("relight_gpu_frames_total {frames}\n")),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("relight_gpu_coefficients_uploaded_total 42\n"),
+        "{metrics}"
+    );
 }
