@@ -192,6 +192,21 @@ fn bench_bake() -> Result<()> {
     Ok(())
 }
 
+/// Baked once per machine under target/bench-cache: bakes are deterministic, so a cached file is the
+/// same bake (delete the directory after changing the baker).
+pub(crate) fn cached(name: &str, make: impl FnOnce() -> Result<TransportFile>) -> Result<TransportFile> {
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
+    let path = dir.join(name);
+    if let Ok(f) = TransportFile::read(&path) {
+        return Ok(f);
+    }
+    eprintln!("baking {name} (cached in {})", dir.display());
+    let f = make()?;
+    std::fs::create_dir_all(&dir)?;
+    f.write(&path)?;
+    Ok(f)
+}
+
 /// Read-only memory bandwidth, bytes/s, all cores: the best of five parallel sums over 512 MiB.
 pub(crate) fn read_bandwidth() -> f64 {
     let data: Vec<u64> = (0..(64u64 << 20)).collect();
@@ -216,12 +231,14 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         block_size,
         ..BakeSettings::default()
     };
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )?;
+    let file = cached(&format!("relight-{vertices}-{block_size}.rlt"), || {
+        Ok(bake(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &settings,
+            &ProgressBar::hidden(),
+        )?)
+    })?;
     let env = load_environment(
         &scene
             .manifest

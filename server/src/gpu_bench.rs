@@ -6,7 +6,6 @@
 //! real baked rows, so the sparsity is the bake's); and the demo camera's 128×128 pixel bake tiled
 //! 4×4 to 512×512 pixel receivers. Timings are the best of `frames` frames.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -20,21 +19,7 @@ use relight_server::lighting::ProjectedEnvironment;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, SparseTransport, TransportFile};
 
-use crate::bench::{demo_scene, read_bandwidth};
-
-/// Baked once per machine: bakes are deterministic, so a cached file is the same bake.
-fn cached(name: &str, make: impl FnOnce() -> Result<TransportFile>) -> Result<TransportFile> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
-    let path = dir.join(name);
-    if let Ok(f) = TransportFile::read(&path) {
-        return Ok(f);
-    }
-    eprintln!("baking {name} (cached in {})", dir.display());
-    let f = make()?;
-    std::fs::create_dir_all(&dir)?;
-    f.write(&path)?;
-    Ok(f)
-}
+use crate::bench::{cached, demo_scene, read_bandwidth};
 
 /// `k` copies of a vertex-receiver file, each translated 3 units along x.
 fn replicate(file: &TransportFile, k: u32) -> TransportFile {
