@@ -131,6 +131,51 @@ pub struct TransportBlock {
     pub rows: Vec<u16>,
     /// Per entry: the transport value.
     pub values: BlockValues,
+    /// The rows again, as runs of consecutive receivers (derived, never stored).
+    pub runs: RowRuns,
+}
+
+/// Each column's rows as maximal runs of consecutive receivers, so that relighting walks a run
+/// without reading a row index per entry (most entries lie in long runs: neighbouring receivers see
+/// the same light). Derived from [`TransportBlock::rows`] when a block is built or read.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RowRuns {
+    /// `offsets[i] .. offsets[i + 1]` are column `i`'s runs.
+    pub offsets: Vec<u32>,
+    /// Per run: its first row (low 16 bits) and its length − 1 (high 16 bits); the run's entries are
+    /// the next `length` of the column's entries.
+    pub runs: Vec<u32>,
+}
+
+impl RowRuns {
+    /// The runs of each column `column_offsets[i] .. column_offsets[i + 1]` of `rows` (ascending
+    /// within a column).
+    pub fn of(column_offsets: &[u32], rows: &[u16]) -> Self {
+        let mut offsets = Vec::with_capacity(column_offsets.len());
+        let mut runs = Vec::new();
+        offsets.push(0);
+        for w in column_offsets.windows(2) {
+            let col = &rows[w[0] as usize..w[1] as usize];
+            let mut k = 0;
+            while k < col.len() {
+                let mut e = k + 1;
+                while e < col.len() && col[e] as u32 == col[e - 1] as u32 + 1 {
+                    e += 1;
+                }
+                runs.push(col[k] as u32 | (((e - k - 1) as u32) << 16));
+                k = e;
+            }
+            offsets.push(runs.len() as u32);
+        }
+        Self { offsets, runs }
+    }
+
+    /// Column `i`'s runs as `(first row, length)`.
+    pub fn column(&self, i: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.runs[self.offsets[i] as usize..self.offsets[i + 1] as usize]
+            .iter()
+            .map(|&r| ((r & 0xffff) as usize, (r >> 16) as usize + 1))
+    }
 }
 
 impl TransportBlock {
@@ -139,14 +184,16 @@ impl TransportBlock {
         self.rows.len()
     }
 
-    /// Bytes the entries of column `i` occupy (what relighting reads for that coefficient).
+    /// Bytes relighting reads for coefficient `i`: the column's values, its runs (4 bytes each) and
+    /// its two value and two run offsets.
     pub fn column_bytes(&self, i: usize) -> usize {
         let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
+        let runs = (self.runs.offsets[i + 1] - self.runs.offsets[i]) as usize;
         let per = match self.values {
-            BlockValues::F32(_) => 6,
-            BlockValues::I16 { .. } => 4,
+            BlockValues::F32(_) => 4,
+            BlockValues::I16 { .. } => 2,
         };
-        n * per + 8
+        n * per + runs * 4 + 16
     }
 }
 
@@ -267,6 +314,7 @@ fn build_block(
     TransportBlock {
         first_receiver: first,
         receivers: rows.len() as u32,
+        runs: RowRuns::of(&counts, &local),
         column_offsets: counts,
         rows: local,
         values,
@@ -735,6 +783,14 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
         if rows.iter().any(|&l| l as u32 >= receivers) {
             return Err(format!("block {bi}: receiver index out of range"));
         }
+        // Relighting (CPU runs, GPU masks) relies on each column holding a receiver at most once.
+        if column_offsets.windows(2).any(|w| {
+            rows[w[0] as usize..w[1] as usize]
+                .windows(2)
+                .any(|p| p[0] >= p[1])
+        }) {
+            return Err(format!("block {bi}: rows not ascending within a column"));
+        }
         let tag = r.u32s("values tag")?;
         let values = match tag[..] {
             [0] => BlockValues::F32(r.f32s("values")?),
@@ -761,6 +817,7 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
         blocks.push(TransportBlock {
             first_receiver: first,
             receivers,
+            runs: RowRuns::of(&column_offsets, &rows),
             column_offsets,
             rows,
             values,
@@ -786,4 +843,24 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
         geometry,
         tints,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_runs_cover_each_column_exactly() {
+        // Column 0: 0,1,2 5 7,8; column 1: empty; column 2: 3.
+        let offsets = [0, 6, 6, 7];
+        let rows = [0u16, 1, 2, 5, 7, 8, 3];
+        let runs = RowRuns::of(&offsets, &rows);
+        assert_eq!(runs.column(0).collect::<Vec<_>>(), [(0, 3), (5, 1), (7, 2)]);
+        assert_eq!(runs.column(1).count(), 0);
+        assert_eq!(runs.column(2).collect::<Vec<_>>(), [(3, 1)]);
+        // A run as long as the largest block.
+        let all: Vec<u16> = (0..=u16::MAX).collect();
+        let long = RowRuns::of(&[0, all.len() as u32], &all);
+        assert_eq!(long.column(0).collect::<Vec<_>>(), [(0, 65_536)]);
+    }
 }

@@ -194,7 +194,10 @@ fn bench_bake() -> Result<()> {
 
 /// Baked once per machine under target/bench-cache: bakes are deterministic, so a cached file is the
 /// same bake (delete the directory after changing the baker).
-pub(crate) fn cached(name: &str, make: impl FnOnce() -> Result<TransportFile>) -> Result<TransportFile> {
+pub(crate) fn cached(
+    name: &str,
+    make: impl FnOnce() -> Result<TransportFile>,
+) -> Result<TransportFile> {
     let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
     let path = dir.join(name);
     if let Ok(f) = TransportFile::read(&path) {

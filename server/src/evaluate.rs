@@ -1,11 +1,11 @@
 //! CPU relighting: sparse lighting times sparse transport.
 //!
 //! Each transport block is independent (rayon across blocks). Within a block, for each lighting term
-//! `(i, rgb)` in index order, the kernel streams column `i`'s entries once and scatters
-//! `rgb · value` into a block-local accumulator (at most 65,536 RGB floats, cache resident). The work
-//! and the bytes read are proportional to the entries of the lit columns only.
+//! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, run by run (consecutive
+//! receivers), and adds `rgb · value` into a block-local accumulator (three channels of at most
+//! 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
+//! the lit columns only.
 
-use glam::Vec4;
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
 use scenes::transport::{BlockValues, SparseTransport, TransportBlock, MAX_BLOCK};
@@ -51,11 +51,12 @@ pub fn relight(
         .zip(slices)
         .for_each(|(block, out)| {
             ACCUMULATOR.with_borrow_mut(|acc| {
-                let acc = acc.reset(block.receivers as usize);
+                let n = block.receivers as usize;
+                acc.reset(n);
                 relight_block(block, &terms, acc);
                 let tints = &tints[block.first_receiver as usize..][..out.len()];
-                for ((o, a), t) in out.iter_mut().zip(acc.iter()).zip(tints) {
-                    *o = [a.x * t[0], a.y * t[1], a.z * t[2]];
+                for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
+                    *o = std::array::from_fn(|c| acc.rgb[c][k] * t[c]);
                 }
             })
         });
@@ -67,21 +68,27 @@ thread_local! {
     static ACCUMULATOR: std::cell::RefCell<BlockAccumulator> = std::cell::RefCell::new(BlockAccumulator::new());
 }
 
-/// One worker's accumulator: room for the largest block, so that the kernel's `u16` receiver
-/// indices address it without bounds checks. 1 MiB per worker; only a block's prefix is touched.
-pub struct BlockAccumulator(Box<[Vec4; MAX_BLOCK as usize]>);
+/// One worker's accumulator: one array per colour channel with room for the largest block, so that
+/// a run along consecutive receivers is a plain vector multiply-add per channel. 768 KiB per
+/// worker; only a block's prefix is touched.
+pub struct BlockAccumulator {
+    /// Red, green, blue radiance per receiver of the block (before tints).
+    pub rgb: [Box<[f32]>; 3],
+}
 
 impl BlockAccumulator {
     /// A zeroed accumulator.
     pub fn new() -> Self {
-        let v = vec![Vec4::ZERO; MAX_BLOCK as usize].into_boxed_slice();
-        Self(v.try_into().expect("length is MAX_BLOCK"))
+        Self {
+            rgb: std::array::from_fn(|_| vec![0f32; MAX_BLOCK as usize].into_boxed_slice()),
+        }
     }
 
-    /// Zeroes the first `receivers` entries and hands out the whole array.
-    pub fn reset(&mut self, receivers: usize) -> &mut [Vec4; MAX_BLOCK as usize] {
-        self.0[..receivers].fill(Vec4::ZERO);
-        &mut self.0
+    /// Zeroes the first `receivers` entries of each channel.
+    pub fn reset(&mut self, receivers: usize) {
+        for c in &mut self.rgb {
+            c[..receivers].fill(0.0);
+        }
     }
 }
 
@@ -91,12 +98,39 @@ impl Default for BlockAccumulator {
     }
 }
 
-/// Accumulates one block's radiance (before tints; RGB in `xyz`, `w` unused) for sorted, validated
-/// `terms`. Entries past the block's receivers are never touched.
+/// Accumulates one block's radiance (before tints) for sorted, validated `terms`. Entries past the
+/// block's receivers are never touched. Uses AVX2 where the CPU has it (the same operations in the
+/// same order, so the same results).
 pub fn relight_block(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
-    acc: &mut [Vec4; MAX_BLOCK as usize],
+    acc: &mut BlockAccumulator,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { relight_block_avx2(block, terms, acc) };
+        return;
+    }
+    relight_block_portable(block, terms, acc);
+}
+
+/// [`relight_block_portable`] compiled for AVX2 (8-wide vectors for the run loops).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn relight_block_avx2(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    relight_block_portable(block, terms, acc);
+}
+
+#[inline(always)]
+fn relight_block_portable(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
 ) {
     match &block.values {
         BlockValues::F32(values) => accumulate(block, terms, acc, values, |_| 1.0),
@@ -105,26 +139,42 @@ pub fn relight_block(
     }
 }
 
-/// The one kernel, for every value encoding: for each term, scatter `rgb · scale · value` over the
-/// column's entries. Accumulators are 16-byte `Vec4`s, so each entry is one SIMD multiply-add.
+/// The one kernel, for every value encoding: for each term, add `rgb · scale · value` over the
+/// column's entries, one run of consecutive receivers at a time: no row index is read inside a run,
+/// and each channel's update is a contiguous multiply-add the compiler vectorizes.
 #[inline(always)]
 fn accumulate<V: Copy + Into<f32>>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
-    acc: &mut [Vec4; MAX_BLOCK as usize],
+    acc: &mut BlockAccumulator,
     values: &[V],
     column_scale: impl Fn(usize) -> f32,
 ) {
+    let [acc_r, acc_g, acc_b] = &mut acc.rgb;
     for t in terms {
         let i = t.index as usize;
         let (s, e) = (
             block.column_offsets[i] as usize,
             block.column_offsets[i + 1] as usize,
         );
-        let rgb = Vec4::new(t.rgb[0], t.rgb[1], t.rgb[2], 0.0) * column_scale(i);
-        for (&r, &v) in block.rows[s..e].iter().zip(&values[s..e]) {
-            // A u16 index into a 65,536-entry array needs no bounds check.
-            acc[r as usize] += rgb * v.into();
+        let scale = column_scale(i);
+        let [r, g, b] = t.rgb.map(|c| c * scale);
+        let mut values = &values[s..e];
+        for (first, len) in block.runs.column(i) {
+            let (run, rest) = values.split_at(len);
+            let (x, y, z) = (
+                &mut acc_r[first..first + len],
+                &mut acc_g[first..first + len],
+                &mut acc_b[first..first + len],
+            );
+            // Equal lengths, known to the compiler: no bounds checks, 8-wide with AVX2.
+            for k in 0..len {
+                let v: f32 = run[k].into();
+                x[k] += r * v;
+                y[k] += g * v;
+                z[k] += b * v;
+            }
+            values = rest;
         }
     }
 }

@@ -295,6 +295,21 @@ fn transport_files_round_trip_and_refuse_damage() {
         parse(&version),
         Err(TransportError::Version { found: 99, .. })
     ));
+    // A well-formed, checksummed file whose column lists a receiver twice (relighting relies on
+    // each column holding a receiver at most once).
+    let mut twice = file.clone();
+    let b = &mut twice.transport.blocks[0];
+    let i = (0..b.column_offsets.len() - 1)
+        .find(|&i| b.column_offsets[i + 1] - b.column_offsets[i] >= 2)
+        .unwrap();
+    let k = b.column_offsets[i] as usize;
+    b.rows[k + 1] = b.rows[k];
+    match parse(&twice.to_bytes()) {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert!(what.contains("not ascending"), "{what}")
+        }
+        other => panic!("expected Malformed, got {other:?}"),
+    }
     let other = scene_from(&PLANE.replace("0.3, 0.5, 0.7", "0.3, 0.5, 0.6"));
     assert!(matches!(
         back.check_scene(&other),
