@@ -439,6 +439,43 @@ fn bench_latency() -> Result<()> {
                 rows.push(format!("| {side}² | {name} | {t:.1} | {e:.2} | {r:.2} | {c:.2} | {:.2} | {:.0} |", t - e - r - c, bytes as f64 / 1024.0));
             }
         }
+        // Streaming: a client that acks each frame at once and answers it with a new update keeps
+        // both pipeline stages (render, encode) busy; two updates start it.
+        ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": 1024, "height": 1024}}))).await?;
+        seq += 1;
+        ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": {"format": "png"}}))).await?;
+        seq += 1;
+        let start = Instant::now();
+        let (mut frames, mut stages) = (0usize, (vec![], vec![]));
+        let mut outstanding = 0;
+        for _ in 0..2 {
+            ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [seq as f32 * 1e-3, 0.5, 0.5]}]}))).await?;
+            seq += 1;
+            outstanding += 1;
+        }
+        while start.elapsed().as_secs_f64() < 3.0 || outstanding > 0 {
+            if let Some(Ok(Message::Binary(b))) = ws.next().await {
+                let (h, _) = FrameHeader::decode(&b)?;
+                ws.send(text(serde_json::json!({"type": "ack", "frame": h.frame}))).await?;
+                frames += 1;
+                stages.0.push((h.evaluate_us + h.rasterize_us) as f64 / 1e3);
+                stages.1.push(h.encode_us as f64 / 1e3);
+                outstanding = 0;
+                if start.elapsed().as_secs_f64() < 3.0 {
+                    ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [seq as f32 * 1e-3, 0.5, 0.5]}]}))).await?;
+                    seq += 1;
+                    outstanding = 1;
+                }
+            }
+        }
+        let fps = frames as f64 / start.elapsed().as_secs_f64();
+        let (render, encode) = (median(stages.0), median(stages.1));
+        rows.push(format!(
+            "\nstreaming 1024² PNG: {fps:.1} frames/s; render stage {render:.2} ms, encode stage {encode:.2} ms \
+             (one after the other: {:.1} frames/s; fully overlapped: {:.1} frames/s)",
+            1e3 / (render + encode),
+            1e3 / render.max(encode)
+        ));
         anyhow::Ok(rows)
     })?;
     println!("| image | format | total ms | evaluate | rasterize | encode | rest (transfer, queueing) | KiB |");

@@ -2,8 +2,10 @@
 //!
 //! A session holds the current lighting (as sparse coefficients, so that deltas apply to it), view and
 //! output. Each control message updates that state and marks it dirty; whenever the session is dirty,
-//! no frame is rendering and fewer than `max_in_flight` frames are unacknowledged, the current state is
-//! rendered. Updates that arrive during a render are therefore coalesced into the next frame, and a
+//! no frame is rendering or waiting for the encoder, and fewer than `max_in_flight` frames are in
+//! flight (unacknowledged, or still in the pipeline), the current state is rendered. Frames pass two
+//! stages, render then encode, so that one frame's encoding overlaps the next one's rendering; they
+//! are sent in order. Updates that arrive during a render are coalesced into the next frame, and a
 //! slow client holds back only its own frames: nothing queues without bound.
 
 use std::collections::BTreeMap;
@@ -18,8 +20,8 @@ use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_pixels, resolve_lighting, validate_output, FrameLimits, LoadedScene, RenderError,
-    Timings,
+    render_pixels, resolve_lighting, validate_output, FrameLimits, FramePixels, LoadedScene,
+    RenderError, Timings,
 };
 
 /// What a session renders.
@@ -53,8 +55,24 @@ struct Peer {
     acked: Option<u32>,
 }
 
-/// A rendered frame ready to send.
-type Rendered = Result<(Vec<u8>, u32, u32, Timings, u32), RenderError>;
+/// A frame out of the render stage, waiting for the encoder: its pixels, timings so far, the control
+/// sequence number it reflects and the output settings it was rendered for.
+struct RenderedPixels {
+    pixels: FramePixels,
+    timings: Timings,
+    control_seq: u32,
+    output: OutputSpec,
+}
+
+/// A frame out of the encode stage, ready to send.
+struct EncodedFrame {
+    bytes: Vec<u8>,
+    width: u32,
+    height: u32,
+    timings: Timings,
+    control_seq: u32,
+    format: protocol::api::ImageFormat,
+}
 
 /// Runs one session until the client closes it or the server shuts down.
 pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene: Arc<LoadedScene>) {
@@ -72,15 +90,46 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     };
     let mut dirty = false;
     let mut next_frame = 0u32;
-    let mut rendering: Option<tokio::task::JoinHandle<Rendered>> = None;
+    // Two stages, so that one frame encodes while the next renders (on the GPU, evaluation and
+    // readback are then busy while the CPU encodes): `rendering` -> `pending` -> `encoding` -> sent.
+    let mut rendering: Option<tokio::task::JoinHandle<Result<RenderedPixels, RenderError>>> = None;
+    let mut pending: Option<RenderedPixels> = None;
+    let mut encoding: Option<tokio::task::JoinHandle<Result<EncodedFrame, RenderError>>> = None;
     state.sessions_changed(1);
     let mut shutdown = state.shutdown.subscribe();
     loop {
-        let in_flight = match peer.acked {
+        let unacked = match peer.acked {
             Some(a) => next_frame.saturating_sub(a + 1),
             None => next_frame,
         };
-        if peer.greeted && dirty && rendering.is_none() && in_flight < max_in_flight {
+        // Frames in the pipeline count as in flight: the client's window bounds them too.
+        let in_flight = unacked
+            + u32::from(rendering.is_some())
+            + u32::from(pending.is_some())
+            + u32::from(encoding.is_some());
+        if encoding.is_none() {
+            if let Some(p) = pending.take() {
+                let st = state.clone();
+                encoding = Some(tokio::spawn(async move {
+                    let _permit = st
+                        .workers
+                        .acquire()
+                        .await
+                        .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
+                    tokio::task::spawn_blocking(move || encode_pixels(p))
+                        .await
+                        .unwrap_or_else(|e| {
+                            Err(RenderError::InvalidView(format!("encode failed: {e}")))
+                        })
+                }));
+            }
+        }
+        if peer.greeted
+            && dirty
+            && rendering.is_none()
+            && pending.is_none()
+            && in_flight < max_in_flight
+        {
             dirty = false;
             let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
             rendering = Some(tokio::spawn(async move {
@@ -99,8 +148,11 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         }
         tokio::select! {
             _ = shutdown.changed() => {
-                // Let the frame in progress finish, then say why the session ends.
+                // Let the frames in progress finish, then say why the session ends.
                 if let Some(task) = rendering.take() {
+                    let _ = task.await;
+                }
+                if let Some(task) = encoding.take() {
                     let _ = task.await;
                 }
                 let _ = socket.send(Message::Close(Some(axum::extract::ws::CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
@@ -162,22 +214,34 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
                 rendering = None;
                 match result {
-                    Ok(Ok((bytes, width, height, t, control_seq))) => {
+                    Ok(Ok(p)) => pending = Some(p),
+                    Ok(Err(e)) => {
+                        let err = ApiError::from(e);
+                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
+                    }
+                    Err(e) => { tracing::error!(error = %e, "render task failed"); }
+                }
+            }
+            result = async { encoding.as_mut().unwrap().await }, if encoding.is_some() => {
+                encoding = None;
+                match result {
+                    Ok(Ok(f)) => {
+                        let t = &f.timings;
                         let header = FrameHeader {
-                            frame: next_frame, control_seq, width, height, format: session.output.format,
+                            frame: next_frame, control_seq: f.control_seq, width: f.width, height: f.height, format: f.format,
                             evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32,
                         };
                         let mut msg = header.encode().to_vec();
-                        msg.extend_from_slice(&bytes);
+                        msg.extend_from_slice(&f.bytes);
                         next_frame += 1;
-                        state.metrics.record_frame(&t);
+                        state.metrics.record_frame(t);
                         if socket.send(Message::Binary(msg.into())).await.is_err() { break; }
                     }
                     Ok(Err(e)) => {
                         let err = ApiError::from(e);
                         if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
                     }
-                    Err(e) => { tracing::error!(error = %e, "render task failed"); }
+                    Err(e) => { tracing::error!(error = %e, "encode task failed"); }
                 }
             }
         }
@@ -188,21 +252,42 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     }
 }
 
-fn render_snapshot(scene: &LoadedScene, s: &SessionState, limits: &FrameLimits) -> Rendered {
-    let mut t = Timings::default();
+fn render_snapshot(
+    scene: &LoadedScene,
+    s: &SessionState,
+    limits: &FrameLimits,
+) -> Result<RenderedPixels, RenderError> {
+    let mut timings = Timings::default();
     let pixels = render_pixels(
         scene,
         &s.sparse(),
         s.view.as_ref(),
         &s.output,
         limits,
-        &mut t,
+        &mut timings,
     )?;
+    Ok(RenderedPixels {
+        pixels,
+        timings,
+        control_seq: s.control_seq,
+        output: s.output.clone(),
+    })
+}
+
+fn encode_pixels(p: RenderedPixels) -> Result<EncodedFrame, RenderError> {
     let start = std::time::Instant::now();
-    let bytes = pixels.encode(&s.output)?;
-    t.encode = start.elapsed();
-    let (width, height) = pixels.size();
-    Ok((bytes, width, height, t, s.control_seq))
+    let bytes = p.pixels.encode(&p.output)?;
+    let mut timings = p.timings;
+    timings.encode = start.elapsed();
+    let (width, height) = p.pixels.size();
+    Ok(EncodedFrame {
+        bytes,
+        width,
+        height,
+        timings,
+        control_seq: p.control_seq,
+        format: p.output.format,
+    })
 }
 
 type HandleError = (String, String, Option<u32>);
