@@ -270,7 +270,7 @@ fn render_snapshot(
         pixels,
         timings,
         control_seq: s.control_seq,
-        output: s.output.clone(),
+        output: s.output,
     })
 }
 
