@@ -184,8 +184,16 @@ impl TransportBlock {
         self.rows.len()
     }
 
-    /// Bytes relighting reads for coefficient `i`: the column's values, its runs (4 bytes each) and
-    /// its two value and two run offsets.
+    /// Whether column `i`'s runs average under four entries: relighting then reads its row
+    /// indices instead of its runs.
+    pub fn column_is_scattered(&self, i: usize) -> bool {
+        let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
+        let runs = (self.runs.offsets[i + 1] - self.runs.offsets[i]) as usize;
+        runs * 4 > n
+    }
+
+    /// Bytes relighting reads for coefficient `i`: the column's values, its runs (4 bytes each) or,
+    /// for a scattered column, its row indices (2 bytes each), and its value and run offsets.
     pub fn column_bytes(&self, i: usize) -> usize {
         let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
         let runs = (self.runs.offsets[i + 1] - self.runs.offsets[i]) as usize;
@@ -193,7 +201,12 @@ impl TransportBlock {
             BlockValues::F32(_) => 4,
             BlockValues::I16 { .. } => 2,
         };
-        n * per + runs * 4 + 16
+        let index = if self.column_is_scattered(i) {
+            n * 2
+        } else {
+            runs * 4
+        };
+        n * per + index + 16
     }
 }
 

@@ -265,7 +265,7 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         "{:>6} {:>10} {:>12} {:>12} {:>14}",
         "terms", "ms/frame", "MB read", "GB/s", "of bandwidth"
     );
-    for terms in [50, 100, 200, 500] {
+    for terms in [50, 100, 200, 500, 1000] {
         let lighting = proj.approximate(terms, Weighting::Area, None)?;
         let bytes = bytes_read(&file.transport, &lighting);
         let mut best = f64::MAX;

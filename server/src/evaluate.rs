@@ -141,7 +141,8 @@ fn relight_block_portable(
 
 /// The one kernel, for every value encoding: for each term, add `rgb · scale · value` over the
 /// column's entries, one run of consecutive receivers at a time: no row index is read inside a run,
-/// and each channel's update is a contiguous multiply-add the compiler vectorizes.
+/// and each channel's update is a contiguous multiply-add the compiler vectorizes. Columns of mostly
+/// isolated entries are scattered by row index instead.
 #[inline(always)]
 fn accumulate<V: Copy + Into<f32>>(
     block: &TransportBlock,
@@ -159,6 +160,17 @@ fn accumulate<V: Copy + Into<f32>>(
         );
         let scale = column_scale(i);
         let [r, g, b] = t.rgb.map(|c| c * scale);
+        if block.column_is_scattered(i) {
+            // Mostly isolated entries: per-entry row indices beat per-run set-up.
+            for (&row, &v) in block.rows[s..e].iter().zip(&values[s..e]) {
+                let row = row as usize;
+                let v: f32 = v.into();
+                acc_r[row] += r * v;
+                acc_g[row] += g * v;
+                acc_b[row] += b * v;
+            }
+            continue;
+        }
         let mut values = &values[s..e];
         for (first, len) in block.runs.column(i) {
             let (run, rest) = values.split_at(len);
@@ -192,4 +204,71 @@ pub fn bytes_read(transport: &SparseTransport, lighting: &SparseLighting) -> usi
                 .sum::<usize>()
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{CubemapLayout, LightingTerm};
+    use rand::{Rng, SeedableRng};
+    use scenes::transport::Quantization;
+
+    #[test]
+    fn run_and_scatter_columns_both_match_a_plain_sum() {
+        // Columns of three shapes: every receiver (one long run), scattered receivers (scatter
+        // path), and bands of 20 consecutive receivers (medium runs).
+        let layout = CubemapLayout::new(8).unwrap();
+        let (n, c) = (3_000usize, layout.texel_count());
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
+        let rows: Vec<Vec<(u32, f32)>> = (0..n)
+            .map(|r| {
+                let mut row = Vec::new();
+                for i in 0..c {
+                    let present = match i % 3 {
+                        0 => true,
+                        1 => rng.gen_bool(0.1),
+                        _ => r % 100 < 20,
+                    };
+                    if present {
+                        row.push((i as u32, rng.gen_range(-1.0..1.0)));
+                    }
+                }
+                row
+            })
+            .collect();
+        let t = SparseTransport::from_rows(layout, &rows, 1_024, Quantization::F32);
+        let kinds: Vec<bool> = (0..c).map(|i| t.blocks[0].column_is_scattered(i)).collect();
+        assert!(kinds.iter().any(|&k| k) && kinds.iter().any(|&k| !k));
+        let lighting = SparseLighting {
+            resolution: 8,
+            terms: (0..c as u32)
+                .step_by(2)
+                .map(|index| LightingTerm {
+                    index,
+                    rgb: [1.0, -0.5, 0.25 + index as f32 * 1e-3],
+                })
+                .collect(),
+        };
+        let tints: Vec<[f32; 3]> = (0..n)
+            .map(|r| [1.0, 0.5 + (r % 5) as f32 * 0.1, 2.0])
+            .collect();
+        let got = relight(&t, &tints, &lighting).unwrap();
+        for (r, row) in rows.iter().enumerate() {
+            let mut want = [0f64; 3];
+            for &(i, v) in row {
+                if let Some(l) = lighting.terms.iter().find(|l| l.index == i) {
+                    for k in 0..3 {
+                        want[k] += l.rgb[k] as f64 * v as f64;
+                    }
+                }
+            }
+            for k in 0..3 {
+                let w = want[k] * tints[r][k] as f64;
+                assert!(
+                    (got[r][k] as f64 - w).abs() < 1e-4 * w.abs().max(1.0),
+                    "receiver {r}"
+                );
+            }
+        }
+    }
 }
