@@ -14,7 +14,8 @@ use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::Frame;
 use relight_server::render::{
-    render_frame, resolve_lighting, EnvironmentLibrary, FrameLimits, Timings,
+    render_pixels, resolve_lighting, EnvironmentLibrary, FrameLimits, FramePixels, LoadedScene,
+    Timings,
 };
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
@@ -204,6 +205,9 @@ enum Command {
         /// Output linear EXR.
         #[arg(long)]
         exr: Option<PathBuf>,
+        /// auto | cpu | gpu, as for `serve`.
+        #[arg(long, default_value = "auto")]
+        backend: BackendChoice,
     },
     /// Approximate an environment with its largest Haar terms and print the error.
     Light {
@@ -292,6 +296,7 @@ fn main() -> Result<()> {
             exposure,
             out,
             exr,
+            backend,
         } => {
             let file = TransportFile::read(&transport)?;
             let scene = scene.map(|s| Scene::load(&s)).transpose()?;
@@ -301,7 +306,14 @@ fn main() -> Result<()> {
             let env_path = resolve_env(&light.env, scene.as_ref())?;
             let size = size.map(|s| parse_size(&s)).transpose()?;
             let env = load_environment(&env_path)?.image;
-            let frame = render(&file, &env, &light, camera.as_deref(), size)?;
+            let gpu = GpuContext::for_choice(backend, u64::MAX)
+                .context("--backend gpu")?
+                .map(std::sync::Arc::new);
+            let scene = LoadedScene::place(file, gpu.as_ref());
+            if let Some(note) = scene.backend_note() {
+                eprintln!("backend: {} ({note})", scene.backend());
+            }
+            let frame = render(&scene, &env, &light, camera.as_deref(), size)?;
             if out.is_none() && exr.is_none() {
                 bail!("nothing to write: give --out FILE.png and/or --exr FILE.exr");
             }
@@ -453,12 +465,13 @@ fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
 /// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the frame,
 /// through the same pipeline as the HTTP API's render endpoint.
 fn render(
-    file: &TransportFile,
+    scene: &LoadedScene,
     env: &LatLongImage,
     light: &LightArgs,
     camera: Option<&str>,
     size: Option<(u32, u32)>,
 ) -> Result<Frame> {
+    let file = &scene.file;
     let environments = EnvironmentLibrary::default();
     environments.insert(&light.env, env.clone());
     let spec = light.spec();
@@ -475,13 +488,22 @@ fn render(
             height: size.map(|s| s.1),
         }),
     };
-    Ok(render_frame(
-        file,
+    // Linear output: the PNG is tone mapped here, from the same frame as the EXR.
+    let output = protocol::api::OutputSpec {
+        format: protocol::api::ImageFormat::Exr,
+        ..Default::default()
+    };
+    match render_pixels(
+        scene,
         &lighting,
         view.as_ref(),
+        &output,
         &FrameLimits::default(),
         &mut Timings::default(),
-    )?)
+    )? {
+        FramePixels::Linear(frame) => Ok(frame),
+        FramePixels::Srgb8 { .. } => unreachable!("linear output was asked for"),
+    }
 }
 
 fn serve(args: &ServeArgs) -> Result<()> {
@@ -619,6 +641,8 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
         }
     };
     std::fs::create_dir_all(out)?;
+    // The demo's stills come from the CPU path; the server it starts next picks its own backend.
+    let file = LoadedScene::cpu(file);
     for (name, env_path) in &scene.manifest.environments {
         let env = load_environment(&scene.manifest.resolve(env_path))?.image;
         for rotation in [0.0f32, 90.0] {

@@ -192,6 +192,9 @@ fn studio_client_renders_through_the_server_like_the_cli() {
             &s(&scenes_dir),
             "--addr",
             "127.0.0.1:0",
+            // Byte-identical pixels need the same evaluator on both sides, also on GPU machines.
+            "--backend",
+            "cpu",
         ])
         .env("RUST_LOG", "error")
         .env_remove("RELIGHT_API_KEYS")
@@ -263,6 +266,8 @@ fn studio_client_renders_through_the_server_like_the_cli() {
         "40",
         "--out",
         &s(&local),
+        "--backend",
+        "cpu",
     ]);
     assert!(o.status.success(), "render failed: {}", stderr(&o));
     assert_eq!(
@@ -336,5 +341,48 @@ fn the_backend_flag_picks_the_evaluator() {
     }
     let (line, err) = first_line("quantum");
     assert!(line.is_empty() && err.contains("unknown backend"), "{err}");
+
+    // `relight render --backend gpu` renders the same frame as the CPU (GPU rasterizer tolerance:
+    // edge pixels may differ; here 99% of pixels within one 8-bit code).
+    if any {
+        let env = repo().join("scenes/assets/envs/sunset.exr");
+        let render = |backend: &str| {
+            let png = dir.join(format!("{backend}.png"));
+            let o = relight(&[
+                "render",
+                "--transport",
+                &s(&scenes_dir.join("plane.rlt")),
+                "--env",
+                &s(&env),
+                "--terms",
+                "60",
+                "--size",
+                "96x72",
+                "--out",
+                &s(&png),
+                "--backend",
+                backend,
+            ]);
+            assert!(
+                o.status.success(),
+                "render --backend {backend}: {}",
+                stderr(&o)
+            );
+            (image::open(&png).unwrap().to_rgb8().into_raw(), stderr(&o))
+        };
+        let (gpu, note) = render("gpu");
+        assert!(note.contains("backend: gpu"), "{note}");
+        let (cpu, _) = render("cpu");
+        let close = gpu
+            .chunks(3)
+            .zip(cpu.chunks(3))
+            .filter(|(a, b)| a.iter().zip(*b).all(|(x, y)| x.abs_diff(*y) <= 1))
+            .count();
+        assert!(
+            close * 100 >= 99 * (cpu.len() / 3),
+            "{close} of {} pixels",
+            cpu.len() / 3
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -413,6 +413,46 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         "{close} of {} pixels within one code",
         gpu.len() / 3
     );
+    // Linear EXR through the GPU (linear readback, no tone mapping) against the CPU's EXR.
+    let exr_body = serde_json::json!({
+        "lighting": {"kind": "environment", "name": "sunset", "terms": 100},
+        "output": {"format": "exr"}
+    });
+    let r = client
+        .post(format!("http://{addr}/v1/scenes/plane/render"))
+        .json(&exr_body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let dir = std::env::temp_dir().join(format!("relight-gpu-exr-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("gpu.exr"), r.bytes().await.unwrap()).unwrap();
+    let gpu_exr = relight_server::encode::read_exr(&dir.join("gpu.exr")).unwrap();
+    let exr_req: protocol::api::RenderRequest = serde_json::from_value(exr_body).unwrap();
+    let cpu_exr = relight_server::render::render_encoded(
+        &cpu_scene,
+        &exr_req.lighting,
+        None,
+        &exr_req.output,
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    std::fs::write(dir.join("cpu.exr"), &cpu_exr.bytes).unwrap();
+    let cpu_exr = relight_server::encode::read_exr(&dir.join("cpu.exr")).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let close = gpu_exr
+        .rgb
+        .iter()
+        .zip(&cpu_exr.rgb)
+        .filter(|(g, c)| (0..3).all(|k| (g[k] - c[k]).abs() <= 1e-3 * c[k].abs().max(1e-3)))
+        .count();
+    assert!(
+        close * 100 >= 99 * cpu_exr.rgb.len(),
+        "{close} of {} EXR pixels close",
+        cpu_exr.rgb.len()
+    );
     // A lost device: the next frames come from the CPU, byte-identical to the CPU path.
     ctx.destroy_device();
     assert_eq!(render().await, cpu);
@@ -435,7 +475,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         .await
         .unwrap();
     assert!(
-        metrics.contains("relight_gpu_frames_total 1\n"),
+        metrics.contains("relight_gpu_frames_total 2\n"),
         "{metrics}"
     );
     assert!(metrics.contains("relight_gpu_device_lost 1\n"), "{metrics}");
