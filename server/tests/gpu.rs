@@ -603,3 +603,28 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
         "{metrics}"
     );
 }
+
+#[test]
+fn a_frame_beyond_the_device_limits_fails_alone() {
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    ctx.limit_binding_size(1 << 20);
+    let ctx = Arc::new(ctx);
+    let file = common::plane_transport();
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let lighting = random_lighting(384, 8, 50, 4);
+    let mut camera = resolve_camera(&file, None, 4096).unwrap();
+    // 512 × 512 linear rows are 4 MiB, over the 1 MiB binding.
+    camera.width = 512;
+    camera.height = 512;
+    match scene.render(&lighting, &camera, GpuOutput::Linear) {
+        Err(GpuError::Failed(m)) => assert!(m.contains("exceeds the device's limits"), "{m}"),
+        other => panic!("expected a refusal, got {:?}", other.map(|f| f.width)),
+    }
+    assert_eq!(ctx.lost(), None, "a refused frame does not lose the device");
+    camera.width = 64;
+    camera.height = 48;
+    let f = scene.render(&lighting, &camera, GpuOutput::Linear).unwrap();
+    assert_eq!((f.width, f.height), (64, 48));
+}

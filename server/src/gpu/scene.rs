@@ -208,6 +208,12 @@ impl GpuScene {
             .max()
             .unwrap_or(0)
             .max(receivers * 16);
+        if receivers * 16 > ctx.limits.max_storage_buffer_binding_size {
+            return Err(GpuError::Failed(format!(
+                "{receivers} receivers' radiance exceeds the device's largest storage binding ({} bytes)",
+                ctx.limits.max_storage_buffer_binding_size
+            )));
+        }
         if largest > ctx.limits.max_buffer_size {
             return Err(GpuError::Failed(format!(
                 "a {largest}-byte buffer exceeds the device's maximum buffer size {}",
@@ -727,12 +733,31 @@ impl GpuScene {
     ) -> Result<GpuFrame, GpuError> {
         let start = Instant::now();
         let mut slot = self.acquire();
-        let (mut encoder, changes) = self.encode_frame(&mut slot, lighting, camera, output)?;
-        if let Some((set, resolve, read)) = &slot.timestamps {
-            encoder.resolve_query_set(set, 0..4, resolve, 0);
-            encoder.copy_buffer_to_buffer(resolve, 0, read, 0, 32);
+        // A frame the device refuses fails alone (and the CPU renders it); it does not count as a
+        // lost device.
+        let scope = self
+            .ctx
+            .device
+            .push_error_scope(wgpu::ErrorFilter::Validation);
+        let encoded = self.encode_frame(&mut slot, lighting, camera, output);
+        let encoded = encoded.map(|(mut encoder, changes)| {
+            if let Some((set, resolve, read)) = &slot.timestamps {
+                encoder.resolve_query_set(set, 0..4, resolve, 0);
+                encoder.copy_buffer_to_buffer(resolve, 0, read, 0, 32);
+            }
+            (encoder.finish(), changes)
+        });
+        let refused = pollster::block_on(scope.pop());
+        let (commands, changes) = encoded?;
+        if let Some(e) = refused {
+            // The slot's lighting state may not match its mirror any more: start it afresh.
+            slot.mirror.iter_mut().for_each(|m| *m = [f32::NAN; 3]);
+            slot.mirror_terms.clear();
+            return Err(GpuError::Failed(format!(
+                "the device refused the frame: {e}"
+            )));
         }
-        let index = self.ctx.queue.submit([encoder.finish()]);
+        let index = self.ctx.queue.submit([commands]);
         let (width, height, pixels) = match (output, &slot.targets) {
             (Some(output), Some(t)) => {
                 let (w, h) = (t.width, t.height);
@@ -840,6 +865,17 @@ impl GpuScene {
         };
         let pixels = width as u64 * height as u64;
         let linear_bytes = row_stride as u64 * height as u64 * 16;
+        // The tone mapper binds the linear rows whole; the rasterizer needs a texture this size.
+        let limits = &self.ctx.limits;
+        if linear_bytes > limits.max_storage_buffer_binding_size
+            || linear_bytes > limits.max_buffer_size
+            || width.max(height) > limits.max_texture_dimension_2d
+        {
+            return Err(GpuError::Failed(format!(
+                "a {width}x{height} frame exceeds the device's limits (binding {} bytes, texture side {})",
+                limits.max_storage_buffer_binding_size, limits.max_texture_dimension_2d
+            )));
+        }
         let bytes = if vertices {
             pixels * (16 + 4) + linear_bytes
         } else {
