@@ -304,6 +304,29 @@ fn pixel_receivers_are_the_image() {
         panic!()
     };
     assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
+    // Tone mapped on the device straight from the radiance buffer.
+    let GpuPixels::Srgb8(bytes) = scene
+        .render(&lighting, &camera, GpuOutput::Srgb8 { exposure_ev: -1.0 })
+        .unwrap()
+        .pixels
+    else {
+        panic!("sRGB output asked for")
+    };
+    let expected = to_srgb8(
+        &Frame {
+            width: 64,
+            height: 48,
+            rgb: cpu,
+        },
+        ToneMap { exposure_ev: -1.0 },
+    );
+    let worst = bytes
+        .iter()
+        .zip(&expected)
+        .map(|(a, b)| a.abs_diff(*b))
+        .max()
+        .unwrap();
+    assert!(worst <= 1, "tone mapping differs by {worst} codes");
 }
 
 #[test]
