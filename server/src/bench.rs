@@ -210,6 +210,15 @@ pub(crate) fn cached(
     Ok(f)
 }
 
+/// Bakes without a progress bar.
+pub(crate) fn bake_quiet(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+) -> Result<TransportFile> {
+    Ok(bake(scene, spec, settings, &ProgressBar::hidden())?)
+}
+
 /// Read-only memory bandwidth, bytes/s, all cores: the best of five parallel sums over 512 MiB.
 pub(crate) fn read_bandwidth() -> f64 {
     let data: Vec<u64> = (0..(64u64 << 20)).collect();
@@ -235,12 +244,7 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         ..BakeSettings::default()
     };
     let file = cached(&format!("relight-{vertices}-{block_size}.rlt"), || {
-        Ok(bake(
-            &scene,
-            &ReceiverSpec::Vertices,
-            &settings,
-            &ProgressBar::hidden(),
-        )?)
+        bake_quiet(&scene, &ReceiverSpec::Vertices, &settings)
     })?;
     let env = load_environment(
         &scene

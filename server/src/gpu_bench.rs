@@ -10,16 +10,15 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::{SparseLighting, Weighting};
 use rayon::prelude::*;
 use relight_server::gpu::{layout, BackendChoice, GpuContext, GpuOutput, GpuScene};
 use relight_server::lighting::ProjectedEnvironment;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, SparseTransport, TransportFile};
 
-use crate::bench::{cached, demo_scene, read_bandwidth};
+use crate::bench::{bake_quiet, cached, demo_scene, read_bandwidth};
 
 /// `k` copies of a vertex-receiver file, each translated 3 units along x.
 fn replicate(file: &TransportFile, k: u32) -> TransportFile {
@@ -150,13 +149,11 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
         ..BakeSettings::default()
     };
     let base = cached("vertices-25k.rlt", || {
-        let scene = demo_scene(Some(25_000))?;
-        Ok(bake(
-            &scene,
+        bake_quiet(
+            &demo_scene(Some(25_000))?,
             &ReceiverSpec::Vertices,
             &settings,
-            &ProgressBar::hidden(),
-        )?)
+        )
     })?;
     let pixels = cached("pixels-128.rlt", || {
         let scene = demo_scene(None)?;
@@ -168,12 +165,7 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
             .context("the demo has a camera")?;
         camera.width = 128;
         camera.height = 128;
-        Ok(bake(
-            &scene,
-            &ReceiverSpec::Pixels(camera),
-            &settings,
-            &ProgressBar::hidden(),
-        )?)
+        bake_quiet(&scene, &ReceiverSpec::Pixels(camera), &settings)
     })?;
     let demo = demo_scene(None)?;
     let env =

@@ -17,6 +17,23 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// `relight bake` of `scene` at 8² per face, one ray per texel, into `out`.
+fn bake_small(scene: &Path, out: &Path) {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(scene),
+        "--resolution",
+        "8",
+        "--samples",
+        "1",
+        "--out",
+        &s(out),
+    ]);
+    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -33,18 +50,7 @@ fn bake_render_and_refuse_bad_input() {
     let env = repo().join("scenes/assets/envs/city.exr");
     let s = |p: &Path| p.to_str().unwrap().to_string();
 
-    let o = relight(&[
-        "bake",
-        "--scene",
-        &s(&scene),
-        "--resolution",
-        "8",
-        "--samples",
-        "1",
-        "--out",
-        &s(&transport),
-    ]);
-    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    bake_small(&scene, &transport);
 
     let png = dir.join("f.png");
     let exr = dir.join("f.exr");
@@ -172,18 +178,7 @@ fn studio_client_renders_through_the_server_like_the_cli() {
     std::fs::write(&scene, SCENE).unwrap();
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let transport = scenes_dir.join("plane.rlt");
-    let o = relight(&[
-        "bake",
-        "--scene",
-        &s(&scene),
-        "--resolution",
-        "8",
-        "--samples",
-        "1",
-        "--out",
-        &s(&transport),
-    ]);
-    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    bake_small(&scene, &transport);
 
     let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
         .args([
@@ -288,18 +283,7 @@ fn the_backend_flag_picks_the_evaluator() {
     let scene = dir.join("scene.toml");
     std::fs::write(&scene, SCENE).unwrap();
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    let o = relight(&[
-        "bake",
-        "--scene",
-        &s(&scene),
-        "--resolution",
-        "8",
-        "--samples",
-        "1",
-        "--out",
-        &s(&scenes_dir.join("plane.rlt")),
-    ]);
-    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    bake_small(&scene, &scenes_dir.join("plane.rlt"));
     let any = relight_server::gpu::GpuContext::new(true, 1 << 30).is_ok();
     let hardware = relight_server::gpu::GpuContext::new(false, 1 << 30).is_ok();
     if !any && std::env::var_os("RELIGHT_REQUIRE_GPU").is_some() {

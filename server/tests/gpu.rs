@@ -158,24 +158,33 @@ fn delta_uploads_write_only_the_changed_coefficients() {
     assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
 }
 
-/// The demo scene baked small (vertex receivers at 8² per face) and its pixel-receiver twin.
+/// `scene` baked small: 8² per face, one ray per texel and pixel.
+fn small_bake(scene: &scenes::Scene, receivers: &ReceiverSpec) -> TransportFile {
+    let settings = BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        pixel_samples: 1,
+        ..BakeSettings::default()
+    };
+    bake(scene, receivers, &settings, &ProgressBar::hidden()).unwrap()
+}
+
+/// The largest difference between two 8-bit images, in codes.
+fn max_code_difference(a: &[u8], b: &[u8]) -> u8 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.abs_diff(*y))
+        .max()
+        .unwrap_or(0)
+}
+
+/// The demo scene baked small.
 fn demo(receivers: ReceiverSpec) -> TransportFile {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let manifest =
         scenes::manifest::SceneManifest::load(&root.join("scenes/demo/scene.toml")).unwrap();
-    let scene = scenes::Scene::from_manifest(manifest).unwrap();
-    bake(
-        &scene,
-        &receivers,
-        &BakeSettings {
-            resolution: 8,
-            samples_per_texel: 1,
-            pixel_samples: 1,
-            ..BakeSettings::default()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap()
+    small_bake(&scenes::Scene::from_manifest(manifest).unwrap(), &receivers)
 }
 
 fn sunset(file: &TransportFile) -> SparseLighting {
@@ -260,12 +269,7 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
             },
             tone,
         );
-        let worst = bytes
-            .iter()
-            .zip(&expected)
-            .map(|(a, b)| a.abs_diff(*b))
-            .max()
-            .unwrap();
+        let worst = max_code_difference(&bytes, &expected);
         assert!(worst <= 1, "tone mapping differs by {worst} codes");
     }
 }
@@ -282,18 +286,7 @@ fn pixel_receivers_are_the_image() {
             scenes::manifest::SceneManifest::parse(common::PLANE_SCENE, root, "inline").unwrap(),
         )
         .unwrap();
-        bake(
-            &scene,
-            &ReceiverSpec::Pixels(camera),
-            &BakeSettings {
-                resolution: 8,
-                samples_per_texel: 1,
-                pixel_samples: 1,
-                ..BakeSettings::default()
-            },
-            &ProgressBar::hidden(),
-        )
-        .unwrap()
+        small_bake(&scene, &ReceiverSpec::Pixels(camera))
     };
     let lighting = random_lighting(384, 8, 120, 5);
     let scene = GpuScene::upload(&ctx, &scene_file).unwrap();
@@ -320,12 +313,7 @@ fn pixel_receivers_are_the_image() {
         },
         ToneMap { exposure_ev: -1.0 },
     );
-    let worst = bytes
-        .iter()
-        .zip(&expected)
-        .map(|(a, b)| a.abs_diff(*b))
-        .max()
-        .unwrap();
+    let worst = max_code_difference(&bytes, &expected);
     assert!(worst <= 1, "tone mapping differs by {worst} codes");
 }
 
@@ -384,14 +372,15 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     assert_eq!(scene.backend(), "gpu");
     let addr = common::spawn(state.clone()).await;
     let client = reqwest::Client::new();
-    let info: protocol::api::SceneInfo = client
-        .get(format!("http://{addr}/v1/scenes/plane"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let scene_info = || async {
+        let r = client
+            .get(format!("http://{addr}/v1/scenes/plane"))
+            .send()
+            .await
+            .unwrap();
+        r.json::<protocol::api::SceneInfo>().await.unwrap()
+    };
+    let info = scene_info().await;
     assert_eq!(info.backend, "gpu");
     assert!(info.gpu_bytes > 0);
     assert_eq!(
@@ -479,14 +468,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     // A lost device: the next frames come from the CPU, byte-identical to the CPU path.
     ctx.destroy_device();
     assert_eq!(render().await, cpu);
-    let info: protocol::api::SceneInfo = client
-        .get(format!("http://{addr}/v1/scenes/plane"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let info = scene_info().await;
     assert_eq!(info.backend, "cpu");
     assert!(info.backend_note.unwrap().contains("lost"));
     let metrics = client

@@ -315,13 +315,8 @@ impl GpuScene {
                 );
                 let camera = buffer("camera", 64, wgpu::BufferUsages::UNIFORM | dst);
                 let tone = buffer("tone", 16, wgpu::BufferUsages::UNIFORM | dst);
-                let relight_groups = chunks
-                    .iter()
-                    .map(|c| {
-                        let buffers = [
-                            &params, &c.tiles, &c.records, &c.values, &scales, &terms, &lighting,
-                            &tints, &radiance,
-                        ];
+                let group =
+                    |label: &str, layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
                         let entries: Vec<wgpu::BindGroupEntry> = buffers
                             .iter()
                             .enumerate()
@@ -331,32 +326,31 @@ impl GpuScene {
                             })
                             .collect();
                         device.create_bind_group(&wgpu::BindGroupDescriptor {
-                            label: Some("relight"),
-                            layout: &ctx.pipelines.relight_layout,
+                            label: Some(label),
+                            layout,
                             entries: &entries,
                         })
+                    };
+                // Bindings in the order of relight.wgsl's declarations.
+                let relight_groups = chunks
+                    .iter()
+                    .map(|c| {
+                        group(
+                            "relight",
+                            &ctx.pipelines.relight_layout,
+                            &[
+                                &params, &c.tiles, &c.records, &c.values, &scales, &terms,
+                                &lighting, &tints, &radiance,
+                            ],
+                        )
                     })
                     .collect();
-                let group = |layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
-                    let entries: Vec<wgpu::BindGroupEntry> = buffers
-                        .iter()
-                        .enumerate()
-                        .map(|(i, b)| wgpu::BindGroupEntry {
-                            binding: i as u32,
-                            resource: b.as_entire_binding(),
-                        })
-                        .collect();
-                    device.create_bind_group(&wgpu::BindGroupDescriptor {
-                        label: None,
-                        layout,
-                        entries: &entries,
-                    })
-                };
                 let scatter_group = group(
+                    "scatter",
                     &ctx.pipelines.scatter_layout,
                     &[&params, &changes, &lighting],
                 );
-                let raster_group = group(&ctx.pipelines.raster_layout, &[&camera]);
+                let raster_group = group("raster", &ctx.pipelines.raster_layout, &[&camera]);
                 let timestamps = timestamps.then(|| {
                     let set = device.create_query_set(&wgpu::QuerySetDescriptor {
                         label: Some("frame timestamps"),
