@@ -500,7 +500,7 @@ pub fn render_pixels(
             }
         }
     }
-    render_frame(&scene.file, lighting, view, limits, timings).map(FramePixels::Linear)
+    cpu_frame(&scene.file, lighting, &camera, timings).map(FramePixels::Linear)
 }
 
 /// Relights `file` on the CPU and produces the linear frame for `view`.
@@ -512,6 +512,16 @@ pub fn render_frame(
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let camera = check_frame(file, lighting, view, limits)?;
+    cpu_frame(file, lighting, &camera, timings)
+}
+
+/// The CPU path for a checked frame: relight, then rasterize vertex receivers from `camera`.
+fn cpu_frame(
+    file: &TransportFile,
+    lighting: &SparseLighting,
+    camera: &Camera,
+    timings: &mut Timings,
+) -> Result<Frame, RenderError> {
     let start = Instant::now();
     let radiance = relight(&file.transport, &file.tints, lighting)?;
     timings.evaluate = start.elapsed();
@@ -532,7 +542,7 @@ pub fn render_frame(
                 triangles,
             },
             &radiance,
-            &camera,
+            camera,
         ),
     };
     timings.rasterize = start.elapsed();
