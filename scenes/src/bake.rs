@@ -7,13 +7,21 @@
 //! (diffuse interreflection, Sloan 2002's gather, in the texel domain). Each row is then transformed to
 //! Haar, truncated and quantized into a [`SparseTransport`].
 //!
-//! * **Vertex receivers** shade every material as Lambertian with its mean albedo (view-independent).
+//! * **Vertex receivers** shade every material as Lambertian with its
+//!   [`crate::brdf::Material::diffuse_albedo`] (view-independent).
 //! * **Pixel receivers** average `pixel_samples` camera rays over the pixel square (a box filter) and
 //!   include the full BRDF towards the camera, so glossy materials work for that fixed view.
 //!
-//! The scalar transport holds the material's mean albedo; the receiver's RGB tint is the albedo's
-//! chromaticity (albedo / mean albedo). Results are deterministic for a fixed seed, whatever the
-//! thread count.
+//! # Colour
+//! The scalar transport holds the receiver material's mean albedo; the receiver's RGB tint is the
+//! albedo's chromaticity (albedo / mean albedo), so direct light is exact in colour. Light that
+//! bounced takes the colour of every surface it met: with `bounces > 0` in a scene with a non-grey
+//! surface, channel `c` of the bounced light is propagated on its own,
+//! `B_c(r) = tint_c(r) Σ_y g_ry (tint_c(y) D(y) + B_c(y))` (`g_ry` the gather weights, `D` the scalar
+//! direct transport), and stored as the RGB [`TransportFile::indirect`] matrix; in a grey scene the
+//! channels are equal and the bounced light is folded into the scalar transport.
+//!
+//! Results are deterministic for a fixed seed, whatever the thread count.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -32,7 +40,7 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::brdf::{Brdf, Material};
+use crate::brdf::Brdf;
 use crate::mesh::Scene;
 use crate::transport::{
     Quantization, ReceiverGeometry, ReceiverKind, SparseTransport, TransportFile, TransportMeta,
@@ -141,6 +149,10 @@ pub struct TexelTransport {
     pub rows: Vec<f32>,
     /// Per receiver RGB tint.
     pub tints: Vec<[f32; 3]>,
+    /// Bounced light off coloured surfaces (see the module documentation), untinted:
+    /// `receivers × 3 × 6N²` values (`indirect[(r · 3 + c) · 6N² + t]`); `None` when the bake folds
+    /// all light into `rows`.
+    pub indirect: Option<Vec<f32>>,
 }
 
 impl TexelTransport {
@@ -271,19 +283,45 @@ fn barycentric(scene: &Scene, tri: u32, p: Vec3) -> [f32; 3] {
     [1.0 - v - w, v, w]
 }
 
-/// Per-material scalar factor and tint: `(mean albedo folded into the transport, chromaticity)`.
-fn material_split(m: &Material) -> (f32, [f32; 3]) {
-    match m {
-        Material::Lambertian { albedo } => {
-            let mean = (albedo[0] + albedo[1] + albedo[2]) / 3.0;
-            if mean > 0.0 {
-                (mean, albedo.map(|a| a / mean))
-            } else {
-                (0.0, [1.0; 3])
-            }
-        }
-        Material::RoughPlastic { .. } => (1.0, [1.0; 3]),
+/// An RGB reflectance factor split into `(mean, chromaticity)`: the mean is folded into the scalar
+/// transport, the chromaticity is the receiver's tint (`mean · tint = rgb`).
+fn split_colour(rgb: [f32; 3]) -> (f32, [f32; 3]) {
+    let mean = (rgb[0] + rgb[1] + rgb[2]) / 3.0;
+    if mean > 0.0 {
+        (mean, rgb.map(|a| a / mean))
+    } else {
+        (0.0, [1.0; 3])
     }
+}
+
+/// Whether an RGB tint changes the colour of light (its channels differ).
+fn is_coloured(tint: [f32; 3]) -> bool {
+    tint[0] != tint[1] || tint[1] != tint[2]
+}
+
+/// Per vertex: the tint of its material's diffuse albedo (vertex receivers, interreflection).
+fn vertex_tints(scene: &Scene) -> Vec<[f32; 3]> {
+    let per_material: Vec<[f32; 3]> = scene
+        .materials
+        .iter()
+        .map(|(_, m)| split_colour(m.diffuse_albedo()).1)
+        .collect();
+    scene
+        .mesh
+        .vertex_material
+        .iter()
+        .map(|&m| per_material[m as usize])
+        .collect()
+}
+
+/// Whether a bake with these settings stores the RGB indirect matrix: interreflection in a scene
+/// with a coloured diffuse surface.
+pub fn bakes_coloured_interreflection(scene: &Scene, settings: &BakeSettings) -> bool {
+    settings.bounces > 0
+        && scene
+            .materials
+            .iter()
+            .any(|(_, m)| is_coloured(split_colour(m.diffuse_albedo()).1))
 }
 
 struct Context<'a> {
@@ -292,9 +330,11 @@ struct Context<'a> {
     layout: CubemapLayout,
     settings: &'a BakeSettings,
     solid_angles: Vec<f32>,
-    /// Per material: BRDF for pixel receivers, and the scalar factor.
+    /// Per material: BRDF for pixel receivers, and the scalar factors folded into the transport of
+    /// vertex (diffuse albedo) and pixel receivers ([`crate::brdf::Material::tint`]).
     brdfs: Vec<Brdf>,
-    factors: Vec<f32>,
+    vertex_factors: Vec<f32>,
+    pixel_factors: Vec<f32>,
     /// `cos` below which a whole texel is below the horizon.
     horizon: f32,
     /// Rays traced so far (shadow, closest-hit and camera rays).
@@ -322,17 +362,22 @@ impl Context<'_> {
                 .map(|w| w as f32)
                 .collect(),
             brdfs: scene.materials.iter().map(|(_, m)| Brdf::new(m)).collect(),
-            factors: scene
+            vertex_factors: scene
                 .materials
                 .iter()
-                .map(|(_, m)| material_split(m).0)
+                .map(|(_, m)| split_colour(m.diffuse_albedo()).0)
+                .collect(),
+            pixel_factors: scene
+                .materials
+                .iter()
+                .map(|(_, m)| split_colour(m.tint()).0)
                 .collect(),
             horizon: -2.0 / layout.resolution() as f32,
             rays: AtomicU64::new(0),
         }
     }
 
-    /// The scalar BRDF of a shading point (mean albedo included).
+    /// The scalar BRDF of a shading point (the material's scalar factor included).
     #[inline]
     fn brdf(&self, p: &ShadingPoint, wi: Vec3) -> f32 {
         match p.wo {
@@ -340,11 +385,11 @@ impl Context<'_> {
                 if p.normal.dot(wi) <= 0.0 {
                     0.0
                 } else {
-                    self.factors[p.material as usize] * std::f32::consts::FRAC_1_PI
+                    self.vertex_factors[p.material as usize] * std::f32::consts::FRAC_1_PI
                 }
             }
             Some(wo) => {
-                self.factors[p.material as usize]
+                self.pixel_factors[p.material as usize]
                     * self.brdfs[p.material as usize].eval(p.normal, wi, wo)
             }
         }
@@ -497,28 +542,92 @@ fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
     Pcg64Mcg::seed_from_u64(mix)
 }
 
-/// Computes every receiver's texel-domain row (direct plus `bounces` of interreflection) and hands
-/// each, with its receiver index, to `sink`. Rows arrive in parallel and in no particular order.
+/// Where [`trace_rows`] hands finished texel-domain rows, in parallel and in no particular order.
+struct RowSinks<'a> {
+    /// `(receiver, row)`: the scalar transport (the receiver's tint applies at relighting).
+    direct: &'a (dyn Fn(usize, &[f32]) + Sync),
+    /// `(receiver, channel, row)`: one channel of the bounced light off coloured surfaces, untinted.
+    indirect: &'a (dyn Fn(usize, usize, &[f32]) + Sync),
+}
+
+/// `out += Σ_y w_y · rows[y]` over a gather row (dense rows of `texels`).
+fn add_gathered(out: &mut [f32], gather: &GatherRow, rows: &[f32]) {
+    let texels = out.len();
+    for &(y, w) in gather {
+        for (o, &p) in out
+            .iter_mut()
+            .zip(&rows[y as usize * texels..(y as usize + 1) * texels])
+        {
+            *o += w * p;
+        }
+    }
+}
+
+/// One channel's light at every vertex after up to `bounces` bounces, dense rows: with
+/// `P_0 = tint ⊙ direct` and `P_k+1 = tint ⊙ (G P_k)` (G the gather weights), the sum of `P_1` to
+/// `P_bounces`, plus `P_0` when `with_direct`.
+fn propagate(
+    direct: &[f32],
+    gathers: &[GatherRow],
+    tint: &(dyn Fn(usize) -> f32 + Sync),
+    bounces: u32,
+    with_direct: bool,
+) -> Vec<f32> {
+    let texels = direct.len() / gathers.len().max(1);
+    let mut previous: Vec<f32> = direct
+        .par_chunks(texels)
+        .enumerate()
+        .flat_map_iter(|(v, row)| {
+            let t = tint(v);
+            row.iter().map(move |x| x * t)
+        })
+        .collect();
+    let mut total = if with_direct {
+        previous.clone()
+    } else {
+        vec![0f32; direct.len()]
+    };
+    for _ in 0..bounces {
+        let mut next = vec![0f32; direct.len()];
+        next.par_chunks_mut(texels)
+            .zip(gathers)
+            .enumerate()
+            .for_each(|(v, (row, g))| {
+                add_gathered(row, g, &previous);
+                let t = tint(v);
+                row.iter_mut().for_each(|x| *x *= t);
+            });
+        total.par_iter_mut().zip(&next).for_each(|(t, n)| *t += n);
+        previous = next;
+    }
+    total
+}
+
+/// Computes every receiver's texel-domain rows (direct plus `bounces` of interreflection) and hands
+/// them to `sinks`. Returns the receivers' tints, the rays traced and whether indirect rows were
+/// emitted (see [`bakes_coloured_interreflection`]).
 fn trace_rows(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,
     layout: CubemapLayout,
     progress: &ProgressBar,
-    sink: &(dyn Fn(usize, &[f32]) + Sync),
-) -> (Vec<[f32; 3]>, u64) {
+    sinks: &RowSinks,
+) -> (Vec<[f32; 3]>, u64, bool) {
     let tracer = Tracer::new(scene);
     let ctx = Context::new(scene, &tracer, layout, settings);
     let texels = layout.texel_count();
     let mesh = &scene.mesh;
-    let tint_of = |mat: u16| material_split(&scene.materials[mat as usize].1).1;
     let gather = settings.bounces > 0;
+    let coloured = bakes_coloured_interreflection(scene, settings);
+    let vertex_tints = vertex_tints(scene);
+    let grey = |_: usize| 1.0;
 
-    // Vertex transport with interreflection, needed by both receiver kinds when bouncing: dense rows.
-    let vertex_total = |vertex_bounces: u32, progress: &ProgressBar| -> Vec<f32> {
-        let nv = mesh.positions.len();
-        let mut direct = vec![0f32; nv * texels];
-        let gathers: Vec<GatherRow> = direct
+    // Direct rows (dense) and gather weights of every vertex: interreflection needs both, for either
+    // receiver kind.
+    let vertex_direct = |progress: &ProgressBar| -> (Vec<f32>, Vec<GatherRow>) {
+        let mut direct = vec![0f32; mesh.positions.len() * texels];
+        let gathers = direct
             .par_chunks_mut(texels)
             .enumerate()
             .map(|(v, row)| {
@@ -528,94 +637,100 @@ fn trace_rows(
                 g
             })
             .collect();
-        let mut total = direct.clone();
-        let mut previous = direct;
-        for _ in 0..vertex_bounces {
-            let next: Vec<f32> = gathers
-                .par_iter()
-                .flat_map_iter(|g| {
-                    let mut row = vec![0f32; texels];
-                    for &(y, w) in g {
-                        for (o, &p) in row
-                            .iter_mut()
-                            .zip(&previous[y as usize * texels..(y as usize + 1) * texels])
-                        {
-                            *o += w * p;
-                        }
-                    }
-                    row
-                })
-                .collect();
-            total.par_iter_mut().zip(&next).for_each(|(t, n)| *t += n);
-            previous = next;
-        }
-        total
+        (direct, gathers)
     };
 
     match spec {
         ReceiverSpec::Vertices => {
             progress.set_length(mesh.positions.len() as u64);
-            let tints: Vec<[f32; 3]> = mesh.vertex_material.iter().map(|&m| tint_of(m)).collect();
-            if gather {
-                let total = vertex_total(settings.bounces, progress);
-                total
-                    .par_chunks(texels)
-                    .enumerate()
-                    .for_each(|(v, row)| sink(v, row));
-            } else {
+            if !gather {
                 (0..mesh.positions.len()).into_par_iter().for_each_init(
                     || vec![0f32; texels],
                     |row, v| {
                         let mut rng = receiver_rng(settings.seed, 1, v);
                         ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, false);
-                        sink(v, row);
+                        (sinks.direct)(v, row);
                         progress.inc(1);
                     },
                 );
+            } else if !coloured {
+                let (direct, gathers) = vertex_direct(progress);
+                let total = propagate(&direct, &gathers, &grey, settings.bounces, true);
+                total
+                    .par_chunks(texels)
+                    .enumerate()
+                    .for_each(|(v, row)| (sinks.direct)(v, row));
+            } else {
+                let (direct, gathers) = vertex_direct(progress);
+                direct
+                    .par_chunks(texels)
+                    .enumerate()
+                    .for_each(|(v, row)| (sinks.direct)(v, row));
+                for c in 0..3 {
+                    let tint = |v: usize| vertex_tints[v][c];
+                    let bounced = propagate(&direct, &gathers, &tint, settings.bounces, false);
+                    bounced
+                        .par_chunks(texels)
+                        .enumerate()
+                        .for_each(|(v, row)| (sinks.indirect)(v, c, row));
+                }
             }
-            (tints, ctx.rays.load(Ordering::Relaxed))
+            (vertex_tints, ctx.rays.load(Ordering::Relaxed), coloured)
         }
         ReceiverSpec::Pixels(camera) => {
             let frame = camera.frame();
             let n = (camera.width * camera.height) as usize;
-            let vertices = if gather {
+            // Per channel (one when grey): the light leaving every vertex, bounces − 1 deep.
+            let vertex_light: Vec<Vec<f32>> = if gather {
                 progress.set_length((n + mesh.positions.len()) as u64);
-                Some(vertex_total(settings.bounces - 1, progress))
+                let (direct, gathers) = vertex_direct(progress);
+                let b = settings.bounces - 1;
+                if coloured {
+                    (0..3)
+                        .map(|c| propagate(&direct, &gathers, &|v| vertex_tints[v][c], b, true))
+                        .collect()
+                } else {
+                    vec![propagate(&direct, &gathers, &grey, b, true)]
+                }
             } else {
                 progress.set_length(n as u64);
-                None
+                Vec::new()
             };
+            let tint_of = |mat: u16| split_colour(scene.materials[mat as usize].1.tint()).1;
             let tints: Vec<[f32; 3]> = (0..n)
                 .into_par_iter()
                 .map_init(
-                    || vec![0f32; texels],
-                    |row, p| {
+                    || (vec![0f32; texels], vec![0f32; texels]),
+                    |(row, bounced), p| {
                         let mut rng = receiver_rng(settings.seed, 2, p);
                         let (i, j) = (p as u32 % camera.width, p as u32 / camera.width);
                         let points = ctx.pixel_points(camera, &frame, i, j, &mut rng);
                         let g = ctx.trace_row(&points, &mut rng, row, gather);
-                        if let Some(vt) = &vertices {
-                            for (y, w) in g {
-                                for (o, &q) in row
-                                    .iter_mut()
-                                    .zip(&vt[y as usize * texels..(y as usize + 1) * texels])
-                                {
-                                    *o += w * q;
-                                }
-                            }
-                        }
-                        sink(p, row);
-                        progress.inc(1);
-                        points
+                        let tint = points
                             .iter()
                             .flatten()
                             .next()
                             .map(|s| tint_of(s.material))
-                            .unwrap_or([1.0; 3])
+                            .unwrap_or([1.0; 3]);
+                        match &vertex_light[..] {
+                            [] => {}
+                            [grey] => add_gathered(row, &g, grey),
+                            channels => {
+                                for (c, light) in channels.iter().enumerate() {
+                                    bounced.fill(0.0);
+                                    add_gathered(bounced, &g, light);
+                                    bounced.iter_mut().for_each(|x| *x *= tint[c]);
+                                    (sinks.indirect)(p, c, bounced);
+                                }
+                            }
+                        }
+                        (sinks.direct)(p, row);
+                        progress.inc(1);
+                        tint
                     },
                 )
                 .collect();
-            (tints, ctx.rays.load(Ordering::Relaxed))
+            (tints, ctx.rays.load(Ordering::Relaxed), coloured)
         }
     }
 }
@@ -633,24 +748,32 @@ pub fn bake_texel_rows(
     let rows: Vec<std::sync::Mutex<Vec<f32>>> = (0..count)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
-    let (tints, _rays) = trace_rows(
+    let indirect: Vec<std::sync::Mutex<Vec<f32>>> = (0..count * 3)
+        .map(|_| std::sync::Mutex::new(Vec::new()))
+        .collect();
+    let (tints, _rays, coloured) = trace_rows(
         scene,
         spec,
         settings,
         layout,
         &ProgressBar::hidden(),
-        &|r, row| {
-            *rows[r].lock().unwrap() = row.to_vec();
+        &RowSinks {
+            direct: &|r, row| *rows[r].lock().unwrap() = row.to_vec(),
+            indirect: &|r, c, row| *indirect[r * 3 + c].lock().unwrap() = row.to_vec(),
         },
     );
-    let mut flat = Vec::with_capacity(count * texels);
-    for r in rows {
-        flat.extend(r.into_inner().unwrap());
-    }
+    let flatten = |rows: Vec<std::sync::Mutex<Vec<f32>>>| -> Vec<f32> {
+        let mut flat = Vec::with_capacity(rows.len() * texels);
+        for r in rows {
+            flat.extend(r.into_inner().unwrap());
+        }
+        flat
+    };
     Ok(TexelTransport {
         layout,
-        rows: flat,
+        rows: flatten(rows),
         tints,
+        indirect: coloured.then(|| flatten(indirect)),
     })
 }
 
@@ -672,15 +795,40 @@ pub fn bake(
     }
     let start = Instant::now();
     let count = spec.receiver_count(scene);
-    let rows: Vec<std::sync::Mutex<Vec<(u32, f32)>>> = (0..count)
-        .map(|_| std::sync::Mutex::new(Vec::new()))
-        .collect();
-    let (tints, rays) = trace_rows(scene, spec, settings, layout, progress, &|r, row| {
-        *rows[r].lock().unwrap() = compress_row(layout, row, settings.truncation);
-    });
+    type Rows = Vec<std::sync::Mutex<Vec<(u32, f32)>>>;
+    let empty = |n: usize| -> Rows { (0..n).map(|_| Default::default()).collect() };
+    let (rows, indirect) = (empty(count), empty(count * 3));
+    let (tints, rays, coloured) = trace_rows(
+        scene,
+        spec,
+        settings,
+        layout,
+        progress,
+        &RowSinks {
+            direct: &|r, row| {
+                *rows[r].lock().unwrap() = compress_row(layout, row, settings.truncation);
+            },
+            indirect: &|r, c, row| {
+                *indirect[r * 3 + c].lock().unwrap() =
+                    compress_row(layout, row, settings.truncation);
+            },
+        },
+    );
     let rows: Vec<Vec<(u32, f32)>> = rows.into_iter().map(|m| m.into_inner().unwrap()).collect();
     let transport =
         SparseTransport::from_rows(layout, &rows, settings.block_size, settings.quantization);
+    drop(rows);
+    let indirect = coloured.then(|| {
+        let channels: Vec<Vec<(u32, f32)>> = indirect
+            .into_iter()
+            .map(|m| m.into_inner().unwrap())
+            .collect();
+        let rgb: Vec<Vec<(u32, [f32; 3])>> = channels
+            .par_chunks(3)
+            .map(|c| merge_channels([&c[0], &c[1], &c[2]]))
+            .collect();
+        SparseTransport::from_rows(layout, &rgb, settings.block_size, settings.quantization)
+    });
     let m = &scene.manifest;
     let geometry = match spec {
         ReceiverSpec::Vertices => ReceiverGeometry::Vertices {
@@ -712,5 +860,29 @@ pub fn bake(
         geometry,
         tints,
         transport,
+        indirect,
     })
+}
+
+/// Merges one receiver's three truncated channel rows (indices ascending) into an RGB row: a
+/// coefficient is stored when any channel kept it, the other channels holding 0 there.
+fn merge_channels(channels: [&[(u32, f32)]; 3]) -> Vec<(u32, [f32; 3])> {
+    let mut out: Vec<(u32, [f32; 3])> = Vec::new();
+    let mut at = [0usize; 3];
+    loop {
+        let next = (0..3)
+            .filter_map(|c| channels[c].get(at[c]).map(|e| e.0))
+            .min();
+        let Some(i) = next else { return out };
+        let mut rgb = [0f32; 3];
+        for c in 0..3 {
+            if let Some(&(j, v)) = channels[c].get(at[c]) {
+                if j == i {
+                    rgb[c] = v;
+                    at[c] += 1;
+                }
+            }
+        }
+        out.push((i, rgb));
+    }
 }

@@ -71,9 +71,9 @@ impl Material {
         Ok(())
     }
 
-    /// The RGB factor applied to a receiver's scalar transport at relighting time: the albedo of a
-    /// Lambertian surface (the transport holds `V cos / π`), one for materials whose BRDF the transport
-    /// holds whole.
+    /// The RGB reflectance a pixel receiver's transport leaves to its tint: the albedo of a
+    /// Lambertian surface (the BRDF is `albedo / π`), one for materials whose BRDF the transport holds
+    /// whole.
     pub fn tint(&self) -> [f32; 3] {
         match *self {
             Material::Lambertian { albedo } => albedo,
@@ -86,14 +86,16 @@ impl Material {
         !matches!(self, Material::Lambertian { .. })
     }
 
-    /// Mean albedo (for diffuse interreflection off this surface).
-    pub fn diffuse_albedo(&self) -> f32 {
+    /// RGB albedo of the Lambertian stand-in for this material: how vertex receivers (which are
+    /// view-independent) shade it, and what diffuse interreflection off it carries. A rough
+    /// plastic's is its grey diffuse base (its specular coat does not bounce diffusely).
+    pub fn diffuse_albedo(&self) -> [f32; 3] {
         match *self {
-            Material::Lambertian { albedo } => (albedo[0] + albedo[1] + albedo[2]) / 3.0,
+            Material::Lambertian { albedo } => albedo,
             Material::RoughPlastic {
                 diffuse_reflectance,
                 ..
-            } => diffuse_reflectance,
+            } => [diffuse_reflectance; 3],
         }
     }
 }

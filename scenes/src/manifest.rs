@@ -7,7 +7,9 @@
 //! name = "bunny"
 //! mesh = "../assets/models/bunny.gltf"   # glTF 2.0, relative to the manifest
 //! material = "clay"
-//! scale = 0.546                          # p_world = R_y(rotation_y_deg) (scale · p) + translation
+//! scale = 0.546                          # p_world = R_y R_x (scale · p) + translation
+//! rotation_x_deg = 0.0                   # tilt about +X (degrees), then
+//! rotation_y_deg = 0.0                   # turn about +Y (degrees)
 //! translation = [0.0, 0.0, 0.0]
 //! normals = "angle_weighted"             # or "file" (the glTF NORMAL attribute)
 //! subdivide_to = 20000                   # optional: split triangles until this many vertices
@@ -89,7 +91,11 @@ pub struct ObjectSpec {
     /// Uniform scale, applied first.
     #[serde(default = "one")]
     pub scale: f32,
-    /// Rotation about +Y in degrees, applied after the scale.
+    /// Rotation about +X in degrees (right-handed: +Y turns towards +Z), applied after the scale.
+    #[serde(default)]
+    pub rotation_x_deg: f32,
+    /// Rotation about +Y in degrees (right-handed: +Z turns towards +X), applied after the rotation
+    /// about +X.
     #[serde(default)]
     pub rotation_y_deg: f32,
     /// Translation, applied last.
@@ -210,6 +216,8 @@ impl SceneManifest {
             }
             if !(o.scale.is_finite()
                 && o.scale > 0.0
+                && o.rotation_x_deg.is_finite()
+                && o.rotation_y_deg.is_finite()
                 && o.translation.iter().all(|v| v.is_finite()))
             {
                 return Err(format!(
@@ -307,6 +315,7 @@ albedo = [0.5, 0.5, 0.5]
             ),
             BASE.replace("albedo = [0.5, 0.5, 0.5]", "albedo = [1.5, 0.5, 0.5]"),
             BASE.replace("name = \"t\"", "name = \"a b\""),
+            BASE.replace("material = \"m\"", "material = \"m\"\nrotation_x_deg = nan"),
             format!("{BASE}\nunknown_key = 1"),
             format!("{BASE}\ndefault_environment = \"missing\""),
         ];

@@ -284,11 +284,10 @@ fn append(
     g: ObjectGeometry,
     mat: u16,
 ) -> Result<(), MeshError> {
-    let m = Mat4::from_scale_rotation_translation(
-        Vec3::splat(o.scale),
-        Quat::from_rotation_y(o.rotation_y_deg.to_radians()),
-        Vec3::from(o.translation),
-    );
+    let rot = Quat::from_rotation_y(o.rotation_y_deg.to_radians())
+        * Quat::from_rotation_x(o.rotation_x_deg.to_radians());
+    let m =
+        Mat4::from_scale_rotation_translation(Vec3::splat(o.scale), rot, Vec3::from(o.translation));
     let base = mesh.positions.len();
     if base + g.positions.len() >= u32::MAX as usize {
         return Err(MeshError::TooLarge);
@@ -296,7 +295,6 @@ fn append(
     let tri_base = mesh.triangles.len() as u32;
     mesh.positions
         .extend(g.positions.iter().map(|&p| m.transform_point3(p)));
-    let rot = Quat::from_rotation_y(o.rotation_y_deg.to_radians());
     mesh.normals
         .extend(g.normals.unwrap().iter().map(|&n| rot * n));
     mesh.vertex_material

@@ -1,9 +1,13 @@
 //! Sparse light transport and its versioned file format.
 //!
 //! # The matrix
-//! Transport maps lighting coefficients to receiver radiance: `radiance_r = tint_r · Σ_i T_ri · L_i`
-//! (`L_i` RGB Haar coefficients of texel radiance, `T_ri` the Haar transform of receiver `r`'s texel
-//! transport `∫_texel f V cos dω`, scalar; `tint_r` RGB). Receivers are split into blocks of at most
+//! Transport maps lighting coefficients to receiver radiance:
+//! `radiance_r = tint_r ⊙ Σ_i T_ri L_i + Σ_i B_ri ⊙ L_i`
+//! (`L_i` RGB Haar coefficients of texel radiance; `T_ri` the Haar transform of receiver `r`'s direct
+//! texel transport `∫_texel f V cos dω`, scalar; `tint_r` RGB; `B_ri` the optional per-channel
+//! transport of light that bounced off coloured surfaces, see [`TransportFile::indirect`]). A
+//! [`SparseTransport`] holds either kind: one value per entry (scalar) or three (RGB, one per
+//! channel). Receivers are split into blocks of at most
 //! 65,536; each block stores its entries **column-major** (by lighting coefficient), so relighting
 //! with `n` lighting terms reads exactly `n` columns per block and nothing else, and accumulates into a
 //! block-sized buffer that stays in cache.
@@ -104,16 +108,18 @@ impl Truncation {
     }
 }
 
-/// Values of one block's entries.
+/// Values of one block's entries, channel-planar: with `C` channels and `E` entries, channel `c` of
+/// entry `k` is element `c · E + k` (so a run of consecutive receivers is contiguous in each
+/// channel).
 #[derive(Clone, Debug, PartialEq)]
 pub enum BlockValues {
     /// Exact.
     F32(Vec<f32>),
-    /// Quantized codes with one scale per column.
+    /// Quantized codes with one scale per column and channel.
     I16 {
-        /// Per column: the value of code 1.
+        /// Per channel `c` and column `i`, element `c · 6N² + i`: the value of code 1.
         scales: Vec<f32>,
-        /// Per entry.
+        /// Per channel and entry.
         codes: Vec<i16>,
     },
 }
@@ -129,7 +135,9 @@ pub struct TransportBlock {
     pub column_offsets: Vec<u32>,
     /// Per entry: receiver index within the block, ascending within a column.
     pub rows: Vec<u16>,
-    /// Per entry: the transport value.
+    /// Values per entry: 1 (scalar transport) or 3 (RGB transport, red, green, blue).
+    pub channels: u32,
+    /// Per entry and channel: the transport value.
     pub values: BlockValues,
     /// The rows again, as runs of consecutive receivers (derived, never stored).
     pub runs: RowRuns,
@@ -192,6 +200,11 @@ impl TransportBlock {
         runs * 4 > n
     }
 
+    /// Column `i`'s entries, as a range of `rows` (and of each channel's values).
+    pub fn column(&self, i: usize) -> std::ops::Range<usize> {
+        self.column_offsets[i] as usize..self.column_offsets[i + 1] as usize
+    }
+
     /// Bytes relighting reads for coefficient `i`: the column's values, its runs (4 bytes each) or,
     /// for a scattered column, its row indices (2 bytes each), and its value and run offsets.
     pub fn column_bytes(&self, i: usize) -> usize {
@@ -206,11 +219,42 @@ impl TransportBlock {
         } else {
             runs * 4
         };
-        n * per + index + 16
+        n * per * self.channels as usize + index + 16
     }
 }
 
-/// A sparse transport matrix in the Haar basis: receivers × `6N²` coefficients.
+/// One entry of a sparse Haar row handed to [`SparseTransport::from_rows`]: `(coefficient, value)`
+/// for scalar transport, `(coefficient, [r, g, b])` for RGB transport.
+pub trait RowEntry: Sync {
+    /// Values per entry.
+    const CHANNELS: usize;
+    /// The coefficient index.
+    fn index(&self) -> u32;
+    /// Channel `c`'s value.
+    fn value(&self, c: usize) -> f32;
+}
+
+impl RowEntry for (u32, f32) {
+    const CHANNELS: usize = 1;
+    fn index(&self) -> u32 {
+        self.0
+    }
+    fn value(&self, _: usize) -> f32 {
+        self.1
+    }
+}
+
+impl RowEntry for (u32, [f32; 3]) {
+    const CHANNELS: usize = 3;
+    fn index(&self) -> u32 {
+        self.0
+    }
+    fn value(&self, c: usize) -> f32 {
+        self.1[c]
+    }
+}
+
+/// A sparse transport matrix in the Haar basis: receivers × `6N²` coefficients, scalar or RGB.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SparseTransport {
     /// The lighting basis.
@@ -219,7 +263,8 @@ pub struct SparseTransport {
     pub receivers: u32,
     /// Blocks, covering the receivers in order.
     pub blocks: Vec<TransportBlock>,
-    /// Per coefficient: mean |T_ri| over receivers (the weights of transport-weighted selection).
+    /// Per coefficient: mean |T_ri| over receivers and channels (the weights of transport-weighted
+    /// selection).
     pub column_weights: Vec<f32>,
 }
 
@@ -227,10 +272,11 @@ pub struct SparseTransport {
 pub const MAX_BLOCK: u32 = 65_536;
 
 impl SparseTransport {
-    /// Builds the matrix from sparse Haar rows (`(index, value)`, indices ascending), one per receiver.
-    pub fn from_rows(
+    /// Builds the matrix from sparse Haar rows (entries with ascending indices), one per receiver;
+    /// scalar or RGB after the entry type.
+    pub fn from_rows<E: RowEntry>(
         layout: CubemapLayout,
-        rows: &[Vec<(u32, f32)>],
+        rows: &[Vec<E>],
         block_size: u32,
         quantization: Quantization,
     ) -> Self {
@@ -243,17 +289,24 @@ impl SparseTransport {
             .collect();
         let mut column_weights = vec![0.0f64; coeffs];
         for row in rows {
-            for &(i, v) in row {
-                column_weights[i as usize] += v.abs() as f64;
+            for e in row {
+                for c in 0..E::CHANNELS {
+                    column_weights[e.index() as usize] += e.value(c).abs() as f64;
+                }
             }
         }
-        let n = rows.len().max(1) as f64;
+        let n = (rows.len() * E::CHANNELS).max(1) as f64;
         Self {
             layout,
             receivers: rows.len() as u32,
             blocks,
             column_weights: column_weights.into_iter().map(|w| (w / n) as f32).collect(),
         }
+    }
+
+    /// Values per entry: 1 (scalar) or 3 (RGB).
+    pub fn channels(&self) -> u32 {
+        self.blocks.first().map_or(1, |b| b.channels)
     }
 
     /// Total stored entries.
@@ -276,16 +329,17 @@ impl SparseTransport {
     }
 }
 
-fn build_block(
+fn build_block<E: RowEntry>(
     coeffs: usize,
     first: u32,
-    rows: &[Vec<(u32, f32)>],
+    rows: &[Vec<E>],
     q: Quantization,
 ) -> TransportBlock {
+    let channels = E::CHANNELS;
     let mut counts = vec![0u32; coeffs + 1];
     for row in rows {
-        for &(i, _) in row {
-            counts[i as usize + 1] += 1;
+        for e in row {
+            counts[e.index() as usize + 1] += 1;
         }
     }
     for i in 0..coeffs {
@@ -294,31 +348,36 @@ fn build_block(
     let total = counts[coeffs] as usize;
     let mut cursor = counts.clone();
     let mut local = vec![0u16; total];
-    let mut vals = vec![0f32; total];
+    let mut vals = vec![0f32; total * channels];
     // Rows are visited in receiver order, so each column's entries come out ascending.
     for (r, row) in rows.iter().enumerate() {
-        for &(i, v) in row {
-            let k = cursor[i as usize] as usize;
+        for e in row {
+            let i = e.index() as usize;
+            let k = cursor[i] as usize;
             local[k] = r as u16;
-            vals[k] = v;
-            cursor[i as usize] += 1;
+            for c in 0..channels {
+                vals[c * total + k] = e.value(c);
+            }
+            cursor[i] += 1;
         }
     }
     let values = match q {
         Quantization::F32 => BlockValues::F32(vals),
         Quantization::I16 => {
-            let mut scales = vec![0f32; coeffs];
-            let mut codes = vec![0i16; total];
-            for i in 0..coeffs {
-                let range = counts[i] as usize..counts[i + 1] as usize;
-                let max = vals[range.clone()].iter().fold(0f32, |m, v| m.max(v.abs()));
-                if max == 0.0 {
-                    continue;
-                }
-                let scale = max / i16::MAX as f32;
-                scales[i] = scale;
-                for k in range {
-                    codes[k] = (vals[k] / scale).round().clamp(-32767.0, 32767.0) as i16;
+            let mut scales = vec![0f32; coeffs * channels];
+            let mut codes = vec![0i16; total * channels];
+            for c in 0..channels {
+                for i in 0..coeffs {
+                    let range = c * total + counts[i] as usize..c * total + counts[i + 1] as usize;
+                    let max = vals[range.clone()].iter().fold(0f32, |m, v| m.max(v.abs()));
+                    if max == 0.0 {
+                        continue;
+                    }
+                    let scale = max / i16::MAX as f32;
+                    scales[c * coeffs + i] = scale;
+                    for k in range {
+                        codes[k] = (vals[k] / scale).round().clamp(-32767.0, 32767.0) as i16;
+                    }
                 }
             }
             BlockValues::I16 { scales, codes }
@@ -330,6 +389,7 @@ fn build_block(
         runs: RowRuns::of(&counts, &local),
         column_offsets: counts,
         rows: local,
+        channels: channels as u32,
         values,
     }
 }
@@ -404,8 +464,13 @@ pub struct TransportFile {
     pub geometry: ReceiverGeometry,
     /// Per receiver: the RGB factor applied after the scalar transport.
     pub tints: Vec<[f32; 3]>,
-    /// The matrix.
+    /// The matrix: scalar, the receivers' direct transport (and, in scenes whose surfaces are all
+    /// grey, their interreflections too).
     pub transport: SparseTransport,
+    /// RGB transport of the light that reached each receiver after bouncing off coloured surfaces
+    /// (receiver colour included, no tint applied), in blocks matching [`Self::transport`]'s. Baked
+    /// only with interreflections in a scene with a non-grey material; `None` otherwise.
+    pub indirect: Option<SparseTransport>,
 }
 
 /// Why a transport file could not be read or written.
@@ -457,7 +522,7 @@ impl TransportFile {
     /// Magic bytes.
     pub const MAGIC: [u8; 8] = *b"RLTRANS\0";
     /// Format version this build writes and reads.
-    pub const VERSION: u32 = 1;
+    pub const VERSION: u32 = 2;
 
     /// Serializes the whole file.
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -583,6 +648,26 @@ impl TransportFile {
         })
     }
 
+    /// Bytes of the transport matrices in memory (direct and indirect).
+    pub fn transport_bytes(&self) -> usize {
+        self.transport.bytes() + self.indirect.as_ref().map_or(0, |t| t.bytes())
+    }
+
+    /// Per coefficient: the transport-weighted selection weights of every matrix the file holds.
+    pub fn column_weights(&self) -> std::borrow::Cow<'_, [f32]> {
+        match &self.indirect {
+            None => std::borrow::Cow::Borrowed(&self.transport.column_weights),
+            Some(b) => std::borrow::Cow::Owned(
+                self.transport
+                    .column_weights
+                    .iter()
+                    .zip(&b.column_weights)
+                    .map(|(a, b)| a + b)
+                    .collect(),
+            ),
+        }
+    }
+
     /// Refuses the file if it was baked from a different version of `scene`.
     pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
         if self.meta.scene_hash != scene.hash {
@@ -597,9 +682,11 @@ impl TransportFile {
 }
 
 // Payload, in order: tints (f32 ×3), geometry (vertices: positions f32×3, normals f32×3, triangles
-// u32×3; pixels: camera in the header's JSON is not enough, so a JSON blob), column weights (f32),
-// block count (u64 array of one), then per block: [first, receivers] (u32), column offsets (u32), rows
-// (u16), values tag (u32 array of one: 0 f32, 1 i16), values (f32) or scales (f32) + codes (i16).
+// u32×3; pixels: camera in the header's JSON is not enough, so a JSON blob), the direct matrix, the
+// indirect flag (u32 array of one: 0 none, 1 present) and, if present, the indirect matrix.
+// A matrix: channels (u32 array of one: 1 or 3), column weights (f32), block count (u64 array of
+// one), then per block: [first, receivers] (u32), column offsets (u32), rows (u16), values tag (u32
+// array of one: 0 f32, 1 i16), values (f32) or scales (f32) + codes (i16), channel-planar.
 
 fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
     put(
@@ -637,7 +724,18 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
             );
         }
     }
-    let t = &f.transport;
+    write_matrix(out, &f.transport);
+    match &f.indirect {
+        None => put(out, [0u32].into_iter(), u32::to_le_bytes),
+        Some(t) => {
+            put(out, [1u32].into_iter(), u32::to_le_bytes);
+            write_matrix(out, t);
+        }
+    }
+}
+
+fn write_matrix(out: &mut Vec<u8>, t: &SparseTransport) {
+    put(out, [t.channels()].into_iter(), u32::to_le_bytes);
     put(out, t.column_weights.iter().copied(), f32::to_le_bytes);
     put(out, [t.blocks.len() as u64].into_iter(), u64::to_le_bytes);
     for b in &t.blocks {
@@ -721,7 +819,6 @@ fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, String> {
 
 fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
     let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
-    let coeffs = layout.texel_count();
     let n = meta.receivers as usize;
     let tints = triples(r.f32s("tints")?, "tints")?;
     if tints.len() != n {
@@ -760,6 +857,65 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             }
             ReceiverGeometry::Pixels { camera }
         }
+    };
+    let transport = read_matrix(r, layout, n, "transport")?;
+    if transport.channels() != 1 {
+        return Err("transport: the direct transport must be scalar".into());
+    }
+    let indirect = match r.u32s("indirect flag")?[..] {
+        [0] => None,
+        [1] => {
+            let t = read_matrix(r, layout, n, "indirect transport")?;
+            if t.channels() != 3 {
+                return Err("indirect transport: not RGB".into());
+            }
+            let spans = |t: &SparseTransport| -> Vec<(u32, u32)> {
+                t.blocks
+                    .iter()
+                    .map(|b| (b.first_receiver, b.receivers))
+                    .collect()
+            };
+            if spans(&t) != spans(&transport) {
+                return Err("indirect transport: blocks differ from the direct transport's".into());
+            }
+            Some(t)
+        }
+        _ => return Err("bad indirect flag".into()),
+    };
+    if r.pos != r.bytes.len() {
+        return Err(format!(
+            "{} unexpected trailing bytes",
+            r.bytes.len() - r.pos
+        ));
+    }
+    Ok(TransportFile {
+        transport,
+        indirect,
+        meta,
+        geometry,
+        tints,
+    })
+}
+
+/// Reads one matrix of `n` receivers (`what` names it in messages).
+fn read_matrix(
+    r: &mut Reader,
+    layout: CubemapLayout,
+    n: usize,
+    what: &str,
+) -> Result<SparseTransport, String> {
+    read_matrix_inner(r, layout, n).map_err(|e| format!("{what}: {e}"))
+}
+
+fn read_matrix_inner(
+    r: &mut Reader,
+    layout: CubemapLayout,
+    n: usize,
+) -> Result<SparseTransport, String> {
+    let coeffs = layout.texel_count();
+    let channels = match r.u32s("channels")?[..] {
+        [c @ (1 | 3)] => c,
+        _ => return Err("channels must be 1 or 3".into()),
     };
     let column_weights = r.f32s("column weights")?;
     if column_weights.len() != coeffs {
@@ -810,7 +966,7 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             [1] => {
                 let scales = r.f32s("scales")?;
                 let codes = r.array("codes", i16::from_le_bytes)?;
-                if scales.len() != coeffs {
+                if scales.len() != coeffs * channels as usize {
                     return Err(format!("block {bi}: {} scales", scales.len()));
                 }
                 BlockValues::I16 { scales, codes }
@@ -821,9 +977,9 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             BlockValues::F32(v) => v.len(),
             BlockValues::I16 { codes, .. } => codes.len(),
         };
-        if len != rows.len() {
+        if len != rows.len() * channels as usize {
             return Err(format!(
-                "block {bi}: {len} values for {} entries",
+                "block {bi}: {len} values for {} entries of {channels} channels",
                 rows.len()
             ));
         }
@@ -833,28 +989,18 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             runs: RowRuns::of(&column_offsets, &rows),
             column_offsets,
             rows,
+            channels,
             values,
         });
     }
     if next as usize != n {
         return Err(format!("blocks cover {next} of {n} receivers"));
     }
-    if r.pos != r.bytes.len() {
-        return Err(format!(
-            "{} unexpected trailing bytes",
-            r.bytes.len() - r.pos
-        ));
-    }
-    Ok(TransportFile {
-        transport: SparseTransport {
-            layout,
-            receivers: meta.receivers,
-            blocks,
-            column_weights,
-        },
-        meta,
-        geometry,
-        tints,
+    Ok(SparseTransport {
+        layout,
+        receivers: n as u32,
+        blocks,
+        column_weights,
     })
 }
 

@@ -38,6 +38,9 @@ pub enum Which {
     },
     /// Relit-image error against the number of lighting terms, per weighting, on the demo scene.
     Approximation,
+    /// Interreflection on the demo scene with a grey and with a coloured ground: bake time, matrix
+    /// sizes and relighting time against the direct-only bake, side by side.
+    Bounces,
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -59,6 +62,7 @@ pub fn run(which: Which) -> Result<()> {
         Which::All => {
             bench_bake()?;
             bench_approximation()?;
+            bench_bounces()?;
             bench_relight(100_000, BakeSettings::default().block_size)?;
             bench_latency()?;
         }
@@ -68,6 +72,7 @@ pub fn run(which: Which) -> Result<()> {
             block_size,
         } => bench_relight(vertices, block_size)?,
         Which::Approximation => bench_approximation()?,
+        Which::Bounces => bench_bounces()?,
         Which::Latency => bench_latency()?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
@@ -192,6 +197,71 @@ fn bench_bake() -> Result<()> {
     Ok(())
 }
 
+/// The cost of colour bleeding: the demo scene baked direct-only, with one bounce off a grey ground
+/// (folded into the scalar matrix) and with one bounce off a terracotta ground (a second, RGB
+/// matrix), at resolution 16; bake time, bytes, and the time per frame of each at 200 terms.
+fn bench_bounces() -> Result<()> {
+    let resolution = 16;
+    println!("## bounces (demo scene, vertex receivers, resolution {resolution}, 1 sample/texel)");
+    let grey = demo_scene(None)?;
+    let mut m = grey.manifest.clone();
+    m.materials.insert(
+        "floor".into(),
+        scenes::brdf::Material::Lambertian {
+            albedo: [0.8, 0.35, 0.2],
+        },
+    );
+    let coloured = Scene::from_manifest(m)?;
+    let settings = |bounces| BakeSettings {
+        resolution,
+        samples_per_texel: 1,
+        bounces,
+        ..BakeSettings::default()
+    };
+    let runs = [
+        ("direct only", &grey, 0),
+        ("1 bounce, grey ground", &grey, 1),
+        ("1 bounce, terracotta ground", &coloured, 1),
+    ];
+    let mut files = Vec::new();
+    for (name, scene, bounces) in runs {
+        let start = Instant::now();
+        let file = bake_quiet(scene, &ReceiverSpec::Vertices, &settings(bounces))?;
+        let secs = start.elapsed().as_secs_f64();
+        println!(
+            "{name}: bake {secs:.1} s, scalar {:.1} MB, indirect {:.1} MB ({} entries)",
+            file.transport.bytes() as f64 / 1e6,
+            file.indirect
+                .as_ref()
+                .map_or(0.0, |t| t.bytes() as f64 / 1e6),
+            file.indirect.as_ref().map_or(0, |t| t.entries()),
+        );
+        files.push((name, file));
+    }
+    let env = load_environment(&grey.manifest.resolve(&grey.manifest.environments["sunset"]))?;
+    let layout = files[0].1.transport.layout;
+    let proj = ProjectedEnvironment::new(&env.image, layout, EnvironmentTransform::default());
+    let lighting = proj.approximate(200, Weighting::Area, None)?;
+    // Alternate the three files, best of 15 rounds each: side by side under the same noise.
+    let mut best = [f64::MAX; 3];
+    for _ in 0..15 {
+        for (k, (_, file)) in files.iter().enumerate() {
+            let start = Instant::now();
+            std::hint::black_box(relight_server::relight(file, &lighting)?);
+            best[k] = best[k].min(start.elapsed().as_secs_f64());
+        }
+    }
+    for (k, (name, _)) in files.iter().enumerate() {
+        println!(
+            "{name}: relight 200 terms {:.3} ms, {:.2}x direct only",
+            best[k] * 1e3,
+            best[k] / best[0]
+        );
+    }
+    println!();
+    Ok(())
+}
+
 /// Baked once per machine under target/bench-cache: bakes are deterministic, so a cached file is the
 /// same bake (delete the directory after changing the baker).
 pub(crate) fn cached(
@@ -275,11 +345,7 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         let mut best = f64::MAX;
         for _ in 0..20 {
             let start = Instant::now();
-            std::hint::black_box(relight_server::relight(
-                &file.transport,
-                &file.tints,
-                &lighting,
-            )?);
+            std::hint::black_box(relight_server::relight(&file, &lighting)?);
             best = best.min(start.elapsed().as_secs_f64());
         }
         let rate = bytes as f64 / best;
@@ -316,7 +382,7 @@ fn bench_approximation() -> Result<()> {
         );
         let exact = rasterize(
             mesh,
-            &relight_server::relight(&file.transport, &file.tints, &proj.exact())?,
+            &relight_server::relight(&file, &proj.exact())?,
             &camera,
         );
         println!("{env_name}: relative L2 of the image (environment's own error in parentheses)");
@@ -329,13 +395,10 @@ fn bench_approximation() -> Result<()> {
                 .iter()
                 .map(|&w| {
                     let l = proj
-                        .approximate(terms, w, Some(&file.transport.column_weights))
+                        .approximate(terms, w, Some(&file.column_weights()))
                         .unwrap();
-                    let img = rasterize(
-                        mesh,
-                        &relight_server::relight(&file.transport, &file.tints, &l).unwrap(),
-                        &camera,
-                    );
+                    let img =
+                        rasterize(mesh, &relight_server::relight(&file, &l).unwrap(), &camera);
                     format!(
                         "{:.4} ({:.3})",
                         relative_l2(&img.rgb, &exact.rgb),
@@ -494,7 +557,7 @@ fn bench_latency() -> Result<()> {
     let mut camera = file.meta.cameras["front"];
     camera.width = 1024;
     camera.height = 1024;
-    let radiance = relight_server::relight(&file.transport, &file.tints, &lighting)?;
+    let radiance = relight_server::relight(&file, &lighting)?;
     let frame = rasterize(mesh, &radiance, &camera);
     let rgb = relight_server::encode::to_srgb8(&frame, ToneMap { exposure_ev: 1.0 });
     use image::ImageEncoder;

@@ -2,13 +2,15 @@
 //!
 //! Each transport block is independent (rayon across blocks). Within a block, for each lighting term
 //! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, run by run (consecutive
-//! receivers), and adds `rgb · value` into a block-local accumulator (three channels of at most
+//! receivers), and adds `rgb ⊙ value` into a block-local accumulator (three channels of at most
 //! 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
-//! the lit columns only.
+//! the lit columns only. The same kernel evaluates scalar matrices (one value per entry, for every
+//! channel) and RGB ones (a value per channel), so a file's indirect matrix is a second pass over
+//! the same block into the same accumulator.
 
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
-use scenes::transport::{BlockValues, SparseTransport, TransportBlock, MAX_BLOCK};
+use scenes::transport::{BlockValues, SparseTransport, TransportBlock, TransportFile, MAX_BLOCK};
 
 /// Why a frame could not be evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -19,21 +21,56 @@ pub enum RelightError {
     /// `tints` does not have one entry per receiver.
     #[error("{tints} tints for {receivers} receivers")]
     Tints { tints: usize, receivers: usize },
+    /// The matrices do not fit together.
+    #[error("transport: {0}")]
+    Matrices(&'static str),
 }
 
-/// Radiance of every receiver (RGB, the lighting's units) under `lighting`:
-/// `out_r = tint_r · Σ_i T_ri L_i`. Validates the lighting against the transport's basis first.
+/// Radiance of every receiver of a transport file (RGB, the lighting's units) under `lighting`:
+/// `out_r = tint_r ⊙ Σ_i T_ri L_i + Σ_i B_ri ⊙ L_i` (see [`scenes::transport`]).
 pub fn relight(
-    transport: &SparseTransport,
-    tints: &[[f32; 3]],
+    file: &TransportFile,
     lighting: &SparseLighting,
 ) -> Result<Vec<[f32; 3]>, RelightError> {
+    relight_transport(
+        &file.transport,
+        &file.tints,
+        file.indirect.as_ref(),
+        lighting,
+    )
+}
+
+/// [`relight`] on the parts of a file: the scalar `direct` matrix with its `tints`, and the RGB
+/// `indirect` matrix if any (blocks matching `direct`'s). Validates the lighting against the
+/// transport's basis first.
+pub fn relight_transport(
+    direct: &SparseTransport,
+    tints: &[[f32; 3]],
+    indirect: Option<&SparseTransport>,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    let transport = direct;
     lighting.validate_for(transport.layout.resolution())?;
     if tints.len() != transport.receivers as usize {
         return Err(RelightError::Tints {
             tints: tints.len(),
             receivers: transport.receivers as usize,
         });
+    }
+    if direct.channels() != 1 {
+        return Err(RelightError::Matrices("the direct matrix must be scalar"));
+    }
+    if let Some(b) = indirect {
+        let same_blocks = b.blocks.len() == direct.blocks.len()
+            && b.blocks
+                .iter()
+                .zip(&direct.blocks)
+                .all(|(x, y)| (x.first_receiver, x.receivers) == (y.first_receiver, y.receivers));
+        if b.layout != direct.layout || !same_blocks {
+            return Err(RelightError::Matrices(
+                "the indirect matrix's basis or blocks differ from the direct matrix's",
+            ));
+        }
     }
     let mut terms = lighting.terms.clone();
     terms.sort_unstable_by_key(|t| t.index);
@@ -48,8 +85,9 @@ pub fn relight(
     transport
         .blocks
         .par_iter()
+        .enumerate()
         .zip(slices)
-        .for_each(|(block, out)| {
+        .for_each(|((b, block), out)| {
             ACCUMULATOR.with_borrow_mut(|acc| {
                 let n = block.receivers as usize;
                 acc.reset(n);
@@ -57,6 +95,15 @@ pub fn relight(
                 let tints = &tints[block.first_receiver as usize..][..out.len()];
                 for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
                     *o = std::array::from_fn(|c| acc.rgb[c][k] * t[c]);
+                }
+                if let Some(indirect) = indirect {
+                    acc.reset(n);
+                    relight_block(&indirect.blocks[b], &terms, acc);
+                    for (k, o) in out.iter_mut().enumerate() {
+                        for (c, v) in o.iter_mut().enumerate() {
+                            *v += acc.rgb[c][k];
+                        }
+                    }
                 }
             })
         });
@@ -132,61 +179,91 @@ fn relight_block_portable(
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
 ) {
-    match &block.values {
-        BlockValues::F32(values) => accumulate(block, terms, acc, values, |_| 1.0),
+    match (&block.values, block.channels) {
+        (BlockValues::F32(values), 1) => accumulate::<_, false>(block, terms, acc, values, |_| 1.0),
+        (BlockValues::F32(values), _) => accumulate::<_, true>(block, terms, acc, values, |_| 1.0),
         // The column scale is folded into the lighting value once per column.
-        BlockValues::I16 { scales, codes } => accumulate(block, terms, acc, codes, |i| scales[i]),
+        (BlockValues::I16 { scales, codes }, 1) => {
+            accumulate::<_, false>(block, terms, acc, codes, |i| scales[i])
+        }
+        (BlockValues::I16 { scales, codes }, _) => {
+            accumulate::<_, true>(block, terms, acc, codes, |k| scales[k])
+        }
     }
 }
 
-/// The one kernel, for every value encoding: for each term, add `rgb · scale · value` over the
-/// column's entries, one run of consecutive receivers at a time: no row index is read inside a run,
-/// and each channel's update is a contiguous multiply-add the compiler vectorizes. Columns of mostly
-/// isolated entries are scattered by row index instead.
+/// The one kernel, for every value encoding and both channel counts: for each term, add
+/// `rgb ⊙ scale ⊙ value` over the column's entries, one run of consecutive receivers at a time: no
+/// row index is read inside a run, and each channel's update is a contiguous multiply-add the
+/// compiler vectorizes. Columns of mostly isolated entries are scattered by row index instead.
+///
+/// `values` holds the block's channel planes ([`BlockValues`]); with `RGB` false there is one
+/// plane, shared by the three channels. `scale(c · 6N² + i)` is channel `c`'s scale of column `i`
+/// (only `c` = 0 when scalar).
 #[inline(always)]
-fn accumulate<V: Copy + Into<f32>>(
+fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
     values: &[V],
-    column_scale: impl Fn(usize) -> f32,
+    scale: impl Fn(usize) -> f32,
 ) {
     let [acc_r, acc_g, acc_b] = &mut acc.rgb;
+    let (entries, coeffs) = (block.entries(), block.column_offsets.len() - 1);
+    // Channel c's plane starts at plane[c]; a scalar block's three channels share plane 0.
+    let plane = if RGB {
+        [0, entries, 2 * entries]
+    } else {
+        [0; 3]
+    };
     for t in terms {
         let i = t.index as usize;
-        let (s, e) = (
-            block.column_offsets[i] as usize,
-            block.column_offsets[i + 1] as usize,
+        let column = block.column(i);
+        let [r, g, b] =
+            std::array::from_fn(|c| t.rgb[c] * scale(if RGB { c * coeffs + i } else { i }));
+        let (s, e) = (column.start, column.end);
+        let (vr, vg, vb) = (
+            &values[plane[0] + s..plane[0] + e],
+            &values[plane[1] + s..plane[1] + e],
+            &values[plane[2] + s..plane[2] + e],
         );
-        let scale = column_scale(i);
-        let [r, g, b] = t.rgb.map(|c| c * scale);
         if block.column_is_scattered(i) {
             // Mostly isolated entries: per-entry row indices beat per-run set-up.
-            for (&row, &v) in block.rows[s..e].iter().zip(&values[s..e]) {
+            for (k, &row) in block.rows[s..e].iter().enumerate() {
                 let row = row as usize;
-                let v: f32 = v.into();
-                acc_r[row] += r * v;
-                acc_g[row] += g * v;
-                acc_b[row] += b * v;
+                let x: f32 = vr[k].into();
+                let (y, z): (f32, f32) = if RGB {
+                    (vg[k].into(), vb[k].into())
+                } else {
+                    (x, x)
+                };
+                acc_r[row] += r * x;
+                acc_g[row] += g * y;
+                acc_b[row] += b * z;
             }
             continue;
         }
-        let mut values = &values[s..e];
+        let mut at = 0;
         for (first, len) in block.runs.column(i) {
-            let (run, rest) = values.split_at(len);
             let (x, y, z) = (
                 &mut acc_r[first..first + len],
                 &mut acc_g[first..first + len],
                 &mut acc_b[first..first + len],
             );
+            let (pr, pg, pb) = (&vr[at..at + len], &vg[at..at + len], &vb[at..at + len]);
             // Equal lengths, known to the compiler: no bounds checks, 8-wide with AVX2.
             for k in 0..len {
-                let v: f32 = run[k].into();
-                x[k] += r * v;
+                let u: f32 = pr[k].into();
+                let (v, w): (f32, f32) = if RGB {
+                    (pg[k].into(), pb[k].into())
+                } else {
+                    (u, u)
+                };
+                x[k] += r * u;
                 y[k] += g * v;
-                z[k] += b * v;
+                z[k] += b * w;
             }
-            values = rest;
+            at += len;
         }
     }
 }
@@ -216,29 +293,29 @@ mod tests {
     #[test]
     fn run_and_scatter_columns_both_match_a_plain_sum() {
         // Columns of three shapes: every receiver (one long run), scattered receivers (scatter
-        // path), and bands of 20 consecutive receivers (medium runs).
+        // path), and bands of 20 consecutive receivers (medium runs); a scalar direct matrix with
+        // tints plus an RGB indirect one, f32 and i16.
         let layout = CubemapLayout::new(8).unwrap();
         let (n, c) = (3_000usize, layout.texel_count());
         let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
-        let rows: Vec<Vec<(u32, f32)>> = (0..n)
-            .map(|r| {
-                let mut row = Vec::new();
-                for i in 0..c {
-                    let present = match i % 3 {
-                        0 => true,
-                        1 => rng.gen_bool(0.1),
-                        _ => r % 100 < 20,
-                    };
-                    if present {
-                        row.push((i as u32, rng.gen_range(-1.0..1.0)));
-                    }
+        let mut pattern = |r: usize| -> Vec<(u32, [f32; 3])> {
+            let mut row = Vec::new();
+            for i in 0..c {
+                let present = match i % 3 {
+                    0 => true,
+                    1 => rng.gen_bool(0.1),
+                    _ => r % 100 < 20,
+                };
+                if present {
+                    row.push((i as u32, std::array::from_fn(|_| rng.gen_range(-1.0..1.0))));
                 }
-                row
-            })
+            }
+            row
+        };
+        let rgb_rows: Vec<Vec<(u32, [f32; 3])>> = (0..n).map(&mut pattern).collect();
+        let rows: Vec<Vec<(u32, f32)>> = (0..n)
+            .map(|r| pattern(r).into_iter().map(|(i, v)| (i, v[0])).collect())
             .collect();
-        let t = SparseTransport::from_rows(layout, &rows, 1_024, Quantization::F32);
-        let kinds: Vec<bool> = (0..c).map(|i| t.blocks[0].column_is_scattered(i)).collect();
-        assert!(kinds.iter().any(|&k| k) && kinds.iter().any(|&k| !k));
         let lighting = SparseLighting {
             resolution: 8,
             terms: (0..c as u32)
@@ -252,23 +329,55 @@ mod tests {
         let tints: Vec<[f32; 3]> = (0..n)
             .map(|r| [1.0, 0.5 + (r % 5) as f32 * 0.1, 2.0])
             .collect();
-        let got = relight(&t, &tints, &lighting).unwrap();
-        for (r, row) in rows.iter().enumerate() {
-            let mut want = [0f64; 3];
-            for &(i, v) in row {
-                if let Some(l) = lighting.terms.iter().find(|l| l.index == i) {
-                    for k in 0..3 {
-                        want[k] += l.rgb[k] as f64 * v as f64;
+        let light = |i: u32| lighting.terms.iter().find(|l| l.index == i).map(|l| l.rgb);
+        for (q, tolerance) in [(Quantization::F32, 1e-4), (Quantization::I16, 2e-3)] {
+            let t = SparseTransport::from_rows(layout, &rows, 1_024, q);
+            let b = SparseTransport::from_rows(layout, &rgb_rows, 1_024, q);
+            assert_eq!((t.channels(), b.channels()), (1, 3));
+            for m in [&t, &b] {
+                let kinds: Vec<bool> = (0..c).map(|i| m.blocks[0].column_is_scattered(i)).collect();
+                assert!(kinds.iter().any(|&k| k) && kinds.iter().any(|&k| !k));
+            }
+            let got = relight_transport(&t, &tints, Some(&b), &lighting).unwrap();
+            let direct_only = relight_transport(&t, &tints, None, &lighting).unwrap();
+            for r in 0..n {
+                let (mut want, mut direct) = ([0f64; 3], [0f64; 3]);
+                for &(i, v) in &rows[r] {
+                    if let Some(l) = light(i) {
+                        for k in 0..3 {
+                            direct[k] += (l[k] * v * tints[r][k]) as f64;
+                        }
                     }
                 }
+                for (i, v) in &rgb_rows[r] {
+                    if let Some(l) = light(*i) {
+                        for k in 0..3 {
+                            want[k] += (l[k] * v[k]) as f64;
+                        }
+                    }
+                }
+                for k in 0..3 {
+                    let w = want[k] + direct[k];
+                    let close =
+                        |a: f32, b: f64| (a as f64 - b).abs() < tolerance * b.abs().max(1.0);
+                    assert!(
+                        close(got[r][k], w),
+                        "{q:?} receiver {r}: {} vs {w}",
+                        got[r][k]
+                    );
+                    assert!(close(direct_only[r][k], direct[k]), "{q:?} receiver {r}");
+                }
             }
-            for k in 0..3 {
-                let w = want[k] * tints[r][k] as f64;
-                assert!(
-                    (got[r][k] as f64 - w).abs() < 1e-4 * w.abs().max(1.0),
-                    "receiver {r}"
-                );
-            }
+            // Matrices that do not fit together are refused.
+            let other = SparseTransport::from_rows(layout, &rgb_rows, 512, q);
+            assert!(matches!(
+                relight_transport(&t, &tints, Some(&other), &lighting),
+                Err(RelightError::Matrices(_))
+            ));
+            assert!(matches!(
+                relight_transport(&b, &tints, None, &lighting),
+                Err(RelightError::Matrices(_))
+            ));
         }
     }
 }

@@ -209,13 +209,7 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
         camera.height = 512;
         for terms in [200, 1000] {
             let lighting: SparseLighting = proj.approximate(terms, Weighting::Area, None)?;
-            let (cpu, _) = best_of(frames, || {
-                Ok(relight_server::relight(
-                    &file.transport,
-                    &file.tints,
-                    &lighting,
-                )?)
-            })?;
+            let (cpu, _) = best_of(frames, || Ok(relight_server::relight(&file, &lighting)?))?;
             let mut device = f64::MAX;
             let (wall, _) = best_of(frames, || {
                 let f = scene.evaluate(&lighting)?;

@@ -251,7 +251,7 @@ impl AppState {
             };
             match TransportFile::read(&p) {
                 Ok(f) => {
-                    tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport.bytes() as f64 / 1e6, "loaded scene");
+                    tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
                     self.insert_scene(&id, f);
                 }
                 Err(e) => {
@@ -311,7 +311,7 @@ impl AppState {
             default_camera: f.meta.default_camera.clone(),
             environments: self.environments.names(),
             default_environment: f.meta.default_environment.clone(),
-            transport_bytes: f.transport.bytes() as u64,
+            transport_bytes: f.transport_bytes() as u64,
             backend: scene.backend().to_string(),
             gpu_bytes: scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes()),
             backend_note: scene.backend_note(),
@@ -391,7 +391,7 @@ impl From<RenderError> for ApiError {
             RenderError::Lighting(RelightError::Lighting(l)) => {
                 (StatusCode::UNPROCESSABLE_ENTITY, lighting_code(l))
             }
-            RenderError::Lighting(RelightError::Tints { .. }) => {
+            RenderError::Lighting(RelightError::Tints { .. } | RelightError::Matrices(_)) => {
                 (StatusCode::INTERNAL_SERVER_ERROR, "corrupt_scene")
             }
             RenderError::InvalidOutput(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_output"),
@@ -976,14 +976,9 @@ async fn environment_coefficients(
             Ok(if q.terms == 0 {
                 proj.exact()
             } else {
-                proj.approximate(
-                    q.terms as usize,
-                    q.weighting,
-                    scene
-                        .as_ref()
-                        .map(|f| f.file.transport.column_weights.as_slice()),
-                )
-                .expect("weights match the basis")
+                let weights = scene.as_ref().map(|f| f.file.column_weights());
+                proj.approximate(q.terms as usize, q.weighting, weights.as_deref())
+                    .expect("weights match the basis")
             })
         })
         .await

@@ -283,7 +283,7 @@ fn main() -> Result<()> {
                 out.display(),
                 file.meta.receivers,
                 file.transport.entries(),
-                file.transport.bytes() as f64 / 1e6,
+                file.transport_bytes() as f64 / 1e6,
                 file.meta.bake_seconds
             );
         }

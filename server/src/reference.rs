@@ -4,9 +4,11 @@
 use protocol::HaarCubemap;
 use scenes::bake::TexelTransport;
 
-/// `out_r = tint_r · Σ_t T_rt L_t` over every texel, in f64.
+/// `out_r = tint_r ⊙ Σ_t T_rt L_t + Σ_t B_rt ⊙ L_t` over every texel (`B` the bounced light off
+/// coloured surfaces, per channel, when the bake has it), in f64.
 pub fn brute_force(transport: &TexelTransport, lighting: &HaarCubemap) -> Vec<[f32; 3]> {
     assert_eq!(transport.layout, lighting.layout);
+    let texels = transport.layout.texel_count();
     (0..transport.receivers())
         .map(|r| {
             let mut acc = [0f64; 3];
@@ -18,7 +20,16 @@ pub fn brute_force(transport: &TexelTransport, lighting: &HaarCubemap) -> Vec<[f
                 }
             }
             let tint = transport.tints[r];
-            std::array::from_fn(|c| (acc[c] * tint[c] as f64) as f32)
+            std::array::from_fn(|c| {
+                let bounced = transport.indirect.as_ref().map_or(0.0, |b| {
+                    let row = &b[(r * 3 + c) * texels..(r * 3 + c + 1) * texels];
+                    row.iter()
+                        .zip(&lighting.texels)
+                        .map(|(&v, l)| v as f64 * l[c] as f64)
+                        .sum::<f64>()
+                });
+                (acc[c] * tint[c] as f64 + bounced) as f32
+            })
         })
         .collect()
 }

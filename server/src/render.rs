@@ -363,12 +363,8 @@ pub fn resolve_lighting(
             Ok(if *terms == 0 {
                 proj.exact()
             } else {
-                proj.approximate(
-                    *terms as usize,
-                    *weighting,
-                    Some(&file.transport.column_weights),
-                )
-                .expect("column weights have one entry per coefficient")
+                proj.approximate(*terms as usize, *weighting, Some(&file.column_weights()))
+                    .expect("column weights have one entry per coefficient")
             })
         }
     }
@@ -523,7 +519,7 @@ fn cpu_frame(
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let start = Instant::now();
-    let radiance = relight(&file.transport, &file.tints, lighting)?;
+    let radiance = relight(file, lighting)?;
     timings.evaluate = start.elapsed();
     let start = Instant::now();
     let frame = match &file.geometry {

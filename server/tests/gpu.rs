@@ -102,6 +102,32 @@ fn random_file(receivers: usize, block: u32, q: Quantization) -> TransportFile {
     file
 }
 
+/// `file` with a random RGB indirect matrix in the same blocks as its scalar one.
+fn with_indirect(mut file: TransportFile, block: u32, q: Quantization) -> TransportFile {
+    let layout = file.transport.layout;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+    let rows: Vec<Vec<(u32, [f32; 3])>> = (0..file.meta.receivers)
+        .map(|_| {
+            let mut row = Vec::new();
+            for i in 0..layout.texel_count() as u32 {
+                if rng.gen_bool(0.2) {
+                    row.push((
+                        i,
+                        [
+                            rng.gen_range(-1.0..1.0),
+                            rng.gen(),
+                            rng.gen_range(-0.5..0.5),
+                        ],
+                    ));
+                }
+            }
+            row
+        })
+        .collect();
+    file.indirect = Some(SparseTransport::from_rows(layout, &rows, block, q));
+    file
+}
+
 #[test]
 fn relight_kernel_matches_the_cpu_evaluator() {
     let Some(mut ctx) = device(BUDGET) else {
@@ -110,23 +136,79 @@ fn relight_kernel_matches_the_cpu_evaluator() {
     // Small bindings: the transport spans several chunks (dispatches), as large scenes do anywhere.
     ctx.limit_binding_size(1 << 20);
     let ctx = Arc::new(ctx);
-    for q in [Quantization::I16, Quantization::F32] {
+    for (q, rgb) in [
+        (Quantization::I16, false),
+        (Quantization::F32, false),
+        (Quantization::I16, true),
+        (Quantization::F32, true),
+    ] {
         // Blocks of 3,000 receivers: tiles straddle no block, and the last tile of each is partial.
-        let file = random_file(7_000, 3_000, q);
+        // With `rgb`, an RGB indirect matrix adds its own chunks and dispatches.
+        let mut file = random_file(7_000, 3_000, q);
+        if rgb {
+            file = with_indirect(file, 3_000, q);
+            let tiled = TiledTransport::new(file.indirect.as_ref().unwrap(), 1 << 20).unwrap();
+            assert!(tiled.chunks.len() > 1);
+        }
         let tiled = TiledTransport::new(&file.transport, 1 << 20).unwrap();
         assert!(tiled.chunks.len() > 1);
         let scene = GpuScene::upload(&ctx, &file).unwrap();
         for terms in [1, 37, 200, 384] {
             let lighting = random_lighting(384, 8, terms, terms as u64);
-            let cpu = relight(&file.transport, &file.tints, &lighting).unwrap();
+            let cpu = relight(&file, &lighting).unwrap();
             let gpu = scene.radiance(&lighting).unwrap();
             let err = max_relative(&gpu, &cpu, 1e-3);
             assert!(
                 err < 1e-4,
-                "{q:?}, {terms} terms: max relative difference {err}"
+                "{q:?}, rgb {rgb}, {terms} terms: max relative difference {err}"
             );
         }
     }
+}
+
+#[test]
+fn bounced_colour_is_relit_on_the_gpu_like_the_cpu() {
+    // A real bake with interreflection in a coloured scene: a scalar and an RGB matrix, both
+    // evaluated on the GPU into one radiance buffer, then rasterized.
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = common::bounced_corner_transport();
+    assert!(file.indirect.is_some());
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let lighting = sunset(&file);
+    let cpu = relight(&file, &lighting).unwrap();
+    // The bounced light is a visible part of the result, not a rounding error.
+    let direct =
+        relight_server::evaluate::relight_transport(&file.transport, &file.tints, None, &lighting)
+            .unwrap();
+    assert!(max_relative(&direct, &cpu, 1e-3) > 0.05);
+    let gpu = scene.radiance(&lighting).unwrap();
+    let err = max_relative(&gpu, &cpu, 1e-3);
+    assert!(err < 1e-4, "max relative difference {err}");
+    let camera = resolve_camera(&file, None, 4096).unwrap();
+    let GpuPixels::Linear(image) = scene
+        .render(&lighting, &camera, GpuOutput::Linear)
+        .unwrap()
+        .pixels
+    else {
+        panic!("linear output asked for")
+    };
+    let reference = rasterize(RasterMesh::of(&file.geometry).unwrap(), &cpu, &camera);
+    let (num, den) = image
+        .iter()
+        .zip(&reference.rgb)
+        .fold((0f64, 0f64), |(n, d), (g, c)| {
+            let e: f64 = (0..3).map(|k| (g[k] as f64 - c[k] as f64).powi(2)).sum();
+            (
+                n + e,
+                d + c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>(),
+            )
+        });
+    assert!(
+        (num / den).sqrt() < 0.01,
+        "image relative L2 {}",
+        (num / den).sqrt()
+    );
 }
 
 #[test]
@@ -153,7 +235,7 @@ fn delta_uploads_write_only_the_changed_coefficients() {
         rgb: [0.3, 0.2, 0.1],
     });
     assert_eq!(scene.evaluate(&b).unwrap().coefficients_uploaded, 3 + 2 + 1);
-    let cpu = relight(&file.transport, &file.tints, &b).unwrap();
+    let cpu = relight(&file, &b).unwrap();
     let gpu = scene.radiance(&b).unwrap();
     assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
 }
@@ -214,7 +296,7 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
     for (w, h) in [(256, 192), (333, 250)] {
         camera.width = w;
         camera.height = h;
-        let radiance = relight(&file.transport, &file.tints, &lighting).unwrap();
+        let radiance = relight(&file, &lighting).unwrap();
         let cpu = rasterize(RasterMesh::of(&file.geometry).unwrap(), &radiance, &camera);
         let GpuPixels::Linear(gpu) = scene
             .render(&lighting, &camera, GpuOutput::Linear)
@@ -290,7 +372,7 @@ fn pixel_receivers_are_the_image() {
     };
     let lighting = random_lighting(384, 8, 120, 5);
     let scene = GpuScene::upload(&ctx, &scene_file).unwrap();
-    let cpu = relight(&scene_file.transport, &scene_file.tints, &lighting).unwrap();
+    let cpu = relight(&scene_file, &lighting).unwrap();
     let frame = scene.render(&lighting, &camera, GpuOutput::Linear).unwrap();
     assert_eq!((frame.width, frame.height), (64, 48));
     let GpuPixels::Linear(gpu) = frame.pixels else {
@@ -522,7 +604,7 @@ fn concurrent_frames_share_the_two_slots_correctly() {
                 for frame in 0..6u64 {
                     let lighting =
                         random_lighting(384, 8, 20 + 30 * frame as usize, thread * 100 + frame);
-                    let cpu = relight(&file.transport, &file.tints, &lighting).unwrap();
+                    let cpu = relight(file, &lighting).unwrap();
                     let gpu = scene.radiance(&lighting).unwrap();
                     assert!(
                         max_relative(&gpu, &cpu, 1e-3) < 1e-4,

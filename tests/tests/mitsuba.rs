@@ -70,7 +70,7 @@ fn pixel_relighting_matches_mitsuba_references() {
                 exposure_ev: 0.0,
             },
         );
-        let ours = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+        let ours = server::relight(&file, &proj.exact()).unwrap();
         let reference = read_exr(&data(&format!("mitsuba/renders/{config}.exr"))).unwrap();
         let eb = masked_relative_l2(&ours, &reference.rgb, &bunny);
         let eg = masked_relative_l2(&ours, &reference.rgb, &ground);
@@ -114,7 +114,7 @@ fn glossy_pixel_relighting_matches_mitsuba_reference() {
         file.transport.layout,
         EnvironmentTransform::default(),
     );
-    let ours = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let ours = server::relight(&file, &proj.exact()).unwrap();
     let reference = read_exr(&data(
         "mitsuba/renders/bunny_roughplastic_a0.2_sunset_rot0.exr",
     ))

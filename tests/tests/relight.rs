@@ -55,7 +55,7 @@ fn full_lighting_without_truncation_equals_brute_force() {
     )
     .unwrap();
     let proj = sunset(file.transport.layout, 30.0);
-    let fast = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let fast = server::relight(&file, &proj.exact()).unwrap();
     let reference = brute_force(&dense, &proj.cubemap);
     let err = relative_l2(&fast, &reference);
     assert!(err < 1e-4, "relative error {err}");
@@ -70,10 +70,7 @@ fn full_lighting_without_truncation_equals_brute_force() {
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let err = relative_l2(
-        &server::relight(&q.transport, &q.tints, &proj.exact()).unwrap(),
-        &reference,
-    );
+    let err = relative_l2(&server::relight(&q, &proj.exact()).unwrap(), &reference);
     assert!(err < 1e-3, "i16 relative error {err}");
 }
 
@@ -110,7 +107,7 @@ fn unoccluded_convex_object_under_unit_radiance_returns_its_albedo() {
     );
     // A constant cubemap has only the six scaling coefficients.
     assert_eq!(lighting.terms.len(), 6);
-    let out = server::relight(&file.transport, &file.tints, &lighting).unwrap();
+    let out = server::relight(&file, &lighting).unwrap();
     for r in out {
         for (c, a) in [0.3f32, 0.5, 0.7].iter().enumerate() {
             assert!((r[c] / a - 1.0).abs() < 5e-3, "{r:?}");
@@ -149,7 +146,7 @@ fn shadow_falls_where_the_geometry_says() {
     };
     let proj =
         ProjectedEnvironment::new(&env, file.transport.layout, EnvironmentTransform::default());
-    let out = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let out = server::relight(&file, &proj.exact()).unwrap();
     let floor = &scene.mesh.objects[0];
     let (mut shadow, mut lit) = (Vec::new(), Vec::new());
     for v in floor.vertices.clone() {
@@ -181,18 +178,15 @@ fn relit_error_falls_as_lighting_terms_rise() {
     )
     .unwrap();
     let proj = sunset(file.transport.layout, 0.0);
-    let exact = server::relight(&file.transport, &file.tints, &proj.exact()).unwrap();
+    let exact = server::relight(&file, &proj.exact()).unwrap();
     for w in Weighting::ALL {
         let errors: Vec<f64> = [50, 200, 1000, 4000]
             .iter()
             .map(|&n| {
                 let l = proj
-                    .approximate(n, w, Some(&file.transport.column_weights))
+                    .approximate(n, w, Some(&file.column_weights()))
                     .unwrap();
-                relative_l2(
-                    &server::relight(&file.transport, &file.tints, &l).unwrap(),
-                    &exact,
-                )
+                relative_l2(&server::relight(&file, &l).unwrap(), &exact)
             })
             .collect();
         println!("{}: {errors:?}", w.name());
@@ -216,13 +210,7 @@ fn bad_lighting_gets_its_own_error() {
     )
     .unwrap();
     let t = |index, v: f32| protocol::LightingTerm { index, rgb: [v; 3] };
-    let run = |resolution, terms| {
-        server::relight(
-            &file.transport,
-            &file.tints,
-            &SparseLighting { resolution, terms },
-        )
-    };
+    let run = |resolution, terms| server::relight(&file, &SparseLighting { resolution, terms });
     assert!(matches!(
         run(16, vec![]),
         Err(RelightError::Lighting(LightingError::ResolutionMismatch {
@@ -353,8 +341,8 @@ fn interreflection_adds_light_within_the_furnace_bound() {
         layout,
         &protocol::haar::forward_cubemap(layout, &cube.texels),
     );
-    let a = server::relight(&direct.transport, &direct.tints, &lighting).unwrap();
-    let b = server::relight(&bounced.transport, &bounced.tints, &lighting).unwrap();
+    let a = server::relight(&direct, &lighting).unwrap();
+    let b = server::relight(&bounced, &lighting).unwrap();
     let bunny = &scene.mesh.objects[0];
     let mut gained = 0;
     for v in bunny.vertices.clone() {
@@ -373,4 +361,213 @@ fn interreflection_adds_light_within_the_furnace_bound() {
         "{gained} of {} vertices gained light",
         bunny.vertices.len()
     );
+}
+
+/// A white floor (x, z in [-1, 1], y = 0) meeting a red wall (z = -1, y in [0, 2], facing +Z).
+const CORNER: &str = r#"
+name = "corner"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 16 }
+material = "white"
+[[objects]]
+name = "wall"
+plane = { size = 2.0, subdivisions = 16 }
+rotation_x_deg = 90.0
+translation = [0.0, 1.0, -1.0]
+material = "red"
+[materials.white]
+type = "lambertian"
+albedo = [0.8, 0.8, 0.8]
+[materials.red]
+type = "lambertian"
+albedo = [0.8, 0.1, 0.1]
+"#;
+
+/// Unit radiance from every direction, every coefficient.
+fn unit_lighting(layout: CubemapLayout) -> SparseLighting {
+    let cube = HaarCubemap::constant(layout, [1.0; 3]);
+    SparseLighting::from_dense(
+        layout,
+        &protocol::haar::forward_cubemap(layout, &cube.texels),
+    )
+}
+
+fn corner_camera() -> protocol::Camera {
+    protocol::Camera {
+        origin: [0.0, 1.2, 2.2],
+        target: [0.0, 0.4, -0.6],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 50.0,
+        width: 24,
+        height: 24,
+    }
+}
+
+#[test]
+fn coloured_interreflection_equals_brute_force_for_both_receiver_kinds() {
+    let scene = scene_from(CORNER);
+    let wall = &scene.mesh.objects[1];
+    // rotation_x_deg = 90 turns the plane's +Y normal to +Z.
+    let n = scene.mesh.normals[wall.vertices.start as usize];
+    assert!((n - Vec3::Z).length() < 1e-6, "{n}");
+    let settings = BakeSettings {
+        bounces: 2,
+        ..exact_settings(8)
+    };
+    for spec in [
+        ReceiverSpec::Vertices,
+        ReceiverSpec::Pixels(corner_camera()),
+    ] {
+        let dense = bake_texel_rows(&scene, &spec, &settings).unwrap();
+        let file = bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        let indirect = file
+            .indirect
+            .as_ref()
+            .expect("a red wall bakes RGB bounced light");
+        assert_eq!(indirect.channels(), 3);
+        assert!(dense.indirect.is_some());
+        let proj = sunset(file.transport.layout, 70.0);
+        let fast = server::relight(&file, &proj.exact()).unwrap();
+        let reference = brute_force(&dense, &proj.cubemap);
+        let err = relative_l2(&fast, &reference);
+        assert!(err < 1e-4, "{spec:?}: relative L2 {err}");
+        // Without the indirect matrix the result is the direct light alone: the bounce matters.
+        let direct =
+            server::evaluate::relight_transport(&file.transport, &file.tints, None, &proj.exact())
+                .unwrap();
+        assert!(relative_l2(&direct, &reference) > 0.02, "{spec:?}");
+    }
+}
+
+#[test]
+fn a_red_wall_bleeds_red_onto_a_white_floor() {
+    let scene = scene_from(CORNER);
+    let settings = |bounces| BakeSettings {
+        bounces,
+        samples_per_texel: 4,
+        ..exact_settings(16)
+    };
+    let relit = |bounces| {
+        let file = bake(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &settings(bounces),
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
+        server::relight(&file, &unit_lighting(file.transport.layout)).unwrap()
+    };
+    let (direct, bounced) = (relit(0), relit(2));
+    let floor = scene.mesh.objects[0].vertices.clone();
+    let (mut near, mut far) = (Vec::new(), Vec::new());
+    for v in floor {
+        let (p, d, b) = (
+            scene.mesh.positions[v as usize],
+            direct[v as usize],
+            bounced[v as usize],
+        );
+        // Direct light on a white floor is white; bounced light only adds, and a floor of albedo
+        // 0.8 under unit radiance stays below 0.8 in every channel (the furnace bound).
+        assert!(
+            (d[0] - d[1]).abs() < 1e-5 && (d[1] - d[2]).abs() < 1e-5,
+            "{d:?}"
+        );
+        for c in 0..3 {
+            assert!(
+                b[c] >= d[c] - 1e-5 && b[c] <= 0.8 * 1.005,
+                "vertex {v}: {d:?} -> {b:?}"
+            );
+        }
+        // Green and blue bounce off the wall at a tenth of red's strength.
+        let excess = b[0] - b[1];
+        assert!((b[1] - b[2]).abs() < 1e-4, "{b:?}");
+        if p.x.abs() < 0.5 && p.z < -0.8 {
+            near.push(excess);
+        } else if p.x.abs() < 0.5 && p.z > 0.8 {
+            far.push(excess);
+        }
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    assert!(!near.is_empty() && !far.is_empty());
+    // Beside the wall it fills about half of the floor's cosine-weighted view (form factor F ≈ 0.5)
+    // and its radiance is about 0.5 · albedo, so the red excess is near 0.8 · F · (0.8 − 0.1) · 0.5
+    // ≈ 0.14 at its foot; two units away F is about 0.1 (measured: 0.108 and 0.039).
+    assert!(
+        mean(&near) > 0.07,
+        "red excess beside the wall {}",
+        mean(&near)
+    );
+    assert!(
+        mean(&near) > 2.0 * mean(&far),
+        "near {} far {}",
+        mean(&near),
+        mean(&far)
+    );
+}
+
+#[test]
+fn grey_surfaces_fold_bounces_into_the_scalar_transport_and_agree_with_the_rgb_path() {
+    // A grey wall folds its bounced light into the scalar matrix; a wall a hair off grey takes the
+    // RGB path. Both must give the same light.
+    let grey = CORNER.replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.5]");
+    let off = CORNER.replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.50001]");
+    let settings = BakeSettings {
+        bounces: 2,
+        ..exact_settings(8)
+    };
+    let bake_of = |text: &str| {
+        bake(
+            &scene_from(text),
+            &ReceiverSpec::Vertices,
+            &settings,
+            &ProgressBar::hidden(),
+        )
+        .unwrap()
+    };
+    let (a, b) = (bake_of(&grey), bake_of(&off));
+    assert!(a.indirect.is_none() && b.indirect.is_some());
+    let proj = sunset(a.transport.layout, 10.0);
+    let (x, y) = (
+        server::relight(&a, &proj.exact()).unwrap(),
+        server::relight(&b, &proj.exact()).unwrap(),
+    );
+    let err = relative_l2(&y, &x);
+    assert!(err < 1e-4, "relative L2 {err}");
+}
+
+#[test]
+fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks() {
+    let scene = scene_from(CORNER);
+    let settings = BakeSettings {
+        resolution: 8,
+        bounces: 1,
+        ..BakeSettings::default()
+    };
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let bytes = file.to_bytes();
+    let back = TransportFile::from_bytes(&bytes, "t").unwrap();
+    assert_eq!(back, file);
+    assert!(back.transport_bytes() > back.transport.bytes());
+    // An indirect matrix cut into other blocks than the direct one's is refused on read.
+    let mut wrong = file.clone();
+    let rows: Vec<Vec<(u32, [f32; 3])>> = (0..file.meta.receivers).map(|_| Vec::new()).collect();
+    wrong.indirect = Some(scenes::transport::SparseTransport::from_rows(
+        file.transport.layout,
+        &rows,
+        100,
+        Quantization::I16,
+    ));
+    match TransportFile::from_bytes(&wrong.to_bytes(), "t") {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert!(what.contains("blocks differ"), "{what}")
+        }
+        other => panic!("expected Malformed, got {other:?}"),
+    }
 }

@@ -18,6 +18,10 @@
 //! warp read consecutive values. Quantized values are `i16` codes, two per `u32` word (code `k` in
 //! the low half of word `k / 2` when `k` is even), scaled by the block's per-column scale in
 //! `scales[t.scale_base + i]`; f32 values are one word each and `scales` is the single value 1.
+//!
+//! An RGB matrix ([`scenes::transport::TransportFile::indirect`]) has three values per entry: entry
+//! `k`'s channel `c` is value `3k + c`, with scale `scales[t.scale_base + 3i + c]`. Its kernel adds
+//! into the radiance the scalar matrix's kernel wrote (no tint).
 
 use rayon::prelude::*;
 use scenes::transport::{BlockValues, SparseTransport};
@@ -77,6 +81,8 @@ pub struct TiledTransport {
     pub receivers: u32,
     /// 1 for quantized values (i16 codes), 2 for f32 values (the kernel's `entry_words` flag).
     pub entry_words: u32,
+    /// Values per entry: 1 (scalar matrix) or 3 (RGB matrix; the kernel's `CHANNELS`).
+    pub channels: u32,
     /// Chunks covering the receivers in order.
     pub chunks: Vec<TileChunk>,
     /// Per block, per column: the value of code 1 (quantized); `[1.0]` for f32.
@@ -87,7 +93,7 @@ pub struct TiledTransport {
 struct BuiltTile {
     desc: TileDesc,
     records: Vec<u32>,
-    /// i16 codes or f32 bits, one per entry.
+    /// i16 codes or f32 bits, `channels` per entry.
     values: Vec<u32>,
 }
 
@@ -100,11 +106,15 @@ impl TiledTransport {
             .blocks
             .first()
             .is_none_or(|b| matches!(b.values, BlockValues::I16 { .. }));
+        let channels = transport.channels() as usize;
         let mut scales = Vec::new();
         let mut jobs = Vec::new();
         for (b, block) in transport.blocks.iter().enumerate() {
             if let BlockValues::I16 { scales: s, .. } = &block.values {
-                scales.extend_from_slice(s);
+                // The CPU's channel planes become per-column channel triples.
+                scales.extend(
+                    (0..columns * channels).map(|k| s[(k % channels) * columns + k / channels]),
+                );
             }
             for start in (0..block.receivers).step_by(TILE_RECEIVERS as usize) {
                 jobs.push((b, start));
@@ -117,6 +127,7 @@ impl TiledTransport {
             .par_iter()
             .map(|&(b, start)| {
                 let block = &transport.blocks[b];
+                let entries = block.entries();
                 let end = (start + TILE_RECEIVERS).min(block.receivers);
                 let mut records = Vec::with_capacity(columns * RECORD_WORDS);
                 let mut values = Vec::new();
@@ -133,10 +144,13 @@ impl TiledTransport {
                     for k in lo..hi {
                         let r = block.rows[k] as u32 - start;
                         mask[r as usize / 32] |= 1 << (r % 32);
-                        values.push(match &block.values {
-                            BlockValues::I16 { codes, .. } => codes[k] as u16 as u32,
-                            BlockValues::F32(v) => v[k].to_bits(),
-                        });
+                        for c in 0..channels {
+                            let k = c * entries + k;
+                            values.push(match &block.values {
+                                BlockValues::I16 { codes, .. } => codes[k] as u16 as u32,
+                                BlockValues::F32(v) => v[k].to_bits(),
+                            });
+                        }
                     }
                     let mut prefix = [0u32; 2];
                     let mut seen = 0u32;
@@ -146,7 +160,7 @@ impl TiledTransport {
                     }
                     records.extend_from_slice(&mask);
                     records.extend_from_slice(&prefix);
-                    records.push((values.len() - (hi - lo)) as u32);
+                    records.push((values.len() / channels - (hi - lo)) as u32);
                     records.push((hi - lo) as u32);
                 }
                 BuiltTile {
@@ -154,7 +168,11 @@ impl TiledTransport {
                         first_receiver: block.first_receiver + start,
                         receivers: end - start,
                         record_base: 0,
-                        scale_base: if quantized { (b * columns) as u32 } else { 0 },
+                        scale_base: if quantized {
+                            (b * columns * channels) as u32
+                        } else {
+                            0
+                        },
                     },
                     records,
                     values,
@@ -195,7 +213,8 @@ impl TiledTransport {
             let mut desc = tile.desc;
             desc.record_base = (chunk.records.len() / RECORD_WORDS) as u32;
             chunk.tiles.push(desc);
-            let base = chunk_values as u32;
+            // Records count entries; a chunk holds `channels` values per entry.
+            let base = (chunk_values / channels) as u32;
             chunk
                 .records
                 .extend(tile.records.chunks_exact(RECORD_WORDS).flat_map(|r| {
@@ -220,6 +239,7 @@ impl TiledTransport {
             columns: columns as u32,
             receivers: transport.receivers,
             entry_words: if quantized { 1 } else { 2 },
+            channels: channels as u32,
             chunks,
             scales,
         })
@@ -237,11 +257,13 @@ impl TiledTransport {
 
     /// Relights on the CPU from this layout, exactly as the kernel does (same indexing, same order
     /// of operations): the reference that pins the layout down independently of any device.
+    /// `tints` apply to a scalar matrix; an RGB matrix's result is untinted (`tints` unused).
     pub fn relight_reference(
         &self,
         tints: &[[f32; 3]],
         lighting: &protocol::SparseLighting,
     ) -> Vec<[f32; 3]> {
+        let channels = self.channels as usize;
         let mut dense = vec![[0f32; 3]; self.columns as usize];
         let mut terms: Vec<u32> = lighting.terms.iter().map(|t| t.index).collect();
         terms.sort_unstable();
@@ -262,28 +284,34 @@ impl TiledTransport {
                             continue;
                         }
                         let prefix = (rec[MASK_WORDS + word / 4] >> (8 * (word % 4))) & 0xff;
-                        let k = (rec[MASK_WORDS + 2] + prefix + (mask & (bit - 1)).count_ones())
+                        let entry = (rec[MASK_WORDS + 2] + prefix + (mask & (bit - 1)).count_ones())
                             as usize;
-                        let (scale, v) = if self.entry_words == 1 {
-                            let w = chunk.values[k / 2];
-                            let code = if k.is_multiple_of(2) {
-                                w as u16
+                        let value = |c: usize| {
+                            let k = entry * channels + c;
+                            if self.entry_words == 1 {
+                                let w = chunk.values[k / 2];
+                                let code = if k.is_multiple_of(2) {
+                                    w as u16
+                                } else {
+                                    (w >> 16) as u16
+                                };
+                                let s = tile.scale_base as usize + i as usize * channels + c;
+                                (self.scales[s], code as i16 as f32)
                             } else {
-                                (w >> 16) as u16
-                            };
-                            (
-                                self.scales[tile.scale_base as usize + i as usize],
-                                code as i16 as f32,
-                            )
-                        } else {
-                            (1.0, f32::from_bits(chunk.values[k]))
+                                (1.0, f32::from_bits(chunk.values[k]))
+                            }
                         };
                         for c in 0..3 {
+                            let (scale, v) = value(if channels == 3 { c } else { 0 });
                             acc[c] += dense[i as usize][c] * scale * v;
                         }
                     }
                     let g = tile.first_receiver as usize + lid;
-                    out[g] = std::array::from_fn(|c| acc[c] * tints[g][c]);
+                    out[g] = if channels == 3 {
+                        acc
+                    } else {
+                        std::array::from_fn(|c| acc[c] * tints[g][c])
+                    };
                 }
             }
         }
@@ -300,9 +328,10 @@ pub fn bytes_read(transport: &SparseTransport, lighting: &protocol::SparseLighti
     let mut value_bytes = 0u64;
     for b in &transport.blocks {
         let tiles = b.receivers.div_ceil(TILE_RECEIVERS) as u64;
+        let ch = b.channels as u64;
         let (per, tile_term) = match b.values {
-            BlockValues::I16 { .. } => (2, RECORD_WORDS as u64 * 4 + 4),
-            BlockValues::F32(_) => (4, RECORD_WORDS as u64 * 4),
+            BlockValues::I16 { .. } => (2 * ch, RECORD_WORDS as u64 * 4 + 4 * ch),
+            BlockValues::F32(_) => (4 * ch, RECORD_WORDS as u64 * 4),
         };
         per_tile_term += tiles * tile_term;
         for t in &lighting.terms {
@@ -321,22 +350,36 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use scenes::transport::Quantization;
 
-    /// A random sparse transport: `receivers` rows over a 6×8×8 basis, about 30% dense.
-    fn random_transport(receivers: usize, block: u32, q: Quantization) -> SparseTransport {
+    /// A random sparse transport: `receivers` rows over a 6×8×8 basis, about 30% dense; RGB with
+    /// `rgb`.
+    fn random_transport(
+        receivers: usize,
+        block: u32,
+        q: Quantization,
+        rgb: bool,
+    ) -> SparseTransport {
         let layout = CubemapLayout::new(8).unwrap();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
-        let rows: Vec<Vec<(u32, f32)>> = (0..receivers)
+        let rows: Vec<Vec<(u32, [f32; 3])>> = (0..receivers)
             .map(|_| {
                 let mut row = Vec::new();
                 for i in 0..layout.texel_count() as u32 {
                     if rng.gen_bool(0.3) {
-                        row.push((i, rng.gen_range(-1.0..1.0)));
+                        row.push((i, std::array::from_fn(|_| rng.gen_range(-1.0..1.0))));
                     }
                 }
                 row
             })
             .collect();
-        SparseTransport::from_rows(layout, &rows, block, q)
+        if rgb {
+            SparseTransport::from_rows(layout, &rows, block, q)
+        } else {
+            let scalar: Vec<Vec<(u32, f32)>> = rows
+                .iter()
+                .map(|r| r.iter().map(|&(i, v)| (i, v[0])).collect())
+                .collect();
+            SparseTransport::from_rows(layout, &scalar, block, q)
+        }
     }
 
     fn random_lighting(columns: usize, terms: usize) -> SparseLighting {
@@ -361,15 +404,30 @@ mod tests {
     #[test]
     fn tiled_layout_relights_like_the_cpu_kernel() {
         // Blocks of 1,000 receivers: tiles do not align with blocks, and the last tile is partial.
-        for q in [Quantization::F32, Quantization::I16] {
-            let t = random_transport(2_300, 1_000, q);
+        // Scalar and RGB matrices alike; the RGB one's result is checked as the indirect part of a
+        // file whose direct part is zero.
+        for (q, rgb) in [
+            (Quantization::F32, false),
+            (Quantization::I16, false),
+            (Quantization::F32, true),
+            (Quantization::I16, true),
+        ] {
+            let t = random_transport(2_300, 1_000, q, rgb);
             let tints: Vec<[f32; 3]> = (0..2_300)
                 .map(|r| [1.0, 0.5, 0.25 + r as f32 * 1e-4])
                 .collect();
             let lighting = random_lighting(t.layout.texel_count(), 100);
-            let expected = crate::relight(&t, &tints, &lighting).unwrap();
+            let expected = if rgb {
+                let none: Vec<Vec<(u32, f32)>> = vec![Vec::new(); 2_300];
+                let zero = SparseTransport::from_rows(t.layout, &none, 1_000, q);
+                crate::evaluate::relight_transport(&zero, &tints, Some(&t), &lighting)
+            } else {
+                crate::evaluate::relight_transport(&t, &tints, None, &lighting)
+            }
+            .unwrap();
             // A small binding forces several chunks.
-            let tiled = TiledTransport::new(&t, 256 << 10).unwrap();
+            let tiled = TiledTransport::new(&t, if rgb { 1 << 20 } else { 256 << 10 }).unwrap();
+            assert_eq!(tiled.channels, if rgb { 3 } else { 1 });
             assert!(tiled.chunks.len() > 1, "{} chunks", tiled.chunks.len());
             let got = tiled.relight_reference(&tints, &lighting);
             for (g, e) in got.iter().zip(&expected) {
@@ -392,7 +450,7 @@ mod tests {
 
     #[test]
     fn a_tile_larger_than_the_binding_is_refused() {
-        let t = random_transport(600, 1_000, Quantization::I16);
+        let t = random_transport(600, 1_000, Quantization::I16, false);
         assert!(matches!(
             TiledTransport::new(&t, 1024),
             Err(LayoutError::TileTooLarge { .. })

@@ -83,9 +83,8 @@ pub struct AdapterSummary {
 
 /// Compiled pipelines, shared by every scene on the device.
 pub(crate) struct Pipelines {
-    /// The relight kernel for quantized (i16) and for f32 values.
-    pub relight_i16: wgpu::ComputePipeline,
-    pub relight_f32: wgpu::ComputePipeline,
+    /// The relight kernel's variants, see [`Pipelines::relight_for`].
+    pub relight: [wgpu::ComputePipeline; 4],
     pub relight_layout: wgpu::BindGroupLayout,
     pub scatter: wgpu::ComputePipeline,
     pub scatter_layout: wgpu::BindGroupLayout,
@@ -93,6 +92,14 @@ pub(crate) struct Pipelines {
     pub raster_layout: wgpu::BindGroupLayout,
     pub tonemap: wgpu::ComputePipeline,
     pub tonemap_layout: wgpu::BindGroupLayout,
+}
+
+impl Pipelines {
+    /// The relight kernel for a matrix of `channels` values per entry (1 or 3), quantized (i16) or
+    /// f32.
+    pub fn relight_for(&self, channels: u32, quantized: bool) -> &wgpu::ComputePipeline {
+        &self.relight[usize::from(channels == 3) * 2 + usize::from(!quantized)]
+    }
 }
 
 /// Colour target of the vertex rasterizer: linear radiance.
@@ -438,16 +445,20 @@ impl Pipelines {
                 cache: None,
             })
         };
-        let relight = |quantized: bool| {
+        let relight_variant = |k: usize| {
+            let (channels, quantized) = ([1.0, 3.0][k / 2], k.is_multiple_of(2));
             compute_pipeline(
                 "relight",
                 include_str!("shaders/relight.wgsl"),
                 "relight",
                 &relight_layout,
-                &[("QUANTIZED", if quantized { 1.0 } else { 0.0 })],
+                &[
+                    ("QUANTIZED", if quantized { 1.0 } else { 0.0 }),
+                    ("CHANNELS", channels),
+                ],
             )
         };
-        let (relight_i16, relight_f32) = (relight(true), relight(false));
+        let relight = std::array::from_fn(relight_variant);
         let scatter = compute_pipeline(
             "scatter",
             include_str!("shaders/scatter.wgsl"),
@@ -520,8 +531,7 @@ impl Pipelines {
             cache: None,
         });
         Self {
-            relight_i16,
-            relight_f32,
+            relight,
             relight_layout,
             scatter,
             scatter_layout,

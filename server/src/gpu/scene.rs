@@ -73,6 +73,15 @@ struct ChunkBuffers {
     workgroups: u32,
 }
 
+/// One transport matrix on the device (the file's scalar matrix, then its RGB indirect one if
+/// any): its chunks, one dispatch each, in this order every frame.
+struct GpuMatrix {
+    chunks: Vec<ChunkBuffers>,
+    scales: wgpu::Buffer,
+    channels: u32,
+    quantized: bool,
+}
+
 /// `struct FrameParams` in the shaders.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -137,7 +146,8 @@ struct FrameSlot {
     radiance: wgpu::Buffer,
     camera: wgpu::Buffer,
     tone: wgpu::Buffer,
-    relight_groups: Vec<wgpu::BindGroup>,
+    /// Per matrix, per chunk.
+    relight_groups: Vec<Vec<wgpu::BindGroup>>,
     scatter_group: wgpu::BindGroup,
     raster_group: wgpu::BindGroup,
     targets: Option<Targets>,
@@ -155,7 +165,7 @@ pub struct GpuScene {
     columns: u32,
     resolution: u32,
     entry_words: u32,
-    chunks: Vec<ChunkBuffers>,
+    matrices: Vec<GpuMatrix>,
     slots: Vec<Mutex<FrameSlot>>,
     last_slot: AtomicUsize,
     bytes: u64,
@@ -167,7 +177,7 @@ impl std::fmt::Debug for GpuScene {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GpuScene")
             .field("bytes", &self.bytes)
-            .field("chunks", &self.chunks.len())
+            .field("matrices", &self.matrices.len())
             .finish()
     }
 }
@@ -181,10 +191,13 @@ impl GpuScene {
         if let Some(reason) = ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
-        let tiled =
-            TiledTransport::new(&file.transport, ctx.limits.max_storage_buffer_binding_size)?;
+        let binding = ctx.limits.max_storage_buffer_binding_size;
+        let mut tiled = vec![TiledTransport::new(&file.transport, binding)?];
+        if let Some(indirect) = &file.indirect {
+            tiled.push(TiledTransport::new(indirect, binding)?);
+        }
         let receivers = file.transport.receivers as u64;
-        let columns = tiled.columns as u64;
+        let columns = tiled[0].columns as u64;
         let geometry_bytes = match &file.geometry {
             ReceiverGeometry::Vertices {
                 positions,
@@ -200,10 +213,11 @@ impl GpuScene {
             + receivers * 16
             + 64
             + 16;
-        let bytes = tiled.bytes() + receivers * 16 + geometry_bytes + SLOTS as u64 * slot_bytes;
+        let transport_bytes: u64 = tiled.iter().map(|t| t.bytes()).sum();
+        let bytes = transport_bytes + receivers * 16 + geometry_bytes + SLOTS as u64 * slot_bytes;
         let largest = tiled
-            .chunks
             .iter()
+            .flat_map(|t| &t.chunks)
             .map(|c| (c.values.len().max(c.records.len()) * 4) as u64)
             .max()
             .unwrap_or(0)
@@ -240,7 +254,7 @@ impl GpuScene {
     fn build(
         ctx: &Arc<GpuContext>,
         file: &TransportFile,
-        tiled: &TiledTransport,
+        tiled: &[TiledTransport],
         bytes: u64,
     ) -> Result<Self, GpuError> {
         let device = &ctx.device;
@@ -258,17 +272,25 @@ impl GpuScene {
             })
         };
         let storage = wgpu::BufferUsages::STORAGE;
-        let chunks: Vec<ChunkBuffers> = tiled
-            .chunks
+        let matrices: Vec<GpuMatrix> = tiled
             .iter()
-            .map(|c| ChunkBuffers {
-                tiles: init("tiles", bytemuck::cast_slice(&c.tiles), storage),
-                records: init("records", bytemuck::cast_slice(&c.records), storage),
-                values: init("values", bytemuck::cast_slice(&c.values), storage),
-                workgroups: c.tiles.len() as u32,
+            .map(|t| GpuMatrix {
+                chunks: t
+                    .chunks
+                    .iter()
+                    .map(|c| ChunkBuffers {
+                        tiles: init("tiles", bytemuck::cast_slice(&c.tiles), storage),
+                        records: init("records", bytemuck::cast_slice(&c.records), storage),
+                        values: init("values", bytemuck::cast_slice(&c.values), storage),
+                        workgroups: c.tiles.len() as u32,
+                    })
+                    .collect(),
+                scales: init("scales", bytemuck::cast_slice(&t.scales), storage),
+                channels: t.channels,
+                quantized: t.entry_words == 1,
             })
             .collect();
-        let scales = init("scales", bytemuck::cast_slice(&tiled.scales), storage);
+        let tiled = &tiled[0];
         let tints: Vec<[f32; 4]> = file.tints.iter().map(|t| [t[0], t[1], t[2], 0.0]).collect();
         let tints = init("tints", bytemuck::cast_slice(&tints), storage);
         let receivers = match &file.geometry {
@@ -332,17 +354,22 @@ impl GpuScene {
                         })
                     };
                 // Bindings in the order of relight.wgsl's declarations.
-                let relight_groups = chunks
+                let relight_groups = matrices
                     .iter()
-                    .map(|c| {
-                        group(
-                            "relight",
-                            &ctx.pipelines.relight_layout,
-                            &[
-                                &params, &c.tiles, &c.records, &c.values, &scales, &terms,
-                                &lighting, &tints, &radiance,
-                            ],
-                        )
+                    .map(|m| {
+                        m.chunks
+                            .iter()
+                            .map(|c| {
+                                group(
+                                    "relight",
+                                    &ctx.pipelines.relight_layout,
+                                    &[
+                                        &params, &c.tiles, &c.records, &c.values, &m.scales,
+                                        &terms, &lighting, &tints, &radiance,
+                                    ],
+                                )
+                            })
+                            .collect()
                     })
                     .collect();
                 let scatter_group = group(
@@ -394,7 +421,7 @@ impl GpuScene {
             columns: tiled.columns,
             resolution: file.transport.layout.resolution(),
             entry_words: tiled.entry_words,
-            chunks,
+            matrices,
             slots,
             last_slot: AtomicUsize::new(0),
             bytes,
@@ -581,14 +608,14 @@ impl GpuScene {
                 pass.set_bind_group(0, &slot.scatter_group, &[]);
                 pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
             }
-            pass.set_pipeline(if self.entry_words == 1 {
-                &pipelines.relight_i16
-            } else {
-                &pipelines.relight_f32
-            });
-            for (chunk, group) in self.chunks.iter().zip(&slot.relight_groups) {
-                pass.set_bind_group(0, group, &[]);
-                pass.dispatch_workgroups(chunk.workgroups, 1, 1);
+            // The scalar matrix writes every receiver's radiance; an RGB matrix after it adds to it
+            // (wgpu orders the dispatches' storage accesses).
+            for (matrix, groups) in self.matrices.iter().zip(&slot.relight_groups) {
+                pass.set_pipeline(pipelines.relight_for(matrix.channels, matrix.quantized));
+                for (chunk, group) in matrix.chunks.iter().zip(groups) {
+                    pass.set_bind_group(0, group, &[]);
+                    pass.dispatch_workgroups(chunk.workgroups, 1, 1);
+                }
             }
         }
         let (Some(output), Some(camera)) = (output, camera) else {

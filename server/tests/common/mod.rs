@@ -57,6 +57,56 @@ pub fn plane_transport() -> TransportFile {
     .unwrap()
 }
 
+/// A white floor meeting a red wall (z = −1, facing +Z), with a camera looking into the corner.
+pub const CORNER_SCENE: &str = r#"
+name = "test-corner"
+default_camera = "corner"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 12 }
+material = "white"
+[[objects]]
+name = "wall"
+plane = { size = 2.0, subdivisions = 12 }
+rotation_x_deg = 90.0
+translation = [0.0, 1.0, -1.0]
+material = "red"
+[materials.white]
+type = "lambertian"
+albedo = [0.8, 0.8, 0.8]
+[materials.red]
+type = "lambertian"
+albedo = [0.8, 0.1, 0.1]
+[cameras.corner]
+origin = [0.0, 1.2, 2.2]
+target = [0.0, 0.4, -0.6]
+up = [0.0, 1.0, 0.0]
+fov_x_deg = 50.0
+width = 96
+height = 72
+"#;
+
+/// The corner scene baked with two bounces of interreflection: a scalar matrix and an RGB
+/// indirect one (the red wall's light on the floor).
+pub fn bounced_corner_transport() -> TransportFile {
+    let scene = Scene::from_manifest(
+        SceneManifest::parse(CORNER_SCENE, PathBuf::from("."), "inline").unwrap(),
+    )
+    .unwrap();
+    bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            bounces: 2,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
 /// The bundled environments.
 pub fn bundled_environments() -> EnvironmentLibrary {
     EnvironmentLibrary::from_dir(

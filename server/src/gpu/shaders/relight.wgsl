@@ -6,6 +6,10 @@
 // popcount(mask bits below r)` among the tile-column's values, which are stored in row order, so the
 // threads of a warp read consecutive values. Each thread accumulates its own receiver in registers:
 // no shared memory, no barriers, no atomics.
+//
+// The same kernel evaluates a scalar matrix (CHANNELS = 1: one value per entry for every channel;
+// the result is tinted and written) and an RGB matrix (CHANNELS = 3: entry k's channel c is value
+// 3k + c; the result is added, untinted, to what the scalar matrix's dispatch wrote).
 
 const TILE: u32 = 256u;
 
@@ -34,9 +38,21 @@ struct Tile {
 @group(0) @binding(7) var<storage, read> tints: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read_write> radiance: array<vec4<f32>>;
 
-// Quantized (i16 codes, two per word) or f32 values: a pipeline constant, so that each variant
-// compiles without the other's branch.
+// Quantized (i16 codes, two per word) or f32 values, scalar or RGB: pipeline constants, so that
+// each variant compiles without the others' branches.
 override QUANTIZED: bool = true;
+override CHANNELS: u32 = 1u;
+
+// Value k of the chunk, before its scale.
+fn value(k: u32) -> f32 {
+    if QUANTIZED {
+        // Code k is the low half of word k/2 when k is even: shift it to the top, then shift back
+        // arithmetically to sign-extend.
+        let w = values[k / 2u];
+        return f32(bitcast<i32>(w << (16u * (1u - (k & 1u)))) >> 16u);
+    }
+    return bitcast<f32>(values[k]);
+}
 
 // Coefficient i's contribution to receiver `lid` of `tile` (zero when the tile column has no entry
 // for it). Branch-free, so that the loads of several terms can be in flight together: an absent
@@ -49,17 +65,19 @@ fn contribution(i: u32, tile: Tile, word: u32, bit: u32) -> vec4<f32> {
     let prefix = (select(info.x, info.y, word >= 4u) >> (8u * (word % 4u))) & 0xffu;
     let k = select(0u, info.z + prefix + countOneBits(mask & (bit - 1u)), present);
     var l = lighting[i];
-    var v: f32;
-    if QUANTIZED {
-        l = l * scales[tile.scale_base + i];
-        // Code k is the low half of word k/2 when k is even: shift it to the top, then shift back
-        // arithmetically to sign-extend.
-        let w = values[k / 2u];
-        v = f32(bitcast<i32>(w << (16u * (1u - (k & 1u)))) >> 16u);
-    } else {
-        v = bitcast<f32>(values[k]);
+    if CHANNELS == 1u {
+        if QUANTIZED {
+            l = l * scales[tile.scale_base + i];
+        }
+        return select(vec4<f32>(0.0), l * value(k), present);
     }
-    return select(vec4<f32>(0.0), l * v, present);
+    let k3 = k * 3u;
+    var v = vec3<f32>(value(k3), value(k3 + 1u), value(k3 + 2u));
+    if QUANTIZED {
+        let s = tile.scale_base + i * 3u;
+        v = v * vec3<f32>(scales[s], scales[s + 1u], scales[s + 2u]);
+    }
+    return select(vec4<f32>(0.0), vec4<f32>(l.xyz * v, 0.0), present);
 }
 
 @compute @workgroup_size(TILE)
@@ -87,6 +105,10 @@ fn relight(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index
     }
     if lid < tile.receivers {
         let g = tile.first_receiver + lid;
-        radiance[g] = vec4<f32>(acc.xyz * tints[g].xyz, 0.0);
+        if CHANNELS == 1u {
+            radiance[g] = vec4<f32>(acc.xyz * tints[g].xyz, 0.0);
+        } else {
+            radiance[g] = radiance[g] + vec4<f32>(acc.xyz, 0.0);
+        }
     }
 }
