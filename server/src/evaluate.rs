@@ -219,8 +219,12 @@ fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
     for t in terms {
         let i = t.index as usize;
         let column = block.column(i);
-        let [r, g, b] =
-            std::array::from_fn(|c| t.rgb[c] * scale(if RGB { c * coeffs + i } else { i }));
+        let [r, g, b] = if RGB {
+            std::array::from_fn(|c| t.rgb[c] * scale(c * coeffs + i))
+        } else {
+            let s = scale(i);
+            t.rgb.map(|c| c * s)
+        };
         let (s, e) = (column.start, column.end);
         let (vr, vg, vb) = (
             &values[plane[0] + s..plane[0] + e],
@@ -229,17 +233,22 @@ fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
         );
         if block.column_is_scattered(i) {
             // Mostly isolated entries: per-entry row indices beat per-run set-up.
-            for (k, &row) in block.rows[s..e].iter().enumerate() {
+            let rows = &block.rows[s..e];
+            let mut add = |row: u16, x: f32, y: f32, z: f32| {
                 let row = row as usize;
-                let x: f32 = vr[k].into();
-                let (y, z): (f32, f32) = if RGB {
-                    (vg[k].into(), vb[k].into())
-                } else {
-                    (x, x)
-                };
                 acc_r[row] += r * x;
                 acc_g[row] += g * y;
                 acc_b[row] += b * z;
+            };
+            if RGB {
+                for ((&row, &x), (&y, &z)) in rows.iter().zip(vr).zip(vg.iter().zip(vb)) {
+                    add(row, x.into(), y.into(), z.into());
+                }
+            } else {
+                for (&row, &x) in rows.iter().zip(vr) {
+                    let x: f32 = x.into();
+                    add(row, x, x, x);
+                }
             }
             continue;
         }
@@ -250,7 +259,12 @@ fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
                 &mut acc_g[first..first + len],
                 &mut acc_b[first..first + len],
             );
-            let (pr, pg, pb) = (&vr[at..at + len], &vg[at..at + len], &vb[at..at + len]);
+            let pr = &vr[at..at + len];
+            let (pg, pb) = if RGB {
+                (&vg[at..at + len], &vb[at..at + len])
+            } else {
+                (pr, pr)
+            };
             // Equal lengths, known to the compiler: no bounds checks, 8-wide with AVX2.
             for k in 0..len {
                 let u: f32 = pr[k].into();
