@@ -363,26 +363,10 @@ fn interreflection_adds_light_within_the_furnace_bound() {
     );
 }
 
-/// A white floor (x, z in [-1, 1], y = 0) meeting a red wall (z = -1, y in [0, 2], facing +Z).
-const CORNER: &str = r#"
-name = "corner"
-[[objects]]
-name = "floor"
-plane = { size = 2.0, subdivisions = 16 }
-material = "white"
-[[objects]]
-name = "wall"
-plane = { size = 2.0, subdivisions = 16 }
-rotation_x_deg = 90.0
-translation = [0.0, 1.0, -1.0]
-material = "red"
-[materials.white]
-type = "lambertian"
-albedo = [0.8, 0.8, 0.8]
-[materials.red]
-type = "lambertian"
-albedo = [0.8, 0.1, 0.1]
-"#;
+/// The colour-bleeding scene (tests/data/corner): a white floor meeting a red wall.
+fn corner_text() -> String {
+    std::fs::read_to_string(data("corner/scene.toml")).unwrap()
+}
 
 /// Unit radiance from every direction, every coefficient.
 fn unit_lighting(layout: CubemapLayout) -> SparseLighting {
@@ -393,20 +377,17 @@ fn unit_lighting(layout: CubemapLayout) -> SparseLighting {
     )
 }
 
+/// The corner scene's camera, at 24×24 pixels.
 fn corner_camera() -> protocol::Camera {
-    protocol::Camera {
-        origin: [0.0, 1.2, 2.2],
-        target: [0.0, 0.4, -0.6],
-        up: [0.0, 1.0, 0.0],
-        fov_x_deg: 50.0,
-        width: 24,
-        height: 24,
-    }
+    let mut camera = scene_from(&corner_text()).manifest.cameras["corner"];
+    camera.width = 24;
+    camera.height = 24;
+    camera
 }
 
 #[test]
 fn coloured_interreflection_equals_brute_force_for_both_receiver_kinds() {
-    let scene = scene_from(CORNER);
+    let scene = scene_from(&corner_text());
     let wall = &scene.mesh.objects[1];
     // rotation_x_deg = 90 turns the plane's +Y normal to +Z.
     let n = scene.mesh.normals[wall.vertices.start as usize];
@@ -442,7 +423,7 @@ fn coloured_interreflection_equals_brute_force_for_both_receiver_kinds() {
 
 #[test]
 fn a_red_wall_bleeds_red_onto_a_white_floor() {
-    let scene = scene_from(CORNER);
+    let scene = scene_from(&corner_text());
     let settings = |bounces| BakeSettings {
         bounces,
         samples_per_texel: 4,
@@ -510,8 +491,8 @@ fn a_red_wall_bleeds_red_onto_a_white_floor() {
 fn grey_surfaces_fold_bounces_into_the_scalar_transport_and_agree_with_the_rgb_path() {
     // A grey wall folds its bounced light into the scalar matrix; a wall a hair off grey takes the
     // RGB path. Both must give the same light.
-    let grey = CORNER.replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.5]");
-    let off = CORNER.replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.50001]");
+    let grey = corner_text().replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.5]");
+    let off = corner_text().replace("[0.8, 0.1, 0.1]", "[0.5, 0.5, 0.50001]");
     let settings = BakeSettings {
         bounces: 2,
         ..exact_settings(8)
@@ -538,7 +519,7 @@ fn grey_surfaces_fold_bounces_into_the_scalar_transport_and_agree_with_the_rgb_p
 
 #[test]
 fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks() {
-    let scene = scene_from(CORNER);
+    let scene = scene_from(&corner_text());
     let settings = BakeSettings {
         resolution: 8,
         bounces: 1,

@@ -44,12 +44,18 @@ pub fn plane_transport() -> TransportFile {
         SceneManifest::parse(PLANE_SCENE, PathBuf::from("."), "inline").unwrap(),
     )
     .unwrap();
+    bake_small(&scene, 0)
+}
+
+/// Vertex transport at 8² per face, one ray per texel.
+fn bake_small(scene: &Scene, bounces: u32) -> TransportFile {
     bake(
-        &scene,
+        scene,
         &ReceiverSpec::Vertices,
         &BakeSettings {
             resolution: 8,
             samples_per_texel: 1,
+            bounces,
             ..BakeSettings::default()
         },
         &ProgressBar::hidden(),
@@ -57,54 +63,11 @@ pub fn plane_transport() -> TransportFile {
     .unwrap()
 }
 
-/// A white floor meeting a red wall (z = −1, facing +Z), with a camera looking into the corner.
-pub const CORNER_SCENE: &str = r#"
-name = "test-corner"
-default_camera = "corner"
-[[objects]]
-name = "floor"
-plane = { size = 2.0, subdivisions = 12 }
-material = "white"
-[[objects]]
-name = "wall"
-plane = { size = 2.0, subdivisions = 12 }
-rotation_x_deg = 90.0
-translation = [0.0, 1.0, -1.0]
-material = "red"
-[materials.white]
-type = "lambertian"
-albedo = [0.8, 0.8, 0.8]
-[materials.red]
-type = "lambertian"
-albedo = [0.8, 0.1, 0.1]
-[cameras.corner]
-origin = [0.0, 1.2, 2.2]
-target = [0.0, 0.4, -0.6]
-up = [0.0, 1.0, 0.0]
-fov_x_deg = 50.0
-width = 96
-height = 72
-"#;
-
-/// The corner scene baked with two bounces of interreflection: a scalar matrix and an RGB
-/// indirect one (the red wall's light on the floor).
+/// The colour-bleeding corner scene of tests/data/corner (a white floor meeting a red wall) baked
+/// with two bounces of interreflection: a scalar matrix and an RGB indirect one.
 pub fn bounced_corner_transport() -> TransportFile {
-    let scene = Scene::from_manifest(
-        SceneManifest::parse(CORNER_SCENE, PathBuf::from("."), "inline").unwrap(),
-    )
-    .unwrap();
-    bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &BakeSettings {
-            resolution: 8,
-            samples_per_texel: 1,
-            bounces: 2,
-            ..BakeSettings::default()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap()
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/data/corner/scene.toml");
+    bake_small(&Scene::load(&path).unwrap(), 2)
 }
 
 /// The bundled environments.
