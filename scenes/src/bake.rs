@@ -63,6 +63,11 @@ pub struct BakeSettings {
     pub seed: u64,
     /// Which Haar coefficients of each row are kept.
     pub truncation: Truncation,
+    /// Which Haar coefficients of each channel's row of the RGB indirect matrix (bounced light off
+    /// coloured surfaces) are kept; `None`: the same as `truncation`. Bounced light is smooth, so a
+    /// coarser rule here costs little accuracy and saves frame time.
+    #[serde(default)]
+    pub indirect_truncation: Option<Truncation>,
     /// How kept values are stored.
     pub quantization: Quantization,
     /// Receivers per transport block (≤ 65,536).
@@ -78,6 +83,7 @@ impl Default for BakeSettings {
             bounces: 0,
             seed: 1,
             truncation: Truncation::Threshold(1e-6),
+            indirect_truncation: None,
             quantization: Quantization::I16,
             block_size: 4096,
         }
@@ -795,6 +801,7 @@ pub fn bake(
     }
     let start = Instant::now();
     let count = spec.receiver_count(scene);
+    let indirect_truncation = settings.indirect_truncation.unwrap_or(settings.truncation);
     type Rows = Vec<std::sync::Mutex<Vec<(u32, f32)>>>;
     let empty = |n: usize| -> Rows { (0..n).map(|_| Default::default()).collect() };
     let (rows, indirect) = (empty(count), empty(count * 3));
@@ -810,7 +817,7 @@ pub fn bake(
             },
             indirect: &|r, c, row| {
                 *indirect[r * 3 + c].lock().unwrap() =
-                    compress_row(layout, row, settings.truncation);
+                    compress_row(layout, row, indirect_truncation);
             },
         },
     );

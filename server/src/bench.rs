@@ -17,7 +17,7 @@ use relight_server::reference::relative_l2;
 use relight_server::render::LoadedScene;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
 use scenes::manifest::SceneManifest;
-use scenes::transport::TransportFile;
+use scenes::transport::{TransportFile, Truncation};
 use scenes::{load_environment, Scene};
 
 /// Which benchmark.
@@ -218,15 +218,33 @@ fn bench_bounces() -> Result<()> {
         bounces,
         ..BakeSettings::default()
     };
+    let coarse = |t: &str| -> Option<Truncation> { Some(t.parse().expect("a truncation")) };
     let runs = [
-        ("direct only", &grey, 0),
-        ("1 bounce, grey ground", &grey, 1),
-        ("1 bounce, terracotta ground", &coloured, 1),
+        ("direct only", &grey, 0, None),
+        ("1 bounce, grey ground", &grey, 1, None),
+        ("1 bounce, terracotta ground", &coloured, 1, None),
+        (
+            "  indirect threshold:1e-5",
+            &coloured,
+            1,
+            coarse("threshold:1e-5"),
+        ),
+        (
+            "  indirect threshold:1e-4",
+            &coloured,
+            1,
+            coarse("threshold:1e-4"),
+        ),
+        ("  indirect topk:64", &coloured, 1, coarse("topk:64")),
     ];
     let mut files = Vec::new();
-    for (name, scene, bounces) in runs {
+    for (name, scene, bounces, indirect_truncation) in runs {
         let start = Instant::now();
-        let file = bake_quiet(scene, &ReceiverSpec::Vertices, &settings(bounces))?;
+        let settings = BakeSettings {
+            indirect_truncation,
+            ..settings(bounces)
+        };
+        let file = bake_quiet(scene, &ReceiverSpec::Vertices, &settings)?;
         let secs = start.elapsed().as_secs_f64();
         println!(
             "{name}: bake {secs:.1} s, scalar {:.1} MB, indirect {:.1} MB ({} entries)",
@@ -242,22 +260,41 @@ fn bench_bounces() -> Result<()> {
     let layout = files[0].1.transport.layout;
     let proj = ProjectedEnvironment::new(&env.image, layout, EnvironmentTransform::default());
     let lighting = proj.approximate(200, Weighting::Area, None)?;
-    // Alternate the three files, best of 15 rounds each: side by side under the same noise.
-    let mut best = [f64::MAX; 3];
+    // Alternate the files, best of 15 rounds each: side by side under the same noise.
+    let mut best = vec![f64::MAX; files.len()];
+    let mut images = vec![Vec::new(); files.len()];
     for _ in 0..15 {
         for (k, (_, file)) in files.iter().enumerate() {
             let start = Instant::now();
-            std::hint::black_box(relight_server::relight(file, &lighting)?);
+            images[k] = relight_server::relight(file, &lighting)?;
             best[k] = best[k].min(start.elapsed().as_secs_f64());
         }
     }
+    // Coarser indirect truncations against the full terracotta bake (same lighting).
+    let full = &images[2];
     for (k, (name, _)) in files.iter().enumerate() {
+        let error = if k > 2 {
+            format!(
+                ", relative L2 to the full indirect {:.2e}",
+                relative_l2(&images[k], full)
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "{name}: relight 200 terms {:.3} ms, {:.2}x direct only",
+            "{name}: relight 200 terms {:.3} ms, {:.2}x direct only{error}",
             best[k] * 1e3,
             best[k] / best[0]
         );
     }
+    // What the bounce itself weighs: the terracotta bake without its indirect matrix.
+    let (_, t) = &files[2];
+    let direct =
+        relight_server::evaluate::relight_transport(&t.transport, &t.tints, None, &lighting)?;
+    println!(
+        "terracotta without its indirect matrix: relative L2 {:.3}",
+        relative_l2(&direct, full)
+    );
     println!();
     Ok(())
 }

@@ -56,6 +56,10 @@ struct BakeArgs {
     /// none | threshold:X | topk:K
     #[arg(long, default_value = "threshold:1e-6")]
     truncation: Truncation,
+    /// Truncation of the RGB bounced-light matrix (coloured interreflection), none | threshold:X |
+    /// topk:K per channel; default: --truncation.
+    #[arg(long)]
+    indirect_truncation: Option<Truncation>,
     /// Store values as f32 or i16.
     #[arg(long, default_value = "i16", value_parser = parse_quantization)]
     quantization: Quantization,
@@ -91,6 +95,7 @@ impl BakeArgs {
             bounces: self.bounces,
             seed: self.seed,
             truncation: self.truncation,
+            indirect_truncation: self.indirect_truncation,
             quantization: self.quantization,
             ..BakeSettings::default()
         }

@@ -552,3 +552,43 @@ fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks()
         other => panic!("expected Malformed, got {other:?}"),
     }
 }
+
+#[test]
+fn the_indirect_matrix_takes_its_own_truncation() {
+    let scene = scene_from(&corner_text());
+    let full = BakeSettings {
+        bounces: 1,
+        ..exact_settings(8)
+    };
+    let coarse = BakeSettings {
+        indirect_truncation: Some(Truncation::TopK(8)),
+        ..full.clone()
+    };
+    let bake_with = |s: &BakeSettings| {
+        bake(&scene, &ReceiverSpec::Vertices, s, &ProgressBar::hidden()).unwrap()
+    };
+    let (a, b) = (bake_with(&full), bake_with(&coarse));
+    // The scalar matrix is untouched; each receiver keeps at most 8 coefficients per channel.
+    assert_eq!(a.transport, b.transport);
+    let (ia, ib) = (a.indirect.as_ref().unwrap(), b.indirect.as_ref().unwrap());
+    assert!(
+        ib.entries() <= 3 * 8 * b.meta.receivers as usize,
+        "{}",
+        ib.entries()
+    );
+    assert!(
+        ib.entries() * 4 < ia.entries(),
+        "{} vs {}",
+        ib.entries(),
+        ia.entries()
+    );
+    // The eight largest coefficients per channel of smooth bounced light already carry most of it
+    // (measured: 1.2% relative L2 of the whole result under unit radiance).
+    let lighting = unit_lighting(a.transport.layout);
+    let (x, y) = (
+        server::relight(&a, &lighting).unwrap(),
+        server::relight(&b, &lighting).unwrap(),
+    );
+    let err = relative_l2(&y, &x);
+    assert!(err > 0.0 && err < 0.02, "relative L2 {err}");
+}
