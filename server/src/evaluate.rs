@@ -146,48 +146,158 @@ impl Default for BlockAccumulator {
 }
 
 /// Accumulates one block's radiance (before tints) for sorted, validated `terms`. Entries past the
-/// block's receivers are never touched. Uses AVX2 where the CPU has it (the same operations in the
-/// same order, so the same results).
+/// block's receivers are never touched. Uses AVX2 and FMA where the CPU has them (the same sums in
+/// the same order; fused multiply-adds round once, so results may differ from the portable path in
+/// the last bit).
 pub fn relight_block(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         unsafe { relight_block_avx2(block, terms, acc) };
         return;
     }
     relight_block_portable(block, terms, acc);
 }
 
-/// [`relight_block_portable`] compiled for AVX2 (8-wide vectors for the run loops).
+/// The kernel with its runs added by [`add_run`] (AVX2 and FMA, 8 receivers per instruction).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn relight_block_avx2(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
 ) {
-    relight_block_portable(block, terms, acc);
+    relight_block_with::<true>(block, terms, acc);
+}
+
+/// The kernel in portable Rust (what the compiler vectorizes for the target it was built for).
+pub fn relight_block_portable(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    relight_block_with::<false>(block, terms, acc);
 }
 
 #[inline(always)]
-fn relight_block_portable(
+fn relight_block_with<const SIMD: bool>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
 ) {
     match (&block.values, block.channels) {
-        (BlockValues::F32(values), 1) => accumulate::<_, false>(block, terms, acc, values, |_| 1.0),
-        (BlockValues::F32(values), _) => accumulate::<_, true>(block, terms, acc, values, |_| 1.0),
+        (BlockValues::F32(values), 1) => {
+            accumulate::<_, false, SIMD>(block, terms, acc, values, |_| 1.0)
+        }
+        (BlockValues::F32(values), _) => {
+            accumulate::<_, true, SIMD>(block, terms, acc, values, |_| 1.0)
+        }
         // The column scale is folded into the lighting value once per column.
         (BlockValues::I16 { scales, codes }, 1) => {
-            accumulate::<_, false>(block, terms, acc, codes, |i| scales[i])
+            accumulate::<_, false, SIMD>(block, terms, acc, codes, |i| scales[i])
         }
         (BlockValues::I16 { scales, codes }, _) => {
-            accumulate::<_, true>(block, terms, acc, codes, |k| scales[k])
+            accumulate::<_, true, SIMD>(block, terms, acc, codes, |k| scales[k])
+        }
+    }
+}
+
+/// A stored transport value (f32, or an i16 code).
+trait StoredValue: Copy + Into<f32> {
+    /// Eight consecutive values from `p` as f32 lanes.
+    ///
+    /// # Safety
+    /// `p .. p + 8` must be readable and the CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load8(p: *const Self) -> std::arch::x86_64::__m256;
+}
+
+impl StoredValue for f32 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn load8(p: *const f32) -> std::arch::x86_64::__m256 {
+        std::arch::x86_64::_mm256_loadu_ps(p)
+    }
+}
+
+impl StoredValue for i16 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn load8(p: *const i16) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        _mm256_cvtepi32_ps(_mm256_cvtepi16_epi32(_mm_loadu_si128(p as *const __m128i)))
+    }
+}
+
+/// One run: `acc[c][k] += rgb[c] · values[c][k]` for `k < len`, eight receivers per step. The last,
+/// partial step masks the accumulators and reads values past the run (the next run's, never past
+/// `values[c]`; where fewer than eight remain it finishes one by one). With `RGB` false the three
+/// value slices are the same plane.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn add_run<V: StoredValue, const RGB: bool>(
+    acc: [&mut [f32]; 3],
+    values: [&[V]; 3],
+    len: usize,
+    rgb: [f32; 3],
+) {
+    use std::arch::x86_64::*;
+    assert!((0..3).all(|c| len <= acc[c].len() && len <= values[c].len()));
+    let [ar, ag, ab] = acc.map(|a| a.as_mut_ptr());
+    let [sr, sg, sb] = values.map(|v| v.as_ptr());
+    let [lr, lg, lb] = rgb.map(|l| _mm256_set1_ps(l));
+    // The channels' values at `k` (one load when scalar).
+    let load = |k: usize| {
+        let r = V::load8(sr.add(k));
+        if RGB {
+            (r, V::load8(sg.add(k)), V::load8(sb.add(k)))
+        } else {
+            (r, r, r)
+        }
+    };
+    let mut k = 0;
+    while k + 8 <= len {
+        let (vr, vg, vb) = load(k);
+        _mm256_storeu_ps(
+            ar.add(k),
+            _mm256_fmadd_ps(lr, vr, _mm256_loadu_ps(ar.add(k))),
+        );
+        _mm256_storeu_ps(
+            ag.add(k),
+            _mm256_fmadd_ps(lg, vg, _mm256_loadu_ps(ag.add(k))),
+        );
+        _mm256_storeu_ps(
+            ab.add(k),
+            _mm256_fmadd_ps(lb, vb, _mm256_loadu_ps(ab.add(k))),
+        );
+        k += 8;
+    }
+    if k == len {
+        return;
+    }
+    if (0..3).all(|c| k + 8 <= values[c].len()) {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((len - k) as i32), lanes);
+        let (vr, vg, vb) = load(k);
+        for (p, l, v) in [(ar, lr, vr), (ag, lg, vg), (ab, lb, vb)] {
+            let a = _mm256_maskload_ps(p.add(k), mask);
+            _mm256_maskstore_ps(p.add(k), mask, _mm256_fmadd_ps(l, v, a));
+        }
+    } else {
+        for j in k..len {
+            let v = |s: *const V| -> f32 { (*s.add(j)).into() };
+            *ar.add(j) += rgb[0] * v(sr);
+            *ag.add(j) += rgb[1] * v(if RGB { sg } else { sr });
+            *ab.add(j) += rgb[2] * v(if RGB { sb } else { sr });
         }
     }
 }
@@ -201,7 +311,7 @@ fn relight_block_portable(
 /// plane, shared by the three channels. `scale(c · 6N² + i)` is channel `c`'s scale of column `i`
 /// (only `c` = 0 when scalar).
 #[inline(always)]
-fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
+fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
     acc: &mut BlockAccumulator,
@@ -253,6 +363,28 @@ fn accumulate<V: Copy + Into<f32>, const RGB: bool>(
             continue;
         }
         let mut at = 0;
+        #[cfg(target_arch = "x86_64")]
+        if SIMD {
+            for (first, len) in block.runs.column(i) {
+                // Each channel's values from the run on, to the end of the block's values.
+                let from = |c: usize| &values[plane[c] + s + at..];
+                // SAFETY: SIMD is set only by relight_block_avx2, which needs AVX2 and FMA.
+                unsafe {
+                    add_run::<V, RGB>(
+                        [
+                            &mut acc_r[first..],
+                            &mut acc_g[first..],
+                            &mut acc_b[first..],
+                        ],
+                        [from(0), from(1), from(2)],
+                        len,
+                        [r, g, b],
+                    )
+                };
+                at += len;
+            }
+            continue;
+        }
         for (first, len) in block.runs.column(i) {
             let (x, y, z) = (
                 &mut acc_r[first..first + len],
@@ -380,6 +512,27 @@ mod tests {
                         got[r][k]
                     );
                     assert!(close(direct_only[r][k], direct[k]), "{q:?} receiver {r}");
+                }
+            }
+            // The run-time-selected kernel (AVX2 and FMA here, with masked tails) and the portable
+            // one agree on every block, every column lit, the last column's last run included.
+            let all: Vec<LightingTerm> = (0..c as u32)
+                .map(|index| LightingTerm {
+                    index,
+                    rgb: [0.5, -1.0, 0.25],
+                })
+                .collect();
+            for m in [&t, &b] {
+                for block in &m.blocks {
+                    let (mut fast, mut portable) =
+                        (BlockAccumulator::new(), BlockAccumulator::new());
+                    relight_block(block, &all, &mut fast);
+                    relight_block_portable(block, &all, &mut portable);
+                    for ch in 0..3 {
+                        for (x, y) in fast.rgb[ch].iter().zip(&*portable.rgb[ch]) {
+                            assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "{x} vs {y}");
+                        }
+                    }
                 }
             }
             // Matrices that do not fit together are refused.
