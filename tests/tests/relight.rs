@@ -26,6 +26,17 @@ fn exact_settings(resolution: u32) -> BakeSettings {
     }
 }
 
+/// Bakes vertex receivers without a progress bar.
+fn bake_vertices(scene: &Scene, settings: &BakeSettings) -> TransportFile {
+    bake(
+        scene,
+        &ReceiverSpec::Vertices,
+        settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
 fn scene_from(text: &str) -> Scene {
     Scene::from_manifest(SceneManifest::parse(text, data("mitsuba"), "inline").unwrap()).unwrap()
 }
@@ -47,29 +58,20 @@ fn full_lighting_without_truncation_equals_brute_force() {
     let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
     let settings = exact_settings(16);
     let dense = bake_texel_rows(&scene, &ReceiverSpec::Vertices, &settings).unwrap();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = bake_vertices(&scene, &settings);
     let proj = sunset(file.transport.layout, 30.0);
     let fast = server::relight(&file, &proj.exact()).unwrap();
     let reference = brute_force(&dense, &proj.cubemap);
     let err = relative_l2(&fast, &reference);
     assert!(err < 1e-4, "relative error {err}");
     // 16-bit quantization stays close.
-    let q = bake(
+    let q = bake_vertices(
         &scene,
-        &ReceiverSpec::Vertices,
         &BakeSettings {
             quantization: Quantization::I16,
             ..settings
         },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    );
     let err = relative_l2(&server::relight(&q, &proj.exact()).unwrap(), &reference);
     assert!(err < 1e-3, "i16 relative error {err}");
 }
@@ -88,17 +90,14 @@ albedo = [0.3, 0.5, 0.7]
 #[test]
 fn unoccluded_convex_object_under_unit_radiance_returns_its_albedo() {
     let scene = scene_from(PLANE);
-    let file = bake(
+    let file = bake_vertices(
         &scene,
-        &ReceiverSpec::Vertices,
         &BakeSettings {
             resolution: 16,
             samples_per_texel: 4,
             ..exact_settings(16)
         },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    );
     let layout = file.transport.layout;
     let cube = HaarCubemap::constant(layout, [1.0; 3]);
     let lighting = SparseLighting::from_dense(
@@ -124,17 +123,14 @@ fn shadow_falls_where_the_geometry_says() {
         PLANE.replace("size = 2.0, subdivisions = 8", "size = 4.0, subdivisions = 40")
     );
     let scene = scene_from(&text);
-    let file = bake(
+    let file = bake_vertices(
         &scene,
-        &ReceiverSpec::Vertices,
         &BakeSettings {
             resolution: 32,
             samples_per_texel: 4,
             ..exact_settings(32)
         },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    );
     let (w, h) = (256u32, 128u32);
     let texels = (0..w * h)
         .map(|i| if (i / w) < 4 { [100.0; 3] } else { [0.0; 3] })
@@ -170,13 +166,7 @@ fn shadow_falls_where_the_geometry_says() {
 #[test]
 fn relit_error_falls_as_lighting_terms_rise() {
     let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &exact_settings(32),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = bake_vertices(&scene, &exact_settings(32));
     let proj = sunset(file.transport.layout, 0.0);
     let exact = server::relight(&file, &proj.exact()).unwrap();
     for w in Weighting::ALL {
@@ -202,13 +192,7 @@ fn relit_error_falls_as_lighting_terms_rise() {
 #[test]
 fn bad_lighting_gets_its_own_error() {
     let scene = scene_from(PLANE);
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &exact_settings(8),
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = bake_vertices(&scene, &exact_settings(8));
     let t = |index, v: f32| protocol::LightingTerm { index, rgb: [v; 3] };
     let run = |resolution, terms| server::relight(&file, &SparseLighting { resolution, terms });
     assert!(matches!(
@@ -238,16 +222,13 @@ fn bad_lighting_gets_its_own_error() {
 #[test]
 fn transport_files_round_trip_and_refuse_damage() {
     let scene = scene_from(PLANE);
-    let file = bake(
+    let file = bake_vertices(
         &scene,
-        &ReceiverSpec::Vertices,
         &BakeSettings {
             resolution: 8,
             ..BakeSettings::default()
         },
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    );
     let dir = std::env::temp_dir().join(format!("relight-transport-{}", std::process::id()));
     let path = dir.join("plane.rlt");
     file.write(&path).unwrap();
@@ -313,8 +294,8 @@ fn bake_is_deterministic_for_a_seed() {
         resolution: 8,
         ..BakeSettings::default()
     };
-    let a = bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
-    let b = bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
+    let a = bake_vertices(&scene, &s);
+    let b = bake_vertices(&scene, &s);
     assert_eq!(a.transport, b.transport);
 }
 
@@ -333,8 +314,8 @@ fn interreflection_adds_light_within_the_furnace_bound() {
         bounces: 1,
         ..s0.clone()
     };
-    let direct = bake(&scene, &ReceiverSpec::Vertices, &s0, &ProgressBar::hidden()).unwrap();
-    let bounced = bake(&scene, &ReceiverSpec::Vertices, &s1, &ProgressBar::hidden()).unwrap();
+    let direct = bake_vertices(&scene, &s0);
+    let bounced = bake_vertices(&scene, &s1);
     let layout = direct.transport.layout;
     let cube = HaarCubemap::constant(layout, [1.0; 3]);
     let lighting = SparseLighting::from_dense(
@@ -430,13 +411,7 @@ fn a_red_wall_bleeds_red_onto_a_white_floor() {
         ..exact_settings(16)
     };
     let relit = |bounces| {
-        let file = bake(
-            &scene,
-            &ReceiverSpec::Vertices,
-            &settings(bounces),
-            &ProgressBar::hidden(),
-        )
-        .unwrap();
+        let file = bake_vertices(&scene, &settings(bounces));
         server::relight(&file, &unit_lighting(file.transport.layout)).unwrap()
     };
     let (direct, bounced) = (relit(0), relit(2));
@@ -497,15 +472,7 @@ fn grey_surfaces_fold_bounces_into_the_scalar_transport_and_agree_with_the_rgb_p
         bounces: 2,
         ..exact_settings(8)
     };
-    let bake_of = |text: &str| {
-        bake(
-            &scene_from(text),
-            &ReceiverSpec::Vertices,
-            &settings,
-            &ProgressBar::hidden(),
-        )
-        .unwrap()
-    };
+    let bake_of = |text: &str| bake_vertices(&scene_from(text), &settings);
     let (a, b) = (bake_of(&grey), bake_of(&off));
     assert!(a.indirect.is_none() && b.indirect.is_some());
     let proj = sunset(a.transport.layout, 10.0);
@@ -525,13 +492,7 @@ fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks()
         bounces: 1,
         ..BakeSettings::default()
     };
-    let file = bake(
-        &scene,
-        &ReceiverSpec::Vertices,
-        &settings,
-        &ProgressBar::hidden(),
-    )
-    .unwrap();
+    let file = bake_vertices(&scene, &settings);
     let bytes = file.to_bytes();
     let back = TransportFile::from_bytes(&bytes, "t").unwrap();
     assert_eq!(back, file);
@@ -564,10 +525,7 @@ fn the_indirect_matrix_takes_its_own_truncation() {
         indirect_truncation: Some(Truncation::TopK(8)),
         ..full.clone()
     };
-    let bake_with = |s: &BakeSettings| {
-        bake(&scene, &ReceiverSpec::Vertices, s, &ProgressBar::hidden()).unwrap()
-    };
-    let (a, b) = (bake_with(&full), bake_with(&coarse));
+    let (a, b) = (bake_vertices(&scene, &full), bake_vertices(&scene, &coarse));
     // The scalar matrix is untouched; each receiver keeps at most 8 coefficients per channel.
     assert_eq!(a.transport, b.transport);
     let (ia, ib) = (a.indirect.as_ref().unwrap(), b.indirect.as_ref().unwrap());
