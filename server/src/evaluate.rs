@@ -326,6 +326,11 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
     } else {
         [0; 3]
     };
+    let receivers = block.receivers as usize;
+    // Columns that cover every receiver of the block, gathered four at a time (SIMD, scalar
+    // matrices): the accumulators are then loaded and stored once per four terms.
+    let mut full = [(0usize, [0f32; 3]); 4];
+    let mut gathered = 0;
     for t in terms {
         let i = t.index as usize;
         let column = block.column(i);
@@ -335,6 +340,24 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
             let s = scale(i);
             t.rgb.map(|c| c * s)
         };
+        #[cfg(target_arch = "x86_64")]
+        if SIMD && !RGB && column.len() == receivers {
+            full[gathered] = (column.start, [r, g, b]);
+            gathered += 1;
+            if gathered == 4 {
+                // SAFETY: SIMD is set only by relight_block_avx2, which needs AVX2 and FMA.
+                unsafe {
+                    add_full_columns(
+                        [&mut acc_r[..], &mut acc_g[..], &mut acc_b[..]],
+                        full.map(|(start, _)| &values[start..]),
+                        receivers,
+                        full.map(|(_, rgb)| rgb),
+                    )
+                };
+                gathered = 0;
+            }
+            continue;
+        }
         let (s, e) = (column.start, column.end);
         let (vr, vg, vb) = (
             &values[plane[0] + s..plane[0] + e],
@@ -410,6 +433,81 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
                 z[k] += b * w;
             }
             at += len;
+        }
+    }
+    // The last full columns, fewer than four, one by one.
+    #[cfg(target_arch = "x86_64")]
+    for &(start, rgb) in &full[..gathered] {
+        let column = &values[start..];
+        // SAFETY: as above (`gathered` is only non-zero with SIMD).
+        unsafe {
+            add_run::<V, false>(
+                [&mut acc_r[..], &mut acc_g[..], &mut acc_b[..]],
+                [column, column, column],
+                receivers,
+                rgb,
+            )
+        };
+    }
+}
+
+/// Four columns that each cover every receiver of the block:
+/// `acc[c][k] += Σ_j rgb[j][c] · columns[j][k]` for `k < len`, eight receivers per step, the
+/// accumulators loaded and stored once per step; a partial last step is masked as in [`add_run`].
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn add_full_columns<V: StoredValue>(
+    acc: [&mut [f32]; 3],
+    columns: [&[V]; 4],
+    len: usize,
+    rgb: [[f32; 3]; 4],
+) {
+    use std::arch::x86_64::*;
+    assert!(acc.iter().all(|a| len <= a.len()) && columns.iter().all(|c| len <= c.len()));
+    let [ar, ag, ab] = acc.map(|a| a.as_mut_ptr());
+    let src = columns.map(|c| c.as_ptr());
+    let l = rgb.map(|t| t.map(|x| _mm256_set1_ps(x)));
+    // acc ← acc + Σ_j l[j] v_j for the eight receivers from `k`, through `$load`/`$store`.
+    macro_rules! step {
+        ($k:expr, $load:expr, $store:expr) => {{
+            let k = $k;
+            let (mut r, mut g, mut b) = ($load(ar.add(k)), $load(ag.add(k)), $load(ab.add(k)));
+            for j in 0..4 {
+                let v = V::load8(src[j].add(k));
+                r = _mm256_fmadd_ps(l[j][0], v, r);
+                g = _mm256_fmadd_ps(l[j][1], v, g);
+                b = _mm256_fmadd_ps(l[j][2], v, b);
+            }
+            $store(ar.add(k), r);
+            $store(ag.add(k), g);
+            $store(ab.add(k), b);
+        }};
+    }
+    let mut k = 0;
+    while k + 8 <= len {
+        step!(k, |p| _mm256_loadu_ps(p), |p, v| _mm256_storeu_ps(p, v));
+        k += 8;
+    }
+    if k == len {
+        return;
+    }
+    if columns.iter().all(|c| k + 8 <= c.len()) {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((len - k) as i32), lanes);
+        step!(k, |p| _mm256_maskload_ps(p, mask), |p, v| {
+            _mm256_maskstore_ps(p, mask, v)
+        });
+    } else {
+        for (j, column) in columns.iter().enumerate() {
+            for i in k..len {
+                let v: f32 = column[i].into();
+                *ar.add(i) += rgb[j][0] * v;
+                *ag.add(i) += rgb[j][1] * v;
+                *ab.add(i) += rgb[j][2] * v;
+            }
         }
     }
 }
