@@ -363,7 +363,6 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         file.transport.layout,
         EnvironmentTransform::default(),
     );
-    let bandwidth = read_bandwidth();
     println!(
         "receivers {}, transport {:.1} MB ({:.0} B/receiver, dense {:.0} B/receiver)",
         file.meta.receivers,
@@ -371,26 +370,30 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         file.transport.bytes() as f64 / file.meta.receivers as f64,
         file.transport.layout.texel_count() as f64 * 4.0
     );
-    println!("read bandwidth (same run): {:.1} GB/s", bandwidth / 1e9);
+    // The yardstick is measured right before and right after each row's frames, and the larger
+    // of the two is the bound: a dip in the yardstick alone cannot flatter the ratio.
     println!(
-        "{:>6} {:>10} {:>12} {:>12} {:>14}",
-        "terms", "ms/frame", "MB read", "GB/s", "of bandwidth"
+        "{:>6} {:>10} {:>12} {:>12} {:>16} {:>14}",
+        "terms", "ms/frame", "MB read", "GB/s", "read GB/s (run)", "of bandwidth"
     );
     for terms in [50, 100, 200, 500, 1000] {
         let lighting = proj.approximate(terms, Weighting::Area, None)?;
         let bytes = bytes_read(&file.transport, &lighting);
+        let before = read_bandwidth();
         let mut best = f64::MAX;
         for _ in 0..20 {
             let start = Instant::now();
             std::hint::black_box(relight_server::relight(&file, &lighting)?);
             best = best.min(start.elapsed().as_secs_f64());
         }
+        let bandwidth = before.max(read_bandwidth());
         let rate = bytes as f64 / best;
         println!(
-            "{terms:>6} {:>10.3} {:>12.2} {:>12.2} {:>13.0}%",
+            "{terms:>6} {:>10.3} {:>12.2} {:>12.2} {:>16.1} {:>13.0}%",
             best * 1e3,
             bytes as f64 / 1e6,
             rate / 1e9,
+            bandwidth / 1e9,
             100.0 * rate / bandwidth
         );
     }
