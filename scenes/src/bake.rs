@@ -115,6 +115,37 @@ pub enum BakeError {
     /// A setting is out of range.
     #[error("invalid bake settings: {0}")]
     Settings(String),
+    /// Interreflection would need more memory than the machine has available.
+    #[error("interreflection needs {needed_mib} MiB of dense vertex rows ({vertices} vertices × {texels} texels), more than the {available_mib} MiB available; lower --resolution, the vertex count or --bounces")]
+    TooLarge {
+        needed_mib: u64,
+        available_mib: u64,
+        vertices: usize,
+        texels: usize,
+    },
+}
+
+/// Bytes of dense vertex rows interreflection holds at its peak: every vertex's direct row, and
+/// the propagation's working rows (three per channel pass; the pixel kernel of a coloured scene
+/// keeps each channel's vertex light, too). Zero without bounces.
+pub fn interreflection_bytes(scene: &Scene, spec: &ReceiverSpec, settings: &BakeSettings) -> u64 {
+    if settings.bounces == 0 {
+        return 0;
+    }
+    let rows: u64 = match (spec, bakes_coloured_interreflection(scene, settings)) {
+        (ReceiverSpec::Pixels(_), true) => 6,
+        _ => 4,
+    };
+    let texels = 6 * (settings.resolution as u64).pow(2);
+    rows * scene.mesh.positions.len() as u64 * texels * 4
+}
+
+/// `MemAvailable` of /proc/meminfo, bytes (`None` where there is no such file).
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 impl BakeSettings {
@@ -798,6 +829,15 @@ pub fn bake(
     let layout = settings.validate()?;
     if let ReceiverSpec::Pixels(c) = spec {
         c.validate(4096).map_err(BakeError::Settings)?;
+    }
+    let needed = interreflection_bytes(scene, spec, settings);
+    if let Some(available) = available_memory().filter(|&a| needed > a) {
+        return Err(BakeError::TooLarge {
+            needed_mib: needed >> 20,
+            available_mib: available >> 20,
+            vertices: scene.mesh.positions.len(),
+            texels: layout.texel_count(),
+        });
     }
     let start = Instant::now();
     let count = spec.receiver_count(scene);

@@ -550,3 +550,36 @@ fn the_indirect_matrix_takes_its_own_truncation() {
     let err = relative_l2(&y, &x);
     assert!(err > 0.0 && err < 0.02, "relative L2 {err}");
 }
+
+#[test]
+fn an_interreflection_bake_beyond_memory_is_refused_before_it_starts() {
+    // 1025² vertices at 6×128² texels: four dense rows per vertex would take 1.6 TB.
+    let scene = scene_from(&PLANE.replace("subdivisions = 8", "subdivisions = 1024"));
+    let settings = BakeSettings {
+        resolution: 128,
+        bounces: 1,
+        ..BakeSettings::default()
+    };
+    let needed = scenes::bake::interreflection_bytes(&scene, &ReceiverSpec::Vertices, &settings);
+    assert_eq!(needed, 4 * 1025 * 1025 * 6 * 128 * 128 * 4);
+    let start = std::time::Instant::now();
+    match bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    ) {
+        Err(scenes::bake::BakeError::TooLarge {
+            vertices, texels, ..
+        }) => assert_eq!((vertices, texels), (1025 * 1025, 6 * 128 * 128)),
+        other => panic!(
+            "expected TooLarge, got {:?}",
+            other.map(|f| f.meta.receivers)
+        ),
+    }
+    assert!(
+        start.elapsed().as_secs() < 30,
+        "refused only after {:?}",
+        start.elapsed()
+    );
+}
