@@ -341,15 +341,15 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
             t.rgb.map(|c| c * s)
         };
         #[cfg(target_arch = "x86_64")]
-        if SIMD && !RGB && column.len() == receivers {
+        if SIMD && column.len() == receivers {
             full[gathered] = (column.start, [r, g, b]);
             gathered += 1;
             if gathered == 4 {
                 // SAFETY: SIMD is set only by relight_block_avx2, which needs AVX2 and FMA.
                 unsafe {
-                    add_full_columns(
+                    add_full_columns::<V, RGB>(
                         [&mut acc_r[..], &mut acc_g[..], &mut acc_b[..]],
-                        full.map(|(start, _)| &values[start..]),
+                        full.map(|(start, _)| plane.map(|p| &values[p + start..])),
                         receivers,
                         full.map(|(_, rgb)| rgb),
                     )
@@ -438,12 +438,11 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
     // The last full columns, fewer than four, one by one.
     #[cfg(target_arch = "x86_64")]
     for &(start, rgb) in &full[..gathered] {
-        let column = &values[start..];
         // SAFETY: as above (`gathered` is only non-zero with SIMD).
         unsafe {
-            add_run::<V, false>(
+            add_run::<V, RGB>(
                 [&mut acc_r[..], &mut acc_g[..], &mut acc_b[..]],
-                [column, column, column],
+                plane.map(|p| &values[p + start..]),
                 receivers,
                 rgb,
             )
@@ -452,23 +451,25 @@ fn accumulate<V: StoredValue, const RGB: bool, const SIMD: bool>(
 }
 
 /// Four columns that each cover every receiver of the block:
-/// `acc[c][k] += Σ_j rgb[j][c] · columns[j][k]` for `k < len`, eight receivers per step, the
+/// `acc[c][k] += Σ_j rgb[j][c] · columns[j][c][k]` for `k < len` (`columns[j][c]`: column `j`'s
+/// channel-`c` values, the same plane thrice when `RGB` is false), eight receivers per step, the
 /// accumulators loaded and stored once per step; a partial last step is masked as in [`add_run`].
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn add_full_columns<V: StoredValue>(
+unsafe fn add_full_columns<V: StoredValue, const RGB: bool>(
     acc: [&mut [f32]; 3],
-    columns: [&[V]; 4],
+    columns: [[&[V]; 3]; 4],
     len: usize,
     rgb: [[f32; 3]; 4],
 ) {
     use std::arch::x86_64::*;
-    assert!(acc.iter().all(|a| len <= a.len()) && columns.iter().all(|c| len <= c.len()));
+    let planes = || columns.iter().flatten();
+    assert!(acc.iter().all(|a| len <= a.len()) && planes().all(|c| len <= c.len()));
     let [ar, ag, ab] = acc.map(|a| a.as_mut_ptr());
-    let src = columns.map(|c| c.as_ptr());
+    let src = columns.map(|c| c.map(|p| p.as_ptr()));
     let l = rgb.map(|t| t.map(|x| _mm256_set1_ps(x)));
     // acc ← acc + Σ_j l[j] v_j for the eight receivers from `k`, through `$load`/`$store`.
     macro_rules! step {
@@ -476,10 +477,15 @@ unsafe fn add_full_columns<V: StoredValue>(
             let k = $k;
             let (mut r, mut g, mut b) = ($load(ar.add(k)), $load(ag.add(k)), $load(ab.add(k)));
             for j in 0..4 {
-                let v = V::load8(src[j].add(k));
-                r = _mm256_fmadd_ps(l[j][0], v, r);
-                g = _mm256_fmadd_ps(l[j][1], v, g);
-                b = _mm256_fmadd_ps(l[j][2], v, b);
+                let vr = V::load8(src[j][0].add(k));
+                let (vg, vb) = if RGB {
+                    (V::load8(src[j][1].add(k)), V::load8(src[j][2].add(k)))
+                } else {
+                    (vr, vr)
+                };
+                r = _mm256_fmadd_ps(l[j][0], vr, r);
+                g = _mm256_fmadd_ps(l[j][1], vg, g);
+                b = _mm256_fmadd_ps(l[j][2], vb, b);
             }
             $store(ar.add(k), r);
             $store(ag.add(k), g);
@@ -494,19 +500,18 @@ unsafe fn add_full_columns<V: StoredValue>(
     if k == len {
         return;
     }
-    if columns.iter().all(|c| k + 8 <= c.len()) {
+    if planes().all(|c| k + 8 <= c.len()) {
         let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((len - k) as i32), lanes);
         step!(k, |p| _mm256_maskload_ps(p, mask), |p, v| {
             _mm256_maskstore_ps(p, mask, v)
         });
     } else {
-        for (j, column) in columns.iter().enumerate() {
+        for (j, [cr, cg, cb]) in columns.iter().enumerate() {
             for i in k..len {
-                let v: f32 = column[i].into();
-                *ar.add(i) += rgb[j][0] * v;
-                *ag.add(i) += rgb[j][1] * v;
-                *ab.add(i) += rgb[j][2] * v;
+                *ar.add(i) += rgb[j][0] * cr[i].into();
+                *ag.add(i) += rgb[j][1] * cg[i].into();
+                *ab.add(i) += rgb[j][2] * cb[i].into();
             }
         }
     }
@@ -630,6 +635,33 @@ mod tests {
                         for (x, y) in fast.rgb[ch].iter().zip(&*portable.rgb[ch]) {
                             assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "{x} vs {y}");
                         }
+                    }
+                }
+            }
+            // Every column full and a receiver count that is not a multiple of eight: the last
+            // columns' tails run into the end of the values (the one-by-one fallback).
+            let dense: Vec<Vec<(u32, [f32; 3])>> = (0..1_003)
+                .map(|r| {
+                    (0..c as u32)
+                        .map(|i| (i, [1.0 + r as f32 * 1e-3, -0.5, i as f32 * 1e-2]))
+                        .collect()
+                })
+                .collect();
+            let dense_scalar: Vec<Vec<(u32, f32)>> = dense
+                .iter()
+                .map(|row| row.iter().map(|&(i, v)| (i, v[0])).collect())
+                .collect();
+            let d3 = SparseTransport::from_rows(layout, &dense, 1_024, q);
+            let d1 = SparseTransport::from_rows(layout, &dense_scalar, 1_024, q);
+            for m in [&d1, &d3] {
+                let (mut fast, mut portable) = (BlockAccumulator::new(), BlockAccumulator::new());
+                relight_block(&m.blocks[0], &all, &mut fast);
+                relight_block_portable(&m.blocks[0], &all, &mut portable);
+                // 384 terms summed in another order (four full columns at a time, fused
+                // multiply-adds): agreement to f32 rounding of the sum.
+                for ch in 0..3 {
+                    for (x, y) in fast.rgb[ch].iter().zip(&*portable.rgb[ch]) {
+                        assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "{x} vs {y}");
                     }
                 }
             }
