@@ -283,8 +283,11 @@ fn main() -> Result<()> {
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
             let file = run_bake(&scene, &spec, &args.settings())?;
             file.write(&out)?;
+            let indirect = file.indirect.as_ref().map_or(String::new(), |b| {
+                format!(" + {} RGB entries of bounced colour", b.entries())
+            });
             println!(
-                "wrote {} ({} receivers, {} entries, {:.1} MB, {:.1} s)",
+                "wrote {} ({} receivers, {} entries{indirect}, {:.1} MB, {:.1} s)",
                 out.display(),
                 file.meta.receivers,
                 file.transport.entries(),

@@ -370,3 +370,51 @@ fn the_backend_flag_picks_the_evaluator() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn bake_with_coloured_bounces_takes_its_indirect_truncation() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-bounce-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = repo().join("tests/data/corner/scene.toml");
+    let out = dir.join("corner.rlt");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--resolution",
+        "8",
+        "--samples",
+        "1",
+        "--bounces",
+        "1",
+        "--indirect-truncation",
+        "topk:16",
+        "--out",
+        &s(&out),
+    ]);
+    assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("RGB entries of bounced colour"), "{stdout}");
+    let file = scenes::transport::TransportFile::read(&out).unwrap();
+    let indirect = file
+        .indirect
+        .expect("the red wall bakes an indirect matrix");
+    assert!(indirect.entries() <= 3 * 16 * file.meta.receivers as usize);
+    assert_eq!(
+        file.meta.bake.indirect_truncation,
+        Some(scenes::transport::Truncation::TopK(16))
+    );
+    let bad = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--indirect-truncation",
+        "topk:0",
+        "--out",
+        &s(&out),
+    ]);
+    assert!(!bad.status.success());
+    assert!(stderr(&bad).contains("topk:K (K > 0)"), "{}", stderr(&bad));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
