@@ -304,6 +304,17 @@ impl SparseTransport {
         }
     }
 
+    /// Whether `other` cuts the same receivers into the same blocks (so that the two can be
+    /// evaluated block by block into one accumulator).
+    pub fn has_blocks_of(&self, other: &SparseTransport) -> bool {
+        self.blocks.len() == other.blocks.len()
+            && self
+                .blocks
+                .iter()
+                .zip(&other.blocks)
+                .all(|(a, b)| (a.first_receiver, a.receivers) == (b.first_receiver, b.receivers))
+    }
+
     /// Values per entry: 1 (scalar) or 3 (RGB).
     pub fn channels(&self) -> u32 {
         self.blocks.first().map_or(1, |b| b.channels)
@@ -869,13 +880,7 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             if t.channels() != 3 {
                 return Err("indirect transport: not RGB".into());
             }
-            let spans = |t: &SparseTransport| -> Vec<(u32, u32)> {
-                t.blocks
-                    .iter()
-                    .map(|b| (b.first_receiver, b.receivers))
-                    .collect()
-            };
-            if spans(&t) != spans(&transport) {
+            if !t.has_blocks_of(&transport) {
                 return Err("indirect transport: blocks differ from the direct transport's".into());
             }
             Some(t)

@@ -49,24 +49,18 @@ pub fn relight_transport(
     indirect: Option<&SparseTransport>,
     lighting: &SparseLighting,
 ) -> Result<Vec<[f32; 3]>, RelightError> {
-    let transport = direct;
-    lighting.validate_for(transport.layout.resolution())?;
-    if tints.len() != transport.receivers as usize {
+    lighting.validate_for(direct.layout.resolution())?;
+    if tints.len() != direct.receivers as usize {
         return Err(RelightError::Tints {
             tints: tints.len(),
-            receivers: transport.receivers as usize,
+            receivers: direct.receivers as usize,
         });
     }
     if direct.channels() != 1 {
         return Err(RelightError::Matrices("the direct matrix must be scalar"));
     }
     if let Some(b) = indirect {
-        let same_blocks = b.blocks.len() == direct.blocks.len()
-            && b.blocks
-                .iter()
-                .zip(&direct.blocks)
-                .all(|(x, y)| (x.first_receiver, x.receivers) == (y.first_receiver, y.receivers));
-        if b.layout != direct.layout || !same_blocks {
+        if b.layout != direct.layout || !b.has_blocks_of(direct) {
             return Err(RelightError::Matrices(
                 "the indirect matrix's basis or blocks differ from the direct matrix's",
             ));
@@ -74,15 +68,15 @@ pub fn relight_transport(
     }
     let mut terms = lighting.terms.clone();
     terms.sort_unstable_by_key(|t| t.index);
-    let mut out = vec![[0f32; 3]; transport.receivers as usize];
-    let mut slices: Vec<&mut [[f32; 3]]> = Vec::with_capacity(transport.blocks.len());
+    let mut out = vec![[0f32; 3]; direct.receivers as usize];
+    let mut slices: Vec<&mut [[f32; 3]]> = Vec::with_capacity(direct.blocks.len());
     let mut rest = out.as_mut_slice();
-    for b in &transport.blocks {
+    for b in &direct.blocks {
         let (head, tail) = rest.split_at_mut(b.receivers as usize);
         slices.push(head);
         rest = tail;
     }
-    transport
+    direct
         .blocks
         .par_iter()
         .enumerate()

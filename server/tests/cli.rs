@@ -17,21 +17,60 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// `relight bake` of `scene` at 8² per face, one ray per texel, into `out`.
-fn bake_small(scene: &Path, out: &Path) {
+/// `relight bake` of `scene` at 8² per face, one ray per texel, with `extra` arguments, into
+/// `out`; returns its standard output.
+fn bake_small(scene: &Path, out: &Path, extra: &[&str]) -> String {
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    let o = relight(&[
+    let (scene, out) = (s(scene), s(out));
+    let mut args = vec![
         "bake",
         "--scene",
-        &s(scene),
+        &scene,
         "--resolution",
         "8",
         "--samples",
         "1",
         "--out",
-        &s(out),
-    ]);
+        &out,
+    ];
+    args.extend_from_slice(extra);
+    let o = relight(&args);
     assert!(o.status.success(), "bake failed: {}", stderr(&o));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// The plane scene written to `dir/scene.toml` and baked small into `transport` (parent
+/// directories made); returns the manifest's path.
+fn baked_plane(dir: &Path, transport: &Path) -> PathBuf {
+    std::fs::create_dir_all(transport.parent().unwrap()).unwrap();
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    bake_small(&scene, transport, &[]);
+    scene
+}
+
+/// `relight serve` of `scenes` on an ephemeral loopback port with `--backend backend`, without API
+/// keys; returns the child and the first line it printed (the address and backend).
+fn serve(
+    scenes: &Path,
+    backend: &str,
+    stderr: std::process::Stdio,
+) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args(["serve", "--scenes", scenes.to_str().unwrap()])
+        .args(["--addr", "127.0.0.1:0", "--backend", backend])
+        .env("RUST_LOG", "error")
+        .env_remove("RELIGHT_API_KEYS")
+        .stdout(std::process::Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    (server, line)
 }
 
 fn stderr(o: &Output) -> String {
@@ -43,14 +82,10 @@ use common::PLANE_SCENE as SCENE;
 #[test]
 fn bake_render_and_refuse_bad_input() {
     let dir = std::env::temp_dir().join(format!("relight-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let scene = dir.join("scene.toml");
-    std::fs::write(&scene, SCENE).unwrap();
     let transport = dir.join("plane.rlt");
+    let scene = baked_plane(&dir, &transport);
     let env = repo().join("scenes/assets/envs/city.exr");
     let s = |p: &Path| p.to_str().unwrap().to_string();
-
-    bake_small(&scene, &transport);
 
     let png = dir.join("f.png");
     let exr = dir.join("f.exr");
@@ -170,36 +205,14 @@ fn bake_render_and_refuse_bad_input() {
 /// `relight serve` and `relight client render` end to end, and the same frame through `relight render`.
 #[test]
 fn studio_client_renders_through_the_server_like_the_cli() {
-    use std::io::BufRead;
     let dir = std::env::temp_dir().join(format!("relight-client-{}", std::process::id()));
     let scenes_dir = dir.join("scenes");
-    std::fs::create_dir_all(&scenes_dir).unwrap();
-    let scene = dir.join("scene.toml");
-    std::fs::write(&scene, SCENE).unwrap();
-    let s = |p: &Path| p.to_str().unwrap().to_string();
     let transport = scenes_dir.join("plane.rlt");
-    bake_small(&scene, &transport);
+    baked_plane(&dir, &transport);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
 
-    let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
-        .args([
-            "serve",
-            "--scenes",
-            &s(&scenes_dir),
-            "--addr",
-            "127.0.0.1:0",
-            // Byte-identical pixels need the same evaluator on both sides, also on GPU machines.
-            "--backend",
-            "cpu",
-        ])
-        .env("RUST_LOG", "error")
-        .env_remove("RELIGHT_API_KEYS")
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(server.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    // Byte-identical pixels need the same evaluator on both sides, also on GPU machines.
+    let (mut server, line) = serve(&scenes_dir, "cpu", std::process::Stdio::inherit());
     let url = line
         .split_whitespace()
         .find(|w| w.starts_with("http://"))
@@ -276,40 +289,17 @@ fn studio_client_renders_through_the_server_like_the_cli() {
 /// `relight serve --backend`: which evaluator the server reports on its first line, per flag.
 #[test]
 fn the_backend_flag_picks_the_evaluator() {
-    use std::io::BufRead;
     let dir = std::env::temp_dir().join(format!("relight-backend-{}", std::process::id()));
     let scenes_dir = dir.join("scenes");
-    std::fs::create_dir_all(&scenes_dir).unwrap();
-    let scene = dir.join("scene.toml");
-    std::fs::write(&scene, SCENE).unwrap();
+    baked_plane(&dir, &scenes_dir.join("plane.rlt"));
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    bake_small(&scene, &scenes_dir.join("plane.rlt"));
     let any = relight_server::gpu::GpuContext::new(true, 1 << 30).is_ok();
     let hardware = relight_server::gpu::GpuContext::new(false, 1 << 30).is_ok();
     if !any && std::env::var_os("RELIGHT_REQUIRE_GPU").is_some() {
         panic!("no Vulkan adapter: install mesa-vulkan-drivers");
     }
     let first_line = |backend: &str| {
-        let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
-            .args([
-                "serve",
-                "--scenes",
-                &s(&scenes_dir),
-                "--addr",
-                "127.0.0.1:0",
-                "--backend",
-                backend,
-            ])
-            .env("RUST_LOG", "error")
-            .env_remove("RELIGHT_API_KEYS")
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        std::io::BufReader::new(server.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
+        let (mut server, line) = serve(&scenes_dir, backend, std::process::Stdio::piped());
         let _ = server.kill();
         let out = server.wait_with_output().unwrap();
         (line, String::from_utf8_lossy(&out.stderr).to_string())
@@ -357,11 +347,7 @@ fn the_backend_flag_picks_the_evaluator() {
         let (gpu, note) = render("gpu");
         assert!(note.contains("backend: gpu"), "{note}");
         let (cpu, _) = render("cpu");
-        let close = gpu
-            .chunks(3)
-            .zip(cpu.chunks(3))
-            .filter(|(a, b)| a.iter().zip(*b).all(|(x, y)| x.abs_diff(*y) <= 1))
-            .count();
+        let close = common::pixels_within_one_code(&gpu, &cpu);
         assert!(
             close * 100 >= 99 * (cpu.len() / 3),
             "{close} of {} pixels",
@@ -378,23 +364,11 @@ fn bake_with_coloured_bounces_takes_its_indirect_truncation() {
     let scene = repo().join("tests/data/corner/scene.toml");
     let out = dir.join("corner.rlt");
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    let o = relight(&[
-        "bake",
-        "--scene",
-        &s(&scene),
-        "--resolution",
-        "8",
-        "--samples",
-        "1",
-        "--bounces",
-        "1",
-        "--indirect-truncation",
-        "topk:16",
-        "--out",
-        &s(&out),
-    ]);
-    assert!(o.status.success(), "bake failed: {}", stderr(&o));
-    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stdout = bake_small(
+        &scene,
+        &out,
+        &["--bounces", "1", "--indirect-truncation", "topk:16"],
+    );
     assert!(stdout.contains("RGB entries of bounced colour"), "{stdout}");
     let file = scenes::transport::TransportFile::read(&out).unwrap();
     let indirect = file

@@ -16,6 +16,7 @@ use relight_server::encode::{to_srgb8, ToneMap};
 use relight_server::gpu::layout::TiledTransport;
 use relight_server::gpu::{GpuContext, GpuError, GpuOutput, GpuPixels, GpuScene};
 use relight_server::raster::{rasterize, Frame, RasterMesh};
+use relight_server::reference::relative_l2;
 use relight_server::relight;
 use relight_server::render::resolve_camera;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
@@ -194,21 +195,8 @@ fn bounced_colour_is_relit_on_the_gpu_like_the_cpu() {
         panic!("linear output asked for")
     };
     let reference = rasterize(RasterMesh::of(&file.geometry).unwrap(), &cpu, &camera);
-    let (num, den) = image
-        .iter()
-        .zip(&reference.rgb)
-        .fold((0f64, 0f64), |(n, d), (g, c)| {
-            let e: f64 = (0..3).map(|k| (g[k] as f64 - c[k] as f64).powi(2)).sum();
-            (
-                n + e,
-                d + c.iter().map(|&v| (v as f64).powi(2)).sum::<f64>(),
-            )
-        });
-    assert!(
-        (num / den).sqrt() < 0.01,
-        "image relative L2 {}",
-        (num / den).sqrt()
-    );
+    let l2 = relative_l2(&image, &reference.rgb);
+    assert!(l2 < 0.01, "image relative L2 {l2}");
 }
 
 #[test]
@@ -259,6 +247,33 @@ fn max_code_difference(a: &[u8], b: &[u8]) -> u8 {
         .map(|(x, y)| x.abs_diff(*y))
         .max()
         .unwrap_or(0)
+}
+
+/// The largest difference, in 8-bit codes, between the GPU's tone-mapped frame (sRGB output at
+/// `exposure_ev`) and the CPU's tone mapping of `linear`, the same frame's radiance.
+fn tone_mapping_difference(
+    scene: &GpuScene,
+    lighting: &SparseLighting,
+    camera: &Camera,
+    linear: Vec<[f32; 3]>,
+    exposure_ev: f32,
+) -> u8 {
+    let GpuPixels::Srgb8(bytes) = scene
+        .render(lighting, camera, GpuOutput::Srgb8 { exposure_ev })
+        .unwrap()
+        .pixels
+    else {
+        panic!("sRGB output asked for")
+    };
+    let expected = to_srgb8(
+        &Frame {
+            width: camera.width,
+            height: camera.height,
+            rgb: linear,
+        },
+        ToneMap { exposure_ev },
+    );
+    max_code_difference(&bytes, &expected)
 }
 
 /// The demo scene baked small.
@@ -318,16 +333,7 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
             })
             .count();
         let frac = close as f64 / gpu.len() as f64;
-        let (num, den) = gpu
-            .iter()
-            .zip(&cpu.rgb)
-            .fold((0f64, 0f64), |(n, d), (g, c)| {
-                (
-                    n + (0..3).map(|k| ((g[k] - c[k]) as f64).powi(2)).sum::<f64>(),
-                    d + (0..3).map(|k| (c[k] as f64).powi(2)).sum::<f64>(),
-                )
-            });
-        let l2 = (num / den).sqrt();
+        let l2 = relative_l2(&gpu, &cpu.rgb);
         eprintln!("{w}x{h}: {frac:.4} of pixels within 1e-3, relative L2 {l2:.2e}");
         assert!(
             frac > 0.99 && l2 < 0.01,
@@ -335,23 +341,7 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
             frac
         );
         // Tone mapping on the GPU: within one 8-bit code of the CPU's table on the GPU's own pixels.
-        let tone = ToneMap { exposure_ev: 0.5 };
-        let GpuPixels::Srgb8(bytes) = scene
-            .render(&lighting, &camera, GpuOutput::Srgb8 { exposure_ev: 0.5 })
-            .unwrap()
-            .pixels
-        else {
-            panic!("sRGB output asked for")
-        };
-        let expected = to_srgb8(
-            &Frame {
-                width: w,
-                height: h,
-                rgb: gpu.clone(),
-            },
-            tone,
-        );
-        let worst = max_code_difference(&bytes, &expected);
+        let worst = tone_mapping_difference(&scene, &lighting, &camera, gpu, 0.5);
         assert!(worst <= 1, "tone mapping differs by {worst} codes");
     }
 }
@@ -380,22 +370,7 @@ fn pixel_receivers_are_the_image() {
     };
     assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
     // Tone mapped on the device straight from the radiance buffer.
-    let GpuPixels::Srgb8(bytes) = scene
-        .render(&lighting, &camera, GpuOutput::Srgb8 { exposure_ev: -1.0 })
-        .unwrap()
-        .pixels
-    else {
-        panic!("sRGB output asked for")
-    };
-    let expected = to_srgb8(
-        &Frame {
-            width: 64,
-            height: 48,
-            rgb: cpu,
-        },
-        ToneMap { exposure_ev: -1.0 },
-    );
-    let worst = max_code_difference(&bytes, &expected);
+    let worst = tone_mapping_difference(&scene, &lighting, &camera, cpu, -1.0);
     assert!(worst <= 1, "tone mapping differs by {worst} codes");
 }
 
@@ -473,35 +448,35 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         "lighting": {"kind": "environment", "name": "sunset", "terms": 100},
         "output": {"format": "png"}
     });
-    let render = || async {
+    // One request through the server (on the GPU), and the same request on the CPU path.
+    let post = async |body: &serde_json::Value| {
         let r = client
             .post(format!("http://{addr}/v1/scenes/plane/render"))
-            .json(&body)
+            .json(body)
             .send()
             .await
             .unwrap();
         assert_eq!(r.status(), 200);
-        png_rgb(&r.bytes().await.unwrap())
+        r.bytes().await.unwrap().to_vec()
     };
-    let gpu = render().await;
     let cpu_scene = relight_server::render::LoadedScene::cpu(scene.file.clone());
-    let req: protocol::api::RenderRequest = serde_json::from_value(body.clone()).unwrap();
-    let cpu = relight_server::render::render_encoded(
-        &cpu_scene,
-        &req.lighting,
-        None,
-        &req.output,
-        &state.environments,
-        &state.limits.frame(),
-    )
-    .unwrap();
-    let cpu = png_rgb(&cpu.bytes);
+    let on_cpu = |body: &serde_json::Value| {
+        let req: protocol::api::RenderRequest = serde_json::from_value(body.clone()).unwrap();
+        relight_server::render::render_encoded(
+            &cpu_scene,
+            &req.lighting,
+            None,
+            &req.output,
+            &state.environments,
+            &state.limits.frame(),
+        )
+        .unwrap()
+        .bytes
+    };
+    let gpu = png_rgb(&post(&body).await);
+    let cpu = png_rgb(&on_cpu(&body));
     // Same tolerance as the image test: edge pixels may differ, interiors within one code.
-    let close = gpu
-        .chunks(3)
-        .zip(cpu.chunks(3))
-        .filter(|(a, b)| a.iter().zip(*b).all(|(x, y)| x.abs_diff(*y) <= 1))
-        .count();
+    let close = common::pixels_within_one_code(&gpu, &cpu);
     assert!(
         close as f64 >= 0.99 * (gpu.len() / 3) as f64,
         "{close} of {} pixels within one code",
@@ -512,28 +487,11 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         "lighting": {"kind": "environment", "name": "sunset", "terms": 100},
         "output": {"format": "exr"}
     });
-    let r = client
-        .post(format!("http://{addr}/v1/scenes/plane/render"))
-        .json(&exr_body)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
     let dir = std::env::temp_dir().join(format!("relight-gpu-exr-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("gpu.exr"), r.bytes().await.unwrap()).unwrap();
+    std::fs::write(dir.join("gpu.exr"), post(&exr_body).await).unwrap();
     let gpu_exr = relight_server::encode::read_exr(&dir.join("gpu.exr")).unwrap();
-    let exr_req: protocol::api::RenderRequest = serde_json::from_value(exr_body).unwrap();
-    let cpu_exr = relight_server::render::render_encoded(
-        &cpu_scene,
-        &exr_req.lighting,
-        None,
-        &exr_req.output,
-        &state.environments,
-        &state.limits.frame(),
-    )
-    .unwrap();
-    std::fs::write(dir.join("cpu.exr"), &cpu_exr.bytes).unwrap();
+    std::fs::write(dir.join("cpu.exr"), on_cpu(&exr_body)).unwrap();
     let cpu_exr = relight_server::encode::read_exr(&dir.join("cpu.exr")).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
     let close = gpu_exr
@@ -549,7 +507,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     );
     // A lost device: the next frames come from the CPU, byte-identical to the CPU path.
     ctx.destroy_device();
-    assert_eq!(render().await, cpu);
+    assert_eq!(png_rgb(&post(&body).await), cpu);
     let info = scene_info().await;
     assert_eq!(info.backend, "cpu");
     assert!(info.backend_note.unwrap().contains("lost"));

@@ -70,6 +70,15 @@ pub fn bounced_corner_transport() -> TransportFile {
     bake_small(&Scene::load(&path).unwrap(), 2)
 }
 
+/// How many RGB8 pixels of `a` are within one code of `b`'s in every channel.
+pub fn pixels_within_one_code(a: &[u8], b: &[u8]) -> usize {
+    assert_eq!(a.len(), b.len());
+    a.chunks(3)
+        .zip(b.chunks(3))
+        .filter(|(p, q)| p.iter().zip(*q).all(|(x, y)| x.abs_diff(*y) <= 1))
+        .count()
+}
+
 /// The bundled environments.
 pub fn bundled_environments() -> EnvironmentLibrary {
     EnvironmentLibrary::from_dir(
