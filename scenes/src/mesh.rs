@@ -201,6 +201,81 @@ pub fn subdivide(g: &mut ObjectGeometry, normals: &mut Vec<Vec3>, target: u32) {
     }
 }
 
+/// Renumbers the vertices of `g` (positions, normals, triangle indices) along a 3D Hilbert curve
+/// over its bounding box, 16 bits per axis. Vertex order is otherwise arbitrary (a glTF's, or
+/// subdivision's, which appends midpoints level by level), and transport rows are stored by receiver
+/// index: with neighbours in space next to each other in index, the receivers that see a direction
+/// form long runs of consecutive rows, which relighting walks without reading row indices.
+/// Deterministic; ties keep their order.
+pub fn order_along_hilbert_curve(g: &mut ObjectGeometry) {
+    let (lo, hi) = g.positions.iter().fold(
+        (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+        |(a, b), &p| (a.min(p), b.max(p)),
+    );
+    let extent = (hi - lo).max_element().max(f32::MIN_POSITIVE);
+    let cell = |p: Vec3| {
+        let q = ((p - lo) / extent * 65535.0).clamp(Vec3::ZERO, Vec3::splat(65535.0));
+        [q.x as u32, q.y as u32, q.z as u32]
+    };
+    let mut order: Vec<u32> = (0..g.positions.len() as u32).collect();
+    order.sort_by_cached_key(|&v| hilbert_index(cell(g.positions[v as usize]), 16));
+    let mut new_index = vec![0u32; order.len()];
+    for (new, &old) in order.iter().enumerate() {
+        new_index[old as usize] = new as u32;
+    }
+    g.positions = order.iter().map(|&v| g.positions[v as usize]).collect();
+    if let Some(n) = &mut g.normals {
+        *n = order.iter().map(|&v| n[v as usize]).collect();
+    }
+    for t in &mut g.triangles {
+        *t = t.map(|v| new_index[v as usize]);
+    }
+}
+
+/// Position along the 3D Hilbert curve of `bits` bits per axis of the cell with coordinates `x`
+/// (each below `2^bits`, `bits` ≤ 21): consecutive indices are cells that share a face. Skilling's
+/// transpose ("Programming the Hilbert curve", 2004), then the transposed bits interleaved, most
+/// significant first.
+pub fn hilbert_index(mut x: [u32; 3], bits: u32) -> u64 {
+    let top = 1u32 << (bits - 1);
+    // Inverse undo of the rotations and reflections, from the top bit down.
+    let mut q = top;
+    while q > 1 {
+        let p = q - 1;
+        for i in 0..3 {
+            if x[i] & q != 0 {
+                x[0] ^= p;
+            } else {
+                let t = (x[0] ^ x[i]) & p;
+                x[0] ^= t;
+                x[i] ^= t;
+            }
+        }
+        q >>= 1;
+    }
+    // Gray encode.
+    x[1] ^= x[0];
+    x[2] ^= x[1];
+    let mut t = 0;
+    let mut q = top;
+    while q > 1 {
+        if x[2] & q != 0 {
+            t ^= q - 1;
+        }
+        q >>= 1;
+    }
+    for v in &mut x {
+        *v ^= t;
+    }
+    let mut h = 0u64;
+    for b in (0..bits).rev() {
+        for v in x {
+            h = (h << 1) | ((v >> b) & 1) as u64;
+        }
+    }
+    h
+}
+
 /// A scene ready to bake: manifest, world-space geometry and materials.
 #[derive(Clone, Debug)]
 pub struct Scene {
@@ -275,6 +350,7 @@ fn object_geometry(manifest: &SceneManifest, o: &ObjectSpec) -> Result<ObjectGeo
         subdivide(&mut g, &mut normals, target);
     }
     g.normals = Some(normals);
+    order_along_hilbert_curve(&mut g);
     Ok(g)
 }
 
@@ -372,6 +448,50 @@ mod tests {
             })
             .sum();
         assert!((area - 4.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn hilbert_curve_steps_to_a_face_neighbour() {
+        // Every cell of an 8³ grid once, each next to the one before.
+        let mut cells: Vec<[u32; 3]> = (0..512).map(|i| [i % 8, i / 8 % 8, i / 64]).collect();
+        cells.sort_by_key(|&c| hilbert_index(c, 3));
+        let keys: Vec<u64> = cells.iter().map(|&c| hilbert_index(c, 3)).collect();
+        assert_eq!(keys, (0..512).collect::<Vec<u64>>());
+        for w in cells.windows(2) {
+            let d: u32 = (0..3).map(|k| w[0][k].abs_diff(w[1][k])).sum();
+            assert_eq!(d, 1, "{:?} → {:?}", w[0], w[1]);
+        }
+    }
+
+    #[test]
+    fn hilbert_order_renumbers_consistently() {
+        let mut g = plane(2.0, 15);
+        let before: Vec<[Vec3; 3]> = g
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| g.positions[i as usize]))
+            .collect();
+        order_along_hilbert_curve(&mut g);
+        let after: Vec<[Vec3; 3]> = g
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| g.positions[i as usize]))
+            .collect();
+        assert_eq!(before, after);
+        assert_eq!(g.normals.as_ref().unwrap().len(), 256);
+        let steps: Vec<f32> = g
+            .positions
+            .windows(2)
+            .map(|w| (w[1] - w[0]).length() / (2.0 / 15.0))
+            .collect();
+        // Along the curve, nearly every step is to a grid neighbour (238 of 255 here; the 3D curve
+        // leaves the plane's slice now and then) and none is long.
+        let neighbours = steps.iter().filter(|&&d| (d - 1.0).abs() < 1e-4).count();
+        assert!(
+            neighbours >= 230,
+            "{neighbours} of 255 steps to a neighbour"
+        );
+        assert!(steps.iter().all(|&d| d < 8.0), "{steps:?}");
     }
 
     #[test]

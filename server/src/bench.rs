@@ -10,7 +10,7 @@ use protocol::environment::EnvironmentTransform;
 use protocol::Weighting;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
-use relight_server::evaluate::bytes_read;
+use relight_server::evaluate::{bytes_read, relight_transport_with, InstructionSet};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::{rasterize, RasterMesh};
 use relight_server::reference::relative_l2;
@@ -396,6 +396,43 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
             bandwidth / 1e9,
             100.0 * rate / bandwidth
         );
+    }
+    // The same frames with the kernel compiled for each instruction set this CPU supports, the
+    // sets alternating frame by frame so that they share the machine's state.
+    let sets: Vec<InstructionSet> = InstructionSet::ALL
+        .into_iter()
+        .filter(|s| s.is_supported())
+        .collect();
+    println!();
+    println!("kernel by instruction set (best of 20 frames each, alternating), ms/frame:");
+    print!("{:>6}", "terms");
+    for s in &sets {
+        print!(" {:>10}", format!("{s:?}"));
+    }
+    println!(" {:>14}", "fastest/next");
+    for terms in [50, 100, 200, 500, 1000] {
+        let lighting = proj.approximate(terms, Weighting::Area, None)?;
+        let mut best = vec![f64::MAX; sets.len()];
+        for _ in 0..20 {
+            for (k, &isa) in sets.iter().enumerate() {
+                let start = Instant::now();
+                std::hint::black_box(relight_transport_with(
+                    isa,
+                    &file.transport,
+                    &file.tints,
+                    file.indirect.as_ref(),
+                    &lighting,
+                )?);
+                best[k] = best[k].min(start.elapsed().as_secs_f64());
+            }
+        }
+        print!("{terms:>6}");
+        for b in &best {
+            print!(" {:>10.3}", b * 1e3);
+        }
+        let n = best.len();
+        let ratio = if n > 1 { best[n - 1] / best[n - 2] } else { 1.0 };
+        println!(" {ratio:>14.2}");
     }
     println!();
     Ok(())

@@ -1,0 +1,715 @@
+//! CPU relighting: sparse lighting times sparse transport.
+//!
+//! Each transport block is independent (rayon across blocks). Within a block, for each lighting term
+//! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, run by run (consecutive
+//! receivers), and adds `rgb ⊙ value` into a block-local accumulator (three channels of at most
+//! 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
+//! the lit columns only. The same kernel evaluates scalar matrices (one value per entry, for every
+//! channel) and RGB ones (a value per channel), so a file's indirect matrix is a second pass over
+//! the same block into the same accumulator.
+
+mod lanes;
+
+use lanes::{Lanes, Portable, StoredValue};
+use protocol::{LightingError, SparseLighting};
+use rayon::prelude::*;
+use scenes::transport::{BlockValues, SparseTransport, TransportBlock, TransportFile, MAX_BLOCK};
+
+/// Why a frame could not be evaluated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RelightError {
+    /// The lighting message is invalid for this transport.
+    #[error(transparent)]
+    Lighting(#[from] LightingError),
+    /// `tints` does not have one entry per receiver.
+    #[error("{tints} tints for {receivers} receivers")]
+    Tints { tints: usize, receivers: usize },
+    /// The matrices do not fit together.
+    #[error("transport: {0}")]
+    Matrices(&'static str),
+}
+
+/// Radiance of every receiver of a transport file (RGB, the lighting's units) under `lighting`:
+/// `out_r = tint_r ⊙ Σ_i T_ri L_i + Σ_i B_ri ⊙ L_i` (see [`scenes::transport`]).
+pub fn relight(
+    file: &TransportFile,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    relight_transport(
+        &file.transport,
+        &file.tints,
+        file.indirect.as_ref(),
+        lighting,
+    )
+}
+
+/// [`relight`] on the parts of a file: the scalar `direct` matrix with its `tints`, and the RGB
+/// `indirect` matrix if any (blocks matching `direct`'s). Validates the lighting against the
+/// transport's basis first.
+pub fn relight_transport(
+    direct: &SparseTransport,
+    tints: &[[f32; 3]],
+    indirect: Option<&SparseTransport>,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    relight_transport_with(InstructionSet::fastest(), direct, tints, indirect, lighting)
+}
+
+/// [`relight_transport`] with the kernel compiled for `isa` (benchmarks and tests compare them).
+///
+/// # Panics
+/// If this CPU does not support `isa`.
+pub fn relight_transport_with(
+    isa: InstructionSet,
+    direct: &SparseTransport,
+    tints: &[[f32; 3]],
+    indirect: Option<&SparseTransport>,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    assert!(isa.is_supported(), "this CPU cannot run {isa:?}");
+    lighting.validate_for(direct.layout.resolution())?;
+    if tints.len() != direct.receivers as usize {
+        return Err(RelightError::Tints {
+            tints: tints.len(),
+            receivers: direct.receivers as usize,
+        });
+    }
+    if direct.channels() != 1 {
+        return Err(RelightError::Matrices("the direct matrix must be scalar"));
+    }
+    if let Some(b) = indirect {
+        if b.layout != direct.layout || !b.has_blocks_of(direct) {
+            return Err(RelightError::Matrices(
+                "the indirect matrix's basis or blocks differ from the direct matrix's",
+            ));
+        }
+    }
+    let mut terms = lighting.terms.clone();
+    terms.sort_unstable_by_key(|t| t.index);
+    let mut out = vec![[0f32; 3]; direct.receivers as usize];
+    let mut slices: Vec<&mut [[f32; 3]]> = Vec::with_capacity(direct.blocks.len());
+    let mut rest = out.as_mut_slice();
+    for b in &direct.blocks {
+        let (head, tail) = rest.split_at_mut(b.receivers as usize);
+        slices.push(head);
+        rest = tail;
+    }
+    direct
+        .blocks
+        .par_iter()
+        .enumerate()
+        .zip(slices)
+        .for_each(|((index, block), out)| {
+            ACCUMULATOR.with_borrow_mut(|acc| {
+                let n = block.receivers as usize;
+                acc.reset(n);
+                relight_block(isa, block, &terms, acc);
+                let tints = &tints[block.first_receiver as usize..][..out.len()];
+                let [r, g, b] = [0, 1, 2].map(|c| &acc.channel(c)[..n]);
+                for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
+                    *o = [r[k] * t[0], g[k] * t[1], b[k] * t[2]];
+                }
+                if let Some(indirect) = indirect {
+                    acc.reset(n);
+                    relight_block(isa, &indirect.blocks[index], &terms, acc);
+                    let [r, g, b] = [0, 1, 2].map(|c| &acc.channel(c)[..n]);
+                    for (k, o) in out.iter_mut().enumerate() {
+                        o[0] += r[k];
+                        o[1] += g[k];
+                        o[2] += b[k];
+                    }
+                }
+            })
+        });
+    Ok(out)
+}
+
+thread_local! {
+    /// Each rayon worker keeps its accumulator across frames (allocated once per thread).
+    static ACCUMULATOR: std::cell::RefCell<BlockAccumulator> = std::cell::RefCell::new(BlockAccumulator::new());
+}
+
+/// One worker's accumulator: one array per colour channel with room for the largest block, so that
+/// a run along consecutive receivers is a plain vector multiply-add per channel. 768 KiB per
+/// worker; only a block's prefix is read (the kernel may rewrite entries past it unchanged).
+///
+/// Invariant: each channel starts on a 64-byte boundary and holds a multiple of 16 floats, so the
+/// kernel's vectors of `N` receivers (`N` dividing 16) at multiples of `N` are aligned and in bounds.
+pub struct BlockAccumulator {
+    rgb: [Box<[CacheLine]>; 3],
+}
+
+/// Sixteen floats on a 64-byte boundary.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct CacheLine([f32; 16]);
+
+impl BlockAccumulator {
+    /// A zeroed accumulator.
+    pub fn new() -> Self {
+        Self {
+            rgb: std::array::from_fn(|_| {
+                vec![CacheLine([0.0; 16]); MAX_BLOCK as usize / 16].into_boxed_slice()
+            }),
+        }
+    }
+
+    /// Zeroes the first `receivers` entries of each channel.
+    pub fn reset(&mut self, receivers: usize) {
+        for c in 0..3 {
+            self.channel_mut(c)[..receivers].fill(0.0);
+        }
+    }
+
+    /// Channel `c` (0 red, 1 green, 2 blue) of every receiver slot.
+    pub fn channel(&self, c: usize) -> &[f32] {
+        let lines = &self.rgb[c];
+        // SAFETY: CacheLine is repr(C) sixteen f32 with no padding (64 bytes, align 64).
+        unsafe { std::slice::from_raw_parts(lines.as_ptr() as *const f32, lines.len() * 16) }
+    }
+
+    /// The three channels at once.
+    fn channels_mut(&mut self) -> [&mut [f32]; 3] {
+        let [r, g, b] = &mut self.rgb;
+        // SAFETY: as in `channel`.
+        let floats = |lines: &mut Box<[CacheLine]>| unsafe {
+            std::slice::from_raw_parts_mut(lines.as_mut_ptr() as *mut f32, lines.len() * 16)
+        };
+        [floats(r), floats(g), floats(b)]
+    }
+
+    fn channel_mut(&mut self, c: usize) -> &mut [f32] {
+        let lines = &mut self.rgb[c];
+        // SAFETY: as in `channel`.
+        unsafe { std::slice::from_raw_parts_mut(lines.as_mut_ptr() as *mut f32, lines.len() * 16) }
+    }
+}
+
+impl Default for BlockAccumulator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The vector instruction sets the CPU kernel is compiled for (the same generic kernel, see
+/// [`lanes`]). [`InstructionSet::fastest`] is what [`relight`] uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InstructionSet {
+    /// Plain Rust, any CPU.
+    Portable,
+    /// x86-64 AVX2 and FMA: 8 receivers per instruction.
+    Avx2,
+    /// x86-64 AVX-512F: 16 receivers per instruction.
+    Avx512,
+}
+
+impl InstructionSet {
+    /// Every instruction set, slowest first.
+    pub const ALL: [Self; 3] = [Self::Portable, Self::Avx2, Self::Avx512];
+
+    /// Whether this CPU can run the kernel for `self`.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Self::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => {
+                Self::Avx2.is_supported() && std::arch::is_x86_feature_detected!("avx512f")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The widest instruction set this CPU supports (detected once).
+    pub fn fastest() -> Self {
+        static FASTEST: std::sync::OnceLock<InstructionSet> = std::sync::OnceLock::new();
+        *FASTEST.get_or_init(|| {
+            Self::ALL
+                .into_iter()
+                .rev()
+                .find(|s| s.is_supported())
+                .unwrap_or(Self::Portable)
+        })
+    }
+}
+
+/// Accumulates one block's radiance (before tints) into `acc` for sorted, validated `terms`, with
+/// the kernel compiled for `isa`. Entries past the block's receivers are never touched. The sums are
+/// the same for every instruction set, in the same order per receiver except that full columns are
+/// summed four at a time; fused multiply-adds round once, so results may differ in the last bits.
+///
+/// # Panics
+/// If this CPU does not support `isa`.
+pub fn relight_block(
+    isa: InstructionSet,
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    assert!(isa.is_supported(), "this CPU cannot run {isa:?}");
+    match isa {
+        // SAFETY: the portable lanes are plain Rust.
+        InstructionSet::Portable => unsafe { relight_block_with::<Portable>(block, terms, acc) },
+        // SAFETY: the CPU supports the instruction set, asserted above.
+        #[cfg(target_arch = "x86_64")]
+        InstructionSet::Avx2 => unsafe { relight_block_avx2(block, terms, acc) },
+        #[cfg(target_arch = "x86_64")]
+        InstructionSet::Avx512 => unsafe { relight_block_avx512(block, terms, acc) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("not supported off x86-64"),
+    }
+}
+
+/// The kernel compiled with AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn relight_block_avx2(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    relight_block_with::<lanes::Avx2>(block, terms, acc);
+}
+
+/// The kernel compiled with AVX-512F (and AVX2 and FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn relight_block_avx512(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    relight_block_with::<lanes::Avx512>(block, terms, acc);
+}
+
+/// # Safety
+/// The CPU must support `L`'s instruction set.
+#[inline(always)]
+unsafe fn relight_block_with<L: Lanes>(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+) {
+    match (&block.values, block.channels) {
+        (BlockValues::F32(values), 1) => {
+            accumulate::<L, _, false>(block, terms, acc, values, |_| 1.0)
+        }
+        (BlockValues::F32(values), _) => {
+            accumulate::<L, _, true>(block, terms, acc, values, |_| 1.0)
+        }
+        // The column scale is folded into the lighting value once per column.
+        (BlockValues::I16 { scales, codes }, 1) => {
+            accumulate::<L, _, false>(block, terms, acc, codes, |i| scales[i])
+        }
+        (BlockValues::I16 { scales, codes }, _) => {
+            accumulate::<L, _, true>(block, terms, acc, codes, |k| scales[k])
+        }
+    }
+}
+
+/// The one kernel, for every instruction set, value encoding and channel count: for each term, add
+/// `rgb ⊙ scale ⊙ value` over the column's entries, one run of consecutive receivers at a time
+/// (no row index is read inside a run, `L::N` receivers per instruction). Columns that cover the
+/// whole block are gathered four at a time (the accumulators are then loaded and stored once per
+/// four terms); columns of mostly isolated entries are scattered by row index. Both run shapes go
+/// through [`add_columns`].
+///
+/// `values` holds the block's channel planes ([`BlockValues`]); with `RGB` false there is one
+/// plane, shared by the three channels. `scale(c · 6N² + i)` is channel `c`'s scale of column `i`
+/// (only `c` = 0 when scalar).
+///
+/// # Safety
+/// The CPU must support `L`'s instruction set.
+#[inline(always)]
+unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
+    block: &TransportBlock,
+    terms: &[protocol::LightingTerm],
+    acc: &mut BlockAccumulator,
+    values: &[V],
+    scale: impl Fn(usize) -> f32,
+) {
+    let [acc_r, acc_g, acc_b] = acc.channels_mut();
+    let (entries, coeffs) = (block.entries(), block.column_offsets.len() - 1);
+    // Channel c's plane; a scalar block's three channels share one.
+    let planes: [&[V]; 3] = if RGB {
+        [
+            &values[..entries],
+            &values[entries..2 * entries],
+            &values[2 * entries..3 * entries],
+        ]
+    } else {
+        [&values[..entries]; 3]
+    };
+    let receivers = block.receivers as usize;
+    let mut full = [(0usize, [0f32; 3]); 4];
+    let mut gathered = 0;
+    for t in terms {
+        let i = t.index as usize;
+        let column = block.column(i);
+        let rgb: [f32; 3] = if RGB {
+            std::array::from_fn(|c| t.rgb[c] * scale(c * coeffs + i))
+        } else {
+            let s = scale(i);
+            t.rgb.map(|c| c * s)
+        };
+        if column.len() == receivers {
+            full[gathered] = (column.start, rgb);
+            gathered += 1;
+            if gathered == 4 {
+                add_columns::<L, V, RGB, 4>(
+                    [acc_r, acc_g, acc_b],
+                    planes,
+                    [full[0].0, full[1].0, full[2].0, full[3].0],
+                    0,
+                    receivers,
+                    [full[0].1, full[1].1, full[2].1, full[3].1],
+                );
+                gathered = 0;
+            }
+            continue;
+        }
+        let (s, e) = (column.start, column.end);
+        if block.column_is_scattered(i) {
+            // Mostly isolated entries: per-entry row indices beat per-run set-up.
+            let rows = &block.rows[s..e];
+            let [vr, vg, vb] = [&planes[0][s..e], &planes[1][s..e], &planes[2][s..e]];
+            let [r, g, b] = rgb;
+            let mut add = |row: u16, x: f32, y: f32, z: f32| {
+                let row = row as usize;
+                acc_r[row] += r * x;
+                acc_g[row] += g * y;
+                acc_b[row] += b * z;
+            };
+            if RGB {
+                for ((&row, &x), (&y, &z)) in rows.iter().zip(vr).zip(vg.iter().zip(vb)) {
+                    add(row, x.into(), y.into(), z.into());
+                }
+            } else {
+                for (&row, &x) in rows.iter().zip(vr) {
+                    let x: f32 = x.into();
+                    add(row, x, x, x);
+                }
+            }
+            continue;
+        }
+        let mut at = s;
+        for (first, len) in block.runs.column(i) {
+            add_columns::<L, V, RGB, 1>([acc_r, acc_g, acc_b], planes, [at], first, len, [rgb]);
+            at += len;
+        }
+    }
+    // The last full columns, fewer than four, one by one.
+    for &(start, rgb) in &full[..gathered] {
+        add_columns::<L, V, RGB, 1>(
+            [acc_r, acc_g, acc_b],
+            planes,
+            [start],
+            0,
+            receivers,
+            [rgb],
+        );
+    }
+}
+
+/// Adds `J` columns' runs over the same receivers `first .. first + len`:
+/// `acc[c][first + k] += Σ_j rgb[j][c] · planes[c][at[j] + k]` for `k < len` (`planes[c]`: channel
+/// `c`'s values, the same plane thrice when `RGB` is false).
+///
+/// The accumulators are walked in aligned groups of `L::N` receivers (`first` rounded down to a
+/// multiple of `L::N`), loaded and stored once per group for all `J` columns, whole: in a partial
+/// group the values outside the run are zeroed, so those receivers get `+ 0`. Whole, aligned
+/// accesses let the next run's load of the same group take its values straight from this store;
+/// a masked store would make it wait for the store to retire (`vmaskmovps` cannot forward), which
+/// was a fifth of the kernel's time on short runs. A group reads `L::N` values, up to `L::N − 1`
+/// before and after the run's own (its neighbours in the plane, multiplied by zero); where that
+/// would leave a plane, the run is added one receiver at a time.
+///
+/// # Safety
+/// The CPU must support `L`'s instruction set.
+#[inline(always)]
+unsafe fn add_columns<L: Lanes, V: StoredValue, const RGB: bool, const J: usize>(
+    acc: [&mut [f32]; 3],
+    planes: [&[V]; 3],
+    at: [usize; J],
+    first: usize,
+    len: usize,
+    rgb: [[f32; 3]; J],
+) {
+    let end = first + len;
+    let g0 = first / L::N * L::N;
+    let g_end = end.div_ceil(L::N) * L::N;
+    // Plain loops and indexing below, not array maps or closures: those would be functions of
+    // their own, without the caller's target features, called per run.
+    let mut fits = g_end <= acc[0].len() && g_end <= acc[1].len() && g_end <= acc[2].len();
+    for &a in &at {
+        for p in &planes {
+            fits &= a >= first - g0 && a + (g_end - first) <= p.len();
+        }
+    }
+    if !fits {
+        assert!(end <= acc[0].len() && end <= acc[1].len() && end <= acc[2].len());
+        for j in 0..J {
+            for k in 0..len {
+                for c in 0..3 {
+                    acc[c][first + k] += rgb[j][c] * planes[c][at[j] + k].into();
+                }
+            }
+        }
+        return;
+    }
+    // src[j][c] + r is column j's channel-c value for receiver r (wrapping: only the addresses
+    // of groups g0 .. g_end are dereferenced, and those are in bounds, checked above).
+    let mut src = [[std::ptr::null::<V>(); 3]; J];
+    for j in 0..J {
+        for c in 0..3 {
+            src[j][c] = planes[c].as_ptr().wrapping_add(at[j]).wrapping_sub(first);
+        }
+    }
+    let (ar, ag, ab) = (
+        acc[0].as_mut_ptr(),
+        acc[1].as_mut_ptr(),
+        acc[2].as_mut_ptr(),
+    );
+    let mut l = [[L::splat(0.0); 3]; J];
+    for (l, rgb) in l.iter_mut().zip(&rgb) {
+        for (l, &x) in l.iter_mut().zip(rgb) {
+            *l = L::splat(x);
+        }
+    }
+    // acc ← acc + Σ_j l[j] v_j for the group of receivers from `g`, each value through `$keep`.
+    macro_rules! step {
+        ($g:expr, $keep:expr) => {{
+            let g = $g;
+            let (mut r, mut gr, mut b) = (L::load(ar.add(g)), L::load(ag.add(g)), L::load(ab.add(g)));
+            for j in 0..J {
+                let vr = $keep(V::load::<L>(src[j][0].wrapping_add(g)));
+                let (vg, vb) = if RGB {
+                    (
+                        $keep(V::load::<L>(src[j][1].wrapping_add(g))),
+                        $keep(V::load::<L>(src[j][2].wrapping_add(g))),
+                    )
+                } else {
+                    (vr, vr)
+                };
+                r = L::mul_add(l[j][0], vr, r);
+                gr = L::mul_add(l[j][1], vg, gr);
+                b = L::mul_add(l[j][2], vb, b);
+            }
+            L::store(ar.add(g), r);
+            L::store(ag.add(g), gr);
+            L::store(ab.add(g), b);
+        }};
+    }
+    let mut g = g0;
+    if first > g0 || end < g0 + L::N {
+        // The head group (possibly the whole run).
+        let m = L::range((first - g0) as isize, (end - g0) as isize);
+        step!(g, |v| L::select(m, v));
+        g += L::N;
+    }
+    while g + L::N <= end {
+        step!(g, |v| v);
+        g += L::N;
+    }
+    if g < end {
+        let m = L::range(0, (end - g) as isize);
+        step!(g, |v| L::select(m, v));
+    }
+}
+
+/// Bytes of transport a frame with these lighting indices reads (entries, offsets), for benchmarks.
+pub fn bytes_read(transport: &SparseTransport, lighting: &SparseLighting) -> usize {
+    transport
+        .blocks
+        .iter()
+        .map(|b| {
+            lighting
+                .terms
+                .iter()
+                .map(|t| b.column_bytes(t.index as usize))
+                .sum::<usize>()
+        })
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{CubemapLayout, LightingTerm};
+    use rand::{Rng, SeedableRng};
+    use scenes::transport::Quantization;
+
+    /// Every supported instruction set's [`relight_block`] against the block's entries summed one
+    /// by one in f64, within `tolerance` relative (of the larger of the sum and 1).
+    fn agrees_with_a_plain_sum(block: &TransportBlock, terms: &[LightingTerm], tolerance: f64) {
+        let coeffs = block.column_offsets.len() - 1;
+        let entries = block.entries();
+        let value = |c: usize, i: usize, k: usize| -> f64 {
+            let c = if block.channels == 1 { 0 } else { c };
+            match &block.values {
+                BlockValues::F32(v) => v[c * entries + k] as f64,
+                BlockValues::I16 { scales, codes } => {
+                    codes[c * entries + k] as f64 * scales[c * coeffs + i] as f64
+                }
+            }
+        };
+        let mut want = [
+            vec![0f64; block.receivers as usize],
+            vec![0f64; block.receivers as usize],
+            vec![0f64; block.receivers as usize],
+        ];
+        for t in terms {
+            let i = t.index as usize;
+            for k in block.column(i) {
+                for (c, w) in want.iter_mut().enumerate() {
+                    w[block.rows[k] as usize] += t.rgb[c] as f64 * value(c, i, k);
+                }
+            }
+        }
+        for isa in InstructionSet::ALL.into_iter().filter(|s| s.is_supported()) {
+            let mut acc = BlockAccumulator::new();
+            relight_block(isa, block, terms, &mut acc);
+            for (c, w) in want.iter().enumerate() {
+                for (r, (&got, &w)) in acc.channel(c).iter().zip(w).enumerate() {
+                    assert!(
+                        (got as f64 - w).abs() <= tolerance * w.abs().max(1.0),
+                        "{isa:?} receiver {r} channel {c}: {got} vs {w}"
+                    );
+                }
+                // Nothing past the block's receivers changes.
+                assert!(acc.channel(c)[w.len()..].iter().all(|&x| x == 0.0), "{isa:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn run_and_scatter_columns_both_match_a_plain_sum() {
+        // Columns of three shapes: every receiver (one long run), scattered receivers (scatter
+        // path), and bands of 20 consecutive receivers (medium runs); a scalar direct matrix with
+        // tints plus an RGB indirect one, f32 and i16.
+        let layout = CubemapLayout::new(8).unwrap();
+        let (n, c) = (3_000usize, layout.texel_count());
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
+        let mut pattern = |r: usize| -> Vec<(u32, [f32; 3])> {
+            let mut row = Vec::new();
+            for i in 0..c {
+                let present = match i % 3 {
+                    0 => true,
+                    1 => rng.gen_bool(0.1),
+                    _ => r % 100 < 20,
+                };
+                if present {
+                    row.push((i as u32, std::array::from_fn(|_| rng.gen_range(-1.0..1.0))));
+                }
+            }
+            row
+        };
+        let rgb_rows: Vec<Vec<(u32, [f32; 3])>> = (0..n).map(&mut pattern).collect();
+        let rows: Vec<Vec<(u32, f32)>> = (0..n)
+            .map(|r| pattern(r).into_iter().map(|(i, v)| (i, v[0])).collect())
+            .collect();
+        let lighting = SparseLighting {
+            resolution: 8,
+            terms: (0..c as u32)
+                .step_by(2)
+                .map(|index| LightingTerm {
+                    index,
+                    rgb: [1.0, -0.5, 0.25 + index as f32 * 1e-3],
+                })
+                .collect(),
+        };
+        let tints: Vec<[f32; 3]> = (0..n)
+            .map(|r| [1.0, 0.5 + (r % 5) as f32 * 0.1, 2.0])
+            .collect();
+        let light = |i: u32| lighting.terms.iter().find(|l| l.index == i).map(|l| l.rgb);
+        for (q, tolerance) in [(Quantization::F32, 1e-4), (Quantization::I16, 2e-3)] {
+            let t = SparseTransport::from_rows(layout, &rows, 1_024, q);
+            let b = SparseTransport::from_rows(layout, &rgb_rows, 1_024, q);
+            assert_eq!((t.channels(), b.channels()), (1, 3));
+            for m in [&t, &b] {
+                let kinds: Vec<bool> = (0..c).map(|i| m.blocks[0].column_is_scattered(i)).collect();
+                assert!(kinds.iter().any(|&k| k) && kinds.iter().any(|&k| !k));
+            }
+            for isa in InstructionSet::ALL.into_iter().filter(|s| s.is_supported()) {
+                let got = relight_transport_with(isa, &t, &tints, Some(&b), &lighting).unwrap();
+                let direct_only = relight_transport_with(isa, &t, &tints, None, &lighting).unwrap();
+                for r in 0..n {
+                    let (mut want, mut direct) = ([0f64; 3], [0f64; 3]);
+                    for &(i, v) in &rows[r] {
+                        if let Some(l) = light(i) {
+                            for k in 0..3 {
+                                direct[k] += (l[k] * v * tints[r][k]) as f64;
+                            }
+                        }
+                    }
+                    for (i, v) in &rgb_rows[r] {
+                        if let Some(l) = light(*i) {
+                            for k in 0..3 {
+                                want[k] += (l[k] * v[k]) as f64;
+                            }
+                        }
+                    }
+                    for k in 0..3 {
+                        let w = want[k] + direct[k];
+                        let close =
+                            |a: f32, b: f64| (a as f64 - b).abs() < tolerance * b.abs().max(1.0);
+                        assert!(
+                            close(got[r][k], w),
+                            "{isa:?} {q:?} receiver {r}: {} vs {w}",
+                            got[r][k]
+                        );
+                        assert!(close(direct_only[r][k], direct[k]), "{q:?} receiver {r}");
+                    }
+                }
+            }
+            // The run-time-selected kernel (AVX2 and FMA here, with masked tails) and the portable
+            // one agree on every block, every column lit, the last column's last run included.
+            let all: Vec<LightingTerm> = (0..c as u32)
+                .map(|index| LightingTerm {
+                    index,
+                    rgb: [0.5, -1.0, 0.25],
+                })
+                .collect();
+            for m in [&t, &b] {
+                for block in &m.blocks {
+                    agrees_with_a_plain_sum(block, &all, 1e-5);
+                }
+            }
+            // Every column full and a receiver count that is not a multiple of eight or sixteen:
+            // the last columns' tails run into the end of the values (the one-by-one fallback).
+            let dense: Vec<Vec<(u32, [f32; 3])>> = (0..1_003)
+                .map(|r| {
+                    (0..c as u32)
+                        .map(|i| (i, [1.0 + r as f32 * 1e-3, -0.5, i as f32 * 1e-2]))
+                        .collect()
+                })
+                .collect();
+            let dense_scalar: Vec<Vec<(u32, f32)>> = dense
+                .iter()
+                .map(|row| row.iter().map(|&(i, v)| (i, v[0])).collect())
+                .collect();
+            let d3 = SparseTransport::from_rows(layout, &dense, 1_024, q);
+            let d1 = SparseTransport::from_rows(layout, &dense_scalar, 1_024, q);
+            for m in [&d1, &d3] {
+                // 384 terms summed in another order (four full columns at a time, fused
+                // multiply-adds): agreement to f32 rounding of the sum.
+                agrees_with_a_plain_sum(&m.blocks[0], &all, 1e-4);
+            }
+            // Matrices that do not fit together are refused.
+            let other = SparseTransport::from_rows(layout, &rgb_rows, 512, q);
+            assert!(matches!(
+                relight_transport(&t, &tints, Some(&other), &lighting),
+                Err(RelightError::Matrices(_))
+            ));
+            assert!(matches!(
+                relight_transport(&b, &tints, None, &lighting),
+                Err(RelightError::Matrices(_))
+            ));
+        }
+    }
+}
