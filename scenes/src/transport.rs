@@ -139,50 +139,58 @@ pub struct TransportBlock {
     pub channels: u32,
     /// Per entry and channel: the transport value.
     pub values: BlockValues,
-    /// The rows again, as runs of consecutive receivers (derived, never stored).
-    pub runs: RowRuns,
+    /// The rows again, as bit masks over groups of consecutive receivers (derived, never stored).
+    pub groups: RowGroups,
 }
 
-/// Each column's rows as maximal runs of consecutive receivers, so that relighting walks a run
-/// without reading a row index per entry (most entries lie in long runs: neighbouring receivers see
+/// Receivers per [`RowGroups`] group.
+pub const GROUP: usize = 16;
+
+/// Each column's rows as bit masks over aligned groups of [`GROUP`] consecutive receivers (group
+/// `g` is receivers `16g .. 16g + 16`), so that relighting adds a group with one vector operation
+/// per channel and reads no row index (most entries lie in long runs: neighbouring receivers see
 /// the same light). Derived from [`TransportBlock::rows`] when a block is built or read.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct RowRuns {
-    /// `offsets[i] .. offsets[i + 1]` are column `i`'s runs.
+pub struct RowGroups {
+    /// `offsets[i] .. offsets[i + 1]` are column `i`'s groups, ascending.
     pub offsets: Vec<u32>,
-    /// Per run: its first row (low 16 bits) and its length − 1 (high 16 bits); the run's entries are
-    /// the next `length` of the column's entries.
-    pub runs: Vec<u32>,
+    /// Per group: its index `g` (high 16 bits) and its mask (low 16 bits: bit `b` is receiver
+    /// `16g + b`); the group's entries are the next `mask.count_ones()` of the column's entries,
+    /// in receiver order. A mask is never zero.
+    pub groups: Vec<u32>,
 }
 
-impl RowRuns {
-    /// The runs of each column `column_offsets[i] .. column_offsets[i + 1]` of `rows` (ascending
+impl RowGroups {
+    /// The groups of each column `column_offsets[i] .. column_offsets[i + 1]` of `rows` (ascending
     /// within a column).
     pub fn of(column_offsets: &[u32], rows: &[u16]) -> Self {
         let mut offsets = Vec::with_capacity(column_offsets.len());
-        let mut runs = Vec::new();
+        let mut groups: Vec<u32> = Vec::new();
         offsets.push(0);
         for w in column_offsets.windows(2) {
-            let col = &rows[w[0] as usize..w[1] as usize];
-            let mut k = 0;
-            while k < col.len() {
-                let mut e = k + 1;
-                while e < col.len() && col[e] as u32 == col[e - 1] as u32 + 1 {
-                    e += 1;
+            let start = groups.len();
+            for &r in &rows[w[0] as usize..w[1] as usize] {
+                let (g, bit) = (r as u32 / GROUP as u32, 1u32 << (r as usize % GROUP));
+                match groups[start..].last_mut() {
+                    Some(last) if *last >> 16 == g => *last |= bit,
+                    _ => groups.push(g << 16 | bit),
                 }
-                runs.push(col[k] as u32 | (((e - k - 1) as u32) << 16));
-                k = e;
             }
-            offsets.push(runs.len() as u32);
+            offsets.push(groups.len() as u32);
         }
-        Self { offsets, runs }
+        Self { offsets, groups }
     }
 
-    /// Column `i`'s runs as `(first row, length)`.
-    pub fn column(&self, i: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.runs[self.offsets[i] as usize..self.offsets[i + 1] as usize]
+    /// Column `i`'s groups as `(first receiver, mask)`.
+    pub fn column(&self, i: usize) -> impl Iterator<Item = (usize, u32)> + '_ {
+        self.groups[self.offsets[i] as usize..self.offsets[i + 1] as usize]
             .iter()
-            .map(|&r| ((r & 0xffff) as usize, (r >> 16) as usize + 1))
+            .map(|&g| ((g >> 16) as usize * GROUP, g & 0xffff))
+    }
+
+    /// How many groups column `i` has.
+    pub fn count(&self, i: usize) -> usize {
+        (self.offsets[i + 1] - self.offsets[i]) as usize
     }
 }
 
@@ -192,12 +200,11 @@ impl TransportBlock {
         self.rows.len()
     }
 
-    /// Whether column `i`'s runs average under four entries: relighting then reads its row
-    /// indices instead of its runs.
+    /// Whether column `i`'s groups average under two entries: relighting then reads its row
+    /// indices instead of its groups.
     pub fn column_is_scattered(&self, i: usize) -> bool {
         let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
-        let runs = (self.runs.offsets[i + 1] - self.runs.offsets[i]) as usize;
-        runs * 4 > n
+        self.groups.count(i) * 2 > n
     }
 
     /// Column `i`'s entries, as a range of `rows` (and of each channel's values).
@@ -205,11 +212,10 @@ impl TransportBlock {
         self.column_offsets[i] as usize..self.column_offsets[i + 1] as usize
     }
 
-    /// Bytes relighting reads for coefficient `i`: the column's values, its runs (4 bytes each) or,
-    /// for a scattered column, its row indices (2 bytes each), and its value and run offsets.
+    /// Bytes relighting reads for coefficient `i`: the column's values, its groups (4 bytes each)
+    /// or, for a scattered column, its row indices (2 bytes each), and its value and group offsets.
     pub fn column_bytes(&self, i: usize) -> usize {
         let n = (self.column_offsets[i + 1] - self.column_offsets[i]) as usize;
-        let runs = (self.runs.offsets[i + 1] - self.runs.offsets[i]) as usize;
         let per = match self.values {
             BlockValues::F32(_) => 4,
             BlockValues::I16 { .. } => 2,
@@ -217,7 +223,7 @@ impl TransportBlock {
         let index = if self.column_is_scattered(i) {
             n * 2
         } else {
-            runs * 4
+            self.groups.count(i) * 4
         };
         n * per * self.channels as usize + index + 16
     }
@@ -397,7 +403,7 @@ fn build_block<E: RowEntry>(
     TransportBlock {
         first_receiver: first,
         receivers: rows.len() as u32,
-        runs: RowRuns::of(&counts, &local),
+        groups: RowGroups::of(&counts, &local),
         column_offsets: counts,
         rows: local,
         channels: channels as u32,
@@ -991,7 +997,7 @@ fn read_matrix_inner(
         blocks.push(TransportBlock {
             first_receiver: first,
             receivers,
-            runs: RowRuns::of(&column_offsets, &rows),
+            groups: RowGroups::of(&column_offsets, &rows),
             column_offsets,
             rows,
             channels,
@@ -1014,17 +1020,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn row_runs_cover_each_column_exactly() {
-        // Column 0: 0,1,2 5 7,8; column 1: empty; column 2: 3.
-        let offsets = [0, 6, 6, 7];
-        let rows = [0u16, 1, 2, 5, 7, 8, 3];
-        let runs = RowRuns::of(&offsets, &rows);
-        assert_eq!(runs.column(0).collect::<Vec<_>>(), [(0, 3), (5, 1), (7, 2)]);
-        assert_eq!(runs.column(1).count(), 0);
-        assert_eq!(runs.column(2).collect::<Vec<_>>(), [(3, 1)]);
-        // A run as long as the largest block.
+    fn row_groups_cover_each_column_exactly() {
+        // Column 0: 0,1,2 5 15,16 33; column 1: empty; column 2: 3.
+        let offsets = [0, 7, 7, 8];
+        let rows = [0u16, 1, 2, 5, 15, 16, 33, 3];
+        let groups = RowGroups::of(&offsets, &rows);
+        assert_eq!(
+            groups.column(0).collect::<Vec<_>>(),
+            [(0, 0b1000_0000_0010_0111), (16, 1), (32, 2)]
+        );
+        assert_eq!(groups.column(1).count(), 0);
+        assert_eq!(groups.column(2).collect::<Vec<_>>(), [(0, 0b1000)]);
+        assert_eq!(
+            (groups.count(0), groups.count(1), groups.count(2)),
+            (3, 0, 1)
+        );
+        // Every receiver of the largest block.
         let all: Vec<u16> = (0..=u16::MAX).collect();
-        let long = RowRuns::of(&[0, all.len() as u32], &all);
-        assert_eq!(long.column(0).collect::<Vec<_>>(), [(0, 65_536)]);
+        let full = RowGroups::of(&[0, all.len() as u32], &all);
+        assert_eq!(full.count(0), 4_096);
+        assert!(full
+            .column(0)
+            .enumerate()
+            .all(|(g, (first, mask))| first == 16 * g && mask == 0xffff));
     }
 }

@@ -431,7 +431,11 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
             print!(" {:>10.3}", b * 1e3);
         }
         let n = best.len();
-        let ratio = if n > 1 { best[n - 1] / best[n - 2] } else { 1.0 };
+        let ratio = if n > 1 {
+            best[n - 1] / best[n - 2]
+        } else {
+            1.0
+        };
         println!(" {ratio:>14.2}");
     }
     println!();

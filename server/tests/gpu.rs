@@ -158,7 +158,10 @@ fn relight_kernel_matches_the_cpu_evaluator() {
             let lighting = random_lighting(384, 8, terms, terms as u64);
             let cpu = relight(&file, &lighting).unwrap();
             let gpu = scene.radiance(&lighting).unwrap();
-            let err = max_relative(&gpu, &cpu, 1e-3);
+            // Random ± values and lighting: up to 384 terms cancel, and both sides round in f32
+            // in their own order (each is within 2e-4 of an f64 sum where a receiver is judged
+            // against 0.1% of the peak), so values near zero are judged against 1% of the peak.
+            let err = max_relative(&gpu, &cpu, 1e-2);
             assert!(
                 err < 1e-4,
                 "{q:?}, rgb {rgb}, {terms} terms: max relative difference {err}"

@@ -31,6 +31,9 @@ pub trait Lanes: Copy {
     unsafe fn range(lo: isize, hi: isize) -> Self::Mask;
     /// `v` in the masked lanes, zero in the others.
     unsafe fn select(m: Self::Mask, v: Self::F) -> Self::F;
+    /// `v`'s first lanes, in order, moved to the lanes whose bit is set in `bits` (bit `j`: lane
+    /// `j`, below `2^N`); the other lanes zero.
+    unsafe fn expand(bits: u32, v: Self::F) -> Self::F;
 }
 
 /// A stored transport value (f32, or an i16 code), loaded `N` at a time.
@@ -94,6 +97,10 @@ impl Lanes for Portable {
             0.0
         }
     }
+    #[inline(always)]
+    unsafe fn expand(bits: u32, v: f32) -> f32 {
+        Self::select(bits & 1 != 0, v)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -146,9 +153,37 @@ mod x86 {
         unsafe fn select(m: __m256i, v: __m256) -> __m256 {
             _mm256_and_ps(v, _mm256_castsi256_ps(m))
         }
+        #[inline(always)]
+        unsafe fn expand(bits: u32, v: __m256) -> __m256 {
+            // AVX2 has no expand: permute by the table's source lanes, then zero the unset lanes.
+            let from = _mm256_loadu_si256(EXPAND_SOURCE[bits as usize].as_ptr() as *const __m256i);
+            let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+            let set = _mm256_cmpeq_epi32(
+                _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits),
+                lane_bits,
+            );
+            Self::select(set, _mm256_permutevar8x32_ps(v, from))
+        }
     }
 
-    /// Sixteen lanes: AVX-512F (`vfmadd231ps` on zmm registers, mask registers for partial lanes).
+    /// For each 8-bit mask, each lane's source lane in [`Avx2::expand`]: the number of set bits
+    /// below it.
+    static EXPAND_SOURCE: [[i32; 8]; 256] = {
+        let mut table = [[0i32; 8]; 256];
+        let mut m = 0;
+        while m < 256 {
+            let mut lane = 0;
+            while lane < 8 {
+                table[m][lane] = (m & ((1 << lane) - 1)).count_ones() as i32;
+                lane += 1;
+            }
+            m += 1;
+        }
+        table
+    };
+
+    /// Sixteen lanes: AVX-512F (`vfmadd231ps` on zmm registers, mask registers for partial lanes,
+    /// `vexpandps`).
     #[derive(Clone, Copy, Debug)]
     pub struct Avx512;
 
@@ -187,6 +222,10 @@ mod x86 {
         #[inline(always)]
         unsafe fn select(m: __mmask16, v: __m512) -> __m512 {
             _mm512_maskz_mov_ps(m, v)
+        }
+        #[inline(always)]
+        unsafe fn expand(bits: u32, v: __m512) -> __m512 {
+            _mm512_maskz_expand_ps(bits as __mmask16, v)
         }
     }
 }

@@ -13,7 +13,9 @@ mod lanes;
 use lanes::{Lanes, Portable, StoredValue};
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
-use scenes::transport::{BlockValues, SparseTransport, TransportBlock, TransportFile, MAX_BLOCK};
+use scenes::transport::{
+    BlockValues, SparseTransport, TransportBlock, TransportFile, GROUP, MAX_BLOCK,
+};
 
 /// Why a frame could not be evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -365,7 +367,6 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
                     [acc_r, acc_g, acc_b],
                     planes,
                     [full[0].0, full[1].0, full[2].0, full[3].0],
-                    0,
                     receivers,
                     [full[0].1, full[1].1, full[2].1, full[3].1],
                 );
@@ -374,8 +375,10 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
             continue;
         }
         let (s, e) = (column.start, column.end);
-        if block.column_is_scattered(i) {
-            // Mostly isolated entries: per-entry row indices beat per-run set-up.
+        // Groups read GROUP values from each group's first (see add_group): a column that ends
+        // closer than that to the end of the values is scattered too.
+        if block.column_is_scattered(i) || e + GROUP > entries {
+            // Mostly isolated entries: per-entry row indices beat a vector per group.
             let rows = &block.rows[s..e];
             let [vr, vg, vb] = [&planes[0][s..e], &planes[1][s..e], &planes[2][s..e]];
             let [r, g, b] = rgb;
@@ -397,37 +400,118 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
             }
             continue;
         }
+        let l = [L::splat(rgb[0]), L::splat(rgb[1]), L::splat(rgb[2])];
+        let acc = [acc_r.as_mut_ptr(), acc_g.as_mut_ptr(), acc_b.as_mut_ptr()];
+        let src = [planes[0].as_ptr(), planes[1].as_ptr(), planes[2].as_ptr()];
+        // Every group is in bounds: rows are u16, so a group's receivers end by MAX_BLOCK, the
+        // accumulators' length; and its values start before `e` (checked above).
+        assert!(acc_r.len() >= MAX_BLOCK as usize && acc_g.len() >= MAX_BLOCK as usize);
+        assert!(acc_b.len() >= MAX_BLOCK as usize && e + GROUP <= entries);
         let mut at = s;
-        for (first, len) in block.runs.column(i) {
-            add_columns::<L, V, RGB, 1>([acc_r, acc_g, acc_b], planes, [at], first, len, [rgb]);
-            at += len;
+        for (first, mask) in block.groups.column(i) {
+            add_group::<L, V, RGB>(
+                [acc[0].add(first), acc[1].add(first), acc[2].add(first)],
+                [src[0].add(at), src[1].add(at), src[2].add(at)],
+                mask,
+                rgb,
+                l,
+            );
+            at += mask.count_ones() as usize;
         }
     }
     // The last full columns, fewer than four, one by one.
     for &(start, rgb) in &full[..gathered] {
-        add_columns::<L, V, RGB, 1>(
-            [acc_r, acc_g, acc_b],
-            planes,
-            [start],
-            0,
-            receivers,
-            [rgb],
-        );
+        add_columns::<L, V, RGB, 1>([acc_r, acc_g, acc_b], planes, [start], receivers, [rgb]);
     }
 }
 
-/// Adds `J` columns' runs over the same receivers `first .. first + len`:
-/// `acc[c][first + k] += Σ_j rgb[j][c] · planes[c][at[j] + k]` for `k < len` (`planes[c]`: channel
-/// `c`'s values, the same plane thrice when `RGB` is false).
+/// One group of a column: `acc[c][b] += rgb[c] · v` for each bit `b` set in `mask`, `v` the group's
+/// next value (`src[c]`: its first, in channel `c`'s plane; the same plane thrice when `RGB` is
+/// false), `L::N` receivers per vector operation, the values moved into their lanes by
+/// [`Lanes::expand`] (`l`: `rgb` splat). Reads `GROUP` values from `src[c]` at most.
 ///
-/// The accumulators are walked in aligned groups of `L::N` receivers (`first` rounded down to a
-/// multiple of `L::N`), loaded and stored once per group for all `J` columns, whole: in a partial
-/// group the values outside the run are zeroed, so those receivers get `+ 0`. Whole, aligned
-/// accesses let the next run's load of the same group take its values straight from this store;
-/// a masked store would make it wait for the store to retire (`vmaskmovps` cannot forward), which
-/// was a fifth of the kernel's time on short runs. A group reads `L::N` values, up to `L::N − 1`
-/// before and after the run's own (its neighbours in the plane, multiplied by zero); where that
-/// would leave a plane, the run is added one receiver at a time.
+/// # Safety
+/// The CPU must support `L`'s instruction set; `acc[c] .. acc[c] + GROUP` must be writable and
+/// `src[c] .. src[c] + GROUP` readable.
+#[inline(always)]
+unsafe fn add_group<L: Lanes, V: StoredValue, const RGB: bool>(
+    acc: [*mut f32; 3],
+    src: [*const V; 3],
+    mask: u32,
+    rgb: [f32; 3],
+    l: [L::F; 3],
+) {
+    if L::N == 1 && mask == 0xffff {
+        // One lane, a full group: plain loops over slices, which the compiler vectorizes for
+        // whatever the target has.
+        let mut values = [0f32; 3 * GROUP];
+        for c in 0..3 {
+            let from = std::slice::from_raw_parts(src[if RGB { c } else { 0 }], GROUP);
+            for (v, &x) in values[c * GROUP..][..GROUP].iter_mut().zip(from) {
+                *v = x.into();
+            }
+        }
+        for c in 0..3 {
+            let a = std::slice::from_raw_parts_mut(acc[c], GROUP);
+            for (a, &v) in a.iter_mut().zip(&values[c * GROUP..][..GROUP]) {
+                *a += rgb[c] * v;
+            }
+        }
+        return;
+    }
+    if L::N == 1 {
+        // One lane: visit the set bits only.
+        let (mut bits, mut offset) = (mask, 0);
+        while bits != 0 {
+            let b = bits.trailing_zeros() as usize;
+            let vr: f32 = (*src[0].add(offset)).into();
+            let (vg, vb): (f32, f32) = if RGB {
+                ((*src[1].add(offset)).into(), (*src[2].add(offset)).into())
+            } else {
+                (vr, vr)
+            };
+            for (c, v) in [vr, vg, vb].into_iter().enumerate() {
+                let a = acc[c].add(b);
+                L::store(a, L::mul_add(l[c], L::splat(v), L::load(a)));
+            }
+            offset += 1;
+            bits &= bits - 1;
+        }
+        return;
+    }
+    let lanes = (1u32 << L::N) - 1;
+    let mut offset = 0;
+    for part in 0..GROUP / L::N {
+        let bits = (mask >> (part * L::N)) & lanes;
+        if bits != 0 {
+            let vr = L::expand(bits, V::load::<L>(src[0].add(offset)));
+            let (vg, vb) = if RGB {
+                (
+                    L::expand(bits, V::load::<L>(src[1].add(offset))),
+                    L::expand(bits, V::load::<L>(src[2].add(offset))),
+                )
+            } else {
+                (vr, vr)
+            };
+            let k = part * L::N;
+            L::store(acc[0].add(k), L::mul_add(l[0], vr, L::load(acc[0].add(k))));
+            L::store(acc[1].add(k), L::mul_add(l[1], vg, L::load(acc[1].add(k))));
+            L::store(acc[2].add(k), L::mul_add(l[2], vb, L::load(acc[2].add(k))));
+            offset += bits.count_ones() as usize;
+        }
+    }
+}
+
+/// Adds `J` columns that each cover every receiver `0 .. len` of the block:
+/// `acc[c][k] += Σ_j rgb[j][c] · planes[c][at[j] + k]` for `k < len` (`planes[c]`: channel `c`'s
+/// values, the same plane thrice when `RGB` is false), `L::N` receivers per step, the accumulators
+/// loaded and stored once per step for all `J` columns.
+///
+/// The last, partial step is a whole one too, with the values past the column zeroed, so those
+/// receivers get `+ 0`: whole, aligned accesses let the next column's load of the same receivers
+/// take its values straight from this store, where a masked store would make it wait for the
+/// store to retire (`vmaskmovps` cannot forward). That step reads `L::N` values (the next column's,
+/// multiplied by zero); where that would leave a plane, the column is added one receiver at a time.
 ///
 /// # Safety
 /// The CPU must support `L`'s instruction set.
@@ -436,38 +520,34 @@ unsafe fn add_columns<L: Lanes, V: StoredValue, const RGB: bool, const J: usize>
     acc: [&mut [f32]; 3],
     planes: [&[V]; 3],
     at: [usize; J],
-    first: usize,
     len: usize,
     rgb: [[f32; 3]; J],
 ) {
-    let end = first + len;
-    let g0 = first / L::N * L::N;
-    let g_end = end.div_ceil(L::N) * L::N;
+    let steps_end = len.div_ceil(L::N) * L::N;
     // Plain loops and indexing below, not array maps or closures: those would be functions of
-    // their own, without the caller's target features, called per run.
-    let mut fits = g_end <= acc[0].len() && g_end <= acc[1].len() && g_end <= acc[2].len();
+    // their own, without the caller's target features.
+    let mut fits =
+        steps_end <= acc[0].len() && steps_end <= acc[1].len() && steps_end <= acc[2].len();
     for &a in &at {
         for p in &planes {
-            fits &= a >= first - g0 && a + (g_end - first) <= p.len();
+            fits &= a + steps_end <= p.len();
         }
     }
     if !fits {
-        assert!(end <= acc[0].len() && end <= acc[1].len() && end <= acc[2].len());
+        assert!(len <= acc[0].len() && len <= acc[1].len() && len <= acc[2].len());
         for j in 0..J {
             for k in 0..len {
                 for c in 0..3 {
-                    acc[c][first + k] += rgb[j][c] * planes[c][at[j] + k].into();
+                    acc[c][k] += rgb[j][c] * planes[c][at[j] + k].into();
                 }
             }
         }
         return;
     }
-    // src[j][c] + r is column j's channel-c value for receiver r (wrapping: only the addresses
-    // of groups g0 .. g_end are dereferenced, and those are in bounds, checked above).
     let mut src = [[std::ptr::null::<V>(); 3]; J];
     for j in 0..J {
         for c in 0..3 {
-            src[j][c] = planes[c].as_ptr().wrapping_add(at[j]).wrapping_sub(first);
+            src[j][c] = planes[c].as_ptr().add(at[j]);
         }
     }
     let (ar, ag, ab) = (
@@ -481,44 +561,39 @@ unsafe fn add_columns<L: Lanes, V: StoredValue, const RGB: bool, const J: usize>
             *l = L::splat(x);
         }
     }
-    // acc ← acc + Σ_j l[j] v_j for the group of receivers from `g`, each value through `$keep`.
+    // acc ← acc + Σ_j l[j] v_j for the L::N receivers from `k`, each value through `$keep`.
     macro_rules! step {
-        ($g:expr, $keep:expr) => {{
-            let g = $g;
-            let (mut r, mut gr, mut b) = (L::load(ar.add(g)), L::load(ag.add(g)), L::load(ab.add(g)));
+        ($k:expr, $keep:expr) => {{
+            let k = $k;
+            let (mut r, mut g, mut b) =
+                (L::load(ar.add(k)), L::load(ag.add(k)), L::load(ab.add(k)));
             for j in 0..J {
-                let vr = $keep(V::load::<L>(src[j][0].wrapping_add(g)));
+                let vr = $keep(V::load::<L>(src[j][0].add(k)));
                 let (vg, vb) = if RGB {
                     (
-                        $keep(V::load::<L>(src[j][1].wrapping_add(g))),
-                        $keep(V::load::<L>(src[j][2].wrapping_add(g))),
+                        $keep(V::load::<L>(src[j][1].add(k))),
+                        $keep(V::load::<L>(src[j][2].add(k))),
                     )
                 } else {
                     (vr, vr)
                 };
                 r = L::mul_add(l[j][0], vr, r);
-                gr = L::mul_add(l[j][1], vg, gr);
+                g = L::mul_add(l[j][1], vg, g);
                 b = L::mul_add(l[j][2], vb, b);
             }
-            L::store(ar.add(g), r);
-            L::store(ag.add(g), gr);
-            L::store(ab.add(g), b);
+            L::store(ar.add(k), r);
+            L::store(ag.add(k), g);
+            L::store(ab.add(k), b);
         }};
     }
-    let mut g = g0;
-    if first > g0 || end < g0 + L::N {
-        // The head group (possibly the whole run).
-        let m = L::range((first - g0) as isize, (end - g0) as isize);
-        step!(g, |v| L::select(m, v));
-        g += L::N;
+    let mut k = 0;
+    while k + L::N <= len {
+        step!(k, |v| v);
+        k += L::N;
     }
-    while g + L::N <= end {
-        step!(g, |v| v);
-        g += L::N;
-    }
-    if g < end {
-        let m = L::range(0, (end - g) as isize);
-        step!(g, |v| L::select(m, v));
+    if k < len {
+        let m = L::range(0, (len - k) as isize);
+        step!(k, |v| L::select(m, v));
     }
 }
 
@@ -582,7 +657,10 @@ mod tests {
                     );
                 }
                 // Nothing past the block's receivers changes.
-                assert!(acc.channel(c)[w.len()..].iter().all(|&x| x == 0.0), "{isa:?}");
+                assert!(
+                    acc.channel(c)[w.len()..].iter().all(|&x| x == 0.0),
+                    "{isa:?}"
+                );
             }
         }
     }
