@@ -7,7 +7,7 @@ use anyhow::Result;
 use glam::Vec3;
 use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
-use protocol::Weighting;
+use protocol::{SparseLighting, Weighting};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use relight_server::evaluate::{bytes_read, relight_transport_with, InstructionSet};
@@ -17,7 +17,7 @@ use relight_server::reference::relative_l2;
 use relight_server::render::LoadedScene;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
 use scenes::manifest::SceneManifest;
-use scenes::transport::{TransportFile, Truncation};
+use scenes::transport::{BlockValues, SparseTransport, TransportFile, Truncation};
 use scenes::{load_environment, Scene};
 
 /// Which benchmark.
@@ -342,6 +342,45 @@ pub(crate) fn read_bandwidth() -> f64 {
     best
 }
 
+/// Reads what a frame with `lighting` reads (each lit column's values and groups), summing it,
+/// and nothing else: blocks in parallel, columns in index order.
+fn read_lit_columns(transport: &SparseTransport, lighting: &SparseLighting) -> u64 {
+    let mut indices: Vec<usize> = lighting.terms.iter().map(|t| t.index as usize).collect();
+    indices.sort_unstable();
+    transport
+        .blocks
+        .par_iter()
+        .map(|b| {
+            let channels = b.channels as usize;
+            let planes = |v: usize| (0..channels).map(move |c| c * v);
+            let mut sum = 0u64;
+            for &i in &indices {
+                let column = b.column(i);
+                // A scattered column's row indices, or any other's groups (as the kernel reads).
+                sum = if b.column_is_scattered(i) {
+                    let rows = b.rows[column.clone()].iter();
+                    sum.wrapping_add(rows.fold(0u16, |s, &r| s.wrapping_add(r)) as u64)
+                } else {
+                    let groups = b.groups.groups[b.groups.offsets[i] as usize..].iter();
+                    let groups = groups.take(b.groups.count(i));
+                    sum.wrapping_add(groups.fold(0u32, |s, &g| s.wrapping_add(g)) as u64)
+                };
+                sum = match &b.values {
+                    BlockValues::I16 { codes, .. } => planes(b.entries()).fold(sum, |s, p| {
+                        let codes = codes[p + column.start..p + column.end].iter();
+                        s.wrapping_add(codes.fold(0i16, |s, &x| s.wrapping_add(x)) as u64)
+                    }),
+                    BlockValues::F32(values) => planes(b.entries()).fold(sum, |s, p| {
+                        let values = values[p + column.start..p + column.end].iter();
+                        s.wrapping_add(values.fold(0u32, |s, &x| s.wrapping_add(x.to_bits())) as u64)
+                    }),
+                };
+            }
+            sum
+        })
+        .reduce(|| 0, u64::wrapping_add)
+}
+
 fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
     println!("## relight (demo scene grown to about {vertices} vertices, resolution 32, i16, blocks of {block_size})");
     let scene = demo_scene(Some(vertices))?;
@@ -371,30 +410,65 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         file.transport.layout.texel_count() as f64 * 4.0
     );
     // The yardstick is measured right before and right after each row's frames, and the larger
-    // of the two is the bound: a dip in the yardstick alone cannot flatter the ratio.
+    // of the two is the bound: a dip in the yardstick alone cannot flatter the ratio. "Warm" frames
+    // follow each other, so the lit columns may still be in the last-level cache (this machine's
+    // is large); "cold" frames each follow a read of 1 GiB that evicts them, so that they come
+    // from memory. "Read-only" passes read the same bytes in the same order (each lit column's
+    // values and groups, blocks in parallel) and do nothing else, cold: the bound the access
+    // pattern itself sets.
     println!(
-        "{:>6} {:>10} {:>12} {:>12} {:>16} {:>14}",
-        "terms", "ms/frame", "MB read", "GB/s", "read GB/s (run)", "of bandwidth"
+        "{:>6} {:>9} {:>9} {:>9} {:>13} {:>10} {:>10} {:>10} {:>10}",
+        "terms",
+        "MB read",
+        "warm ms",
+        "cold ms",
+        "read-only ms",
+        "yardstick",
+        "cold GB/s",
+        "cold/bw",
+        "warm/bw"
     );
+    let evict: Vec<u64> = (0..(128u64 << 20)).collect();
+    let evict_caches = || {
+        let s: u64 = evict
+            .par_chunks(1 << 16)
+            .map(|c| c.iter().fold(0u64, |a, &b| a.wrapping_add(b)))
+            .reduce(|| 0, u64::wrapping_add);
+        std::hint::black_box(s);
+    };
     for terms in [50, 100, 200, 500, 1000] {
         let lighting = proj.approximate(terms, Weighting::Area, None)?;
-        let bytes = bytes_read(&file.transport, &lighting);
+        let bytes = bytes_read(&file.transport, &lighting) as f64;
         let before = read_bandwidth();
-        let mut best = f64::MAX;
-        for _ in 0..20 {
+        // Best of 50 warm frames: this machine's quiet moments come and go within a second.
+        let mut warm = f64::MAX;
+        for _ in 0..50 {
             let start = Instant::now();
             std::hint::black_box(relight_server::relight(&file, &lighting)?);
-            best = best.min(start.elapsed().as_secs_f64());
+            warm = warm.min(start.elapsed().as_secs_f64());
+        }
+        let (mut cold, mut read_only) = (f64::MAX, f64::MAX);
+        for _ in 0..10 {
+            evict_caches();
+            let start = Instant::now();
+            std::hint::black_box(relight_server::relight(&file, &lighting)?);
+            cold = cold.min(start.elapsed().as_secs_f64());
+            evict_caches();
+            let start = Instant::now();
+            std::hint::black_box(read_lit_columns(&file.transport, &lighting));
+            read_only = read_only.min(start.elapsed().as_secs_f64());
         }
         let bandwidth = before.max(read_bandwidth());
-        let rate = bytes as f64 / best;
         println!(
-            "{terms:>6} {:>10.3} {:>12.2} {:>12.2} {:>16.1} {:>13.0}%",
-            best * 1e3,
-            bytes as f64 / 1e6,
-            rate / 1e9,
+            "{terms:>6} {:>9.2} {:>9.3} {:>9.3} {:>13.3} {:>10.1} {:>10.1} {:>9.0}% {:>9.0}%",
+            bytes / 1e6,
+            warm * 1e3,
+            cold * 1e3,
+            read_only * 1e3,
             bandwidth / 1e9,
-            100.0 * rate / bandwidth
+            bytes / cold / 1e9,
+            100.0 * bytes / cold / bandwidth,
+            100.0 * bytes / warm / bandwidth,
         );
     }
     // The same frames with the kernel compiled for each instruction set this CPU supports, the
