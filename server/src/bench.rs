@@ -299,16 +299,20 @@ fn bench_bounces() -> Result<()> {
     Ok(())
 }
 
-/// Baked once per machine under target/bench-cache: bakes are deterministic, so a cached file is the
-/// same bake (delete the directory after changing the baker).
+/// Baked once per machine under target/bench-cache: bakes are deterministic, so a cached file of
+/// the same scene (geometry hash) is the same bake; a file of another scene is baked again (delete
+/// the directory after changing the baker itself).
 pub(crate) fn cached(
     name: &str,
+    scene: &Scene,
     make: impl FnOnce() -> Result<TransportFile>,
 ) -> Result<TransportFile> {
     let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
     let path = dir.join(name);
     if let Ok(f) = TransportFile::read(&path) {
-        return Ok(f);
+        if f.check_scene(scene).is_ok() {
+            return Ok(f);
+        }
     }
     eprintln!("baking {name} (cached in {})", dir.display());
     let f = make()?;
@@ -365,16 +369,19 @@ fn read_lit_columns(transport: &SparseTransport, lighting: &SparseLighting) -> u
                     let groups = groups.take(b.groups.count(i));
                     sum.wrapping_add(groups.fold(0u32, |s, &g| s.wrapping_add(g)) as u64)
                 };
-                sum = match &b.values {
-                    BlockValues::I16 { codes, .. } => planes(b.entries()).fold(sum, |s, p| {
-                        let codes = codes[p + column.start..p + column.end].iter();
-                        s.wrapping_add(codes.fold(0i16, |s, &x| s.wrapping_add(x)) as u64)
-                    }),
-                    BlockValues::F32(values) => planes(b.entries()).fold(sum, |s, p| {
-                        let values = values[p + column.start..p + column.end].iter();
-                        s.wrapping_add(values.fold(0u32, |s, &x| s.wrapping_add(x.to_bits())) as u64)
-                    }),
-                };
+                sum =
+                    match &b.values {
+                        BlockValues::I16 { codes, .. } => planes(b.entries()).fold(sum, |s, p| {
+                            let codes = codes[p + column.start..p + column.end].iter();
+                            s.wrapping_add(codes.fold(0i16, |s, &x| s.wrapping_add(x)) as u64)
+                        }),
+                        BlockValues::F32(values) => planes(b.entries()).fold(sum, |s, p| {
+                            let values = values[p + column.start..p + column.end].iter();
+                            s.wrapping_add(
+                                values.fold(0u32, |s, &x| s.wrapping_add(x.to_bits())) as u64
+                            )
+                        }),
+                    };
             }
             sum
         })
@@ -389,9 +396,11 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
         block_size,
         ..BakeSettings::default()
     };
-    let file = cached(&format!("relight-{vertices}-{block_size}.rlt"), || {
-        bake_quiet(&scene, &ReceiverSpec::Vertices, &settings)
-    })?;
+    let file = cached(
+        &format!("relight-{vertices}-{block_size}.rlt"),
+        &scene,
+        || bake_quiet(&scene, &ReceiverSpec::Vertices, &settings),
+    )?;
     let env = load_environment(
         &scene
             .manifest

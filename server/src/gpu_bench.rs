@@ -148,15 +148,13 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
         pixel_samples: 1,
         ..BakeSettings::default()
     };
-    let base = cached("vertices-25k.rlt", || {
-        bake_quiet(
-            &demo_scene(Some(25_000))?,
-            &ReceiverSpec::Vertices,
-            &settings,
-        )
+    let grown = demo_scene(Some(25_000))?;
+    let base = cached("vertices-25k.rlt", &grown, || {
+        bake_quiet(&grown, &ReceiverSpec::Vertices, &settings)
     })?;
-    let pixels = cached("pixels-128.rlt", || {
-        let scene = demo_scene(None)?;
+    let demo = demo_scene(None)?;
+    let pixels = cached("pixels-128.rlt", &demo, || {
+        let scene = &demo;
         let mut camera = *scene
             .manifest
             .cameras
@@ -165,9 +163,8 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
             .context("the demo has a camera")?;
         camera.width = 128;
         camera.height = 128;
-        bake_quiet(&scene, &ReceiverSpec::Pixels(camera), &settings)
+        bake_quiet(scene, &ReceiverSpec::Pixels(camera), &settings)
     })?;
-    let demo = demo_scene(None)?;
     let env =
         scenes::load_environment(&demo.manifest.resolve(&demo.manifest.environments["sunset"]))?;
     let proj = ProjectedEnvironment::new(
@@ -222,7 +219,7 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
             let bytes = layout::bytes_read(&file.transport, &lighting) as f64;
             let rate = bytes / device;
             println!(
-                "| {name} | {terms} | {:.2} | {:.3} | {:.3} | {:.2} | {:.1} | {:.1} | {:.0}% | {:.1}× |",
+                "| {name} | {terms} | {:.2} | {:.3} | {:.3} | {:.2} | {:.1} | {:.1} | {:.0}% | {:.2}× |",
                 cpu * 1e3,
                 device * 1e3,
                 wall * 1e3,
