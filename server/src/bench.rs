@@ -369,19 +369,18 @@ fn read_lit_columns(transport: &SparseTransport, lighting: &SparseLighting) -> u
                     let groups = groups.take(b.groups.count(i));
                     sum.wrapping_add(groups.fold(0u32, |s, &g| s.wrapping_add(g)) as u64)
                 };
-                sum =
-                    match &b.values {
-                        BlockValues::I16 { codes, .. } => planes(b.entries()).fold(sum, |s, p| {
-                            let codes = codes[p + column.start..p + column.end].iter();
-                            s.wrapping_add(codes.fold(0i16, |s, &x| s.wrapping_add(x)) as u64)
-                        }),
-                        BlockValues::F32(values) => planes(b.entries()).fold(sum, |s, p| {
-                            let values = values[p + column.start..p + column.end].iter();
-                            s.wrapping_add(
+                sum = match &b.values {
+                    BlockValues::I16 { codes, .. } => planes(b.entries()).fold(sum, |s, p| {
+                        let codes = codes[p + column.start..p + column.end].iter();
+                        s.wrapping_add(codes.fold(0i16, |s, &x| s.wrapping_add(x)) as u64)
+                    }),
+                    BlockValues::F32(values) => planes(b.entries()).fold(sum, |s, p| {
+                        let values = values[p + column.start..p + column.end].iter();
+                        s.wrapping_add(
                                 values.fold(0u32, |s, &x| s.wrapping_add(x.to_bits())) as u64
                             )
-                        }),
-                    };
+                    }),
+                };
             }
             sum
         })
