@@ -55,12 +55,7 @@ impl<'a> RasterMesh<'a> {
 /// [`rasterize_reference`] is the same sampling written plainly, and a test holds the two together.
 pub fn rasterize(mesh: RasterMesh, radiance: &[[f32; 3]], camera: &Camera) -> Frame {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let frame = camera.frame();
-    let projected: Vec<Option<(f32, f32, f32)>> = mesh
-        .positions
-        .par_iter()
-        .map(|&p| camera.project(&frame, Vec3::from(p)))
-        .collect();
+    let projected = project(mesh, camera);
     let binned = bin_by_band(mesh, &projected, h);
     // 1 / view depth per vertex, the perspective-correct weights' factor.
     let inverse_depth: Vec<f32> = projected
@@ -188,6 +183,15 @@ fn ceil(x: f32) -> i64 {
     -floor(-x)
 }
 
+/// Every vertex in pixel coordinates and view depth ([`Camera::project`]); `None` behind the camera.
+fn project(mesh: RasterMesh, camera: &Camera) -> Vec<Option<(f32, f32, f32)>> {
+    let frame = camera.frame();
+    mesh.positions
+        .par_iter()
+        .map(|&p| camera.project(&frame, Vec3::from(p)))
+        .collect()
+}
+
 /// Rows per band: bands rasterize in parallel without sharing pixels.
 const BAND: usize = 16;
 
@@ -217,12 +221,7 @@ fn bin_by_band(mesh: RasterMesh, projected: &[Option<(f32, f32, f32)>], h: usize
 /// against.
 pub fn rasterize_reference(mesh: RasterMesh, radiance: &[[f32; 3]], camera: &Camera) -> Frame {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let frame = camera.frame();
-    let projected: Vec<Option<(f32, f32, f32)>> = mesh
-        .positions
-        .iter()
-        .map(|&p| camera.project(&frame, Vec3::from(p)))
-        .collect();
+    let projected = project(mesh, camera);
     let mut rgb = vec![[0f32; 3]; w * h];
     let mut depth = vec![f32::INFINITY; w * h];
     for t in mesh.triangles {
