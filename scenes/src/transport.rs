@@ -963,7 +963,7 @@ fn read_matrix_inner(
         if rows.iter().any(|&l| l as u32 >= receivers) {
             return Err(format!("block {bi}: receiver index out of range"));
         }
-        // Relighting (CPU runs, GPU masks) relies on each column holding a receiver at most once.
+        // Relighting (CPU groups, GPU masks) relies on each column holding a receiver at most once.
         if column_offsets.windows(2).any(|w| {
             rows[w[0] as usize..w[1] as usize]
                 .windows(2)

@@ -1,9 +1,9 @@
 //! CPU relighting: sparse lighting times sparse transport.
 //!
 //! Each transport block is independent (rayon across blocks). Within a block, for each lighting term
-//! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, run by run (consecutive
-//! receivers), and adds `rgb ⊙ value` into a block-local accumulator (three channels of at most
-//! 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
+//! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, group by group (bit
+//! masks over 16 consecutive receivers, [`scenes::transport::RowGroups`]), and adds `rgb ⊙ value`
+//! into a block-local accumulator (three channels of at most 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
 //! the lit columns only. The same kernel evaluates scalar matrices (one value per entry, for every
 //! channel) and RGB ones (a value per channel), so a file's indirect matrix is a second pass over
 //! the same block into the same accumulator.
@@ -132,7 +132,7 @@ thread_local! {
 }
 
 /// One worker's accumulator: one array per colour channel with room for the largest block, so that
-/// a run along consecutive receivers is a plain vector multiply-add per channel. 768 KiB per
+/// a group of consecutive receivers is a plain vector multiply-add per channel. 768 KiB per
 /// worker; only a block's prefix is read (the kernel may rewrite entries past it unchanged).
 ///
 /// Invariant: each channel starts on a 64-byte boundary and holds a multiple of 16 floats, so the
@@ -315,11 +315,10 @@ unsafe fn relight_block_with<L: Lanes>(
 }
 
 /// The one kernel, for every instruction set, value encoding and channel count: for each term, add
-/// `rgb ⊙ scale ⊙ value` over the column's entries, one run of consecutive receivers at a time
-/// (no row index is read inside a run, `L::N` receivers per instruction). Columns that cover the
-/// whole block are gathered four at a time (the accumulators are then loaded and stored once per
-/// four terms); columns of mostly isolated entries are scattered by row index. Both run shapes go
-/// through [`add_columns`].
+/// `rgb ⊙ scale ⊙ value` over the column's entries, one group of 16 consecutive receivers at a time
+/// ([`add_group`]: no row index is read, `L::N` receivers per instruction). Columns that cover the
+/// whole block are gathered four at a time ([`add_columns`]: the accumulators are then loaded and
+/// stored once per four terms); columns of mostly isolated entries are scattered by row index.
 ///
 /// `values` holds the block's channel planes ([`BlockValues`]); with `RGB` false there is one
 /// plane, shared by the three channels. `scale(c · 6N² + i)` is channel `c`'s scale of column `i`
@@ -666,10 +665,11 @@ mod tests {
     }
 
     #[test]
-    fn run_and_scatter_columns_both_match_a_plain_sum() {
-        // Columns of three shapes: every receiver (one long run), scattered receivers (scatter
-        // path), and bands of 20 consecutive receivers (medium runs); a scalar direct matrix with
-        // tints plus an RGB indirect one, f32 and i16.
+    fn full_grouped_and_scattered_columns_match_a_plain_sum() {
+        // Columns of three shapes: every receiver (full columns), scattered receivers (scatter
+        // path), and bands of 20 consecutive receivers (a full group and a partial one each); a
+        // scalar direct matrix with tints plus an RGB indirect one, f32 and i16, on every
+        // instruction set this CPU supports.
         let layout = CubemapLayout::new(8).unwrap();
         let (n, c) = (3_000usize, layout.texel_count());
         let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
@@ -745,8 +745,8 @@ mod tests {
                     }
                 }
             }
-            // The run-time-selected kernel (AVX2 and FMA here, with masked tails) and the portable
-            // one agree on every block, every column lit, the last column's last run included.
+            // Every instruction set against an f64 sum on every block, every column lit, the last
+            // column's last group included.
             let all: Vec<LightingTerm> = (0..c as u32)
                 .map(|index| LightingTerm {
                     index,
