@@ -10,6 +10,7 @@ use protocol::api::{LightingSpec, ViewSpec};
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::encode::{write_exr, write_png, ToneMap};
+use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::Frame;
@@ -32,6 +33,9 @@ mod gpu_bench;
     about = "All-frequency relighting: bake light transport, relight it under environment maps."
 )]
 struct Cli {
+    /// CPU relighting kernel: auto (the widest this CPU has) | portable | avx2 | avx512.
+    #[arg(long, global = true, default_value = "auto")]
+    cpu_kernel: String,
     #[command(subcommand)]
     command: Command,
 }
@@ -271,7 +275,12 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    if cli.cpu_kernel != "auto" {
+        let isa: InstructionSet = cli.cpu_kernel.parse().map_err(anyhow::Error::msg)?;
+        isa.select().context("--cpu-kernel")?;
+    }
+    match cli.command {
         Command::Bake {
             scene,
             receivers,
@@ -562,7 +571,7 @@ fn serve(args: &ServeArgs) -> Result<()> {
     state.scenes_dir = Some(args.scenes.clone());
     let backend = match &gpu {
         Some(g) => format!("GPU backend: {}", g.adapter().name),
-        None => "CPU backend".to_string(),
+        None => format!("CPU backend, {} kernel", InstructionSet::selected()),
     };
     state.gpu = gpu;
     let state = std::sync::Arc::new(state);

@@ -49,17 +49,20 @@ fn baked_plane(dir: &Path, transport: &Path) -> PathBuf {
     scene
 }
 
-/// `relight serve` of `scenes` on an ephemeral loopback port with `--backend backend`, without API
-/// keys; returns the child and the first line it printed (the address and backend).
+/// `relight serve` of `scenes` on an ephemeral loopback port with `--backend backend` (and `extra`
+/// arguments), without API keys; returns the child and the first line it printed (the address
+/// and backend).
 fn serve(
     scenes: &Path,
     backend: &str,
+    extra: &[&str],
     stderr: std::process::Stdio,
 ) -> (std::process::Child, String) {
     use std::io::BufRead;
     let mut server = Command::new(env!("CARGO_BIN_EXE_relight"))
         .args(["serve", "--scenes", scenes.to_str().unwrap()])
         .args(["--addr", "127.0.0.1:0", "--backend", backend])
+        .args(extra)
         .env("RUST_LOG", "error")
         .env_remove("RELIGHT_API_KEYS")
         .stdout(std::process::Stdio::piped())
@@ -212,7 +215,7 @@ fn studio_client_renders_through_the_server_like_the_cli() {
     let s = |p: &Path| p.to_str().unwrap().to_string();
 
     // Byte-identical pixels need the same evaluator on both sides, also on GPU machines.
-    let (mut server, line) = serve(&scenes_dir, "cpu", std::process::Stdio::inherit());
+    let (mut server, line) = serve(&scenes_dir, "cpu", &[], std::process::Stdio::inherit());
     let url = line
         .split_whitespace()
         .find(|w| w.starts_with("http://"))
@@ -299,12 +302,17 @@ fn the_backend_flag_picks_the_evaluator() {
         panic!("no Vulkan adapter: install mesa-vulkan-drivers");
     }
     let first_line = |backend: &str| {
-        let (mut server, line) = serve(&scenes_dir, backend, std::process::Stdio::piped());
+        let (mut server, line) = serve(&scenes_dir, backend, &[], std::process::Stdio::piped());
         let _ = server.kill();
         let out = server.wait_with_output().unwrap();
         (line, String::from_utf8_lossy(&out.stderr).to_string())
     };
-    assert!(first_line("cpu").0.contains("(CPU backend;"));
+    let fastest = relight_server::evaluate::InstructionSet::fastest();
+    let (cpu, _) = first_line("cpu");
+    assert!(
+        cpu.contains(&format!("(CPU backend, {fastest} kernel;")),
+        "{cpu}"
+    );
     let (auto, _) = first_line("auto");
     assert_eq!(auto.contains("(GPU backend: "), hardware, "{auto}");
     let (gpu, err) = first_line("gpu");
@@ -354,6 +362,65 @@ fn the_backend_flag_picks_the_evaluator() {
             cpu.len() / 3
         );
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_cpu_kernel_flag_picks_the_instruction_set() {
+    let dir = std::env::temp_dir().join(format!("relight-kernel-{}", std::process::id()));
+    let transport = dir.join("plane.rlt");
+    let scene = baked_plane(&dir, &transport);
+    let env = repo().join("scenes/assets/envs/sunset.exr");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let render = |kernel: &str| {
+        let exr = dir.join(format!("{kernel}.exr"));
+        let o = relight(&[
+            "--cpu-kernel",
+            kernel,
+            "render",
+            "--transport",
+            &s(&transport),
+            "--scene",
+            &s(&scene),
+            "--env",
+            &s(&env),
+            "--terms",
+            "80",
+            "--exr",
+            &s(&exr),
+        ]);
+        (o.status.success(), stderr(&o), exr)
+    };
+    // Every kernel this CPU has renders the same linear frame, to f32 rounding.
+    let (ok, err, auto) = render("auto");
+    assert!(ok, "{err}");
+    let reference = relight_server::encode::read_exr(&auto).unwrap();
+    for isa in relight_server::evaluate::InstructionSet::ALL {
+        let (ok, err, exr) = render(&isa.to_string());
+        if !isa.is_supported() {
+            assert!(!ok && err.contains("cannot run the"), "{isa}: {err}");
+            continue;
+        }
+        assert!(ok, "{isa}: {err}");
+        let frame = relight_server::encode::read_exr(&exr).unwrap();
+        let err = relight_server::reference::relative_l2(&frame.rgb, &reference.rgb);
+        assert!(err < 1e-5, "{isa}: relative L2 {err}");
+    }
+    let (ok, err, _) = render("sse9");
+    assert!(!ok && err.contains("unknown CPU kernel"), "{err}");
+    // The server says which kernel it relights with.
+    let scenes_dir = dir.join("scenes");
+    std::fs::create_dir_all(&scenes_dir).unwrap();
+    std::fs::copy(&transport, scenes_dir.join("plane.rlt")).unwrap();
+    let (mut server, line) = serve(
+        &scenes_dir,
+        "cpu",
+        &["--cpu-kernel", "portable"],
+        std::process::Stdio::null(),
+    );
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(line.contains("(CPU backend, portable kernel;"), "{line}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -54,7 +54,13 @@ pub fn relight_transport(
     indirect: Option<&SparseTransport>,
     lighting: &SparseLighting,
 ) -> Result<Vec<[f32; 3]>, RelightError> {
-    relight_transport_with(InstructionSet::fastest(), direct, tints, indirect, lighting)
+    relight_transport_with(
+        InstructionSet::selected(),
+        direct,
+        tints,
+        indirect,
+        lighting,
+    )
 }
 
 /// [`relight_transport`] with the kernel compiled for `isa` (benchmarks and tests compare them).
@@ -227,6 +233,24 @@ impl InstructionSet {
         }
     }
 
+    /// The kernel [`relight`] and [`relight_transport`] use: the one [`InstructionSet::select`]
+    /// chose for this process, else [`InstructionSet::fastest`].
+    pub fn selected() -> Self {
+        *SELECTED.get_or_init(Self::fastest)
+    }
+
+    /// Makes `self` the kernel of every later [`relight`] in this process (once, before the first
+    /// frame: for CPUs where the widest vectors lower the clock, or to compare kernels).
+    pub fn select(self) -> Result<(), KernelChoiceError> {
+        if !self.is_supported() {
+            return Err(KernelChoiceError::Unsupported(self));
+        }
+        match SELECTED.get_or_init(|| self) {
+            &chosen if chosen == self => Ok(()),
+            &chosen => Err(KernelChoiceError::AlreadyChosen(chosen)),
+        }
+    }
+
     /// The widest instruction set this CPU supports (detected once).
     pub fn fastest() -> Self {
         static FASTEST: std::sync::OnceLock<InstructionSet> = std::sync::OnceLock::new();
@@ -237,6 +261,51 @@ impl InstructionSet {
                 .find(|s| s.is_supported())
                 .unwrap_or(Self::Portable)
         })
+    }
+}
+
+/// The process's kernel, once chosen or first used.
+static SELECTED: std::sync::OnceLock<InstructionSet> = std::sync::OnceLock::new();
+
+/// Why [`InstructionSet::select`] refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KernelChoiceError {
+    /// This CPU lacks the instructions.
+    #[error("this CPU cannot run the {0} kernel (it has: {names})", names = supported_names())]
+    Unsupported(InstructionSet),
+    /// Another kernel was chosen, or used, first.
+    #[error("the {0} kernel is already in use")]
+    AlreadyChosen(InstructionSet),
+}
+
+fn supported_names() -> String {
+    let names: Vec<String> = InstructionSet::ALL
+        .into_iter()
+        .filter(|s| s.is_supported())
+        .map(|s| s.to_string())
+        .collect();
+    names.join(", ")
+}
+
+impl std::fmt::Display for InstructionSet {
+    /// `portable`, `avx2` or `avx512`, as [`std::str::FromStr`] reads them.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Portable => "portable",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+        })
+    }
+}
+
+impl std::str::FromStr for InstructionSet {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.to_string() == s)
+            .ok_or_else(|| format!("unknown CPU kernel {s:?} (portable, avx2, avx512)"))
     }
 }
 
@@ -662,6 +731,19 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn kernel_names_round_trip() {
+        for isa in InstructionSet::ALL {
+            assert_eq!(isa.to_string().parse::<InstructionSet>(), Ok(isa));
+        }
+        assert!("sse9"
+            .parse::<InstructionSet>()
+            .unwrap_err()
+            .contains("unknown CPU kernel"));
+        assert!(InstructionSet::Portable.is_supported());
+        assert!(InstructionSet::fastest().is_supported());
     }
 
     #[test]
