@@ -245,9 +245,9 @@ impl InstructionSet {
         if !self.is_supported() {
             return Err(KernelChoiceError::Unsupported(self));
         }
-        match SELECTED.get_or_init(|| self) {
-            &chosen if chosen == self => Ok(()),
-            &chosen => Err(KernelChoiceError::AlreadyChosen(chosen)),
+        match *SELECTED.get_or_init(|| self) {
+            chosen if chosen == self => Ok(()),
+            chosen => Err(KernelChoiceError::AlreadyChosen(chosen)),
         }
     }
 
