@@ -76,6 +76,26 @@ fn serve(
     (server, line)
 }
 
+/// `relight render` of `transport` (baked from `scene`) under `env` with `terms` lighting terms,
+/// and `extra` arguments (outputs, options).
+fn render_with(transport: &Path, scene: &Path, env: &Path, terms: usize, extra: &[&str]) -> Output {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let terms = terms.to_string();
+    let mut args = vec![
+        "render".to_string(),
+        "--transport".into(),
+        s(transport),
+        "--scene".into(),
+        s(scene),
+        "--env".into(),
+        s(env),
+        "--terms".into(),
+        terms,
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    relight(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -92,21 +112,13 @@ fn bake_render_and_refuse_bad_input() {
 
     let png = dir.join("f.png");
     let exr = dir.join("f.exr");
-    let o = relight(&[
-        "render",
-        "--transport",
-        &s(&transport),
-        "--scene",
-        &s(&scene),
-        "--env",
-        &s(&env),
-        "--terms",
-        "50",
-        "--out",
-        &s(&png),
-        "--exr",
-        &s(&exr),
-    ]);
+    let o = render_with(
+        &transport,
+        &scene,
+        &env,
+        50,
+        &["--out", &s(&png), "--exr", &s(&exr)],
+    );
     assert!(o.status.success(), "render failed: {}", stderr(&o));
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (64, 48));
@@ -374,21 +386,13 @@ fn the_cpu_kernel_flag_picks_the_instruction_set() {
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let render = |kernel: &str| {
         let exr = dir.join(format!("{kernel}.exr"));
-        let o = relight(&[
-            "--cpu-kernel",
-            kernel,
-            "render",
-            "--transport",
-            &s(&transport),
-            "--scene",
-            &s(&scene),
-            "--env",
-            &s(&env),
-            "--terms",
-            "80",
-            "--exr",
-            &s(&exr),
-        ]);
+        let o = render_with(
+            &transport,
+            &scene,
+            &env,
+            80,
+            &["--exr", &s(&exr), "--cpu-kernel", kernel],
+        );
         (o.status.success(), stderr(&o), exr)
     };
     // Every kernel this CPU has renders the same linear frame, to f32 rounding.
