@@ -336,14 +336,17 @@ pub(crate) fn read_bandwidth() -> f64 {
     let mut best = 0f64;
     for _ in 0..5 {
         let start = Instant::now();
-        let s: u64 = data
-            .par_chunks(1 << 16)
-            .map(|c| c.iter().fold(0u64, |a, &b| a.wrapping_add(b)))
-            .reduce(|| 0, u64::wrapping_add);
-        std::hint::black_box(s);
+        std::hint::black_box(parallel_sum(&data));
         best = best.max((data.len() * 8) as f64 / start.elapsed().as_secs_f64());
     }
     best
+}
+
+/// Reads all of `data` once, on every core (wrapping sum).
+fn parallel_sum(data: &[u64]) -> u64 {
+    data.par_chunks(1 << 16)
+        .map(|c| c.iter().fold(0u64, |a, &b| a.wrapping_add(b)))
+        .reduce(|| 0, u64::wrapping_add)
 }
 
 /// Reads what a frame with `lighting` reads (each lit column's values and groups), summing it,
@@ -438,11 +441,7 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
     );
     let evict: Vec<u64> = (0..(128u64 << 20)).collect();
     let evict_caches = || {
-        let s: u64 = evict
-            .par_chunks(1 << 16)
-            .map(|c| c.iter().fold(0u64, |a, &b| a.wrapping_add(b)))
-            .reduce(|| 0, u64::wrapping_add);
-        std::hint::black_box(s);
+        std::hint::black_box(parallel_sum(&evict));
     };
     for terms in [50, 100, 200, 500, 1000] {
         let lighting = proj.approximate(terms, Weighting::Area, None)?;

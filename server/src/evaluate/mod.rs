@@ -164,8 +164,8 @@ impl BlockAccumulator {
 
     /// Zeroes the first `receivers` entries of each channel.
     pub fn reset(&mut self, receivers: usize) {
-        for c in 0..3 {
-            self.channel_mut(c)[..receivers].fill(0.0);
+        for c in self.channels_mut() {
+            c[..receivers].fill(0.0);
         }
     }
 
@@ -176,20 +176,14 @@ impl BlockAccumulator {
         unsafe { std::slice::from_raw_parts(lines.as_ptr() as *const f32, lines.len() * 16) }
     }
 
-    /// The three channels at once.
+    /// The three channels at once, writable.
     fn channels_mut(&mut self) -> [&mut [f32]; 3] {
-        let [r, g, b] = &mut self.rgb;
-        // SAFETY: as in `channel`.
-        let floats = |lines: &mut Box<[CacheLine]>| unsafe {
-            std::slice::from_raw_parts_mut(lines.as_mut_ptr() as *mut f32, lines.len() * 16)
-        };
-        [floats(r), floats(g), floats(b)]
-    }
-
-    fn channel_mut(&mut self, c: usize) -> &mut [f32] {
-        let lines = &mut self.rgb[c];
-        // SAFETY: as in `channel`.
-        unsafe { std::slice::from_raw_parts_mut(lines.as_mut_ptr() as *mut f32, lines.len() * 16) }
+        self.rgb.each_mut().map(|lines| {
+            // SAFETY: as in `channel`.
+            unsafe {
+                std::slice::from_raw_parts_mut(lines.as_mut_ptr() as *mut f32, lines.len() * 16)
+            }
+        })
     }
 }
 
@@ -514,7 +508,7 @@ unsafe fn add_group<L: Lanes, V: StoredValue, const RGB: bool>(
         // whatever the target has.
         let mut values = [0f32; 3 * GROUP];
         for c in 0..3 {
-            let from = std::slice::from_raw_parts(src[if RGB { c } else { 0 }], GROUP);
+            let from = std::slice::from_raw_parts(src[c], GROUP);
             for (v, &x) in values[c * GROUP..][..GROUP].iter_mut().zip(from) {
                 *v = x.into();
             }
