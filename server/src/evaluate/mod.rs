@@ -94,14 +94,18 @@ pub fn relight_transport_with(
     }
     let mut terms = lighting.terms.clone();
     terms.sort_unstable_by_key(|t| t.index);
-    let mut out = vec![[0f32; 3]; direct.receivers as usize];
-    let mut slices: Vec<&mut [[f32; 3]]> = Vec::with_capacity(direct.blocks.len());
-    let mut rest = out.as_mut_slice();
+    // The output is written once, block by block, without zeroing it first (1.2 MB at 100K
+    // receivers: a tenth of a 50-term frame).
+    let receivers = direct.receivers as usize;
+    let mut out: Vec<[f32; 3]> = Vec::with_capacity(receivers);
+    let mut slices = Vec::with_capacity(direct.blocks.len());
+    let mut rest = &mut out.spare_capacity_mut()[..receivers];
     for b in &direct.blocks {
         let (head, tail) = rest.split_at_mut(b.receivers as usize);
         slices.push(head);
         rest = tail;
     }
+    assert!(rest.is_empty(), "the blocks do not cover the receivers");
     direct
         .blocks
         .par_iter()
@@ -112,11 +116,14 @@ pub fn relight_transport_with(
                 let n = block.receivers as usize;
                 acc.reset(n);
                 relight_block(isa, block, &terms, acc);
-                let tints = &tints[block.first_receiver as usize..][..out.len()];
+                let tints = &tints[block.first_receiver as usize..][..n];
                 let [r, g, b] = [0, 1, 2].map(|c| &acc.channel(c)[..n]);
                 for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
-                    *o = [r[k] * t[0], g[k] * t[1], b[k] * t[2]];
+                    o.write([r[k] * t[0], g[k] * t[1], b[k] * t[2]]);
                 }
+                // SAFETY: every element was written just above (`out`, `tints` and the channels
+                // all hold the block's `n` receivers).
+                let out = unsafe { &mut *(out as *mut [_] as *mut [[f32; 3]]) };
                 if let Some(indirect) = indirect {
                     acc.reset(n);
                     relight_block(isa, &indirect.blocks[index], &terms, acc);
@@ -129,6 +136,9 @@ pub fn relight_transport_with(
                 }
             })
         });
+    // SAFETY: the blocks cover the receivers (asserted above) and each block's task wrote every
+    // element of its slice.
+    unsafe { out.set_len(receivers) };
     Ok(out)
 }
 
