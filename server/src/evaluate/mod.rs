@@ -209,7 +209,7 @@ impl Default for BlockAccumulator {
 pub enum InstructionSet {
     /// Plain Rust, any CPU.
     Portable,
-    /// x86-64 AVX2 and FMA: 8 receivers per instruction.
+    /// x86-64 AVX2, FMA and POPCNT: 8 receivers per instruction.
     Avx2,
     /// x86-64 AVX-512F: 16 receivers per instruction.
     Avx512,
@@ -227,6 +227,7 @@ impl InstructionSet {
             Self::Avx2 => {
                 std::arch::is_x86_feature_detected!("avx2")
                     && std::arch::is_x86_feature_detected!("fma")
+                    && std::arch::is_x86_feature_detected!("popcnt")
             }
             #[cfg(target_arch = "x86_64")]
             Self::Avx512 => {
@@ -340,9 +341,9 @@ pub fn relight_block(
     }
 }
 
-/// The kernel compiled with AVX2 and FMA.
+/// The kernel compiled with AVX2, FMA and POPCNT.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
+#[target_feature(enable = "avx2,fma,popcnt")]
 unsafe fn relight_block_avx2(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
@@ -351,9 +352,9 @@ unsafe fn relight_block_avx2(
     relight_block_with::<lanes::Avx2>(block, terms, acc);
 }
 
-/// The kernel compiled with AVX-512F (and AVX2 and FMA).
+/// The kernel compiled with AVX-512F (and AVX2, FMA and POPCNT).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
+#[target_feature(enable = "avx512f,avx2,fma,popcnt")]
 unsafe fn relight_block_avx512(
     block: &TransportBlock,
     terms: &[protocol::LightingTerm],
