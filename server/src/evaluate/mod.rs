@@ -92,6 +92,12 @@ pub fn relight_transport_with(
             ));
         }
     }
+    let covered: usize = direct.blocks.iter().map(|b| b.receivers as usize).sum();
+    if covered != direct.receivers as usize {
+        return Err(RelightError::Matrices(
+            "the blocks do not cover the receivers",
+        ));
+    }
     let mut terms = lighting.terms.clone();
     terms.sort_unstable_by_key(|t| t.index);
     // The output is written once, block by block, without zeroing it first (1.2 MB at 100K
@@ -105,7 +111,6 @@ pub fn relight_transport_with(
         slices.push(head);
         rest = tail;
     }
-    assert!(rest.is_empty(), "the blocks do not cover the receivers");
     direct
         .blocks
         .par_iter()
@@ -136,8 +141,8 @@ pub fn relight_transport_with(
                 }
             })
         });
-    // SAFETY: the blocks cover the receivers (asserted above) and each block's task wrote every
-    // element of its slice.
+    // SAFETY: the blocks cover the receivers (checked above: the slices split off all of `out`'s
+    // first `receivers` elements) and each block's task wrote every element of its slice.
     unsafe { out.set_len(receivers) };
     Ok(out)
 }
@@ -875,6 +880,16 @@ mod tests {
                 relight_transport(&b, &tints, None, &lighting),
                 Err(RelightError::Matrices(_))
             ));
+            // So is a matrix whose blocks do not cover its receivers.
+            let mut short = t.clone();
+            short.receivers += 1;
+            let more_tints = [&tints[..], &[[1.0; 3]]].concat();
+            assert_eq!(
+                relight_transport(&short, &more_tints, None, &lighting),
+                Err(RelightError::Matrices(
+                    "the blocks do not cover the receivers"
+                ))
+            );
         }
     }
 }
