@@ -426,14 +426,17 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
     // is large); "cold" frames each follow a read of 1 GiB that evicts them, so that they come
     // from memory. "Read-only" passes read the same bytes in the same order (each lit column's
     // values and groups, blocks in parallel) and do nothing else, cold: the bound the access
-    // pattern itself sets.
+    // pattern itself sets. "Contiguous" reads as many bytes from one array, cold and then again
+    // right after itself: whether this machine's caches give a repeated read more bandwidth, or
+    // only lower latency.
     println!(
-        "{:>6} {:>9} {:>9} {:>9} {:>13} {:>10} {:>10} {:>10} {:>10}",
+        "{:>6} {:>9} {:>9} {:>9} {:>13} {:>17} {:>10} {:>10} {:>10} {:>10}",
         "terms",
         "MB read",
         "warm ms",
         "cold ms",
         "read-only ms",
+        "contiguous ms",
         "yardstick",
         "cold GB/s",
         "cold/bw",
@@ -465,13 +468,26 @@ fn bench_relight(vertices: u32, block_size: u32) -> Result<()> {
             std::hint::black_box(read_lit_columns(&file.transport, &lighting));
             read_only = read_only.min(start.elapsed().as_secs_f64());
         }
+        let contiguous: Vec<u64> = (0..bytes as u64 / 8).collect();
+        let (mut contiguous_cold, mut contiguous_again) = (f64::MAX, f64::MAX);
+        for _ in 0..10 {
+            evict_caches();
+            let start = Instant::now();
+            std::hint::black_box(parallel_sum(&contiguous));
+            contiguous_cold = contiguous_cold.min(start.elapsed().as_secs_f64());
+            let start = Instant::now();
+            std::hint::black_box(parallel_sum(&contiguous));
+            contiguous_again = contiguous_again.min(start.elapsed().as_secs_f64());
+        }
+        drop(contiguous);
         let bandwidth = before.max(read_bandwidth());
         println!(
-            "{terms:>6} {:>9.2} {:>9.3} {:>9.3} {:>13.3} {:>10.1} {:>10.1} {:>9.0}% {:>9.0}%",
+            "{terms:>6} {:>9.2} {:>9.3} {:>9.3} {:>13.3} {:>17} {:>10.1} {:>10.1} {:>9.0}% {:>9.0}%",
             bytes / 1e6,
             warm * 1e3,
             cold * 1e3,
             read_only * 1e3,
+            format!("{:.3} / {:.3}", contiguous_cold * 1e3, contiguous_again * 1e3),
             bandwidth / 1e9,
             bytes / cold / 1e9,
             100.0 * bytes / cold / bandwidth,
