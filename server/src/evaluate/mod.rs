@@ -3,10 +3,12 @@
 //! Each transport block is independent (rayon across blocks). Within a block, for each lighting term
 //! `(i, rgb)` in index order, the kernel streams column `i`'s entries once, group by group (bit
 //! masks over 16 consecutive receivers, [`scenes::transport::RowGroups`]), and adds `rgb ⊙ value`
-//! into a block-local accumulator (three channels of at most 65,536 floats, cache resident). The work and the bytes read are proportional to the entries of
-//! the lit columns only. The same kernel evaluates scalar matrices (one value per entry, for every
-//! channel) and RGB ones (a value per channel), so a file's indirect matrix is a second pass over
-//! the same block into the same accumulator.
+//! into a block-local accumulator (three channels of at most 65,536 floats; 48 KiB at the default
+//! 4,096 receivers, so it stays in the core's caches while the columns stream past). The work and
+//! the bytes read are proportional to the entries of the lit columns only, and each receiver's
+//! output is written once. The same kernel evaluates scalar matrices (one value per entry, for
+//! every channel) and RGB ones (a value per channel), so a file's indirect matrix is a second pass
+//! over the same block into the same accumulator.
 
 mod lanes;
 
