@@ -130,7 +130,7 @@ pub fn relight_transport_with(
                 }
                 // SAFETY: every element was written just above (`out`, `tints` and the channels
                 // all hold the block's `n` receivers).
-                let out = unsafe { out.assume_init_mut() };
+                let out = unsafe { &mut *(out as *mut [_] as *mut [[f32; 3]]) };
                 if let Some(indirect) = indirect {
                     acc.reset(n);
                     relight_block(isa, &indirect.blocks[index], &terms, acc);
