@@ -155,26 +155,28 @@ mod x86 {
         }
         #[inline(always)]
         unsafe fn expand(bits: u32, v: __m256) -> __m256 {
-            // AVX2 has no expand: permute by the table's source lanes, then zero the unset lanes.
+            // AVX2 has no expand: permute by the table's source lanes (`vpermps` reads an index's
+            // low three bits only), then zero the lanes whose entry has its sign bit set.
             let from = _mm256_loadu_si256(EXPAND_SOURCE[bits as usize].as_ptr() as *const __m256i);
-            let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
-            let set = _mm256_cmpeq_epi32(
-                _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits),
-                lane_bits,
-            );
-            Self::select(set, _mm256_permutevar8x32_ps(v, from))
+            let unset = _mm256_castsi256_ps(_mm256_srai_epi32::<31>(from));
+            _mm256_andnot_ps(unset, _mm256_permutevar8x32_ps(v, from))
         }
     }
 
-    /// For each 8-bit mask, each lane's source lane in [`Avx2::expand`]: the number of set bits
-    /// below it.
+    /// For each 8-bit mask, each lane's entry in [`Avx2::expand`]: its source lane (the number of
+    /// set bits below it) where its bit is set, and `i32::MIN` (sign bit set, source lane 0) where
+    /// it is not.
     static EXPAND_SOURCE: [[i32; 8]; 256] = {
         let mut table = [[0i32; 8]; 256];
         let mut m = 0;
         while m < 256 {
             let mut lane = 0;
             while lane < 8 {
-                table[m][lane] = (m & ((1 << lane) - 1)).count_ones() as i32;
+                table[m][lane] = if m & (1 << lane) != 0 {
+                    (m & ((1 << lane) - 1)).count_ones() as i32
+                } else {
+                    i32::MIN
+                };
                 lane += 1;
             }
             m += 1;
