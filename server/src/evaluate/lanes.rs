@@ -12,6 +12,9 @@
 pub trait Lanes: Copy {
     /// Lanes per vector.
     const N: usize;
+    /// Columns that cover a whole block summed in one pass over the accumulators, 4 or 8: as many
+    /// as the vector registers hold beside the accumulators (three lighting splats per column).
+    const FULL_COLUMNS: usize;
     /// `N` f32 values.
     type F: Copy;
     /// Which of the `N` lanes a partial operation touches.
@@ -62,6 +65,7 @@ pub struct Portable;
 
 impl Lanes for Portable {
     const N: usize = 1;
+    const FULL_COLUMNS: usize = 4;
     type F = f32;
     type Mask = bool;
 
@@ -117,6 +121,8 @@ mod x86 {
 
     impl Lanes for Avx2 {
         const N: usize = 8;
+        // Sixteen ymm registers: eight columns' splats would spill.
+        const FULL_COLUMNS: usize = 4;
         type F = __m256;
         type Mask = __m256i;
 
@@ -191,6 +197,8 @@ mod x86 {
 
     impl Lanes for Avx512 {
         const N: usize = 16;
+        // Thirty-two zmm registers: 24 splats, 3 accumulators and the loaded values.
+        const FULL_COLUMNS: usize = 8;
         type F = __m512;
         type Mask = __mmask16;
 

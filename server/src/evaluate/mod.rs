@@ -324,7 +324,8 @@ impl std::str::FromStr for InstructionSet {
 /// Accumulates one block's radiance (before tints) into `acc` for sorted, validated `terms`, with
 /// the kernel compiled for `isa`. Entries past the block's receivers are never touched. The sums are
 /// the same for every instruction set, in the same order per receiver except that full columns are
-/// summed four at a time; fused multiply-adds round once, so results may differ in the last bits.
+/// summed four or eight at a time ([`Lanes::FULL_COLUMNS`]); fused multiply-adds round once, so
+/// results may differ in the last bits.
 ///
 /// # Panics
 /// If this CPU does not support `isa`.
@@ -398,8 +399,9 @@ unsafe fn relight_block_with<L: Lanes>(
 /// The one kernel, for every instruction set, value encoding and channel count: for each term, add
 /// `rgb ⊙ scale ⊙ value` over the column's entries, one group of 16 consecutive receivers at a time
 /// ([`add_group`]: no row index is read, `L::N` receivers per instruction). Columns that cover the
-/// whole block are gathered four at a time ([`add_columns`]: the accumulators are then loaded and
-/// stored once per four terms); columns of mostly isolated entries are scattered by row index.
+/// whole block are gathered [`Lanes::FULL_COLUMNS`] at a time, four or eight ([`add_columns`]: the
+/// accumulators are then loaded and stored once per four or eight terms); columns of mostly
+/// isolated entries are scattered by row index.
 ///
 /// `values` holds the block's channel planes ([`BlockValues`]); with `RGB` false there is one
 /// plane, shared by the three channels. `scale(c · 6N² + i)` is channel `c`'s scale of column `i`
@@ -428,7 +430,7 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
         [&values[..entries]; 3]
     };
     let receivers = block.receivers as usize;
-    let mut full = [(0usize, [0f32; 3]); 4];
+    let mut full = [(0usize, [0f32; 3]); 8];
     let mut gathered = 0;
     for t in terms {
         let i = t.index as usize;
@@ -442,14 +444,22 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
         if column.len() == receivers {
             full[gathered] = (column.start, rgb);
             gathered += 1;
-            if gathered == 4 {
-                add_columns::<L, V, RGB, 4>(
-                    [acc_r, acc_g, acc_b],
-                    planes,
-                    [full[0].0, full[1].0, full[2].0, full[3].0],
-                    receivers,
-                    [full[0].1, full[1].1, full[2].1, full[3].1],
-                );
+            if gathered == L::FULL_COLUMNS {
+                if L::FULL_COLUMNS == 8 {
+                    add_full_columns::<L, V, RGB, 8>(
+                        [acc_r, acc_g, acc_b],
+                        planes,
+                        &full,
+                        receivers,
+                    );
+                } else {
+                    add_full_columns::<L, V, RGB, 4>(
+                        [acc_r, acc_g, acc_b],
+                        planes,
+                        &full,
+                        receivers,
+                    );
+                }
                 gathered = 0;
             }
             continue;
@@ -580,6 +590,26 @@ unsafe fn add_group<L: Lanes, V: StoredValue, const RGB: bool>(
             offset += bits.count_ones() as usize;
         }
     }
+}
+
+/// [`add_columns`] for the first `J` of the gathered full columns `(first value, rgb)`.
+///
+/// # Safety
+/// The CPU must support `L`'s instruction set.
+#[inline(always)]
+unsafe fn add_full_columns<L: Lanes, V: StoredValue, const RGB: bool, const J: usize>(
+    acc: [&mut [f32]; 3],
+    planes: [&[V]; 3],
+    full: &[(usize, [f32; 3])],
+    len: usize,
+) {
+    // Loops, not `array::from_fn`: a closure would be a function of its own, without the
+    // caller's target features.
+    let (mut at, mut rgb) = ([0usize; J], [[0f32; 3]; J]);
+    for j in 0..J {
+        (at[j], rgb[j]) = full[j];
+    }
+    add_columns::<L, V, RGB, J>(acc, planes, at, len, rgb);
 }
 
 /// Adds `J` columns that each cover every receiver `0 .. len` of the block:
@@ -868,9 +898,11 @@ mod tests {
             let d3 = SparseTransport::from_rows(layout, &dense, 1_024, q);
             let d1 = SparseTransport::from_rows(layout, &dense_scalar, 1_024, q);
             for m in [&d1, &d3] {
-                // 384 terms summed in another order (four full columns at a time, fused
-                // multiply-adds): agreement to f32 rounding of the sum.
+                // 384 terms summed in another order (four or eight full columns at a time, fused
+                // multiply-adds): agreement to f32 rounding of the sum. With 381 terms, the last
+                // full columns (fewer than four or eight) are added one by one.
                 agrees_with_a_plain_sum(&m.blocks[0], &all, 1e-4);
+                agrees_with_a_plain_sum(&m.blocks[0], &all[..381], 1e-4);
             }
             // Matrices that do not fit together are refused.
             let other = SparseTransport::from_rows(layout, &rgb_rows, 512, q);
