@@ -430,6 +430,8 @@ unsafe fn accumulate<L: Lanes, V: StoredValue, const RGB: bool>(
         [&values[..entries]; 3]
     };
     let receivers = block.receivers as usize;
+    // The gathered columns are summed by add_full_columns::<4> or ::<8> below, and nothing else.
+    const { assert!(L::FULL_COLUMNS == 4 || L::FULL_COLUMNS == 8) };
     let mut full = [(0usize, [0f32; 3]); 8];
     let mut gathered = 0;
     for t in terms {
