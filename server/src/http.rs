@@ -8,13 +8,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
-use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
+use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::WebSocketUpgrade;
-use axum::extract::{DefaultBodyLimit, Path as UrlPath, State};
+use axum::extract::{FromRequest, Path as UrlPath, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
@@ -452,7 +451,6 @@ async fn openapi() -> Json<utoipa::openapi::OpenApi> {
 
 /// The router over `state`.
 pub fn router(state: Arc<AppState>) -> Router {
-    let limit = state.limits.max_body_bytes;
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -465,9 +463,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes/{id}/stream", get(stream))
         .route(
             "/v1/environments",
-            get(list_environments)
-                .post(upload_environment)
-                .layer(DefaultBodyLimit::max(state.limits.max_upload_bytes)),
+            get(list_environments).post(upload_environment),
         )
         .route(
             "/v1/environments/{id}/coefficients",
@@ -478,7 +474,6 @@ pub fn router(state: Arc<AppState>) -> Router {
         .fallback(|| async {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
         })
-        .layer(DefaultBodyLimit::max(limit))
         // One structured log span per request: method, path, status, latency.
         .layer(
             tower_http::trace::TraceLayer::new_for_http()
@@ -548,21 +543,93 @@ async fn get_scene(
     Ok(Json(s.info(&id, &f)))
 }
 
+/// How much more than its limit a body may send, and for how long, before its 413 goes out.
+///
+/// An HTTP/1.1 client sends its whole body before it reads the response. A server that answers
+/// and closes its socket with bytes still unread makes the kernel reset the connection, and the
+/// client sees a broken pipe instead of the 413. So the rest of an oversized body is read and
+/// discarded, within these bounds; a body that declares more (`Content-Length`) is refused at once.
+const DRAIN_BYTES: u64 = 64 << 20;
+const DRAIN_TIME: Duration = Duration::from_secs(10);
+
+/// Reads `body` whole if it holds at most `limit` bytes; otherwise answers 413 with `code`, after
+/// discarding the rest as [`DRAIN_BYTES`] describes.
+async fn read_limited(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiError> {
+    use futures_util::StreamExt;
+    let too_large = || {
+        ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            code,
+            format!("this request's body is limited to {limit} bytes"),
+        )
+    };
+    let declared = body.size_hint().lower();
+    if declared > limit as u64 + DRAIN_BYTES {
+        return Err(too_large());
+    }
+    let mut bytes = Vec::with_capacity(declared.min(limit as u64) as usize);
+    let mut chunks = body.into_data_stream();
+    while let Some(chunk) = chunks.next().await {
+        let chunk = chunk.map_err(|e| {
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad_body",
+                format!("reading the request body: {e}"),
+            )
+        })?;
+        if bytes.len() + chunk.len() > limit {
+            let mut read = (bytes.len() + chunk.len()) as u64;
+            let _ = tokio::time::timeout(DRAIN_TIME, async {
+                while read <= limit as u64 + DRAIN_BYTES {
+                    match chunks.next().await {
+                        Some(Ok(chunk)) => read += chunk.len() as u64,
+                        _ => break,
+                    }
+                }
+            })
+            .await;
+            return Err(too_large());
+        }
+        bytes.extend_from_slice(&chunk);
+    }
+    Ok(bytes.into())
+}
+
+/// A request body of at most [`Limits::max_body_bytes`]; over it, 413 `body_too_large`.
+struct RequestBody(Bytes);
+
+impl FromRequest<Arc<AppState>> for RequestBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, s: &Arc<AppState>) -> Result<Self, ApiError> {
+        read_limited(req.into_body(), s.limits.max_body_bytes, "body_too_large")
+            .await
+            .map(Self)
+    }
+}
+
+/// An environment upload of at most [`Limits::max_upload_bytes`]; over it, 413 `upload_too_large`.
+struct UploadBody(Bytes);
+
+impl FromRequest<Arc<AppState>> for UploadBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, s: &Arc<AppState>) -> Result<Self, ApiError> {
+        read_limited(
+            req.into_body(),
+            s.limits.max_upload_bytes,
+            "upload_too_large",
+        )
+        .await
+        .map(Self)
+    }
+}
+
 /// Parses a JSON body into `T`, with our error codes for every failure.
 fn parse_json<T: serde::de::DeserializeOwned>(
-    body: Result<Bytes, BytesRejection>,
+    body: Result<RequestBody, ApiError>,
 ) -> Result<T, ApiError> {
-    let body = body.map_err(|r| {
-        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(
-                StatusCode::PAYLOAD_TOO_LARGE,
-                "body_too_large",
-                r.body_text(),
-            )
-        } else {
-            ApiError::new(r.status(), "bad_body", r.body_text())
-        }
-    })?;
+    let RequestBody(body) = body?;
     serde_json::from_slice(&body).map_err(|e| {
         let code = if e.is_syntax() || e.is_eof() {
             "invalid_json"
@@ -580,7 +647,7 @@ async fn render(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Result<RequestBody, ApiError>,
 ) -> Response {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
     let result = match s.authorize(&headers, Scope::Render, Some(&id)) {
@@ -655,7 +722,7 @@ async fn render_one(
 async fn render_inner(
     s: &Arc<AppState>,
     id: &str,
-    body: Result<Bytes, BytesRejection>,
+    body: Result<RequestBody, ApiError>,
 ) -> Result<Response, ApiError> {
     let scene = s.scene(id)?;
     let req: RenderRequest = parse_json(body)?;
@@ -687,7 +754,7 @@ async fn render_batch(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Result<RequestBody, ApiError>,
 ) -> Result<Response, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
     s.authorize(&headers, Scope::Render, Some(&id))?;
@@ -813,21 +880,11 @@ struct Uploaded {
 async fn upload_environment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Result<UploadBody, ApiError>,
 ) -> Result<Json<Uploaded>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
     s.authorize(&headers, Scope::Upload, None)?;
-    let body = body.map_err(|r| {
-        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(
-                StatusCode::PAYLOAD_TOO_LARGE,
-                "upload_too_large",
-                format!("uploads are limited to {} bytes", s.limits.max_upload_bytes),
-            )
-        } else {
-            ApiError::new(r.status(), "bad_body", r.body_text())
-        }
-    })?;
+    let UploadBody(body) = body?;
     if scenes::environment::EnvironmentFormat::sniff(&body).is_none() {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -1000,7 +1057,7 @@ struct LoadScene {
 async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
-    body: Result<Bytes, BytesRejection>,
+    body: Result<RequestBody, ApiError>,
 ) -> Result<Json<SceneInfo>, ApiError> {
     s.authorize(&headers, Scope::Admin, None)?;
     let req: LoadScene = parse_json(body)?;

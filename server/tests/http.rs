@@ -397,12 +397,33 @@ async fn environments_upload_and_coefficients() {
         error(up(exr[..exr.len() / 2].to_vec()).await.unwrap()).await,
         (400, "invalid_environment".into())
     );
+    // Eight times the limit, far more than loopback socket buffers hold: the client is still
+    // sending when the server decides, and must still receive the 413 rather than a reset.
     let mut big = exr.clone();
-    big.resize(2 << 20, 0);
-    assert_eq!(
-        error(up(big).await.unwrap()).await,
-        (413, "upload_too_large".into())
-    );
+    big.resize(8 << 20, 0);
+    for _ in 0..3 {
+        assert_eq!(
+            error(up(big.clone()).await.unwrap()).await,
+            (413, "upload_too_large".into())
+        );
+    }
+    // A body declared far past the limit is refused at once, before any of it is sent.
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
+        .await
+        .unwrap();
+    tcp.write_all(
+        b"POST /v1/environments HTTP/1.1\r\nhost: relight\r\ncontent-length: 1000000000\r\n\r\n",
+    )
+    .await
+    .unwrap();
+    let mut head = vec![0; 512];
+    let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut head))
+        .await
+        .expect("the server answers without waiting for the body")
+        .unwrap();
+    let head = String::from_utf8_lossy(&head[..n]);
+    assert!(head.starts_with("HTTP/1.1 413"), "{head}");
     s.stop().await;
 }
 
