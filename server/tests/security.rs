@@ -176,20 +176,26 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         tokio_tungstenite::tungstenite::Error::Http(resp) => assert_eq!(resp.status(), 429),
         e => panic!("unexpected {e}"),
     }
-    // Closing the first frees the slot.
+    // Closing the first frees the slot, once the server has seen the close (on a loaded machine
+    // that can take a while, so the new session retries for up to ten seconds).
     a.close(None).await.unwrap();
+    while let Some(Ok(_)) = a.next().await {}
     drop(a);
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let (mut c, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
-    c.send(Message::Text(hello(VIEWER).into())).await.unwrap();
-    assert!(c
-        .next()
-        .await
-        .unwrap()
-        .unwrap()
-        .to_text()
-        .unwrap()
-        .contains("welcome"));
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let mut c = loop {
+        let (mut c, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
+        c.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+        let reply = c.next().await.unwrap().unwrap();
+        let reply = reply.to_text().unwrap();
+        if reply.contains("welcome") {
+            break c;
+        }
+        assert!(
+            reply.contains("too_many_sessions") && std::time::Instant::now() < deadline,
+            "{reply}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
 
     // Rate limit: 5 messages a second with bursts of 10; a flood gets rate_limited and the session
     // stays usable.
@@ -203,7 +209,7 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         .unwrap();
     }
     let mut limited = 0;
-    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_millis(800), c.next()).await {
+    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(2), c.next()).await {
         if m.to_text().is_ok_and(|t| t.contains("rate_limited")) {
             limited += 1;
         }
