@@ -595,33 +595,24 @@ async fn read_limited(body: Body, limit: usize, code: &str) -> Result<Bytes, Api
     Ok(bytes.into())
 }
 
-/// A request body of at most [`Limits::max_body_bytes`]; over it, 413 `body_too_large`.
-struct RequestBody(Bytes);
+/// A request body read by [`read_limited`] before the handler runs: an environment upload
+/// (`UPLOAD`) within [`Limits::max_upload_bytes`], over it 413 `upload_too_large`; any other body
+/// within [`Limits::max_body_bytes`], over it 413 `body_too_large`.
+struct LimitedBody<const UPLOAD: bool>(Bytes);
 
-impl FromRequest<Arc<AppState>> for RequestBody {
+type RequestBody = LimitedBody<false>;
+type UploadBody = LimitedBody<true>;
+
+impl<const UPLOAD: bool> FromRequest<Arc<AppState>> for LimitedBody<UPLOAD> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, s: &Arc<AppState>) -> Result<Self, ApiError> {
-        read_limited(req.into_body(), s.limits.max_body_bytes, "body_too_large")
-            .await
-            .map(Self)
-    }
-}
-
-/// An environment upload of at most [`Limits::max_upload_bytes`]; over it, 413 `upload_too_large`.
-struct UploadBody(Bytes);
-
-impl FromRequest<Arc<AppState>> for UploadBody {
-    type Rejection = ApiError;
-
-    async fn from_request(req: Request, s: &Arc<AppState>) -> Result<Self, ApiError> {
-        read_limited(
-            req.into_body(),
-            s.limits.max_upload_bytes,
-            "upload_too_large",
-        )
-        .await
-        .map(Self)
+        let (limit, code) = if UPLOAD {
+            (s.limits.max_upload_bytes, "upload_too_large")
+        } else {
+            (s.limits.max_body_bytes, "body_too_large")
+        };
+        read_limited(req.into_body(), limit, code).await.map(Self)
     }
 }
 
@@ -629,7 +620,7 @@ impl FromRequest<Arc<AppState>> for UploadBody {
 fn parse_json<T: serde::de::DeserializeOwned>(
     body: Result<RequestBody, ApiError>,
 ) -> Result<T, ApiError> {
-    let RequestBody(body) = body?;
+    let LimitedBody(body) = body?;
     serde_json::from_slice(&body).map_err(|e| {
         let code = if e.is_syntax() || e.is_eof() {
             "invalid_json"
@@ -884,7 +875,7 @@ async fn upload_environment(
 ) -> Result<Json<Uploaded>, ApiError> {
     s.metrics.requests.fetch_add(1, Ordering::Relaxed);
     s.authorize(&headers, Scope::Upload, None)?;
-    let UploadBody(body) = body?;
+    let LimitedBody(body) = body?;
     if scenes::environment::EnvironmentFormat::sniff(&body).is_none() {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
