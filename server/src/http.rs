@@ -45,6 +45,8 @@ pub struct Limits {
     pub max_terms: usize,
     /// Largest image side, pixels.
     pub max_image_side: u32,
+    /// Time a request's body may take to arrive; after it, 408 `body_timeout`.
+    pub body_timeout: Duration,
 }
 
 impl Limits {
@@ -70,6 +72,7 @@ impl Default for Limits {
             max_messages_per_second: 100,
             max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
             max_image_side: protocol::api::MAX_IMAGE_SIDE,
+            body_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -552,9 +555,30 @@ async fn get_scene(
 const DRAIN_BYTES: u64 = 64 << 20;
 const DRAIN_TIME: Duration = Duration::from_secs(10);
 
-/// Reads `body` whole if it holds at most `limit` bytes; otherwise answers 413 with `code`, after
-/// discarding the rest as [`DRAIN_BYTES`] describes.
-async fn read_limited(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiError> {
+/// Reads `body` whole if it holds at most `limit` bytes and arrives within `time`; otherwise
+/// answers 413 with `code`, after discarding the rest as [`DRAIN_BYTES`] describes, or 408
+/// `body_timeout`.
+async fn read_limited(
+    body: Body,
+    limit: usize,
+    code: &str,
+    time: Duration,
+) -> Result<Bytes, ApiError> {
+    tokio::time::timeout(time, read_within(body, limit, code))
+        .await
+        .unwrap_or_else(|_| {
+            Err(ApiError::new(
+                StatusCode::REQUEST_TIMEOUT,
+                "body_timeout",
+                format!(
+                    "the request body did not arrive within {} s",
+                    time.as_secs_f64()
+                ),
+            ))
+        })
+}
+
+async fn read_within(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiError> {
     use futures_util::StreamExt;
     let too_large = || {
         ApiError::new(
@@ -567,7 +591,8 @@ async fn read_limited(body: Body, limit: usize, code: &str) -> Result<Bytes, Api
     if declared > limit as u64 + DRAIN_BYTES {
         return Err(too_large());
     }
-    let mut bytes = Vec::with_capacity(declared.min(limit as u64) as usize);
+    // A declared length is a claim, not bytes: reserve at most 1 MiB for it up front.
+    let mut bytes = Vec::with_capacity(declared.min(limit as u64).min(1 << 20) as usize);
     let mut chunks = body.into_data_stream();
     while let Some(chunk) = chunks.next().await {
         let chunk = chunk.map_err(|e| {
@@ -612,7 +637,9 @@ impl<const UPLOAD: bool> FromRequest<Arc<AppState>> for LimitedBody<UPLOAD> {
         } else {
             (s.limits.max_body_bytes, "body_too_large")
         };
-        read_limited(req.into_body(), limit, code).await.map(Self)
+        read_limited(req.into_body(), limit, code, s.limits.body_timeout)
+            .await
+            .map(Self)
     }
 }
 
@@ -633,7 +660,7 @@ fn parse_json<T: serde::de::DeserializeOwned>(
     })
 }
 
-#[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image (PNG, JPEG or EXR); x-relight-*-ms headers carry timings", content_type = "image/png"), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image (PNG, JPEG or EXR); x-relight-*-ms headers carry timings", content_type = "image/png"), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 async fn render(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -740,7 +767,7 @@ async fn render_inner(
     Ok(resp)
 }
 
-#[utoipa::path(post, path = "/v1/scenes/{id}/render-batch", params(("id" = String, Path, description = "scene id")), request_body = protocol::api::BatchRequest, responses((status = 200, description = "one BatchItem JSON per line, in the order the renders finish", content_type = "application/x-ndjson", body = protocol::api::BatchItem), (status = 422, description = "invalid_batch_size", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/scenes/{id}/render-batch", params(("id" = String, Path, description = "scene id")), request_body = protocol::api::BatchRequest, responses((status = 200, description = "one BatchItem JSON per line, in the order the renders finish", content_type = "application/x-ndjson", body = protocol::api::BatchItem), (status = 422, description = "invalid_batch_size", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 async fn render_batch(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -867,7 +894,7 @@ struct Uploaded {
     clamped_texels: usize,
 }
 
-#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload"), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload"), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 async fn upload_environment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -1044,7 +1071,7 @@ struct LoadScene {
     file: String,
 }
 
-#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,

@@ -28,6 +28,7 @@ async fn start() -> Server {
         max_uploads: 4,
         max_terms: 300,
         max_image_side: 128,
+        body_timeout: std::time::Duration::from_secs(1),
         ..Limits::default()
     }));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -424,6 +425,21 @@ async fn environments_upload_and_coefficients() {
         .unwrap();
     let head = String::from_utf8_lossy(&head[..n]);
     assert!(head.starts_with("HTTP/1.1 413"), "{head}");
+    // A body that stops arriving is answered 408 once the (here one-second) body timeout passes.
+    let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
+        .await
+        .unwrap();
+    tcp.write_all(b"POST /v1/scenes/plane/render HTTP/1.1\r\nhost: relight\r\ncontent-type: application/json\r\ncontent-length: 100\r\n\r\n{\"lighting\":")
+        .await
+        .unwrap();
+    let mut head = vec![0; 1024];
+    let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut head))
+        .await
+        .expect("the server gives up on the body")
+        .unwrap();
+    let head = String::from_utf8_lossy(&head[..n]);
+    assert!(head.starts_with("HTTP/1.1 408"), "{head}");
+    assert!(head.contains("body_timeout"), "{head}");
     s.stop().await;
 }
 
