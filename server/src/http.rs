@@ -45,8 +45,9 @@ pub struct Limits {
     pub max_terms: usize,
     /// Largest image side, pixels.
     pub max_image_side: u32,
-    /// Time a request's body may take to arrive; after it, 408 `body_timeout`.
-    pub body_timeout: Duration,
+    /// Time a request's head, and then its body, may each take to arrive. A head that takes longer
+    /// (or an idle keep-alive connection) is closed; a body gets 408 `body_timeout`.
+    pub read_timeout: Duration,
 }
 
 impl Limits {
@@ -72,7 +73,7 @@ impl Default for Limits {
             max_messages_per_second: 100,
             max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
             max_image_side: protocol::api::MAX_IMAGE_SIDE,
-            body_timeout: Duration::from_secs(30),
+            read_timeout: Duration::from_secs(30),
         }
     }
 }
@@ -637,7 +638,7 @@ impl<const UPLOAD: bool> FromRequest<Arc<AppState>> for LimitedBody<UPLOAD> {
         } else {
             (s.limits.max_body_bytes, "body_too_large")
         };
-        read_limited(req.into_body(), limit, code, s.limits.body_timeout)
+        read_limited(req.into_body(), limit, code, s.limits.read_timeout)
             .await
             .map(Self)
     }
@@ -1221,19 +1222,69 @@ pub async fn serve(
     state: Arc<AppState>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let st = state.clone();
-    let shutdown = async move {
+    tokio::spawn(async move {
         shutdown.await;
         // Sessions see this, finish the frame they render and close with a reason.
         let _ = st.shutdown.send(true);
-    };
-    // Frames are latency-bound: never let Nagle's algorithm hold back the tail of one.
-    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
-        let _ = tcp.set_nodelay(true);
+        let _ = stop_tx.send(true);
     });
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown)
-        .await
+    let mut http = hyper::server::conn::http1::Builder::new();
+    http.timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(state.limits.read_timeout);
+    let app = router(state);
+    // Every connection task holds a receiver; `closed()` resolves when the last one is gone.
+    let (done_tx, done_rx) = tokio::sync::watch::channel(());
+    let mut stop = stop_rx.clone();
+    loop {
+        let tcp = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok((tcp, _)) => tcp,
+                Err(e) => {
+                    // Out of file descriptors and the like: wait, do not spin; a peer that
+                    // reset before the accept is nothing to wait for.
+                    if !matches!(e.kind(), std::io::ErrorKind::ConnectionAborted | std::io::ErrorKind::ConnectionReset) {
+                        tracing::warn!(error = %e, "accept failed; retrying in 1 s");
+                        tokio::time::sleep(Duration::from_secs(1)).await;
+                    }
+                    continue;
+                }
+            },
+            _ = stopped(&mut stop) => break,
+        };
+        // Frames are latency-bound: never let Nagle's algorithm hold back the tail of one.
+        let _ = tcp.set_nodelay(true);
+        let conn = http
+            .serve_connection(
+                hyper_util::rt::TokioIo::new(tcp),
+                hyper_util::service::TowerToHyperService::new(app.clone()),
+            )
+            .with_upgrades();
+        let mut stop = stop_rx.clone();
+        let done = done_rx.clone();
+        tokio::spawn(async move {
+            let mut conn = std::pin::pin!(conn);
+            tokio::select! {
+                _ = conn.as_mut() => {}
+                _ = stopped(&mut stop) => {
+                    // Finish the request in flight, then close.
+                    conn.as_mut().graceful_shutdown();
+                    let _ = conn.await;
+                }
+            }
+            drop(done);
+        });
+    }
+    drop(done_rx);
+    drop(listener);
+    done_tx.closed().await;
+    Ok(())
+}
+
+/// Resolves once `stop` holds `true` (or its sender is gone).
+async fn stopped(stop: &mut tokio::sync::watch::Receiver<bool>) {
+    let _ = stop.wait_for(|s| *s).await;
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -153,9 +153,10 @@ struct ServeArgs {
     /// Largest environment upload, bytes.
     #[arg(long, default_value_t = 64 << 20)]
     max_upload_bytes: usize,
-    /// Seconds a request body may take to arrive (then 408 `body_timeout`).
+    /// Seconds a request's head, and then its body, may each take to arrive: a slower head (or an
+    /// idle keep-alive connection) is closed, a slower body gets 408 `body_timeout`.
     #[arg(long, default_value_t = 30.0)]
-    body_timeout_s: f64,
+    read_timeout_s: f64,
     /// Lighting terms one frame may use.
     #[arg(long, default_value_t = protocol::lighting::MAX_LIGHTING_TERMS)]
     max_terms: usize,
@@ -417,7 +418,7 @@ fn main() -> Result<()> {
                     gpu_memory_mib: 4096,
                     max_body_bytes: 1 << 20,
                     max_upload_bytes: 64 << 20,
-                    body_timeout_s: 30.0,
+                    read_timeout_s: 30.0,
                     max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
                     max_image_side: protocol::api::MAX_IMAGE_SIDE,
                     max_in_flight: 2,
@@ -562,10 +563,10 @@ fn serve(args: &ServeArgs) -> Result<()> {
         Limits {
             max_body_bytes: args.max_body_bytes,
             max_upload_bytes: args.max_upload_bytes,
-            body_timeout: std::time::Duration::try_from_secs_f64(args.body_timeout_s)
+            read_timeout: std::time::Duration::try_from_secs_f64(args.read_timeout_s)
                 .ok()
                 .filter(|t| !t.is_zero())
-                .context("--body-timeout-s must be a positive number of seconds")?,
+                .context("--read-timeout-s must be a positive number of seconds")?,
             max_terms: args.max_terms,
             max_image_side: args.max_image_side,
             max_in_flight: args.max_in_flight,
