@@ -211,7 +211,7 @@ impl Default for BlockAccumulator {
 }
 
 /// The vector instruction sets the CPU kernel is compiled for (the same generic kernel, see
-/// [`lanes`]). [`InstructionSet::fastest`] is what [`relight`] uses.
+/// `lanes`). [`InstructionSet::fastest`] is what [`relight`] uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum InstructionSet {
     /// Plain Rust, any CPU.
@@ -324,7 +324,7 @@ impl std::str::FromStr for InstructionSet {
 /// Accumulates one block's radiance (before tints) into `acc` for sorted, validated `terms`, with
 /// the kernel compiled for `isa`. Entries past the block's receivers are never touched. The sums are
 /// the same for every instruction set, in the same order per receiver except that full columns are
-/// summed four or eight at a time ([`Lanes::FULL_COLUMNS`]); fused multiply-adds round once, so
+/// summed four or eight at a time (`Lanes::FULL_COLUMNS`); fused multiply-adds round once, so
 /// results may differ in the last bits.
 ///
 /// # Panics

@@ -7,7 +7,7 @@
 //!   kernel's arithmetic.
 //! - [`GpuScene`]: one scene's buffers and its frame slots (double buffering).
 //!
-//! A relighting mode adds its own kernel to [`Pipelines`] and its own buffer layout beside
+//! A relighting mode adds its own kernel to `Pipelines` and its own buffer layout beside
 //! [`layout::TiledTransport`]; frame slots, rasterization, tone mapping and readback are shared.
 
 pub mod layout;

@@ -1,0 +1,235 @@
+//! What every handler shares: the limits, the loaded scenes and the environments.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, RwLock};
+use std::time::Duration;
+
+use axum::http::{header, HeaderMap, StatusCode};
+use protocol::api::SceneInfo;
+use scenes::transport::{ReceiverKind, TransportFile};
+use tokio::sync::Semaphore;
+
+use crate::auth::{bearer, Auth, Scope};
+use crate::gpu::GpuContext;
+use crate::render::{EnvironmentLibrary, LoadedScene};
+
+use super::{ApiError, Metrics};
+
+/// Configurable limits, each answered with its own error.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Largest request body, bytes.
+    pub max_body_bytes: usize,
+    /// Concurrent renders (the worker pool).
+    pub render_workers: usize,
+    /// Frames a WebSocket session sends ahead of the client's acks.
+    pub max_in_flight: u32,
+    /// Largest environment upload, bytes.
+    pub max_upload_bytes: usize,
+    /// Uploaded environments kept at once.
+    pub max_uploads: usize,
+    /// Control messages a WebSocket session may send per second (sustained; bursts of twice that).
+    pub max_messages_per_second: u32,
+    /// Lighting terms one frame may use.
+    pub max_terms: usize,
+    /// Largest image side, pixels.
+    pub max_image_side: u32,
+    /// Time a request's head, and then its body, may each take to arrive. A head that takes longer
+    /// (or an idle keep-alive connection) is closed; a body gets 408 `body_timeout`.
+    pub read_timeout: Duration,
+}
+
+impl Limits {
+    /// The per-frame part.
+    pub fn frame(&self) -> crate::render::FrameLimits {
+        crate::render::FrameLimits {
+            max_terms: self.max_terms,
+            max_image_side: self.max_image_side,
+        }
+    }
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_body_bytes: 1 << 20,
+            render_workers: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2),
+            max_in_flight: 2,
+            max_upload_bytes: 64 << 20,
+            max_uploads: 64,
+            max_messages_per_second: 100,
+            max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
+            max_image_side: protocol::api::MAX_IMAGE_SIDE,
+            read_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// Everything the handlers share.
+pub struct AppState {
+    /// Loaded scenes by id.
+    pub scenes: RwLock<BTreeMap<String, Arc<LoadedScene>>>,
+    /// The GPU scenes are uploaded to; `None` serves everything from the CPU.
+    pub gpu: Option<Arc<GpuContext>>,
+    /// Environments requests may name.
+    pub environments: EnvironmentLibrary,
+    /// Limits.
+    pub limits: Limits,
+    pub(crate) workers: Semaphore,
+    pub(crate) metrics: Metrics,
+    /// API keys; `None` accepts every request (loopback only).
+    pub auth: Option<Auth>,
+    /// Origins WebSocket clients may connect from; empty allows only localhost origins.
+    pub allowed_origins: Vec<String>,
+    /// Directory the admin API loads transport files from.
+    pub scenes_dir: Option<std::path::PathBuf>,
+    /// Becomes `true` when the server starts shutting down.
+    pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
+}
+
+impl AppState {
+    /// State with no scenes.
+    pub fn new(environments: EnvironmentLibrary, limits: Limits) -> Self {
+        Self {
+            scenes: RwLock::default(),
+            gpu: None,
+            environments,
+            limits,
+            workers: Semaphore::new(limits.render_workers.max(1)),
+            metrics: Metrics::default(),
+            auth: None,
+            allowed_origins: Vec::new(),
+            scenes_dir: None,
+            shutdown: tokio::sync::watch::Sender::new(false),
+        }
+    }
+
+    /// Checks the request's bearer token for `scope` (and `scene`) when keys are configured.
+    pub(crate) fn authorize(
+        &self,
+        headers: &HeaderMap,
+        scope: Scope,
+        scene: Option<&str>,
+    ) -> Result<(), ApiError> {
+        let Some(auth) = &self.auth else {
+            return Ok(());
+        };
+        let token = bearer(
+            headers
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok()),
+        );
+        auth.authorize(token, scope, scene)
+            .map(|_| ())
+            .map_err(ApiError::from)
+    }
+
+    /// Whether a WebSocket `Origin` header is acceptable.
+    pub(super) fn origin_allowed(&self, origin: Option<&str>) -> bool {
+        let Some(origin) = origin else { return true };
+        if !self.allowed_origins.is_empty() {
+            return self.allowed_origins.iter().any(|o| o == origin);
+        }
+        let host = origin
+            .strip_prefix("http://")
+            .or_else(|| origin.strip_prefix("https://"))
+            .unwrap_or("");
+        let host = host.rsplit_once(':').map_or(host, |(h, port)| {
+            if port.chars().all(|c| c.is_ascii_digit()) {
+                h
+            } else {
+                host
+            }
+        });
+        matches!(host, "localhost" | "127.0.0.1" | "[::1]")
+    }
+
+    /// Loads every `.rlt` file in `dir` (id = file stem). Bad files are reported and skipped; returns
+    /// the `(file, error)` pairs that failed.
+    pub fn load_dir(&self, dir: &Path) -> std::io::Result<Vec<(String, String)>> {
+        let mut failed = Vec::new();
+        let mut entries: Vec<_> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .collect();
+        entries.sort();
+        for p in entries {
+            if p.extension().and_then(|e| e.to_str()) != Some("rlt") {
+                continue;
+            }
+            let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
+                continue;
+            };
+            match TransportFile::read(&p) {
+                Ok(f) => {
+                    tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
+                    self.insert_scene(&id, f);
+                }
+                Err(e) => {
+                    tracing::error!(file = %p.display(), error = %e, "skipping unreadable transport file");
+                    failed.push((p.display().to_string(), e.to_string()));
+                }
+            }
+        }
+        Ok(failed)
+    }
+
+    /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits.
+    /// Blocking: the upload copies the whole transport.
+    pub fn insert_scene(&self, id: &str, file: TransportFile) -> Arc<LoadedScene> {
+        let scene = Arc::new(LoadedScene::place(file, self.gpu.as_ref()));
+        self.scenes
+            .write()
+            .unwrap()
+            .insert(id.to_string(), scene.clone());
+        scene
+    }
+
+    pub(crate) fn sessions_changed(&self, by: i64) {
+        self.metrics.sessions.fetch_add(by, Ordering::Relaxed);
+    }
+
+    pub(super) fn scene(&self, id: &str) -> Result<Arc<LoadedScene>, ApiError> {
+        self.scenes.read().unwrap().get(id).cloned().ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                "unknown_scene",
+                format!("no scene {id:?}"),
+            )
+        })
+    }
+
+    pub(crate) fn info(&self, id: &str, scene: &LoadedScene) -> SceneInfo {
+        let f = &scene.file;
+        SceneInfo {
+            id: id.to_string(),
+            name: f.meta.scene.clone(),
+            receiver_kind: match f.meta.receiver_kind {
+                ReceiverKind::Vertices => "vertices",
+                ReceiverKind::Pixels => "pixels",
+            }
+            .to_string(),
+            receivers: f.meta.receivers,
+            basis_resolution: f.meta.resolution,
+            modes: vec!["wavelet".into()],
+            materials: f
+                .meta
+                .materials
+                .iter()
+                .map(|(k, m)| (k.clone(), serde_json::to_value(m).unwrap_or_default()))
+                .collect(),
+            cameras: f.meta.cameras.clone(),
+            default_camera: f.meta.default_camera.clone(),
+            environments: self.environments.names(),
+            default_environment: f.meta.default_environment.clone(),
+            transport_bytes: f.transport_bytes() as u64,
+            backend: scene.backend().to_string(),
+            gpu_bytes: scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes()),
+            backend_note: scene.backend_note(),
+        }
+    }
+}
