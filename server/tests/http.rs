@@ -408,57 +408,48 @@ async fn environments_upload_and_coefficients() {
             (413, "upload_too_large".into())
         );
     }
-    // A body declared far past the limit is refused at once, before any of it is sent.
+    s.stop().await;
+}
+
+/// Sends `request` on a fresh connection and returns everything the server sends until it closes
+/// the connection, which it must do within ten seconds.
+async fn raw_exchange(s: &Server, request: &[u8]) -> String {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
         .await
         .unwrap();
-    tcp.write_all(
-        b"POST /v1/environments HTTP/1.1\r\nhost: relight\r\ncontent-length: 1000000000\r\n\r\n",
-    )
-    .await
-    .unwrap();
-    let mut head = vec![0; 512];
-    let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut head))
-        .await
-        .expect("the server answers without waiting for the body")
-        .unwrap();
-    let head = String::from_utf8_lossy(&head[..n]);
-    assert!(head.starts_with("HTTP/1.1 413"), "{head}");
-    // A body that stops arriving is answered 408 once the (here one-second) body timeout passes.
-    let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
-        .await
-        .unwrap();
-    tcp.write_all(b"POST /v1/scenes/plane/render HTTP/1.1\r\nhost: relight\r\ncontent-type: application/json\r\ncontent-length: 100\r\n\r\n{\"lighting\":")
-        .await
-        .unwrap();
-    let mut head = vec![0; 1024];
-    let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut head))
-        .await
-        .expect("the server gives up on the body")
-        .unwrap();
-    let head = String::from_utf8_lossy(&head[..n]);
-    assert!(head.starts_with("HTTP/1.1 408"), "{head}");
-    assert!(head.contains("body_timeout"), "{head}");
-    // A head that stops arriving: after the same timeout the server closes the connection.
-    let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
-        .await
-        .unwrap();
-    tcp.write_all(b"GET /healthz HTTP/1.1\r\nhost: rel")
-        .await
-        .unwrap();
-    let mut rest = Vec::new();
+    tcp.write_all(request).await.unwrap();
+    let mut reply = Vec::new();
     tokio::time::timeout(
         std::time::Duration::from_secs(10),
-        tcp.read_to_end(&mut rest),
+        tcp.read_to_end(&mut reply),
     )
     .await
-    .expect("the server closes a connection whose head stalls")
+    .expect("the server answers and closes the connection")
     .unwrap();
-    assert!(
-        !String::from_utf8_lossy(&rest).contains("200 OK"),
-        "{rest:?}"
-    );
+    String::from_utf8_lossy(&reply).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversized_and_stalled_requests_are_answered_and_closed() {
+    let s = start().await;
+    // A body declared far past the limit is refused at once, before any of it is sent.
+    let reply = raw_exchange(
+        &s,
+        b"POST /v1/environments HTTP/1.1\r\nhost: relight\r\ncontent-length: 1000000000\r\n\r\n",
+    )
+    .await;
+    assert!(reply.starts_with("HTTP/1.1 413"), "{reply}");
+    assert!(reply.contains("upload_too_large"), "{reply}");
+    // A body that stops arriving is answered 408 once the (here one-second) read timeout passes.
+    let reply = raw_exchange(&s, b"POST /v1/scenes/plane/render HTTP/1.1\r\nhost: relight\r\ncontent-type: application/json\r\ncontent-length: 100\r\n\r\n{\"lighting\":").await;
+    assert!(reply.starts_with("HTTP/1.1 408"), "{reply}");
+    assert!(reply.contains("body_timeout"), "{reply}");
+    // A head that stops arriving: after the same timeout the connection is closed unanswered.
+    let reply = raw_exchange(&s, b"GET /healthz HTTP/1.1\r\nhost: rel").await;
+    assert!(!reply.contains("200 OK"), "{reply}");
+    // The server still serves.
+    assert_eq!(s.get("/healthz").await.status(), 200);
     s.stop().await;
 }
 
