@@ -101,6 +101,10 @@ pub fn router(state: Arc<AppState>) -> Router {
 }
 
 /// Serves `state` on `listener` until `shutdown` resolves, then finishes in-flight requests.
+///
+/// HTTP/1.1 with WebSocket upgrades. A request head must arrive within [`Limits::read_timeout`],
+/// which also closes keep-alive connections idle that long; hyper applies it, axum's own `serve`
+/// sets no timer and so would wait forever on a client that stops halfway through a head.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     state: Arc<AppState>,
