@@ -656,7 +656,7 @@ fn bench_latency() -> Result<()> {
                 seq += 1;
                 ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": {"format": format, "quality": 90}}))).await?;
                 seq += 1;
-                let (mut total, mut eval, mut raster, mut enc, mut bytes) = (vec![], vec![], vec![], vec![], 0usize);
+                let (mut total, mut eval, mut raster, mut enc, mut rest, mut bytes) = (vec![], vec![], vec![], vec![], vec![], 0usize);
                 for i in 0..12 {
                     ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
                     let start = Instant::now();
@@ -668,10 +668,14 @@ fn bench_latency() -> Result<()> {
                             let (h, img) = FrameHeader::decode(&b)?;
                             last_frame = h.frame;
                             if h.control_seq == seq {
-                                total.push(start.elapsed().as_secs_f64() * 1e3);
-                                eval.push(h.evaluate_us as f64 / 1e3);
-                                raster.push(h.rasterize_us as f64 / 1e3);
-                                enc.push(h.encode_us as f64 / 1e3);
+                                let t = start.elapsed().as_secs_f64() * 1e3;
+                                let (e, r, c) = (h.evaluate_us as f64 / 1e3, h.rasterize_us as f64 / 1e3, h.encode_us as f64 / 1e3);
+                                total.push(t);
+                                eval.push(e);
+                                raster.push(r);
+                                enc.push(c);
+                                // Per round trip: medians of the parts need not add up to the median total.
+                                rest.push(t - e - r - c);
                                 bytes = img.len();
                                 break;
                             }
@@ -680,8 +684,8 @@ fn bench_latency() -> Result<()> {
                     }
                     seq += 1;
                 }
-                let (t, e, r, c) = (median(total), median(eval), median(raster), median(enc));
-                rows.push(format!("| {side}² | {name} | {t:.1} | {e:.2} | {r:.2} | {c:.2} | {:.2} | {:.0} |", t - e - r - c, bytes as f64 / 1024.0));
+                let (t, e, r, c, x) = (median(total), median(eval), median(raster), median(enc), median(rest));
+                rows.push(format!("| {side}² | {name} | {t:.1} | {e:.2} | {r:.2} | {c:.2} | {x:.2} | {:.0} |", bytes as f64 / 1024.0));
             }
         }
         // Streaming: a client that acks each frame at once and answers it with a new update keeps
