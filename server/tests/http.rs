@@ -412,7 +412,7 @@ async fn environments_upload_and_coefficients() {
 }
 
 /// Sends `request` on a fresh connection and returns everything the server sends until it closes
-/// the connection, which it must do within ten seconds.
+/// the connection (or resets it), which it must do within ten seconds.
 async fn raw_exchange(s: &Server, request: &[u8]) -> String {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
@@ -420,13 +420,15 @@ async fn raw_exchange(s: &Server, request: &[u8]) -> String {
         .unwrap();
     tcp.write_all(request).await.unwrap();
     let mut reply = Vec::new();
-    tokio::time::timeout(
-        std::time::Duration::from_secs(10),
-        tcp.read_to_end(&mut reply),
-    )
-    .await
-    .expect("the server answers and closes the connection")
-    .unwrap();
+    let mut chunk = [0u8; 4096];
+    let read_all = async {
+        while let Ok(n @ 1..) = tcp.read(&mut chunk).await {
+            reply.extend_from_slice(&chunk[..n]);
+        }
+    };
+    tokio::time::timeout(std::time::Duration::from_secs(10), read_all)
+        .await
+        .expect("the server answers and closes the connection");
     String::from_utf8_lossy(&reply).into_owned()
 }
 
