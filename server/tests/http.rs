@@ -447,6 +447,35 @@ async fn oversized_and_stalled_requests_are_answered_and_closed() {
     let reply = raw_exchange(&s, b"POST /v1/scenes/plane/render HTTP/1.1\r\nhost: relight\r\ncontent-type: application/json\r\ncontent-length: 100\r\n\r\n{\"lighting\":").await;
     assert!(reply.starts_with("HTTP/1.1 408"), "{reply}");
     assert!(reply.contains("body_timeout"), "{reply}");
+    // A body over the limit that pauses past the read timeout still gets 413: the timeout bounds
+    // the bytes within the limit, the discarding of the rest has its own bound.
+    {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut tcp = tokio::net::TcpStream::connect(s.base.trim_start_matches("http://"))
+            .await
+            .unwrap();
+        let total = 2 << 20;
+        let (first, rest) = (
+            vec![0u8; (1 << 20) + 4096],
+            vec![0u8; total - (1 << 20) - 4096],
+        );
+        tcp.write_all(
+            format!("POST /v1/environments HTTP/1.1\r\nhost: relight\r\ncontent-length: {total}\r\n\r\n")
+                .as_bytes(),
+        )
+        .await
+        .unwrap();
+        tcp.write_all(&first).await.unwrap();
+        tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
+        tcp.write_all(&rest).await.unwrap();
+        let mut reply = vec![0u8; 4096];
+        let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut reply))
+            .await
+            .expect("the server answers")
+            .unwrap();
+        let reply = String::from_utf8_lossy(&reply[..n]);
+        assert!(reply.starts_with("HTTP/1.1 413"), "{reply}");
+    }
     // A head that stops arriving: after the same timeout the connection is closed unanswered.
     let reply = raw_exchange(&s, b"GET /healthz HTTP/1.1\r\nhost: rel").await;
     assert!(!reply.contains("200 OK"), "{reply}");

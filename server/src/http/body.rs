@@ -19,29 +19,15 @@ const DRAIN_BYTES: u64 = 64 << 20;
 const DRAIN_TIME: Duration = Duration::from_secs(10);
 
 /// Reads `body` whole if it holds at most `limit` bytes and arrives within `time`; otherwise
-/// answers 413 with `code`, after discarding the rest as [`DRAIN_BYTES`] describes, or 408
-/// `body_timeout`.
+/// answers 408 `body_timeout`, or 413 with `code` after discarding the rest as [`DRAIN_BYTES`]
+/// describes. `time` bounds the bytes within the limit only: once a body is over it, the answer is
+/// 413 however slowly the rest comes.
 async fn read_limited(
     body: Body,
     limit: usize,
     code: &str,
     time: Duration,
 ) -> Result<Bytes, ApiError> {
-    tokio::time::timeout(time, read_within(body, limit, code))
-        .await
-        .unwrap_or_else(|_| {
-            Err(ApiError::new(
-                StatusCode::REQUEST_TIMEOUT,
-                "body_timeout",
-                format!(
-                    "the request body did not arrive within {} s",
-                    time.as_secs_f64()
-                ),
-            ))
-        })
-}
-
-async fn read_within(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiError> {
     use futures_util::StreamExt;
     let too_large = || {
         ApiError::new(
@@ -54,10 +40,24 @@ async fn read_within(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiE
     if declared > limit as u64 + DRAIN_BYTES {
         return Err(too_large());
     }
+    let deadline = tokio::time::Instant::now() + time;
     // A declared length is a claim, not bytes: reserve at most 1 MiB for it up front.
     let mut bytes = Vec::with_capacity(declared.min(limit as u64).min(1 << 20) as usize);
     let mut chunks = body.into_data_stream();
-    while let Some(chunk) = chunks.next().await {
+    loop {
+        let Ok(next) = tokio::time::timeout_at(deadline, chunks.next()).await else {
+            return Err(ApiError::new(
+                StatusCode::REQUEST_TIMEOUT,
+                "body_timeout",
+                format!(
+                    "the request body did not arrive within {} s",
+                    time.as_secs_f64()
+                ),
+            ));
+        };
+        let Some(chunk) = next else {
+            return Ok(bytes.into());
+        };
         let chunk = chunk.map_err(|e| {
             ApiError::new(
                 StatusCode::BAD_REQUEST,
@@ -80,7 +80,6 @@ async fn read_within(body: Body, limit: usize, code: &str) -> Result<Bytes, ApiE
         }
         bytes.extend_from_slice(&chunk);
     }
-    Ok(bytes.into())
 }
 
 /// A request body read by [`read_limited`] before the handler runs: an environment upload
