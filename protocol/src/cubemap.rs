@@ -163,7 +163,12 @@ impl CubemapLayout {
 
     /// The texel whose solid angle contains the unit-or-not direction `d` (any non-zero vector).
     pub fn texel_of_direction(self, d: Vec3) -> usize {
-        let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
+        self.texel_of_direction_f64([d.x as f64, d.y as f64, d.z as f64])
+    }
+
+    /// [`Self::texel_of_direction`] of a double-precision direction.
+    pub fn texel_of_direction_f64(self, d: [f64; 3]) -> usize {
+        let [x, y, z] = d;
         let (ax, ay, az) = (x.abs(), y.abs(), z.abs());
         // (face, a, b) by inverting the face table.
         let (face, a, b) = if ax >= ay && ax >= az {

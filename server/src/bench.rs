@@ -41,6 +41,9 @@ pub enum Which {
     /// Interreflection on the demo scene with a grey and with a coloured ground: bake time, matrix
     /// sizes and relighting time against the direct-only bake, side by side.
     Bounces,
+    /// A new environment rotation (projection, Haar transform, approximation) with the sample
+    /// positions computed per call against precomputed ones, side by side, on every bundled map.
+    Rotation,
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -64,6 +67,7 @@ pub fn run(which: Which) -> Result<()> {
             bench_approximation()?;
             bench_bounces()?;
             bench_relight(100_000, BakeSettings::default().block_size)?;
+            bench_rotation()?;
             bench_latency()?;
         }
         Which::Bake => bench_bake()?,
@@ -73,6 +77,7 @@ pub fn run(which: Which) -> Result<()> {
         } => bench_relight(vertices, block_size)?,
         Which::Approximation => bench_approximation()?,
         Which::Bounces => bench_bounces()?,
+        Which::Rotation => bench_rotation()?,
         Which::Latency => bench_latency()?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
@@ -598,6 +603,65 @@ fn bench_approximation() -> Result<()> {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+/// Milliseconds per new rotation: direct sampling (each sample's direction mapped to the image with
+/// trigonometry, as every projection did before 2026-12-16) against the library's precomputed
+/// sampling, alternating, 200 area-weighted terms kept; and the largest difference between the two
+/// projections.
+fn bench_rotation() -> Result<()> {
+    use relight_server::render::EnvironmentLibrary;
+    println!("## environment rotation: a new angle every frame (projection + Haar + 200 terms)");
+    let envs =
+        EnvironmentLibrary::from_dir(&crate::demo_manifest().with_file_name("../assets/envs"))?;
+    println!("| map | basis | direct sampling ms | precomputed ms | ratio | largest difference (relative) |");
+    println!("|---|---|---|---|---|---|");
+    for name in envs.names() {
+        let env = envs.get(&name)?;
+        for n in [32u32, 64] {
+            let layout = protocol::CubemapLayout::new(n)?;
+            // The first call builds the sample positions (once per layout and image size).
+            envs.projected(&name, layout, -1.0)?;
+            let (mut direct, mut fast, mut worst) = (vec![], vec![], 0f64);
+            for i in 0..15 {
+                let rotation_deg = 7.3 * i as f32 + 0.1;
+                let transform = EnvironmentTransform {
+                    rotation_deg,
+                    exposure_ev: 0.0,
+                };
+                let start = Instant::now();
+                let cube = env.to_cubemap_supersampled(layout, transform, 0);
+                let coefficients = protocol::haar::forward_cubemap(layout, &cube.texels);
+                let a = protocol::lighting::approximate(
+                    layout,
+                    &coefficients,
+                    200,
+                    Weighting::Area,
+                    None,
+                )?;
+                direct.push(start.elapsed().as_secs_f64() * 1e3);
+                let start = Instant::now();
+                let p = envs.projected(&name, layout, rotation_deg)?;
+                let b = p.approximate(200, Weighting::Area, None)?;
+                fast.push(start.elapsed().as_secs_f64() * 1e3);
+                anyhow::ensure!(a.terms.len() == b.terms.len());
+                for (x, y) in cube.texels.iter().zip(&p.cubemap.texels) {
+                    for c in 0..3 {
+                        worst = worst.max(((x[c] - y[c]).abs() / x[c].abs().max(1e-3)) as f64);
+                    }
+                }
+            }
+            let (d, f) = (median(direct), median(fast));
+            println!(
+                "| {name} {}×{} | 6×{n}² | {d:.2} | {f:.2} | {:.3} | {worst:.1e} |",
+                env.width,
+                env.height,
+                f / d
+            );
+        }
+    }
+    println!();
+    Ok(())
 }
 
 fn bench_latency() -> Result<()> {

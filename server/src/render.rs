@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use protocol::api::{ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
-use protocol::environment::EnvironmentTransform;
+use protocol::environment::{CubemapSampling, EnvironmentTransform, PaddedImage};
 use protocol::{Camera, LatLongImage, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
@@ -57,17 +57,24 @@ pub enum RenderError {
 pub struct EnvironmentLibrary {
     paths: BTreeMap<String, PathBuf>,
     loaded: Mutex<HashMap<String, Arc<LatLongImage>>>,
-    /// Recent projections by (name, rotation bits, exposure bits, resolution): projecting costs tens
-    /// of milliseconds, relighting a few.
+    /// Recent projections by (name, rotation bits, resolution), at exposure 0: an exposure change is
+    /// a scale of the coefficients ([`crate::lighting::scaled`]).
     projected: Mutex<HashMap<ProjectionKey, Arc<ProjectedEnvironment>>>,
+    /// Sample positions by (resolution, image width, image height): with them a new rotation costs
+    /// one bilinear lookup per sample.
+    samplings: Mutex<HashMap<(u32, u32, u32), Arc<CubemapSampling>>>,
+    /// Each loaded environment laid out for sampling.
+    padded: Mutex<HashMap<String, Arc<PaddedImage>>>,
 }
 
-/// Environment name, rotation and exposure bits, basis resolution.
+/// Environment name, rotation bits, basis resolution.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
-struct ProjectionKey(String, u32, u32, u32);
+struct ProjectionKey(String, u32, u32);
 
 /// Projections kept before the cache is cleared.
 const PROJECTION_CACHE: usize = 64;
+/// Sample sets kept before that cache is cleared (a few megabytes each).
+const SAMPLING_CACHE: usize = 8;
 
 impl EnvironmentLibrary {
     /// A library of `name → file` entries.
@@ -119,32 +126,75 @@ impl EnvironmentLibrary {
             .unwrap()
             .insert(name.to_string(), Arc::new(image));
         self.projected.lock().unwrap().retain(|k, _| k.0 != name);
+        self.padded.lock().unwrap().remove(name);
     }
 
-    /// The named environment projected onto `layout` under `transform`, cached.
+    /// The named environment projected onto `layout` at `rotation_deg` and exposure 0, cached.
     pub fn projected(
         &self,
         name: &str,
         layout: protocol::CubemapLayout,
-        transform: EnvironmentTransform,
+        rotation_deg: f32,
     ) -> Result<Arc<ProjectedEnvironment>, RenderError> {
         let key = ProjectionKey(
             name.to_string(),
-            transform.rotation_deg.to_bits(),
-            transform.exposure_ev.to_bits(),
+            rotation_deg.to_bits(),
             layout.resolution(),
         );
         if let Some(p) = self.projected.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
-        let env = self.get(name)?;
-        let p = Arc::new(ProjectedEnvironment::new(&env, layout, transform));
+        let env = self.padded(name)?;
+        let (width, height) = env.size();
+        let sampling = self.sampling(layout, width, height);
+        let p = Arc::new(ProjectedEnvironment::with_sampling(
+            &env,
+            &sampling,
+            EnvironmentTransform {
+                rotation_deg,
+                exposure_ev: 0.0,
+            },
+        ));
         let mut cache = self.projected.lock().unwrap();
         if cache.len() >= PROJECTION_CACHE {
             cache.clear();
         }
         cache.insert(key, p.clone());
         Ok(p)
+    }
+
+    /// The named environment laid out for sampling, cached.
+    fn padded(&self, name: &str) -> Result<Arc<PaddedImage>, RenderError> {
+        if let Some(p) = self.padded.lock().unwrap().get(name) {
+            return Ok(p.clone());
+        }
+        let image = self.get(name)?;
+        let p = Arc::new(PaddedImage::new(&image));
+        self.padded
+            .lock()
+            .unwrap()
+            .insert(name.to_string(), p.clone());
+        Ok(p)
+    }
+
+    /// The sample positions of `layout`'s texels in `width × height` images, cached.
+    fn sampling(
+        &self,
+        layout: protocol::CubemapLayout,
+        width: u32,
+        height: u32,
+    ) -> Arc<CubemapSampling> {
+        let key = (layout.resolution(), width, height);
+        if let Some(s) = self.samplings.lock().unwrap().get(&key) {
+            return s.clone();
+        }
+        let s = Arc::new(CubemapSampling::new(layout, width, height, 0));
+        let mut cache = self.samplings.lock().unwrap();
+        if cache.len() >= SAMPLING_CACHE {
+            cache.clear();
+        }
+        cache.insert(key, s.clone());
+        s
     }
 
     /// The named environment.
@@ -352,20 +402,14 @@ pub fn resolve_lighting(
                     protocol::lighting::MAX_LIGHTING_TERMS
                 )));
             }
-            let proj = environments.projected(
-                name,
-                file.transport.layout,
-                EnvironmentTransform {
-                    rotation_deg: *rotation_deg,
-                    exposure_ev: *exposure_ev,
-                },
-            )?;
-            Ok(if *terms == 0 {
+            let proj = environments.projected(name, file.transport.layout, *rotation_deg)?;
+            let lighting = if *terms == 0 {
                 proj.exact()
             } else {
                 proj.approximate(*terms as usize, *weighting, Some(&file.column_weights()))
                     .expect("column weights have one entry per coefficient")
-            })
+            };
+            Ok(crate::lighting::scaled(lighting, 2f32.powf(*exposure_ev)))
         }
     }
 }

@@ -457,21 +457,15 @@ pub(super) async fn environment_coefficients(
     let st = s.clone();
     let lighting =
         tokio::task::spawn_blocking(move || -> Result<protocol::SparseLighting, RenderError> {
-            let proj = st.environments.projected(
-                &id,
-                layout,
-                protocol::environment::EnvironmentTransform {
-                    rotation_deg: q.rotation_deg,
-                    exposure_ev: q.exposure_ev,
-                },
-            )?;
-            Ok(if q.terms == 0 {
+            let proj = st.environments.projected(&id, layout, q.rotation_deg)?;
+            let lighting = if q.terms == 0 {
                 proj.exact()
             } else {
                 let weights = scene.as_ref().map(|f| f.file.column_weights());
                 proj.approximate(q.terms as usize, q.weighting, weights.as_deref())
                     .expect("weights match the basis")
-            })
+            };
+            Ok(crate::lighting::scaled(lighting, 2f32.powf(q.exposure_ev)))
         })
         .await
         .map_err(|e| {

@@ -7,8 +7,15 @@
 //! +X. `R_y(a) = [[cos a, 0, sin a], [0, 1, 0], [−sin a, 0, cos a]]`: a positive angle turns +Z towards
 //! +X. Texel (column `i`, row `j`) sits at `u = (i + ½)/W` and `v = j/(H − 1)` (rows 0 and H − 1 lie on
 //! the poles); lookups are bilinear, wrapping in `u` and clamped in `v`.
+//!
+//! A rotation only shifts the image horizontally: `u(d, rot) = u(d, 0) + rot / 360` (mod 1), which is
+//! what makes re-projecting a rotated environment cheap ([`projection`]).
+
+mod projection;
 
 use glam::Vec3;
+
+pub use projection::{samples_per_side, CubemapSampling, PaddedImage};
 
 use crate::cubemap::{CubemapLayout, HaarCubemap};
 
@@ -118,17 +125,32 @@ impl LatLongImage {
     }
 
     /// Area-correct projection onto a cubemap: each texel's radiance is the solid-angle-weighted mean of
-    /// the environment over the texel, from `k × k` stratified samples (k chosen from the two
-    /// resolutions so that every environment texel is sampled about twice along each axis), with
-    /// `transform` applied.
+    /// the environment over the texel, from `k × k` stratified samples ([`samples_per_side`]: every
+    /// environment texel sampled about twice along each axis), with `transform` applied. To project one
+    /// image under many rotations, keep its [`PaddedImage`] and a [`CubemapSampling`] and call
+    /// [`CubemapSampling::project`].
     pub fn to_cubemap(
         &self,
         layout: CubemapLayout,
         transform: EnvironmentTransform,
     ) -> HaarCubemap {
-        let n = layout.resolution();
-        // A cube face spans a quarter of the lat-long width.
-        let k = ((2 * self.width).div_ceil(4 * n)).clamp(2, 64);
+        CubemapSampling::new(layout, self.width, self.height, 0)
+            .project(&PaddedImage::new(self), transform)
+    }
+
+    /// The same mean computed directly, one sample direction at a time (`k` samples per texel side,
+    /// 0 for [`samples_per_side`]): the reference [`CubemapSampling`] is tested against.
+    pub fn to_cubemap_supersampled(
+        &self,
+        layout: CubemapLayout,
+        transform: EnvironmentTransform,
+        k: u32,
+    ) -> HaarCubemap {
+        let k = if k == 0 {
+            samples_per_side(layout, self.width)
+        } else {
+            k
+        };
         let scale = 2f32.powf(transform.exposure_ev);
         let texels = (0..layout.texel_count())
             .map(|t| {
@@ -193,6 +215,67 @@ mod tests {
             for r in [0.0, 37.0] {
                 let back = uv(LatLongImage::uv_to_direction(u, v, r), r);
                 assert!(close(back, (u, v)), "{u} {v} {r}: {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_shifts_u() {
+        for (x, y, z) in [(0.3, 0.2, -0.9), (-0.7, -0.1, 0.2), (0.01, 0.99, 0.05)] {
+            let d = Vec3::new(x, y, z).normalize();
+            let (u0, v0) = LatLongImage::direction_to_uv(d, 0.0);
+            for rot in [0.0f32, 37.5, 90.0, -200.0, 719.0] {
+                let (u, v) = LatLongImage::direction_to_uv(d, rot);
+                let want = (u0 + rot as f64 / 360.0).rem_euclid(1.0);
+                let du = (u - want).abs();
+                assert!(
+                    du.min(1.0 - du) < 1e-6 && (v - v0).abs() < 1e-9,
+                    "{d} {rot}"
+                );
+            }
+        }
+    }
+
+    /// A test image with detail at every scale: a gradient, per-texel noise and a small bright sun.
+    fn detailed(width: u32, height: u32) -> LatLongImage {
+        let mut img = gradient(width, height);
+        let mut state = 12345u64;
+        for (i, t) in img.texels.iter_mut().enumerate() {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let noise = (state >> 40) as f32 / (1u64 << 24) as f32;
+            let (x, y) = (i as u32 % width, i as u32 / width);
+            let sun = if (x as i32 - 40).abs() <= 1 && (y as i32 - 20).abs() <= 1 {
+                500.0
+            } else {
+                0.0
+            };
+            *t = [t[0] + noise + sun, t[1] + 0.5 * noise, t[2] + sun * 0.5];
+        }
+        img
+    }
+
+    #[test]
+    fn precomputed_sampling_matches_direct_sampling() {
+        let env = detailed(128, 64);
+        for n in [8, 32] {
+            let layout = CubemapLayout::new(n).unwrap();
+            for rotation_deg in [0.0, 37.5, -100.0, 1e4 + 0.25] {
+                let transform = EnvironmentTransform {
+                    rotation_deg,
+                    exposure_ev: 0.5,
+                };
+                let fast = env.to_cubemap(layout, transform);
+                let slow = env.to_cubemap_supersampled(layout, transform, 0);
+                for (i, (a, b)) in fast.texels.iter().zip(&slow.texels).enumerate() {
+                    for c in 0..3 {
+                        assert!(
+                            (a[c] - b[c]).abs() <= 2e-5 * b[c].abs().max(1.0),
+                            "n={n} rot={rotation_deg} texel {i}: {a:?} vs {b:?}"
+                        );
+                    }
+                }
             }
         }
     }
