@@ -18,7 +18,7 @@ pub struct RenderRequest {
     /// The view; defaults to the scene's default camera.
     #[serde(default)]
     pub view: Option<ViewSpec>,
-    /// Output encoding; defaults to PNG at exposure 0.
+    /// Output encoding; defaults to an auto-exposed filmic PNG over the environment.
     #[serde(default)]
     pub output: OutputSpec,
     /// Material parameters, for modes with swappable BRDFs (refused by the wavelet mode, which bakes
@@ -112,6 +112,65 @@ impl ImageFormat {
     }
 }
 
+/// How linear radiance becomes display values (8-bit formats; EXR stays linear).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ToneCurve {
+    /// AgX's base look: highlights roll off to white instead of clipping (the server's `tonemap`
+    /// module documents it).
+    #[default]
+    Filmic,
+    /// `clip(2^exposure_ev · radiance)`, as earlier versions did.
+    Clamp,
+}
+
+/// What shows where no surface covers a pixel.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Background {
+    /// The lighting's environment at full resolution, at its rotation and exposure, when the
+    /// lighting names one (a named environment, in a session the last one `set_lighting` named);
+    /// otherwise, for lighting given as coefficients, what those coefficients reconstruct.
+    #[default]
+    Environment,
+    /// What the kept lighting coefficients reconstruct: the environment as the relighting sees it.
+    Approximation,
+    /// Black.
+    Black,
+    /// Nothing: PNG with straight alpha, EXR with premultiplied alpha (not JPEG).
+    Transparent,
+}
+
+impl std::str::FromStr for ToneCurve {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "filmic" => Ok(Self::Filmic),
+            "clamp" => Ok(Self::Clamp),
+            _ => Err(format!(
+                "unknown tone curve {s:?}: expected filmic or clamp"
+            )),
+        }
+    }
+}
+
+impl std::str::FromStr for Background {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "environment" => Ok(Self::Environment),
+            "approximation" => Ok(Self::Approximation),
+            "black" => Ok(Self::Black),
+            "transparent" => Ok(Self::Transparent),
+            _ => Err(format!(
+                "unknown background {s:?}: expected environment, approximation, black or transparent"
+            )),
+        }
+    }
+}
+
 /// How a frame is encoded.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -123,13 +182,40 @@ pub struct OutputSpec {
     /// JPEG quality, 1..=100.
     #[serde(default = "default_quality")]
     pub quality: u8,
-    /// Display exposure for 8-bit formats, stops.
+    /// Display exposure for 8-bit formats, stops: an offset from the automatic exposure, or the
+    /// exposure itself without it.
     #[serde(default)]
     pub exposure_ev: f32,
+    /// Tone curve for 8-bit formats.
+    #[serde(default)]
+    pub tonemap: ToneCurve,
+    /// Expose from the frame's log-average luminance (middle grey at the key); default: on for the
+    /// filmic curve, off for the clamp curve (which then reproduces earlier versions exactly).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub auto_exposure: Option<bool>,
+    /// What shows behind the scene.
+    #[serde(default)]
+    pub background: Background,
+    /// Four samples per pixel (on by default); off: one, at the pixel centre. Fixed-view (pixel)
+    /// scenes are filtered in the bake and ignore it.
+    #[serde(default = "default_antialias")]
+    pub antialias: bool,
 }
 
 fn default_quality() -> u8 {
     90
+}
+
+fn default_antialias() -> bool {
+    true
+}
+
+impl OutputSpec {
+    /// Whether this output is exposed automatically.
+    pub fn auto_exposure(&self) -> bool {
+        self.auto_exposure
+            .unwrap_or(self.tonemap == ToneCurve::Filmic)
+    }
 }
 
 impl Default for OutputSpec {
@@ -138,6 +224,10 @@ impl Default for OutputSpec {
             format: ImageFormat::Png,
             quality: default_quality(),
             exposure_ev: 0.0,
+            tonemap: ToneCurve::default(),
+            auto_exposure: None,
+            background: Background::default(),
+            antialias: default_antialias(),
         }
     }
 }

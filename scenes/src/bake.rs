@@ -640,9 +640,20 @@ fn propagate(
     total
 }
 
+/// What [`trace_rows`] found besides the rows.
+struct TracedRows {
+    /// The receivers' tints.
+    tints: Vec<[f32; 3]>,
+    /// Rays traced.
+    rays: u64,
+    /// Whether indirect rows were emitted (see [`bakes_coloured_interreflection`]).
+    coloured: bool,
+    /// Pixel receivers: the fraction of each pixel's camera rays that hit a surface.
+    coverage: Option<Vec<f32>>,
+}
+
 /// Computes every receiver's texel-domain rows (direct plus `bounces` of interreflection) and hands
-/// them to `sinks`. Returns the receivers' tints, the rays traced and whether indirect rows were
-/// emitted (see [`bakes_coloured_interreflection`]).
+/// them to `sinks`.
 fn trace_rows(
     scene: &Scene,
     spec: &ReceiverSpec,
@@ -650,7 +661,7 @@ fn trace_rows(
     layout: CubemapLayout,
     progress: &ProgressBar,
     sinks: &RowSinks,
-) -> (Vec<[f32; 3]>, u64, bool) {
+) -> TracedRows {
     let tracer = Tracer::new(scene);
     let ctx = Context::new(scene, &tracer, layout, settings);
     let texels = layout.texel_count();
@@ -712,7 +723,12 @@ fn trace_rows(
                         .for_each(|(v, row)| (sinks.indirect)(v, c, row));
                 }
             }
-            (vertex_tints, ctx.rays.load(Ordering::Relaxed), coloured)
+            TracedRows {
+                tints: vertex_tints,
+                rays: ctx.rays.load(Ordering::Relaxed),
+                coloured,
+                coverage: None,
+            }
         }
         ReceiverSpec::Pixels(camera) => {
             let frame = camera.frame();
@@ -734,7 +750,7 @@ fn trace_rows(
                 Vec::new()
             };
             let tint_of = |mat: u16| split_colour(scene.materials[mat as usize].1.tint()).1;
-            let tints: Vec<[f32; 3]> = (0..n)
+            let per_pixel: Vec<([f32; 3], f32)> = (0..n)
                 .into_par_iter()
                 .map_init(
                     || (vec![0f32; texels], vec![0f32; texels]),
@@ -763,11 +779,18 @@ fn trace_rows(
                         }
                         (sinks.direct)(p, row);
                         progress.inc(1);
-                        tint
+                        let hits = points.iter().flatten().count();
+                        (tint, hits as f32 / points.len() as f32)
                     },
                 )
                 .collect();
-            (tints, ctx.rays.load(Ordering::Relaxed), coloured)
+            let (tints, coverage) = per_pixel.into_iter().unzip();
+            TracedRows {
+                tints,
+                rays: ctx.rays.load(Ordering::Relaxed),
+                coloured,
+                coverage: Some(coverage),
+            }
         }
     }
 }
@@ -788,7 +811,9 @@ pub fn bake_texel_rows(
     let indirect: Vec<std::sync::Mutex<Vec<f32>>> = (0..count * 3)
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
-    let (tints, _rays, coloured) = trace_rows(
+    let TracedRows {
+        tints, coloured, ..
+    } = trace_rows(
         scene,
         spec,
         settings,
@@ -845,7 +870,12 @@ pub fn bake(
     type Rows = Vec<std::sync::Mutex<Vec<(u32, f32)>>>;
     let empty = |n: usize| -> Rows { (0..n).map(|_| Default::default()).collect() };
     let (rows, indirect) = (empty(count), empty(count * 3));
-    let (tints, rays, coloured) = trace_rows(
+    let TracedRows {
+        tints,
+        rays,
+        coloured,
+        coverage,
+    } = trace_rows(
         scene,
         spec,
         settings,
@@ -883,7 +913,10 @@ pub fn bake(
             normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
             triangles: scene.mesh.triangles.clone(),
         },
-        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels { camera: *camera },
+        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
+            camera: *camera,
+            coverage: coverage.expect("pixel receivers report their coverage"),
+        },
     };
     Ok(TransportFile {
         meta: TransportMeta {

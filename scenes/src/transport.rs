@@ -437,6 +437,10 @@ pub enum ReceiverGeometry {
     Pixels {
         /// The camera, with the image size.
         camera: Camera,
+        /// Per pixel, the fraction of its camera rays that hit a surface (0 to 1): the pixel's
+        /// radiance is premultiplied by it (rays that miss add nothing), and the background shows
+        /// through the rest.
+        coverage: Vec<f32>,
     },
 }
 
@@ -539,7 +543,7 @@ impl TransportFile {
     /// Magic bytes.
     pub const MAGIC: [u8; 8] = *b"RLTRANS\0";
     /// Format version this build writes and reads.
-    pub const VERSION: u32 = 2;
+    pub const VERSION: u32 = 3;
 
     /// Serializes the whole file.
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -733,12 +737,13 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
                 u32::to_le_bytes,
             );
         }
-        ReceiverGeometry::Pixels { camera } => {
+        ReceiverGeometry::Pixels { camera, coverage } => {
             put(
                 out,
                 serde_json::to_vec(camera).unwrap().into_iter(),
                 |b: u8| [b],
             );
+            put(out, coverage.iter().copied(), f32::to_le_bytes);
         }
     }
     write_matrix(out, &f.transport);
@@ -872,7 +877,14 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
                     camera.width, camera.height
                 ));
             }
-            ReceiverGeometry::Pixels { camera }
+            let coverage = r.f32s("coverage")?;
+            if coverage.len() != n {
+                return Err(format!("{} coverage values for {n} pixels", coverage.len()));
+            }
+            if coverage.iter().any(|c| !(0.0..=1.0).contains(c)) {
+                return Err("coverage outside [0, 1]".into());
+            }
+            ReceiverGeometry::Pixels { camera, coverage }
         }
     };
     let transport = read_matrix(r, layout, n, "transport")?;

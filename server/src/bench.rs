@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use relight_server::evaluate::{bytes_read, relight_transport_with, InstructionSet};
 use relight_server::lighting::ProjectedEnvironment;
-use relight_server::raster::{rasterize, RasterMesh};
+use relight_server::raster::{rasterize, RasterMesh, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::render::LoadedScene;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
@@ -567,6 +567,7 @@ fn bench_approximation() -> Result<()> {
             mesh,
             &relight_server::relight(&file, &proj.exact())?,
             &camera,
+            Samples::Four,
         );
         println!("{env_name}: relative L2 of the image (environment's own error in parentheses)");
         println!(
@@ -580,8 +581,12 @@ fn bench_approximation() -> Result<()> {
                     let l = proj
                         .approximate(terms, w, Some(&file.column_weights()))
                         .unwrap();
-                    let img =
-                        rasterize(mesh, &relight_server::relight(&file, &l).unwrap(), &camera);
+                    let img = rasterize(
+                        mesh,
+                        &relight_server::relight(&file, &l).unwrap(),
+                        &camera,
+                        Samples::Four,
+                    );
                     format!(
                         "{:.4} ({:.3})",
                         relative_l2(&img.rgb, &exact.rgb),
@@ -668,9 +673,10 @@ fn bench_latency() -> Result<()> {
     use futures_util::{SinkExt, StreamExt};
     use protocol::api::ImageFormat;
     use protocol::stream::FrameHeader;
-    use relight_server::encode::{encode, ToneMap};
+    use relight_server::encode::{encode, encode_srgb8};
     use relight_server::http::{serve, AppState, Limits};
     use relight_server::render::EnvironmentLibrary;
+    use relight_server::tonemap::Display;
     use std::sync::Arc;
     use tokio_tungstenite::tungstenite::Message;
 
@@ -804,8 +810,13 @@ fn bench_latency() -> Result<()> {
     camera.width = 1024;
     camera.height = 1024;
     let radiance = relight_server::relight(&file, &lighting)?;
-    let frame = rasterize(mesh, &radiance, &camera);
-    let rgb = relight_server::encode::to_srgb8(&frame, ToneMap { exposure_ev: 1.0 });
+    let mut frame = rasterize(mesh, &radiance, &camera, Samples::Four);
+    let display = Display {
+        curve: protocol::api::ToneCurve::Filmic,
+        scale: relight_server::tonemap::exposure_scale(&frame, true, 0.0),
+    };
+    relight_server::background::Backdrop::Black.composite(&mut frame, &camera);
+    let rgb = display.to_srgb8(&frame, false);
     use image::ImageEncoder;
     type Enc<'a> = Box<dyn Fn() -> Vec<u8> + 'a>;
     let png = |c: image::codecs::png::CompressionType, f: image::codecs::png::FilterType| -> Enc {
@@ -834,12 +845,34 @@ fn bench_latency() -> Result<()> {
         ("png fast, adaptive filter", png(C::Fast, F::Adaptive)),
         ("png default", png(C::Default, F::Adaptive)),
         ("png best", png(C::Best, F::Adaptive)),
-        ("jpeg q75", jpeg(75)),
-        ("jpeg q90 (served)", jpeg(90)),
+        ("jpeg q90, image crate (served before 2026-12-16)", jpeg(90)),
+        (
+            "jpeg q90, libjpeg-turbo 4:2:0 (served)",
+            Box::new(|| encode_srgb8(&rgb, 1024, 1024, 3, ImageFormat::Jpeg, 90).unwrap()),
+        ),
+        (
+            "jpeg q75, libjpeg-turbo 4:2:0",
+            Box::new(|| encode_srgb8(&rgb, 1024, 1024, 3, ImageFormat::Jpeg, 75).unwrap()),
+        ),
         (
             "exr (served, linear f32)",
+            Box::new(|| encode(&frame, ImageFormat::Exr, 90, display, false).unwrap()),
+        ),
+        (
+            "tone mapping only: filmic (AgX), auto exposure",
             Box::new(|| {
-                encode(&frame, ImageFormat::Exr, 90, ToneMap { exposure_ev: 0.0 }).unwrap()
+                let scale = relight_server::tonemap::exposure_scale(&frame, true, 0.0);
+                Display { scale, ..display }.to_srgb8(&frame, false)
+            }),
+        ),
+        (
+            "tone mapping only: clamp",
+            Box::new(|| {
+                Display {
+                    curve: protocol::api::ToneCurve::Clamp,
+                    scale: 1.0,
+                }
+                .to_srgb8(&frame, false)
             }),
         ),
     ];

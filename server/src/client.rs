@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use protocol::api::{ErrorBody, ImageFormat, LightingSpec, OutputSpec, RenderRequest, ViewSpec};
+use protocol::api::{ErrorBody, ImageFormat, LightingSpec, RenderRequest, ViewSpec};
 use protocol::Weighting;
 
 /// Client subcommands.
@@ -42,9 +42,8 @@ pub struct RenderArgs {
     /// png | jpeg | exr
     #[arg(long, default_value = "png", value_parser = parse_format)]
     format: ImageFormat,
-    /// Display exposure for PNG and JPEG, stops.
-    #[arg(long, default_value_t = 0.0)]
-    exposure: f32,
+    #[command(flatten)]
+    display: crate::DisplayArgs,
     /// API key (or set RELIGHT_TOKEN).
     #[arg(long, env = "RELIGHT_TOKEN")]
     token: Option<String>,
@@ -180,11 +179,7 @@ async fn render(args: RenderArgs) -> Result<()> {
                 width: None,
                 height: None,
             }),
-            output: OutputSpec {
-                format: args.format,
-                quality: 90,
-                exposure_ev: args.exposure,
-            },
+            output: args.display.output(args.format),
             material: None,
         };
         let stem = format!(

@@ -1,4 +1,8 @@
-//! Frame encoding: tone mapping to sRGB PNG/JPEG and linear OpenEXR.
+//! Frame encoding: 8-bit sRGB PNG and JPEG (through [`crate::tonemap`]), linear OpenEXR.
+//!
+//! JPEG goes through libjpeg-turbo (the `turbojpeg` feature, on by default; Debian's
+//! `libturbojpeg0-dev`), 4:2:0 chroma as browsers expect; without the feature, through the `image`
+//! crate's encoder, about eight times slower.
 
 use std::path::Path;
 
@@ -6,60 +10,7 @@ use image::ImageEncoder;
 use protocol::api::ImageFormat;
 
 use crate::raster::Frame;
-
-/// Display settings for 8-bit output.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ToneMap {
-    /// Exposure in stops: displayed = clip(2^ev · radiance).
-    pub exposure_ev: f32,
-}
-
-/// The sRGB opto-electronic transfer function on [0, 1].
-pub fn srgb_encode(x: f32) -> f32 {
-    let x = x.clamp(0.0, 1.0);
-    if x <= 0.003_130_8 {
-        12.92 * x
-    } else {
-        1.055 * x.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-/// Entries of the sRGB lookup table over linear [0, 1].
-const SRGB_LUT_SIZE: usize = 1 << 16;
-
-/// 8-bit sRGB codes of linear values `i / (SRGB_LUT_SIZE − 1)`, rounded to nearest. The step is fine
-/// enough that the table's code differs from the exact curve's by at most one (tested).
-fn srgb_lut() -> &'static [u8; SRGB_LUT_SIZE] {
-    static LUT: std::sync::OnceLock<Box<[u8; SRGB_LUT_SIZE]>> = std::sync::OnceLock::new();
-    LUT.get_or_init(|| {
-        let mut t = Box::new([0u8; SRGB_LUT_SIZE]);
-        for (i, v) in t.iter_mut().enumerate() {
-            *v = (srgb_encode(i as f32 / (SRGB_LUT_SIZE - 1) as f32) * 255.0 + 0.5) as u8;
-        }
-        t
-    })
-}
-
-/// Tone maps a frame to 8-bit sRGB, row-major RGB bytes: `clip(2^ev · radiance)` through the sRGB
-/// curve (by table), rows in parallel.
-pub fn to_srgb8(frame: &Frame, tone: ToneMap) -> Vec<u8> {
-    use rayon::prelude::*;
-    let scale = 2f32.powf(tone.exposure_ev) * (SRGB_LUT_SIZE - 1) as f32;
-    let lut = srgb_lut();
-    let mut out = vec![0u8; frame.rgb.len() * 3];
-    out.par_chunks_mut(3 * 4096)
-        .zip(frame.rgb.par_chunks(4096))
-        .for_each(|(o, px)| {
-            for (o, p) in o.chunks_exact_mut(3).zip(px) {
-                for c in 0..3 {
-                    // NaN and negatives map to 0, values above 1 clip to white.
-                    let i = (p[c] * scale + 0.5).clamp(0.0, (SRGB_LUT_SIZE - 1) as f32) as usize;
-                    o[c] = lut[i];
-                }
-            }
-        });
-    out
-}
+use crate::tonemap::Display;
 
 /// Why a frame could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -69,62 +20,90 @@ pub enum EncodeError {
     Encode { path: String, message: String },
 }
 
-/// Encodes a frame: 8-bit sRGB PNG or JPEG (tone mapped with `tone`; `quality` 1..=100 for JPEG), or
-/// linear 32-bit float OpenEXR (tone mapping ignored).
+fn error(what: impl std::fmt::Display, message: impl std::fmt::Display) -> EncodeError {
+    EncodeError::Encode {
+        path: what.to_string(),
+        message: message.to_string(),
+    }
+}
+
+/// Encodes a linear frame: PNG or JPEG through `display` (with `alpha`, a PNG keeps the frame's
+/// coverage as straight alpha; JPEG has none), or linear 32-bit float OpenEXR, RGB, or with `alpha`
+/// RGBA premultiplied as OpenEXR defines it (display settings ignored).
 pub fn encode(
     frame: &Frame,
     format: ImageFormat,
     quality: u8,
-    tone: ToneMap,
+    display: Display,
+    alpha: bool,
 ) -> Result<Vec<u8>, EncodeError> {
-    let err = |message: String| EncodeError::Encode {
-        path: format!("{format:?} frame"),
-        message,
-    };
     match format {
-        ImageFormat::Png | ImageFormat::Jpeg => encode_srgb8(
-            &to_srgb8(frame, tone),
-            frame.width,
-            frame.height,
-            format,
-            quality,
-        ),
-        ImageFormat::Exr => {
-            use exr::prelude::*;
-            let mut out = Vec::new();
-            let w = frame.width as usize;
-            let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
-                let p = frame.rgb[pos.y() * w + pos.x()];
-                (p[0], p[1], p[2])
-            });
-            let layer = Layer::new(
-                (w, frame.height as usize),
-                LayerAttributes::default(),
-                Encoding::FAST_LOSSLESS,
-                channels,
-            );
-            Image::from_layer(layer)
-                .write()
-                .to_buffered(std::io::Cursor::new(&mut out))
-                .map_err(|e| err(e.to_string()))?;
-            Ok(out)
+        ImageFormat::Png | ImageFormat::Jpeg => {
+            let alpha = alpha && format == ImageFormat::Png;
+            let bytes = display.to_srgb8(frame, alpha);
+            encode_srgb8(
+                &bytes,
+                frame.width,
+                frame.height,
+                if alpha { 4 } else { 3 },
+                format,
+                quality,
+            )
         }
+        ImageFormat::Exr => encode_exr(frame, alpha),
     }
 }
 
-/// Encodes 8-bit sRGB RGB rows (`3 · width · height` bytes) as PNG (fast compression, Sub filter) or
-/// JPEG (`quality` 1..=100). EXR needs linear radiance: [`encode`] it from a [`Frame`] instead.
+fn encode_exr(frame: &Frame, alpha: bool) -> Result<Vec<u8>, EncodeError> {
+    use exr::prelude::*;
+    let mut out = Vec::new();
+    let w = frame.width as usize;
+    let size = (w, frame.height as usize);
+    let sink = std::io::Cursor::new(&mut out);
+    let result = if alpha {
+        let channels = SpecificChannels::rgba(|pos: Vec2<usize>| {
+            let k = pos.y() * w + pos.x();
+            let p = frame.rgb[k];
+            (p[0], p[1], p[2], frame.alpha[k])
+        });
+        Image::from_layer(Layer::new(
+            size,
+            LayerAttributes::default(),
+            Encoding::FAST_LOSSLESS,
+            channels,
+        ))
+        .write()
+        .to_buffered(sink)
+    } else {
+        let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
+            let p = frame.rgb[pos.y() * w + pos.x()];
+            (p[0], p[1], p[2])
+        });
+        Image::from_layer(Layer::new(
+            size,
+            LayerAttributes::default(),
+            Encoding::FAST_LOSSLESS,
+            channels,
+        ))
+        .write()
+        .to_buffered(sink)
+    };
+    result.map_err(|e| error("EXR frame", e))?;
+    Ok(out)
+}
+
+/// Encodes 8-bit sRGB rows of `channels` bytes per pixel (3: RGB, 4: RGBA with straight alpha) as
+/// PNG (fast compression, Sub filter) or JPEG (`quality` 1..=100; an alpha channel is dropped). EXR
+/// needs linear radiance: [`encode`] it from a [`Frame`] instead.
 pub fn encode_srgb8(
-    rgb: &[u8],
+    bytes: &[u8],
     width: u32,
     height: u32,
+    channels: usize,
     format: ImageFormat,
     quality: u8,
 ) -> Result<Vec<u8>, EncodeError> {
-    let err = |message: String| EncodeError::Encode {
-        path: format!("{format:?} frame"),
-        message,
-    };
+    let what = format!("{format:?} frame");
     let mut out = Vec::new();
     match format {
         ImageFormat::Png => image::codecs::png::PngEncoder::new_with_quality(
@@ -132,38 +111,94 @@ pub fn encode_srgb8(
             image::codecs::png::CompressionType::Fast,
             image::codecs::png::FilterType::Sub,
         )
-        .write_image(rgb, width, height, image::ExtendedColorType::Rgb8),
-        ImageFormat::Jpeg => {
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
-                .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+        .write_image(
+            bytes,
+            width,
+            height,
+            if channels == 4 {
+                image::ExtendedColorType::Rgba8
+            } else {
+                image::ExtendedColorType::Rgb8
+            },
+        )
+        .map_err(|e| error(&what, e))?,
+        ImageFormat::Jpeg => return encode_jpeg(bytes, width, height, channels, quality),
+        ImageFormat::Exr => {
+            return Err(error(what, "EXR holds linear radiance, not sRGB bytes"));
         }
-        ImageFormat::Exr => return Err(err("EXR holds linear radiance, not sRGB bytes".into())),
     }
-    .map_err(|e| err(e.to_string()))?;
+    Ok(out)
+}
+
+/// JPEG with 4:2:0 chroma.
+#[cfg(feature = "turbojpeg")]
+fn encode_jpeg(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    channels: usize,
+    quality: u8,
+) -> Result<Vec<u8>, EncodeError> {
+    let image = turbojpeg::Image {
+        pixels: bytes,
+        width: width as usize,
+        pitch: width as usize * channels,
+        height: height as usize,
+        format: if channels == 4 {
+            turbojpeg::PixelFormat::RGBX
+        } else {
+            turbojpeg::PixelFormat::RGB
+        },
+    };
+    let out = turbojpeg::compress(
+        image,
+        quality.clamp(1, 100) as i32,
+        turbojpeg::Subsamp::Sub2x2,
+    )
+    .map_err(|e| error("JPEG frame", e))?;
+    Ok(out.to_vec())
+}
+
+/// JPEG with the `image` crate's encoder.
+#[cfg(not(feature = "turbojpeg"))]
+fn encode_jpeg(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    channels: usize,
+    quality: u8,
+) -> Result<Vec<u8>, EncodeError> {
+    let rgb: std::borrow::Cow<[u8]> = if channels == 4 {
+        bytes
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect::<Vec<u8>>()
+            .into()
+    } else {
+        bytes.into()
+    };
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+        .write_image(&rgb, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(|e| error("JPEG frame", e))?;
     Ok(out)
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), EncodeError> {
-    std::fs::write(path, bytes).map_err(|e| EncodeError::Encode {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
+    std::fs::write(path, bytes).map_err(|e| error(path.display(), e))
 }
 
-/// Writes an 8-bit sRGB PNG.
-pub fn write_png(frame: &Frame, tone: ToneMap, path: &Path) -> Result<(), EncodeError> {
-    write_file(path, &encode(frame, ImageFormat::Png, 100, tone)?)
+/// Writes an 8-bit sRGB PNG (opaque).
+pub fn write_png(frame: &Frame, display: Display, path: &Path) -> Result<(), EncodeError> {
+    write_file(path, &encode(frame, ImageFormat::Png, 100, display, false)?)
 }
 
 /// Writes linear radiance as a 32-bit float RGB OpenEXR.
 pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), EncodeError> {
-    write_file(
-        path,
-        &encode(frame, ImageFormat::Exr, 100, ToneMap { exposure_ev: 0.0 })?,
-    )
+    write_file(path, &encode_exr(frame, false)?)
 }
 
-/// Reads the RGB channels of an OpenEXR file as a frame (for tests and comparisons).
+/// Reads the RGB channels of an OpenEXR file as an opaque frame (for tests and comparisons).
 pub fn read_exr(path: &Path) -> Result<Frame, EncodeError> {
     use exr::prelude::*;
     let img = read_first_rgba_layer_from_file(
@@ -179,60 +214,22 @@ pub fn read_exr(path: &Path) -> Result<Frame, EncodeError> {
             px[pos.y() * *w as usize + pos.x()] = [r, g, b];
         },
     )
-    .map_err(|e| EncodeError::Encode {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
+    .map_err(|e| error(path.display(), e))?;
     let (width, height, rgb) = img.layer_data.channel_data.pixels;
-    Ok(Frame { width, height, rgb })
+    Ok(Frame::opaque(width, height, rgb))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn srgb_curve_endpoints() {
-        assert_eq!(srgb_encode(0.0), 0.0);
-        assert!((srgb_encode(1.0) - 1.0).abs() < 1e-6);
-        assert!((srgb_encode(0.5) - 0.7354).abs() < 1e-3);
-    }
-
-    #[test]
-    fn srgb_table_is_within_one_code_of_the_curve() {
-        let tone = ToneMap { exposure_ev: 0.0 };
-        let values: Vec<[f32; 3]> = (0..20_000)
-            .map(|i| {
-                let x = (i as f32 / 20_000.0).powi(3) * 1.2;
-                [x, x * 0.5, f32::NAN]
-            })
-            .collect();
-        let frame = Frame {
-            width: values.len() as u32,
-            height: 1,
-            rgb: values.clone(),
-        };
-        let table = to_srgb8(&frame, tone);
-        for (i, v) in values.iter().enumerate() {
-            for c in 0..2 {
-                let exact = (srgb_encode(v[c]) * 255.0 + 0.5) as u8;
-                assert!(
-                    (table[3 * i + c] as i32 - exact as i32).abs() <= 1,
-                    "{} -> {} vs {exact}",
-                    v[c],
-                    table[3 * i + c]
-                );
-            }
-            assert_eq!(table[3 * i + 2], 0, "NaN maps to black");
-        }
-    }
+    use protocol::api::ToneCurve;
 
     #[test]
     fn exr_round_trip_is_exact() {
-        let frame = Frame {
-            width: 3,
-            height: 2,
-            rgb: vec![
+        let frame = Frame::opaque(
+            3,
+            2,
+            vec![
                 [0.5, 1.25, 1e-3],
                 [2.0, 0.0, 7.5],
                 [1.0; 3],
@@ -240,12 +237,54 @@ mod tests {
                 [3.0; 3],
                 [0.0; 3],
             ],
-        };
+        );
         let dir = std::env::temp_dir().join(format!("relight-exr-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("f.exr");
         write_exr(&frame, &p).unwrap();
         assert_eq!(read_exr(&p).unwrap(), frame);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn transparent_png_keeps_coverage_as_straight_alpha() {
+        let frame = Frame {
+            width: 2,
+            height: 1,
+            rgb: vec![[0.25; 3], [0.0; 3]],
+            alpha: vec![0.5, 0.0],
+        };
+        let display = Display {
+            curve: ToneCurve::Clamp,
+            scale: 1.0,
+        };
+        let png = encode(&frame, ImageFormat::Png, 90, display, true).unwrap();
+        let img = image::load_from_memory(&png).unwrap().to_rgba8();
+        // Straight colour 0.5 → sRGB code 188; alpha 0.5 → 128.
+        assert_eq!(img.get_pixel(0, 0).0, [188, 188, 188, 128]);
+        assert_eq!(img.get_pixel(1, 0).0[3], 0);
+    }
+
+    #[test]
+    fn jpeg_round_trips_within_its_quality() {
+        let (w, h) = (64u32, 48u32);
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                [(x * 4) as u8, (y * 5) as u8, 128]
+            })
+            .collect();
+        let jpeg = encode_srgb8(&rgb, w, h, 3, ImageFormat::Jpeg, 95).unwrap();
+        assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
+        let back = image::load_from_memory(&jpeg).unwrap().to_rgb8();
+        assert_eq!((back.width(), back.height()), (w, h));
+        let worst = back
+            .as_raw()
+            .iter()
+            .zip(&rgb)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap();
+        assert!(worst <= 12, "largest difference {worst} codes");
     }
 }

@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use protocol::environment::EnvironmentTransform;
 use protocol::{SparseLighting, Weighting};
 use rayon::prelude::*;
-use relight_server::gpu::{layout, BackendChoice, GpuContext, GpuOutput, GpuScene};
+use relight_server::gpu::{layout, BackendChoice, GpuContext, GpuScene};
 use relight_server::lighting::ProjectedEnvironment;
 use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, SparseTransport, TransportFile};
@@ -62,7 +62,7 @@ fn replicate(file: &TransportFile, k: u32) -> TransportFile {
 
 /// A `w × h` pixel file tiled from `file`'s pixels `(i mod w0, j mod h0)`.
 fn tile_pixels(file: &TransportFile, w: u32, h: u32) -> TransportFile {
-    let ReceiverGeometry::Pixels { camera } = &file.geometry else {
+    let ReceiverGeometry::Pixels { camera, coverage } = &file.geometry else {
         unreachable!("a pixel bake")
     };
     let (w0, h0) = (camera.width, camera.height);
@@ -113,7 +113,10 @@ fn tile_pixels(file: &TransportFile, w: u32, h: u32) -> TransportFile {
     let mut cam = *camera;
     cam.width = w;
     cam.height = h;
-    out.geometry = ReceiverGeometry::Pixels { camera: cam };
+    out.geometry = ReceiverGeometry::Pixels {
+        camera: cam,
+        coverage: (0..total).map(|r| coverage[source(r) as usize]).collect(),
+    };
     out.meta.receivers = total;
     out
 }
@@ -214,7 +217,12 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
                 Ok(())
             })?;
             let (frame, _) = best_of(frames, || {
-                Ok(scene.render(&lighting, &camera, GpuOutput::Srgb8 { exposure_ev: 0.0 })?)
+                Ok(scene.render(
+                    &lighting,
+                    &camera,
+                    &protocol::api::OutputSpec::default(),
+                    &relight_server::background::Backdrop::approximation(&lighting),
+                )?)
             })?;
             let bytes = layout::bytes_read(&file.transport, &lighting) as f64;
             let rate = bytes / device;

@@ -3,10 +3,12 @@
 //!
 //! Flow of one frame: a [`protocol::SparseLighting`] (validated against the transport's basis) →
 //! [`evaluate::relight`] (sparse lighting × sparse transport, per receiver RGB radiance) →
-//! [`raster::rasterize`] for vertex receivers, or the pixels themselves for pixel receivers →
-//! [`encode`] (tone map and PNG, or linear EXR).
+//! [`raster::rasterize`] for vertex receivers (antialiased, with coverage), or the pixels themselves
+//! for pixel receivers → [`background`] composited under the coverage → [`tonemap`] (exposure and
+//! tone curve) → [`encode`] (PNG, JPEG, or linear EXR).
 
 pub mod auth;
+pub mod background;
 pub mod encode;
 pub mod evaluate;
 pub mod gpu;
@@ -16,6 +18,7 @@ pub mod raster;
 pub mod reference;
 pub mod render;
 pub mod session;
+pub mod tonemap;
 
 pub use evaluate::{relight, RelightError};
 pub use raster::{Frame, RasterMesh};

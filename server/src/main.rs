@@ -6,17 +6,15 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use protocol::api::{LightingSpec, ViewSpec};
+use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ToneCurve, ViewSpec};
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
-use relight_server::encode::{write_exr, write_png, ToneMap};
 use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
-use relight_server::raster::Frame;
 use relight_server::render::{
-    render_pixels, resolve_lighting, EnvironmentLibrary, FrameLimits, FramePixels, LoadedScene,
-    Timings,
+    render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits,
+    FramePixels, LoadedScene, NamedEnvironment, Timings,
 };
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
@@ -125,6 +123,42 @@ struct LightArgs {
     weighting: Weighting,
 }
 
+/// How frames are displayed: the output options of the API's `OutputSpec` (server/src/tonemap.rs).
+#[derive(clap::Args, Clone)]
+pub(crate) struct DisplayArgs {
+    /// Display exposure, stops: an offset from the automatic exposure, or the exposure itself
+    /// without it.
+    #[arg(long, default_value_t = 0.0)]
+    exposure: f32,
+    /// filmic (AgX) | clamp
+    #[arg(long, default_value = "filmic")]
+    tonemap: ToneCurve,
+    /// true | false: expose from the frame's log-average luminance [default: true with filmic,
+    /// false with clamp].
+    #[arg(long)]
+    auto_exposure: Option<bool>,
+    /// environment | approximation | black | transparent
+    #[arg(long, default_value = "environment")]
+    background: Background,
+    /// One sample per pixel instead of four.
+    #[arg(long)]
+    no_antialias: bool,
+}
+
+impl DisplayArgs {
+    pub(crate) fn output(&self, format: ImageFormat) -> OutputSpec {
+        OutputSpec {
+            format,
+            quality: 90,
+            exposure_ev: self.exposure,
+            tonemap: self.tonemap,
+            auto_exposure: self.auto_exposure,
+            background: self.background,
+            antialias: !self.no_antialias,
+        }
+    }
+}
+
 #[derive(clap::Args, Clone)]
 struct ServeArgs {
     /// Directory of transport files (.rlt) to load; each file's stem is its scene id.
@@ -209,9 +243,8 @@ enum Command {
         /// Override the image size, WIDTHxHEIGHT (vertex receivers).
         #[arg(long)]
         size: Option<String>,
-        /// Display exposure for the PNG, stops.
-        #[arg(long, default_value_t = 0.0)]
-        exposure: f32,
+        #[command(flatten)]
+        display: DisplayArgs,
         /// Output PNG.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -314,7 +347,7 @@ fn main() -> Result<()> {
             light,
             camera,
             size,
-            exposure,
+            display,
             out,
             exr,
             backend,
@@ -334,22 +367,23 @@ fn main() -> Result<()> {
             if let Some(note) = scene.backend_note() {
                 eprintln!("backend: {} ({note})", scene.backend());
             }
-            let frame = render(&scene, &env, &light, camera.as_deref(), size)?;
             if out.is_none() && exr.is_none() {
                 bail!("nothing to write: give --out FILE.png and/or --exr FILE.exr");
             }
+            let output = display.output(ImageFormat::Png);
+            let pixels = render(&scene, &env, &light, camera.as_deref(), size, &output)?;
             if let Some(p) = out {
-                write_png(
-                    &frame,
-                    ToneMap {
-                        exposure_ev: exposure,
-                    },
-                    &p,
-                )?;
+                std::fs::write(&p, pixels.encode(&output)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
                 println!("wrote {}", p.display());
             }
             if let Some(p) = exr {
-                write_exr(&frame, &p)?;
+                let exr = OutputSpec {
+                    format: ImageFormat::Exr,
+                    ..output
+                };
+                std::fs::write(&p, pixels.encode(&exr)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
                 println!("wrote {}", p.display());
             }
         }
@@ -484,20 +518,28 @@ fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
     }
 }
 
-/// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the frame,
-/// through the same pipeline as the HTTP API's render endpoint.
+/// Relights `file` under the environment `env` (placed and chosen by `light`) and returns the
+/// linear frame composited over `output`'s background with its display exposure, through the same
+/// pipeline as the HTTP API's render endpoint.
 fn render(
     scene: &LoadedScene,
     env: &LatLongImage,
     light: &LightArgs,
     camera: Option<&str>,
     size: Option<(u32, u32)>,
-) -> Result<Frame> {
+    output: &OutputSpec,
+) -> Result<FramePixels> {
     let file = &scene.file;
     let environments = EnvironmentLibrary::default();
     environments.insert(&light.env, env.clone());
     let spec = light.spec();
     let lighting = resolve_lighting(file, &spec, &environments)?;
+    let backdrop = resolve_backdrop(
+        output,
+        NamedEnvironment::of(&spec).as_ref(),
+        &lighting,
+        &environments,
+    )?;
     let view = match (camera, size, &file.geometry) {
         (None, None, _) | (_, _, ReceiverGeometry::Pixels { .. }) => None,
         (name, size, _) => Some(ViewSpec::Preset {
@@ -510,22 +552,16 @@ fn render(
             height: size.map(|s| s.1),
         }),
     };
-    // Linear output: the PNG is tone mapped here, from the same frame as the EXR.
-    let output = protocol::api::OutputSpec {
-        format: protocol::api::ImageFormat::Exr,
-        ..Default::default()
-    };
-    match render_pixels(
+    relight_server::render::validate_output(output)?;
+    Ok(render_pixels(
         scene,
         &lighting,
         view.as_ref(),
-        &output,
+        output,
+        &backdrop,
         &FrameLimits::default(),
         &mut Timings::default(),
-    )? {
-        FramePixels::Linear(frame) => Ok(frame),
-        FramePixels::Srgb8 { .. } => unreachable!("linear output was asked for"),
-    }
+    )?)
 }
 
 fn serve(args: &ServeArgs) -> Result<()> {
@@ -680,26 +716,15 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
                 weighting: Weighting::Area,
             };
             let start = Instant::now();
-            let frame = render(&file, &env, &light, None, None)?;
+            let output = OutputSpec::default();
+            let pixels = render(&file, &env, &light, None, None, &output)?;
             let stem = format!("{name}_rot{rotation}");
-            // Expose for the mean of the image.
-            let mean = frame
-                .rgb
-                .iter()
-                .map(|p| (p[0] + p[1] + p[2]) / 3.0)
-                .sum::<f32>()
-                / frame.rgb.len() as f32;
-            let ev = if mean > 0.0 {
-                (0.18 / mean).log2()
-            } else {
-                0.0
+            std::fs::write(out.join(format!("{stem}.png")), pixels.encode(&output)?)?;
+            let exr = OutputSpec {
+                format: ImageFormat::Exr,
+                ..output
             };
-            write_png(
-                &frame,
-                ToneMap { exposure_ev: ev },
-                &out.join(format!("{stem}.png")),
-            )?;
-            write_exr(&frame, &out.join(format!("{stem}.exr")))?;
+            std::fs::write(out.join(format!("{stem}.exr")), pixels.encode(&exr)?)?;
             println!(
                 "{stem}: {terms} terms, {:.0} ms -> {}",
                 start.elapsed().as_secs_f64() * 1e3,

@@ -6,16 +6,18 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use protocol::api::{ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
+use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
 use protocol::environment::{CubemapSampling, EnvironmentTransform, PaddedImage};
 use protocol::{Camera, LatLongImage, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
-use crate::encode::{encode, encode_srgb8, EncodeError, ToneMap};
+use crate::background::Backdrop;
+use crate::encode::{encode, encode_srgb8, EncodeError};
 use crate::evaluate::{relight, RelightError};
-use crate::gpu::{GpuContext, GpuOutput, GpuPixels, GpuScene};
+use crate::gpu::{GpuContext, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
-use crate::raster::{rasterize, Frame, RasterMesh};
+use crate::raster::{rasterize, Frame, RasterMesh, Samples};
+use crate::tonemap::{self, Display};
 
 /// Why a frame could not be made. Each case maps to its own API error code.
 #[derive(Debug, thiserror::Error)]
@@ -317,16 +319,22 @@ impl LoadedScene {
 /// A frame ready for the encoder.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FramePixels {
-    /// Linear radiance (the CPU path, and EXR output).
-    Linear(Frame),
-    /// 8-bit sRGB RGB rows, tone mapped on the GPU.
+    /// Linear radiance composited over the background (opaque unless the background is
+    /// transparent), with the display exposure multiplier measured before compositing.
+    Linear {
+        /// The frame.
+        frame: Frame,
+        /// Radiance multiplier of the 8-bit formats ([`crate::tonemap::exposure_scale`]).
+        exposure: f32,
+    },
+    /// 8-bit sRGB RGBA rows (straight alpha), composited and tone mapped on the GPU.
     Srgb8 {
         /// Columns.
         width: u32,
         /// Rows.
         height: u32,
-        /// `3 · width · height` bytes.
-        rgb: Vec<u8>,
+        /// `4 · width · height` bytes.
+        rgba: Vec<u8>,
     },
 }
 
@@ -334,27 +342,97 @@ impl FramePixels {
     /// Columns and rows.
     pub fn size(&self) -> (u32, u32) {
         match self {
-            Self::Linear(f) => (f.width, f.height),
+            Self::Linear { frame, .. } => (frame.width, frame.height),
             Self::Srgb8 { width, height, .. } => (*width, *height),
         }
     }
 
     /// Encodes the frame for `output`.
     pub fn encode(&self, output: &OutputSpec) -> Result<Vec<u8>, EncodeError> {
+        let alpha = output.background == Background::Transparent;
         match self {
-            Self::Linear(frame) => encode(
+            Self::Linear { frame, exposure } => encode(
                 frame,
                 output.format,
                 output.quality,
-                ToneMap {
-                    exposure_ev: output.exposure_ev,
+                Display {
+                    curve: output.tonemap,
+                    scale: *exposure,
                 },
+                alpha,
             ),
-            Self::Srgb8 { width, height, rgb } => {
-                encode_srgb8(rgb, *width, *height, output.format, output.quality)
+            Self::Srgb8 {
+                width,
+                height,
+                rgba,
+            } => {
+                if alpha || output.format == ImageFormat::Jpeg {
+                    encode_srgb8(rgba, *width, *height, 4, output.format, output.quality)
+                } else {
+                    let rgb: Vec<u8> = rgba
+                        .chunks_exact(4)
+                        .flat_map(|p| [p[0], p[1], p[2]])
+                        .collect();
+                    encode_srgb8(&rgb, *width, *height, 3, output.format, output.quality)
+                }
             }
         }
     }
+}
+
+/// The environment a lighting spec names, placed: what [`Background::Environment`] shows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedEnvironment {
+    /// Its name in the library.
+    pub name: String,
+    /// Rotation about +Y, degrees.
+    pub rotation_deg: f32,
+    /// Exposure, stops.
+    pub exposure_ev: f32,
+}
+
+impl NamedEnvironment {
+    /// The environment `spec` names, if it names one.
+    pub fn of(spec: &LightingSpec) -> Option<Self> {
+        match spec {
+            LightingSpec::Environment {
+                name,
+                rotation_deg,
+                exposure_ev,
+                ..
+            } => Some(Self {
+                name: name.clone(),
+                rotation_deg: *rotation_deg,
+                exposure_ev: *exposure_ev,
+            }),
+            LightingSpec::Coefficients { .. } => None,
+        }
+    }
+}
+
+/// The backdrop `output` asks for: the full environment when `named` is set and the background is
+/// `environment`, otherwise what `lighting` reconstructs (or black, or nothing).
+pub fn resolve_backdrop(
+    output: &OutputSpec,
+    named: Option<&NamedEnvironment>,
+    lighting: &SparseLighting,
+    environments: &EnvironmentLibrary,
+) -> Result<Backdrop, RenderError> {
+    Ok(match (output.background, named) {
+        (Background::Transparent, _) => Backdrop::Transparent,
+        (Background::Black, _) => Backdrop::Black,
+        (Background::Environment, Some(env)) => Backdrop::Environment {
+            image: environments.get(&env.name)?,
+            rotation_deg: env.rotation_deg,
+            scale: 2f32.powf(env.exposure_ev),
+        },
+        (Background::Environment | Background::Approximation, _) => {
+            lighting
+                .validate()
+                .map_err(|e| RenderError::Lighting(e.into()))?;
+            Backdrop::approximation(lighting)
+        }
+    })
 }
 
 /// Where the time of one frame went.
@@ -364,9 +442,9 @@ pub struct Timings {
     pub lighting: Duration,
     /// Sparse transport × lighting.
     pub evaluate: Duration,
-    /// Rasterization (vertex receivers).
+    /// Rasterization (vertex receivers), the background and the exposure measurement.
     pub rasterize: Duration,
-    /// Image encoding.
+    /// Tone mapping and image encoding.
     pub encode: Duration,
     /// The frame was evaluated on the GPU.
     pub gpu: bool,
@@ -421,9 +499,9 @@ pub fn resolve_camera(
     max_side: u32,
 ) -> Result<Camera, RenderError> {
     let camera = match (&file.geometry, view) {
-        (ReceiverGeometry::Pixels { camera }, None) => *camera,
+        (ReceiverGeometry::Pixels { camera, .. }, None) => *camera,
         (
-            ReceiverGeometry::Pixels { camera },
+            ReceiverGeometry::Pixels { camera, .. },
             Some(ViewSpec::Preset {
                 width: None,
                 height: None,
@@ -497,40 +575,35 @@ fn check_frame(
     Ok(camera)
 }
 
-/// Renders a frame of `scene` for `output`: on the GPU when the scene is there (tone mapped on the
-/// device for 8-bit formats), otherwise, or when the GPU fails the frame, on the CPU.
+/// Renders a frame of `scene` for `output` over `backdrop`: on the GPU when the scene is there,
+/// otherwise, or when the GPU fails the frame, on the CPU.
 pub fn render_pixels(
     scene: &LoadedScene,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
     output: &OutputSpec,
+    backdrop: &Backdrop,
     limits: &FrameLimits,
     timings: &mut Timings,
 ) -> Result<FramePixels, RenderError> {
     let camera = check_frame(&scene.file, lighting, view, limits)?;
     if let Some(gpu) = scene.live_gpu() {
-        let want = match output.format {
-            ImageFormat::Exr => GpuOutput::Linear,
-            ImageFormat::Png | ImageFormat::Jpeg => GpuOutput::Srgb8 {
-                exposure_ev: output.exposure_ev,
-            },
-        };
-        match gpu.render(lighting, &camera, want) {
+        match gpu.render(lighting, &camera, output, backdrop) {
             Ok(f) => {
                 timings.evaluate = f.evaluate;
                 timings.rasterize = f.rasterize;
                 timings.gpu = true;
                 timings.gpu_coefficients_uploaded = f.coefficients_uploaded;
                 return Ok(match f.pixels {
-                    GpuPixels::Linear(rgb) => FramePixels::Linear(Frame {
+                    // Linear output is EXR, which is not exposed.
+                    GpuPixels::Linear(frame) => FramePixels::Linear {
+                        frame,
+                        exposure: 1.0,
+                    },
+                    GpuPixels::Srgb8(rgba) => FramePixels::Srgb8 {
                         width: f.width,
                         height: f.height,
-                        rgb,
-                    }),
-                    GpuPixels::Srgb8(rgb) => FramePixels::Srgb8 {
-                        width: f.width,
-                        height: f.height,
-                        rgb,
+                        rgba,
                     },
                 });
             }
@@ -540,19 +613,49 @@ pub fn render_pixels(
             }
         }
     }
-    cpu_frame(&scene.file, lighting, &camera, timings).map(FramePixels::Linear)
+    let frame = cpu_frame(&scene.file, lighting, &camera, output, timings)?;
+    let start = Instant::now();
+    let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
+    timings.rasterize += start.elapsed();
+    Ok(pixels)
 }
 
-/// Relights `file` on the CPU and produces the linear frame for `view`.
+/// The camera whose rays a frame's pixels are: the baked one for pixel receivers.
+fn camera_of(file: &TransportFile, camera: &Camera) -> Camera {
+    match &file.geometry {
+        ReceiverGeometry::Pixels { camera, .. } => *camera,
+        ReceiverGeometry::Vertices { .. } => *camera,
+    }
+}
+
+/// Measures the exposure (8-bit formats) and composites the background.
+fn display_frame(
+    mut frame: Frame,
+    camera: &Camera,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
+) -> FramePixels {
+    let exposure = match output.format {
+        ImageFormat::Exr => 1.0,
+        ImageFormat::Png | ImageFormat::Jpeg => {
+            tonemap::exposure_scale(&frame, output.auto_exposure(), output.exposure_ev)
+        }
+    };
+    backdrop.composite(&mut frame, camera);
+    FramePixels::Linear { frame, exposure }
+}
+
+/// Relights `file` on the CPU and produces the linear frame for `view`, before the background.
 pub fn render_frame(
     file: &TransportFile,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
+    output: &OutputSpec,
     limits: &FrameLimits,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let camera = check_frame(file, lighting, view, limits)?;
-    cpu_frame(file, lighting, &camera, timings)
+    cpu_frame(file, lighting, &camera, output, timings)
 }
 
 /// The CPU path for a checked frame: relight, then rasterize vertex receivers from `camera`.
@@ -560,6 +663,7 @@ fn cpu_frame(
     file: &TransportFile,
     lighting: &SparseLighting,
     camera: &Camera,
+    output: &OutputSpec,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let start = Instant::now();
@@ -567,10 +671,11 @@ fn cpu_frame(
     timings.evaluate = start.elapsed();
     let start = Instant::now();
     let frame = match &file.geometry {
-        ReceiverGeometry::Pixels { camera } => Frame {
+        ReceiverGeometry::Pixels { camera, coverage } => Frame {
             width: camera.width,
             height: camera.height,
             rgb: radiance,
+            alpha: coverage.clone(),
         },
         ReceiverGeometry::Vertices {
             positions,
@@ -583,6 +688,11 @@ fn cpu_frame(
             },
             &radiance,
             camera,
+            if output.antialias {
+                Samples::Four
+            } else {
+                Samples::One
+            },
         ),
     };
     timings.rasterize = start.elapsed();
@@ -600,6 +710,11 @@ pub fn validate_output(output: &OutputSpec) -> Result<(), RenderError> {
     if !output.exposure_ev.is_finite() || output.exposure_ev.abs() > 64.0 {
         return Err(RenderError::InvalidOutput(
             "exposure_ev must be finite and within ±64".into(),
+        ));
+    }
+    if output.background == Background::Transparent && output.format == ImageFormat::Jpeg {
+        return Err(RenderError::InvalidOutput(
+            "a transparent background needs PNG or EXR (JPEG has no alpha)".into(),
         ));
     }
     Ok(())
@@ -630,9 +745,19 @@ pub fn render_encoded(
     validate_output(output)?;
     let mut timings = Timings::default();
     let start = Instant::now();
+    let named = NamedEnvironment::of(lighting);
     let lighting = resolve_lighting(&scene.file, lighting, environments)?;
+    let backdrop = resolve_backdrop(output, named.as_ref(), &lighting, environments)?;
     timings.lighting = start.elapsed();
-    let pixels = render_pixels(scene, &lighting, view, output, limits, &mut timings)?;
+    let pixels = render_pixels(
+        scene,
+        &lighting,
+        view,
+        output,
+        &backdrop,
+        limits,
+        &mut timings,
+    )?;
     let start = Instant::now();
     let bytes = pixels.encode(output)?;
     timings.encode = start.elapsed();

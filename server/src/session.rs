@@ -20,8 +20,8 @@ use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_pixels, resolve_lighting, validate_output, FrameLimits, FramePixels, LoadedScene,
-    RenderError, Timings,
+    render_pixels, resolve_backdrop, resolve_lighting, validate_output, EnvironmentLibrary,
+    FrameLimits, FramePixels, LoadedScene, NamedEnvironment, RenderError, Timings,
 };
 
 /// What a session renders.
@@ -31,6 +31,9 @@ struct SessionState {
     resolution: u32,
     view: Option<ViewSpec>,
     output: OutputSpec,
+    /// The environment the last `set_lighting` named (deltas are edits on top of it): what the
+    /// `environment` background shows. `None` after coefficients replaced the lighting.
+    environment: Option<NamedEnvironment>,
     control_seq: u32,
 }
 
@@ -86,6 +89,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         resolution: scene.file.meta.resolution,
         view: None,
         output: OutputSpec::default(),
+        environment: None,
         control_seq: 0,
     };
     let mut dirty = false;
@@ -139,11 +143,12 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     .await
                     .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
                 let limits = st.limits.frame();
-                tokio::task::spawn_blocking(move || render_snapshot(&sc, &snapshot, &limits))
-                    .await
-                    .unwrap_or_else(|e| {
-                        Err(RenderError::InvalidView(format!("render failed: {e}")))
-                    })
+                let environments = st.clone();
+                tokio::task::spawn_blocking(move || {
+                    render_snapshot(&sc, &snapshot, &environments.environments, &limits)
+                })
+                .await
+                .unwrap_or_else(|e| Err(RenderError::InvalidView(format!("render failed: {e}"))))
             }));
         }
         tokio::select! {
@@ -255,14 +260,20 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
 fn render_snapshot(
     scene: &LoadedScene,
     s: &SessionState,
+    environments: &EnvironmentLibrary,
     limits: &FrameLimits,
 ) -> Result<RenderedPixels, RenderError> {
     let mut timings = Timings::default();
+    let lighting = s.sparse();
+    let start = std::time::Instant::now();
+    let backdrop = resolve_backdrop(&s.output, s.environment.as_ref(), &lighting, environments)?;
+    timings.lighting = start.elapsed();
     let pixels = render_pixels(
         scene,
-        &s.sparse(),
+        &lighting,
         s.view.as_ref(),
         &s.output,
+        &backdrop,
         limits,
         &mut timings,
     )?;
@@ -324,6 +335,7 @@ async fn handle(
             Ok(Some(ServerMessage::Welcome { scene: Box::new(state.info(id, scene)), max_in_flight: state.limits.max_in_flight.max(1) }))
         }
         ControlMessage::SetLighting { seq, lighting } => {
+            let named = NamedEnvironment::of(&lighting);
             let (st, sc) = (state.clone(), scene.clone());
             let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc.file, &lighting, &st.environments))
                 .await
@@ -331,6 +343,7 @@ async fn handle(
                 .map_err(|e| error_of(e, seq))?;
             resolved.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
+            session.environment = named;
             session.control_seq = seq;
             Ok(None)
         }

@@ -10,15 +10,17 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use indicatif::ProgressBar;
+use protocol::api::{Background, ImageFormat, OutputSpec, ToneCurve};
 use protocol::{Camera, LightingTerm, SparseLighting};
 use rand::{Rng, SeedableRng};
-use relight_server::encode::{to_srgb8, ToneMap};
+use relight_server::background::Backdrop;
 use relight_server::gpu::layout::TiledTransport;
-use relight_server::gpu::{GpuContext, GpuError, GpuOutput, GpuPixels, GpuScene};
-use relight_server::raster::{rasterize, Frame, RasterMesh};
+use relight_server::gpu::{GpuContext, GpuError, GpuPixels, GpuScene};
+use relight_server::raster::{rasterize, Frame, RasterMesh, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::relight;
 use relight_server::render::resolve_camera;
+use relight_server::tonemap::{exposure_scale, Display};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, SparseTransport, TransportFile};
 
@@ -190,15 +192,20 @@ fn bounced_colour_is_relit_on_the_gpu_like_the_cpu() {
     let err = max_relative(&gpu, &cpu, 1e-3);
     assert!(err < 1e-4, "max relative difference {err}");
     let camera = resolve_camera(&file, None, 4096).unwrap();
-    let GpuPixels::Linear(image) = scene
-        .render(&lighting, &camera, GpuOutput::Linear)
-        .unwrap()
-        .pixels
-    else {
-        panic!("linear output asked for")
-    };
-    let reference = rasterize(RasterMesh::of(&file.geometry).unwrap(), &cpu, &camera);
-    let l2 = relative_l2(&image, &reference.rgb);
+    let image = gpu_linear(
+        &scene,
+        &lighting,
+        &camera,
+        &coverage_output(true),
+        &Backdrop::Transparent,
+    );
+    let reference = rasterize(
+        RasterMesh::of(&file.geometry).unwrap(),
+        &cpu,
+        &camera,
+        Samples::Four,
+    );
+    let l2 = relative_l2(&image.rgb, &reference.rgb);
     assert!(l2 < 0.01, "image relative L2 {l2}");
 }
 
@@ -252,31 +259,120 @@ fn max_code_difference(a: &[u8], b: &[u8]) -> u8 {
         .unwrap_or(0)
 }
 
-/// The largest difference, in 8-bit codes, between the GPU's tone-mapped frame (sRGB output at
-/// `exposure_ev`) and the CPU's tone mapping of `linear`, the same frame's radiance.
-fn tone_mapping_difference(
+/// Linear output with coverage kept (the rasterizer's own result, before any background), four
+/// samples or one.
+fn coverage_output(antialias: bool) -> OutputSpec {
+    OutputSpec {
+        format: ImageFormat::Exr,
+        background: Background::Transparent,
+        antialias,
+        ..OutputSpec::default()
+    }
+}
+
+/// The GPU's linear frame for `output`.
+fn gpu_linear(
     scene: &GpuScene,
     lighting: &SparseLighting,
     camera: &Camera,
-    linear: Vec<[f32; 3]>,
-    exposure_ev: f32,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
+) -> Frame {
+    match scene
+        .render(lighting, camera, output, backdrop)
+        .unwrap()
+        .pixels
+    {
+        GpuPixels::Linear(f) => f,
+        GpuPixels::Srgb8(_) => panic!("linear output asked for"),
+    }
+}
+
+/// The largest difference, in 8-bit codes, between the GPU's displayed frame for `output` (an
+/// 8-bit format) over `backdrop` and the CPU's display of the GPU's own coverage frame (its exposure
+/// measured, the background composited, the curve applied): every pixel counts, since both start
+/// from the same samples.
+fn display_difference(
+    scene: &GpuScene,
+    lighting: &SparseLighting,
+    camera: &Camera,
+    view_camera: &Camera,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
 ) -> u8 {
-    let GpuPixels::Srgb8(bytes) = scene
-        .render(lighting, camera, GpuOutput::Srgb8 { exposure_ev })
+    let mut frame = gpu_linear(
+        scene,
+        lighting,
+        camera,
+        &coverage_output(output.antialias),
+        &Backdrop::Transparent,
+    );
+    let scale = exposure_scale(&frame, output.auto_exposure(), output.exposure_ev);
+    backdrop.composite(&mut frame, view_camera);
+    let alpha = output.background == Background::Transparent;
+    let expected = Display {
+        curve: output.tonemap,
+        scale,
+    }
+    .to_srgb8(&frame, alpha);
+    let GpuPixels::Srgb8(rgba) = scene
+        .render(lighting, camera, output, backdrop)
         .unwrap()
         .pixels
     else {
-        panic!("sRGB output asked for")
+        panic!("8-bit output asked for")
     };
-    let expected = to_srgb8(
-        &Frame {
-            width: camera.width,
-            height: camera.height,
-            rgb: linear,
-        },
-        ToneMap { exposure_ev },
-    );
-    max_code_difference(&bytes, &expected)
+    let got: Vec<u8> = if alpha {
+        rgba
+    } else {
+        rgba.chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect()
+    };
+    max_code_difference(&got, &expected)
+}
+
+/// The display settings and backgrounds the display tests cover, for `lighting`.
+fn displays(lighting: &SparseLighting) -> Vec<(OutputSpec, Backdrop)> {
+    let envs = common::bundled_environments();
+    let png = OutputSpec::default();
+    vec![
+        (
+            png,
+            Backdrop::Environment {
+                image: envs.get("sunset").unwrap(),
+                rotation_deg: 30.0,
+                scale: 1.5,
+            },
+        ),
+        (
+            OutputSpec {
+                tonemap: ToneCurve::Clamp,
+                exposure_ev: 0.5,
+                background: Background::Approximation,
+                ..png
+            },
+            Backdrop::approximation(lighting),
+        ),
+        (
+            OutputSpec {
+                background: Background::Transparent,
+                exposure_ev: -1.0,
+                ..png
+            },
+            Backdrop::Transparent,
+        ),
+        (
+            OutputSpec {
+                format: ImageFormat::Jpeg,
+                background: Background::Black,
+                auto_exposure: Some(false),
+                antialias: false,
+                ..png
+            },
+            Backdrop::Black,
+        ),
+    ]
 }
 
 /// The demo scene baked small.
@@ -315,37 +411,87 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
         camera.width = w;
         camera.height = h;
         let radiance = relight(&file, &lighting).unwrap();
-        let cpu = rasterize(RasterMesh::of(&file.geometry).unwrap(), &radiance, &camera);
-        let GpuPixels::Linear(gpu) = scene
-            .render(&lighting, &camera, GpuOutput::Linear)
-            .unwrap()
-            .pixels
-        else {
-            panic!("linear output asked for")
-        };
-        // Interiors agree to float precision; pixels on triangle edges may take the neighbour's
-        // value (the GPU's top-left fill rule against the CPU's inclusive edges) and silhouette
-        // pixels may differ in coverage. Tolerance: 99% of pixels within 1e-3 relative, and the
-        // image's relative L2 difference under 1%.
-        let peak = cpu.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
-        let close = gpu
-            .iter()
-            .zip(&cpu.rgb)
-            .filter(|(g, c)| {
-                (0..3).all(|k| (g[k] - c[k]).abs() <= 1e-3 * c[k].abs().max(1e-3 * peak))
-            })
-            .count();
-        let frac = close as f64 / gpu.len() as f64;
-        let l2 = relative_l2(&gpu, &cpu.rgb);
-        eprintln!("{w}x{h}: {frac:.4} of pixels within 1e-3, relative L2 {l2:.2e}");
-        assert!(
-            frac > 0.99 && l2 < 0.01,
-            "{w}x{h}: {:.4} of pixels close, relative L2 {l2:.5}",
-            frac
-        );
-        // Tone mapping on the GPU: within one 8-bit code of the CPU's table on the GPU's own pixels.
-        let worst = tone_mapping_difference(&scene, &lighting, &camera, gpu, 0.5);
-        assert!(worst <= 1, "tone mapping differs by {worst} codes");
+        for (antialias, samples) in [(true, Samples::Four), (false, Samples::One)] {
+            let cpu = rasterize(
+                RasterMesh::of(&file.geometry).unwrap(),
+                &radiance,
+                &camera,
+                samples,
+            );
+            let gpu = gpu_linear(
+                &scene,
+                &lighting,
+                &camera,
+                &coverage_output(antialias),
+                &Backdrop::Transparent,
+            );
+            // The same sample positions and fill rule, but the GPU projects and snaps vertices in
+            // its own arithmetic: a sample within rounding of an edge may go to the neighbour
+            // (the same radiance to float precision inside the mesh) or, on a silhouette, change the
+            // coverage. Tolerance: 99% of pixels within 1e-3 relative, the image's relative L2
+            // difference under 1%, 99.5% of pixels with the same coverage.
+            let peak = cpu.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
+            let close = gpu
+                .rgb
+                .iter()
+                .zip(&cpu.rgb)
+                .filter(|(g, c)| {
+                    (0..3).all(|k| (g[k] - c[k]).abs() <= 1e-3 * c[k].abs().max(1e-3 * peak))
+                })
+                .count();
+            let frac = close as f64 / gpu.rgb.len() as f64;
+            let same_coverage = gpu
+                .alpha
+                .iter()
+                .zip(&cpu.alpha)
+                .filter(|(a, b)| a == b)
+                .count() as f64
+                / gpu.alpha.len() as f64;
+            let l2 = relative_l2(&gpu.rgb, &cpu.rgb);
+            eprintln!("{w}x{h} {samples:?}: {frac:.4} of pixels within 1e-3, relative L2 {l2:.2e}, coverage equal on {same_coverage:.4}");
+            assert!(
+                frac > 0.99 && l2 < 0.01 && same_coverage > 0.995,
+                "{w}x{h} {samples:?}: {frac:.4} of pixels close, relative L2 {l2:.5}, coverage {same_coverage:.4}"
+            );
+        }
+        // The display stages on the GPU: within one 8-bit code of the CPU's on the GPU's own
+        // samples, for every curve, exposure and background.
+        for (output, backdrop) in displays(&lighting) {
+            let worst = display_difference(&scene, &lighting, &camera, &camera, &output, &backdrop);
+            assert!(
+                worst <= 1,
+                "{output:?}: the display differs by {worst} codes"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_gpu_leaves_no_holes_in_the_demo_frames() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let file = demo(ReceiverSpec::Vertices);
+    let lighting = sunset(&file);
+    let scene = GpuScene::upload(&ctx, &file).unwrap();
+    let front = resolve_camera(&file, None, 4096).unwrap();
+    let mut side = front;
+    side.origin = [2.4, 0.9, 1.2];
+    for base in [front, side] {
+        for size in [512, 1024] {
+            let mut camera = base;
+            camera.width = size;
+            camera.height = size;
+            let f = gpu_linear(
+                &scene,
+                &lighting,
+                &camera,
+                &coverage_output(true),
+                &Backdrop::Transparent,
+            );
+            let covered = f.alpha.iter().filter(|&&a| a == 1.0).count();
+            assert!(covered > f.alpha.len() / 4, "{covered} covered");
+            assert_eq!(f.holes(), [], "{size}²");
+        }
     }
 }
 
@@ -366,15 +512,29 @@ fn pixel_receivers_are_the_image() {
     let lighting = random_lighting(384, 8, 120, 5);
     let scene = GpuScene::upload(&ctx, &scene_file).unwrap();
     let cpu = relight(&scene_file, &lighting).unwrap();
-    let frame = scene.render(&lighting, &camera, GpuOutput::Linear).unwrap();
+    let frame = gpu_linear(
+        &scene,
+        &lighting,
+        &camera,
+        &coverage_output(true),
+        &Backdrop::Transparent,
+    );
     assert_eq!((frame.width, frame.height), (64, 48));
-    let GpuPixels::Linear(gpu) = frame.pixels else {
-        panic!()
+    assert!(max_relative(&frame.rgb, &cpu, 1e-3) < 1e-4);
+    // The bake's coverage is the frame's alpha (the plane fills part of the view).
+    let scenes::transport::ReceiverGeometry::Pixels { coverage, .. } = &scene_file.geometry else {
+        panic!("pixel receivers")
     };
-    assert!(max_relative(&gpu, &cpu, 1e-3) < 1e-4);
-    // Tone mapped on the device straight from the radiance buffer.
-    let worst = tone_mapping_difference(&scene, &lighting, &camera, cpu, -1.0);
-    assert!(worst <= 1, "tone mapping differs by {worst} codes");
+    assert_eq!(&frame.alpha, coverage);
+    assert!(coverage.contains(&0.0) && coverage.contains(&1.0));
+    // Displayed on the device straight from the radiance buffer, over each background.
+    for (output, backdrop) in displays(&lighting) {
+        let worst = display_difference(&scene, &lighting, &camera, &camera, &output, &backdrop);
+        assert!(
+            worst <= 1,
+            "{output:?}: the display differs by {worst} codes"
+        );
+    }
 }
 
 #[test]
@@ -572,7 +732,9 @@ fn concurrent_frames_share_the_two_slots_correctly() {
                         "thread {thread} frame {frame}"
                     );
                     // A full frame through the same slots (no triangles: the image is black).
-                    let f = scene.render(&lighting, camera, GpuOutput::Linear).unwrap();
+                    let f = scene
+                        .render(&lighting, camera, &coverage_output(true), &Backdrop::Black)
+                        .unwrap();
                     assert_eq!((f.width, f.height), (40, 30));
                 }
             });
@@ -666,13 +828,15 @@ fn a_frame_beyond_the_device_limits_fails_alone() {
     // 512 × 512 linear rows are 4 MiB, over the 1 MiB binding.
     camera.width = 512;
     camera.height = 512;
-    match scene.render(&lighting, &camera, GpuOutput::Linear) {
+    match scene.render(&lighting, &camera, &coverage_output(true), &Backdrop::Black) {
         Err(GpuError::Failed(m)) => assert!(m.contains("exceeds the device's limits"), "{m}"),
         other => panic!("expected a refusal, got {:?}", other.map(|f| f.width)),
     }
     assert_eq!(ctx.lost(), None, "a refused frame does not lose the device");
     camera.width = 64;
     camera.height = 48;
-    let f = scene.render(&lighting, &camera, GpuOutput::Linear).unwrap();
+    let f = scene
+        .render(&lighting, &camera, &coverage_output(true), &Backdrop::Black)
+        .unwrap();
     assert_eq!((f.width, f.height), (64, 48));
 }

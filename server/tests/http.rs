@@ -92,8 +92,8 @@ fn env_request(format: ImageFormat) -> RenderRequest {
         view: None,
         output: OutputSpec {
             format,
-            quality: 90,
             exposure_ev: 1.0,
+            ..OutputSpec::default()
         },
         material: None,
     }

@@ -1,5 +1,5 @@
-//! The wgpu backend: transport in GPU storage buffers, relit by a compute kernel, rasterized and tone
-//! mapped on the GPU, read back for encoding.
+//! The wgpu backend: transport in GPU storage buffers, relit by a compute kernel, rasterized
+//! (antialiased), composited over the background and tone mapped on the GPU, read back for encoding.
 //!
 //! - [`GpuContext`]: one device and queue, the compiled pipelines every scene shares, the memory
 //!   budget and the device-loss flag.
@@ -16,7 +16,7 @@ mod scene;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-pub use scene::{GpuFrame, GpuOutput, GpuPixels, GpuScene};
+pub use scene::{GpuFrame, GpuPixels, GpuScene};
 
 /// Which evaluator the server uses (`--backend`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -90,8 +90,12 @@ pub(crate) struct Pipelines {
     pub scatter_layout: wgpu::BindGroupLayout,
     pub raster: wgpu::RenderPipeline,
     pub raster_layout: wgpu::BindGroupLayout,
-    pub tonemap: wgpu::ComputePipeline,
-    pub tonemap_layout: wgpu::BindGroupLayout,
+    /// display.wgsl's entry points, sharing `display_layout`.
+    pub resolve_vertices: wgpu::ComputePipeline,
+    pub resolve_pixels: wgpu::ComputePipeline,
+    pub reduce: wgpu::ComputePipeline,
+    pub display: wgpu::ComputePipeline,
+    pub display_layout: wgpu::BindGroupLayout,
 }
 
 impl Pipelines {
@@ -117,7 +121,16 @@ pub struct GpuContext {
     budget: u64,
     allocated: AtomicU64,
     lost: Arc<Mutex<Option<String>>>,
+    /// Lat-long backgrounds on the device, most recently used last (see
+    /// [`GpuContext::environment_buffer`]).
+    environments: Mutex<Vec<(Arc<protocol::LatLongImage>, Arc<wgpu::Buffer>)>>,
+    /// Bound where a frame has no texture or buffer of that kind (one layer, one word).
+    pub(crate) empty_texture: wgpu::Texture,
+    pub(crate) empty_buffer: wgpu::Buffer,
 }
+
+/// Lat-long backgrounds kept on the device.
+const ENVIRONMENTS_KEPT: usize = 4;
 
 impl std::fmt::Debug for GpuContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -219,6 +232,26 @@ impl GpuContext {
             software: info.device_type == wgpu::DeviceType::Cpu,
         };
         tracing::info!(adapter = %summary.name, driver = %summary.driver, max_binding = limits.max_storage_buffer_binding_size, "GPU backend ready");
+        let empty_texture = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("empty samples"),
+            size: wgpu::Extent3d {
+                width: 1,
+                height: 1,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: COLOR_FORMAT,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        let empty_buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("empty"),
+            size: 16,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
         Ok(Self {
             device,
             queue,
@@ -228,7 +261,53 @@ impl GpuContext {
             budget: budget_bytes,
             allocated: AtomicU64::new(0),
             lost,
+            environments: Mutex::new(Vec::new()),
+            empty_texture,
+            empty_buffer,
         })
+    }
+
+    /// `image` as RGBA texels in a device buffer, uploaded on first use and kept for the next
+    /// frames (the last [`ENVIRONMENTS_KEPT`] maps, counted in the memory budget).
+    pub(crate) fn environment_buffer(
+        &self,
+        image: &Arc<protocol::LatLongImage>,
+    ) -> Result<Arc<wgpu::Buffer>, GpuError> {
+        use wgpu::util::DeviceExt;
+        let mut kept = self.environments.lock().unwrap();
+        if let Some(i) = kept.iter().position(|(k, _)| Arc::ptr_eq(k, image)) {
+            let entry = kept.remove(i);
+            let buffer = entry.1.clone();
+            kept.push(entry);
+            return Ok(buffer);
+        }
+        let bytes = image.texels.len() as u64 * 16;
+        if bytes > self.limits.max_storage_buffer_binding_size {
+            return Err(GpuError::Failed(format!(
+                "a {}x{} background exceeds the device's largest storage binding",
+                image.width, image.height
+            )));
+        }
+        if kept.len() >= ENVIRONMENTS_KEPT {
+            let (old, _) = kept.remove(0);
+            self.release(old.texels.len() as u64 * 16);
+        }
+        self.reserve(bytes)?;
+        let texels: Vec<[f32; 4]> = image
+            .texels
+            .iter()
+            .map(|t| [t[0], t[1], t[2], 0.0])
+            .collect();
+        let buffer = Arc::new(
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("background"),
+                    contents: bytemuck::cast_slice(&texels),
+                    usage: wgpu::BufferUsages::STORAGE,
+                }),
+        );
+        kept.push((image.clone(), buffer.clone()));
+        Ok(buffer)
     }
 
     /// The backend `choice` asks for: `Ok(None)` means the CPU path (chosen, or `auto` found no
@@ -410,12 +489,27 @@ impl Pipelines {
                 storage(2, false, compute),
             ],
         );
-        let tonemap_layout = layout(
-            "tonemap",
+        let display_layout = layout(
+            "display",
             &[
                 uniform(0, compute),
-                storage(1, true, compute),
-                storage(2, false, compute),
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: compute,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2Array,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                storage(2, true, compute),
+                storage(3, true, compute),
+                storage(4, false, compute),
+                storage(5, false, compute),
+                storage(6, false, compute),
+                storage(7, true, compute),
+                storage(8, false, compute),
             ],
         );
         let raster_layout = layout("raster", &[uniform(0, wgpu::ShaderStages::VERTEX)]);
@@ -466,12 +560,20 @@ impl Pipelines {
             &scatter_layout,
             &[],
         );
-        let tonemap = compute_pipeline(
-            "tonemap",
-            include_str!("shaders/tonemap.wgsl"),
-            "tonemap",
-            &tonemap_layout,
-            &[],
+        let display_stage = |entry: &str| {
+            compute_pipeline(
+                entry,
+                include_str!("shaders/display.wgsl"),
+                entry,
+                &display_layout,
+                &[],
+            )
+        };
+        let (resolve_vertices, resolve_pixels, reduce, display) = (
+            display_stage("resolve_vertices"),
+            display_stage("resolve_pixels"),
+            display_stage("reduce"),
+            display_stage("display_pixels"),
         );
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("raster"),
@@ -537,8 +639,11 @@ impl Pipelines {
             scatter_layout,
             raster,
             raster_layout,
-            tonemap,
-            tonemap_layout,
+            resolve_vertices,
+            resolve_pixels,
+            reduce,
+            display,
+            display_layout,
         }
     }
 }

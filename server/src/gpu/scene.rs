@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use protocol::api::{ImageFormat, OutputSpec, ToneCurve};
 use protocol::lighting::MAX_LIGHTING_TERMS;
 use protocol::{Camera, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
@@ -17,22 +18,24 @@ use wgpu::util::DeviceExt;
 
 use super::layout::TiledTransport;
 use super::{GpuContext, GpuError, COLOR_FORMAT, DEPTH_FORMAT};
+use crate::background::Backdrop;
+use crate::raster::setup::NEAR;
+use crate::raster::{Frame, Samples};
+use crate::tonemap;
 
-/// What a frame's readback holds.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum GpuOutput {
-    /// Linear radiance (for EXR, or CPU-side encoding).
-    Linear,
-    /// 8-bit sRGB, tone mapped on the GPU with `clip(2^exposure_ev · radiance)`.
-    Srgb8 { exposure_ev: f32 },
+/// What a frame is rendered for: the view, the output and the background.
+struct View<'a> {
+    camera: Camera,
+    output: &'a OutputSpec,
+    backdrop: &'a Backdrop,
 }
 
 /// Pixels read back from the GPU, rows top to bottom.
 #[derive(Clone, Debug, PartialEq)]
 pub enum GpuPixels {
-    /// Linear RGB radiance.
-    Linear(Vec<[f32; 3]>),
-    /// 8-bit sRGB RGB bytes.
+    /// Linear radiance over the background, with coverage (EXR).
+    Linear(Frame),
+    /// 8-bit sRGB RGBA bytes, straight alpha (255 unless the background is transparent).
     Srgb8(Vec<u8>),
 }
 
@@ -108,33 +111,49 @@ struct CameraUniform {
     right: [f32; 4],
     up: [f32; 4],
     forward: [f32; 4],
+    jitter: [f32; 4],
 }
 
-/// `struct ToneParams` in tonemap.wgsl.
+/// `struct DisplayParams` in display.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ToneParams {
+struct DisplayParams {
     width: u32,
     height: u32,
-    row_stride: u32,
-    scale: f32,
+    samples: u32,
+    mode: u32,
+    exposure: [f32; 4],
+    forward: [f32; 4],
+    right: [f32; 4],
+    up: [f32; 4],
+    sizes: [u32; 4],
+    environment: [f32; 4],
+    inset: [[f32; 4]; 3],
+    outset: [[f32; 4]; 3],
+    sigmoid: [[f32; 4]; 2],
+    ev_range: [f32; 4],
+    luminance: [f32; 4],
 }
 
-/// Nearest depth the rasterizer keeps, in scene units.
-const NEAR: f32 = 1e-4;
+/// Samples per pixel at most (raster::Samples::Four): one camera uniform and layer each.
+const MAX_SAMPLES: usize = 4;
 
 /// Per-size render targets of a slot.
 struct Targets {
     width: u32,
     height: u32,
-    /// Colour and depth (vertex receivers only).
+    samples: u32,
+    /// One layer per sample, and the depth buffer (vertex receivers only).
     color: Option<(wgpu::Texture, wgpu::Texture)>,
-    /// Padded linear rows (vertex receivers: the colour target copied out).
-    linear: Option<wgpu::Buffer>,
-    row_stride: u32,
+    /// Premultiplied radiance and coverage per pixel, then the composited radiance.
+    linear: wgpu::Buffer,
+    /// Per workgroup of the resolve: (Σ α, Σ α log2 Y).
+    partials: wgpu::Buffer,
+    /// The exposure multiplier (and the key's sums), written by the reduce.
+    exposure: wgpu::Buffer,
+    /// Packed RGBA8.
     display: wgpu::Buffer,
     readback: wgpu::Buffer,
-    tonemap_group: wgpu::BindGroup,
     bytes: u64,
 }
 
@@ -144,12 +163,14 @@ struct FrameSlot {
     terms: wgpu::Buffer,
     changes: wgpu::Buffer,
     radiance: wgpu::Buffer,
-    camera: wgpu::Buffer,
-    tone: wgpu::Buffer,
+    /// One camera uniform per sample, each with its raster bind group.
+    cameras: Vec<(wgpu::Buffer, wgpu::BindGroup)>,
+    display_params: wgpu::Buffer,
+    /// The approximation background's texels (6N² RGBA).
+    cubemap: wgpu::Buffer,
     /// Per matrix, per chunk.
     relight_groups: Vec<Vec<wgpu::BindGroup>>,
     scatter_group: wgpu::BindGroup,
-    raster_group: wgpu::BindGroup,
     targets: Option<Targets>,
     timestamps: Option<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)>,
     /// What the device's dense lighting vector holds, and which indices the terms list has.
@@ -161,6 +182,8 @@ struct FrameSlot {
 pub struct GpuScene {
     ctx: Arc<GpuContext>,
     receivers: Receivers,
+    /// Pixel receivers' coverage (one word for vertex receivers).
+    coverage: wgpu::Buffer,
     receiver_count: u32,
     columns: u32,
     resolution: u32,
@@ -204,15 +227,16 @@ impl GpuScene {
                 triangles,
                 ..
             } => positions.len() as u64 * 12 + triangles.len() as u64 * 12,
-            ReceiverGeometry::Pixels { .. } => 0,
+            ReceiverGeometry::Pixels { .. } => receivers * 4,
         };
         let slot_bytes = 16
             + columns * 16
             + MAX_LIGHTING_TERMS as u64 * 4
             + 2 * MAX_LIGHTING_TERMS as u64 * 16
             + receivers * 16
-            + 64
-            + 16;
+            + MAX_SAMPLES as u64 * 80
+            + 256
+            + columns * 16;
         let transport_bytes: u64 = tiled.iter().map(|t| t.bytes()).sum();
         let bytes = transport_bytes + receivers * 16 + geometry_bytes + SLOTS as u64 * slot_bytes;
         let largest = tiled
@@ -311,7 +335,13 @@ impl GpuScene {
                 ),
                 index_count: triangles.len() as u32 * 3,
             },
-            ReceiverGeometry::Pixels { camera } => Receivers::Pixels { camera: *camera },
+            ReceiverGeometry::Pixels { camera, .. } => Receivers::Pixels { camera: *camera },
+        };
+        let coverage = match &file.geometry {
+            ReceiverGeometry::Pixels { coverage, .. } => {
+                init("coverage", bytemuck::cast_slice(coverage), storage)
+            }
+            ReceiverGeometry::Vertices { .. } => init("coverage", &[], storage),
         };
         let columns = tiled.columns as usize;
         let timestamps = device.features().contains(wgpu::Features::TIMESTAMP_QUERY);
@@ -335,8 +365,16 @@ impl GpuScene {
                     tiled.receivers as u64 * 16,
                     storage | wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_SRC,
                 );
-                let camera = buffer("camera", 64, wgpu::BufferUsages::UNIFORM | dst);
-                let tone = buffer("tone", 16, wgpu::BufferUsages::UNIFORM | dst);
+                let display_params = buffer(
+                    "display params",
+                    std::mem::size_of::<DisplayParams>() as u64,
+                    wgpu::BufferUsages::UNIFORM | dst,
+                );
+                let cubemap = buffer(
+                    "approximation background",
+                    columns as u64 * 16,
+                    storage | dst,
+                );
                 let group =
                     |label: &str, layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
                         let entries: Vec<wgpu::BindGroupEntry> = buffers
@@ -377,7 +415,17 @@ impl GpuScene {
                     &ctx.pipelines.scatter_layout,
                     &[&params, &changes, &lighting],
                 );
-                let raster_group = group("raster", &ctx.pipelines.raster_layout, &[&camera]);
+                let cameras = (0..MAX_SAMPLES)
+                    .map(|_| {
+                        let camera = buffer(
+                            "camera",
+                            std::mem::size_of::<CameraUniform>() as u64,
+                            wgpu::BufferUsages::UNIFORM | dst,
+                        );
+                        let group = group("raster", &ctx.pipelines.raster_layout, &[&camera]);
+                        (camera, group)
+                    })
+                    .collect();
                 let timestamps = timestamps.then(|| {
                     let set = device.create_query_set(&wgpu::QuerySetDescriptor {
                         label: Some("frame timestamps"),
@@ -402,11 +450,11 @@ impl GpuScene {
                     terms,
                     changes,
                     radiance,
-                    camera,
-                    tone,
+                    cameras,
+                    display_params,
+                    cubemap,
                     relight_groups,
                     scatter_group,
-                    raster_group,
                     targets: None,
                     timestamps,
                     mirror: vec![[0.0; 3]; columns],
@@ -417,6 +465,7 @@ impl GpuScene {
         Ok(Self {
             ctx: ctx.clone(),
             receivers,
+            coverage,
             receiver_count: tiled.receivers,
             columns: tiled.columns,
             resolution: file.transport.layout.resolution(),
@@ -446,25 +495,35 @@ impl GpuScene {
     }
 
     /// Renders one frame: `lighting` must be valid for the scene's basis; `camera` is the view for
-    /// vertex receivers (ignored for pixel receivers, whose camera is baked).
+    /// vertex receivers (ignored for pixel receivers, whose camera is baked); `output` says the
+    /// samples, the display settings and whether the result is linear (EXR) or 8-bit, and
+    /// `backdrop` what shows behind.
     pub fn render(
         &self,
         lighting: &SparseLighting,
         camera: &Camera,
-        output: GpuOutput,
+        output: &OutputSpec,
+        backdrop: &Backdrop,
     ) -> Result<GpuFrame, GpuError> {
-        self.frame(lighting, Some(camera), Some(output))
+        self.frame(
+            lighting,
+            Some(View {
+                camera: *camera,
+                output,
+                backdrop,
+            }),
+        )
     }
 
     /// Relights only (no rasterization or readback) and waits for the GPU: for benchmarks.
     pub fn evaluate(&self, lighting: &SparseLighting) -> Result<GpuFrame, GpuError> {
-        self.frame(lighting, None, None)
+        self.frame(lighting, None)
     }
 
     /// The radiance of every receiver (RGB), read back: for tests against the CPU evaluator.
     pub fn radiance(&self, lighting: &SparseLighting) -> Result<Vec<[f32; 3]>, GpuError> {
         let mut slot = self.acquire();
-        let frame = self.encode_frame(&mut slot, lighting, None, None)?;
+        let frame = self.encode_frame(&mut slot, lighting, None)?;
         let size = self.receiver_count as u64 * 16;
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("radiance readback"),
@@ -567,28 +626,31 @@ impl GpuScene {
         Ok(changes.len())
     }
 
-    /// Records the delta upload and relighting (and, with `output`, rasterization, tone mapping and
-    /// the copy to the slot's readback buffer). Returns the encoder and the changes written.
+    /// Records the delta upload and relighting (and, with a view, rasterization, the display stages
+    /// and the copy to the slot's readback buffer). Returns the encoder and the changes written.
     fn encode_frame(
         &self,
         slot: &mut FrameSlot,
         lighting: &SparseLighting,
-        camera: Option<&Camera>,
-        output: Option<GpuOutput>,
+        view: Option<&View>,
     ) -> Result<(wgpu::CommandEncoder, usize), GpuError> {
         if let Some(reason) = self.ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
         let changes = self.upload_lighting(slot, lighting)?;
-        let camera = match (&self.receivers, output) {
+        let vertices = matches!(self.receivers, Receivers::Vertices { .. });
+        // The camera of the pixels: the baked one for pixel receivers.
+        let camera = match (&self.receivers, view) {
             (_, None) => None,
             (Receivers::Pixels { camera }, Some(_)) => Some(*camera),
-            (Receivers::Vertices { .. }, Some(_)) => {
-                Some(*camera.expect("a view for vertex receivers"))
-            }
+            (Receivers::Vertices { .. }, Some(v)) => Some(v.camera),
+        };
+        let samples = match view {
+            Some(v) if vertices && v.output.antialias => Samples::Four,
+            _ => Samples::One,
         };
         if let Some(c) = &camera {
-            self.ensure_targets(slot, c.width, c.height)?;
+            self.ensure_targets(slot, c.width, c.height, samples.count() as u32)?;
         }
         let device = &self.ctx.device;
         let pipelines = &self.ctx.pipelines;
@@ -618,37 +680,52 @@ impl GpuScene {
                 }
             }
         }
-        let (Some(output), Some(camera)) = (output, camera) else {
+        let (Some(view), Some(camera)) = (view, camera) else {
             return Ok((encoder, changes));
         };
         let targets = slot.targets.as_ref().expect("targets were just made");
         let (w, h) = (camera.width, camera.height);
+        let f = camera.frame();
+        let t = f.tan_half_fov;
+        let aspect = h as f32 / w as f32;
         if let Receivers::Vertices {
             positions,
             indices,
             index_count,
         } = &self.receivers
         {
-            let f = camera.frame();
-            let t = f.tan_half_fov;
-            let aspect = h as f32 / w as f32;
-            let uniform = CameraUniform {
-                origin: f.origin.extend(0.0).into(),
-                right: (f.right / t).extend(0.0).into(),
-                up: (f.image_up / (t * aspect)).extend(0.0).into(),
-                forward: f.forward.extend(NEAR).into(),
-            };
-            self.ctx
-                .queue
-                .write_buffer(&slot.camera, 0, bytemuck::bytes_of(&uniform));
             let (color, depth) = targets.color.as_ref().expect("vertex targets have colour");
-            let color_view = color.create_view(&Default::default());
             let depth_view = depth.create_view(&Default::default());
-            {
+            let count = samples.count();
+            for (s, &[ox, oy]) in samples.positions().iter().enumerate() {
+                // The pixel centre sees film point (i + ox, j + oy): shift by (½ − ox, ½ − oy)
+                // pixels, y down on film and up in NDC.
+                let uniform = CameraUniform {
+                    origin: f.origin.extend(0.0).into(),
+                    right: (f.right / t).extend(0.0).into(),
+                    up: (f.image_up / (t * aspect)).extend(0.0).into(),
+                    forward: f.forward.extend(NEAR).into(),
+                    jitter: [
+                        2.0 * (0.5 - ox) / w as f32,
+                        -2.0 * (0.5 - oy) / h as f32,
+                        0.0,
+                        0.0,
+                    ],
+                };
+                let (camera_buffer, group) = &slot.cameras[s];
+                self.ctx
+                    .queue
+                    .write_buffer(camera_buffer, 0, bytemuck::bytes_of(&uniform));
+                let layer = color.create_view(&wgpu::TextureViewDescriptor {
+                    dimension: Some(wgpu::TextureViewDimension::D2),
+                    base_array_layer: s as u32,
+                    array_layer_count: Some(1),
+                    ..Default::default()
+                });
                 let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                     label: Some("raster"),
                     color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                        view: &color_view,
+                        view: &layer,
                         depth_slice: None,
                         resolve_target: None,
                         ops: wgpu::Operations {
@@ -664,94 +741,167 @@ impl GpuScene {
                         }),
                         stencil_ops: None,
                     }),
-                    timestamp_writes: ts.map(|set| wgpu::RenderPassTimestampWrites {
-                        query_set: set,
-                        beginning_of_pass_write_index: Some(2),
-                        end_of_pass_write_index: Some(3),
+                    timestamp_writes: ts.filter(|_| s == 0).map(|set| {
+                        wgpu::RenderPassTimestampWrites {
+                            query_set: set,
+                            beginning_of_pass_write_index: Some(2),
+                            end_of_pass_write_index: None,
+                        }
                     }),
                     occlusion_query_set: None,
                     multiview_mask: None,
                 });
                 pass.set_pipeline(&pipelines.raster);
-                pass.set_bind_group(0, &slot.raster_group, &[]);
+                pass.set_bind_group(0, group, &[]);
                 pass.set_vertex_buffer(0, positions.slice(..));
                 pass.set_vertex_buffer(1, slot.radiance.slice(..));
                 pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
                 pass.draw_indexed(0..*index_count, 0, 0..1);
+                debug_assert!(s < count);
             }
-            encoder.copy_texture_to_buffer(
-                wgpu::TexelCopyTextureInfo {
-                    texture: color,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                wgpu::TexelCopyBufferInfo {
-                    buffer: targets
-                        .linear
-                        .as_ref()
-                        .expect("vertex targets have linear rows"),
-                    layout: wgpu::TexelCopyBufferLayout {
-                        offset: 0,
-                        bytes_per_row: Some(targets.row_stride * 16),
-                        rows_per_image: Some(h),
-                    },
-                },
-                wgpu::Extent3d {
-                    width: w,
-                    height: h,
-                    depth_or_array_layers: 1,
-                },
-            );
         }
-        let linear = targets.linear.as_ref().unwrap_or(&slot.radiance);
-        match output {
-            GpuOutput::Srgb8 { exposure_ev } => {
-                let params = ToneParams {
-                    width: w,
-                    height: h,
-                    row_stride: targets.row_stride,
-                    scale: 2f32.powf(exposure_ev),
-                };
+        // The display stages.
+        let output = view.output;
+        let linear_out = output.format == ImageFormat::Exr;
+        let (background_kind, background) = match view.backdrop {
+            Backdrop::Transparent => (0u32, None),
+            Backdrop::Black => (1, None),
+            Backdrop::Environment { image, .. } => (2, Some(self.ctx.environment_buffer(image)?)),
+            Backdrop::Cubemap { texels, .. } => {
+                let rgba: Vec<[f32; 4]> = texels.iter().map(|t| [t[0], t[1], t[2], 0.0]).collect();
                 self.ctx
                     .queue
-                    .write_buffer(&slot.tone, 0, bytemuck::bytes_of(&params));
-                {
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                        label: Some("tonemap"),
-                        timestamp_writes: None,
-                    });
-                    pass.set_pipeline(&pipelines.tonemap);
-                    pass.set_bind_group(0, &targets.tonemap_group, &[]);
-                    pass.dispatch_workgroups(w.div_ceil(16), h.div_ceil(16), 1);
-                }
-                encoder.copy_buffer_to_buffer(
-                    &targets.display,
-                    0,
-                    &targets.readback,
-                    0,
-                    w as u64 * h as u64 * 4,
-                );
+                    .write_buffer(&slot.cubemap, 0, bytemuck::cast_slice(&rgba));
+                (3, None)
             }
-            GpuOutput::Linear => {
-                encoder.copy_buffer_to_buffer(
-                    linear,
-                    0,
-                    &targets.readback,
-                    0,
-                    targets.row_stride as u64 * h as u64 * 16,
-                );
+        };
+        let (env_size, env_params) = match view.backdrop {
+            Backdrop::Environment {
+                image,
+                rotation_deg,
+                scale,
+            } => (
+                [image.width, image.height],
+                [
+                    (*rotation_deg as f64 / 360.0).rem_euclid(1.0) as f32,
+                    *scale,
+                    0.0,
+                    0.0,
+                ],
+            ),
+            Backdrop::Cubemap { layout, .. } => ([layout.resolution(), 0], [0.0; 4]),
+            _ => ([1, 2], [0.0; 4]),
+        };
+        let groups = (w.div_ceil(16), h.div_ceil(16));
+        let mode = background_kind
+            | (u32::from(output.tonemap == ToneCurve::Clamp) << 2)
+            | (u32::from(linear_out) << 3)
+            | (u32::from(output.auto_exposure()) << 4)
+            | (u32::from(output.background == protocol::api::Background::Transparent) << 5);
+        let row = |r: [f32; 3]| [r[0], r[1], r[2], 0.0];
+        let outset = tonemap::agx_outset();
+        let sigmoid = tonemap::AGX_SIGMOID;
+        let params = DisplayParams {
+            width: w,
+            height: h,
+            samples: samples.count() as u32,
+            mode,
+            exposure: [
+                2f32.powf(output.exposure_ev),
+                tonemap::MIDDLE_GREY,
+                0.0,
+                0.0,
+            ],
+            forward: f.forward.extend(0.0).into(),
+            right: (f.right * t).extend(0.0).into(),
+            up: (f.image_up * (t * aspect)).extend(0.0).into(),
+            sizes: [env_size[0], env_size[1], groups.0, groups.0 * groups.1],
+            environment: env_params,
+            inset: tonemap::AGX_INSET.map(row),
+            outset: outset.map(row),
+            sigmoid: [
+                [sigmoid[0], sigmoid[1], sigmoid[2], sigmoid[3]],
+                [sigmoid[4], sigmoid[5], sigmoid[6], 0.0],
+            ],
+            ev_range: [tonemap::AGX_MIN_EV, tonemap::AGX_MAX_EV, 0.0, 0.0],
+            luminance: row(tonemap::LUMINANCE),
+        };
+        self.ctx
+            .queue
+            .write_buffer(&slot.display_params, 0, bytemuck::bytes_of(&params));
+        let samples_view = match &targets.color {
+            Some((color, _)) => color.create_view(&wgpu::TextureViewDescriptor {
+                dimension: Some(wgpu::TextureViewDimension::D2Array),
+                ..Default::default()
+            }),
+            None => self
+                .ctx
+                .empty_texture
+                .create_view(&wgpu::TextureViewDescriptor {
+                    dimension: Some(wgpu::TextureViewDimension::D2Array),
+                    ..Default::default()
+                }),
+        };
+        let background_buffer = match (&background, background_kind) {
+            (Some(b), _) => b.as_ref(),
+            (None, 3) => &slot.cubemap,
+            (None, _) => &self.ctx.empty_buffer,
+        };
+        fn buffer_entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+            wgpu::BindGroupEntry {
+                binding,
+                resource: buffer.as_entire_binding(),
             }
+        }
+        let display_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("display"),
+            layout: &pipelines.display_layout,
+            entries: &[
+                buffer_entry(0, &slot.display_params),
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&samples_view),
+                },
+                buffer_entry(2, &slot.radiance),
+                buffer_entry(3, &self.coverage),
+                buffer_entry(4, &targets.linear),
+                buffer_entry(5, &targets.partials),
+                buffer_entry(6, &targets.exposure),
+                buffer_entry(7, background_buffer),
+                buffer_entry(8, &targets.display),
+            ],
+        });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("display"),
+                timestamp_writes: ts.map(|set| wgpu::ComputePassTimestampWrites {
+                    query_set: set,
+                    beginning_of_pass_write_index: if vertices { None } else { Some(2) },
+                    end_of_pass_write_index: Some(3),
+                }),
+            });
+            pass.set_bind_group(0, &display_group, &[]);
+            pass.set_pipeline(if vertices {
+                &pipelines.resolve_vertices
+            } else {
+                &pipelines.resolve_pixels
+            });
+            pass.dispatch_workgroups(groups.0, groups.1, 1);
+            pass.set_pipeline(&pipelines.reduce);
+            pass.dispatch_workgroups(1, 1, 1);
+            pass.set_pipeline(&pipelines.display);
+            pass.dispatch_workgroups(groups.0, groups.1, 1);
+        }
+        let pixels = w as u64 * h as u64;
+        if linear_out {
+            encoder.copy_buffer_to_buffer(&targets.linear, 0, &targets.readback, 0, pixels * 16);
+        } else {
+            encoder.copy_buffer_to_buffer(&targets.display, 0, &targets.readback, 0, pixels * 4);
         }
         Ok((encoder, changes))
     }
 
-    fn frame(
-        &self,
-        lighting: &SparseLighting,
-        camera: Option<&Camera>,
-        output: Option<GpuOutput>,
-    ) -> Result<GpuFrame, GpuError> {
+    fn frame(&self, lighting: &SparseLighting, view: Option<View>) -> Result<GpuFrame, GpuError> {
         let start = Instant::now();
         let mut slot = self.acquire();
         // A frame the device refuses fails alone (and the CPU renders it); it does not count as a
@@ -760,7 +910,7 @@ impl GpuScene {
             .ctx
             .device
             .push_error_scope(wgpu::ErrorFilter::Validation);
-        let encoded = self.encode_frame(&mut slot, lighting, camera, output);
+        let encoded = self.encode_frame(&mut slot, lighting, view.as_ref());
         let encoded = encoded.map(|(mut encoder, changes)| {
             if let Some((set, resolve, read)) = &slot.timestamps {
                 encoder.resolve_query_set(set, 0..4, resolve, 0);
@@ -779,36 +929,27 @@ impl GpuScene {
             )));
         }
         let index = self.ctx.queue.submit([commands]);
-        let (width, height, pixels) = match (output, &slot.targets) {
-            (Some(output), Some(t)) => {
+        let (width, height, pixels) = match (&view, &slot.targets) {
+            (Some(view), Some(t)) => {
                 let (w, h) = (t.width, t.height);
-                let pixels = match output {
-                    GpuOutput::Srgb8 { .. } => {
-                        let bytes =
-                            self.map(&t.readback, w as u64 * h as u64 * 4, index.clone())?;
-                        let mut rgb = Vec::with_capacity(w as usize * h as usize * 3);
-                        for p in bytes.chunks_exact(4) {
-                            rgb.extend_from_slice(&p[..3]);
-                        }
-                        GpuPixels::Srgb8(rgb)
-                    }
-                    GpuOutput::Linear => {
-                        let stride = t.row_stride as usize;
-                        let bytes =
-                            self.map(&t.readback, stride as u64 * h as u64 * 16, index.clone())?;
-                        let rgba: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
-                        let mut rgb = Vec::with_capacity(w as usize * h as usize);
-                        for row in rgba.chunks_exact(stride) {
-                            rgb.extend(row[..w as usize].iter().map(|p| [p[0], p[1], p[2]]));
-                        }
-                        GpuPixels::Linear(rgb)
-                    }
+                let n = w as u64 * h as u64;
+                let pixels = if view.output.format == ImageFormat::Exr {
+                    let bytes = self.map(&t.readback, n * 16, index.clone())?;
+                    let rgba: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+                    GpuPixels::Linear(Frame {
+                        width: w,
+                        height: h,
+                        rgb: rgba.iter().map(|p| [p[0], p[1], p[2]]).collect(),
+                        alpha: rgba.iter().map(|p| p[3]).collect(),
+                    })
+                } else {
+                    GpuPixels::Srgb8(self.map(&t.readback, n * 4, index.clone())?)
                 };
                 (w, h, pixels)
             }
             _ => {
                 self.ctx.wait(Some(index.clone()))?;
-                (0, 0, GpuPixels::Linear(Vec::new()))
+                (0, 0, GpuPixels::Srgb8(Vec::new()))
             }
         };
         let wall = start.elapsed();
@@ -820,12 +961,11 @@ impl GpuScene {
                 let span = |a: u64, b: u64| {
                     Duration::from_nanos((b.saturating_sub(a) as f64 * period) as u64)
                 };
-                let raster =
-                    if output.is_some() && matches!(self.receivers, Receivers::Vertices { .. }) {
-                        span(t[2], t[3])
-                    } else {
-                        Duration::ZERO
-                    };
+                let raster = if view.is_some() {
+                    span(t[2], t[3])
+                } else {
+                    Duration::ZERO
+                };
                 (span(t[0], t[1]), raster)
             }
             None => (wall, Duration::ZERO),
@@ -863,30 +1003,26 @@ impl GpuScene {
         Ok(bytes)
     }
 
-    /// Makes `slot`'s targets `width × height`, reserving their memory.
+    /// Makes `slot`'s targets `width × height` with `samples` layers, reserving their memory.
     fn ensure_targets(
         &self,
         slot: &mut FrameSlot,
         width: u32,
         height: u32,
+        samples: u32,
     ) -> Result<(), GpuError> {
         if slot
             .targets
             .as_ref()
-            .is_some_and(|t| t.width == width && t.height == height)
+            .is_some_and(|t| t.width == width && t.height == height && t.samples == samples)
         {
             return Ok(());
         }
         let vertices = matches!(self.receivers, Receivers::Vertices { .. });
-        // Texture-to-buffer copies need 256-byte rows: 16 pixels of RGBA f32.
-        let row_stride = if vertices {
-            width.next_multiple_of(16)
-        } else {
-            width
-        };
         let pixels = width as u64 * height as u64;
-        let linear_bytes = row_stride as u64 * height as u64 * 16;
-        // The tone mapper binds the linear rows whole; the rasterizer needs a texture this size.
+        let linear_bytes = pixels * 16;
+        let groups = width.div_ceil(16) as u64 * height.div_ceil(16) as u64;
+        // The display stages bind the linear rows whole; the rasterizer needs textures this size.
         let limits = &self.ctx.limits;
         if linear_bytes > limits.max_storage_buffer_binding_size
             || linear_bytes > limits.max_buffer_size
@@ -898,26 +1034,27 @@ impl GpuScene {
             )));
         }
         let bytes = if vertices {
-            pixels * (16 + 4) + linear_bytes
+            pixels * (16 * samples as u64 + 4)
         } else {
             0
-        } + pixels * 4
-            + linear_bytes.max(pixels * 4);
+        } + 2 * linear_bytes
+            + pixels * 4
+            + groups * 8
+            + 16;
         let old = slot.targets.take().map_or(0, |t| t.bytes);
         self.ctx.release(old);
         *self.reserved.lock().unwrap() -= old;
         self.ctx.reserve(bytes)?;
         *self.reserved.lock().unwrap() += bytes;
         let device = &self.ctx.device;
-        let extent = wgpu::Extent3d {
-            width,
-            height,
-            depth_or_array_layers: 1,
-        };
-        let texture = |format, usage| {
+        let texture = |format, layers, usage| {
             device.create_texture(&wgpu::TextureDescriptor {
                 label: None,
-                size: extent,
+                size: wgpu::Extent3d {
+                    width,
+                    height,
+                    depth_or_array_layers: layers,
+                },
                 mip_level_count: 1,
                 sample_count: 1,
                 dimension: wgpu::TextureDimension::D2,
@@ -938,55 +1075,27 @@ impl GpuScene {
             (
                 texture(
                     COLOR_FORMAT,
-                    wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                    samples,
+                    wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
                 ),
-                texture(DEPTH_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT),
+                texture(DEPTH_FORMAT, 1, wgpu::TextureUsages::RENDER_ATTACHMENT),
             )
         });
-        let linear = vertices.then(|| {
-            buffer(
-                linear_bytes,
-                wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_DST
-                    | wgpu::BufferUsages::COPY_SRC,
-            )
-        });
-        let display = buffer(
-            pixels * 4,
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-        );
-        let readback = buffer(
-            linear_bytes.max(pixels * 4),
-            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        );
-        let input = linear.as_ref().unwrap_or(&slot.radiance);
-        let tonemap_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("tonemap"),
-            layout: &self.ctx.pipelines.tonemap_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: slot.tone.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: input.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 2,
-                    resource: display.as_entire_binding(),
-                },
-            ],
-        });
+        let storage = wgpu::BufferUsages::STORAGE;
+        let copy = wgpu::BufferUsages::COPY_SRC;
         slot.targets = Some(Targets {
             width,
             height,
+            samples,
             color,
-            linear,
-            row_stride,
-            display,
-            readback,
-            tonemap_group,
+            linear: buffer(linear_bytes, storage | copy),
+            partials: buffer(groups * 8, storage),
+            exposure: buffer(16, storage | copy),
+            display: buffer(pixels * 4, storage | copy),
+            readback: buffer(
+                linear_bytes,
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            ),
             bytes,
         });
         Ok(())

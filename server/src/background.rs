@@ -1,0 +1,319 @@
+//! What shows behind the scene, composited under a frame's coverage: the environment at full
+//! resolution, the environment as the kept lighting coefficients reconstruct it, black, or nothing.
+//!
+//! A pixel's background is the radiance arriving along the camera ray through its centre; the
+//! frame's premultiplied radiance gets `(1 − coverage)` of it (`over` compositing). Lat-long lookups
+//! follow [`protocol::LatLongImage::radiance`] (bilinear, Mitsuba's mapping), with `atan2` replaced by
+//! a polynomial accurate to about 1e-5 rad (a thousandth of a texel of a 512-wide map), because the
+//! background is looked up once per uncovered pixel of every frame.
+
+use std::sync::Arc;
+
+use glam::Vec3;
+use protocol::{haar, Camera, CubemapLayout, LatLongImage, SparseLighting};
+use rayon::prelude::*;
+
+use crate::raster::Frame;
+
+/// A frame's background.
+#[derive(Clone, Debug)]
+pub enum Backdrop {
+    /// Nothing: coverage stays in the frame's alpha.
+    Transparent,
+    /// Black.
+    Black,
+    /// A lat-long environment, rotated about +Y and scaled (its exposure).
+    Environment {
+        /// The map.
+        image: Arc<LatLongImage>,
+        /// Rotation about +Y, degrees, as [`protocol::LatLongImage::radiance`] takes it.
+        rotation_deg: f32,
+        /// Radiance multiplier (`2^exposure_ev` of the lighting).
+        scale: f32,
+    },
+    /// Cubemap texel radiance, shown texel by texel (the n-term approximation is constant over
+    /// texels).
+    Cubemap {
+        /// Layout.
+        layout: CubemapLayout,
+        /// Radiance per texel.
+        texels: Vec<[f32; 3]>,
+    },
+}
+
+impl Backdrop {
+    /// What `lighting`'s coefficients reconstruct on the cubemap (the inverse Haar transform).
+    pub fn approximation(lighting: &SparseLighting) -> Self {
+        let layout = CubemapLayout::new(lighting.resolution)
+            .expect("validated lighting has a supported resolution");
+        let texels = haar::inverse_cubemap(layout, &lighting.to_dense(layout));
+        Self::Cubemap { layout, texels }
+    }
+
+    /// Whether pixels end up opaque.
+    pub fn is_opaque(&self) -> bool {
+        !matches!(self, Self::Transparent)
+    }
+
+    /// Radiance arriving from world direction `d` (any length), by the protocol's own lookups: the
+    /// reference the compositing is tested against.
+    pub fn radiance(&self, d: Vec3) -> [f32; 3] {
+        match self {
+            Self::Transparent | Self::Black => [0.0; 3],
+            Self::Environment {
+                image,
+                rotation_deg,
+                scale,
+            } => image
+                .radiance(d.normalize(), *rotation_deg)
+                .map(|v| v * scale),
+            Self::Cubemap { layout, texels } => texels[layout.texel_of_direction(d)],
+        }
+    }
+
+    /// Adds the background under `frame`'s coverage (seen by `camera`, whose size is the frame's)
+    /// and makes the frame opaque; a transparent backdrop leaves it as it is.
+    pub fn composite(&self, frame: &mut Frame, camera: &Camera) {
+        if !self.is_opaque() {
+            return;
+        }
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let view = camera.frame();
+        let t = view.tan_half_fov;
+        let aspect = h as f32 / w as f32;
+        let lookup = LatLongLookup::of(self);
+        frame
+            .rgb
+            .par_chunks_mut(w)
+            .zip(frame.alpha.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(j, (rgb, alpha))| {
+                let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
+                let row = view.forward + view.image_up * (sy * t * aspect);
+                for (i, (p, a)) in rgb.iter_mut().zip(alpha.iter_mut()).enumerate() {
+                    let rest = 1.0 - *a;
+                    if rest > 0.0 {
+                        let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
+                        let d = row + view.right * (sx * t);
+                        let bg = match (&lookup, self) {
+                            (Some(l), _) => l.radiance(d),
+                            (None, Self::Cubemap { layout, texels }) => {
+                                texels[layout.texel_of_direction(d)]
+                            }
+                            _ => [0.0; 3],
+                        };
+                        for c in 0..3 {
+                            p[c] += rest * bg[c];
+                        }
+                    }
+                    *a = 1.0;
+                }
+            });
+    }
+}
+
+/// A lat-long map ready for fast lookups.
+struct LatLongLookup<'a> {
+    image: &'a LatLongImage,
+    /// `rotation / 360`, added to `u`.
+    shift: f32,
+    scale: f32,
+}
+
+impl<'a> LatLongLookup<'a> {
+    fn of(backdrop: &'a Backdrop) -> Option<Self> {
+        match backdrop {
+            Backdrop::Environment {
+                image,
+                rotation_deg,
+                scale,
+            } => Some(Self {
+                image,
+                shift: (*rotation_deg as f64 / 360.0).rem_euclid(1.0) as f32,
+                scale: *scale,
+            }),
+            _ => None,
+        }
+    }
+
+    /// Bilinear radiance from direction `d` (any length), as `LatLongImage::sample_uv` places texels.
+    #[inline]
+    fn radiance(&self, d: Vec3) -> [f32; 3] {
+        let (u, v) = fast_uv(d, self.shift);
+        let (w, h) = (self.image.width as usize, self.image.height as usize);
+        let x = u * w as f32 - 0.5;
+        let y = (v * (h - 1) as f32).clamp(0.0, (h - 1) as f32);
+        // x ∈ [−½, W): shift by one so that truncation is the floor.
+        let xi = (x + 1.0) as usize;
+        let fx = x + 1.0 - xi as f32;
+        let x0 = if xi == 0 { w - 1 } else { xi - 1 };
+        let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
+        let y0 = (y as usize).min(h - 2);
+        let fy = y - y0 as f32;
+        let t = |x: usize, y: usize| self.image.texels[y * w + x];
+        let (a, b, c, e) = (t(x0, y0), t(x1, y0), t(x0, y0 + 1), t(x1, y0 + 1));
+        std::array::from_fn(|k| {
+            let top = a[k] + (b[k] - a[k]) * fx;
+            let bottom = c[k] + (e[k] - c[k]) * fx;
+            (top + (bottom - top) * fy) * self.scale
+        })
+    }
+}
+
+/// `atan(z)` for `|z| ≤ 1`, within 1e-5 (Abramowitz and Stegun 4.4.49).
+#[inline(always)]
+fn atan_unit(z: f32) -> f32 {
+    let z2 = z * z;
+    z * (0.999_866 + z2 * (-0.330_299_5 + z2 * (0.180_141 + z2 * (-0.085_133 + z2 * 0.020_835_1))))
+}
+
+/// `atan2(y, x)` in (−π, π], within 1e-5.
+#[inline(always)]
+fn fast_atan2(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    if ax == 0.0 && ay == 0.0 {
+        return 0.0;
+    }
+    let a = if ay <= ax {
+        atan_unit(ay / ax)
+    } else {
+        FRAC_PI_2 - atan_unit(ax / ay)
+    };
+    let a = if x < 0.0 { PI - a } else { a };
+    if y < 0.0 {
+        -a
+    } else {
+        a
+    }
+}
+
+/// The lat-long `(u, v)` of direction `d` (any length) at rotation `shift · 360°`
+/// ([`protocol::LatLongImage::direction_to_uv`], in single precision).
+#[inline(always)]
+fn fast_uv(d: Vec3, shift: f32) -> (f32, f32) {
+    use std::f32::consts::{PI, TAU};
+    let u = fast_atan2(d.x, -d.z) / TAU + shift;
+    let u = u - (u as i32) as f32 + if u < 0.0 { 1.0 } else { 0.0 };
+    let v = fast_atan2((d.x * d.x + d.z * d.z).sqrt(), d.y) / PI;
+    (u.clamp(0.0, 1.0), v.clamp(0.0, 1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_lookups_agree_with_the_protocol_mapping() {
+        let mut state = 11u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
+        };
+        for _ in 0..20_000 {
+            let d = Vec3::new(r(), r(), r());
+            if d.length() < 1e-3 {
+                continue;
+            }
+            for rot in [0.0f32, 37.0, -250.0] {
+                let (u, v) = fast_uv(d * 3.0, (rot as f64 / 360.0).rem_euclid(1.0) as f32);
+                let (u0, v0) = LatLongImage::direction_to_uv(d.normalize(), rot);
+                let du = (u as f64 - u0).abs();
+                // 1e-5 rad of azimuth and of polar angle, plus single-precision rounding.
+                assert!(du.min(1.0 - du) < 2e-6, "{d} {rot}: u {u} vs {u0}");
+                assert!((v as f64 - v0).abs() < 4e-6, "{d} {rot}: v {v} vs {v0}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_background_shows_the_map_along_each_pixel_ray() {
+        // A map that is dark but for one bright texel: the pixel whose ray points at it shows it,
+        // a covered pixel shows only its own radiance, and the rest match the protocol lookup.
+        let (w, h) = (64u32, 32u32);
+        let mut texels = vec![[0.1, 0.2, 0.3]; (w * h) as usize];
+        for (k, t) in texels.iter_mut().enumerate() {
+            t[0] += (k % 7) as f32 * 0.01;
+        }
+        // Texel (16, 16): u = 16.5/64, v = 16/31; at rotation 90° it is seen from another direction.
+        texels[(16 * w + 16) as usize] = [50.0, 40.0, 30.0];
+        let image = Arc::new(LatLongImage {
+            width: w,
+            height: h,
+            texels,
+        });
+        let rotation = 90.0;
+        let bright = LatLongImage::uv_to_direction(16.5 / 64.0, 16.0 / 31.0, rotation);
+        let camera = Camera {
+            origin: [0.0; 3],
+            target: bright.to_array(),
+            up: [0.0, 1.0, 0.0],
+            fov_x_deg: 20.0,
+            width: 33,
+            height: 33,
+        };
+        let backdrop = Backdrop::Environment {
+            image: image.clone(),
+            rotation_deg: rotation,
+            scale: 2.0,
+        };
+        let mut frame = Frame {
+            width: 33,
+            height: 33,
+            rgb: vec![[0.0; 3]; 33 * 33],
+            alpha: vec![0.0; 33 * 33],
+        };
+        // One covered pixel, one half covered.
+        frame.rgb[0] = [1.0; 3];
+        frame.alpha[0] = 1.0;
+        frame.rgb[1] = [0.5; 3];
+        frame.alpha[1] = 0.5;
+        backdrop.composite(&mut frame, &camera);
+        assert!(frame.alpha.iter().all(|&a| a == 1.0));
+        assert_eq!(frame.rgb[0], [1.0; 3]);
+        // The centre pixel looks straight at the bright texel's centre.
+        let centre = frame.rgb[16 * 33 + 16];
+        assert!((centre[0] - 100.0).abs() < 0.5, "{centre:?}");
+        let view = camera.frame();
+        for j in 0..33 {
+            for i in 0..33 {
+                let k = j * 33 + i;
+                let d = camera.ray_direction(&view, i as f32 + 0.5, j as f32 + 0.5);
+                let want = backdrop.radiance(d);
+                let under = if k == 1 { 0.5 } else { 1.0 };
+                let own = if k == 1 { 0.5 } else { 0.0 };
+                if k == 0 {
+                    continue;
+                }
+                // The lookup's 1e-5 rad shifts the bilinear weights by about 1e-4 of a texel, next to
+                // a texel 500 times brighter than its neighbours.
+                for c in 0..3 {
+                    let expected = own + under * want[c];
+                    assert!(
+                        (frame.rgb[k][c] - expected).abs() <= 1e-2 * expected.max(1.0),
+                        "({i}, {j}): {:?} vs {want:?}",
+                        frame.rgb[k]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_approximation_backdrop_is_the_inverse_transform() {
+        let layout = CubemapLayout::new(8).unwrap();
+        let texels: Vec<[f32; 3]> = (0..layout.texel_count())
+            .map(|i| [(i % 5) as f32, (i % 3) as f32, 1.0])
+            .collect();
+        let coefficients = haar::forward_cubemap(layout, &texels);
+        let lighting = SparseLighting::from_dense(layout, &coefficients);
+        let Backdrop::Cubemap { texels: back, .. } = Backdrop::approximation(&lighting) else {
+            panic!("a cubemap")
+        };
+        for (a, b) in back.iter().zip(&texels) {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() < 1e-4);
+            }
+        }
+    }
+}

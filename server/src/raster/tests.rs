@@ -1,0 +1,376 @@
+use super::setup::ScreenTriangle;
+use super::*;
+
+fn camera(origin: [f32; 3], target: [f32; 3], side: u32) -> Camera {
+    Camera {
+        origin,
+        target,
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 60.0,
+        width: side,
+        height: side,
+    }
+}
+
+#[test]
+fn nearer_triangle_wins_and_back_faces_are_black() {
+    let cam = camera([0.0, 0.0, 3.0], [0.0; 3], 32);
+    // Two big triangles facing the camera (+Z), the nearer one at z = 1.
+    let positions = [
+        [-5.0, -5.0, 0.0],
+        [5.0, -5.0, 0.0],
+        [0.0, 5.0, 0.0],
+        [-5.0, -5.0, 1.0],
+        [5.0, -5.0, 1.0],
+        [0.0, 5.0, 1.0],
+    ];
+    let radiance = [[1.0; 3], [1.0; 3], [1.0; 3], [2.0; 3], [2.0; 3], [2.0; 3]];
+    for samples in [Samples::One, Samples::Four] {
+        let draw = |triangles: &[[u32; 3]]| {
+            rasterize(
+                RasterMesh {
+                    positions: &positions,
+                    triangles,
+                },
+                &radiance,
+                &cam,
+                samples,
+            )
+        };
+        let f = draw(&[[0, 1, 2], [3, 4, 5]]);
+        assert_eq!(f.rgb[16 * 32 + 16], [2.0; 3]);
+        assert_eq!(f.alpha[16 * 32 + 16], 1.0);
+        // The nearer triangle seen from behind: black, but it still covers and occludes.
+        let f = draw(&[[0, 1, 2], [3, 5, 4]]);
+        assert_eq!(f.rgb[16 * 32 + 16], [0.0; 3]);
+        assert_eq!(f.alpha[16 * 32 + 16], 1.0);
+    }
+}
+
+#[test]
+fn a_shared_edge_is_drawn_exactly_once() {
+    // A square split along its diagonal, placed so that the diagonal and the square's sides run
+    // through sample positions: every sample of the square belongs to exactly one triangle.
+    let cam = Camera {
+        origin: [0.0, 0.0, 1.0],
+        target: [0.0; 3],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 90.0,
+        width: 16,
+        height: 16,
+    };
+    // At depth 1 with a 90° view the plane z = 0 spans [-1, 1]: one unit is 8 pixels. The square
+    // [-0.5, 0.5]² covers pixels 4..12 exactly, its diagonal passes through pixel centres.
+    let positions = [
+        [-0.5, -0.5, 0.0],
+        [0.5, -0.5, 0.0],
+        [0.5, 0.5, 0.0],
+        [-0.5, 0.5, 0.0],
+        [-0.4375, -0.4375, 0.0],
+    ];
+    let radiance = [[1.0; 3]; 5];
+    for samples in [Samples::One, Samples::Four] {
+        let draw = |triangles: &[[u32; 3]]| {
+            rasterize(
+                RasterMesh {
+                    positions: &positions,
+                    triangles,
+                },
+                &radiance,
+                &cam,
+                samples,
+            )
+        };
+        for (first, second) in [
+            ([0u32, 1, 2], [0u32, 2, 3]),
+            // A fan about an interior vertex on a sample position.
+            ([4, 1, 2], [4, 2, 3]),
+        ] {
+            let (a, b, both) = (draw(&[first]), draw(&[second]), draw(&[first, second]));
+            for p in 0..16 * 16 {
+                assert_eq!(
+                    a.alpha[p] + b.alpha[p],
+                    both.alpha[p],
+                    "{samples:?} pixel {p}: {} + {} vs {}",
+                    a.alpha[p],
+                    b.alpha[p],
+                    both.alpha[p]
+                );
+            }
+        }
+        // The whole square covers its 8×8 pixels fully and nothing else.
+        let f = draw(&[[0, 1, 2], [0, 2, 3]]);
+        for j in 0..16 {
+            for i in 0..16 {
+                let inside = (4..12).contains(&i) && (4..12).contains(&j);
+                assert_eq!(
+                    f.alpha[j * 16 + i],
+                    if inside { 1.0 } else { 0.0 },
+                    "{samples:?} ({i}, {j})"
+                );
+            }
+        }
+    }
+}
+
+/// The demo scene's mesh, a smooth radiance over it and its first camera.
+struct Demo {
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    radiance: Vec<[f32; 3]>,
+    camera: Camera,
+}
+
+fn demo() -> Demo {
+    let scene = scenes::Scene::load(&std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenes/demo/scene.toml"
+    )))
+    .unwrap();
+    let m = &scene.mesh;
+    let positions: Vec<[f32; 3]> = m.positions.iter().map(|p| p.to_array()).collect();
+    let radiance: Vec<[f32; 3]> = m
+        .positions
+        .iter()
+        .map(|p| [1.0 + p.x, 2.0 + p.y.sin(), 1.5 + 0.5 * p.z])
+        .collect();
+    Demo {
+        positions,
+        triangles: m.triangles.clone(),
+        radiance,
+        camera: *scene.manifest.cameras.values().next().unwrap(),
+    }
+}
+
+#[test]
+fn the_demo_frames_have_no_holes() {
+    let scene = scenes::Scene::load(&std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenes/demo/scene.toml"
+    )))
+    .unwrap();
+    let tracer = scenes::bake::Tracer::new(&scene);
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera: front,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let mut side = front;
+    side.origin = [2.4, 0.9, 1.2];
+    for base in [front, side] {
+        for size in [256, 512, 1024] {
+            let mut camera = base;
+            camera.width = size;
+            camera.height = size;
+            // The frames as served (four samples): not one pixel short of coverage inside the
+            // silhouette.
+            let f = rasterize(mesh, &radiance, &camera, Samples::Four);
+            assert_eq!(f.holes(), [], "{size}² four samples");
+            // One sample per pixel: a pixel whose neighbours are all covered may still rightly be
+            // empty where the outline has a notch narrower than a pixel (one at 256², between the
+            // bunny's ear and head); it is a hole when the camera ray through its centre hits the
+            // mesh.
+            let f = rasterize(mesh, &radiance, &camera, Samples::One);
+            let frame = camera.frame();
+            let real: Vec<_> = f
+                .holes()
+                .into_iter()
+                .filter(|&(i, j)| {
+                    let d = camera.ray_direction(&frame, i as f32 + 0.5, j as f32 + 0.5);
+                    tracer.closest(frame.origin, d).is_some()
+                })
+                .collect();
+            assert_eq!(real, [], "{size}² one sample");
+        }
+    }
+}
+
+#[test]
+fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
+    // The bundled bunny on the demo's ground, radiance varying smoothly over the vertices, seen
+    // by the demo camera and from a grazing angle (slivers, long spans, clipping).
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera: front,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let mut grazing = front;
+    grazing.origin = [3.0, 0.05, 0.4];
+    grazing.width = 200;
+    grazing.height = 150;
+    let mut inside = front;
+    // Standing on the ground among the triangles that cross the near plane.
+    inside.origin = [0.3, -0.45, 1.2];
+    inside.target = [0.0, -0.2, 0.0];
+    inside.width = 160;
+    inside.height = 120;
+    for camera in [front, grazing, inside] {
+        for samples in [Samples::One, Samples::Four] {
+            let fast = rasterize(mesh, &radiance, &camera, samples);
+            let slow = rasterize_reference(mesh, &radiance, &camera, samples);
+            let covered = slow.frame.alpha.iter().filter(|&&a| a > 0.0).count();
+            assert!(covered > slow.frame.alpha.len() / 10, "{covered} covered");
+            let ties = slow.ties.iter().filter(|&&t| t).count();
+            // Coverage is integer arithmetic in both: identical everywhere.
+            assert_eq!(fast.alpha, slow.frame.alpha, "{samples:?} coverage");
+            // Radiance agrees to single-precision rounding wherever the depth test had no near tie.
+            for (p, (a, b)) in fast.rgb.iter().zip(&slow.frame.rgb).enumerate() {
+                if slow.ties[p] {
+                    continue;
+                }
+                let scale = b.iter().fold(1f32, |m, &x| m.max(x.abs()));
+                for c in 0..3 {
+                    assert!(
+                        (a[c] - b[c]).abs() <= 2e-4 * scale,
+                        "{samples:?} pixel {p}: {a:?} vs {b:?} ({ties} tied pixels)"
+                    );
+                }
+            }
+            assert!(
+                ties <= covered / 50,
+                "{ties} of {covered} pixels tied: the tie test excuses too much"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_plane_through_the_near_plane_covers_the_image_below_the_horizon() {
+    // Standing on an infinite-looking floor: its triangles reach behind the camera and far past
+    // the image, so every one of them is clipped; the lower half must still be covered fully.
+    let cam = Camera {
+        origin: [0.0, 1.0, 0.0],
+        target: [0.0, 1.0, -3.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 60.0,
+        width: 64,
+        height: 64,
+    };
+    let s = 1000.0;
+    let positions = [[-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s], [-s, 0.0, -s]];
+    let radiance = [[1.0; 3]; 4];
+    let f = rasterize(
+        RasterMesh {
+            positions: &positions,
+            triangles: &[[0, 1, 2], [0, 2, 3]],
+        },
+        &radiance,
+        &cam,
+        Samples::Four,
+    );
+    for j in 0..64 {
+        for i in 0..64 {
+            let a = f.alpha[j * 64 + i];
+            if j >= 33 {
+                assert_eq!(a, 1.0, "({i}, {j})");
+                assert!((f.rgb[j * 64 + i][0] - 1.0).abs() < 1e-4);
+            } else if j < 31 {
+                assert_eq!(a, 0.0, "({i}, {j})");
+            }
+        }
+    }
+}
+
+#[test]
+fn floor_matches_the_float_one() {
+    for x in [
+        -3.5f32,
+        -3.0,
+        -0.25,
+        -0.0,
+        0.0,
+        0.25,
+        1.0,
+        1.5,
+        1023.999,
+        1e6 + 0.5,
+    ] {
+        assert_eq!(setup::floor(x), x.floor() as i64, "{x}");
+    }
+}
+
+#[test]
+fn interpolation_is_perspective_correct() {
+    // A floor plane receding from the camera with radiance equal to world z: the pixel whose ray
+    // hits the floor at z must show z.
+    let cam = Camera {
+        origin: [0.0, 1.0, 0.0],
+        target: [0.0, 0.0, -3.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 60.0,
+        width: 64,
+        height: 64,
+    };
+    let positions = [[-10.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 0.0, -20.0]];
+    let radiance: Vec<[f32; 3]> = positions.iter().map(|p| [-p[2]; 3]).collect();
+    let f = rasterize(
+        RasterMesh {
+            positions: &positions,
+            triangles: &[[0, 1, 2]],
+        },
+        &radiance,
+        &cam,
+        Samples::One,
+    );
+    let frame = cam.frame();
+    let (i, j) = (32u32, 40u32);
+    let d = cam.ray_direction(&frame, i as f32 + 0.5, j as f32 + 0.5);
+    let t = -frame.origin.y / d.y;
+    let z = -(frame.origin + d * t).z;
+    let got = f.rgb[(j * 64 + i) as usize][0];
+    assert!((got - z).abs() < 1e-3 * z, "{got} vs {z}");
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
+    let t = ScreenTriangle {
+        fixed: [[0, 0], [4096, 0], [0, 4096]],
+        a: [0; 3],
+        b: [0; 3],
+        c: [0; 3],
+        q: [0.5, 0.25, 0.125],
+        rgb: [[1.0, 2.0, 3.0], [0.5, 0.25, 4.0], [7.0, 0.0, 1.5]],
+        front: true,
+        rows: (0, 16),
+        columns: (0, 16),
+    };
+    let mut interp = Interpolation::of(&t);
+    interp.planes = [[0.1, 0.05, -0.02], [0.3, -0.01, 0.04]];
+    let mut state = 7u32;
+    let mut random = || {
+        state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+        (state >> 8) as f32 / (1 << 24) as f32
+    };
+    for _ in 0..2000 {
+        let lanes = RowLanes::<4> {
+            l1: std::array::from_fn(|_| random() - 0.2),
+            l2: std::array::from_fn(|_| random() - 0.2),
+            first: std::array::from_fn(|_| (random() * 4.0).floor()),
+            last: std::array::from_fn(|_| (random() * 8.0).floor()),
+        };
+        let start = PixelSamples::<4> {
+            q: std::array::from_fn(|_| if random() < 0.3 { 0.0 } else { random() * 0.6 }),
+            rgb: std::array::from_fn(|_| std::array::from_fn(|_| random())),
+        };
+        let x = (random() * 8.0).floor();
+        let (mut a, mut b) = (start, start);
+        shade_pixel(&mut a, &lanes, &interp, x);
+        sse::shade_pixel(&mut b, &lanes, &interp, x);
+        assert_eq!(a.q.map(f32::to_bits), b.q.map(f32::to_bits));
+        assert_eq!(
+            a.rgb.map(|c| c.map(f32::to_bits)),
+            b.rgb.map(|c| c.map(f32::to_bits))
+        );
+    }
+}
