@@ -18,6 +18,9 @@
 //! | 28 | 4 | evaluate time, µs |
 //! | 32 | 4 | rasterize time, µs |
 //! | 36 | 4 | encode time, µs |
+//! | 40 | 4 | lighting time, µs: projecting the environment and approximating it, and the background |
+//!
+//! Version 1 headers (40 bytes, before the lighting time) still decode, with a lighting time of 0.
 
 use serde::{Deserialize, Serialize};
 
@@ -129,6 +132,8 @@ pub struct FrameHeader {
     pub rasterize_us: u32,
     /// Encode time, µs.
     pub encode_us: u32,
+    /// Lighting time, µs (environment projection and approximation, the background).
+    pub lighting_us: u32,
 }
 
 /// Why a binary frame could not be parsed.
@@ -152,9 +157,11 @@ impl FrameHeader {
     /// Magic bytes.
     pub const MAGIC: [u8; 4] = *b"RLFR";
     /// Header version.
-    pub const VERSION: u16 = 1;
+    pub const VERSION: u16 = 2;
     /// Header length, bytes.
-    pub const LEN: usize = 40;
+    pub const LEN: usize = 44;
+    /// Length of a version 1 header.
+    const LEN_V1: usize = 40;
 
     /// The header's bytes.
     pub fn encode(&self) -> [u8; Self::LEN] {
@@ -171,7 +178,12 @@ impl FrameHeader {
             ImageFormat::Jpeg => 1,
             ImageFormat::Exr => 2,
         };
-        let times = [self.evaluate_us, self.rasterize_us, self.encode_us];
+        let times = [
+            self.evaluate_us,
+            self.rasterize_us,
+            self.encode_us,
+            self.lighting_us,
+        ];
         for (i, w) in times.iter().enumerate() {
             b[28 + 4 * i..32 + 4 * i].copy_from_slice(&w.to_le_bytes());
         }
@@ -187,11 +199,13 @@ impl FrameHeader {
             return Err(FrameHeaderError::BadMagic);
         }
         let version = u16::from_le_bytes([message[4], message[5]]);
-        if version != Self::VERSION {
-            return Err(FrameHeaderError::Version(version));
-        }
+        let least = match version {
+            1 => Self::LEN_V1,
+            2 => Self::LEN,
+            _ => return Err(FrameHeaderError::Version(version)),
+        };
         let len = u16::from_le_bytes([message[6], message[7]]) as usize;
-        if len < Self::LEN || message.len() < len {
+        if len < least || message.len() < len {
             return Err(FrameHeaderError::Truncated(message.len()));
         }
         let word = |o: usize| u32::from_le_bytes(message[o..o + 4].try_into().unwrap());
@@ -211,6 +225,7 @@ impl FrameHeader {
                 evaluate_us: word(28),
                 rasterize_us: word(32),
                 encode_us: word(36),
+                lighting_us: if version >= 2 { word(40) } else { 0 },
             },
             &message[len..],
         ))
@@ -232,15 +247,26 @@ mod tests {
             evaluate_us: 1500,
             rasterize_us: 2,
             encode_us: 0xAABB_CCDD,
+            lighting_us: 300,
         };
         let b = h.encode();
-        let expected: [u8; 40] = [
-            b'R', b'L', b'F', b'R', 1, 0, 40, 0, //
+        let expected: [u8; 44] = [
+            b'R', b'L', b'F', b'R', 2, 0, 44, 0, //
             7, 0, 0, 0, 4, 3, 2, 1, 0, 2, 0, 0, 0, 1, 0, 0, //
             1, 0, 0, 0, //
-            0xDC, 0x05, 0, 0, 2, 0, 0, 0, 0xDD, 0xCC, 0xBB, 0xAA,
+            0xDC, 0x05, 0, 0, 2, 0, 0, 0, 0xDD, 0xCC, 0xBB, 0xAA, 0x2C, 0x01, 0, 0,
         ];
         assert_eq!(b, expected);
+        // A version 1 header (40 bytes) decodes with no lighting time.
+        let mut v1 = b[..40].to_vec();
+        v1[4] = 1;
+        v1[6] = 40;
+        v1.extend_from_slice(b"IMAGE");
+        let (old, image) = FrameHeader::decode(&v1).unwrap();
+        assert_eq!(
+            (old.lighting_us, old.encode_us, image),
+            (0, 0xAABB_CCDD, &b"IMAGE"[..])
+        );
         let mut msg = b.to_vec();
         msg.extend_from_slice(b"IMAGE");
         assert_eq!(FrameHeader::decode(&msg).unwrap(), (h, &b"IMAGE"[..]));

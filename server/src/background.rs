@@ -82,6 +82,14 @@ impl Backdrop {
         let t = view.tan_half_fov;
         let aspect = h as f32 / w as f32;
         let lookup = LatLongLookup::of(self);
+        // The background radiance along direction `d` (any length).
+        let background = |d: Vec3| -> [f32; 3] {
+            match (&lookup, self) {
+                (Some(l), _) => l.radiance(d),
+                (None, Self::Cubemap { layout, texels }) => texels[layout.texel_of_direction(d)],
+                _ => [0.0; 3],
+            }
+        };
         frame
             .rgb
             .par_chunks_mut(w)
@@ -90,24 +98,55 @@ impl Backdrop {
             .for_each(|(j, (rgb, alpha))| {
                 let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
                 let row = view.forward + view.image_up * (sy * t * aspect);
-                for (i, (p, a)) in rgb.iter_mut().zip(alpha.iter_mut()).enumerate() {
-                    let rest = 1.0 - *a;
-                    if rest > 0.0 {
-                        let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
-                        let d = row + view.right * (sx * t);
-                        let bg = match (&lookup, self) {
-                            (Some(l), _) => l.radiance(d),
-                            (None, Self::Cubemap { layout, texels }) => {
-                                texels[layout.texel_of_direction(d)]
+                let direction = |i: usize| {
+                    let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
+                    row + view.right * (sx * t)
+                };
+                // Four pixels at a time: their map coordinates or cube texels as one vector.
+                #[cfg(not(target_arch = "x86_64"))]
+                let start = 0;
+                #[cfg(target_arch = "x86_64")]
+                let start = {
+                    let quads = w / 4;
+                    for q in 0..quads {
+                        let a = &alpha[4 * q..4 * q + 4];
+                        if a.iter().all(|&a| a >= 1.0) {
+                            continue;
+                        }
+                        let d: [Vec3; 4] = std::array::from_fn(|k| direction(4 * q + k));
+                        let bg: [[f32; 3]; 4] = match (&lookup, self) {
+                            (Some(l), _) => {
+                                let uv = sse::uv(&d, l.shift);
+                                std::array::from_fn(|k| l.sample(uv[k].0, uv[k].1))
                             }
-                            _ => [0.0; 3],
+                            (None, Self::Cubemap { layout, texels }) => {
+                                let t = sse::cube_texels(&d, layout.resolution());
+                                std::array::from_fn(|k| texels[t[k] as usize])
+                            }
+                            _ => [[0.0; 3]; 4],
                         };
-                        for c in 0..3 {
-                            p[c] += rest * bg[c];
+                        for k in 0..4 {
+                            let rest = 1.0 - a[k];
+                            if rest > 0.0 {
+                                let p = &mut rgb[4 * q + k];
+                                for c in 0..3 {
+                                    p[c] += rest * bg[k][c];
+                                }
+                            }
                         }
                     }
-                    *a = 1.0;
+                    quads * 4
+                };
+                for i in start..w {
+                    let rest = 1.0 - alpha[i];
+                    if rest > 0.0 {
+                        let bg = background(direction(i));
+                        for c in 0..3 {
+                            rgb[i][c] += rest * bg[c];
+                        }
+                    }
                 }
+                alpha.fill(1.0);
             });
     }
 }
@@ -136,10 +175,16 @@ impl<'a> LatLongLookup<'a> {
         }
     }
 
-    /// Bilinear radiance from direction `d` (any length), as `LatLongImage::sample_uv` places texels.
+    /// Bilinear radiance from direction `d` (any length).
     #[inline]
     fn radiance(&self, d: Vec3) -> [f32; 3] {
         let (u, v) = fast_uv(d, self.shift);
+        self.sample(u, v)
+    }
+
+    /// Bilinear radiance at `(u, v)` ∈ [0, 1]², as `LatLongImage::sample_uv` places texels.
+    #[inline]
+    fn sample(&self, u: f32, v: f32) -> [f32; 3] {
         let (w, h) = (self.image.width as usize, self.image.height as usize);
         let x = u * w as f32 - 0.5;
         let y = (v * (h - 1) as f32).clamp(0.0, (h - 1) as f32);
@@ -172,14 +217,12 @@ fn atan_unit(z: f32) -> f32 {
 fn fast_atan2(y: f32, x: f32) -> f32 {
     use std::f32::consts::{FRAC_PI_2, PI};
     let (ax, ay) = (x.abs(), y.abs());
-    if ax == 0.0 && ay == 0.0 {
+    let (big, small) = (ax.max(ay), ax.min(ay));
+    if big == 0.0 {
         return 0.0;
     }
-    let a = if ay <= ax {
-        atan_unit(ay / ax)
-    } else {
-        FRAC_PI_2 - atan_unit(ax / ay)
-    };
+    let a = atan_unit(small / big);
+    let a = if ay > ax { FRAC_PI_2 - a } else { a };
     let a = if x < 0.0 { PI - a } else { a };
     if y < 0.0 {
         -a
@@ -197,6 +240,135 @@ fn fast_uv(d: Vec3, shift: f32) -> (f32, f32) {
     let u = u - (u as i32) as f32 + if u < 0.0 { 1.0 } else { 0.0 };
     let v = fast_atan2((d.x * d.x + d.z * d.z).sqrt(), d.y) / PI;
     (u.clamp(0.0, 1.0), v.clamp(0.0, 1.0))
+}
+
+/// [`fast_uv`] four directions at a time in SSE2 (every x86-64 CPU has it), the same arithmetic in
+/// the same order lane by lane.
+#[cfg(target_arch = "x86_64")]
+mod sse {
+    use std::arch::x86_64::*;
+
+    use glam::Vec3;
+
+    /// `atan2(y, x)` of four lanes, as [`super::fast_atan2`].
+    #[inline(always)]
+    unsafe fn atan2(y: __m128, x: __m128) -> __m128 {
+        use std::f32::consts::{FRAC_PI_2, PI};
+        let sign = _mm_set1_ps(-0.0);
+        let (ax, ay) = (_mm_andnot_ps(sign, x), _mm_andnot_ps(sign, y));
+        let steep = _mm_cmpgt_ps(ay, ax);
+        let (big, small) = (_mm_max_ps(ax, ay), _mm_min_ps(ax, ay));
+        let z = _mm_div_ps(small, big);
+        let z2 = _mm_mul_ps(z, z);
+        let c = |v: f32| _mm_set1_ps(v);
+        let mut p = c(0.020_835_1);
+        for k in [-0.085_133, 0.180_141, -0.330_299_5, 0.999_866] {
+            p = _mm_add_ps(c(k), _mm_mul_ps(z2, p));
+        }
+        let a = _mm_mul_ps(z, p);
+        let select =
+            |m: __m128, t: __m128, f: __m128| _mm_or_ps(_mm_and_ps(m, t), _mm_andnot_ps(m, f));
+        let a = select(steep, _mm_sub_ps(c(FRAC_PI_2), a), a);
+        let a = select(_mm_cmplt_ps(x, _mm_setzero_ps()), _mm_sub_ps(c(PI), a), a);
+        let a = select(
+            _mm_cmplt_ps(y, _mm_setzero_ps()),
+            _mm_sub_ps(_mm_setzero_ps(), a),
+            a,
+        );
+        // Both zero: 0.
+        select(_mm_cmpeq_ps(big, _mm_setzero_ps()), _mm_setzero_ps(), a)
+    }
+
+    /// The cubemap texels (`CubemapLayout::texel_of_direction`) of four directions, in single
+    /// precision, on an `n`-texel face: the major axis (ties to x, then y, as the protocol breaks
+    /// them), the face coordinates, the texel.
+    #[inline(always)]
+    pub(super) fn cube_texels(d: &[Vec3; 4], n: u32) -> [u32; 4] {
+        // SAFETY: SSE2 is part of x86-64; the stores are of local arrays.
+        unsafe {
+            let x = _mm_setr_ps(d[0].x, d[1].x, d[2].x, d[3].x);
+            let y = _mm_setr_ps(d[0].y, d[1].y, d[2].y, d[3].y);
+            let z = _mm_setr_ps(d[0].z, d[1].z, d[2].z, d[3].z);
+            let sign = _mm_set1_ps(-0.0);
+            let (ax, ay, az) = (
+                _mm_andnot_ps(sign, x),
+                _mm_andnot_ps(sign, y),
+                _mm_andnot_ps(sign, z),
+            );
+            let zero = _mm_setzero_ps();
+            let select =
+                |m: __m128, t: __m128, f: __m128| _mm_or_ps(_mm_and_ps(m, t), _mm_andnot_ps(m, f));
+            let neg = |v: __m128| _mm_sub_ps(zero, v);
+            let on_x = _mm_and_ps(_mm_cmpge_ps(ax, ay), _mm_cmpge_ps(ax, az));
+            let on_y = _mm_andnot_ps(on_x, _mm_cmpge_ps(ay, az));
+            let (px, py, pz) = (
+                _mm_cmpgt_ps(x, zero),
+                _mm_cmpgt_ps(y, zero),
+                _mm_cmpgt_ps(z, zero),
+            );
+            // Per face: the major extent, u and v numerators, the face index (as the protocol's
+            // table: +X (−z, −y), −X (z, −y), +Y (x, z), −Y (x, −z), +Z (x, −y), −Z (−x, −y)).
+            let major = select(on_x, ax, select(on_y, ay, az));
+            let un = select(
+                on_x,
+                select(px, neg(z), z),
+                select(on_y, x, select(pz, x, neg(x))),
+            );
+            let vn = select(on_x, neg(y), select(on_y, select(py, z, neg(z)), neg(y)));
+            let face = select(
+                on_x,
+                select(px, _mm_set1_ps(0.0), _mm_set1_ps(1.0)),
+                select(
+                    on_y,
+                    select(py, _mm_set1_ps(2.0), _mm_set1_ps(3.0)),
+                    select(pz, _mm_set1_ps(4.0), _mm_set1_ps(5.0)),
+                ),
+            );
+            let nf = _mm_set1_ps(n as f32);
+            let to_texel = |c: __m128| {
+                let t = _mm_mul_ps(
+                    _mm_mul_ps(_mm_add_ps(c, _mm_set1_ps(1.0)), _mm_set1_ps(0.5)),
+                    nf,
+                );
+                // Non-negative after the clamp, so truncation is the floor.
+                _mm_min_ps(_mm_max_ps(t, zero), _mm_set1_ps(n as f32 - 1.0))
+            };
+            let s = to_texel(_mm_div_ps(un, major));
+            let t = to_texel(_mm_div_ps(vn, major));
+            let (mut fs, mut ss, mut ts) = ([0f32; 4], [0f32; 4], [0f32; 4]);
+            _mm_storeu_ps(fs.as_mut_ptr(), face);
+            _mm_storeu_ps(ss.as_mut_ptr(), s);
+            _mm_storeu_ps(ts.as_mut_ptr(), t);
+            std::array::from_fn(|k| fs[k] as u32 * n * n + ts[k] as u32 * n + ss[k] as u32)
+        }
+    }
+
+    /// The lat-long `(u, v)` of four directions at rotation `shift · 360°`.
+    #[inline(always)]
+    pub(super) fn uv(d: &[Vec3; 4], shift: f32) -> [(f32, f32); 4] {
+        use std::f32::consts::{PI, TAU};
+        // SAFETY: SSE2 is part of x86-64; the stores are of local arrays.
+        unsafe {
+            let x = _mm_setr_ps(d[0].x, d[1].x, d[2].x, d[3].x);
+            let y = _mm_setr_ps(d[0].y, d[1].y, d[2].y, d[3].y);
+            let z = _mm_setr_ps(d[0].z, d[1].z, d[2].z, d[3].z);
+            let zero = _mm_setzero_ps();
+            let one = _mm_set1_ps(1.0);
+            let u = _mm_add_ps(
+                _mm_div_ps(atan2(x, _mm_sub_ps(zero, z)), _mm_set1_ps(TAU)),
+                _mm_set1_ps(shift),
+            );
+            let whole = _mm_cvtepi32_ps(_mm_cvttps_epi32(u));
+            let u = _mm_add_ps(_mm_sub_ps(u, whole), _mm_and_ps(_mm_cmplt_ps(u, zero), one));
+            let r = _mm_sqrt_ps(_mm_add_ps(_mm_mul_ps(x, x), _mm_mul_ps(z, z)));
+            let v = _mm_div_ps(atan2(r, y), _mm_set1_ps(PI));
+            let clamp = |a: __m128| _mm_min_ps(_mm_max_ps(a, zero), one);
+            let (mut us, mut vs) = ([0f32; 4], [0f32; 4]);
+            _mm_storeu_ps(us.as_mut_ptr(), clamp(u));
+            _mm_storeu_ps(vs.as_mut_ptr(), clamp(v));
+            std::array::from_fn(|k| (us[k], vs[k]))
+        }
+    }
 }
 
 #[cfg(test)]
@@ -222,6 +394,67 @@ mod tests {
                 // 1e-5 rad of azimuth and of polar angle, plus single-precision rounding.
                 assert!(du.min(1.0 - du) < 2e-6, "{d} {rot}: u {u} vs {u0}");
                 assert!((v as f64 - v0).abs() < 4e-6, "{d} {rot}: v {v} vs {v0}");
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_sse_lookup_is_the_scalar_one() {
+        let mut state = 17u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
+        };
+        for _ in 0..20_000 {
+            let mut d: [Vec3; 4] = std::array::from_fn(|_| Vec3::new(r(), r(), r()));
+            d[3] = Vec3::new(0.0, r(), 0.0);
+            for shift in [0.0, 0.3] {
+                let fast = sse::uv(&d, shift);
+                for k in 0..4 {
+                    let (u, v) = fast_uv(d[k], shift);
+                    assert_eq!(
+                        (fast[k].0.to_bits(), fast[k].1.to_bits()),
+                        (u.to_bits(), v.to_bits()),
+                        "{}",
+                        d[k]
+                    );
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_sse_cube_texels_are_the_protocol_ones() {
+        let mut state = 23u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
+        };
+        for n in [8, 32, 128] {
+            let layout = CubemapLayout::new(n).unwrap();
+            for _ in 0..20_000 {
+                let d: [Vec3; 4] = std::array::from_fn(|_| Vec3::new(r(), r(), r()));
+                let fast = sse::cube_texels(&d, n);
+                for k in 0..4 {
+                    // Single precision may split a texel boundary the other way; never more.
+                    let want = layout.texel_of_direction(d[k]);
+                    if fast[k] as usize != want {
+                        let p = |t: usize| layout.texel_direction(t);
+                        assert!(
+                            p(fast[k] as usize).dot(p(want)) > (2.5 / n as f32).cos(),
+                            "{} at {n}: {} vs {want}",
+                            d[k],
+                            fast[k]
+                        );
+                    }
+                }
+            }
+            // Face centres and axes land where the protocol puts them.
+            for t in [0, n as usize * n as usize * 3 + 5, layout.texel_count() - 1] {
+                let d = layout.texel_direction(t);
+                assert_eq!(sse::cube_texels(&[d; 4], n), [t as u32; 4]);
             }
         }
     }

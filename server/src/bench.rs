@@ -720,44 +720,62 @@ fn bench_latency() -> Result<()> {
         };
         let mut rows = Vec::new();
         let mut seq = 1u32;
+        // (side, output, its label, the edit): antialiasing and the filmic curve are the defaults;
+        // a drag sets a new rotation of the named environment every frame.
+        let mut cases = Vec::new();
         for side in [512u32, 1024] {
-            for (format, name) in [(ImageFormat::Png, "png"), (ImageFormat::Jpeg, "jpeg q90")] {
-                ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": side, "height": side}}))).await?;
-                seq += 1;
-                ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": {"format": format, "quality": 90}}))).await?;
-                seq += 1;
-                let (mut total, mut eval, mut raster, mut enc, mut rest, mut bytes) = (vec![], vec![], vec![], vec![], vec![], 0usize);
-                for i in 0..12 {
-                    ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
-                    let start = Instant::now();
+            for (format, name) in [("png", "png"), ("jpeg", "jpeg q90")] {
+                cases.push((side, serde_json::json!({"format": format, "quality": 90}), name, false));
+            }
+            cases.push((side, serde_json::json!({"format": "png", "antialias": false}), "png, 1 sample", false));
+            cases.push((side, serde_json::json!({"format": "png", "tonemap": "clamp", "background": "black"}), "png, clamp, black", false));
+            cases.push((side, serde_json::json!({"format": "jpeg", "quality": 90}), "jpeg q90", true));
+        }
+        for (side, output, name, drag) in cases {
+            ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": side, "height": side}}))).await?;
+            seq += 1;
+            ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": output}))).await?;
+            seq += 1;
+            let (mut total, mut light, mut eval, mut raster, mut enc, mut rest, mut bytes) = (vec![], vec![], vec![], vec![], vec![], vec![], 0usize);
+            for i in 0..12 {
+                ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
+                let start = Instant::now();
+                if drag {
+                    ws.send(text(serde_json::json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "sunset", "rotation_deg": 3.7 * (i + 1) as f32 + side as f32 * 1e-3, "terms": 200}}))).await?;
+                } else {
                     let v = if i % 2 == 0 { 0.5 } else { 0.7 };
                     ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [v, v, v]}]}))).await?;
-                    // Frames for the view/output changes may arrive first; wait for this update's.
-                    loop {
-                        if let Some(Ok(Message::Binary(b))) = ws.next().await {
-                            let (h, img) = FrameHeader::decode(&b)?;
-                            last_frame = h.frame;
-                            if h.control_seq == seq {
-                                let t = start.elapsed().as_secs_f64() * 1e3;
-                                let (e, r, c) = (h.evaluate_us as f64 / 1e3, h.rasterize_us as f64 / 1e3, h.encode_us as f64 / 1e3);
-                                total.push(t);
-                                eval.push(e);
-                                raster.push(r);
-                                enc.push(c);
-                                // Per round trip: medians of the parts need not add up to the median total.
-                                rest.push(t - e - r - c);
-                                bytes = img.len();
-                                break;
-                            }
-                            ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
-                        }
-                    }
-                    seq += 1;
                 }
-                let (t, e, r, c, x) = (median(total), median(eval), median(raster), median(enc), median(rest));
-                rows.push(format!("| {side}² | {name} | {t:.1} | {e:.2} | {r:.2} | {c:.2} | {x:.2} | {:.0} |", bytes as f64 / 1024.0));
+                // Frames for the view/output changes may arrive first; wait for this edit's.
+                loop {
+                    if let Some(Ok(Message::Binary(b))) = ws.next().await {
+                        let (h, img) = FrameHeader::decode(&b)?;
+                        last_frame = h.frame;
+                        if h.control_seq == seq {
+                            let t = start.elapsed().as_secs_f64() * 1e3;
+                            let (l, e, r, c) = (h.lighting_us as f64 / 1e3, h.evaluate_us as f64 / 1e3, h.rasterize_us as f64 / 1e3, h.encode_us as f64 / 1e3);
+                            total.push(t);
+                            light.push(l);
+                            eval.push(e);
+                            raster.push(r);
+                            enc.push(c);
+                            // Per round trip: medians of the parts need not add up to the median total.
+                            rest.push(t - l - e - r - c);
+                            bytes = img.len();
+                            break;
+                        }
+                        ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
+                    }
+                }
+                seq += 1;
             }
+            let (t, l, e, r, c, x) = (median(total), median(light), median(eval), median(raster), median(enc), median(rest));
+            let edit = if drag { "rotation drag" } else { "coefficient delta" };
+            rows.push(format!("| {side}² | {name} | {edit} | {t:.1} | {l:.2} | {e:.2} | {r:.2} | {c:.2} | {x:.2} | {:.0} |", bytes as f64 / 1024.0));
         }
+        // Back to coefficient lighting for the streaming figure.
+        ws.send(text(serde_json::json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "coefficients", "lighting": lighting}}))).await?;
+        seq += 1;
         // Streaming: a client that acks each frame at once and answers it with a new update keeps
         // both pipeline stages (render, encode) busy; two updates start it.
         ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": 1024, "height": 1024}}))).await?;
@@ -797,8 +815,8 @@ fn bench_latency() -> Result<()> {
         ));
         anyhow::Ok(rows)
     })?;
-    println!("| image | format | total ms | evaluate | rasterize | encode | rest (transfer, queueing) | KiB |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| image | output | edit | total ms | lighting | evaluate | rasterize (+ background, exposure) | encode (+ tone mapping) | rest (transfer, queueing) | KiB |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for r in rows {
         println!("{r}");
     }

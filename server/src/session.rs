@@ -34,6 +34,8 @@ struct SessionState {
     /// The environment the last `set_lighting` named (deltas are edits on top of it): what the
     /// `environment` background shows. `None` after coefficients replaced the lighting.
     environment: Option<NamedEnvironment>,
+    /// Time spent projecting and approximating environments since the last frame started.
+    lighting_time: Duration,
     control_seq: u32,
 }
 
@@ -90,6 +92,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         view: None,
         output: OutputSpec::default(),
         environment: None,
+        lighting_time: Duration::ZERO,
         control_seq: 0,
     };
     let mut dirty = false;
@@ -136,6 +139,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         {
             dirty = false;
             let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
+            session.lighting_time = Duration::ZERO;
             rendering = Some(tokio::spawn(async move {
                 let _permit = st
                     .workers
@@ -234,7 +238,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                         let t = &f.timings;
                         let header = FrameHeader {
                             frame: next_frame, control_seq: f.control_seq, width: f.width, height: f.height, format: f.format,
-                            evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32,
+                            evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32, lighting_us: t.lighting.as_micros() as u32,
                         };
                         let mut msg = header.encode().to_vec();
                         msg.extend_from_slice(&f.bytes);
@@ -267,7 +271,7 @@ fn render_snapshot(
     let lighting = s.sparse();
     let start = std::time::Instant::now();
     let backdrop = resolve_backdrop(&s.output, s.environment.as_ref(), &lighting, environments)?;
-    timings.lighting = start.elapsed();
+    timings.lighting = s.lighting_time + start.elapsed();
     let pixels = render_pixels(
         scene,
         &lighting,
@@ -337,6 +341,7 @@ async fn handle(
         ControlMessage::SetLighting { seq, lighting } => {
             let named = NamedEnvironment::of(&lighting);
             let (st, sc) = (state.clone(), scene.clone());
+            let start = std::time::Instant::now();
             let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc.file, &lighting, &st.environments))
                 .await
                 .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
@@ -344,6 +349,7 @@ async fn handle(
             resolved.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
             session.environment = named;
+            session.lighting_time += start.elapsed();
             session.control_seq = seq;
             Ok(None)
         }

@@ -101,48 +101,35 @@ fn srgb_lut() -> &'static [u8; SRGB_LUT_SIZE] {
     })
 }
 
-/// The AgX sigmoid tabulated over the bits of positive floats from 2⁻¹³ to 2⁵ (beyond the
-/// encoding's range on both sides), 2^(23 − SIGMOID_SHIFT) steps per octave, linearly interpolated.
-struct SigmoidTable {
-    values: Vec<f32>,
+/// `log2(1 + t)` for `t ∈ [0, 1)`: a degree-6 least-squares polynomial on Chebyshev nodes, without a
+/// constant term (exact at powers of two), within 2.5e-6.
+const LOG2_MANTISSA: [f32; 6] = [
+    1.442_534_8,
+    -0.718_033_6,
+    0.457_158_12,
+    -0.277_341_65,
+    0.121_472_95,
+    -0.025_792_345,
+];
+
+/// `log2(x)` of a positive normal float: its exponent plus [`LOG2_MANTISSA`] of its mantissa.
+#[inline(always)]
+fn log2_polynomial(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
+    let t = f32::from_bits((bits & 0x7f_ffff) | 0x3f80_0000) - 1.0;
+    let c = LOG2_MANTISSA;
+    let p = (((((c[5] * t + c[4]) * t + c[3]) * t + c[2]) * t + c[1]) * t + c[0]) * t;
+    exponent as f32 + p
 }
 
-const SIGMOID_SHIFT: u32 = 16;
-const SIGMOID_FIRST: u32 = (127 - 13) << 23;
-const SIGMOID_LAST: u32 = (127 + 5) << 23;
-
-impl SigmoidTable {
-    fn get() -> &'static SigmoidTable {
-        static TABLE: std::sync::OnceLock<SigmoidTable> = std::sync::OnceLock::new();
-        TABLE.get_or_init(|| {
-            let n = ((SIGMOID_LAST - SIGMOID_FIRST) >> SIGMOID_SHIFT) as usize + 1;
-            let values = (0..n)
-                .map(|k| {
-                    agx_sigmoid(f32::from_bits(
-                        SIGMOID_FIRST + ((k as u32) << SIGMOID_SHIFT),
-                    ))
-                })
-                .collect();
-            SigmoidTable { values }
-        })
-    }
-
-    #[inline(always)]
-    fn eval(&self, x: f32) -> f32 {
-        let bits = x.to_bits();
-        let above_first = x > f32::from_bits(SIGMOID_FIRST);
-        if !above_first {
-            // Below 2⁻¹³ (or NaN, or negative): the bottom of the curve.
-            return self.values[0];
-        }
-        if bits >= SIGMOID_LAST {
-            return *self.values.last().unwrap();
-        }
-        let offset = bits - SIGMOID_FIRST;
-        let i = (offset >> SIGMOID_SHIFT) as usize;
-        let f = (offset & ((1 << SIGMOID_SHIFT) - 1)) as f32 * (1.0 / (1 << SIGMOID_SHIFT) as f32);
-        self.values[i] + (self.values[i + 1] - self.values[i]) * f
-    }
+/// The served sigmoid of one inset channel value: [`agx_sigmoid`] with [`log2_polynomial`].
+#[inline(always)]
+fn agx_sigmoid_served(x: f32) -> f32 {
+    let t = ((log2_polynomial(x.max(1e-10)) - AGX_MIN_EV) * (1.0 / (AGX_MAX_EV - AGX_MIN_EV)))
+        .clamp(0.0, 1.0);
+    let c = AGX_SIGMOID;
+    (((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5]) * t + c[6]
 }
 
 /// Entries of the table from AgX's outset value (display-referred, before the 2.2 power) to codes.
@@ -222,7 +209,7 @@ pub struct Display {
 }
 
 impl Display {
-    /// The display codes of linear radiance `rgb` (not premultiplied).
+    /// The display codes of linear radiance `rgb` (not premultiplied), as served.
     #[inline(always)]
     fn codes(&self, rgb: [f32; 3]) -> [u8; 3] {
         match self.curve {
@@ -233,10 +220,9 @@ impl Display {
                 rgb.map(|v| lut[(v * k + 0.5).clamp(0.0, (SRGB_LUT_SIZE - 1) as f32) as usize])
             }
             ToneCurve::Filmic => {
-                let sigmoid = SigmoidTable::get();
                 let lut = display_lut();
                 let exposed = rgb.map(|v| v * self.scale);
-                let s = mul(&AGX_INSET, exposed).map(|v| sigmoid.eval(v));
+                let s = mul(&AGX_INSET, exposed).map(agx_sigmoid_served);
                 mul(&agx_outset(), s).map(|v| {
                     lut[(v * DISPLAY_LUT_SIZE as f32 + 0.5).clamp(0.0, DISPLAY_LUT_SIZE as f32)
                         as usize]
@@ -263,17 +249,129 @@ impl Display {
             .zip(frame.rgb.par_chunks(4096))
             .zip(frame.alpha.par_chunks(4096))
             .for_each(|((o, px), a)| {
-                for ((o, p), &a) in o.chunks_exact_mut(channels).zip(px).zip(a) {
-                    if alpha {
-                        let straight = if a > 0.0 { p.map(|v| v / a) } else { [0.0; 3] };
-                        o[..3].copy_from_slice(&self.codes(straight));
-                        o[3] = (a.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                let straight = |p: &[f32; 3], a: f32| {
+                    if !alpha {
+                        *p
+                    } else if a > 0.0 {
+                        p.map(|v| v / a)
                     } else {
-                        o.copy_from_slice(&self.codes(*p));
+                        [0.0; 3]
+                    }
+                };
+                let mut done = 0;
+                #[cfg(target_arch = "x86_64")]
+                if self.curve == ToneCurve::Filmic {
+                    let quads = px.len() / 4;
+                    for q in 0..quads {
+                        let rgb: [[f32; 3]; 4] =
+                            std::array::from_fn(|k| straight(&px[4 * q + k], a[4 * q + k]));
+                        let codes = sse::filmic(self.scale, &rgb);
+                        for k in 0..4 {
+                            let o = &mut o[(4 * q + k) * channels..][..channels];
+                            o[..3].copy_from_slice(&codes[k]);
+                        }
+                    }
+                    done = quads * 4;
+                }
+                for i in done..px.len() {
+                    let o = &mut o[i * channels..][..channels];
+                    o[..3].copy_from_slice(&self.codes(straight(&px[i], a[i])));
+                }
+                if alpha {
+                    for (o, &a) in o.chunks_exact_mut(4).zip(a) {
+                        o[3] = (a.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
                     }
                 }
             });
         out
+    }
+}
+
+/// The filmic curve four pixels at a time in SSE2 (every x86-64 CPU has it): the served arithmetic
+/// of [`Display::codes`] in the same order, lane by lane.
+#[cfg(target_arch = "x86_64")]
+mod sse {
+    use std::arch::x86_64::*;
+
+    use super::*;
+
+    #[inline(always)]
+    pub(super) fn filmic(scale: f32, rgb: &[[f32; 3]; 4]) -> [[u8; 3]; 4] {
+        // SAFETY: SSE2 is part of x86-64; every load and store is of local arrays.
+        unsafe {
+            let k = _mm_set1_ps(scale);
+            let channel =
+                |c: usize| _mm_mul_ps(_mm_setr_ps(rgb[0][c], rgb[1][c], rgb[2][c], rgb[3][c]), k);
+            let exposed = [channel(0), channel(1), channel(2)];
+            let matrix = |m: &[[f32; 3]; 3], v: &[__m128; 3]| -> [__m128; 3] {
+                std::array::from_fn(|r| {
+                    _mm_add_ps(
+                        _mm_add_ps(
+                            _mm_mul_ps(_mm_set1_ps(m[r][0]), v[0]),
+                            _mm_mul_ps(_mm_set1_ps(m[r][1]), v[1]),
+                        ),
+                        _mm_mul_ps(_mm_set1_ps(m[r][2]), v[2]),
+                    )
+                })
+            };
+            let inset = matrix(&AGX_INSET, &exposed);
+            let sigmoid = inset.map(|x| sigmoid(x));
+            let outset = matrix(&agx_outset(), &sigmoid);
+            let lut = display_lut();
+            let mut codes = [[0u8; 3]; 4];
+            for (c, o) in outset.iter().enumerate() {
+                let v = _mm_add_ps(
+                    _mm_mul_ps(*o, _mm_set1_ps(DISPLAY_LUT_SIZE as f32)),
+                    _mm_set1_ps(0.5),
+                );
+                let v = _mm_min_ps(
+                    _mm_max_ps(v, _mm_setzero_ps()),
+                    _mm_set1_ps(DISPLAY_LUT_SIZE as f32),
+                );
+                let mut index = [0i32; 4];
+                _mm_storeu_si128(index.as_mut_ptr().cast(), _mm_cvttps_epi32(v));
+                for lane in 0..4 {
+                    codes[lane][c] = lut[index[lane] as usize];
+                }
+            }
+            codes
+        }
+    }
+
+    /// [`agx_sigmoid_served`] of four values.
+    #[inline(always)]
+    unsafe fn sigmoid(x: __m128) -> __m128 {
+        // max(NaN, m) is m, as f32::max.
+        let x = _mm_max_ps(x, _mm_set1_ps(1e-10));
+        let bits = _mm_castps_si128(x);
+        let exponent = _mm_sub_epi32(
+            _mm_and_si128(_mm_srli_epi32(bits, 23), _mm_set1_epi32(0xff)),
+            _mm_set1_epi32(127),
+        );
+        let mantissa = _mm_or_si128(
+            _mm_and_si128(bits, _mm_set1_epi32(0x7f_ffff)),
+            _mm_set1_epi32(0x3f80_0000),
+        );
+        let t = _mm_sub_ps(_mm_castsi128_ps(mantissa), _mm_set1_ps(1.0));
+        let horner = |coefficients: &[f32], t: __m128, tail: __m128| {
+            let mut p = _mm_set1_ps(coefficients[0]);
+            for &c in &coefficients[1..] {
+                p = _mm_add_ps(_mm_mul_ps(p, t), _mm_set1_ps(c));
+            }
+            _mm_add_ps(_mm_mul_ps(p, t), tail)
+        };
+        let c = LOG2_MANTISSA;
+        let reversed = [c[5], c[4], c[3], c[2], c[1], c[0]];
+        // (((c5 t + c4) t + … + c0) t + 0, then + exponent.
+        let p = horner(&reversed, t, _mm_setzero_ps());
+        let log2 = _mm_add_ps(_mm_cvtepi32_ps(exponent), p);
+        let t = _mm_mul_ps(
+            _mm_sub_ps(log2, _mm_set1_ps(AGX_MIN_EV)),
+            _mm_set1_ps(1.0 / (AGX_MAX_EV - AGX_MIN_EV)),
+        );
+        let t = _mm_min_ps(_mm_max_ps(t, _mm_setzero_ps()), _mm_set1_ps(1.0));
+        let s = AGX_SIGMOID;
+        horner(&s[..6], t, _mm_set1_ps(s[6]))
     }
 }
 
@@ -353,6 +451,51 @@ mod tests {
                             "{curve:?} {rgb:?}: {fast:?} vs {exact:?}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_sse_filmic_kernel_is_the_scalar_one() {
+        let d = Display {
+            curve: ToneCurve::Filmic,
+            scale: 0.73,
+        };
+        let mut state = 5u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            2f32.powf(-20.0 + 30.0 * ((state >> 8) as f32 / (1 << 24) as f32))
+        };
+        for _ in 0..20_000 {
+            let rgb: [[f32; 3]; 4] = std::array::from_fn(|_| [r(), r() * 0.1, r()]);
+            let fast = sse::filmic(d.scale, &rgb);
+            for k in 0..4 {
+                assert_eq!(fast[k], d.codes(rgb[k]), "{:?}", rgb[k]);
+            }
+        }
+        // Through the row function, with and without alpha: within a code of the exact curve.
+        let frame = Frame {
+            width: 7,
+            height: 3,
+            rgb: (0..21).map(|i| [0.01 * i as f32, 0.3, 2.0]).collect(),
+            alpha: (0..21).map(|i| (i % 4) as f32 / 3.0).collect(),
+        };
+        for alpha in [false, true] {
+            let bytes = d.to_srgb8(&frame, alpha);
+            let n = if alpha { 4 } else { 3 };
+            for (i, (p, &a)) in frame.rgb.iter().zip(&frame.alpha).enumerate() {
+                let straight = if !alpha {
+                    *p
+                } else if a > 0.0 {
+                    p.map(|v| v / a)
+                } else {
+                    [0.0; 3]
+                };
+                let want = d.codes_exact(straight);
+                for c in 0..3 {
+                    assert!(bytes[i * n + c].abs_diff(want[c]) <= 1, "{i} {alpha}");
                 }
             }
         }
