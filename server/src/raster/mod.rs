@@ -150,7 +150,8 @@ pub(crate) fn screen_triangles(
 }
 
 /// The columns `i` of triangle `t` covered by its samples at fixed-point `(SUBPIXEL·i + ox, y)`:
-/// for each edge, `E(i) = step·i + at0 ≥ 1` with `step = a·SUBPIXEL`, solved exactly.
+/// for each edge, `E(i) = step·i + at0 ≥ 1` with `step = a·SUBPIXEL`, solved exactly. Within the
+/// triangle's columns, or [`EMPTY_SPAN`].
 #[inline(always)]
 fn span(t: &ScreenTriangle, ox: i64, y: i64) -> (i64, i64) {
     let (mut lo, mut hi) = t.columns;
@@ -164,11 +165,18 @@ fn span(t: &ScreenTriangle, ox: i64, y: i64) -> (i64, i64) {
             // ⌊(at0 − 1) / −step⌋
             hi = hi.min((at0 - 1).div_euclid(-step));
         } else if at0 < 1 {
-            hi = lo - 1;
+            return EMPTY_SPAN;
         }
     }
-    (lo, hi)
+    if hi < lo {
+        EMPTY_SPAN
+    } else {
+        (lo, hi)
+    }
 }
+
+/// [`span`]'s answer for no sample: outside every column.
+const EMPTY_SPAN: (i64, i64) = (i64::MAX / 2, i64::MIN / 2);
 
 /// Rasterizes `mesh` with per-vertex `radiance` from `camera` (whose size sets the frame's), with
 /// `samples` per pixel.

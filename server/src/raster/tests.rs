@@ -374,3 +374,57 @@ fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
         );
     }
 }
+
+#[test]
+fn small_triangles_at_the_image_borders_match_the_reference() {
+    // Slivers and specks around every border, many with horizontal or vertical edges (a grid of
+    // quarter pixels makes them common): no sample row may stray outside the image, and coverage
+    // equals the reference's.
+    let cam = Camera {
+        origin: [0.0, 0.0, 1.0],
+        target: [0.0; 3],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 90.0,
+        width: 16,
+        height: 16,
+    };
+    let mut state = 99u32;
+    let mut r = |n: u32| {
+        state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+        (state >> 8) % n
+    };
+    // Film (px, py) to the plane z = 0 at depth 1: 8 pixels a unit.
+    let world = |px: f32, py: f32| [(px - 8.0) / 8.0, (8.0 - py) / 8.0, 0.0];
+    for _ in 0..3000 {
+        let corner = |r: &mut dyn FnMut(u32) -> u32| {
+            let edge = r(4);
+            let along = r(17 * 4) as f32 * 0.25 - 0.5;
+            let across = r(12) as f32 * 0.25 - 1.0;
+            match edge {
+                0 => (along, across),
+                1 => (along, 16.0 - across),
+                2 => (across, along),
+                _ => (16.0 - across, along),
+            }
+        };
+        let (x, y) = corner(&mut r);
+        let p = [
+            (x, y),
+            (x + r(9) as f32 * 0.25 - 1.0, y),
+            (x + r(9) as f32 * 0.25 - 1.0, y + r(9) as f32 * 0.25 - 1.0),
+        ];
+        let positions: Vec<[f32; 3]> = p.iter().map(|&(x, y)| world(x, y)).collect();
+        let radiance = [[1.0, 2.0, 3.0]; 3];
+        for triangles in [[[0u32, 1, 2]], [[0, 2, 1]]] {
+            let mesh = RasterMesh {
+                positions: &positions,
+                triangles: &triangles,
+            };
+            for samples in [Samples::One, Samples::Four] {
+                let fast = rasterize(mesh, &radiance, &cam, samples);
+                let slow = rasterize_reference(mesh, &radiance, &cam, samples);
+                assert_eq!(fast.alpha, slow.frame.alpha, "{p:?} {samples:?}");
+            }
+        }
+    }
+}
