@@ -41,6 +41,10 @@ pub enum Which {
     /// Interreflection on the demo scene with a grey and with a coloured ground: bake time, matrix
     /// sizes and relighting time against the direct-only bake, side by side.
     Bounces,
+    /// Vertex receivers refined uniformly (a finer ground grid) and adaptively (where neighbouring
+    /// vertices' transport differs), against the Mitsuba studio reference: vertices, bake time and
+    /// error, with the frames written to target/bench-out.
+    Refinement,
     /// A new environment rotation (projection, Haar transform, approximation) with the sample
     /// positions computed per call against precomputed ones, side by side, on every bundled map.
     Rotation,
@@ -68,6 +72,7 @@ pub fn run(which: Which) -> Result<()> {
             bench_bounces()?;
             bench_relight(100_000, BakeSettings::default().block_size)?;
             bench_rotation()?;
+            bench_refinement()?;
             bench_latency()?;
         }
         Which::Bake => bench_bake()?,
@@ -78,6 +83,7 @@ pub fn run(which: Which) -> Result<()> {
         Which::Approximation => bench_approximation()?,
         Which::Bounces => bench_bounces()?,
         Which::Rotation => bench_rotation()?,
+        Which::Refinement => bench_refinement()?,
         Which::Latency => bench_latency()?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
@@ -608,6 +614,116 @@ fn bench_approximation() -> Result<()> {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+/// The demo scene's vertex bakes, uniform (ground grid `g`) or adaptive (to `n` vertices), from the
+/// Mitsuba references' camera (the demo's front camera) at 256² under studio with every term, four
+/// samples a pixel: relative L2 against `tests/data/mitsuba` on the bunny and the ground.
+fn bench_refinement() -> Result<()> {
+    use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec};
+    use relight_server::render::{render_encoded, EnvironmentLibrary, FrameLimits};
+    println!("## vertex receivers: uniform against adaptive refinement (studio, 256², Mitsuba reference)");
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let data = root.join("tests/data/mitsuba");
+    let mask = |name: &str| -> Result<Vec<f32>> {
+        let img = exr::prelude::read_first_flat_layer_from_file(data.join("renders").join(name))?;
+        Ok(img.layer_data.channel_data.list[0]
+            .sample_data
+            .values_as_f32()
+            .collect())
+    };
+    let (bunny, ground) = (mask("mask_bunny.exr")?, mask("mask_ground.exr")?);
+    let reference =
+        relight_server::encode::read_exr(&data.join("renders/bunny_diffuse_studio_rot0.exr"))?;
+    let error = |ours: &[[f32; 3]], m: &[f32]| {
+        let (mut num, mut den) = (0f64, 0f64);
+        for ((t, r), &m) in ours.iter().zip(&reference.rgb).zip(m) {
+            if m >= 0.999 {
+                for c in 0..3 {
+                    num += (t[c] as f64 - r[c] as f64).powi(2);
+                    den += (r[c] as f64).powi(2);
+                }
+            }
+        }
+        (num / den).sqrt()
+    };
+    let envs = EnvironmentLibrary::from_dir(&root.join("scenes/assets/envs"))?;
+    let out_dir = root.join("target/bench-out");
+    std::fs::create_dir_all(&out_dir)?;
+    let text = std::fs::read_to_string(crate::demo_manifest())?;
+    println!("| receivers | vertices | bake s | bunny | ground |");
+    println!("|---|---|---|---|---|");
+    let cases: Vec<(u32, Option<u32>)> = [64, 96, 128, 192, 256]
+        .map(|g| (g, None))
+        .into_iter()
+        .chain([20_000, 25_000, 31_000, 46_000, 62_000].map(|n| (64, Some(n))))
+        .collect();
+    for (grid, adaptive) in cases {
+        let manifest = scenes::manifest::SceneManifest::parse(
+            &text.replace("subdivisions = 64", &format!("subdivisions = {grid}")),
+            crate::demo_manifest().parent().unwrap().to_path_buf(),
+            "bunny-demo",
+        )?;
+        let scene = Scene::from_manifest(manifest)?;
+        let settings = BakeSettings {
+            samples_per_texel: 2,
+            adaptive_vertices: adaptive,
+            ..BakeSettings::default()
+        };
+        let start = Instant::now();
+        let file = bake_quiet(&scene, &ReceiverSpec::Vertices, &settings)?;
+        let secs = start.elapsed().as_secs_f64();
+        let vertices = file.meta.receivers;
+        let scene = LoadedScene::cpu(file);
+        let spec = LightingSpec::Environment {
+            name: "studio".into(),
+            rotation_deg: 0.0,
+            exposure_ev: 0.0,
+            terms: 0,
+            weighting: Weighting::Area,
+        };
+        let view = ViewSpec::Preset {
+            name: "front".into(),
+            width: Some(256),
+            height: Some(256),
+        };
+        let render = |output: &OutputSpec| {
+            render_encoded(
+                &scene,
+                &spec,
+                Some(&view),
+                output,
+                &envs,
+                &FrameLimits::default(),
+            )
+            .map(|f| f.bytes)
+        };
+        let exr = out_dir.join("refinement.exr");
+        std::fs::write(
+            &exr,
+            render(&OutputSpec {
+                format: ImageFormat::Exr,
+                background: Background::Black,
+                ..OutputSpec::default()
+            })?,
+        )?;
+        let frame = relight_server::encode::read_exr(&exr)?;
+        let label = match adaptive {
+            None => format!("uniform, ground {}²", grid + 1),
+            Some(_) => "adaptive".to_string(),
+        };
+        std::fs::write(
+            out_dir.join(format!("refinement_{vertices}.png")),
+            render(&OutputSpec::default())?,
+        )?;
+        println!(
+            "| {label} | {vertices} | {secs:.1} | {:.4} | {:.4} |",
+            error(&frame.rgb, &bunny),
+            error(&frame.rgb, &ground)
+        );
+    }
+    println!();
+    Ok(())
 }
 
 /// Milliseconds per new rotation: direct sampling (each sample's direction mapped to the image with

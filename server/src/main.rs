@@ -65,6 +65,10 @@ struct BakeArgs {
     /// Store values as f32 or i16.
     #[arg(long, default_value = "i16", value_parser = parse_quantization)]
     quantization: Quantization,
+    /// Vertex receivers: refine the mesh where neighbouring vertices' transport differs (shadow
+    /// and light boundaries), up to this many vertices in all.
+    #[arg(long)]
+    adaptive_vertices: Option<u32>,
 }
 
 fn parse_quantization(s: &str) -> Result<Quantization, String> {
@@ -99,6 +103,7 @@ impl BakeArgs {
             truncation: self.truncation,
             indirect_truncation: self.indirect_truncation,
             quantization: self.quantization,
+            adaptive_vertices: self.adaptive_vertices,
             ..BakeSettings::default()
         }
     }
@@ -665,8 +670,10 @@ pub fn demo_manifest() -> PathBuf {
 
 fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
     let scene = Scene::load(&demo_manifest())?;
+    // Vertex receivers refined where shadows fall, to twice the scene's vertices.
     let settings = BakeSettings {
         samples_per_texel: 2,
+        adaptive_vertices: Some(2 * scene.mesh.positions.len() as u32),
         ..BakeSettings::default()
     };
     let path = cache.join("bunny-demo.vertices.rlt");
@@ -688,8 +695,9 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
         None => {
             let start = Instant::now();
             println!(
-                "baking {} vertices at {}² per face...",
+                "baking {} vertices, refined where shadows fall to {}, at {}² per face...",
                 scene.mesh.positions.len(),
+                settings.adaptive_vertices.unwrap_or(0),
                 settings.resolution
             );
             let f = run_bake(&scene, &ReceiverSpec::Vertices, &settings)?;

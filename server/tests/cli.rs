@@ -463,3 +463,34 @@ fn bake_with_coloured_bounces_takes_its_indirect_truncation() {
     assert!(stderr(&bad).contains("topk:K (K > 0)"), "{}", stderr(&bad));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn bake_refines_vertices_adaptively_up_to_the_budget() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-adaptive-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let out = dir.join("adaptive.rlt");
+    let stdout = bake_small(&scene, &out, &["--adaptive-vertices", "60"]);
+    assert!(stdout.contains("(60 receivers"), "{stdout}");
+    let file = scenes::transport::TransportFile::read(&out).unwrap();
+    assert_eq!(file.meta.bake.adaptive_vertices, Some(60));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    // Below the scene's own vertex count, or with interreflection: refused, saying why.
+    for (extra, message) in [
+        (&["--adaptive-vertices", "3"][..], "below the scene's"),
+        (
+            &["--adaptive-vertices", "60", "--bounces", "1"][..],
+            "adaptive vertices bake direct light only",
+        ),
+    ] {
+        let (scene, out) = (s(&scene), s(&out));
+        let mut args = vec!["bake", "--scene", &scene, "--resolution", "8"];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", &out]);
+        let bad = relight(&args);
+        assert!(!bad.status.success());
+        assert!(stderr(&bad).contains(message), "{}", stderr(&bad));
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -26,6 +26,13 @@ fn green_mean(v: &[[f32; 3]], mask: &[f32]) -> f64 {
         .sum()
 }
 
+/// Pixel transport of the reference camera for the reference scene, baked once for the tests
+/// that share it.
+fn reference_view() -> &'static scenes::TransportFile {
+    static FILE: std::sync::OnceLock<scenes::TransportFile> = std::sync::OnceLock::new();
+    FILE.get_or_init(|| bake_reference_view(&Scene::load(&data("mitsuba/scene.toml")).unwrap()))
+}
+
 /// Pixel transport of the reference camera: 32² basis, 4 rays per texel, 4 camera rays per pixel
 /// (box filter), untruncated and exact.
 fn bake_reference_view(scene: &Scene) -> scenes::TransportFile {
@@ -50,7 +57,7 @@ fn bake_reference_view(scene: &Scene) -> scenes::TransportFile {
 #[test]
 fn pixel_relighting_matches_mitsuba_references() {
     let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
-    let file = bake_reference_view(&scene);
+    let file = reference_view();
     let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
     let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
     // (config, env, rotation, bound on the bunny, bound on the ground)
@@ -70,7 +77,7 @@ fn pixel_relighting_matches_mitsuba_references() {
                 exposure_ev: 0.0,
             },
         );
-        let ours = server::relight(&file, &proj.exact()).unwrap();
+        let ours = server::relight(file, &proj.exact()).unwrap();
         let reference = read_exr(&data(&format!("mitsuba/renders/{config}.exr"))).unwrap();
         let eb = masked_relative_l2(&ours, &reference.rgb, &bunny);
         let eg = masked_relative_l2(&ours, &reference.rgb, &ground);
@@ -127,5 +134,115 @@ fn glossy_pixel_relighting_matches_mitsuba_reference() {
     assert!(
         eb < 0.06 && (mb - 1.0).abs() < 0.06,
         "bunny {eb}, mean ratio {mb}"
+    );
+}
+
+/// The studio reference's relative L2 error of a linear frame on the bunny and on the ground.
+fn studio_errors(rgb: &[[f32; 3]]) -> (f64, f64) {
+    let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
+    let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
+    let reference = read_exr(&data("mitsuba/renders/bunny_diffuse_studio_rot0.exr")).unwrap();
+    (
+        masked_relative_l2(rgb, &reference.rgb, &bunny),
+        masked_relative_l2(rgb, &reference.rgb, &ground),
+    )
+}
+
+/// The demo scene (the references' geometry, the bunny subdivided) as vertex receivers, baked as
+/// the demo bakes it (32², 2 rays per texel), its mesh refined adaptively to twice its vertices
+/// (as the demo does) or not; its frame from the references' camera at 256² under studio, all terms, four samples a
+/// pixel, over black: errors on the bunny and the ground, and the vertex count.
+fn vertex_frame_errors(adaptive: bool) -> (f64, f64, u32) {
+    use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec};
+    use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, LoadedScene};
+    let scene = Scene::load(&relight_tests::repo().join("scenes/demo/scene.toml")).unwrap();
+    let settings = BakeSettings {
+        samples_per_texel: 2,
+        adaptive_vertices: adaptive.then_some(2 * scene.mesh.positions.len() as u32),
+        ..BakeSettings::default()
+    };
+    let file = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let vertices = file.meta.receivers;
+    let envs =
+        EnvironmentLibrary::from_dir(&relight_tests::repo().join("scenes/assets/envs")).unwrap();
+    let output = OutputSpec {
+        format: ImageFormat::Exr,
+        background: Background::Black,
+        ..OutputSpec::default()
+    };
+    let exr = render_encoded(
+        &LoadedScene::cpu(file),
+        &LightingSpec::Environment {
+            name: "studio".into(),
+            rotation_deg: 0.0,
+            exposure_ev: 0.0,
+            terms: 0,
+            weighting: protocol::Weighting::Area,
+        },
+        Some(&ViewSpec::Preset {
+            name: "front".into(),
+            width: Some(256),
+            height: Some(256),
+        }),
+        &output,
+        &envs,
+        &FrameLimits::default(),
+    )
+    .unwrap()
+    .bytes;
+    let dir = std::env::temp_dir().join(format!(
+        "relight-vertex-{}-{adaptive:?}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("f.exr"), exr).unwrap();
+    let frame = read_exr(&dir.join("f.exr")).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let (eb, eg) = studio_errors(&frame.rgb);
+    (eb, eg, vertices)
+}
+
+/// Vertex receivers interpolate transport over triangles, so the demo's 65×65 ground grid blurs
+/// the studio's sharp shadows into a staircase: about 6% off the reference on the ground, against
+/// the pixel mode's 1.6% for the same view. Refining the mesh where neighbouring vertices'
+/// transport differs, to twice the demo's vertices, brings both the ground and the bunny within
+/// 1.5 times the pixel mode's error.
+#[test]
+fn adaptive_vertices_come_within_one_and_a_half_times_the_pixel_mode() {
+    let scene = Scene::load(&data("mitsuba/scene.toml")).unwrap();
+    let env = load_environment(
+        &scene
+            .manifest
+            .resolve(&scene.manifest.environments["studio"]),
+    )
+    .unwrap();
+    let file = reference_view();
+    let proj = ProjectedEnvironment::new(
+        &env.image,
+        file.transport.layout,
+        EnvironmentTransform::default(),
+    );
+    let (pb, pg) = studio_errors(&server::relight(file, &proj.exact()).unwrap());
+    let (ub, ug, uniform) = vertex_frame_errors(false);
+    let (ab, ag, adaptive) = vertex_frame_errors(true);
+    println!(
+        "studio, relative L2 on the bunny / ground: pixels {pb:.4} / {pg:.4}; \
+         {uniform} vertices {ub:.4} / {ug:.4}; {adaptive} adaptive vertices {ab:.4} / {ag:.4}"
+    );
+    assert!(adaptive <= 2 * uniform, "{adaptive} vertices for {uniform}");
+    // The bound matters: the unrefined mesh misses it on the ground.
+    assert!(
+        ug > 1.5 * pg,
+        "uniform ground {ug} already within 1.5 × {pg}"
+    );
+    assert!(
+        ab <= 1.5 * pb && ag <= 1.5 * pg,
+        "adaptive bunny {ab:.4} (pixels {pb:.4}), ground {ag:.4} (pixels {pg:.4})"
     );
 }

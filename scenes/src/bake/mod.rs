@@ -889,7 +889,14 @@ pub fn bake(
             settings.quantization,
         );
         return Ok(TransportFile {
-            meta: meta(scene, spec, settings, refined.positions.len(), start, refined.rays),
+            meta: meta(
+                scene,
+                spec,
+                settings,
+                refined.positions.len(),
+                start,
+                refined.rays,
+            ),
             geometry: ReceiverGeometry::Vertices {
                 positions: refined.positions,
                 normals: refined.normals,
