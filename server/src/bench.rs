@@ -744,31 +744,53 @@ fn bench_rotation() -> Result<()> {
             // The first call builds the sample positions (once per layout and image size).
             envs.projected(&name, layout, -1.0)?;
             let (mut direct, mut fast, mut worst) = (vec![], vec![], 0f64);
-            for i in 0..15 {
-                let rotation_deg = 7.3 * i as f32 + 0.1;
-                let transform = EnvironmentTransform {
-                    rotation_deg,
-                    exposure_ev: 0.0,
-                };
-                let start = Instant::now();
-                let cube = env.to_cubemap_supersampled(layout, transform, 0);
-                let coefficients = protocol::haar::forward_cubemap(layout, &cube.texels);
-                let a = protocol::lighting::approximate(
-                    layout,
-                    &coefficients,
-                    200,
-                    Weighting::Area,
-                    None,
-                )?;
-                direct.push(start.elapsed().as_secs_f64() * 1e3);
-                let start = Instant::now();
-                let p = envs.projected(&name, layout, rotation_deg)?;
-                let b = p.approximate(200, Weighting::Area, None)?;
-                fast.push(start.elapsed().as_secs_f64() * 1e3);
-                anyhow::ensure!(a.terms.len() == b.terms.len());
-                for (x, y) in cube.texels.iter().zip(&p.cubemap.texels) {
-                    for c in 0..3 {
-                        worst = worst.max(((x[c] - y[c]).abs() / x[c].abs().max(1e-3)) as f64);
+            // Whole loops of each method in turn (a frame after frame drag), twice: alternating
+            // single frames would hand the threaded path an idle second core to wake every time.
+            for round in 0..2 {
+                for i in 0..12 {
+                    let rotation_deg = 7.3 * (i + 12 * round) as f32 + 0.1;
+                    let start = Instant::now();
+                    let cube = env.to_cubemap_supersampled(
+                        layout,
+                        EnvironmentTransform {
+                            rotation_deg,
+                            exposure_ev: 0.0,
+                        },
+                        0,
+                    );
+                    let coefficients = protocol::haar::forward_cubemap(layout, &cube.texels);
+                    let a = protocol::lighting::approximate(
+                        layout,
+                        &coefficients,
+                        200,
+                        Weighting::Area,
+                        None,
+                    )?;
+                    direct.push(start.elapsed().as_secs_f64() * 1e3);
+                    anyhow::ensure!(a.terms.len() == 200);
+                }
+                for i in 0..12 {
+                    let rotation_deg = 7.3 * (i + 12 * round) as f32 + 0.1;
+                    let start = Instant::now();
+                    let p = envs.projected(&name, layout, rotation_deg)?;
+                    let b = p.approximate(200, Weighting::Area, None)?;
+                    fast.push(start.elapsed().as_secs_f64() * 1e3);
+                    anyhow::ensure!(b.terms.len() == 200);
+                    if i % 4 == 0 {
+                        let cube = env.to_cubemap_supersampled(
+                            layout,
+                            EnvironmentTransform {
+                                rotation_deg,
+                                exposure_ev: 0.0,
+                            },
+                            0,
+                        );
+                        for (x, y) in cube.texels.iter().zip(&p.cubemap.texels) {
+                            for c in 0..3 {
+                                worst =
+                                    worst.max(((x[c] - y[c]).abs() / x[c].abs().max(1e-3)) as f64);
+                            }
+                        }
                     }
                 }
             }

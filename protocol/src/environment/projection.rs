@@ -211,16 +211,25 @@ impl CubemapSampling {
                 *o = project_texel(t);
             }
         } else {
-            let chunk = count.div_ceil(threads);
-            std::thread::scope(|scope| {
-                for (i, part) in out.chunks_mut(chunk).enumerate() {
-                    let project_texel = &project_texel;
-                    scope.spawn(move || {
-                        for (j, o) in part.iter_mut().enumerate() {
-                            *o = project_texel(i * chunk + j);
-                        }
-                    });
+            // Small chunks handed out in turn to this thread and `threads − 1` helpers, so that a
+            // core that starts late or runs slow (a busy or descheduled one) takes fewer.
+            const CHUNK: usize = 256;
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let chunks: Vec<std::sync::Mutex<&mut [[f32; 3]]>> =
+                out.chunks_mut(CHUNK).map(std::sync::Mutex::new).collect();
+            let work = || loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(chunk) = chunks.get(k) else { break };
+                let mut chunk = chunk.lock().unwrap();
+                for (j, o) in chunk.iter_mut().enumerate() {
+                    *o = project_texel(k * CHUNK + j);
                 }
+            };
+            std::thread::scope(|scope| {
+                for _ in 1..threads {
+                    scope.spawn(work);
+                }
+                work();
             });
         }
         HaarCubemap {
