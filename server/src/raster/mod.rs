@@ -201,28 +201,41 @@ pub fn rasterize(
     }
     let mut rgb = vec![[0f32; 3]; w * h];
     let mut alpha = vec![0f32; w * h];
-    rgb.par_chunks_mut(w * BAND)
-        .zip(alpha.par_chunks_mut(w * BAND))
-        .zip(binned.par_iter())
-        .enumerate()
-        .for_each(|(band, ((rgb, alpha), tris))| {
-            let band = Band {
-                triangles: &triangles,
-                tris,
-                y0: (band * BAND) as i64,
-                width: w,
-            };
-            match samples {
-                Samples::One => band.rasterize::<1>(rgb, alpha),
-                Samples::Four => band.rasterize::<4>(rgb, alpha),
-            }
-        });
+    match samples {
+        Samples::One => rasterize_bands::<1>(&triangles, &binned, w, &mut rgb, &mut alpha),
+        Samples::Four => rasterize_bands::<4>(&triangles, &binned, w, &mut rgb, &mut alpha),
+    }
     Frame {
         width: camera.width,
         height: camera.height,
         rgb,
         alpha,
     }
+}
+
+/// Rasterizes every band in parallel with `N` samples a pixel. Each worker keeps one band's sample
+/// buffer for all the bands it takes: the resolve leaves it cleared for the next (a fresh buffer per
+/// band cost a megabyte of page faults and zeroing each at 1024²).
+fn rasterize_bands<const N: usize>(
+    triangles: &[ScreenTriangle],
+    binned: &[Vec<u32>],
+    w: usize,
+    rgb: &mut [[f32; 3]],
+    alpha: &mut [f32],
+) {
+    rgb.par_chunks_mut(w * BAND)
+        .zip(alpha.par_chunks_mut(w * BAND))
+        .zip(binned.par_iter())
+        .enumerate()
+        .for_each_init(Vec::new, |scratch, (band, ((rgb, alpha), tris))| {
+            let band = Band {
+                triangles,
+                tris,
+                y0: (band * BAND) as i64,
+                width: w,
+            };
+            band.rasterize::<N>(rgb, alpha, scratch);
+        });
 }
 
 /// The `N` samples of one pixel, each with the nearest surface's 1 / view depth so far (0: none)
@@ -351,8 +364,14 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// Rasterizes the band with the `N`-sample pattern into its rows of `rgb` and `alpha`.
-    fn rasterize<const N: usize>(&self, rgb: &mut [[f32; 3]], alpha: &mut [f32]) {
+    /// Rasterizes the band with the `N`-sample pattern into its rows of `rgb` and `alpha`, with
+    /// `scratch` as the sample buffer (cleared on entry, left cleared).
+    fn rasterize<const N: usize>(
+        &self,
+        rgb: &mut [[f32; 3]],
+        alpha: &mut [f32],
+        scratch: &mut Vec<PixelSamples<N>>,
+    ) {
         let positions: [[f32; 2]; N] = match N {
             1 => std::array::from_fn(|s| Samples::One.positions()[s]),
             _ => std::array::from_fn(|s| Samples::Four.positions()[s]),
@@ -366,7 +385,10 @@ impl Band<'_> {
             q: [0.0; N],
             rgb: [[0.0; N]; 3],
         };
-        let mut pixels = vec![empty; rows * w];
+        if scratch.len() < rows * w {
+            scratch.resize(rows * w, empty);
+        }
+        let pixels = &mut scratch[..rows * w];
         for &k in self.tris {
             let t = &self.triangles[k as usize];
             let interp = Interpolation::of(t);
@@ -415,9 +437,10 @@ impl Band<'_> {
         // Resolve: the mean of the samples, uncovered ones counting as zero (their radiance is
         // still the zero it started as).
         let scale = 1.0 / N as f32;
-        for ((out, a), px) in rgb.iter_mut().zip(alpha.iter_mut()).zip(&pixels) {
+        for ((out, a), px) in rgb.iter_mut().zip(alpha.iter_mut()).zip(pixels.iter_mut()) {
             *out = px.rgb.map(|c| c.iter().sum::<f32>() * scale);
             *a = px.q.iter().filter(|&&q| q > 0.0).count() as f32 * scale;
+            *px = empty;
         }
     }
 }
