@@ -670,9 +670,12 @@ pub fn demo_manifest() -> PathBuf {
 
 fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
     let scene = Scene::load(&demo_manifest())?;
-    // Vertex receivers refined where shadows fall, to twice the scene's vertices.
+    // Vertex receivers refined where shadows fall, to twice the scene's vertices, one ray per
+    // texel: the frame from the reference camera is within 1.5 times the pixel mode's error of
+    // the Mitsuba reference (tests/tests/mitsuba.rs bakes the same), and the bake takes about as
+    // long as the unrefined one at two rays did, so that the first run stays under five minutes.
     let settings = BakeSettings {
-        samples_per_texel: 2,
+        samples_per_texel: 1,
         adaptive_vertices: Some(2 * scene.mesh.positions.len() as u32),
         ..BakeSettings::default()
     };

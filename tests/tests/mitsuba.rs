@@ -149,7 +149,7 @@ fn studio_errors(rgb: &[[f32; 3]]) -> (f64, f64) {
 }
 
 /// The demo scene (the references' geometry, the bunny subdivided) as vertex receivers, baked as
-/// the demo bakes it (32², 2 rays per texel), its mesh refined adaptively to twice its vertices
+/// the demo bakes it (32², 1 ray per texel), its mesh refined adaptively to twice its vertices
 /// (as the demo does) or not; its frame from the references' camera at 256² under studio, all terms, four samples a
 /// pixel, over black: errors on the bunny and the ground, and the vertex count.
 fn vertex_frame_errors(adaptive: bool) -> (f64, f64, u32) {
@@ -157,7 +157,7 @@ fn vertex_frame_errors(adaptive: bool) -> (f64, f64, u32) {
     use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, LoadedScene};
     let scene = Scene::load(&relight_tests::repo().join("scenes/demo/scene.toml")).unwrap();
     let settings = BakeSettings {
-        samples_per_texel: 2,
+        samples_per_texel: 1,
         adaptive_vertices: adaptive.then_some(2 * scene.mesh.positions.len() as u32),
         ..BakeSettings::default()
     };
