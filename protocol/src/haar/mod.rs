@@ -32,6 +32,8 @@
 //!
 //! Level `l` occupies the locals `4^l .. 4^(l+1)`, so indices are dense: `0 .. 6 N²`.
 
+pub mod triple;
+
 use crate::cubemap::{CubeFace, CubemapLayout};
 
 /// Which of the three 2D Haar wavelets (or the scaling function).
