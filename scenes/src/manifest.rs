@@ -27,6 +27,18 @@
 //! type = "rough_plastic"                 # GGX coat over a diffuse base (Mitsuba's roughplastic)
 //! alpha = 0.2
 //!
+//! [materials.gold]
+//! type = "rough_conductor"               # GGX conductor (Mitsuba's roughconductor)
+//! alpha = 0.1
+//! eta = [0.143, 0.374, 1.442]            # optional complex IOR per channel; without it F = 1
+//! k = [3.983, 2.385, 1.603]
+//!
+//! [materials.shiny]
+//! type = "phong"                         # normalized Phong, lobe about the mirror direction
+//! exponent = 50.0
+//! specular_reflectance = [0.5, 0.5, 0.5]
+//! diffuse_reflectance = [0.3, 0.3, 0.3]
+//!
 //! [cameras.front]
 //! origin = [0.0, 0.6, 2.6]
 //! target = [0.0, 0.0, 0.0]

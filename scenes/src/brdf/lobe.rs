@@ -1,0 +1,409 @@
+//! BRDFs parameterized by the reflection direction, as the triple-product mode needs them.
+//!
+//! The triple-product mode tabulates a BRDF in the **global frame** as a function of the incident
+//! direction for each of a grid of reflection directions `r` (the view mirrored about the normal),
+//! as Ng et al. 2004 do for Phong. That is exact for lobes symmetric about `r` and costs a 2D table
+//! instead of a 4D one (normal × view). Every material here is written as
+//!
+//! ```text
+//! f(ω_i, ω_o) ≈ s(μ_o) · lobe(ω_i · r) + d(μ_o)        (μ_o = n · ω_o, RGB s and d)
+//! ```
+//!
+//! * `lobe` is the material's lobe in the configuration where the normal, the view and `r`
+//!   coincide (normal incidence), a function of the angle to `r` only, so one table row per `r`
+//!   serves every normal;
+//! * `s(μ_o)` (RGB) scales it so that the lobe's directional albedo `∫ s · lobe · max(n · ω_i, 0) dω_i`
+//!   equals the true specular part's `∫ f_spec cos θ_i dω_i` at every view elevation: under uniform
+//!   light the approximation is exact, and the Fresnel, shadowing-masking and normalization changes
+//!   with elevation (and a conductor's colour shift) are kept;
+//! * `d(μ_o)` (RGB) is the view-dependent weight of a diffuse part constant in `ω_i`, which the
+//!   triple product turns into the wavelet mode's dot product of lighting and visibility.
+//!
+//! The cosine `max(n · ω_i, 0)` and the texel's solid angle are **not** here: they live with the
+//! visibility (the triple-product mode's per-vertex rows are `∫_texel V cos dω`, the wavelet mode's
+//! diffuse transport without its BRDF), because the BRDF table is indexed by `r` alone and the
+//! cosine depends on the normal; the visibility row is per vertex and knows it. The one-sidedness of
+//! every BRDF (zero below the normal's horizon) comes from that cosine too.
+//!
+//! What this costs: Phong is exact (its lobe is symmetric about `r`). GGX lobes (the rough
+//! conductor and the rough plastic's coat) are not: at grazing views the true lobe stretches and
+//! leans off the mirror direction, which a lobe of the angle to `r` cannot do. The rough plastic's
+//! diffuse base has the coat's transmittance `T(μ_i)` in it, which is replaced by its
+//! cosine-weighted mean (exact albedo, flat in `ω_i`). [`parameterization_error`] measures both.
+
+use super::{Brdf, Material};
+use glam::Vec3;
+
+/// View elevations tabulated for `s` and `d`: `μ_o = i / (VIEW_BINS − 1)`.
+pub const VIEW_BINS: usize = 32;
+
+/// The lobe's shape, a function of the cosine to the reflection direction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LobeShape {
+    /// No specular lobe (Lambertian).
+    None,
+    /// `(s + 2) / (2π) · c^s`.
+    Phong {
+        /// Exponent `s`.
+        exponent: f32,
+    },
+    /// GGX at normal incidence: `F(h · ω_i) D(h) G₁(c) / (4c)`, `h` halfway between `ω_i` and `r`;
+    /// `F` the dielectric Fresnel term of `eta` (the rough plastic's coat), or 1 (a conductor's
+    /// Fresnel term, coloured, is in `s`).
+    Ggx {
+        /// GGX α.
+        alpha: f32,
+        /// Dielectric coat's relative index of refraction, if any.
+        coat_eta: Option<f32>,
+    },
+}
+
+impl LobeShape {
+    /// The lobe (sr⁻¹) at cosine `c = ω_i · r`; zero for `c ≤ 0`.
+    #[inline]
+    pub fn value(self, c: f32) -> f32 {
+        if c <= 0.0 {
+            return 0.0;
+        }
+        match self {
+            LobeShape::None => 0.0,
+            LobeShape::Phong { exponent } => {
+                (exponent + 2.0) / (2.0 * std::f32::consts::PI) * c.powf(exponent)
+            }
+            LobeShape::Ggx { alpha, coat_eta } => {
+                let ch = (0.5 * (1.0 + c)).sqrt();
+                let f = coat_eta.map_or(1.0, |eta| super::fresnel_dielectric(ch, eta));
+                f * super::ggx_d(ch, alpha) * super::smith_g1(c, alpha) / (4.0 * c)
+            }
+        }
+    }
+}
+
+/// A material in the reflection parameterization: lobe, lobe scale and diffuse weight.
+#[derive(Clone, Debug)]
+pub struct ReflectionBrdf {
+    /// The lobe.
+    pub shape: LobeShape,
+    /// `s(μ_o)` at the [`VIEW_BINS`] elevations.
+    pub lobe_scale: Vec<[f32; 3]>,
+    /// `d(μ_o)` (sr⁻¹) at the [`VIEW_BINS`] elevations.
+    pub diffuse: Vec<[f32; 3]>,
+}
+
+fn bin_cosine(i: usize) -> f32 {
+    (i as f32 / (VIEW_BINS - 1) as f32).max(1e-3)
+}
+
+/// A view at cosine `mu` to +Z in the xz-plane, and its mirror direction.
+fn view_and_mirror(mu: f32) -> (Vec3, Vec3) {
+    let s = (1.0 - mu * mu).max(0.0).sqrt();
+    (Vec3::new(s, 0.0, mu), Vec3::new(-s, 0.0, mu))
+}
+
+/// `∫ g(ω) dω` over the sphere, midpoint rule in a frame whose pole is `axis` (`nt` steps in the
+/// angle to `axis`, `np` around it): fine where lobes about `axis` are peaked.
+fn sphere_integral_about(axis: Vec3, nt: u32, np: u32, g: impl Fn(Vec3) -> [f32; 3]) -> [f64; 3] {
+    let (t, b) = axis.any_orthonormal_pair();
+    let dt = std::f64::consts::PI / nt as f64;
+    let dp = 2.0 * std::f64::consts::PI / np as f64;
+    let mut sum = [0.0f64; 3];
+    for it in 0..nt {
+        let theta = (it as f64 + 0.5) * dt;
+        let (st, ct) = theta.sin_cos();
+        let mut ring = [0.0f64; 3];
+        for ip in 0..np {
+            let phi = (ip as f64 + 0.5) * dp;
+            let w =
+                (axis * ct as f32) + (t * (st * phi.cos()) as f32) + (b * (st * phi.sin()) as f32);
+            let v = g(w);
+            for c in 0..3 {
+                ring[c] += v[c] as f64;
+            }
+        }
+        for c in 0..3 {
+            sum[c] += ring[c] * st * dt * dp;
+        }
+    }
+    sum
+}
+
+/// The true RGB BRDF's specular part (sr⁻¹) in the local frame (normal +Z), for the lobe scale.
+fn true_specular(brdf: &Brdf, wi: Vec3, wo: Vec3) -> [f32; 3] {
+    let (ci, co) = (wi.z, wo.z);
+    if ci <= 0.0 || co <= 0.0 {
+        return [0.0; 3];
+    }
+    match brdf {
+        Brdf::Lambertian => [0.0; 3],
+        Brdf::Phong(p) => {
+            let lobe = p.lobe((2.0 * co * Vec3::Z - wo).dot(wi));
+            p.rgb[1].map(|k| k * lobe)
+        }
+        Brdf::RoughConductor(c) => c.eval_rgb(Vec3::Z, wi, wo, ci, co),
+        Brdf::RoughPlastic(p) => [p.specular_part(Vec3::Z, wi, wo, ci, co); 3],
+    }
+}
+
+impl ReflectionBrdf {
+    /// The reflection parameterization of `material` (lobe scales by numerical integration).
+    pub fn new(material: &Material) -> Self {
+        let brdf = Brdf::new(material);
+        let shape = match &brdf {
+            Brdf::Lambertian => LobeShape::None,
+            Brdf::Phong(p) => LobeShape::Phong {
+                exponent: p.exponent,
+            },
+            Brdf::RoughConductor(c) => LobeShape::Ggx {
+                alpha: c.alpha,
+                coat_eta: None,
+            },
+            Brdf::RoughPlastic(p) => LobeShape::Ggx {
+                alpha: p.alpha,
+                coat_eta: Some(p.eta),
+            },
+        };
+        let diffuse = (0..VIEW_BINS)
+            .map(|i| {
+                let mu = bin_cosine(i);
+                match (&brdf, material) {
+                    (Brdf::Lambertian, Material::Lambertian { albedo }) => {
+                        albedo.map(|a| a * std::f32::consts::FRAC_1_PI)
+                    }
+                    (Brdf::Phong(p), _) => p.rgb[0].map(|k| k * std::f32::consts::FRAC_1_PI),
+                    (Brdf::RoughPlastic(p), _) => [p.diffuse_part_flat(mu); 3],
+                    _ => [0.0; 3],
+                }
+            })
+            .collect();
+        let lobe_scale = (0..VIEW_BINS)
+            .map(|i| {
+                if shape == LobeShape::None {
+                    return [0.0; 3];
+                }
+                let mu = bin_cosine(i);
+                let (wo, r) = view_and_mirror(mu);
+                let (nt, np) = (768, 256);
+                let truth = sphere_integral_about(r, nt, np, |wi| {
+                    true_specular(&brdf, wi, wo).map(|f| f * wi.z.max(0.0))
+                });
+                let lobe = sphere_integral_about(r, nt, np, |wi| {
+                    [shape.value(wi.dot(r)) * wi.z.max(0.0); 3]
+                });
+                truth.map(|t| {
+                    if lobe[0] > 0.0 {
+                        (t / lobe[0]) as f32
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        Self {
+            shape,
+            lobe_scale,
+            diffuse,
+        }
+    }
+
+    /// `(s(μ_o), d(μ_o))`, linearly interpolated between the tabulated elevations.
+    pub fn weights(&self, mu_o: f32) -> ([f32; 3], [f32; 3]) {
+        let x = mu_o.clamp(0.0, 1.0) * (VIEW_BINS - 1) as f32;
+        let i = (x as usize).min(VIEW_BINS - 2);
+        let t = x - i as f32;
+        let lerp = |v: &[[f32; 3]]| std::array::from_fn(|c| v[i][c] * (1.0 - t) + v[i + 1][c] * t);
+        (lerp(&self.lobe_scale), lerp(&self.diffuse))
+    }
+
+    /// The approximate BRDF (sr⁻¹, RGB) this parameterization stands for, for unit `n`, `wi`, `wo`;
+    /// zero below the hemisphere, as the true one.
+    pub fn eval_rgb(&self, n: Vec3, wi: Vec3, wo: Vec3) -> [f32; 3] {
+        let (ci, co) = (n.dot(wi), n.dot(wo));
+        if ci <= 0.0 || co <= 0.0 {
+            return [0.0; 3];
+        }
+        let r = 2.0 * co * n - wo;
+        let (s, d) = self.weights(co);
+        let lobe = self.shape.value(r.dot(wi));
+        std::array::from_fn(|c| s[c] * lobe + d[c])
+    }
+}
+
+/// The true BRDF of `material` as RGB (sr⁻¹), for comparisons with [`ReflectionBrdf::eval_rgb`].
+pub fn true_brdf_rgb(material: &Material, brdf: &Brdf, n: Vec3, wi: Vec3, wo: Vec3) -> [f32; 3] {
+    let (ci, co) = (n.dot(wi), n.dot(wo));
+    if ci <= 0.0 || co <= 0.0 {
+        return [0.0; 3];
+    }
+    match (brdf, material) {
+        (Brdf::Lambertian, Material::Lambertian { albedo }) => {
+            albedo.map(|a| a * std::f32::consts::FRAC_1_PI)
+        }
+        (Brdf::Phong(p), _) => p.eval_rgb(n, wi, wo),
+        (Brdf::RoughConductor(c), _) => c.eval_rgb(n, wi, wo, ci, co),
+        (Brdf::RoughPlastic(p), _) => [p.eval(n, wi, wo, ci, co); 3],
+        _ => unreachable!("Brdf::new of the same material"),
+    }
+}
+
+/// Relative error of the reflection parameterization at view elevation `mu_o`: the reflected
+/// radiance under a single small light (a cone of half-angle `light_radius` rad), over the directions
+/// `ω_i` of the light's centre, as an L2 norm weighted by `cos θ_i`:
+/// `√(∫ (f̃ − f)² cos dω / ∫ f² cos dω)` for the BRDFs blurred by the light, channel-summed. A
+/// point light (radius 0) compares the BRDFs themselves, which for sharp lobes counts what no
+/// texel-resolution map can show; the light of one texel of the lighting cubemap is the fair scale.
+pub fn parameterization_error(material: &Material, mu_o: f32, light_radius: f32) -> f64 {
+    let brdf = Brdf::new(material);
+    let approx = ReflectionBrdf::new(material);
+    let (wo, r) = view_and_mirror(mu_o);
+    // Blur by averaging over a fixed set of offsets within the cone.
+    let offsets: Vec<Vec3> = if light_radius > 0.0 {
+        let rings = 4;
+        let mut v = vec![Vec3::ZERO];
+        for ring in 1..=rings {
+            let rad = light_radius * ring as f32 / rings as f32;
+            let count = 6 * ring;
+            for k in 0..count {
+                let phi = 2.0 * std::f32::consts::PI * k as f32 / count as f32;
+                v.push(Vec3::new(rad * phi.cos(), rad * phi.sin(), 0.0));
+            }
+        }
+        v
+    } else {
+        vec![Vec3::ZERO]
+    };
+    let sums = sphere_integral_about(r, 512, 256, |wi| {
+        if wi.z <= 0.0 {
+            return [0.0; 3];
+        }
+        let (t, b) = wi.any_orthonormal_pair();
+        let mut fa = [0.0f32; 3];
+        let mut ft = [0.0f32; 3];
+        for o in &offsets {
+            let w = (wi + t * o.x + b * o.y).normalize();
+            let a = approx.eval_rgb(Vec3::Z, w, wo);
+            let f = true_brdf_rgb(material, &brdf, Vec3::Z, w, wo);
+            for c in 0..3 {
+                fa[c] += a[c];
+                ft[c] += f[c];
+            }
+        }
+        let d2: f32 = (0..3).map(|c| (fa[c] - ft[c]).powi(2)).sum();
+        let t2: f32 = ft.iter().map(|v| v * v).sum();
+        [d2 * wi.z, t2 * wi.z, 0.0]
+    });
+    (sums[0] / sums[1].max(1e-30)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ggx(alpha: f32) -> Material {
+        Material::RoughConductor {
+            alpha,
+            specular_reflectance: [0.9, 0.7, 0.5],
+            eta: Some([0.143, 0.374, 1.442]),
+            k: Some([3.983, 2.385, 1.603]),
+        }
+    }
+
+    fn plastic(alpha: f32) -> Material {
+        Material::RoughPlastic {
+            alpha,
+            int_ior: 1.49,
+            diffuse_reflectance: 0.5,
+            specular_reflectance: 1.0,
+        }
+    }
+
+    fn phong(exponent: f32) -> Material {
+        Material::Phong {
+            exponent,
+            specular_reflectance: [0.6, 0.5, 0.4],
+            diffuse_reflectance: [0.2, 0.3, 0.4],
+        }
+    }
+
+    /// `∫ f cos dω_i` of the true and of the approximate BRDF.
+    fn albedos(m: &Material, mu: f32) -> ([f64; 3], [f64; 3]) {
+        let brdf = Brdf::new(m);
+        let approx = ReflectionBrdf::new(m);
+        let (wo, r) = view_and_mirror(mu);
+        let t = sphere_integral_about(r, 768, 256, |wi| {
+            true_brdf_rgb(m, &brdf, Vec3::Z, wi, wo).map(|f| f * wi.z.max(0.0))
+        });
+        let a = sphere_integral_about(r, 768, 256, |wi| {
+            approx.eval_rgb(Vec3::Z, wi, wo).map(|f| f * wi.z.max(0.0))
+        });
+        (t, a)
+    }
+
+    #[test]
+    fn uniform_light_is_reflected_exactly() {
+        // At the tabulated elevations the lobe scale makes the albedo exact; between them it is
+        // interpolated (checked at a bin's middle to 1%).
+        for m in [ggx(0.05), ggx(0.3), plastic(0.2), phong(50.0)] {
+            for (mu, tol) in [
+                (1.0f32, 2e-3),
+                (0.5 + 0.5 / 31.0, 1e-2),
+                (19.0 / 31.0, 2e-3),
+            ] {
+                let (t, a) = albedos(&m, mu);
+                for c in 0..3 {
+                    assert!(
+                        (a[c] / t[c] - 1.0).abs() < tol,
+                        "{m:?} mu {mu} channel {c}: approx {} true {}",
+                        a[c],
+                        t[c]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn phong_is_exact_and_ggx_is_exact_at_normal_incidence() {
+        for mu in [1.0f32, 0.6, 0.2] {
+            let e = parameterization_error(&phong(100.0), mu, 0.0);
+            assert!(e < 1e-3, "phong at mu {mu}: {e}");
+        }
+        // At normal incidence the canonical GGX lobe is the true one up to the Fresnel term's
+        // angle (a conductor's Fresnel moves little near the mirror direction).
+        for alpha in [0.05f32, 0.2, 0.8] {
+            let e = parameterization_error(&ggx(alpha), 1.0, 0.0);
+            assert!(e < 0.02, "ggx {alpha} at normal incidence: {e}");
+        }
+    }
+
+    /// The table the docs quote: the reflection parameterization's error against the true BRDF
+    /// under a light one 6×32×32 texel across, by view elevation; bounded where it is small.
+    #[test]
+    fn parameterization_error_by_view_elevation() {
+        let texel = 0.5 * std::f32::consts::FRAC_PI_2 / 32.0;
+        let mut table = String::new();
+        for (name, m) in [
+            ("ggx 0.05", ggx(0.05)),
+            ("ggx 0.1", ggx(0.1)),
+            ("ggx 0.2", ggx(0.2)),
+            ("ggx 0.4", ggx(0.4)),
+            ("ggx 0.8", ggx(0.8)),
+            ("rough_plastic 0.2", plastic(0.2)),
+            ("phong 30", phong(30.0)),
+        ] {
+            let errors: Vec<f64> = [1.0f32, 0.7, 0.4, 0.15]
+                .iter()
+                .map(|&mu| parameterization_error(&m, mu, texel))
+                .collect();
+            table += &format!(
+                "{name:18} {:?}\n",
+                errors.iter().map(|e| format!("{e:.4}")).collect::<Vec<_>>()
+            );
+            assert!(errors[0] < 0.1, "{name} at normal incidence: {errors:?}");
+            assert!(
+                errors.iter().all(|e| e.is_finite() && *e < 1.0),
+                "{name}: {errors:?}"
+            );
+        }
+        eprintln!("{table}");
+    }
+}
