@@ -168,30 +168,31 @@ impl CubemapLayout {
 
     /// [`Self::texel_of_direction`] of a double-precision direction.
     pub fn texel_of_direction_f64(self, d: [f64; 3]) -> usize {
-        let [x, y, z] = d;
-        let (ax, ay, az) = (x.abs(), y.abs(), z.abs());
-        // (face, a, b) by inverting the face table.
-        let (face, a, b) = if ax >= ay && ax >= az {
-            if x > 0.0 {
-                (CubeFace::PosX, -z / ax, -y / ax)
-            } else {
-                (CubeFace::NegX, z / ax, -y / ax)
-            }
-        } else if ay >= az {
-            if y > 0.0 {
-                (CubeFace::PosY, x / ay, z / ay)
-            } else {
-                (CubeFace::NegY, x / ay, -z / ay)
-            }
-        } else if z > 0.0 {
-            (CubeFace::PosZ, x / az, -y / az)
-        } else {
-            (CubeFace::NegZ, -x / az, -y / az)
-        };
+        let (face, a, b) = face_coords_of_direction(d);
         let n = self.resolution as f64;
         let to_texel =
             |c: f64| (((c + 1.0) * 0.5 * n).floor() as i64).clamp(0, n as i64 - 1) as u32;
         self.texel_index(face, to_texel(a), to_texel(b))
+    }
+
+    /// The four texels whose centres surround direction `d` on its face, with bilinear weights
+    /// (summing to 1). At a face's border the lookup clamps to the border texels of the same face:
+    /// it never crosses to a neighbouring face.
+    pub fn bilinear_texels(self, d: Vec3) -> [(usize, f32); 4] {
+        let (face, a, b) = face_coords_of_direction([d.x as f64, d.y as f64, d.z as f64]);
+        let n = self.resolution as f64;
+        let split = |c: f64| {
+            let x = ((c + 1.0) * 0.5 * n - 0.5).clamp(0.0, n - 1.0);
+            let i = (x.floor() as u32).min(self.resolution - 2);
+            (i, (x - i as f64) as f32)
+        };
+        let ((s, fs), (t, ft)) = (split(a), split(b));
+        [
+            (self.texel_index(face, s, t), (1.0 - fs) * (1.0 - ft)),
+            (self.texel_index(face, s + 1, t), fs * (1.0 - ft)),
+            (self.texel_index(face, s, t + 1), (1.0 - fs) * ft),
+            (self.texel_index(face, s + 1, t + 1), fs * ft),
+        ]
     }
 
     /// Solid angles of every texel, in texel order.
@@ -199,6 +200,30 @@ impl CubemapLayout {
         (0..self.texel_count())
             .map(|i| self.texel_solid_angle(i))
             .collect()
+    }
+}
+
+/// The face of a non-zero direction and its face coordinates `(a, b)` in [−1, 1]² (the inverse of
+/// [`CubeFace::direction`]).
+pub fn face_coords_of_direction(d: [f64; 3]) -> (CubeFace, f64, f64) {
+    let [x, y, z] = d;
+    let (ax, ay, az) = (x.abs(), y.abs(), z.abs());
+    if ax >= ay && ax >= az {
+        if x > 0.0 {
+            (CubeFace::PosX, -z / ax, -y / ax)
+        } else {
+            (CubeFace::NegX, z / ax, -y / ax)
+        }
+    } else if ay >= az {
+        if y > 0.0 {
+            (CubeFace::PosY, x / ay, z / ay)
+        } else {
+            (CubeFace::NegY, x / ay, -z / ay)
+        }
+    } else if z > 0.0 {
+        (CubeFace::PosZ, x / az, -y / az)
+    } else {
+        (CubeFace::NegZ, -x / az, -y / az)
     }
 }
 
@@ -301,5 +326,32 @@ mod tests {
         // Row 0 of +Y lies towards -Z; row 0 of the side faces lies towards +Y.
         assert!(l.texel_direction(l.texel_index(CubeFace::PosY, 4, 0)).z < -0.5);
         assert!(l.texel_direction(l.texel_index(CubeFace::PosZ, 4, 0)).y > 0.5);
+    }
+
+    #[test]
+    fn bilinear_texels_hit_centres_and_interpolate_within_the_face() {
+        let layout = CubemapLayout::new(16).unwrap();
+        for index in [0usize, 17, 200, 1000, 1535] {
+            let w = layout.bilinear_texels(layout.texel_direction(index));
+            let at: f32 = w.iter().filter(|e| e.0 == index).map(|e| e.1).sum();
+            assert!((at - 1.0).abs() < 1e-5, "texel {index}: {w:?}");
+        }
+        // Halfway between two centres of a face: half each.
+        let a = layout.face_coords(3, 5, 1.0, 0.5);
+        let d = CubeFace::PosZ.direction(a.0, a.1);
+        let w = layout.bilinear_texels(Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32));
+        let left = layout.texel_index(CubeFace::PosZ, 3, 5);
+        let right = layout.texel_index(CubeFace::PosZ, 4, 5);
+        for (t, expect) in [(left, 0.5f32), (right, 0.5)] {
+            let got: f32 = w.iter().filter(|e| e.0 == t).map(|e| e.1).sum();
+            assert!((got - expect).abs() < 1e-5, "{w:?}");
+        }
+        // Beyond the outermost centre it clamps to the border texel of the same face.
+        let d = CubeFace::PosZ.direction(0.999, 0.0);
+        let w = layout.bilinear_texels(Vec3::new(d[0] as f32, d[1] as f32, d[2] as f32));
+        assert!(w
+            .iter()
+            .all(|e| e.1 == 0.0 || layout.texel_coords(e.0).0 == CubeFace::PosZ));
+        assert!((w.iter().map(|e| e.1).sum::<f32>() - 1.0).abs() < 1e-6);
     }
 }

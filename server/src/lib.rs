@@ -19,6 +19,7 @@ pub mod reference;
 pub mod render;
 pub mod session;
 pub mod tonemap;
+pub mod triple;
 
 pub use evaluate::{relight, RelightError};
 pub use raster::{Frame, RasterMesh};

@@ -4,6 +4,7 @@
 //! shading-normal hemisphere. Values are in sr⁻¹ (a Lambertian surface of albedo ρ has BRDF ρ/π).
 
 pub mod lobe;
+pub mod table;
 
 use serde::{Deserialize, Serialize};
 

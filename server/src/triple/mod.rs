@@ -1,0 +1,359 @@
+//! The triple-product mode on the CPU: lighting × visibility × BRDF per vertex, for any view and any
+//! material of a family, without rebaking (Ng, Ramamoorthi and Hanrahan 2004).
+//!
+//! Per vertex `v` with reflection direction `r_v` (the view mirrored about its normal) and view
+//! cosine `μ_v`, the exit radiance is (see [`scenes::brdf::lobe`] for the BRDF's form and
+//! [`scenes::visibility`] for the rows)
+//!
+//! ```text
+//! B_v = s(μ_v) ⊙ Σ_t L(t) V_v(t) ρ_{r_v}(t)  +  d(μ_v) ⊙ Σ_t L(t) V_v(t)
+//!     = s(μ_v) ⊙ Σ_jkl C_jkl L̂_j V̂_vk ρ̂_l     +  d(μ_v) ⊙ Σ_k L̂_k V̂_vk
+//! ```
+//!
+//! with `ρ_{r_v}` the bilinear blend of the four lobe-table rows around `r_v`. Three evaluations sit
+//! side by side, and the tests hold them together:
+//!
+//! * [`relight_lazy`], the paper's: per vertex and table row, the lazy sparse triple product of
+//!   [`protocol::haar::triple`], whose time follows the coefficients present in the three rows.
+//! * [`relight`], the fast one: the triple product regrouped as `Σ_k V̂_vk P̂_{r,k}` with
+//!   `P_r = L ⊙ ρ_r` (the product of lighting and one table row, computed once per lighting in the
+//!   texel domain, `O(6N²)`, and shared by every vertex whose reflection falls near `r`): a vertex
+//!   then costs a sparse dot product of its visibility row, as in the wavelet mode. The products are
+//!   the cache of one-thing-at-a-time edits: a view change reuses every product already made
+//!   ([`LightingProducts`]); a lighting change reuses the view's lobe selection ([`select`]).
+//! * [`relight_reference`], brute force in the texel domain, for the tests.
+
+use std::collections::HashMap;
+
+use glam::Vec3;
+use protocol::haar::{forward_cubemap, inverse_cubemap};
+use protocol::{CubemapLayout, SparseLighting};
+use rayon::prelude::*;
+use scenes::brdf::lobe::ReflectionBrdf;
+use scenes::brdf::table::LobeTable;
+use scenes::visibility::VisibilityRows;
+
+/// A material ready for the triple product: its reflection parameterization and lobe table.
+#[derive(Clone, Debug)]
+pub struct TripleMaterial {
+    /// Lobe scale and diffuse weight by view elevation.
+    pub brdf: ReflectionBrdf,
+    /// The lobe on the reflection grid.
+    pub table: LobeTable,
+}
+
+/// What one vertex reads for the current view: four table rows with bilinear weights, and the lobe
+/// scale and diffuse weight at its view elevation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VertexLobe {
+    /// Material index.
+    pub material: u16,
+    /// Rows of the material's table (texels of its reflection grid).
+    pub rows: [u32; 4],
+    /// Bilinear weights of the rows (sum 1).
+    pub weights: [f32; 4],
+    /// `s(μ_o)` (RGB).
+    pub lobe_scale: [f32; 3],
+    /// `d(μ_o)` (RGB, sr⁻¹).
+    pub diffuse: [f32; 3],
+}
+
+/// The lobe selection for a camera at `eye` (world space): per vertex, its reflection direction's
+/// table rows and weights. A vertex facing away from the camera (`n · ω_o ≤ 0`) reflects nothing:
+/// its lobe scale and diffuse weight are zero (one-sided BRDFs).
+pub fn select(
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    material_of: &[u16],
+    materials: &[TripleMaterial],
+    eye: Vec3,
+) -> Vec<VertexLobe> {
+    positions
+        .par_iter()
+        .zip(normals.par_iter())
+        .zip(material_of.par_iter())
+        .map(|((&p, &n), &m)| {
+            let n = Vec3::from(n);
+            let wo = (eye - Vec3::from(p)).normalize_or_zero();
+            let mu = n.dot(wo);
+            let material = &materials[m as usize];
+            if mu <= 0.0 {
+                return VertexLobe {
+                    material: m,
+                    rows: [0; 4],
+                    weights: [1.0, 0.0, 0.0, 0.0],
+                    lobe_scale: [0.0; 3],
+                    diffuse: [0.0; 3],
+                };
+            }
+            let r = 2.0 * mu * n - wo;
+            let taps = material.table.reflections.bilinear_texels(r);
+            let (lobe_scale, diffuse) = material.brdf.weights(mu);
+            VertexLobe {
+                material: m,
+                rows: taps.map(|t| t.0 as u32),
+                weights: taps.map(|t| t.1),
+                lobe_scale,
+                diffuse,
+            }
+        })
+        .collect()
+}
+
+/// The dense lighting of one frame and its products with the table rows in use.
+pub struct LightingProducts {
+    layout: CubemapLayout,
+    /// Dense Haar coefficients of the lighting (RGB).
+    coefficients: Vec<[f32; 3]>,
+    /// The lighting in the texel domain.
+    texels: Vec<[f32; 3]>,
+    /// Per (material, table row): the Haar coefficients of `L ⊙ ρ_row`.
+    products: HashMap<RowKey, Vec<[f32; 3]>>,
+}
+
+/// A table row of a material: (material index, row).
+type RowKey = (u16, u32);
+
+impl LightingProducts {
+    /// The lighting, dense; no products yet.
+    pub fn new(layout: CubemapLayout, lighting: &SparseLighting) -> Self {
+        let mut coefficients = vec![[0.0f32; 3]; layout.texel_count()];
+        for t in &lighting.terms {
+            coefficients[t.index as usize] = t.rgb;
+        }
+        let texels = inverse_cubemap(layout, &coefficients);
+        Self {
+            layout,
+            coefficients,
+            texels,
+            products: HashMap::new(),
+        }
+    }
+
+    /// Products made so far.
+    pub fn len(&self) -> usize {
+        self.products.len()
+    }
+
+    /// Whether no product was made yet.
+    pub fn is_empty(&self) -> bool {
+        self.products.is_empty()
+    }
+
+    /// Makes the products `selection` reads that are not made yet; returns how many it made.
+    pub fn prepare(&mut self, materials: &[TripleMaterial], selection: &[VertexLobe]) -> usize {
+        let mut wanted: Vec<RowKey> = selection
+            .iter()
+            .filter(|v| v.lobe_scale.iter().any(|&s| s != 0.0))
+            .flat_map(|v| {
+                (0..4)
+                    .filter(move |&i| v.weights[i] != 0.0)
+                    .map(move |i| (v.material, v.rows[i]))
+            })
+            .filter(|key| !self.products.contains_key(key))
+            .collect();
+        wanted.sort_unstable();
+        wanted.dedup();
+        let layout = self.layout;
+        let texels = &self.texels;
+        let made: Vec<(RowKey, Vec<[f32; 3]>)> = wanted
+            .par_iter()
+            .map(|&(m, row)| {
+                let table = &materials[m as usize].table;
+                let lobe = row_texels(layout, table, row as usize);
+                let product: Vec<[f32; 3]> = texels
+                    .iter()
+                    .zip(&lobe)
+                    .map(|(l, &p)| l.map(|c| c * p))
+                    .collect();
+                ((m, row), forward_cubemap(layout, &product))
+            })
+            .collect();
+        let count = made.len();
+        self.products.extend(made);
+        count
+    }
+}
+
+/// A table row in the texel domain.
+fn row_texels(layout: CubemapLayout, table: &LobeTable, row: usize) -> Vec<f32> {
+    let mut coeffs = vec![0.0f32; layout.texel_count()];
+    let (indices, values) = table.row(row);
+    for (&i, &v) in indices.iter().zip(values) {
+        coeffs[i as usize] = v;
+    }
+    inverse_cubemap(layout, &coeffs)
+}
+
+/// Per vertex RGB exit radiance, the fast way: each vertex's visibility row against the products of
+/// its four rows (which [`LightingProducts::prepare`] must have made for `selection`).
+pub fn relight(
+    visibility: &VisibilityRows,
+    selection: &[VertexLobe],
+    products: &LightingProducts,
+) -> Vec<[f32; 3]> {
+    (0..visibility.vertices())
+        .into_par_iter()
+        .map(|v| {
+            let (indices, values) = visibility.row(v);
+            let lobe = &selection[v];
+            let mut diffuse = [0.0f32; 3];
+            for (&i, &x) in indices.iter().zip(values) {
+                let l = products.coefficients[i as usize];
+                for c in 0..3 {
+                    diffuse[c] += x * l[c];
+                }
+            }
+            let mut spec = [0.0f32; 3];
+            if lobe.lobe_scale.iter().any(|&s| s != 0.0) {
+                for k in 0..4 {
+                    let w = lobe.weights[k];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let p = &products.products[&(lobe.material, lobe.rows[k])];
+                    let mut sum = [0.0f32; 3];
+                    for (&i, &x) in indices.iter().zip(values) {
+                        let q = p[i as usize];
+                        for c in 0..3 {
+                            sum[c] += x * q[c];
+                        }
+                    }
+                    for c in 0..3 {
+                        spec[c] += w * sum[c];
+                    }
+                }
+            }
+            std::array::from_fn(|c| lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c])
+        })
+        .collect()
+}
+
+/// Per vertex RGB exit radiance, the paper's way: the lazy triple product of the lighting, the
+/// vertex's visibility row and each of its table rows, per channel.
+pub fn relight_lazy(
+    visibility: &VisibilityRows,
+    selection: &[VertexLobe],
+    materials: &[TripleMaterial],
+    lighting: &SparseLighting,
+) -> Vec<[f32; 3]> {
+    let layout = visibility.layout;
+    let mut channels: [Vec<(u32, f32)>; 3] = Default::default();
+    for (c, row) in channels.iter_mut().enumerate() {
+        *row = lighting
+            .terms
+            .iter()
+            .filter(|t| t.rgb[c] != 0.0)
+            .map(|t| (t.index, t.rgb[c]))
+            .collect();
+        row.sort_unstable_by_key(|e| e.0);
+    }
+    (0..visibility.vertices())
+        .into_par_iter()
+        .map(|v| {
+            let (indices, values) = visibility.row(v);
+            let vis: Vec<(u32, f32)> = indices
+                .iter()
+                .copied()
+                .zip(values.iter().copied())
+                .collect();
+            let lobe = &selection[v];
+            let table = &materials[lobe.material as usize].table;
+            let mut spec = [0.0f64; 3];
+            if lobe.lobe_scale.iter().any(|&s| s != 0.0) {
+                for k in 0..4 {
+                    if lobe.weights[k] == 0.0 {
+                        continue;
+                    }
+                    let (ri, rv) = table.row(lobe.rows[k] as usize);
+                    let rho: Vec<(u32, f32)> = ri.iter().copied().zip(rv.iter().copied()).collect();
+                    for c in 0..3 {
+                        spec[c] += lobe.weights[k] as f64
+                            * protocol::haar::triple::triple_product(
+                                layout,
+                                &channels[c],
+                                &vis,
+                                &rho,
+                            );
+                    }
+                }
+            }
+            // The diffuse part: a double product (the third function is the constant 1).
+            let mut diffuse = [0.0f64; 3];
+            for c in 0..3 {
+                let l = &channels[c];
+                diffuse[c] = vis
+                    .iter()
+                    .filter_map(|&(i, x)| {
+                        l.binary_search_by_key(&i, |e| e.0)
+                            .ok()
+                            .map(|k| x as f64 * l[k].1 as f64)
+                    })
+                    .sum();
+            }
+            std::array::from_fn(|c| {
+                (lobe.lobe_scale[c] as f64 * spec[c] + lobe.diffuse[c] as f64 * diffuse[c]) as f32
+            })
+        })
+        .collect()
+}
+
+/// Per vertex RGB exit radiance by brute force in the texel domain: `Σ_t L(t) V_v(t) (s ρ(t) + d)`
+/// with every function rebuilt on the texels. `O(6N²)` per vertex; for tests.
+pub fn relight_reference(
+    visibility: &VisibilityRows,
+    selection: &[VertexLobe],
+    materials: &[TripleMaterial],
+    lighting: &SparseLighting,
+) -> Vec<[f64; 3]> {
+    let layout = visibility.layout;
+    let mut coefficients = vec![[0.0f64; 3]; layout.texel_count()];
+    for t in &lighting.terms {
+        coefficients[t.index as usize] = t.rgb.map(|c| c as f64);
+    }
+    let light: Vec<[f64; 3]> = inverse_cubemap(
+        layout,
+        &coefficients
+            .iter()
+            .map(|c| c.map(|x| x as f32))
+            .collect::<Vec<_>>(),
+    )
+    .iter()
+    .map(|c| c.map(|x| x as f64))
+    .collect();
+    (0..visibility.vertices())
+        .map(|v| {
+            let (indices, values) = visibility.row(v);
+            let mut vc = vec![0.0f64; layout.texel_count()];
+            for (&i, &x) in indices.iter().zip(values) {
+                vc[i as usize] = x as f64;
+            }
+            let vis = inverse_cubemap(layout, &vc);
+            let lobe = &selection[v];
+            let table = &materials[lobe.material as usize].table;
+            let mut rho = vec![0.0f64; layout.texel_count()];
+            for k in 0..4 {
+                let mut rc = vec![0.0f64; layout.texel_count()];
+                let (ri, rv) = table.row(lobe.rows[k] as usize);
+                for (&i, &x) in ri.iter().zip(rv) {
+                    rc[i as usize] = x as f64;
+                }
+                for (acc, x) in rho.iter_mut().zip(inverse_cubemap(layout, &rc)) {
+                    *acc += lobe.weights[k] as f64 * x;
+                }
+            }
+            let mut out = [0.0f64; 3];
+            for t in 0..layout.texel_count() {
+                for c in 0..3 {
+                    out[c] += light[t][c]
+                        * vis[t]
+                        * (lobe.lobe_scale[c] as f64 * rho[t] + lobe.diffuse[c] as f64);
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,263 @@
+use super::*;
+use protocol::LightingTerm;
+use scenes::brdf::Material;
+
+/// A unit sphere at the origin: `rings × segments` vertices, normals outwards.
+fn sphere(rings: u32, segments: u32) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let mut p = Vec::new();
+    for i in 0..rings {
+        let theta = std::f32::consts::PI * (i as f32 + 0.5) / rings as f32;
+        for j in 0..segments {
+            let phi = 2.0 * std::f32::consts::PI * j as f32 / segments as f32;
+            p.push([
+                theta.sin() * phi.cos(),
+                theta.cos(),
+                theta.sin() * phi.sin(),
+            ]);
+        }
+    }
+    (p.clone(), p)
+}
+
+/// Unoccluded visibility rows of convex geometry: `∫_texel max(n · ω, 0) dω` (`sub²` samples a
+/// texel), every coefficient.
+fn open_sky_rows(layout: CubemapLayout, normals: &[[f32; 3]], sub: u32) -> VisibilityRows {
+    let rows: Vec<Vec<(u32, f32)>> = normals
+        .par_iter()
+        .map(|&n| {
+            let n = Vec3::from(n);
+            let texels: Vec<f64> = (0..layout.texel_count())
+                .map(|t| {
+                    let omega = layout.texel_solid_angle(t);
+                    let mut sum = 0.0;
+                    for j in 0..sub {
+                        for i in 0..sub {
+                            let w = layout.texel_direction_at(
+                                t,
+                                (i as f64 + 0.5) / sub as f64,
+                                (j as f64 + 0.5) / sub as f64,
+                            );
+                            sum += n.dot(w).max(0.0) as f64;
+                        }
+                    }
+                    sum / (sub * sub) as f64 * omega
+                })
+                .collect();
+            forward_cubemap(layout, &texels)
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| c != 0.0)
+                .map(|(i, &c)| (i as u32, c as f32))
+                .collect()
+        })
+        .collect();
+    VisibilityRows::from_rows(layout, &rows)
+}
+
+fn material(m: &Material, layout: CubemapLayout, grid: u32) -> TripleMaterial {
+    let brdf = ReflectionBrdf::new(m);
+    let table = LobeTable::build(brdf.shape, layout, CubemapLayout::new(grid).unwrap(), 0.0);
+    TripleMaterial { brdf, table }
+}
+
+/// Lighting with every coefficient: a smooth sky, a warm sun texel, noise.
+fn busy_lighting(layout: CubemapLayout) -> SparseLighting {
+    let sun = layout.texel_of_direction(Vec3::new(0.4, 0.8, 0.3).normalize());
+    let texels: Vec<[f32; 3]> = (0..layout.texel_count())
+        .map(|t| {
+            let d = layout.texel_direction(t);
+            let sky = 0.3 + 0.5 * d.y.max(0.0);
+            let wiggle = 0.1 * ((t * 7919) % 13) as f32 / 13.0;
+            let s = if t == sun { 50.0 } else { 0.0 };
+            [
+                sky + wiggle + s,
+                sky + s * 0.8,
+                sky * 1.2 + wiggle + s * 0.6,
+            ]
+        })
+        .collect();
+    let coeffs = forward_cubemap(layout, &texels);
+    SparseLighting {
+        resolution: layout.resolution(),
+        terms: coeffs
+            .iter()
+            .enumerate()
+            .map(|(i, &rgb)| LightingTerm {
+                index: i as u32,
+                rgb,
+            })
+            .collect(),
+    }
+}
+
+fn phong(exponent: f32) -> Material {
+    Material::Phong {
+        exponent,
+        specular_reflectance: [0.7, 0.6, 0.5],
+        diffuse_reflectance: [0.2, 0.3, 0.4],
+    }
+}
+
+fn relative_error(a: &[[f32; 3]], b: &[[f64; 3]]) -> f64 {
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (0..3).map(|c| (x[c] as f64 - y[c]).powi(2)).sum::<f64>())
+        .sum();
+    let den: f64 = b.iter().map(|y| y.iter().map(|v| v * v).sum::<f64>()).sum();
+    (num / den).sqrt()
+}
+
+/// With every coefficient of lighting, visibility and BRDF, the fast product form and the paper's
+/// lazy triple product equal the texel-domain triple product.
+#[test]
+fn fast_and_lazy_triple_products_equal_the_texel_domain_integral() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(8, 16);
+    let visibility = open_sky_rows(layout, &normals, 4);
+    let materials = vec![
+        material(&phong(30.0), layout, 8),
+        material(
+            &Material::RoughConductor {
+                alpha: 0.3,
+                specular_reflectance: [0.9, 0.8, 0.6],
+                eta: None,
+                k: None,
+            },
+            layout,
+            8,
+        ),
+    ];
+    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
+    let lighting = busy_lighting(layout);
+    for eye in [Vec3::new(0.0, 0.5, 4.0), Vec3::new(-3.0, 1.0, -2.0)] {
+        let selection = select(&positions, &normals, &material_of, &materials, eye);
+        let mut products = LightingProducts::new(layout, &lighting);
+        products.prepare(&materials, &selection);
+        let reference = relight_reference(&visibility, &selection, &materials, &lighting);
+        let fast = relight(&visibility, &selection, &products);
+        let lazy = relight_lazy(&visibility, &selection, &materials, &lighting);
+        let (ef, el) = (
+            relative_error(&fast, &reference),
+            relative_error(&lazy, &reference),
+        );
+        assert!(ef < 1e-5, "fast: {ef}");
+        assert!(el < 1e-5, "lazy: {el}");
+    }
+}
+
+/// A glossy sphere under one bright texel: the brightest vertex is where the normal halves the
+/// angle between the light and the camera, and it follows the camera.
+#[test]
+fn highlight_sits_at_the_mirror_direction_and_follows_the_camera() {
+    let layout = CubemapLayout::new(32).unwrap();
+    let (positions, normals) = sphere(90, 180);
+    let visibility = open_sky_rows(layout, &normals, 1);
+    let materials = vec![material(
+        &Material::Phong {
+            exponent: 400.0,
+            specular_reflectance: [1.0; 3],
+            diffuse_reflectance: [0.0; 3],
+        },
+        layout,
+        32,
+    )];
+    let material_of = vec![0u16; positions.len()];
+    let light = Vec3::new(0.3, 0.7, 0.5).normalize();
+    let texel = layout.texel_of_direction(light);
+    let light = layout.texel_direction(texel);
+    let mut texels = vec![[0.0f32; 3]; layout.texel_count()];
+    texels[texel] = [1.0; 3];
+    let coeffs = forward_cubemap(layout, &texels);
+    let lighting = SparseLighting {
+        resolution: 32,
+        terms: coeffs
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c[0] != 0.0)
+            .map(|(i, &rgb)| LightingTerm {
+                index: i as u32,
+                rgb,
+            })
+            .collect(),
+    };
+    let mut products = LightingProducts::new(layout, &lighting);
+    let mut previous: Option<Vec3> = None;
+    for eye in [
+        Vec3::new(0.0, 0.0, 50.0),
+        Vec3::new(40.0, 10.0, 20.0),
+        Vec3::new(-20.0, 45.0, 5.0),
+    ] {
+        let selection = select(&positions, &normals, &material_of, &materials, eye);
+        let before = products.len();
+        let made = products.prepare(&materials, &selection);
+        assert_eq!(products.len(), before + made);
+        let radiance = relight(&visibility, &selection, &products);
+        let brightest = (0..radiance.len())
+            .max_by(|&a, &b| radiance[a][1].total_cmp(&radiance[b][1]))
+            .unwrap();
+        let n = Vec3::from(normals[brightest]);
+        let expected = ((eye - n).normalize() + light).normalize();
+        let degrees = n.dot(expected).clamp(-1.0, 1.0).acos().to_degrees();
+        // The sphere's vertices are 1 degree apart, the light texel about 2.8 degrees wide.
+        assert!(
+            degrees < 2.0,
+            "eye {eye}: highlight {degrees} degrees from the half vector"
+        );
+        if let Some(p) = previous {
+            assert!(
+                p.dot(n) < 0.99,
+                "the highlight did not move with the camera"
+            );
+        }
+        previous = Some(n);
+    }
+}
+
+/// The diffuse limit: a Lambertian material reflects the dot product of lighting and visibility
+/// times its albedo over π, which is what the wavelet mode evaluates.
+#[test]
+fn lambertian_material_is_the_double_product() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(6, 12);
+    let visibility = open_sky_rows(layout, &normals, 4);
+    let albedo = [0.8f32, 0.5, 0.2];
+    let materials = vec![material(&Material::Lambertian { albedo }, layout, 8)];
+    let material_of = vec![0u16; positions.len()];
+    let lighting = busy_lighting(layout);
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.0, 0.0, 5.0),
+    );
+    let mut products = LightingProducts::new(layout, &lighting);
+    products.prepare(&materials, &selection);
+    assert_eq!(
+        products.len(),
+        0,
+        "a Lambertian material has no lobe to multiply"
+    );
+    let fast = relight(&visibility, &selection, &products);
+    let dense = &products.coefficients;
+    for (v, out) in fast.iter().enumerate() {
+        if selection[v].diffuse == [0.0; 3] {
+            continue; // facing away from the camera
+        }
+        let (indices, values) = visibility.row(v);
+        for c in 0..3 {
+            let dot: f64 = indices
+                .iter()
+                .zip(values)
+                .map(|(&i, &x)| x as f64 * dense[i as usize][c] as f64)
+                .sum();
+            let expected = dot * albedo[c] as f64 / std::f64::consts::PI;
+            assert!(
+                (out[c] as f64 - expected).abs() <= 1e-5 * expected.abs().max(1e-3),
+                "vertex {v} channel {c}: {} vs {expected}",
+                out[c]
+            );
+        }
+    }
+}
