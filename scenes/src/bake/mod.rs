@@ -854,6 +854,50 @@ pub fn bake_texel_rows(
     })
 }
 
+/// Bakes the triple-product mode's transport of the scene's vertices: per vertex, the Haar row of
+/// `∫_texel V cos dω` with no BRDF ([`crate::visibility`]), truncated by `settings.truncation`
+/// (kept as f32). Each vertex traces the same rays as in the wavelet mode's vertex bake (the same
+/// random stream), so a Lambertian material in the triple-product mode reproduces the wavelet
+/// mode's transport up to its albedo. Direct light only: the triple product factors visibility and
+/// BRDF, which bounced light does not allow, so `bounces > 0` is refused, as is adaptive refinement
+/// (not yet available for this mode).
+pub fn bake_visibility(
+    scene: &Scene,
+    settings: &BakeSettings,
+    progress: &ProgressBar,
+) -> Result<crate::visibility::VisibilityRows, BakeError> {
+    let layout = settings.validate()?;
+    if settings.bounces > 0 {
+        return Err(BakeError::Settings(
+            "the triple-product mode bakes direct visibility only: bounces must be 0".into(),
+        ));
+    }
+    if settings.adaptive_vertices.is_some() {
+        return Err(BakeError::Settings(
+            "adaptive vertices are not available for the triple-product mode".into(),
+        ));
+    }
+    let tracer = Tracer::new(scene);
+    let mut ctx = Context::new(scene, &tracer, layout, settings);
+    // The vertex "BRDF" becomes 1: factor · 1/π with factor π.
+    ctx.vertex_factors = vec![std::f32::consts::PI; scene.materials.len()];
+    let vertices = scene.mesh.positions.len();
+    progress.set_length(vertices as u64);
+    let rows: Vec<Vec<(u32, f32)>> = (0..vertices)
+        .into_par_iter()
+        .map_init(
+            || vec![0f32; layout.texel_count()],
+            |row, v| {
+                let mut rng = receiver_rng(settings.seed, 1, v);
+                ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, false);
+                progress.inc(1);
+                compress_row(layout, row, settings.truncation)
+            },
+        )
+        .collect();
+    Ok(crate::visibility::VisibilityRows::from_rows(layout, &rows))
+}
+
 /// Transforms one texel-domain row to Haar and truncates it.
 pub fn compress_row(layout: CubemapLayout, row: &[f32], truncation: Truncation) -> Vec<(u32, f32)> {
     truncation.apply(&haar::forward_cubemap(layout, row))
