@@ -48,6 +48,16 @@ pub enum Which {
     /// A new environment rotation (projection, Haar transform, approximation) with the sample
     /// positions computed per call against precomputed ones, side by side, on every bundled map.
     Rotation,
+    /// The triple-product mode: a full change, a view-only and a lighting-only change against the
+    /// paper's lazy triple product, by vertex count and lighting terms.
+    Triple {
+        /// Vertex counts of the grown demo scene.
+        #[arg(long, value_delimiter = ',', default_values_t = [10_000u32, 100_000])]
+        vertices: Vec<u32>,
+        /// Cubemap face resolution of the lighting basis.
+        #[arg(long, default_value_t = 32)]
+        resolution: u32,
+    },
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -85,6 +95,10 @@ pub fn run(which: Which) -> Result<()> {
         Which::Rotation => bench_rotation()?,
         Which::Refinement => bench_refinement()?,
         Which::Latency => bench_latency()?,
+        Which::Triple {
+            vertices,
+            resolution,
+        } => crate::triple_bench::run(&vertices, resolution)?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())

@@ -23,6 +23,7 @@ use scenes::{load_environment, Scene};
 mod bench;
 mod client;
 mod gpu_bench;
+mod triple_bench;
 
 #[derive(Parser)]
 #[command(

@@ -55,7 +55,13 @@ fn sunset(layout: CubemapLayout) -> ProjectedEnvironment {
 fn lambertian_triple_product_matches_the_wavelet_mode() {
     let scene = lambertian_scene();
     let settings = settings();
-    let wavelet = bake(&scene, &ReceiverSpec::Vertices, &settings, &ProgressBar::hidden()).unwrap();
+    let wavelet = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden()).unwrap();
     let layout = visibility.layout;
     let lighting = sunset(layout).exact();
@@ -73,7 +79,13 @@ fn lambertian_triple_product_matches_the_wavelet_mode() {
     let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
     let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|n| n.to_array()).collect();
     let eye = Vec3::new(0.3, 1.2, 3.0);
-    let selection = select(&positions, &normals, &scene.mesh.vertex_material, &materials, eye);
+    let selection = select(
+        &positions,
+        &normals,
+        &scene.mesh.vertex_material,
+        &materials,
+        eye,
+    );
     let mut products = LightingProducts::new(layout, &lighting);
     products.prepare(&materials, &selection);
     let triple = server::triple::relight(&visibility, &selection, &products);
@@ -89,9 +101,16 @@ fn lambertian_triple_product_matches_the_wavelet_mode() {
             den += (expected[v][c] as f64).powi(2);
         }
     }
-    assert!(facing > positions.len() / 3, "{facing} of {} vertices face the camera", positions.len());
+    assert!(
+        facing > positions.len() / 3,
+        "{facing} of {} vertices face the camera",
+        positions.len()
+    );
     let err = (num / den).sqrt();
-    assert!(err < 1e-3, "triple-product Lambertian vs wavelet mode: relative L2 {err}");
+    assert!(
+        err < 1e-3,
+        "triple-product Lambertian vs wavelet mode: relative L2 {err}"
+    );
 }
 
 #[test]

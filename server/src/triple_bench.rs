@@ -1,0 +1,141 @@
+//! `relight bench triple`: the triple-product mode's frame time for a full change (view and
+//! lighting), a view-only change and a lighting-only change, against the paper's per-vertex lazy
+//! triple product, at several vertex counts and lighting term counts, in one run.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use glam::Vec3;
+use indicatif::ProgressBar;
+use protocol::environment::EnvironmentTransform;
+use protocol::{CubemapLayout, Weighting};
+use relight_server::lighting::ProjectedEnvironment;
+use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
+use scenes::bake::{bake_visibility, BakeSettings};
+use scenes::brdf::lobe::ReflectionBrdf;
+use scenes::brdf::table::LobeTable;
+use scenes::brdf::Material;
+use scenes::load_environment;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor).
+pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
+    println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, reflection grid 6×16²)");
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
+    let layout = CubemapLayout::new(resolution)?;
+    let material = Material::RoughConductor {
+        alpha: 0.2,
+        specular_reflectance: [0.95, 0.64, 0.54],
+        eta: None,
+        k: None,
+    };
+    let start = Instant::now();
+    let brdf = ReflectionBrdf::new(&material);
+    let table = LobeTable::build(brdf.shape, layout, CubemapLayout::new(16)?, 1e-3);
+    println!(
+        "lobe table: {:.1} s to build, {:.2} MiB ({:.1}% of dense), {:.0} coefficients a row",
+        start.elapsed().as_secs_f64(),
+        table.bytes() as f64 / (1 << 20) as f64,
+        100.0 * table.bytes() as f64 / table.dense_bytes() as f64,
+        table.indices.len() as f64 / table.reflections.texel_count() as f64,
+    );
+    let materials = vec![TripleMaterial { brdf, table }];
+    println!();
+    println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for &n in vertex_counts {
+        let mut scene = crate::bench::demo_scene(Some(n))?;
+        for (_, m) in scene.materials.iter_mut() {
+            *m = material.clone();
+        }
+        let settings = BakeSettings {
+            resolution,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        };
+        let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden())?;
+        let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
+        let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|p| p.to_array()).collect();
+        let material_of = vec![0u16; positions.len()];
+        let eyes: Vec<Vec3> = (0..6)
+            .map(|k| {
+                let a = k as f32 * 0.35;
+                Vec3::new(2.6 * a.sin(), 0.8, 2.6 * a.cos())
+            })
+            .collect();
+        let project = |rotation: f32| {
+            ProjectedEnvironment::new(
+                &env.image,
+                layout,
+                EnvironmentTransform {
+                    rotation_deg: rotation,
+                    exposure_ev: 0.0,
+                },
+            )
+        };
+        let projections: Vec<ProjectedEnvironment> =
+            (0..6).map(|k| project(20.0 * k as f32)).collect();
+        for terms in [100usize, 500] {
+            let lights = projections
+                .iter()
+                .map(|p| p.approximate(terms, Weighting::Area, None))
+                .collect::<Result<Vec<_>, _>>()?;
+            let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
+            let mut selection = select(&positions, &normals, &material_of, &materials, eyes[0]);
+            let mut products = LightingProducts::new(layout, &lights[0]);
+            products.prepare(&materials, &selection);
+            for k in 1..eyes.len() {
+                // Full change: new view and new lighting.
+                let t = Instant::now();
+                selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
+                products = LightingProducts::new(layout, &lights[k]);
+                products.prepare(&materials, &selection);
+                std::hint::black_box(relight(&visibility, &selection, &products));
+                full.push(t.elapsed().as_secs_f64() * 1e3);
+                // View only: the products of this lighting are kept.
+                let t = Instant::now();
+                selection = select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
+                products.prepare(&materials, &selection);
+                std::hint::black_box(relight(&visibility, &selection, &products));
+                view.push(t.elapsed().as_secs_f64() * 1e3);
+                // Lighting only: the view's selection is kept.
+                let t = Instant::now();
+                products = LightingProducts::new(layout, &lights[k - 1]);
+                products.prepare(&materials, &selection);
+                std::hint::black_box(relight(&visibility, &selection, &products));
+                light.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            // The paper's form on a sample of vertices, scaled to the whole mesh.
+            let sample = 2000.min(positions.len());
+            let stride = positions.len() / sample;
+            let picked: Vec<usize> = (0..sample).map(|i| i * stride).collect();
+            let sub_rows: Vec<Vec<(u32, f32)>> = picked
+                .iter()
+                .map(|&v| {
+                    let (i, x) = visibility.row(v);
+                    i.iter().copied().zip(x.iter().copied()).collect()
+                })
+                .collect();
+            let sub = scenes::visibility::VisibilityRows::from_rows(layout, &sub_rows);
+            let sub_sel: Vec<_> = picked.iter().map(|&v| selection[v]).collect();
+            let t = Instant::now();
+            std::hint::black_box(relight_lazy(&sub, &sub_sel, &materials, &lights[0]));
+            let lazy = t.elapsed().as_secs_f64() * 1e3 * positions.len() as f64 / sample as f64;
+            let full = median(full);
+            println!(
+                "| {} | {terms} | {:.0} | {full:.1} | {:.1} | {:.1} | {lazy:.0} | {:.0}x |",
+                positions.len(),
+                visibility.bytes() as f64 / positions.len() as f64,
+                median(view),
+                median(light),
+                lazy / full,
+            );
+        }
+    }
+    Ok(())
+}
