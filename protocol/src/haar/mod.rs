@@ -269,17 +269,22 @@ pub fn basis_value(layout: CubemapLayout, index: u32, texel: usize) -> f64 {
     }
     let left = (s % block) < block / 2;
     let top = (t % block) < block / 2;
-    let sign = match f.kind {
+    quadrant_sign(f.kind, left, top) * (1u64 << f.level) as f64 / n as f64
+}
+
+/// The sign (±1) of a wavelet of `kind` on the quadrant of its support that is `left` (or right)
+/// and `top` (or bottom).
+pub(crate) fn quadrant_sign(kind: HaarKind, left: bool, top: bool) -> f64 {
+    let positive = match kind {
         HaarKind::Horizontal => left,
         HaarKind::Vertical => top,
         HaarKind::Diagonal => left == top,
-        HaarKind::Scaling => unreachable!(),
+        HaarKind::Scaling => unreachable!("the scaling function has no quadrants"),
     };
-    let magnitude = (1u64 << f.level) as f64 / n as f64;
-    if sign {
-        magnitude
+    if positive {
+        1.0
     } else {
-        -magnitude
+        -1.0
     }
 }
 

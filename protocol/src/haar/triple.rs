@@ -37,7 +37,7 @@
 //! the coefficients present (times the `log N` ancestors a mean needs), not to `6N²`. This is the
 //! paper's lazy form.
 
-use super::{BasisFunction, HaarKind};
+use super::{quadrant_sign, BasisFunction, HaarKind};
 use crate::cubemap::CubemapLayout;
 
 /// The value of basis function `f` on a support square of level `level` at `(x, y)`, where the square
@@ -55,35 +55,11 @@ fn value_on_square(n: u32, f: BasisFunction, level: u32, x: u32, y: u32) -> f64 
     // The quadrant of f's support that holds the square.
     let left = (x >> (shift - 1)) & 1 == 0;
     let top = (y >> (shift - 1)) & 1 == 0;
-    let positive = match f.kind {
-        HaarKind::Horizontal => left,
-        HaarKind::Vertical => top,
-        HaarKind::Diagonal => left == top,
-        HaarKind::Scaling => unreachable!(),
-    };
-    let magnitude = (1u64 << f.level) as f64 / n as f64;
-    if positive {
-        magnitude
-    } else {
-        -magnitude
-    }
+    quadrant_sign(f.kind, left, top) * (1u64 << f.level) as f64 / n as f64
 }
 
-/// Sign of kind `kind` (0 horizontal, 1 vertical, 2 diagonal) on quadrant `(qx, qy)` of its square.
-#[inline]
-fn kind_sign(kind: usize, qx: u32, qy: u32) -> f64 {
-    let (left, top) = (qx == 0, qy == 0);
-    let positive = match kind {
-        0 => left,
-        1 => top,
-        _ => left == top,
-    };
-    if positive {
-        1.0
-    } else {
-        -1.0
-    }
-}
+/// The wavelet kinds in their index order (0 horizontal, 1 vertical, 2 diagonal).
+const KINDS: [HaarKind; 3] = [HaarKind::Horizontal, HaarKind::Vertical, HaarKind::Diagonal];
 
 /// The tripling coefficient `C_abc = Σ_t Ψ_a(t) Ψ_b(t) Ψ_c(t)` of three coefficient indices of
 /// `layout`, from the three cases of the module documentation. Symmetric in its arguments.
@@ -159,7 +135,7 @@ fn coarse_value(
         for k in 0..3 {
             let c = lookup(row, first + k as u32);
             if c != 0.0 {
-                value += c * kind_sign(k, qx, qy) * magnitude;
+                value += c * quadrant_sign(KINDS[k], qx == 0, qy == 0) * magnitude;
             }
         }
     }

@@ -349,19 +349,30 @@ impl RoughConductor {
         ci: f32,
         co: f32,
     ) -> [f32; 3] {
+        let (g, f) = self.microfacet(n, wi, wo, ci, co);
+        std::array::from_fn(|i| self.specular_reflectance[i] * f[i] * g)
+    }
+
+    /// `D G₁ G₁ / (4 cos θ_i cos θ_o)` and the Fresnel term at the half vector.
+    #[inline]
+    fn microfacet(
+        &self,
+        n: glam::Vec3,
+        wi: glam::Vec3,
+        wo: glam::Vec3,
+        ci: f32,
+        co: f32,
+    ) -> (f32, [f32; 3]) {
         let h = (wi + wo).normalize();
         let g = ggx_d(n.dot(h), self.alpha) * smith_g1(ci, self.alpha) * smith_g1(co, self.alpha)
             / (4.0 * ci * co);
         let f = self.fresnel(wi.dot(h));
-        std::array::from_fn(|i| self.specular_reflectance[i] * f[i] * g)
+        (g, f)
     }
 
     /// The grey BRDF of a pixel bake: [`Self::eval_rgb`] over [`Self::tint`], channel mean.
     fn eval_grey(&self, n: glam::Vec3, wi: glam::Vec3, wo: glam::Vec3, ci: f32, co: f32) -> f32 {
-        let h = (wi + wo).normalize();
-        let g = ggx_d(n.dot(h), self.alpha) * smith_g1(ci, self.alpha) * smith_g1(co, self.alpha)
-            / (4.0 * ci * co);
-        let f = self.fresnel(wi.dot(h));
+        let (g, f) = self.microfacet(n, wi, wo, ci, co);
         let grey = match self.ior {
             None => 1.0,
             Some(_) => {
