@@ -11,7 +11,7 @@ pub mod environment;
 pub mod manifest;
 pub mod mesh;
 pub mod transport;
-pub mod visibility;
+pub mod triple;
 
 pub use bake::{bake, BakeSettings, ReceiverSpec};
 pub use brdf::{Brdf, Material};

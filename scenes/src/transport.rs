@@ -506,6 +506,13 @@ pub enum TransportError {
     /// Not a transport file.
     #[error("{0}: not a Relight transport file (bad magic)")]
     BadMagic(String),
+    /// A Relight file of another kind.
+    #[error("{path}: {found}, not {expected}")]
+    WrongKind {
+        path: String,
+        found: &'static str,
+        expected: &'static str,
+    },
     /// Written by another format version.
     #[error("{path}: transport format version {found}, this build reads version {expected}; rebake the scene")]
     Version {
@@ -548,45 +555,14 @@ impl TransportFile {
     /// Serializes the whole file.
     pub fn to_bytes(&self) -> Vec<u8> {
         let header = serde_json::to_vec(&self.meta).expect("meta serializes");
-        let mut out = Vec::with_capacity(self.transport.bytes() + header.len() + 1024);
-        out.extend_from_slice(&Self::MAGIC);
-        out.extend_from_slice(&Self::VERSION.to_le_bytes());
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
-        write_payload(&mut out, self);
-        let crc = crc32fast::hash(&out);
-        out.extend_from_slice(&crc.to_le_bytes());
-        out
+        let mut payload = Vec::with_capacity(self.transport.bytes() + 1024);
+        write_payload(&mut payload, self);
+        seal(Self::MAGIC, Self::VERSION, &header, &payload)
     }
 
     /// Writes atomically: a temporary file in the same directory, synced, then renamed over `path`.
     pub fn write(&self, path: &Path) -> Result<(), TransportError> {
-        let io = |source| TransportError::Io {
-            path: path.display().to_string(),
-            source,
-        };
-        let dir = path
-            .parent()
-            .filter(|p| !p.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
-        std::fs::create_dir_all(dir).map_err(io)?;
-        let tmp = dir.join(format!(
-            ".{}.tmp-{}",
-            path.file_name()
-                .and_then(|n| n.to_str())
-                .unwrap_or("transport"),
-            std::process::id()
-        ));
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&self.to_bytes())?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result.map_err(io)
+        write_atomic(path, &self.to_bytes())
     }
 
     /// Reads and fully validates a file.
@@ -601,72 +577,8 @@ impl TransportFile {
 
     /// Parses and validates bytes; `name` is used in messages.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, TransportError> {
-        let truncated = |what: &str| TransportError::Truncated {
-            path: name.into(),
-            len: bytes.len(),
-            what: what.into(),
-        };
-        if bytes.len() < 8 {
-            return Err(if Self::MAGIC.starts_with(bytes) {
-                truncated("no header")
-            } else {
-                TransportError::BadMagic(name.into())
-            });
-        }
-        if bytes[..8] != Self::MAGIC {
-            return Err(TransportError::BadMagic(name.into()));
-        }
-        if bytes.len() < 20 {
-            return Err(truncated("no header"));
-        }
-        let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-        if version != Self::VERSION {
-            return Err(TransportError::Version {
-                path: name.into(),
-                found: version,
-                expected: Self::VERSION,
-            });
-        }
-        let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-        if 16 + header_len + 4 > bytes.len() {
-            return Err(truncated("header runs past the end"));
-        }
-        let body = &bytes[..bytes.len() - 4];
-        let stored = u32::from_le_bytes(bytes[bytes.len() - 4..].try_into().unwrap());
-        let computed = crc32fast::hash(body);
-        let meta: Result<TransportMeta, _> = serde_json::from_slice(&bytes[16..16 + header_len]);
-        if stored != computed {
-            // A cut-off file fails its checksum too: tell the two apart by whether the arrays the
-            // header announces still fit in what is left.
-            if let Ok(meta) = meta {
-                let mut r = Reader {
-                    bytes: &bytes[16 + header_len..],
-                    pos: 0,
-                };
-                if let Err(what) = read_payload(&mut r, meta) {
-                    if what.contains("past the end") || what.contains("missing count") {
-                        return Err(truncated(&what));
-                    }
-                }
-            }
-            return Err(TransportError::Checksum {
-                path: name.into(),
-                stored,
-                computed,
-            });
-        }
-        let meta = meta.map_err(|e| TransportError::Malformed {
-            path: name.into(),
-            what: format!("header: {e}"),
-        })?;
-        let mut r = Reader {
-            bytes: &body[16 + header_len..],
-            pos: 0,
-        };
-        read_payload(&mut r, meta).map_err(|what| TransportError::Malformed {
-            path: name.into(),
-            what,
-        })
+        let opened = open(bytes, Self::MAGIC, Self::VERSION, name)?;
+        opened.parse(|meta: TransportMeta, r| read_payload(r, meta))
     }
 
     /// Bytes of the transport matrices in memory (direct and indirect).
@@ -699,6 +611,180 @@ impl TransportFile {
             });
         }
         Ok(())
+    }
+}
+
+/// The kinds of file that share the container (magic, version, JSON header, payload, CRC-32), by
+/// magic: how a reader names a file of another kind in its error.
+const KINDS: [([u8; 8], &str); 3] = [
+    (TransportFile::MAGIC, "a wavelet-mode transport file"),
+    (
+        crate::triple::file::TripleTransportFile::MAGIC,
+        "a triple-product transport file",
+    ),
+    (crate::brdf::family::FamilyFile::MAGIC, "a BRDF family file"),
+];
+
+/// Frames a header and payload: magic, version, header length, header, payload, CRC-32 of all that.
+pub(crate) fn seal(magic: [u8; 8], version: u32, header: &[u8], payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(20 + header.len() + payload.len());
+    out.extend_from_slice(&magic);
+    out.extend_from_slice(&version.to_le_bytes());
+    out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+    out.extend_from_slice(header);
+    out.extend_from_slice(payload);
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Writes `bytes` atomically: a temporary file in the same directory, synced, then renamed over
+/// `path` (a reader sees the old file or the new one, never a part).
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TransportError> {
+    let io = |source| TransportError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        path.file_name().and_then(|n| n.to_str()).unwrap_or("file"),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+/// A container whose magic, version and header length were checked; the checksum is checked by
+/// [`Opened::parse`].
+pub(crate) struct Opened<'a> {
+    name: &'a str,
+    len: usize,
+    header: &'a [u8],
+    /// Payload without the checksum.
+    payload: &'a [u8],
+    stored: u32,
+    computed: u32,
+}
+
+/// Checks magic, version and header length of a container of kind `magic`.
+pub(crate) fn open<'a>(
+    bytes: &'a [u8],
+    magic: [u8; 8],
+    version: u32,
+    name: &'a str,
+) -> Result<Opened<'a>, TransportError> {
+    let truncated = |what: &str| TransportError::Truncated {
+        path: name.into(),
+        len: bytes.len(),
+        what: what.into(),
+    };
+    if bytes.len() < 8 {
+        return Err(if magic.starts_with(bytes) {
+            truncated("no header")
+        } else {
+            TransportError::BadMagic(name.into())
+        });
+    }
+    if bytes[..8] != magic {
+        if let Some((_, kind)) = KINDS.iter().find(|(m, _)| *m == bytes[..8]) {
+            let expected = KINDS.iter().find(|(m, _)| *m == magic).map_or("?", |k| k.1);
+            return Err(TransportError::WrongKind {
+                path: name.into(),
+                found: kind,
+                expected,
+            });
+        }
+        return Err(TransportError::BadMagic(name.into()));
+    }
+    if bytes.len() < 20 {
+        return Err(truncated("no header"));
+    }
+    let found = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+    if found != version {
+        return Err(TransportError::Version {
+            path: name.into(),
+            found,
+            expected: version,
+        });
+    }
+    let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    if 16 + header_len + 4 > bytes.len() {
+        return Err(truncated("header runs past the end"));
+    }
+    let body = &bytes[..bytes.len() - 4];
+    Ok(Opened {
+        name,
+        len: bytes.len(),
+        header: &bytes[16..16 + header_len],
+        payload: &body[16 + header_len..],
+        stored: u32::from_le_bytes(bytes[bytes.len() - 4..].try_into().unwrap()),
+        computed: crc32fast::hash(body),
+    })
+}
+
+impl Opened<'_> {
+    /// Parses the header as `H` and the payload with `read`, after the checksum. A file whose
+    /// checksum fails because it was cut off (the arrays its header announces run past its end) is
+    /// reported as truncated, any other as corrupt.
+    pub(crate) fn parse<H: serde::de::DeserializeOwned, T>(
+        &self,
+        read: impl Fn(H, &mut Reader) -> Result<T, String>,
+    ) -> Result<T, TransportError> {
+        let meta: Result<H, _> = serde_json::from_slice(self.header);
+        if self.stored != self.computed {
+            if let Ok(meta) = meta {
+                let mut r = Reader {
+                    bytes: self.payload,
+                    pos: 0,
+                };
+                if let Err(what) = read(meta, &mut r) {
+                    if what.contains("past the end") || what.contains("missing count") {
+                        return Err(TransportError::Truncated {
+                            path: self.name.into(),
+                            len: self.len,
+                            what,
+                        });
+                    }
+                }
+            }
+            return Err(TransportError::Checksum {
+                path: self.name.into(),
+                stored: self.stored,
+                computed: self.computed,
+            });
+        }
+        let meta = meta.map_err(|e| TransportError::Malformed {
+            path: self.name.into(),
+            what: format!("header: {e}"),
+        })?;
+        let mut r = Reader {
+            bytes: self.payload,
+            pos: 0,
+        };
+        let parsed = read(meta, &mut r).map_err(|what| TransportError::Malformed {
+            path: self.name.into(),
+            what,
+        })?;
+        if r.pos != r.bytes.len() {
+            return Err(TransportError::Malformed {
+                path: self.name.into(),
+                what: format!("{} unexpected trailing bytes", r.bytes.len() - r.pos),
+            });
+        }
+        Ok(parsed)
     }
 }
 
@@ -782,7 +868,7 @@ fn write_matrix(out: &mut Vec<u8>, t: &SparseTransport) {
     }
 }
 
-fn put<T, const N: usize>(
+pub(crate) fn put<T, const N: usize>(
     out: &mut Vec<u8>,
     items: impl ExactSizeIterator<Item = T>,
     enc: impl Fn(T) -> [u8; N],
@@ -794,13 +880,14 @@ fn put<T, const N: usize>(
     }
 }
 
-struct Reader<'a> {
+/// Reads the arrays [`put`] writes.
+pub(crate) struct Reader<'a> {
     bytes: &'a [u8],
     pos: usize,
 }
 
 impl Reader<'_> {
-    fn array<T, const N: usize>(
+    pub(crate) fn array<T, const N: usize>(
         &mut self,
         what: &str,
         dec: impl Fn([u8; N]) -> T,
@@ -824,15 +911,15 @@ impl Reader<'_> {
             .map(|c| dec(c.try_into().unwrap()))
             .collect())
     }
-    fn f32s(&mut self, what: &str) -> Result<Vec<f32>, String> {
+    pub(crate) fn f32s(&mut self, what: &str) -> Result<Vec<f32>, String> {
         self.array(what, f32::from_le_bytes)
     }
-    fn u32s(&mut self, what: &str) -> Result<Vec<u32>, String> {
+    pub(crate) fn u32s(&mut self, what: &str) -> Result<Vec<u32>, String> {
         self.array(what, u32::from_le_bytes)
     }
 }
 
-fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, String> {
+pub(crate) fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, String> {
     if !v.len().is_multiple_of(3) {
         return Err(format!("{what}: length {} is not a multiple of 3", v.len()));
     }
@@ -905,12 +992,6 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
         }
         _ => return Err("bad indirect flag".into()),
     };
-    if r.pos != r.bytes.len() {
-        return Err(format!(
-            "{} unexpected trailing bytes",
-            r.bytes.len() - r.pos
-        ));
-    }
     Ok(TransportFile {
         transport,
         indirect,

@@ -11,11 +11,12 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, Weighting};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
-use scenes::bake::{bake_visibility, BakeSettings};
+use scenes::bake::BakeSettings;
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
 use scenes::brdf::Material;
 use scenes::load_environment;
+use scenes::triple::bake::bake_visibility;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -116,12 +117,9 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             let picked: Vec<usize> = (0..sample).map(|i| i * stride).collect();
             let sub_rows: Vec<Vec<(u32, f32)>> = picked
                 .iter()
-                .map(|&v| {
-                    let (i, x) = visibility.row(v);
-                    i.iter().copied().zip(x.iter().copied()).collect()
-                })
+                .map(|&v| visibility.row(v).entries().collect())
                 .collect();
-            let sub = scenes::visibility::VisibilityRows::from_rows(layout, &sub_rows);
+            let sub = scenes::triple::VisibilityRows::from_rows(layout, &sub_rows);
             let sub_sel: Vec<_> = picked.iter().map(|&v| selection[v]).collect();
             let t = Instant::now();
             std::hint::black_box(relight_lazy(&sub, &sub_sel, &materials, &lights[0]));

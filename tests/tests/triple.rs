@@ -6,11 +6,12 @@ use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::CubemapLayout;
 use relight_tests::data;
-use scenes::bake::{bake, bake_visibility, BakeSettings, ReceiverSpec};
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
 use scenes::brdf::Material;
 use scenes::transport::{Quantization, Truncation};
+use scenes::triple::bake::bake_visibility;
 use scenes::{load_environment, Scene};
 use server::lighting::ProjectedEnvironment;
 use server::triple::{select, LightingProducts, TripleMaterial};
@@ -62,7 +63,15 @@ fn lambertian_triple_product_matches_the_wavelet_mode() {
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden()).unwrap();
+    let visibility = bake_visibility(
+        &scene,
+        &BakeSettings {
+            quantization: Quantization::I16,
+            ..settings.clone()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     let layout = visibility.layout;
     let lighting = sunset(layout).exact();
     let expected = server::relight(&wavelet, &lighting).unwrap();
@@ -114,16 +123,68 @@ fn lambertian_triple_product_matches_the_wavelet_mode() {
 }
 
 #[test]
-fn visibility_bakes_refuse_bounces() {
+fn visibility_bakes_refuse_what_the_mode_cannot_hold() {
     let scene = lambertian_scene();
-    let err = bake_visibility(
-        &scene,
-        &BakeSettings {
-            bounces: 1,
-            ..settings()
-        },
-        &ProgressBar::hidden(),
-    )
-    .unwrap_err();
-    assert!(err.to_string().contains("bounces must be 0"), "{err}");
+    for (settings, reason) in [
+        (
+            BakeSettings {
+                bounces: 1,
+                ..settings()
+            },
+            "bounces must be 0",
+        ),
+        (settings(), "quantization must be i16"),
+        (
+            BakeSettings {
+                resolution: 128,
+                quantization: Quantization::I16,
+                ..settings()
+            },
+            "at most 6×64²",
+        ),
+    ] {
+        let err = bake_visibility(&scene, &settings, &ProgressBar::hidden()).unwrap_err();
+        assert!(err.to_string().contains(reason), "{err}");
+    }
+}
+
+/// A baked triple-product file survives a write and a read exactly; a damaged, cut-off or
+/// wrong-kind file is refused with its own error.
+#[test]
+fn triple_transport_files_round_trip_and_refuse_damage() {
+    use scenes::transport::{TransportError, TransportFile};
+    use scenes::triple::TripleTransportFile;
+    let scene = lambertian_scene();
+    let settings = BakeSettings {
+        resolution: 8,
+        quantization: Quantization::I16,
+        truncation: Truncation::TopK(40),
+        block_size: 1000,
+        ..settings()
+    };
+    let file = scenes::triple::bake_triple(&scene, &settings, &ProgressBar::hidden()).unwrap();
+    assert!(file.visibility.vertices() > 2 * 1000, "several blocks");
+    file.check_scene(&scene).unwrap();
+    let dir = std::env::temp_dir().join(format!("relight-triple-{}", std::process::id()));
+    let path = dir.join("scene.triple.rlt");
+    file.write(&path).unwrap();
+    assert_eq!(TripleTransportFile::read(&path).unwrap(), file);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() - 100] ^= 4;
+    assert!(matches!(
+        TripleTransportFile::from_bytes(&flipped, "f"),
+        Err(TransportError::Checksum { .. })
+    ));
+    assert!(matches!(
+        TripleTransportFile::from_bytes(&bytes[..bytes.len() / 2], "f"),
+        Err(TransportError::Truncated { .. })
+    ));
+    let err = TransportFile::read(&path).unwrap_err();
+    assert!(matches!(err, TransportError::WrongKind { .. }), "{err}");
+    assert!(
+        err.to_string().contains("a triple-product transport file"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
 }

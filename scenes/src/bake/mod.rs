@@ -310,7 +310,7 @@ impl Tracer {
 
 /// A point a receiver is shaded at.
 #[derive(Clone, Copy, Debug)]
-struct ShadingPoint {
+pub(crate) struct ShadingPoint {
     position: Vec3,
     normal: Vec3,
     /// Geometric normal (ray offsets).
@@ -376,7 +376,7 @@ pub fn bakes_coloured_interreflection(scene: &Scene, settings: &BakeSettings) ->
             .any(|(_, m)| is_coloured(split_colour(m.diffuse_albedo()).1))
 }
 
-struct Context<'a> {
+pub(crate) struct Context<'a> {
     scene: &'a Scene,
     tracer: &'a Tracer,
     layout: CubemapLayout,
@@ -385,19 +385,19 @@ struct Context<'a> {
     /// Per material: BRDF for pixel receivers, and the scalar factors folded into the transport of
     /// vertex (diffuse albedo) and pixel receivers ([`crate::brdf::Material::tint`]).
     brdfs: Vec<Brdf>,
-    vertex_factors: Vec<f32>,
+    pub(crate) vertex_factors: Vec<f32>,
     pixel_factors: Vec<f32>,
     /// `cos` below which a whole texel is below the horizon.
     horizon: f32,
     /// Rays traced so far (shadow, closest-hit and camera rays).
-    rays: AtomicU64,
+    pub(crate) rays: AtomicU64,
 }
 
 /// Sparse weights of hits on scene vertices, for the interreflection gather.
-type GatherRow = Vec<(u32, f32)>;
+pub(crate) type GatherRow = Vec<(u32, f32)>;
 
 impl Context<'_> {
-    fn new<'a>(
+    pub(crate) fn new<'a>(
         scene: &'a Scene,
         tracer: &'a Tracer,
         layout: CubemapLayout,
@@ -449,7 +449,7 @@ impl Context<'_> {
 
     /// Direct texel-domain row of one receiver (`points`: its shading points; `None` for a camera ray
     /// that missed), plus the interreflection gather weights when `gather` is set.
-    fn trace_row(
+    pub(crate) fn trace_row(
         &self,
         points: &[Option<ShadingPoint>],
         rng: &mut Pcg64Mcg,
@@ -522,7 +522,7 @@ impl Context<'_> {
         (b - a).cross(c - a).dot(dir) > 0.0
     }
 
-    fn vertex_point(&self, v: usize) -> ShadingPoint {
+    pub(crate) fn vertex_point(&self, v: usize) -> ShadingPoint {
         let m = &self.scene.mesh;
         ShadingPoint {
             position: m.positions[v],
@@ -586,7 +586,7 @@ fn stratified_sample(s: u32, n: u32, rng: &mut Pcg64Mcg) -> (f32, f32) {
     }
 }
 
-fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
+pub(crate) fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
     let mix = seed
         .wrapping_mul(0x9E37_79B9_7F4A_7C15)
         .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03))
@@ -854,50 +854,6 @@ pub fn bake_texel_rows(
     })
 }
 
-/// Bakes the triple-product mode's transport of the scene's vertices: per vertex, the Haar row of
-/// `∫_texel V cos dω` with no BRDF ([`crate::visibility`]), truncated by `settings.truncation`
-/// (kept as f32). Each vertex traces the same rays as in the wavelet mode's vertex bake (the same
-/// random stream), so a Lambertian material in the triple-product mode reproduces the wavelet
-/// mode's transport up to its albedo. Direct light only: the triple product factors visibility and
-/// BRDF, which bounced light does not allow, so `bounces > 0` is refused, as is adaptive refinement
-/// (not yet available for this mode).
-pub fn bake_visibility(
-    scene: &Scene,
-    settings: &BakeSettings,
-    progress: &ProgressBar,
-) -> Result<crate::visibility::VisibilityRows, BakeError> {
-    let layout = settings.validate()?;
-    if settings.bounces > 0 {
-        return Err(BakeError::Settings(
-            "the triple-product mode bakes direct visibility only: bounces must be 0".into(),
-        ));
-    }
-    if settings.adaptive_vertices.is_some() {
-        return Err(BakeError::Settings(
-            "adaptive vertices are not available for the triple-product mode".into(),
-        ));
-    }
-    let tracer = Tracer::new(scene);
-    let mut ctx = Context::new(scene, &tracer, layout, settings);
-    // The vertex "BRDF" becomes 1: factor · 1/π with factor π.
-    ctx.vertex_factors = vec![std::f32::consts::PI; scene.materials.len()];
-    let vertices = scene.mesh.positions.len();
-    progress.set_length(vertices as u64);
-    let rows: Vec<Vec<(u32, f32)>> = (0..vertices)
-        .into_par_iter()
-        .map_init(
-            || vec![0f32; layout.texel_count()],
-            |row, v| {
-                let mut rng = receiver_rng(settings.seed, 1, v);
-                ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, false);
-                progress.inc(1);
-                compress_row(layout, row, settings.truncation)
-            },
-        )
-        .collect();
-    Ok(crate::visibility::VisibilityRows::from_rows(layout, &rows))
-}
-
 /// Transforms one texel-domain row to Haar and truncates it.
 pub fn compress_row(layout: CubemapLayout, row: &[f32], truncation: Truncation) -> Vec<(u32, f32)> {
     truncation.apply(&haar::forward_cubemap(layout, row))
@@ -1013,7 +969,7 @@ pub fn bake(
 }
 
 /// The header of a bake of `receivers` receivers that started at `start`.
-fn meta(
+pub(crate) fn meta(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,

@@ -31,7 +31,7 @@ use protocol::{CubemapLayout, SparseLighting};
 use rayon::prelude::*;
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
-use scenes::visibility::VisibilityRows;
+use scenes::triple::VisibilityRows;
 
 /// A material ready for the triple product: its reflection parameterization and lobe table.
 #[derive(Clone, Debug)]
@@ -185,46 +185,43 @@ fn row_texels(layout: CubemapLayout, table: &LobeTable, row: usize) -> Vec<f32> 
     inverse_cubemap(layout, &coeffs)
 }
 
-/// Per vertex RGB exit radiance, the fast way: each vertex's visibility row against the products of
-/// its four rows (which [`LightingProducts::prepare`] must have made for `selection`).
+/// Per vertex RGB exit radiance, the fast way: one pass over each vertex's visibility row, gathering
+/// the lighting and the products of its four rows (which [`LightingProducts::prepare`] must have
+/// made for `selection`) at each of its coefficients.
 pub fn relight(
     visibility: &VisibilityRows,
     selection: &[VertexLobe],
     products: &LightingProducts,
 ) -> Vec<[f32; 3]> {
+    let zero = vec![[0.0f32; 3]; products.layout.texel_count()];
     (0..visibility.vertices())
         .into_par_iter()
         .map(|v| {
-            let (indices, values) = visibility.row(v);
+            let row = visibility.row(v);
             let lobe = &selection[v];
-            let mut diffuse = [0.0f32; 3];
-            for (&i, &x) in indices.iter().zip(values) {
-                let l = products.coefficients[i as usize];
+            let light = &products.coefficients;
+            let specular = lobe.lobe_scale.iter().any(|&s| s != 0.0);
+            let rows: [&[[f32; 3]]; 4] = std::array::from_fn(|k| {
+                if specular && lobe.weights[k] != 0.0 {
+                    products.products[&(lobe.material, lobe.rows[k])].as_slice()
+                } else {
+                    zero.as_slice()
+                }
+            });
+            let w = lobe.weights;
+            let (mut diffuse, mut spec) = ([0.0f32; 3], [0.0f32; 3]);
+            for (&i, &code) in row.indices.iter().zip(row.codes) {
+                let (i, x) = (i as usize, code as f32);
+                let (l, p) = (light[i], rows.map(|r| r[i]));
                 for c in 0..3 {
                     diffuse[c] += x * l[c];
+                    spec[c] +=
+                        x * (w[0] * p[0][c] + w[1] * p[1][c] + w[2] * p[2][c] + w[3] * p[3][c]);
                 }
             }
-            let mut spec = [0.0f32; 3];
-            if lobe.lobe_scale.iter().any(|&s| s != 0.0) {
-                for k in 0..4 {
-                    let w = lobe.weights[k];
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let p = &products.products[&(lobe.material, lobe.rows[k])];
-                    let mut sum = [0.0f32; 3];
-                    for (&i, &x) in indices.iter().zip(values) {
-                        let q = p[i as usize];
-                        for c in 0..3 {
-                            sum[c] += x * q[c];
-                        }
-                    }
-                    for c in 0..3 {
-                        spec[c] += w * sum[c];
-                    }
-                }
-            }
-            std::array::from_fn(|c| lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c])
+            std::array::from_fn(|c| {
+                row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c])
+            })
         })
         .collect()
 }
@@ -251,12 +248,7 @@ pub fn relight_lazy(
     (0..visibility.vertices())
         .into_par_iter()
         .map(|v| {
-            let (indices, values) = visibility.row(v);
-            let vis: Vec<(u32, f32)> = indices
-                .iter()
-                .copied()
-                .zip(values.iter().copied())
-                .collect();
+            let vis: Vec<(u32, f32)> = visibility.row(v).entries().collect();
             let lobe = &selection[v];
             let table = &materials[lobe.material as usize].table;
             let mut spec = [0.0f64; 3];
@@ -323,9 +315,8 @@ pub fn relight_reference(
     .collect();
     (0..visibility.vertices())
         .map(|v| {
-            let (indices, values) = visibility.row(v);
             let mut vc = vec![0.0f64; layout.texel_count()];
-            for (&i, &x) in indices.iter().zip(values) {
+            for (i, x) in visibility.row(v).entries() {
                 vc[i as usize] = x as f64;
             }
             let vis = inverse_cubemap(layout, &vc);

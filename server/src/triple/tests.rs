@@ -245,12 +245,11 @@ fn lambertian_material_is_the_double_product() {
         if selection[v].diffuse == [0.0; 3] {
             continue; // facing away from the camera
         }
-        let (indices, values) = visibility.row(v);
         for c in 0..3 {
-            let dot: f64 = indices
-                .iter()
-                .zip(values)
-                .map(|(&i, &x)| x as f64 * dense[i as usize][c] as f64)
+            let dot: f64 = visibility
+                .row(v)
+                .entries()
+                .map(|(i, x)| x as f64 * dense[i as usize][c] as f64)
                 .sum();
             let expected = dot * albedo[c] as f64 / std::f64::consts::PI;
             assert!(
