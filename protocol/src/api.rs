@@ -21,11 +21,26 @@ pub struct RenderRequest {
     /// Output encoding; defaults to an auto-exposed filmic PNG over the environment.
     #[serde(default)]
     pub output: OutputSpec,
-    /// Material parameters, for modes with swappable BRDFs (refused by the wavelet mode, which bakes
-    /// materials into the transport).
+    /// Material overrides, for modes with swappable BRDFs (refused by the wavelet mode, which bakes
+    /// materials into the transport): an object from the scene's material names to materials in the
+    /// scene format, e.g. `{"clay": {"type": "rough_conductor", "alpha": 0.2}}`, each a member of
+    /// one of the scene's `material_families`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[cfg_attr(feature = "openapi", schema(value_type = Option<Object>))]
     pub material: Option<serde_json::Value>,
+    /// Relighting mode (`GET /v1/scenes/{id}` lists the scene's `modes`); default `wavelet`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+}
+
+/// A BRDF family a scene's materials can be swapped within (the triple-product mode).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaterialFamilyInfo {
+    /// The parameter the family's members differ in (`alpha`, `exponent`).
+    pub parameter: String,
+    /// The parameter's values, ascending: a material's must be one of them.
+    pub grid: Vec<f32>,
 }
 
 /// Where the lighting comes from.
@@ -286,6 +301,11 @@ pub struct SceneInfo {
     pub basis_resolution: u32,
     /// Rendering modes this scene supports.
     pub modes: Vec<String>,
+    /// The BRDF families materials can be swapped within, by kind (`phong`, `ggx`,
+    /// `rough_plastic`; their materials are `phong`, `rough_conductor`, `rough_plastic`); empty
+    /// without the triple mode.
+    #[serde(default)]
+    pub material_families: std::collections::BTreeMap<String, MaterialFamilyInfo>,
     /// Materials by name, as baked into the transport (scene-format objects such as
     /// `{"type": "lambertian", "albedo": [0.8, 0.8, 0.8]}`).
     #[cfg_attr(feature = "openapi", schema(value_type = Object))]

@@ -704,6 +704,7 @@ fn bench_refinement() -> Result<()> {
         let render = |output: &OutputSpec| {
             render_encoded(
                 &scene,
+                &relight_server::render::FrameMode::Wavelet,
                 &spec,
                 Some(&view),
                 output,

@@ -181,6 +181,7 @@ async fn render(args: RenderArgs) -> Result<()> {
             }),
             output: args.display.output(args.format),
             material: None,
+            mode: None,
         };
         let stem = format!(
             "{}_{}rot{rotation}",

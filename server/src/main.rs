@@ -13,11 +13,13 @@ use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::render::{
-    render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits,
+    render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits, FrameMode,
     FramePixels, LoadedScene, NamedEnvironment, Timings,
 };
+use relight_server::triple::materials::{parse_shorthand, FamilyLibrary};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
+use scenes::triple::TripleTransportFile;
 use scenes::{load_environment, Scene};
 
 mod bench;
@@ -56,9 +58,9 @@ struct BakeArgs {
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// none | threshold:X | topk:K
-    #[arg(long, default_value = "threshold:1e-6")]
-    truncation: Truncation,
+    /// none | threshold:X | topk:K [default: threshold:1e-6; the triple mode: topk:512]
+    #[arg(long)]
+    truncation: Option<Truncation>,
     /// Truncation of the RGB bounced-light matrix (coloured interreflection), none | threshold:X |
     /// topk:K per channel; default: --truncation.
     #[arg(long)]
@@ -93,6 +95,10 @@ impl LightArgs {
     }
 }
 
+/// The triple-product mode's visibility truncation by default: the 512 largest coefficients a
+/// vertex (docs/BENCHMARKS.md: 1.8% from the untruncated rows, twice as fast).
+const TRIPLE_TRUNCATION: Truncation = Truncation::TopK(512);
+
 impl BakeArgs {
     fn settings(&self) -> BakeSettings {
         BakeSettings {
@@ -101,7 +107,9 @@ impl BakeArgs {
             pixel_samples: self.pixel_samples,
             bounces: self.bounces,
             seed: self.seed,
-            truncation: self.truncation,
+            truncation: self
+                .truncation
+                .unwrap_or(BakeSettings::default().truncation),
             indirect_truncation: self.indirect_truncation,
             quantization: self.quantization,
             adaptive_vertices: self.adaptive_vertices,
@@ -212,6 +220,9 @@ struct ServeArgs {
     /// Origin a browser may open WebSocket sessions from (repeatable); default: localhost origins.
     #[arg(long = "allowed-origin")]
     allowed_origins: Vec<String>,
+    /// Where the triple mode's BRDF families are cached [default: SCENES/brdf-families].
+    #[arg(long)]
+    families: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -227,9 +238,14 @@ enum Command {
         /// Camera preset for pixel receivers.
         #[arg(long)]
         camera: Option<String>,
+        /// wavelet (materials baked in) | triple (visibility only; materials swap at run time,
+        /// vertex receivers)
+        #[arg(long, default_value = "wavelet")]
+        mode: String,
         #[command(flatten)]
         bake: BakeArgs,
-        /// Output transport file (.rlt).
+        /// Output transport file (.rlt; for the triple mode, by convention SCENE.triple.rlt beside
+        /// the wavelet mode's SCENE.rlt, which `serve` pairs it with).
         #[arg(long)]
         out: PathBuf,
     },
@@ -260,6 +276,19 @@ enum Command {
         /// auto | cpu | gpu, as for `serve`.
         #[arg(long, default_value = "auto")]
         backend: BackendChoice,
+        /// wavelet | triple
+        #[arg(long, default_value = "wavelet")]
+        mode: String,
+        /// The triple mode's transport [default: the transport's sibling STEM.triple.rlt].
+        #[arg(long)]
+        triple: Option<PathBuf>,
+        /// The triple mode: swap a scene material, NAME=KIND:VALUE (ggx:0.2, rough_plastic:0.2,
+        /// phong:50, lambertian); repeatable.
+        #[arg(long = "material")]
+        materials: Vec<String>,
+        /// Where the triple mode caches BRDF families [default: ./cache/brdf-families].
+        #[arg(long, default_value = "cache/brdf-families")]
+        families: PathBuf,
     },
     /// Approximate an environment with its largest Haar terms and print the error.
     Light {
@@ -328,11 +357,38 @@ fn main() -> Result<()> {
             scene,
             receivers,
             camera,
+            mode,
             bake: args,
             out,
         } => {
             let scene = Scene::load(&scene)?;
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
+            match mode.as_str() {
+                relight_server::render::WAVELET => {}
+                relight_server::render::TRIPLE => {
+                    if spec != ReceiverSpec::Vertices {
+                        bail!("the triple mode bakes vertex receivers only (--receivers vertices)");
+                    }
+                    let settings = BakeSettings {
+                        truncation: args.truncation.unwrap_or(TRIPLE_TRUNCATION),
+                        ..args.settings()
+                    };
+                    let file = run_bake_triple(&scene, &settings)?;
+                    file.write(&out)?;
+                    println!(
+                        "wrote {} ({} vertices, {} entries, {:.1} MB, {:.0}% of dense, {:.1} s)",
+                        out.display(),
+                        file.meta.receivers,
+                        file.visibility.entries(),
+                        file.visibility.bytes() as f64 / 1e6,
+                        100.0 * file.visibility.bytes() as f64
+                            / file.visibility.dense_bytes() as f64,
+                        file.meta.bake_seconds
+                    );
+                    return Ok(());
+                }
+                other => bail!("unknown mode {other:?}: expected wavelet or triple"),
+            }
             let file = run_bake(&scene, &spec, &args.settings())?;
             file.write(&out)?;
             let indirect = file.indirect.as_ref().map_or(String::new(), |b| {
@@ -357,27 +413,72 @@ fn main() -> Result<()> {
             out,
             exr,
             backend,
+            mode,
+            triple,
+            materials,
+            families,
         } => {
             let file = TransportFile::read(&transport)?;
             let scene = scene.map(|s| Scene::load(&s)).transpose()?;
             if let Some(s) = &scene {
                 file.check_scene(s)?;
             }
+            let triple_file = if mode == relight_server::render::TRIPLE {
+                let path = triple.unwrap_or_else(|| triple_sibling(&transport));
+                let t = TripleTransportFile::read(&path)
+                    .with_context(|| format!("the triple mode's transport {}", path.display()))?;
+                if let Some(s) = &scene {
+                    t.check_scene(s)?;
+                }
+                Some(t)
+            } else {
+                if !materials.is_empty() {
+                    bail!("--material needs --mode triple (the wavelet mode bakes materials in)");
+                }
+                None
+            };
             let env_path = resolve_env(&light.env, scene.as_ref())?;
             let size = size.map(|s| parse_size(&s)).transpose()?;
             let env = load_environment(&env_path)?.image;
             let gpu = GpuContext::for_choice(backend, u64::MAX)
                 .context("--backend gpu")?
                 .map(std::sync::Arc::new);
-            let scene = LoadedScene::place(file, gpu.as_ref());
+            let mut scene = LoadedScene::place(file, gpu.as_ref());
+            if let Some(t) = triple_file {
+                scene.attach_triple(t).map_err(anyhow::Error::msg)?;
+            }
             if let Some(note) = scene.backend_note() {
                 eprintln!("backend: {} ({note})", scene.backend());
             }
             if out.is_none() && exr.is_none() {
                 bail!("nothing to write: give --out FILE.png and/or --exr FILE.exr");
             }
+            let overrides: serde_json::Map<String, serde_json::Value> = materials
+                .iter()
+                .map(|m| {
+                    let (name, material) = parse_shorthand(m).map_err(anyhow::Error::msg)?;
+                    Ok((name, serde_json::to_value(material)?))
+                })
+                .collect::<Result<_>>()?;
+            let library = FamilyLibrary::new(Some(families));
+            let frame_mode = scene.frame_mode(
+                Some(&mode),
+                (!overrides.is_empty())
+                    .then_some(serde_json::Value::Object(overrides))
+                    .as_ref(),
+                &library,
+                None,
+            )?;
             let output = display.output(ImageFormat::Png);
-            let pixels = render(&scene, &env, &light, camera.as_deref(), size, &output)?;
+            let pixels = render(
+                &scene,
+                &frame_mode,
+                &env,
+                &light,
+                camera.as_deref(),
+                size,
+                &output,
+            )?;
             if let Some(p) = out {
                 std::fs::write(&p, pixels.encode(&output)?)
                     .with_context(|| format!("writing {}", p.display()))?;
@@ -465,6 +566,7 @@ fn main() -> Result<()> {
                     max_messages_per_second: 100,
                     keys: None,
                     allowed_origins: Vec::new(),
+                    families: None,
                 })?;
             }
         }
@@ -492,6 +594,26 @@ fn receiver_spec(scene: &Scene, kind: &str, camera: Option<&str>) -> Result<Rece
         }
         other => bail!("unknown receiver kind {other:?}: expected vertices or pixels"),
     })
+}
+
+/// `DIR/STEM.triple.rlt` for `DIR/STEM.rlt`: where the triple mode's transport sits beside the
+/// wavelet mode's.
+fn triple_sibling(transport: &Path) -> PathBuf {
+    relight_server::http::triple_sibling(transport)
+}
+
+/// Bakes the triple mode's visibility with a progress bar on stderr.
+pub fn run_bake_triple(scene: &Scene, settings: &BakeSettings) -> Result<TripleTransportFile> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "baking visibility {bar:40} {pos}/{len} vertices, {per_sec}, eta {eta}",
+        )
+        .unwrap(),
+    );
+    let file = scenes::triple::bake_triple(scene, settings, &bar)?;
+    bar.finish_and_clear();
+    Ok(file)
 }
 
 /// Bakes with a progress bar on stderr.
@@ -529,6 +651,7 @@ fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {
 /// pipeline as the HTTP API's render endpoint.
 fn render(
     scene: &LoadedScene,
+    mode: &FrameMode,
     env: &LatLongImage,
     light: &LightArgs,
     camera: Option<&str>,
@@ -561,6 +684,7 @@ fn render(
     relight_server::render::validate_output(output)?;
     Ok(render_pixels(
         scene,
+        mode,
         &lighting,
         view.as_ref(),
         output,
@@ -620,6 +744,11 @@ fn serve(args: &ServeArgs) -> Result<()> {
     state.auth = auth;
     state.allowed_origins = args.allowed_origins.clone();
     state.scenes_dir = Some(args.scenes.clone());
+    state.families = FamilyLibrary::new(Some(
+        args.families
+            .clone()
+            .unwrap_or_else(|| args.scenes.join("brdf-families")),
+    ));
     let backend = match &gpu {
         Some(g) => format!("GPU backend: {}", g.adapter().name),
         None => format!("CPU backend, {} kernel", InstructionSet::selected()),
@@ -729,7 +858,15 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             };
             let start = Instant::now();
             let output = OutputSpec::default();
-            let pixels = render(&file, &env, &light, None, None, &output)?;
+            let pixels = render(
+                &file,
+                &FrameMode::Wavelet,
+                &env,
+                &light,
+                None,
+                None,
+                &output,
+            )?;
             let stem = format!("{name}_rot{rotation}");
             std::fs::write(out.join(format!("{stem}.png")), pixels.encode(&output)?)?;
             let exr = OutputSpec {

@@ -18,6 +18,8 @@ use crate::gpu::{GpuContext, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
 use crate::raster::{rasterize, Frame, RasterMesh, Samples};
 use crate::tonemap::{self, Display};
+use crate::triple::materials::{parse_overrides, FamilyLibrary, MaterialError};
+use crate::triple::scene::{FrameMaterials, TripleCache, TripleScene};
 
 /// Why a frame could not be made. Each case maps to its own API error code.
 #[derive(Debug, thiserror::Error)]
@@ -52,6 +54,15 @@ pub enum RenderError {
     /// The encoder failed.
     #[error(transparent)]
     Encode(#[from] EncodeError),
+    /// No relighting mode of that name exists.
+    #[error("unknown mode {0:?} (modes: wavelet, triple)")]
+    UnknownMode(String),
+    /// The scene was not baked for the mode.
+    #[error("the scene was not baked for the {mode} mode (its modes: {available})")]
+    ModeNotBaked { mode: String, available: String },
+    /// A material the request names or gives.
+    #[error(transparent)]
+    Material(#[from] MaterialError),
 }
 
 /// Named environment maps, loaded on first use and kept.
@@ -251,6 +262,38 @@ pub struct LoadedScene {
     pub gpu: Option<GpuScene>,
     /// Why the scene is on the CPU although a GPU was offered.
     pub refused: Option<String>,
+    /// The triple-product mode's transport, when the scene was baked for it.
+    pub triple: Option<TripleScene>,
+}
+
+/// The wavelet mode's name: fixed materials, the transport file's matrix.
+pub const WAVELET: &str = "wavelet";
+/// The triple-product mode's name: swappable glossy materials, any view.
+pub const TRIPLE: &str = "triple";
+
+/// Which mode renders a frame, with its run-time parameters.
+#[derive(Clone)]
+pub enum FrameMode {
+    /// The wavelet mode (materials as baked).
+    Wavelet,
+    /// The triple-product mode with these materials; `cache` carries the lighting products and
+    /// lobe selection from frame to frame (a session's; a fresh one for a single request).
+    Triple {
+        /// Per scene material.
+        materials: FrameMaterials,
+        /// Kept between the frames of one session.
+        cache: Arc<Mutex<TripleCache>>,
+    },
+}
+
+impl FrameMode {
+    /// The mode's wire name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FrameMode::Wavelet => WAVELET,
+            FrameMode::Triple { .. } => TRIPLE,
+        }
+    }
 }
 
 impl LoadedScene {
@@ -260,6 +303,80 @@ impl LoadedScene {
             file: file.into(),
             gpu: None,
             refused: None,
+            triple: None,
+        }
+    }
+
+    /// Adds the triple-product mode's transport, which must be of the same scene, geometry and
+    /// basis as the wavelet mode's.
+    pub fn attach_triple(
+        &mut self,
+        triple: scenes::triple::TripleTransportFile,
+    ) -> Result<(), String> {
+        let (w, t) = (&self.file.meta, &triple.meta);
+        if w.scene_hash != t.scene_hash {
+            return Err(format!(
+                "triple-product transport of scene {:?} (hash {}) does not match the wavelet transport's scene {:?} (hash {})",
+                t.scene, t.scene_hash, w.scene, w.scene_hash
+            ));
+        }
+        if w.resolution != t.resolution {
+            return Err(format!(
+                "triple-product basis 6×{}² differs from the wavelet basis 6×{}²",
+                t.resolution, w.resolution
+            ));
+        }
+        if w.receiver_kind != scenes::transport::ReceiverKind::Vertices {
+            return Err("the triple-product mode needs a vertex-receiver scene".into());
+        }
+        self.triple = Some(TripleScene::new(triple));
+        Ok(())
+    }
+
+    /// The modes the scene was baked for.
+    pub fn modes(&self) -> Vec<String> {
+        let mut modes = vec![WAVELET.to_string()];
+        if self.triple.is_some() {
+            modes.push(TRIPLE.to_string());
+        }
+        modes
+    }
+
+    /// The mode a request names (default: wavelet), with its material overrides (an object from
+    /// the scene's material names to materials, see [`crate::triple::materials`]); `cache` is the
+    /// session's (`None`: a fresh one).
+    pub fn frame_mode(
+        &self,
+        mode: Option<&str>,
+        material: Option<&serde_json::Value>,
+        library: &FamilyLibrary,
+        cache: Option<Arc<Mutex<TripleCache>>>,
+    ) -> Result<FrameMode, RenderError> {
+        match mode.unwrap_or(WAVELET) {
+            WAVELET => {
+                if material.is_some() {
+                    return Err(RenderError::UnsupportedForMode("the wavelet mode bakes materials into the transport; no material parameter can change at run time (the triple mode can)".into()));
+                }
+                Ok(FrameMode::Wavelet)
+            }
+            TRIPLE => {
+                let triple = self
+                    .triple
+                    .as_ref()
+                    .ok_or_else(|| RenderError::ModeNotBaked {
+                        mode: TRIPLE.into(),
+                        available: self.modes().join(", "),
+                    })?;
+                let overrides = match material {
+                    None => Default::default(),
+                    Some(v) => parse_overrides(v, triple.baked_materials())?,
+                };
+                Ok(FrameMode::Triple {
+                    materials: triple.materials(&overrides, library)?,
+                    cache: cache.unwrap_or_default(),
+                })
+            }
+            other => Err(RenderError::UnknownMode(other.to_string())),
         }
     }
 
@@ -277,6 +394,7 @@ impl LoadedScene {
                     file,
                     gpu: Some(scene),
                     refused: None,
+                    triple: None,
                 }
             }
             Err(e) => {
@@ -285,6 +403,7 @@ impl LoadedScene {
                     file,
                     gpu: None,
                     refused: Some(e.to_string()),
+                    triple: None,
                 }
             }
         }
@@ -577,8 +696,10 @@ fn check_frame(
 
 /// Renders a frame of `scene` for `output` over `backdrop`: on the GPU when the scene is there,
 /// otherwise, or when the GPU fails the frame, on the CPU.
+#[allow(clippy::too_many_arguments)]
 pub fn render_pixels(
     scene: &LoadedScene,
+    mode: &FrameMode,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
     output: &OutputSpec,
@@ -587,6 +708,41 @@ pub fn render_pixels(
     timings: &mut Timings,
 ) -> Result<FramePixels, RenderError> {
     let camera = check_frame(&scene.file, lighting, view, limits)?;
+    if let FrameMode::Triple { materials, cache } = mode {
+        let triple = scene
+            .triple
+            .as_ref()
+            .ok_or_else(|| RenderError::ModeNotBaked {
+                mode: TRIPLE.into(),
+                available: scene.modes().join(", "),
+            })?;
+        let start = Instant::now();
+        let radiance = triple.radiance(
+            materials,
+            lighting,
+            camera.frame().origin,
+            &mut cache.lock().unwrap(),
+        );
+        timings.evaluate = start.elapsed();
+        let start = Instant::now();
+        let f = &triple.file;
+        let frame = rasterize(
+            RasterMesh {
+                positions: &f.positions,
+                triangles: &f.triangles,
+            },
+            &radiance,
+            &camera,
+            if output.antialias {
+                Samples::Four
+            } else {
+                Samples::One
+            },
+        );
+        let pixels = display_frame(frame, &camera, output, backdrop);
+        timings.rasterize = start.elapsed();
+        return Ok(pixels);
+    }
     if let Some(gpu) = scene.live_gpu() {
         match gpu.render(lighting, &camera, output, backdrop) {
             Ok(f) => {
@@ -736,6 +892,7 @@ pub struct EncodedFrame {
 /// The whole pipeline: lighting, frame and encoded image bytes.
 pub fn render_encoded(
     scene: &LoadedScene,
+    mode: &FrameMode,
     lighting: &LightingSpec,
     view: Option<&ViewSpec>,
     output: &OutputSpec,
@@ -751,6 +908,7 @@ pub fn render_encoded(
     timings.lighting = start.elapsed();
     let pixels = render_pixels(
         scene,
+        mode,
         &lighting,
         view,
         output,

@@ -21,7 +21,7 @@ use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
     render_pixels, resolve_backdrop, resolve_lighting, validate_output, EnvironmentLibrary,
-    FrameLimits, FramePixels, LoadedScene, NamedEnvironment, RenderError, Timings,
+    FrameLimits, FrameMode, FramePixels, LoadedScene, NamedEnvironment, RenderError, Timings,
 };
 
 /// What a session renders.
@@ -36,6 +36,11 @@ struct SessionState {
     environment: Option<NamedEnvironment>,
     /// Time spent projecting and approximating environments since the last frame started.
     lighting_time: Duration,
+    /// The relighting mode and its materials (`set_mode`, `set_material`).
+    mode: FrameMode,
+    /// The mode name and material overrides the mode was resolved from.
+    mode_name: String,
+    material: Option<serde_json::Value>,
     control_seq: u32,
 }
 
@@ -93,6 +98,9 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         output: OutputSpec::default(),
         environment: None,
         lighting_time: Duration::ZERO,
+        mode: FrameMode::Wavelet,
+        mode_name: crate::render::WAVELET.into(),
+        material: None,
         control_seq: 0,
     };
     let mut dirty = false;
@@ -274,6 +282,7 @@ fn render_snapshot(
     timings.lighting = s.lighting_time + start.elapsed();
     let pixels = render_pixels(
         scene,
+        &s.mode,
         &lighting,
         s.view.as_ref(),
         &s.output,
@@ -319,44 +328,73 @@ async fn handle(
         return Err(("hello_required".into(), "send hello first".into(), None));
     }
     match msg {
-        ControlMessage::Hello { protocol_version, token } => {
+        ControlMessage::Hello {
+            protocol_version,
+            token,
+        } => {
             if peer.greeted {
-                return Err(("already_greeted".into(), "hello was already received".into(), None));
+                return Err((
+                    "already_greeted".into(),
+                    "hello was already received".into(),
+                    None,
+                ));
             }
             if protocol_version != PROTOCOL_VERSION {
-                return Err(("protocol_version".into(), format!("server speaks protocol {PROTOCOL_VERSION}, client {protocol_version}"), None));
+                return Err((
+                    "protocol_version".into(),
+                    format!("server speaks protocol {PROTOCOL_VERSION}, client {protocol_version}"),
+                    None,
+                ));
             }
             if let Some(auth) = &state.auth {
                 let deny = |e: AuthError| {
                     let api = ApiError::from(e);
                     (api.code().to_string(), api.message().to_string(), None)
                 };
-                let name = auth.authorize(token.as_deref(), Scope::Render, Some(id)).map_err(deny)?;
+                let name = auth
+                    .authorize(token.as_deref(), Scope::Render, Some(id))
+                    .map_err(deny)?;
                 auth.open_session(&name).map_err(deny)?;
                 peer.key = Some(name);
             }
             peer.greeted = true;
-            Ok(Some(ServerMessage::Welcome { scene: Box::new(state.info(id, scene)), max_in_flight: state.limits.max_in_flight.max(1) }))
+            Ok(Some(ServerMessage::Welcome {
+                scene: Box::new(state.info(id, scene)),
+                max_in_flight: state.limits.max_in_flight.max(1),
+            }))
         }
         ControlMessage::SetLighting { seq, lighting } => {
             let named = NamedEnvironment::of(&lighting);
             let (st, sc) = (state.clone(), scene.clone());
             let start = std::time::Instant::now();
-            let resolved = tokio::task::spawn_blocking(move || resolve_lighting(&sc.file, &lighting, &st.environments))
-                .await
-                .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
-                .map_err(|e| error_of(e, seq))?;
-            resolved.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            let resolved = tokio::task::spawn_blocking(move || {
+                resolve_lighting(&sc.file, &lighting, &st.environments)
+            })
+            .await
+            .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
+            .map_err(|e| error_of(e, seq))?;
+            resolved
+                .validate_for(scene.file.meta.resolution)
+                .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
             session.environment = named;
             session.lighting_time += start.elapsed();
             session.control_seq = seq;
             Ok(None)
         }
-        ControlMessage::UpdateLighting { seq, resolution, changes } => {
+        ControlMessage::UpdateLighting {
+            seq,
+            resolution,
+            changes,
+        } => {
             // Validate the delta as a message of its own (range, finiteness, duplicates), then apply.
-            let delta = SparseLighting { resolution, terms: changes };
-            delta.validate_for(scene.file.meta.resolution).map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            let delta = SparseLighting {
+                resolution,
+                terms: changes,
+            };
+            delta
+                .validate_for(scene.file.meta.resolution)
+                .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             let mut next = session.lighting.clone();
             for t in &delta.terms {
                 if t.rgb == [0.0; 3] {
@@ -366,14 +404,24 @@ async fn handle(
                 }
             }
             if next.len() > protocol::lighting::MAX_LIGHTING_TERMS {
-                return Err(error_of(RenderError::Lighting(protocol::LightingError::TooManyTerms { count: next.len(), max: protocol::lighting::MAX_LIGHTING_TERMS }.into()), seq));
+                return Err(error_of(
+                    RenderError::Lighting(
+                        protocol::LightingError::TooManyTerms {
+                            count: next.len(),
+                            max: protocol::lighting::MAX_LIGHTING_TERMS,
+                        }
+                        .into(),
+                    ),
+                    seq,
+                ));
             }
             session.lighting = next;
             session.control_seq = seq;
             Ok(None)
         }
         ControlMessage::SetView { seq, view } => {
-            crate::render::resolve_camera(&scene.file, Some(&view), state.limits.max_image_side).map_err(|e| error_of(e, seq))?;
+            crate::render::resolve_camera(&scene.file, Some(&view), state.limits.max_image_side)
+                .map_err(|e| error_of(e, seq))?;
             session.view = Some(view);
             session.control_seq = seq;
             Ok(None)
@@ -384,20 +432,71 @@ async fn handle(
             session.control_seq = seq;
             Ok(None)
         }
-        ControlMessage::SetMaterial { seq, .. } => Err(("unsupported_for_mode".into(), "the wavelet mode bakes materials into the transport; no material parameter can change at run time".into(), Some(seq))),
-        ControlMessage::SetMode { seq, mode } => {
-            if mode == "wavelet" {
-                session.control_seq = seq;
-                Ok(None)
+        ControlMessage::SetMaterial { seq, material } => {
+            // Materials apply to the session's mode; the wavelet mode refuses them.
+            let mode = resolve_mode(
+                state,
+                scene,
+                &session.mode,
+                &session.mode_name,
+                Some(&material),
+                seq,
+            )
+            .await?;
+            session.mode = mode;
+            session.material = Some(material);
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::SetMode { seq, mode: name } => {
+            // A mode without swappable materials drops the overrides; the triple mode keeps them.
+            let material = if name == crate::render::WAVELET {
+                None
             } else {
-                Err(("unknown_mode".into(), format!("mode {mode:?} is not available for this scene (modes: wavelet)"), Some(seq)))
-            }
+                session.material.clone()
+            };
+            let mode =
+                resolve_mode(state, scene, &session.mode, &name, material.as_ref(), seq).await?;
+            session.mode = mode;
+            session.mode_name = name;
+            session.material = material;
+            session.control_seq = seq;
+            Ok(None)
         }
         ControlMessage::Ack { frame } => {
             peer.acked = Some(peer.acked.map_or(frame, |a| a.max(frame)));
             Ok(None)
         }
     }
+}
+
+/// The mode `name` with `material`, resolved on a blocking thread (the first use of a BRDF family
+/// reads or builds its tables); the session's triple-product cache carries over when the mode was
+/// already the triple mode.
+async fn resolve_mode(
+    state: &Arc<AppState>,
+    scene: &Arc<LoadedScene>,
+    current: &FrameMode,
+    name: &str,
+    material: Option<&serde_json::Value>,
+    seq: u32,
+) -> Result<FrameMode, HandleError> {
+    let cache = match current {
+        FrameMode::Triple { cache, .. } => Some(cache.clone()),
+        FrameMode::Wavelet => None,
+    };
+    let (st, sc, name, material) = (
+        state.clone(),
+        scene.clone(),
+        name.to_string(),
+        material.cloned(),
+    );
+    tokio::task::spawn_blocking(move || {
+        sc.frame_mode(Some(&name), material.as_ref(), &st.families, cache)
+    })
+    .await
+    .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
+    .map_err(|e| error_of(e, seq))
 }
 
 fn error_of(e: RenderError, seq: u32) -> HandleError {

@@ -10,6 +10,7 @@ use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, Weighting};
 use relight_server::lighting::ProjectedEnvironment;
+use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
 use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
 use scenes::bake::BakeSettings;
 use scenes::brdf::lobe::ReflectionBrdf;
@@ -25,7 +26,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor).
 pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
-    println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, reflection grid 6×16²)");
+    println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, reflection grid 6×{REFLECTION_RESOLUTION}², table tolerance {TABLE_TOLERANCE})");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
     let layout = CubemapLayout::new(resolution)?;
@@ -37,7 +38,12 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
     };
     let start = Instant::now();
     let brdf = ReflectionBrdf::new(&material);
-    let table = LobeTable::build(brdf.shape, layout, CubemapLayout::new(16)?, 1e-3);
+    let table = LobeTable::build(
+        brdf.shape,
+        layout,
+        CubemapLayout::new(REFLECTION_RESOLUTION)?,
+        TABLE_TOLERANCE,
+    );
     println!(
         "lobe table: {:.1} s to build, {:.2} MiB ({:.1}% of dense), {:.0} coefficients a row",
         start.elapsed().as_secs_f64(),
@@ -45,7 +51,11 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
         100.0 * table.bytes() as f64 / table.dense_bytes() as f64,
         table.indices.len() as f64 / table.reflections.texel_count() as f64,
     );
-    let materials = vec![TripleMaterial { brdf, table }];
+    let materials = vec![TripleMaterial {
+        brdf: std::sync::Arc::new(brdf),
+        table: std::sync::Arc::new(table),
+    }];
+    let (mut rows, mut truncation) = (vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -125,15 +135,58 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             std::hint::black_box(relight_lazy(&sub, &sub_sel, &materials, &lights[0]));
             let lazy = t.elapsed().as_secs_f64() * 1e3 * positions.len() as f64 / sample as f64;
             let full = median(full);
-            println!(
+            rows.push(format!(
                 "| {} | {terms} | {:.0} | {full:.1} | {:.1} | {:.1} | {lazy:.0} | {:.0}x |",
                 positions.len(),
                 visibility.bytes() as f64 / positions.len() as f64,
                 median(view),
                 median(light),
                 lazy / full,
-            );
+            ));
+            if terms != 500 {
+                continue;
+            }
+            // Visibility truncated to its k largest coefficients a vertex: error against the
+            // untruncated rows (relative L2 over the vertices that face the camera) and frame time.
+            let exact = relight(&visibility, &selection, &products);
+            let norm: f64 = exact.iter().flatten().map(|&x| (x as f64).powi(2)).sum();
+            for k in [64usize, 128, 256, 512, 1024] {
+                let truncated = visibility.top_k(k);
+                let mut times = vec![];
+                let mut out = vec![];
+                for _ in 0..5 {
+                    let t = Instant::now();
+                    out = relight(&truncated, &selection, &products);
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+                let err: f64 = out
+                    .iter()
+                    .flatten()
+                    .zip(exact.iter().flatten())
+                    .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+                    .sum();
+                truncation.push(format!(
+                    "| {} | {k} | {:.0} | {:.4} | {:.1} |",
+                    positions.len(),
+                    truncated.bytes() as f64 / positions.len() as f64,
+                    (err / norm).sqrt(),
+                    median(times),
+                ));
+            }
         }
+    }
+    for r in rows {
+        println!("{r}");
+    }
+    println!();
+    println!(
+        "### visibility truncated to k coefficients a vertex (500 lighting terms, cached products)"
+    );
+    println!();
+    println!("| vertices | k | visibility B/vertex | relative L2 vs untruncated | relight ms |");
+    println!("|---|---|---|---|---|");
+    for r in truncation {
+        println!("{r}");
     }
     Ok(())
 }

@@ -588,7 +588,9 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(ctx.clone());
     let state = Arc::new(state);
-    let scene = state.insert_scene("plane", common::plane_transport());
+    let scene = state
+        .insert_scene("plane", common::plane_transport(), None)
+        .unwrap();
     assert_eq!(scene.backend(), "gpu");
     let addr = common::spawn(state.clone()).await;
     let client = reqwest::Client::new();
@@ -627,6 +629,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
         let req: protocol::api::RenderRequest = serde_json::from_value(body.clone()).unwrap();
         relight_server::render::render_encoded(
             &cpu_scene,
+            &relight_server::render::FrameMode::Wavelet,
             &req.lighting,
             None,
             &req.output,
@@ -695,7 +698,9 @@ fn a_scene_over_the_budget_is_served_from_the_cpu() {
     let Some(ctx) = device(64 << 10) else { return };
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(Arc::new(ctx));
-    let scene = state.insert_scene("plane", common::plane_transport());
+    let scene = state
+        .insert_scene("plane", common::plane_transport(), None)
+        .unwrap();
     assert_eq!(scene.backend(), "cpu");
     let note = scene.backend_note().unwrap();
     assert!(note.contains("GPU memory"), "{note}");
@@ -751,7 +756,9 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(Arc::new(ctx));
     let state = Arc::new(state);
-    state.insert_scene("plane", common::plane_transport());
+    state
+        .insert_scene("plane", common::plane_transport(), None)
+        .unwrap();
     let addr = common::spawn(state.clone()).await;
     let (mut ws, _) =
         tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))

@@ -96,6 +96,7 @@ fn env_request(format: ImageFormat) -> RenderRequest {
             ..OutputSpec::default()
         },
         material: None,
+        mode: None,
     }
 }
 
@@ -149,6 +150,7 @@ async fn scenes_render_and_errors() {
         let file = s.state.scenes.read().unwrap()["plane"].clone();
         let expected = render_encoded(
             &file,
+            &relight_server::render::FrameMode::Wavelet,
             &req.lighting,
             None,
             &req.output,

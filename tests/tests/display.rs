@@ -56,6 +56,7 @@ fn render(
 ) -> Vec<u8> {
     render_encoded(
         scene,
+        &server::render::FrameMode::Wavelet,
         spec,
         Some(&view()),
         output,

@@ -178,6 +178,7 @@ fn vertex_frame_errors(adaptive: bool) -> (f64, f64, u32) {
     };
     let exr = render_encoded(
         &LoadedScene::cpu(file),
+        &server::render::FrameMode::Wavelet,
         &LightingSpec::Environment {
             name: "studio".into(),
             rotation_deg: 0.0,

@@ -82,7 +82,10 @@ fn lambertian_triple_product_matches_the_wavelet_mode() {
         .map(|(_, m)| {
             let brdf = ReflectionBrdf::new(m);
             let table = LobeTable::build(brdf.shape, layout, CubemapLayout::new(8).unwrap(), 0.0);
-            TripleMaterial { brdf, table }
+            TripleMaterial {
+                brdf: std::sync::Arc::new(brdf),
+                table: std::sync::Arc::new(table),
+            }
         })
         .collect();
     let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();

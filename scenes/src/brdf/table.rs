@@ -83,6 +83,17 @@ impl LobeTable {
         }
     }
 
+    /// A table of empty rows (a material with no lobe).
+    pub fn empty(layout: CubemapLayout, reflections: CubemapLayout) -> Self {
+        Self {
+            layout,
+            reflections,
+            offsets: vec![0; reflections.texel_count() + 1],
+            indices: Vec::new(),
+            values: Vec::new(),
+        }
+    }
+
     /// Row `e`: its coefficient indices and values.
     pub fn row(&self, e: usize) -> (&[u32], &[f32]) {
         let range = self.offsets[e] as usize..self.offsets[e + 1] as usize;

@@ -128,6 +128,23 @@ impl VisibilityRows {
         4 * self.layout.texel_count() * self.vertices()
     }
 
+    /// The same rows with only each row's `k` largest coefficients (and their original codes'
+    /// values, requantized).
+    pub fn top_k(&self, k: usize) -> Self {
+        let rows: Vec<Vec<(u32, f32)>> = (0..self.vertices())
+            .map(|v| {
+                let mut e: Vec<(u32, f32)> = self.row(v).entries().collect();
+                if e.len() > k {
+                    e.select_nth_unstable_by(k, |a, b| b.1.abs().total_cmp(&a.1.abs()));
+                    e.truncate(k);
+                    e.sort_unstable_by_key(|x| x.0);
+                }
+                e
+            })
+            .collect();
+        Self::from_rows(self.layout, &rows)
+    }
+
     /// Checks the structure (for rows read from a file): offsets ascending from 0 to the entry
     /// count, indices ascending within each row and inside the basis, finite positive scales.
     pub fn validate(&self) -> Result<(), String> {

@@ -86,6 +86,35 @@ impl From<RenderError> for ApiError {
             }
             RenderError::InvalidOutput(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_output"),
             RenderError::Encode(_) => (StatusCode::INTERNAL_SERVER_ERROR, "encode_failed"),
+            RenderError::UnknownMode(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unknown_mode"),
+            RenderError::ModeNotBaked { .. } => {
+                (StatusCode::UNPROCESSABLE_ENTITY, "mode_not_baked")
+            }
+            RenderError::Material(m) => {
+                use crate::triple::materials::MaterialError;
+                use scenes::brdf::family::MembershipError;
+                match m {
+                    MaterialError::UnknownMaterial { .. } => {
+                        (StatusCode::NOT_FOUND, "unknown_material")
+                    }
+                    MaterialError::Invalid { .. } => {
+                        (StatusCode::UNPROCESSABLE_ENTITY, "invalid_material")
+                    }
+                    MaterialError::NotInFamily {
+                        source: MembershipError::OutOfRange { .. } | MembershipError::OffGrid { .. },
+                        ..
+                    } => (
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        "material_parameter_out_of_range",
+                    ),
+                    MaterialError::NotInFamily { .. } => {
+                        (StatusCode::UNPROCESSABLE_ENTITY, "material_not_in_family")
+                    }
+                    MaterialError::Family { .. } => {
+                        (StatusCode::INTERNAL_SERVER_ERROR, "family_unavailable")
+                    }
+                }
+            }
         };
         ApiError::new(status, code, e.to_string())
     }

@@ -120,14 +120,19 @@ async fn render_one(
         )
     })?;
     let queued = start.elapsed();
-    if req.material.is_some() {
-        return Err(RenderError::UnsupportedForMode("the wavelet mode bakes materials into the transport; no material parameter can change at run time".into()).into());
-    }
     let state = s.clone();
     let format = req.output.format;
     let frame = tokio::task::spawn_blocking(move || {
+        // Blocking: the first use of a BRDF family reads or builds its tables.
+        let mode = scene.frame_mode(
+            req.mode.as_deref(),
+            req.material.as_ref(),
+            &state.families,
+            None,
+        )?;
         render_encoded(
             &scene,
+            &mode,
             &req.lighting,
             req.view.as_ref(),
             &req.output,
@@ -526,10 +531,31 @@ pub(super) async fn admin_load_scene(
                 e.to_string(),
             ),
         })?;
+    let sibling = super::state::triple_sibling(&dir.join(name));
+    let triple = match sibling.exists() {
+        false => None,
+        true => Some(
+            tokio::task::spawn_blocking(move || {
+                scenes::triple::TripleTransportFile::read(&sibling)
+            })
+            .await
+            .map_err(|e| {
+                ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
+            })?
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "invalid_transport",
+                    e.to_string(),
+                )
+            })?,
+        ),
+    };
     let (st, sid) = (s.clone(), id.clone());
-    let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file))
+    let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file, triple))
         .await
-        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;
     tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API");
     Ok(Json(s.info(&id, &scene)))
 }

@@ -12,7 +12,7 @@ mod state;
 
 pub use error::ApiError;
 use metrics::Metrics;
-pub use state::{AppState, Limits};
+pub use state::{triple_sibling, AppState, Limits};
 
 use std::sync::Arc;
 use std::time::Duration;

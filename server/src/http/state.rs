@@ -9,13 +9,24 @@ use std::time::Duration;
 use axum::http::{header, HeaderMap, StatusCode};
 use protocol::api::SceneInfo;
 use scenes::transport::{ReceiverKind, TransportFile};
+use scenes::triple::TripleTransportFile;
 use tokio::sync::Semaphore;
 
 use crate::auth::{bearer, Auth, Scope};
 use crate::gpu::GpuContext;
 use crate::render::{EnvironmentLibrary, LoadedScene};
+use crate::triple::materials::FamilyLibrary;
 
 use super::{ApiError, Metrics};
+
+/// `DIR/ID.triple.rlt` for `DIR/ID.rlt`: the triple-product transport paired with a wavelet one.
+pub fn triple_sibling(wavelet: &Path) -> std::path::PathBuf {
+    let stem = wavelet
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scene");
+    wavelet.with_file_name(format!("{stem}.triple.rlt"))
+}
 
 /// Configurable limits, each answered with its own error.
 #[derive(Clone, Copy, Debug)]
@@ -77,6 +88,8 @@ pub struct AppState {
     pub gpu: Option<Arc<GpuContext>>,
     /// Environments requests may name.
     pub environments: EnvironmentLibrary,
+    /// The BRDF families the triple-product mode swaps materials from.
+    pub families: FamilyLibrary,
     /// Limits.
     pub limits: Limits,
     pub(crate) workers: Semaphore,
@@ -98,6 +111,7 @@ impl AppState {
             scenes: RwLock::default(),
             gpu: None,
             environments,
+            families: FamilyLibrary::default(),
             limits,
             workers: Semaphore::new(limits.render_workers.max(1)),
             metrics: Metrics::default(),
@@ -148,8 +162,9 @@ impl AppState {
         matches!(host, "localhost" | "127.0.0.1" | "[::1]")
     }
 
-    /// Loads every `.rlt` file in `dir` (id = file stem). Bad files are reported and skipped; returns
-    /// the `(file, error)` pairs that failed.
+    /// Loads every wavelet-mode `.rlt` file in `dir` (id = file stem), each with its triple-product
+    /// sibling `ID.triple.rlt` when there is one. Bad files are reported and skipped (a bad sibling
+    /// leaves its scene without the triple mode); returns the `(file, error)` pairs that failed.
     pub fn load_dir(&self, dir: &Path) -> std::io::Result<Vec<(String, String)>> {
         let mut failed = Vec::new();
         let mut entries: Vec<_> = std::fs::read_dir(dir)?
@@ -164,10 +179,29 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
+            if id.ends_with(".triple") {
+                continue; // read with its wavelet file
+            }
             match TransportFile::read(&p) {
                 Ok(f) => {
                     tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
-                    self.insert_scene(&id, f);
+                    let sibling = triple_sibling(&p);
+                    let triple = match sibling
+                        .exists()
+                        .then(|| TripleTransportFile::read(&sibling))
+                    {
+                        None => None,
+                        Some(Ok(t)) => Some(t),
+                        Some(Err(e)) => {
+                            tracing::error!(file = %sibling.display(), error = %e, "skipping unreadable triple-product transport");
+                            failed.push((sibling.display().to_string(), e.to_string()));
+                            None
+                        }
+                    };
+                    if let Err(e) = self.insert_scene(&id, f, triple) {
+                        tracing::error!(file = %sibling.display(), error = %e, "triple-product transport refused");
+                        failed.push((sibling.display().to_string(), e));
+                    }
                 }
                 Err(e) => {
                     tracing::error!(file = %p.display(), error = %e, "skipping unreadable transport file");
@@ -178,15 +212,33 @@ impl AppState {
         Ok(failed)
     }
 
-    /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits.
-    /// Blocking: the upload copies the whole transport.
-    pub fn insert_scene(&self, id: &str, file: TransportFile) -> Arc<LoadedScene> {
-        let scene = Arc::new(LoadedScene::place(file, self.gpu.as_ref()));
+    /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits, with
+    /// the triple-product mode when `triple` is given. Blocking: the upload copies the whole
+    /// transport. A `triple` that does not match `file` is refused (the scene is added without it).
+    pub fn insert_scene(
+        &self,
+        id: &str,
+        file: TransportFile,
+        triple: Option<TripleTransportFile>,
+    ) -> Result<Arc<LoadedScene>, String> {
+        let mut scene = LoadedScene::place(file, self.gpu.as_ref());
+        let mut refused = None;
+        if let Some(t) = triple {
+            let vertices = t.meta.receivers;
+            match scene.attach_triple(t) {
+                Ok(()) => tracing::info!(scene = %id, vertices, "triple-product mode loaded"),
+                Err(e) => refused = Some(e),
+            }
+        }
+        let scene = Arc::new(scene);
         self.scenes
             .write()
             .unwrap()
             .insert(id.to_string(), scene.clone());
-        scene
+        match refused {
+            None => Ok(scene),
+            Some(e) => Err(e),
+        }
     }
 
     pub(crate) fn sessions_changed(&self, by: i64) {
@@ -215,7 +267,22 @@ impl AppState {
             .to_string(),
             receivers: f.meta.receivers,
             basis_resolution: f.meta.resolution,
-            modes: vec!["wavelet".into()],
+            modes: scene.modes(),
+            material_families: match &scene.triple {
+                None => Default::default(),
+                Some(_) => FamilyLibrary::specs()
+                    .into_iter()
+                    .map(|f| {
+                        (
+                            f.kind.name().to_string(),
+                            protocol::api::MaterialFamilyInfo {
+                                parameter: f.kind.parameter().to_string(),
+                                grid: f.grid,
+                            },
+                        )
+                    })
+                    .collect(),
+            },
             materials: f
                 .meta
                 .materials

@@ -24,6 +24,7 @@
 //! * [`relight_reference`], brute force in the texel domain, for the tests.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use glam::Vec3;
 use protocol::haar::{forward_cubemap, inverse_cubemap};
@@ -37,9 +38,27 @@ use scenes::triple::VisibilityRows;
 #[derive(Clone, Debug)]
 pub struct TripleMaterial {
     /// Lobe scale and diffuse weight by view elevation.
-    pub brdf: ReflectionBrdf,
-    /// The lobe on the reflection grid.
-    pub table: LobeTable,
+    pub brdf: Arc<ReflectionBrdf>,
+    /// The lobe on the reflection grid (shared by every material of the same family member).
+    pub table: Arc<LobeTable>,
+}
+
+impl TripleMaterial {
+    /// `material`'s parameterization with a table of its own (tests and benchmarks; the service
+    /// takes tables from its [`materials::FamilyLibrary`]).
+    pub fn tabulated(
+        material: &scenes::Material,
+        layout: CubemapLayout,
+        reflections: CubemapLayout,
+        tolerance: f32,
+    ) -> Self {
+        let brdf = ReflectionBrdf::new(material);
+        let table = LobeTable::build(brdf.shape, layout, reflections, tolerance);
+        Self {
+            brdf: Arc::new(brdf),
+            table: Arc::new(table),
+        }
+    }
 }
 
 /// What one vertex reads for the current view: four table rows with bilinear weights, and the lobe
@@ -111,6 +130,10 @@ pub struct LightingProducts {
     products: HashMap<RowKey, Vec<[f32; 3]>>,
 }
 
+/// Products kept across view changes before unused ones are dropped (each `6N²` RGB floats: 72 KiB
+/// at 6×32²).
+pub const MAX_KEPT_PRODUCTS: usize = 2048;
+
 /// A table row of a material: (material index, row).
 type RowKey = (u16, u32);
 
@@ -140,7 +163,8 @@ impl LightingProducts {
         self.products.is_empty()
     }
 
-    /// Makes the products `selection` reads that are not made yet; returns how many it made.
+    /// Makes the products `selection` reads that are not made yet; returns how many it made. Past
+    /// [`MAX_KEPT_PRODUCTS`], products the selection does not read are dropped first.
     pub fn prepare(&mut self, materials: &[TripleMaterial], selection: &[VertexLobe]) -> usize {
         let mut wanted: Vec<RowKey> = selection
             .iter()
@@ -150,10 +174,14 @@ impl LightingProducts {
                     .filter(move |&i| v.weights[i] != 0.0)
                     .map(move |i| (v.material, v.rows[i]))
             })
-            .filter(|key| !self.products.contains_key(key))
             .collect();
         wanted.sort_unstable();
         wanted.dedup();
+        if self.products.len() + wanted.len() > MAX_KEPT_PRODUCTS {
+            self.products
+                .retain(|key, _| wanted.binary_search(key).is_ok());
+        }
+        wanted.retain(|key| !self.products.contains_key(key));
         let layout = self.layout;
         let texels = &self.texels;
         let made: Vec<(RowKey, Vec<[f32; 3]>)> = wanted
@@ -345,6 +373,9 @@ pub fn relight_reference(
         })
         .collect()
 }
+
+pub mod materials;
+pub mod scene;
 
 #[cfg(test)]
 mod tests;

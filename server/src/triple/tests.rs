@@ -57,7 +57,10 @@ fn open_sky_rows(layout: CubemapLayout, normals: &[[f32; 3]], sub: u32) -> Visib
 fn material(m: &Material, layout: CubemapLayout, grid: u32) -> TripleMaterial {
     let brdf = ReflectionBrdf::new(m);
     let table = LobeTable::build(brdf.shape, layout, CubemapLayout::new(grid).unwrap(), 0.0);
-    TripleMaterial { brdf, table }
+    TripleMaterial {
+        brdf: std::sync::Arc::new(brdf),
+        table: std::sync::Arc::new(table),
+    }
 }
 
 /// Lighting with every coefficient: a smooth sky, a warm sun texel, noise.

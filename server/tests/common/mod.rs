@@ -90,7 +90,9 @@ pub fn bundled_environments() -> EnvironmentLibrary {
 /// A state with the plane scene loaded as `plane`.
 pub fn plane_state(limits: Limits) -> AppState {
     let state = AppState::new(bundled_environments(), limits);
-    state.insert_scene("plane", plane_transport());
+    state
+        .insert_scene("plane", plane_transport(), None)
+        .unwrap();
     state
 }
 

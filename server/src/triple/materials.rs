@@ -1,0 +1,258 @@
+//! The materials of the triple-product mode: which family member each scene material is, its lobe
+//! table (from the BRDF family cache) and its reflection parameterization, and the overrides a
+//! request or a session sends.
+//!
+//! A request names materials by the scene's material names (`GET /v1/scenes/{id}` lists them) and
+//! gives each a whole material in the manifest's format, for example
+//! `{"clay": {"type": "rough_conductor", "alpha": 0.2}}`. The CLI's shorthand
+//! `clay=ggx:0.2` ([`parse_shorthand`]) means the same.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use protocol::CubemapLayout;
+use scenes::brdf::family::{FamilyFile, FamilyKind, FamilyMeta, FamilySpec, MembershipError};
+use scenes::brdf::lobe::ReflectionBrdf;
+use scenes::brdf::table::LobeTable;
+use scenes::brdf::Material;
+
+use super::TripleMaterial;
+
+/// Face resolution of the reflection-direction grid of every family table.
+pub const REFLECTION_RESOLUTION: u32 = 16;
+/// Relative L2 truncation tolerance of every family table row.
+pub const TABLE_TOLERANCE: f32 = 1e-2;
+
+/// Why a material could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum MaterialError {
+    /// The request names a material the scene does not have.
+    #[error("the scene has no material {name:?} (materials: {known})")]
+    UnknownMaterial { name: String, known: String },
+    /// Not a valid material.
+    #[error("material {name:?}: {message}")]
+    Invalid { name: String, message: String },
+    /// A valid material that no family holds (kind, coat, parameter off the grid or outside it).
+    #[error("material {name:?}: {source}")]
+    NotInFamily {
+        name: String,
+        source: MembershipError,
+    },
+    /// The family's tables could not be built or cached.
+    #[error("BRDF family {family}: {message}")]
+    Family {
+        family: &'static str,
+        message: String,
+    },
+}
+
+/// The BRDF families a server holds: read from (or built into) a cache directory on first use,
+/// then kept; and the reflection parameterizations of the materials used so far.
+#[derive(Debug, Default)]
+pub struct FamilyLibrary {
+    /// Where family files are cached; `None` builds them in memory only.
+    dir: Option<PathBuf>,
+    families: Mutex<HashMap<(FamilyKind, u32), Arc<FamilyFile>>>,
+    /// By the material's JSON.
+    brdfs: Mutex<HashMap<String, Arc<ReflectionBrdf>>>,
+    empty: Mutex<HashMap<u32, Arc<LobeTable>>>,
+}
+
+impl FamilyLibrary {
+    /// A library caching family files in `dir`.
+    pub fn new(dir: Option<PathBuf>) -> Self {
+        Self {
+            dir,
+            ..Self::default()
+        }
+    }
+
+    /// The families every triple-product scene offers (kind and grid), by name.
+    pub fn specs() -> Vec<FamilySpec> {
+        FamilyKind::ALL
+            .into_iter()
+            .map(FamilySpec::default_for)
+            .collect()
+    }
+
+    /// The family of `kind` on `layout`, from the cache or built (blocking: seconds).
+    pub fn family(
+        &self,
+        kind: FamilyKind,
+        layout: CubemapLayout,
+    ) -> Result<Arc<FamilyFile>, MaterialError> {
+        let key = (kind, layout.resolution());
+        let mut families = self.families.lock().unwrap();
+        if let Some(f) = families.get(&key) {
+            return Ok(f.clone());
+        }
+        let meta = FamilyMeta {
+            family: FamilySpec::default_for(kind),
+            resolution: layout.resolution(),
+            reflection_resolution: REFLECTION_RESOLUTION,
+            tolerance: TABLE_TOLERANCE,
+        };
+        let error = |message: String| MaterialError::Family {
+            family: kind.name(),
+            message,
+        };
+        let start = std::time::Instant::now();
+        // A cache that cannot be written (a read-only directory) costs a rebuild per start only.
+        let cached = self
+            .dir
+            .as_ref()
+            .map(|dir| FamilyFile::cached(dir, meta.clone()));
+        let file = match cached {
+            Some(Ok((f, _))) => f,
+            Some(Err(e)) => {
+                tracing::warn!(family = kind.name(), error = %e, "BRDF family cache unusable; building in memory");
+                FamilyFile::build(meta).map_err(error)?
+            }
+            None => FamilyFile::build(meta).map_err(error)?,
+        };
+        tracing::info!(
+            family = kind.name(),
+            resolution = layout.resolution(),
+            mib = file.bytes() as f64 / (1 << 20) as f64,
+            seconds = start.elapsed().as_secs_f64(),
+            "BRDF family ready"
+        );
+        let file = Arc::new(file);
+        families.insert(key, file.clone());
+        Ok(file)
+    }
+
+    /// `material` (named `name` in messages) ready for the triple product on `layout`.
+    pub fn material(
+        &self,
+        name: &str,
+        material: &Material,
+        layout: CubemapLayout,
+    ) -> Result<TripleMaterial, MaterialError> {
+        material
+            .validate()
+            .map_err(|message| MaterialError::Invalid {
+                name: name.into(),
+                message,
+            })?;
+        let table = match FamilyKind::of(material) {
+            None => self.empty_table(layout),
+            Some(kind) => {
+                let spec = FamilySpec::default_for(kind);
+                let member =
+                    spec.member_of(material)
+                        .map_err(|source| MaterialError::NotInFamily {
+                            name: name.into(),
+                            source,
+                        })?;
+                let family = self.family(kind, layout)?;
+                Arc::new(family.tables[member].clone())
+            }
+        };
+        let key = serde_json::to_string(material).expect("materials serialize");
+        let brdf = {
+            let cached = self.brdfs.lock().unwrap().get(&key).cloned();
+            match cached {
+                Some(b) => b,
+                None => {
+                    let b = Arc::new(ReflectionBrdf::new(material));
+                    self.brdfs.lock().unwrap().insert(key, b.clone());
+                    b
+                }
+            }
+        };
+        Ok(TripleMaterial { brdf, table })
+    }
+
+    fn empty_table(&self, layout: CubemapLayout) -> Arc<LobeTable> {
+        self.empty
+            .lock()
+            .unwrap()
+            .entry(layout.resolution())
+            .or_insert_with(|| {
+                Arc::new(LobeTable::empty(
+                    layout,
+                    CubemapLayout::new(REFLECTION_RESOLUTION).expect("a valid grid"),
+                ))
+            })
+            .clone()
+    }
+}
+
+/// Material overrides from a request's `material` field: an object from the scene's material
+/// names to materials in the manifest's format.
+pub fn parse_overrides(
+    value: &serde_json::Value,
+    scene_materials: &BTreeMap<String, Material>,
+) -> Result<BTreeMap<String, Material>, MaterialError> {
+    let object = value.as_object().ok_or_else(|| MaterialError::Invalid {
+        name: String::new(),
+        message: "expected an object from material names to materials".into(),
+    })?;
+    object
+        .iter()
+        .map(|(name, m)| {
+            if !scene_materials.contains_key(name) {
+                return Err(MaterialError::UnknownMaterial {
+                    name: name.clone(),
+                    known: scene_materials
+                        .keys()
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                });
+            }
+            let m: Material =
+                serde_json::from_value(m.clone()).map_err(|e| MaterialError::Invalid {
+                    name: name.clone(),
+                    message: e.to_string(),
+                })?;
+            Ok((name.clone(), m))
+        })
+        .collect()
+}
+
+/// The CLI's `NAME=KIND:VALUE` (or `NAME=lambertian`): `ggx:0.2` is a rough conductor of α 0.2
+/// with `F = 1`, `rough_plastic:0.2` Mitsuba's default rough plastic of α 0.2, `phong:50` a Phong
+/// lobe of exponent 50 with the material's default reflectances, `lambertian` a grey 0.8 albedo.
+pub fn parse_shorthand(s: &str) -> Result<(String, Material), String> {
+    let (name, spec) = s
+        .split_once('=')
+        .ok_or_else(|| format!("material {s:?}: expected NAME=KIND:VALUE, e.g. clay=ggx:0.2"))?;
+    let (kind, value) = spec.split_once(':').unwrap_or((spec, ""));
+    let number = || {
+        value
+            .parse::<f32>()
+            .map_err(|_| format!("material {s:?}: {kind} needs a number after ':'"))
+    };
+    let material = match kind {
+        "lambertian" => Material::Lambertian { albedo: [0.8; 3] },
+        "ggx" => Material::RoughConductor {
+            alpha: number()?,
+            specular_reflectance: [1.0; 3],
+            eta: None,
+            k: None,
+        },
+        "rough_plastic" => Material::RoughPlastic {
+            alpha: number()?,
+            int_ior: scenes::brdf::family::ROUGH_PLASTIC_IOR,
+            diffuse_reflectance: 0.5,
+            specular_reflectance: 1.0,
+        },
+        "phong" => Material::Phong {
+            exponent: number()?,
+            specular_reflectance: [0.5; 3],
+            diffuse_reflectance: [0.3; 3],
+        },
+        _ => {
+            return Err(format!(
+                "material {s:?}: kind {kind:?} is not lambertian, ggx, rough_plastic or phong"
+            ))
+        }
+    };
+    material
+        .validate()
+        .map_err(|e| format!("material {s:?}: {e}"))?;
+    Ok((name.to_string(), material))
+}

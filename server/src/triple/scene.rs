@@ -1,0 +1,121 @@
+//! A triple-product scene as the server holds it, and the per-session cache that makes
+//! one-thing-at-a-time edits cheap.
+
+use std::collections::BTreeMap;
+use std::hash::{Hash, Hasher};
+use std::sync::Arc;
+
+use glam::Vec3;
+use protocol::SparseLighting;
+use scenes::brdf::Material;
+use scenes::triple::TripleTransportFile;
+
+use super::materials::{FamilyLibrary, MaterialError};
+use super::{relight, select, LightingProducts, TripleMaterial, VertexLobe};
+
+/// A baked triple-product transport and the materials it was baked with (name order, the indices
+/// of [`TripleTransportFile::vertex_material`]).
+#[derive(Debug)]
+pub struct TripleScene {
+    /// The visibility rows, mesh and header.
+    pub file: Arc<TripleTransportFile>,
+}
+
+/// The materials of one frame: per scene material (name order), ready for the triple product.
+#[derive(Clone)]
+pub struct FrameMaterials {
+    /// Per scene material.
+    pub materials: Arc<Vec<TripleMaterial>>,
+    /// Identifies the choice (equal keys, equal materials).
+    pub key: u64,
+}
+
+/// What a session keeps between frames: the lighting products of its current lighting and
+/// materials, and the lobe selection of its current view and materials. A view change keeps the
+/// products (and makes those the new view needs); a lighting change keeps the selection.
+#[derive(Default)]
+pub struct TripleCache {
+    products: Option<(u64, LightingProducts)>,
+    selection: Option<(u64, Vec<VertexLobe>)>,
+}
+
+impl TripleScene {
+    /// Wraps a file.
+    pub fn new(file: impl Into<Arc<TripleTransportFile>>) -> Self {
+        Self { file: file.into() }
+    }
+
+    /// The scene's materials as baked, by name.
+    pub fn baked_materials(&self) -> &BTreeMap<String, Material> {
+        &self.file.meta.materials
+    }
+
+    /// The baked materials with `overrides` (by material name) swapped in, resolved through
+    /// `library` (blocking the first time a family is used: its tables are read or built).
+    pub fn materials(
+        &self,
+        overrides: &BTreeMap<String, Material>,
+        library: &FamilyLibrary,
+    ) -> Result<FrameMaterials, MaterialError> {
+        let layout = self.file.visibility.layout;
+        let mut hasher = std::collections::hash_map::DefaultHasher::new();
+        let materials = self
+            .baked_materials()
+            .iter()
+            .map(|(name, baked)| {
+                let m = overrides.get(name).unwrap_or(baked);
+                serde_json::to_string(m).unwrap().hash(&mut hasher);
+                library.material(name, m, layout)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(FrameMaterials {
+            materials: Arc::new(materials),
+            key: hasher.finish(),
+        })
+    }
+
+    /// Per vertex RGB exit radiance towards a camera at `eye` (world space), reusing what `cache`
+    /// holds for the same lighting and materials or the same view and materials.
+    pub fn radiance(
+        &self,
+        materials: &FrameMaterials,
+        lighting: &SparseLighting,
+        eye: Vec3,
+        cache: &mut TripleCache,
+    ) -> Vec<[f32; 3]> {
+        let f = &self.file;
+        let view_key = {
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            (materials.key, eye.to_array().map(f32::to_bits)).hash(&mut h);
+            h.finish()
+        };
+        let lighting_key = {
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            materials.key.hash(&mut h);
+            for t in &lighting.terms {
+                (t.index, t.rgb.map(f32::to_bits)).hash(&mut h);
+            }
+            h.finish()
+        };
+        if cache.selection.as_ref().map(|s| s.0) != Some(view_key) {
+            let selection = select(
+                &f.positions,
+                &f.normals,
+                &f.vertex_material,
+                &materials.materials,
+                eye,
+            );
+            cache.selection = Some((view_key, selection));
+        }
+        if cache.products.as_ref().map(|p| p.0) != Some(lighting_key) {
+            cache.products = Some((
+                lighting_key,
+                LightingProducts::new(f.visibility.layout, lighting),
+            ));
+        }
+        let selection = &cache.selection.as_ref().unwrap().1;
+        let products = &mut cache.products.as_mut().unwrap().1;
+        products.prepare(&materials.materials, selection);
+        relight(&f.visibility, selection, products)
+    }
+}
