@@ -494,3 +494,114 @@ fn bake_refines_vertices_adaptively_up_to_the_budget() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `relight bake --mode triple` and `relight render --mode triple --material`: a swapped glossy
+/// member renders, its family is cached on disk, bad materials and modes are refused with their
+/// reasons, and `serve`'s loader pairs `ID.triple.rlt` with `ID.rlt`.
+#[test]
+fn triple_mode_bakes_renders_and_swaps_materials_from_the_cli() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-triple-{}", std::process::id()));
+    let transport = dir.join("scenes/plane.rlt");
+    let scene = baked_plane(&dir, &transport);
+    let triple = dir.join("scenes/plane.triple.rlt");
+    let out = bake_small(&scene, &triple, &["--mode", "triple"]);
+    assert!(out.contains("vertices") && triple.exists(), "{out}");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let env = repo().join("scenes/assets/envs/sunset.exr");
+    let families = dir.join("families");
+    let render = |png: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "--out".to_string(),
+            s(png),
+            "--families".into(),
+            s(&families),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        render_with(
+            &transport,
+            &scene,
+            &env,
+            100,
+            &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        )
+    };
+    let (lambertian, glossy) = (dir.join("lambertian.png"), dir.join("glossy.png"));
+    let o = render(&lambertian, &["--mode", "triple"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = render(&glossy, &["--mode", "triple", "--material", "m=ggx:0.2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_ne!(
+        std::fs::read(&lambertian).unwrap(),
+        std::fs::read(&glossy).unwrap()
+    );
+    let cached: Vec<_> = std::fs::read_dir(&families).unwrap().collect();
+    assert_eq!(cached.len(), 1, "the ggx family file");
+
+    for (extra, reason) in [
+        (
+            vec!["--material", "m=ggx:0.2"],
+            "--material needs --mode triple",
+        ),
+        (
+            vec!["--mode", "triple", "--material", "m=ggx:0.22"],
+            "not on the ggx family's grid",
+        ),
+        (
+            vec!["--mode", "triple", "--material", "m=velvet:1"],
+            "is not lambertian, ggx",
+        ),
+        (
+            vec!["--mode", "triple", "--material", "floor=ggx:0.2"],
+            "no material \"floor\"",
+        ),
+        (vec!["--mode", "photons"], "unknown mode"),
+    ] {
+        let o = render(&dir.join("bad.png"), &extra);
+        assert!(
+            !o.status.success() && stderr(&o).contains(reason),
+            "{extra:?}: {}",
+            stderr(&o)
+        );
+    }
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--mode",
+        "triple",
+        "--receivers",
+        "pixels",
+        "--camera",
+        "top",
+        "--out",
+        &s(&dir.join("x.rlt")),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("vertex receivers only"),
+        "{}",
+        stderr(&o)
+    );
+
+    // The server's loader: the pair loads as one scene with both modes; a corrupt sibling is
+    // reported and leaves the scene with the wavelet mode.
+    let state = relight_server::http::AppState::new(
+        relight_server::render::EnvironmentLibrary::default(),
+        relight_server::http::Limits::default(),
+    );
+    assert!(state.load_dir(&dir.join("scenes")).unwrap().is_empty());
+    assert_eq!(
+        state.scenes.read().unwrap()["plane"].modes(),
+        ["wavelet", "triple"]
+    );
+    let mut bytes = std::fs::read(&triple).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&triple, bytes).unwrap();
+    let failed = state.load_dir(&dir.join("scenes")).unwrap();
+    assert!(
+        failed.len() == 1 && failed[0].1.contains("checksum"),
+        "{failed:?}"
+    );
+    assert_eq!(state.scenes.read().unwrap()["plane"].modes(), ["wavelet"]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

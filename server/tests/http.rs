@@ -19,8 +19,8 @@ struct Server {
     task: tokio::task::JoinHandle<std::io::Result<()>>,
 }
 
-async fn start() -> Server {
-    let state = Arc::new(common::plane_state(Limits {
+fn limits() -> Limits {
+    Limits {
         max_body_bytes: 64 * 1024,
         render_workers: 2,
         max_in_flight: 2,
@@ -30,7 +30,15 @@ async fn start() -> Server {
         max_image_side: 128,
         read_timeout: std::time::Duration::from_secs(1),
         ..Limits::default()
-    }));
+    }
+}
+
+async fn start() -> Server {
+    start_with(common::plane_state(limits())).await
+}
+
+async fn start_with(state: AppState) -> Server {
+    let state = Arc::new(state);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let (tx, rx) = tokio::sync::oneshot::channel();
@@ -610,4 +618,150 @@ async fn openapi_document_covers_every_route() {
         "{spec}"
     );
     s.stop().await;
+}
+
+/// The triple mode over HTTP: listed with its families; with the baked Lambertian material it
+/// renders the wavelet mode's frame; a swapped glossy member changes the frame; every bad mode or
+/// material has its own code.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn triple_mode_renders_swaps_materials_and_names_every_error() {
+    let s = start_with(common::triple_state(limits())).await;
+    let info: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
+    assert_eq!(info.modes, ["wavelet", "triple"]);
+    assert_eq!(info.material_families["ggx"].parameter, "alpha");
+    assert!(info.material_families["ggx"].grid.contains(&0.2));
+    let flat: SceneInfo = s.get("/v1/scenes/flat").await.json().await.unwrap();
+    assert_eq!(flat.modes, ["wavelet"]);
+    assert!(flat.material_families.is_empty());
+
+    let s = &s;
+    let render =
+        |body: Value| async move { s.post("/v1/scenes/plane/render", body.to_string()).await };
+    let dir = std::env::temp_dir().join(format!("relight-http-triple-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dir = &dir;
+    let exr = |r: reqwest::Response| async move {
+        assert_eq!(r.status(), 200);
+        let path = dir.join("frame.exr");
+        std::fs::write(&path, r.bytes().await.unwrap()).unwrap();
+        let frame = relight_server::encode::read_exr(&path).unwrap();
+        frame.rgb.into_iter().flatten().collect::<Vec<f32>>()
+    };
+    let lighting = json!({"kind": "environment", "name": "sunset", "terms": 300});
+    let output = json!({"format": "exr", "background": "black"});
+    let wavelet = exr(render(json!({"lighting": lighting, "output": output})).await).await;
+    let triple =
+        exr(render(json!({"lighting": lighting, "output": output, "mode": "triple"})).await).await;
+    // Same vertices, rays and lighting; the triple mode's visibility is 16-bit per row.
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (a, b) in triple.iter().zip(&wavelet) {
+        num += (*a as f64 - *b as f64).powi(2);
+        den += (*b as f64).powi(2);
+    }
+    assert!(
+        den > 0.0 && (num / den).sqrt() < 1e-3,
+        "relative L2 {}",
+        (num / den).sqrt()
+    );
+
+    // A glossy member swapped in: the frame is the shared pipeline's, byte for byte, and far from
+    // the Lambertian one.
+    let material = json!({"m": {"type": "rough_conductor", "alpha": 0.1, "specular_reflectance": [0.9, 0.6, 0.5]}});
+    let r = render(
+        json!({"lighting": lighting, "output": output, "mode": "triple", "material": material}),
+    )
+    .await;
+    assert_eq!(r.status(), 200);
+    let bytes = r.bytes().await.unwrap();
+    let scene = s.state.scenes.read().unwrap()["plane"].clone();
+    let mode = scene
+        .frame_mode(Some("triple"), Some(&material), &s.state.families, None)
+        .unwrap();
+    let expected = render_encoded(
+        &scene,
+        &mode,
+        &serde_json::from_value(lighting.clone()).unwrap(),
+        None,
+        &serde_json::from_value(output.clone()).unwrap(),
+        &s.state.environments,
+        &s.state.limits.frame(),
+    )
+    .unwrap();
+    assert_eq!(bytes.as_ref(), expected.bytes.as_slice());
+    let path = dir.join("glossy.exr");
+    std::fs::write(&path, &bytes).unwrap();
+    let glossy: Vec<f32> = relight_server::encode::read_exr(&path)
+        .unwrap()
+        .rgb
+        .into_iter()
+        .flatten()
+        .collect();
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (a, b) in glossy.iter().zip(&triple) {
+        num += (*a as f64 - *b as f64).powi(2);
+        den += (*b as f64).powi(2);
+    }
+    assert!(
+        (num / den).sqrt() > 0.1,
+        "glossy vs Lambertian: relative L2 {}",
+        (num / den).sqrt()
+    );
+
+    let cases = [
+        (
+            json!({"mode": "wavelet", "material": {"m": {"type": "lambertian", "albedo": [1, 1, 1]}}}),
+            422,
+            "unsupported_for_mode",
+        ),
+        (json!({"mode": "photon_mapping"}), 422, "unknown_mode"),
+        (
+            json!({"mode": "triple", "material": {"nope": {"type": "rough_conductor", "alpha": 0.2}}}),
+            404,
+            "unknown_material",
+        ),
+        (
+            json!({"mode": "triple", "material": {"m": {"type": "rough_conductor"}}}),
+            422,
+            "invalid_material",
+        ),
+        (
+            json!({"mode": "triple", "material": {"m": {"type": "rough_conductor", "alpha": 2.0}}}),
+            422,
+            "invalid_material",
+        ),
+        (
+            json!({"mode": "triple", "material": ["m"]}),
+            422,
+            "invalid_material",
+        ),
+        (
+            json!({"mode": "triple", "material": {"m": {"type": "rough_conductor", "alpha": 0.22}}}),
+            422,
+            "material_parameter_out_of_range",
+        ),
+        (
+            json!({"mode": "triple", "material": {"m": {"type": "rough_plastic", "alpha": 0.2, "int_ior": 1.3}}}),
+            422,
+            "material_not_in_family",
+        ),
+    ];
+    for (extra, status, code) in cases {
+        let mut body = json!({"lighting": lighting});
+        body.as_object_mut()
+            .unwrap()
+            .extend(extra.as_object().unwrap().clone());
+        assert_eq!(
+            error(render(body.clone()).await).await,
+            (status, code.to_string()),
+            "{body}"
+        );
+    }
+    let r = s
+        .post(
+            "/v1/scenes/flat/render",
+            json!({"lighting": lighting, "mode": "triple"}).to_string(),
+        )
+        .await;
+    assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
+    std::fs::remove_dir_all(dir).unwrap();
 }

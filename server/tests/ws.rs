@@ -84,6 +84,13 @@ async fn hello(ws: &mut Socket) {
     }
 }
 
+/// The next frame, acknowledged.
+async fn acked_frame(ws: &mut Socket) -> (FrameHeader, Vec<u8>) {
+    let (h, img) = expect_frame(ws).await;
+    send(ws, json!({"type": "ack", "frame": h.frame})).await;
+    (h, img)
+}
+
 fn coefficients(terms: &[(u32, f32)]) -> Value {
     json!({"kind": "coefficients", "lighting": {"resolution": 8, "terms": terms.iter().map(|&(i, v)| json!({"index": i, "rgb": [v, v * 0.5, 0.25]})).collect::<Vec<_>>()}})
 }
@@ -231,4 +238,115 @@ async fn shutdown_closes_sessions_with_a_reason() {
         .expect("server stops")
         .unwrap()
         .unwrap();
+}
+
+/// The triple mode in a session: `set_mode` and `set_material` re-render; a view change after a
+/// lighting change (the cached path) gives the frame a fresh session renders in one go; bad modes
+/// and materials get their codes and the session goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn triple_mode_sessions_swap_materials_and_reuse_their_cache() {
+    let state = common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let lighting = json!({"kind": "environment", "name": "sunset", "terms": 64});
+    let material = json!({"m": {"type": "rough_conductor", "alpha": 0.1}});
+    let view = json!({"kind": "camera", "camera": {"origin": [1.5, 1.2, 1.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 50, "width": 64, "height": 48}});
+
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 1, "lighting": lighting}),
+    )
+    .await;
+    let (_, wavelet) = acked_frame(&mut ws).await;
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 2, "mode": "triple"}),
+    )
+    .await;
+    let (h, lambertian) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 2);
+    send(
+        &mut ws,
+        json!({"type": "set_material", "seq": 3, "material": material}),
+    )
+    .await;
+    let (h, glossy) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 3);
+    assert_ne!(glossy, lambertian, "the swapped material shows");
+    send(&mut ws, json!({"type": "set_material", "seq": 4, "material": {"m": {"type": "rough_conductor", "alpha": 0.22}}})).await;
+    expect_error(&mut ws, "material_parameter_out_of_range").await;
+    send(&mut ws, json!({"type": "set_material", "seq": 5, "material": {"ground": {"type": "lambertian", "albedo": [1, 1, 1]}}})).await;
+    expect_error(&mut ws, "unknown_material").await;
+    // A view change: the lighting products of the previous frame are reused.
+    send(&mut ws, json!({"type": "set_view", "seq": 6, "view": view})).await;
+    let (h, moved) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 6);
+
+    let mut fresh = connect(&url).await;
+    hello(&mut fresh).await;
+    send(
+        &mut fresh,
+        json!({"type": "set_mode", "seq": 1, "mode": "triple"}),
+    )
+    .await;
+    send(
+        &mut fresh,
+        json!({"type": "set_material", "seq": 2, "material": material}),
+    )
+    .await;
+    send(
+        &mut fresh,
+        json!({"type": "set_view", "seq": 3, "view": view}),
+    )
+    .await;
+    send(
+        &mut fresh,
+        json!({"type": "set_lighting", "seq": 4, "lighting": lighting}),
+    )
+    .await;
+    let mut direct = acked_frame(&mut fresh).await;
+    while direct.0.control_seq != 4 {
+        direct = acked_frame(&mut fresh).await;
+    }
+    let direct = direct.1;
+    assert_eq!(moved, direct, "the cached view change equals a fresh frame");
+
+    // Back to the wavelet mode: the first frame again, and materials are refused there.
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 7, "mode": "wavelet"}),
+    )
+    .await;
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 8, "view": {"kind": "preset", "name": "top"}}),
+    )
+    .await;
+    let mut last = acked_frame(&mut ws).await;
+    while last.0.control_seq != 8 {
+        last = acked_frame(&mut ws).await;
+    }
+    assert_eq!(last.1, wavelet);
+    send(
+        &mut ws,
+        json!({"type": "set_material", "seq": 9, "material": material}),
+    )
+    .await;
+    expect_error(&mut ws, "unsupported_for_mode").await;
+
+    let mut flat = connect(&format!("ws://{addr}/v1/scenes/flat/stream")).await;
+    send(&mut flat, json!({"type": "hello", "protocol_version": 1})).await;
+    let _welcome = recv(&mut flat).await;
+    send(
+        &mut flat,
+        json!({"type": "set_mode", "seq": 1, "mode": "triple"}),
+    )
+    .await;
+    expect_error(&mut flat, "mode_not_baked").await;
 }

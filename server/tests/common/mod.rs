@@ -38,13 +38,41 @@ width = 64
 height = 48
 "#;
 
+fn plane_scene() -> Scene {
+    Scene::from_manifest(SceneManifest::parse(PLANE_SCENE, PathBuf::from("."), "inline").unwrap())
+        .unwrap()
+}
+
 /// The baked plane scene.
 pub fn plane_transport() -> TransportFile {
-    let scene = Scene::from_manifest(
-        SceneManifest::parse(PLANE_SCENE, PathBuf::from("."), "inline").unwrap(),
+    bake_small(&plane_scene(), 0)
+}
+
+/// The plane scene's triple-product transport at 8² per face, one ray per texel, every
+/// coefficient kept.
+pub fn plane_triple_transport() -> scenes::triple::TripleTransportFile {
+    scenes::triple::bake_triple(
+        &plane_scene(),
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            truncation: scenes::transport::Truncation::None,
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
     )
-    .unwrap();
-    bake_small(&scene, 0)
+    .unwrap()
+}
+
+/// A state with the plane scene loaded as `plane` with the triple mode, and again as `flat`
+/// without it.
+pub fn triple_state(limits: Limits) -> AppState {
+    let state = AppState::new(bundled_environments(), limits);
+    state
+        .insert_scene("plane", plane_transport(), Some(plane_triple_transport()))
+        .unwrap();
+    state.insert_scene("flat", plane_transport(), None).unwrap();
+    state
 }
 
 /// Vertex transport at 8² per face, one ray per texel.
