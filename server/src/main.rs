@@ -843,6 +843,29 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             f
         }
     };
+    // The triple-product mode's visibility, beside it (about 9 s here): `serve` pairs the two, so
+    // the demo scene also renders glossy materials that follow the camera.
+    let triple_settings = BakeSettings {
+        samples_per_texel: 1,
+        truncation: TRIPLE_TRUNCATION,
+        ..BakeSettings::default()
+    };
+    let triple_path = triple_sibling(&path);
+    let triple_fresh = TripleTransportFile::read(&triple_path)
+        .is_ok_and(|f| f.check_scene(&scene).is_ok() && f.meta.bake == triple_settings);
+    if !triple_fresh {
+        let start = Instant::now();
+        println!(
+            "baking the triple-product mode's visibility of {} vertices...",
+            scene.mesh.positions.len()
+        );
+        run_bake_triple(&scene, &triple_settings)?.write(&triple_path)?;
+        println!(
+            "baked in {:.1} s -> {}",
+            start.elapsed().as_secs_f64(),
+            triple_path.display()
+        );
+    }
     std::fs::create_dir_all(out)?;
     // The demo's stills come from the CPU path; the server it starts next picks its own backend.
     let file = LoadedScene::cpu(file);

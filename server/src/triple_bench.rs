@@ -13,6 +13,7 @@ use relight_server::lighting::ProjectedEnvironment;
 use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
 use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
 use scenes::bake::BakeSettings;
+use scenes::brdf::family::{FamilyFile, FamilyKind, FamilyMeta, FamilySpec};
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
 use scenes::brdf::Material;
@@ -69,7 +70,9 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             samples_per_texel: 1,
             ..BakeSettings::default()
         };
+        // Untruncated (every coefficient above 1e-6), and as `bake --mode triple` keeps it.
         let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden())?;
+        let baked = visibility.top_k(512);
         let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
         let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|p| p.to_array()).collect();
         let material_of = vec![0u16; positions.len()];
@@ -106,19 +109,19 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
                 selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
                 products = LightingProducts::new(layout, &lights[k]);
                 products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&visibility, &selection, &products));
+                std::hint::black_box(relight(&baked, &selection, &products));
                 full.push(t.elapsed().as_secs_f64() * 1e3);
                 // View only: the products of this lighting are kept.
                 let t = Instant::now();
                 selection = select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
                 products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&visibility, &selection, &products));
+                std::hint::black_box(relight(&baked, &selection, &products));
                 view.push(t.elapsed().as_secs_f64() * 1e3);
                 // Lighting only: the view's selection is kept.
                 let t = Instant::now();
                 products = LightingProducts::new(layout, &lights[k - 1]);
                 products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&visibility, &selection, &products));
+                std::hint::black_box(relight(&baked, &selection, &products));
                 light.push(t.elapsed().as_secs_f64() * 1e3);
             }
             // The paper's form on a sample of vertices, scaled to the whole mesh.
@@ -127,7 +130,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             let picked: Vec<usize> = (0..sample).map(|i| i * stride).collect();
             let sub_rows: Vec<Vec<(u32, f32)>> = picked
                 .iter()
-                .map(|&v| visibility.row(v).entries().collect())
+                .map(|&v| baked.row(v).entries().collect())
                 .collect();
             let sub = scenes::triple::VisibilityRows::from_rows(layout, &sub_rows);
             let sub_sel: Vec<_> = picked.iter().map(|&v| selection[v]).collect();
@@ -138,7 +141,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             rows.push(format!(
                 "| {} | {terms} | {:.0} | {full:.1} | {:.1} | {:.1} | {lazy:.0} | {:.0}x |",
                 positions.len(),
-                visibility.bytes() as f64 / positions.len() as f64,
+                baked.bytes() as f64 / positions.len() as f64,
                 median(view),
                 median(light),
                 lazy / full,
@@ -178,6 +181,10 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
     for r in rows {
         println!("{r}");
     }
+    println!(
+        "\ndense visibility: {} B/vertex (one f32 per coefficient)",
+        4 * layout.texel_count()
+    );
     println!();
     println!(
         "### visibility truncated to k coefficients a vertex (500 lighting terms, cached products)"
@@ -187,6 +194,37 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
     println!("|---|---|---|---|---|");
     for r in truncation {
         println!("{r}");
+    }
+    println!();
+    println!("### BRDF families (6×{resolution}² basis, 6×{REFLECTION_RESOLUTION}² reflection grid, rows to {TABLE_TOLERANCE} relative L2)");
+    println!();
+    println!("| family | members | MiB | % of dense | coefficients a row | build s |");
+    println!("|---|---|---|---|---|---|");
+    for kind in FamilyKind::ALL {
+        let start = Instant::now();
+        let family = FamilyFile::build(FamilyMeta {
+            family: FamilySpec::default_for(kind),
+            resolution,
+            reflection_resolution: REFLECTION_RESOLUTION,
+            tolerance: TABLE_TOLERANCE,
+        })
+        .map_err(anyhow::Error::msg)?;
+        let seconds = start.elapsed().as_secs_f64();
+        let dense: usize = family.tables.iter().map(LobeTable::dense_bytes).sum();
+        let entries: usize = family.tables.iter().map(|t| t.indices.len()).sum();
+        let rows: usize = family
+            .tables
+            .iter()
+            .map(|t| t.reflections.texel_count())
+            .sum();
+        println!(
+            "| {} | {} | {:.0} | {:.1} | {:.0} | {seconds:.1} |",
+            kind.name(),
+            family.tables.len(),
+            family.bytes() as f64 / (1 << 20) as f64,
+            100.0 * family.bytes() as f64 / dense as f64,
+            entries as f64 / rows as f64,
+        );
     }
     Ok(())
 }

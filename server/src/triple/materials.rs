@@ -49,10 +49,14 @@ pub enum MaterialError {
 
 /// The BRDF families a server holds: read from (or built into) a cache directory on first use,
 /// then kept; and the reflection parameterizations of the materials used so far.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct FamilyLibrary {
     /// Where family files are cached; `None` builds them in memory only.
     dir: Option<PathBuf>,
+    /// Face resolution of the tables' reflection grid ([`REFLECTION_RESOLUTION`]).
+    reflection_resolution: u32,
+    /// Rows' relative L2 tolerance ([`TABLE_TOLERANCE`]).
+    tolerance: f32,
     families: Mutex<HashMap<(FamilyKind, u32), Arc<FamilyFile>>>,
     /// By the material's JSON.
     brdfs: Mutex<HashMap<String, Arc<ReflectionBrdf>>>,
@@ -60,11 +64,21 @@ pub struct FamilyLibrary {
 }
 
 impl FamilyLibrary {
-    /// A library caching family files in `dir`.
+    /// A library caching family files in `dir`, with the default tables.
     pub fn new(dir: Option<PathBuf>) -> Self {
+        Self::with_tables(dir, REFLECTION_RESOLUTION, TABLE_TOLERANCE)
+    }
+
+    /// A library whose tables have a `reflection_resolution` grid and rows to `tolerance`
+    /// (studies of the parameterization's error).
+    pub fn with_tables(dir: Option<PathBuf>, reflection_resolution: u32, tolerance: f32) -> Self {
         Self {
             dir,
-            ..Self::default()
+            reflection_resolution,
+            tolerance,
+            families: Mutex::default(),
+            brdfs: Mutex::default(),
+            empty: Mutex::default(),
         }
     }
 
@@ -90,8 +104,8 @@ impl FamilyLibrary {
         let meta = FamilyMeta {
             family: FamilySpec::default_for(kind),
             resolution: layout.resolution(),
-            reflection_resolution: REFLECTION_RESOLUTION,
-            tolerance: TABLE_TOLERANCE,
+            reflection_resolution: self.reflection_resolution,
+            tolerance: self.tolerance,
         };
         let error = |message: String| MaterialError::Family {
             family: kind.name(),
@@ -173,7 +187,7 @@ impl FamilyLibrary {
             .or_insert_with(|| {
                 Arc::new(LobeTable::empty(
                     layout,
-                    CubemapLayout::new(REFLECTION_RESOLUTION).expect("a valid grid"),
+                    CubemapLayout::new(self.reflection_resolution).expect("a valid grid"),
                 ))
             })
             .clone()
@@ -255,4 +269,10 @@ pub fn parse_shorthand(s: &str) -> Result<(String, Material), String> {
         .validate()
         .map_err(|e| format!("material {s:?}: {e}"))?;
     Ok((name.to_string(), material))
+}
+
+impl Default for FamilyLibrary {
+    fn default() -> Self {
+        Self::new(None)
+    }
 }

@@ -122,12 +122,13 @@ pub fn select(
 /// The dense lighting of one frame and its products with the table rows in use.
 pub struct LightingProducts {
     layout: CubemapLayout,
-    /// Dense Haar coefficients of the lighting (RGB).
-    coefficients: Vec<[f32; 3]>,
+    /// Dense Haar coefficients of the lighting (RGB, and a zero lane: four lanes make one vector
+    /// load and one vector multiply-add in the kernel).
+    coefficients: Vec<[f32; 4]>,
     /// The lighting in the texel domain.
     texels: Vec<[f32; 3]>,
-    /// Per (material, table row): the Haar coefficients of `L ⊙ ρ_row`.
-    products: HashMap<RowKey, Vec<[f32; 3]>>,
+    /// Per (material, table row): the Haar coefficients of `L ⊙ ρ_row` (RGB and a zero lane).
+    products: HashMap<RowKey, Vec<[f32; 4]>>,
 }
 
 /// Products kept across view changes before unused ones are dropped (each `6N²` RGB floats: 72 KiB
@@ -147,7 +148,7 @@ impl LightingProducts {
         let texels = inverse_cubemap(layout, &coefficients);
         Self {
             layout,
-            coefficients,
+            coefficients: coefficients.iter().map(|&c| pad(c)).collect(),
             texels,
             products: HashMap::new(),
         }
@@ -184,7 +185,7 @@ impl LightingProducts {
         wanted.retain(|key| !self.products.contains_key(key));
         let layout = self.layout;
         let texels = &self.texels;
-        let made: Vec<(RowKey, Vec<[f32; 3]>)> = wanted
+        let made: Vec<(RowKey, Vec<[f32; 4]>)> = wanted
             .par_iter()
             .map(|&(m, row)| {
                 let table = &materials[m as usize].table;
@@ -194,13 +195,19 @@ impl LightingProducts {
                     .zip(&lobe)
                     .map(|(l, &p)| l.map(|c| c * p))
                     .collect();
-                ((m, row), forward_cubemap(layout, &product))
+                let haar = forward_cubemap(layout, &product);
+                ((m, row), haar.into_iter().map(pad).collect())
             })
             .collect();
         let count = made.len();
         self.products.extend(made);
         count
     }
+}
+
+/// RGB with a zero fourth lane.
+fn pad([r, g, b]: [f32; 3]) -> [f32; 4] {
+    [r, g, b, 0.0]
 }
 
 /// A table row in the texel domain.
@@ -221,7 +228,7 @@ pub fn relight(
     selection: &[VertexLobe],
     products: &LightingProducts,
 ) -> Vec<[f32; 3]> {
-    let zero = vec![[0.0f32; 3]; products.layout.texel_count()];
+    let zero = vec![[0.0f32; 4]; products.layout.texel_count()];
     (0..visibility.vertices())
         .into_par_iter()
         .map(|v| {
@@ -229,7 +236,7 @@ pub fn relight(
             let lobe = &selection[v];
             let light = &products.coefficients;
             let specular = lobe.lobe_scale.iter().any(|&s| s != 0.0);
-            let rows: [&[[f32; 3]]; 4] = std::array::from_fn(|k| {
+            let rows: [&[[f32; 4]]; 4] = std::array::from_fn(|k| {
                 if specular && lobe.weights[k] != 0.0 {
                     products.products[&(lobe.material, lobe.rows[k])].as_slice()
                 } else {
@@ -237,11 +244,11 @@ pub fn relight(
                 }
             });
             let w = lobe.weights;
-            let (mut diffuse, mut spec) = ([0.0f32; 3], [0.0f32; 3]);
+            let (mut diffuse, mut spec) = ([0.0f32; 4], [0.0f32; 4]);
             for (&i, &code) in row.indices.iter().zip(row.codes) {
                 let (i, x) = (i as usize, code as f32);
                 let (l, p) = (light[i], rows.map(|r| r[i]));
-                for c in 0..3 {
+                for c in 0..4 {
                     diffuse[c] += x * l[c];
                     spec[c] +=
                         x * (w[0] * p[0][c] + w[1] * p[1][c] + w[2] * p[2][c] + w[3] * p[3][c]);
