@@ -58,6 +58,17 @@ pub enum Which {
         #[arg(long, default_value_t = 32)]
         resolution: u32,
     },
+    /// The triple-product mode's error against a brute-force per-vertex integral of lighting ×
+    /// visibility × the true BRDF, split into the parameterization, the truncation and the
+    /// lighting approximation, by material and term count.
+    TripleError {
+        /// Vertex count of the grown demo scene.
+        #[arg(long, default_value_t = 10_000)]
+        vertices: u32,
+        /// Vertices (facing the camera) the brute force integrates.
+        #[arg(long, default_value_t = 2_000)]
+        sample: usize,
+    },
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -99,6 +110,7 @@ pub fn run(which: Which) -> Result<()> {
             vertices,
             resolution,
         } => crate::triple_bench::run(&vertices, resolution)?,
+        Which::TripleError { vertices, sample } => crate::triple_bench::errors(vertices, sample)?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())

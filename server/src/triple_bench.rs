@@ -9,6 +9,7 @@ use glam::Vec3;
 use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, Weighting};
+use rayon::prelude::*;
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
 use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
@@ -224,6 +225,234 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             family.bytes() as f64 / (1 << 20) as f64,
             100.0 * family.bytes() as f64 / dense as f64,
             entries as f64 / rows as f64,
+        );
+    }
+    Ok(())
+}
+
+/// Relative L2 of `test` against `reference` over every vertex and channel.
+fn relative_l2(test: &[[f32; 3]], reference: &[[f64; 3]]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for (t, r) in test.iter().zip(reference) {
+        for c in 0..3 {
+            num += (t[c] as f64 - r[c]).powi(2);
+            den += r[c] * r[c];
+        }
+    }
+    (num / den).sqrt()
+}
+
+/// `relight bench triple-error`: per material, the triple-product mode's radiance at `sample`
+/// vertices of the demo grown to `vertices` (those facing a camera at the front preset), against
+/// `Σ_t L(t) V_v(t) f̄_t(ω_o)` with `f̄_t` the true BRDF's mean over texel `t` (4×4 samples), the full
+/// lighting and the untruncated visibility: the error of the reflection parameterization (exact
+/// tables, every coefficient), of truncation (the bake's visibility and the service's tables), and
+/// of the lighting approximation at 100, 200 and 500 terms, each against the step before, and the
+/// total against the brute force.
+pub fn errors(vertices: u32, sample: usize) -> Result<()> {
+    use protocol::haar::inverse_cubemap;
+    use scenes::brdf::lobe::true_brdf_rgb;
+    use scenes::brdf::Brdf;
+    let layout = CubemapLayout::new(32)?;
+    let reflections = CubemapLayout::new(REFLECTION_RESOLUTION)?;
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
+    let scene = crate::bench::demo_scene(Some(vertices))?;
+    let settings = BakeSettings {
+        resolution: 32,
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let full_rows = bake_visibility(&scene, &settings, &ProgressBar::hidden())?;
+    let eye = Vec3::new(0.0, 0.6, 2.6);
+    let facing: Vec<usize> = (0..scene.mesh.positions.len())
+        .filter(|&v| {
+            let wo = (eye - scene.mesh.positions[v]).normalize();
+            scene.mesh.normals[v].dot(wo) > 0.0
+        })
+        .collect();
+    let stride = (facing.len() / sample.max(1)).max(1);
+    let picked: Vec<usize> = facing.iter().step_by(stride).copied().collect();
+    let sub = |rows: &scenes::triple::VisibilityRows| {
+        let r: Vec<Vec<(u32, f32)>> = picked
+            .iter()
+            .map(|&v| rows.row(v).entries().collect())
+            .collect();
+        scenes::triple::VisibilityRows::from_rows(layout, &r)
+    };
+    let (exact_vis, baked_vis) = (sub(&full_rows), sub(&full_rows.top_k(512)));
+    let positions: Vec<[f32; 3]> = picked
+        .iter()
+        .map(|&v| scene.mesh.positions[v].to_array())
+        .collect();
+    let normals: Vec<[f32; 3]> = picked
+        .iter()
+        .map(|&v| scene.mesh.normals[v].to_array())
+        .collect();
+    let projected = ProjectedEnvironment::new(&env.image, layout, EnvironmentTransform::default());
+    let full_light = projected.exact();
+    let light_texels: Vec<[f32; 3]> = {
+        let mut c = vec![[0.0f32; 3]; layout.texel_count()];
+        for t in &full_light.terms {
+            c[t.index as usize] = t.rgb;
+        }
+        inverse_cubemap(layout, &c)
+    };
+    let vis_texels: Vec<Vec<f32>> = (0..picked.len())
+        .map(|k| {
+            let mut c = vec![0.0f32; layout.texel_count()];
+            for (i, x) in exact_vis.row(k).entries() {
+                c[i as usize] = x;
+            }
+            inverse_cubemap(layout, &c)
+        })
+        .collect();
+    // 4×4 directions a texel with their solid-angle weights (summing to 1): the BRDF's mean over
+    // each texel, as the visibility and the lighting are texel means.
+    let directions: Vec<Vec<(Vec3, f32)>> = (0..layout.texel_count())
+        .map(|t| {
+            let (_, i, j) = layout.texel_coords(t);
+            let mut d: Vec<(Vec3, f32)> = (0..16)
+                .map(|k| {
+                    let (u, v) = ((k % 4) as f64 / 4.0 + 0.125, (k / 4) as f64 / 4.0 + 0.125);
+                    let (a, b) = layout.face_coords(i, j, u, v);
+                    (
+                        layout.texel_direction_at(t, u, v),
+                        CubemapLayout::solid_angle_density(a, b) as f32,
+                    )
+                })
+                .collect();
+            let total: f32 = d.iter().map(|e| e.1).sum();
+            d.iter_mut().for_each(|e| e.1 /= total);
+            d
+        })
+        .collect();
+    let materials = [
+        Material::Phong {
+            exponent: 30.0,
+            specular_reflectance: [0.5; 3],
+            diffuse_reflectance: [0.3; 3],
+        },
+        Material::Phong {
+            exponent: 200.0,
+            specular_reflectance: [0.5; 3],
+            diffuse_reflectance: [0.3; 3],
+        },
+        Material::RoughConductor {
+            alpha: 0.1,
+            specular_reflectance: [0.95, 0.64, 0.54],
+            eta: None,
+            k: None,
+        },
+        Material::RoughConductor {
+            alpha: 0.2,
+            specular_reflectance: [0.95, 0.64, 0.54],
+            eta: None,
+            k: None,
+        },
+        Material::RoughConductor {
+            alpha: 0.5,
+            specular_reflectance: [0.95, 0.64, 0.54],
+            eta: None,
+            k: None,
+        },
+        Material::RoughPlastic {
+            alpha: 0.2,
+            int_ior: 1.49,
+            diffuse_reflectance: 0.8,
+            specular_reflectance: 1.0,
+        },
+    ];
+    let material_of = vec![0u16; picked.len()];
+    println!("## triple product: error against the brute-force integral ({} vertices facing the camera of {}, 6×32², studio, front camera)", picked.len(), scene.mesh.positions.len());
+    println!();
+    println!("| material | parameterization | on a 6×{}² grid | truncation | 100 terms | 200 terms | 500 terms | total, 100 / 200 / 500 terms |", 2 * REFLECTION_RESOLUTION);
+    println!("|---|---|---|---|---|---|---|---|");
+    let lights: Vec<_> = [100usize, 200, 500]
+        .iter()
+        .map(|&n| projected.approximate(n, Weighting::Area, None))
+        .collect::<Result<_, _>>()?;
+    for material in &materials {
+        let brdf = Brdf::new(material);
+        let truth: Vec<[f64; 3]> = (0..picked.len())
+            .into_par_iter()
+            .map(|k| {
+                let n = Vec3::from(normals[k]);
+                let wo = (eye - Vec3::from(positions[k])).normalize();
+                let mut sum = [0.0f64; 3];
+                for t in 0..layout.texel_count() {
+                    let v = vis_texels[k][t];
+                    if v == 0.0 {
+                        continue;
+                    }
+                    let mut f = [0.0f64; 3];
+                    for &(w, weight) in &directions[t] {
+                        let x = true_brdf_rgb(material, &brdf, n, w, wo);
+                        for c in 0..3 {
+                            f[c] += weight as f64 * x[c] as f64;
+                        }
+                    }
+                    for c in 0..3 {
+                        sum[c] += light_texels[t][c] as f64 * v as f64 * f[c];
+                    }
+                }
+                sum
+            })
+            .collect();
+        let exact = [TripleMaterial::tabulated(
+            material,
+            layout,
+            reflections,
+            0.0,
+        )];
+        let served = [TripleMaterial::tabulated(
+            material,
+            layout,
+            reflections,
+            TABLE_TOLERANCE,
+        )];
+        let eval = |m: &[TripleMaterial], vis: &scenes::triple::VisibilityRows, light| {
+            let selection = select(&positions, &normals, &material_of, m, eye);
+            let mut products = LightingProducts::new(layout, light);
+            products.prepare(m, &selection);
+            relight(vis, &selection, &products)
+        };
+        let as_f64 =
+            |v: &[[f32; 3]]| -> Vec<[f64; 3]> { v.iter().map(|x| x.map(|c| c as f64)).collect() };
+        let parameterized = eval(&exact, &exact_vis, &full_light);
+        let fine = [TripleMaterial::tabulated(
+            material,
+            layout,
+            CubemapLayout::new(2 * REFLECTION_RESOLUTION)?,
+            0.0,
+        )];
+        let fine = eval(&fine, &exact_vis, &full_light);
+        let truncated = eval(&served, &baked_vis, &full_light);
+        let approximated: Vec<_> = lights
+            .iter()
+            .map(|l| eval(&served, &baked_vis, l))
+            .collect();
+        let name = match material {
+            Material::Phong { exponent, .. } => format!("phong {exponent}"),
+            Material::RoughConductor { alpha, .. } => format!("ggx {alpha}"),
+            Material::RoughPlastic { alpha, .. } => format!("rough_plastic {alpha}"),
+            Material::Lambertian { .. } => "lambertian".into(),
+        };
+        let lighting: Vec<String> = approximated
+            .iter()
+            .map(|a| format!("{:.4}", relative_l2(a, &as_f64(&truncated))))
+            .collect();
+        let total: Vec<String> = approximated
+            .iter()
+            .map(|a| format!("{:.4}", relative_l2(a, &truth)))
+            .collect();
+        println!(
+            "| {name} | {:.4} | {:.4} | {:.4} | {} | {} |",
+            relative_l2(&parameterized, &truth),
+            relative_l2(&fine, &truth),
+            relative_l2(&truncated, &as_f64(&parameterized)),
+            lighting.join(" | "),
+            total.join(" / "),
         );
     }
     Ok(())
