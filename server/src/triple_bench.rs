@@ -28,7 +28,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor).
 pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
-    println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, reflection grid 6×{REFLECTION_RESOLUTION}², table tolerance {TABLE_TOLERANCE})");
+    println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, table tolerance {TABLE_TOLERANCE})");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
     let layout = CubemapLayout::new(resolution)?;
@@ -43,11 +43,12 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
     let table = LobeTable::build(
         brdf.shape,
         layout,
-        CubemapLayout::new(REFLECTION_RESOLUTION)?,
+        CubemapLayout::new(brdf.shape.reflection_grid(REFLECTION_RESOLUTION))?,
         TABLE_TOLERANCE,
     );
     println!(
-        "lobe table: {:.1} s to build, {:.2} MiB ({:.1}% of dense), {:.0} coefficients a row",
+        "lobe table: 6×{}² reflection grid, {:.1} s to build, {:.2} MiB ({:.1}% of dense), {:.0} coefficients a row",
+        table.reflections.resolution(),
         start.elapsed().as_secs_f64(),
         table.bytes() as f64 / (1 << 20) as f64,
         100.0 * table.bytes() as f64 / table.dense_bytes() as f64,
@@ -197,7 +198,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
         println!("{r}");
     }
     println!();
-    println!("### BRDF families (6×{resolution}² basis, 6×{REFLECTION_RESOLUTION}² reflection grid, rows to {TABLE_TOLERANCE} relative L2)");
+    println!("### BRDF families (6×{resolution}² basis, reflection grids from 6×{REFLECTION_RESOLUTION}² by lobe width, rows to {TABLE_TOLERANCE} relative L2)");
     println!();
     println!("| family | members | MiB | % of dense | coefficients a row | build s |");
     println!("|---|---|---|---|---|---|");
@@ -254,7 +255,6 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
     use scenes::brdf::lobe::true_brdf_rgb;
     use scenes::brdf::Brdf;
     let layout = CubemapLayout::new(32)?;
-    let reflections = CubemapLayout::new(REFLECTION_RESOLUTION)?;
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
     let scene = crate::bench::demo_scene(Some(vertices))?;
@@ -366,8 +366,8 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
     let material_of = vec![0u16; picked.len()];
     println!("## triple product: error against the brute-force integral ({} vertices facing the camera of {}, 6×32², studio, front camera)", picked.len(), scene.mesh.positions.len());
     println!();
-    println!("| material | parameterization | on a 6×{}² grid | truncation | 100 terms | 200 terms | 500 terms | total, 100 / 200 / 500 terms |", 2 * REFLECTION_RESOLUTION);
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| material | reflection grid | parameterization | on a grid twice as fine (at most 64) | truncation | 100 terms | 200 terms | 500 terms | total, 100 / 200 / 500 terms |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let lights: Vec<_> = [100usize, 200, 500]
         .iter()
         .map(|&n| projected.approximate(n, Weighting::Area, None))
@@ -402,13 +402,13 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
         let exact = [TripleMaterial::tabulated(
             material,
             layout,
-            reflections,
+            REFLECTION_RESOLUTION,
             0.0,
         )];
         let served = [TripleMaterial::tabulated(
             material,
             layout,
-            reflections,
+            REFLECTION_RESOLUTION,
             TABLE_TOLERANCE,
         )];
         let eval = |m: &[TripleMaterial], vis: &scenes::triple::VisibilityRows, light| {
@@ -420,12 +420,8 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
         let as_f64 =
             |v: &[[f32; 3]]| -> Vec<[f64; 3]> { v.iter().map(|x| x.map(|c| c as f64)).collect() };
         let parameterized = eval(&exact, &exact_vis, &full_light);
-        let fine = [TripleMaterial::tabulated(
-            material,
-            layout,
-            CubemapLayout::new(2 * REFLECTION_RESOLUTION)?,
-            0.0,
-        )];
+        let fine_grid = (2 * exact[0].table.reflections.resolution()).min(64);
+        let fine = [TripleMaterial::tabulated(material, layout, fine_grid, 0.0)];
         let fine = eval(&fine, &exact_vis, &full_light);
         let truncated = eval(&served, &baked_vis, &full_light);
         let approximated: Vec<_> = lights
@@ -447,7 +443,8 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
             .map(|a| format!("{:.4}", relative_l2(a, &truth)))
             .collect();
         println!(
-            "| {name} | {:.4} | {:.4} | {:.4} | {} | {} |",
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {} | {} |",
+            exact[0].table.reflections.resolution(),
             relative_l2(&parameterized, &truth),
             relative_l2(&fine, &truth),
             relative_l2(&truncated, &as_f64(&parameterized)),

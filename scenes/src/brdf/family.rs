@@ -14,7 +14,8 @@
 //! version    u32      FamilyFile::VERSION
 //! header_len u32      bytes of the JSON header
 //! header     JSON     FamilyMeta (family, basis and reflection grid resolutions, tolerance)
-//! payload    arrays   per member: row offsets (u32), indices (u32), values (f32)
+//! payload    arrays   per member: reflection grid resolution (u32 ×1), row offsets (u32),
+//!                     indices (u32), values (f32)
 //! checksum   u32      CRC-32 (IEEE) of every byte before it
 //! ```
 
@@ -215,7 +216,8 @@ pub struct FamilyMeta {
     pub family: FamilySpec,
     /// Face resolution of the lighting basis the rows are in.
     pub resolution: u32,
-    /// Face resolution of the reflection-direction grid.
+    /// Face resolution of the coarsest reflection-direction grid; narrower lobes get finer ones
+    /// ([`LobeShape::reflection_grid`]).
     pub reflection_resolution: u32,
     /// Relative L2 truncation tolerance per row.
     pub tolerance: f32,
@@ -247,13 +249,12 @@ impl FamilyFile {
     /// Magic bytes.
     pub const MAGIC: [u8; 8] = *b"RLBRDFS\0";
     /// Format version this build writes and reads.
-    pub const VERSION: u32 = 1;
+    pub const VERSION: u32 = 2;
 
-    /// Tabulates every member.
+    /// Tabulates every member, each on the reflection grid its lobe's width asks for.
     pub fn build(meta: FamilyMeta) -> Result<Self, String> {
         let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
-        let reflections =
-            CubemapLayout::new(meta.reflection_resolution).map_err(|e| e.to_string())?;
+        CubemapLayout::new(meta.reflection_resolution).map_err(|e| e.to_string())?;
         if meta.family.grid.is_empty()
             || meta.family.grid.windows(2).any(|w| w[0] >= w[1])
             || meta
@@ -269,10 +270,12 @@ impl FamilyFile {
             .grid
             .iter()
             .map(|&g| {
+                let shape = meta.family.kind.shape(g);
+                let grid = shape.reflection_grid(meta.reflection_resolution);
                 LobeTable::build(
-                    meta.family.kind.shape(g),
+                    shape,
                     layout,
-                    reflections,
+                    CubemapLayout::new(grid).expect("a power of two in 8..=64"),
                     meta.tolerance,
                 )
             })
@@ -307,6 +310,11 @@ impl FamilyFile {
         let header = serde_json::to_vec(&self.meta).expect("meta serializes");
         let mut out = Vec::with_capacity(self.bytes() + 64);
         for t in &self.tables {
+            put(
+                &mut out,
+                [t.reflections.resolution()].into_iter(),
+                u32::to_le_bytes,
+            );
             put(&mut out, t.offsets.iter().copied(), u32::to_le_bytes);
             put(&mut out, t.indices.iter().copied(), u32::to_le_bytes);
             put(&mut out, t.values.iter().copied(), f32::to_le_bytes);
@@ -337,10 +345,14 @@ impl FamilyFile {
 
 fn read_payload(meta: FamilyMeta, r: &mut Reader) -> Result<FamilyFile, String> {
     let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
-    let reflections = CubemapLayout::new(meta.reflection_resolution).map_err(|e| e.to_string())?;
-    let rows = reflections.texel_count();
     let mut tables = Vec::with_capacity(meta.family.grid.len());
     for m in 0..meta.family.grid.len() {
+        let grid = match r.u32s("reflection grid")?[..] {
+            [g] => g,
+            _ => return Err(format!("member {m}: bad reflection grid")),
+        };
+        let reflections = CubemapLayout::new(grid).map_err(|e| format!("member {m}: {e}"))?;
+        let rows = reflections.texel_count();
         let offsets = r.u32s("row offsets")?;
         let indices = r.u32s("indices")?;
         let values = r.f32s("values")?;

@@ -79,6 +79,47 @@ impl LobeShape {
     }
 }
 
+impl LobeShape {
+    /// The angle (radians) from the axis at which the lobe falls to half its peak; `π/2` for no
+    /// lobe or one that never falls that far above the horizon.
+    pub fn half_width(self) -> f32 {
+        let peak = self.value(1.0);
+        if peak <= 0.0 || self.value(1e-3) >= 0.5 * peak {
+            return std::f32::consts::FRAC_PI_2;
+        }
+        let (mut lo, mut hi) = (0.0f32, std::f32::consts::FRAC_PI_2);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if self.value(mid.cos()) >= 0.5 * peak {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
+    /// The face resolution of the reflection grid this lobe is tabulated on, the coarsest power of
+    /// two from `min` that is fine enough (docs/BENCHMARKS.md, `bench triple-error`). Bilinear
+    /// blending of rows spaced more widely than a quarter of a Phong lobe's half width smears it
+    /// (Phong 200 on 6×16²: 22% off, on 6×64²: 0.9%), so Phong grids go that fine, up to 64. The
+    /// GGX lobes' error is their parameterization's (26-45%), which a finer grid leaves as it is
+    /// while it multiplies the rows a frame multiplies with the lighting: their texels may be half
+    /// the half width, up to 32.
+    pub fn reflection_grid(self, min: u32) -> u32 {
+        let (per_half_width, max) = match self {
+            LobeShape::Ggx { .. } => (2.0, 32),
+            LobeShape::None | LobeShape::Phong { .. } => (4.0, 64),
+        };
+        let wanted = per_half_width * std::f32::consts::FRAC_PI_2 / self.half_width();
+        let mut r = min.max(8);
+        while (r as f32) < wanted && r < max {
+            r *= 2;
+        }
+        r
+    }
+}
+
 /// A material in the reflection parameterization: lobe, lobe scale and diffuse weight.
 #[derive(Clone, Debug)]
 pub struct ReflectionBrdf {
@@ -405,5 +446,38 @@ mod tests {
             );
         }
         eprintln!("{table}");
+    }
+}
+
+#[cfg(test)]
+mod grid_tests {
+    use super::*;
+
+    /// Half widths match the closed forms, and narrower lobes get finer grids.
+    #[test]
+    fn reflection_grids_follow_the_lobe_width() {
+        // cos^s θ = 1/2 at θ = acos(2^(-1/s)).
+        for s in [10.0f32, 30.0, 200.0] {
+            let expected = 0.5f32.powf(1.0 / s).acos();
+            let got = LobeShape::Phong { exponent: s }.half_width();
+            assert!(
+                (got - expected).abs() < 1e-4,
+                "phong {s}: {got} vs {expected}"
+            );
+        }
+        let grid = |shape: LobeShape| shape.reflection_grid(16);
+        assert_eq!(grid(LobeShape::Phong { exponent: 1.0 }), 16);
+        assert_eq!(grid(LobeShape::Phong { exponent: 30.0 }), 32);
+        assert_eq!(grid(LobeShape::Phong { exponent: 200.0 }), 64);
+        let ggx = |alpha| LobeShape::Ggx {
+            alpha,
+            coat_eta: None,
+        };
+        assert!(grid(ggx(0.05)) > grid(ggx(0.5)));
+        assert_eq!(grid(ggx(1.0)), 16);
+        assert_eq!(
+            [0.05, 0.1, 0.2, 0.4].map(|a| grid(ggx(a))),
+            [32, 32, 16, 16]
+        );
     }
 }

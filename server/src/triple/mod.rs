@@ -45,14 +45,17 @@ pub struct TripleMaterial {
 
 impl TripleMaterial {
     /// `material`'s parameterization with a table of its own (tests and benchmarks; the service
-    /// takes tables from its [`materials::FamilyLibrary`]).
+    /// takes tables from its [`materials::FamilyLibrary`]), on the reflection grid its lobe asks
+    /// for, at least 6×`min_grid`².
     pub fn tabulated(
         material: &scenes::Material,
         layout: CubemapLayout,
-        reflections: CubemapLayout,
+        min_grid: u32,
         tolerance: f32,
     ) -> Self {
         let brdf = ReflectionBrdf::new(material);
+        let reflections = CubemapLayout::new(brdf.shape.reflection_grid(min_grid))
+            .expect("a power of two in 8..=64");
         let table = LobeTable::build(brdf.shape, layout, reflections, tolerance);
         Self {
             brdf: Arc::new(brdf),

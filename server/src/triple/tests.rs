@@ -194,7 +194,9 @@ fn highlight_sits_at_the_mirror_direction_and_follows_the_camera() {
         let selection = select(&positions, &normals, &material_of, &materials, eye);
         let before = products.len();
         let made = products.prepare(&materials, &selection);
-        assert_eq!(products.len(), before + made);
+        // New rows are added; past the cap, rows this view does not read are dropped first (the
+        // relighting below reads every row the view needs).
+        assert!((made..=before + made).contains(&products.len()));
         let radiance = relight(&visibility, &selection, &products);
         let brightest = (0..radiance.len())
             .max_by(|&a, &b| radiance[a][1].total_cmp(&radiance[b][1]))
