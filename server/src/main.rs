@@ -761,6 +761,7 @@ fn serve(args: &ServeArgs) -> Result<()> {
     for (file, error) in &failed {
         eprintln!("skipped {file}: {error}");
     }
+    state.warm_families();
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(args.addr)

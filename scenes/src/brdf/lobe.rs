@@ -99,6 +99,29 @@ impl LobeShape {
         lo
     }
 
+    /// The angle (radians) from the axis beyond which the lobe stays below `fraction` of its peak
+    /// (it falls monotonically away from the axis); `π` when it never falls that low above the
+    /// horizon.
+    pub fn reach(self, fraction: f32) -> f32 {
+        let peak = self.value(1.0);
+        if peak <= 0.0 {
+            return 0.0;
+        }
+        if self.value(1e-4) >= fraction * peak {
+            return std::f32::consts::PI;
+        }
+        let (mut lo, mut hi) = (0.0f32, std::f32::consts::FRAC_PI_2);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if self.value(mid.cos()) >= fraction * peak {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        hi
+    }
+
     /// The face resolution of the reflection grid this lobe is tabulated on, the coarsest power of
     /// two from `min` that is fine enough (docs/BENCHMARKS.md, `bench triple-error`). Bilinear
     /// blending of rows spaced more widely than a quarter of a Phong lobe's half width smears it

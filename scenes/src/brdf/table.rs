@@ -47,13 +47,36 @@ impl LobeTable {
         let texel_dirs: Vec<Vec<(glam::Vec3, f32)>> = (0..layout.texel_count())
             .map(|t| texel_samples(layout, t))
             .collect();
+        // Texels wholly beyond the lobe's reach (every sample past the angle where the lobe is
+        // below 1e-7 of its peak) hold zero without evaluating it: a narrow lobe's row then costs
+        // the texels around its axis, not the whole sphere.
+        let reach = shape.reach(1e-7);
+        let bounds: Vec<(glam::Vec3, f32)> = (0..layout.texel_count())
+            .map(|t| {
+                let centre = layout.texel_direction(t);
+                let radius = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)]
+                    .iter()
+                    .map(|&(u, v)| {
+                        centre
+                            .dot(layout.texel_direction_at(t, u, v))
+                            .clamp(-1.0, 1.0)
+                            .acos()
+                    })
+                    .fold(0.0f32, f32::max);
+                (centre, (reach + radius).min(std::f32::consts::PI).cos())
+            })
+            .collect();
         let rows: Vec<Vec<(u32, f32)>> = (0..reflections.texel_count())
             .into_par_iter()
             .map(|e| {
                 let r = reflections.texel_direction(e);
                 let texels: Vec<f64> = texel_dirs
                     .iter()
-                    .map(|samples| {
+                    .zip(&bounds)
+                    .map(|(samples, &(centre, min_cos))| {
+                        if centre.dot(r) < min_cos {
+                            return 0.0;
+                        }
                         samples
                             .iter()
                             .map(|&(w, weight)| shape.value(w.dot(r)) as f64 * weight as f64)

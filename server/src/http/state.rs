@@ -241,6 +241,36 @@ impl AppState {
         }
     }
 
+    /// Reads or builds, on a background thread, every BRDF family the loaded triple-mode scenes
+    /// can ask for, so that the first glossy request does not wait for its tables (seconds to a
+    /// minute, once per basis and machine; the cache directory keeps them).
+    pub fn warm_families(self: &Arc<Self>) {
+        let layouts: std::collections::BTreeSet<u32> = self
+            .scenes
+            .read()
+            .unwrap()
+            .values()
+            .filter_map(|s| s.triple.as_ref())
+            .map(|t| t.file.visibility.layout.resolution())
+            .collect();
+        if layouts.is_empty() {
+            return;
+        }
+        let state = self.clone();
+        std::thread::spawn(move || {
+            for resolution in layouts {
+                let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
+                // Phong last: its sharpest members take longest.
+                use scenes::brdf::family::FamilyKind;
+                for kind in [FamilyKind::Ggx, FamilyKind::RoughPlastic, FamilyKind::Phong] {
+                    if let Err(e) = state.families.family(kind, layout) {
+                        tracing::error!(family = kind.name(), error = %e, "BRDF family unavailable");
+                    }
+                }
+            }
+        });
+    }
+
     pub(crate) fn sessions_changed(&self, by: i64) {
         self.metrics.sessions.fetch_add(by, Ordering::Relaxed);
     }

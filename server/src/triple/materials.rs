@@ -47,6 +47,8 @@ pub enum MaterialError {
     },
 }
 
+type FamilySlot = Arc<Mutex<Option<Arc<FamilyFile>>>>;
+
 /// The BRDF families a server holds: read from (or built into) a cache directory on first use,
 /// then kept; and the reflection parameterizations of the materials used so far.
 #[derive(Debug)]
@@ -57,7 +59,9 @@ pub struct FamilyLibrary {
     reflection_resolution: u32,
     /// Rows' relative L2 tolerance ([`TABLE_TOLERANCE`]).
     tolerance: f32,
-    families: Mutex<HashMap<(FamilyKind, u32), Arc<FamilyFile>>>,
+    /// One slot per family and basis, each locked on its own while it is read or built, so that a
+    /// family being built holds up only the requests that need it.
+    families: Mutex<HashMap<(FamilyKind, u32), FamilySlot>>,
     /// By the material's JSON.
     brdfs: Mutex<HashMap<String, Arc<ReflectionBrdf>>>,
     empty: Mutex<HashMap<u32, Arc<LobeTable>>>,
@@ -97,8 +101,15 @@ impl FamilyLibrary {
         layout: CubemapLayout,
     ) -> Result<Arc<FamilyFile>, MaterialError> {
         let key = (kind, layout.resolution());
-        let mut families = self.families.lock().unwrap();
-        if let Some(f) = families.get(&key) {
+        let slot = self
+            .families
+            .lock()
+            .unwrap()
+            .entry(key)
+            .or_default()
+            .clone();
+        let mut slot = slot.lock().unwrap();
+        if let Some(f) = slot.as_ref() {
             return Ok(f.clone());
         }
         let meta = FamilyMeta {
@@ -133,7 +144,7 @@ impl FamilyLibrary {
             "BRDF family ready"
         );
         let file = Arc::new(file);
-        families.insert(key, file.clone());
+        *slot = Some(file.clone());
         Ok(file)
     }
 
