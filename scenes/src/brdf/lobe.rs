@@ -209,6 +209,71 @@ fn true_specular(brdf: &Brdf, wi: Vec3, wo: Vec3) -> [f32; 3] {
 }
 
 impl ReflectionBrdf {
+    /// `material` with its specular colour set to white (and a Phong's diffuse colour to black):
+    /// the part of its parameterization that takes numerical integration. The lobe scale is linear
+    /// in each channel of the specular colour, and the Phong and Lambertian diffuse weights are
+    /// the colour over π, so [`Self::recoloured`] makes any colour from it at once; what is not
+    /// linear (a conductor's complex index, a rough plastic's diffuse base through its coat) stays.
+    pub fn neutral(material: &Material) -> Material {
+        match material.clone() {
+            Material::Lambertian { .. } => Material::Lambertian { albedo: [1.0; 3] },
+            Material::Phong { exponent, .. } => Material::Phong {
+                exponent,
+                specular_reflectance: [1.0; 3],
+                diffuse_reflectance: [0.0; 3],
+            },
+            Material::RoughConductor { alpha, eta, k, .. } => Material::RoughConductor {
+                alpha,
+                specular_reflectance: [1.0; 3],
+                eta,
+                k,
+            },
+            Material::RoughPlastic {
+                alpha,
+                int_ior,
+                diffuse_reflectance,
+                ..
+            } => Material::RoughPlastic {
+                alpha,
+                int_ior,
+                diffuse_reflectance,
+                specular_reflectance: 1.0,
+            },
+        }
+    }
+
+    /// The parameterization of `material` from `neutral`, the one of [`Self::neutral`]`(material)`.
+    pub fn recoloured(neutral: &Self, material: &Material) -> Self {
+        let (specular, diffuse): ([f32; 3], Option<[f32; 3]>) = match material {
+            Material::Lambertian { albedo } => ([0.0; 3], Some(*albedo)),
+            Material::Phong {
+                specular_reflectance,
+                diffuse_reflectance,
+                ..
+            } => (*specular_reflectance, Some(*diffuse_reflectance)),
+            Material::RoughConductor {
+                specular_reflectance,
+                ..
+            } => (*specular_reflectance, None),
+            Material::RoughPlastic {
+                specular_reflectance,
+                ..
+            } => ([*specular_reflectance; 3], None),
+        };
+        Self {
+            shape: neutral.shape,
+            lobe_scale: neutral
+                .lobe_scale
+                .iter()
+                .map(|s| std::array::from_fn(|c| s[c] * specular[c]))
+                .collect(),
+            diffuse: match diffuse {
+                Some(kd) => vec![kd.map(|k| k * std::f32::consts::FRAC_1_PI); VIEW_BINS],
+                None => neutral.diffuse.clone(),
+            },
+        }
+    }
+
     /// The reflection parameterization of `material` (lobe scales by numerical integration).
     pub fn new(material: &Material) -> Self {
         let brdf = Brdf::new(material);
@@ -475,6 +540,53 @@ mod tests {
 #[cfg(test)]
 mod grid_tests {
     use super::*;
+
+    /// Recolouring the neutral parameterization gives what integrating the coloured material
+    /// gives.
+    #[test]
+    fn recoloured_parameterizations_equal_integrated_ones() {
+        let materials = [
+            Material::Lambertian {
+                albedo: [0.7, 0.2, 0.1],
+            },
+            Material::Phong {
+                exponent: 40.0,
+                specular_reflectance: [0.3, 0.5, 0.2],
+                diffuse_reflectance: [0.4, 0.1, 0.6],
+            },
+            Material::RoughConductor {
+                alpha: 0.3,
+                specular_reflectance: [0.9, 0.6, 0.4],
+                eta: Some([0.2, 0.9, 1.1]),
+                k: Some([3.9, 2.4, 2.2]),
+            },
+            Material::RoughPlastic {
+                alpha: 0.2,
+                int_ior: 1.49,
+                diffuse_reflectance: 0.6,
+                specular_reflectance: 0.7,
+            },
+        ];
+        for m in &materials {
+            let direct = ReflectionBrdf::new(m);
+            let recoloured =
+                ReflectionBrdf::recoloured(&ReflectionBrdf::new(&ReflectionBrdf::neutral(m)), m);
+            assert_eq!(direct.shape, recoloured.shape);
+            for (a, b) in direct
+                .lobe_scale
+                .iter()
+                .chain(&direct.diffuse)
+                .zip(recoloured.lobe_scale.iter().chain(&recoloured.diffuse))
+            {
+                for c in 0..3 {
+                    assert!(
+                        (a[c] - b[c]).abs() <= 1e-5 * a[c].abs().max(1e-3),
+                        "{m:?}: {a:?} vs {b:?}"
+                    );
+                }
+            }
+        }
+    }
 
     /// Half widths match the closed forms, and narrower lobes get finer grids.
     #[test]

@@ -62,7 +62,8 @@ pub struct FamilyLibrary {
     /// One slot per family and basis, each locked on its own while it is read or built, so that a
     /// family being built holds up only the requests that need it.
     families: Mutex<HashMap<(FamilyKind, u32), FamilySlot>>,
-    /// By the material's JSON.
+    /// Reflection parameterizations of colourless materials ([`ReflectionBrdf::neutral`]), by
+    /// their JSON.
     brdfs: Mutex<HashMap<String, Arc<ReflectionBrdf>>>,
     empty: Mutex<HashMap<u32, Arc<LobeTable>>>,
 }
@@ -175,19 +176,24 @@ impl FamilyLibrary {
                 Arc::new(family.tables[member].clone())
             }
         };
-        let key = serde_json::to_string(material).expect("materials serialize");
-        let brdf = {
+        // Integrated once per colourless material; a colour change is then a scale.
+        let neutral = ReflectionBrdf::neutral(material);
+        let key = serde_json::to_string(&neutral).expect("materials serialize");
+        let base = {
             let cached = self.brdfs.lock().unwrap().get(&key).cloned();
             match cached {
                 Some(b) => b,
                 None => {
-                    let b = Arc::new(ReflectionBrdf::new(material));
+                    let b = Arc::new(ReflectionBrdf::new(&neutral));
                     self.brdfs.lock().unwrap().insert(key, b.clone());
                     b
                 }
             }
         };
-        Ok(TripleMaterial { brdf, table })
+        Ok(TripleMaterial {
+            brdf: Arc::new(ReflectionBrdf::recoloured(&base, material)),
+            table,
+        })
     }
 
     fn empty_table(&self, layout: CubemapLayout) -> Arc<LobeTable> {
