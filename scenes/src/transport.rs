@@ -567,12 +567,7 @@ impl TransportFile {
 
     /// Reads and fully validates a file.
     pub fn read(path: &Path) -> Result<Self, TransportError> {
-        let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| TransportError::Io {
-            path: name.clone(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, &name)
+        read_file(path, Self::from_bytes)
     }
 
     /// Parses and validates bytes; `name` is used in messages.
@@ -636,6 +631,19 @@ pub(crate) fn seal(magic: [u8; 8], version: u32, header: &[u8], payload: &[u8]) 
     let crc = crc32fast::hash(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
+}
+
+/// Reads the file at `path` and parses it with `parse` (bytes, and the path for messages).
+pub(crate) fn read_file<T>(
+    path: &Path,
+    parse: impl FnOnce(&[u8], &str) -> Result<T, TransportError>,
+) -> Result<T, TransportError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| TransportError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    parse(&bytes, &name)
 }
 
 /// Writes `bytes` atomically: a temporary file in the same directory, synced, then renamed over

@@ -11,6 +11,7 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
+use relight_server::http::triple_sibling;
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::render::{
     render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits, FrameMode,
@@ -594,12 +595,6 @@ fn receiver_spec(scene: &Scene, kind: &str, camera: Option<&str>) -> Result<Rece
         }
         other => bail!("unknown receiver kind {other:?}: expected vertices or pixels"),
     })
-}
-
-/// `DIR/STEM.triple.rlt` for `DIR/STEM.rlt`: where the triple mode's transport sits beside the
-/// wavelet mode's.
-fn triple_sibling(transport: &Path) -> PathBuf {
-    relight_server::http::triple_sibling(transport)
 }
 
 /// Bakes the triple mode's visibility with a progress bar on stderr.

@@ -342,6 +342,16 @@ impl LoadedScene {
         modes
     }
 
+    /// The triple-product mode's transport, or the error that says the scene was not baked for it.
+    fn triple_scene(&self) -> Result<&TripleScene, RenderError> {
+        self.triple
+            .as_ref()
+            .ok_or_else(|| RenderError::ModeNotBaked {
+                mode: TRIPLE.into(),
+                available: self.modes().join(", "),
+            })
+    }
+
     /// The mode a request names (default: wavelet), with its material overrides (an object from
     /// the scene's material names to materials, see [`crate::triple::materials`]); `cache` is the
     /// session's (`None`: a fresh one).
@@ -360,13 +370,7 @@ impl LoadedScene {
                 Ok(FrameMode::Wavelet)
             }
             TRIPLE => {
-                let triple = self
-                    .triple
-                    .as_ref()
-                    .ok_or_else(|| RenderError::ModeNotBaked {
-                        mode: TRIPLE.into(),
-                        available: self.modes().join(", "),
-                    })?;
+                let triple = self.triple_scene()?;
                 let overrides = match material {
                     None => Default::default(),
                     Some(v) => parse_overrides(v, triple.baked_materials())?,
@@ -709,13 +713,7 @@ pub fn render_pixels(
 ) -> Result<FramePixels, RenderError> {
     let camera = check_frame(&scene.file, lighting, view, limits)?;
     if let FrameMode::Triple { materials, cache } = mode {
-        let triple = scene
-            .triple
-            .as_ref()
-            .ok_or_else(|| RenderError::ModeNotBaked {
-                mode: TRIPLE.into(),
-                available: scene.modes().join(", "),
-            })?;
+        let triple = scene.triple_scene()?;
         let start = Instant::now();
         let radiance = triple.radiance(
             materials,
@@ -733,11 +731,7 @@ pub fn render_pixels(
             },
             &radiance,
             &camera,
-            if output.antialias {
-                Samples::Four
-            } else {
-                Samples::One
-            },
+            samples(output),
         );
         let pixels = display_frame(frame, &camera, output, backdrop);
         timings.rasterize = start.elapsed();
@@ -844,15 +838,20 @@ fn cpu_frame(
             },
             &radiance,
             camera,
-            if output.antialias {
-                Samples::Four
-            } else {
-                Samples::One
-            },
+            samples(output),
         ),
     };
     timings.rasterize = start.elapsed();
     Ok(frame)
+}
+
+/// The samples a pixel `output` asks for.
+fn samples(output: &OutputSpec) -> Samples {
+    if output.antialias {
+        Samples::Four
+    } else {
+        Samples::One
+    }
 }
 
 /// Checks output parameters.

@@ -229,21 +229,25 @@ fn triple_mode_glossy_bunny_stays_near_the_pixel_mode() {
         EnvironmentTransform::default(),
     )
     .exact();
-    let radiance = triple.radiance(
-        &materials,
-        &lighting,
-        camera.frame().origin,
-        &mut TripleCache::default(),
-    );
-    let frame = rasterize(
-        RasterMesh {
-            positions: &triple.file.positions,
-            triangles: &triple.file.triangles,
-        },
-        &radiance,
-        &camera,
-        Samples::Four,
-    );
+    // The frame from the reference camera, four samples a pixel.
+    let frame_with = |materials| {
+        let radiance = triple.radiance(
+            materials,
+            &lighting,
+            camera.frame().origin,
+            &mut TripleCache::default(),
+        );
+        rasterize(
+            RasterMesh {
+                positions: &triple.file.positions,
+                triangles: &triple.file.triangles,
+            },
+            &radiance,
+            &camera,
+            Samples::Four,
+        )
+    };
+    let frame = frame_with(&materials);
     let eb = masked_relative_l2(&frame.rgb, &r.reference, &r.bunny);
     let eg = masked_relative_l2(&frame.rgb, &r.reference, &r.ground);
     let mb = green_mean(&frame.rgb, &r.bunny) / green_mean(&r.reference, &r.bunny);
@@ -257,21 +261,7 @@ fn triple_mode_glossy_bunny_stays_near_the_pixel_mode() {
     let lambertian = triple
         .materials(&Default::default(), &FamilyLibrary::new(None))
         .unwrap();
-    let radiance = triple.radiance(
-        &lambertian,
-        &lighting,
-        camera.frame().origin,
-        &mut TripleCache::default(),
-    );
-    let diffuse = rasterize(
-        RasterMesh {
-            positions: &triple.file.positions,
-            triangles: &triple.file.triangles,
-        },
-        &radiance,
-        &camera,
-        Samples::Four,
-    );
+    let diffuse = frame_with(&lambertian);
     let diffuse_reference = read_exr(&data("mitsuba/renders/bunny_diffuse_sunset_rot0.exr"))
         .unwrap()
         .rgb;

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use super::lobe::LobeShape;
 use super::table::LobeTable;
 use super::Material;
-use crate::transport::{open, put, seal, write_atomic, Reader, TransportError};
+use crate::transport::{open, put, read_file, seal, write_atomic, Reader, TransportError};
 
 /// The lobe kinds a family can hold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -329,12 +329,7 @@ impl FamilyFile {
 
     /// Reads and validates a file.
     pub fn read(path: &Path) -> Result<Self, TransportError> {
-        let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| TransportError::Io {
-            path: name.clone(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, &name)
+        read_file(path, Self::from_bytes)
     }
 
     /// Parses and validates bytes; `name` is used in messages.

@@ -23,7 +23,8 @@ use protocol::CubemapLayout;
 
 use super::visibility::{VisibilityRows, MAX_RESOLUTION};
 use crate::transport::{
-    open, put, seal, triples, write_atomic, Reader, ReceiverKind, TransportError, TransportMeta,
+    open, put, read_file, seal, triples, write_atomic, Reader, ReceiverKind, TransportError,
+    TransportMeta,
 };
 
 /// A whole triple-product transport file in memory.
@@ -114,12 +115,7 @@ impl TripleTransportFile {
 
     /// Reads and fully validates a file.
     pub fn read(path: &Path) -> Result<Self, TransportError> {
-        let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| TransportError::Io {
-            path: name.clone(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, &name)
+        read_file(path, Self::from_bytes)
     }
 
     /// Parses and validates bytes; `name` is used in messages.
