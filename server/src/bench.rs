@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use glam::Vec3;
 use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
@@ -11,6 +11,7 @@ use protocol::{SparseLighting, Weighting};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use relight_server::evaluate::{bytes_read, relight_transport_with, InstructionSet};
+use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::{rasterize, RasterMesh, Samples};
 use relight_server::reference::relative_l2;
@@ -57,6 +58,10 @@ pub enum Which {
         /// Cubemap face resolution of the lighting basis.
         #[arg(long, default_value_t = 32)]
         resolution: u32,
+        /// Where the gather also runs, beside the CPU: auto (a hardware GPU if there is one) |
+        /// cpu (the CPU only) | gpu (any Vulkan adapter, lavapipe included).
+        #[arg(long, default_value = "auto")]
+        backend: BackendChoice,
     },
     /// The triple-product mode's error against a brute-force per-vertex integral of lighting ×
     /// visibility × the true BRDF, split into the parameterization, the truncation and the
@@ -109,7 +114,13 @@ pub fn run(which: Which) -> Result<()> {
         Which::Triple {
             vertices,
             resolution,
-        } => crate::triple_bench::run(&vertices, resolution)?,
+            backend,
+        } => {
+            let gpu = GpuContext::for_choice(backend, u64::MAX)
+                .context("--backend gpu")?
+                .map(std::sync::Arc::new);
+            crate::triple_bench::run(&vertices, resolution, gpu)?
+        }
         Which::TripleError { vertices, sample } => crate::triple_bench::errors(vertices, sample)?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }

@@ -14,10 +14,11 @@ use scenes::transport::{ReceiverGeometry, TransportFile};
 use crate::background::Backdrop;
 use crate::encode::{encode, encode_srgb8, EncodeError};
 use crate::evaluate::{relight, RelightError};
-use crate::gpu::{GpuContext, GpuPixels, GpuScene};
+use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
 use crate::raster::{rasterize, Frame, RasterMesh, Samples};
 use crate::tonemap::{self, Display};
+use crate::triple::gpu::GpuTriple;
 use crate::triple::materials::{parse_overrides, FamilyLibrary, MaterialError};
 use crate::triple::scene::{FrameMaterials, TripleCache, TripleScene};
 
@@ -326,10 +327,36 @@ impl LoadedScene {
                 t.resolution, w.resolution
             ));
         }
-        if w.receiver_kind != scenes::transport::ReceiverKind::Vertices {
+        let ReceiverGeometry::Vertices {
+            positions,
+            triangles,
+            ..
+        } = &self.file.geometry
+        else {
             return Err("the triple-product mode needs a vertex-receiver scene".into());
+        };
+        if *positions != triple.positions || *triangles != triple.triangles {
+            return Err(format!(
+                "the triple-product transport's mesh ({} vertices, {} triangles) is not the wavelet transport's ({} vertices, {} triangles): bake both from the same manifest",
+                triple.positions.len(),
+                triple.triangles.len(),
+                positions.len(),
+                triangles.len()
+            ));
         }
-        self.triple = Some(TripleScene::new(triple));
+        let mut scene = TripleScene::new(triple);
+        if let Some(gpu) = &self.gpu {
+            match GpuTriple::upload(gpu.context(), &scene.file.visibility) {
+                Ok(t) => {
+                    tracing::info!(scene = %self.file.meta.scene, gpu_mb = t.bytes() as f64 / 1e6, product_slots = t.capacity(), "triple-product mode on the GPU");
+                    scene.gpu = Some(t);
+                }
+                Err(e) => {
+                    tracing::warn!(scene = %self.file.meta.scene, error = %e, "triple-product mode stays on the CPU")
+                }
+            }
+        }
+        self.triple = Some(scene);
         Ok(())
     }
 
@@ -715,12 +742,20 @@ pub fn render_pixels(
     if let FrameMode::Triple { materials, cache } = mode {
         let triple = scene.triple_scene()?;
         let start = Instant::now();
-        let radiance = triple.radiance(
-            materials,
-            lighting,
-            camera.frame().origin,
-            &mut cache.lock().unwrap(),
-        );
+        let eye = camera.frame().origin;
+        let mut cache = cache.lock().unwrap();
+        if let (Some(gpu), Some(gpu_triple)) = (scene.live_gpu(), &triple.gpu) {
+            let inputs = triple.inputs(materials, lighting, eye, &mut cache);
+            let prepared = start.elapsed();
+            match gpu.render_triple(gpu_triple, &inputs, &camera, output, backdrop) {
+                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
+                Err(e) => {
+                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU triple-product frame failed; rendering it on the CPU");
+                    timings.gpu_fallback = Some(e.to_string());
+                }
+            }
+        }
+        let radiance = triple.radiance(materials, lighting, eye, &mut cache);
         timings.evaluate = start.elapsed();
         let start = Instant::now();
         let f = &triple.file;
@@ -739,24 +774,7 @@ pub fn render_pixels(
     }
     if let Some(gpu) = scene.live_gpu() {
         match gpu.render(lighting, &camera, output, backdrop) {
-            Ok(f) => {
-                timings.evaluate = f.evaluate;
-                timings.rasterize = f.rasterize;
-                timings.gpu = true;
-                timings.gpu_coefficients_uploaded = f.coefficients_uploaded;
-                return Ok(match f.pixels {
-                    // Linear output is EXR, which is not exposed.
-                    GpuPixels::Linear(frame) => FramePixels::Linear {
-                        frame,
-                        exposure: 1.0,
-                    },
-                    GpuPixels::Srgb8(rgba) => FramePixels::Srgb8 {
-                        width: f.width,
-                        height: f.height,
-                        rgba,
-                    },
-                });
-            }
+            Ok(f) => return Ok(gpu_pixels(f, Duration::ZERO, timings)),
             Err(e) => {
                 tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU frame failed; rendering it on the CPU");
                 timings.gpu_fallback = Some(e.to_string());
@@ -768,6 +786,26 @@ pub fn render_pixels(
     let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
     timings.rasterize += start.elapsed();
     Ok(pixels)
+}
+
+/// A GPU frame's pixels, with its timings (`cpu_evaluate`: the CPU's share of the evaluation).
+fn gpu_pixels(f: GpuFrame, cpu_evaluate: Duration, timings: &mut Timings) -> FramePixels {
+    timings.evaluate = cpu_evaluate + f.evaluate;
+    timings.rasterize = f.rasterize;
+    timings.gpu = true;
+    timings.gpu_coefficients_uploaded = f.coefficients_uploaded;
+    match f.pixels {
+        // Linear output is EXR, which is not exposed.
+        GpuPixels::Linear(frame) => FramePixels::Linear {
+            frame,
+            exposure: 1.0,
+        },
+        GpuPixels::Srgb8(rgba) => FramePixels::Srgb8 {
+            width: f.width,
+            height: f.height,
+            rgba,
+        },
+    }
 }
 
 /// The camera whose rays a frame's pixels are: the baked one for pixel receivers.

@@ -2,6 +2,7 @@
 //! lighting), a view-only change and a lighting-only change, against the paper's per-vertex lazy
 //! triple product, at several vertex counts and lighting term counts, in one run.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
@@ -10,9 +11,13 @@ use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, Weighting};
 use rayon::prelude::*;
+use relight_server::gpu::{GpuContext, GpuScene};
 use relight_server::lighting::ProjectedEnvironment;
+use relight_server::triple::gpu::{GpuTriple, TripleInputs};
 use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
-use relight_server::triple::{relight, relight_lazy, select, LightingProducts, TripleMaterial};
+use relight_server::triple::{
+    relight, relight_lazy, select, LightingProducts, TripleMaterial, VertexLobe,
+};
 use scenes::bake::BakeSettings;
 use scenes::brdf::family::{FamilyFile, FamilyKind, FamilyMeta, FamilySpec};
 use scenes::brdf::lobe::ReflectionBrdf;
@@ -21,13 +26,59 @@ use scenes::brdf::Material;
 use scenes::load_environment;
 use scenes::triple::bake::bake_visibility;
 
+/// `scene`'s vertices on `gpu` (with an empty wavelet matrix: the gather writes the frame's
+/// radiance) and `visibility` beside them.
+fn gpu_scene(
+    gpu: &Arc<GpuContext>,
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+) -> Result<(GpuScene, GpuTriple)> {
+    let layout = visibility.layout;
+    let n = scene.mesh.positions.len();
+    let mut file = scenes::transport::TransportFile {
+        meta: scenes::transport::TransportMeta {
+            scene: "bench".into(),
+            scene_hash: String::new(),
+            resolution: layout.resolution(),
+            receiver_kind: scenes::transport::ReceiverKind::Vertices,
+            receivers: n as u32,
+            bake: BakeSettings::default(),
+            cameras: Default::default(),
+            default_camera: None,
+            environments: vec![],
+            default_environment: None,
+            bake_seconds: 0.0,
+            rays: 0,
+            materials: Default::default(),
+        },
+        geometry: scenes::transport::ReceiverGeometry::Vertices {
+            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+            triangles: scene.mesh.triangles.clone(),
+        },
+        tints: vec![[1.0; 3]; n],
+        transport: scenes::transport::SparseTransport::from_rows(
+            layout,
+            &vec![Vec::<(u32, f32)>::new(); n],
+            4096,
+            scenes::transport::Quantization::I16,
+        ),
+        indirect: None,
+    };
+    file.meta.receivers = n as u32;
+    let gpu_scene = GpuScene::upload(gpu, &file)?;
+    let triple = GpuTriple::upload(gpu, visibility)?;
+    Ok((gpu_scene, triple))
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
 
-/// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor).
-pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
+/// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor), with
+/// the GPU gather beside the CPU's where `gpu` is given.
+pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
     println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, table tolerance {TABLE_TOLERANCE})");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
@@ -58,7 +109,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
         brdf: std::sync::Arc::new(brdf),
         table: std::sync::Arc::new(table),
     }];
-    let (mut rows, mut truncation) = (vec![], vec![]);
+    let (mut rows, mut truncation, mut gpu_rows) = (vec![], vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -101,31 +152,75 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
                 .iter()
                 .map(|p| p.approximate(terms, Weighting::Area, None))
                 .collect::<Result<Vec<_>, _>>()?;
-            let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
-            let mut selection = select(&positions, &normals, &material_of, &materials, eyes[0]);
-            let mut products = LightingProducts::new(layout, &lights[0]);
-            products.prepare(&materials, &selection);
-            for k in 1..eyes.len() {
-                // Full change: new view and new lighting.
-                let t = Instant::now();
-                selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
-                products = LightingProducts::new(layout, &lights[k]);
+            // Each change, timed from the edit to the radiance: the selection and products on the
+            // CPU, then the gather on the CPU or the GPU.
+            let changes = |gather: &mut dyn FnMut(&[VertexLobe], &LightingProducts, u64)| {
+                let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
+                let mut selection = select(&positions, &normals, &material_of, &materials, eyes[0]);
+                let mut products = LightingProducts::new(layout, &lights[0]);
                 products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&baked, &selection, &products));
-                full.push(t.elapsed().as_secs_f64() * 1e3);
-                // View only: the products of this lighting are kept.
-                let t = Instant::now();
-                selection = select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
-                products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&baked, &selection, &products));
-                view.push(t.elapsed().as_secs_f64() * 1e3);
-                // Lighting only: the view's selection is kept.
-                let t = Instant::now();
-                products = LightingProducts::new(layout, &lights[k - 1]);
-                products.prepare(&materials, &selection);
-                std::hint::black_box(relight(&baked, &selection, &products));
-                light.push(t.elapsed().as_secs_f64() * 1e3);
+                gather(&selection, &products, 0);
+                for k in 1..eyes.len() {
+                    // Full change: new view and new lighting.
+                    let t = Instant::now();
+                    selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
+                    products = LightingProducts::new(layout, &lights[k]);
+                    products.prepare(&materials, &selection);
+                    gather(&selection, &products, k as u64);
+                    full.push(t.elapsed().as_secs_f64() * 1e3);
+                    // View only: the products of this lighting are kept.
+                    let t = Instant::now();
+                    selection = select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
+                    products.prepare(&materials, &selection);
+                    gather(&selection, &products, k as u64);
+                    view.push(t.elapsed().as_secs_f64() * 1e3);
+                    // Lighting only: the view's selection is kept.
+                    let t = Instant::now();
+                    products = LightingProducts::new(layout, &lights[k - 1]);
+                    products.prepare(&materials, &selection);
+                    gather(&selection, &products, 100 + k as u64);
+                    light.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+                (median(full), median(view), median(light))
+            };
+            let (full, view, light) = changes(&mut |selection, products, _| {
+                std::hint::black_box(relight(&baked, selection, products));
+            });
+            if let Some(gpu) = &gpu {
+                let (scene, triple) = gpu_scene(gpu, &scene, &baked)?;
+                let mut failed = None;
+                let mut device_ms = vec![];
+                let times = changes(&mut |selection, products, key| {
+                    let inputs = TripleInputs {
+                        selection,
+                        products,
+                        lighting_key: key,
+                    };
+                    match scene.evaluate_triple(&triple, &inputs) {
+                        Ok(f) => device_ms.push(f.evaluate.as_secs_f64() * 1e3),
+                        Err(e) => failed = Some(e),
+                    }
+                });
+                gpu_rows.push(match failed {
+                    Some(e) => format!("| {} | {terms} | failed: {e} | | | |", positions.len()),
+                    None => format!(
+                        "| {} | {terms} | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} |",
+                        positions.len(),
+                        times.0,
+                        full / times.0,
+                        times.1,
+                        view / times.1,
+                        times.2,
+                        light / times.2,
+                        median(device_ms),
+                    ),
+                });
             }
+            // The last view and lighting the changes left.
+            let last = eyes.len() - 2;
+            let selection = select(&positions, &normals, &material_of, &materials, eyes[last]);
+            let mut products = LightingProducts::new(layout, &lights[last]);
+            products.prepare(&materials, &selection);
             // The paper's form on a sample of vertices, scaled to the whole mesh.
             let sample = 2000.min(positions.len());
             let stride = positions.len() / sample;
@@ -139,13 +234,10 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
             let t = Instant::now();
             std::hint::black_box(relight_lazy(&sub, &sub_sel, &materials, &lights[0]));
             let lazy = t.elapsed().as_secs_f64() * 1e3 * positions.len() as f64 / sample as f64;
-            let full = median(full);
             rows.push(format!(
-                "| {} | {terms} | {:.0} | {full:.1} | {:.1} | {:.1} | {lazy:.0} | {:.0}x |",
+                "| {} | {terms} | {:.0} | {full:.1} | {view:.1} | {light:.1} | {lazy:.0} | {:.0}x |",
                 positions.len(),
                 baked.bytes() as f64 / positions.len() as f64,
-                median(view),
-                median(light),
                 lazy / full,
             ));
             if terms != 500 {
@@ -187,6 +279,21 @@ pub fn run(vertex_counts: &[u32], resolution: u32) -> Result<()> {
         "\ndense visibility: {} B/vertex (one f32 per coefficient)",
         4 * layout.texel_count()
     );
+    if let Some(gpu) = &gpu {
+        println!();
+        println!(
+            "### the same changes with the gather on the GPU ({}): ms from the edit to the radiance (speed-up over the CPU rows above), and the gather's device time",
+            gpu.adapter().name
+        );
+        println!();
+        println!(
+            "| vertices | terms | full ms | view-only ms | lighting-only ms | gather ms (device) |"
+        );
+        println!("|---|---|---|---|---|---|");
+        for r in gpu_rows {
+            println!("{r}");
+        }
+    }
     println!();
     println!(
         "### visibility truncated to k coefficients a vertex (500 lighting terms, cached products)"

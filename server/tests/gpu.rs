@@ -847,3 +847,232 @@ fn a_frame_beyond_the_device_limits_fails_alone() {
         .unwrap();
     assert_eq!((f.width, f.height), (64, 48));
 }
+
+/// Random visibility rows (ascending indices, ± values) for `vertices` vertices of a 6×8² basis.
+fn random_visibility(vertices: usize, seed: u64) -> scenes::triple::VisibilityRows {
+    let layout = protocol::CubemapLayout::new(8).unwrap();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    let rows: Vec<Vec<(u32, f32)>> = (0..vertices)
+        .map(|_| {
+            let mut row = Vec::new();
+            for i in 0..layout.texel_count() as u32 {
+                if rng.gen_bool(0.25) {
+                    row.push((i, rng.gen_range(-1.0..1.0)));
+                }
+            }
+            row
+        })
+        .collect();
+    scenes::triple::VisibilityRows::from_rows(layout, &rows)
+}
+
+/// A selection reading rows `rows` of two glossy materials (and, for every seventh vertex, none:
+/// a Lambertian-like vertex; every eleventh faces away).
+fn random_selection(
+    vertices: usize,
+    rows: std::ops::Range<u32>,
+    seed: u64,
+) -> Vec<relight_server::triple::VertexLobe> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    (0..vertices)
+        .map(|v| {
+            let w: [f32; 4] = std::array::from_fn(|_| rng.gen_range(0.0..1.0));
+            let sum: f32 = w.iter().sum();
+            let mut lobe = relight_server::triple::VertexLobe {
+                material: (v % 2) as u16,
+                rows: std::array::from_fn(|_| rng.gen_range(rows.clone())),
+                weights: w.map(|x| x / sum),
+                lobe_scale: [rng.gen(), rng.gen(), rng.gen()],
+                diffuse: [rng.gen(), rng.gen(), rng.gen()],
+            };
+            if v % 5 == 0 {
+                // A tap on the grid: one row, weight 1.
+                lobe.weights = [1.0, 0.0, 0.0, 0.0];
+            }
+            if v % 7 == 0 {
+                lobe.lobe_scale = [0.0; 3];
+            }
+            if v % 11 == 0 {
+                lobe.lobe_scale = [0.0; 3];
+                lobe.diffuse = [0.0; 3];
+            }
+            lobe
+        })
+        .collect()
+}
+
+/// The triple-product gather on the GPU against the CPU's, frame after frame as a session edits one
+/// thing at a time: within 1e-4 of the CPU for every vertex, with visibility in several chunks, a
+/// view change uploading only the products it adds, a repeated frame uploading nothing, a lighting
+/// change refilling the pool, and a view that reads more than the pool's free slots evicting what it
+/// does not read.
+#[test]
+fn triple_gather_on_the_gpu_matches_the_cpu() {
+    use relight_server::triple::gpu::{GpuTriple, TripleInputs};
+    use relight_server::triple::{relight as triple_relight, LightingProducts, TripleMaterial};
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    let vertices = 1_500;
+    let visibility = random_visibility(vertices, 11);
+    let layout = visibility.layout;
+    // 1,500 rows of ~96 entries (576 KB): 128 KiB bindings make five chunks, and a pool of 84
+    // slots of 6 KiB over four bindings of 21.
+    ctx.limit_binding_size(128 << 10);
+    let ctx = Arc::new(ctx);
+    let scene = GpuScene::upload(&ctx, &random_file(vertices, 3_000, Quantization::I16)).unwrap();
+    let triple = GpuTriple::upload(&ctx, &visibility).unwrap();
+    assert_eq!((triple.chunks(), triple.capacity()), (5, 84));
+    let materials: Vec<TripleMaterial> = [
+        scenes::brdf::Material::Phong {
+            exponent: 30.0,
+            specular_reflectance: [0.5, 0.4, 0.3],
+            diffuse_reflectance: [0.2, 0.2, 0.2],
+        },
+        scenes::brdf::Material::RoughConductor {
+            alpha: 0.3,
+            specular_reflectance: [0.9, 0.8, 0.6],
+            eta: None,
+            k: None,
+        },
+    ]
+    .iter()
+    .map(|m| TripleMaterial::tabulated(m, layout, 8, 0.0))
+    .collect();
+    // (lighting seed, selection rows): a first frame; a view change overlapping it; the same frame
+    // again; a lighting change; a view reading 80 rows of which few are held.
+    let frames = [
+        (1, 0..30),
+        (1, 20..50),
+        (1, 20..50),
+        (2, 20..50),
+        (2, 100..140),
+    ];
+    let mut uploads = Vec::new();
+    let mut products = None::<(u64, LightingProducts)>;
+    for (k, (seed, rows)) in frames.into_iter().enumerate() {
+        let lighting = random_lighting(layout.texel_count(), 8, 200, seed);
+        if products.as_ref().map(|p| p.0) != Some(seed) {
+            products = Some((seed, LightingProducts::new(layout, &lighting)));
+        }
+        let p = &mut products.as_mut().unwrap().1;
+        let selection = random_selection(vertices, rows, k as u64 / 2);
+        p.prepare(&materials, &selection);
+        let inputs = TripleInputs {
+            selection: &selection,
+            products: p,
+            lighting_key: seed,
+        };
+        uploads.push(
+            scene
+                .evaluate_triple(&triple, &inputs)
+                .unwrap()
+                .coefficients_uploaded,
+        );
+        let cpu = triple_relight(&visibility, &selection, p);
+        let gpu = scene.triple_radiance(&triple, &inputs).unwrap();
+        let err = max_relative(&gpu, &cpu, 1e-2);
+        assert!(err < 1e-4, "frame {k}: max relative difference {err}");
+        // Vertices facing away are black.
+        assert!(gpu.iter().step_by(11).all(|c| *c == [0.0; 3]));
+    }
+    // Rows × 2 materials: 60 products; 40 new (20 held, the 40 unread ones evicted for room); none;
+    // 60 for the new lighting; 80 (all 60 held evicted).
+    assert_eq!(uploads, [60, 40, 0, 60, 80]);
+    // A view reading more products than the pool holds is refused (the service renders that frame
+    // on the CPU).
+    let lighting = random_lighting(layout.texel_count(), 8, 200, 3);
+    let mut p = LightingProducts::new(layout, &lighting);
+    let selection = random_selection(vertices, 0..60, 9);
+    p.prepare(&materials, &selection);
+    let inputs = TripleInputs {
+        selection: &selection,
+        products: &p,
+        lighting_key: 3,
+    };
+    let err = scene.evaluate_triple(&triple, &inputs).unwrap_err();
+    assert!(
+        err.to_string().contains("120 lighting × BRDF products") && err.to_string().contains("84"),
+        "{err}"
+    );
+}
+
+/// A scene loaded with its triple-product transport on a server with a GPU renders the triple mode
+/// there: a glossy member's frame comes from the GPU (no fallback) and matches the CPU's frame of
+/// the same request as closely as the wavelet mode's GPU frames match the CPU rasterizer.
+#[test]
+fn the_triple_mode_renders_on_the_gpu_like_the_cpu() {
+    use relight_server::http::{AppState, Limits};
+    use relight_server::render::{render_encoded, LoadedScene};
+    let Some(ctx) = device(BUDGET) else { return };
+    let mut state = AppState::new(common::bundled_environments(), Limits::default());
+    state.gpu = Some(Arc::new(ctx));
+    let scene = state
+        .insert_scene(
+            "plane",
+            common::plane_transport(),
+            Some(common::plane_triple_transport()),
+        )
+        .unwrap();
+    let gpu_triple = scene.triple.as_ref().unwrap().gpu.as_ref();
+    assert!(gpu_triple.is_some_and(|t| t.vertices() > 0));
+    let mut cpu_scene = LoadedScene::cpu(scene.file.clone());
+    cpu_scene
+        .attach_triple(common::plane_triple_transport())
+        .unwrap();
+    let material = serde_json::json!({"m": {"type": "rough_conductor", "alpha": 0.1, "specular_reflectance": [0.9, 0.6, 0.5]}});
+    let lighting: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
+    )
+    .unwrap();
+    let output = OutputSpec {
+        format: ImageFormat::Exr,
+        background: Background::Black,
+        ..OutputSpec::default()
+    };
+    let frame = |scene: &LoadedScene| {
+        let mode = scene
+            .frame_mode(Some("triple"), Some(&material), &state.families, None)
+            .unwrap();
+        render_encoded(
+            scene,
+            &mode,
+            &lighting,
+            None,
+            &output,
+            &state.environments,
+            &state.limits.frame(),
+        )
+        .unwrap()
+    };
+    let (gpu, cpu) = (frame(&scene), frame(&cpu_scene));
+    assert!(gpu.timings.gpu, "{:?}", gpu.timings.gpu_fallback);
+    assert!(!cpu.timings.gpu);
+    assert!(gpu.timings.gpu_coefficients_uploaded > 0);
+    let dir = std::env::temp_dir().join(format!("relight-gpu-triple-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let read = |name: &str, bytes: &[u8]| {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        relight_server::encode::read_exr(&path).unwrap()
+    };
+    let (g, c) = (read("gpu.exr", &gpu.bytes), read("cpu.exr", &cpu.bytes));
+    // The tolerance of `gpu_rasterized_images_match_the_cpu_rasterizer`, for the same reason: the
+    // radiance agrees within 1e-4 (above), the rasterizers snap edges in their own arithmetic.
+    let l2 = relative_l2(&g.rgb, &c.rgb);
+    let peak = c.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
+    assert!(peak > 0.0);
+    let close = g
+        .rgb
+        .iter()
+        .zip(&c.rgb)
+        .filter(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() <= 1e-3 * b[k].abs().max(1e-3 * peak)))
+        .count() as f64
+        / g.rgb.len() as f64;
+    eprintln!("triple frame: relative L2 {l2:.2e}, {close:.4} of pixels within 1e-3");
+    assert!(
+        l2 < 0.01 && close > 0.99,
+        "relative L2 {l2}, {close} of pixels close"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

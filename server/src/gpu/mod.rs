@@ -96,6 +96,9 @@ pub(crate) struct Pipelines {
     pub reduce: wgpu::ComputePipeline,
     pub display: wgpu::ComputePipeline,
     pub display_layout: wgpu::BindGroupLayout,
+    /// The triple-product mode's gather (crate::triple::gpu).
+    pub triple: wgpu::ComputePipeline,
+    pub triple_layout: wgpu::BindGroupLayout,
 }
 
 impl Pipelines {
@@ -632,6 +635,7 @@ impl Pipelines {
             multiview_mask: None,
             cache: None,
         });
+        let (triple, triple_layout) = crate::triple::gpu::pipeline(device);
         Self {
             relight,
             relight_layout,
@@ -644,6 +648,8 @@ impl Pipelines {
             reduce,
             display,
             display_layout,
+            triple,
+            triple_layout,
         }
     }
 }

@@ -22,6 +22,14 @@ use crate::background::Backdrop;
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
 use crate::tonemap;
+use crate::triple::gpu::{GpuTriple, PoolGuard, TripleInputs};
+
+/// What fills a frame's radiance buffer: the wavelet mode's matrices under a lighting, or the
+/// triple-product mode's gather.
+enum Evaluation<'a> {
+    Wavelet(&'a SparseLighting),
+    Triple(&'a GpuTriple, &'a TripleInputs<'a>),
+}
 
 /// What a frame is rendered for: the view, the output and the background.
 struct View<'a> {
@@ -48,7 +56,8 @@ pub struct GpuFrame {
     pub height: u32,
     /// The image.
     pub pixels: GpuPixels,
-    /// Lighting coefficients written to the device for this frame (the delta against the slot).
+    /// What the frame wrote to the device: lighting coefficients (the delta against the slot) in
+    /// the wavelet mode, lighting × BRDF products in the triple-product mode.
     pub coefficients_uploaded: usize,
     /// GPU time of the delta upload and relighting (timestamp queries; wall time without them).
     pub evaluate: Duration,
@@ -506,7 +515,28 @@ impl GpuScene {
         backdrop: &Backdrop,
     ) -> Result<GpuFrame, GpuError> {
         self.frame(
-            lighting,
+            Evaluation::Wavelet(lighting),
+            Some(View {
+                camera: *camera,
+                output,
+                backdrop,
+            }),
+        )
+    }
+
+    /// Renders one frame of the triple-product mode: `triple` must be this scene's vertices'
+    /// visibility, and `inputs` the frame's lobe selection and lighting products (see
+    /// [`GpuScene::render`] for the rest).
+    pub fn render_triple(
+        &self,
+        triple: &GpuTriple,
+        inputs: &TripleInputs,
+        camera: &Camera,
+        output: &OutputSpec,
+        backdrop: &Backdrop,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(
+            Evaluation::Triple(triple, inputs),
             Some(View {
                 camera: *camera,
                 output,
@@ -517,13 +547,37 @@ impl GpuScene {
 
     /// Relights only (no rasterization or readback) and waits for the GPU: for benchmarks.
     pub fn evaluate(&self, lighting: &SparseLighting) -> Result<GpuFrame, GpuError> {
-        self.frame(lighting, None)
+        self.frame(Evaluation::Wavelet(lighting), None)
+    }
+
+    /// The triple-product mode's gather only, waiting for the GPU: for benchmarks.
+    pub fn evaluate_triple(
+        &self,
+        triple: &GpuTriple,
+        inputs: &TripleInputs,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(Evaluation::Triple(triple, inputs), None)
     }
 
     /// The radiance of every receiver (RGB), read back: for tests against the CPU evaluator.
     pub fn radiance(&self, lighting: &SparseLighting) -> Result<Vec<[f32; 3]>, GpuError> {
+        self.read_radiance(Evaluation::Wavelet(lighting))
+    }
+
+    /// The triple-product mode's radiance of every vertex (RGB), read back: for tests against
+    /// [`crate::triple::relight`].
+    pub fn triple_radiance(
+        &self,
+        triple: &GpuTriple,
+        inputs: &TripleInputs,
+    ) -> Result<Vec<[f32; 3]>, GpuError> {
+        self.read_radiance(Evaluation::Triple(triple, inputs))
+    }
+
+    fn read_radiance(&self, evaluation: Evaluation) -> Result<Vec<[f32; 3]>, GpuError> {
         let mut slot = self.acquire();
-        let frame = self.encode_frame(&mut slot, lighting, None)?;
+        let mut guard = evaluation.lock();
+        let frame = self.encode_frame(&mut slot, &evaluation, guard.as_mut(), None)?;
         let size = self.receiver_count as u64 * 16;
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("radiance readback"),
@@ -534,6 +588,7 @@ impl GpuScene {
         let mut encoder = frame.0;
         encoder.copy_buffer_to_buffer(&slot.radiance, 0, &read, 0, size.max(16));
         let index = self.ctx.queue.submit([encoder.finish()]);
+        drop(guard);
         let bytes = self.map(&read, size, index)?;
         let rgba: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
         Ok(rgba.iter().map(|p| [p[0], p[1], p[2]]).collect())
@@ -631,14 +686,29 @@ impl GpuScene {
     fn encode_frame(
         &self,
         slot: &mut FrameSlot,
-        lighting: &SparseLighting,
+        evaluation: &Evaluation,
+        guard: Option<&mut PoolGuard>,
         view: Option<&View>,
     ) -> Result<(wgpu::CommandEncoder, usize), GpuError> {
         if let Some(reason) = self.ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
-        let changes = self.upload_lighting(slot, lighting)?;
         let vertices = matches!(self.receivers, Receivers::Vertices { .. });
+        let changes = match (evaluation, guard) {
+            (Evaluation::Wavelet(lighting), _) => self.upload_lighting(slot, lighting)?,
+            (Evaluation::Triple(triple, inputs), Some(guard)) => {
+                if !vertices || triple.vertices() != self.receiver_count {
+                    return Err(GpuError::Failed(format!(
+                        "a triple-product transport of {} vertices on a scene of {} {}",
+                        triple.vertices(),
+                        self.receiver_count,
+                        if vertices { "vertices" } else { "pixels" }
+                    )));
+                }
+                triple.upload_inputs(guard, inputs)?
+            }
+            (Evaluation::Triple(..), None) => unreachable!("a triple frame holds its pool"),
+        };
         // The camera of the pixels: the baked one for pixel receivers.
         let camera = match (&self.receivers, view) {
             (_, None) => None,
@@ -665,19 +735,24 @@ impl GpuScene {
                     end_of_pass_write_index: Some(1),
                 }),
             });
-            if changes > 0 {
-                pass.set_pipeline(&pipelines.scatter);
-                pass.set_bind_group(0, &slot.scatter_group, &[]);
-                pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
-            }
-            // The scalar matrix writes every receiver's radiance; an RGB matrix after it adds to it
-            // (wgpu orders the dispatches' storage accesses).
-            for (matrix, groups) in self.matrices.iter().zip(&slot.relight_groups) {
-                pass.set_pipeline(pipelines.relight_for(matrix.channels, matrix.quantized));
-                for (chunk, group) in matrix.chunks.iter().zip(groups) {
-                    pass.set_bind_group(0, group, &[]);
-                    pass.dispatch_workgroups(chunk.workgroups, 1, 1);
+            match evaluation {
+                Evaluation::Wavelet(_) => {
+                    if changes > 0 {
+                        pass.set_pipeline(&pipelines.scatter);
+                        pass.set_bind_group(0, &slot.scatter_group, &[]);
+                        pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
+                    }
+                    // The scalar matrix writes every receiver's radiance; an RGB matrix after it
+                    // adds to it (wgpu orders the dispatches' storage accesses).
+                    for (matrix, groups) in self.matrices.iter().zip(&slot.relight_groups) {
+                        pass.set_pipeline(pipelines.relight_for(matrix.channels, matrix.quantized));
+                        for (chunk, group) in matrix.chunks.iter().zip(groups) {
+                            pass.set_bind_group(0, group, &[]);
+                            pass.dispatch_workgroups(chunk.workgroups, 1, 1);
+                        }
+                    }
                 }
+                Evaluation::Triple(triple, _) => triple.record(&mut pass, &slot.radiance),
             }
         }
         let (Some(view), Some(camera)) = (view, camera) else {
@@ -901,16 +976,17 @@ impl GpuScene {
         Ok((encoder, changes))
     }
 
-    fn frame(&self, lighting: &SparseLighting, view: Option<View>) -> Result<GpuFrame, GpuError> {
+    fn frame(&self, evaluation: Evaluation, view: Option<View>) -> Result<GpuFrame, GpuError> {
         let start = Instant::now();
         let mut slot = self.acquire();
+        let mut guard = evaluation.lock();
         // A frame the device refuses fails alone (and the CPU renders it); it does not count as a
         // lost device.
         let scope = self
             .ctx
             .device
             .push_error_scope(wgpu::ErrorFilter::Validation);
-        let encoded = self.encode_frame(&mut slot, lighting, view.as_ref());
+        let encoded = self.encode_frame(&mut slot, &evaluation, guard.as_mut(), view.as_ref());
         let encoded = encoded.map(|(mut encoder, changes)| {
             if let Some((set, resolve, read)) = &slot.timestamps {
                 encoder.resolve_query_set(set, 0..4, resolve, 0);
@@ -924,11 +1000,15 @@ impl GpuScene {
             // The slot's lighting state may not match its mirror any more: start it afresh.
             slot.mirror.iter_mut().for_each(|m| *m = [f32::NAN; 3]);
             slot.mirror_terms.clear();
+            if let Some(g) = guard.as_mut() {
+                g.forget();
+            }
             return Err(GpuError::Failed(format!(
                 "the device refused the frame: {e}"
             )));
         }
         let index = self.ctx.queue.submit([commands]);
+        drop(guard);
         let (width, height, pixels) = match (&view, &slot.targets) {
             (Some(view), Some(t)) => {
                 let (w, h) = (t.width, t.height);
@@ -1099,6 +1179,16 @@ impl GpuScene {
             bytes,
         });
         Ok(())
+    }
+}
+
+impl Evaluation<'_> {
+    /// The triple-product pool's lock, held by a frame from its uploads to its submission.
+    fn lock(&self) -> Option<PoolGuard<'_>> {
+        match self {
+            Evaluation::Wavelet(_) => None,
+            Evaluation::Triple(triple, _) => Some(triple.lock()),
+        }
     }
 }
 

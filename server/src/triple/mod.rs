@@ -167,20 +167,15 @@ impl LightingProducts {
         self.products.is_empty()
     }
 
+    /// The product of the lighting with `row` of material `material`'s table, if made.
+    pub fn product(&self, (material, row): RowKey) -> Option<&[[f32; 4]]> {
+        self.products.get(&(material, row)).map(Vec::as_slice)
+    }
+
     /// Makes the products `selection` reads that are not made yet; returns how many it made. Past
     /// [`MAX_KEPT_PRODUCTS`], products the selection does not read are dropped first.
     pub fn prepare(&mut self, materials: &[TripleMaterial], selection: &[VertexLobe]) -> usize {
-        let mut wanted: Vec<RowKey> = selection
-            .iter()
-            .filter(|v| v.lobe_scale.iter().any(|&s| s != 0.0))
-            .flat_map(|v| {
-                (0..4)
-                    .filter(move |&i| v.weights[i] != 0.0)
-                    .map(move |i| (v.material, v.rows[i]))
-            })
-            .collect();
-        wanted.sort_unstable();
-        wanted.dedup();
+        let mut wanted = rows_read(selection);
         if self.products.len() + wanted.len() > MAX_KEPT_PRODUCTS {
             self.products
                 .retain(|key, _| wanted.binary_search(key).is_ok());
@@ -206,6 +201,23 @@ impl LightingProducts {
         self.products.extend(made);
         count
     }
+}
+
+/// The table rows `selection` reads (with a non-zero weight, for vertices with a lobe), sorted and
+/// without repeats.
+fn rows_read(selection: &[VertexLobe]) -> Vec<RowKey> {
+    let mut rows: Vec<RowKey> = selection
+        .iter()
+        .filter(|v| v.lobe_scale.iter().any(|&s| s != 0.0))
+        .flat_map(|v| {
+            (0..4)
+                .filter(move |&i| v.weights[i] != 0.0)
+                .map(move |i| (v.material, v.rows[i]))
+        })
+        .collect();
+    rows.sort_unstable();
+    rows.dedup();
+    rows
 }
 
 /// RGB with a zero fourth lane.
@@ -384,6 +396,7 @@ pub fn relight_reference(
         .collect()
 }
 
+pub mod gpu;
 pub mod materials;
 pub mod scene;
 

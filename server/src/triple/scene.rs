@@ -10,6 +10,7 @@ use protocol::SparseLighting;
 use scenes::brdf::Material;
 use scenes::triple::TripleTransportFile;
 
+use super::gpu::{GpuTriple, TripleInputs};
 use super::materials::{FamilyLibrary, MaterialError};
 use super::{relight, select, LightingProducts, TripleMaterial, VertexLobe};
 
@@ -19,6 +20,9 @@ use super::{relight, select, LightingProducts, TripleMaterial, VertexLobe};
 pub struct TripleScene {
     /// The visibility rows, mesh and header.
     pub file: Arc<TripleTransportFile>,
+    /// The visibility on the GPU, when the scene's wavelet transport is there too (the GPU frame
+    /// rasterizes with its mesh, which is this one).
+    pub gpu: Option<GpuTriple>,
 }
 
 /// The materials of one frame: per scene material (name order), ready for the triple product.
@@ -42,7 +46,10 @@ pub struct TripleCache {
 impl TripleScene {
     /// Wraps a file.
     pub fn new(file: impl Into<Arc<TripleTransportFile>>) -> Self {
-        Self { file: file.into() }
+        Self {
+            file: file.into(),
+            gpu: None,
+        }
     }
 
     /// The scene's materials as baked, by name.
@@ -83,6 +90,19 @@ impl TripleScene {
         eye: Vec3,
         cache: &mut TripleCache,
     ) -> Vec<[f32; 3]> {
+        let inputs = self.inputs(materials, lighting, eye, cache);
+        relight(&self.file.visibility, inputs.selection, inputs.products)
+    }
+
+    /// What a frame towards `eye` reads, brought up to date in `cache`: the lobe selection of the
+    /// view and the lighting products it needs (the CPU's part of a GPU frame).
+    pub fn inputs<'c>(
+        &self,
+        materials: &FrameMaterials,
+        lighting: &SparseLighting,
+        eye: Vec3,
+        cache: &'c mut TripleCache,
+    ) -> TripleInputs<'c> {
         let f = &self.file;
         let view_key = {
             let mut h = std::collections::hash_map::DefaultHasher::new();
@@ -116,6 +136,10 @@ impl TripleScene {
         let selection = &cache.selection.as_ref().unwrap().1;
         let products = &mut cache.products.as_mut().unwrap().1;
         products.prepare(&materials.materials, selection);
-        relight(&f.visibility, selection, products)
+        TripleInputs {
+            selection,
+            products,
+            lighting_key,
+        }
     }
 }

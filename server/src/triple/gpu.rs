@@ -1,0 +1,501 @@
+//! The triple-product mode on the GPU: the gather of [`super::relight`] as a wgpu compute kernel
+//! (`gather.wgsl`), writing the per-vertex radiance buffer of a [`crate::gpu::GpuScene`] frame, which
+//! the shared rasterizer, display stages and readback then take as they take the wavelet mode's.
+//!
+//! What lives on the device, per scene:
+//! - the visibility rows, row-major as in the file, in chunks of whole rows that each fit the
+//!   device's largest storage binding (one dispatch per chunk): per entry one word, the 16-bit
+//!   coefficient index and the 16-bit code; per vertex its range and scale;
+//! - the dense lighting (RGB and a zero lane per coefficient) of the frame last rendered;
+//! - a pool of product slots: each holds one lighting × BRDF-row product `P̂_r` (a dense Haar vector,
+//!   made on the CPU by [`super::LightingProducts::prepare`]), for the lighting the pool was filled
+//!   for. A view change uploads only the products its new reflection directions need; a lighting
+//!   change refills the pool;
+//! - per vertex its [`Lobe`]: four slots, their bilinear weights, the lobe scale and diffuse weight.
+//!
+//! The pool is shared by the sessions of a scene: sessions with different lighting take turns, each
+//! refilling what it needs. Frames are ordered on the device's queue, and a frame holds the pool's
+//! lock from its uploads to its submission, so no frame reads a slot another frame refilled.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use scenes::triple::VisibilityRows;
+use wgpu::util::DeviceExt;
+
+use super::{LightingProducts, RowKey, VertexLobe, MAX_KEPT_PRODUCTS};
+use crate::gpu::{GpuContext, GpuError};
+
+/// `struct Params` in gather.wgsl: one per chunk, fixed at upload.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    first_vertex: u32,
+    vertices: u32,
+    texels: u32,
+    slots_per_binding: u32,
+}
+
+/// `struct Row` in gather.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Row {
+    start: u32,
+    end: u32,
+    scale: f32,
+    _pad: u32,
+}
+
+/// `struct Lobe` in gather.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct Lobe {
+    slots: [u32; 4],
+    weights: [f32; 4],
+    lobe_scale: [f32; 4],
+    diffuse: [f32; 4],
+}
+
+/// Threads per workgroup of the gather (gather.wgsl's `@workgroup_size`).
+const WORKGROUP: u32 = 64;
+
+/// Storage bindings the product pool may span (gather.wgsl's `products0` to `products3`).
+const PRODUCT_BINDINGS: u64 = 4;
+
+/// Workgroups one dispatch may launch along x (WebGPU's guaranteed minimum).
+const MAX_WORKGROUPS: u32 = 65_535;
+
+/// One chunk of whole rows.
+struct Chunk {
+    params: wgpu::Buffer,
+    rows: wgpu::Buffer,
+    entries: wgpu::Buffer,
+    vertices: u32,
+}
+
+/// The inputs of one frame, made on the CPU: the lobe selection of its view and the products of its
+/// lighting (which must hold every product the selection reads), identified by `lighting_key`
+/// (equal keys, equal lighting and materials).
+pub struct TripleInputs<'a> {
+    /// Per vertex.
+    pub selection: &'a [VertexLobe],
+    /// The lighting and its products.
+    pub products: &'a LightingProducts,
+    /// Identifies the lighting and materials the products are of.
+    pub lighting_key: u64,
+}
+
+/// What the device's product pool holds.
+struct Pool {
+    /// The lighting and materials the slots' products are of.
+    lighting_key: Option<u64>,
+    /// Slot of each product held.
+    slot_of: HashMap<RowKey, u32>,
+    /// Slots holding nothing.
+    free: Vec<u32>,
+}
+
+impl Pool {
+    /// Frees every slot.
+    fn empty(&mut self) {
+        self.free.extend(self.slot_of.drain().map(|(_, s)| s));
+    }
+}
+
+/// A frame's hold on the pool, from its uploads to its submission.
+pub(crate) struct PoolGuard<'a>(MutexGuard<'a, Pool>);
+
+impl PoolGuard<'_> {
+    /// Forgets what the pool holds (after a refused frame, whose uploads may be partial).
+    pub(crate) fn forget(&mut self) {
+        self.0.lighting_key = None;
+        self.0.empty();
+    }
+}
+
+/// A triple-product transport on the GPU.
+pub struct GpuTriple {
+    ctx: Arc<GpuContext>,
+    chunks: Vec<Chunk>,
+    vertices: u32,
+    texels: u32,
+    lobes: wgpu::Buffer,
+    lighting: wgpu::Buffer,
+    /// The pool's slots, `slots_per_binding` in each buffer (unused buffers are one word).
+    products: [wgpu::Buffer; PRODUCT_BINDINGS as usize],
+    slots_per_binding: u32,
+    capacity: u32,
+    pool: Mutex<Pool>,
+    bytes: u64,
+}
+
+impl std::fmt::Debug for GpuTriple {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuTriple")
+            .field("vertices", &self.vertices)
+            .field("chunks", &self.chunks.len())
+            .field("product_slots", &self.capacity)
+            .field("bytes", &self.bytes)
+            .finish()
+    }
+}
+
+/// The gather's pipeline and bind group layout (built once per device, with the other kernels).
+pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::BindGroupLayout) {
+    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let read = wgpu::BufferBindingType::Storage { read_only: true };
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("triple gather"),
+        entries: &[
+            entry(0, wgpu::BufferBindingType::Uniform),
+            entry(1, read),
+            entry(2, read),
+            entry(3, read),
+            entry(4, read),
+            entry(5, wgpu::BufferBindingType::Storage { read_only: false }),
+            entry(6, read),
+            entry(7, read),
+            entry(8, read),
+            entry(9, read),
+        ],
+    });
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("triple gather"),
+        source: wgpu::ShaderSource::Wgsl(include_str!("gather.wgsl").into()),
+    });
+    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("triple gather"),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("triple gather"),
+        layout: Some(&pipeline_layout),
+        module: &module,
+        entry_point: Some("gather"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    (pipeline, layout)
+}
+
+impl GpuTriple {
+    /// Uploads `visibility` and sizes the product pool: as many slots as [`MAX_KEPT_PRODUCTS`],
+    /// [`PRODUCT_BINDINGS`] of the device's largest storage bindings and the memory budget allow
+    /// (at least one).
+    pub fn upload(ctx: &Arc<GpuContext>, visibility: &VisibilityRows) -> Result<Self, GpuError> {
+        if let Some(reason) = ctx.lost() {
+            return Err(GpuError::DeviceLost(reason));
+        }
+        let limits = &ctx.limits;
+        let binding = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        let vertices = visibility.vertices();
+        let texels = visibility.layout.texel_count() as u64;
+        let slot_bytes = texels * 16;
+        if vertices as u64 * 64 > binding {
+            return Err(GpuError::Failed(format!(
+                "{vertices} vertices' lobes exceed the device's largest storage binding ({binding} bytes)"
+            )));
+        }
+        // Chunks of whole rows, each within one binding and one dispatch.
+        let max_entries = (binding / 4) as usize;
+        let max_vertices = (MAX_WORKGROUPS * WORKGROUP) as usize;
+        let mut ranges = Vec::new();
+        let mut first = 0;
+        while first < vertices {
+            let start = visibility.offsets[first] as usize;
+            let mut end = first;
+            while end < vertices
+                && end - first < max_vertices
+                && visibility.offsets[end + 1] as usize - start <= max_entries
+            {
+                end += 1;
+            }
+            if end == first {
+                return Err(GpuError::Failed(format!(
+                    "vertex {first}'s visibility row exceeds the device's largest storage binding"
+                )));
+            }
+            ranges.push(first..end);
+            first = end;
+        }
+        let fixed = visibility.entries() as u64 * 4 + vertices as u64 * (16 + 64) + slot_bytes;
+        let affordable = ctx
+            .budget()
+            .saturating_sub(ctx.allocated())
+            .saturating_sub(fixed)
+            / slot_bytes;
+        let slots_per_binding = (binding / slot_bytes).max(1);
+        let capacity = (MAX_KEPT_PRODUCTS as u64)
+            .min(PRODUCT_BINDINGS * slots_per_binding)
+            .min(affordable)
+            .max(1);
+        let slots_per_binding = slots_per_binding.min(capacity);
+        if slot_bytes > binding {
+            return Err(GpuError::Failed(format!(
+                "a {slot_bytes}-byte lighting product exceeds the device's largest storage binding"
+            )));
+        }
+        let bytes = fixed + capacity * slot_bytes;
+        ctx.reserve(bytes)?;
+        let device = &ctx.device;
+        let storage = wgpu::BufferUsages::STORAGE;
+        let init = |label: &str, contents: &[u8], usage| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: if contents.is_empty() {
+                    &[0u8; 16]
+                } else {
+                    contents
+                },
+                usage,
+            })
+        };
+        let empty = |label: &str, size: u64| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: size.max(16),
+                usage: storage | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        let chunks = ranges
+            .into_iter()
+            .map(|range| {
+                let base = visibility.offsets[range.start];
+                let rows: Vec<Row> = range
+                    .clone()
+                    .map(|v| Row {
+                        start: (visibility.offsets[v] - base) as u32,
+                        end: (visibility.offsets[v + 1] - base) as u32,
+                        scale: visibility.scales[v],
+                        _pad: 0,
+                    })
+                    .collect();
+                let span = base as usize..visibility.offsets[range.end] as usize;
+                let entries: Vec<u32> = visibility.indices[span.clone()]
+                    .iter()
+                    .zip(&visibility.codes[span])
+                    .map(|(&i, &c)| i as u32 | (c as u16 as u32) << 16)
+                    .collect();
+                let params = Params {
+                    first_vertex: range.start as u32,
+                    vertices: range.len() as u32,
+                    texels: texels as u32,
+                    slots_per_binding: slots_per_binding as u32,
+                };
+                Chunk {
+                    params: init(
+                        "triple params",
+                        bytemuck::bytes_of(&params),
+                        wgpu::BufferUsages::UNIFORM,
+                    ),
+                    rows: init("triple rows", bytemuck::cast_slice(&rows), storage),
+                    entries: init("triple entries", bytemuck::cast_slice(&entries), storage),
+                    vertices: range.len() as u32,
+                }
+            })
+            .collect();
+        Ok(Self {
+            ctx: ctx.clone(),
+            chunks,
+            vertices: vertices as u32,
+            texels: texels as u32,
+            lobes: empty("triple lobes", vertices as u64 * 64),
+            lighting: empty("triple lighting", slot_bytes),
+            products: std::array::from_fn(|b| {
+                let slots = capacity
+                    .saturating_sub(b as u64 * slots_per_binding)
+                    .min(slots_per_binding);
+                empty("triple products", slots * slot_bytes)
+            }),
+            slots_per_binding: slots_per_binding as u32,
+            capacity: capacity as u32,
+            pool: Mutex::new(Pool {
+                lighting_key: None,
+                slot_of: HashMap::new(),
+                free: (0..capacity as u32).rev().collect(),
+            }),
+            bytes,
+        })
+    }
+
+    /// Device memory held, bytes.
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// Product slots in the pool.
+    pub fn capacity(&self) -> u32 {
+        self.capacity
+    }
+
+    /// Chunks (dispatches) the visibility is split into.
+    pub fn chunks(&self) -> usize {
+        self.chunks.len()
+    }
+
+    /// Vertices.
+    pub fn vertices(&self) -> u32 {
+        self.vertices
+    }
+
+    /// Takes the pool for one frame.
+    pub(crate) fn lock(&self) -> PoolGuard<'_> {
+        PoolGuard(self.pool.lock().unwrap())
+    }
+
+    /// Writes what `inputs` needs that the device lacks: the lighting and every product of a new
+    /// lighting, or the products a new view reads; then every vertex's lobe. Returns the products
+    /// uploaded.
+    pub(crate) fn upload_inputs(
+        &self,
+        guard: &mut PoolGuard,
+        inputs: &TripleInputs,
+    ) -> Result<usize, GpuError> {
+        let pool = &mut *guard.0;
+        if inputs.selection.len() != self.vertices as usize
+            || inputs.products.coefficients.len() != self.texels as usize
+        {
+            return Err(GpuError::Failed(format!(
+                "triple inputs for {} vertices and {} coefficients; the device holds {} and {}",
+                inputs.selection.len(),
+                inputs.products.coefficients.len(),
+                self.vertices,
+                self.texels
+            )));
+        }
+        let queue = &self.ctx.queue;
+        if pool.lighting_key != Some(inputs.lighting_key) {
+            queue.write_buffer(
+                &self.lighting,
+                0,
+                bytemuck::cast_slice(&inputs.products.coefficients),
+            );
+            pool.empty();
+            pool.lighting_key = Some(inputs.lighting_key);
+        }
+        let wanted = super::rows_read(inputs.selection);
+        if wanted.len() > self.capacity as usize {
+            return Err(GpuError::Failed(format!(
+                "the view reads {} lighting × BRDF products; the device's pool holds {}",
+                wanted.len(),
+                self.capacity
+            )));
+        }
+        let missing: Vec<RowKey> = wanted
+            .iter()
+            .copied()
+            .filter(|k| !pool.slot_of.contains_key(k))
+            .collect();
+        if missing.len() > pool.free.len() {
+            // Evict what this frame does not read.
+            let unread: Vec<RowKey> = pool
+                .slot_of
+                .keys()
+                .copied()
+                .filter(|k| wanted.binary_search(k).is_err())
+                .collect();
+            for k in unread {
+                let slot = pool.slot_of.remove(&k).expect("a held key");
+                pool.free.push(slot);
+            }
+        }
+        let slot_bytes = self.texels as u64 * 16;
+        for key in &missing {
+            let product = inputs.products.product(*key).ok_or_else(|| {
+                GpuError::Failed(format!(
+                    "product of material {} row {} was not prepared",
+                    key.0, key.1
+                ))
+            })?;
+            let slot = pool.free.pop().expect("room was made above");
+            let (b, local) = (slot / self.slots_per_binding, slot % self.slots_per_binding);
+            queue.write_buffer(
+                &self.products[b as usize],
+                local as u64 * slot_bytes,
+                bytemuck::cast_slice(product),
+            );
+            pool.slot_of.insert(*key, slot);
+        }
+        let lobes: Vec<Lobe> = inputs
+            .selection
+            .iter()
+            .map(|v| {
+                let specular = v.lobe_scale.iter().any(|&s| s != 0.0);
+                Lobe {
+                    slots: std::array::from_fn(|k| {
+                        if specular && v.weights[k] != 0.0 {
+                            pool.slot_of[&(v.material, v.rows[k])]
+                        } else {
+                            0
+                        }
+                    }),
+                    weights: std::array::from_fn(|k| if specular { v.weights[k] } else { 0.0 }),
+                    lobe_scale: [v.lobe_scale[0], v.lobe_scale[1], v.lobe_scale[2], 0.0],
+                    diffuse: [v.diffuse[0], v.diffuse[1], v.diffuse[2], 0.0],
+                }
+            })
+            .collect();
+        if !lobes.is_empty() {
+            queue.write_buffer(&self.lobes, 0, bytemuck::cast_slice(&lobes));
+        }
+        Ok(missing.len())
+    }
+
+    /// Records the gather of every chunk into `pass`, writing `radiance` (16 bytes a vertex).
+    pub(crate) fn record(&self, pass: &mut wgpu::ComputePass, radiance: &wgpu::Buffer) {
+        let pipelines = &self.ctx.pipelines;
+        pass.set_pipeline(&pipelines.triple);
+        for chunk in &self.chunks {
+            let [p0, p1, p2, p3] = &self.products;
+            let buffers = [
+                &chunk.params,
+                &chunk.rows,
+                &chunk.entries,
+                &self.lobes,
+                &self.lighting,
+                radiance,
+                p0,
+                p1,
+                p2,
+                p3,
+            ];
+            let entries: Vec<wgpu::BindGroupEntry> = buffers
+                .iter()
+                .enumerate()
+                .map(|(i, b)| wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.as_entire_binding(),
+                })
+                .collect();
+            let group = self
+                .ctx
+                .device
+                .create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("triple gather"),
+                    layout: &pipelines.triple_layout,
+                    entries: &entries,
+                });
+            pass.set_bind_group(0, &group, &[]);
+            pass.dispatch_workgroups(chunk.vertices.div_ceil(WORKGROUP), 1, 1);
+        }
+    }
+}
+
+impl Drop for GpuTriple {
+    fn drop(&mut self) {
+        self.ctx.release(self.bytes);
+    }
+}
