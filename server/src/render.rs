@@ -327,26 +327,13 @@ impl LoadedScene {
                 t.resolution, w.resolution
             ));
         }
-        let ReceiverGeometry::Vertices {
-            positions,
-            triangles,
-            ..
-        } = &self.file.geometry
-        else {
+        if w.receiver_kind != scenes::transport::ReceiverKind::Vertices {
             return Err("the triple-product mode needs a vertex-receiver scene".into());
-        };
-        if *positions != triple.positions || *triangles != triple.triangles {
-            return Err(format!(
-                "the triple-product transport's mesh ({} vertices, {} triangles) is not the wavelet transport's ({} vertices, {} triangles): bake both from the same manifest",
-                triple.positions.len(),
-                triple.triangles.len(),
-                positions.len(),
-                triangles.len()
-            ));
         }
         let mut scene = TripleScene::new(triple);
         if let Some(gpu) = &self.gpu {
-            match GpuTriple::upload(gpu.context(), &scene.file.visibility) {
+            let f = &scene.file;
+            match GpuTriple::upload(gpu.context(), &f.visibility, &f.positions, &f.triangles) {
                 Ok(t) => {
                     tracing::info!(scene = %self.file.meta.scene, gpu_mb = t.bytes() as f64 / 1e6, product_slots = t.capacity(), "triple-product mode on the GPU");
                     scene.gpu = Some(t);

@@ -67,7 +67,8 @@ fn gpu_scene(
     };
     file.meta.receivers = n as u32;
     let gpu_scene = GpuScene::upload(gpu, &file)?;
-    let triple = GpuTriple::upload(gpu, visibility)?;
+    let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
+    let triple = GpuTriple::upload(gpu, visibility, &positions, &scene.mesh.triangles)?;
     Ok((gpu_scene, triple))
 }
 

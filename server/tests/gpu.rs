@@ -921,7 +921,7 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
     ctx.limit_binding_size(128 << 10);
     let ctx = Arc::new(ctx);
     let scene = GpuScene::upload(&ctx, &random_file(vertices, 3_000, Quantization::I16)).unwrap();
-    let triple = GpuTriple::upload(&ctx, &visibility).unwrap();
+    let triple = GpuTriple::upload(&ctx, &visibility, &vec![[0.0; 3]; vertices], &[]).unwrap();
     assert_eq!((triple.chunks(), triple.capacity()), (5, 84));
     let materials: Vec<TripleMaterial> = [
         scenes::brdf::Material::Phong {
@@ -999,27 +999,37 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
 
 /// A scene loaded with its triple-product transport on a server with a GPU renders the triple mode
 /// there: a glossy member's frame comes from the GPU (no fallback) and matches the CPU's frame of
-/// the same request as closely as the wavelet mode's GPU frames match the CPU rasterizer.
+/// the same request as closely as the wavelet mode's GPU frames match the CPU rasterizer, also when
+/// the wavelet transport's mesh was refined and the triple transport's was not (as in the demo).
 #[test]
 fn the_triple_mode_renders_on_the_gpu_like_the_cpu() {
+    let triple = common::plane_triple_transport();
+    let refined = common::refined_plane_transport();
+    let scenes::transport::ReceiverGeometry::Vertices { positions, .. } = &refined.geometry else {
+        unreachable!()
+    };
+    assert!(positions.len() > triple.positions.len());
+    for wavelet in [common::plane_transport(), refined] {
+        triple_frame_on_the_gpu_like_the_cpu(wavelet, triple.clone());
+    }
+}
+
+fn triple_frame_on_the_gpu_like_the_cpu(
+    wavelet: TransportFile,
+    triple: scenes::triple::TripleTransportFile,
+) {
     use relight_server::http::{AppState, Limits};
     use relight_server::render::{render_encoded, LoadedScene};
     let Some(ctx) = device(BUDGET) else { return };
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(Arc::new(ctx));
     let scene = state
-        .insert_scene(
-            "plane",
-            common::plane_transport(),
-            Some(common::plane_triple_transport()),
-        )
+        .insert_scene("plane", wavelet, Some(triple.clone()))
         .unwrap();
     let gpu_triple = scene.triple.as_ref().unwrap().gpu.as_ref();
     assert!(gpu_triple.is_some_and(|t| t.vertices() > 0));
     let mut cpu_scene = LoadedScene::cpu(scene.file.clone());
-    cpu_scene
-        .attach_triple(common::plane_triple_transport())
-        .unwrap();
+    cpu_scene.attach_triple(triple).unwrap();
     let material = serde_json::json!({"m": {"type": "rough_conductor", "alpha": 0.1, "specular_reflectance": [0.9, 0.6, 0.5]}});
     let lighting: protocol::api::LightingSpec = serde_json::from_value(
         serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),

@@ -578,7 +578,10 @@ impl GpuScene {
         let mut slot = self.acquire();
         let mut guard = evaluation.lock();
         let frame = self.encode_frame(&mut slot, &evaluation, guard.as_mut(), None)?;
-        let size = self.receiver_count as u64 * 16;
+        let (radiance, size) = match &evaluation {
+            Evaluation::Wavelet(_) => (&slot.radiance, self.receiver_count as u64 * 16),
+            Evaluation::Triple(t, _) => (&t.radiance, t.vertices() as u64 * 16),
+        };
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("radiance readback"),
             size: size.max(16),
@@ -586,7 +589,7 @@ impl GpuScene {
             mapped_at_creation: false,
         });
         let mut encoder = frame.0;
-        encoder.copy_buffer_to_buffer(&slot.radiance, 0, &read, 0, size.max(16));
+        encoder.copy_buffer_to_buffer(radiance, 0, &read, 0, size.max(16));
         let index = self.ctx.queue.submit([encoder.finish()]);
         drop(guard);
         let bytes = self.map(&read, size, index)?;
@@ -697,13 +700,10 @@ impl GpuScene {
         let changes = match (evaluation, guard) {
             (Evaluation::Wavelet(lighting), _) => self.upload_lighting(slot, lighting)?,
             (Evaluation::Triple(triple, inputs), Some(guard)) => {
-                if !vertices || triple.vertices() != self.receiver_count {
-                    return Err(GpuError::Failed(format!(
-                        "a triple-product transport of {} vertices on a scene of {} {}",
-                        triple.vertices(),
-                        self.receiver_count,
-                        if vertices { "vertices" } else { "pixels" }
-                    )));
+                if !vertices {
+                    return Err(GpuError::Failed(
+                        "the triple-product mode on a pixel-receiver scene".into(),
+                    ));
                 }
                 triple.upload_inputs(guard, inputs)?
             }
@@ -752,7 +752,7 @@ impl GpuScene {
                         }
                     }
                 }
-                Evaluation::Triple(triple, _) => triple.record(&mut pass, &slot.radiance),
+                Evaluation::Triple(triple, _) => triple.record(&mut pass),
             }
         }
         let (Some(view), Some(camera)) = (view, camera) else {
@@ -763,12 +763,22 @@ impl GpuScene {
         let f = camera.frame();
         let t = f.tan_half_fov;
         let aspect = h as f32 / w as f32;
-        if let Receivers::Vertices {
-            positions,
-            indices,
-            index_count,
-        } = &self.receivers
-        {
+        // The mesh and radiance to rasterize: the mode's.
+        let mesh = match (evaluation, &self.receivers) {
+            (Evaluation::Triple(t, _), _) => {
+                Some((&t.positions, &t.indices, t.index_count, &t.radiance))
+            }
+            (
+                Evaluation::Wavelet(_),
+                Receivers::Vertices {
+                    positions,
+                    indices,
+                    index_count,
+                },
+            ) => Some((positions, indices, *index_count, &slot.radiance)),
+            (Evaluation::Wavelet(_), Receivers::Pixels { .. }) => None,
+        };
+        if let Some((positions, indices, index_count, radiance)) = mesh {
             let (color, depth) = targets.color.as_ref().expect("vertex targets have colour");
             let depth_view = depth.create_view(&Default::default());
             let count = samples.count();
@@ -829,9 +839,9 @@ impl GpuScene {
                 pass.set_pipeline(&pipelines.raster);
                 pass.set_bind_group(0, group, &[]);
                 pass.set_vertex_buffer(0, positions.slice(..));
-                pass.set_vertex_buffer(1, slot.radiance.slice(..));
+                pass.set_vertex_buffer(1, radiance.slice(..));
                 pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
-                pass.draw_indexed(0..*index_count, 0, 0..1);
+                pass.draw_indexed(0..index_count, 0, 0..1);
                 debug_assert!(s < count);
             }
         }

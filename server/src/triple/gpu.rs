@@ -116,6 +116,14 @@ impl PoolGuard<'_> {
 /// A triple-product transport on the GPU.
 pub struct GpuTriple {
     ctx: Arc<GpuContext>,
+    /// The mode's own mesh (the wavelet transport's may be refined differently), rasterized by the
+    /// shared raster pipeline.
+    pub(crate) positions: wgpu::Buffer,
+    pub(crate) indices: wgpu::Buffer,
+    pub(crate) index_count: u32,
+    /// Per vertex RGB radiance (and a zero lane), written by the gather. One buffer serves every
+    /// frame: frames run in submission order, each gather after the previous frame's rasterization.
+    pub(crate) radiance: wgpu::Buffer,
     chunks: Vec<Chunk>,
     vertices: u32,
     texels: u32,
@@ -189,12 +197,25 @@ pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::B
 }
 
 impl GpuTriple {
-    /// Uploads `visibility` and sizes the product pool: as many slots as [`MAX_KEPT_PRODUCTS`],
+    /// Uploads `visibility` and the mesh it was baked on (`positions` per vertex, world space;
+    /// counter-clockwise `triangles`), and sizes the product pool: as many slots as [`MAX_KEPT_PRODUCTS`],
     /// [`PRODUCT_BINDINGS`] of the device's largest storage bindings and the memory budget allow
     /// (at least one).
-    pub fn upload(ctx: &Arc<GpuContext>, visibility: &VisibilityRows) -> Result<Self, GpuError> {
+    pub fn upload(
+        ctx: &Arc<GpuContext>,
+        visibility: &VisibilityRows,
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+    ) -> Result<Self, GpuError> {
         if let Some(reason) = ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
+        }
+        if positions.len() != visibility.vertices() {
+            return Err(GpuError::Failed(format!(
+                "{} positions for {} visibility rows",
+                positions.len(),
+                visibility.vertices()
+            )));
         }
         let limits = &ctx.limits;
         let binding = limits
@@ -230,7 +251,11 @@ impl GpuTriple {
             ranges.push(first..end);
             first = end;
         }
-        let fixed = visibility.entries() as u64 * 4 + vertices as u64 * (16 + 64) + slot_bytes;
+        // Entries; per vertex its row, lobe, radiance and position; triangles; the lighting.
+        let fixed = visibility.entries() as u64 * 4
+            + vertices as u64 * (16 + 64 + 16 + 12)
+            + triangles.len() as u64 * 12
+            + slot_bytes;
         let affordable = ctx
             .budget()
             .saturating_sub(ctx.allocated())
@@ -309,6 +334,23 @@ impl GpuTriple {
             .collect();
         Ok(Self {
             ctx: ctx.clone(),
+            positions: init(
+                "triple positions",
+                bytemuck::cast_slice(positions),
+                wgpu::BufferUsages::VERTEX,
+            ),
+            indices: init(
+                "triple indices",
+                bytemuck::cast_slice(triangles),
+                wgpu::BufferUsages::INDEX,
+            ),
+            index_count: triangles.len() as u32 * 3,
+            radiance: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("triple radiance"),
+                size: (vertices as u64 * 16).max(16),
+                usage: storage | wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            }),
             chunks,
             vertices: vertices as u32,
             texels: texels as u32,
@@ -454,8 +496,9 @@ impl GpuTriple {
         Ok(missing.len())
     }
 
-    /// Records the gather of every chunk into `pass`, writing `radiance` (16 bytes a vertex).
-    pub(crate) fn record(&self, pass: &mut wgpu::ComputePass, radiance: &wgpu::Buffer) {
+    /// Records the gather of every chunk into `pass`, writing [`GpuTriple::radiance`].
+    pub(crate) fn record(&self, pass: &mut wgpu::ComputePass) {
+        let radiance = &self.radiance;
         let pipelines = &self.ctx.pipelines;
         pass.set_pipeline(&pipelines.triple);
         for chunk in &self.chunks {

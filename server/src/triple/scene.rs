@@ -20,8 +20,8 @@ use super::{relight, select, LightingProducts, TripleMaterial, VertexLobe};
 pub struct TripleScene {
     /// The visibility rows, mesh and header.
     pub file: Arc<TripleTransportFile>,
-    /// The visibility on the GPU, when the scene's wavelet transport is there too (the GPU frame
-    /// rasterizes with its mesh, which is this one).
+    /// The visibility and mesh on the GPU, when the scene's wavelet transport is there too (whose
+    /// frame slots, rasterizer and display stages the mode's frames use).
     pub gpu: Option<GpuTriple>,
 }
 

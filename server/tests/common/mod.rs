@@ -75,6 +75,24 @@ pub fn triple_state(limits: Limits) -> AppState {
     state
 }
 
+/// The plane scene's wavelet transport with its vertices refined where shadows fall, to twice
+/// their number: a mesh other than the triple-product transport's.
+pub fn refined_plane_transport() -> TransportFile {
+    let scene = plane_scene();
+    bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            adaptive_vertices: Some(2 * scene.mesh.positions.len() as u32),
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
 /// Vertex transport at 8² per face, one ray per texel.
 fn bake_small(scene: &Scene, bounces: u32) -> TransportFile {
     bake(
