@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every check Relight's CI runs: formatting, clippy (warnings are errors) and all tests, in release
-# mode (the bake-based end-to-end tests ray-trace millions of rays and are slow unoptimized).
+# mode (the bake-based end-to-end tests ray-trace millions of rays and are slow unoptimized), then the
+# browser client's tests (its npm packages installed from web-client/package-lock.json).
 # Slow suites would go behind RELIGHT_SLOW=1; none is slow enough yet.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,3 +17,6 @@ echo "== cargo clippy"
 cargo clippy --release --all-targets --locked -- -D warnings
 echo "== cargo test"
 cargo test --release --workspace --locked
+# The browser client's basis against the vectors the Rust tests just checked (Node 20 or later).
+echo "== web client: npm ci, tsc, vitest"
+(cd web-client && npm ci --no-audit --no-fund && npm test)

@@ -1,0 +1,151 @@
+// The TypeScript basis against vectors the Rust protocol crate writes
+// (protocol/tests/web_vectors.rs keeps vectors.json current). Pure f32 arithmetic ported operation
+// by operation must agree bit for bit; values that pass through transcendental functions (atan2,
+// acos, sin, cos, pow), whose last bit may differ between Rust's libm and the JavaScript engine,
+// agree within a stated tolerance.
+import { readFileSync } from "node:fs";
+import { describe, expect, test } from "vitest";
+import {
+  basisFunction,
+  basisIndex,
+  CubemapLayout,
+  directionToUv,
+  faceCoordsOfDirection,
+  forwardCubemap,
+  inverseCubemap,
+  relativeError,
+  sampleUv,
+  supportFractions,
+  toCubemap,
+  uvToDirection,
+  approximateIndices,
+  type Vec3,
+  type Weighting,
+} from "../src/basis";
+
+interface Vectors {
+  resolution: number;
+  texels: { direction: number[]; solid_angle: number }[];
+  directions: { direction: Vec3; face: number; a: number; b: number; texel: number }[];
+  basis: [number, string, number, number, number][];
+  support_fractions: number[];
+  image: { width: number; height: number; texels: number[] };
+  lookups: { u: number; v: number; rgb: number[] }[];
+  mappings: { direction: Vec3; rotation_deg: number; u: number; v: number; back: number[] }[];
+  projections: { rotation_deg: number; exposure_ev: number; texels: number[] }[];
+  haar: { texels: number[]; coefficients: number[]; random_coefficients: number[]; random_inverse: number[] };
+  transport_weights: number[];
+  approximations: { weighting: Weighting; terms: number; indices: number[]; relative_error: number }[];
+}
+
+const vectors: Vectors = JSON.parse(readFileSync(new URL("./vectors.json", import.meta.url), "utf8"));
+const layout = new CubemapLayout(vectors.resolution);
+const f32 = (v: number[]) => Float32Array.from(v);
+
+/// Largest |a − b| / max(|b|, floor).
+function maxRelative(a: ArrayLike<number>, b: ArrayLike<number>, floor: number): number {
+  expect(a.length).toBe(b.length);
+  let worst = 0;
+  for (let i = 0; i < a.length; i++) {
+    worst = Math.max(worst, Math.abs(a[i]! - b[i]!) / Math.max(Math.abs(b[i]!), floor));
+  }
+  return worst;
+}
+
+describe("cubemap", () => {
+  test("rejects resolutions the protocol does not support", () => {
+    for (const n of [0, 4, 12, 256, 8.5]) {
+      expect(() => new CubemapLayout(n)).toThrow(/power of two/);
+    }
+  });
+
+  test("texel directions are the Rust ones, bit for bit", () => {
+    expect(layout.texelCount).toBe(vectors.texels.length);
+    vectors.texels.forEach((t, i) => expect(layout.texelDirection(i)).toEqual(t.direction));
+  });
+
+  test("solid angles agree within 1e-14 relative and sum to 4π", () => {
+    const ours = vectors.texels.map((_, i) => layout.texelSolidAngle(i));
+    expect(maxRelative(ours, vectors.texels.map((t) => t.solid_angle), 0)).toBeLessThan(1e-14);
+    expect(Math.abs(ours.reduce((s, x) => s + x, 0) - 4 * Math.PI)).toBeLessThan(1e-12);
+  });
+
+  test("directions map to the same face, face coordinates and texel", () => {
+    for (const d of vectors.directions) {
+      expect(faceCoordsOfDirection(d.direction)).toEqual([d.face, d.a, d.b]);
+      expect(layout.texelOfDirection(d.direction)).toBe(d.texel);
+    }
+  });
+});
+
+describe("haar", () => {
+  test("every coefficient index decodes as in Rust and encodes back", () => {
+    vectors.basis.forEach(([face, kind, level, x, y], i) => {
+      const f = basisFunction(layout, i);
+      expect(f).toEqual({ face, kind, level, x, y });
+      expect(basisIndex(layout, f)).toBe(i);
+    });
+    expect(() => basisFunction(layout, layout.texelCount)).toThrow(RangeError);
+    expect(Array.from(supportFractions(layout))).toEqual(vectors.support_fractions);
+  });
+
+  test("the forward transform equals Rust's bit for bit", () => {
+    const coeffs = forwardCubemap(layout, f32(vectors.haar.texels));
+    expect(Array.from(coeffs)).toEqual(vectors.haar.coefficients);
+  });
+
+  test("the inverse transform equals Rust's bit for bit and undoes the forward one", () => {
+    expect(Array.from(inverseCubemap(layout, f32(vectors.haar.random_coefficients)))).toEqual(vectors.haar.random_inverse);
+    const texels = f32(vectors.haar.texels);
+    const back = inverseCubemap(layout, forwardCubemap(layout, texels));
+    expect(maxRelative(back, texels, 1e-3)).toBeLessThan(1e-5);
+  });
+
+  test("a wrong length is refused", () => {
+    expect(() => forwardCubemap(layout, new Float32Array(10))).toThrow(/RGB cubemap/);
+  });
+});
+
+describe("environment", () => {
+  const image = { width: vectors.image.width, height: vectors.image.height, texels: f32(vectors.image.texels) };
+
+  test("bilinear lookups equal Rust's bit for bit", () => {
+    for (const l of vectors.lookups) {
+      expect(sampleUv(image, l.u, l.v)).toEqual(l.rgb);
+    }
+  });
+
+  test("direction ↔ (u, v) agree within 1e-15 and 1 f32 ulp", () => {
+    for (const m of vectors.mappings) {
+      const [u, v] = directionToUv(m.direction, m.rotation_deg);
+      expect(Math.abs(u - m.u)).toBeLessThan(1e-15);
+      expect(Math.abs(v - m.v)).toBeLessThan(1e-15);
+      const back = uvToDirection(m.u, m.v, m.rotation_deg);
+      expect(maxRelative(back, m.back, 1e-6)).toBeLessThan(1.2e-7);
+    }
+  });
+
+  test("the area-correct projection agrees within 1e-6 relative under rotation and exposure", () => {
+    for (const p of vectors.projections) {
+      const ours = toCubemap(image, layout, { rotationDeg: p.rotation_deg, exposureEv: p.exposure_ev });
+      expect(maxRelative(ours, p.texels, 1e-3)).toBeLessThan(1e-6);
+    }
+  });
+});
+
+describe("approximation", () => {
+  const coeffs = f32(vectors.haar.coefficients);
+  const transport = f32(vectors.transport_weights);
+
+  test("each weighting keeps the same indices as Rust, with the same error", () => {
+    for (const a of vectors.approximations) {
+      const kept = approximateIndices(layout, coeffs, a.terms, a.weighting, transport);
+      expect(Array.from(kept), `${a.weighting} ${a.terms}`).toEqual(a.indices);
+      expect(relativeError(coeffs, kept)).toBe(a.relative_error);
+    }
+  });
+
+  test("transport weighting without weights is refused", () => {
+    expect(() => approximateIndices(layout, coeffs, 10, "transport")).toThrow(/transport weights/);
+  });
+});
