@@ -224,6 +224,10 @@ struct ServeArgs {
     /// Where the triple mode's BRDF families are cached [default: SCENES/brdf-families].
     #[arg(long)]
     families: Option<PathBuf>,
+    /// The browser client's built files, served at / [default: web-client/dist of the source tree,
+    /// when it is built].
+    #[arg(long)]
+    web: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -568,6 +572,7 @@ fn main() -> Result<()> {
                     keys: None,
                     allowed_origins: Vec::new(),
                     families: None,
+                    web: None,
                 })?;
             }
         }
@@ -739,6 +744,10 @@ fn serve(args: &ServeArgs) -> Result<()> {
     state.auth = auth;
     state.allowed_origins = args.allowed_origins.clone();
     state.scenes_dir = Some(args.scenes.clone());
+    state.web_dir = args.web.clone().or_else(|| {
+        let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../web-client/dist");
+        built.join("index.html").exists().then_some(built)
+    });
     state.families = FamilyLibrary::new(Some(
         args.families
             .clone()
@@ -784,6 +793,16 @@ fn serve(args: &ServeArgs) -> Result<()> {
                 "no API keys: loopback only"
             }
         );
+        match &state.web_dir {
+            Some(dir) => println!(
+                "the browser client: open http://{}/ (from {})",
+                listener.local_addr()?,
+                dir.display()
+            ),
+            None => println!(
+                "no browser client built (scripts/demo.sh builds it, or npm ci && npm run build in web-client)"
+            ),
+        }
         http::serve(listener, state, http::shutdown_signal()).await?;
         anyhow::Ok(())
     })

@@ -765,3 +765,123 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
     assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// `GET /v1/environments/{id}/image`: the server's own image, bit for bit, when it fits
+/// `max_width`; halved by 2×2 means until it does; its own error codes.
+#[tokio::test]
+async fn environment_images_come_back_exact_or_halved() {
+    let s = start().await;
+    let library = &s.state.environments;
+    let full = library.get("sunset").unwrap();
+    let read = |r: reqwest::Response| async move {
+        assert_eq!(r.status(), 200);
+        assert_eq!(r.headers()["content-type"], "application/octet-stream");
+        let size = |h: &str| r.headers()[h].to_str().unwrap().parse::<u32>().unwrap();
+        let (w, h) = (size("x-relight-width"), size("x-relight-height"));
+        let bytes = r.bytes().await.unwrap();
+        let texels: Vec<[f32; 3]> = bytes
+            .chunks_exact(12)
+            .map(|c| {
+                std::array::from_fn(|k| f32::from_le_bytes(c[4 * k..4 * k + 4].try_into().unwrap()))
+            })
+            .collect();
+        protocol::LatLongImage {
+            width: w,
+            height: h,
+            texels,
+        }
+    };
+    let exact = read(
+        s.get(&format!(
+            "/v1/environments/sunset/image?max_width={}",
+            full.width
+        ))
+        .await,
+    )
+    .await;
+    assert_eq!(exact, *full);
+    let quarter = read(
+        s.get(&format!(
+            "/v1/environments/sunset/image?max_width={}",
+            full.width / 4 + 1
+        ))
+        .await,
+    )
+    .await;
+    assert_eq!(quarter, full.halved().unwrap().halved().unwrap());
+    assert_eq!(
+        (quarter.width, quarter.height),
+        (full.width / 4, full.height / 4)
+    );
+    // One texel of a halving by hand: the mean of its 2×2 block.
+    let half = full.halved().unwrap();
+    let (x, y, w) = (5usize, 3usize, full.width as usize);
+    let block =
+        [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(dx, dy)| full.texels[(2 * y + dy) * w + 2 * x + dx]);
+    for c in 0..3 {
+        let mean = 0.25 * (block[0][c] + block[1][c] + block[2][c] + block[3][c]);
+        assert_eq!(half.texels[y * half.width as usize + x][c], mean);
+    }
+    assert_eq!(
+        error(s.get("/v1/environments/nowhere/image").await).await,
+        (404, "unknown_environment".into())
+    );
+    assert_eq!(
+        error(s.get("/v1/environments/sunset/image?max_width=wide").await).await,
+        (400, "invalid_query".into())
+    );
+    s.stop().await;
+}
+
+/// The browser client at `/`: its index revalidated on every load, its content-hashed assets cached
+/// for a year, with their types; without a build, `/` says how to make one; the API is unchanged.
+#[tokio::test]
+async fn the_browser_client_is_served_with_types_and_caching() {
+    let dist = std::env::temp_dir().join(format!("relight-web-{}", std::process::id()));
+    std::fs::create_dir_all(dist.join("assets")).unwrap();
+    std::fs::write(
+        dist.join("index.html"),
+        "<!doctype html><title>Relight</title>",
+    )
+    .unwrap();
+    std::fs::write(dist.join("assets/index-abc123.js"), "console.log(1)").unwrap();
+    std::fs::write(dist.join("assets/index-abc123.css"), "body{}").unwrap();
+    let mut state = common::plane_state(limits());
+    state.web_dir = Some(dist.clone());
+    let s = start_with(state).await;
+    let r = s.get("/").await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
+    assert_eq!(r.headers()["cache-control"], "no-cache");
+    assert!(r.text().await.unwrap().contains("<title>Relight</title>"));
+    for (path, kind) in [
+        ("index-abc123.js", "text/javascript"),
+        ("index-abc123.css", "text/css"),
+    ] {
+        let r = s.get(&format!("/assets/{path}")).await;
+        assert_eq!(r.status(), 200, "{path}");
+        assert_eq!(r.headers()["content-type"], kind);
+        assert_eq!(
+            r.headers()["cache-control"],
+            "public, max-age=31536000, immutable"
+        );
+    }
+    assert_eq!(s.get("/assets/missing.js").await.status(), 404);
+    assert_eq!(s.get("/assets/../index.html").await.status(), 404);
+    assert_eq!(s.get("/v1/scenes").await.status(), 200);
+    assert_eq!(
+        error(s.get("/v1/nothing").await).await,
+        (404, "not_found".into())
+    );
+    s.stop().await;
+    std::fs::remove_dir_all(&dist).unwrap();
+    // A build directory without its index.
+    let mut state = common::plane_state(limits());
+    state.web_dir = Some(std::env::temp_dir().join("relight-web-missing"));
+    let s = start_with(state).await;
+    assert_eq!(
+        error(s.get("/").await).await,
+        (404, "web_client_not_built".into())
+    );
+    s.stop().await;
+}

@@ -71,6 +71,31 @@ impl LatLongImage {
         })
     }
 
+    /// The image at half the size, each texel the mean of a 2×2 block (`None` unless both sides are
+    /// even and the result is at least 2 rows). Row `j` of the result covers rows `2j` and `2j + 1`,
+    /// so the rows shift by up to a quarter of the new row spacing against the `v = j/(H − 1)`
+    /// placement: a preview, for a client whose own projection need not equal the full image's.
+    pub fn halved(&self) -> Option<LatLongImage> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        if w % 2 != 0 || h % 2 != 0 || h < 4 {
+            return None;
+        }
+        let (hw, hh) = (w / 2, h / 2);
+        let texels = (0..hw * hh)
+            .map(|k| {
+                let (x, y) = (2 * (k % hw), 2 * (k / hw));
+                let t = |dx: usize, dy: usize| self.texels[(y + dy) * w + x + dx];
+                let (a, b, c, d) = (t(0, 0), t(1, 0), t(0, 1), t(1, 1));
+                std::array::from_fn(|ch| 0.25 * (a[ch] + b[ch] + c[ch] + d[ch]))
+            })
+            .collect();
+        Some(LatLongImage {
+            width: hw as u32,
+            height: hh as u32,
+            texels,
+        })
+    }
+
     /// `(u, v)` of world direction `d` (unit) under a rotation of `rotation_deg` about +Y.
     pub fn direction_to_uv(d: Vec3, rotation_deg: f32) -> (f64, f64) {
         let (s, c) = (rotation_deg as f64).to_radians().sin_cos();

@@ -479,6 +479,75 @@ pub(super) async fn environment_coefficients(
     Ok(Json(lighting))
 }
 
+/// Query of `GET /v1/environments/{id}/image`.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct ImageQuery {
+    /// Widest image wanted: a wider one is halved (2×2 means) until it fits.
+    #[serde(default = "default_max_width")]
+    max_width: u32,
+}
+
+fn default_max_width() -> u32 {
+    2048
+}
+
+#[utoipa::path(get, path = "/v1/environments/{id}/image", params(("id" = String, Path, description = "environment name"), ("max_width" = Option<u32>, Query, description = "widest image wanted (default 2048): a wider one is halved, 2×2 means, until it fits or cannot be halved")), responses((status = 200, description = "the lat-long radiance as little-endian f32 RGB, rows top (+Y) to bottom; x-relight-width and x-relight-height give its size", content_type = "application/octet-stream"), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 400, description = "invalid_query", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+/// The environment's lat-long image, for clients that project and approximate it themselves (the
+/// browser client does): exactly the server's image when it fits `max_width`.
+pub(super) async fn environment_image(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+    query: Result<axum::extract::Query<ImageQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<axum::response::Response, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, None)?;
+    let q = query
+        .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", e.body_text()))?
+        .0;
+    let image = s.environments.get(&id)?;
+    let bytes = tokio::task::spawn_blocking(move || {
+        let mut halved = None;
+        while halved.as_ref().unwrap_or(&*image).width > q.max_width {
+            match halved.as_ref().unwrap_or(&*image).halved() {
+                Some(h) => halved = Some(h),
+                None => break,
+            }
+        }
+        let image = halved.as_ref().unwrap_or(&*image);
+        let mut bytes = Vec::with_capacity(image.texels.len() * 12);
+        for t in &image.texels {
+            for c in t {
+                bytes.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        (image.width, image.height, bytes)
+    })
+    .await
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?;
+    let (width, height, bytes) = bytes;
+    Ok((
+        [
+            (
+                axum::http::header::CONTENT_TYPE,
+                "application/octet-stream".to_string(),
+            ),
+            (axum::http::header::CACHE_CONTROL, "no-cache".to_string()),
+            (
+                axum::http::HeaderName::from_static("x-relight-width"),
+                width.to_string(),
+            ),
+            (
+                axum::http::HeaderName::from_static("x-relight-height"),
+                height.to_string(),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
 /// `POST /v1/admin/scenes`: load (or reload) a transport file from the scenes directory.
 #[derive(serde::Deserialize)]
 #[serde(deny_unknown_fields)]

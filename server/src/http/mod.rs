@@ -9,6 +9,7 @@ mod error;
 mod handlers;
 mod metrics;
 mod state;
+mod web;
 
 pub use error::ApiError;
 use metrics::Metrics;
@@ -41,6 +42,7 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
         handlers::list_environments,
         handlers::upload_environment,
         handlers::environment_coefficients,
+        handlers::environment_image,
         handlers::admin_load_scene,
         handlers::admin_unload_scene
     ),
@@ -61,8 +63,11 @@ async fn openapi() -> Json<utoipa::openapi::OpenApi> {
 
 /// The router over `state`.
 pub fn router(state: Arc<AppState>) -> Router {
-    Router::new()
-        .route("/healthz", get(handlers::healthz))
+    let web = match &state.web_dir {
+        Some(dist) => web::routes(dist),
+        None => Router::new(),
+    };
+    web.route("/healthz", get(handlers::healthz))
         .route("/readyz", get(handlers::readyz))
         .route("/metrics", get(metrics::metrics))
         .route("/v1/openapi.json", get(openapi))
@@ -78,6 +83,10 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route(
             "/v1/environments/{id}/coefficients",
             get(handlers::environment_coefficients),
+        )
+        .route(
+            "/v1/environments/{id}/image",
+            get(handlers::environment_image),
         )
         .route("/v1/admin/scenes", post(handlers::admin_load_scene))
         .route(

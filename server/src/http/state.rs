@@ -100,6 +100,9 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// Directory the admin API loads transport files from.
     pub scenes_dir: Option<std::path::PathBuf>,
+    /// The browser client's built files (`web-client/dist`), served at `/`; `None` serves only the
+    /// API.
+    pub web_dir: Option<std::path::PathBuf>,
     /// Becomes `true` when the server starts shutting down.
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
 }
@@ -118,6 +121,7 @@ impl AppState {
             auth: None,
             allowed_origins: Vec::new(),
             scenes_dir: None,
+            web_dir: None,
             shutdown: tokio::sync::watch::Sender::new(false),
         }
     }
