@@ -17,6 +17,9 @@ echo "== cargo clippy"
 cargo clippy --release --all-targets --locked -- -D warnings
 echo "== cargo test"
 cargo test --release --workspace --locked
-# The browser client's basis against the vectors the Rust tests just checked (Node 20 or later).
+# The browser client (Node 20 or later): its basis against the vectors the Rust tests just checked,
+# then the built client in headless Chromium against the relight binary cargo just built.
 echo "== web client: npm ci, tsc, vitest"
 (cd web-client && npm ci --no-audit --no-fund && npm test)
+echo "== web client: build, end-to-end in Chromium"
+(cd web-client && npm run build && npm run e2e)

@@ -1,7 +1,7 @@
 //! Test vectors of the lighting basis for the browser client's TypeScript port
 //! (`web-client/src/basis`): cubemap directions and solid angles, direction → texel, Haar indexing,
 //! lat-long lookups and the area-correct projection, forward and inverse Haar, the three weightings
-//! of the non-linear approximation, and its error.
+//! of the non-linear approximation, and its error; and the WebSocket frame header's bytes.
 //!
 //! The committed `web-client/test/vectors.json` must equal what this code generates, so a change to
 //! the basis that the port does not follow fails here, and the port's tests fail against the new
@@ -182,8 +182,32 @@ fn vectors() -> Value {
             }));
         }
     }
+    let header = relight_protocol::stream::FrameHeader {
+        frame: 7,
+        control_seq: 0x0102_0304,
+        width: 640,
+        height: 360,
+        format: relight_protocol::api::ImageFormat::Jpeg,
+        evaluate_us: 1500,
+        rasterize_us: 2,
+        encode_us: 0xAABB_CCDD,
+        lighting_us: 300,
+    };
     json!({
         "generated_by": "protocol/tests/web_vectors.rs",
+        "protocol_version": relight_protocol::PROTOCOL_VERSION,
+        "frame_header": {
+            "frame": header.frame,
+            "control_seq": header.control_seq,
+            "width": header.width,
+            "height": header.height,
+            "format": "jpeg",
+            "evaluate_us": header.evaluate_us,
+            "rasterize_us": header.rasterize_us,
+            "encode_us": header.encode_us,
+            "lighting_us": header.lighting_us,
+            "bytes": header.encode().to_vec(),
+        },
         "resolution": layout.resolution(),
         "texels": texels,
         "directions": directions,

@@ -149,3 +149,43 @@ describe("approximation", () => {
     expect(() => approximateIndices(layout, coeffs, 10, "transport")).toThrow(/transport weights/);
   });
 });
+
+describe("frame header", async () => {
+  const { decodeFrame, PROTOCOL_VERSION } = await import("../src/protocol");
+  const h = (vectors as unknown as { frame_header: Record<string, number | string | number[]> }).frame_header;
+
+  test("decodes the bytes the Rust encoder writes, with the image after them", () => {
+    const bytes = Uint8Array.from([...(h.bytes as number[]), 9, 8, 7]);
+    const { header, image } = decodeFrame(bytes.buffer);
+    expect(header).toEqual({
+      frame: h.frame,
+      controlSeq: h.control_seq,
+      width: h.width,
+      height: h.height,
+      format: h.format,
+      evaluateUs: h.evaluate_us,
+      rasterizeUs: h.rasterize_us,
+      encodeUs: h.encode_us,
+      lightingUs: h.lighting_us,
+    });
+    expect(Array.from(image)).toEqual([9, 8, 7]);
+  });
+
+  test("refuses what is not a frame, each with its reason", () => {
+    const good = Uint8Array.from(h.bytes as number[]);
+    expect(() => decodeFrame(good.slice(0, 20).buffer)).toThrow(/shorter/);
+    const magic = good.slice();
+    magic[0] = 0;
+    expect(() => decodeFrame(magic.buffer)).toThrow(/magic/);
+    const version = good.slice();
+    version[4] = 9;
+    expect(() => decodeFrame(version.buffer)).toThrow(/version 9/);
+    const format = good.slice();
+    format[24] = 5;
+    expect(() => decodeFrame(format.buffer)).toThrow(/format code 5/);
+  });
+
+  test("speaks the protocol version the server does", () => {
+    expect(PROTOCOL_VERSION).toBe((vectors as unknown as { protocol_version: number }).protocol_version);
+  });
+});

@@ -1,0 +1,190 @@
+// The client in a real headless Chromium (Debian's, driven by playwright-core) against the real
+// server. Screenshots go to e2e/artifacts/ (look at them).
+
+import { mkdirSync } from "node:fs";
+import { join } from "node:path";
+import { chromium, type Browser, type Page } from "playwright-core";
+import { afterAll, beforeAll, describe, expect, test } from "vitest";
+import { startServer, type RunningServer } from "./server";
+
+const artifacts = join(import.meta.dirname, "artifacts");
+let server: RunningServer;
+let browser: Browser;
+
+beforeAll(async () => {
+  mkdirSync(artifacts, { recursive: true });
+  server = await startServer();
+  browser = await chromium.launch({
+    executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+    args: ["--headless", "--no-sandbox", "--disable-gpu"],
+  });
+}, 120_000);
+
+afterAll(async () => {
+  await browser?.close();
+  await server?.stop();
+});
+
+async function open(url = server.url + "/"): Promise<Page> {
+  const page = await browser.newPage({ viewport: { width: 1200, height: 700 } });
+  page.on("pageerror", (e) => {
+    throw e;
+  });
+  await page.goto(url);
+  await nextFrame(page, 0);
+  return page;
+}
+
+/// Frames shown so far.
+const shown = (page: Page) => page.evaluate(() => Number(document.getElementById("frame")!.dataset.shown ?? 0));
+
+/// Waits until more than `after` frames were shown and no edit is waiting for its frame.
+async function nextFrame(page: Page, after: number): Promise<void> {
+  await page.waitForFunction(
+    (n) => {
+      const r = (window as unknown as { relight?: { state: { lightingDirty: boolean; viewDirty: boolean }; session: { lastSent: number; lastReflected: number } } }).relight;
+      const canvas = document.getElementById("frame")!;
+      return Number(canvas.dataset.shown ?? 0) > n && r && !r.state.lightingDirty && !r.state.viewDirty && r.session.lastReflected === r.session.lastSent;
+    },
+    after,
+    { timeout: 60_000 },
+  );
+}
+
+/// The frame's pixels (RGBA) and size.
+async function pixels(page: Page): Promise<{ width: number; height: number; data: number[] }> {
+  return page.evaluate(() => {
+    const c = document.getElementById("frame") as HTMLCanvasElement;
+    const d = c.getContext("2d")!.getImageData(0, 0, c.width, c.height).data;
+    return { width: c.width, height: c.height, data: Array.from(d) };
+  });
+}
+
+/// Mean absolute difference per channel, 0-255.
+function difference(a: { data: number[] }, b: { data: number[] }): number {
+  expect(a.data.length).toBe(b.data.length);
+  let s = 0;
+  for (let i = 0; i < a.data.length; i++) {
+    s += Math.abs(a.data[i]! - b.data[i]!);
+  }
+  return s / a.data.length;
+}
+
+/// Mean luminance of a region (fractions of the frame), 0-255.
+function luminance(p: { width: number; height: number; data: number[] }, x0 = 0, y0 = 0, x1 = 1, y1 = 1): number {
+  let s = 0;
+  let n = 0;
+  for (let y = Math.floor(y0 * p.height); y < Math.floor(y1 * p.height); y++) {
+    for (let x = Math.floor(x0 * p.width); x < Math.floor(x1 * p.width); x++) {
+      const o = 4 * (y * p.width + x);
+      s += 0.2126 * p.data[o]! + 0.7152 * p.data[o + 1]! + 0.0722 * p.data[o + 2]!;
+      n++;
+    }
+  }
+  return s / n;
+}
+
+async function setRange(page: Page, id: string, value: number): Promise<void> {
+  await page.evaluate(
+    ([id, value]) => {
+      const input = document.getElementById(id as string) as HTMLInputElement;
+      input.dispatchEvent(new PointerEvent("pointerdown"));
+      input.value = String(value);
+      input.dispatchEvent(new Event("input"));
+    },
+    [id, value] as const,
+  );
+}
+
+describe("the browser client", () => {
+  test("loads, lists the scene and shows a frame of it", async () => {
+    const page = await open();
+    const p = await pixels(page);
+    expect(p.width).toBeGreaterThan(400);
+    expect(luminance(p)).toBeGreaterThan(10);
+    expect(await page.textContent("#status")).toMatch(/connected/);
+    expect(await page.textContent("#approximation")).toMatch(/200 of 1536 coefficients/);
+    await page.screenshot({ path: join(artifacts, "loaded.png") });
+    await page.close();
+  }, 90_000);
+
+  test("rotating the environment changes the frame", async () => {
+    const page = await open();
+    const before = await pixels(page);
+    const n = await shown(page);
+    await setRange(page, "rotation", 120);
+    await nextFrame(page, n);
+    const after = await pixels(page);
+    expect(difference(before, after)).toBeGreaterThan(2);
+    await page.screenshot({ path: join(artifacts, "rotated.png") });
+    await page.close();
+  }, 90_000);
+
+  test("a light painted on the panorama brightens the frame", async () => {
+    const page = await open();
+    await page.selectOption("#environment", "");
+    await nextFrame(page, await shown(page));
+    const dark = await pixels(page);
+    const n = await shown(page);
+    // Straight above the scene (v near 0): shift-click on the panorama's top row.
+    const box = (await page.locator("#panorama").boundingBox())!;
+    await page.keyboard.down("Shift");
+    await page.mouse.click(box.x + box.width * 0.5, box.y + box.height * 0.08);
+    await page.keyboard.up("Shift");
+    await nextFrame(page, n);
+    const lit = await pixels(page);
+    expect(await page.locator("#lights .light").count()).toBe(1);
+    // The ground in front of the bunny, lit from above.
+    expect(luminance(lit, 0.1, 0.8, 0.9, 0.95)).toBeGreaterThan(luminance(dark, 0.1, 0.8, 0.9, 0.95) + 20);
+    await page.screenshot({ path: join(artifacts, "painted.png") });
+    await page.close();
+  }, 90_000);
+
+  test("the term slider changes the reported error", async () => {
+    const page = await open();
+    const error = async () => Number((await page.textContent("#approximation"))!.match(/error ([\d.]+)%/)![1]);
+    const at200 = await error();
+    const n = await shown(page);
+    await setRange(page, "terms", 1000);
+    await nextFrame(page, n);
+    expect(await page.textContent("#approximation")).toMatch(/1000 of 1536/);
+    expect(await error()).toBeLessThan(at200);
+    await page.close();
+  }, 90_000);
+
+  test("a dropped connection reconnects and renders again", async () => {
+    const page = await open();
+    const n = await shown(page);
+    await page.evaluate(() => (window as unknown as { relight: { session: { dropForTest(): void } } }).relight.session.dropForTest());
+    await page.waitForFunction(() => /connection lost|reconnecting/.test(document.getElementById("status")!.textContent ?? ""));
+    await page.waitForFunction(() => /connected/.test(document.getElementById("status")!.textContent ?? ""), null, { timeout: 30_000 });
+    await setRange(page, "rotation", 45);
+    await nextFrame(page, n);
+    expect(await page.textContent("#error")).toBe("");
+    await page.close();
+  }, 90_000);
+
+  test("an invalid upload shows the server's error", async () => {
+    const page = await open();
+    await page.setInputFiles("#upload", { name: "broken.exr", mimeType: "application/octet-stream", buffer: Buffer.from("not an image at all") });
+    await page.waitForFunction(() => (document.getElementById("error")!.textContent ?? "").length > 0);
+    expect(await page.textContent("#error")).toMatch(/broken\.exr refused: unsupported_format/);
+    await page.close();
+  }, 90_000);
+
+  test("the shareable URL restores the same frame", async () => {
+    const page = await open();
+    const n = await shown(page);
+    await setRange(page, "rotation", -60);
+    await setRange(page, "exposure", 1.5);
+    await nextFrame(page, n);
+    const url = page.url();
+    const original = await pixels(page);
+    const copy = await open(url);
+    expect(await copy.inputValue("#rotation")).toBe("-60");
+    expect(await copy.inputValue("#exposure")).toBe("1.5");
+    expect(difference(await pixels(copy), original)).toBe(0);
+    await page.close();
+    await copy.close();
+  }, 90_000);
+});

@@ -1,0 +1,193 @@
+// One WebSocket session with a scene (protocol/src/stream.rs): hello, then the state the client
+// wants (mode, output, view, lighting) as control messages; frames come back as binary messages and
+// are acked as they are shown, so the server never queues more than its in-flight limit. A dropped
+// connection reconnects with backoff and sends the whole state again.
+
+import type { LightingTerm } from "../basis";
+import {
+  decodeFrame,
+  PROTOCOL_VERSION,
+  type ControlMessage,
+  type FrameHeader,
+  type OutputSpec,
+  type SceneInfo,
+  type ServerMessage,
+  type ViewSpec,
+} from "../protocol";
+
+export interface SessionEvents {
+  welcome(scene: SceneInfo): void;
+  frame(header: FrameHeader, image: Blob, receivedAt: number): Promise<void> | void;
+  error(code: string, message: string, seq: number | null): void;
+  status(state: "connecting" | "open" | "closed", detail: string): void;
+}
+
+export class Session {
+  private socket: WebSocket | null = null;
+  private seq = 0;
+  private retry = 0;
+  private closed = false;
+  private view: ViewSpec | null = null;
+  private output: OutputSpec | null = null;
+  private mode: string | null = null;
+  private material: unknown = null;
+  /// The lighting as the server holds it (index → RGB), what update_lighting deltas are against.
+  readonly lighting = new Map<number, [number, number, number]>();
+  private resolution = 0;
+  /// Send time of each control message by sequence number (for the network share of latency).
+  readonly sentAt = new Map<number, number>();
+  /// The control sequence number the last frame shown reflected.
+  lastReflected = 0;
+  /// The frames being shown, in arrival order.
+  private shown: Promise<void> = Promise.resolve();
+
+  constructor(
+    private readonly url: string,
+    private readonly events: SessionEvents,
+  ) {
+    this.connect();
+  }
+
+  /// Sequence number of the last control message sent.
+  get lastSent(): number {
+    return this.seq;
+  }
+
+  get isOpen(): boolean {
+    return this.socket?.readyState === WebSocket.OPEN;
+  }
+
+  close(): void {
+    this.closed = true;
+    this.socket?.close(1000, "client closed the session");
+  }
+
+  /// Drops the connection as a network failure would (for tests of the reconnection).
+  dropForTest(): void {
+    this.socket?.close(4000, "dropped by the client's test hook");
+  }
+
+  setView(view: ViewSpec): void {
+    this.view = view;
+    this.send({ type: "set_view", seq: this.next(), view });
+  }
+
+  setOutput(output: OutputSpec): void {
+    this.output = output;
+    this.send({ type: "set_output", seq: this.next(), output });
+  }
+
+  setMode(mode: string): void {
+    this.mode = mode;
+    this.send({ type: "set_mode", seq: this.next(), mode });
+  }
+
+  setMaterial(material: unknown): void {
+    this.material = material;
+    this.send({ type: "set_material", seq: this.next(), material });
+  }
+
+  /// Sends lighting changes (already applied to `lighting` by the caller) for basis `resolution`.
+  updateLighting(resolution: number, changes: LightingTerm[]): void {
+    this.resolution = resolution;
+    if (changes.length > 0) {
+      this.send({ type: "update_lighting", seq: this.next(), resolution, changes });
+    }
+  }
+
+  private next(): number {
+    this.seq += 1;
+    return this.seq;
+  }
+
+  private send(message: ControlMessage): void {
+    if ("seq" in message) {
+      this.sentAt.set(message.seq, performance.now());
+      if (this.sentAt.size > 256) {
+        this.sentAt.delete(this.sentAt.keys().next().value!);
+      }
+    }
+    if (this.isOpen) {
+      this.socket!.send(JSON.stringify(message));
+    }
+  }
+
+  private connect(): void {
+    this.events.status("connecting", this.retry === 0 ? "connecting" : `reconnecting (attempt ${this.retry})`);
+    const socket = new WebSocket(this.url);
+    socket.binaryType = "arraybuffer";
+    this.socket = socket;
+    socket.onopen = () => {
+      socket.send(JSON.stringify({ type: "hello", protocol_version: PROTOCOL_VERSION } satisfies ControlMessage));
+    };
+    socket.onmessage = async (event) => {
+      if (typeof event.data === "string") {
+        const message = JSON.parse(event.data) as ServerMessage;
+        if (message.type === "welcome") {
+          this.retry = 0;
+          this.events.status("open", `connected (${message.scene.backend})`);
+          this.restore();
+          this.events.welcome(message.scene);
+        } else {
+          this.events.error(message.code, message.message, message.seq);
+        }
+        return;
+      }
+      const receivedAt = performance.now();
+      const data = event.data as ArrayBuffer;
+      // Frames are shown in the order they arrived (decoding is asynchronous: a later, smaller
+      // frame could otherwise be drawn before an earlier one and be overdrawn by it).
+      this.shown = this.shown.then(async () => {
+        try {
+          const { header, image } = decodeFrame(data);
+          const type = header.format === "jpeg" ? "image/jpeg" : header.format === "png" ? "image/png" : "image/x-exr";
+          await this.events.frame(header, new Blob([image as BlobPart], { type }), receivedAt);
+          this.lastReflected = header.controlSeq;
+          if (socket.readyState === WebSocket.OPEN) {
+            socket.send(JSON.stringify({ type: "ack", frame: header.frame } satisfies ControlMessage));
+          }
+        } catch (e) {
+          this.events.error("bad_frame", String(e), null);
+        }
+      });
+    };
+    socket.onclose = (event) => {
+      if (this.socket !== socket) {
+        return;
+      }
+      if (this.closed) {
+        this.events.status("closed", "closed");
+        return;
+      }
+      // Backoff: 0.25 s, 0.5 s, 1 s, … up to 8 s.
+      const delay = Math.min(8000, 250 * 2 ** this.retry);
+      this.retry += 1;
+      this.events.status("closed", `connection lost (${event.code}${event.reason ? `: ${event.reason}` : ""}); retrying in ${(delay / 1000).toFixed(1)} s`);
+      setTimeout(() => this.connect(), delay);
+    };
+  }
+
+  /// After a (re)connection: the whole state, the lighting as full coefficients.
+  private restore(): void {
+    if (this.mode) {
+      this.send({ type: "set_mode", seq: this.next(), mode: this.mode });
+    }
+    if (this.material) {
+      this.send({ type: "set_material", seq: this.next(), material: this.material });
+    }
+    if (this.output) {
+      this.send({ type: "set_output", seq: this.next(), output: this.output });
+    }
+    if (this.view) {
+      this.send({ type: "set_view", seq: this.next(), view: this.view });
+    }
+    if (this.resolution > 0) {
+      const terms = [...this.lighting].map(([index, rgb]) => ({ index, rgb }));
+      this.send({
+        type: "set_lighting",
+        seq: this.next(),
+        lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms } },
+      });
+    }
+  }
+}

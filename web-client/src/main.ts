@@ -1,0 +1,693 @@
+// The lighting-design client: pick a scene, light it with an environment and painted lights, orbit
+// the camera, and watch the frames the server streams back. The lighting is computed here (see
+// app/lighting.ts); the server relights with the coefficients it is sent.
+
+import "./style.css";
+import { OrbitCamera } from "./app/camera";
+import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
+import { Session } from "./app/session";
+import type { Weighting } from "./basis";
+import type { FrameHeader, OutputSpec, SceneInfo } from "./protocol";
+
+const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
+
+const ui = {
+  scene: $<HTMLSelectElement>("scene"),
+  mode: $<HTMLSelectElement>("mode"),
+  status: $<HTMLSpanElement>("status"),
+  frame: $<HTMLCanvasElement>("frame"),
+  viewport: $<HTMLElement>("viewport"),
+  stats: $<HTMLDivElement>("stats"),
+  viewNote: $<HTMLDivElement>("view-note"),
+  environment: $<HTMLSelectElement>("environment"),
+  upload: $<HTMLInputElement>("upload"),
+  panorama: $<HTMLCanvasElement>("panorama"),
+  rotation: $<HTMLInputElement>("rotation"),
+  exposure: $<HTMLInputElement>("exposure"),
+  terms: $<HTMLInputElement>("terms"),
+  weighting: $<HTMLSelectElement>("weighting"),
+  lights: $<HTMLDivElement>("lights"),
+  approximation: $<HTMLParagraphElement>("approximation"),
+  coefficients: $<HTMLCanvasElement>("coefficients"),
+  preset: $<HTMLSelectElement>("preset"),
+  materials: $<HTMLDivElement>("materials"),
+  scale: $<HTMLSelectElement>("scale"),
+  savePng: $<HTMLButtonElement>("save-png"),
+  saveExr: $<HTMLButtonElement>("save-exr"),
+  error: $<HTMLParagraphElement>("error"),
+  help: $<HTMLDialogElement>("help"),
+  helpButton: $<HTMLButtonElement>("help-button"),
+};
+
+/// What the URL's hash restores.
+interface Shared {
+  scene?: string;
+  mode?: string;
+  preset?: string;
+  orbit?: [number, number, number, number, number, number, number];
+  setup?: LightingSetup;
+}
+
+const state = {
+  scene: null as SceneInfo | null,
+  session: null as Session | null,
+  engine: null as LightingEngine | null,
+  setup: {
+    environment: null,
+    rotationDeg: 0,
+    exposureEv: 0,
+    terms: 200,
+    weighting: "area",
+    lights: [],
+  } as LightingSetup,
+  result: null as LightingResult | null,
+  undo: [] as string[],
+  redo: [] as string[],
+  orbit: new OrbitCamera(),
+  selectedLight: -1,
+  lightingDirty: false,
+  viewDirty: false,
+  frameTimes: [] as number[],
+  images: new Map<string, HTMLCanvasElement>(),
+};
+
+function showError(text: string): void {
+  ui.error.textContent = text;
+}
+
+async function fetchJson<T>(url: string): Promise<T> {
+  const r = await fetch(url);
+  if (!r.ok) {
+    const body = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
+    throw new Error(`${body.code}: ${body.message}`);
+  }
+  return (await r.json()) as T;
+}
+
+/// The environment's lat-long radiance from the server (f32 RGB), at most 512 wide: projecting it
+/// onto a 6×32² cubemap then takes 8×8 samples a texel, about 15 ms a rotation in the browser (a
+/// 1024-wide image takes four times as long, for lighting no one could tell apart at 200 terms).
+async function fetchEnvironment(name: string) {
+  const r = await fetch(`/v1/environments/${encodeURIComponent(name)}/image?max_width=512`);
+  if (!r.ok) {
+    const body = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
+    throw new Error(`${body.code}: ${body.message}`);
+  }
+  const width = Number(r.headers.get("x-relight-width"));
+  const height = Number(r.headers.get("x-relight-height"));
+  return { width, height, texels: new Float32Array(await r.arrayBuffer()) };
+}
+
+// ---- the URL -------------------------------------------------------------------------------
+
+function readHash(): Shared {
+  try {
+    return JSON.parse(decodeURIComponent(location.hash.slice(1))) as Shared;
+  } catch {
+    return {};
+  }
+}
+
+function writeHash(): void {
+  const o = state.orbit;
+  const shared: Shared = {
+    scene: state.scene?.id,
+    mode: ui.mode.value,
+    preset: ui.preset.value,
+    orbit: [o.target[0], o.target[1], o.target[2], o.distance, o.yaw, o.pitch, o.fovDeg],
+    setup: state.setup,
+  };
+  history.replaceState(null, "", `#${encodeURIComponent(JSON.stringify(shared))}`);
+}
+
+// ---- lighting ------------------------------------------------------------------------------
+
+/// Records the set-up for undo before an edit.
+function remember(): void {
+  state.undo.push(JSON.stringify(state.setup));
+  if (state.undo.length > 200) {
+    state.undo.shift();
+  }
+  state.redo = [];
+}
+
+function lightingEdited(): void {
+  state.lightingDirty = true;
+  syncLightingControls();
+  drawPanorama();
+  writeHash();
+}
+
+function syncLightingControls(): void {
+  const s = state.setup;
+  ui.rotation.value = String(s.rotationDeg);
+  ui.exposure.value = String(s.exposureEv);
+  ui.terms.value = String(s.terms);
+  ui.weighting.value = s.weighting;
+  (document.getElementById("rotation-value") as HTMLOutputElement).value = `${s.rotationDeg.toFixed(1)}°`;
+  (document.getElementById("exposure-value") as HTMLOutputElement).value = `${s.exposureEv.toFixed(1)} EV`;
+  (document.getElementById("terms-value") as HTMLOutputElement).value = String(s.terms);
+  ui.environment.value = s.environment ?? "";
+  renderLightList();
+}
+
+function renderLightList(): void {
+  ui.lights.replaceChildren(
+    ...state.setup.lights.map((light, i) => {
+      const row = document.createElement("div");
+      row.className = i === state.selectedLight ? "light selected" : "light";
+      const hex = (c: number) => Math.round(Math.min(1, c) * 255).toString(16).padStart(2, "0");
+      const color = document.createElement("input");
+      color.type = "color";
+      color.value = `#${hex(light.color[0])}${hex(light.color[1])}${hex(light.color[2])}`;
+      color.oninput = () => {
+        remember();
+        const v = color.value;
+        light.color = [1, 3, 5].map((k) => parseInt(v.slice(k, k + 2), 16) / 255) as [number, number, number];
+        lightingEdited();
+      };
+      const intensity = document.createElement("input");
+      intensity.type = "range";
+      intensity.min = "-2";
+      intensity.max = "4";
+      intensity.step = "0.05";
+      intensity.value = String(Math.log10(light.intensity));
+      intensity.title = "intensity (log10)";
+      intensity.oninput = () => {
+        light.intensity = 10 ** Number(intensity.value);
+        lightingEdited();
+      };
+      intensity.onpointerdown = remember;
+      const remove = document.createElement("button");
+      remove.textContent = "×";
+      remove.title = "remove the light";
+      remove.onclick = () => {
+        remember();
+        state.setup.lights.splice(i, 1);
+        state.selectedLight = -1;
+        lightingEdited();
+      };
+      row.append(`light ${i + 1} `, color, intensity, remove);
+      row.onclick = () => {
+        state.selectedLight = i;
+        renderLightList();
+        drawPanorama();
+      };
+      return row;
+    }),
+  );
+}
+
+/// Evaluates the lighting when it changed and sends the delta, at most one update ahead of the
+/// frames that reflect it (a drag never builds a queue).
+function pump(): void {
+  const session = state.session;
+  const engine = state.engine;
+  if (session && engine && session.isOpen && state.lightingDirty && session.lastSent - session.lastReflected <= 1) {
+    state.lightingDirty = false;
+    const result = engine.evaluate(state.setup);
+    state.result = result;
+    session.updateLighting(engine.layout.resolution, lightingChanges(session.lighting, termsOf(result)));
+    ui.approximation.textContent = `${result.kept.length} of ${engine.layout.texelCount} coefficients, relative L2 error ${(100 * result.error).toFixed(2)}% against the full lighting (${result.ms.toFixed(1)} ms in the browser)`;
+    drawCoefficients(result);
+  }
+  if (session && session.isOpen && state.viewDirty && state.scene?.receiver_kind === "vertices") {
+    state.viewDirty = false;
+    const [w, h] = frameSize();
+    session.setView({ kind: "camera", camera: state.orbit.camera(w, h) });
+    writeHash();
+  }
+  requestAnimationFrame(pump);
+}
+
+// ---- drawing -------------------------------------------------------------------------------
+
+/// The frame size for the viewport: its device pixels (times the resolution choice), capped.
+function frameSize(): [number, number] {
+  const r = ui.viewport.getBoundingClientRect();
+  const scale = Number(ui.scale.value) * (window.devicePixelRatio || 1);
+  let w = Math.max(16, Math.round(r.width * scale));
+  let h = Math.max(16, Math.round(r.height * scale));
+  const cap = 2048 / Math.max(w, h);
+  if (cap < 1) {
+    w = Math.round(w * cap);
+    h = Math.round(h * cap);
+  }
+  return [w, h];
+}
+
+async function showFrame(header: FrameHeader, image: Blob, receivedAt: number): Promise<void> {
+  const bitmap = await createImageBitmap(image);
+  const canvas = ui.frame;
+  if (canvas.width !== header.width || canvas.height !== header.height) {
+    canvas.width = header.width;
+    canvas.height = header.height;
+  }
+  canvas.getContext("2d")!.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  canvas.dataset.frame = String(header.frame);
+  canvas.dataset.shown = String(Number(canvas.dataset.shown ?? 0) + 1);
+  const now = performance.now();
+  state.frameTimes.push(now);
+  while (state.frameTimes.length > 0 && now - state.frameTimes[0]! > 1000) {
+    state.frameTimes.shift();
+  }
+  const sent = state.session?.sentAt.get(header.controlSeq);
+  const server = (header.lightingUs + header.evaluateUs + header.rasterizeUs + header.encodeUs) / 1000;
+  const total = sent !== undefined ? receivedAt - sent : NaN;
+  const ms = (us: number) => (us / 1000).toFixed(1);
+  ui.stats.textContent =
+    `${state.frameTimes.length} fps · ${header.width}×${header.height} · ` +
+    `evaluate ${ms(header.evaluateUs)} · rasterize ${ms(header.rasterizeUs)} · encode ${ms(header.encodeUs)} ms` +
+    (Number.isFinite(total) ? ` · network ${Math.max(0, total - server).toFixed(1)} · edit to frame ${total.toFixed(1)} ms` : "");
+}
+
+/// Filmic-ish display of linear radiance for the panorama strip.
+function displayValue(x: number): number {
+  const y = x / (1 + x);
+  return Math.round(255 * Math.pow(Math.max(0, y), 1 / 2.2));
+}
+
+function drawPanorama(): void {
+  const canvas = ui.panorama;
+  const image = state.engine?.environmentImage;
+  const w = 512;
+  const h = 256;
+  canvas.width = w;
+  canvas.height = h;
+  const ctx = canvas.getContext("2d")!;
+  const pixels = ctx.createImageData(w, h);
+  const scale = 2 ** state.setup.exposureEv;
+  // The strip shows the environment as it lies in the world: column u shows the image at u + rot/360.
+  const shift = state.setup.rotationDeg / 360;
+  for (let j = 0; j < h; j++) {
+    for (let i = 0; i < w; i++) {
+      let rgb = [0.02, 0.02, 0.025];
+      if (image) {
+        const u = (((i + 0.5) / w + shift) % 1 + 1) % 1;
+        const x = Math.min(image.width - 1, Math.floor(u * image.width));
+        const y = Math.min(image.height - 1, Math.floor(((j + 0.5) / h) * image.height));
+        const k = 3 * (y * image.width + x);
+        rgb = [image.texels[k]! * scale, image.texels[k + 1]! * scale, image.texels[k + 2]! * scale];
+      }
+      const o = 4 * (j * w + i);
+      pixels.data[o] = displayValue(rgb[0]!);
+      pixels.data[o + 1] = displayValue(rgb[1]!);
+      pixels.data[o + 2] = displayValue(rgb[2]!);
+      pixels.data[o + 3] = 255;
+    }
+  }
+  ctx.putImageData(pixels, 0, 0);
+  state.setup.lights.forEach((light, index) => {
+    const x = ((((light.u - shift) % 1) + 1) % 1) * w;
+    const y = light.v * h;
+    const r = (light.radiusDeg / 360) * w;
+    ctx.strokeStyle = index === state.selectedLight ? "#ffd34d" : "#ffffff";
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.arc(x, y, Math.max(3, r), 0, 2 * Math.PI);
+    ctx.stroke();
+  });
+}
+
+/// The kept coefficients on the unfolded cube (a cross: +Y above, −Y below, then −X +Z +X −Z), each
+/// face in the standard quadrant layout of the non-standard Haar transform.
+function drawCoefficients(result: LightingResult): void {
+  const n = state.engine!.layout.resolution;
+  const canvas = ui.coefficients;
+  canvas.width = 4 * n;
+  canvas.height = 3 * n;
+  const ctx = canvas.getContext("2d")!;
+  const pixels = ctx.createImageData(4 * n, 3 * n);
+  const origin: [number, number][] = [
+    [2, 1],
+    [0, 1],
+    [1, 0],
+    [1, 2],
+    [1, 1],
+    [3, 1],
+  ];
+  const kept = new Set(result.kept);
+  const c = result.coefficients;
+  let peak = 0;
+  for (let i = 0; i < c.length; i++) {
+    peak = Math.max(peak, Math.abs(c[i]!));
+  }
+  for (let i = 0; i < c.length / 3; i++) {
+    const face = Math.floor(i / (n * n));
+    const local = i % (n * n);
+    let x = 0;
+    let y = 0;
+    if (local > 0) {
+      const level = (31 - Math.clz32(local)) >> 1;
+      const rem = local - (1 << (2 * level));
+      const pos = Math.floor(rem / 3);
+      const side = 1 << level;
+      const k = rem % 3;
+      x = (pos % side) + (k === 1 ? 0 : side);
+      y = Math.floor(pos / side) + (k === 0 ? 0 : side);
+    }
+    const magnitude = Math.hypot(c[3 * i]!, c[3 * i + 1]!, c[3 * i + 2]!);
+    const v = magnitude > 0 ? Math.max(0, 1 + Math.log10(magnitude / peak) / 4) : 0;
+    const [fx, fy] = origin[face]!;
+    const o = 4 * ((fy * n + y) * 4 * n + fx * n + x);
+    const on = kept.has(i);
+    pixels.data[o] = on ? 255 * v : 40 * v;
+    pixels.data[o + 1] = on ? 200 * v : 40 * v;
+    pixels.data[o + 2] = on ? 80 * v : 60 * v;
+    pixels.data[o + 3] = 255;
+  }
+  ctx.putImageData(pixels, 0, 0);
+}
+
+// ---- scenes and the session ----------------------------------------------------------------
+
+async function openScene(id: string, shared: Shared): Promise<void> {
+  state.session?.close();
+  showError("");
+  const scene = await fetchJson<SceneInfo>(`/v1/scenes/${encodeURIComponent(id)}`);
+  state.scene = scene;
+  state.engine = new LightingEngine(scene.basis_resolution);
+  ui.mode.replaceChildren(...scene.modes.map((m) => new Option(m, m)));
+  ui.mode.value = shared.mode && scene.modes.includes(shared.mode) ? shared.mode : scene.modes[0]!;
+  ui.preset.replaceChildren(...Object.keys(scene.cameras).map((c) => new Option(c, c)));
+  const preset = shared.preset && scene.cameras[shared.preset] ? shared.preset : scene.default_camera ?? Object.keys(scene.cameras)[0];
+  if (preset) {
+    ui.preset.value = preset;
+    state.orbit.setPreset(scene.cameras[preset]!);
+  }
+  if (shared.orbit) {
+    const [tx, ty, tz, distance, yaw, pitch, fov] = shared.orbit;
+    Object.assign(state.orbit, { target: [tx, ty, tz], distance, yaw, pitch, fovDeg: fov });
+  }
+  const families = Object.entries(scene.material_families);
+  ui.materials.textContent =
+    `Modes: ${scene.modes.join(", ")}. ` +
+    (families.length > 0
+      ? `The triple mode swaps materials within: ${families.map(([k, f]) => `${k} (${f.parameter} ${f.grid[0]}–${f.grid[f.grid.length - 1]})`).join(", ")}.`
+      : "Materials are baked into this scene's transport.");
+  ui.viewNote.hidden = scene.receiver_kind === "vertices";
+  ui.viewNote.textContent = "This scene was baked for pixels of one fixed camera: its view cannot change.";
+  const environments = scene.environments;
+  ui.environment.replaceChildren(new Option("(lights only)", ""), ...environments.map((e) => new Option(e, e)));
+  const setup = shared.setup ?? { ...state.setup, environment: scene.default_environment ?? environments[0] ?? null };
+  state.setup = setup;
+  await loadEnvironment(setup.environment);
+  syncLightingControls();
+  const protocol = location.protocol === "https:" ? "wss:" : "ws:";
+  const session = new Session(`${protocol}//${location.host}/v1/scenes/${encodeURIComponent(id)}/stream`, {
+    welcome: () => {
+      const output: OutputSpec = { format: "jpeg", quality: 90, background: "approximation", antialias: true };
+      session.setOutput(output);
+      if (ui.mode.value !== "wavelet") {
+        session.setMode(ui.mode.value);
+      }
+      state.viewDirty = true;
+      if (scene.receiver_kind === "pixels") {
+        session.setView({ kind: "preset", name: ui.preset.value });
+      }
+      state.lightingDirty = true;
+    },
+    frame: showFrame,
+    error: (code, message, seq) => showError(`${code}: ${message}${seq !== null ? ` (message ${seq})` : ""}`),
+    status: (s, detail) => {
+      ui.status.textContent = detail;
+      ui.status.dataset.state = s;
+    },
+  });
+  // The session's lighting map starts empty: the first update sends every kept term.
+  state.session = session;
+  (window as unknown as { relight: unknown }).relight = { state, session };
+  writeHash();
+}
+
+async function loadEnvironment(name: string | null): Promise<void> {
+  const engine = state.engine!;
+  if (!name) {
+    engine.setImage(null);
+  } else {
+    try {
+      engine.setImage(await fetchEnvironment(name));
+    } catch (e) {
+      showError(`environment ${name}: ${e instanceof Error ? e.message : e}`);
+      engine.setImage(null);
+    }
+  }
+  drawPanorama();
+  state.lightingDirty = true;
+}
+
+// ---- input ---------------------------------------------------------------------------------
+
+function bindInputs(): void {
+  ui.scene.onchange = () => openScene(ui.scene.value, {}).catch((e) => showError(String(e)));
+  ui.mode.onchange = () => {
+    state.session?.setMode(ui.mode.value);
+    writeHash();
+  };
+  ui.preset.onchange = () => {
+    const c = state.scene?.cameras[ui.preset.value];
+    if (c) {
+      state.orbit.setPreset(c);
+      state.viewDirty = true;
+      if (state.scene?.receiver_kind === "pixels") {
+        state.session?.setView({ kind: "preset", name: ui.preset.value });
+      }
+    }
+  };
+  ui.scale.onchange = () => (state.viewDirty = true);
+  window.addEventListener("resize", () => (state.viewDirty = true));
+
+  ui.environment.onchange = async () => {
+    remember();
+    state.setup.environment = ui.environment.value || null;
+    await loadEnvironment(state.setup.environment);
+    lightingEdited();
+  };
+  const slider = (input: HTMLInputElement, apply: (v: number) => void) => {
+    input.onpointerdown = remember;
+    input.onkeydown = remember;
+    input.oninput = () => {
+      apply(Number(input.value));
+      lightingEdited();
+    };
+  };
+  slider(ui.rotation, (v) => (state.setup.rotationDeg = v));
+  slider(ui.exposure, (v) => (state.setup.exposureEv = v));
+  slider(ui.terms, (v) => (state.setup.terms = v));
+  ui.weighting.onchange = () => {
+    remember();
+    state.setup.weighting = ui.weighting.value as Weighting;
+    lightingEdited();
+  };
+
+  ui.upload.onchange = async () => {
+    const file = ui.upload.files?.[0];
+    if (file) {
+      await upload(file);
+    }
+  };
+  ui.viewport.ondragover = (e) => e.preventDefault();
+  ui.viewport.ondrop = async (e) => {
+    e.preventDefault();
+    const file = e.dataTransfer?.files[0];
+    if (file) {
+      await upload(file);
+    }
+  };
+
+  // The camera.
+  let drag: { x: number; y: number } | null = null;
+  ui.frame.onpointerdown = (e) => {
+    drag = { x: e.clientX, y: e.clientY };
+    ui.frame.setPointerCapture(e.pointerId);
+  };
+  ui.frame.onpointermove = (e) => {
+    if (drag && state.scene?.receiver_kind === "vertices") {
+      state.orbit.orbit(e.clientX - drag.x, e.clientY - drag.y);
+      drag = { x: e.clientX, y: e.clientY };
+      state.viewDirty = true;
+    }
+  };
+  ui.frame.onpointerup = () => (drag = null);
+  ui.frame.onwheel = (e) => {
+    e.preventDefault();
+    state.orbit.zoom(e.deltaY);
+    state.viewDirty = true;
+  };
+  ui.frame.ondblclick = () => {
+    state.orbit.reset();
+    state.viewDirty = true;
+  };
+
+  // The panorama: drag to rotate, shift-click to paint, drag a light to move it, wheel to resize.
+  let panoramaDrag: { x: number; light: number } | null = null;
+  const uvAt = (e: PointerEvent | WheelEvent): [number, number] => {
+    const r = ui.panorama.getBoundingClientRect();
+    const u = (e.clientX - r.left) / r.width + state.setup.rotationDeg / 360;
+    return [((u % 1) + 1) % 1, Math.min(1, Math.max(0, (e.clientY - r.top) / r.height))];
+  };
+  const lightAt = (u: number, v: number) =>
+    state.setup.lights.findIndex((l) => {
+      const du = Math.min(Math.abs(l.u - u), 1 - Math.abs(l.u - u)) * 360;
+      const dv = (l.v - v) * 180;
+      return Math.hypot(du, dv) <= Math.max(l.radiusDeg, 2);
+    });
+  ui.panorama.onpointerdown = (e) => {
+    const [u, v] = uvAt(e);
+    remember();
+    if (e.shiftKey) {
+      const light: AreaLight = { u, v, radiusDeg: 8, color: [1, 0.9, 0.75], intensity: 20 };
+      state.setup.lights.push(light);
+      state.selectedLight = state.setup.lights.length - 1;
+      lightingEdited();
+    } else {
+      state.selectedLight = lightAt(u, v);
+      renderLightList();
+      drawPanorama();
+    }
+    panoramaDrag = { x: e.clientX, light: state.selectedLight };
+    ui.panorama.setPointerCapture(e.pointerId);
+  };
+  ui.panorama.onpointermove = (e) => {
+    if (!panoramaDrag) {
+      return;
+    }
+    if (panoramaDrag.light >= 0) {
+      const [u, v] = uvAt(e);
+      const light = state.setup.lights[panoramaDrag.light]!;
+      light.u = u;
+      light.v = v;
+    } else {
+      const r = ui.panorama.getBoundingClientRect();
+      const deg = ((e.clientX - panoramaDrag.x) / r.width) * -360;
+      panoramaDrag.x = e.clientX;
+      state.setup.rotationDeg = ((((state.setup.rotationDeg + deg + 180) % 360) + 360) % 360) - 180;
+    }
+    lightingEdited();
+  };
+  ui.panorama.onpointerup = () => (panoramaDrag = null);
+  ui.panorama.onwheel = (e) => {
+    const light = state.setup.lights[state.selectedLight];
+    if (light) {
+      e.preventDefault();
+      light.radiusDeg = Math.min(90, Math.max(0.5, light.radiusDeg * Math.exp(e.deltaY * 0.002)));
+      lightingEdited();
+    }
+  };
+
+  ui.savePng.onclick = () => save("png");
+  ui.saveExr.onclick = () => save("exr");
+  ui.helpButton.onclick = () => ui.help.showModal();
+
+  window.addEventListener("keydown", (e) => {
+    if (e.target instanceof HTMLInputElement && e.target.type !== "range") {
+      return;
+    }
+    if (e.key === "?") {
+      ui.help.showModal();
+    } else if ((e.ctrlKey || e.metaKey) && e.key.toLowerCase() === "z") {
+      e.preventDefault();
+      const [from, to] = e.shiftKey ? [state.redo, state.undo] : [state.undo, state.redo];
+      const previous = from.pop();
+      if (previous) {
+        to.push(JSON.stringify(state.setup));
+        const environment = state.setup.environment;
+        state.setup = JSON.parse(previous) as LightingSetup;
+        if (state.setup.environment !== environment) {
+          void loadEnvironment(state.setup.environment);
+        }
+        lightingEdited();
+      }
+    } else if (e.key === "Delete" || e.key === "Backspace") {
+      if (state.selectedLight >= 0) {
+        remember();
+        state.setup.lights.splice(state.selectedLight, 1);
+        state.selectedLight = -1;
+        lightingEdited();
+      }
+    } else if (e.key === "ArrowLeft" || e.key === "ArrowRight") {
+      if (e.target instanceof HTMLInputElement) {
+        return;
+      }
+      remember();
+      state.setup.rotationDeg += e.key === "ArrowLeft" ? -5 : 5;
+      lightingEdited();
+    } else if (e.key === "[" || e.key === "]") {
+      remember();
+      state.setup.terms = Math.min(2000, Math.max(10, state.setup.terms + (e.key === "[" ? -10 : 10)));
+      lightingEdited();
+    }
+  });
+}
+
+/// Uploads a dropped or picked environment and switches to it.
+async function upload(file: File): Promise<void> {
+  showError("");
+  const r = await fetch("/v1/environments", { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
+  const body = await r.json().catch(() => ({ code: String(r.status), message: r.statusText }));
+  if (!r.ok) {
+    showError(`upload of ${file.name} refused: ${body.code}: ${body.message}`);
+    return;
+  }
+  const id = body.id as string;
+  if (![...ui.environment.options].some((o) => o.value === id)) {
+    ui.environment.append(new Option(`${file.name} (${id})`, id));
+  }
+  remember();
+  state.setup.environment = id;
+  await loadEnvironment(id);
+  lightingEdited();
+}
+
+/// Renders the current frame through the HTTP API and downloads it.
+async function save(format: "png" | "exr"): Promise<void> {
+  const scene = state.scene;
+  const result = state.result;
+  if (!scene || !result) {
+    return;
+  }
+  const [w, h] = frameSize();
+  const body = {
+    mode: ui.mode.value,
+    lighting: { kind: "coefficients", lighting: { resolution: scene.basis_resolution, terms: termsOf(result) } },
+    view: scene.receiver_kind === "vertices" ? { kind: "camera", camera: state.orbit.camera(w, h) } : { kind: "preset", name: ui.preset.value },
+    output: { format, background: "approximation", antialias: true },
+  };
+  const r = await fetch(`/v1/scenes/${encodeURIComponent(scene.id)}/render`, {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(body),
+  });
+  if (!r.ok) {
+    const e = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
+    showError(`save: ${e.code}: ${e.message}`);
+    return;
+  }
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(await r.blob());
+  a.download = `${scene.id}.${format}`;
+  a.click();
+  URL.revokeObjectURL(a.href);
+}
+
+async function start(): Promise<void> {
+  bindInputs();
+  try {
+    const scenes = await fetchJson<SceneInfo[]>("/v1/scenes");
+    if (scenes.length === 0) {
+      showError("the server has no scenes loaded");
+      return;
+    }
+    ui.scene.replaceChildren(...scenes.map((s) => new Option(`${s.name} (${s.id})`, s.id)));
+    const shared = readHash();
+    const id = shared.scene && scenes.some((s) => s.id === shared.scene) ? shared.scene : scenes[0]!.id;
+    ui.scene.value = id;
+    await openScene(id, shared);
+    requestAnimationFrame(pump);
+  } catch (e) {
+    showError(String(e));
+  }
+}
+
+void start();

@@ -1,0 +1,134 @@
+// The wire types of the Rust `protocol` crate the client uses (protocol/src/api.rs, stream.rs),
+// and the binary frame header's decoder. The Rust definitions are the reference; test/ holds the
+// decoder to bytes the Rust encoder writes.
+
+import type { LightingTerm, Weighting } from "./basis";
+
+/// protocol::PROTOCOL_VERSION.
+export const PROTOCOL_VERSION = 1;
+
+/// A pinhole camera in world space (+Y up); fov is horizontal, degrees.
+export interface Camera {
+  origin: [number, number, number];
+  target: [number, number, number];
+  up: [number, number, number];
+  fov_x_deg: number;
+  width: number;
+  height: number;
+}
+
+export interface MaterialFamilyInfo {
+  parameter: string;
+  grid: number[];
+  material: string;
+}
+
+/// GET /v1/scenes/{id}.
+export interface SceneInfo {
+  id: string;
+  name: string;
+  receiver_kind: "vertices" | "pixels";
+  receivers: number;
+  basis_resolution: number;
+  modes: string[];
+  material_families: Record<string, MaterialFamilyInfo>;
+  materials: Record<string, unknown>;
+  cameras: Record<string, Camera>;
+  default_camera: string | null;
+  environments: string[];
+  default_environment: string | null;
+  backend: string;
+  backend_note: string | null;
+}
+
+export type ImageFormat = "png" | "jpeg" | "exr";
+export type Background = "environment" | "approximation" | "black" | "transparent";
+
+export interface OutputSpec {
+  format: ImageFormat;
+  quality?: number;
+  exposure_ev?: number;
+  tonemap?: "filmic" | "clamp";
+  background?: Background;
+  antialias?: boolean;
+}
+
+export type ViewSpec =
+  | { kind: "preset"; name: string; width?: number; height?: number }
+  | { kind: "camera"; camera: Camera };
+
+export type LightingSpec =
+  | { kind: "coefficients"; lighting: { resolution: number; terms: LightingTerm[] } }
+  | { kind: "environment"; name: string; rotation_deg?: number; exposure_ev?: number; terms?: number; weighting?: Weighting };
+
+/// Client → server (JSON text).
+export type ControlMessage =
+  | { type: "hello"; protocol_version: number; token?: string }
+  | { type: "set_lighting"; seq: number; lighting: LightingSpec }
+  | { type: "update_lighting"; seq: number; resolution: number; changes: LightingTerm[] }
+  | { type: "set_view"; seq: number; view: ViewSpec }
+  | { type: "set_output"; seq: number; output: OutputSpec }
+  | { type: "set_material"; seq: number; material: unknown }
+  | { type: "set_mode"; seq: number; mode: string }
+  | { type: "ack"; frame: number };
+
+/// Server → client (JSON text).
+export type ServerMessage =
+  | { type: "welcome"; scene: SceneInfo; max_in_flight: number }
+  | { type: "error"; code: string; message: string; seq: number | null };
+
+/// The fixed header of a binary frame message.
+export interface FrameHeader {
+  frame: number;
+  controlSeq: number;
+  width: number;
+  height: number;
+  format: ImageFormat;
+  evaluateUs: number;
+  rasterizeUs: number;
+  encodeUs: number;
+  lightingUs: number;
+}
+
+const FORMATS: ImageFormat[] = ["png", "jpeg", "exr"];
+
+/// Decodes a binary frame message: its header and the encoded image after it (protocol/src/stream.rs
+/// gives the layout). Throws on a message that is not a frame.
+export function decodeFrame(message: ArrayBuffer): { header: FrameHeader; image: Uint8Array } {
+  const view = new DataView(message);
+  if (message.byteLength < 8) {
+    throw new Error(`frame message of ${message.byteLength} bytes is shorter than its header`);
+  }
+  const magic = String.fromCharCode(view.getUint8(0), view.getUint8(1), view.getUint8(2), view.getUint8(3));
+  if (magic !== "RLFR") {
+    throw new Error("bad frame magic");
+  }
+  const version = view.getUint16(4, true);
+  const least = version === 1 ? 40 : version === 2 ? 44 : 0;
+  if (least === 0) {
+    throw new Error(`frame header version ${version} is not supported`);
+  }
+  const len = view.getUint16(6, true);
+  if (len < least || message.byteLength < len) {
+    throw new Error(`frame message of ${message.byteLength} bytes is shorter than its header`);
+  }
+  const format = FORMATS[view.getUint8(24)];
+  if (!format) {
+    throw new Error(`unknown image format code ${view.getUint8(24)}`);
+  }
+  const word = (o: number) => view.getUint32(o, true);
+  return {
+    header: {
+      frame: word(8),
+      controlSeq: word(12),
+      width: word(16),
+      height: word(20),
+      format,
+      evaluateUs: word(28),
+      rasterizeUs: word(32),
+      encodeUs: word(36),
+      lightingUs: version >= 2 ? word(40) : 0,
+    },
+    image: new Uint8Array(message, len),
+  };
+}
