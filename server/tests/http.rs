@@ -581,6 +581,8 @@ async fn openapi_document_covers_every_route() {
         ("get", "/v1/environments"),
         ("post", "/v1/environments"),
         ("get", "/v1/environments/{id}/coefficients"),
+        ("get", "/v1/environments/{id}/image"),
+        ("get", "/v1/scenes/{id}/transport-weights"),
         ("post", "/v1/admin/scenes"),
         ("delete", "/v1/admin/scenes/{id}"),
     ];
@@ -592,7 +594,7 @@ async fn openapi_document_covers_every_route() {
     }
     assert_eq!(
         doc["paths"].as_object().unwrap().len(),
-        12,
+        14,
         "documented paths: {:?}",
         doc["paths"].as_object().unwrap().keys().collect::<Vec<_>>()
     );
@@ -882,6 +884,30 @@ async fn the_browser_client_is_served_with_types_and_caching() {
     assert_eq!(
         error(s.get("/").await).await,
         (404, "web_client_not_built".into())
+    );
+    s.stop().await;
+}
+
+/// `GET /v1/scenes/{id}/transport-weights`: the weights the server's transport weighting uses,
+/// every f32 exact, so that a client's own approximation keeps the same terms.
+#[tokio::test]
+async fn transport_weights_are_the_servers_exactly() {
+    let s = start().await;
+    let r = s.get("/v1/scenes/plane/transport-weights").await;
+    assert_eq!(r.status(), 200);
+    let body: Value = r.json().await.unwrap();
+    let scene = s.state.scenes.read().unwrap()["plane"].clone();
+    assert_eq!(body["resolution"], scene.file.meta.resolution);
+    let weights: Vec<f32> = body["weights"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(weights, *scene.file.column_weights());
+    assert_eq!(
+        error(s.get("/v1/scenes/nowhere/transport-weights").await).await,
+        (404, "unknown_scene".into())
     );
     s.stop().await;
 }

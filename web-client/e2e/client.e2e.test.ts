@@ -164,6 +164,22 @@ describe("the browser client", () => {
     await page.close();
   }, 90_000);
 
+  test("a glossy material swapped in renders in the triple mode", async () => {
+    const page = await open();
+    expect(await page.locator("#mode option").allTextContents()).toEqual(["wavelet", "triple"]);
+    const diffuse = await pixels(page);
+    const n = await shown(page);
+    const clay = page.locator("#materials label", { hasText: "clay" });
+    await clay.locator("select").selectOption("ggx");
+    await nextFrame(page, n);
+    expect(await page.inputValue("#mode")).toBe("triple");
+    expect(await clay.locator("output").textContent()).toBe("alpha 0.05");
+    expect(await page.textContent("#error")).toBe("");
+    expect(difference(diffuse, await pixels(page))).toBeGreaterThan(2);
+    await page.screenshot({ path: join(artifacts, "glossy.png") });
+    await page.close();
+  }, 120_000);
+
   test("an invalid upload shows the server's error", async () => {
     const page = await open();
     await page.setInputFiles("#upload", { name: "broken.exr", mimeType: "application/octet-stream", buffer: Buffer.from("not an image at all") });

@@ -21,8 +21,8 @@ function relightBinary(): string {
   return bin;
 }
 
-/// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds) and serves it with the
-/// built client on an ephemeral loopback port.
+/// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds), for the wavelet and the
+/// triple-product modes, and serves it with the built client on an ephemeral loopback port.
 export async function startServer(): Promise<RunningServer> {
   const bin = relightBinary();
   const dir = mkdtempSync(join(tmpdir(), "relight-e2e-"));
@@ -33,6 +33,16 @@ export async function startServer(): Promise<RunningServer> {
     "--resolution", "16",
     "--samples", "1",
     "--out", join(dir, "demo.rlt"),
+  ], { stdio: ["ignore", "ignore", "inherit"] });
+  // Its triple-product sibling: the same scene with swappable glossy materials.
+  execFileSync(bin, [
+    "bake",
+    "--scene", join(root, "scenes/demo/scene.toml"),
+    "--receivers", "vertices",
+    "--mode", "triple",
+    "--resolution", "16",
+    "--samples", "1",
+    "--out", join(dir, "demo.triple.rlt"),
   ], { stdio: ["ignore", "ignore", "inherit"] });
   const child: ChildProcess = spawn(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], {
     stdio: ["ignore", "pipe", "inherit"],

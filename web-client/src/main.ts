@@ -7,7 +7,7 @@ import { OrbitCamera } from "./app/camera";
 import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
 import { Session } from "./app/session";
 import type { Weighting } from "./basis";
-import type { FrameHeader, OutputSpec, SceneInfo } from "./protocol";
+import { FAMILY_MATERIAL, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
 
 const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
 
@@ -68,6 +68,13 @@ const state = {
   lightingDirty: false,
   viewDirty: false,
   frameTimes: [] as number[],
+  /// When the oldest lighting edit not yet sent was made.
+  editAt: undefined as number | undefined,
+  /// Sent lighting updates waiting for their frame: (sequence number, time of the edit).
+  pendingEdits: [] as [number, number][],
+  /// Milliseconds from each lighting edit to the frame that shows it, and the bytes each update sent.
+  latencies: [] as number[],
+  updateBytes: [] as number[],
   images: new Map<string, HTMLCanvasElement>(),
 };
 
@@ -133,6 +140,7 @@ function remember(): void {
 
 function lightingEdited(): void {
   state.lightingDirty = true;
+  state.editAt ??= performance.now();
   syncLightingControls();
   drawPanorama();
   writeHash();
@@ -207,7 +215,13 @@ function pump(): void {
     state.lightingDirty = false;
     const result = engine.evaluate(state.setup);
     state.result = result;
-    session.updateLighting(engine.layout.resolution, lightingChanges(session.lighting, termsOf(result)));
+    const changes = lightingChanges(session.lighting, termsOf(result));
+    session.updateLighting(engine.layout.resolution, changes);
+    if (changes.length > 0) {
+      state.pendingEdits.push([session.lastSent, state.editAt ?? performance.now()]);
+      state.updateBytes.push(JSON.stringify({ type: "update_lighting", seq: session.lastSent, resolution: engine.layout.resolution, changes }).length);
+    }
+    state.editAt = undefined;
     ui.approximation.textContent = `${result.kept.length} of ${engine.layout.texelCount} coefficients, relative L2 error ${(100 * result.error).toFixed(2)}% against the full lighting (${result.ms.toFixed(1)} ms in the browser)`;
     drawCoefficients(result);
   }
@@ -222,8 +236,17 @@ function pump(): void {
 
 // ---- drawing -------------------------------------------------------------------------------
 
+/// A frame size the URL forces (`?frame=WxH`, for benchmarks), if any.
+const forcedSize = (() => {
+  const m = new URLSearchParams(location.search).get("frame")?.match(/^(\d+)x(\d+)$/);
+  return m ? ([Number(m[1]), Number(m[2])] as [number, number]) : null;
+})();
+
 /// The frame size for the viewport: its device pixels (times the resolution choice), capped.
 function frameSize(): [number, number] {
+  if (forcedSize) {
+    return forcedSize;
+  }
   const r = ui.viewport.getBoundingClientRect();
   const scale = Number(ui.scale.value) * (window.devicePixelRatio || 1);
   let w = Math.max(16, Math.round(r.width * scale));
@@ -247,6 +270,9 @@ async function showFrame(header: FrameHeader, image: Blob, receivedAt: number): 
   bitmap.close();
   canvas.dataset.frame = String(header.frame);
   canvas.dataset.shown = String(Number(canvas.dataset.shown ?? 0) + 1);
+  while (state.pendingEdits.length > 0 && state.pendingEdits[0]![0] <= header.controlSeq) {
+    state.latencies.push(performance.now() - state.pendingEdits.shift()![1]);
+  }
   const now = performance.now();
   state.frameTimes.push(now);
   while (state.frameTimes.length > 0 && now - state.frameTimes[0]! > 1000) {
@@ -368,6 +394,9 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   const scene = await fetchJson<SceneInfo>(`/v1/scenes/${encodeURIComponent(id)}`);
   state.scene = scene;
   state.engine = new LightingEngine(scene.basis_resolution);
+  const weights = await fetchJson<{ resolution: number; weights: number[] }>(`/v1/scenes/${encodeURIComponent(id)}/transport-weights`);
+  state.engine.transportWeights = Float32Array.from(weights.weights);
+  renderMaterials(scene);
   ui.mode.replaceChildren(...scene.modes.map((m) => new Option(m, m)));
   ui.mode.value = shared.mode && scene.modes.includes(shared.mode) ? shared.mode : scene.modes[0]!;
   ui.preset.replaceChildren(...Object.keys(scene.cameras).map((c) => new Option(c, c)));
@@ -380,12 +409,6 @@ async function openScene(id: string, shared: Shared): Promise<void> {
     const [tx, ty, tz, distance, yaw, pitch, fov] = shared.orbit;
     Object.assign(state.orbit, { target: [tx, ty, tz], distance, yaw, pitch, fovDeg: fov });
   }
-  const families = Object.entries(scene.material_families);
-  ui.materials.textContent =
-    `Modes: ${scene.modes.join(", ")}. ` +
-    (families.length > 0
-      ? `The triple mode swaps materials within: ${families.map(([k, f]) => `${k} (${f.parameter} ${f.grid[0]}–${f.grid[f.grid.length - 1]})`).join(", ")}.`
-      : "Materials are baked into this scene's transport.");
   ui.viewNote.hidden = scene.receiver_kind === "vertices";
   ui.viewNote.textContent = "This scene was baked for pixels of one fixed camera: its view cannot change.";
   const environments = scene.environments;
@@ -419,6 +442,57 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   state.session = session;
   (window as unknown as { relight: unknown }).relight = { state, session };
   writeHash();
+}
+
+/// The material panel: per scene material, its family and parameter (on the family's grid) for the
+/// modes that swap materials; otherwise which modes the scene has.
+function renderMaterials(scene: SceneInfo): void {
+  const families = Object.entries(scene.material_families);
+  const note = document.createElement("p");
+  note.textContent = `Modes: ${scene.modes.join(", ")}. ` + (families.length > 0 ? "The triple mode swaps materials without a rebake:" : "Materials are baked into this scene's transport.");
+  ui.materials.replaceChildren(note);
+  if (families.length === 0) {
+    return;
+  }
+  const overrides: Record<string, Record<string, unknown>> = {};
+  for (const name of Object.keys(scene.materials)) {
+    const row = document.createElement("label");
+    const family = document.createElement("select");
+    family.append(new Option("as baked", ""), ...families.map(([kind]) => new Option(kind, kind)));
+    const parameter = document.createElement("input");
+    parameter.type = "range";
+    parameter.disabled = true;
+    const value = document.createElement("output");
+    const apply = () => {
+      const kind = family.value;
+      const info = scene.material_families[kind];
+      if (!info) {
+        delete overrides[name];
+        parameter.disabled = true;
+        value.value = "";
+      } else {
+        parameter.disabled = false;
+        parameter.min = "0";
+        parameter.max = String(info.grid.length - 1);
+        parameter.step = "1";
+        const p = info.grid[Number(parameter.value)] ?? info.grid[0]!;
+        value.value = `${info.parameter} ${p}`;
+        overrides[name] = { type: FAMILY_MATERIAL[kind] ?? kind, [info.parameter]: p };
+      }
+      if (ui.mode.value !== "triple" && kind) {
+        ui.mode.value = "triple";
+        state.session?.setMode("triple");
+      }
+      state.session?.setMaterial(overrides);
+    };
+    family.onchange = () => {
+      parameter.value = "0";
+      apply();
+    };
+    parameter.oninput = apply;
+    row.append(name, family, parameter, value);
+    ui.materials.append(row);
+  }
 }
 
 async function loadEnvironment(name: string | null): Promise<void> {

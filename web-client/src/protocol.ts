@@ -17,11 +17,19 @@ export interface Camera {
   height: number;
 }
 
+/// A BRDF family the triple mode swaps materials within: the parameter its members differ in and
+/// its grid (a material's parameter must be on it).
 export interface MaterialFamilyInfo {
   parameter: string;
   grid: number[];
-  material: string;
 }
+
+/// The material type (`type` of a scene-format material) of each family kind.
+export const FAMILY_MATERIAL: Record<string, string> = {
+  phong: "phong",
+  ggx: "rough_conductor",
+  rough_plastic: "rough_plastic",
+};
 
 /// GET /v1/scenes/{id}.
 export interface SceneInfo {

@@ -77,6 +77,33 @@ pub(super) async fn get_scene(
     Ok(Json(s.info(&id, &f)))
 }
 
+/// Reply of `GET /v1/scenes/{id}/transport-weights`.
+#[derive(serde::Serialize)]
+pub(super) struct TransportWeights {
+    /// Cubemap face resolution of the basis.
+    resolution: u32,
+    /// Per coefficient index: the scene's mean absolute transport coefficient (what transport
+    /// weighting multiplies each lighting coefficient's magnitude by).
+    weights: Vec<f64>,
+}
+
+#[utoipa::path(get, path = "/v1/scenes/{id}/transport-weights", params(("id" = String, Path, description = "scene id")), responses((status = 200, description = "{resolution, weights}: one weight per coefficient index, for clients that approximate lighting with transport weighting themselves"), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+/// The weights of transport weighting for this scene (each `f32` written exactly), so that a client
+/// ranks coefficients as `lighting::approximate` does on the server.
+pub(super) async fn transport_weights(
+    State(s): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+) -> Result<Json<TransportWeights>, ApiError> {
+    s.metrics.requests.fetch_add(1, Ordering::Relaxed);
+    s.authorize(&headers, Scope::Render, Some(&id))?;
+    let f = s.scene(&id)?;
+    Ok(Json(TransportWeights {
+        resolution: f.file.meta.resolution,
+        weights: f.file.column_weights().iter().map(|&w| w as f64).collect(),
+    }))
+}
+
 #[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image (PNG, JPEG or EXR); x-relight-*-ms headers carry timings", content_type = "image/png"), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn render(
     State(s): State<Arc<AppState>>,

@@ -43,6 +43,7 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
         handlers::upload_environment,
         handlers::environment_coefficients,
         handlers::environment_image,
+        handlers::transport_weights,
         handlers::admin_load_scene,
         handlers::admin_unload_scene
     ),
@@ -76,6 +77,10 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/scenes/{id}/render", post(handlers::render))
         .route("/v1/scenes/{id}/render-batch", post(handlers::render_batch))
         .route("/v1/scenes/{id}/stream", get(handlers::stream))
+        .route(
+            "/v1/scenes/{id}/transport-weights",
+            get(handlers::transport_weights),
+        )
         .route(
             "/v1/environments",
             get(handlers::list_environments).post(handlers::upload_environment),

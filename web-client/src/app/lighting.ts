@@ -106,12 +106,14 @@ export class LightingEngine {
     return texels;
   }
 
-  /// Projects, transforms and approximates `setup` (`transportWeights` for transport weighting).
-  evaluate(setup: LightingSetup, transportWeights?: Float32Array): LightingResult {
+  /// The scene's transport weights (GET /v1/scenes/{id}/transport-weights), for transport weighting.
+  transportWeights: Float32Array | undefined;
+
+  /// Projects, transforms and approximates `setup`.
+  evaluate(setup: LightingSetup): LightingResult {
     const start = performance.now();
     const coefficients = forwardCubemap(this.layout, this.texels(setup));
-    const weighting = setup.weighting === "transport" && !transportWeights ? "area" : setup.weighting;
-    const kept = approximateIndices(this.layout, coefficients, setup.terms, weighting, transportWeights);
+    const kept = approximateIndices(this.layout, coefficients, setup.terms, setup.weighting, this.transportWeights);
     return { coefficients, kept, error: relativeError(coefficients, kept), ms: performance.now() - start };
   }
 }
