@@ -180,11 +180,37 @@ describe("the browser client", () => {
     await page.close();
   }, 120_000);
 
+  test("a refused control message shows its error next to its panel", async () => {
+    const page = await open();
+    // In the triple mode, a GGX α off the family's grid (the panel offers only grid members).
+    await page.selectOption("#mode", "triple");
+    await nextFrame(page, await shown(page));
+    await page.evaluate(() =>
+      (window as unknown as { relight: { session: { setMaterial(m: unknown): void } } }).relight.session.setMaterial({ clay: { type: "rough_conductor", alpha: 0.33 } }),
+    );
+    await page.waitForFunction(() => (document.getElementById("error-material")!.textContent ?? "").length > 0);
+    expect(await page.textContent("#error-material")).toMatch(/^material_\w+: .*\(set_material #\d+\)$/);
+    expect(await page.textContent("#error")).toBe("");
+    await page.close();
+  }, 90_000);
+
+  test("the frame saves as PNG and as EXR", async () => {
+    const page = await open();
+    for (const [button, magic] of [["#save-png", [0x89, 0x50, 0x4e, 0x47]], ["#save-exr", [0x76, 0x2f, 0x31, 0x01]]] as const) {
+      const download = page.waitForEvent("download");
+      await page.click(button);
+      const file = await (await download).path();
+      const bytes = (await import("node:fs")).readFileSync(file!);
+      expect(Array.from(bytes.subarray(0, 4))).toEqual(magic);
+    }
+    await page.close();
+  }, 90_000);
+
   test("an invalid upload shows the server's error", async () => {
     const page = await open();
     await page.setInputFiles("#upload", { name: "broken.exr", mimeType: "application/octet-stream", buffer: Buffer.from("not an image at all") });
-    await page.waitForFunction(() => (document.getElementById("error")!.textContent ?? "").length > 0);
-    expect(await page.textContent("#error")).toMatch(/broken\.exr refused: unsupported_format/);
+    await page.waitForFunction(() => (document.getElementById("error-upload")!.textContent ?? "").length > 0);
+    expect(await page.textContent("#error-upload")).toMatch(/broken\.exr refused: unsupported_format/);
     await page.close();
   }, 90_000);
 

@@ -78,8 +78,42 @@ const state = {
   images: new Map<string, HTMLCanvasElement>(),
 };
 
-function showError(text: string): void {
-  ui.error.textContent = text;
+/// Where an error shows: next to what caused it.
+type ErrorPlace = "general" | "lighting" | "view" | "material" | "upload";
+
+const errorPlaces: Record<ErrorPlace, string> = {
+  general: "error",
+  lighting: "error-lighting",
+  view: "error-view",
+  material: "error-material",
+  upload: "error-upload",
+};
+
+function showError(text: string, place: ErrorPlace = "general"): void {
+  document.getElementById(errorPlaces[place])!.textContent = text;
+}
+
+/// Clears every error (a new scene, a successful retry).
+function clearErrors(): void {
+  for (const id of Object.values(errorPlaces)) {
+    document.getElementById(id)!.textContent = "";
+  }
+}
+
+/// The panel a control message's error belongs next to.
+function placeOf(kind: string | null): ErrorPlace {
+  switch (kind) {
+    case "update_lighting":
+    case "set_lighting":
+      return "lighting";
+    case "set_view":
+      return "view";
+    case "set_material":
+    case "set_mode":
+      return "material";
+    default:
+      return "general";
+  }
 }
 
 async function fetchJson<T>(url: string): Promise<T> {
@@ -390,7 +424,7 @@ function drawCoefficients(result: LightingResult): void {
 
 async function openScene(id: string, shared: Shared): Promise<void> {
   state.session?.close();
-  showError("");
+  clearErrors();
   const scene = await fetchJson<SceneInfo>(`/v1/scenes/${encodeURIComponent(id)}`);
   state.scene = scene;
   state.engine = new LightingEngine(scene.basis_resolution);
@@ -432,7 +466,7 @@ async function openScene(id: string, shared: Shared): Promise<void> {
       state.lightingDirty = true;
     },
     frame: showFrame,
-    error: (code, message, seq) => showError(`${code}: ${message}${seq !== null ? ` (message ${seq})` : ""}`),
+    error: (code, message, seq, about) => showError(`${code}: ${message}${about ? ` (${about} #${seq})` : ""}`, placeOf(about)),
     status: (s, detail) => {
       ui.status.textContent = detail;
       ui.status.dataset.state = s;
@@ -503,7 +537,7 @@ async function loadEnvironment(name: string | null): Promise<void> {
     try {
       engine.setImage(await fetchEnvironment(name));
     } catch (e) {
-      showError(`environment ${name}: ${e instanceof Error ? e.message : e}`);
+      showError(`environment ${name}: ${e instanceof Error ? e.message : e}`, "lighting");
       engine.setImage(null);
     }
   }
@@ -697,11 +731,11 @@ function bindInputs(): void {
 
 /// Uploads a dropped or picked environment and switches to it.
 async function upload(file: File): Promise<void> {
-  showError("");
+  showError("", "upload");
   const r = await fetch("/v1/environments", { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
   const body = await r.json().catch(() => ({ code: String(r.status), message: r.statusText }));
   if (!r.ok) {
-    showError(`upload of ${file.name} refused: ${body.code}: ${body.message}`);
+    showError(`upload of ${file.name} refused: ${body.code}: ${body.message}`, "upload");
     return;
   }
   const id = body.id as string;
@@ -735,7 +769,7 @@ async function save(format: "png" | "exr"): Promise<void> {
   });
   if (!r.ok) {
     const e = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
-    showError(`save: ${e.code}: ${e.message}`);
+    showError(`save ${format}: ${e.code}: ${e.message}`);
     return;
   }
   const a = document.createElement("a");

@@ -18,7 +18,8 @@ import {
 export interface SessionEvents {
   welcome(scene: SceneInfo): void;
   frame(header: FrameHeader, image: Blob, receivedAt: number): Promise<void> | void;
-  error(code: string, message: string, seq: number | null): void;
+  /// A server error; `about` is the kind of control message it answers (`set_view`, …), when known.
+  error(code: string, message: string, seq: number | null, about: string | null): void;
   status(state: "connecting" | "open" | "closed", detail: string): void;
 }
 
@@ -36,6 +37,8 @@ export class Session {
   private resolution = 0;
   /// Send time of each control message by sequence number (for the network share of latency).
   readonly sentAt = new Map<number, number>();
+  /// The kind of each control message by sequence number (to place the server's errors).
+  private readonly kinds = new Map<number, string>();
   /// The control sequence number the last frame shown reflected.
   lastReflected = 0;
   /// The frames being shown, in arrival order.
@@ -103,8 +106,11 @@ export class Session {
   private send(message: ControlMessage): void {
     if ("seq" in message) {
       this.sentAt.set(message.seq, performance.now());
+      this.kinds.set(message.seq, message.type);
       if (this.sentAt.size > 256) {
-        this.sentAt.delete(this.sentAt.keys().next().value!);
+        const oldest = this.sentAt.keys().next().value!;
+        this.sentAt.delete(oldest);
+        this.kinds.delete(oldest);
       }
     }
     if (this.isOpen) {
@@ -129,7 +135,7 @@ export class Session {
           this.restore();
           this.events.welcome(message.scene);
         } else {
-          this.events.error(message.code, message.message, message.seq);
+          this.events.error(message.code, message.message, message.seq, message.seq !== null ? (this.kinds.get(message.seq) ?? null) : null);
         }
         return;
       }
@@ -147,7 +153,7 @@ export class Session {
             socket.send(JSON.stringify({ type: "ack", frame: header.frame } satisfies ControlMessage));
           }
         } catch (e) {
-          this.events.error("bad_frame", String(e), null);
+          this.events.error("bad_frame", String(e), null, null);
         }
       });
     };
