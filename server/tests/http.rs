@@ -911,3 +911,33 @@ async fn transport_weights_are_the_servers_exactly() {
     );
     s.stop().await;
 }
+
+/// `serve` warms the triple mode's BRDF families on a background thread; `/metrics` counts the
+/// families still warming, down to zero (what a benchmark or a readiness check waits for).
+#[tokio::test]
+async fn family_warm_up_is_counted_in_the_metrics() {
+    let s = start_with(common::triple_state(limits())).await;
+    let warming = || async {
+        let text = s.get("/metrics").await.text().await.unwrap();
+        text.lines()
+            .find_map(|l| l.strip_prefix("relight_brdf_families_warming "))
+            .unwrap()
+            .parse::<i64>()
+            .unwrap()
+    };
+    assert_eq!(warming().await, 0);
+    s.state.warm_families();
+    // Three families for the one basis, counted before the thread starts; building the first (GGX,
+    // twelve members) takes far longer than this request.
+    let started = warming().await;
+    assert!((1..=3).contains(&started), "{started}");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while warming().await > 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "families still warming"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    s.stop().await;
+}

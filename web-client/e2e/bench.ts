@@ -12,6 +12,15 @@ const quantile = (v: number[], q: number) => {
 };
 
 const server = await startServer();
+// The server builds its BRDF families in the background at start: wait, so they do not share the
+// cores with the frames timed.
+for (;;) {
+  const text = await (await fetch(`${server.url}/metrics`)).text();
+  if (/^relight_brdf_families_warming 0$/m.test(text)) {
+    break;
+  }
+  await new Promise((r) => setTimeout(r, 250));
+}
 const browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium", args: ["--headless", "--no-sandbox", "--disable-gpu"] });
 console.log("| frame | rhythm | edits | frames | edit to frame, median ms | p95 ms | bytes per edit, median |");
 console.log("|---|---|---|---|---|---|---|");

@@ -250,10 +250,11 @@ function pump(): void {
     const result = engine.evaluate(state.setup);
     state.result = result;
     const changes = lightingChanges(session.lighting, termsOf(result));
+    const before = session.bytesSent;
     session.updateLighting(engine.layout.resolution, changes);
     if (changes.length > 0) {
       state.pendingEdits.push([session.lastSent, state.editAt ?? performance.now()]);
-      state.updateBytes.push(JSON.stringify({ type: "update_lighting", seq: session.lastSent, resolution: engine.layout.resolution, changes }).length);
+      state.updateBytes.push(session.bytesSent - before);
     }
     state.editAt = undefined;
     ui.approximation.textContent = `${result.kept.length} of ${engine.layout.texelCount} coefficients, relative L2 error ${(100 * result.error).toFixed(2)}% against the full lighting (${result.ms.toFixed(1)} ms in the browser)`;

@@ -140,3 +140,38 @@ export function decodeFrame(message: ArrayBuffer): { header: FrameHeader; image:
     image: new Uint8Array(message, len),
   };
 }
+
+/// The shortest decimal that reads back as the same f32 (JSON numbers are parsed to the nearest
+/// f64, then rounded to f32, by the server as by `Math.fround(Number(…))`): at most 9 significant
+/// digits, where the f64 form of an f32 takes up to 17.
+export function f32Json(x: number): string {
+  if (!Number.isFinite(x)) {
+    throw new RangeError(`${x} is not a JSON number`);
+  }
+  if (x === 0) {
+    return "0";
+  }
+  for (let p = 1; p < 9; p++) {
+    const s = x.toPrecision(p);
+    if (Math.fround(Number(s)) === x) {
+      return s;
+    }
+  }
+  return x.toPrecision(9);
+}
+
+function termsJson(terms: LightingTerm[]): string {
+  return `[${terms.map((t) => `{"index":${t.index},"rgb":[${f32Json(t.rgb[0])},${f32Json(t.rgb[1])},${f32Json(t.rgb[2])}]}`).join(",")}]`;
+}
+
+/// A control message as JSON text, lighting values in their shortest f32 form.
+export function encodeControl(message: ControlMessage): string {
+  if (message.type === "update_lighting") {
+    return `{"type":"update_lighting","seq":${message.seq},"resolution":${message.resolution},"changes":${termsJson(message.changes)}}`;
+  }
+  if (message.type === "set_lighting" && message.lighting.kind === "coefficients") {
+    const l = message.lighting.lighting;
+    return `{"type":"set_lighting","seq":${message.seq},"lighting":{"kind":"coefficients","lighting":{"resolution":${l.resolution},"terms":${termsJson(l.terms)}}}}`;
+  }
+  return JSON.stringify(message);
+}

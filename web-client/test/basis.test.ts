@@ -189,3 +189,29 @@ describe("frame header", async () => {
     expect(PROTOCOL_VERSION).toBe((vectors as unknown as { protocol_version: number }).protocol_version);
   });
 });
+
+describe("lighting on the wire", async () => {
+  const { f32Json, encodeControl } = await import("../src/protocol");
+
+  test("every f32 is written in at most 9 significant digits and reads back exactly", () => {
+    const values = [...vectors.haar.coefficients, ...vectors.haar.random_coefficients, 1e-30, -3.4e38, 0.1, 1 / 3];
+    for (const v of values) {
+      const x = Math.fround(v);
+      const s = f32Json(x);
+      expect(Math.fround(Number(s)), s).toBe(x);
+      expect(s.replace(/^-/, "").replace(/e.*$/, "").replace(".", "").replace(/^0+/, "").length).toBeLessThanOrEqual(9);
+    }
+    expect(f32Json(0)).toBe("0");
+    expect(() => f32Json(NaN)).toThrow(RangeError);
+  });
+
+  test("update_lighting encodes as the JSON the server parses, shorter than JSON.stringify", () => {
+    const changes = [0, 5, 17].map((i) => ({ index: i, rgb: [vectors.haar.coefficients[3 * i]!, vectors.haar.coefficients[3 * i + 1]!, 0] as [number, number, number] }));
+    const message = { type: "update_lighting" as const, seq: 4, resolution: 8, changes };
+    const text = encodeControl(message);
+    const parsed = JSON.parse(text);
+    expect(parsed.type).toBe("update_lighting");
+    expect(parsed.changes.map((c: { index: number; rgb: number[] }) => [c.index, c.rgb.map(Math.fround)])).toEqual(changes.map((c) => [c.index, c.rgb]));
+    expect(text.length).toBeLessThan(JSON.stringify(message).length);
+  });
+});

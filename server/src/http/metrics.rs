@@ -20,6 +20,8 @@ pub struct Metrics {
     gpu_fallbacks: AtomicU64,
     gpu_coefficients_uploaded: AtomicU64,
     pub(super) sessions: std::sync::atomic::AtomicI64,
+    /// BRDF families being read or built in the background (`AppState::warm_families`).
+    pub(super) families_warming: std::sync::atomic::AtomicI64,
     evaluate: Histogram,
     rasterize: Histogram,
     encode: Histogram,
@@ -98,13 +100,16 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # TYPE relight_frames_total counter\nrelight_frames_total {}\n\
          # TYPE relight_dropped_frames_total counter\nrelight_dropped_frames_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
-         # TYPE relight_scenes gauge\nrelight_scenes {}\n",
+         # TYPE relight_scenes gauge\nrelight_scenes {}\n\
+         # HELP relight_brdf_families_warming BRDF families still being read or built at start\n\
+         # TYPE relight_brdf_families_warming gauge\nrelight_brdf_families_warming {}\n",
         g(&m.requests),
         g(&m.errors),
         g(&m.frames),
         g(&m.dropped_frames),
         m.sessions.load(Ordering::Relaxed),
-        s.scenes.read().unwrap().len()
+        s.scenes.read().unwrap().len(),
+        m.families_warming.load(Ordering::Relaxed)
     );
     {
         use std::fmt::Write;

@@ -261,15 +261,22 @@ impl AppState {
             return;
         }
         let state = self.clone();
+        use scenes::brdf::family::FamilyKind;
+        // Phong last: its sharpest members take longest.
+        let kinds = [FamilyKind::Ggx, FamilyKind::RoughPlastic, FamilyKind::Phong];
+        let warming = &self.metrics.families_warming;
+        warming.fetch_add((layouts.len() * kinds.len()) as i64, Ordering::Relaxed);
         std::thread::spawn(move || {
             for resolution in layouts {
                 let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
-                // Phong last: its sharpest members take longest.
-                use scenes::brdf::family::FamilyKind;
-                for kind in [FamilyKind::Ggx, FamilyKind::RoughPlastic, FamilyKind::Phong] {
+                for kind in kinds {
                     if let Err(e) = state.families.family(kind, layout) {
                         tracing::error!(family = kind.name(), error = %e, "BRDF family unavailable");
                     }
+                    state
+                        .metrics
+                        .families_warming
+                        .fetch_sub(1, Ordering::Relaxed);
                 }
             }
         });

@@ -6,6 +6,7 @@
 import type { LightingTerm } from "../basis";
 import {
   decodeFrame,
+  encodeControl,
   PROTOCOL_VERSION,
   type ControlMessage,
   type FrameHeader,
@@ -41,6 +42,8 @@ export class Session {
   private readonly kinds = new Map<number, string>();
   /// The control sequence number the last frame shown reflected.
   lastReflected = 0;
+  /// Bytes of control messages sent (JSON text).
+  bytesSent = 0;
   /// The frames being shown, in arrival order.
   private shown: Promise<void> = Promise.resolve();
 
@@ -114,7 +117,9 @@ export class Session {
       }
     }
     if (this.isOpen) {
-      this.socket!.send(JSON.stringify(message));
+      const text = encodeControl(message);
+      this.bytesSent += text.length;
+      this.socket!.send(text);
     }
   }
 
