@@ -243,6 +243,17 @@ function renderLightList(): void {
 /// Evaluates the lighting when it changed and sends the delta, at most one update ahead of the
 /// frames that reflect it (a drag never builds a queue).
 function pump(): void {
+  try {
+    pumpOnce();
+  } catch (e) {
+    // An edit the client cannot evaluate (say, transport weighting without the scene's weights)
+    // is reported where it was made; the loop goes on.
+    showError(String(e instanceof Error ? e.message : e), "lighting");
+  }
+  requestAnimationFrame(pump);
+}
+
+function pumpOnce(): void {
   const session = state.session;
   const engine = state.engine;
   if (session && engine && session.isOpen && state.lightingDirty && session.lastSent - session.lastReflected <= 1) {
@@ -266,7 +277,6 @@ function pump(): void {
     session.setView({ kind: "camera", camera: state.orbit.camera(w, h) });
     writeHash();
   }
-  requestAnimationFrame(pump);
 }
 
 // ---- drawing -------------------------------------------------------------------------------
