@@ -779,29 +779,35 @@ fn serve(args: &ServeArgs) -> Result<()> {
             .cloned()
             .collect::<Vec<_>>()
             .join(", ");
-        println!(
-            "relight serving {} on http://{} ({backend}; {})",
-            if scenes.is_empty() {
-                "no scenes".to_string()
-            } else {
-                scenes
-            },
-            listener.local_addr()?,
-            if keyed {
-                "API keys required"
-            } else {
-                "no API keys: loopback only"
-            }
-        );
-        match &state.web_dir {
-            Some(dir) => println!(
+        let client = match &state.web_dir {
+            Some(dir) => format!(
                 "the browser client: open http://{}/ (from {})",
                 listener.local_addr()?,
                 dir.display()
             ),
-            None => println!(
-                "no browser client built (scripts/demo.sh builds it, or npm ci && npm run build in web-client)"
-            ),
+            None => "no browser client built (scripts/demo.sh builds it, or npm ci && npm run build in web-client)".to_string(),
+        };
+        // Written without `println!`, whose failure panics: a supervisor (or a test) may read the
+        // address line and close the pipe, which must not take the server down.
+        let scenes = if scenes.is_empty() {
+            "no scenes".to_string()
+        } else {
+            scenes
+        };
+        let keys = if keyed {
+            "API keys required"
+        } else {
+            "no API keys: loopback only"
+        };
+        let addr = listener.local_addr()?;
+        {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
+            let _ = writeln!(
+                out,
+                "relight serving {scenes} on http://{addr} ({backend}; {keys})\n{client}"
+            );
+            let _ = out.flush();
         }
         http::serve(listener, state, http::shutdown_signal()).await?;
         anyhow::Ok(())

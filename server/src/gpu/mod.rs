@@ -109,6 +109,77 @@ impl Pipelines {
     }
 }
 
+/// A triangle mesh for the rasterizer: world-space positions (12 bytes a vertex) and
+/// counter-clockwise triangles, one per mode that rasterizes vertices of its own.
+pub(crate) struct MeshBuffers {
+    pub positions: wgpu::Buffer,
+    pub indices: wgpu::Buffer,
+    pub index_count: u32,
+}
+
+impl MeshBuffers {
+    pub fn upload(device: &wgpu::Device, positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Self {
+        use wgpu::util::DeviceExt;
+        let init = |label: &str, contents: &[u8], usage| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                // Zero-sized buffers are invalid: pad an empty mesh to one word.
+                contents: if contents.is_empty() {
+                    &[0u8; 16]
+                } else {
+                    contents
+                },
+                usage,
+            })
+        };
+        Self {
+            positions: init(
+                "positions",
+                bytemuck::cast_slice(positions),
+                wgpu::BufferUsages::VERTEX,
+            ),
+            indices: init(
+                "indices",
+                bytemuck::cast_slice(triangles),
+                wgpu::BufferUsages::INDEX,
+            ),
+            index_count: triangles.len() as u32 * 3,
+        }
+    }
+}
+
+/// A compute pipeline of `entry` in WGSL `source`, over one bind group of layout `bgl`, with
+/// pipeline-overridable `constants`.
+pub(crate) fn compute_pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    source: &str,
+    entry: &str,
+    bgl: &wgpu::BindGroupLayout,
+    constants: &[(&str, f64)],
+) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(label),
+        bind_group_layouts: &[Some(bgl)],
+        immediate_size: 0,
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: Some(&layout),
+        module: &module,
+        entry_point: Some(entry),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants,
+            ..Default::default()
+        },
+        cache: None,
+    })
+}
+
 /// Colour target of the vertex rasterizer: linear radiance.
 pub(crate) const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Depth target (reversed: near/depth, greater is nearer).
@@ -516,35 +587,10 @@ impl Pipelines {
             ],
         );
         let raster_layout = layout("raster", &[uniform(0, wgpu::ShaderStages::VERTEX)]);
-        let compute_pipeline = |label: &str,
-                                source: &str,
-                                entry: &str,
-                                bgl: &wgpu::BindGroupLayout,
-                                constants: &[(&str, f64)]| {
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(label),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
-            let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(label),
-                bind_group_layouts: &[Some(bgl)],
-                immediate_size: 0,
-            });
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(label),
-                layout: Some(&layout),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants,
-                    ..Default::default()
-                },
-                cache: None,
-            })
-        };
         let relight_variant = |k: usize| {
             let (channels, quantized) = ([1.0, 3.0][k / 2], k.is_multiple_of(2));
             compute_pipeline(
+                device,
                 "relight",
                 include_str!("shaders/relight.wgsl"),
                 "relight",
@@ -557,6 +603,7 @@ impl Pipelines {
         };
         let relight = std::array::from_fn(relight_variant);
         let scatter = compute_pipeline(
+            device,
             "scatter",
             include_str!("shaders/scatter.wgsl"),
             "scatter",
@@ -565,6 +612,7 @@ impl Pipelines {
         );
         let display_stage = |entry: &str| {
             compute_pipeline(
+                device,
                 entry,
                 include_str!("shaders/display.wgsl"),
                 entry,

@@ -17,7 +17,7 @@ use scenes::transport::{ReceiverGeometry, TransportFile};
 use wgpu::util::DeviceExt;
 
 use super::layout::TiledTransport;
-use super::{GpuContext, GpuError, COLOR_FORMAT, DEPTH_FORMAT};
+use super::{GpuContext, GpuError, MeshBuffers, COLOR_FORMAT, DEPTH_FORMAT};
 use crate::background::Backdrop;
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
@@ -67,14 +67,8 @@ pub struct GpuFrame {
 
 /// Where the receivers are.
 enum Receivers {
-    Vertices {
-        positions: wgpu::Buffer,
-        indices: wgpu::Buffer,
-        index_count: u32,
-    },
-    Pixels {
-        camera: Camera,
-    },
+    Vertices(MeshBuffers),
+    Pixels { camera: Camera },
 }
 
 /// A chunk's buffers (kept alive by its bind groups, counted in the scene's bytes).
@@ -331,19 +325,7 @@ impl GpuScene {
                 positions,
                 triangles,
                 ..
-            } => Receivers::Vertices {
-                positions: init(
-                    "positions",
-                    bytemuck::cast_slice(positions),
-                    wgpu::BufferUsages::VERTEX,
-                ),
-                indices: init(
-                    "indices",
-                    bytemuck::cast_slice(triangles),
-                    wgpu::BufferUsages::INDEX,
-                ),
-                index_count: triangles.len() as u32 * 3,
-            },
+            } => Receivers::Vertices(MeshBuffers::upload(device, positions, triangles)),
             ReceiverGeometry::Pixels { camera, .. } => Receivers::Pixels { camera: *camera },
         };
         let coverage = match &file.geometry {
@@ -696,7 +678,7 @@ impl GpuScene {
         if let Some(reason) = self.ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
-        let vertices = matches!(self.receivers, Receivers::Vertices { .. });
+        let vertices = matches!(self.receivers, Receivers::Vertices(_));
         let changes = match (evaluation, guard) {
             (Evaluation::Wavelet(lighting), _) => self.upload_lighting(slot, lighting)?,
             (Evaluation::Triple(triple, inputs), Some(guard)) => {
@@ -713,7 +695,7 @@ impl GpuScene {
         let camera = match (&self.receivers, view) {
             (_, None) => None,
             (Receivers::Pixels { camera }, Some(_)) => Some(*camera),
-            (Receivers::Vertices { .. }, Some(v)) => Some(v.camera),
+            (Receivers::Vertices(_), Some(v)) => Some(v.camera),
         };
         let samples = match view {
             Some(v) if vertices && v.output.antialias => Samples::Four,
@@ -765,20 +747,11 @@ impl GpuScene {
         let aspect = h as f32 / w as f32;
         // The mesh and radiance to rasterize: the mode's.
         let mesh = match (evaluation, &self.receivers) {
-            (Evaluation::Triple(t, _), _) => {
-                Some((&t.positions, &t.indices, t.index_count, &t.radiance))
-            }
-            (
-                Evaluation::Wavelet(_),
-                Receivers::Vertices {
-                    positions,
-                    indices,
-                    index_count,
-                },
-            ) => Some((positions, indices, *index_count, &slot.radiance)),
+            (Evaluation::Triple(t, _), _) => Some((&t.mesh, &t.radiance)),
+            (Evaluation::Wavelet(_), Receivers::Vertices(mesh)) => Some((mesh, &slot.radiance)),
             (Evaluation::Wavelet(_), Receivers::Pixels { .. }) => None,
         };
-        if let Some((positions, indices, index_count, radiance)) = mesh {
+        if let Some((mesh, radiance)) = mesh {
             let (color, depth) = targets.color.as_ref().expect("vertex targets have colour");
             let depth_view = depth.create_view(&Default::default());
             let count = samples.count();
@@ -838,10 +811,10 @@ impl GpuScene {
                 });
                 pass.set_pipeline(&pipelines.raster);
                 pass.set_bind_group(0, group, &[]);
-                pass.set_vertex_buffer(0, positions.slice(..));
+                pass.set_vertex_buffer(0, mesh.positions.slice(..));
                 pass.set_vertex_buffer(1, radiance.slice(..));
-                pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
-                pass.draw_indexed(0..index_count, 0, 0..1);
+                pass.set_index_buffer(mesh.indices.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(0..mesh.index_count, 0, 0..1);
                 debug_assert!(s < count);
             }
         }
@@ -1108,7 +1081,7 @@ impl GpuScene {
         {
             return Ok(());
         }
-        let vertices = matches!(self.receivers, Receivers::Vertices { .. });
+        let vertices = matches!(self.receivers, Receivers::Vertices(_));
         let pixels = width as u64 * height as u64;
         let linear_bytes = pixels * 16;
         let groups = width.div_ceil(16) as u64 * height.div_ceil(16) as u64;

@@ -24,7 +24,7 @@ use scenes::triple::VisibilityRows;
 use wgpu::util::DeviceExt;
 
 use super::{LightingProducts, RowKey, VertexLobe, MAX_KEPT_PRODUCTS};
-use crate::gpu::{GpuContext, GpuError};
+use crate::gpu::{compute_pipeline, GpuContext, GpuError, MeshBuffers};
 
 /// `struct Params` in gather.wgsl: one per chunk, fixed at upload.
 #[repr(C)]
@@ -118,9 +118,7 @@ pub struct GpuTriple {
     ctx: Arc<GpuContext>,
     /// The mode's own mesh (the wavelet transport's may be refined differently), rasterized by the
     /// shared raster pipeline.
-    pub(crate) positions: wgpu::Buffer,
-    pub(crate) indices: wgpu::Buffer,
-    pub(crate) index_count: u32,
+    pub(crate) mesh: MeshBuffers,
     /// Per vertex RGB radiance (and a zero lane), written by the gather. One buffer serves every
     /// frame: frames run in submission order, each gather after the previous frame's rasterization.
     pub(crate) radiance: wgpu::Buffer,
@@ -176,23 +174,14 @@ pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::B
             entry(9, read),
         ],
     });
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some("triple gather"),
-        source: wgpu::ShaderSource::Wgsl(include_str!("gather.wgsl").into()),
-    });
-    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some("triple gather"),
-        bind_group_layouts: &[Some(&layout)],
-        immediate_size: 0,
-    });
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("triple gather"),
-        layout: Some(&pipeline_layout),
-        module: &module,
-        entry_point: Some("gather"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
+    let pipeline = compute_pipeline(
+        device,
+        "triple gather",
+        include_str!("gather.wgsl"),
+        "gather",
+        &layout,
+        &[],
+    );
     (pipeline, layout)
 }
 
@@ -334,17 +323,7 @@ impl GpuTriple {
             .collect();
         Ok(Self {
             ctx: ctx.clone(),
-            positions: init(
-                "triple positions",
-                bytemuck::cast_slice(positions),
-                wgpu::BufferUsages::VERTEX,
-            ),
-            indices: init(
-                "triple indices",
-                bytemuck::cast_slice(triangles),
-                wgpu::BufferUsages::INDEX,
-            ),
-            index_count: triangles.len() as u32 * 3,
+            mesh: MeshBuffers::upload(device, positions, triangles),
             radiance: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("triple radiance"),
                 size: (vertices as u64 * 16).max(16),
