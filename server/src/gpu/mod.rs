@@ -119,26 +119,15 @@ pub(crate) struct MeshBuffers {
 
 impl MeshBuffers {
     pub fn upload(device: &wgpu::Device, positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Self {
-        use wgpu::util::DeviceExt;
-        let init = |label: &str, contents: &[u8], usage| {
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                // Zero-sized buffers are invalid: pad an empty mesh to one word.
-                contents: if contents.is_empty() {
-                    &[0u8; 16]
-                } else {
-                    contents
-                },
-                usage,
-            })
-        };
         Self {
-            positions: init(
+            positions: buffer_init(
+                device,
                 "positions",
                 bytemuck::cast_slice(positions),
                 wgpu::BufferUsages::VERTEX,
             ),
-            indices: init(
+            indices: buffer_init(
+                device,
                 "indices",
                 bytemuck::cast_slice(triangles),
                 wgpu::BufferUsages::INDEX,
@@ -146,6 +135,48 @@ impl MeshBuffers {
             index_count: triangles.len() as u32 * 3,
         }
     }
+}
+
+/// A buffer holding `contents`; an empty one holds 16 zero bytes instead (zero-sized bindings are
+/// invalid).
+pub(crate) fn buffer_init(
+    device: &wgpu::Device,
+    label: &str,
+    contents: &[u8],
+    usage: wgpu::BufferUsages,
+) -> wgpu::Buffer {
+    use wgpu::util::DeviceExt;
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: if contents.is_empty() {
+            &[0u8; 16]
+        } else {
+            contents
+        },
+        usage,
+    })
+}
+
+/// A bind group of `layout` binding each of `buffers` whole, at bindings 0, 1, … in order.
+pub(crate) fn bind_buffers(
+    device: &wgpu::Device,
+    label: &str,
+    layout: &wgpu::BindGroupLayout,
+    buffers: &[&wgpu::Buffer],
+) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some(label),
+        layout,
+        entries: &entries,
+    })
 }
 
 /// A compute pipeline of `entry` in WGSL `source`, over one bind group of layout `bgl`, with

@@ -14,10 +14,11 @@ use protocol::api::{ImageFormat, OutputSpec, ToneCurve};
 use protocol::lighting::MAX_LIGHTING_TERMS;
 use protocol::{Camera, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
-use wgpu::util::DeviceExt;
 
 use super::layout::TiledTransport;
-use super::{GpuContext, GpuError, MeshBuffers, COLOR_FORMAT, DEPTH_FORMAT};
+use super::{
+    bind_buffers, buffer_init, GpuContext, GpuError, MeshBuffers, COLOR_FORMAT, DEPTH_FORMAT,
+};
 use crate::background::Backdrop;
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
@@ -286,17 +287,7 @@ impl GpuScene {
     ) -> Result<Self, GpuError> {
         let device = &ctx.device;
         let init = |label: &str, contents: &[u8], usage: wgpu::BufferUsages| {
-            // Zero-sized bindings are invalid: pad empty arrays to one word.
-            let contents = if contents.is_empty() {
-                &[0u8; 4][..]
-            } else {
-                contents
-            };
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents,
-                usage,
-            })
+            buffer_init(device, label, contents, usage)
         };
         let storage = wgpu::BufferUsages::STORAGE;
         let matrices: Vec<GpuMatrix> = tiled
@@ -368,19 +359,7 @@ impl GpuScene {
                 );
                 let group =
                     |label: &str, layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
-                        let entries: Vec<wgpu::BindGroupEntry> = buffers
-                            .iter()
-                            .enumerate()
-                            .map(|(i, b)| wgpu::BindGroupEntry {
-                                binding: i as u32,
-                                resource: b.as_entire_binding(),
-                            })
-                            .collect();
-                        device.create_bind_group(&wgpu::BindGroupDescriptor {
-                            label: Some(label),
-                            layout,
-                            entries: &entries,
-                        })
+                        bind_buffers(device, label, layout, buffers)
                     };
                 // Bindings in the order of relight.wgsl's declarations.
                 let relight_groups = matrices

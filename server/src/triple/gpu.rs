@@ -21,10 +21,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use scenes::triple::VisibilityRows;
-use wgpu::util::DeviceExt;
 
 use super::{LightingProducts, RowKey, VertexLobe, MAX_KEPT_PRODUCTS};
-use crate::gpu::{compute_pipeline, GpuContext, GpuError, MeshBuffers};
+use crate::gpu::{bind_buffers, buffer_init, compute_pipeline, GpuContext, GpuError, MeshBuffers};
 
 /// `struct Params` in gather.wgsl: one per chunk, fixed at upload.
 #[repr(C)]
@@ -265,17 +264,8 @@ impl GpuTriple {
         ctx.reserve(bytes)?;
         let device = &ctx.device;
         let storage = wgpu::BufferUsages::STORAGE;
-        let init = |label: &str, contents: &[u8], usage| {
-            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: if contents.is_empty() {
-                    &[0u8; 16]
-                } else {
-                    contents
-                },
-                usage,
-            })
-        };
+        let init =
+            |label: &str, contents: &[u8], usage| buffer_init(device, label, contents, usage);
         let empty = |label: &str, size: u64| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
@@ -494,22 +484,12 @@ impl GpuTriple {
                 p2,
                 p3,
             ];
-            let entries: Vec<wgpu::BindGroupEntry> = buffers
-                .iter()
-                .enumerate()
-                .map(|(i, b)| wgpu::BindGroupEntry {
-                    binding: i as u32,
-                    resource: b.as_entire_binding(),
-                })
-                .collect();
-            let group = self
-                .ctx
-                .device
-                .create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("triple gather"),
-                    layout: &pipelines.triple_layout,
-                    entries: &entries,
-                });
+            let group = bind_buffers(
+                &self.ctx.device,
+                "triple gather",
+                &pipelines.triple_layout,
+                &buffers,
+            );
             pass.set_bind_group(0, &group, &[]);
             pass.dispatch_workgroups(chunk.vertices.div_ceil(WORKGROUP), 1, 1);
         }
