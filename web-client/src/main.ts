@@ -6,7 +6,7 @@ import "./style.css";
 import { OrbitCamera } from "./app/camera";
 import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
 import { Session } from "./app/session";
-import type { Weighting } from "./basis";
+import { basisFunction, type Weighting } from "./basis";
 import { FAMILY_MATERIAL, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
 
 const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
@@ -75,7 +75,6 @@ const state = {
   /// Milliseconds from each lighting edit to the frame that shows it, and the bytes each update sent.
   latencies: [] as number[],
   updateBytes: [] as number[],
-  images: new Map<string, HTMLCanvasElement>(),
 };
 
 /// Where an error shows: next to what caused it.
@@ -384,7 +383,8 @@ function drawPanorama(): void {
 /// The kept coefficients on the unfolded cube (a cross: +Y above, −Y below, then −X +Z +X −Z), each
 /// face in the standard quadrant layout of the non-standard Haar transform.
 function drawCoefficients(result: LightingResult): void {
-  const n = state.engine!.layout.resolution;
+  const layout = state.engine!.layout;
+  const n = layout.resolution;
   const canvas = ui.coefficients;
   canvas.width = 4 * n;
   canvas.height = 3 * n;
@@ -405,19 +405,13 @@ function drawCoefficients(result: LightingResult): void {
     peak = Math.max(peak, Math.abs(c[i]!));
   }
   for (let i = 0; i < c.length / 3; i++) {
-    const face = Math.floor(i / (n * n));
-    const local = i % (n * n);
-    let x = 0;
-    let y = 0;
-    if (local > 0) {
-      const level = (31 - Math.clz32(local)) >> 1;
-      const rem = local - (1 << (2 * level));
-      const pos = Math.floor(rem / 3);
-      const side = 1 << level;
-      const k = rem % 3;
-      x = (pos % side) + (k === 1 ? 0 : side);
-      y = Math.floor(pos / side) + (k === 0 ? 0 : side);
-    }
+    // The quadrant layout: level l's wavelets of kind k fill the 2^l-square to the right (horizontal),
+    // below (vertical) or diagonally beside (diagonal) the coarser levels.
+    const f = basisFunction(layout, i);
+    const side = 1 << f.level;
+    const x = f.kind === "scaling" ? 0 : f.x + (f.kind === "vertical" ? 0 : side);
+    const y = f.kind === "scaling" ? 0 : f.y + (f.kind === "horizontal" ? 0 : side);
+    const face = f.face;
     const magnitude = Math.hypot(c[3 * i]!, c[3 * i + 1]!, c[3 * i + 2]!);
     const v = magnitude > 0 ? Math.max(0, 1 + Math.log10(magnitude / peak) / 4) : 0;
     const [fx, fy] = origin[face]!;
