@@ -73,8 +73,8 @@ struct Chunk {
 }
 
 /// The inputs of one frame, made on the CPU: the lobe selection of its view and the products of its
-/// lighting (which must hold every product the selection reads), identified by `lighting_key`
-/// (equal keys, equal lighting and materials).
+/// lighting, last prepared ([`LightingProducts::prepare`]) for this selection, identified by
+/// `lighting_key` (equal keys, equal lighting and materials).
 pub struct TripleInputs<'a> {
     /// Per vertex.
     pub selection: &'a [VertexLobe],
@@ -397,7 +397,8 @@ impl GpuTriple {
             pool.empty();
             pool.lighting_key = Some(inputs.lighting_key);
         }
-        let wanted = super::rows_read(inputs.selection);
+        // Sorted, without repeats: what `prepare` made the products for, this selection's rows.
+        let wanted = inputs.products.rows_read();
         if wanted.len() > self.capacity as usize {
             return Err(GpuError::Failed(format!(
                 "the view reads {} lighting × BRDF products; the device's pool holds {}",

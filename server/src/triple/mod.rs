@@ -132,6 +132,8 @@ pub struct LightingProducts {
     texels: Vec<[f32; 3]>,
     /// Per (material, table row): the Haar coefficients of `L ⊙ ρ_row` (RGB and a zero lane).
     products: HashMap<RowKey, Vec<[f32; 4]>>,
+    /// The rows the selection last prepared for reads, sorted (the GPU pool fills from it).
+    read: Vec<RowKey>,
 }
 
 /// Products kept across view changes before unused ones are dropped (each `6N²` RGB floats: 72 KiB
@@ -154,6 +156,7 @@ impl LightingProducts {
             coefficients: coefficients.iter().map(|&c| pad(c)).collect(),
             texels,
             products: HashMap::new(),
+            read: Vec::new(),
         }
     }
 
@@ -172,15 +175,25 @@ impl LightingProducts {
         self.products.get(&(material, row)).map(Vec::as_slice)
     }
 
+    /// The rows the selection of the last [`Self::prepare`] reads, sorted, without repeats.
+    pub(crate) fn rows_read(&self) -> &[RowKey] {
+        &self.read
+    }
+
     /// Makes the products `selection` reads that are not made yet; returns how many it made. Past
     /// [`MAX_KEPT_PRODUCTS`], products the selection does not read are dropped first.
     pub fn prepare(&mut self, materials: &[TripleMaterial], selection: &[VertexLobe]) -> usize {
-        let mut wanted = rows_read(selection);
-        if self.products.len() + wanted.len() > MAX_KEPT_PRODUCTS {
+        self.read = rows_read(selection);
+        let read = &self.read;
+        if self.products.len() + read.len() > MAX_KEPT_PRODUCTS {
             self.products
-                .retain(|key, _| wanted.binary_search(key).is_ok());
+                .retain(|key, _| read.binary_search(key).is_ok());
         }
-        wanted.retain(|key| !self.products.contains_key(key));
+        let wanted: Vec<RowKey> = read
+            .iter()
+            .copied()
+            .filter(|key| !self.products.contains_key(key))
+            .collect();
         let layout = self.layout;
         let texels = &self.texels;
         let made: Vec<(RowKey, Vec<[f32; 4]>)> = wanted
