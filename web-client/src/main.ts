@@ -115,11 +115,16 @@ function placeOf(kind: string | null): ErrorPlace {
   }
 }
 
+/// A failed response's error as `code: message` (the server's JSON error body, or the HTTP status).
+async function errorText(r: Response): Promise<string> {
+  const body = await r.json().catch(() => ({ code: String(r.status), message: r.statusText }));
+  return `${body.code}: ${body.message}`;
+}
+
 async function fetchJson<T>(url: string): Promise<T> {
   const r = await fetch(url);
   if (!r.ok) {
-    const body = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
-    throw new Error(`${body.code}: ${body.message}`);
+    throw new Error(await errorText(r));
   }
   return (await r.json()) as T;
 }
@@ -130,8 +135,7 @@ async function fetchJson<T>(url: string): Promise<T> {
 async function fetchEnvironment(name: string) {
   const r = await fetch(`/v1/environments/${encodeURIComponent(name)}/image?max_width=512`);
   if (!r.ok) {
-    const body = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
-    throw new Error(`${body.code}: ${body.message}`);
+    throw new Error(await errorText(r));
   }
   const width = Number(r.headers.get("x-relight-width"));
   const height = Number(r.headers.get("x-relight-height"));
@@ -738,11 +742,11 @@ function bindInputs(): void {
 async function upload(file: File): Promise<void> {
   showError("", "upload");
   const r = await fetch("/v1/environments", { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
-  const body = await r.json().catch(() => ({ code: String(r.status), message: r.statusText }));
   if (!r.ok) {
-    showError(`upload of ${file.name} refused: ${body.code}: ${body.message}`, "upload");
+    showError(`upload of ${file.name} refused: ${await errorText(r)}`, "upload");
     return;
   }
+  const body = await r.json();
   const id = body.id as string;
   if (![...ui.environment.options].some((o) => o.value === id)) {
     ui.environment.append(new Option(`${file.name} (${id})`, id));
@@ -773,8 +777,7 @@ async function save(format: "png" | "exr"): Promise<void> {
     body: JSON.stringify(body),
   });
   if (!r.ok) {
-    const e = await r.json().catch(() => ({ code: r.status, message: r.statusText }));
-    showError(`save ${format}: ${e.code}: ${e.message}`);
+    showError(`save ${format}: ${await errorText(r)}`);
     return;
   }
   const a = document.createElement("a");
