@@ -197,8 +197,8 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
 
-    // Rate limit: 5 messages a second with bursts of 10; a flood gets rate_limited and the session
-    // stays usable.
+    // Rate limit: 5 updates a second with bursts of 10. A flood of 30 is held back, not refused:
+    // no message gets an error, and a frame reflects the last one.
     for seq in 0..30 {
         c.send(Message::Text(
             json!({"type": "set_mode", "seq": seq, "mode": "wavelet"})
@@ -208,13 +208,28 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         .await
         .unwrap();
     }
-    let mut limited = 0;
-    while let Ok(Some(Ok(m))) = tokio::time::timeout(Duration::from_secs(2), c.next()).await {
-        if m.to_text().is_ok_and(|t| t.contains("rate_limited")) {
-            limited += 1;
+    loop {
+        let m = tokio::time::timeout(Duration::from_secs(20), c.next())
+            .await
+            .expect("a frame for the flood's last message")
+            .unwrap()
+            .unwrap();
+        match m {
+            Message::Binary(b) => {
+                let (h, _) = protocol::stream::FrameHeader::decode(&b).unwrap();
+                c.send(Message::Text(
+                    json!({"type": "ack", "frame": h.frame}).to_string().into(),
+                ))
+                .await
+                .unwrap();
+                if h.control_seq == 29 {
+                    break;
+                }
+            }
+            Message::Text(t) => panic!("no message of the flood is refused: {t}"),
+            _ => {}
         }
     }
-    assert!(limited >= 15, "{limited} of 30 messages were rate limited");
 
     // A foreign Origin is refused before the upgrade.
     let mut req = url.as_str().into_client_request().unwrap();

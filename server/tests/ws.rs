@@ -203,6 +203,117 @@ async fn bursts_coalesce_and_frames_in_flight_are_bounded() {
     assert_eq!(h.control_seq, 1);
 }
 
+/// A metric's value from `/metrics`.
+async fn metric(addr: &str, name: &str) -> u64 {
+    let text = reqwest::get(format!("http://{addr}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in /metrics"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_interactive_client_over_the_update_limit_loses_nothing() {
+    // 5 updates a second (bursts of 10). The client does what a browser dragging a light does:
+    // one update_lighting per frame, and an ack for every frame, far over the limit.
+    let state = common::plane_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        max_messages_per_second: 5,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+
+    // Acks alone draw nothing from the update limit: after 60 of them an update applies at once.
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    for frame in 0..60 {
+        send(&mut ws, json!({"type": "ack", "frame": frame})).await;
+    }
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 1, "lighting": coefficients(&[(0, 1.0)])}),
+    )
+    .await;
+    let (h, _) = expect_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 1);
+    assert_eq!(
+        metric(&addr, "relight_session_updates_deferred_total").await,
+        0
+    );
+    send(&mut ws, json!({"type": "ack", "frame": h.frame})).await;
+
+    // 40 edits, each sent when a frame arrives (or every 10 ms while none does), each acked.
+    let mut lighting = std::collections::BTreeMap::from([(0u32, [1.0f32, 0.5, 0.25])]);
+    let mut seq = 1;
+    let mut last = h;
+    let mut last_img = Vec::new();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while last.control_seq != 41 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the last edit never reached a frame"
+        );
+        if seq < 41 {
+            seq += 1;
+            let (index, rgb) = (
+                seq % 30 + 1,
+                [
+                    seq as f32 * 0.01,
+                    0.5,
+                    if seq % 7 == 0 { 0.0 } else { 0.25 },
+                ],
+            );
+            if seq % 7 == 0 {
+                // A removal among the edits (all-zero RGB).
+                lighting.remove(&index);
+                send(&mut ws, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": index, "rgb": [0, 0, 0]}]})).await;
+            } else {
+                lighting.insert(index, rgb);
+                send(&mut ws, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": index, "rgb": rgb}]})).await;
+            }
+        }
+        match tokio::time::timeout(Duration::from_millis(10), ws.next()).await {
+            Err(_) => continue,
+            Ok(m) => match m.unwrap().unwrap() {
+                Message::Binary(b) => {
+                    let (h, img) = FrameHeader::decode(&b).unwrap();
+                    assert!(
+                        h.control_seq >= last.control_seq,
+                        "frames reflect edits in order"
+                    );
+                    send(&mut ws, json!({"type": "ack", "frame": h.frame})).await;
+                    last = h;
+                    last_img = img.to_vec();
+                }
+                Message::Text(t) => panic!("no edit is refused or dropped: {t}"),
+                _ => {}
+            },
+        }
+    }
+    let deferred = metric(&addr, "relight_session_updates_deferred_total").await;
+    let coalesced = metric(&addr, "relight_session_updates_coalesced_total").await;
+    assert!(
+        deferred > 0 && coalesced > 0,
+        "the limit held {deferred} edits and merged {coalesced}"
+    );
+    // The frame that reflects the last edit is the frame of the whole lighting set at once.
+    let terms: Vec<Value> = lighting
+        .iter()
+        .map(|(i, rgb)| json!({"index": i, "rgb": rgb}))
+        .collect();
+    let mut fresh = connect(&url).await;
+    hello(&mut fresh).await;
+    send(&mut fresh, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "coefficients", "lighting": {"resolution": 8, "terms": terms}}})).await;
+    let (_, full) = expect_frame(&mut fresh).await;
+    assert!(last_img == full, "the last frame shows every edit");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unknown_scene_is_refused_before_upgrade() {
     let url = start().await.replace("/plane/", "/nope/");

@@ -16,6 +16,10 @@ pub struct Metrics {
     pub(crate) errors: AtomicU64,
     pub(crate) frames: AtomicU64,
     pub(crate) dropped_frames: AtomicU64,
+    /// Session updates the update limit held back before applying them.
+    pub(crate) deferred_updates: AtomicU64,
+    /// Held session updates merged into a later one (latest wins).
+    pub(crate) coalesced_updates: AtomicU64,
     gpu_frames: AtomicU64,
     gpu_fallbacks: AtomicU64,
     gpu_coefficients_uploaded: AtomicU64,
@@ -99,6 +103,10 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # TYPE relight_request_errors_total counter\nrelight_request_errors_total {}\n\
          # TYPE relight_frames_total counter\nrelight_frames_total {}\n\
          # TYPE relight_dropped_frames_total counter\nrelight_dropped_frames_total {}\n\
+         # HELP relight_session_updates_deferred_total session updates held back by the update limit, then applied\n\
+         # TYPE relight_session_updates_deferred_total counter\nrelight_session_updates_deferred_total {}\n\
+         # HELP relight_session_updates_coalesced_total held session updates merged into a later one\n\
+         # TYPE relight_session_updates_coalesced_total counter\nrelight_session_updates_coalesced_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n\
          # HELP relight_brdf_families_warming BRDF families still being read or built at start\n\
@@ -107,6 +115,8 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
         g(&m.errors),
         g(&m.frames),
         g(&m.dropped_frames),
+        g(&m.deferred_updates),
+        g(&m.coalesced_updates),
         m.sessions.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len(),
         m.families_warming.load(Ordering::Relaxed)
@@ -161,5 +171,78 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
         "time to tone map and encode one frame",
         &mut text,
     );
+    if let Some(process) = ProcessUsage::read() {
+        use std::fmt::Write;
+        let _ = write!(
+            text,
+            "# HELP process_cpu_seconds_total user and system CPU time of the server process\n\
+             # TYPE process_cpu_seconds_total counter\nprocess_cpu_seconds_total {}\n\
+             # HELP process_resident_memory_bytes resident memory of the server process\n\
+             # TYPE process_resident_memory_bytes gauge\nprocess_resident_memory_bytes {}\n",
+            process.cpu_seconds, process.resident_bytes
+        );
+    }
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
+}
+
+/// The process's own CPU time and resident memory, as Prometheus's standard `process_*` metrics
+/// name them, from Linux's `/proc/self` (`None` elsewhere).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct ProcessUsage {
+    /// User plus system CPU time, seconds.
+    pub(crate) cpu_seconds: f64,
+    /// Resident set size, bytes.
+    pub(crate) resident_bytes: u64,
+}
+
+impl ProcessUsage {
+    /// Reads `/proc/self/stat` (fields 14 and 15, utime and stime, in clock ticks of `USER_HZ`,
+    /// which Linux fixes at 100 for user space) and `/proc/self/status` (`VmRSS`, in kB).
+    pub(crate) fn read() -> Option<Self> {
+        let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+        let status = std::fs::read_to_string("/proc/self/status").ok()?;
+        Self::parse(&stat, &status)
+    }
+
+    fn parse(stat: &str, status: &str) -> Option<Self> {
+        // The command name (field 2) is in parentheses and may hold spaces: count after its end.
+        let after_name = &stat[stat.rfind(')')? + 1..];
+        let fields: Vec<&str> = after_name.split_whitespace().collect();
+        // after_name starts at field 3 (state), so utime (14) and stime (15) are at 11 and 12.
+        let ticks: u64 =
+            fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+        let rss_kb: u64 = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))?
+            .trim()
+            .strip_suffix("kB")?
+            .trim()
+            .parse()
+            .ok()?;
+        Some(Self {
+            cpu_seconds: ticks as f64 / 100.0,
+            resident_bytes: rss_kb * 1024,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ProcessUsage;
+
+    #[test]
+    fn process_usage_parses_proc_self_with_a_spaced_command_name() {
+        let stat = "4242 (relight (x) y) S 1 4242 4242 0 -1 4194560 1234 0 0 0 250 75 0 0 20 0 9 0 100 1000 2000";
+        let status = "Name:\trelight\nVmPeak:\t  9000 kB\nVmRSS:\t  51200 kB\nThreads:\t9\n";
+        assert_eq!(
+            ProcessUsage::parse(stat, status),
+            Some(ProcessUsage {
+                cpu_seconds: 3.25,
+                resident_bytes: 51200 * 1024
+            })
+        );
+        assert_eq!(ProcessUsage::parse("garbage", status), None);
+        let now = ProcessUsage::read().expect("this test runs on Linux");
+        assert!(now.resident_bytes > 1 << 20 && now.cpu_seconds >= 0.0);
+    }
 }

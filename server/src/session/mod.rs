@@ -7,6 +7,11 @@
 //! stages, render then encode, so that one frame's encoding overlaps the next one's rendering; they
 //! are sent in order. Updates that arrive during a render are coalesced into the next frame, and a
 //! slow client holds back only its own frames: nothing queues without bound.
+//!
+//! Rate limits never drop an update: one over the session's limit is held and coalesced
+//! ([`pending`]), and acks do not count against it.
+
+mod pending;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -17,6 +22,7 @@ use protocol::api::{OutputSpec, ViewSpec};
 use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
 use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 
+use self::pending::{Pending, TokenBucket};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
@@ -89,8 +95,9 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     let max_in_flight = state.limits.max_in_flight.max(1);
     let mut peer = Peer::default();
     let rate = state.limits.max_messages_per_second.max(1) as f64;
-    let mut budget = 2.0 * rate;
-    let mut last_refill = std::time::Instant::now();
+    let mut updates = TokenBucket::new(rate, 2.0 * rate);
+    let mut reads = TokenBucket::new(10.0 * rate, 20.0 * rate);
+    let mut held = Pending::default();
     let mut session = SessionState {
         lighting: BTreeMap::new(),
         resolution: scene.file.meta.resolution,
@@ -113,6 +120,39 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     state.sessions_changed(1);
     let mut shutdown = state.shutdown.subscribe();
     loop {
+        // Apply what the update limit held back, all at once, as soon as it allows.
+        if !held.is_empty() && updates.ready() {
+            let coalesced = std::mem::take(&mut held.coalesced);
+            state
+                .metrics
+                .coalesced_updates
+                .fetch_add(coalesced, std::sync::atomic::Ordering::Relaxed);
+            let (latest, changes) = held.take().expect("not empty");
+            updates.take(changes.len() as f64);
+            let mut applied = false;
+            for control in changes {
+                match handle(control, &mut peer, &mut session, &state, &id, &scene).await {
+                    Ok(_) => applied = true,
+                    Err((code, message, seq)) => {
+                        if send_error(&mut socket, &code, message, seq).await.is_err() {
+                            break;
+                        }
+                    }
+                }
+            }
+            if applied {
+                // The frame reflects every message up to the latest held (a failed one changed
+                // nothing).
+                session.control_seq = latest;
+                if dirty {
+                    state
+                        .metrics
+                        .dropped_frames
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                dirty = true;
+            }
+        }
         let unacked = match peer.acked {
             Some(a) => next_frame.saturating_sub(a + 1),
             None => next_frame,
@@ -163,7 +203,16 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                 .unwrap_or_else(|e| Err(RenderError::InvalidView(format!("render failed: {e}"))))
             }));
         }
+        // Read while the read limit and the held changes leave room; otherwise wake when they do.
+        let reading = reads.ready() && held.has_room();
+        let wake = match (reading, held.is_empty()) {
+            (true, true) => None,
+            (true, false) => Some(updates.ready_at()),
+            (false, true) => Some(reads.ready_at()),
+            (false, false) => Some(updates.ready_at().min(reads.ready_at())),
+        };
         tokio::select! {
+            _ = tokio::time::sleep_until(wake.unwrap_or_else(std::time::Instant::now).into()), if wake.is_some() => {}
             _ = shutdown.changed() => {
                 // Let the frames in progress finish, then say why the session ends.
                 if let Some(task) = rendering.take() {
@@ -175,7 +224,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                 let _ = socket.send(Message::Close(Some(axum::extract::ws::CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
                 break;
             }
-            msg = tokio::time::timeout(Duration::from_secs(300), socket.recv()) => {
+            msg = tokio::time::timeout(Duration::from_secs(300), socket.recv()), if reading => {
                 let msg = match msg {
                     Err(_) => { let _ = send_error(&mut socket, "idle_timeout", "no message for 300 s".into(), None).await; break; }
                     Ok(None) | Ok(Some(Err(_))) => break,
@@ -187,14 +236,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     Message::Binary(_) => { let _ = send_error(&mut socket, "binary_not_accepted", "control messages are JSON text".into(), None).await; continue; }
                     _ => continue,
                 };
-                // Token bucket: `rate` messages a second sustained, bursts of twice that.
-                budget = (budget + last_refill.elapsed().as_secs_f64() * rate).min(2.0 * rate);
-                last_refill = std::time::Instant::now();
-                if budget < 1.0 {
-                    let _ = send_error(&mut socket, "rate_limited", format!("more than {rate} messages a second; message dropped"), None).await;
-                    continue;
-                }
-                budget -= 1.0;
+                reads.take(1.0);
                 if text.len() > state.limits.max_body_bytes {
                     let _ = send_error(&mut socket, "message_too_large", format!("{} bytes exceed {}", text.len(), state.limits.max_body_bytes), None).await;
                     continue;
@@ -204,6 +246,19 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     Err(e) => { let _ = send_error(&mut socket, if e.is_syntax() || e.is_eof() { "invalid_json" } else { "invalid_message" }, e.to_string(), None).await; continue; }
                 };
                 let changes_frame = !matches!(control, ControlMessage::Ack { .. } | ControlMessage::Hello { .. });
+                if changes_frame {
+                    if let Err((code, message, seq)) = precheck(&control, &peer, &state, &scene) {
+                        if send_error(&mut socket, &code, message, seq).await.is_err() { break; }
+                        continue;
+                    }
+                    if !held.is_empty() || !updates.ready() {
+                        // Over the update limit: held, and applied with what follows it.
+                        state.metrics.deferred_updates.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        held.push(control);
+                        continue;
+                    }
+                    updates.take(1.0);
+                }
                 match handle(control, &mut peer, &mut session, &state, &id, &scene).await {
                     Ok(reply) => {
                         if let Some(reply) = reply {
@@ -315,6 +370,44 @@ fn encode_pixels(p: RenderedPixels) -> Result<EncodedFrame, RenderError> {
 }
 
 type HandleError = (String, String, Option<u32>);
+
+/// The checks of a state change that need no session state and cost little, made when it
+/// arrives, so that a change the update limit holds back still gets its error at once: the
+/// hello comes first, a lighting delta is valid as a message of its own, a view names a camera
+/// the scene has, an output is one the server encodes. [`handle`] makes the rest when it applies
+/// the change.
+fn precheck(
+    msg: &ControlMessage,
+    peer: &Peer,
+    state: &AppState,
+    scene: &LoadedScene,
+) -> Result<(), HandleError> {
+    if !peer.greeted {
+        return Err(("hello_required".into(), "send hello first".into(), None));
+    }
+    match msg {
+        ControlMessage::UpdateLighting {
+            seq,
+            resolution,
+            changes,
+        } => SparseLighting {
+            resolution: *resolution,
+            terms: changes.clone(),
+        }
+        .validate_for(scene.file.meta.resolution)
+        .map(|_| ())
+        .map_err(|e| error_of(RenderError::Lighting(e.into()), *seq)),
+        ControlMessage::SetView { seq, view } => {
+            crate::render::resolve_camera(&scene.file, Some(view), state.limits.max_image_side)
+                .map(|_| ())
+                .map_err(|e| error_of(e, *seq))
+        }
+        ControlMessage::SetOutput { seq, output } => {
+            validate_output(output).map_err(|e| error_of(e, *seq))
+        }
+        _ => Ok(()),
+    }
+}
 
 async fn handle(
     msg: ControlMessage,
