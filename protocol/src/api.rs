@@ -342,6 +342,6 @@ pub struct ErrorBody {
     pub message: String,
     /// Extra structured details.
     #[serde(default)]
-    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<Object>))]
     pub details: serde_json::Value,
 }

@@ -15,6 +15,8 @@ struct Server {
     base: String,
     state: Arc<AppState>,
     client: reqwest::Client,
+    /// Every response a test sees through [`Server::send`] is checked against the document.
+    contract: common::contract::Contract,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<std::io::Result<()>>,
 }
@@ -45,31 +47,85 @@ async fn start_with(state: AppState) -> Server {
     let task = tokio::spawn(serve(listener, state.clone(), async {
         let _ = rx.await;
     }));
+    let client = reqwest::Client::new();
+    let doc: Value = client
+        .get(format!("{base}/v1/openapi.json"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     Server {
         base,
         state,
-        client: reqwest::Client::new(),
+        client,
+        contract: common::contract::Contract::new(doc),
         stop: Some(tx),
         task,
     }
 }
 
-impl Server {
-    async fn post(&self, path: &str, body: impl Into<reqwest::Body>) -> reqwest::Response {
-        self.client
-            .post(format!("{}{path}", self.base))
-            .header("content-type", "application/json")
-            .body(body)
-            .send()
-            .await
-            .unwrap()
+/// A response read whole and checked against the OpenAPI document, with the parts of
+/// `reqwest::Response` the tests use.
+struct Reply {
+    status: reqwest::StatusCode,
+    headers: reqwest::header::HeaderMap,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn status(&self) -> reqwest::StatusCode {
+        self.status
     }
-    async fn get(&self, path: &str) -> reqwest::Response {
-        self.client
-            .get(format!("{}{path}", self.base))
-            .send()
+    fn headers(&self) -> &reqwest::header::HeaderMap {
+        &self.headers
+    }
+    async fn json<T: serde::de::DeserializeOwned>(self) -> serde_json::Result<T> {
+        serde_json::from_slice(&self.body)
+    }
+    async fn bytes(self) -> Result<Vec<u8>, std::convert::Infallible> {
+        Ok(self.body)
+    }
+    async fn text(self) -> Result<String, std::string::FromUtf8Error> {
+        String::from_utf8(self.body)
+    }
+}
+
+impl Server {
+    async fn post(&self, path: &str, body: impl Into<reqwest::Body>) -> Reply {
+        self.send(
+            self.client
+                .post(format!("{}{path}", self.base))
+                .header("content-type", "application/json")
+                .body(body),
+        )
+        .await
+    }
+    async fn get(&self, path: &str) -> Reply {
+        self.send(self.client.get(format!("{}{path}", self.base)))
             .await
-            .unwrap()
+    }
+    /// Sends `request`, reads the whole response and checks it against the document.
+    async fn send(&self, request: reqwest::RequestBuilder) -> Reply {
+        let request = request.build().unwrap();
+        let (method, path) = (
+            request.method().to_string(),
+            request.url().path().to_string(),
+        );
+        let r = self.client.execute(request).await.unwrap();
+        let (status, headers) = (r.status(), r.headers().clone());
+        let body = r.bytes().await.unwrap().to_vec();
+        let content_type = headers
+            .get("content-type")
+            .map_or("", |v| v.to_str().unwrap());
+        self.contract
+            .check(&method, &path, status.as_u16(), content_type, &body);
+        Reply {
+            status,
+            headers,
+            body,
+        }
     }
     async fn stop(mut self) {
         self.stop.take().unwrap().send(()).unwrap();
@@ -78,7 +134,7 @@ impl Server {
 }
 
 /// Status and error code of a failed request.
-async fn error(r: reqwest::Response) -> (u16, String) {
+async fn error(r: Reply) -> (u16, String) {
     let status = r.status().as_u16();
     let body: Value = r.json().await.unwrap();
     assert!(
@@ -167,7 +223,7 @@ async fn scenes_render_and_errors() {
         )
         .unwrap()
         .bytes;
-        assert_eq!(bytes.as_ref(), expected.as_slice(), "{format:?}");
+        assert_eq!(bytes.as_slice(), expected.as_slice(), "{format:?}");
     }
     let png = s
         .post(
@@ -313,12 +369,12 @@ async fn environments_upload_and_coefficients() {
     )
     .unwrap();
     let r = s
-        .client
-        .post(format!("{}/v1/environments", s.base))
-        .body(exr.clone())
-        .send()
-        .await
-        .unwrap();
+        .send(
+            s.client
+                .post(format!("{}/v1/environments", s.base))
+                .body(exr.clone()),
+        )
+        .await;
     assert_eq!(r.status(), 200);
     let up: Value = r.json().await.unwrap();
     let id = up["id"].as_str().unwrap().to_string();
@@ -394,11 +450,18 @@ async fn environments_upload_and_coefficients() {
         error(s.get("/v1/environments/mars/coefficients").await).await,
         (404, "unknown_environment".into())
     );
-    let up = |body: Vec<u8>| {
-        s.client
-            .post(format!("{}/v1/environments", s.base))
-            .body(body)
-            .send()
+    let server = &s;
+    let up = |body: Vec<u8>| async move {
+        Ok::<_, std::convert::Infallible>(
+            server
+                .send(
+                    server
+                        .client
+                        .post(format!("{}/v1/environments", server.base))
+                        .body(body),
+                )
+                .await,
+        )
     };
     assert_eq!(
         error(up(b"GIF89a".to_vec()).await.unwrap()).await,
@@ -568,7 +631,10 @@ async fn batches_render_in_parallel_and_report_each_result() {
 async fn openapi_document_covers_every_route() {
     let s = start().await;
     let doc: Value = s.get("/v1/openapi.json").await.json().await.unwrap();
-    assert!(doc["openapi"].as_str().unwrap().starts_with('3'));
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3.1"));
+    // What code generators check first: the document is a valid OpenAPI 3.1 document.
+    let errors = common::contract::openapi_schema_errors(&doc);
+    assert!(errors.is_empty(), "{}", errors.join("\n"));
     let routes = [
         ("get", "/healthz"),
         ("get", "/readyz"),
@@ -585,6 +651,7 @@ async fn openapi_document_covers_every_route() {
         ("get", "/v1/scenes/{id}/transport-weights"),
         ("post", "/v1/admin/scenes"),
         ("delete", "/v1/admin/scenes/{id}"),
+        ("get", "/v1/openapi.json"),
     ];
     for (method, path) in routes {
         assert!(
@@ -594,7 +661,7 @@ async fn openapi_document_covers_every_route() {
     }
     assert_eq!(
         doc["paths"].as_object().unwrap().len(),
-        14,
+        15,
         "documented paths: {:?}",
         doc["paths"].as_object().unwrap().keys().collect::<Vec<_>>()
     );
@@ -642,7 +709,7 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
     let dir = std::env::temp_dir().join(format!("relight-http-triple-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let dir = &dir;
-    let exr = |r: reqwest::Response| async move {
+    let exr = |r: Reply| async move {
         assert_eq!(r.status(), 200);
         let path = dir.join("frame.exr");
         std::fs::write(&path, r.bytes().await.unwrap()).unwrap();
@@ -689,7 +756,7 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
         &s.state.limits.frame(),
     )
     .unwrap();
-    assert_eq!(bytes.as_ref(), expected.bytes.as_slice());
+    assert_eq!(bytes.as_slice(), expected.bytes.as_slice());
     let path = dir.join("glossy.exr");
     std::fs::write(&path, &bytes).unwrap();
     let glossy: Vec<f32> = relight_server::encode::read_exr(&path)
@@ -775,7 +842,7 @@ async fn environment_images_come_back_exact_or_halved() {
     let s = start().await;
     let library = &s.state.environments;
     let full = library.get("sunset").unwrap();
-    let read = |r: reqwest::Response| async move {
+    let read = |r: Reply| async move {
         assert_eq!(r.status(), 200);
         assert_eq!(r.headers()["content-type"], "application/octet-stream");
         let size = |h: &str| r.headers()[h].to_str().unwrap().parse::<u32>().unwrap();
@@ -835,6 +902,15 @@ async fn environment_images_come_back_exact_or_halved() {
     s.stop().await;
 }
 
+/// A request for the browser client's files, which the API document does not describe.
+async fn web(s: &Server, path: &str) -> reqwest::Response {
+    s.client
+        .get(format!("{}{path}", s.base))
+        .send()
+        .await
+        .unwrap()
+}
+
 /// The browser client at `/`: its index revalidated on every load, its content-hashed assets cached
 /// for a year, with their types; without a build, `/` says how to make one; the API is unchanged.
 #[tokio::test]
@@ -851,7 +927,7 @@ async fn the_browser_client_is_served_with_types_and_caching() {
     let mut state = common::plane_state(limits());
     state.web_dir = Some(dist.clone());
     let s = start_with(state).await;
-    let r = s.get("/").await;
+    let r = web(&s, "/").await;
     assert_eq!(r.status(), 200);
     assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
     assert_eq!(r.headers()["cache-control"], "no-cache");
@@ -860,7 +936,7 @@ async fn the_browser_client_is_served_with_types_and_caching() {
         ("index-abc123.js", "text/javascript"),
         ("index-abc123.css", "text/css"),
     ] {
-        let r = s.get(&format!("/assets/{path}")).await;
+        let r = web(&s, &format!("/assets/{path}")).await;
         assert_eq!(r.status(), 200, "{path}");
         assert_eq!(r.headers()["content-type"], kind);
         assert_eq!(
@@ -868,7 +944,7 @@ async fn the_browser_client_is_served_with_types_and_caching() {
             "public, max-age=31536000, immutable"
         );
     }
-    assert_eq!(s.get("/assets/missing.js").await.status(), 404);
+    assert_eq!(web(&s, "/assets/missing.js").await.status(), 404);
     assert_eq!(s.get("/assets/../index.html").await.status(), 404);
     assert_eq!(s.get("/v1/scenes").await.status(), 200);
     assert_eq!(

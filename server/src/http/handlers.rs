@@ -26,11 +26,18 @@ pub(super) async fn healthz() -> &'static str {
     "ok"
 }
 
-#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "at least one scene is loaded"), (status = 503, description = "no scene is loaded", body = ErrorBody)))]
+/// Reply of `GET /readyz` when ready.
+#[derive(serde::Serialize, utoipa::ToSchema)]
+pub(super) struct Ready {
+    /// Scenes loaded.
+    scenes: usize,
+}
+
+#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "at least one scene is loaded", body = Ready), (status = 503, description = "no scene is loaded", body = ErrorBody)))]
 pub(super) async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     let n = s.scenes.read().unwrap().len();
     if n > 0 {
-        Json(serde_json::json!({ "scenes": n })).into_response()
+        Json(Ready { scenes: n }).into_response()
     } else {
         ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -65,7 +72,7 @@ pub(super) async fn list_scenes(
     ))
 }
 
-#[utoipa::path(get, path = "/v1/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 200, body = SceneInfo), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 200, description = "the scene: modes, materials, cameras, environments", body = SceneInfo), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 pub(super) async fn get_scene(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -78,7 +85,7 @@ pub(super) async fn get_scene(
 }
 
 /// Reply of `GET /v1/scenes/{id}/transport-weights`.
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, utoipa::ToSchema)]
 pub(super) struct TransportWeights {
     /// Cubemap face resolution of the basis.
     resolution: u32,
@@ -87,7 +94,7 @@ pub(super) struct TransportWeights {
     weights: Vec<f64>,
 }
 
-#[utoipa::path(get, path = "/v1/scenes/{id}/transport-weights", params(("id" = String, Path, description = "scene id")), responses((status = 200, description = "{resolution, weights}: one weight per coefficient index, for clients that approximate lighting with transport weighting themselves"), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/scenes/{id}/transport-weights", params(("id" = String, Path, description = "scene id")), responses((status = 200, description = "one weight per coefficient index, for clients that approximate lighting with transport weighting themselves", body = TransportWeights), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 /// The weights of transport weighting for this scene (each `f32` written exactly), so that a client
 /// ranks coefficients as `lighting::approximate` does on the server.
 pub(super) async fn transport_weights(
@@ -104,7 +111,7 @@ pub(super) async fn transport_weights(
     }))
 }
 
-#[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image (PNG, JPEG or EXR); x-relight-*-ms headers carry timings", content_type = "image/png"), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/scenes/{id}/render", params(("id" = String, Path, description = "scene id")), request_body = RenderRequest, responses((status = 200, description = "the image, in the requested format; x-relight-*-ms headers carry timings", content((Vec<u8> = "image/png"), (Vec<u8> = "image/jpeg"), (Vec<u8> = "image/x-exr"))), (status = 400, description = "invalid_json, invalid_request", body = ErrorBody), (status = 404, description = "unknown_scene, unknown_environment, unknown_camera", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 422, description = "invalid lighting, view or output", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn render(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -335,15 +342,19 @@ pub(super) async fn list_environments(
 }
 
 /// Reply to an environment upload.
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, utoipa::ToSchema)]
 pub(super) struct Uploaded {
+    /// The name requests use for it.
     id: String,
+    /// Width of the lat-long map, texels.
     width: u32,
+    /// Height, texels.
     height: u32,
+    /// Texels that had a negative channel, clamped to zero.
     clamped_texels: usize,
 }
 
-#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload"), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload", body = Uploaded), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn upload_environment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -436,7 +447,7 @@ fn default_resolution() -> u32 {
     32
 }
 
-#[utoipa::path(get, path = "/v1/environments/{id}/coefficients", params(("id" = String, Path, description = "environment name"), ("terms" = Option<u32>, Query, description = "terms kept (default 200, 0 for all)"), ("weighting" = Option<String>, Query, description = "magnitude, area (default) or transport"), ("resolution" = Option<u32>, Query, description = "cubemap face resolution (default 32, or the scene's)"), ("rotation_deg" = Option<f32>, Query, description = "rotation about +Y"), ("exposure_ev" = Option<f32>, Query, description = "exposure, stops"), ("scene" = Option<String>, Query, description = "scene whose transport weights transport weighting")), responses((status = 200, body = protocol::SparseLighting), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 422, description = "unsupported_resolution, transport_weighting_needs_scene, too_many_terms", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/environments/{id}/coefficients", params(("id" = String, Path, description = "environment name"), ("terms" = Option<u32>, Query, description = "terms kept (default 200, 0 for all)"), ("weighting" = Option<String>, Query, description = "magnitude, area (default) or transport"), ("resolution" = Option<u32>, Query, description = "cubemap face resolution (default 32, or the scene's)"), ("rotation_deg" = Option<f32>, Query, description = "rotation about +Y"), ("exposure_ev" = Option<f32>, Query, description = "exposure, stops"), ("scene" = Option<String>, Query, description = "scene whose transport weights transport weighting")), responses((status = 200, description = "the sparse approximation", body = protocol::SparseLighting), (status = 400, description = "invalid_query", body = ErrorBody), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 422, description = "unsupported_resolution, transport_weighting_needs_scene, too_many_terms", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 pub(super) async fn environment_coefficients(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -583,7 +594,7 @@ struct LoadScene {
     file: String,
 }
 
-#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, description = "the scene, loaded", body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,

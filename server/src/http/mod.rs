@@ -45,7 +45,8 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
         handlers::environment_image,
         handlers::transport_weights,
         handlers::admin_load_scene,
-        handlers::admin_unload_scene
+        handlers::admin_unload_scene,
+        openapi
     ),
     components(schemas(
         RenderRequest,
@@ -58,6 +59,7 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
 )]
 pub struct ApiDoc;
 
+#[utoipa::path(get, path = "/v1/openapi.json", responses((status = 200, description = "this document (OpenAPI 3.1)", content_type = "application/json")))]
 async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(<ApiDoc as utoipa::OpenApi>::openapi())
 }

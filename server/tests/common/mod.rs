@@ -2,6 +2,8 @@
 //! loopback port. Each test binary uses a different part of it.
 #![allow(dead_code)]
 
+pub mod contract;
+
 use std::path::PathBuf;
 use std::sync::Arc;
 

@@ -1,0 +1,148 @@
+//! The API's contract: the OpenAPI document checked against the OpenAPI 3.1 schema, and real
+//! responses checked against the document.
+
+use serde_json::Value;
+
+/// The OpenAPI Initiative's schema for 3.1 documents (see `tests/data/README.md`).
+const OPENAPI_31_SCHEMA: &str = include_str!("../data/openapi-3.1-schema.json");
+
+/// Every way `doc` breaks the OpenAPI 3.1 schema, as `path: message` lines.
+pub fn openapi_schema_errors(doc: &Value) -> Vec<String> {
+    let schema: Value = serde_json::from_str(OPENAPI_31_SCHEMA).unwrap();
+    let validator = jsonschema::validator_for(&schema).expect("the OpenAPI 3.1 schema compiles");
+    validator
+        .iter_errors(doc)
+        .map(|e| format!("{}: {e}", e.instance_path()))
+        .collect()
+}
+
+/// The document's operations, to check responses against.
+pub struct Contract {
+    doc: Value,
+}
+
+impl Contract {
+    pub fn new(doc: Value) -> Self {
+        Self { doc }
+    }
+
+    /// Checks one real response: its status is documented for the operation, its content type is
+    /// one the document gives that status (and a response documented without content has an
+    /// empty body), and a JSON or NDJSON body validates against the documented schema. Panics
+    /// with what disagrees.
+    pub fn check(
+        &self,
+        method: &str,
+        url_path: &str,
+        status: u16,
+        content_type: &str,
+        body: &[u8],
+    ) {
+        let path = url_path.split('?').next().unwrap();
+        let Some((template, operation)) = self.operation(method, path) else {
+            // A route the document does not have answers 404 with an error body.
+            assert_eq!(
+                status, 404,
+                "{method} {path} is not in the OpenAPI document"
+            );
+            let error = serde_json::json!({"responses": {"404": {"description": "no such route",
+                "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}}}}});
+            return Self::check_response(
+                &self.doc,
+                &format!("{method} {path}"),
+                &error,
+                status,
+                content_type,
+                body,
+            );
+        };
+        Self::check_response(
+            &self.doc,
+            &format!("{method} {template}"),
+            operation,
+            status,
+            content_type,
+            body,
+        );
+    }
+
+    fn check_response(
+        doc: &Value,
+        operation_name: &str,
+        operation: &Value,
+        status: u16,
+        content_type: &str,
+        body: &[u8],
+    ) {
+        let what = format!("{operation_name} → {status}");
+        let response = operation["responses"]
+            .get(status.to_string())
+            .unwrap_or_else(|| panic!("{what}: status not documented"));
+        let media = content_type.split(';').next().unwrap().trim();
+        let Some(content) = response.get("content").and_then(Value::as_object) else {
+            assert!(
+                body.is_empty(),
+                "{what}: a {media} body of {} bytes, documented without content",
+                body.len()
+            );
+            return;
+        };
+        let entry = content.get(media).unwrap_or_else(|| {
+            panic!(
+                "{what}: content type {media:?}, documented {:?}",
+                content.keys().collect::<Vec<_>>()
+            )
+        });
+        let Some(schema) = entry.get("schema") else {
+            return;
+        };
+        let values: Vec<Value> = match media {
+            "application/json" => vec![serde_json::from_slice(body)
+                .unwrap_or_else(|e| panic!("{what}: body is not JSON: {e}"))],
+            "application/x-ndjson" => std::str::from_utf8(body)
+                .unwrap()
+                .lines()
+                .filter(|l| !l.is_empty())
+                .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{what}: {e}: {l}")))
+                .collect(),
+            _ => return,
+        };
+        // The schema with the document's components beside it, so that its `$ref`s resolve.
+        let mut rooted = schema.clone();
+        if let Value::Object(map) = &mut rooted {
+            map.insert("components".into(), doc["components"].clone());
+        } else {
+            panic!("{what}: schema is not an object");
+        }
+        let validator = jsonschema::validator_for(&rooted)
+            .unwrap_or_else(|e| panic!("{what}: documented schema does not compile: {e}"));
+        for value in values {
+            let errors: Vec<String> = validator
+                .iter_errors(&value)
+                .map(|e| format!("{}: {e}", e.instance_path()))
+                .collect();
+            assert!(
+                errors.is_empty(),
+                "{what}: body disagrees with the document:\n  {}\nbody: {value}",
+                errors.join("\n  ")
+            );
+        }
+    }
+
+    fn operation(&self, method: &str, path: &str) -> Option<(&str, &Value)> {
+        let segments: Vec<&str> = path.split('/').collect();
+        self.doc["paths"]
+            .as_object()?
+            .iter()
+            .find_map(|(template, item)| {
+                let pattern: Vec<&str> = template.split('/').collect();
+                let matches = pattern.len() == segments.len()
+                    && pattern
+                        .iter()
+                        .zip(&segments)
+                        .all(|(p, s)| p == s || (p.starts_with('{') && p.ends_with('}')));
+                let operation = item.get(method.to_ascii_lowercase())?;
+                matches.then_some((template.as_str(), operation))
+            })
+    }
+}
