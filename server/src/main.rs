@@ -26,6 +26,7 @@ use scenes::{load_environment, Scene};
 mod bench;
 mod client;
 mod gpu_bench;
+mod load_cli;
 mod triple_bench;
 
 #[derive(Parser)]
@@ -338,6 +339,9 @@ enum Command {
         #[command(subcommand)]
         command: client::ClientCommand,
     },
+    /// Load-test a running server: many sessions and HTTP clients, latency, fairness and the
+    /// server's CPU and memory (docs/BENCHMARKS.md, "Load").
+    Load(load_cli::LoadArgs),
     /// Benchmarks; print figures and ratios (see docs/BENCHMARKS.md).
     Bench {
         #[command(subcommand)]
@@ -578,6 +582,7 @@ fn main() -> Result<()> {
         }
         Command::Serve { serve: args } => serve(&args)?,
         Command::Client { command } => client::run(command)?,
+        Command::Load(args) => load_cli::run(args)?,
         Command::Bench { which } => bench::run(which)?,
     }
     Ok(())

@@ -1,0 +1,149 @@
+//! The load-test harness's smoke run (`relight load` at small scale), against the real server on
+//! an ephemeral loopback port: eight steady sessions for a few seconds get every edit into a frame,
+//! with no errors, fair shares and bounded latency; the disruptive clients (a flooder, a reader
+//! that stops reading) and churn leave the server serving and the others errorless.
+
+mod common;
+
+use std::sync::Arc;
+
+use load::{Config, Scenario};
+use relight_server::http::Limits;
+
+fn config(addr: &str, scenario: Scenario, sessions: usize, duration_s: f64) -> Config {
+    Config {
+        server: format!("http://{addr}"),
+        allow_host: None,
+        scene: None,
+        sessions,
+        duration_s,
+        rate_hz: 20.0,
+        ramp_up_s: 0.5,
+        scenario,
+        size: 128,
+        format: "jpeg".into(),
+        token: None,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
+    let state = common::plane_state(Limits {
+        render_workers: 2,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+
+    let steady = load::run(&config(&addr, Scenario::Steady, 8, 3.0), |_| {})
+        .await
+        .unwrap();
+    eprint!("{}", steady.table());
+    assert_eq!(steady.errors.total, 0, "{:?}", steady.errors.by_code);
+    assert_eq!(steady.edits.unreflected, 0, "every edit reaches a frame");
+    assert!(steady.edits.sent > 8 * 40, "{} edits", steady.edits.sent);
+    assert!(
+        steady.frames.fairness >= 0.9,
+        "fairness {}",
+        steady.frames.fairness
+    );
+    // Every session gets frames all along: at 20 edits a second, at least 10 frames a second.
+    assert!(steady.frames.per_session_min >= 10.0, "{:?}", steady.frames);
+    // Latency stays within a small multiple of what the server's throughput allows.
+    let bound = (1.5 * steady.queueing_bound_ms).max(250.0);
+    assert!(
+        steady.latency_ms.p99 <= bound,
+        "p99 {} ms over {bound} ms",
+        steady.latency_ms.p99
+    );
+    assert!(steady.server_usage.samples >= 2 && steady.server_usage.resident_bytes_max > 0.0);
+
+    for scenario in [Scenario::Burst, Scenario::SlowReader, Scenario::Churn] {
+        let r = load::run(&config(&addr, scenario, 4, 2.0), |_| {})
+            .await
+            .unwrap();
+        eprint!("{}", r.table());
+        assert_eq!(r.errors.total, 0, "{scenario:?}: {:?}", r.errors.by_code);
+        assert!(
+            r.frames.per_session_min > 0.0,
+            "{scenario:?}: {:?}",
+            r.frames
+        );
+    }
+    // The command line: the JSON report on standard output, the table on standard error.
+    let server = format!("http://{addr}");
+    let out = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
+            .args(["load", "--server", &server, "--sessions", "2"])
+            .args([
+                "--duration",
+                "1",
+                "--ramp-up",
+                "0",
+                "--size",
+                "64",
+                "--json",
+            ])
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (json["scenario"].as_str(), json["sessions"].as_u64()),
+        (Some("steady"), Some(2))
+    );
+    for key in ["p50", "p95", "p99", "max"] {
+        assert!(
+            json["latency_ms"][key].as_f64().is_some_and(|v| v > 0.0),
+            "{key}: {json}"
+        );
+    }
+    assert_eq!(json["errors"]["total"], 0, "{json}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("edit → frame"));
+
+    // Every session has gone, the slow reader's included.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        let text = reqwest::get(format!("http://{addr}/metrics"))
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        if text.lines().any(|l| l == "relight_sessions 0") {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "sessions still open:\n{text}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+}
+
+#[test]
+fn a_target_outside_loopback_is_refused_unless_named() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args([
+            "load",
+            "--server",
+            "http://10.20.30.40:8080",
+            "--duration",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("10.20.30.40 is not a loopback address")
+            && stderr.contains("--allow-host 10.20.30.40"),
+        "{stderr}"
+    );
+}

@@ -1,0 +1,527 @@
+//! One simulated WebSocket client: it connects, sets its view and lighting, sends edits and acks
+//! frames as its [`Behaviour`] says, and measures the time from each edit to the first frame that
+//! reflects it (the frame header's `control_seq`).
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use protocol::api::SceneInfo;
+use protocol::stream::{FrameHeader, ServerMessage};
+use protocol::Camera;
+use serde_json::{json, Value};
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+use tokio_tungstenite::tungstenite::Message;
+
+/// How a simulated client behaves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Behaviour {
+    /// Edits at a fixed rate (lighting, and the view every fifth edit on vertex scenes), acks
+    /// every frame.
+    Steady,
+    /// One edit per frame shown, and an ack for it: a browser dragging a light.
+    Interactive,
+    /// Edits as fast as its socket takes them (at most 1000 a second), acks every frame.
+    Flooder,
+    /// Reads its first frame, then never reads its socket again while it keeps editing.
+    SlowReader,
+    /// Steady, but reconnects every 0.5 to 2 s, dropping the connection without a close.
+    Churn,
+}
+
+/// What a session does and for how long.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// Its behaviour.
+    pub behaviour: Behaviour,
+    /// When it connects (ramp-up).
+    pub start: Instant,
+    /// When it stops editing; it then waits up to [`DRAIN`] for frames of its last edits.
+    pub until: Instant,
+    /// Edits a second (steady, churn, slow reader).
+    pub rate_hz: f64,
+    /// `set_mode` and the material changes to make, when the scene has the triple mode.
+    pub triple: Option<TripleMaterials>,
+    /// A seed that makes this session's edits its own.
+    pub seed: u64,
+}
+
+/// The triple mode's material swaps: `set_material` bodies to cycle through.
+#[derive(Clone, Debug)]
+pub struct TripleMaterials {
+    /// Material overrides, each a `set_material` body.
+    pub materials: Vec<Value>,
+}
+
+/// How long a session waits after its last edit for the frame that reflects it.
+pub const DRAIN: Duration = Duration::from_secs(3);
+
+/// What one session measured.
+#[derive(Clone, Debug, Default)]
+pub struct Outcome {
+    /// Frames received before the session stopped editing.
+    pub frames: u64,
+    /// Time it was connected and editing, seconds.
+    pub active_s: f64,
+    /// Edit → first frame reflecting it, microseconds, for every edit that got one.
+    pub latencies_us: Vec<u64>,
+    /// Edits sent.
+    pub edits: u64,
+    /// Edits no frame reflected by the end of the drain.
+    pub unreflected: u64,
+    /// Errors by code: the server's `error` messages, and the harness's own (`connect_failed`,
+    /// `welcome_timeout`, `connection_closed`, `send_failed`, `send_timeout`).
+    pub errors: BTreeMap<String, u64>,
+    /// Connections made (more than one for churn).
+    pub connections: u64,
+    /// The server's time on the frames received, from their headers, microseconds summed.
+    pub server_time: FrameTime,
+    /// Frame bytes received (headers included).
+    pub bytes: u64,
+}
+
+/// Where a frame's time went on the server, summed over frames (microseconds), from the frame
+/// headers: lighting (projecting and approximating environments), evaluation, rasterization and
+/// encoding.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct FrameTime {
+    /// Frames summed.
+    pub frames: u64,
+    /// Lighting, µs.
+    pub lighting_us: u64,
+    /// Evaluation, µs.
+    pub evaluate_us: u64,
+    /// Rasterization, µs.
+    pub rasterize_us: u64,
+    /// Encoding, µs.
+    pub encode_us: u64,
+}
+
+impl FrameTime {
+    fn add(&mut self, h: &FrameHeader) {
+        self.frames += 1;
+        self.lighting_us += u64::from(h.lighting_us);
+        self.evaluate_us += u64::from(h.evaluate_us);
+        self.rasterize_us += u64::from(h.rasterize_us);
+        self.encode_us += u64::from(h.encode_us);
+    }
+
+    /// Sums two.
+    pub fn merge(&mut self, other: &FrameTime) {
+        self.frames += other.frames;
+        self.lighting_us += other.lighting_us;
+        self.evaluate_us += other.evaluate_us;
+        self.rasterize_us += other.rasterize_us;
+        self.encode_us += other.encode_us;
+    }
+}
+
+/// Counters the progress line reads while sessions run.
+#[derive(Debug, Default)]
+pub struct Live {
+    /// Frames received, all sessions.
+    pub frames: AtomicU64,
+    /// Errors, all sessions.
+    pub errors: AtomicU64,
+    /// Sessions connected now.
+    pub connected: AtomicU64,
+}
+
+/// What every session needs to know about the server and the scene.
+#[derive(Clone, Debug)]
+pub struct Target {
+    /// `ws://host:port/v1/scenes/{id}/stream`.
+    pub stream_url: String,
+    /// The scene.
+    pub scene: SceneInfo,
+    /// API key.
+    pub token: Option<String>,
+    /// Frame side, pixels (vertex scenes).
+    pub size: u32,
+    /// `set_output` body.
+    pub output: Value,
+}
+
+/// Runs a session to its plan's end.
+pub async fn run(target: Arc<Target>, plan: Plan, live: Arc<Live>) -> Outcome {
+    tokio::time::sleep_until(plan.start).await;
+    let mut out = Outcome::default();
+    let mut edits = Edits::new(&target.scene, plan.seed);
+    let began = Instant::now();
+    if plan.behaviour == Behaviour::Churn {
+        let mut rng = plan.seed | 1;
+        while Instant::now() < plan.until {
+            let life = Duration::from_millis(500 + next(&mut rng) % 1500);
+            let end = (Instant::now() + life).min(plan.until);
+            connection(&target, &plan, end, &mut edits, &mut out, &live, false).await;
+        }
+    } else {
+        connection(
+            &target, &plan, plan.until, &mut edits, &mut out, &live, true,
+        )
+        .await;
+    }
+    out.active_s = (plan.until.min(Instant::now()) - began).as_secs_f64();
+    out
+}
+
+fn count(out: &mut Outcome, live: &Live, code: &str) {
+    *out.errors.entry(code.to_string()).or_default() += 1;
+    live.errors.fetch_add(1, Ordering::Relaxed);
+}
+
+/// What the writer half does next.
+enum Command {
+    Edit,
+    Ack(u32),
+    Stop,
+}
+
+/// One connection: set-up, then edits until `until`, then the drain. With `close` false the
+/// connection is dropped without a close handshake (churn).
+async fn connection(
+    target: &Target,
+    plan: &Plan,
+    until: Instant,
+    edits: &mut Edits,
+    out: &mut Outcome,
+    live: &Live,
+    close: bool,
+) {
+    let connect = tokio::time::timeout(
+        Duration::from_secs(10),
+        tokio_tungstenite::connect_async(&target.stream_url),
+    );
+    let mut ws = match connect.await {
+        Ok(Ok((ws, _))) => ws,
+        _ => {
+            count(out, live, "connect_failed");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            return;
+        }
+    };
+    out.connections += 1;
+    let hello = json!({"type": "hello", "protocol_version": protocol::PROTOCOL_VERSION, "token": target.token});
+    if ws
+        .send(Message::Text(hello.to_string().into()))
+        .await
+        .is_err()
+    {
+        count(out, live, "send_failed");
+        return;
+    }
+    let welcome = tokio::time::timeout(Duration::from_secs(10), async {
+        while let Some(Ok(m)) = ws.next().await {
+            if let Message::Text(t) = m {
+                return serde_json::from_str::<ServerMessage>(&t).ok();
+            }
+        }
+        None
+    });
+    match welcome.await {
+        Ok(Some(ServerMessage::Welcome { .. })) => {}
+        Ok(Some(ServerMessage::Error { code, .. })) => return count(out, live, &code),
+        _ => return count(out, live, "welcome_timeout"),
+    }
+    live.connected.fetch_add(1, Ordering::Relaxed);
+    let (mut sink, mut stream) = ws.split();
+
+    // The session's state, then its edits. Sequence numbers restart per connection.
+    let mut seq = 0u32;
+    let mut set_up = vec![json!({"type": "set_output", "seq": 0, "output": target.output})];
+    if target.scene.receiver_kind == "vertices" {
+        set_up.push(json!({"type": "set_view", "seq": 0, "view": edits.view(target.size)}));
+    }
+    if let Some(triple) = &plan.triple {
+        set_up.push(json!({"type": "set_mode", "seq": 0, "mode": "triple"}));
+        set_up.push(json!({"type": "set_material", "seq": 0, "material": triple.materials[0]}));
+    }
+    set_up.push(json!({"type": "set_lighting", "seq": 0, "lighting": edits.environment()}));
+    for mut m in set_up {
+        seq += 1;
+        m["seq"] = seq.into();
+        if sink
+            .send(Message::Text(m.to_string().into()))
+            .await
+            .is_err()
+        {
+            count(out, live, "send_failed");
+            live.connected.fetch_sub(1, Ordering::Relaxed);
+            return;
+        }
+    }
+    let set_up_seq = seq;
+
+    // Edits sent and not yet reflected by a frame, oldest first.
+    let sent: Arc<Mutex<VecDeque<(u32, Instant)>>> = Arc::default();
+    let (tx, mut rx) = mpsc::unbounded_channel::<Command>();
+    let behaviour = plan.behaviour;
+    let drain_end = until + DRAIN;
+
+    // The reader: frames, acks, latencies, errors.
+    let reader = {
+        let (sent, tx) = (sent.clone(), tx.clone());
+        async move {
+            let mut r = ReaderOutcome::default();
+            let mut shown_set_up = false;
+            loop {
+                let now = Instant::now();
+                if (now >= until && sent.lock().unwrap().is_empty() && shown_set_up)
+                    || now >= drain_end
+                {
+                    break;
+                }
+                if behaviour == Behaviour::SlowReader && shown_set_up {
+                    // Stops reading: the server may send at most its frames in flight.
+                    tokio::time::sleep_until(until).await;
+                    break;
+                }
+                // Wake at the end of editing to see whether anything is still awaited.
+                let deadline = if now < until { until } else { drain_end };
+                let msg = match tokio::time::timeout_at(deadline, stream.next()).await {
+                    Err(_) => continue,
+                    Ok(None) | Ok(Some(Err(_))) => {
+                        if Instant::now() < until {
+                            r.errors.push("connection_closed".into());
+                        }
+                        break;
+                    }
+                    Ok(Some(Ok(m))) => m,
+                };
+                match msg {
+                    Message::Binary(b) => {
+                        let Ok((h, _)) = FrameHeader::decode(&b) else {
+                            r.errors.push("bad_frame".into());
+                            continue;
+                        };
+                        let now = Instant::now();
+                        r.server_time.add(&h);
+                        r.bytes += b.len() as u64;
+                        if now < until {
+                            r.frames += 1;
+                            live.frames.fetch_add(1, Ordering::Relaxed);
+                        }
+                        shown_set_up |= h.control_seq >= set_up_seq;
+                        {
+                            let mut sent = sent.lock().unwrap();
+                            while sent.front().is_some_and(|&(s, _)| s <= h.control_seq) {
+                                let (_, at) = sent.pop_front().unwrap();
+                                r.latencies_us.push((now - at).as_micros() as u64);
+                            }
+                        }
+                        let _ = tx.send(Command::Ack(h.frame));
+                        if behaviour == Behaviour::Interactive && shown_set_up {
+                            let _ = tx.send(Command::Edit);
+                        }
+                    }
+                    Message::Text(t) => match serde_json::from_str::<ServerMessage>(&t) {
+                        Ok(ServerMessage::Error { code, .. }) => r.errors.push(code),
+                        Ok(_) => {}
+                        Err(_) => r.errors.push("bad_message".into()),
+                    },
+                    Message::Close(_) => {
+                        if Instant::now() < until {
+                            r.errors.push("connection_closed".into());
+                        }
+                        break;
+                    }
+                    _ => {}
+                }
+            }
+            let _ = tx.send(Command::Stop);
+            r
+        }
+    };
+
+    // The writer: edits on its clock (or on the reader's word), acks, and the close.
+    let writer = async {
+        let period = match behaviour {
+            Behaviour::Flooder => Duration::from_millis(1),
+            Behaviour::Interactive => Duration::from_secs(3600),
+            _ => Duration::from_secs_f64(1.0 / plan.rate_hz.max(0.1)),
+        };
+        let mut ticker = tokio::time::interval(period);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        ticker.tick().await;
+        let mut sent_edits = 0u64;
+        let mut failure = None;
+        if behaviour == Behaviour::Interactive {
+            let _ = tx.send(Command::Edit);
+        }
+        loop {
+            let command = tokio::select! {
+                _ = ticker.tick(), if Instant::now() < until && behaviour != Behaviour::Interactive => Command::Edit,
+                c = rx.recv() => c.unwrap_or(Command::Stop),
+            };
+            let message = match command {
+                Command::Stop => break,
+                Command::Ack(frame) => json!({"type": "ack", "frame": frame}),
+                Command::Edit => {
+                    if Instant::now() >= until {
+                        continue;
+                    }
+                    seq += 1;
+                    sent_edits += 1;
+                    sent.lock().unwrap().push_back((seq, Instant::now()));
+                    edits.next(seq, sent_edits, target, plan)
+                }
+            };
+            let send = sink.send(Message::Text(message.to_string().into()));
+            match tokio::time::timeout_at(drain_end, send).await {
+                Ok(Ok(())) => {}
+                Ok(Err(_)) => {
+                    failure = Some("send_failed");
+                    break;
+                }
+                Err(_) => {
+                    // Only a client that stopped reading may fill its socket.
+                    if behaviour != Behaviour::SlowReader {
+                        failure = Some("send_timeout");
+                    }
+                    break;
+                }
+            }
+        }
+        if close {
+            let _ = tokio::time::timeout(Duration::from_secs(1), sink.close()).await;
+        }
+        (sent_edits, failure, sink)
+    };
+    let (r, (sent_edits, failure, sink)) = tokio::join!(reader, writer);
+    // Dropping both halves drops the TCP connection (without a close handshake for churn).
+    drop(sink);
+    live.connected.fetch_sub(1, Ordering::Relaxed);
+    out.frames += r.frames;
+    out.server_time.merge(&r.server_time);
+    out.bytes += r.bytes;
+    out.edits += sent_edits;
+    out.latencies_us.extend(r.latencies_us);
+    if behaviour != Behaviour::SlowReader && close {
+        out.unreflected += sent.lock().unwrap().len() as u64;
+    }
+    for code in r.errors.iter().map(String::as_str).chain(failure) {
+        count(out, live, code);
+    }
+}
+
+#[derive(Default)]
+struct ReaderOutcome {
+    server_time: FrameTime,
+    bytes: u64,
+    frames: u64,
+    latencies_us: Vec<u64>,
+    errors: Vec<String>,
+}
+
+/// A 64-bit linear congruential step (Knuth's MMIX constants), for reproducible edits.
+fn next(state: &mut u64) -> u64 {
+    *state = state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    *state >> 33
+}
+
+/// The edits a session makes: a small bright light moving over the cubemap (the coefficients
+/// it sets, and zeros for the ones it set last time), and now and then an orbit of the camera or
+/// a material swap.
+struct Edits {
+    rng: u64,
+    resolution: u32,
+    coefficients: u32,
+    previous: Vec<u32>,
+    camera: Option<Camera>,
+    environment: String,
+    angle: f32,
+}
+
+/// Coefficients each lighting edit sets.
+const TERMS_PER_EDIT: usize = 16;
+
+impl Edits {
+    fn new(scene: &SceneInfo, seed: u64) -> Self {
+        let camera = scene
+            .default_camera
+            .as_ref()
+            .and_then(|c| scene.cameras.get(c))
+            .or_else(|| scene.cameras.values().next())
+            .cloned();
+        let environment = scene
+            .default_environment
+            .clone()
+            .or_else(|| scene.environments.first().cloned())
+            .unwrap_or_default();
+        Self {
+            rng: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+            resolution: scene.basis_resolution,
+            coefficients: 6 * scene.basis_resolution * scene.basis_resolution,
+            previous: Vec::new(),
+            camera,
+            environment,
+            angle: 0.0,
+        }
+    }
+
+    fn environment(&self) -> Value {
+        json!({"kind": "environment", "name": self.environment, "terms": 200})
+    }
+
+    /// The scene's default camera orbited by the current angle about its target's vertical, at
+    /// `size`² (the aspect of the preset kept on the longer side).
+    fn view(&self, size: u32) -> Value {
+        let Some(c) = &self.camera else {
+            return json!({"kind": "preset", "name": "default"});
+        };
+        let (s, co) = self.angle.sin_cos();
+        let d = [c.origin[0] - c.target[0], c.origin[2] - c.target[2]];
+        let origin = [
+            c.target[0] + co * d[0] + s * d[1],
+            c.origin[1],
+            c.target[2] - s * d[0] + co * d[1],
+        ];
+        let (width, height) = if c.width >= c.height {
+            (size, (size * c.height / c.width.max(1)).max(1))
+        } else {
+            ((size * c.width / c.height.max(1)).max(1), size)
+        };
+        json!({"kind": "camera", "camera": {
+            "origin": origin, "target": c.target, "up": c.up, "fov_x_deg": c.fov_x_deg,
+            "width": width, "height": height}})
+    }
+
+    /// Edit number `n` (1, 2, …) with sequence number `seq`.
+    fn next(&mut self, seq: u32, n: u64, target: &Target, plan: &Plan) -> Value {
+        if let Some(triple) = &plan.triple {
+            if n.is_multiple_of(10) {
+                let m = &triple.materials[(n / 10) as usize % triple.materials.len()];
+                return json!({"type": "set_material", "seq": seq, "material": m});
+            }
+        }
+        if n.is_multiple_of(5) && target.scene.receiver_kind == "vertices" && self.camera.is_some()
+        {
+            self.angle += 0.05;
+            return json!({"type": "set_view", "seq": seq, "view": self.view(target.size)});
+        }
+        let new: Vec<u32> = (0..TERMS_PER_EDIT)
+            .map(|_| (next(&mut self.rng) % self.coefficients as u64) as u32)
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let mut changes: Vec<Value> = self
+            .previous
+            .iter()
+            .filter(|i| !new.contains(i))
+            .map(|i| json!({"index": i, "rgb": [0.0, 0.0, 0.0]}))
+            .collect();
+        let v = 0.05 + (next(&mut self.rng) % 100) as f32 * 0.001;
+        changes.extend(
+            new.iter()
+                .map(|i| json!({"index": i, "rgb": [v, v * 0.9, v * 0.8]})),
+        );
+        self.previous = new;
+        json!({"type": "update_lighting", "seq": seq, "resolution": self.resolution, "changes": changes})
+    }
+}
