@@ -92,7 +92,12 @@ pub struct AppState {
     pub families: FamilyLibrary,
     /// Limits.
     pub limits: Limits,
-    pub(crate) workers: Semaphore,
+    /// The worker pool: a permit per render or encode running (`Limits::render_workers`).
+    pub(crate) workers: Arc<Semaphore>,
+    /// Sessions line up here for their next render, so that at most one session render waits for
+    /// a worker at a time: the frames already rendered (waiting to be encoded) go first, and a
+    /// session takes its state when its turn comes, not when it joined the line.
+    pub(crate) session_render_turns: Arc<Semaphore>,
     pub(crate) metrics: Metrics,
     /// API keys; `None` accepts every request (loopback only).
     pub auth: Option<Auth>,
@@ -116,7 +121,8 @@ impl AppState {
             environments,
             families: FamilyLibrary::default(),
             limits,
-            workers: Semaphore::new(limits.render_workers.max(1)),
+            workers: Arc::new(Semaphore::new(limits.render_workers.max(1))),
+            session_render_turns: Arc::new(Semaphore::new(1)),
             metrics: Metrics::default(),
             auth: None,
             allowed_origins: Vec::new(),

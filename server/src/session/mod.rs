@@ -90,6 +90,11 @@ struct EncodedFrame {
     format: protocol::api::ImageFormat,
 }
 
+/// A session's wait for a worker: its place in the line of session renders, then the permit.
+type RenderTurn = std::pin::Pin<
+    Box<dyn std::future::Future<Output = Option<tokio::sync::OwnedSemaphorePermit>> + Send>,
+>;
+
 /// Runs one session until the client closes it or the server shuts down.
 pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene: Arc<LoadedScene>) {
     let max_in_flight = state.limits.max_in_flight.max(1);
@@ -115,6 +120,8 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     // Two stages, so that one frame encodes while the next renders (on the GPU, evaluation and
     // readback are then busy while the CPU encodes): `rendering` -> `pending` -> `encoding` -> sent.
     let mut rendering: Option<tokio::task::JoinHandle<Result<RenderedPixels, RenderError>>> = None;
+    // A worker permit on its way for the next render (see `AppState::session_render_turns`).
+    let mut turn: Option<RenderTurn> = None;
     let mut pending: Option<RenderedPixels> = None;
     let mut encoding: Option<tokio::task::JoinHandle<Result<EncodedFrame, RenderError>>> = None;
     state.sessions_changed(1);
@@ -184,23 +191,13 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             && rendering.is_none()
             && pending.is_none()
             && in_flight < max_in_flight
+            && turn.is_none()
         {
-            dirty = false;
-            let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
-            session.lighting_time = Duration::ZERO;
-            rendering = Some(tokio::spawn(async move {
-                let _permit = st
-                    .workers
-                    .acquire()
-                    .await
-                    .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
-                let limits = st.limits.frame();
-                let environments = st.clone();
-                tokio::task::spawn_blocking(move || {
-                    render_snapshot(&sc, &snapshot, &environments.environments, &limits)
-                })
-                .await
-                .unwrap_or_else(|e| Err(RenderError::InvalidView(format!("render failed: {e}"))))
+            // Join the line for a worker; the state is taken when the turn comes.
+            let (turns, workers) = (state.session_render_turns.clone(), state.workers.clone());
+            turn = Some(Box::pin(async move {
+                let _line = turns.acquire_owned().await.ok()?;
+                workers.acquire_owned().await.ok()
             }));
         }
         // Read while the read limit and the held changes leave room; otherwise wake when they do.
@@ -212,6 +209,19 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             (false, false) => Some(updates.ready_at().min(reads.ready_at())),
         };
         tokio::select! {
+            permit = async { turn.as_mut().unwrap().await }, if turn.is_some() => {
+                turn = None;
+                // `None`: the pool is closed, the server is going down.
+                if let Some(permit) = permit {
+                    dirty = false;
+                    let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
+                    session.lighting_time = Duration::ZERO;
+                    rendering = Some(tokio::task::spawn_blocking(move || {
+                        let _permit = permit;
+                        render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
+                    }));
+                }
+            }
             _ = tokio::time::sleep_until(wake.unwrap_or_else(std::time::Instant::now).into()), if wake.is_some() => {}
             _ = shutdown.changed() => {
                 // Let the frames in progress finish, then say why the session ends.
