@@ -116,8 +116,11 @@ pub fn run(args: LoadArgs) -> Result<()> {
     }
     if let Some(path) = &args.plot {
         let title = format!(
-            "relight load --scenario {:?}, {} Hz edits, {}² {}",
-            args.scenario, args.rate, args.size, args.format
+            "relight load --scenario {}, {} Hz edits, {}² {}",
+            args.scenario.name(),
+            args.rate,
+            args.size,
+            args.format
         );
         std::fs::write(path, load::plot::sweep_svg(&reports, &title))
             .with_context(|| format!("writing {}", path.display()))?;

@@ -33,7 +33,7 @@ use session::{Behaviour, Live, Plan, Target, TripleMaterials};
 
 /// What the simulated clients do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "kebab-case")]
 pub enum Scenario {
     /// Many light users: every session edits at `rate` and acks every frame.
     Steady,
@@ -352,4 +352,18 @@ async fn list_scenes(
         return Err(fail(format!("HTTP {}", r.status())));
     }
     r.json().await.map_err(|e| fail(e.to_string()))
+}
+
+impl Scenario {
+    /// Its name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Steady => "steady",
+            Scenario::Interactive => "interactive",
+            Scenario::Burst => "burst",
+            Scenario::SlowReader => "slow-reader",
+            Scenario::Churn => "churn",
+            Scenario::Mixed => "mixed",
+        }
+    }
 }

@@ -91,11 +91,12 @@ pub fn sweep_svg(reports: &[Report], title: &str) -> String {
         top + ph / 2.0
     );
     type Value = fn(&Report) -> f64;
-    let series: [(&str, &str, Value, bool); 4] = [
+    let series: [(&str, &str, Value, bool); 5] = [
         ("p50", "#1b9e77", |r| r.latency_ms.p50, false),
         ("p95", "#d95f02", |r| r.latency_ms.p95, false),
         ("p99", "#7570b3", |r| r.latency_ms.p99, false),
-        ("frames/s", "#666", |r| r.frames.per_second, true),
+        ("queueing bound", "#e7298a", |r| r.queueing_bound_ms, false),
+        ("frames/s (right)", "#666", |r| r.frames.per_second, true),
     ];
     for (i, (name, colour, value, fps)) in series.iter().enumerate() {
         let points: Vec<String> = reports
@@ -147,7 +148,7 @@ mod tests {
     use crate::session::Behaviour;
 
     #[test]
-    fn a_sweep_plots_four_series_with_a_point_per_run() {
+    fn a_sweep_plots_five_series_with_a_point_per_run() {
         let reports: Vec<Report> = [1usize, 8, 32]
             .iter()
             .map(|&n| {
@@ -165,8 +166,8 @@ mod tests {
         let svg = sweep_svg(&reports, "a <title> & more");
         assert!(svg.starts_with("<svg") && svg.ends_with("</svg>\n"));
         assert!(svg.contains("a &lt;title&gt; &amp; more"));
-        assert_eq!(svg.matches("<polyline").count(), 4);
-        assert_eq!(svg.matches("<circle").count(), 12);
+        assert_eq!(svg.matches("<polyline").count(), 5);
+        assert_eq!(svg.matches("<circle").count(), 15);
         for polyline in svg.lines().filter(|l| l.starts_with("<polyline")) {
             let points = polyline.split('"').nth(1).unwrap();
             assert_eq!(points.split(' ').count(), 3, "{polyline}");

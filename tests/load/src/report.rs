@@ -282,8 +282,8 @@ impl Report {
         let mib = |b: f64| b / (1024.0 * 1024.0);
         let _ = writeln!(
             t,
-            "relight load: {:?}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits, {}² {}",
-            self.scenario,
+            "relight load: {}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits, {}² {}",
+            self.scenario.name(),
             self.sessions,
             self.scenes.join(", "),
             self.duration_s,

@@ -18,7 +18,7 @@ use tokio_tungstenite::tungstenite::Message;
 
 /// How a simulated client behaves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "kebab-case")]
 pub enum Behaviour {
     /// Edits at a fixed rate (lighting, and the view every fifth edit on vertex scenes), acks
     /// every frame.
@@ -192,9 +192,11 @@ async fn connection(
     live: &Live,
     close: bool,
 ) {
+    // Nagle's algorithm off, as browsers send: otherwise an ack and the edit after it wait for
+    // the server's delayed TCP ack (about 40 ms on Linux).
     let connect = tokio::time::timeout(
         Duration::from_secs(10),
-        tokio_tungstenite::connect_async(&target.stream_url),
+        tokio_tungstenite::connect_async_with_config(&target.stream_url, None, true),
     );
     let mut ws = match connect.await {
         Ok(Ok((ws, _))) => ws,

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The load harness's full scenarios against a running server (default: the demo's, started with
+# `scripts/demo.sh`), for docs/BENCHMARKS.md ("Load"). Writes each report as JSON under
+# target/load/ and the sweep's plot to docs/load-steady.svg. About four minutes.
+#   scripts/load-bench.sh [SERVER_URL]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+server="${1:-http://127.0.0.1:8080}"
+out=target/load
+mkdir -p "$out"
+cargo build --release -p relight-server --quiet
+relight=target/release/relight
+run() {
+    local name="$1"
+    shift
+    echo "== $name"
+    "$relight" load --server "$server" --json "$@" >"$out/$name.json" 2>"$out/$name.txt"
+    grep -v '^\[' "$out/$name.txt" | tr '\r' '\n' | grep -v '^\[' || true
+}
+run sweep-steady --sweep 1,8,32,128 --duration 15 --ramp-up 2 --plot docs/load-steady.svg
+run burst-8 --scenario burst --sessions 8 --duration 15 --ramp-up 2
+run slow-reader-8 --scenario slow-reader --sessions 8 --duration 15 --ramp-up 2
+run churn-8 --scenario churn --sessions 8 --duration 15 --ramp-up 2
+run interactive-1 --scenario interactive --sessions 1 --duration 15 --ramp-up 0
+run interactive-2 --scenario interactive --sessions 2 --duration 15 --ramp-up 1
+run mixed-8 --scenario mixed --sessions 8 --duration 15 --ramp-up 2
+run steady-32-60s --sessions 32 --duration 60 --ramp-up 2
