@@ -605,3 +605,49 @@ fn triple_mode_bakes_renders_and_swaps_materials_from_the_cli() {
     assert_eq!(state.scenes.read().unwrap()["plane"].modes(), ["wavelet"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A bake killed midway (SIGKILL, no chance to clean up) leaves the previous transport file as it
+/// was, byte for byte and loadable, and no temporary file beside it: the bake writes only once it
+/// has everything, to a temporary file that it renames into place.
+#[test]
+fn a_bake_killed_midway_leaves_the_previous_file_intact() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-killed-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let transport = dir.join("scenes/plane.rlt");
+    let scene = baked_plane(&dir, &transport);
+    let before = std::fs::read(&transport).unwrap();
+    // Pixel receivers at 6×32² with 16 rays a texel: seconds of work, killed after one.
+    let mut bake = Command::new(env!("CARGO_BIN_EXE_relight"))
+        .args([
+            "bake",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--receivers",
+            "pixels",
+        ])
+        .args(["--resolution", "32", "--samples", "16"])
+        .args(["--out", transport.to_str().unwrap()])
+        .env("RUST_LOG", "error")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    assert!(
+        bake.try_wait().unwrap().is_none(),
+        "the bake finished within a second: make it slower so the kill lands midway"
+    );
+    bake.kill().unwrap();
+    bake.wait().unwrap();
+    assert!(
+        std::fs::read(&transport).unwrap() == before,
+        "the previous file changed"
+    );
+    scenes::transport::TransportFile::read(&transport).expect("the previous file still loads");
+    let names: Vec<String> = std::fs::read_dir(transport.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["plane.rlt"], "nothing else beside the file");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

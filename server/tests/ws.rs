@@ -315,6 +315,37 @@ async fn an_interactive_client_over_the_update_limit_loses_nothing() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clients_gone_mid_frame_free_their_sessions_within_a_second() {
+    let state = common::plane_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    // Five clients ask for a frame and vanish while it renders, without a close handshake.
+    for seq in 1..=5u32 {
+        let mut ws = connect(&url).await;
+        hello(&mut ws).await;
+        send(&mut ws, json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "sunset", "terms": 300}})).await;
+        drop(ws);
+    }
+    let gone = std::time::Instant::now();
+    while metric(&addr, "relight_sessions").await != 0 {
+        assert!(
+            gone.elapsed() < Duration::from_secs(1),
+            "sessions still open a second later"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // The server serves the next client as before.
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(&mut ws, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "environment", "name": "sunset", "terms": 300}})).await;
+    assert_eq!(expect_frame(&mut ws).await.0.control_seq, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unknown_scene_is_refused_before_upgrade() {
     let url = start().await.replace("/plane/", "/nope/");
     let err = tokio_tungstenite::connect_async(&url).await.unwrap_err();
