@@ -74,10 +74,40 @@ pub fn decode_environment(bytes: &[u8], name: &str) -> Result<LoadedEnvironment,
         path: name.to_string(),
         message,
     };
+    let shape_err = |(width, height): (u32, u32)| EnvironmentError::Shape {
+        path: name.to_string(),
+        width,
+        height,
+    };
+    // The size is checked from the file's header before any texel is decoded: a forged size must
+    // not make the decoder allocate (found by fuzz/, environment: 100 GB for a 2 KB upload).
     let (width, height, mut texels) = match EnvironmentFormat::sniff(bytes) {
-        Some(EnvironmentFormat::Exr) => decode_exr(bytes).map_err(decode_err)?,
+        Some(EnvironmentFormat::Exr) => {
+            let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+                .map_err(|e| decode_err(e.to_string()))?;
+            for header in &meta.headers {
+                let size = header.layer_size;
+                let size = (
+                    u32::try_from(size.width()).unwrap_or(u32::MAX),
+                    u32::try_from(size.height()).unwrap_or(u32::MAX),
+                );
+                if !is_lat_long_shape(size.0, size.1) {
+                    return Err(shape_err(size));
+                }
+            }
+            decode_exr(bytes).map_err(decode_err)?
+        }
         Some(EnvironmentFormat::Hdr) => {
-            let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Hdr)
+            let mut reader = image::ImageReader::with_format(
+                std::io::Cursor::new(bytes),
+                image::ImageFormat::Hdr,
+            );
+            let mut limits = image::Limits::default();
+            limits.max_image_width = Some(2 * MAX_ENVIRONMENT_HEIGHT);
+            limits.max_image_height = Some(MAX_ENVIRONMENT_HEIGHT);
+            reader.limits(limits);
+            let img = reader
+                .decode()
                 .map_err(|e| decode_err(e.to_string()))?
                 .into_rgb32f();
             let (w, h) = img.dimensions();
@@ -86,12 +116,8 @@ pub fn decode_environment(bytes: &[u8], name: &str) -> Result<LoadedEnvironment,
         }
         None => return Err(EnvironmentError::Format(name.to_string())),
     };
-    if width != 2 * height || !(4..=8192).contains(&height) {
-        return Err(EnvironmentError::Shape {
-            path: name.to_string(),
-            width,
-            height,
-        });
+    if !is_lat_long_shape(width, height) {
+        return Err(shape_err((width, height)));
     }
     let mut clamped_texels = 0;
     for (i, t) in texels.iter_mut().enumerate() {
@@ -124,6 +150,15 @@ pub fn decode_environment(bytes: &[u8], name: &str) -> Result<LoadedEnvironment,
         },
         clamped_texels,
     })
+}
+
+/// The tallest environment accepted, texels (and twice that wide).
+pub const MAX_ENVIRONMENT_HEIGHT: u32 = 8192;
+
+/// Whether `width × height` is a lat-long map the service takes: twice as wide as tall, 4 to
+/// [`MAX_ENVIRONMENT_HEIGHT`] texels tall.
+fn is_lat_long_shape(width: u32, height: u32) -> bool {
+    (4..=MAX_ENVIRONMENT_HEIGHT).contains(&height) && width == 2 * height
 }
 
 type Decoded = (u32, u32, Vec<[f32; 3]>);
