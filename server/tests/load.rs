@@ -147,3 +147,53 @@ fn a_target_outside_loopback_is_refused_unless_named() {
         "{stderr}"
     );
 }
+
+/// The server restarted under load: every session notices, reconnects with backoff, sends its
+/// state again and gets frames from the new server.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_reconnect_and_resume_when_the_server_restarts() {
+    let limits = Limits {
+        render_workers: 2,
+        ..Limits::default()
+    };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let first = tokio::spawn(relight_server::http::serve(
+        listener,
+        Arc::new(common::plane_state(limits)),
+        async {
+            let _ = stopped.await;
+        },
+    ));
+    let cfg = config(&addr.to_string(), Scenario::Steady, 4, 4.0);
+    let harness = tokio::spawn(async move { load::run(&cfg, |_| {}).await });
+    tokio::time::sleep(std::time::Duration::from_millis(1800)).await;
+    stop.send(()).unwrap();
+    first.await.unwrap().unwrap();
+    // Down for a moment, then a new server on the same address.
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let listener = tokio::net::TcpListener::bind(addr).await.unwrap();
+    tokio::spawn(relight_server::http::serve(
+        listener,
+        Arc::new(common::plane_state(limits)),
+        std::future::pending(),
+    ));
+    let report = harness.await.unwrap().unwrap();
+    eprint!("{}", report.table());
+    let steady = &report.groups["steady"];
+    // Each session connected again once (after a refused try or two while the server was down).
+    assert_eq!(steady.connections, 8, "{steady:?}");
+    assert!(steady.reconnects >= 4, "{steady:?}");
+    // Only the restart's own errors: sessions closed by the shutdown, connects refused while down.
+    for code in report.errors.by_code.keys() {
+        assert!(
+            matches!(code.as_str(), "connection_closed" | "connect_failed"),
+            "{:?}",
+            report.errors.by_code
+        );
+    }
+    // Frames came at the full rate on both sides of the restart: 20 edits a second for about 3.7 s
+    // of the 4.5 s run.
+    assert!(report.frames.per_session_min >= 14.0, "{:?}", report.frames);
+}

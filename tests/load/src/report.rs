@@ -110,6 +110,8 @@ pub struct Group {
     pub sessions: usize,
     /// Connections they made.
     pub connections: u64,
+    /// Tries to connect again after a connection was lost before the end.
+    pub reconnects: u64,
     /// Frames a second, all of them.
     pub frames_per_second: f64,
     /// Their latency.
@@ -241,6 +243,7 @@ impl Report {
             let g = groups.entry(name.clone()).or_default();
             g.sessions += 1;
             g.connections += o.connections;
+            g.reconnects += o.reconnects;
             g.edits += o.edits;
             if o.active_s > 0.0 {
                 g.frames_per_second += o.frames as f64 / o.active_s;
@@ -313,8 +316,8 @@ impl Report {
         for (name, g) in &self.groups {
             let _ = writeln!(
                 t,
-                "  {name:<13} {} sessions, {} connections, {:.1} frames/s, p99 {:.1} ms",
-                g.sessions, g.connections, g.frames_per_second, g.latency_ms.p99
+                "  {name:<13} {} sessions, {} connections ({} tries to reconnect), {:.1} frames/s, p99 {:.1} ms",
+                g.sessions, g.connections, g.reconnects, g.frames_per_second, g.latency_ms.p99
             );
         }
         if let Some(h) = &self.http {

@@ -76,8 +76,10 @@ pub struct Outcome {
     /// Errors by code: the server's `error` messages, and the harness's own (`connect_failed`,
     /// `welcome_timeout`, `connection_closed`, `send_failed`, `send_timeout`).
     pub errors: BTreeMap<String, u64>,
-    /// Connections made (more than one for churn).
+    /// Connections made (more than one for churn, or after a reconnection).
     pub connections: u64,
+    /// Tries to connect again after losing the connection before the end (refused ones included).
+    pub reconnects: u64,
     /// The server's time on the frames received, from their headers, microseconds summed.
     pub server_time: FrameTime,
     /// Frame bytes received (headers included).
@@ -160,10 +162,22 @@ pub async fn run(target: Arc<Target>, plan: Plan, live: Arc<Live>) -> Outcome {
             connection(&target, &plan, end, &mut edits, &mut out, &live, false).await;
         }
     } else {
-        connection(
-            &target, &plan, plan.until, &mut edits, &mut out, &live, true,
-        )
-        .await;
+        // A connection lost before the end (the server restarted, a proxy dropped it) is
+        // reconnected with backoff, and the session resumes: it sends its whole state again.
+        let mut backoff = Duration::from_millis(100);
+        loop {
+            connection(
+                &target, &plan, plan.until, &mut edits, &mut out, &live, true,
+            )
+            .await;
+            if Instant::now() >= plan.until || plan.behaviour == Behaviour::SlowReader {
+                break;
+            }
+            out.reconnects += 1;
+            tokio::time::sleep(backoff.min(plan.until.saturating_duration_since(Instant::now())))
+                .await;
+            backoff = (backoff * 2).min(Duration::from_secs(2));
+        }
     }
     out.active_s = (plan.until.min(Instant::now()) - began).as_secs_f64();
     out
