@@ -211,26 +211,14 @@ pub fn render_request(bytes: &[u8]) -> bool {
 fn render_request_checks(req: &RenderRequest) -> bool {
     let state = state();
     let scene = state.scenes.read().unwrap()["plane"].clone();
-    let mode = match scene.frame_mode(
-        req.mode.as_deref(),
-        req.material.as_ref(),
-        &state.families,
-        None,
-    ) {
-        Ok(mode) => mode,
-        // The corpus scene has no triple file: the triple request stops here.
-        Err(_) => return req.mode.is_some(),
-    };
-    render_encoded(
-        &scene,
-        &mode,
-        &req.lighting,
-        req.view.as_ref(),
-        &req.output,
-        &state.environments,
-        &LIMITS,
-    )
-    .is_ok()
+    let rendered =
+        server::render::render_request(&scene, req, &state.families, &state.environments, &LIMITS);
+    // The corpus scene has no triple file: a triple request ends at its mode.
+    rendered.is_ok()
+        || matches!(
+            rendered,
+            Err(server::render::RenderError::ModeNotBaked { .. })
+        )
 }
 
 /// A binary frame header: a decoded header encodes back to the bytes it came from (version 2),

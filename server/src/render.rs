@@ -913,6 +913,28 @@ pub struct EncodedFrame {
     pub timings: Timings,
 }
 
+/// A whole render request (`POST /v1/scenes/{id}/render`, a batch item) on `scene`: its mode and
+/// material resolved, then rendered and encoded. Blocking: the first use of a BRDF family reads or
+/// builds its tables.
+pub fn render_request(
+    scene: &LoadedScene,
+    req: &protocol::api::RenderRequest,
+    families: &FamilyLibrary,
+    environments: &EnvironmentLibrary,
+    limits: &FrameLimits,
+) -> Result<EncodedFrame, RenderError> {
+    let mode = scene.frame_mode(req.mode.as_deref(), req.material.as_ref(), families, None)?;
+    render_encoded(
+        scene,
+        &mode,
+        &req.lighting,
+        req.view.as_ref(),
+        &req.output,
+        environments,
+        limits,
+    )
+}
+
 /// The whole pipeline: lighting, frame and encoded image bytes.
 pub fn render_encoded(
     scene: &LoadedScene,

@@ -109,19 +109,10 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
 
     // Every session has gone, the slow reader's included.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
-    loop {
-        let text = reqwest::get(format!("http://{addr}/metrics"))
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
-        if text.lines().any(|l| l == "relight_sessions 0") {
-            break;
-        }
+    while common::metric(&addr, "relight_sessions").await != 0 {
         assert!(
             std::time::Instant::now() < deadline,
-            "sessions still open:\n{text}"
+            "sessions still open 5 s later"
         );
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
     }

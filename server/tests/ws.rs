@@ -203,19 +203,6 @@ async fn bursts_coalesce_and_frames_in_flight_are_bounded() {
     assert_eq!(h.control_seq, 1);
 }
 
-/// A metric's value from `/metrics`.
-async fn metric(addr: &str, name: &str) -> u64 {
-    let text = reqwest::get(format!("http://{addr}/metrics"))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-        .unwrap_or_else(|| panic!("no {name} in /metrics"))
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interactive_client_over_the_update_limit_loses_nothing() {
     // 5 updates a second (bursts of 10). The client does what a browser dragging a light does:
@@ -243,7 +230,7 @@ async fn an_interactive_client_over_the_update_limit_loses_nothing() {
     let (h, _) = expect_frame(&mut ws).await;
     assert_eq!(h.control_seq, 1);
     assert_eq!(
-        metric(&addr, "relight_session_updates_deferred_total").await,
+        common::metric(&addr, "relight_session_updates_deferred_total").await,
         0
     );
     send(&mut ws, json!({"type": "ack", "frame": h.frame})).await;
@@ -296,8 +283,8 @@ async fn an_interactive_client_over_the_update_limit_loses_nothing() {
             },
         }
     }
-    let deferred = metric(&addr, "relight_session_updates_deferred_total").await;
-    let coalesced = metric(&addr, "relight_session_updates_coalesced_total").await;
+    let deferred = common::metric(&addr, "relight_session_updates_deferred_total").await;
+    let coalesced = common::metric(&addr, "relight_session_updates_coalesced_total").await;
     assert!(
         deferred > 0 && coalesced > 0,
         "the limit held {deferred} edits and merged {coalesced}"
@@ -331,7 +318,7 @@ async fn clients_gone_mid_frame_free_their_sessions_within_a_second() {
         drop(ws);
     }
     let gone = std::time::Instant::now();
-    while metric(&addr, "relight_sessions").await != 0 {
+    while common::metric(&addr, "relight_sessions").await != 0 {
         assert!(
             gone.elapsed() < Duration::from_secs(1),
             "sessions still open a second later"

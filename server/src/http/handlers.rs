@@ -16,7 +16,7 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
 use scenes::transport::TransportFile;
 
 use crate::auth::{bearer, Scope};
-use crate::render::{render_encoded, LoadedScene, RenderError};
+use crate::render::{render_request, LoadedScene, RenderError};
 
 use super::body::{parse_json, LimitedBody, RequestBody, UploadBody};
 use super::{ApiError, AppState};
@@ -157,19 +157,10 @@ async fn render_one(
     let state = s.clone();
     let format = req.output.format;
     let frame = tokio::task::spawn_blocking(move || {
-        // Blocking: the first use of a BRDF family reads or builds its tables.
-        let mode = scene.frame_mode(
-            req.mode.as_deref(),
-            req.material.as_ref(),
-            &state.families,
-            None,
-        )?;
-        render_encoded(
+        render_request(
             &scene,
-            &mode,
-            &req.lighting,
-            req.view.as_ref(),
-            &req.output,
+            &req,
+            &state.families,
             &state.environments,
             &state.limits.frame(),
         )

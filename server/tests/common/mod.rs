@@ -168,3 +168,16 @@ pub async fn spawn_stoppable(
     }));
     (addr, tx, task)
 }
+
+/// A metric's value from the `/metrics` of the server at `addr` (`host:port`).
+pub async fn metric(addr: &str, name: &str) -> u64 {
+    let text = reqwest::get(format!("http://{addr}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in /metrics"))
+}
