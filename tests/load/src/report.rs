@@ -148,16 +148,7 @@ impl Report {
             .filter(|(b, _)| !matches!(b, Behaviour::Flooder | Behaviour::SlowReader))
             .map(|(_, o)| o)
             .collect();
-        let rates: Vec<f64> = measured
-            .iter()
-            .map(|o| {
-                if o.active_s > 0.0 {
-                    o.frames as f64 / o.active_s
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let rates: Vec<f64> = measured.iter().map(|o| o.per_second(o.frames)).collect();
         let total: u64 = measured.iter().map(|o| o.frames).sum();
         let per_second: f64 = rates.iter().sum();
         let frames = Frames {
@@ -193,16 +184,7 @@ impl Report {
             rasterize: mean(time.rasterize_us),
             encode: mean(time.encode_us),
         };
-        let bytes_per_second = measured
-            .iter()
-            .map(|o| {
-                if o.active_s > 0.0 {
-                    o.bytes as f64 / o.active_s
-                } else {
-                    0.0
-                }
-            })
-            .sum();
+        let bytes_per_second = measured.iter().map(|o| o.per_second(o.bytes)).sum();
         let mut errors = Errors::default();
         let mut add = |code: &str, n: u64| {
             errors.total += n;
@@ -245,9 +227,7 @@ impl Report {
             g.connections += o.connections;
             g.reconnects += o.reconnects;
             g.edits += o.edits;
-            if o.active_s > 0.0 {
-                g.frames_per_second += o.frames as f64 / o.active_s;
-            }
+            g.frames_per_second += o.per_second(o.frames);
             latencies.entry(name).or_default().extend(&o.latencies_us);
         }
         for (name, l) in latencies {

@@ -86,6 +86,17 @@ pub struct Outcome {
     pub bytes: u64,
 }
 
+impl Outcome {
+    /// `count` over the time the session was active, a second (0 for a session never active).
+    pub fn per_second(&self, count: u64) -> f64 {
+        if self.active_s > 0.0 {
+            count as f64 / self.active_s
+        } else {
+            0.0
+        }
+    }
+}
+
 /// Where a frame's time went on the server, summed over frames (microseconds), from the frame
 /// headers: lighting (projecting and approximating environments), evaluation, rasterization and
 /// encoding.
