@@ -385,7 +385,8 @@ type HandleError = (String, String, Option<u32>);
 /// arrives, so that a change the update limit holds back still gets its error at once: the
 /// hello comes first, a lighting delta is valid as a message of its own, a view names a camera
 /// the scene has, an output is one the server encodes. [`handle`] makes the rest when it applies
-/// the change.
+/// the change. Every state change passes here before [`handle`], held or not, so `handle` does
+/// not repeat these checks.
 fn precheck(
     msg: &ControlMessage,
     peer: &Peer,
@@ -485,21 +486,11 @@ async fn handle(
             session.control_seq = seq;
             Ok(None)
         }
-        ControlMessage::UpdateLighting {
-            seq,
-            resolution,
-            changes,
-        } => {
-            // Validate the delta as a message of its own (range, finiteness, duplicates), then apply.
-            let delta = SparseLighting {
-                resolution,
-                terms: changes,
-            };
-            delta
-                .validate_for(scene.file.meta.resolution)
-                .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+        ControlMessage::UpdateLighting { seq, changes, .. } => {
+            // `precheck` validated the delta as a message of its own (resolution, range,
+            // finiteness, duplicates); what is left is the whole lighting's size.
             let mut next = session.lighting.clone();
-            for t in &delta.terms {
+            for t in &changes {
                 if t.rgb == [0.0; 3] {
                     next.remove(&t.index);
                 } else {
@@ -523,14 +514,13 @@ async fn handle(
             Ok(None)
         }
         ControlMessage::SetView { seq, view } => {
-            crate::render::resolve_camera(&scene.file, Some(&view), state.limits.max_image_side)
-                .map_err(|e| error_of(e, seq))?;
+            // `precheck` resolved the camera.
             session.view = Some(view);
             session.control_seq = seq;
             Ok(None)
         }
         ControlMessage::SetOutput { seq, output } => {
-            validate_output(&output).map_err(|e| error_of(e, seq))?;
+            // `precheck` validated the output.
             session.output = output;
             session.control_seq = seq;
             Ok(None)

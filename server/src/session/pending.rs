@@ -128,8 +128,9 @@ impl Pending {
                         1
                     }
                     slot => {
-                        // A delta for another resolution fails as the messages would have, on
-                        // apply; the newer one is what the client meant last.
+                        // The first delta held. (Every held delta was checked against the
+                        // scene's resolution on arrival, so they all name the same one; were it
+                        // otherwise, the newer would be what the client meant last.)
                         let replaced = u64::from(slot.is_some());
                         let mut held = BTreeMap::new();
                         merge(&mut held, &changes);
