@@ -176,10 +176,15 @@ async fn sessions_reconnect_and_resume_when_the_server_restarts() {
     // Each session connected again once (after a refused try or two while the server was down).
     assert_eq!(steady.connections, 8, "{steady:?}");
     assert!(steady.reconnects >= 4, "{steady:?}");
-    // Only the restart's own errors: sessions closed by the shutdown, connects refused while down.
+    // Only the restart's own errors: sessions closed by the shutdown, an edit written to a
+    // connection the shutdown had just closed (on a loaded machine the write can come first),
+    // connects refused while down.
     for code in report.errors.by_code.keys() {
         assert!(
-            matches!(code.as_str(), "connection_closed" | "connect_failed"),
+            matches!(
+                code.as_str(),
+                "connection_closed" | "send_failed" | "connect_failed"
+            ),
             "{:?}",
             report.errors.by_code
         );
