@@ -611,13 +611,17 @@ impl TransportFile {
 
 /// The kinds of file that share the container (magic, version, JSON header, payload, CRC-32), by
 /// magic: how a reader names a file of another kind in its error.
-const KINDS: [([u8; 8], &str); 3] = [
+const KINDS: [([u8; 8], &str); 4] = [
     (TransportFile::MAGIC, "a wavelet-mode transport file"),
     (
         crate::triple::file::TripleTransportFile::MAGIC,
         "a triple-product transport file",
     ),
     (crate::brdf::family::FamilyFile::MAGIC, "a BRDF family file"),
+    (
+        crate::shard::PartFile::MAGIC,
+        "a part of a sharded bake (merge the parts with `relight merge`)",
+    ),
 ];
 
 /// Frames a header and payload: magic, version, header length, header, payload, CRC-32 of all that.

@@ -661,19 +661,26 @@ struct TracedRows {
     tints: Vec<[f32; 3]>,
     /// Rays traced.
     rays: u64,
+    /// Of those, the rays of the vertex pre-pass that pixel receivers with interreflection need
+    /// whatever their range (0 otherwise).
+    shared_rays: u64,
     /// Whether indirect rows were emitted (see [`bakes_coloured_interreflection`]).
     coloured: bool,
     /// Pixel receivers: the fraction of each pixel's camera rays that hit a surface.
     coverage: Option<Vec<f32>>,
 }
 
-/// Computes every receiver's texel-domain rows (direct plus `bounces` of interreflection) and hands
-/// them to `sinks`.
+/// Computes the texel-domain rows (direct plus `bounces` of interreflection) of the receivers in
+/// `receivers` and hands them to `sinks` (by global receiver index). Each receiver's rows depend
+/// only on the seed and its index, so any range gives the rows a whole bake gives its receivers;
+/// vertex receivers with interreflection need every vertex's direct rows and take the whole range
+/// only ([`bake_range`] refuses others).
 fn trace_rows(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,
     layout: CubemapLayout,
+    receivers: std::ops::Range<usize>,
     progress: &ProgressBar,
     sinks: &RowSinks,
 ) -> TracedRows {
@@ -705,9 +712,9 @@ fn trace_rows(
 
     match spec {
         ReceiverSpec::Vertices => {
-            progress.set_length(mesh.positions.len() as u64);
+            progress.set_length(receivers.len() as u64);
             if !gather {
-                (0..mesh.positions.len()).into_par_iter().for_each_init(
+                receivers.clone().into_par_iter().for_each_init(
                     || vec![0f32; texels],
                     |row, v| {
                         let mut rng = receiver_rng(settings.seed, 1, v);
@@ -739,15 +746,16 @@ fn trace_rows(
                 }
             }
             TracedRows {
-                tints: vertex_tints,
+                tints: vertex_tints[receivers].to_vec(),
                 rays: ctx.rays.load(Ordering::Relaxed),
+                shared_rays: 0,
                 coloured,
                 coverage: None,
             }
         }
         ReceiverSpec::Pixels(camera) => {
             let frame = camera.frame();
-            let n = (camera.width * camera.height) as usize;
+            let n = receivers.len();
             // Per channel (one when grey): the light leaving every vertex, bounces − 1 deep.
             let vertex_light: Vec<Vec<f32>> = if gather {
                 progress.set_length((n + mesh.positions.len()) as u64);
@@ -764,8 +772,9 @@ fn trace_rows(
                 progress.set_length(n as u64);
                 Vec::new()
             };
+            let shared_rays = ctx.rays.load(Ordering::Relaxed);
             let tint_of = |mat: u16| split_colour(scene.materials[mat as usize].1.tint()).1;
-            let per_pixel: Vec<([f32; 3], f32)> = (0..n)
+            let per_pixel: Vec<([f32; 3], f32)> = receivers
                 .into_par_iter()
                 .map_init(
                     || (vec![0f32; texels], vec![0f32; texels]),
@@ -803,6 +812,7 @@ fn trace_rows(
             TracedRows {
                 tints,
                 rays: ctx.rays.load(Ordering::Relaxed),
+                shared_rays,
                 coloured,
                 coverage: Some(coverage),
             }
@@ -833,6 +843,7 @@ pub fn bake_texel_rows(
         spec,
         settings,
         layout,
+        0..count,
         &ProgressBar::hidden(),
         &RowSinks {
             direct: &|r, row| *rows[r].lock().unwrap() = row.to_vec(),
@@ -859,13 +870,13 @@ pub fn compress_row(layout: CubemapLayout, row: &[f32], truncation: Truncation) 
     truncation.apply(&haar::forward_cubemap(layout, row))
 }
 
-/// Bakes a scene's transport for `spec` into a complete transport file.
-pub fn bake(
+/// Checks that a bake of `spec` with `settings` can run (settings in range, the camera valid, the
+/// interreflection pre-pass within the memory available) and returns its basis.
+pub fn check_bake(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,
-    progress: &ProgressBar,
-) -> Result<TransportFile, BakeError> {
+) -> Result<CubemapLayout, BakeError> {
     let layout = settings.validate()?;
     if let ReceiverSpec::Pixels(c) = spec {
         c.validate(4096).map_err(BakeError::Settings)?;
@@ -879,6 +890,17 @@ pub fn bake(
             texels: layout.texel_count(),
         });
     }
+    Ok(layout)
+}
+
+/// Bakes a scene's transport for `spec` into a complete transport file.
+pub fn bake(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    progress: &ProgressBar,
+) -> Result<TransportFile, BakeError> {
+    let layout = check_bake(scene, spec, settings)?;
     let start = Instant::now();
     if let (ReceiverSpec::Vertices, Some(budget)) = (spec, settings.adaptive_vertices) {
         let refined = refine::bake_refined(scene, settings, layout, budget, progress)?;
@@ -908,13 +930,144 @@ pub fn bake(
         });
     }
     let count = spec.receiver_count(scene);
+    let rows = bake_range(scene, spec, settings, 0..count, progress)?;
+    let rays = rows.rays;
+    let geometry = match spec {
+        ReceiverSpec::Vertices => vertex_geometry(scene),
+        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
+            camera: *camera,
+            coverage: Vec::new(),
+        },
+    };
+    Ok(rows.assemble(meta(scene, spec, settings, count, start, rays), geometry))
+}
+
+/// The scene's own vertices as receiver geometry.
+pub(crate) fn vertex_geometry(scene: &Scene) -> ReceiverGeometry {
+    ReceiverGeometry::Vertices {
+        positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+        normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+        triangles: scene.mesh.triangles.clone(),
+    }
+}
+
+/// A receiver's kept Haar coefficients of scalar transport, ascending by index.
+pub type SparseRow = Vec<(u32, f32)>;
+
+/// A receiver's kept Haar coefficients of RGB transport, ascending by index.
+pub type SparseRgbRow = Vec<(u32, [f32; 3])>;
+
+/// The truncated Haar rows of a range of receivers, before they are cut into blocks and quantized
+/// (which depend on every receiver of a block): what a whole bake and a shard of one both produce.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RangeRows {
+    /// Per receiver: the scalar transport's kept coefficients, ascending.
+    pub rows: Vec<SparseRow>,
+    /// Per receiver: the RGB bounced light's kept coefficients, when the bake has an indirect
+    /// matrix ([`bakes_coloured_interreflection`]).
+    pub indirect: Option<Vec<SparseRgbRow>>,
+    /// Per receiver: the tint.
+    pub tints: Vec<[f32; 3]>,
+    /// Pixel receivers: per pixel, the fraction of its camera rays that hit a surface.
+    pub coverage: Option<Vec<f32>>,
+    /// Rays traced for these receivers, and for the vertex pre-pass when there is one.
+    pub rays: u64,
+    /// Of `rays`, the vertex pre-pass's: pixel receivers with interreflection trace it whatever
+    /// their range, so a merge counts it once.
+    pub shared_rays: u64,
+}
+
+impl RangeRows {
+    /// The transport file of every receiver's rows: blocks and quantization as `meta.bake` says.
+    /// `geometry`'s pixel coverage is replaced by the rows' own.
+    pub fn assemble(self, meta: TransportMeta, geometry: ReceiverGeometry) -> TransportFile {
+        let layout = CubemapLayout::new(meta.resolution).expect("validated settings");
+        let settings = &meta.bake;
+        let transport = SparseTransport::from_rows(
+            layout,
+            &self.rows,
+            settings.block_size,
+            settings.quantization,
+        );
+        drop(self.rows);
+        let indirect = self.indirect.map(|rgb| {
+            SparseTransport::from_rows(layout, &rgb, settings.block_size, settings.quantization)
+        });
+        let geometry = match geometry {
+            ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
+                camera,
+                coverage: self
+                    .coverage
+                    .expect("pixel receivers report their coverage"),
+            },
+            vertices => vertices,
+        };
+        TransportFile {
+            meta,
+            geometry,
+            tints: self.tints,
+            transport,
+            indirect,
+        }
+    }
+}
+
+/// Whether a bake of `spec` with `settings` can be cut into receiver ranges baked apart: not with
+/// adaptive refinement (whose new vertices depend on every neighbour's transport), and not for
+/// vertex receivers with interreflection (whose gather needs every vertex's direct rows, so each
+/// range would redo the whole bake). Pixel receivers with interreflection can: each range repeats
+/// the vertex pre-pass (a vertex bake, small beside the pixels').
+pub fn check_shardable(spec: &ReceiverSpec, settings: &BakeSettings) -> Result<(), BakeError> {
+    if settings.adaptive_vertices.is_some() && *spec == ReceiverSpec::Vertices {
+        return Err(BakeError::Settings(
+            "a sharded bake cannot refine adaptively: refinement adds vertices where neighbouring \
+             vertices' transport differs, across any cut; drop --adaptive-vertices"
+                .into(),
+        ));
+    }
+    if settings.bounces > 0 && *spec == ReceiverSpec::Vertices {
+        return Err(BakeError::Settings(
+            "a sharded bake of vertex receivers bakes direct light only (bounces 0): \
+             interreflection gathers every vertex's transport, so each shard would redo the whole bake"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Bakes the rows of the receivers in `receivers` (a sub-range of the spec's) with their tints,
+/// coverage and ray count. The whole range gives the rows of [`bake`]; any partition of it into
+/// ranges gives the same rows, bit for bit (each receiver's random stream depends only on the seed
+/// and its index). Ranges other than the whole must pass [`check_shardable`]. Adaptive refinement
+/// is [`bake`]'s alone.
+pub fn bake_range(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    receivers: std::ops::Range<usize>,
+    progress: &ProgressBar,
+) -> Result<RangeRows, BakeError> {
+    let layout = check_bake(scene, spec, settings)?;
+    let count = spec.receiver_count(scene);
+    if receivers.start > receivers.end || receivers.end > count {
+        return Err(BakeError::Settings(format!(
+            "receivers {}..{} outside the scene's {count}",
+            receivers.start, receivers.end
+        )));
+    }
+    if receivers != (0..count) || settings.adaptive_vertices.is_some() {
+        check_shardable(spec, settings)?;
+    }
+    let first = receivers.start;
+    let n = receivers.len();
     let indirect_truncation = settings.indirect_truncation.unwrap_or(settings.truncation);
     type Rows = Vec<std::sync::Mutex<Vec<(u32, f32)>>>;
     let empty = |n: usize| -> Rows { (0..n).map(|_| Default::default()).collect() };
-    let (rows, indirect) = (empty(count), empty(count * 3));
+    let (rows, indirect) = (empty(n), empty(n * 3));
     let TracedRows {
         tints,
         rays,
+        shared_rays,
         coloured,
         coverage,
     } = trace_rows(
@@ -922,49 +1075,36 @@ pub fn bake(
         spec,
         settings,
         layout,
+        receivers,
         progress,
         &RowSinks {
             direct: &|r, row| {
-                *rows[r].lock().unwrap() = compress_row(layout, row, settings.truncation);
+                *rows[r - first].lock().unwrap() = compress_row(layout, row, settings.truncation);
             },
             indirect: &|r, c, row| {
-                *indirect[r * 3 + c].lock().unwrap() =
+                *indirect[(r - first) * 3 + c].lock().unwrap() =
                     compress_row(layout, row, indirect_truncation);
             },
         },
     );
     let rows: Vec<Vec<(u32, f32)>> = rows.into_iter().map(|m| m.into_inner().unwrap()).collect();
-    let transport =
-        SparseTransport::from_rows(layout, &rows, settings.block_size, settings.quantization);
-    drop(rows);
     let indirect = coloured.then(|| {
         let channels: Vec<Vec<(u32, f32)>> = indirect
             .into_iter()
             .map(|m| m.into_inner().unwrap())
             .collect();
-        let rgb: Vec<Vec<(u32, [f32; 3])>> = channels
+        channels
             .par_chunks(3)
             .map(|c| merge_channels([&c[0], &c[1], &c[2]]))
-            .collect();
-        SparseTransport::from_rows(layout, &rgb, settings.block_size, settings.quantization)
+            .collect()
     });
-    let geometry = match spec {
-        ReceiverSpec::Vertices => ReceiverGeometry::Vertices {
-            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
-            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
-            triangles: scene.mesh.triangles.clone(),
-        },
-        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
-            camera: *camera,
-            coverage: coverage.expect("pixel receivers report their coverage"),
-        },
-    };
-    Ok(TransportFile {
-        meta: meta(scene, spec, settings, count, start, rays),
-        geometry,
-        tints,
-        transport,
+    Ok(RangeRows {
+        rows,
         indirect,
+        tints,
+        coverage,
+        rays,
+        shared_rays,
     })
 }
 

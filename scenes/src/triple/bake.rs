@@ -36,7 +36,29 @@ fn trace_visibility(
     settings: &BakeSettings,
     progress: &ProgressBar,
 ) -> Result<(VisibilityRows, u64), BakeError> {
+    let vertices = scene.mesh.positions.len();
+    let (rows, rays) = visibility_range(scene, settings, 0..vertices, progress)?;
     let layout = settings.validate()?;
+    Ok((VisibilityRows::from_rows(layout, &rows), rays))
+}
+
+/// The truncated Haar rows (before quantization, which is per row) of the vertices in `vertices`,
+/// and the rays traced: any partition of the vertices into ranges gives the rows of a whole bake,
+/// bit for bit (each vertex's random stream depends only on the seed and its index).
+pub fn visibility_range(
+    scene: &Scene,
+    settings: &BakeSettings,
+    vertices: std::ops::Range<usize>,
+    progress: &ProgressBar,
+) -> Result<(Vec<crate::bake::SparseRow>, u64), BakeError> {
+    let layout = settings.validate()?;
+    let count = scene.mesh.positions.len();
+    if vertices.start > vertices.end || vertices.end > count {
+        return Err(BakeError::Settings(format!(
+            "vertices {}..{} outside the scene's {count}",
+            vertices.start, vertices.end
+        )));
+    }
     if settings.bounces > 0 {
         return Err(BakeError::Settings(
             "the triple-product mode bakes direct visibility only: bounces must be 0".into(),
@@ -63,9 +85,8 @@ fn trace_visibility(
     let mut ctx = Context::new(scene, &tracer, layout, settings);
     // The vertex "BRDF" becomes 1: factor · 1/π with factor π.
     ctx.vertex_factors = vec![std::f32::consts::PI; scene.materials.len()];
-    let vertices = scene.mesh.positions.len();
-    progress.set_length(vertices as u64);
-    let rows: Vec<Vec<(u32, f32)>> = (0..vertices)
+    progress.set_length(vertices.len() as u64);
+    let rows: Vec<Vec<(u32, f32)>> = vertices
         .into_par_iter()
         .map_init(
             || vec![0f32; layout.texel_count()],
@@ -78,7 +99,7 @@ fn trace_visibility(
         )
         .collect();
     let rays = ctx.rays.load(std::sync::atomic::Ordering::Relaxed);
-    Ok((VisibilityRows::from_rows(layout, &rows), rays))
+    Ok((rows, rays))
 }
 
 /// Bakes a scene's triple-product transport file: [`bake_visibility`] with the mesh, the vertex

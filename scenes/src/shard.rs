@@ -1,0 +1,736 @@
+//! Sharded bakes: one bake cut into contiguous ranges of receivers, each baked apart (the pods of a
+//! Kubernetes Indexed Job, or processes on one machine) into a *part file*, and merged into the
+//! transport file a single bake writes, byte for byte apart from the header's `bake_seconds` (the
+//! merged file's is the parts' sum, machine time rather than wall time).
+//!
+//! This works because the bake is deterministic per receiver (each receiver's random stream depends
+//! only on the seed and its index) and a part stores its receivers' rows *before* they are cut into
+//! blocks and quantized: a block's 16-bit scales depend on every receiver of the block, which may
+//! span parts, so the merge quantizes (the triple-product mode quantizes per row, which the merge
+//! repeats identically). Not every bake can be cut: see [`crate::bake::check_shardable`].
+//!
+//! Shard `i/n` of `R` receivers bakes receivers `⌊iR/n⌋ .. ⌊(i+1)R/n⌋`: the parts are disjoint and
+//! cover every receiver, and their sizes differ by at most one.
+//!
+//! # Part file
+//! ```text
+//! magic      8 bytes  "RLPART\0\0"
+//! version    u32      PartFile::VERSION
+//! header_len u32      bytes of the JSON header
+//! header     JSON     PartMeta: mode, shard, the part's receiver range, and the whole bake's
+//!                     TransportMeta (receivers: all of them; bake_seconds and rays: this part's)
+//! payload    arrays   geometry: vertices: positions, normals (f32 ×3), triangles (u32 ×3), vertex
+//!                     materials (u16; triple mode, else empty); pixels: the camera (JSON bytes)
+//!                     tints (f32 ×3, the part's receivers; empty in the triple mode)
+//!                     coverage (f32, the part's pixels; empty for vertices)
+//!                     rows: offsets (u64, receivers + 1), coefficient indices (u32), values (f32)
+//!                     indirect flag (u32 array of one: 0 none, 1 present), then, if present, the
+//!                     RGB rows: offsets (u64), indices (u32), values (f32 ×3, red, green, blue)
+//! checksum   u32      CRC-32 (IEEE) of every byte before it
+//! ```
+
+use std::ops::Range;
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use protocol::{Camera, CubemapLayout};
+use serde::{Deserialize, Serialize};
+
+use crate::bake::{self, BakeError, BakeSettings, RangeRows, ReceiverSpec};
+use crate::mesh::Scene;
+use crate::transport::{
+    open, put, read_file, seal, triples, write_atomic, Reader, ReceiverGeometry, ReceiverKind,
+    TransportError, TransportFile, TransportMeta,
+};
+use crate::triple::{TripleTransportFile, VisibilityRows};
+
+/// One of `count` equal parts, `index` counted from 0; written `index/count`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Shard {
+    /// Which part, `0 .. count`.
+    pub index: u32,
+    /// How many parts.
+    pub count: u32,
+}
+
+/// The most parts one bake (or one catalogue) may be cut into.
+pub const MAX_SHARDS: u32 = 4096;
+
+impl Shard {
+    /// The whole: one part of one.
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// The part of `0 .. total` this shard takes: `⌊index·total/count⌋ .. ⌊(index+1)·total/count⌋`.
+    pub fn range(self, total: usize) -> Range<usize> {
+        let at = |i: u32| (i as u128 * total as u128 / self.count as u128) as usize;
+        at(self.index)..at(self.index + 1)
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "shard {s:?}: expected INDEX/COUNT with 0 ≤ INDEX < COUNT ≤ {MAX_SHARDS}, e.g. 0/4"
+            )
+        };
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (u32, u32) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if count == 0 || count > MAX_SHARDS || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// Which transport a part belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PartMode {
+    /// A wavelet-mode transport file ([`TransportFile`]).
+    Wavelet,
+    /// A triple-product transport file ([`TripleTransportFile`]).
+    Triple,
+}
+
+impl PartMode {
+    fn name(self) -> &'static str {
+        match self {
+            PartMode::Wavelet => "wavelet",
+            PartMode::Triple => "triple",
+        }
+    }
+}
+
+/// The JSON header of a part file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PartMeta {
+    /// The mode of the transport the parts make.
+    pub mode: PartMode,
+    /// Which part.
+    pub shard: Shard,
+    /// The part's first receiver (global index).
+    pub first_receiver: u32,
+    /// The part's receivers.
+    pub receivers: u32,
+    /// Of this part's rays, those of the vertex pre-pass that every part of a pixel bake with
+    /// interreflection traces alike (0 otherwise): the merge counts them once.
+    pub shared_rays: u64,
+    /// The whole bake's header: `receivers` counts every part's; `bake_seconds` and `rays` are this
+    /// part's.
+    pub bake: TransportMeta,
+}
+
+/// One part of a sharded bake, in memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PartFile {
+    /// Header.
+    pub meta: PartMeta,
+    /// The whole bake's receiver geometry (pixel receivers: the camera; coverage is in `rows`).
+    pub geometry: ReceiverGeometry,
+    /// Triple mode: every vertex's material (indices into the header's materials); empty otherwise.
+    pub vertex_material: Vec<u16>,
+    /// The part's receivers' rows, tints (wavelet mode) and coverage (pixel receivers).
+    pub rows: RangeRows,
+}
+
+/// Bakes shard `shard` of `scene`'s transport for `spec` in `mode` (the triple mode takes vertex
+/// receivers only). Refused where [`bake::check_shardable`] refuses, and wherever a whole bake of
+/// the same settings would be.
+pub fn bake_part(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    mode: PartMode,
+    shard: Shard,
+    progress: &ProgressBar,
+) -> Result<PartFile, BakeError> {
+    bake::check_shardable(spec, settings)?;
+    let start = Instant::now();
+    let total = spec.receiver_count(scene);
+    let range = shard.range(total);
+    let (rows, vertex_material) = match mode {
+        PartMode::Wavelet => (
+            bake::bake_range(scene, spec, settings, range.clone(), progress)?,
+            Vec::new(),
+        ),
+        PartMode::Triple => {
+            if *spec != ReceiverSpec::Vertices {
+                return Err(BakeError::Settings(
+                    "the triple-product mode bakes vertex receivers only".into(),
+                ));
+            }
+            let (rows, rays) =
+                crate::triple::bake::visibility_range(scene, settings, range.clone(), progress)?;
+            (
+                RangeRows {
+                    rows,
+                    indirect: None,
+                    tints: Vec::new(),
+                    coverage: None,
+                    rays,
+                    shared_rays: 0,
+                },
+                scene.mesh.vertex_material.clone(),
+            )
+        }
+    };
+    let geometry = match spec {
+        ReceiverSpec::Vertices => bake::vertex_geometry(scene),
+        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
+            camera: *camera,
+            coverage: Vec::new(),
+        },
+    };
+    Ok(PartFile {
+        meta: PartMeta {
+            mode,
+            shard,
+            first_receiver: range.start as u32,
+            receivers: range.len() as u32,
+            shared_rays: rows.shared_rays,
+            bake: bake::meta(scene, spec, settings, total, start, rows.rays),
+        },
+        geometry,
+        vertex_material,
+        rows,
+    })
+}
+
+impl PartFile {
+    /// Magic bytes.
+    pub const MAGIC: [u8; 8] = *b"RLPART\0\0";
+    /// Format version this build writes and reads.
+    pub const VERSION: u32 = 1;
+
+    /// The receivers this part holds.
+    pub fn receiver_range(&self) -> Range<usize> {
+        let first = self.meta.first_receiver as usize;
+        first..first + self.meta.receivers as usize
+    }
+
+    /// Serializes the whole file.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.meta).expect("meta serializes");
+        let mut out = Vec::new();
+        match &self.geometry {
+            ReceiverGeometry::Vertices {
+                positions,
+                normals,
+                triangles,
+            } => {
+                put(
+                    &mut out,
+                    positions.as_flattened().iter().copied(),
+                    f32::to_le_bytes,
+                );
+                put(
+                    &mut out,
+                    normals.as_flattened().iter().copied(),
+                    f32::to_le_bytes,
+                );
+                put(
+                    &mut out,
+                    triangles.as_flattened().iter().copied(),
+                    u32::to_le_bytes,
+                );
+                put(
+                    &mut out,
+                    self.vertex_material.iter().copied(),
+                    u16::to_le_bytes,
+                );
+            }
+            ReceiverGeometry::Pixels { camera, .. } => put(
+                &mut out,
+                serde_json::to_vec(camera).unwrap().into_iter(),
+                |b: u8| [b],
+            ),
+        }
+        let rows = &self.rows;
+        put(
+            &mut out,
+            rows.tints.as_flattened().iter().copied(),
+            f32::to_le_bytes,
+        );
+        put(
+            &mut out,
+            rows.coverage.as_deref().unwrap_or(&[]).iter().copied(),
+            f32::to_le_bytes,
+        );
+        write_rows(&mut out, &rows.rows);
+        match &rows.indirect {
+            None => put(&mut out, [0u32].into_iter(), u32::to_le_bytes),
+            Some(rgb) => {
+                put(&mut out, [1u32].into_iter(), u32::to_le_bytes);
+                write_rows(&mut out, rgb);
+            }
+        }
+        seal(Self::MAGIC, Self::VERSION, &header, &out)
+    }
+
+    /// Writes atomically (a temporary file beside `path`, synced, renamed into place).
+    pub fn write(&self, path: &Path) -> Result<(), TransportError> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    /// Reads and fully validates a file.
+    pub fn read(path: &Path) -> Result<Self, TransportError> {
+        read_file(path, Self::from_bytes)
+    }
+
+    /// Parses and validates bytes; `name` is used in messages.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, TransportError> {
+        open(bytes, Self::MAGIC, Self::VERSION, name)?.parse(read_payload)
+    }
+}
+
+/// A row entry the part file stores: a coefficient index and one or three values.
+trait PartEntry: Sized + Copy {
+    const CHANNELS: usize;
+    fn index(&self) -> u32;
+    fn values(&self) -> impl Iterator<Item = f32>;
+    fn from_values(index: u32, values: &[f32]) -> Self;
+}
+
+impl PartEntry for (u32, f32) {
+    const CHANNELS: usize = 1;
+    fn index(&self) -> u32 {
+        self.0
+    }
+    fn values(&self) -> impl Iterator<Item = f32> {
+        std::iter::once(self.1)
+    }
+    fn from_values(index: u32, values: &[f32]) -> Self {
+        (index, values[0])
+    }
+}
+
+impl PartEntry for (u32, [f32; 3]) {
+    const CHANNELS: usize = 3;
+    fn index(&self) -> u32 {
+        self.0
+    }
+    fn values(&self) -> impl Iterator<Item = f32> {
+        self.1.into_iter()
+    }
+    fn from_values(index: u32, values: &[f32]) -> Self {
+        (index, [values[0], values[1], values[2]])
+    }
+}
+
+fn write_rows<E: PartEntry>(out: &mut Vec<u8>, rows: &[Vec<E>]) {
+    let offsets = std::iter::once(0u64).chain(rows.iter().scan(0u64, |at, r| {
+        *at += r.len() as u64;
+        Some(*at)
+    }));
+    put(
+        out,
+        offsets.collect::<Vec<_>>().into_iter(),
+        u64::to_le_bytes,
+    );
+    let entries: usize = rows.iter().map(Vec::len).sum();
+    put(
+        out,
+        rows.iter()
+            .flatten()
+            .map(E::index)
+            .collect::<Vec<_>>()
+            .into_iter(),
+        u32::to_le_bytes,
+    );
+    let mut values = Vec::with_capacity(entries * E::CHANNELS);
+    values.extend(rows.iter().flatten().flat_map(E::values));
+    put(out, values.into_iter(), f32::to_le_bytes);
+}
+
+fn read_rows<E: PartEntry>(
+    r: &mut Reader,
+    what: &str,
+    receivers: usize,
+    coefficients: usize,
+) -> Result<Vec<Vec<E>>, String> {
+    let offsets = r.array(&format!("{what} offsets"), u64::from_le_bytes)?;
+    let indices = r.u32s(&format!("{what} indices"))?;
+    let values = r.f32s(&format!("{what} values"))?;
+    if offsets.len() != receivers + 1
+        || offsets[0] != 0
+        || offsets.windows(2).any(|w| w[0] > w[1])
+        || offsets[receivers] != indices.len() as u64
+        || values.len() != indices.len() * E::CHANNELS
+    {
+        return Err(format!("{what}: inconsistent rows"));
+    }
+    let mut rows = Vec::with_capacity(receivers);
+    for w in offsets.windows(2) {
+        let (a, b) = (w[0] as usize, w[1] as usize);
+        let row = &indices[a..b];
+        if row.windows(2).any(|p| p[0] >= p[1]) || row.iter().any(|&i| i as usize >= coefficients) {
+            return Err(format!(
+                "{what}: coefficient indices out of order or out of range"
+            ));
+        }
+        if values[a * E::CHANNELS..b * E::CHANNELS]
+            .iter()
+            .any(|v| !v.is_finite())
+        {
+            return Err(format!("{what}: non-finite value"));
+        }
+        rows.push(
+            row.iter()
+                .enumerate()
+                .map(|(k, &i)| {
+                    let at = (a + k) * E::CHANNELS;
+                    E::from_values(i, &values[at..at + E::CHANNELS])
+                })
+                .collect(),
+        );
+    }
+    Ok(rows)
+}
+
+fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
+    let whole = &meta.bake;
+    let layout = CubemapLayout::new(whole.resolution).map_err(|e| e.to_string())?;
+    let total = whole.receivers as usize;
+    if meta.shard.count == 0
+        || meta.shard.count > MAX_SHARDS
+        || meta.shard.index >= meta.shard.count
+    {
+        return Err(format!("shard {} is not a part of a whole", meta.shard));
+    }
+    let expected = meta.shard.range(total);
+    let range = meta.first_receiver as usize..(meta.first_receiver + meta.receivers) as usize;
+    if range != expected {
+        return Err(format!(
+            "shard {} of {total} receivers holds receivers {}..{}, not {}..{}",
+            meta.shard, range.start, range.end, expected.start, expected.end
+        ));
+    }
+    let n = range.len();
+    let (geometry, vertex_material) = match whole.receiver_kind {
+        ReceiverKind::Vertices => {
+            let positions = triples(r.f32s("positions")?, "positions")?;
+            let normals = triples(r.f32s("normals")?, "normals")?;
+            let triangles = triples(r.u32s("triangles")?, "triangles")?;
+            let materials = r.array("vertex materials", u16::from_le_bytes)?;
+            if positions.len() != total || normals.len() != total {
+                return Err(format!(
+                    "{} positions and {} normals for {total} vertex receivers",
+                    positions.len(),
+                    normals.len()
+                ));
+            }
+            if triangles.iter().flatten().any(|&i| i as usize >= total) {
+                return Err("triangle index out of range".into());
+            }
+            let expected = match meta.mode {
+                PartMode::Triple => total,
+                PartMode::Wavelet => 0,
+            };
+            if materials.len() != expected
+                || materials
+                    .iter()
+                    .any(|&m| m as usize >= whole.materials.len())
+            {
+                return Err("vertex materials do not match the mode or the materials".into());
+            }
+            (
+                ReceiverGeometry::Vertices {
+                    positions,
+                    normals,
+                    triangles,
+                },
+                materials,
+            )
+        }
+        ReceiverKind::Pixels => {
+            if meta.mode == PartMode::Triple {
+                return Err("the triple-product mode has vertex receivers only".into());
+            }
+            let json = r.array("camera", |b: [u8; 1]| b[0])?;
+            let camera: Camera =
+                serde_json::from_slice(&json).map_err(|e| format!("camera: {e}"))?;
+            if (camera.width as usize) * (camera.height as usize) != total {
+                return Err(format!(
+                    "camera {}x{} for {total} pixel receivers",
+                    camera.width, camera.height
+                ));
+            }
+            (
+                ReceiverGeometry::Pixels {
+                    camera,
+                    coverage: Vec::new(),
+                },
+                Vec::new(),
+            )
+        }
+    };
+    let tints = triples(r.f32s("tints")?, "tints")?;
+    let expected_tints = match meta.mode {
+        PartMode::Wavelet => n,
+        PartMode::Triple => 0,
+    };
+    if tints.len() != expected_tints {
+        return Err(format!("{} tints for {n} receivers", tints.len()));
+    }
+    let coverage = r.f32s("coverage")?;
+    let coverage = match whole.receiver_kind {
+        ReceiverKind::Pixels => {
+            if coverage.len() != n || coverage.iter().any(|c| !(0.0..=1.0).contains(c)) {
+                return Err(format!(
+                    "{} coverage values for {n} pixels, or outside [0, 1]",
+                    coverage.len()
+                ));
+            }
+            Some(coverage)
+        }
+        ReceiverKind::Vertices if coverage.is_empty() => None,
+        ReceiverKind::Vertices => return Err("coverage for vertex receivers".into()),
+    };
+    let coefficients = layout.texel_count();
+    let rows = read_rows(r, "rows", n, coefficients)?;
+    let indirect = match r.u32s("indirect flag")?[..] {
+        [0] => None,
+        [1] if meta.mode == PartMode::Wavelet => {
+            Some(read_rows(r, "indirect rows", n, coefficients)?)
+        }
+        _ => return Err("bad indirect flag".into()),
+    };
+    let (rays, shared_rays) = (whole.rays, meta.shared_rays);
+    if shared_rays > rays {
+        return Err(format!("{shared_rays} shared rays of {rays}"));
+    }
+    Ok(PartFile {
+        meta,
+        geometry,
+        vertex_material,
+        rows: RangeRows {
+            rows,
+            indirect,
+            tints,
+            coverage,
+            rays,
+            shared_rays,
+        },
+    })
+}
+
+/// Why parts could not be merged. Every part is read and checked (checksum, structure) first.
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    /// A part could not be read, or is damaged.
+    #[error(transparent)]
+    Part(#[from] TransportError),
+    /// Nothing to merge.
+    #[error("no part files given")]
+    NoParts,
+    /// A part of another bake: another scene or version of it, other settings, mode or cut.
+    #[error("{path} is not a part of the same bake as {reference}: {what}")]
+    Foreign {
+        path: String,
+        reference: String,
+        what: String,
+    },
+    /// Two parts claim the same shard.
+    #[error("{first} and {second} are both shard {shard}")]
+    Duplicate {
+        shard: Shard,
+        first: String,
+        second: String,
+    },
+    /// Shards of the cut are not among the parts.
+    #[error("{} of {count} shards missing: {}", missing.len(), missing.iter().map(|i| format!("{i}/{count}")).collect::<Vec<_>>().join(", "))]
+    Missing { count: u32, missing: Vec<u32> },
+}
+
+/// A merged transport file of either mode.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Merged {
+    /// The wavelet mode's.
+    Wavelet(TransportFile),
+    /// The triple-product mode's.
+    Triple(TripleTransportFile),
+}
+
+impl Merged {
+    /// The header.
+    pub fn meta(&self) -> &TransportMeta {
+        match self {
+            Merged::Wavelet(f) => &f.meta,
+            Merged::Triple(f) => &f.meta,
+        }
+    }
+
+    /// Writes atomically.
+    pub fn write(&self, path: &Path) -> Result<(), TransportError> {
+        match self {
+            Merged::Wavelet(f) => f.write(path),
+            Merged::Triple(f) => f.write(path),
+        }
+    }
+}
+
+/// How `part` differs from `reference` as a part of one bake, if it does.
+fn difference(part: &PartFile, reference: &PartFile) -> Option<String> {
+    let (a, b) = (&part.meta, &reference.meta);
+    if a.bake.scene != b.bake.scene {
+        return Some(format!("scene {:?}, not {:?}", a.bake.scene, b.bake.scene));
+    }
+    if a.bake.scene_hash != b.bake.scene_hash {
+        return Some(format!(
+            "baked from another version of the scene (hash {}, not {})",
+            a.bake.scene_hash, b.bake.scene_hash
+        ));
+    }
+    if a.mode != b.mode {
+        return Some(format!("{} mode, not {}", a.mode.name(), b.mode.name()));
+    }
+    if a.bake.receiver_kind != b.bake.receiver_kind || a.bake.receivers != b.bake.receivers {
+        return Some(format!(
+            "{} {:?} receivers, not {} {:?}",
+            a.bake.receivers, a.bake.receiver_kind, b.bake.receivers, b.bake.receiver_kind
+        ));
+    }
+    if a.bake.bake != b.bake.bake {
+        return Some("baked with other settings".into());
+    }
+    if a.shard.count != b.shard.count {
+        return Some(format!(
+            "one of {} parts, not {}",
+            a.shard.count, b.shard.count
+        ));
+    }
+    let normalized = |m: &TransportMeta| TransportMeta {
+        bake_seconds: 0.0,
+        rays: 0,
+        ..m.clone()
+    };
+    if normalized(&a.bake) != normalized(&b.bake)
+        || part.geometry != reference.geometry
+        || part.vertex_material != reference.vertex_material
+        || part.rows.indirect.is_some() != reference.rows.indirect.is_some()
+        || part.meta.shared_rays != reference.meta.shared_rays
+    {
+        return Some("a different header or geometry".into());
+    }
+    None
+}
+
+/// Merges the parts of one sharded bake, given with the names their errors use, into the transport
+/// file a single bake writes: every shard of the cut exactly once, all of the same bake.
+pub fn merge(parts: Vec<(String, PartFile)>) -> Result<Merged, MergeError> {
+    let Some((reference_name, reference)) = parts.first() else {
+        return Err(MergeError::NoParts);
+    };
+    for (name, part) in &parts[1..] {
+        if let Some(what) = difference(part, reference) {
+            return Err(MergeError::Foreign {
+                path: name.clone(),
+                reference: reference_name.clone(),
+                what,
+            });
+        }
+    }
+    let count = reference.meta.shard.count;
+    let mut slots: Vec<Option<(String, PartFile)>> = (0..count).map(|_| None).collect();
+    for (name, part) in parts {
+        let slot = &mut slots[part.meta.shard.index as usize];
+        if let Some((first, _)) = slot {
+            return Err(MergeError::Duplicate {
+                shard: part.meta.shard,
+                first: first.clone(),
+                second: name,
+            });
+        }
+        *slot = Some((name, part));
+    }
+    let missing: Vec<u32> = (0..count)
+        .filter(|&i| slots[i as usize].is_none())
+        .collect();
+    if !missing.is_empty() {
+        return Err(MergeError::Missing { count, missing });
+    }
+    let parts: Vec<PartFile> = slots.into_iter().map(|s| s.unwrap().1).collect();
+    let mut meta = parts[0].meta.bake.clone();
+    meta.bake_seconds = parts.iter().map(|p| p.meta.bake.bake_seconds).sum();
+    // The vertex pre-pass every part repeated counts once: the rays a single bake traces.
+    meta.rays = parts[0].meta.shared_rays
+        + parts
+            .iter()
+            .map(|p| p.meta.bake.rays - p.meta.shared_rays)
+            .sum::<u64>();
+    let mode = parts[0].meta.mode;
+    let geometry = parts[0].geometry.clone();
+    let vertex_material = parts[0].vertex_material.clone();
+    let coloured = parts[0].rows.indirect.is_some();
+    let pixels = matches!(geometry, ReceiverGeometry::Pixels { .. });
+    let mut all = RangeRows {
+        rows: Vec::with_capacity(meta.receivers as usize),
+        indirect: coloured.then(Vec::new),
+        tints: Vec::new(),
+        coverage: pixels.then(Vec::new),
+        rays: meta.rays,
+        shared_rays: 0,
+    };
+    for part in parts {
+        let r = part.rows;
+        all.rows.extend(r.rows);
+        all.tints.extend(r.tints);
+        if let (Some(out), Some(rgb)) = (&mut all.indirect, r.indirect) {
+            out.extend(rgb);
+        }
+        if let (Some(out), Some(c)) = (&mut all.coverage, r.coverage) {
+            out.extend(c);
+        }
+    }
+    Ok(match mode {
+        PartMode::Wavelet => Merged::Wavelet(all.assemble(meta, geometry)),
+        PartMode::Triple => {
+            let layout = CubemapLayout::new(meta.resolution).expect("checked on read");
+            let ReceiverGeometry::Vertices {
+                positions,
+                normals,
+                triangles,
+            } = geometry
+            else {
+                unreachable!("triple parts are checked to hold vertices")
+            };
+            Merged::Triple(TripleTransportFile {
+                meta,
+                positions,
+                normals,
+                triangles,
+                vertex_material,
+                visibility: VisibilityRows::from_rows(layout, &all.rows),
+            })
+        }
+    })
+}
+
+/// Reads every part file and merges them ([`merge`]).
+pub fn merge_files(paths: &[impl AsRef<Path>]) -> Result<Merged, MergeError> {
+    let parts = paths
+        .iter()
+        .map(|p| {
+            let p = p.as_ref();
+            Ok((p.display().to_string(), PartFile::read(p)?))
+        })
+        .collect::<Result<Vec<_>, TransportError>>()?;
+    merge(parts)
+}
+
+#[cfg(test)]
+mod tests;

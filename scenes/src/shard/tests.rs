@@ -1,0 +1,318 @@
+use super::*;
+use crate::manifest::SceneManifest;
+use crate::transport::Quantization;
+
+/// A coloured floor under a small grey roof: shadows, and coloured light bouncing.
+const FLOOR_AND_ROOF: &str = r#"
+name = "floor-and-roof"
+[[objects]]
+name = "floor"
+plane = { size = 4.0, subdivisions = 10 }
+material = "red"
+[[objects]]
+name = "roof"
+plane = { size = 0.6 }
+translation = [0.0, 0.1, 0.0]
+material = "grey"
+[materials.red]
+type = "lambertian"
+albedo = [0.8, 0.3, 0.2]
+[materials.grey]
+type = "lambertian"
+albedo = [0.5, 0.5, 0.5]
+"#;
+
+fn scene() -> Scene {
+    let manifest =
+        SceneManifest::parse(FLOOR_AND_ROOF, std::path::PathBuf::from("."), "t").unwrap();
+    Scene::from_manifest(manifest).unwrap()
+}
+
+/// Small blocks, so that blocks (and their 16-bit scales) straddle the parts' boundaries.
+fn settings() -> BakeSettings {
+    BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        pixel_samples: 2,
+        block_size: 40,
+        ..BakeSettings::default()
+    }
+}
+
+fn camera() -> Camera {
+    Camera {
+        origin: [0.3, 2.0, 3.0],
+        target: [0.0, 0.0, 0.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 50.0,
+        width: 23,
+        height: 11,
+    }
+}
+
+/// Asserts two files' bytes are equal, naming the first difference (not printing megabytes).
+fn assert_same_bytes(a: &[u8], b: &[u8], what: &str) {
+    let first = a.iter().zip(b).position(|(x, y)| x != y);
+    assert!(
+        first.is_none() && a.len() == b.len(),
+        "{what}: {} and {} bytes, first difference at {first:?}",
+        a.len(),
+        b.len()
+    );
+}
+
+/// Bakes `count` parts, each through its file's bytes, and merges them.
+fn sharded(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    mode: PartMode,
+    count: u32,
+) -> Merged {
+    let parts = (0..count)
+        .map(|index| {
+            let shard = Shard { index, count };
+            let part =
+                bake_part(scene, spec, settings, mode, shard, &ProgressBar::hidden()).unwrap();
+            let bytes = part.to_bytes();
+            let read = PartFile::from_bytes(&bytes, "part").unwrap();
+            assert_eq!(read, part, "part {shard} round trip");
+            (format!("part-{index}"), read)
+        })
+        .collect();
+    merge(parts).unwrap()
+}
+
+#[test]
+fn shards_partition_the_receivers_evenly() {
+    for total in 0..60 {
+        for count in 1..12 {
+            let ranges: Vec<_> = (0..count)
+                .map(|index| Shard { index, count }.range(total))
+                .collect();
+            assert_eq!(ranges[0].start, 0);
+            assert_eq!(ranges.last().unwrap().end, total);
+            for w in ranges.windows(2) {
+                assert_eq!(w[0].end, w[1].start);
+            }
+            let (min, max) = (
+                ranges.iter().map(|r| r.len()).min().unwrap(),
+                ranges.iter().map(|r| r.len()).max().unwrap(),
+            );
+            assert!(max - min <= 1, "{total} into {count}: {min}..{max}");
+        }
+    }
+    assert_eq!("3/8".parse(), Ok(Shard { index: 3, count: 8 }));
+    assert_eq!(Shard { index: 3, count: 8 }.to_string(), "3/8");
+    for bad in ["8/8", "0/0", "-1/2", "a/b", "1", "", "1/4097"] {
+        assert!(bad.parse::<Shard>().is_err(), "{bad:?}");
+    }
+}
+
+#[test]
+fn sharded_vertex_bakes_merge_to_the_single_bake_byte_for_byte() {
+    let scene = scene();
+    let spec = ReceiverSpec::Vertices;
+    for quantization in [Quantization::I16, Quantization::F32] {
+        let settings = BakeSettings {
+            quantization,
+            ..settings()
+        };
+        let mut single = bake::bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        assert!(single.transport.blocks.len() > 2);
+        for count in [1, 3, 7] {
+            let Merged::Wavelet(merged) =
+                sharded(&scene, &spec, &settings, PartMode::Wavelet, count)
+            else {
+                panic!("a wavelet file")
+            };
+            single.meta.bake_seconds = merged.meta.bake_seconds;
+            assert_same_bytes(
+                &merged.to_bytes(),
+                &single.to_bytes(),
+                &format!("{count} parts, {quantization:?}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn sharded_pixel_bakes_with_coloured_interreflection_merge_to_the_single_bake() {
+    let scene = scene();
+    let spec = ReceiverSpec::Pixels(camera());
+    let settings = BakeSettings {
+        bounces: 1,
+        ..settings()
+    };
+    let mut single = bake::bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+    assert!(
+        single.indirect.is_some(),
+        "the red floor bounces coloured light"
+    );
+    let Merged::Wavelet(merged) = sharded(&scene, &spec, &settings, PartMode::Wavelet, 4) else {
+        panic!("a wavelet file")
+    };
+    single.meta.bake_seconds = merged.meta.bake_seconds;
+    assert_same_bytes(&merged.to_bytes(), &single.to_bytes(), "merged");
+}
+
+#[test]
+fn sharded_triple_bakes_merge_to_the_single_bake_byte_for_byte() {
+    let scene = scene();
+    let settings = settings();
+    let mut single = crate::triple::bake_triple(&scene, &settings, &ProgressBar::hidden()).unwrap();
+    let Merged::Triple(merged) = sharded(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        PartMode::Triple,
+        5,
+    ) else {
+        panic!("a triple file")
+    };
+    single.meta.bake_seconds = merged.meta.bake_seconds;
+    assert_same_bytes(&merged.to_bytes(), &single.to_bytes(), "merged");
+}
+
+#[test]
+fn bakes_that_cannot_be_cut_are_refused() {
+    let scene = scene();
+    let shard = Shard { index: 0, count: 2 };
+    let bake = |spec: &ReceiverSpec, settings: &BakeSettings, mode| {
+        bake_part(&scene, spec, settings, mode, shard, &ProgressBar::hidden())
+    };
+    let bounces = BakeSettings {
+        bounces: 1,
+        ..settings()
+    };
+    let adaptive = BakeSettings {
+        adaptive_vertices: Some(200),
+        ..settings()
+    };
+    for (spec, settings, mode, says) in [
+        (
+            ReceiverSpec::Vertices,
+            &bounces,
+            PartMode::Wavelet,
+            "direct light only",
+        ),
+        (
+            ReceiverSpec::Vertices,
+            &adaptive,
+            PartMode::Wavelet,
+            "refine",
+        ),
+        (
+            ReceiverSpec::Pixels(camera()),
+            &settings(),
+            PartMode::Triple,
+            "vertex receivers only",
+        ),
+    ] {
+        match bake(&spec, settings, mode) {
+            Err(BakeError::Settings(m)) => assert!(m.contains(says), "{m}"),
+            other => panic!("{spec:?} {mode:?}: {:?}", other.map(|p| p.meta)),
+        }
+    }
+}
+
+#[test]
+fn merge_refuses_missing_duplicated_and_foreign_parts() {
+    let scene = scene();
+    let spec = ReceiverSpec::Vertices;
+    let settings = settings();
+    let part = |index, count, settings: &BakeSettings, mode| {
+        let shard = Shard { index, count };
+        (
+            format!("{mode:?}-{shard}"),
+            bake_part(&scene, &spec, settings, mode, shard, &ProgressBar::hidden()).unwrap(),
+        )
+    };
+    let parts: Vec<_> = (0..3)
+        .map(|i| part(i, 3, &settings, PartMode::Wavelet))
+        .collect();
+    assert!(matches!(merge(Vec::new()), Err(MergeError::NoParts)));
+    match merge(vec![parts[0].clone(), parts[2].clone()]) {
+        Err(MergeError::Missing { count: 3, missing }) => assert_eq!(missing, [1]),
+        other => panic!("{:?}", other.map(|m| m.meta().clone())),
+    }
+    match merge(vec![
+        parts[0].clone(),
+        parts[1].clone(),
+        parts[1].clone(),
+        parts[2].clone(),
+    ]) {
+        Err(MergeError::Duplicate { shard, .. }) => assert_eq!(shard, Shard { index: 1, count: 3 }),
+        other => panic!("{:?}", other.map(|m| m.meta().clone())),
+    }
+    let other_seed = BakeSettings {
+        seed: 2,
+        ..settings.clone()
+    };
+    let mut other_scene = parts[1].clone();
+    other_scene.1.meta.bake.scene_hash = "0".repeat(16);
+    let foreign = [
+        (part(1, 3, &other_seed, PartMode::Wavelet), "other settings"),
+        (part(1, 3, &settings, PartMode::Triple), "triple mode"),
+        (
+            part(1, 4, &settings, PartMode::Wavelet),
+            "one of 4 parts, not 3",
+        ),
+        (other_scene, "another version of the scene"),
+    ];
+    for (stranger, says) in foreign {
+        match merge(vec![parts[0].clone(), stranger, parts[2].clone()]) {
+            Err(MergeError::Foreign { what, path, .. }) => {
+                assert!(what.contains(says), "{path}: {what}")
+            }
+            other => panic!("{says}: {:?}", other.map(|m| m.meta().clone())),
+        }
+    }
+}
+
+#[test]
+fn damaged_parts_are_refused_with_their_own_errors() {
+    let scene = scene();
+    let part = bake_part(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(),
+        PartMode::Wavelet,
+        Shard { index: 1, count: 2 },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let bytes = part.to_bytes();
+    assert!(matches!(
+        PartFile::from_bytes(&bytes[..bytes.len() - 9], "p"),
+        Err(TransportError::Truncated { .. })
+    ));
+    let mut flipped = bytes.clone();
+    let at = bytes.len() / 2;
+    flipped[at] ^= 0x40;
+    assert!(matches!(
+        PartFile::from_bytes(&flipped, "p"),
+        Err(TransportError::Checksum { .. })
+    ));
+    // A part whose range is not its shard's (a forged or mislabelled file).
+    let mut moved = part.clone();
+    moved.meta.first_receiver -= 1;
+    match PartFile::from_bytes(&moved.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert!(what.contains("holds receivers"), "{what}")
+        }
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    }
+    // A whole transport file is not a part.
+    let whole = bake::bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert!(matches!(
+        PartFile::from_bytes(&whole.to_bytes(), "p"),
+        Err(TransportError::WrongKind { .. })
+    ));
+}
