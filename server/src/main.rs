@@ -74,6 +74,9 @@ struct BakeArgs {
     /// and light boundaries), up to this many vertices in all.
     #[arg(long)]
     adaptive_vertices: Option<u32>,
+    /// Receivers per transport block (1..=65,536; also the triple mode's rows per block).
+    #[arg(long, default_value_t = BakeSettings::default().block_size)]
+    block_size: u32,
 }
 
 fn parse_quantization(s: &str) -> Result<Quantization, String> {
@@ -115,6 +118,7 @@ impl BakeArgs {
             indirect_truncation: self.indirect_truncation,
             quantization: self.quantization,
             adaptive_vertices: self.adaptive_vertices,
+            block_size: self.block_size,
             ..BakeSettings::default()
         }
     }
@@ -250,8 +254,23 @@ enum Command {
         mode: String,
         #[command(flatten)]
         bake: BakeArgs,
+        /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
+        /// a part file; `relight merge` assembles the parts into the single bake's transport file.
+        /// Not with interreflection for vertex receivers, nor with adaptive vertices.
+        #[arg(long)]
+        shard: Option<scenes::shard::Shard>,
         /// Output transport file (.rlt; for the triple mode, by convention SCENE.triple.rlt beside
-        /// the wavelet mode's SCENE.rlt, which `serve` pairs it with).
+        /// the wavelet mode's SCENE.rlt, which `serve` pairs it with), or part file with --shard.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Merge the part files of a sharded bake (`relight bake --shard`) into its transport file:
+    /// every shard exactly once, all of one bake (same scene version, settings, mode and cut).
+    Merge {
+        /// Part files, in any order.
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// Output transport file (written to a temporary file, then renamed).
         #[arg(long)]
         out: PathBuf,
     },
@@ -368,10 +387,14 @@ fn main() -> Result<()> {
             camera,
             mode,
             bake: args,
+            shard,
             out,
         } => {
             let scene = Scene::load(&scene)?;
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
+            if let Some(shard) = shard {
+                return bake_shard(&scene, &spec, &mode, &args, shard, &out);
+            }
             match mode.as_str() {
                 relight_server::render::WAVELET => {}
                 relight_server::render::TRIPLE => {
@@ -410,6 +433,18 @@ fn main() -> Result<()> {
                 file.transport.entries(),
                 file.transport_bytes() as f64 / 1e6,
                 file.meta.bake_seconds
+            );
+        }
+        Command::Merge { parts, out } => {
+            let merged = scenes::shard::merge_files(&parts)?;
+            merged.write(&out)?;
+            let meta = merged.meta();
+            println!(
+                "wrote {} ({} receivers from {} parts, {:.1} s of baking in all)",
+                out.display(),
+                meta.receivers,
+                parts.len(),
+                meta.bake_seconds
             );
         }
         Command::Render {
@@ -635,6 +670,49 @@ pub fn run_bake(
     let file = bake(scene, spec, settings, &bar)?;
     bar.finish_and_clear();
     Ok(file)
+}
+
+/// `relight bake --shard`: one part file.
+fn bake_shard(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    mode: &str,
+    args: &BakeArgs,
+    shard: scenes::shard::Shard,
+    out: &Path,
+) -> Result<()> {
+    use scenes::shard::PartMode;
+    let (mode, settings) = match mode {
+        relight_server::render::WAVELET => (PartMode::Wavelet, args.settings()),
+        relight_server::render::TRIPLE => (
+            PartMode::Triple,
+            BakeSettings {
+                truncation: args.truncation.unwrap_or(TRIPLE_TRUNCATION),
+                ..args.settings()
+            },
+        ),
+        other => bail!("unknown mode {other:?}: expected wavelet or triple"),
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "baking shard {shard} {{bar:40}} {{pos}}/{{len}} receivers, {{per_sec}}, eta {{eta}}"
+        ))
+        .unwrap(),
+    );
+    let part = scenes::shard::bake_part(scene, spec, &settings, mode, shard, &bar)?;
+    bar.finish_and_clear();
+    part.write(out)?;
+    let range = part.receiver_range();
+    println!(
+        "wrote {} (shard {shard}: receivers {}..{} of {}, {:.1} s)",
+        out.display(),
+        range.start,
+        range.end,
+        part.meta.bake.receivers,
+        part.meta.bake.bake_seconds
+    );
+    Ok(())
 }
 
 fn resolve_env(env: &str, scene: Option<&Scene>) -> Result<PathBuf> {

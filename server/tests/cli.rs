@@ -651,3 +651,109 @@ fn a_bake_killed_midway_leaves_the_previous_file_intact() {
     assert_eq!(names, ["plane.rlt"], "nothing else beside the file");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The seconds the bake took are the only bytes a repeated bake changes: the header's
+/// `"bake_seconds":` value, set to 0 here (same length or not, the rest must match).
+fn without_bake_seconds(bytes: &[u8]) -> Vec<u8> {
+    let key = b"\"bake_seconds\":";
+    let at = bytes
+        .windows(key.len())
+        .position(|w| w == key)
+        .expect("a header with bake_seconds")
+        + key.len();
+    let end = at + bytes[at..].iter().position(|&b| b == b',').unwrap();
+    let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let mut out = bytes[..at].to_vec();
+    out.push(b'0');
+    out.extend_from_slice(&bytes[end..bytes.len() - 4]); // the checksum covers the old seconds
+    let shrink = end - at - 1;
+    out[12..16].copy_from_slice(&((header_len - shrink) as u32).to_le_bytes());
+    out
+}
+
+#[test]
+fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-shard-{}", std::process::id()));
+    let single = dir.join("single.rlt");
+    let scene = baked_plane(&dir, &single);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    for (mode, count) in [("wavelet", 3), ("triple", 2)] {
+        let whole = dir.join(format!("{mode}.rlt"));
+        bake_small(&scene, &whole, &["--mode", mode, "--block-size", "7"]);
+        let parts: Vec<PathBuf> = (0..count)
+            .map(|i| {
+                let part = dir.join(format!("{mode}-part-{i}.rlt"));
+                let shard = format!("{i}/{count}");
+                let out = bake_small(
+                    &scene,
+                    &part,
+                    &["--mode", mode, "--block-size", "7", "--shard", &shard],
+                );
+                assert!(out.contains(&format!("shard {shard}: receivers")), "{out}");
+                part
+            })
+            .collect();
+        // Parts in any order.
+        let merged = dir.join(format!("{mode}-merged.rlt"));
+        let mut args = vec!["merge".to_string(), "--out".into(), s(&merged)];
+        args.extend(parts.iter().rev().map(|p| s(p)));
+        let o = relight(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(
+            without_bake_seconds(&std::fs::read(&merged).unwrap()),
+            without_bake_seconds(&std::fs::read(&whole).unwrap()),
+            "{mode}: merged and single bakes differ beyond bake_seconds"
+        );
+    }
+    let part = |mode: &str, i: usize| s(&dir.join(format!("{mode}-part-{i}.rlt")));
+    let merge = |parts: &[String]| {
+        let out = s(&dir.join("refused.rlt"));
+        let mut args = vec!["merge", "--out", &out];
+        args.extend(parts.iter().map(String::as_str));
+        let o = relight(&args);
+        assert!(!o.status.success(), "merged {parts:?}");
+        assert!(!dir.join("refused.rlt").exists());
+        stderr(&o)
+    };
+    let missing = merge(&[part("wavelet", 0), part("wavelet", 2)]);
+    assert!(missing.contains("1 of 3 shards missing: 1/3"), "{missing}");
+    let duplicated = merge(&[part("wavelet", 0), part("wavelet", 1), part("wavelet", 1)]);
+    assert!(duplicated.contains("are both shard 1/3"), "{duplicated}");
+    let foreign = merge(&[part("wavelet", 0), part("triple", 1), part("wavelet", 2)]);
+    assert!(
+        foreign.contains("is not a part of the same bake") && foreign.contains("triple mode"),
+        "{foreign}"
+    );
+    let whole = merge(&[part("wavelet", 0), s(&single)]);
+    assert!(
+        whole.contains("a wavelet-mode transport file, not a part"),
+        "{whole}"
+    );
+    // A shard that cannot be cut: vertex receivers with interreflection.
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--resolution",
+        "8",
+        "--bounces",
+        "1",
+        "--shard",
+        "0/2",
+        "--out",
+        &s(&dir.join("bounced-part.rlt")),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("direct light only"), "{}", stderr(&o));
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--shard",
+        "2/2",
+        "--out",
+        "x.rlt",
+    ]);
+    assert!(stderr(&o).contains("0 ≤ INDEX < COUNT"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).ok();
+}
