@@ -119,7 +119,6 @@ impl BakeArgs {
             quantization: self.quantization,
             adaptive_vertices: self.adaptive_vertices,
             block_size: self.block_size,
-            ..BakeSettings::default()
         }
     }
 }
