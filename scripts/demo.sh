@@ -5,7 +5,7 @@
 # http://127.0.0.1:8080. Arguments go to `relight demo`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RELIGHT_SKIP_VULKAN=1 RELIGHT_SKIP_CHROMIUM=1 scripts/install-system-packages.sh
+RELIGHT_SKIP_VULKAN=1 RELIGHT_SKIP_CHROMIUM=1 RELIGHT_SKIP_NGINX=1 scripts/install-system-packages.sh
 # The browser client (Node 20 or later), built when its build is missing or older than its sources,
 # alongside the server's build (its npm packages download while cargo compiles).
 client=""

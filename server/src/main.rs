@@ -232,6 +232,16 @@ struct ServeArgs {
     /// when it is built].
     #[arg(long)]
     web: Option<PathBuf>,
+    /// Serve only shard INDEX/COUNT of the scenes: those the router's consistent hash on the scene
+    /// id (nginx `hash ... consistent` over --shard-members) sends to member INDEX. Other scenes'
+    /// files are not loaded, and the admin API refuses them (409 not_in_shard).
+    #[arg(long, requires = "shard_members")]
+    shard: Option<scenes::shard::Shard>,
+    /// The router's upstream servers, exactly as its upstream block names them (host:port), one per
+    /// shard in shard order: comma-separated, or a template with {i} for 0..COUNT (a StatefulSet's
+    /// pods, e.g. relight-{i}.relight.relight.svc.cluster.local:8080).
+    #[arg(long, requires = "shard")]
+    shard_members: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -611,6 +621,8 @@ fn main() -> Result<()> {
                     allowed_origins: Vec::new(),
                     families: None,
                     web: None,
+                    shard: None,
+                    shard_members: None,
                 })?;
             }
         }
@@ -826,6 +838,16 @@ fn serve(args: &ServeArgs) -> Result<()> {
     state.auth = auth;
     state.allowed_origins = args.allowed_origins.clone();
     state.scenes_dir = Some(args.scenes.clone());
+    if let (Some(shard), Some(spec)) = (args.shard, &args.shard_members) {
+        let members = relight_server::shard::members(spec, shard.count)
+            .map_err(anyhow::Error::msg)
+            .context("--shard-members")?;
+        state.shard = Some(
+            relight_server::shard::CatalogueShard::new(shard, members)
+                .map_err(anyhow::Error::msg)
+                .context("--shard-members")?,
+        );
+    }
     state.web_dir = args.web.clone().or_else(|| {
         let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../web-client/dist");
         built.join("index.html").exists().then_some(built)
@@ -875,6 +897,10 @@ fn serve(args: &ServeArgs) -> Result<()> {
             "no scenes".to_string()
         } else {
             scenes
+        };
+        let scenes = match &state.shard {
+            Some(c) => format!("shard {} of the scenes ({scenes})", c.shard),
+            None => scenes,
         };
         let keys = if keyed {
             "API keys required"

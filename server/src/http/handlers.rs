@@ -31,13 +31,20 @@ pub(super) async fn healthz() -> &'static str {
 pub(super) struct Ready {
     /// Scenes loaded.
     scenes: usize,
+    /// The replica's shard of the catalogue, `INDEX/COUNT`, when it serves one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shard: Option<String>,
 }
 
-#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "at least one scene is loaded", body = Ready), (status = 503, description = "no scene is loaded", body = ErrorBody)))]
+/// Ready once the scenes are loaded (the server listens only after loading them): a replica
+/// without a shard needs at least one scene; a shard's replica is ready with whatever its share is,
+/// none included (more replicas than scenes).
+#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "the scenes are loaded: at least one, or the replica's shard of them", body = Ready), (status = 503, description = "no scene is loaded (and the replica serves no shard)", body = ErrorBody)))]
 pub(super) async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     let n = s.scenes.read().unwrap().len();
-    if n > 0 {
-        Json(Ready { scenes: n }).into_response()
+    let shard = s.shard.as_ref().map(|c| c.shard.to_string());
+    if n > 0 || shard.is_some() {
+        Json(Ready { scenes: n, shard }).into_response()
     } else {
         ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -585,7 +592,7 @@ struct LoadScene {
     file: String,
 }
 
-#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, description = "the scene, loaded", body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, description = "the scene, loaded", body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 409, description = "no_scenes_dir; not_in_shard: the scene belongs to another replica's shard", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -616,6 +623,17 @@ pub(super) async fn admin_load_scene(
         .and_then(|s| s.to_str())
         .unwrap_or_default()
         .to_string();
+    if let Some(shard) = s.shard.as_ref().filter(|c| !c.holds(&id)) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_in_shard",
+            format!(
+                "scene {id:?} belongs to the router's member {}, not to this replica (shard {})",
+                shard.holder_of(&id),
+                shard.shard
+            ),
+        ));
+    }
     let file = tokio::task::spawn_blocking(move || TransportFile::read(&path))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?

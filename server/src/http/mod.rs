@@ -64,13 +64,17 @@ async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(<ApiDoc as utoipa::OpenApi>::openapi())
 }
 
+/// The response header naming a sharded replica's shard, `INDEX/COUNT` (`relight serve --shard`).
+pub const SHARD_HEADER: &str = "x-relight-shard";
+
 /// The router over `state`.
 pub fn router(state: Arc<AppState>) -> Router {
     let web = match &state.web_dir {
         Some(dist) => web::routes(dist),
         None => Router::new(),
     };
-    web.route("/healthz", get(handlers::healthz))
+    let router = web
+        .route("/healthz", get(handlers::healthz))
         .route("/readyz", get(handlers::readyz))
         .route("/metrics", get(metrics::metrics))
         .route("/v1/openapi.json", get(openapi))
@@ -102,7 +106,21 @@ pub fn router(state: Arc<AppState>) -> Router {
         )
         .fallback(|| async {
             ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
-        })
+        });
+    // A shard's replica names itself on every response, so that a router's choices can be checked
+    // (and a misrouted request spotted in a proxy's logs).
+    let shard = state
+        .shard
+        .as_ref()
+        .map(|c| axum::http::HeaderValue::from_str(&c.shard.to_string()).expect("digits and /"));
+    let router = match shard {
+        Some(value) => router.layer(tower_http::set_header::SetResponseHeaderLayer::overriding(
+            axum::http::HeaderName::from_static(SHARD_HEADER),
+            value,
+        )),
+        None => router,
+    };
+    router
         // One structured log span per request: method, path, status, latency.
         .layer(
             tower_http::trace::TraceLayer::new_for_http()

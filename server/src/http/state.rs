@@ -105,6 +105,9 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// Directory the admin API loads transport files from.
     pub scenes_dir: Option<std::path::PathBuf>,
+    /// This replica's shard of the catalogue: only its scenes are loaded, from the directory or
+    /// the admin API; `None` serves every scene.
+    pub shard: Option<crate::shard::CatalogueShard>,
     /// The browser client's built files (`web-client/dist`), served at `/`; `None` serves only the
     /// API.
     pub web_dir: Option<std::path::PathBuf>,
@@ -127,6 +130,7 @@ impl AppState {
             auth: None,
             allowed_origins: Vec::new(),
             scenes_dir: None,
+            shard: None,
             web_dir: None,
             shutdown: tokio::sync::watch::Sender::new(false),
         }
@@ -173,8 +177,9 @@ impl AppState {
     }
 
     /// Loads every wavelet-mode `.rlt` file in `dir` (id = file stem), each with its triple-product
-    /// sibling `ID.triple.rlt` when there is one. Bad files are reported and skipped (a bad sibling
-    /// leaves its scene without the triple mode); returns the `(file, error)` pairs that failed.
+    /// sibling `ID.triple.rlt` when there is one; with a [`Self::shard`], only the shard's scenes.
+    /// Bad files are reported and skipped (a bad sibling leaves its scene without the triple
+    /// mode); returns the `(file, error)` pairs that failed.
     pub fn load_dir(&self, dir: &Path) -> std::io::Result<Vec<(String, String)>> {
         let mut failed = Vec::new();
         let mut entries: Vec<_> = std::fs::read_dir(dir)?
@@ -191,6 +196,10 @@ impl AppState {
             };
             if id.ends_with(".triple") {
                 continue; // read with its wavelet file
+            }
+            if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
+                tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
+                continue;
             }
             match TransportFile::read(&p) {
                 Ok(f) => {

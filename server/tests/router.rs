@@ -1,0 +1,333 @@
+//! Scale-out end to end: two `relight serve --shard` replicas on loopback behind nginx, routed by
+//! the same routing files as the cluster's router (deploy/router), show that every scene's requests
+//! and WebSocket sessions reach the replica that holds it, and that nginx's consistent hash agrees
+//! with the servers' own shard function (`relight_server::shard`) on many more ids than there are
+//! scenes. Needs Debian's `nginx-light` (scripts/install-system-packages.sh installs it).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use protocol::stream::FrameHeader;
+use relight_server::shard::{members, CatalogueShard};
+use scenes::shard::Shard;
+use tokio_tungstenite::tungstenite::Message;
+
+mod common;
+
+/// Kills the child when dropped (a failed assertion must not leave servers running).
+struct Running(Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// nginx, stopped when dropped with `nginx -s stop` (its master then stops its workers; killing
+/// the master would leave them running).
+struct Nginx {
+    master: Child,
+    prefix: PathBuf,
+}
+
+impl Drop for Nginx {
+    fn drop(&mut self) {
+        let stopped = Command::new(nginx())
+            .args([
+                "-p",
+                self.prefix.to_str().unwrap(),
+                "-c",
+                "nginx.conf",
+                "-s",
+                "stop",
+            ])
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if !stopped {
+            let _ = self.master.kill();
+        }
+        let _ = self.master.wait();
+    }
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn nginx() -> PathBuf {
+    ["/usr/sbin/nginx", "/usr/bin/nginx"]
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.exists())
+        .expect(
+            "nginx is not installed: run scripts/install-system-packages.sh (Debian's nginx-light)",
+        )
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Waits until `url` answers 200.
+async fn wait_ready(client: &reqwest::Client, url: &str) {
+    let start = Instant::now();
+    loop {
+        if let Ok(r) = client.get(url).send().await {
+            if r.status() == 200 {
+                return;
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{url} never became ready"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+fn nginx_conf(dir: &Path, listen: u16, servers: &[String]) -> String {
+    let router = repo().join("deploy/router");
+    let r = |f: &str| router.join(f).display().to_string();
+    let d = dir.display();
+    let upstream: String = servers
+        .iter()
+        .map(|s| format!("        server {s} max_fails=0;\n"))
+        .collect();
+    format!(
+        r#"worker_processes 1;
+pid {d}/nginx.pid;
+error_log {d}/error.log warn;
+events {{ worker_connections 256; }}
+http {{
+    access_log {d}/access.log;
+    client_body_temp_path {d}/body;
+    proxy_temp_path {d}/proxy;
+    fastcgi_temp_path {d}/fastcgi;
+    uwsgi_temp_path {d}/uwsgi;
+    scgi_temp_path {d}/scgi;
+    include {scene_key};
+    upstream relight {{
+        include {upstream_hash};
+{upstream}    }}
+    server {{
+        listen 127.0.0.1:{listen};
+        include {locations};
+    }}
+}}
+"#,
+        scene_key = r("scene-key.conf"),
+        upstream_hash = r("upstream-hash.conf"),
+        locations = r("locations.conf"),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
+    let nginx = nginx();
+    let dir = std::env::temp_dir().join(format!("relight-router-{}", std::process::id()));
+    let scenes_dir = dir.join("scenes");
+    std::fs::create_dir_all(&scenes_dir).unwrap();
+    // One small bake under six scene ids (a scene's id is its file's stem).
+    let plane = common::plane_transport();
+    let ports = [free_port(), free_port()];
+    let servers: Vec<String> = ports.iter().map(|p| format!("127.0.0.1:{p}")).collect();
+    let spec = servers.join(",");
+    let shards: Vec<CatalogueShard> = (0..2)
+        .map(|index| {
+            CatalogueShard::new(Shard { index, count: 2 }, members(&spec, 2).unwrap()).unwrap()
+        })
+        .collect();
+    let ids: Vec<String> = ["lobby", "atrium", "stage", "garden", "kitchen", "studio"]
+        .map(String::from)
+        .to_vec();
+    for id in &ids {
+        plane.write(&scenes_dir.join(format!("{id}.rlt"))).unwrap();
+    }
+    let held: Vec<Vec<&String>> = shards
+        .iter()
+        .map(|s| ids.iter().filter(|id| s.holds(id)).collect())
+        .collect();
+    assert!(
+        held.iter().all(|h| !h.is_empty()),
+        "both shards hold a scene: {held:?}"
+    );
+
+    let replicas: Vec<Running> = (0..2)
+        .map(|i| {
+            Running(
+                Command::new(env!("CARGO_BIN_EXE_relight"))
+                    .args([
+                        "serve",
+                        "--scenes",
+                        scenes_dir.to_str().unwrap(),
+                        "--addr",
+                        &servers[i],
+                        "--backend",
+                        "cpu",
+                        "--shard",
+                        &format!("{i}/2"),
+                        "--shard-members",
+                        &spec,
+                    ])
+                    .env("RUST_LOG", "error")
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .expect("start relight serve"),
+            )
+        })
+        .collect();
+    let listen = free_port();
+    std::fs::write(dir.join("nginx.conf"), nginx_conf(&dir, listen, &servers)).unwrap();
+    let router = Nginx {
+        master: Command::new(&nginx)
+            .args([
+                "-p",
+                dir.to_str().unwrap(),
+                "-c",
+                "nginx.conf",
+                "-g",
+                "daemon off;",
+            ])
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start nginx"),
+        prefix: dir.clone(),
+    };
+    let client = reqwest::Client::new();
+    for s in &servers {
+        wait_ready(&client, &format!("http://{s}/readyz")).await;
+    }
+    let front = format!("http://127.0.0.1:{listen}");
+    wait_ready(&client, &format!("{front}/healthz")).await;
+
+    // Each replica loaded exactly its shard, and says so.
+    for (i, s) in servers.iter().enumerate() {
+        let ready: serde_json::Value = client
+            .get(format!("http://{s}/readyz"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        assert_eq!(ready["shard"], format!("{i}/2"));
+        assert_eq!(ready["scenes"], held[i].len());
+        for id in &ids {
+            let status = client
+                .get(format!("http://{s}/v1/scenes/{id}"))
+                .send()
+                .await
+                .unwrap()
+                .status();
+            assert_eq!(
+                status == 200,
+                held[i].contains(&id),
+                "replica {i}, scene {id}: {status}"
+            );
+        }
+    }
+
+    // Through the router every scene answers, from its holder: its info, a render, a session.
+    for id in &ids {
+        let expected = format!("{}/2", shards.iter().position(|s| s.holds(id)).unwrap());
+        let r = client
+            .get(format!("{front}/v1/scenes/{id}"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{id}");
+        assert_eq!(r.headers()["x-relight-shard"], expected.as_str(), "{id}");
+        let render = client
+            .post(format!("{front}/v1/scenes/{id}/render"))
+            .json(&serde_json::json!({
+                "lighting": {"kind": "environment", "name": "sunset", "terms": 32},
+                "view": {"kind": "preset", "name": "top", "width": 48, "height": 32}
+            }))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(render.status(), 200, "{id}: {:?}", render.text().await);
+        assert_eq!(render.headers()["x-relight-shard"], expected.as_str());
+        assert!(render.bytes().await.unwrap().starts_with(b"\x89PNG"));
+
+        let url = format!("ws://127.0.0.1:{listen}/v1/scenes/{id}/stream");
+        let (mut ws, response) = tokio_tungstenite::connect_async(&url).await.unwrap();
+        assert_eq!(response.headers()["x-relight-shard"], expected.as_str());
+        let send = |v: serde_json::Value| Message::Text(v.to_string().into());
+        ws.send(send(
+            serde_json::json!({"type": "hello", "protocol_version": 1}),
+        ))
+        .await
+        .unwrap();
+        ws.send(send(serde_json::json!({"type": "set_lighting", "seq": 1,
+            "lighting": {"kind": "environment", "name": "sunset", "terms": 32}})))
+            .await
+            .unwrap();
+        let frame = loop {
+            let m = tokio::time::timeout(Duration::from_secs(30), ws.next())
+                .await
+                .expect("a frame within 30 s")
+                .unwrap()
+                .unwrap();
+            match m {
+                Message::Binary(b) => break FrameHeader::decode(&b).unwrap().0,
+                Message::Text(t) => assert!(!t.contains("\"error\""), "{id}: {t}"),
+                _ => {}
+            }
+        };
+        assert_eq!(frame.control_seq, 1, "{id}");
+    }
+
+    // nginx's hash and the servers' agree beyond the catalogue: ids no replica holds are answered
+    // 404 by the replica that would hold them.
+    for k in 0..300 {
+        let id = format!("unbaked-{k}");
+        let r = client
+            .get(format!("{front}/v1/scenes/{id}"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 404);
+        let expected = shards.iter().position(|s| s.holds(&id)).unwrap();
+        assert_eq!(
+            r.headers()["x-relight-shard"],
+            format!("{expected}/2").as_str(),
+            "{id}: nginx and relight_server::shard disagree"
+        );
+    }
+    // A scene-less request keyed by ?scene= goes to that scene's replica too.
+    for id in &ids {
+        let r = client
+            .get(format!("{front}/v1/environments?scene={id}"))
+            .send()
+            .await
+            .unwrap();
+        let expected = shards.iter().position(|s| s.holds(id)).unwrap();
+        assert_eq!(
+            r.headers()["x-relight-shard"],
+            format!("{expected}/2").as_str()
+        );
+    }
+    // An admin load of another shard's scene is refused by the replica it reached directly.
+    let foreign = held[1][0];
+    let r = client
+        .post(format!("http://{}/v1/admin/scenes", servers[0]))
+        .json(&serde_json::json!({"file": format!("{foreign}.rlt")}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 409);
+    let body: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(body["code"], "not_in_shard", "{body}");
+    drop(router);
+    drop(replicas);
+    std::fs::remove_dir_all(&dir).ok();
+}
