@@ -1,5 +1,5 @@
 //! Scale-out end to end: two `relight serve --shard` replicas on loopback behind nginx, routed by
-//! the same routing files as the cluster's router (deploy/router), show that every scene's requests
+//! the same routing files as the cluster's router (deploy/k8s/base/router), show that every scene's requests
 //! and WebSocket sessions reach the replica that holds it, and that nginx's consistent hash agrees
 //! with the servers' own shard function (`relight_server::shard`) on many more ids than there are
 //! scenes. Needs Debian's `nginx-light` (scripts/install-system-packages.sh installs it).
@@ -94,7 +94,7 @@ async fn wait_ready(client: &reqwest::Client, url: &str) {
 }
 
 fn nginx_conf(dir: &Path, listen: u16, servers: &[String]) -> String {
-    let router = repo().join("deploy/router");
+    let router = repo().join("deploy/k8s/base/router");
     let r = |f: &str| router.join(f).display().to_string();
     let d = dir.display();
     let upstream: String = servers

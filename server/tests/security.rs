@@ -354,3 +354,15 @@ async fn scenes_load_and_unload_while_another_streams() {
     ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The example key file the Kubernetes base turns into its Secret parses, with the scopes its
+/// comments promise (the pods refuse to start on a file that does not).
+#[test]
+fn the_deployment_example_keys_parse() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/k8s/base/api-keys.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    Auth::parse(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(text.matches("[[keys]]").count(), 3);
+    assert!(text.contains(r#"scopes = ["render", "upload", "admin"]"#));
+}
