@@ -128,7 +128,10 @@ async fn render(args: RenderArgs) -> Result<()> {
     let env_name = if Path::new(&args.env).is_file() {
         let bytes = std::fs::read(&args.env).with_context(|| format!("reading {}", args.env))?;
         let r = with_retries(args.attempts, "upload", || {
-            auth(client.post(format!("{base}/v1/environments"))).body(bytes.clone())
+            // `scene` sends the upload to the scene's replica behind a sharded deployment's router.
+            auth(client.post(format!("{base}/v1/environments")))
+                .query(&[("scene", &args.scene)])
+                .body(bytes.clone())
         })
         .await?;
         let v: serde_json::Value = r.json().await?;

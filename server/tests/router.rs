@@ -316,6 +316,28 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
             format!("{expected}/2").as_str()
         );
     }
+    // An upload keyed by ?scene= is held by that scene's replica, so the scene's renders find it.
+    let exr = std::fs::read(repo().join("scenes/assets/envs/studio.exr")).unwrap();
+    for id in [held[0][0], held[1][0]] {
+        let r = client
+            .post(format!("{front}/v1/environments?scene={id}"))
+            .body(exr.clone())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{id}");
+        let uploaded: serde_json::Value = r.json().await.unwrap();
+        let render = client
+            .post(format!("{front}/v1/scenes/{id}/render"))
+            .json(&serde_json::json!({
+                "lighting": {"kind": "environment", "name": uploaded["id"], "terms": 16},
+                "view": {"kind": "preset", "name": "top", "width": 16, "height": 16}
+            }))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(render.status(), 200, "{id}: {:?}", render.text().await);
+    }
     // An admin load of another shard's scene is refused by the replica it reached directly.
     let foreign = held[1][0];
     let r = client

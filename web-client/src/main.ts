@@ -133,7 +133,8 @@ async function fetchJson<T>(url: string): Promise<T> {
 /// onto a 6×32² cubemap then takes 8×8 samples a texel, about 15 ms a rotation in the browser (a
 /// 1024-wide image takes four times as long, for lighting no one could tell apart at 200 terms).
 async function fetchEnvironment(name: string) {
-  const r = await fetch(`/v1/environments/${encodeURIComponent(name)}/image?max_width=512`);
+  // `scene` routes the request to the scene's replica behind a sharded deployment's router.
+  const r = await fetch(`/v1/environments/${encodeURIComponent(name)}/image?max_width=512${sceneQuery()}`);
   if (!r.ok) {
     throw new Error(await errorText(r));
   }
@@ -738,10 +739,17 @@ function bindInputs(): void {
   });
 }
 
+/// `&scene=ID` for the current scene (empty before one is chosen): the routing key a sharded
+/// deployment's router reads for requests that name no scene in their path.
+function sceneQuery(): string {
+  return state.scene ? `&scene=${encodeURIComponent(state.scene.id)}` : "";
+}
+
 /// Uploads a dropped or picked environment and switches to it.
 async function upload(file: File): Promise<void> {
   showError("", "upload");
-  const r = await fetch("/v1/environments", { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
+  // Uploads are held by the replica that receives them: send it to the current scene's.
+  const r = await fetch(`/v1/environments?${sceneQuery().slice(1)}`, { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
   if (!r.ok) {
     showError(`upload of ${file.name} refused: ${await errorText(r)}`, "upload");
     return;

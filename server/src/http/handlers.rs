@@ -352,7 +352,7 @@ pub(super) struct Uploaded {
     clamped_texels: usize,
 }
 
-#[utoipa::path(post, path = "/v1/environments", request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload", body = Uploaded), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/environments", params(("scene" = Option<String>, Query, description = "the scene the upload is for: routes it to that scene's replica in a sharded deployment (uploads are held per replica); the server ignores it")), request_body(content = Vec<u8>, description = "an OpenEXR or Radiance HDR file", content_type = "application/octet-stream"), responses((status = 200, description = "id, size and clamped texel count of the upload", body = Uploaded), (status = 400, description = "invalid_environment", body = ErrorBody), (status = 413, description = "upload_too_large", body = ErrorBody), (status = 415, description = "unsupported_format", body = ErrorBody), (status = 507, description = "too_many_environments", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn upload_environment(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -522,13 +522,18 @@ pub(super) struct ImageQuery {
     /// Widest image wanted: a wider one is halved (2×2 means) until it fits.
     #[serde(default = "default_max_width")]
     max_width: u32,
+    /// The scene the image is for: read only by a sharded deployment's router, which sends the
+    /// request to that scene's replica (deploy/k8s/base/router).
+    #[serde(default)]
+    #[allow(dead_code)]
+    scene: Option<String>,
 }
 
 fn default_max_width() -> u32 {
     2048
 }
 
-#[utoipa::path(get, path = "/v1/environments/{id}/image", params(("id" = String, Path, description = "environment name"), ("max_width" = Option<u32>, Query, description = "widest image wanted (default 2048): a wider one is halved, 2×2 means, until it fits or cannot be halved")), responses((status = 200, description = "the lat-long radiance as little-endian f32 RGB, rows top (+Y) to bottom; x-relight-width and x-relight-height give its size", content_type = "application/octet-stream"), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 400, description = "invalid_query", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/environments/{id}/image", params(("id" = String, Path, description = "environment name"), ("max_width" = Option<u32>, Query, description = "widest image wanted (default 2048): a wider one is halved, 2×2 means, until it fits or cannot be halved"), ("scene" = Option<String>, Query, description = "the scene the image is for: routes the request to that scene's replica in a sharded deployment; the server ignores it")), responses((status = 200, description = "the lat-long radiance as little-endian f32 RGB, rows top (+Y) to bottom; x-relight-width and x-relight-height give its size", content_type = "application/octet-stream"), (status = 404, description = "unknown_environment", body = ErrorBody), (status = 400, description = "invalid_query", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]
 /// The environment's lat-long image, for clients that project and approximate it themselves (the
 /// browser client does): exactly the server's image when it fits `max_width`.
 pub(super) async fn environment_image(
