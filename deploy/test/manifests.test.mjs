@@ -86,8 +86,17 @@ for (const overlay of ['k8s/overlays/cpu', 'k8s/overlays/gpu']) {
     const settings = objects.find((o) => o.kind === 'ConfigMap' && o.metadata.name.startsWith('relight-settings'));
     const count = Number(settings.data.RELIGHT_SHARD_COUNT);
     const members = Array.from({ length: count }, (_, i) => settings.data.RELIGHT_SHARD_MEMBERS.replaceAll('{i}', String(i)));
+    const min = Number(settings.data.RELIGHT_MIN_SHARDS);
     const [statefulSet, server] = container(objects, 'StatefulSet', 'relight');
-    assert.equal(statefulSet.spec.replicas, count, 'one replica per shard');
+    // The autoscaler runs from the minimum to one replica per member of the ring.
+    assert.ok(min >= 1 && min <= count, `${min} of ${count}`);
+    assert.equal(statefulSet.spec.replicas, min, 'the StatefulSet starts at the minimum');
+    const hpa = objects.find((o) => o.kind === 'HorizontalPodAutoscaler');
+    assert.deepEqual(hpa.spec.scaleTargetRef, { apiVersion: 'apps/v1', kind: 'StatefulSet', name: statefulSet.metadata.name });
+    assert.equal(hpa.spec.minReplicas, min);
+    assert.equal(hpa.spec.maxReplicas, count);
+    assert.equal(hpa.spec.metrics[0].pods.metric.name, 'relight_sessions');
+    assert.ok(server.args.includes('--min-shards=$(RELIGHT_MIN_SHARDS)'));
     // Each member is a pod of the StatefulSet behind its headless Service, on the server's port.
     const service = objects.find((o) => o.kind === 'Service' && o.metadata.name === statefulSet.spec.serviceName);
     assert.equal(service.spec.clusterIP, 'None');

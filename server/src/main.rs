@@ -242,6 +242,12 @@ struct ServeArgs {
     /// pods, e.g. relight-{i}.relight.relight.svc.cluster.local:8080).
     #[arg(long, requires = "shard")]
     shard_members: Option<String>,
+    /// The fewest members the router runs (an autoscaler's minimum replicas) [default: COUNT]: the
+    /// router then routes on the ring of the members running, from this many up to COUNT, and
+    /// replica INDEX loads every scene it may be sent, its share of the ring of the first
+    /// max(INDEX + 1, MIN) members (docs/DEPLOY.md, "Autoscaling").
+    #[arg(long, requires = "shard")]
+    min_shards: Option<u32>,
 }
 
 #[derive(Subcommand)]
@@ -623,6 +629,7 @@ fn main() -> Result<()> {
                     web: None,
                     shard: None,
                     shard_members: None,
+                    min_shards: None,
                 })?;
             }
         }
@@ -843,7 +850,7 @@ fn serve(args: &ServeArgs) -> Result<()> {
             .map_err(anyhow::Error::msg)
             .context("--shard-members")?;
         state.shard = Some(
-            relight_server::shard::CatalogueShard::new(shard, members)
+            relight_server::shard::CatalogueShard::new(shard, members, args.min_shards)
                 .map_err(anyhow::Error::msg)
                 .context("--shard-members")?,
         );

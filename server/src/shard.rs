@@ -129,16 +129,33 @@ pub fn members(spec: &str, count: u32) -> Result<Vec<String>, String> {
 
 /// This replica's share of the catalogue: shard `index` of `count`, the scenes whose id the ring
 /// sends to member `index`.
+///
+/// # Running fewer members than the ring names
+/// An autoscaled StatefulSet runs members `0 .. k` of the `count` the router lists, for any `k`
+/// from a minimum `min` up to `count` (it adds and removes the highest ordinals; nginx puts no
+/// points for a member whose name does not resolve, so it routes on the ring of the first `k`).
+/// Consistent hashing makes the share of a member only shrink as members are added after it, so
+/// member `index` serves correctly for every such `k` if it holds its share of the ring of the
+/// first `max(index + 1, min)` members: the largest share it can be given. With `min = count`
+/// (the default) that is the whole ring's share, and the shards partition the catalogue.
 #[derive(Clone, Debug)]
 pub struct CatalogueShard {
     /// Which replica of how many.
     pub shard: Shard,
+    /// The ring over every member (the router's, all members running).
     ring: Ring,
+    /// The ring this replica's share is taken from: the first `max(index + 1, min)` members.
+    share: Ring,
 }
 
 impl CatalogueShard {
-    /// Shard `shard` of the catalogue over the ring of `members` (one per shard, in shard order).
-    pub fn new(shard: Shard, members: Vec<String>) -> Result<Self, String> {
+    /// Shard `shard` of the catalogue over the ring of `members` (one per shard, in shard order),
+    /// with at least `min_members` of them running (`None`: all of them).
+    pub fn new(
+        shard: Shard,
+        members: Vec<String>,
+        min_members: Option<u32>,
+    ) -> Result<Self, String> {
         if members.len() != shard.count as usize {
             return Err(format!(
                 "{} members for {} shards",
@@ -146,18 +163,28 @@ impl CatalogueShard {
                 shard.count
             ));
         }
+        let min = min_members.unwrap_or(shard.count);
+        if min == 0 || min > shard.count {
+            return Err(format!(
+                "at least 1 and at most {} members run, not {min}",
+                shard.count
+            ));
+        }
+        let first = (shard.index + 1).max(min) as usize;
         Ok(Self {
             shard,
+            share: Ring::new(members[..first].to_vec())?,
             ring: Ring::new(members)?,
         })
     }
 
-    /// Whether this replica serves scene `id`.
+    /// Whether this replica serves scene `id` (with any number of members running from the
+    /// minimum up).
     pub fn holds(&self, id: &str) -> bool {
-        self.ring.member_of(id) == self.shard.index as usize
+        self.share.member_of(id) == self.shard.index as usize
     }
 
-    /// The member (upstream name) that serves scene `id`.
+    /// The member (upstream name) that serves scene `id` when every member runs.
     pub fn holder_of(&self, id: &str) -> &str {
         &self.ring.members()[self.ring.member_of(id)]
     }
@@ -237,7 +264,7 @@ mod tests {
     #[test]
     fn shards_partition_the_catalogue() {
         let shards: Vec<CatalogueShard> = (0..3)
-            .map(|index| CatalogueShard::new(Shard { index, count: 3 }, names(3)).unwrap())
+            .map(|index| CatalogueShard::new(Shard { index, count: 3 }, names(3), None).unwrap())
             .collect();
         for i in 0..500 {
             let id = format!("s{i}");
@@ -248,6 +275,38 @@ mod tests {
                 .collect();
             assert_eq!(holders.len(), 1, "{id}: {holders:?}");
             assert_eq!(shards[0].holder_of(&id), names(3)[holders[0] as usize]);
+        }
+    }
+
+    /// With between `min` and all members running, the members running hold every scene the ring
+    /// of the running ones sends them.
+    #[test]
+    fn members_hold_their_scenes_for_every_count_from_the_minimum() {
+        let (count, min) = (6u32, 2u32);
+        let shards: Vec<CatalogueShard> = (0..count)
+            .map(|index| CatalogueShard::new(Shard { index, count }, names(6), Some(min)).unwrap())
+            .collect();
+        let mut held = vec![0usize; count as usize];
+        for k in min..=count {
+            let running = Ring::new(names(k as usize)).unwrap();
+            for i in 0..1000 {
+                let id = format!("scene-{i}");
+                let member = running.member_of(&id);
+                assert!(
+                    shards[member].holds(&id),
+                    "{id} with {k} running: member {member}"
+                );
+            }
+        }
+        for i in 0..1000 {
+            for (m, s) in shards.iter().enumerate() {
+                held[m] += usize::from(s.holds(&format!("scene-{i}")));
+            }
+        }
+        // The first `min` hold about 1/min each, member i beyond about 1/(i + 1).
+        for (m, &n) in held.iter().enumerate() {
+            let expected = 1000.0 / (m as f64 + 1.0).max(min as f64);
+            assert!((n as f64 - expected).abs() < 0.35 * expected, "{held:?}");
         }
     }
 
@@ -264,6 +323,8 @@ mod tests {
         assert!(members("a:1,b:2", 3)
             .unwrap_err()
             .contains("2 members named for 3"));
-        assert!(CatalogueShard::new(Shard { index: 0, count: 2 }, names(3)).is_err());
+        assert!(CatalogueShard::new(Shard { index: 0, count: 2 }, names(3), None).is_err());
+        assert!(CatalogueShard::new(Shard { index: 0, count: 3 }, names(3), Some(4)).is_err());
+        assert!(CatalogueShard::new(Shard { index: 0, count: 3 }, names(3), Some(0)).is_err());
     }
 }

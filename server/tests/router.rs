@@ -129,9 +129,103 @@ http {{
     )
 }
 
+/// `relight serve` of `scenes` as replica `i` of `servers` (each its shard, `--shard i/COUNT`,
+/// with `extra` arguments).
+fn start_replicas(scenes: &Path, servers: &[String], extra: &[&str]) -> Vec<Running> {
+    let spec = servers.join(",");
+    (0..servers.len())
+        .map(|i| {
+            let shard = format!("{i}/{}", servers.len());
+            let mut args = vec![
+                "serve",
+                "--scenes",
+                scenes.to_str().unwrap(),
+                "--addr",
+                &servers[i],
+                "--backend",
+                "cpu",
+                "--shard",
+                &shard,
+                "--shard-members",
+                &spec,
+            ];
+            args.extend_from_slice(extra);
+            Running(
+                Command::new(env!("CARGO_BIN_EXE_relight"))
+                    .args(&args)
+                    .env("RUST_LOG", "error")
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .expect("start relight serve"),
+            )
+        })
+        .collect()
+}
+
+/// nginx on `listen` in `dir`, routing to `upstream` with the deployment's routing files.
+fn start_nginx(dir: &Path, listen: u16, upstream: &[String]) -> Nginx {
+    std::fs::write(dir.join("nginx.conf"), nginx_conf(dir, listen, upstream)).unwrap();
+    Nginx {
+        master: Command::new(nginx())
+            .args([
+                "-p",
+                dir.to_str().unwrap(),
+                "-c",
+                "nginx.conf",
+                "-g",
+                "daemon off;",
+            ])
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start nginx"),
+        prefix: dir.to_path_buf(),
+    }
+}
+
+impl Nginx {
+    /// Rewrites the configuration with `upstream` and reloads it, as an operator (or a DNS
+    /// update with `resolve`) changes the members; returns once the new workers route.
+    async fn reload(&self, listen: u16, upstream: &[String]) {
+        std::fs::write(
+            self.prefix.join("nginx.conf"),
+            nginx_conf(&self.prefix, listen, upstream),
+        )
+        .unwrap();
+        let status = Command::new(nginx())
+            .args([
+                "-p",
+                self.prefix.to_str().unwrap(),
+                "-c",
+                "nginx.conf",
+                "-s",
+                "reload",
+            ])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        // The old workers finish and exit; give the new ones a moment to take the socket.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+}
+
+/// Through the router: each id's status and the shard that answered.
+async fn route(client: &reqwest::Client, front: &str, ids: &[String]) -> Vec<(u16, String)> {
+    let mut out = Vec::new();
+    for id in ids {
+        let r = client
+            .get(format!("{front}/v1/scenes/{id}"))
+            .send()
+            .await
+            .unwrap();
+        let shard = r.headers()["x-relight-shard"].to_str().unwrap().to_string();
+        out.push((r.status().as_u16(), shard));
+    }
+    out
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
-    let nginx = nginx();
+    nginx();
     let dir = std::env::temp_dir().join(format!("relight-router-{}", std::process::id()));
     let scenes_dir = dir.join("scenes");
     std::fs::create_dir_all(&scenes_dir).unwrap();
@@ -142,7 +236,8 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
     let spec = servers.join(",");
     let shards: Vec<CatalogueShard> = (0..2)
         .map(|index| {
-            CatalogueShard::new(Shard { index, count: 2 }, members(&spec, 2).unwrap()).unwrap()
+            CatalogueShard::new(Shard { index, count: 2 }, members(&spec, 2).unwrap(), None)
+                .unwrap()
         })
         .collect();
     let ids: Vec<String> = ["lobby", "atrium", "stage", "garden", "kitchen", "studio"]
@@ -160,47 +255,9 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
         "both shards hold a scene: {held:?}"
     );
 
-    let replicas: Vec<Running> = (0..2)
-        .map(|i| {
-            Running(
-                Command::new(env!("CARGO_BIN_EXE_relight"))
-                    .args([
-                        "serve",
-                        "--scenes",
-                        scenes_dir.to_str().unwrap(),
-                        "--addr",
-                        &servers[i],
-                        "--backend",
-                        "cpu",
-                        "--shard",
-                        &format!("{i}/2"),
-                        "--shard-members",
-                        &spec,
-                    ])
-                    .env("RUST_LOG", "error")
-                    .stdout(Stdio::null())
-                    .spawn()
-                    .expect("start relight serve"),
-            )
-        })
-        .collect();
+    let replicas = start_replicas(&scenes_dir, &servers, &[]);
     let listen = free_port();
-    std::fs::write(dir.join("nginx.conf"), nginx_conf(&dir, listen, &servers)).unwrap();
-    let router = Nginx {
-        master: Command::new(&nginx)
-            .args([
-                "-p",
-                dir.to_str().unwrap(),
-                "-c",
-                "nginx.conf",
-                "-g",
-                "daemon off;",
-            ])
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start nginx"),
-        prefix: dir.clone(),
-    };
+    let router = start_nginx(&dir, listen, &servers);
     let client = reqwest::Client::new();
     for s in &servers {
         wait_ready(&client, &format!("http://{s}/readyz")).await;
@@ -351,5 +408,48 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
     assert_eq!(body["code"], "not_in_shard", "{body}");
     drop(router);
     drop(replicas);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// An autoscaled StatefulSet: the ring names three members, at least two run. With two running
+/// (nginx lists two) every scene is served; a third added (the reload with three) takes its share
+/// and every scene is still served, by its new owner; back to two, likewise. No replica restarts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scaling_between_the_minimum_and_all_members_keeps_every_scene_served() {
+    let dir = std::env::temp_dir().join(format!("relight-router-scale-{}", std::process::id()));
+    let scenes_dir = dir.join("scenes");
+    std::fs::create_dir_all(&scenes_dir).unwrap();
+    let plane = common::plane_transport();
+    let ids: Vec<String> = (0..24).map(|i| format!("set-{i}")).collect();
+    for id in &ids {
+        plane.write(&scenes_dir.join(format!("{id}.rlt"))).unwrap();
+    }
+    let servers: Vec<String> = (0..3)
+        .map(|_| format!("127.0.0.1:{}", free_port()))
+        .collect();
+    let _replicas = start_replicas(&scenes_dir, &servers, &["--min-shards", "2"]);
+    let client = reqwest::Client::new();
+    for s in &servers {
+        wait_ready(&client, &format!("http://{s}/readyz")).await;
+    }
+    let listen = free_port();
+    let router = start_nginx(&dir, listen, &servers[..2]);
+    let front = format!("http://127.0.0.1:{listen}");
+    wait_ready(&client, &format!("{front}/healthz")).await;
+    let two = route(&client, &front, &ids).await;
+    assert!(two.iter().all(|(status, _)| *status == 200), "{two:?}");
+    assert!(two.iter().all(|(_, shard)| shard != "2/3"));
+    router.reload(listen, &servers).await;
+    let three = route(&client, &front, &ids).await;
+    assert!(three.iter().all(|(status, _)| *status == 200), "{three:?}");
+    let moved: Vec<usize> = (0..ids.len()).filter(|&i| two[i].1 != three[i].1).collect();
+    assert!(!moved.is_empty(), "the third member took no scene of 24");
+    assert!(
+        moved.iter().all(|&i| three[i].1 == "2/3"),
+        "a scene moved between old members"
+    );
+    router.reload(listen, &servers[..2]).await;
+    assert_eq!(route(&client, &front, &ids).await, two);
+    drop(router);
     std::fs::remove_dir_all(&dir).ok();
 }

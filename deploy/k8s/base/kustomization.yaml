@@ -5,6 +5,7 @@
 # - router.yaml: nginx routing every request and WebSocket session by the scene id's consistent
 #   hash (router/*.conf, the files server/tests/router.rs runs locally) to the replica holding it.
 # - disruption.yaml: PodDisruptionBudgets (one server and one router down at a time at most).
+# - autoscaler.yaml: a HorizontalPodAutoscaler on the servers' active sessions (relight_sessions).
 # - settings.env: the shard count and member names both sides agree on; api-keys.toml: the
 #   Secret of API keys (replace the example tokens before deploying).
 apiVersion: kustomize.config.k8s.io/v1beta1
@@ -19,6 +20,7 @@ resources:
   - relight.yaml
   - router.yaml
   - disruption.yaml
+  - autoscaler.yaml
 configMapGenerator:
   - name: relight-settings
     envs:

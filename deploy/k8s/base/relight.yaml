@@ -1,6 +1,8 @@
-# The servers: replica N serves shard N/COUNT of the scenes in the shared volume (the scenes whose
-# id the router's consistent hash sends to relight-N). COUNT must equal `replicas` and the router's
-# upstream list; settings.env holds it once.
+# The servers: replica N of the StatefulSet serves shard N/COUNT of the scenes in the shared volume
+# (the scenes whose id the router's consistent hash sends to relight-N). COUNT is the most replicas
+# the autoscaler may run (autoscaler.yaml) and the router's upstream lists all of them; at least
+# RELIGHT_MIN_SHARDS run, and each replica holds every scene it can be sent whatever the number
+# running (`--min-shards`, docs/DEPLOY.md "Autoscaling"). settings.env holds both once.
 apiVersion: v1
 kind: Service
 metadata:
@@ -9,11 +11,11 @@ metadata:
     app.kubernetes.io/name: relight
 spec:
   # Headless: each pod gets its own stable name, relight-N.relight.relight.svc.cluster.local,
-  # which the router's upstream lists. Addresses are published before the pods are ready so that
-  # the router can resolve every member from the start (a not-ready member only fails requests for
-  # its own scenes, which it would fail anyway).
+  # which the router's upstream lists. Only ready pods are published: a member joins the router's
+  # ring once its shard is loaded and leaves it when it stops, and nginx (`resolve`) routes on the
+  # ring of the members it finds.
   clusterIP: None
-  publishNotReadyAddresses: true
+  publishNotReadyAddresses: false
   selector:
     app.kubernetes.io/name: relight
   ports:
@@ -29,6 +31,7 @@ metadata:
     app.kubernetes.io/name: relight
 spec:
   serviceName: relight
+  # The autoscaler's minimum (RELIGHT_MIN_SHARDS); it manages the count from here.
   replicas: 2
   podManagementPolicy: Parallel
   selector:
@@ -67,6 +70,7 @@ spec:
             - --backend=cpu
             - --shard=$(POD_INDEX)/$(RELIGHT_SHARD_COUNT)
             - --shard-members=$(RELIGHT_SHARD_MEMBERS)
+            - --min-shards=$(RELIGHT_MIN_SHARDS)
             - --max-messages-per-second=$(RELIGHT_MAX_MESSAGES_PER_SECOND)
           env:
             - name: POD_INDEX

@@ -25,6 +25,7 @@ spec:
             - --gpu-memory-mib=60000
             - --shard=$(POD_INDEX)/$(RELIGHT_SHARD_COUNT)
             - --shard-members=$(RELIGHT_SHARD_MEMBERS)
+            - --min-shards=$(RELIGHT_MIN_SHARDS)
             - --max-messages-per-second=$(RELIGHT_MAX_MESSAGES_PER_SECOND)
           env:
             - name: NVIDIA_DRIVER_CAPABILITIES
