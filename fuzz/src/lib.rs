@@ -20,12 +20,13 @@ use server::http::{AppState, Limits};
 use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, FrameMode};
 
 /// The targets, by the name of their corpus folder.
-pub const TARGETS: [&str; 7] = [
+pub const TARGETS: [&str; 8] = [
     "control_message",
     "render_request",
     "frame_header",
     "transport",
     "triple_transport",
+    "part_file",
     "environment",
     "api_keys",
 ];
@@ -39,6 +40,7 @@ pub fn run(name: &str, bytes: &[u8]) -> bool {
         "frame_header" => frame_header(bytes),
         "transport" => transport(bytes),
         "triple_transport" => triple_transport(bytes),
+        "part_file" => part_file(bytes),
         "environment" => environment(bytes),
         "api_keys" => api_keys(bytes),
         other => panic!("no fuzz target {other}"),
@@ -252,6 +254,36 @@ pub fn transport(bytes: &[u8]) -> bool {
 /// A triple-mode transport file, read as the server reads one.
 pub fn triple_transport(bytes: &[u8]) -> bool {
     scenes::triple::TripleTransportFile::from_bytes(bytes, "fuzz.triple.rlt").is_ok()
+}
+
+/// A part of a sharded bake (`relight merge` reads them from shared storage): a part that reads
+/// survives its own round trip, and a whole cut of one part (shard 0/1) merges into a transport
+/// file that reads back as the server reads one. Other parts read alone are refused as missing
+/// the rest.
+pub fn part_file(bytes: &[u8]) -> bool {
+    use scenes::shard::{merge, MergeError, Merged, PartFile};
+    let Ok(part) = PartFile::from_bytes(bytes, "fuzz.part.rlt") else {
+        return false;
+    };
+    let bytes = part.to_bytes();
+    let again = PartFile::from_bytes(&bytes, "again").expect("a part reads back");
+    assert!(again == part, "part round trip: {:?}", again.meta);
+    let count = part.meta.shard.count;
+    match merge(vec![("fuzz.part.rlt".into(), part)]) {
+        Ok(Merged::Wavelet(file)) => {
+            assert_eq!(count, 1);
+            scenes::transport::TransportFile::from_bytes(&file.to_bytes(), "merged")
+                .expect("a merged wavelet file reads back");
+        }
+        Ok(Merged::Triple(file)) => {
+            assert_eq!(count, 1);
+            scenes::triple::TripleTransportFile::from_bytes(&file.to_bytes(), "merged")
+                .expect("a merged triple file reads back");
+        }
+        Err(MergeError::Missing { .. }) => assert!(count > 1),
+        Err(e) => panic!("one part alone: {e}"),
+    }
+    true
 }
 
 /// An environment upload (`POST /v1/environments`): OpenEXR or Radiance HDR by its magic bytes.

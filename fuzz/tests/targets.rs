@@ -161,7 +161,7 @@ fn fuzz(target: &str) {
     let accepted = std::sync::atomic::AtomicU32::new(0);
     // Transport files end in a CRC-32 of everything before it, which rejects nearly every mutation
     // before the parser sees it: half the cases write the checksum the mutated bytes need.
-    let checksummed = matches!(target, "transport" | "triple_transport");
+    let checksummed = matches!(target, "transport" | "triple_transport" | "part_file");
     proptest!(config, |(seed in 0..n, mutations in proptest::collection::vec(mutation(), 1..8), fix in any::<bool>())| {
         let mut bytes = apply(seeds[seed].clone(), &mutations);
         if checksummed && fix && bytes.len() >= 4 {
@@ -237,6 +237,11 @@ fn triple_transport_files() {
 }
 
 #[test]
+fn part_files() {
+    fuzz("part_file");
+}
+
+#[test]
 fn environment_uploads() {
     fuzz("environment");
 }
@@ -248,5 +253,5 @@ fn api_key_files() {
 
 #[test]
 fn every_target_has_a_test() {
-    assert_eq!(relight_fuzz::TARGETS.len(), 7);
+    assert_eq!(relight_fuzz::TARGETS.len(), 8);
 }

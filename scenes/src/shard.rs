@@ -436,6 +436,14 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
             if triangles.iter().flatten().any(|&i| i as usize >= total) {
                 return Err("triangle index out of range".into());
             }
+            if positions
+                .iter()
+                .chain(&normals)
+                .flatten()
+                .any(|v| !v.is_finite())
+            {
+                return Err("non-finite vertex position or normal".into());
+            }
             let expected = match meta.mode {
                 PartMode::Triple => total,
                 PartMode::Wavelet => 0,
@@ -485,6 +493,9 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
     };
     if tints.len() != expected_tints {
         return Err(format!("{} tints for {n} receivers", tints.len()));
+    }
+    if tints.iter().flatten().any(|v| !v.is_finite()) {
+        return Err("non-finite tint".into());
     }
     let coverage = r.f32s("coverage")?;
     let coverage = match whole.receiver_kind {
