@@ -320,7 +320,9 @@ pub struct SceneInfo {
     pub default_environment: Option<String>,
     /// Transport bytes in memory.
     pub transport_bytes: u64,
-    /// Where frames of this scene are evaluated now: `gpu` or `cpu`.
+    /// Where frames of this scene are evaluated now: `gpu` or `cpu`; `remote` in a sharded
+    /// replica's list for a scene another replica serves (`backend_note` names it; requests for the
+    /// scene reach it through the router).
     #[serde(default)]
     pub backend: String,
     /// Device memory the scene holds, bytes (0 on the CPU backend).

@@ -292,6 +292,34 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
         }
     }
 
+    // The list names the whole catalogue whichever replica answers it: each replica's own scenes
+    // with their backend, the others' as remote, from their files' headers.
+    for base in servers
+        .iter()
+        .map(|s| format!("http://{s}"))
+        .chain([front.clone()])
+    {
+        let list: Vec<serde_json::Value> = client
+            .get(format!("{base}/v1/scenes"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let mut listed: Vec<&str> = list.iter().map(|i| i["id"].as_str().unwrap()).collect();
+        listed.sort_unstable();
+        let mut all: Vec<&str> = ids.iter().map(String::as_str).collect();
+        all.sort_unstable();
+        assert_eq!(listed, all, "{base}");
+        for info in &list {
+            assert_eq!(info["receivers"], 29, "{info}");
+            assert_eq!(info["cameras"]["top"]["width"], 64);
+        }
+        let remote = list.iter().filter(|i| i["backend"] == "remote").count();
+        assert!(remote > 0 && remote < ids.len(), "{base}: {remote} remote");
+    }
+
     // Through the router every scene answers, from its holder: its info, a render, a session.
     for id in &ids {
         let expected = format!("{}/2", shards.iter().position(|s| s.holds(id)).unwrap());

@@ -316,3 +316,41 @@ fn damaged_parts_are_refused_with_their_own_errors() {
         Err(TransportError::WrongKind { .. })
     ));
 }
+
+#[test]
+fn a_transport_header_reads_alone() {
+    let scene = scene();
+    let file = bake::bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("relight-header-{}", std::process::id()));
+    let path = dir.join("scene.rlt");
+    file.write(&path).unwrap();
+    assert_eq!(TransportFile::read_header(&path).unwrap(), file.meta);
+    // Too short, or another kind of file, each with its own error.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..20]).unwrap();
+    assert!(matches!(
+        TransportFile::read_header(&path),
+        Err(TransportError::Io { .. })
+    ));
+    let part = bake_part(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(),
+        PartMode::Wavelet,
+        Shard::WHOLE,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    part.write(&path).unwrap();
+    assert!(matches!(
+        TransportFile::read_header(&path),
+        Err(TransportError::WrongKind { .. })
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -69,14 +69,21 @@ pub(super) async fn list_scenes(
         .iter()
         .map(|(id, f)| (id.clone(), f.clone()))
         .collect::<Vec<_>>();
+    let mut infos: Vec<SceneInfo> = scenes.iter().map(|(id, f)| s.info(id, f)).collect();
+    // A sharded replica lists the other shards' scenes too (backend `remote`), so that the list
+    // is the whole catalogue through the router; a scene loaded here wins over its remote entry.
+    infos.extend(
+        s.other_shards
+            .read()
+            .unwrap()
+            .values()
+            .filter(|i| !s.scenes.read().unwrap().contains_key(&i.id))
+            .cloned(),
+    );
+    infos.sort_by(|a, b| a.id.cmp(&b.id));
     // A key limited to some scenes sees only those.
-    Ok(Json(
-        scenes
-            .iter()
-            .filter(|(id, _)| s.authorize(&headers, Scope::Render, Some(id)).is_ok())
-            .map(|(id, f)| s.info(id, f))
-            .collect(),
-    ))
+    infos.retain(|i| s.authorize(&headers, Scope::Render, Some(&i.id)).is_ok());
+    Ok(Json(infos))
 }
 
 #[utoipa::path(get, path = "/v1/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 200, description = "the scene: modes, materials, cameras, environments", body = SceneInfo), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]

@@ -108,6 +108,10 @@ pub struct AppState {
     /// This replica's shard of the catalogue: only its scenes are loaded, from the directory or
     /// the admin API; `None` serves every scene.
     pub shard: Option<crate::shard::CatalogueShard>,
+    /// With a shard: the other shards' scenes found in the scenes directory at start-up, described
+    /// from their files' headers, so that `GET /v1/scenes` lists the whole catalogue whichever
+    /// replica the router picks (their requests go to their own replicas).
+    pub other_shards: RwLock<BTreeMap<String, SceneInfo>>,
     /// The browser client's built files (`web-client/dist`), served at `/`; `None` serves only the
     /// API.
     pub web_dir: Option<std::path::PathBuf>,
@@ -131,6 +135,7 @@ impl AppState {
             allowed_origins: Vec::new(),
             scenes_dir: None,
             shard: None,
+            other_shards: RwLock::default(),
             web_dir: None,
             shutdown: tokio::sync::watch::Sender::new(false),
         }
@@ -199,6 +204,13 @@ impl AppState {
             }
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
+                match TransportFile::read_header(&p) {
+                    Ok(meta) => {
+                        let info = self.other_shard_info(&id, &meta, triple_sibling(&p).exists());
+                        self.other_shards.write().unwrap().insert(id, info);
+                    }
+                    Err(e) => failed.push((p.display().to_string(), e.to_string())),
+                }
                 continue;
             }
             match TransportFile::read(&p) {
@@ -311,6 +323,69 @@ impl AppState {
         })
     }
 
+    /// What `GET /v1/scenes` says of another shard's scene, from its file's header: backend
+    /// `remote`, the note naming the member that serves it.
+    fn other_shard_info(
+        &self,
+        id: &str,
+        meta: &scenes::transport::TransportMeta,
+        triple: bool,
+    ) -> SceneInfo {
+        let mut modes = vec![crate::render::WAVELET.to_string()];
+        if triple {
+            modes.push(crate::render::TRIPLE.to_string());
+        }
+        SceneInfo {
+            id: id.to_string(),
+            name: meta.scene.clone(),
+            receiver_kind: match meta.receiver_kind {
+                ReceiverKind::Vertices => "vertices",
+                ReceiverKind::Pixels => "pixels",
+            }
+            .to_string(),
+            receivers: meta.receivers,
+            basis_resolution: meta.resolution,
+            modes,
+            material_families: if triple {
+                Self::family_infos()
+            } else {
+                Default::default()
+            },
+            materials: meta
+                .materials
+                .iter()
+                .map(|(k, m)| (k.clone(), serde_json::to_value(m).unwrap_or_default()))
+                .collect(),
+            cameras: meta.cameras.clone(),
+            default_camera: meta.default_camera.clone(),
+            environments: self.environments.names(),
+            default_environment: meta.default_environment.clone(),
+            transport_bytes: 0,
+            backend: "remote".to_string(),
+            gpu_bytes: 0,
+            backend_note: self
+                .shard
+                .as_ref()
+                .map(|c| format!("served by the router's member {}", c.holder_of(id))),
+        }
+    }
+
+    /// The triple mode's material families, as scene infos list them.
+    fn family_infos() -> BTreeMap<String, protocol::api::MaterialFamilyInfo> {
+        FamilyLibrary::specs()
+            .into_iter()
+            .map(|f| {
+                (
+                    f.kind.name().to_string(),
+                    protocol::api::MaterialFamilyInfo {
+                        parameter: f.kind.parameter().to_string(),
+                        grid: f.grid,
+                    },
+                )
+            })
+            .collect()
+    }
+
     pub(crate) fn info(&self, id: &str, scene: &LoadedScene) -> SceneInfo {
         let f = &scene.file;
         SceneInfo {
@@ -326,18 +401,7 @@ impl AppState {
             modes: scene.modes(),
             material_families: match &scene.triple {
                 None => Default::default(),
-                Some(_) => FamilyLibrary::specs()
-                    .into_iter()
-                    .map(|f| {
-                        (
-                            f.kind.name().to_string(),
-                            protocol::api::MaterialFamilyInfo {
-                                parameter: f.kind.parameter().to_string(),
-                                grid: f.grid,
-                            },
-                        )
-                    })
-                    .collect(),
+                Some(_) => Self::family_infos(),
             },
             materials: f
                 .meta
