@@ -33,21 +33,21 @@ struct Nginx {
     prefix: PathBuf,
 }
 
-impl Drop for Nginx {
-    fn drop(&mut self) {
-        let stopped = Command::new(nginx())
-            .args([
-                "-p",
-                self.prefix.to_str().unwrap(),
-                "-c",
-                "nginx.conf",
-                "-s",
-                "stop",
-            ])
+impl Nginx {
+    /// Sends the running nginx `signal` (`stop`, `reload`) as `nginx -s` does; whether it went.
+    fn signal(&self, signal: &str) -> bool {
+        let prefix = self.prefix.to_str().unwrap();
+        Command::new(nginx())
+            .args(["-p", prefix, "-c", "nginx.conf", "-s", signal])
             .stderr(Stdio::null())
             .status()
-            .is_ok_and(|s| s.success());
-        if !stopped {
+            .is_ok_and(|s| s.success())
+    }
+}
+
+impl Drop for Nginx {
+    fn drop(&mut self) {
+        if !self.signal("stop") {
             let _ = self.master.kill();
         }
         let _ = self.master.wait();
@@ -191,18 +191,7 @@ impl Nginx {
             nginx_conf(&self.prefix, listen, upstream),
         )
         .unwrap();
-        let status = Command::new(nginx())
-            .args([
-                "-p",
-                self.prefix.to_str().unwrap(),
-                "-c",
-                "nginx.conf",
-                "-s",
-                "reload",
-            ])
-            .status()
-            .unwrap();
-        assert!(status.success());
+        assert!(self.signal("reload"), "nginx -s reload");
         // The old workers finish and exit; give the new ones a moment to take the socket.
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
