@@ -188,13 +188,7 @@ pub fn bake_part(
             )
         }
     };
-    let geometry = match spec {
-        ReceiverSpec::Vertices => bake::vertex_geometry(scene),
-        ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
-            camera: *camera,
-            coverage: Vec::new(),
-        },
-    };
+    let geometry = bake::receiver_geometry(scene, spec);
     Ok(PartFile {
         meta: PartMeta {
             mode,
@@ -412,7 +406,8 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         return Err(format!("shard {} is not a part of a whole", meta.shard));
     }
     let expected = meta.shard.range(total);
-    let range = meta.first_receiver as usize..(meta.first_receiver + meta.receivers) as usize;
+    let range =
+        meta.first_receiver as usize..meta.first_receiver as usize + meta.receivers as usize;
     if range != expected {
         return Err(format!(
             "shard {} of {total} receivers holds receivers {}..{}, not {}..{}",

@@ -932,22 +932,25 @@ pub fn bake(
     let count = spec.receiver_count(scene);
     let rows = bake_range(scene, spec, settings, 0..count, progress)?;
     let rays = rows.rays;
-    let geometry = match spec {
-        ReceiverSpec::Vertices => vertex_geometry(scene),
+    Ok(rows.assemble(
+        meta(scene, spec, settings, count, start, rays),
+        receiver_geometry(scene, spec),
+    ))
+}
+
+/// The receivers' geometry: the scene's own vertices, or the camera (with its pixels' coverage
+/// empty, to be filled by [`RangeRows::assemble`]).
+pub(crate) fn receiver_geometry(scene: &Scene, spec: &ReceiverSpec) -> ReceiverGeometry {
+    match spec {
+        ReceiverSpec::Vertices => ReceiverGeometry::Vertices {
+            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+            triangles: scene.mesh.triangles.clone(),
+        },
         ReceiverSpec::Pixels(camera) => ReceiverGeometry::Pixels {
             camera: *camera,
             coverage: Vec::new(),
         },
-    };
-    Ok(rows.assemble(meta(scene, spec, settings, count, start, rays), geometry))
-}
-
-/// The scene's own vertices as receiver geometry.
-pub(crate) fn vertex_geometry(scene: &Scene) -> ReceiverGeometry {
-    ReceiverGeometry::Vertices {
-        positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
-        normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
-        triangles: scene.mesh.triangles.clone(),
     }
 }
 
