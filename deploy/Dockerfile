@@ -42,6 +42,10 @@ COPY --from=server /src/target/release/relight /usr/local/bin/relight
 COPY --from=web /src/web-client/dist /usr/share/relight/web
 COPY scenes/assets/envs /usr/share/relight/envs
 COPY scenes/assets/LICENSE-CC0 /usr/share/relight/LICENSE-CC0
+# NVIDIA's Vulkan ICD manifest, for hosts whose container toolkit mounts the driver library
+# (NVIDIA_DRIVER_CAPABILITIES with graphics) but not the manifest; where the library is absent (CPU
+# nodes) the loader skips it and the server runs on the CPU.
+COPY deploy/nvidia_icd.json /etc/vulkan/icd.d/nvidia_icd.json
 ENV NVIDIA_VISIBLE_DEVICES=all \
     NVIDIA_DRIVER_CAPABILITIES=compute,graphics,utility \
     XDG_RUNTIME_DIR=/tmp
