@@ -197,6 +197,11 @@ impl Nginx {
     }
 }
 
+/// The JSON body of `GET url`.
+async fn get_json(client: &reqwest::Client, url: &str) -> serde_json::Value {
+    client.get(url).send().await.unwrap().json().await.unwrap()
+}
+
 /// Through the router: each id's status and the shard that answered.
 async fn route(client: &reqwest::Client, front: &str, ids: &[String]) -> Vec<(u16, String)> {
     let mut out = Vec::new();
@@ -256,14 +261,7 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
 
     // Each replica loaded exactly its shard, and says so.
     for (i, s) in servers.iter().enumerate() {
-        let ready: serde_json::Value = client
-            .get(format!("http://{s}/readyz"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let ready = get_json(&client, &format!("http://{s}/readyz")).await;
         assert_eq!(ready["shard"], format!("{i}/2"));
         assert_eq!(ready["scenes"], held[i].len());
         for id in &ids {
@@ -288,20 +286,14 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
         .map(|s| format!("http://{s}"))
         .chain([front.clone()])
     {
-        let list: Vec<serde_json::Value> = client
-            .get(format!("{base}/v1/scenes"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let list = get_json(&client, &format!("{base}/v1/scenes")).await;
+        let list = list.as_array().expect("a list of scenes");
         let mut listed: Vec<&str> = list.iter().map(|i| i["id"].as_str().unwrap()).collect();
         listed.sort_unstable();
         let mut all: Vec<&str> = ids.iter().map(String::as_str).collect();
         all.sort_unstable();
         assert_eq!(listed, all, "{base}");
-        for info in &list {
+        for info in list {
             assert_eq!(info["receivers"], 29, "{info}");
             assert_eq!(info["cameras"]["top"]["width"], 64);
         }

@@ -900,9 +900,9 @@ pub fn bake(
     settings: &BakeSettings,
     progress: &ProgressBar,
 ) -> Result<TransportFile, BakeError> {
-    let layout = check_bake(scene, spec, settings)?;
     let start = Instant::now();
     if let (ReceiverSpec::Vertices, Some(budget)) = (spec, settings.adaptive_vertices) {
+        let layout = check_bake(scene, spec, settings)?;
         let refined = refine::bake_refined(scene, settings, layout, budget, progress)?;
         let transport = SparseTransport::from_rows(
             layout,
