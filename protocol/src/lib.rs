@@ -22,6 +22,7 @@ pub mod cubemap;
 pub mod environment;
 pub mod haar;
 pub mod lighting;
+pub mod sh;
 pub mod stream;
 
 pub use camera::Camera;
