@@ -10,6 +10,7 @@ pub mod brdf;
 pub mod environment;
 pub mod manifest;
 pub mod mesh;
+pub mod sh;
 pub mod shard;
 pub mod transport;
 pub mod triple;

@@ -643,13 +643,17 @@ impl TransportFile {
 
 /// The kinds of file that share the container (magic, version, JSON header, payload, CRC-32), by
 /// magic: how a reader names a file of another kind in its error.
-const KINDS: [([u8; 8], &str); 4] = [
+const KINDS: [([u8; 8], &str); 5] = [
     (TransportFile::MAGIC, "a wavelet-mode transport file"),
     (
         crate::triple::file::TripleTransportFile::MAGIC,
         "a triple-product transport file",
     ),
     (crate::brdf::family::FamilyFile::MAGIC, "a BRDF family file"),
+    (
+        crate::sh::file::ShTransportFile::MAGIC,
+        "an SH-mode transport file",
+    ),
     (
         crate::shard::PartFile::MAGIC,
         "a part of a sharded bake (merge the parts with `relight merge`)",
@@ -839,13 +843,10 @@ impl Opened<'_> {
 // one), then per block: [first, receivers] (u32), column offsets (u32), rows (u16), values tag (u32
 // array of one: 0 f32, 1 i16), values (f32) or scales (f32) + codes (i16), channel-planar.
 
-fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
-    put(
-        out,
-        f.tints.as_flattened().iter().copied(),
-        f32::to_le_bytes,
-    );
-    match &f.geometry {
+/// Writes receivers' tints and geometry (the start of every payload over receivers).
+pub(crate) fn write_receivers(out: &mut Vec<u8>, tints: &[[f32; 3]], geometry: &ReceiverGeometry) {
+    put(out, tints.as_flattened().iter().copied(), f32::to_le_bytes);
+    match geometry {
         ReceiverGeometry::Vertices {
             positions,
             normals,
@@ -876,6 +877,10 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
             put(out, coverage.iter().copied(), f32::to_le_bytes);
         }
     }
+}
+
+fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
+    write_receivers(out, &f.tints, &f.geometry);
     write_matrix(out, &f.transport);
     match &f.indirect {
         None => put(out, [0u32].into_iter(), u32::to_le_bytes),
@@ -970,8 +975,11 @@ pub(crate) fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, Str
     Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
-fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
-    let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
+/// Reads what [`write_receivers`] wrote for the `meta.receivers` receivers of `meta.receiver_kind`.
+pub(crate) fn read_receivers(
+    r: &mut Reader,
+    meta: &TransportMeta,
+) -> Result<(Vec<[f32; 3]>, ReceiverGeometry), String> {
     let n = meta.receivers as usize;
     let tints = triples(r.f32s("tints")?, "tints")?;
     if tints.len() != n {
@@ -1018,6 +1026,13 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
             ReceiverGeometry::Pixels { camera, coverage }
         }
     };
+    Ok((tints, geometry))
+}
+
+fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
+    let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
+    let n = meta.receivers as usize;
+    let (tints, geometry) = read_receivers(r, &meta)?;
     let transport = read_matrix(r, layout, n, "transport")?;
     if transport.channels() != 1 {
         return Err("transport: the direct transport must be scalar".into());

@@ -595,11 +595,11 @@ pub(crate) fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
 }
 
 /// Where [`trace_rows`] hands finished texel-domain rows, in parallel and in no particular order.
-struct RowSinks<'a> {
+pub(crate) struct RowSinks<'a> {
     /// `(receiver, row)`: the scalar transport (the receiver's tint applies at relighting).
-    direct: &'a (dyn Fn(usize, &[f32]) + Sync),
+    pub(crate) direct: &'a (dyn Fn(usize, &[f32]) + Sync),
     /// `(receiver, channel, row)`: one channel of the bounced light off coloured surfaces, untinted.
-    indirect: &'a (dyn Fn(usize, usize, &[f32]) + Sync),
+    pub(crate) indirect: &'a (dyn Fn(usize, usize, &[f32]) + Sync),
 }
 
 /// `out += Σ_y w_y · rows[y]` over a gather row (dense rows of `texels`).
@@ -656,18 +656,18 @@ fn propagate(
 }
 
 /// What [`trace_rows`] found besides the rows.
-struct TracedRows {
+pub(crate) struct TracedRows {
     /// The receivers' tints.
-    tints: Vec<[f32; 3]>,
+    pub(crate) tints: Vec<[f32; 3]>,
     /// Rays traced.
-    rays: u64,
+    pub(crate) rays: u64,
     /// Of those, the rays of the vertex pre-pass that pixel receivers with interreflection need
     /// whatever their range (0 otherwise).
-    shared_rays: u64,
+    pub(crate) shared_rays: u64,
     /// Whether indirect rows were emitted (see [`bakes_coloured_interreflection`]).
-    coloured: bool,
+    pub(crate) coloured: bool,
     /// Pixel receivers: the fraction of each pixel's camera rays that hit a surface.
-    coverage: Option<Vec<f32>>,
+    pub(crate) coverage: Option<Vec<f32>>,
 }
 
 /// Computes the texel-domain rows (direct plus `bounces` of interreflection) of the receivers in
@@ -675,7 +675,7 @@ struct TracedRows {
 /// only on the seed and its index, so any range gives the rows a whole bake gives its receivers;
 /// vertex receivers with interreflection need every vertex's direct rows and take the whole range
 /// only ([`bake_range`] refuses others).
-fn trace_rows(
+pub(crate) fn trace_rows(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,

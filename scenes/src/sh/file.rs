@@ -1,0 +1,180 @@
+//! The SH mode's transport file (`.rlt`, kind "SH"): the shared container (magic, version, JSON
+//! header, payload arrays, CRC-32, atomic writes; see [`crate::transport`]) around the receivers
+//! and their dense transfer vectors.
+//!
+//! ```text
+//! magic      8 bytes  "RLSHPRT\0"
+//! version    u32      ShTransportFile::VERSION
+//! header_len u32      bytes of the JSON header
+//! header     JSON     {"meta": TransportMeta, "order": L}
+//! payload    arrays   tints and receivers as the wavelet file has them (vertices: positions,
+//!                     normals, triangles; pixels: the camera as JSON, coverage), then the scalar
+//!                     transfer, an indirect flag (u32: 0 or 1) and the RGB transfer when set.
+//!                     A transfer: [channels, block size] (u32), values (f32, ShTransfer's layout)
+//! checksum   u32      CRC-32 (IEEE) of every byte before it
+//! ```
+
+use std::path::Path;
+
+use protocol::sh::{check_order, terms};
+use serde::{Deserialize, Serialize};
+
+use super::ShTransfer;
+use crate::transport::{
+    open, put, read_file, read_receivers, seal, write_atomic, write_receivers, Reader,
+    ReceiverGeometry, TransportError, TransportMeta, MAX_BLOCK,
+};
+
+/// A whole SH transport file in memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShTransportFile {
+    /// Header (the scene, its hash, the cubemap the rows were integrated on, the bake settings,
+    /// cameras, materials as baked).
+    pub meta: TransportMeta,
+    /// Order `L` of the SH basis.
+    pub order: u32,
+    /// Per receiver: the RGB factor applied after the scalar transfer.
+    pub tints: Vec<[f32; 3]>,
+    /// Receiver geometry.
+    pub geometry: ReceiverGeometry,
+    /// Scalar transfer per receiver.
+    pub transfer: ShTransfer,
+    /// RGB transfer of light bounced off coloured surfaces (untinted), when the bake has it.
+    pub indirect: Option<ShTransfer>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    meta: TransportMeta,
+    order: u32,
+}
+
+impl ShTransportFile {
+    /// Magic bytes.
+    pub const MAGIC: [u8; 8] = *b"RLSHPRT\0";
+    /// Format version this build writes and reads.
+    pub const VERSION: u32 = 1;
+
+    /// Serializes the whole file.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&Header {
+            meta: self.meta.clone(),
+            order: self.order,
+        })
+        .expect("header serializes");
+        let mut out = Vec::with_capacity(self.bytes() + 1024);
+        write_receivers(&mut out, &self.tints, &self.geometry);
+        write_transfer(&mut out, &self.transfer);
+        match &self.indirect {
+            None => put(&mut out, [0u32].into_iter(), u32::to_le_bytes),
+            Some(t) => {
+                put(&mut out, [1u32].into_iter(), u32::to_le_bytes);
+                write_transfer(&mut out, t);
+            }
+        }
+        seal(Self::MAGIC, Self::VERSION, &header, &out)
+    }
+
+    /// Bytes of the transfer values.
+    pub fn bytes(&self) -> usize {
+        self.transfer.bytes() + self.indirect.as_ref().map_or(0, ShTransfer::bytes)
+    }
+
+    /// Writes atomically (a temporary file beside `path`, synced, renamed into place).
+    pub fn write(&self, path: &Path) -> Result<(), TransportError> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    /// Reads and fully validates a file.
+    pub fn read(path: &Path) -> Result<Self, TransportError> {
+        read_file(path, Self::from_bytes)
+    }
+
+    /// Parses and validates bytes; `name` is used in messages.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, TransportError> {
+        open(bytes, Self::MAGIC, Self::VERSION, name)?.parse(read_payload)
+    }
+
+    /// Refuses the file if it was baked from a different version of `scene`.
+    pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
+        if self.meta.scene_hash != scene.hash {
+            return Err(TransportError::SceneMismatch {
+                scene: self.meta.scene.clone(),
+                expected: scene.hash.clone(),
+                found: self.meta.scene_hash.clone(),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn write_transfer(out: &mut Vec<u8>, t: &ShTransfer) {
+    put(
+        out,
+        [t.channels, t.block_size].into_iter(),
+        u32::to_le_bytes,
+    );
+    put(out, t.values.iter().copied(), f32::to_le_bytes);
+}
+
+fn read_transfer(
+    r: &mut Reader,
+    order: u32,
+    receivers: u32,
+    channels: u32,
+    what: &str,
+) -> Result<ShTransfer, String> {
+    let head = r.u32s(what)?;
+    let [c, block_size] = head[..] else {
+        return Err(format!("{what}: bad head"));
+    };
+    if c != channels {
+        return Err(format!("{what}: {c} channels, {channels} expected"));
+    }
+    if !(1..=MAX_BLOCK).contains(&block_size) {
+        return Err(format!(
+            "{what}: block size {block_size} outside 1..={MAX_BLOCK}"
+        ));
+    }
+    let values = r.f32s(what)?;
+    let expected = receivers as usize * channels as usize * terms(order);
+    if values.len() != expected {
+        return Err(format!(
+            "{what}: {} values, {expected} expected ({receivers} receivers × {channels} × {} terms)",
+            values.len(),
+            terms(order)
+        ));
+    }
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(format!("{what}: a value is not finite"));
+    }
+    Ok(ShTransfer {
+        order,
+        channels,
+        receivers,
+        block_size,
+        values,
+    })
+}
+
+fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, String> {
+    let Header { meta, order } = header;
+    check_order(order).map_err(|e| e.to_string())?;
+    let (tints, geometry) = read_receivers(r, &meta)?;
+    let n = meta.receivers;
+    let transfer = read_transfer(r, order, n, 1, "transfer")?;
+    let indirect = match r.u32s("indirect flag")?[..] {
+        [0] => None,
+        [1] => Some(read_transfer(r, order, n, 3, "indirect transfer")?),
+        _ => return Err("bad indirect flag".into()),
+    };
+    Ok(ShTransportFile {
+        meta,
+        order,
+        tints,
+        geometry,
+        transfer,
+        indirect,
+    })
+}

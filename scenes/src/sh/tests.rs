@@ -1,0 +1,300 @@
+use super::*;
+use crate::bake::{bake_texel_rows, BakeSettings, ReceiverSpec};
+use crate::manifest::SceneManifest;
+use crate::mesh::Scene;
+use crate::transport::{ReceiverGeometry, TransportError};
+use indicatif::ProgressBar;
+use protocol::sh::{terms, CubemapSh};
+use protocol::{Camera, CubemapLayout, HaarCubemap};
+
+/// A coloured floor under a small grey roof: shadows, and coloured light bouncing.
+const FLOOR_AND_ROOF: &str = r#"
+name = "floor-and-roof"
+[[objects]]
+name = "floor"
+plane = { size = 4.0, subdivisions = 6 }
+material = "red"
+[[objects]]
+name = "roof"
+plane = { size = 0.6 }
+translation = [0.0, 0.1, 0.0]
+material = "grey"
+[materials.red]
+type = "lambertian"
+albedo = [0.8, 0.3, 0.2]
+[materials.grey]
+type = "lambertian"
+albedo = [0.5, 0.5, 0.5]
+"#;
+
+fn scene() -> Scene {
+    let manifest =
+        SceneManifest::parse(FLOOR_AND_ROOF, std::path::PathBuf::from("."), "t").unwrap();
+    Scene::from_manifest(manifest).unwrap()
+}
+
+fn settings(bounces: u32) -> BakeSettings {
+    BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        pixel_samples: 2,
+        bounces,
+        block_size: 10,
+        ..BakeSettings::default()
+    }
+}
+
+fn camera() -> Camera {
+    Camera {
+        origin: [0.3, 2.0, 3.0],
+        target: [0.0, 0.0, 0.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 50.0,
+        width: 9,
+        height: 7,
+    }
+}
+
+#[test]
+fn bake_is_the_projection_of_the_texel_rows() {
+    // The SH bake traces the wavelet bake's rays: its vectors are exactly the projections of the
+    // brute-force texel rows, direct and bounced, for vertices and pixels.
+    let scene = scene();
+    let order = 4;
+    for (spec, bounces) in [
+        (ReceiverSpec::Vertices, 0),
+        (ReceiverSpec::Vertices, 1),
+        (ReceiverSpec::Pixels(camera()), 1),
+    ] {
+        let s = settings(bounces);
+        let file = bake_sh(&scene, &spec, &s, order, &ProgressBar::hidden()).unwrap();
+        let rows = bake_texel_rows(&scene, &spec, &s).unwrap();
+        let sh = CubemapSh::new(rows.layout, order);
+        assert_eq!(file.tints, rows.tints);
+        let t = terms(order);
+        let mut expect = vec![0f32; t];
+        for r in 0..rows.receivers() {
+            sh.transfer(rows.row(r), &mut expect);
+            assert_eq!(file.transfer.row(r, 0), expect, "receiver {r}");
+        }
+        assert_eq!(file.indirect.is_some(), rows.indirect.is_some());
+        if let (Some(ind), Some(texel)) = (&file.indirect, &rows.indirect) {
+            let texels = rows.layout.texel_count();
+            for r in 0..rows.receivers() {
+                for c in 0..3 {
+                    let at = (r * 3 + c) * texels;
+                    sh.transfer(&texel[at..at + texels], &mut expect);
+                    assert_eq!(ind.row(r, c), expect, "receiver {r}, channel {c}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn constant_light_matches_the_texel_sum_exactly() {
+    // Y₀₀ is constant, so for a constant environment the SH dot product is the texel sum of the
+    // row (the wavelet mode's answer with every term) at any order.
+    let scene = scene();
+    let s = settings(0);
+    let file = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &s,
+        2,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let rows = bake_texel_rows(&scene, &ReceiverSpec::Vertices, &s).unwrap();
+    let layout = CubemapLayout::new(8).unwrap();
+    let light = CubemapSh::new(layout, 2).project(&HaarCubemap::constant(layout, [1.0; 3]));
+    for r in 0..rows.receivers() {
+        let row = file.transfer.row(r, 0);
+        let sh: f64 = row
+            .iter()
+            .zip(&light.coefficients)
+            .map(|(t, l)| *t as f64 * l[0] as f64)
+            .sum();
+        let texel: f64 = rows.row(r).iter().map(|&v| v as f64).sum();
+        assert!(
+            (sh - texel).abs() < 1e-5 * texel.max(1e-3),
+            "{sh} vs {texel}"
+        );
+    }
+}
+
+#[test]
+fn files_round_trip_exactly() {
+    let scene = scene();
+    for spec in [ReceiverSpec::Vertices, ReceiverSpec::Pixels(camera())] {
+        let file = bake_sh(&scene, &spec, &settings(1), 3, &ProgressBar::hidden()).unwrap();
+        assert!(file.indirect.is_some());
+        let bytes = file.to_bytes();
+        let back = ShTransportFile::from_bytes(&bytes, "t.rlt").unwrap();
+        assert_eq!(back, file);
+        assert_eq!(back.to_bytes(), bytes);
+        assert!(matches!(
+            (&spec, &back.geometry),
+            (ReceiverSpec::Vertices, ReceiverGeometry::Vertices { .. })
+                | (ReceiverSpec::Pixels(_), ReceiverGeometry::Pixels { .. })
+        ));
+    }
+}
+
+#[test]
+fn damaged_files_are_refused_each_with_its_reason() {
+    let scene = scene();
+    let file = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(0),
+        2,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let bytes = file.to_bytes();
+    let cut = &bytes[..bytes.len() - 100];
+    assert!(matches!(
+        ShTransportFile::from_bytes(cut, "t"),
+        Err(TransportError::Truncated { .. })
+    ));
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() - 50] ^= 1;
+    assert!(matches!(
+        ShTransportFile::from_bytes(&flipped, "t"),
+        Err(TransportError::Checksum { .. })
+    ));
+    let wavelet = crate::bake::bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(0),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let err = ShTransportFile::from_bytes(&wavelet.to_bytes(), "w.rlt").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "w.rlt: a wavelet-mode transport file, not an SH-mode transport file"
+    );
+    let err = crate::TransportFile::from_bytes(&bytes, "s.rlt").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "s.rlt: an SH-mode transport file, not a wavelet-mode transport file"
+    );
+}
+
+#[test]
+fn bad_settings_are_refused() {
+    let scene = scene();
+    let err = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(0),
+        31,
+        &ProgressBar::hidden(),
+    )
+    .unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "invalid bake settings: spherical-harmonic order 31 is above the maximum of 30"
+    );
+    let adaptive = BakeSettings {
+        adaptive_vertices: Some(100),
+        ..settings(0)
+    };
+    let err = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &adaptive,
+        2,
+        &ProgressBar::hidden(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("adaptive"), "{err}");
+}
+
+/// Irradiance errors of the order-`order` approximation of a bundled environment at the cube's 26
+/// face, edge and corner normals, against the brute force `Σ_t Ω_t L_t max(n·ω_t, 0)` on a 6×64²
+/// cubemap of the same map (luminance): the mean and worst error relative to each normal's
+/// irradiance, and the worst relative to the brightest normal's.
+fn irradiance_errors(name: &str, order: u32) -> (f64, f64, f64) {
+    use protocol::sh::irradiance;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/envs");
+    let layout = CubemapLayout::new(64).unwrap();
+    let sh = CubemapSh::new(layout, order);
+    let solid = layout.solid_angles();
+    let env = crate::load_environment(&dir.join(format!("{name}.exr"))).unwrap();
+    let cubemap = env
+        .image
+        .to_cubemap_supersampled(layout, Default::default(), 2);
+    let light = sh.project(&cubemap);
+    let lum = |c: [f64; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+    let pairs: Vec<(f64, f64)> = (0..27)
+        .filter(|&k| k != 13)
+        .map(|k| {
+            let n = [k % 3, (k / 3) % 3, k / 9].map(|i| i as f64 - 1.0);
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            let n = n.map(|v| v / len);
+            let mut exact = [0f64; 3];
+            for (t, c) in cubemap.texels.iter().enumerate() {
+                let d = layout.texel_direction(t);
+                let cos = (d.x as f64 * n[0] + d.y as f64 * n[1] + d.z as f64 * n[2]).max(0.0);
+                for k in 0..3 {
+                    exact[k] += solid[t] * c[k] as f64 * cos;
+                }
+            }
+            let approx = irradiance(&light, order, n).map(|v| v as f64);
+            (lum(exact), lum(approx))
+        })
+        .collect();
+    let peak = pairs.iter().fold(0f64, |m, p| m.max(p.0));
+    let of_peak = pairs
+        .iter()
+        .fold(0f64, |m, (e, a)| m.max((a - e).abs() / peak));
+    let relative: Vec<f64> = pairs.iter().map(|(e, a)| (a - e).abs() / e).collect();
+    let mean = relative.iter().sum::<f64>() / relative.len() as f64;
+    let worst = relative.iter().fold(0f64, |m, &r| m.max(r));
+    println!(
+        "{name}, order {order}: relative to each normal's irradiance mean {:.2}%, worst {:.2}%; \
+         worst against the brightest normal's {:.2}%",
+        100.0 * mean,
+        100.0 * worst,
+        100.0 * of_peak
+    );
+    (mean, worst, of_peak)
+}
+
+#[test]
+fn nine_terms_give_natural_environments_irradiance_within_3_percent() {
+    // Ramamoorthi and Hanrahan's finding for natural lighting: order 2 captures irradiance to
+    // about 1% on average, more at the worst normal. It holds for the three broad environments
+    // (measured 2026-12-18: mean 1.5 to 2.2%, worst 1.0 to 1.5% of the brightest normal's), where
+    // each normal's own relative error still reaches 6 to 14% at the normals facing away from the
+    // light. The studio's few small lamps are not natural lighting in that sense: 31% mean, 7.8%
+    // of the brightest normal's, and its order-10 check is below.
+    for name in ["apartment", "city", "sunset"] {
+        let (mean, _, of_peak) = irradiance_errors(name, protocol::sh::IRRADIANCE_ORDER);
+        assert!(
+            mean < 0.03 && of_peak < 0.03,
+            "{name}: mean {mean}, of peak {of_peak}"
+        );
+    }
+}
+
+#[test]
+fn irradiance_converges_with_the_order_for_every_bundled_environment() {
+    // The clamped cosine's coefficients fall as l^(−5/2), so the error of a lamp-like source falls
+    // about as L^(−3/2): order 10 brings the broad environments within 0.2% of the brightest
+    // normal's irradiance, and the studio needs order 20 for 1%. This also holds the brute force
+    // and the projection to each other.
+    for (name, order, bound) in [
+        ("apartment", 10, 0.002),
+        ("city", 10, 0.002),
+        ("sunset", 10, 0.002),
+        ("studio", 10, 0.02),
+        ("studio", 20, 0.01),
+    ] {
+        let (_, _, of_peak) = irradiance_errors(name, order);
+        assert!(of_peak < bound, "{name}, order {order}: {of_peak}");
+    }
+}
