@@ -85,7 +85,9 @@ fn state() -> &'static AppState {
         let state = AppState::new(envs, Limits::default());
         let bytes = std::fs::read(corpus_dir("transport").join("plane.rlt")).unwrap();
         let file = scenes::transport::TransportFile::from_bytes(&bytes, "plane.rlt").unwrap();
-        state.insert_scene("plane", file, None).unwrap();
+        state
+            .insert_scene("plane", file, Default::default())
+            .unwrap();
         state
     })
 }
@@ -246,7 +248,9 @@ pub fn transport(bytes: &[u8]) -> bool {
     let Ok(file) = scenes::transport::TransportFile::from_bytes(bytes, "fuzz.rlt") else {
         return false;
     };
-    let loaded = state().insert_scene("fuzzed", file, None).is_ok();
+    let loaded = state()
+        .insert_scene("fuzzed", file, Default::default())
+        .is_ok();
     state().scenes.write().unwrap().remove("fuzzed");
     loaded
 }

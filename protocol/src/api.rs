@@ -70,6 +70,13 @@ pub enum LightingSpec {
         #[serde(default = "default_weighting")]
         weighting: Weighting,
     },
+    /// Spherical-harmonic coefficients of radiance ([`crate::sh`]): the SH mode uses them as they
+    /// are (truncated or padded with zeros to the scene's order); the other modes use their
+    /// reconstruction on the scene's cubemap (texel means, every Haar coefficient).
+    Sh {
+        /// The coefficients.
+        lighting: crate::sh::ShLighting,
+    },
 }
 
 fn default_terms() -> u32 {

@@ -18,6 +18,7 @@ pub mod raster;
 pub mod reference;
 pub mod render;
 pub mod session;
+pub mod sh;
 pub mod shard;
 pub mod tonemap;
 pub mod triple;

@@ -11,11 +11,11 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
-use relight_server::http::triple_sibling;
+use relight_server::http::{sh_sibling, triple_sibling};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::render::{
     render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits, FrameMode,
-    FramePixels, LoadedScene, NamedEnvironment, Timings,
+    FramePixels, LoadedScene, ModeFiles, NamedEnvironment, Timings,
 };
 use relight_server::triple::materials::{parse_shorthand, FamilyLibrary};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
@@ -264,9 +264,13 @@ enum Command {
         #[arg(long)]
         camera: Option<String>,
         /// wavelet (materials baked in) | triple (visibility only; materials swap at run time,
-        /// vertex receivers)
+        /// vertex receivers) | sh (spherical-harmonic transfer vectors, materials baked in)
         #[arg(long, default_value = "wavelet")]
         mode: String,
+        /// The SH mode's order L (bands 0..=L, (L+1)² coefficients; 2 is the classic 9 terms,
+        /// at most 30).
+        #[arg(long, default_value_t = 10)]
+        order: u32,
         #[command(flatten)]
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
@@ -316,12 +320,15 @@ enum Command {
         /// auto | cpu | gpu, as for `serve`.
         #[arg(long, default_value = "auto")]
         backend: BackendChoice,
-        /// wavelet | triple
+        /// wavelet | triple | sh
         #[arg(long, default_value = "wavelet")]
         mode: String,
         /// The triple mode's transport [default: the transport's sibling STEM.triple.rlt].
         #[arg(long)]
         triple: Option<PathBuf>,
+        /// The SH mode's transport [default: the transport's sibling STEM.sh.rlt].
+        #[arg(long)]
+        sh: Option<PathBuf>,
         /// The triple mode: swap a scene material, NAME=KIND:VALUE (ggx:0.2, rough_plastic:0.2,
         /// phong:50, lambertian); repeatable.
         #[arg(long = "material")]
@@ -401,6 +408,7 @@ fn main() -> Result<()> {
             receivers,
             camera,
             mode,
+            order,
             bake: args,
             shard,
             out,
@@ -434,7 +442,21 @@ fn main() -> Result<()> {
                     );
                     return Ok(());
                 }
-                other => bail!("unknown mode {other:?}: expected wavelet or triple"),
+                relight_server::render::SH => {
+                    let file = run_bake_sh(&scene, &spec, &args.settings(), order)?;
+                    file.write(&out)?;
+                    println!(
+                        "wrote {} ({} receivers, order {order}: {} coefficients each{}, {:.1} MB, {:.1} s)",
+                        out.display(),
+                        file.meta.receivers,
+                        protocol::sh::terms(order),
+                        if file.indirect.is_some() { " + RGB bounced colour" } else { "" },
+                        file.bytes() as f64 / 1e6,
+                        file.meta.bake_seconds
+                    );
+                    return Ok(());
+                }
+                other => bail!("unknown mode {other:?}: expected wavelet, triple or sh"),
             }
             let file = run_bake(&scene, &spec, &args.settings())?;
             file.write(&out)?;
@@ -474,6 +496,7 @@ fn main() -> Result<()> {
             backend,
             mode,
             triple,
+            sh,
             materials,
             families,
         } => {
@@ -496,6 +519,17 @@ fn main() -> Result<()> {
                 }
                 None
             };
+            let sh_file = if mode == relight_server::render::SH {
+                let path = sh.unwrap_or_else(|| sh_sibling(&transport));
+                let t = scenes::sh::ShTransportFile::read(&path)
+                    .with_context(|| format!("the SH mode's transport {}", path.display()))?;
+                if let Some(s) = &scene {
+                    t.check_scene(s)?;
+                }
+                Some(t)
+            } else {
+                None
+            };
             let env_path = resolve_env(&light.env, scene.as_ref())?;
             let size = size.map(|s| parse_size(&s)).transpose()?;
             let env = load_environment(&env_path)?.image;
@@ -503,9 +537,12 @@ fn main() -> Result<()> {
                 .context("--backend gpu")?
                 .map(std::sync::Arc::new);
             let mut scene = LoadedScene::place(file, gpu.as_ref());
-            if let Some(t) = triple_file {
-                scene.attach_triple(t).map_err(anyhow::Error::msg)?;
-            }
+            scene
+                .attach(ModeFiles {
+                    triple: triple_file,
+                    sh: sh_file,
+                })
+                .map_err(anyhow::Error::msg)?;
             if let Some(note) = scene.backend_note() {
                 eprintln!("backend: {} ({note})", scene.backend());
             }
@@ -674,6 +711,25 @@ pub fn run_bake_triple(scene: &Scene, settings: &BakeSettings) -> Result<TripleT
     Ok(file)
 }
 
+/// Bakes the SH mode's transfer vectors with a progress bar on stderr.
+pub fn run_bake_sh(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    order: u32,
+) -> Result<scenes::sh::ShTransportFile> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "baking SH transfer {bar:40} {pos}/{len} receivers, {per_sec}, eta {eta}",
+        )
+        .unwrap(),
+    );
+    let file = scenes::sh::bake_sh(scene, spec, settings, order, &bar)?;
+    bar.finish_and_clear();
+    Ok(file)
+}
+
 /// Bakes with a progress bar on stderr.
 pub fn run_bake(
     scene: &Scene,
@@ -708,6 +764,9 @@ fn bake_shard(
                 truncation: args.truncation.unwrap_or(TRIPLE_TRUNCATION),
                 ..args.settings()
             },
+        ),
+        relight_server::render::SH => bail!(
+            "the SH mode's bake is not cut into shards yet: bake it whole (relight bake --mode sh)"
         ),
         other => bail!("unknown mode {other:?}: expected wavelet or triple"),
     };
@@ -783,9 +842,15 @@ fn render(
         }),
     };
     relight_server::render::validate_output(output)?;
+    let mode = match mode {
+        FrameMode::Sh { lighting: None } => mode.with_sh_lighting(
+            relight_server::render::resolve_sh_lighting(scene, &spec, &environments)?,
+        ),
+        mode => mode.clone(),
+    };
     Ok(render_pixels(
         scene,
-        mode,
+        &mode,
         &lighting,
         view.as_ref(),
         output,

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
 use protocol::environment::{CubemapSampling, EnvironmentTransform, PaddedImage};
-use protocol::{Camera, LatLongImage, SparseLighting};
+use protocol::{Camera, CubemapLayout, LatLongImage, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
 use crate::background::Backdrop;
@@ -17,6 +17,7 @@ use crate::evaluate::{relight, RelightError};
 use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
 use crate::raster::{rasterize, Frame, RasterMesh, Samples};
+use crate::sh::ShScene;
 use crate::tonemap::{self, Display};
 use crate::triple::gpu::GpuTriple;
 use crate::triple::materials::{parse_overrides, FamilyLibrary, MaterialError};
@@ -56,7 +57,7 @@ pub enum RenderError {
     #[error(transparent)]
     Encode(#[from] EncodeError),
     /// No relighting mode of that name exists.
-    #[error("unknown mode {0:?} (modes: wavelet, triple)")]
+    #[error("unknown mode {0:?} (modes: wavelet, triple, sh)")]
     UnknownMode(String),
     /// The scene was not baked for the mode.
     #[error("the scene was not baked for the {mode} mode (its modes: {available})")]
@@ -64,6 +65,9 @@ pub enum RenderError {
     /// A material the request names or gives.
     #[error(transparent)]
     Material(#[from] MaterialError),
+    /// SH lighting coefficients that are invalid.
+    #[error("invalid SH lighting: {0}")]
+    ShLighting(#[from] protocol::sh::ShError),
 }
 
 /// Named environment maps, loaded on first use and kept.
@@ -265,12 +269,35 @@ pub struct LoadedScene {
     pub refused: Option<String>,
     /// The triple-product mode's transport, when the scene was baked for it.
     pub triple: Option<TripleScene>,
+    /// The SH mode's transport, when the scene was baked for it.
+    pub sh: Option<ShScene>,
+}
+
+/// The transports of a scene's other modes, read beside its wavelet transport.
+#[derive(Debug, Default)]
+pub struct ModeFiles {
+    /// The triple-product mode's (`STEM.triple.rlt`).
+    pub triple: Option<scenes::triple::TripleTransportFile>,
+    /// The SH mode's (`STEM.sh.rlt`).
+    pub sh: Option<scenes::sh::ShTransportFile>,
+}
+
+impl ModeFiles {
+    /// The triple-product mode's transport only.
+    pub fn triple(triple: scenes::triple::TripleTransportFile) -> Self {
+        Self {
+            triple: Some(triple),
+            sh: None,
+        }
+    }
 }
 
 /// The wavelet mode's name: fixed materials, the transport file's matrix.
 pub const WAVELET: &str = "wavelet";
 /// The triple-product mode's name: swappable glossy materials, any view.
 pub const TRIPLE: &str = "triple";
+/// The SH mode's name: spherical-harmonic PRT (materials baked in, the low-frequency baseline).
+pub const SH: &str = "sh";
 
 /// Which mode renders a frame, with its run-time parameters.
 #[derive(Clone)]
@@ -285,6 +312,12 @@ pub enum FrameMode {
         /// Kept between the frames of one session.
         cache: Arc<Mutex<TripleCache>>,
     },
+    /// The SH mode; `lighting` is the frame's SH lighting when its source was a named
+    /// environment or SH coefficients (`None`: the SH projection of the frame's Haar lighting).
+    Sh {
+        /// SH lighting that replaces the projection of the Haar lighting.
+        lighting: Option<Arc<protocol::sh::ShLighting>>,
+    },
 }
 
 impl FrameMode {
@@ -293,6 +326,16 @@ impl FrameMode {
         match self {
             FrameMode::Wavelet => WAVELET,
             FrameMode::Triple { .. } => TRIPLE,
+            FrameMode::Sh { .. } => SH,
+        }
+    }
+
+    /// The mode with the frame's SH lighting set (the SH mode only; other modes are returned as
+    /// they are).
+    pub fn with_sh_lighting(&self, lighting: Option<Arc<protocol::sh::ShLighting>>) -> FrameMode {
+        match self {
+            FrameMode::Sh { .. } => FrameMode::Sh { lighting },
+            other => other.clone(),
         }
     }
 }
@@ -305,7 +348,54 @@ impl LoadedScene {
             gpu: None,
             refused: None,
             triple: None,
+            sh: None,
         }
+    }
+
+    /// Adds the other modes' transports; each that does not match the wavelet transport is
+    /// refused with its reason (the scene keeps the modes that were accepted).
+    pub fn attach(&mut self, files: ModeFiles) -> Result<(), String> {
+        let mut refused = Vec::new();
+        if let Some(t) = files.triple {
+            if let Err(e) = self.attach_triple(t) {
+                refused.push(e);
+            }
+        }
+        if let Some(t) = files.sh {
+            if let Err(e) = self.attach_sh(t) {
+                refused.push(e);
+            }
+        }
+        match refused.is_empty() {
+            true => Ok(()),
+            false => Err(refused.join("; ")),
+        }
+    }
+
+    /// Adds the SH mode's transport, which must be of the same scene, basis and receivers as the
+    /// wavelet mode's.
+    pub fn attach_sh(&mut self, sh: scenes::sh::ShTransportFile) -> Result<(), String> {
+        let (w, t) = (&self.file.meta, &sh.meta);
+        if w.scene_hash != t.scene_hash {
+            return Err(format!(
+                "SH transport of scene {:?} (hash {}) does not match the wavelet transport's scene {:?} (hash {})",
+                t.scene, t.scene_hash, w.scene, w.scene_hash
+            ));
+        }
+        if w.resolution != t.resolution {
+            return Err(format!(
+                "SH transport integrated on 6×{}², the wavelet basis is 6×{}²",
+                t.resolution, w.resolution
+            ));
+        }
+        if sh.geometry != self.file.geometry {
+            return Err(
+                "SH transport of other receivers than the wavelet transport's (vertices or camera)"
+                    .into(),
+            );
+        }
+        self.sh = Some(ShScene::new(sh));
+        Ok(())
     }
 
     /// Adds the triple-product mode's transport, which must be of the same scene, geometry and
@@ -353,7 +443,18 @@ impl LoadedScene {
         if self.triple.is_some() {
             modes.push(TRIPLE.to_string());
         }
+        if self.sh.is_some() {
+            modes.push(SH.to_string());
+        }
         modes
+    }
+
+    /// The SH mode's transport, or the error that says the scene was not baked for it.
+    pub fn sh_scene(&self) -> Result<&ShScene, RenderError> {
+        self.sh.as_ref().ok_or_else(|| RenderError::ModeNotBaked {
+            mode: SH.into(),
+            available: self.modes().join(", "),
+        })
     }
 
     /// The triple-product mode's transport, or the error that says the scene was not baked for it.
@@ -394,6 +495,13 @@ impl LoadedScene {
                     cache: cache.unwrap_or_default(),
                 })
             }
+            SH => {
+                self.sh_scene()?;
+                if material.is_some() {
+                    return Err(RenderError::UnsupportedForMode("the SH mode bakes materials into its transfer vectors; no material parameter can change at run time (the triple mode can)".into()));
+                }
+                Ok(FrameMode::Sh { lighting: None })
+            }
             other => Err(RenderError::UnknownMode(other.to_string())),
         }
     }
@@ -413,6 +521,7 @@ impl LoadedScene {
                     gpu: Some(scene),
                     refused: None,
                     triple: None,
+                    sh: None,
                 }
             }
             Err(e) => {
@@ -422,6 +531,7 @@ impl LoadedScene {
                     gpu: None,
                     refused: Some(e.to_string()),
                     triple: None,
+                    sh: None,
                 }
             }
         }
@@ -542,7 +652,7 @@ impl NamedEnvironment {
                 rotation_deg: *rotation_deg,
                 exposure_ev: *exposure_ev,
             }),
-            LightingSpec::Coefficients { .. } => None,
+            LightingSpec::Coefficients { .. } | LightingSpec::Sh { .. } => None,
         }
     }
 }
@@ -599,6 +709,10 @@ pub fn resolve_lighting(
 ) -> Result<SparseLighting, RenderError> {
     match spec {
         LightingSpec::Coefficients { lighting } => Ok(lighting.clone()),
+        LightingSpec::Sh { lighting } => {
+            lighting.validate()?;
+            Ok(sh_on_cubemap(lighting, file.transport.layout))
+        }
         LightingSpec::Environment {
             name,
             rotation_deg,
@@ -627,6 +741,52 @@ pub fn resolve_lighting(
             Ok(crate::lighting::scaled(lighting, 2f32.powf(*exposure_ev)))
         }
     }
+}
+
+/// SH lighting as Haar lighting of `layout`: its reconstruction at every texel centre,
+/// transformed (every coefficient kept).
+pub fn sh_on_cubemap(lighting: &protocol::sh::ShLighting, layout: CubemapLayout) -> SparseLighting {
+    use rayon::prelude::*;
+    let texels: Vec<[f32; 3]> = (0..layout.texel_count())
+        .into_par_iter()
+        .map(|t| {
+            let d = layout.texel_direction(t);
+            lighting.radiance([d.x as f64, d.y as f64, d.z as f64])
+        })
+        .collect();
+    SparseLighting::from_dense(layout, &protocol::haar::forward_cubemap(layout, &texels))
+}
+
+/// The SH lighting a spec gives the SH mode of `scene` directly: a named environment projected in
+/// full and turned by the SH rotation, or SH coefficients as given; `None` for Haar coefficients
+/// (the frame projects its Haar lighting) or a scene without the SH mode. Call it after
+/// [`resolve_lighting`] has checked the spec's parameters.
+pub fn resolve_sh_lighting(
+    scene: &LoadedScene,
+    spec: &LightingSpec,
+    environments: &EnvironmentLibrary,
+) -> Result<Option<Arc<protocol::sh::ShLighting>>, RenderError> {
+    let Some(sh) = &scene.sh else {
+        return Ok(None);
+    };
+    Ok(match spec {
+        LightingSpec::Coefficients { .. } => None,
+        LightingSpec::Sh { lighting } => {
+            lighting.validate()?;
+            Some(Arc::new(lighting.to_order(sh.order())))
+        }
+        LightingSpec::Environment {
+            name,
+            rotation_deg,
+            exposure_ev,
+            ..
+        } => Some(Arc::new(sh.environment(
+            name,
+            *rotation_deg,
+            *exposure_ev,
+            environments,
+        )?)),
+    })
 }
 
 /// The camera a view asks for in `file`.
@@ -690,15 +850,17 @@ pub fn resolve_camera(
     Ok(camera)
 }
 
-/// Checks `lighting` against the scene's basis and the frame limits, and resolves the camera.
+/// Checks `lighting` against the scene's basis and the frame limits (its term count when the frame
+/// evaluates it, `evaluated`), and resolves the camera.
 fn check_frame(
     file: &TransportFile,
     lighting: &SparseLighting,
+    evaluated: bool,
     view: Option<&ViewSpec>,
     limits: &FrameLimits,
 ) -> Result<Camera, RenderError> {
     let camera = resolve_camera(file, view, limits.max_image_side)?;
-    if lighting.terms.len() > limits.max_terms {
+    if evaluated && lighting.terms.len() > limits.max_terms {
         return Err(RenderError::Lighting(RelightError::Lighting(
             protocol::LightingError::TooManyTerms {
                 count: lighting.terms.len(),
@@ -725,7 +887,10 @@ pub fn render_pixels(
     limits: &FrameLimits,
     timings: &mut Timings,
 ) -> Result<FramePixels, RenderError> {
-    let camera = check_frame(&scene.file, lighting, view, limits)?;
+    // The SH mode with its own SH lighting evaluates the Haar lighting only as a backdrop, at a
+    // cost its order bounds, not its terms.
+    let evaluated = !matches!(mode, FrameMode::Sh { lighting: Some(_) });
+    let camera = check_frame(&scene.file, lighting, evaluated, view, limits)?;
     if let FrameMode::Triple { materials, cache } = mode {
         let triple = scene.triple_scene()?;
         let start = Instant::now();
@@ -757,6 +922,25 @@ pub fn render_pixels(
         );
         let pixels = display_frame(frame, &camera, output, backdrop);
         timings.rasterize = start.elapsed();
+        return Ok(pixels);
+    }
+    if let FrameMode::Sh { lighting: given } = mode {
+        let sh = scene.sh_scene()?;
+        let start = Instant::now();
+        let projected;
+        let lighting = match given {
+            Some(l) => l.as_ref(),
+            None => {
+                projected = sh.from_haar(lighting);
+                &projected
+            }
+        };
+        let radiance = sh.radiance(lighting);
+        timings.evaluate = start.elapsed();
+        let frame = frame_of_radiance(&scene.file.geometry, radiance, &camera, output, timings);
+        let start = Instant::now();
+        let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
+        timings.rasterize += start.elapsed();
         return Ok(pixels);
     }
     if let Some(gpu) = scene.live_gpu() {
@@ -829,7 +1013,7 @@ pub fn render_frame(
     limits: &FrameLimits,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
-    let camera = check_frame(file, lighting, view, limits)?;
+    let camera = check_frame(file, lighting, true, view, limits)?;
     cpu_frame(file, lighting, &camera, output, timings)
 }
 
@@ -844,8 +1028,26 @@ fn cpu_frame(
     let start = Instant::now();
     let radiance = relight(file, lighting)?;
     timings.evaluate = start.elapsed();
+    Ok(frame_of_radiance(
+        &file.geometry,
+        radiance,
+        camera,
+        output,
+        timings,
+    ))
+}
+
+/// The linear frame of per-receiver radiance: the pixels with their baked coverage, or vertex
+/// radiance rasterized from `camera` (timed as rasterization).
+fn frame_of_radiance(
+    geometry: &ReceiverGeometry,
+    radiance: Vec<[f32; 3]>,
+    camera: &Camera,
+    output: &OutputSpec,
+    timings: &mut Timings,
+) -> Frame {
     let start = Instant::now();
-    let frame = match &file.geometry {
+    let frame = match geometry {
         ReceiverGeometry::Pixels { camera, coverage } => Frame {
             width: camera.width,
             height: camera.height,
@@ -867,7 +1069,7 @@ fn cpu_frame(
         ),
     };
     timings.rasterize = start.elapsed();
-    Ok(frame)
+    frame
 }
 
 /// The samples a pixel `output` asks for.
@@ -949,7 +1151,16 @@ pub fn render_encoded(
     let mut timings = Timings::default();
     let start = Instant::now();
     let named = NamedEnvironment::of(lighting);
-    let lighting = resolve_lighting(&scene.file, lighting, environments)?;
+    let spec = lighting;
+    let lighting = resolve_lighting(&scene.file, spec, environments)?;
+    let sh_mode;
+    let mode = match mode {
+        FrameMode::Sh { lighting: None } => {
+            sh_mode = mode.with_sh_lighting(resolve_sh_lighting(scene, spec, environments)?);
+            &sh_mode
+        }
+        mode => mode,
+    };
     let backdrop = resolve_backdrop(output, named.as_ref(), &lighting, environments)?;
     timings.lighting = start.elapsed();
     let pixels = render_pixels(

@@ -19,7 +19,7 @@ use relight_server::gpu::{GpuContext, GpuError, GpuPixels, GpuScene};
 use relight_server::raster::{rasterize, Frame, RasterMesh, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::relight;
-use relight_server::render::resolve_camera;
+use relight_server::render::{resolve_camera, ModeFiles};
 use relight_server::tonemap::{exposure_scale, Display};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, SparseTransport, TransportFile};
@@ -589,7 +589,7 @@ async fn the_server_renders_on_the_gpu_and_falls_back_to_the_cpu() {
     state.gpu = Some(ctx.clone());
     let state = Arc::new(state);
     let scene = state
-        .insert_scene("plane", common::plane_transport(), None)
+        .insert_scene("plane", common::plane_transport(), Default::default())
         .unwrap();
     assert_eq!(scene.backend(), "gpu");
     let addr = common::spawn(state.clone()).await;
@@ -699,7 +699,7 @@ fn a_scene_over_the_budget_is_served_from_the_cpu() {
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(Arc::new(ctx));
     let scene = state
-        .insert_scene("plane", common::plane_transport(), None)
+        .insert_scene("plane", common::plane_transport(), Default::default())
         .unwrap();
     assert_eq!(scene.backend(), "cpu");
     let note = scene.backend_note().unwrap();
@@ -757,7 +757,7 @@ async fn a_websocket_session_uploads_only_its_lighting_deltas() {
     state.gpu = Some(Arc::new(ctx));
     let state = Arc::new(state);
     state
-        .insert_scene("plane", common::plane_transport(), None)
+        .insert_scene("plane", common::plane_transport(), Default::default())
         .unwrap();
     let addr = common::spawn(state.clone()).await;
     let (mut ws, _) =
@@ -1024,7 +1024,7 @@ fn triple_frame_on_the_gpu_like_the_cpu(
     let mut state = AppState::new(common::bundled_environments(), Limits::default());
     state.gpu = Some(Arc::new(ctx));
     let scene = state
-        .insert_scene("plane", wavelet, Some(triple.clone()))
+        .insert_scene("plane", wavelet, ModeFiles::triple(triple.clone()))
         .unwrap();
     let gpu_triple = scene.triple.as_ref().unwrap().gpu.as_ref();
     assert!(gpu_triple.is_some_and(|t| t.vertices() > 0));

@@ -696,7 +696,7 @@ async fn openapi_document_covers_every_route() {
 async fn triple_mode_renders_swaps_materials_and_names_every_error() {
     let s = start_with(common::triple_state(limits())).await;
     let info: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
-    assert_eq!(info.modes, ["wavelet", "triple"]);
+    assert_eq!(info.modes, ["wavelet", "triple", "sh"]);
     assert_eq!(info.material_families["ggx"].parameter, "alpha");
     assert!(info.material_families["ggx"].grid.contains(&0.2));
     let flat: SceneInfo = s.get("/v1/scenes/flat").await.json().await.unwrap();
@@ -829,6 +829,123 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
         .post(
             "/v1/scenes/flat/render",
             json!({"lighting": lighting, "mode": "triple"}).to_string(),
+        )
+        .await;
+    assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Relative L2 distance of two frames' linear values.
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        num += (*x as f64 - *y as f64).powi(2);
+        den += (*y as f64).powi(2);
+    }
+    assert!(den > 0.0, "an all-black frame");
+    (num / den).sqrt()
+}
+
+/// The SH mode over HTTP: listed; band-limited SH lighting gives the wavelet mode's frame of its
+/// reconstruction; a named environment turns by the SH rotation the way the environment turns;
+/// every bad SH request has its own code.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sh_mode_agrees_with_the_wavelet_mode_and_names_every_error() {
+    // Every Haar term of the 6×8² basis: the wavelet mode's side of the comparisons.
+    let s = start_with(common::triple_state(Limits {
+        max_terms: 384,
+        ..limits()
+    }))
+    .await;
+    let s = &s;
+    let render =
+        |body: Value| async move { s.post("/v1/scenes/plane/render", body.to_string()).await };
+    let dir = std::env::temp_dir().join(format!("relight-http-sh-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dir = &dir;
+    let exr = |r: Reply| async move {
+        assert_eq!(r.status(), 200);
+        let path = dir.join("frame.exr");
+        std::fs::write(&path, r.bytes().await.unwrap()).unwrap();
+        let frame = relight_server::encode::read_exr(&path).unwrap();
+        frame.rgb.into_iter().flatten().collect::<Vec<f32>>()
+    };
+    let output = json!({"format": "exr", "background": "black"});
+
+    // Order-2 lighting: a sky brighter towards +Y and +X. The SH mode (order 6 transfer) and the
+    // wavelet mode (every Haar term of its reconstruction at the 6×8² texel centres) integrate the
+    // same rows; they differ only by texel means against texel centres.
+    let mut coefficients = vec![[0.0f32; 3]; 9];
+    coefficients[0] = [3.0, 3.0, 3.2];
+    coefficients[2] = [1.0, 0.9, 0.8]; // Y₁₀ ∝ z
+    coefficients[3] = [0.6, 0.5, 0.2]; // Y₁₁ ∝ x
+    coefficients[6] = [0.3, 0.3, 0.3]; // Y₂₀
+    let sh_light = json!({"kind": "sh", "lighting": {"order": 2, "coefficients": coefficients}});
+    let wavelet = exr(render(json!({"lighting": sh_light, "output": output})).await).await;
+    let sh = exr(render(json!({"lighting": sh_light, "output": output, "mode": "sh"})).await).await;
+    let d = relative_l2(&sh, &wavelet);
+    assert!(
+        d < 0.01,
+        "SH against wavelet, band-limited light: relative L2 {d}"
+    );
+
+    // A named environment turned by 90°: the SH rotation of the unturned map's projection against
+    // the SH projection of the turned map's Haar coefficients (sent as coefficients, every term).
+    // A quarter turn about +Y maps the cube's texels onto texels, so the two agree to rounding;
+    // the opposite turn is far off.
+    let env = |rot: f32| json!({"kind": "environment", "name": "studio", "rotation_deg": rot, "terms": 0});
+    let scene = s.state.scenes.read().unwrap()["plane"].clone();
+    let haar90 = relight_server::render::resolve_lighting(
+        &scene.file,
+        &serde_json::from_value(env(90.0)).unwrap(),
+        &s.state.environments,
+    )
+    .unwrap();
+    let coefficients = json!({"kind": "coefficients", "lighting": haar90});
+    let projected =
+        exr(render(json!({"lighting": coefficients, "output": output, "mode": "sh"})).await).await;
+    let sh90 =
+        exr(render(json!({"lighting": env(90.0), "output": output, "mode": "sh"})).await).await;
+    let sh270 =
+        exr(render(json!({"lighting": env(-90.0), "output": output, "mode": "sh"})).await).await;
+    let (turned, opposite) = (
+        relative_l2(&sh90, &projected),
+        relative_l2(&sh270, &projected),
+    );
+    assert!(
+        turned < 1e-4 && opposite > 0.1,
+        "SH rotation by 90° against the projection of the turned map: {turned}; by −90°: {opposite}"
+    );
+
+    let ok_light = json!({"kind": "environment", "name": "sunset"});
+    let cases = [
+        (
+            json!({"lighting": ok_light, "mode": "sh", "material": {"m": {"type": "lambertian", "albedo": [1, 1, 1]}}}),
+            422,
+            "unsupported_for_mode",
+        ),
+        (
+            json!({"lighting": {"kind": "sh", "lighting": {"order": 2, "coefficients": [[1, 1, 1]]}}, "mode": "sh"}),
+            422,
+            "sh_length_mismatch",
+        ),
+        (
+            json!({"lighting": {"kind": "sh", "lighting": {"order": 31, "coefficients": []}}}),
+            422,
+            "unsupported_sh_order",
+        ),
+    ];
+    for (body, status, code) in cases {
+        assert_eq!(
+            error(render(body.clone()).await).await,
+            (status, code.to_string()),
+            "{body}"
+        );
+    }
+    let r = s
+        .post(
+            "/v1/scenes/flat/render",
+            json!({"lighting": ok_light, "mode": "sh"}).to_string(),
         )
         .await;
     assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));

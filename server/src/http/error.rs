@@ -90,6 +90,16 @@ impl From<RenderError> for ApiError {
             RenderError::ModeNotBaked { .. } => {
                 (StatusCode::UNPROCESSABLE_ENTITY, "mode_not_baked")
             }
+            RenderError::ShLighting(l) => {
+                use protocol::sh::ShError;
+                let code = match l {
+                    ShError::UnsupportedOrder(_) => "unsupported_sh_order",
+                    ShError::WrongLength { .. } => "sh_length_mismatch",
+                    ShError::OrderMismatch { .. } => "sh_order_mismatch",
+                    ShError::NotFinite { .. } => "non_finite_value",
+                };
+                (StatusCode::UNPROCESSABLE_ENTITY, code)
+            }
             RenderError::Material(m) => {
                 use crate::triple::materials::MaterialError;
                 use scenes::brdf::family::MembershipError;

@@ -659,28 +659,22 @@ pub(super) async fn admin_load_scene(
                 e.to_string(),
             ),
         })?;
-    let sibling = super::state::triple_sibling(&dir.join(name));
-    let triple = match sibling.exists() {
-        false => None,
-        true => Some(
-            tokio::task::spawn_blocking(move || {
-                scenes::triple::TripleTransportFile::read(&sibling)
-            })
+    let wavelet = dir.join(name);
+    let (modes, unreadable) =
+        tokio::task::spawn_blocking(move || super::state::read_mode_files(&wavelet))
             .await
             .map_err(|e| {
                 ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
-            })?
-            .map_err(|e| {
-                ApiError::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    "invalid_transport",
-                    e.to_string(),
-                )
-            })?,
-        ),
-    };
+            })?;
+    if let Some((_, e)) = unreadable.into_iter().next() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_transport",
+            e,
+        ));
+    }
     let (st, sid) = (s.clone(), id.clone());
-    let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file, triple))
+    let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file, modes))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;

@@ -14,18 +14,61 @@ use tokio::sync::Semaphore;
 
 use crate::auth::{bearer, Auth, Scope};
 use crate::gpu::GpuContext;
-use crate::render::{EnvironmentLibrary, LoadedScene};
+use crate::render::{EnvironmentLibrary, LoadedScene, ModeFiles};
 use crate::triple::materials::FamilyLibrary;
 
 use super::{ApiError, Metrics};
 
 /// `DIR/ID.triple.rlt` for `DIR/ID.rlt`: the triple-product transport paired with a wavelet one.
 pub fn triple_sibling(wavelet: &Path) -> std::path::PathBuf {
+    sibling(wavelet, "triple")
+}
+
+/// `DIR/ID.sh.rlt` for `DIR/ID.rlt`: the SH transport paired with a wavelet one.
+pub fn sh_sibling(wavelet: &Path) -> std::path::PathBuf {
+    sibling(wavelet, "sh")
+}
+
+fn sibling(wavelet: &Path, mode: &str) -> std::path::PathBuf {
     let stem = wavelet
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or("scene");
-    wavelet.with_file_name(format!("{stem}.triple.rlt"))
+    wavelet.with_file_name(format!("{stem}.{mode}.rlt"))
+}
+
+/// The other modes' transports beside the wavelet transport at `wavelet` (those that exist), and
+/// the `(file, error)` of each that could not be read (its mode is left out).
+pub fn read_mode_files(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {
+    fn read<T>(
+        path: std::path::PathBuf,
+        read: fn(&Path) -> Result<T, scenes::transport::TransportError>,
+        failed: &mut Vec<(String, String)>,
+    ) -> Option<T> {
+        if !path.exists() {
+            return None;
+        }
+        read(&path)
+            .map_err(|e| {
+                tracing::error!(file = %path.display(), error = %e, "skipping unreadable transport");
+                failed.push((path.display().to_string(), e.to_string()));
+            })
+            .ok()
+    }
+    let mut failed = Vec::new();
+    let files = ModeFiles {
+        triple: read(
+            triple_sibling(wavelet),
+            TripleTransportFile::read,
+            &mut failed,
+        ),
+        sh: read(
+            sh_sibling(wavelet),
+            scenes::sh::ShTransportFile::read,
+            &mut failed,
+        ),
+    };
+    (files, failed)
 }
 
 /// Configurable limits, each answered with its own error.
@@ -199,14 +242,19 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            if id.ends_with(".triple") {
+            if id.ends_with(".triple") || id.ends_with(".sh") {
                 continue; // read with its wavelet file
             }
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
                 match TransportFile::read_header(&p) {
                     Ok(meta) => {
-                        let info = self.other_shard_info(&id, &meta, triple_sibling(&p).exists());
+                        let info = self.other_shard_info(
+                            &id,
+                            &meta,
+                            triple_sibling(&p).exists(),
+                            sh_sibling(&p).exists(),
+                        );
                         self.other_shards.write().unwrap().insert(id, info);
                     }
                     Err(e) => failed.push((p.display().to_string(), e.to_string())),
@@ -216,22 +264,11 @@ impl AppState {
             match TransportFile::read(&p) {
                 Ok(f) => {
                     tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
-                    let sibling = triple_sibling(&p);
-                    let triple = match sibling
-                        .exists()
-                        .then(|| TripleTransportFile::read(&sibling))
-                    {
-                        None => None,
-                        Some(Ok(t)) => Some(t),
-                        Some(Err(e)) => {
-                            tracing::error!(file = %sibling.display(), error = %e, "skipping unreadable triple-product transport");
-                            failed.push((sibling.display().to_string(), e.to_string()));
-                            None
-                        }
-                    };
-                    if let Err(e) = self.insert_scene(&id, f, triple) {
-                        tracing::error!(file = %sibling.display(), error = %e, "triple-product transport refused");
-                        failed.push((sibling.display().to_string(), e));
+                    let (modes, unreadable) = read_mode_files(&p);
+                    failed.extend(unreadable);
+                    if let Err(e) = self.insert_scene(&id, f, modes) {
+                        tracing::error!(scene = %id, error = %e, "a mode's transport refused");
+                        failed.push((p.display().to_string(), e));
                     }
                 }
                 Err(e) => {
@@ -244,23 +281,17 @@ impl AppState {
     }
 
     /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits, with
-    /// the triple-product mode when `triple` is given. Blocking: the upload copies the whole
-    /// transport. A `triple` that does not match `file` is refused (the scene is added without it).
+    /// the other modes in `modes`. Blocking: the upload copies the whole transport. A mode's
+    /// transport that does not match `file` is refused (the scene is added without that mode).
     pub fn insert_scene(
         &self,
         id: &str,
         file: TransportFile,
-        triple: Option<TripleTransportFile>,
+        modes: ModeFiles,
     ) -> Result<Arc<LoadedScene>, String> {
         let mut scene = LoadedScene::place(file, self.gpu.as_ref());
-        let mut refused = None;
-        if let Some(t) = triple {
-            let vertices = t.meta.receivers;
-            match scene.attach_triple(t) {
-                Ok(()) => tracing::info!(scene = %id, vertices, "triple-product mode loaded"),
-                Err(e) => refused = Some(e),
-            }
-        }
+        let refused = scene.attach(modes).err();
+        tracing::info!(scene = %id, modes = ?scene.modes(), "scene modes");
         let scene = Arc::new(scene);
         self.scenes
             .write()
@@ -330,10 +361,14 @@ impl AppState {
         id: &str,
         meta: &scenes::transport::TransportMeta,
         triple: bool,
+        sh: bool,
     ) -> SceneInfo {
         let mut modes = vec![crate::render::WAVELET.to_string()];
         if triple {
             modes.push(crate::render::TRIPLE.to_string());
+        }
+        if sh {
+            modes.push(crate::render::SH.to_string());
         }
         SceneInfo {
             id: id.to_string(),

@@ -26,8 +26,9 @@ use self::pending::{Pending, TokenBucket};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_pixels, resolve_backdrop, resolve_lighting, validate_output, EnvironmentLibrary,
-    FrameLimits, FrameMode, FramePixels, LoadedScene, NamedEnvironment, RenderError, Timings,
+    render_pixels, resolve_backdrop, resolve_lighting, resolve_sh_lighting, validate_output,
+    EnvironmentLibrary, FrameLimits, FrameMode, FramePixels, LoadedScene, NamedEnvironment,
+    RenderError, Timings,
 };
 
 /// What a session renders.
@@ -40,6 +41,10 @@ struct SessionState {
     /// The environment the last `set_lighting` named (deltas are edits on top of it): what the
     /// `environment` background shows. `None` after coefficients replaced the lighting.
     environment: Option<NamedEnvironment>,
+    /// The SH mode's lighting from the last `set_lighting` when it named an environment or gave SH
+    /// coefficients (the environment in full, or the coefficients as given); `None` once Haar
+    /// coefficients replaced or edited the lighting, which the SH mode then projects.
+    sh_lighting: Option<Arc<protocol::sh::ShLighting>>,
     /// Time spent projecting and approximating environments since the last frame started.
     lighting_time: Duration,
     /// The relighting mode and its materials (`set_mode`, `set_material`).
@@ -109,6 +114,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         view: None,
         output: OutputSpec::default(),
         environment: None,
+        sh_lighting: None,
         lighting_time: Duration::ZERO,
         mode: FrameMode::Wavelet,
         mode_name: crate::render::WAVELET.into(),
@@ -345,9 +351,10 @@ fn render_snapshot(
     let start = std::time::Instant::now();
     let backdrop = resolve_backdrop(&s.output, s.environment.as_ref(), &lighting, environments)?;
     timings.lighting = s.lighting_time + start.elapsed();
+    let mode = s.mode.with_sh_lighting(s.sh_lighting.clone());
     let pixels = render_pixels(
         scene,
-        &s.mode,
+        &mode,
         &lighting,
         s.view.as_ref(),
         &s.output,
@@ -472,16 +479,20 @@ async fn handle(
             let (st, sc) = (state.clone(), scene.clone());
             let start = std::time::Instant::now();
             let resolved = tokio::task::spawn_blocking(move || {
-                resolve_lighting(&sc.file, &lighting, &st.environments)
+                let haar = resolve_lighting(&sc.file, &lighting, &st.environments)?;
+                let sh = resolve_sh_lighting(&sc, &lighting, &st.environments)?;
+                Ok::<_, RenderError>((haar, sh))
             })
             .await
             .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
             .map_err(|e| error_of(e, seq))?;
+            let (resolved, sh) = resolved;
             resolved
                 .validate_for(scene.file.meta.resolution)
                 .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
             session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
             session.environment = named;
+            session.sh_lighting = sh;
             session.lighting_time += start.elapsed();
             session.control_seq = seq;
             Ok(None)
@@ -510,6 +521,7 @@ async fn handle(
                 ));
             }
             session.lighting = next;
+            session.sh_lighting = None;
             session.control_seq = seq;
             Ok(None)
         }
@@ -576,7 +588,7 @@ async fn resolve_mode(
 ) -> Result<FrameMode, HandleError> {
     let cache = match current {
         FrameMode::Triple { cache, .. } => Some(cache.clone()),
-        FrameMode::Wavelet => None,
+        FrameMode::Wavelet | FrameMode::Sh { .. } => None,
     };
     let (st, sc, name, material) = (
         state.clone(),

@@ -66,14 +66,40 @@ pub fn plane_triple_transport() -> scenes::triple::TripleTransportFile {
     .unwrap()
 }
 
-/// A state with the plane scene loaded as `plane` with the triple mode, and again as `flat`
-/// without it.
+/// The plane scene's SH transport at order 6, integrated on the wavelet bake's 8² cubemap with
+/// its rays.
+pub fn plane_sh_transport() -> scenes::sh::ShTransportFile {
+    scenes::sh::bake_sh(
+        &plane_scene(),
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        },
+        6,
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
+/// A state with the plane scene loaded as `plane` with the triple and SH modes, and again as
+/// `flat` without them.
 pub fn triple_state(limits: Limits) -> AppState {
     let state = AppState::new(bundled_environments(), limits);
     state
-        .insert_scene("plane", plane_transport(), Some(plane_triple_transport()))
+        .insert_scene(
+            "plane",
+            plane_transport(),
+            relight_server::render::ModeFiles {
+                triple: Some(plane_triple_transport()),
+                sh: Some(plane_sh_transport()),
+            },
+        )
         .unwrap();
-    state.insert_scene("flat", plane_transport(), None).unwrap();
+    state
+        .insert_scene("flat", plane_transport(), Default::default())
+        .unwrap();
     state
 }
 
@@ -139,7 +165,7 @@ pub fn bundled_environments() -> EnvironmentLibrary {
 pub fn plane_state(limits: Limits) -> AppState {
     let state = AppState::new(bundled_environments(), limits);
     state
-        .insert_scene("plane", plane_transport(), None)
+        .insert_scene("plane", plane_transport(), Default::default())
         .unwrap();
     state
 }
