@@ -394,7 +394,19 @@ impl LoadedScene {
                     .into(),
             );
         }
-        self.sh = Some(ShScene::new(sh));
+        let mut scene = ShScene::new(sh);
+        if let Some(gpu) = &self.gpu {
+            match crate::sh::gpu::GpuSh::upload(gpu.context(), &scene.file) {
+                Ok(t) => {
+                    tracing::info!(scene = %self.file.meta.scene, gpu_mb = t.bytes() as f64 / 1e6, dispatches = t.chunks(), "SH mode on the GPU");
+                    scene.gpu = Some(t);
+                }
+                Err(e) => {
+                    tracing::warn!(scene = %self.file.meta.scene, error = %e, "SH mode stays on the CPU")
+                }
+            }
+        }
+        self.sh = Some(scene);
         Ok(())
     }
 
@@ -935,7 +947,18 @@ pub fn render_pixels(
                 &projected
             }
         };
-        let radiance = sh.radiance(lighting);
+        let lighting = sh.at_order(lighting);
+        if let (Some(gpu), Some(gpu_sh)) = (scene.live_gpu(), &sh.gpu) {
+            let prepared = start.elapsed();
+            match gpu.render_sh(gpu_sh, &lighting, &camera, output, backdrop) {
+                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
+                Err(e) => {
+                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU SH frame failed; rendering it on the CPU");
+                    timings.gpu_fallback = Some(e.to_string());
+                }
+            }
+        }
+        let radiance = sh.radiance(&lighting);
         timings.evaluate = start.elapsed();
         let frame = frame_of_radiance(&scene.file.geometry, radiance, &camera, output, timings);
         let start = Instant::now();

@@ -1086,3 +1086,121 @@ fn triple_frame_on_the_gpu_like_the_cpu(
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The SH mode's kernel against the CPU evaluator: vertex receivers with bounced colour and pixel
+/// receivers, each transfer cut into several dispatches (a lowered binding size), within 1e-4 of
+/// each receiver's radiance; and a pixel frame through the whole pipeline, GPU against CPU.
+#[test]
+fn sh_kernel_matches_the_cpu() {
+    use relight_server::http::{AppState, Limits};
+    use relight_server::render::{render_encoded, LoadedScene};
+    use relight_server::sh::gpu::GpuSh;
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    ctx.limit_binding_size(64 << 10);
+    let ctx = Arc::new(ctx);
+    // The plane scene, its floor subdivided finer: 293 vertices.
+    let manifest = common::PLANE_SCENE.replace("subdivisions = 4", "subdivisions = 16");
+    let scene = scenes::Scene::from_manifest(
+        scenes::SceneManifest::parse(&manifest, PathBuf::from("."), "inline").unwrap(),
+    )
+    .unwrap();
+    let camera = *scene.manifest.camera(None).unwrap().1;
+    for (spec, bounces, order) in [
+        (ReceiverSpec::Vertices, 1, 6),
+        (ReceiverSpec::Vertices, 0, 12),
+        (ReceiverSpec::Pixels(camera), 1, 4),
+    ] {
+        let settings = BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            pixel_samples: 1,
+            bounces,
+            block_size: 16,
+            ..BakeSettings::default()
+        };
+        let wavelet = bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        let sh =
+            scenes::sh::bake_sh(&scene, &spec, &settings, order, &ProgressBar::hidden()).unwrap();
+        let gpu_scene = GpuScene::upload(&ctx, &wavelet).unwrap();
+        let gpu_sh = GpuSh::upload(&ctx, &sh).unwrap();
+        assert!(gpu_sh.chunks() > 1, "{} dispatches", gpu_sh.chunks());
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(order as u64);
+        let mut lighting = protocol::sh::ShLighting::zero(order);
+        for c in &mut lighting.coefficients {
+            *c = [
+                rng.gen_range(-0.3..0.5),
+                rng.gen_range(-0.3..0.5),
+                rng.gen_range(-0.3..0.5),
+            ];
+        }
+        lighting.coefficients[0] = [3.0, 2.0, 1.5];
+        let cpu =
+            relight_server::sh::relight(&sh.transfer, &sh.tints, sh.indirect.as_ref(), &lighting);
+        let gpu = gpu_scene.sh_radiance(&gpu_sh, &lighting).unwrap();
+        assert_eq!(gpu.len(), cpu.len());
+        let worst = max_relative(&gpu, &cpu, 1e-3);
+        assert!(worst < 1e-4, "{spec:?}, order {order}: {worst}");
+        // A lighting of another order is refused, not misread.
+        let other = protocol::sh::ShLighting::zero(order + 1);
+        assert!(gpu_scene.sh_radiance(&gpu_sh, &other).is_err());
+
+        if let ReceiverSpec::Pixels(_) = spec {
+            let mut state = AppState::new(common::bundled_environments(), Limits::default());
+            state.gpu = Some(ctx.clone());
+            let on_gpu = state
+                .insert_scene(
+                    "pixels",
+                    wavelet.clone(),
+                    ModeFiles {
+                        triple: None,
+                        sh: Some(sh.clone()),
+                    },
+                )
+                .unwrap();
+            assert!(on_gpu.sh.as_ref().unwrap().gpu.is_some());
+            let mut on_cpu = LoadedScene::cpu(wavelet);
+            on_cpu.attach_sh(sh).unwrap();
+            let spec: protocol::api::LightingSpec = serde_json::from_value(
+                serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
+            )
+            .unwrap();
+            let output = OutputSpec {
+                format: ImageFormat::Exr,
+                background: Background::Black,
+                ..OutputSpec::default()
+            };
+            let frame = |scene: &LoadedScene| {
+                let mode = scene
+                    .frame_mode(Some("sh"), None, &state.families, None)
+                    .unwrap();
+                render_encoded(
+                    scene,
+                    &mode,
+                    &spec,
+                    None,
+                    &output,
+                    &state.environments,
+                    &state.limits.frame(),
+                )
+                .unwrap()
+            };
+            let (g, c) = (frame(&on_gpu), frame(&on_cpu));
+            assert!(g.timings.gpu, "{:?}", g.timings.gpu_fallback);
+            assert!(!c.timings.gpu);
+            let dir = std::env::temp_dir().join(format!("relight-gpu-sh-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let read = |name: &str, bytes: &[u8]| {
+                let path = dir.join(name);
+                std::fs::write(&path, bytes).unwrap();
+                relight_server::encode::read_exr(&path).unwrap()
+            };
+            let (g, c) = (read("gpu.exr", &g.bytes), read("cpu.exr", &c.bytes));
+            assert_eq!((g.width, g.height), (c.width, c.height));
+            let worst = max_relative(&g.rgb, &c.rgb, 1e-3);
+            assert!(worst < 1e-4, "pixel frame: {worst}");
+            std::fs::remove_dir_all(dir).unwrap();
+        }
+    }
+}

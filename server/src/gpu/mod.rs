@@ -99,6 +99,9 @@ pub(crate) struct Pipelines {
     /// The triple-product mode's gather (crate::triple::gpu).
     pub triple: wgpu::ComputePipeline,
     pub triple_layout: wgpu::BindGroupLayout,
+    /// The SH mode's dot products (crate::sh::gpu).
+    pub sh: wgpu::ComputePipeline,
+    pub sh_layout: wgpu::BindGroupLayout,
 }
 
 impl Pipelines {
@@ -715,6 +718,7 @@ impl Pipelines {
             cache: None,
         });
         let (triple, triple_layout) = crate::triple::gpu::pipeline(device);
+        let (sh, sh_layout) = crate::sh::gpu::pipeline(device);
         Self {
             relight,
             relight_layout,
@@ -729,6 +733,8 @@ impl Pipelines {
             display_layout,
             triple,
             triple_layout,
+            sh,
+            sh_layout,
         }
     }
 }

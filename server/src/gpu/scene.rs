@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use protocol::api::{ImageFormat, OutputSpec, ToneCurve};
 use protocol::lighting::MAX_LIGHTING_TERMS;
+use protocol::sh::ShLighting;
 use protocol::{Camera, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
@@ -22,6 +23,7 @@ use super::{
 use crate::background::Backdrop;
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
+use crate::sh::gpu::GpuSh;
 use crate::tonemap;
 use crate::triple::gpu::{GpuTriple, PoolGuard, TripleInputs};
 
@@ -30,6 +32,8 @@ use crate::triple::gpu::{GpuTriple, PoolGuard, TripleInputs};
 enum Evaluation<'a> {
     Wavelet(&'a SparseLighting),
     Triple(&'a GpuTriple, &'a TripleInputs<'a>),
+    /// The SH mode: its transfer (of this scene's receivers) and the frame's lighting.
+    Sh(&'a GpuSh, &'a ShLighting),
 }
 
 /// What a frame is rendered for: the view, the output and the background.
@@ -506,6 +510,41 @@ impl GpuScene {
         )
     }
 
+    /// Renders one frame of the SH mode: `sh` must be this scene's receivers' transfer and
+    /// `lighting` of its order (see [`GpuScene::render`] for the rest).
+    pub fn render_sh(
+        &self,
+        sh: &GpuSh,
+        lighting: &ShLighting,
+        camera: &Camera,
+        output: &OutputSpec,
+        backdrop: &Backdrop,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(
+            Evaluation::Sh(sh, lighting),
+            Some(View {
+                camera: *camera,
+                output,
+                backdrop,
+            }),
+        )
+    }
+
+    /// The SH mode's evaluation only, waiting for the GPU: for benchmarks.
+    pub fn evaluate_sh(&self, sh: &GpuSh, lighting: &ShLighting) -> Result<GpuFrame, GpuError> {
+        self.frame(Evaluation::Sh(sh, lighting), None)
+    }
+
+    /// The SH mode's radiance of every receiver (RGB), read back: for tests against
+    /// [`crate::sh::relight`].
+    pub fn sh_radiance(
+        &self,
+        sh: &GpuSh,
+        lighting: &ShLighting,
+    ) -> Result<Vec<[f32; 3]>, GpuError> {
+        self.read_radiance(Evaluation::Sh(sh, lighting))
+    }
+
     /// Relights only (no rasterization or readback) and waits for the GPU: for benchmarks.
     pub fn evaluate(&self, lighting: &SparseLighting) -> Result<GpuFrame, GpuError> {
         self.frame(Evaluation::Wavelet(lighting), None)
@@ -540,7 +579,9 @@ impl GpuScene {
         let mut guard = evaluation.lock();
         let frame = self.encode_frame(&mut slot, &evaluation, guard.as_mut(), None)?;
         let (radiance, size) = match &evaluation {
-            Evaluation::Wavelet(_) => (&slot.radiance, self.receiver_count as u64 * 16),
+            Evaluation::Wavelet(_) | Evaluation::Sh(..) => {
+                (&slot.radiance, self.receiver_count as u64 * 16)
+            }
             Evaluation::Triple(t, _) => (&t.radiance, t.vertices() as u64 * 16),
         };
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -669,6 +710,21 @@ impl GpuScene {
                 triple.upload_inputs(guard, inputs)?
             }
             (Evaluation::Triple(..), None) => unreachable!("a triple frame holds its pool"),
+            (Evaluation::Sh(sh, lighting), _) => {
+                if sh.receivers() != self.receiver_count {
+                    return Err(GpuError::Failed(format!(
+                        "SH transfer of {} receivers for a scene of {}",
+                        sh.receivers(),
+                        self.receiver_count
+                    )));
+                }
+                lighting.coefficients.len()
+            }
+        };
+        // The SH mode's bind groups, alive until the pass is recorded.
+        let sh_groups = match evaluation {
+            Evaluation::Sh(sh, lighting) => sh.bind(lighting, &slot.radiance)?,
+            _ => Vec::new(),
         };
         // The camera of the pixels: the baked one for pixel receivers.
         let camera = match (&self.receivers, view) {
@@ -714,6 +770,7 @@ impl GpuScene {
                     }
                 }
                 Evaluation::Triple(triple, _) => triple.record(&mut pass),
+                Evaluation::Sh(..) => crate::sh::gpu::record(&mut pass, &pipelines.sh, &sh_groups),
             }
         }
         let (Some(view), Some(camera)) = (view, camera) else {
@@ -727,8 +784,10 @@ impl GpuScene {
         // The mesh and radiance to rasterize: the mode's.
         let mesh = match (evaluation, &self.receivers) {
             (Evaluation::Triple(t, _), _) => Some((&t.mesh, &t.radiance)),
-            (Evaluation::Wavelet(_), Receivers::Vertices(mesh)) => Some((mesh, &slot.radiance)),
-            (Evaluation::Wavelet(_), Receivers::Pixels { .. }) => None,
+            (Evaluation::Wavelet(_) | Evaluation::Sh(..), Receivers::Vertices(mesh)) => {
+                Some((mesh, &slot.radiance))
+            }
+            (Evaluation::Wavelet(_) | Evaluation::Sh(..), Receivers::Pixels { .. }) => None,
         };
         if let Some((mesh, radiance)) = mesh {
             let (color, depth) = targets.color.as_ref().expect("vertex targets have colour");
@@ -1148,7 +1207,7 @@ impl Evaluation<'_> {
     /// The triple-product pool's lock, held by a frame from its uploads to its submission.
     fn lock(&self) -> Option<PoolGuard<'_>> {
         match self {
-            Evaluation::Wavelet(_) => None,
+            Evaluation::Wavelet(_) | Evaluation::Sh(..) => None,
             Evaluation::Triple(triple, _) => Some(triple.lock()),
         }
     }

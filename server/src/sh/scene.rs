@@ -8,6 +8,7 @@ use protocol::sh::{CubemapSh, ShLighting, ShRotation};
 use protocol::{CubemapLayout, SparseLighting};
 use scenes::sh::ShTransportFile;
 
+use super::gpu::GpuSh;
 use super::{relight, HaarToSh};
 use crate::lighting::ProjectedEnvironment;
 use crate::render::{EnvironmentLibrary, RenderError};
@@ -17,6 +18,9 @@ use crate::render::{EnvironmentLibrary, RenderError};
 pub struct ShScene {
     /// The transfer vectors, receivers and header.
     pub file: Arc<ShTransportFile>,
+    /// The transfer on the GPU, when the scene's wavelet transport is there too (whose frame
+    /// slots, rasterizer and display stages the mode's frames use).
+    pub gpu: Option<GpuSh>,
     projections: OnceLock<Arc<Projections>>,
     /// Named environments' coefficients at rotation 0 and exposure 0, with the cubemap projection
     /// they were made from (a replaced environment has a new one).
@@ -38,6 +42,7 @@ impl ShScene {
     pub fn new(file: impl Into<Arc<ShTransportFile>>) -> Self {
         Self {
             file: file.into(),
+            gpu: None,
             projections: OnceLock::new(),
             environments: Mutex::default(),
         }
@@ -105,14 +110,23 @@ impl ShScene {
         Ok(turned.scaled(2f32.powf(exposure_ev)))
     }
 
-    /// Radiance per receiver under `lighting` (any order: truncated or padded to the scene's).
-    pub fn radiance(&self, lighting: &ShLighting) -> Vec<[f32; 3]> {
-        let f = &self.file;
-        let lighting = if lighting.order == f.order {
+    /// `lighting` at the scene's order (truncated or padded with zeros).
+    pub fn at_order<'a>(&self, lighting: &'a ShLighting) -> std::borrow::Cow<'a, ShLighting> {
+        if lighting.order == self.order() {
             std::borrow::Cow::Borrowed(lighting)
         } else {
-            std::borrow::Cow::Owned(lighting.to_order(f.order))
-        };
-        relight(&f.transfer, &f.tints, f.indirect.as_ref(), &lighting)
+            std::borrow::Cow::Owned(lighting.to_order(self.order()))
+        }
+    }
+
+    /// Radiance per receiver under `lighting` (any order: see [`Self::at_order`]), on the CPU.
+    pub fn radiance(&self, lighting: &ShLighting) -> Vec<[f32; 3]> {
+        let f = &self.file;
+        relight(
+            &f.transfer,
+            &f.tints,
+            f.indirect.as_ref(),
+            &self.at_order(lighting),
+        )
     }
 }

@@ -40,7 +40,7 @@ width = 64
 height = 48
 "#;
 
-fn plane_scene() -> Scene {
+pub fn plane_scene() -> Scene {
     Scene::from_manifest(SceneManifest::parse(PLANE_SCENE, PathBuf::from("."), "inline").unwrap())
         .unwrap()
 }
