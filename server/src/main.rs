@@ -271,6 +271,10 @@ enum Command {
         /// at most 30).
         #[arg(long, default_value_t = 10)]
         order: u32,
+        /// The SH mode without visibility or rays: the analytic cosine transfer of each vertex's
+        /// normal (at --order 2, the classic 9-term irradiance environment map).
+        #[arg(long)]
+        unshadowed: bool,
         #[command(flatten)]
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
@@ -409,6 +413,7 @@ fn main() -> Result<()> {
             camera,
             mode,
             order,
+            unshadowed,
             bake: args,
             shard,
             out,
@@ -417,6 +422,9 @@ fn main() -> Result<()> {
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
             if let Some(shard) = shard {
                 return bake_shard(&scene, &spec, &mode, &args, shard, &out);
+            }
+            if unshadowed && mode != relight_server::render::SH {
+                bail!("--unshadowed is the SH mode's (--mode sh)");
             }
             match mode.as_str() {
                 relight_server::render::WAVELET => {}
@@ -443,7 +451,16 @@ fn main() -> Result<()> {
                     return Ok(());
                 }
                 relight_server::render::SH => {
-                    let file = run_bake_sh(&scene, &spec, &args.settings(), order)?;
+                    let file = if unshadowed {
+                        if spec != ReceiverSpec::Vertices {
+                            bail!(
+                                "--unshadowed bakes vertex receivers only (--receivers vertices)"
+                            );
+                        }
+                        scenes::sh::bake::bake_unshadowed(&scene, &args.settings(), order)?
+                    } else {
+                        run_bake_sh(&scene, &spec, &args.settings(), order)?
+                    };
                     file.write(&out)?;
                     println!(
                         "wrote {} ({} receivers, order {order}: {} coefficients each{}, {:.1} MB, {:.1} s)",

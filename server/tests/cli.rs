@@ -606,6 +606,109 @@ fn triple_mode_bakes_renders_and_swaps_materials_from_the_cli() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The SH mode from the command line: shadowed and unshadowed bakes, renders that differ from
+/// each other (the roof's shadow) and follow the environment's rotation, the loader pairing the
+/// sibling, and each refusal with its reason.
+#[test]
+fn sh_mode_bakes_and_renders_from_the_cli() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-sh-{}", std::process::id()));
+    let transport = dir.join("scenes/plane.rlt");
+    let scene = baked_plane(&dir, &transport);
+    let sh = dir.join("scenes/plane.sh.rlt");
+    let out = bake_small(&scene, &sh, &["--mode", "sh", "--order", "6"]);
+    assert!(out.contains("order 6: 49 coefficients"), "{out}");
+    let flat = dir.join("flat.sh.rlt");
+    let out = bake_small(
+        &scene,
+        &flat,
+        &["--mode", "sh", "--order", "2", "--unshadowed"],
+    );
+    assert!(out.contains("order 2: 9 coefficients"), "{out}");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let env = repo().join("scenes/assets/envs/sunset.exr");
+    let render = |png: &Path, extra: &[&str]| {
+        let mut args = vec!["--out".to_string(), s(png)];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        render_with(
+            &transport,
+            &scene,
+            &env,
+            0,
+            &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        )
+    };
+    let frames: Vec<Vec<u8>> = [
+        vec!["--mode", "sh"],
+        vec!["--mode", "sh", "--rotation", "90"],
+        vec!["--mode", "sh", "--sh", flat.to_str().unwrap()],
+    ]
+    .iter()
+    .enumerate()
+    .map(|(k, extra)| {
+        let png = dir.join(format!("sh{k}.png"));
+        let o = render(&png, extra);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        std::fs::read(&png).unwrap()
+    })
+    .collect();
+    assert_ne!(frames[0], frames[1], "the rotation changes the frame");
+    assert_ne!(
+        frames[0], frames[2],
+        "the unshadowed transfer has no roof shadow"
+    );
+
+    for (args, reason) in [
+        (
+            vec!["--mode", "sh", "--order", "31"],
+            "order 31 is above the maximum of 30",
+        ),
+        (vec!["--unshadowed"], "--unshadowed is the SH mode's"),
+        (
+            vec![
+                "--mode",
+                "sh",
+                "--unshadowed",
+                "--receivers",
+                "pixels",
+                "--camera",
+                "top",
+            ],
+            "vertex receivers only",
+        ),
+    ] {
+        let mut all = vec!["bake", "--scene", scene.to_str().unwrap(), "--out"];
+        let bad = dir.join("bad.rlt");
+        all.push(bad.to_str().unwrap());
+        all.extend(args.iter().copied());
+        let o = relight(&all);
+        assert!(
+            !o.status.success() && stderr(&o).contains(reason),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+    }
+    let o = render(
+        &dir.join("bad.png"),
+        &["--mode", "sh", "--sh", transport.to_str().unwrap()],
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("a wavelet-mode transport file, not an SH-mode"),
+        "{}",
+        stderr(&o)
+    );
+
+    let state = relight_server::http::AppState::new(
+        relight_server::render::EnvironmentLibrary::default(),
+        relight_server::http::Limits::default(),
+    );
+    assert!(state.load_dir(&dir.join("scenes")).unwrap().is_empty());
+    assert_eq!(
+        state.scenes.read().unwrap()["plane"].modes(),
+        ["wavelet", "sh"]
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// A bake killed midway (SIGKILL, no chance to clean up) leaves the previous transport file as it
 /// was, byte for byte and loadable, and no temporary file beside it: the bake writes only once it
 /// has everything, to a temporary file that it renames into place.

@@ -337,7 +337,7 @@ fn barycentric(scene: &Scene, tri: u32, p: Vec3) -> [f32; 3] {
 
 /// An RGB reflectance factor split into `(mean, chromaticity)`: the mean is folded into the scalar
 /// transport, the chromaticity is the receiver's tint (`mean · tint = rgb`).
-fn split_colour(rgb: [f32; 3]) -> (f32, [f32; 3]) {
+pub(crate) fn split_colour(rgb: [f32; 3]) -> (f32, [f32; 3]) {
     let mean = (rgb[0] + rgb[1] + rgb[2]) / 3.0;
     if mean > 0.0 {
         (mean, rgb.map(|a| a / mean))

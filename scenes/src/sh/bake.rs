@@ -88,9 +88,62 @@ pub fn bake_sh(
     Ok(ShTransportFile {
         meta: meta(scene, spec, settings, count, start, rays),
         order,
+        shadowed: true,
         tints,
         geometry,
         transfer,
         indirect,
+    })
+}
+
+/// The unshadowed diffuse transfer of the scene's vertices at `order`, with no rays: per vertex
+/// `ρ̄ Â_l Y_lm(n)/π` (ρ̄ the mean of its material's diffuse albedo, whose chromaticity is the tint),
+/// the transfer of a Lambertian surface that nothing shadows. At order 2 this is Ramamoorthi and
+/// Hanrahan's 9-term irradiance environment map, the SH mode's cheapest setting: it sees no
+/// shadows and no bounced light, and its bake takes no time. `settings` records the Haar basis the
+/// scene's lighting uses; its ray settings do not apply.
+pub fn bake_unshadowed(
+    scene: &Scene,
+    settings: &BakeSettings,
+    order: u32,
+) -> Result<ShTransportFile, BakeError> {
+    let start = Instant::now();
+    settings.validate()?;
+    check_order(order).map_err(|e| BakeError::Settings(e.to_string()))?;
+    let mesh = &scene.mesh;
+    let (factors, tints): (Vec<f32>, Vec<[f32; 3]>) = scene
+        .materials
+        .iter()
+        .map(|(_, m)| crate::bake::split_colour(m.diffuse_albedo()))
+        .unzip();
+    let t = terms(order);
+    let rows: Vec<Vec<f32>> = mesh
+        .normals
+        .iter()
+        .zip(&mesh.vertex_material)
+        .map(|(n, &m)| {
+            let mut row = vec![0f32; t];
+            protocol::sh::unshadowed_transfer(
+                order,
+                [n.x as f64, n.y as f64, n.z as f64],
+                &mut row,
+            );
+            row.iter_mut().for_each(|v| *v *= factors[m as usize]);
+            row
+        })
+        .collect();
+    let count = rows.len();
+    Ok(ShTransportFile {
+        meta: meta(scene, &ReceiverSpec::Vertices, settings, count, start, 0),
+        order,
+        shadowed: false,
+        tints: mesh
+            .vertex_material
+            .iter()
+            .map(|&m| tints[m as usize])
+            .collect(),
+        geometry: receiver_geometry(scene, &ReceiverSpec::Vertices),
+        transfer: ShTransfer::from_rows(order, 1, settings.block_size, &rows),
+        indirect: None,
     })
 }

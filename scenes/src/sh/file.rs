@@ -6,7 +6,7 @@
 //! magic      8 bytes  "RLSHPRT\0"
 //! version    u32      ShTransportFile::VERSION
 //! header_len u32      bytes of the JSON header
-//! header     JSON     {"meta": TransportMeta, "order": L}
+//! header     JSON     {"meta": TransportMeta, "order": L, "shadowed": bool}
 //! payload    arrays   tints and receivers as the wavelet file has them (vertices: positions,
 //!                     normals, triangles; pixels: the camera as JSON, coverage), then the scalar
 //!                     transfer, an indirect flag (u32: 0 or 1) and the RGB transfer when set.
@@ -33,6 +33,9 @@ pub struct ShTransportFile {
     pub meta: TransportMeta,
     /// Order `L` of the SH basis.
     pub order: u32,
+    /// Whether the transfer includes visibility (ray-traced, [`super::bake_sh`]) or is the
+    /// analytic unshadowed cosine ([`super::bake::bake_unshadowed`]).
+    pub shadowed: bool,
     /// Per receiver: the RGB factor applied after the scalar transfer.
     pub tints: Vec<[f32; 3]>,
     /// Receiver geometry.
@@ -48,6 +51,7 @@ pub struct ShTransportFile {
 struct Header {
     meta: TransportMeta,
     order: u32,
+    shadowed: bool,
 }
 
 impl ShTransportFile {
@@ -61,6 +65,7 @@ impl ShTransportFile {
         let header = serde_json::to_vec(&Header {
             meta: self.meta.clone(),
             order: self.order,
+            shadowed: self.shadowed,
         })
         .expect("header serializes");
         let mut out = Vec::with_capacity(self.bytes() + 1024);
@@ -159,7 +164,11 @@ fn read_transfer(
 }
 
 fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, String> {
-    let Header { meta, order } = header;
+    let Header {
+        meta,
+        order,
+        shadowed,
+    } = header;
     check_order(order).map_err(|e| e.to_string())?;
     let (tints, geometry) = read_receivers(r, &meta)?;
     let n = meta.receivers;
@@ -172,6 +181,7 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, Strin
     Ok(ShTransportFile {
         meta,
         order,
+        shadowed,
         tints,
         geometry,
         transfer,

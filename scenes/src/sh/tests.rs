@@ -298,3 +298,53 @@ fn irradiance_converges_with_the_order_for_every_bundled_environment() {
         assert!(of_peak < bound, "{name}, order {order}: {of_peak}");
     }
 }
+
+#[test]
+fn unshadowed_transfer_is_the_bake_of_an_unoccluded_surface() {
+    // A lone floor sees its whole upper hemisphere, so the ray-traced transfer is the analytic
+    // cosine's up to the bake's texel integration (4 stratified rays per 6×32² texel, uniform in
+    // face coordinates: a bias that shrinks as 1/N², 2% of T₂₂ at N = 8 and 0.13% at N = 32).
+    let floor = r#"
+name = "floor"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 2 }
+material = "m"
+[materials.m]
+type = "lambertian"
+albedo = [0.6, 0.5, 0.4]
+"#;
+    let scene = Scene::from_manifest(
+        SceneManifest::parse(floor, std::path::PathBuf::from("."), "t").unwrap(),
+    )
+    .unwrap();
+    let s = BakeSettings {
+        samples_per_texel: 4,
+        resolution: 32,
+        ..settings(0)
+    };
+    let order = 6;
+    let traced = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &s,
+        order,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let analytic = bake::bake_unshadowed(&scene, &s, order).unwrap();
+    assert!(traced.shadowed && !analytic.shadowed);
+    assert_eq!(analytic.meta.rays, 0);
+    assert_eq!(traced.tints, analytic.tints);
+    for r in 0..traced.transfer.receivers as usize {
+        let (a, b) = (traced.transfer.row(r, 0), analytic.transfer.row(r, 0));
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!(
+                (x - y).abs() < 1e-3 * b[0],
+                "vertex {r}, T{i}: traced {x}, analytic {y}"
+            );
+        }
+    }
+    let bytes = analytic.to_bytes();
+    assert_eq!(ShTransportFile::from_bytes(&bytes, "u").unwrap(), analytic);
+}
