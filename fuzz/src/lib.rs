@@ -20,12 +20,13 @@ use server::http::{AppState, Limits};
 use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, FrameMode};
 
 /// The targets, by the name of their corpus folder.
-pub const TARGETS: [&str; 8] = [
+pub const TARGETS: [&str; 9] = [
     "control_message",
     "render_request",
     "frame_header",
     "transport",
     "triple_transport",
+    "sh_transport",
     "part_file",
     "environment",
     "api_keys",
@@ -40,6 +41,7 @@ pub fn run(name: &str, bytes: &[u8]) -> bool {
         "frame_header" => frame_header(bytes),
         "transport" => transport(bytes),
         "triple_transport" => triple_transport(bytes),
+        "sh_transport" => sh_transport(bytes),
         "part_file" => part_file(bytes),
         "environment" => environment(bytes),
         "api_keys" => api_keys(bytes),
@@ -258,6 +260,48 @@ pub fn transport(bytes: &[u8]) -> bool {
 /// A triple-mode transport file, read as the server reads one.
 pub fn triple_transport(bytes: &[u8]) -> bool {
     scenes::triple::TripleTransportFile::from_bytes(bytes, "fuzz.triple.rlt").is_ok()
+}
+
+/// An SH-mode transport file, read as the server reads one, paired with the corpus scene when it
+/// was baked from it (as a sibling `STEM.sh.rlt` is), and rendered in the SH mode: a file that
+/// reads gives a frame of finite pixels.
+pub fn sh_transport(bytes: &[u8]) -> bool {
+    let Ok(file) = scenes::sh::ShTransportFile::from_bytes(bytes, "fuzz.sh.rlt") else {
+        return false;
+    };
+    let plane = state().scenes.read().unwrap()["plane"].clone();
+    let mut scene = server::render::LoadedScene::cpu(plane.file.clone());
+    if scene.attach_sh(file).is_err() {
+        return false;
+    }
+    let sh = scene.sh.as_ref().expect("attached");
+    let mut light = protocol::sh::ShLighting::zero(sh.order());
+    light.coefficients[0] = [1.0, 2.0, 3.0];
+    let radiance = sh.radiance(&light);
+    assert!(
+        radiance.iter().flatten().all(|v| v.is_finite()),
+        "an SH file that reads gives finite radiance"
+    );
+    let mode = FrameMode::Sh { lighting: None };
+    let frame = render_encoded(
+        &scene,
+        &mode,
+        &LightingSpec::Environment {
+            name: "sunset".into(),
+            rotation_deg: 20.0,
+            exposure_ev: 0.0,
+            terms: 100,
+            weighting: protocol::Weighting::Area,
+        },
+        None,
+        &protocol::api::OutputSpec {
+            format: protocol::api::ImageFormat::Exr,
+            ..Default::default()
+        },
+        &state().environments,
+        &LIMITS,
+    );
+    frame.is_ok()
 }
 
 /// A part of a sharded bake (`relight merge` reads them from shared storage): a part that reads

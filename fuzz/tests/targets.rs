@@ -161,7 +161,10 @@ fn fuzz(target: &str) {
     let accepted = std::sync::atomic::AtomicU32::new(0);
     // Transport files end in a CRC-32 of everything before it, which rejects nearly every mutation
     // before the parser sees it: half the cases write the checksum the mutated bytes need.
-    let checksummed = matches!(target, "transport" | "triple_transport" | "part_file");
+    let checksummed = matches!(
+        target,
+        "transport" | "triple_transport" | "sh_transport" | "part_file"
+    );
     proptest!(config, |(seed in 0..n, mutations in proptest::collection::vec(mutation(), 1..8), fix in any::<bool>())| {
         let mut bytes = apply(seeds[seed].clone(), &mutations);
         if checksummed && fix && bytes.len() >= 4 {
@@ -237,6 +240,11 @@ fn triple_transport_files() {
 }
 
 #[test]
+fn sh_transport_files() {
+    fuzz("sh_transport");
+}
+
+#[test]
 fn part_files() {
     fuzz("part_file");
 }
@@ -253,5 +261,15 @@ fn api_key_files() {
 
 #[test]
 fn every_target_has_a_test() {
-    assert_eq!(relight_fuzz::TARGETS.len(), 8);
+    let source = include_str!("targets.rs");
+    for target in relight_fuzz::TARGETS {
+        let call = format!("fuzz(\"{target}\");");
+        assert!(source.contains(&call), "no test calls {call}");
+        assert!(
+            relight_fuzz::corpus(target)
+                .iter()
+                .any(|(p, _)| !p.to_string_lossy().contains("regressions")),
+            "{target} has no corpus seed"
+        );
+    }
 }

@@ -985,6 +985,11 @@ pub(crate) fn read_receivers(
     if tints.len() != n {
         return Err(format!("{} tints for {n} receivers", tints.len()));
     }
+    // A tint is a chromaticity (channels averaging 1, so each at most 3): anything far beyond
+    // is damage, and would overflow a frame.
+    if tints.iter().flatten().any(|t| !(0.0..=1e4).contains(t)) {
+        return Err("a tint is negative, not finite or beyond 1e4".into());
+    }
     let geometry = match meta.receiver_kind {
         ReceiverKind::Vertices => {
             let positions = triples(r.f32s("positions")?, "positions")?;

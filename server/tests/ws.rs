@@ -479,3 +479,72 @@ async fn triple_mode_sessions_swap_materials_and_reuse_their_cache() {
     .await;
     expect_error(&mut flat, "mode_not_baked").await;
 }
+
+/// The SH mode in a session: a named environment lights it in full (the frame a single request
+/// gives), a Haar delta switches it to the projection of the session's Haar lighting, SH
+/// coefficients light it directly, and a bad SH message gets its code while the session goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sh_mode_sessions_take_every_lighting_form() {
+    use relight_server::render::render_encoded;
+    let state = Arc::new(common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    }));
+    let addr = common::spawn(state.clone()).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let lighting =
+        json!({"kind": "environment", "name": "studio", "rotation_deg": 30, "terms": 64});
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(&mut ws, json!({"type": "set_mode", "seq": 1, "mode": "sh"})).await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
+    )
+    .await;
+    let mut frame = acked_frame(&mut ws).await;
+    while frame.0.control_seq != 2 {
+        frame = acked_frame(&mut ws).await;
+    }
+    let scene = state.scenes.read().unwrap()["plane"].clone();
+    let mode = scene
+        .frame_mode(Some("sh"), None, &state.families, None)
+        .unwrap();
+    let single = render_encoded(
+        &scene,
+        &mode,
+        &serde_json::from_value(lighting.clone()).unwrap(),
+        None,
+        &Default::default(),
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    assert_eq!(
+        frame.1, single.bytes,
+        "the session's frame is the request's"
+    );
+
+    send(&mut ws, json!({"type": "update_lighting", "seq": 3, "resolution": 8, "changes": [{"index": 0, "rgb": [40.0, 40.0, 40.0]}]})).await;
+    let (h, brighter) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 3);
+    assert_ne!(brighter, frame.1);
+
+    let mut coefficients = vec![[0.0f32; 3]; 9];
+    coefficients[0] = [2.0, 2.0, 2.0];
+    send(&mut ws, json!({"type": "set_lighting", "seq": 4, "lighting": {"kind": "sh", "lighting": {"order": 2, "coefficients": coefficients}}})).await;
+    let (h, _) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 4);
+    send(&mut ws, json!({"type": "set_lighting", "seq": 5, "lighting": {"kind": "sh", "lighting": {"order": 2, "coefficients": [[1, 1, 1]]}}})).await;
+    expect_error(&mut ws, "sh_length_mismatch").await;
+    send(&mut ws, json!({"type": "set_lighting", "seq": 6, "lighting": {"kind": "sh", "lighting": {"order": 40, "coefficients": []}}})).await;
+    expect_error(&mut ws, "unsupported_sh_order").await;
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 7, "view": {"kind": "preset", "name": "top"}}),
+    )
+    .await;
+    let (h, _) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 7, "the session goes on");
+}

@@ -25,6 +25,11 @@ use crate::transport::{
     ReceiverGeometry, TransportError, TransportMeta, MAX_BLOCK,
 };
 
+/// The largest transfer magnitude a file may hold: a receiver reflects at most its albedo's share
+/// of the light (bounces included, `1/(1 − ρ)` at most), and `|Y_lm| ≤ 2.5` to order 30, so real
+/// transfers stay far below; larger values are damage, and would overflow a frame.
+pub const MAX_TRANSFER: f32 = 1e4;
+
 /// A whole SH transport file in memory.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShTransportFile {
@@ -151,8 +156,10 @@ fn read_transfer(
             terms(order)
         ));
     }
-    if values.iter().any(|v| !v.is_finite()) {
-        return Err(format!("{what}: a value is not finite"));
+    if !values.iter().all(|v| (-MAX_TRANSFER..=MAX_TRANSFER).contains(v)) {
+        return Err(format!(
+            "{what}: a value is not finite or beyond ±{MAX_TRANSFER:e}"
+        ));
     }
     Ok(ShTransfer {
         order,
@@ -175,7 +182,16 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, Strin
     let transfer = read_transfer(r, order, n, 1, "transfer")?;
     let indirect = match r.u32s("indirect flag")?[..] {
         [0] => None,
-        [1] => Some(read_transfer(r, order, n, 3, "indirect transfer")?),
+        [1] => {
+            let t = read_transfer(r, order, n, 3, "indirect transfer")?;
+            if t.block_size != transfer.block_size {
+                return Err(format!(
+                    "indirect transfer: blocks of {} receivers, the transfer's of {}",
+                    t.block_size, transfer.block_size
+                ));
+            }
+            Some(t)
+        }
         _ => return Err("bad indirect flag".into()),
     };
     Ok(ShTransportFile {

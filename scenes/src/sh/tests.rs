@@ -184,6 +184,49 @@ fn damaged_files_are_refused_each_with_its_reason() {
 }
 
 #[test]
+fn forged_contents_are_refused_each_with_its_reason() {
+    // Files whose checksum holds but whose contents no bake writes (found by the sh_transport
+    // fuzz target): each would overflow or misread a frame.
+    let scene = scene();
+    let good = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings(1),
+        2,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let mut nan_tint = good.clone();
+    nan_tint.tints[3][1] = f32::NAN;
+    let mut huge = good.clone();
+    huge.transfer.values[5] = 3e38;
+    let mut blocks = good.clone();
+    let ind = blocks.indirect.as_mut().unwrap();
+    *ind = ShTransfer::from_rows(
+        2,
+        3,
+        ind.block_size + 1,
+        &(0..ind.receivers as usize)
+            .map(|r| (0..3).flat_map(|c| ind.row(r, c)).collect())
+            .collect::<Vec<_>>(),
+    );
+    for (file, reason) in [
+        (nan_tint, "a tint is negative, not finite or beyond 1e4"),
+        (huge, "transfer: a value is not finite or beyond ±1e4"),
+        (
+            blocks,
+            "indirect transfer: blocks of 11 receivers, the transfer's of 10",
+        ),
+    ] {
+        let err = ShTransportFile::from_bytes(&file.to_bytes(), "f").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!("f: malformed transport file: {reason}")
+        );
+    }
+}
+
+#[test]
 fn bad_settings_are_refused() {
     let scene = scene();
     let err = bake_sh(
