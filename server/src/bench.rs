@@ -74,6 +74,18 @@ pub enum Which {
         #[arg(long, default_value_t = 2_000)]
         sample: usize,
     },
+    /// The SH mode against the wavelet mode: relit error and frame time by SH order and Haar term
+    /// count on the demo scene, then the SH kernel's time and bytes per vertex by order at
+    /// `vertices`, on the CPU and the GPU.
+    Sh {
+        /// Vertex count of the grown demo scene for the kernel timings.
+        #[arg(long, default_value_t = 100_000)]
+        vertices: u32,
+        /// Where the kernel also runs, beside the CPU: auto (a hardware GPU if there is one) |
+        /// cpu (the CPU only) | gpu (any Vulkan adapter, lavapipe included).
+        #[arg(long, default_value = "auto")]
+        backend: BackendChoice,
+    },
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -122,6 +134,12 @@ pub fn run(which: Which) -> Result<()> {
             crate::triple_bench::run(&vertices, resolution, gpu)?
         }
         Which::TripleError { vertices, sample } => crate::triple_bench::errors(vertices, sample)?,
+        Which::Sh { vertices, backend } => {
+            let gpu = GpuContext::for_choice(backend, u64::MAX)
+                .context("--backend gpu")?
+                .map(std::sync::Arc::new);
+            crate::sh_bench::run(vertices, gpu)?
+        }
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())

@@ -27,6 +27,7 @@ mod bench;
 mod client;
 mod gpu_bench;
 mod load_cli;
+mod sh_bench;
 mod triple_bench;
 
 #[derive(Parser)]

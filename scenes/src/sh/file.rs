@@ -156,7 +156,10 @@ fn read_transfer(
             terms(order)
         ));
     }
-    if !values.iter().all(|v| (-MAX_TRANSFER..=MAX_TRANSFER).contains(v)) {
+    if !values
+        .iter()
+        .all(|v| (-MAX_TRANSFER..=MAX_TRANSFER).contains(v))
+    {
         return Err(format!(
             "{what}: a value is not finite or beyond ±{MAX_TRANSFER:e}"
         ));

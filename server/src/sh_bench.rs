@@ -1,0 +1,271 @@
+//! `relight bench sh`: the SH mode against the wavelet mode. On the demo scene, per environment,
+//! the relit radiance's error and the frame's evaluation time for SH orders and Haar term counts
+//! side by side (so that equal error can be read off); at 100K vertices, the SH kernel's time and
+//! bytes per vertex by order, on the CPU and (where given) the GPU, in one run.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Result;
+use indicatif::ProgressBar;
+use protocol::environment::EnvironmentTransform;
+use protocol::sh::{terms, CubemapSh, ShLighting, ShRotation};
+use protocol::Weighting;
+use rand::{Rng, SeedableRng};
+use relight_server::gpu::{GpuContext, GpuScene};
+use relight_server::lighting::ProjectedEnvironment;
+use relight_server::reference::relative_l2;
+use relight_server::sh::gpu::GpuSh;
+use relight_server::sh::{relight, HaarToSh};
+use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::load_environment;
+use scenes::sh::{bake_sh, ShTransfer, ShTransportFile};
+use scenes::transport::{Quantization, Truncation};
+
+/// Orders the benchmark measures.
+const ORDERS: [u32; 5] = [3, 5, 10, 20, 30];
+/// Haar term counts it measures.
+const HAAR_TERMS: [usize; 6] = [50, 100, 200, 500, 1000, 2000];
+
+/// The best of `runs` timings of `f`, milliseconds.
+fn best_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+    (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// `t` cut to its first `terms(order)` coefficients (the projection is per coefficient, so this
+/// is the bake at that order).
+fn truncated(t: &ShTransfer, order: u32) -> ShTransfer {
+    let rows: Vec<Vec<f32>> = (0..t.receivers as usize)
+        .map(|r| t.row(r, 0)[..terms(order)].to_vec())
+        .collect();
+    ShTransfer::from_rows(order, 1, t.block_size, &rows)
+}
+
+/// Runs the benchmark: accuracy and time on the demo scene, then speed at `vertices`.
+pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let scene = crate::bench::demo_scene(None)?;
+    let n = scene.mesh.positions.len();
+    // The reference: every Haar term of the same rays' untruncated f32 rows (the exact texel sum).
+    let settings = BakeSettings {
+        samples_per_texel: 1,
+        truncation: Truncation::None,
+        quantization: Quantization::F32,
+        ..BakeSettings::default()
+    };
+    let start = Instant::now();
+    let exact = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )?;
+    let exact_s = start.elapsed().as_secs_f64();
+    let served_settings = BakeSettings {
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let start = Instant::now();
+    let served = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &served_settings,
+        &ProgressBar::hidden(),
+    )?;
+    let served_s = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let sh: ShTransportFile = bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &served_settings,
+        30,
+        &ProgressBar::hidden(),
+    )?;
+    let sh_s = start.elapsed().as_secs_f64();
+    let layout = exact.transport.layout;
+    println!(
+        "## SH against wavelet on the demo scene ({n} vertices, 6×{}², 1 ray per texel)",
+        layout.resolution()
+    );
+    println!(
+        "bakes: wavelet {served_s:.1} s ({:.0} B/vertex, i16, threshold 1e-6); SH order 30 {sh_s:.1} s ({} B/vertex, f32); the untruncated f32 reference {exact_s:.1} s",
+        served.transport_bytes() as f64 / n as f64,
+        terms(30) * 4
+    );
+    let start = Instant::now();
+    let projection = CubemapSh::new(layout, 30);
+    let to_sh = HaarToSh::new(&projection);
+    println!(
+        "projections of order 30 on 6×{}²: {:.1} s once per basis",
+        layout.resolution(),
+        start.elapsed().as_secs_f64()
+    );
+    let transfers: Vec<(u32, ShTransfer)> = ORDERS
+        .iter()
+        .map(|&o| (o, truncated(&sh.transfer, o)))
+        .collect();
+    println!();
+    println!("Relative L2 of per-vertex radiance against every Haar term of the untruncated rows; ms per frame on the CPU (best of 5, evaluation only).");
+    println!();
+    println!("| environment | basis | terms | relative L2 | ms/frame |");
+    println!("|---|---|---|---|---|");
+    for name in ["sunset", "studio"] {
+        let env = load_environment(&root.join(format!("scenes/assets/envs/{name}.exr")))?.image;
+        let projected = ProjectedEnvironment::new(&env, layout, EnvironmentTransform::default());
+        let truth = relight_server::relight(&exact, &projected.exact())?;
+        let weights = served.column_weights();
+        for terms_kept in HAAR_TERMS {
+            let lighting =
+                projected.approximate(terms_kept, Weighting::Transport, Some(&weights))?;
+            let mut radiance = Vec::new();
+            let ms = best_ms(5, || {
+                radiance = relight_server::relight(&served, &lighting).unwrap()
+            });
+            println!(
+                "| {name} | Haar (transport weighting) | {terms_kept} | {:.4} | {ms:.2} |",
+                relative_l2(&radiance, &truth)
+            );
+        }
+        let full = projection.project(&projected.cubemap);
+        for (order, transfer) in &transfers {
+            let lighting = full.to_order(*order);
+            let mut radiance = Vec::new();
+            let ms = best_ms(5, || {
+                radiance = relight(transfer, &sh.tints, None, &lighting);
+            });
+            println!(
+                "| {name} | SH order {order} | {} | {:.4} | {ms:.2} |",
+                terms(*order),
+                relative_l2(&radiance, &truth)
+            );
+        }
+    }
+    let sparse = ProjectedEnvironment::new(
+        &load_environment(&root.join("scenes/assets/envs/sunset.exr"))?.image,
+        layout,
+        EnvironmentTransform::default(),
+    )
+    .approximate(200, Weighting::Area, None)?;
+    let convert_ms = best_ms(5, || {
+        std::hint::black_box(to_sh.convert(&sparse));
+    });
+    let full = ShLighting::zero(30);
+    let rotate_ms = best_ms(5, || {
+        std::hint::black_box(ShRotation::about_y(30, 37.0).apply(&full));
+    });
+    println!();
+    println!(
+        "lighting into SH at order 30: 200 Haar terms {convert_ms:.3} ms; an environment rotation (matrices and product) {rotate_ms:.3} ms"
+    );
+
+    // Speed at scale: synthetic transfer values (the time does not depend on them) over the grown
+    // demo mesh.
+    let big = crate::bench::demo_scene(Some(vertices))?;
+    let count = big.mesh.positions.len();
+    println!();
+    println!("## SH kernel at {count} vertices (best of 5)");
+    println!();
+    let gpu_column = gpu
+        .as_ref()
+        .map_or(String::new(), |g| format!(" {} ms |", g.adapter().name));
+    println!("| order | terms | bytes/vertex | CPU ms |{gpu_column}");
+    println!(
+        "|---|---|---|---|{}",
+        if gpu.is_some() { "---|" } else { "" }
+    );
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    let tints = vec![[1.0f32; 3]; count];
+    for order in ORDERS {
+        let t = terms(order);
+        let rows: Vec<Vec<f32>> = (0..count)
+            .map(|_| (0..t).map(|_| rng.gen_range(-0.1..0.1)).collect())
+            .collect();
+        let transfer = ShTransfer::from_rows(order, 1, BakeSettings::default().block_size, &rows);
+        drop(rows);
+        let mut lighting = ShLighting::zero(order);
+        lighting
+            .coefficients
+            .iter_mut()
+            .for_each(|c| *c = [0.5, 0.4, 0.3]);
+        let cpu_ms = best_ms(5, || {
+            std::hint::black_box(relight(&transfer, &tints, None, &lighting));
+        });
+        let gpu_ms = match &gpu {
+            None => String::new(),
+            Some(ctx) => {
+                let file = synthetic_file(&big, transfer.clone(), &tints);
+                let wavelet = empty_wavelet(&big, layout);
+                let scene = GpuScene::upload(ctx, &wavelet)?;
+                let gpu_sh = GpuSh::upload(ctx, &file)?;
+                scene.evaluate_sh(&gpu_sh, &lighting)?;
+                let ms = (0..5)
+                    .map(|_| scene.evaluate_sh(&gpu_sh, &lighting).map(|f| f.evaluate))
+                    .collect::<Result<Vec<_>, _>>()?
+                    .into_iter()
+                    .map(|d| d.as_secs_f64() * 1e3)
+                    .fold(f64::INFINITY, f64::min);
+                format!(" {ms:.2} |")
+            }
+        };
+        println!("| {order} | {t} | {} | {cpu_ms:.1} |{gpu_ms}", t * 4);
+    }
+    Ok(())
+}
+
+/// An SH file over `scene`'s vertices with `transfer`.
+fn synthetic_file(
+    scene: &scenes::Scene,
+    transfer: ShTransfer,
+    tints: &[[f32; 3]],
+) -> ShTransportFile {
+    let wavelet = empty_wavelet(scene, protocol::CubemapLayout::new(32).unwrap());
+    ShTransportFile {
+        meta: wavelet.meta.clone(),
+        order: transfer.order,
+        shadowed: true,
+        tints: tints.to_vec(),
+        geometry: wavelet.geometry,
+        transfer,
+        indirect: None,
+    }
+}
+
+/// A wavelet transport of `scene`'s vertices with no entries: the frame slots the SH kernel
+/// writes on the GPU.
+fn empty_wavelet(scene: &scenes::Scene, layout: protocol::CubemapLayout) -> scenes::TransportFile {
+    let n = scene.mesh.positions.len();
+    let rows = vec![Vec::<(u32, f32)>::new(); n];
+    let transport =
+        scenes::transport::SparseTransport::from_rows(layout, &rows, 4096, Quantization::I16);
+    scenes::TransportFile {
+        meta: scenes::transport::TransportMeta {
+            scene: "bench".into(),
+            scene_hash: String::new(),
+            resolution: layout.resolution(),
+            receiver_kind: scenes::transport::ReceiverKind::Vertices,
+            receivers: n as u32,
+            bake: BakeSettings::default(),
+            cameras: Default::default(),
+            default_camera: None,
+            environments: vec![],
+            default_environment: None,
+            bake_seconds: 0.0,
+            rays: 0,
+            materials: Default::default(),
+        },
+        geometry: scenes::transport::ReceiverGeometry::Vertices {
+            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+            triangles: scene.mesh.triangles.clone(),
+        },
+        tints: vec![[1.0; 3]; n],
+        transport,
+        indirect: None,
+    }
+}
