@@ -390,3 +390,114 @@ fn adaptive_vertices_come_within_one_and_a_half_times_the_pixel_mode() {
         "adaptive bunny {ab:.4} (pixels {pb:.4}), ground {ag:.4} (pixels {pg:.4})"
     );
 }
+
+/// A linear 256² frame of `scene` in `mode` from the references' camera under `env` turned by
+/// `rotation`, every term, four samples a pixel, over black.
+fn vertex_frame(
+    scene: &server::render::LoadedScene,
+    mode: &str,
+    env: &str,
+    rotation: f32,
+) -> Vec<[f32; 3]> {
+    use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec};
+    use server::render::{render_encoded, EnvironmentLibrary, FrameLimits};
+    let envs =
+        EnvironmentLibrary::from_dir(&relight_tests::repo().join("scenes/assets/envs")).unwrap();
+    let families = server::triple::materials::FamilyLibrary::new(None);
+    let mode = scene.frame_mode(Some(mode), None, &families, None).unwrap();
+    let exr = render_encoded(
+        scene,
+        &mode,
+        &LightingSpec::Environment {
+            name: env.into(),
+            rotation_deg: rotation,
+            exposure_ev: 0.0,
+            terms: 0,
+            weighting: protocol::Weighting::Area,
+        },
+        Some(&ViewSpec::Preset {
+            name: "front".into(),
+            width: Some(256),
+            height: Some(256),
+        }),
+        &OutputSpec {
+            format: ImageFormat::Exr,
+            background: Background::Black,
+            ..OutputSpec::default()
+        },
+        &envs,
+        &FrameLimits::default(),
+    )
+    .unwrap()
+    .bytes;
+    let path = std::env::temp_dir().join(format!(
+        "relight-sh-mitsuba-{}-{env}-{rotation}.exr",
+        std::process::id()
+    ));
+    std::fs::write(&path, exr).unwrap();
+    let frame = read_exr(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    frame.rgb
+}
+
+/// The SH mode at order 30 against the Mitsuba references, beside the wavelet mode with every term
+/// on the same vertices and rays (the demo scene, 32², one ray per texel, no refinement), within
+/// 10% of the wavelet mode's error everywhere. Measured 2026-12-18: sunset 1.45% / 1.64% (bunny /
+/// ground) for both; studio wavelet 2.61% / 6.21%, SH 2.69% / 6.06%. On this mesh the
+/// interpolation of transport over triangles (the ground's staircase shadows, 6%) dominates the
+/// order-30 truncation (1.9% of the per-vertex radiance under studio, `relight bench sh`), which
+/// the exact per-vertex comparison of the benchmark shows and this one cannot.
+#[test]
+fn sh_mode_at_order_30_against_mitsuba_beside_the_wavelet_mode() {
+    use server::render::{LoadedScene, ModeFiles};
+    let scene = Scene::load(&relight_tests::repo().join("scenes/demo/scene.toml")).unwrap();
+    let settings = BakeSettings {
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let wavelet = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let sh = scenes::sh::bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        30,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let mut loaded = LoadedScene::cpu(wavelet);
+    loaded
+        .attach(ModeFiles {
+            triple: None,
+            sh: Some(sh),
+        })
+        .unwrap();
+    let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));
+    let ground = read_mask(&data("mitsuba/renders/mask_ground.exr"));
+    for (env, rotation) in [("sunset", 0.0), ("sunset", 90.0), ("studio", 0.0)] {
+        let reference = read_exr(&data(&format!(
+            "mitsuba/renders/bunny_diffuse_{env}_rot{rotation}.exr"
+        )))
+        .unwrap();
+        let errors = |rgb: &[[f32; 3]]| {
+            (
+                masked_relative_l2(rgb, &reference.rgb, &bunny),
+                masked_relative_l2(rgb, &reference.rgb, &ground),
+            )
+        };
+        let (wb, wg) = errors(&vertex_frame(&loaded, "wavelet", env, rotation));
+        let (sb, sg) = errors(&vertex_frame(&loaded, "sh", env, rotation));
+        println!(
+            "{env} rot{rotation}, relative L2 against Mitsuba, bunny / ground: wavelet (all terms) {wb:.4} / {wg:.4}; SH order 30 {sb:.4} / {sg:.4}"
+        );
+        assert!(
+            sb <= 1.1 * wb && sg <= 1.1 * wg,
+            "{env} {rotation}: SH {sb:.4} / {sg:.4}, wavelet {wb:.4} / {wg:.4}"
+        );
+    }
+}
