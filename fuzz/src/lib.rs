@@ -282,7 +282,44 @@ pub fn sh_transport(bytes: &[u8]) -> bool {
         radiance.iter().flatten().all(|v| v.is_finite()),
         "an SH file that reads gives finite radiance"
     );
-    let mode = FrameMode::Sh { lighting: None };
+    if let Some(glossy) = &sh.file.glossy {
+        // Every scene material swapped for a Phong lobe: the glossy path.
+        let phong = scenes::brdf::Material::Phong {
+            exponent: 8.0,
+            specular_reflectance: [0.5; 3],
+            diffuse_reflectance: [0.2; 3],
+        };
+        let overrides = sh
+            .file
+            .meta
+            .materials
+            .keys()
+            .map(|k| (k.clone(), phong.clone()))
+            .collect();
+        let materials = sh.glossy_materials(&overrides).expect("glossy matrices");
+        let scenes::transport::ReceiverGeometry::Vertices {
+            positions, normals, ..
+        } = &sh.file.geometry
+        else {
+            panic!("glossy matrices of pixel receivers read");
+        };
+        let radiance = server::sh::glossy::relight_glossy(
+            glossy,
+            positions,
+            normals,
+            &materials,
+            &light.to_order(glossy.order),
+            glam::Vec3::new(0.5, 2.0, 1.0),
+        );
+        assert!(
+            radiance.iter().flatten().all(|v| v.is_finite()),
+            "glossy radiance of a file that reads is finite"
+        );
+    }
+    let mode = FrameMode::Sh {
+        lighting: None,
+        glossy: None,
+    };
     let frame = render_encoded(
         &scene,
         &mode,

@@ -276,6 +276,10 @@ enum Command {
         /// normal (at --order 2, the classic 9-term irradiance environment map).
         #[arg(long)]
         unshadowed: bool,
+        /// The SH mode: also bake glossy transfer matrices of this order (at most 8; vertex
+        /// receivers, direct light), so that materials swap and highlights follow the camera.
+        #[arg(long)]
+        glossy_order: Option<u32>,
         #[command(flatten)]
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
@@ -415,6 +419,7 @@ fn main() -> Result<()> {
             mode,
             order,
             unshadowed,
+            glossy_order,
             bake: args,
             shard,
             out,
@@ -424,8 +429,8 @@ fn main() -> Result<()> {
             if let Some(shard) = shard {
                 return bake_shard(&scene, &spec, &mode, &args, shard, &out);
             }
-            if unshadowed && mode != relight_server::render::SH {
-                bail!("--unshadowed is the SH mode's (--mode sh)");
+            if (unshadowed || glossy_order.is_some()) && mode != relight_server::render::SH {
+                bail!("--unshadowed and --glossy-order are the SH mode's (--mode sh)");
             }
             match mode.as_str() {
                 relight_server::render::WAVELET => {}
@@ -462,13 +467,37 @@ fn main() -> Result<()> {
                     } else {
                         run_bake_sh(&scene, &spec, &args.settings(), order)?
                     };
+                    let mut file = file;
+                    if let Some(glossy) = glossy_order {
+                        if spec != ReceiverSpec::Vertices {
+                            bail!(
+                                "--glossy-order bakes vertex receivers only (--receivers vertices)"
+                            );
+                        }
+                        let settings = BakeSettings {
+                            bounces: 0,
+                            ..args.settings()
+                        };
+                        let bar = ProgressBar::new(0);
+                        bar.set_style(
+                            ProgressStyle::with_template(
+                                "baking glossy transfer {bar:40} {pos}/{len} vertices, {per_sec}, eta {eta}",
+                            )
+                            .unwrap(),
+                        );
+                        file.glossy = Some(scenes::sh::glossy::bake_glossy(
+                            &scene, &settings, glossy, &bar,
+                        )?);
+                        bar.finish_and_clear();
+                    }
                     file.write(&out)?;
                     println!(
-                        "wrote {} ({} receivers, order {order}: {} coefficients each{}, {:.1} MB, {:.1} s)",
+                        "wrote {} ({} receivers, order {order}: {} coefficients each{}{}, {:.1} MB, {:.1} s)",
                         out.display(),
                         file.meta.receivers,
                         protocol::sh::terms(order),
                         if file.indirect.is_some() { " + RGB bounced colour" } else { "" },
+                        file.glossy.as_ref().map_or(String::new(), |g| format!(" + glossy matrices of order {}", g.order)),
                         file.bytes() as f64 / 1e6,
                         file.meta.bake_seconds
                     );
@@ -532,8 +561,8 @@ fn main() -> Result<()> {
                 }
                 Some(t)
             } else {
-                if !materials.is_empty() {
-                    bail!("--material needs --mode triple (the wavelet mode bakes materials in)");
+                if !materials.is_empty() && mode != relight_server::render::SH {
+                    bail!("--material needs --mode triple or sh (the wavelet mode bakes materials in)");
                 }
                 None
             };
@@ -861,7 +890,7 @@ fn render(
     };
     relight_server::render::validate_output(output)?;
     let mode = match mode {
-        FrameMode::Sh { lighting: None } => mode.with_sh_lighting(
+        FrameMode::Sh { lighting: None, .. } => mode.with_sh_lighting(
             relight_server::render::resolve_sh_lighting(scene, &spec, &environments)?,
         ),
         mode => mode.clone(),

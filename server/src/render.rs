@@ -317,6 +317,9 @@ pub enum FrameMode {
     Sh {
         /// SH lighting that replaces the projection of the Haar lighting.
         lighting: Option<Arc<protocol::sh::ShLighting>>,
+        /// The glossy path's materials (per scene material, name order), when the frame takes
+        /// it ([`crate::sh::ShScene::glossy_materials`]); `None`: the diffuse transfer.
+        glossy: Option<Arc<Vec<Arc<crate::sh::glossy::GlossyMaterial>>>>,
     },
 }
 
@@ -334,7 +337,10 @@ impl FrameMode {
     /// they are).
     pub fn with_sh_lighting(&self, lighting: Option<Arc<protocol::sh::ShLighting>>) -> FrameMode {
         match self {
-            FrameMode::Sh { .. } => FrameMode::Sh { lighting },
+            FrameMode::Sh { glossy, .. } => FrameMode::Sh {
+                lighting,
+                glossy: glossy.clone(),
+            },
             other => other.clone(),
         }
     }
@@ -508,11 +514,18 @@ impl LoadedScene {
                 })
             }
             SH => {
-                self.sh_scene()?;
-                if material.is_some() {
-                    return Err(RenderError::UnsupportedForMode("the SH mode bakes materials into its transfer vectors; no material parameter can change at run time (the triple mode can)".into()));
-                }
-                Ok(FrameMode::Sh { lighting: None })
+                let sh = self.sh_scene()?;
+                let overrides = match material {
+                    None => Default::default(),
+                    Some(_) if sh.file.glossy.is_none() => {
+                        return Err(RenderError::UnsupportedForMode("this scene's SH transport has no glossy transfer matrices, so its materials are baked in; bake it with --glossy-order to swap them".into()));
+                    }
+                    Some(v) => parse_overrides(v, &sh.file.meta.materials)?,
+                };
+                Ok(FrameMode::Sh {
+                    lighting: None,
+                    glossy: sh.glossy_materials(&overrides),
+                })
             }
             other => Err(RenderError::UnknownMode(other.to_string())),
         }
@@ -901,7 +914,13 @@ pub fn render_pixels(
 ) -> Result<FramePixels, RenderError> {
     // The SH mode with its own SH lighting evaluates the Haar lighting only as a backdrop, at a
     // cost its order bounds, not its terms.
-    let evaluated = !matches!(mode, FrameMode::Sh { lighting: Some(_) });
+    let evaluated = !matches!(
+        mode,
+        FrameMode::Sh {
+            lighting: Some(_),
+            ..
+        }
+    );
     let camera = check_frame(&scene.file, lighting, evaluated, view, limits)?;
     if let FrameMode::Triple { materials, cache } = mode {
         let triple = scene.triple_scene()?;
@@ -936,7 +955,11 @@ pub fn render_pixels(
         timings.rasterize = start.elapsed();
         return Ok(pixels);
     }
-    if let FrameMode::Sh { lighting: given } = mode {
+    if let FrameMode::Sh {
+        lighting: given,
+        glossy,
+    } = mode
+    {
         let sh = scene.sh_scene()?;
         let start = Instant::now();
         let projected;
@@ -947,6 +970,29 @@ pub fn render_pixels(
                 &projected
             }
         };
+        if let (Some(materials), Some(matrices)) = (glossy, &sh.file.glossy) {
+            // The glossy path, on the CPU: the matrices at their own order, the view per vertex.
+            let ReceiverGeometry::Vertices {
+                positions, normals, ..
+            } = &sh.file.geometry
+            else {
+                unreachable!("glossy matrices are read for vertex receivers only");
+            };
+            let radiance = crate::sh::glossy::relight_glossy(
+                matrices,
+                positions,
+                normals,
+                materials,
+                &lighting.to_order(matrices.order),
+                camera.frame().origin,
+            );
+            timings.evaluate = start.elapsed();
+            let frame = frame_of_radiance(&scene.file.geometry, radiance, &camera, output, timings);
+            let start = Instant::now();
+            let pixels = display_frame(frame, &camera, output, backdrop);
+            timings.rasterize += start.elapsed();
+            return Ok(pixels);
+        }
         let lighting = sh.at_order(lighting);
         if let (Some(gpu), Some(gpu_sh)) = (scene.live_gpu(), &sh.gpu) {
             let prepared = start.elapsed();
@@ -1178,7 +1224,7 @@ pub fn render_encoded(
     let lighting = resolve_lighting(&scene.file, spec, environments)?;
     let sh_mode;
     let mode = match mode {
-        FrameMode::Sh { lighting: None } => {
+        FrameMode::Sh { lighting: None, .. } => {
             sh_mode = mode.with_sh_lighting(resolve_sh_lighting(scene, spec, environments)?);
             &sh_mode
         }

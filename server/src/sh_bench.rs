@@ -233,6 +233,7 @@ fn synthetic_file(
         geometry: wavelet.geometry,
         transfer,
         indirect: None,
+        glossy: None,
     }
 }
 

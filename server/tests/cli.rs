@@ -617,6 +617,13 @@ fn sh_mode_bakes_and_renders_from_the_cli() {
     let sh = dir.join("scenes/plane.sh.rlt");
     let out = bake_small(&scene, &sh, &["--mode", "sh", "--order", "6"]);
     assert!(out.contains("order 6: 49 coefficients"), "{out}");
+    let glossy = dir.join("glossy.sh.rlt");
+    let out = bake_small(
+        &scene,
+        &glossy,
+        &["--mode", "sh", "--order", "4", "--glossy-order", "3"],
+    );
+    assert!(out.contains("glossy matrices of order 3"), "{out}");
     let flat = dir.join("flat.sh.rlt");
     let out = bake_small(
         &scene,
@@ -651,6 +658,30 @@ fn sh_mode_bakes_and_renders_from_the_cli() {
         std::fs::read(&png).unwrap()
     })
     .collect();
+    let png = dir.join("phong.png");
+    let o = render(
+        &png,
+        &[
+            "--mode",
+            "sh",
+            "--sh",
+            glossy.to_str().unwrap(),
+            "--material",
+            "m=phong:10",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_ne!(
+        std::fs::read(&png).unwrap(),
+        frames[0],
+        "the swapped material shows"
+    );
+    let o = render(&png, &["--mode", "sh", "--material", "m=phong:10"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("no glossy transfer matrices"),
+        "{}",
+        stderr(&o)
+    );
     assert_ne!(frames[0], frames[1], "the rotation changes the frame");
     assert_ne!(
         frames[0], frames[2],
@@ -662,7 +693,14 @@ fn sh_mode_bakes_and_renders_from_the_cli() {
             vec!["--mode", "sh", "--order", "31"],
             "order 31 is above the maximum of 30",
         ),
-        (vec!["--unshadowed"], "--unshadowed is the SH mode's"),
+        (
+            vec!["--unshadowed"],
+            "--unshadowed and --glossy-order are the SH mode's",
+        ),
+        (
+            vec!["--mode", "sh", "--glossy-order", "9"],
+            "glossy transfer matrices go to order 8",
+        ),
         (
             vec![
                 "--mode",

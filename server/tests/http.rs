@@ -917,12 +917,46 @@ async fn sh_mode_agrees_with_the_wavelet_mode_and_names_every_error() {
         "SH rotation by 90° against the projection of the turned map: {turned}; by −90°: {opposite}"
     );
 
+    // Glossy transfer: a Phong material swapped in shows; the baked Lambertian one, named
+    // explicitly, takes the glossy path at its order and stays near the diffuse transfer's frame
+    // (order 3 against 6). That highlights follow the view is held in server::sh's tests.
+    let sunset = json!({"kind": "environment", "name": "sunset", "terms": 0});
+    let view = |x: f32| json!({"kind": "camera", "camera": {"origin": [x, 1.5, 1.5], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 50, "width": 64, "height": 48}});
+    let view = &view;
+    let phong = json!({"m": {"type": "phong", "exponent": 8, "specular_reflectance": [0.7, 0.7, 0.7], "diffuse_reflectance": [0.2, 0.2, 0.2]}});
+    let baked = json!({"m": {"type": "lambertian", "albedo": [0.6, 0.5, 0.4]}});
+    let frame = |material: &Value, x: f32| {
+        let body = json!({"lighting": sunset, "output": output, "mode": "sh", "material": material, "view": view(x)});
+        async move { exr(render(body).await).await }
+    };
+    let diffuse = exr(render(
+        json!({"lighting": sunset, "output": output, "mode": "sh", "view": view(0.0)}),
+    )
+    .await)
+    .await;
+    let lambertian = frame(&baked, 0.0).await;
+    let d = relative_l2(&lambertian, &diffuse);
+    assert!(
+        d < 0.05,
+        "Lambertian through the glossy path against the diffuse transfer: {d}"
+    );
+    let glossy = frame(&phong, 0.0).await;
+    assert!(
+        relative_l2(&glossy, &lambertian) > 0.05,
+        "the Phong material shows"
+    );
+
     let ok_light = json!({"kind": "environment", "name": "sunset"});
     let cases = [
         (
-            json!({"lighting": ok_light, "mode": "sh", "material": {"m": {"type": "lambertian", "albedo": [1, 1, 1]}}}),
+            json!({"lighting": ok_light, "mode": "sh", "material": {"nope": {"type": "lambertian", "albedo": [1, 1, 1]}}}),
+            404,
+            "unknown_material",
+        ),
+        (
+            json!({"lighting": ok_light, "mode": "sh", "material": {"m": {"type": "phong"}}}),
             422,
-            "unsupported_for_mode",
+            "invalid_material",
         ),
         (
             json!({"lighting": {"kind": "sh", "lighting": {"order": 2, "coefficients": [[1, 1, 1]]}}, "mode": "sh"}),

@@ -545,6 +545,13 @@ async fn sh_mode_sessions_take_every_lighting_form() {
         json!({"type": "set_view", "seq": 7, "view": {"kind": "preset", "name": "top"}}),
     )
     .await;
-    let (h, _) = acked_frame(&mut ws).await;
+    let (h, lambertian) = acked_frame(&mut ws).await;
     assert_eq!(h.control_seq, 7, "the session goes on");
+    // The scene has glossy matrices: a material swaps in, and a bad one gets its code.
+    send(&mut ws, json!({"type": "set_material", "seq": 8, "material": {"m": {"type": "phong", "exponent": 8}}})).await;
+    let (h, glossy) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 8);
+    assert_ne!(glossy, lambertian);
+    send(&mut ws, json!({"type": "set_material", "seq": 9, "material": {"wall": {"type": "phong", "exponent": 8}}})).await;
+    expect_error(&mut ws, "unknown_material").await;
 }

@@ -28,7 +28,7 @@
 pub mod projection;
 pub mod rotation;
 
-pub use projection::{project_function, CubemapSh};
+pub use projection::{gauss_legendre, project_function, CubemapSh};
 pub use rotation::ShRotation;
 
 use serde::{Deserialize, Serialize};
@@ -250,6 +250,38 @@ pub fn cosine_lobe(l: u32) -> f64 {
             2.0 * PI * sign / ((l + 2) as f64 * (l - 1) as f64) * binom_over
         }
     }
+}
+
+/// The Funk–Hecke coefficients of a function `h(ω · a)` symmetric about an axis `a`, bands 0 to
+/// `order`: `∫ Y_lm(ω) h(ω · a) dω = λ_l Y_lm(a)` with `λ_l = 2π ∫₋₁¹ h(z) P_l(z) dz`, by
+/// `nodes`-point Gauss–Legendre rules on [−1, 0] and [0, 1] (so a kink at the horizon, as in the
+/// clamped cosine, is integrated exactly). A lobe about the reflection direction then reflects
+/// `Σ_lm λ_l F_lm Y_lm(r)` of a function `F`. `cosine_lobe(l)` is `λ_l` of `max(z, 0)`.
+pub fn zonal_coefficients(order: u32, nodes: usize, h: impl Fn(f64) -> f64) -> Vec<f64> {
+    let rule = projection::gauss_legendre(nodes);
+    let mut out = vec![0.0; order as usize + 1];
+    for (lo, hi) in [(-1.0, 0.0), (0.0, 1.0)] {
+        for &(x, w) in &rule {
+            let z = lo + (hi - lo) * 0.5 * (x + 1.0);
+            let w = w * 0.5 * (hi - lo) * h(z);
+            let (mut p0, mut p1) = (1.0, z);
+            for (l, o) in out.iter_mut().enumerate() {
+                let p = match l {
+                    0 => 1.0,
+                    1 => z,
+                    _ => {
+                        let k = l as f64;
+                        let p2 = ((2.0 * k - 1.0) * z * p1 - (k - 1.0) * p0) / k;
+                        p0 = p1;
+                        p1 = p2;
+                        p2
+                    }
+                };
+                *o += 2.0 * std::f64::consts::PI * w * p;
+            }
+        }
+    }
+    out
 }
 
 /// Irradiance (W·m⁻²) at a surface of unit normal `n`, unshadowed, from the lighting's bands up to

@@ -363,3 +363,40 @@ fn validation_names_each_fault() {
         Err(ShError::UnsupportedOrder(31))
     );
 }
+
+#[test]
+fn zonal_coefficients_follow_funk_hecke() {
+    // The clamped cosine's are Â_l; a band-limited lobe's reproduce its projection.
+    let clamped = zonal_coefficients(12, 32, |z| z.max(0.0));
+    for (l, c) in clamped.iter().enumerate() {
+        assert!((c - cosine_lobe(l as u32)).abs() < 1e-12, "l = {l}: {c}");
+    }
+    // h(z) = z² is P₀/3 + 2P₂/3: λ₀ = 4π/3, λ₂ = 8π/15 (2π · 2/3 · 2/5), others 0.
+    let square = zonal_coefficients(4, 8, |z| z * z);
+    let pi = std::f64::consts::PI;
+    for (l, expect) in [4.0 * pi / 3.0, 0.0, 8.0 * pi / 15.0, 0.0, 0.0]
+        .iter()
+        .enumerate()
+    {
+        assert!((square[l] - expect).abs() < 1e-12, "l = {l}: {}", square[l]);
+    }
+    // Funk–Hecke itself: the integral of Y_lm against a lobe about an axis, by the exact
+    // quadrature, is λ_l Y_lm(axis).
+    let axis = [0.3f64, -0.5, 0.81];
+    let len = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+    let axis = axis.map(|v| v / len);
+    let lambda = zonal_coefficients(6, 16, |z| ((z + 1.0) * 0.5).powi(6));
+    let projected = project_function(6, |d| {
+        let z = d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2];
+        [((z + 1.0) * 0.5).powi(6), 0.0, 0.0]
+    });
+    let y = eval(6, axis);
+    for (i, p) in projected.iter().enumerate() {
+        let expect = lambda[band(i) as usize] * y[i];
+        assert!(
+            (p[0] - expect).abs() < 1e-10,
+            "coefficient {i}: {} vs {expect}",
+            p[0]
+        );
+    }
+}

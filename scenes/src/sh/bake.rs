@@ -93,6 +93,7 @@ pub fn bake_sh(
         geometry,
         transfer,
         indirect,
+        glossy: None,
     })
 }
 
@@ -145,5 +146,6 @@ pub fn bake_unshadowed(
         geometry: receiver_geometry(scene, &ReceiverSpec::Vertices),
         transfer: ShTransfer::from_rows(order, 1, settings.block_size, &rows),
         indirect: None,
+        glossy: None,
     })
 }

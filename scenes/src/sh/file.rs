@@ -10,7 +10,9 @@
 //! payload    arrays   tints and receivers as the wavelet file has them (vertices: positions,
 //!                     normals, triangles; pixels: the camera as JSON, coverage), then the scalar
 //!                     transfer, an indirect flag (u32: 0 or 1) and the RGB transfer when set.
-//!                     A transfer: [channels, block size] (u32), values (f32, ShTransfer's layout)
+//!                     A transfer: [channels, block size] (u32), values (f32, ShTransfer's layout).
+//!                     Then a glossy flag (u32: [0], or [1, order] followed by the vertex
+//!                     materials (u16) and the packed matrices (f32, GlossyTransfer's layout))
 //! checksum   u32      CRC-32 (IEEE) of every byte before it
 //! ```
 
@@ -19,10 +21,11 @@ use std::path::Path;
 use protocol::sh::{check_order, terms};
 use serde::{Deserialize, Serialize};
 
+use super::glossy::{packed_len, GlossyTransfer, MAX_GLOSSY_ORDER};
 use super::ShTransfer;
 use crate::transport::{
     open, put, read_file, read_receivers, seal, write_atomic, write_receivers, Reader,
-    ReceiverGeometry, TransportError, TransportMeta, MAX_BLOCK,
+    ReceiverGeometry, ReceiverKind, TransportError, TransportMeta, MAX_BLOCK,
 };
 
 /// The largest transfer magnitude a file may hold: a receiver reflects at most its albedo's share
@@ -49,6 +52,8 @@ pub struct ShTransportFile {
     pub transfer: ShTransfer,
     /// RGB transfer of light bounced off coloured surfaces (untinted), when the bake has it.
     pub indirect: Option<ShTransfer>,
+    /// Glossy transfer matrices of the vertices, when the bake has them (`--glossy-order`).
+    pub glossy: Option<GlossyTransfer>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -83,12 +88,26 @@ impl ShTransportFile {
                 write_transfer(&mut out, t);
             }
         }
+        match &self.glossy {
+            None => put(&mut out, [0u32].into_iter(), u32::to_le_bytes),
+            Some(g) => {
+                put(&mut out, [1u32, g.order].into_iter(), u32::to_le_bytes);
+                put(
+                    &mut out,
+                    g.vertex_material.iter().copied(),
+                    u16::to_le_bytes,
+                );
+                put(&mut out, g.values.iter().copied(), f32::to_le_bytes);
+            }
+        }
         seal(Self::MAGIC, Self::VERSION, &header, &out)
     }
 
     /// Bytes of the transfer values.
     pub fn bytes(&self) -> usize {
-        self.transfer.bytes() + self.indirect.as_ref().map_or(0, ShTransfer::bytes)
+        self.transfer.bytes()
+            + self.indirect.as_ref().map_or(0, ShTransfer::bytes)
+            + self.glossy.as_ref().map_or(0, GlossyTransfer::bytes)
     }
 
     /// Writes atomically (a temporary file beside `path`, synced, renamed into place).
@@ -197,6 +216,49 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, Strin
         }
         _ => return Err("bad indirect flag".into()),
     };
+    let glossy = match r.u32s("glossy flag")?[..] {
+        [0] => None,
+        [1, order] => {
+            if order > MAX_GLOSSY_ORDER {
+                return Err(format!(
+                    "glossy order {order} above the maximum of {MAX_GLOSSY_ORDER}"
+                ));
+            }
+            if meta.receiver_kind != ReceiverKind::Vertices {
+                return Err("glossy transfer of pixel receivers".into());
+            }
+            let vertex_material = r.array("vertex materials", u16::from_le_bytes)?;
+            let values = r.f32s("glossy transfer")?;
+            if vertex_material.len() != n as usize || values.len() != n as usize * packed_len(order)
+            {
+                return Err(format!(
+                    "glossy transfer: {} materials and {} values for {n} vertices at order {order}",
+                    vertex_material.len(),
+                    values.len()
+                ));
+            }
+            if vertex_material
+                .iter()
+                .any(|&m| m as usize >= meta.materials.len())
+            {
+                return Err("glossy transfer: vertex material out of range".into());
+            }
+            if !values
+                .iter()
+                .all(|v| (-MAX_TRANSFER..=MAX_TRANSFER).contains(v))
+            {
+                return Err(format!(
+                    "glossy transfer: a value is not finite or beyond ±{MAX_TRANSFER:e}"
+                ));
+            }
+            Some(GlossyTransfer {
+                order,
+                vertex_material,
+                values,
+            })
+        }
+        _ => return Err("bad glossy flag".into()),
+    };
     Ok(ShTransportFile {
         meta,
         order,
@@ -205,5 +267,6 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<ShTransportFile, Strin
         geometry,
         transfer,
         indirect,
+        glossy,
     })
 }

@@ -5,10 +5,12 @@
 
 pub mod bake;
 pub mod file;
+pub mod glossy;
 pub mod transfer;
 
 pub use bake::bake_sh;
 pub use file::ShTransportFile;
+pub use glossy::GlossyTransfer;
 pub use transfer::ShTransfer;
 
 #[cfg(test)]

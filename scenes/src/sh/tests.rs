@@ -127,7 +127,12 @@ fn constant_light_matches_the_texel_sum_exactly() {
 fn files_round_trip_exactly() {
     let scene = scene();
     for spec in [ReceiverSpec::Vertices, ReceiverSpec::Pixels(camera())] {
-        let file = bake_sh(&scene, &spec, &settings(1), 3, &ProgressBar::hidden()).unwrap();
+        let mut file = bake_sh(&scene, &spec, &settings(1), 3, &ProgressBar::hidden()).unwrap();
+        if spec == ReceiverSpec::Vertices {
+            let g = glossy::bake_glossy(&scene, &settings(0), 2, &ProgressBar::hidden()).unwrap();
+            assert_eq!(g.values.len(), g.vertices() * glossy::packed_len(2));
+            file.glossy = Some(g);
+        }
         assert!(file.indirect.is_some());
         let bytes = file.to_bytes();
         let back = ShTransportFile::from_bytes(&bytes, "t.rlt").unwrap();
@@ -224,6 +229,58 @@ fn forged_contents_are_refused_each_with_its_reason() {
             format!("f: malformed transport file: {reason}")
         );
     }
+}
+
+#[test]
+fn glossy_matrices_are_the_projection_of_the_cosine_rows() {
+    // M_ij = Σ_t R(t) Ȳ_i(t) Ȳ_j(t), R the texel rows of ∫ V cos: their M₀ⱼ √(4π) is the diffuse
+    // transfer of a white Lambertian (ρ/π = 1/π) up to that π, and M is symmetric by storage.
+    let scene = scene();
+    let s = settings(0);
+    let g = glossy::bake_glossy(&scene, &s, 3, &ProgressBar::hidden()).unwrap();
+    let white = {
+        let mut w = scene.clone();
+        for (_, m) in w.materials.iter_mut() {
+            *m = crate::brdf::Material::Lambertian { albedo: [1.0; 3] };
+        }
+        w
+    };
+    let diffuse = bake_sh(
+        &white,
+        &ReceiverSpec::Vertices,
+        &s,
+        3,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let t = terms(3);
+    let dc = (4.0 * std::f32::consts::PI).sqrt() / std::f32::consts::PI;
+    for v in 0..g.vertices() {
+        let row0 = &g.packed(v)[..t];
+        let expect = diffuse.transfer.row(v, 0);
+        for (j, (m, e)) in row0.iter().zip(&expect).enumerate() {
+            assert!(
+                (m * dc - e).abs() < 1e-5,
+                "vertex {v}, M0{j}: {} vs {e}",
+                m * dc
+            );
+        }
+    }
+    for (settings, reason) in [
+        (settings(1), "bounces must be 0"),
+        (
+            BakeSettings {
+                adaptive_vertices: Some(10),
+                ..settings(0)
+            },
+            "adaptive",
+        ),
+    ] {
+        let err = glossy::bake_glossy(&scene, &settings, 3, &ProgressBar::hidden()).unwrap_err();
+        assert!(err.to_string().contains(reason), "{err}");
+    }
+    let err = glossy::bake_glossy(&scene, &s, 9, &ProgressBar::hidden()).unwrap_err();
+    assert!(err.to_string().contains("go to order 8"), "{err}");
 }
 
 #[test]

@@ -17,6 +17,7 @@
 //! `update_lighting`, a coefficient request) projected as given, through the precomputed
 //! Haar-to-SH matrix ([`HaarToSh`]).
 
+pub mod glossy;
 pub mod gpu;
 pub mod scene;
 

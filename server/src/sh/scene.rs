@@ -8,6 +8,7 @@ use protocol::sh::{CubemapSh, ShLighting, ShRotation};
 use protocol::{CubemapLayout, SparseLighting};
 use scenes::sh::ShTransportFile;
 
+use super::glossy::GlossyMaterial;
 use super::gpu::GpuSh;
 use super::{relight, HaarToSh};
 use crate::lighting::ProjectedEnvironment;
@@ -22,6 +23,8 @@ pub struct ShScene {
     /// slots, rasterizer and display stages the mode's frames use).
     pub gpu: Option<GpuSh>,
     projections: OnceLock<Arc<Projections>>,
+    /// Glossy materials by their JSON, at the glossy matrices' order.
+    glossy_materials: Mutex<HashMap<String, Arc<GlossyMaterial>>>,
     /// Named environments' coefficients at rotation 0 and exposure 0, with the cubemap projection
     /// they were made from (a replaced environment has a new one).
     environments: Mutex<HashMap<String, EnvironmentSh>>,
@@ -43,6 +46,7 @@ impl ShScene {
         Self {
             file: file.into(),
             gpu: None,
+            glossy_materials: Mutex::default(),
             projections: OnceLock::new(),
             environments: Mutex::default(),
         }
@@ -108,6 +112,37 @@ impl ShScene {
             ShRotation::about_y(self.order(), rotation_deg).apply(&unturned)
         };
         Ok(turned.scaled(2f32.powf(exposure_ev)))
+    }
+
+    /// The glossy path's materials, per scene material in name order: the baked ones with
+    /// `overrides` (by name) swapped in; `None` when the scene has no glossy matrices, or when no
+    /// material is overridden and every baked one is Lambertian (the diffuse transfer, with its
+    /// higher order and bounced light, serves those).
+    pub fn glossy_materials(
+        &self,
+        overrides: &std::collections::BTreeMap<String, scenes::brdf::Material>,
+    ) -> Option<Arc<Vec<Arc<GlossyMaterial>>>> {
+        let glossy = self.file.glossy.as_ref()?;
+        let baked = &self.file.meta.materials;
+        let lambertian =
+            |m: &scenes::brdf::Material| matches!(m, scenes::brdf::Material::Lambertian { .. });
+        if overrides.is_empty() && baked.values().all(lambertian) {
+            return None;
+        }
+        let mut cache = self.glossy_materials.lock().unwrap();
+        Some(Arc::new(
+            baked
+                .iter()
+                .map(|(name, m)| {
+                    let m = overrides.get(name).unwrap_or(m);
+                    let key = serde_json::to_string(m).expect("materials serialize");
+                    cache
+                        .entry(key)
+                        .or_insert_with(|| Arc::new(GlossyMaterial::new(m, glossy.order)))
+                        .clone()
+                })
+                .collect(),
+        ))
     }
 
     /// `lighting` at the scene's order (truncated or padded with zeros).

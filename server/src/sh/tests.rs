@@ -112,3 +112,156 @@ fn haar_lighting_converts_as_its_reconstruction_projects() {
         }
     }
 }
+
+mod glossy {
+    use super::*;
+    use crate::sh::glossy::{relight_glossy, relight_glossy_reference, GlossyMaterial};
+    use glam::Vec3;
+    use scenes::brdf::Material;
+    use scenes::sh::glossy::bake_glossy;
+    use std::sync::Arc;
+
+    fn scene() -> Scene {
+        Scene::from_manifest(SceneManifest::parse(SCENE, ".".into(), "t").unwrap()).unwrap()
+    }
+
+    fn settings() -> BakeSettings {
+        BakeSettings {
+            resolution: 16,
+            samples_per_texel: 1,
+            ..BakeSettings::default()
+        }
+    }
+
+    fn geometry(scene: &Scene) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        (
+            scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+        )
+    }
+
+    #[test]
+    fn lambertian_materials_give_the_diffuse_transfer_at_the_matrices_order() {
+        // √(4π) F₀₀ = Σ_j L_j Σ_t R(t) Ȳ_j(t) (Y₀₀ is constant): the diffuse transfer of the same
+        // rays, whatever the albedo, which the tint and the transfer's mean albedo make.
+        let scene = scene();
+        let order = 4;
+        let glossy = bake_glossy(&scene, &settings(), order, &ProgressBar::hidden()).unwrap();
+        let diffuse = scenes::sh::bake_sh(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &settings(),
+            order,
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
+        let materials: Vec<Arc<GlossyMaterial>> = scene
+            .materials
+            .iter()
+            .map(|(_, m)| Arc::new(GlossyMaterial::new(m, order)))
+            .collect();
+        let l = lighting(order);
+        let (positions, normals) = geometry(&scene);
+        let eye = Vec3::new(0.5, 2.0, 1.5);
+        let got = relight_glossy(&glossy, &positions, &normals, &materials, &l, eye);
+        let expect = relight(&diffuse.transfer, &diffuse.tints, None, &l);
+        let scale = expect.iter().flatten().fold(0f32, |m, v| m.max(v.abs()));
+        for (v, (a, b)) in got.iter().zip(&expect).enumerate() {
+            let wo = (eye - Vec3::from(positions[v])).normalize();
+            if Vec3::from(normals[v]).dot(wo) <= 0.0 {
+                continue; // seen from behind: black
+            }
+            for c in 0..3 {
+                assert!(
+                    (a[c] - b[c]).abs() < 2e-5 * scale,
+                    "vertex {v}: {a:?} vs {b:?}"
+                );
+            }
+        }
+    }
+
+    /// Texel rows of `∫_t V cos dω` of `scene`'s vertices, from the wavelet bake of the same rays
+    /// with every material a grey Lambertian (`ρ/π · ∫ V cos`).
+    fn cosine_rows(scene: &Scene, settings: &BakeSettings) -> (CubemapLayout, Vec<Vec<f32>>) {
+        let mut grey = scene.clone();
+        for (_, m) in grey.materials.iter_mut() {
+            *m = Material::Lambertian { albedo: [0.5; 3] };
+        }
+        let rows = scenes::bake::bake_texel_rows(&grey, &ReceiverSpec::Vertices, settings).unwrap();
+        let scale = 2.0 * std::f32::consts::PI;
+        let rows = (0..rows.receivers())
+            .map(|r| rows.row(r).iter().map(|v| v * scale).collect())
+            .collect();
+        (CubemapLayout::new(settings.resolution).unwrap(), rows)
+    }
+
+    #[test]
+    fn glossy_path_converges_to_the_brute_force_integral() {
+        // A broad Phong lobe (exponent 3) and a smooth sky: the SH path truncates the product of
+        // lighting, visibility and cosine (the matrix's order) and the lobe; its error against the
+        // texel integral of the same parameterized BRDF falls with the order.
+        let scene = scene();
+        let s = settings();
+        let (layout, rows) = cosine_rows(&scene, &s);
+        let (positions, normals) = geometry(&scene);
+        let phong = Material::Phong {
+            exponent: 3.0,
+            specular_reflectance: [0.6, 0.5, 0.4],
+            diffuse_reflectance: [0.2, 0.2, 0.3],
+        };
+        let eye = Vec3::new(0.6, 1.8, 1.7);
+        let mut sky = ShLighting::zero(2);
+        sky.coefficients[0] = [3.0, 3.0, 3.2];
+        sky.coefficients[1] = [1.5, 1.4, 1.2]; // brighter above (+Y)
+        sky.coefficients[3] = [0.6, 0.4, 0.2];
+        let mut errors = Vec::new();
+        for order in [2u32, 4, 8] {
+            let glossy = bake_glossy(&scene, &s, order, &ProgressBar::hidden()).unwrap();
+            let materials: Vec<Arc<GlossyMaterial>> = scene
+                .materials
+                .iter()
+                .map(|_| Arc::new(GlossyMaterial::new(&phong, order)))
+                .collect();
+            let l = sky.to_order(order);
+            let got = relight_glossy(&glossy, &positions, &normals, &materials, &l, eye);
+            let truth = relight_glossy_reference(
+                layout, &rows, &glossy, &positions, &normals, &materials, &l, eye,
+            );
+            errors.push(crate::reference::relative_l2(&got, &truth));
+        }
+        println!("glossy SH against the texel integral, orders 2, 4, 8: {errors:?}");
+        // Measured: 1.2%, 0.056%, 0.056% (by order 4 the texel quadrature's floor).
+        assert!(
+            errors[1] < 0.1 * errors[0] && errors[2] < 1.05 * errors[1] && errors[2] < 2e-3,
+            "{errors:?}"
+        );
+    }
+
+    #[test]
+    fn highlights_follow_the_view_and_diffuse_light_does_not() {
+        let scene = scene();
+        let order = 4;
+        let glossy = bake_glossy(&scene, &settings(), order, &ProgressBar::hidden()).unwrap();
+        let (positions, normals) = geometry(&scene);
+        let l = lighting(order);
+        let at = |material: &Material, eye: Vec3| {
+            let materials: Vec<Arc<GlossyMaterial>> = scene
+                .materials
+                .iter()
+                .map(|_| Arc::new(GlossyMaterial::new(material, order)))
+                .collect();
+            relight_glossy(&glossy, &positions, &normals, &materials, &l, eye)
+        };
+        let lambertian = Material::Lambertian { albedo: [0.7; 3] };
+        let phong = Material::Phong {
+            exponent: 10.0,
+            specular_reflectance: [0.8; 3],
+            diffuse_reflectance: [0.1; 3],
+        };
+        // Two views from above that see every vertex's front (the floor and the roof face +Y).
+        let (a, b) = (Vec3::new(0.0, 3.0, 0.5), Vec3::new(2.0, 2.5, -1.0));
+        assert_eq!(at(&lambertian, a), at(&lambertian, b));
+        let d = crate::reference::relative_l2(&at(&phong, a), &at(&phong, b));
+        assert!(d > 0.05, "Phong radiance from two views: relative L2 {d}");
+    }
+}

@@ -67,8 +67,23 @@ pub fn plane_triple_transport() -> scenes::triple::TripleTransportFile {
 }
 
 /// The plane scene's SH transport at order 6, integrated on the wavelet bake's 8² cubemap with
-/// its rays.
+/// its rays, with glossy transfer matrices of order 3.
 pub fn plane_sh_transport() -> scenes::sh::ShTransportFile {
+    let settings = BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let mut file = plane_sh_diffuse();
+    file.glossy = Some(
+        scenes::sh::glossy::bake_glossy(&plane_scene(), &settings, 3, &ProgressBar::hidden())
+            .unwrap(),
+    );
+    file
+}
+
+/// [`plane_sh_transport`] without the glossy matrices.
+pub fn plane_sh_diffuse() -> scenes::sh::ShTransportFile {
     scenes::sh::bake_sh(
         &plane_scene(),
         &ReceiverSpec::Vertices,
