@@ -1005,6 +1005,14 @@ pub(crate) fn read_receivers(
             if triangles.iter().flatten().any(|&i| i as usize >= n) {
                 return Err("triangle index out of range".into());
             }
+            if !positions
+                .iter()
+                .chain(&normals)
+                .flatten()
+                .all(|v| v.is_finite())
+            {
+                return Err("a vertex position or normal is not finite".into());
+            }
             ReceiverGeometry::Vertices {
                 positions,
                 normals,

@@ -1041,6 +1041,9 @@ fn serve(args: &ServeArgs) -> Result<()> {
     })
 }
 
+/// The demo's SH order: 121 coefficients a vertex.
+const DEMO_SH_ORDER: u32 = 10;
+
 /// The demo scene's manifest, found beside the executable's source tree.
 pub fn demo_manifest() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo/scene.toml")
@@ -1112,6 +1115,30 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             "baked in {:.1} s -> {}",
             start.elapsed().as_secs_f64(),
             triple_path.display()
+        );
+    }
+    // The SH mode's transfer vectors at order 10, beside them (about 10 s here), so that the
+    // browser compares the two bases on the same scene.
+    let sh_settings = BakeSettings {
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let sh_path = relight_server::http::sh_sibling(&path);
+    let sh_fresh = scenes::sh::ShTransportFile::read(&sh_path).is_ok_and(|f| {
+        f.check_scene(&scene).is_ok() && f.meta.bake == sh_settings && f.order == DEMO_SH_ORDER
+    });
+    if !sh_fresh {
+        let start = Instant::now();
+        println!(
+            "baking the SH mode's transfer of {} vertices at order {DEMO_SH_ORDER}...",
+            scene.mesh.positions.len()
+        );
+        run_bake_sh(&scene, &ReceiverSpec::Vertices, &sh_settings, DEMO_SH_ORDER)?
+            .write(&sh_path)?;
+        println!(
+            "baked in {:.1} s -> {}",
+            start.elapsed().as_secs_f64(),
+            sh_path.display()
         );
     }
     std::fs::create_dir_all(out)?;

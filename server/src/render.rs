@@ -378,8 +378,9 @@ impl LoadedScene {
         }
     }
 
-    /// Adds the SH mode's transport, which must be of the same scene, basis and receivers as the
-    /// wavelet mode's.
+    /// Adds the SH mode's transport, which must be of the same scene and basis as the wavelet
+    /// mode's, and of the same receivers for pixels (vertex receivers may be another mesh of the
+    /// scene, as an adaptively refined wavelet bake's is: the SH mode then stays on the CPU).
     pub fn attach_sh(&mut self, sh: scenes::sh::ShTransportFile) -> Result<(), String> {
         let (w, t) = (&self.file.meta, &sh.meta);
         if w.scene_hash != t.scene_hash {
@@ -394,14 +395,17 @@ impl LoadedScene {
                 t.resolution, w.resolution
             ));
         }
-        if sh.geometry != self.file.geometry {
-            return Err(
-                "SH transport of other receivers than the wavelet transport's (vertices or camera)"
-                    .into(),
-            );
+        // Vertex receivers may differ (the wavelet bake may be refined adaptively): the SH mode
+        // then rasterizes its own mesh, on the CPU. Pixel receivers must be the same camera's.
+        let same = sh.geometry == self.file.geometry;
+        if !same && !matches!(sh.geometry, ReceiverGeometry::Vertices { .. }) {
+            return Err("SH transport of another camera than the wavelet transport's".into());
+        }
+        if !same && !matches!(self.file.geometry, ReceiverGeometry::Vertices { .. }) {
+            return Err("SH transport of vertices for a pixel-receiver scene".into());
         }
         let mut scene = ShScene::new(sh);
-        if let Some(gpu) = &self.gpu {
+        if let (Some(gpu), true) = (&self.gpu, same) {
             match crate::sh::gpu::GpuSh::upload(gpu.context(), &scene.file) {
                 Ok(t) => {
                     tracing::info!(scene = %self.file.meta.scene, gpu_mb = t.bytes() as f64 / 1e6, dispatches = t.chunks(), "SH mode on the GPU");
@@ -987,7 +991,7 @@ pub fn render_pixels(
                 camera.frame().origin,
             );
             timings.evaluate = start.elapsed();
-            let frame = frame_of_radiance(&scene.file.geometry, radiance, &camera, output, timings);
+            let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, timings);
             let start = Instant::now();
             let pixels = display_frame(frame, &camera, output, backdrop);
             timings.rasterize += start.elapsed();
@@ -1006,7 +1010,7 @@ pub fn render_pixels(
         }
         let radiance = sh.radiance(&lighting);
         timings.evaluate = start.elapsed();
-        let frame = frame_of_radiance(&scene.file.geometry, radiance, &camera, output, timings);
+        let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, timings);
         let start = Instant::now();
         let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
         timings.rasterize += start.elapsed();

@@ -265,3 +265,76 @@ mod glossy {
         assert!(d > 0.05, "Phong radiance from two views: relative L2 {d}");
     }
 }
+
+#[test]
+fn a_refined_wavelet_scene_takes_the_sh_mode_of_its_own_mesh() {
+    use crate::render::{render_encoded, EnvironmentLibrary, FrameLimits, LoadedScene};
+    use protocol::api::{LightingSpec, OutputSpec, ViewSpec};
+    let scene =
+        Scene::from_manifest(SceneManifest::parse(SCENE, ".".into(), "t").unwrap()).unwrap();
+    let n = scene.mesh.positions.len() as u32;
+    let refined = scenes::bake::bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            adaptive_vertices: Some(2 * n),
+            ..BakeSettings::default()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert!(refined.meta.receivers > n);
+    let mut loaded = LoadedScene::cpu(refined);
+    loaded.attach_sh(file(4, 0, 64)).unwrap();
+    let mut coefficients = vec![[0.0f32; 3]; 9];
+    coefficients[0] = [2.0; 3];
+    let spec = LightingSpec::Sh {
+        lighting: ShLighting {
+            order: 2,
+            coefficients,
+        },
+    };
+    let families = crate::triple::materials::FamilyLibrary::new(None);
+    let mode = loaded
+        .frame_mode(Some("sh"), None, &families, None)
+        .unwrap();
+    let camera = protocol::Camera {
+        origin: [0.0, 2.0, 2.0],
+        target: [0.0, 0.0, 0.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 60.0,
+        width: 32,
+        height: 24,
+    };
+    let render = |scene: &LoadedScene| {
+        render_encoded(
+            scene,
+            &mode,
+            &spec,
+            Some(&ViewSpec::Camera { camera }),
+            &OutputSpec::default(),
+            &EnvironmentLibrary::default(),
+            &FrameLimits::default(),
+        )
+        .unwrap()
+        .bytes
+    };
+    // The SH frame is its own mesh's: the same as beside an unrefined wavelet bake.
+    let mut unrefined = LoadedScene::cpu(
+        scenes::bake::bake(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &BakeSettings {
+                resolution: 8,
+                samples_per_texel: 1,
+                ..BakeSettings::default()
+            },
+            &ProgressBar::hidden(),
+        )
+        .unwrap(),
+    );
+    unrefined.attach_sh(file(4, 0, 64)).unwrap();
+    assert_eq!(render(&loaded), render(&unrefined));
+}
