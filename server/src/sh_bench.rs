@@ -215,6 +215,46 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
         };
         println!("| {order} | {t} | {} | {cpu_ms:.1} |{gpu_ms}", t * 4);
     }
+
+    // The glossy path at the same scale: the matrices (synthetic, symmetric positive values),
+    // every vertex a Phong lobe, a full frame (F = M L, then the lobe towards the eye).
+    println!();
+    println!("## SH glossy path at {count} vertices, Phong exponent 10, CPU (best of 3)");
+    println!();
+    println!("| glossy order | terms | bytes/vertex | ms/frame |");
+    println!("|---|---|---|---|");
+    let positions: Vec<[f32; 3]> = big.mesh.positions.iter().map(|p| p.to_array()).collect();
+    let normals: Vec<[f32; 3]> = big.mesh.normals.iter().map(|p| p.to_array()).collect();
+    let phong = scenes::brdf::Material::Phong {
+        exponent: 10.0,
+        specular_reflectance: [0.5; 3],
+        diffuse_reflectance: [0.3; 3],
+    };
+    for order in [3u32, 5, 8] {
+        let packed = scenes::sh::glossy::packed_len(order);
+        let glossy = scenes::sh::GlossyTransfer {
+            order,
+            vertex_material: vec![0; count],
+            values: (0..count * packed)
+                .map(|_| rng.gen_range(0.0..0.01))
+                .collect(),
+        };
+        let materials = vec![Arc::new(relight_server::sh::glossy::GlossyMaterial::new(
+            &phong, order,
+        ))];
+        let mut lighting = ShLighting::zero(order);
+        lighting
+            .coefficients
+            .iter_mut()
+            .for_each(|c| *c = [0.5, 0.4, 0.3]);
+        let eye = glam::Vec3::new(0.0, 0.6, 2.6);
+        let ms = best_ms(3, || {
+            std::hint::black_box(relight_server::sh::glossy::relight_glossy(
+                &glossy, &positions, &normals, &materials, &lighting, eye,
+            ));
+        });
+        println!("| {order} | {} | {} | {ms:.1} |", terms(order), packed * 4);
+    }
     Ok(())
 }
 
