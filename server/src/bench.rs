@@ -1103,3 +1103,44 @@ fn bench_latency() -> Result<()> {
     println!();
     Ok(())
 }
+
+/// A wavelet transport of `scene`'s vertices with no entries: the frame slots, rasterizer and
+/// display stages the other modes' GPU kernels write into, for their benchmarks.
+pub(crate) fn empty_wavelet(
+    scene: &scenes::Scene,
+    layout: protocol::CubemapLayout,
+) -> scenes::TransportFile {
+    let n = scene.mesh.positions.len();
+    let rows = vec![Vec::<(u32, f32)>::new(); n];
+    let transport = scenes::transport::SparseTransport::from_rows(
+        layout,
+        &rows,
+        4096,
+        scenes::transport::Quantization::I16,
+    );
+    scenes::TransportFile {
+        meta: scenes::transport::TransportMeta {
+            scene: "bench".into(),
+            scene_hash: String::new(),
+            resolution: layout.resolution(),
+            receiver_kind: scenes::transport::ReceiverKind::Vertices,
+            receivers: n as u32,
+            bake: BakeSettings::default(),
+            cameras: Default::default(),
+            default_camera: None,
+            environments: vec![],
+            default_environment: None,
+            bake_seconds: 0.0,
+            rays: 0,
+            materials: Default::default(),
+        },
+        geometry: scenes::transport::ReceiverGeometry::Vertices {
+            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
+            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
+            triangles: scene.mesh.triangles.clone(),
+        },
+        tints: vec![[1.0; 3]; n],
+        transport,
+        indirect: None,
+    }
+}

@@ -200,7 +200,7 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
             None => String::new(),
             Some(ctx) => {
                 let file = synthetic_file(&big, transfer.clone(), &tints);
-                let wavelet = empty_wavelet(&big, layout);
+                let wavelet = crate::bench::empty_wavelet(&big, layout);
                 let scene = GpuScene::upload(ctx, &wavelet)?;
                 let gpu_sh = GpuSh::upload(ctx, &file)?;
                 scene.evaluate_sh(&gpu_sh, &lighting)?;
@@ -264,7 +264,7 @@ fn synthetic_file(
     transfer: ShTransfer,
     tints: &[[f32; 3]],
 ) -> ShTransportFile {
-    let wavelet = empty_wavelet(scene, protocol::CubemapLayout::new(32).unwrap());
+    let wavelet = crate::bench::empty_wavelet(scene, protocol::CubemapLayout::new(32).unwrap());
     ShTransportFile {
         meta: wavelet.meta.clone(),
         order: transfer.order,
@@ -274,39 +274,5 @@ fn synthetic_file(
         transfer,
         indirect: None,
         glossy: None,
-    }
-}
-
-/// A wavelet transport of `scene`'s vertices with no entries: the frame slots the SH kernel
-/// writes on the GPU.
-fn empty_wavelet(scene: &scenes::Scene, layout: protocol::CubemapLayout) -> scenes::TransportFile {
-    let n = scene.mesh.positions.len();
-    let rows = vec![Vec::<(u32, f32)>::new(); n];
-    let transport =
-        scenes::transport::SparseTransport::from_rows(layout, &rows, 4096, Quantization::I16);
-    scenes::TransportFile {
-        meta: scenes::transport::TransportMeta {
-            scene: "bench".into(),
-            scene_hash: String::new(),
-            resolution: layout.resolution(),
-            receiver_kind: scenes::transport::ReceiverKind::Vertices,
-            receivers: n as u32,
-            bake: BakeSettings::default(),
-            cameras: Default::default(),
-            default_camera: None,
-            environments: vec![],
-            default_environment: None,
-            bake_seconds: 0.0,
-            rays: 0,
-            materials: Default::default(),
-        },
-        geometry: scenes::transport::ReceiverGeometry::Vertices {
-            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
-            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
-            triangles: scene.mesh.triangles.clone(),
-        },
-        tints: vec![[1.0; 3]; n],
-        transport,
-        indirect: None,
     }
 }

@@ -33,39 +33,7 @@ fn gpu_scene(
     scene: &scenes::Scene,
     visibility: &scenes::triple::VisibilityRows,
 ) -> Result<(GpuScene, GpuTriple)> {
-    let layout = visibility.layout;
-    let n = scene.mesh.positions.len();
-    let mut file = scenes::transport::TransportFile {
-        meta: scenes::transport::TransportMeta {
-            scene: "bench".into(),
-            scene_hash: String::new(),
-            resolution: layout.resolution(),
-            receiver_kind: scenes::transport::ReceiverKind::Vertices,
-            receivers: n as u32,
-            bake: BakeSettings::default(),
-            cameras: Default::default(),
-            default_camera: None,
-            environments: vec![],
-            default_environment: None,
-            bake_seconds: 0.0,
-            rays: 0,
-            materials: Default::default(),
-        },
-        geometry: scenes::transport::ReceiverGeometry::Vertices {
-            positions: scene.mesh.positions.iter().map(|p| p.to_array()).collect(),
-            normals: scene.mesh.normals.iter().map(|p| p.to_array()).collect(),
-            triangles: scene.mesh.triangles.clone(),
-        },
-        tints: vec![[1.0; 3]; n],
-        transport: scenes::transport::SparseTransport::from_rows(
-            layout,
-            &vec![Vec::<(u32, f32)>::new(); n],
-            4096,
-            scenes::transport::Quantization::I16,
-        ),
-        indirect: None,
-    };
-    file.meta.receivers = n as u32;
+    let file = crate::bench::empty_wavelet(scene, visibility.layout);
     let gpu_scene = GpuScene::upload(gpu, &file)?;
     let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
     let triple = GpuTriple::upload(gpu, visibility, &positions, &scene.mesh.triangles)?;

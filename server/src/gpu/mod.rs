@@ -214,6 +214,43 @@ pub(crate) fn compute_pipeline(
     })
 }
 
+/// A compute pipeline of `entry` in WGSL `source` over one bind group whose binding 0 is a
+/// uniform buffer and bindings 1, 2, … storage buffers, read-write where `writable` says so: the
+/// shape of the modes' kernels.
+pub(crate) fn uniform_and_storage_pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    source: &str,
+    entry: &str,
+    writable: &[bool],
+) -> (wgpu::ComputePipeline, wgpu::BindGroupLayout) {
+    let buffer = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let entries: Vec<wgpu::BindGroupLayoutEntry> =
+        std::iter::once(buffer(0, wgpu::BufferBindingType::Uniform))
+            .chain(writable.iter().enumerate().map(|(i, &w)| {
+                buffer(
+                    i as u32 + 1,
+                    wgpu::BufferBindingType::Storage { read_only: !w },
+                )
+            }))
+            .collect();
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some(label),
+        entries: &entries,
+    });
+    let pipeline = compute_pipeline(device, label, source, entry, &layout, &[]);
+    (pipeline, layout)
+}
+
 /// Colour target of the vertex rasterizer: linear radiance.
 pub(crate) const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Float;
 /// Depth target (reversed: near/depth, greater is nearer).

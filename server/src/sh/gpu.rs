@@ -8,7 +8,7 @@ use std::sync::Arc;
 use protocol::sh::ShLighting;
 use scenes::sh::{ShTransfer, ShTransportFile};
 
-use crate::gpu::{bind_buffers, buffer_init, compute_pipeline, GpuContext, GpuError};
+use crate::gpu::{bind_buffers, buffer_init, uniform_and_storage_pipeline, GpuContext, GpuError};
 
 /// Receivers a workgroup evaluates.
 const WORKGROUP: u32 = 64;
@@ -55,39 +55,16 @@ impl std::fmt::Debug for GpuSh {
     }
 }
 
-/// The kernel and its bind group layout, built with the other pipelines.
+/// The kernel and its bind group layout, built with the other pipelines: the parameters, then
+/// the lighting, transfer, indirect transfer and tints (read) and the radiance (written).
 pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::BindGroupLayout) {
-    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    };
-    let read = wgpu::BufferBindingType::Storage { read_only: true };
-    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("sh transfer"),
-        entries: &[
-            entry(0, wgpu::BufferBindingType::Uniform),
-            entry(1, read),
-            entry(2, read),
-            entry(3, read),
-            entry(4, read),
-            entry(5, wgpu::BufferBindingType::Storage { read_only: false }),
-        ],
-    });
-    let pipeline = compute_pipeline(
+    uniform_and_storage_pipeline(
         device,
         "sh transfer",
         include_str!("transfer.wgsl"),
         "evaluate",
-        &layout,
-        &[],
-    );
-    (pipeline, layout)
+        &[false, false, false, false, true],
+    )
 }
 
 impl GpuSh {

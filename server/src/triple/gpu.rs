@@ -23,7 +23,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use scenes::triple::VisibilityRows;
 
 use super::{LightingProducts, RowKey, VertexLobe, MAX_KEPT_PRODUCTS};
-use crate::gpu::{bind_buffers, buffer_init, compute_pipeline, GpuContext, GpuError, MeshBuffers};
+use crate::gpu::{
+    bind_buffers, buffer_init, uniform_and_storage_pipeline, GpuContext, GpuError, MeshBuffers,
+};
 
 /// `struct Params` in gather.wgsl: one per chunk, fixed at upload.
 #[repr(C)]
@@ -147,41 +149,16 @@ impl std::fmt::Debug for GpuTriple {
 
 /// The gather's pipeline and bind group layout (built once per device, with the other kernels).
 pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::BindGroupLayout) {
-    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    };
-    let read = wgpu::BufferBindingType::Storage { read_only: true };
-    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("triple gather"),
-        entries: &[
-            entry(0, wgpu::BufferBindingType::Uniform),
-            entry(1, read),
-            entry(2, read),
-            entry(3, read),
-            entry(4, read),
-            entry(5, wgpu::BufferBindingType::Storage { read_only: false }),
-            entry(6, read),
-            entry(7, read),
-            entry(8, read),
-            entry(9, read),
-        ],
-    });
-    let pipeline = compute_pipeline(
+    // Binding 5, the radiance, is written; the rest are read.
+    let mut writable = [false; 9];
+    writable[4] = true;
+    uniform_and_storage_pipeline(
         device,
         "triple gather",
         include_str!("gather.wgsl"),
         "gather",
-        &layout,
-        &[],
-    );
-    (pipeline, layout)
+        &writable,
+    )
 }
 
 impl GpuTriple {
