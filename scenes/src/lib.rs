@@ -21,3 +21,6 @@ pub use environment::{load_environment, LoadedEnvironment};
 pub use manifest::SceneManifest;
 pub use mesh::{Scene, SceneMesh};
 pub use transport::{SparseTransport, TransportFile};
+
+#[cfg(test)]
+mod test_scenes;

@@ -90,6 +90,18 @@ impl Reply {
     async fn text(self) -> Result<String, std::string::FromUtf8Error> {
         String::from_utf8(self.body)
     }
+    /// A 200 EXR frame's linear RGB values, channel after channel of each pixel.
+    fn exr_rgb(self) -> Vec<f32> {
+        static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        assert_eq!(self.status, 200);
+        let k = FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path =
+            std::env::temp_dir().join(format!("relight-http-{}-{k}.exr", std::process::id()));
+        std::fs::write(&path, &self.body).unwrap();
+        let frame = relight_server::encode::read_exr(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        frame.rgb.into_iter().flatten().collect()
+    }
 }
 
 impl Server {
@@ -709,13 +721,7 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
     let dir = std::env::temp_dir().join(format!("relight-http-triple-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let dir = &dir;
-    let exr = |r: Reply| async move {
-        assert_eq!(r.status(), 200);
-        let path = dir.join("frame.exr");
-        std::fs::write(&path, r.bytes().await.unwrap()).unwrap();
-        let frame = relight_server::encode::read_exr(&path).unwrap();
-        frame.rgb.into_iter().flatten().collect::<Vec<f32>>()
-    };
+    let exr = |r: Reply| async move { r.exr_rgb() };
     let lighting = json!({"kind": "environment", "name": "sunset", "terms": 300});
     let output = json!({"format": "exr", "background": "black"});
     let wavelet = exr(render(json!({"lighting": lighting, "output": output})).await).await;
@@ -860,16 +866,7 @@ async fn sh_mode_agrees_with_the_wavelet_mode_and_names_every_error() {
     let s = &s;
     let render =
         |body: Value| async move { s.post("/v1/scenes/plane/render", body.to_string()).await };
-    let dir = std::env::temp_dir().join(format!("relight-http-sh-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dir = &dir;
-    let exr = |r: Reply| async move {
-        assert_eq!(r.status(), 200);
-        let path = dir.join("frame.exr");
-        std::fs::write(&path, r.bytes().await.unwrap()).unwrap();
-        let frame = relight_server::encode::read_exr(&path).unwrap();
-        frame.rgb.into_iter().flatten().collect::<Vec<f32>>()
-    };
+    let exr = |r: Reply| async move { r.exr_rgb() };
     let output = json!({"format": "exr", "background": "black"});
 
     // Order-2 lighting: a sky brighter towards +Y and +X. The SH mode (order 6 transfer) and the
@@ -983,7 +980,6 @@ async fn sh_mode_agrees_with_the_wavelet_mode_and_names_every_error() {
         )
         .await;
     assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
-    std::fs::remove_dir_all(dir).unwrap();
 }
 
 /// `GET /v1/environments/{id}/image`: the server's own image, bit for bit, when it fits

@@ -1,31 +1,8 @@
 use super::*;
-use crate::manifest::SceneManifest;
 use crate::transport::Quantization;
 
-/// A coloured floor under a small grey roof: shadows, and coloured light bouncing.
-const FLOOR_AND_ROOF: &str = r#"
-name = "floor-and-roof"
-[[objects]]
-name = "floor"
-plane = { size = 4.0, subdivisions = 10 }
-material = "red"
-[[objects]]
-name = "roof"
-plane = { size = 0.6 }
-translation = [0.0, 0.1, 0.0]
-material = "grey"
-[materials.red]
-type = "lambertian"
-albedo = [0.8, 0.3, 0.2]
-[materials.grey]
-type = "lambertian"
-albedo = [0.5, 0.5, 0.5]
-"#;
-
 fn scene() -> Scene {
-    let manifest =
-        SceneManifest::parse(FLOOR_AND_ROOF, std::path::PathBuf::from("."), "t").unwrap();
-    Scene::from_manifest(manifest).unwrap()
+    crate::test_scenes::floor_and_roof(10)
 }
 
 /// Small blocks, so that blocks (and their 16-bit scales) straddle the parts' boundaries.

@@ -1,0 +1,31 @@
+//! Scenes the crate's unit tests share.
+
+use crate::manifest::SceneManifest;
+use crate::mesh::Scene;
+
+/// A red floor of `subdivisions` squares a side under a small grey roof: shadows, and coloured
+/// light bouncing.
+pub(crate) fn floor_and_roof(subdivisions: u32) -> Scene {
+    let manifest = format!(
+        r#"
+name = "floor-and-roof"
+[[objects]]
+name = "floor"
+plane = {{ size = 4.0, subdivisions = {subdivisions} }}
+material = "red"
+[[objects]]
+name = "roof"
+plane = {{ size = 0.6 }}
+translation = [0.0, 0.1, 0.0]
+material = "grey"
+[materials.red]
+type = "lambertian"
+albedo = [0.8, 0.3, 0.2]
+[materials.grey]
+type = "lambertian"
+albedo = [0.5, 0.5, 0.5]
+"#
+    );
+    let manifest = SceneManifest::parse(&manifest, std::path::PathBuf::from("."), "t").unwrap();
+    Scene::from_manifest(manifest).unwrap()
+}
