@@ -982,12 +982,13 @@ pub fn render_pixels(
             else {
                 unreachable!("glossy matrices are read for vertex receivers only");
             };
-            let radiance = crate::sh::glossy::relight_glossy(
+            let transferred = sh.transferred(lighting);
+            let radiance = crate::sh::glossy::exit(
                 matrices,
+                &transferred,
                 positions,
                 normals,
                 materials,
-                &lighting.to_order(matrices.order),
                 camera.frame().origin,
             );
             timings.evaluate = start.elapsed();

@@ -44,7 +44,7 @@ impl GlossyMaterial {
 }
 
 /// Exit radiance of every vertex towards `eye` (world space) under `lighting` (the matrices'
-/// order), each vertex with `materials[vertex_material]`.
+/// order), each vertex with `materials[vertex_material]`: [`exit`] of [`transferred`].
 ///
 /// # Panics
 /// If the lighting's order is not the matrices', or a vertex's material is missing.
@@ -56,14 +56,48 @@ pub fn relight_glossy(
     lighting: &ShLighting,
     eye: Vec3,
 ) -> Vec<[f32; 3]> {
+    let f = transferred(glossy, lighting);
+    exit(glossy, &f, positions, normals, materials, eye)
+}
+
+/// `F = M L` of every vertex, the light each receives (shadowed, cosine-weighted) in SH:
+/// `terms(order)` RGB values a vertex, vertex after vertex. It depends on the lighting only, so a
+/// view or material change reuses it ([`crate::sh::ShScene::transferred`] keeps the recent ones).
+///
+/// # Panics
+/// If the lighting's order is not the matrices'.
+pub fn transferred(glossy: &GlossyTransfer, lighting: &ShLighting) -> Vec<[f32; 3]> {
     assert_eq!(lighting.order, glossy.order, "lighting of another order");
     let t = terms(glossy.order);
-    (0..glossy.vertices())
-        .into_par_iter()
+    let mut out = vec![[0f32; 3]; glossy.vertices() * t];
+    out.par_chunks_mut(t)
+        .enumerate()
+        .for_each(|(v, f)| glossy.apply(v, &lighting.coefficients, f));
+    out
+}
+
+/// Exit radiance of every vertex towards `eye` from its `F` ([`transferred`]): `(L+1)²` terms a
+/// vertex, the view's whole cost.
+pub fn exit(
+    glossy: &GlossyTransfer,
+    transferred: &[[f32; 3]],
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    materials: &[std::sync::Arc<GlossyMaterial>],
+    eye: Vec3,
+) -> Vec<[f32; 3]> {
+    let t = terms(glossy.order);
+    assert_eq!(
+        transferred.len(),
+        glossy.vertices() * t,
+        "F of other vertices"
+    );
+    transferred
+        .par_chunks(t)
+        .enumerate()
         .map_init(
-            || (vec![[0f32; 3]; t], vec![0f64; t]),
-            |(f, y), v| {
-                glossy.apply(v, &lighting.coefficients, f);
+            || vec![0f64; t],
+            |y, (v, f)| {
                 let m: &GlossyMaterial = &materials[glossy.vertex_material[v] as usize];
                 let (p, n) = (Vec3::from(positions[v]), Vec3::from(normals[v]));
                 exit_radiance(m, f, y, p, n, eye)

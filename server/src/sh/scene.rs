@@ -23,12 +23,19 @@ pub struct ShScene {
     /// slots, rasterizer and display stages the mode's frames use).
     pub gpu: Option<GpuSh>,
     projections: OnceLock<Arc<Projections>>,
+    /// The glossy path's `F = M L` of the most recent lightings (at most [`KEPT_TRANSFERRED`]),
+    /// by the lighting's bits, newest last.
+    transferred: Mutex<Vec<(Vec<u32>, Arc<Vec<[f32; 3]>>)>>,
     /// Glossy materials by their JSON, at the glossy matrices' order.
     glossy_materials: Mutex<HashMap<String, Arc<GlossyMaterial>>>,
     /// Named environments' coefficients at rotation 0 and exposure 0, with the cubemap projection
     /// they were made from (a replaced environment has a new one).
     environments: Mutex<HashMap<String, EnvironmentSh>>,
 }
+
+/// Lightings whose glossy `F = M L` a scene keeps: a view or material change of any of the
+/// sessions lit by them costs only the lobe.
+pub const KEPT_TRANSFERRED: usize = 4;
 
 /// An environment's cubemap projection and its SH coefficients.
 type EnvironmentSh = (Arc<ProjectedEnvironment>, Arc<ShLighting>);
@@ -47,6 +54,7 @@ impl ShScene {
             file: file.into(),
             gpu: None,
             glossy_materials: Mutex::default(),
+            transferred: Mutex::default(),
             projections: OnceLock::new(),
             environments: Mutex::default(),
         }
@@ -143,6 +151,38 @@ impl ShScene {
                 })
                 .collect(),
         ))
+    }
+
+    /// The glossy path's `F = M L` under `lighting` (at the glossy order), from the recent ones
+    /// when the same lighting was seen.
+    ///
+    /// # Panics
+    /// If the scene has no glossy matrices.
+    pub fn transferred(&self, lighting: &ShLighting) -> Arc<Vec<[f32; 3]>> {
+        let glossy = self.file.glossy.as_ref().expect("glossy matrices");
+        let lighting = lighting.to_order(glossy.order);
+        let key: Vec<u32> = lighting
+            .coefficients
+            .iter()
+            .flatten()
+            .map(|v| v.to_bits())
+            .collect();
+        if let Some((_, f)) = self
+            .transferred
+            .lock()
+            .unwrap()
+            .iter()
+            .find(|(k, _)| *k == key)
+        {
+            return f.clone();
+        }
+        let f = Arc::new(super::glossy::transferred(glossy, &lighting));
+        let mut kept = self.transferred.lock().unwrap();
+        if kept.len() >= KEPT_TRANSFERRED {
+            kept.remove(0);
+        }
+        kept.push((key, f.clone()));
+        f
     }
 
     /// `lighting` at the scene's order (truncated or padded with zeros).

@@ -264,6 +264,41 @@ mod glossy {
         let d = crate::reference::relative_l2(&at(&phong, a), &at(&phong, b));
         assert!(d > 0.05, "Phong radiance from two views: relative L2 {d}");
     }
+
+    #[test]
+    fn the_scene_keeps_the_recent_lightings_transferred_light() {
+        let scene = scene();
+        let order = 3;
+        let mut file = super::file(6, 0, 64);
+        file.glossy =
+            Some(bake_glossy(&scene, &settings(), order, &ProgressBar::hidden()).unwrap());
+        let sh = crate::sh::ShScene::new(file);
+        let glossy = sh.file.glossy.as_ref().unwrap();
+        let light = |k: f32| {
+            let mut l = lighting(6);
+            l.coefficients[1] = [k, 0.5 * k, 0.25];
+            l
+        };
+        let first = sh.transferred(&light(1.0));
+        assert!(Arc::ptr_eq(&first, &sh.transferred(&light(1.0))), "kept");
+        assert_eq!(
+            *first,
+            crate::sh::glossy::transferred(glossy, &light(1.0).to_order(order)),
+            "the glossy order's part of the lighting"
+        );
+        let second = sh.transferred(&light(2.0));
+        assert_ne!(*second, *first);
+        for k in 3..=crate::sh::scene::KEPT_TRANSFERRED + 1 {
+            sh.transferred(&light(k as f32));
+        }
+        let again = sh.transferred(&light(1.0));
+        assert!(
+            !Arc::ptr_eq(&first, &again),
+            "evicted after {} others",
+            crate::sh::scene::KEPT_TRANSFERRED
+        );
+        assert_eq!(*again, *first);
+    }
 }
 
 #[test]
