@@ -25,7 +25,7 @@ pub struct ShScene {
     projections: OnceLock<Arc<Projections>>,
     /// The glossy path's `F = M L` of the most recent lightings (at most [`KEPT_TRANSFERRED`]),
     /// by the lighting's bits, newest last.
-    transferred: Mutex<Vec<(Vec<u32>, Arc<Vec<[f32; 3]>>)>>,
+    transferred: Mutex<Vec<Transferred>>,
     /// Glossy materials by their JSON, at the glossy matrices' order.
     glossy_materials: Mutex<HashMap<String, Arc<GlossyMaterial>>>,
     /// Named environments' coefficients at rotation 0 and exposure 0, with the cubemap projection
@@ -36,6 +36,9 @@ pub struct ShScene {
 /// Lightings whose glossy `F = M L` a scene keeps: a view or material change of any of the
 /// sessions lit by them costs only the lobe.
 pub const KEPT_TRANSFERRED: usize = 4;
+
+/// A lighting's bits and the glossy `F = M L` it gives.
+type Transferred = (Vec<u32>, Arc<Vec<[f32; 3]>>);
 
 /// An environment's cubemap projection and its SH coefficients.
 type EnvironmentSh = (Arc<ProjectedEnvironment>, Arc<ShLighting>);
