@@ -219,10 +219,12 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
     // The glossy path at the same scale: the matrices (synthetic, symmetric positive values),
     // every vertex a Phong lobe, a full frame (F = M L, then the lobe towards the eye).
     println!();
-    println!("## SH glossy path at {count} vertices, Phong exponent 10, CPU (best of 3)");
+    println!(
+        "## SH glossy path at {count} vertices, Phong exponent 10, CPU (best of 3): a lighting change (F = M L and the lobe), a view change (the lobe, F kept)"
+    );
     println!();
-    println!("| glossy order | terms | bytes/vertex | ms/frame |");
-    println!("|---|---|---|---|");
+    println!("| glossy order | terms | bytes/vertex | lighting change ms | view change ms |");
+    println!("|---|---|---|---|---|");
     let positions: Vec<[f32; 3]> = big.mesh.positions.iter().map(|p| p.to_array()).collect();
     let normals: Vec<[f32; 3]> = big.mesh.normals.iter().map(|p| p.to_array()).collect();
     let phong = scenes::brdf::Material::Phong {
@@ -253,7 +255,22 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
                 &glossy, &positions, &normals, &materials, &lighting, eye,
             ));
         });
-        println!("| {order} | {} | {} | {ms:.1} |", terms(order), packed * 4);
+        let transferred = relight_server::sh::glossy::transferred(&glossy, &lighting);
+        let view_ms = best_ms(3, || {
+            std::hint::black_box(relight_server::sh::glossy::exit(
+                &glossy,
+                &transferred,
+                &positions,
+                &normals,
+                &materials,
+                eye,
+            ));
+        });
+        println!(
+            "| {order} | {} | {} | {ms:.1} | {view_ms:.1} |",
+            terms(order),
+            packed * 4
+        );
     }
     Ok(())
 }
