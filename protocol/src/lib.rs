@@ -12,6 +12,10 @@
 //!   map's units). The texel's solid angle is *not* in the lighting: it belongs to the light transport,
 //!   which is the Haar transform of `transport(texel) = ∫_texel f · V · cos θ dω`. With an orthonormal
 //!   transform, `Σ_texel L_t T_t = Σ_i L̂_i T̂_i` (Parseval), which is what relighting evaluates.
+//! * **Spherical harmonics** ([`sh`]), the SH mode's basis: real, orthonormal, without the
+//!   Condon–Shortley phase, polar axis world +Z, index `l² + l + m`; unlike Haar, SH lighting
+//!   coefficients carry the solid angle (`∫ L Y dω`), and transfer coefficients are
+//!   `∫ f V cos Y dω`, so exit radiance is again their dot product.
 //! * **Lat-long environments** ([`environment`]): Mitsuba's `envmap` mapping, written out in
 //!   [`environment::LatLongImage`].
 //! * **Cameras** ([`camera`]): pinhole, horizontal field of view, pixel (0, 0) top-left.
