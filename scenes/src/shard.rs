@@ -489,9 +489,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
     if tints.len() != expected_tints {
         return Err(format!("{} tints for {n} receivers", tints.len()));
     }
-    if tints.iter().flatten().any(|v| !v.is_finite()) {
-        return Err("non-finite tint".into());
-    }
+    crate::transport::check_tints(&tints)?;
     let coverage = r.f32s("coverage")?;
     let coverage = match whole.receiver_kind {
         ReceiverKind::Pixels => {

@@ -975,6 +975,17 @@ pub(crate) fn triples<T: Copy>(v: Vec<T>, what: &str) -> Result<Vec<[T; 3]>, Str
     Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
+/// Refuses receiver tints no bake writes: a tint is a chromaticity (channels averaging 1, so each
+/// at most 3), so a negative, non-finite or far larger one is damage, and would overflow a frame.
+/// Every file holding tints (transport files of every mode, the parts of a sharded bake) checks
+/// them here, so that what one reads another reads too.
+pub(crate) fn check_tints(tints: &[[f32; 3]]) -> Result<(), String> {
+    if tints.iter().flatten().any(|t| !(0.0..=1e4).contains(t)) {
+        return Err("a tint is negative, not finite or beyond 1e4".into());
+    }
+    Ok(())
+}
+
 /// Reads what [`write_receivers`] wrote for the `meta.receivers` receivers of `meta.receiver_kind`.
 pub(crate) fn read_receivers(
     r: &mut Reader,
@@ -985,11 +996,7 @@ pub(crate) fn read_receivers(
     if tints.len() != n {
         return Err(format!("{} tints for {n} receivers", tints.len()));
     }
-    // A tint is a chromaticity (channels averaging 1, so each at most 3): anything far beyond
-    // is damage, and would overflow a frame.
-    if tints.iter().flatten().any(|t| !(0.0..=1e4).contains(t)) {
-        return Err("a tint is negative, not finite or beyond 1e4".into());
-    }
+    check_tints(&tints)?;
     let geometry = match meta.receiver_kind {
         ReceiverKind::Vertices => {
             let positions = triples(r.f32s("positions")?, "positions")?;
