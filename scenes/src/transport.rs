@@ -476,6 +476,21 @@ pub struct TransportMeta {
     pub materials: std::collections::BTreeMap<String, crate::brdf::Material>,
 }
 
+impl TransportMeta {
+    /// Refuses a file whose header says it was baked from a different version of `scene` (its
+    /// geometry or materials hash): every kind of transport file checks its scene here.
+    pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
+        if self.scene_hash != scene.hash {
+            return Err(TransportError::SceneMismatch {
+                scene: self.scene.clone(),
+                expected: scene.hash.clone(),
+                found: self.scene_hash.clone(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// A whole transport file in memory.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TransportFile {
@@ -630,14 +645,7 @@ impl TransportFile {
 
     /// Refuses the file if it was baked from a different version of `scene`.
     pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
-        if self.meta.scene_hash != scene.hash {
-            return Err(TransportError::SceneMismatch {
-                scene: self.meta.scene.clone(),
-                expected: scene.hash.clone(),
-                found: self.meta.scene_hash.clone(),
-            });
-        }
-        Ok(())
+        self.meta.check_scene(scene)
     }
 }
 

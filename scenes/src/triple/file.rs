@@ -125,14 +125,7 @@ impl TripleTransportFile {
 
     /// Refuses the file if it was baked from a different version of `scene`.
     pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
-        if self.meta.scene_hash != scene.hash {
-            return Err(TransportError::SceneMismatch {
-                scene: self.meta.scene.clone(),
-                expected: scene.hash.clone(),
-                found: self.meta.scene_hash.clone(),
-            });
-        }
-        Ok(())
+        self.meta.check_scene(scene)
     }
 }
 
