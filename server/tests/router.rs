@@ -437,7 +437,12 @@ async fn scaling_between_the_minimum_and_all_members_keeps_every_scene_served() 
         .map(|_| format!("127.0.0.1:{}", free_port()))
         .collect();
     let _replicas = start_replicas(&scenes_dir, &servers, &["--min-shards", "2"]);
-    let client = reqwest::Client::new();
+    // No pooled connections: a connection kept alive across a reload would still be served by
+    // an old nginx worker, with the old member list.
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(0)
+        .build()
+        .unwrap();
     for s in &servers {
         wait_ready(&client, &format!("http://{s}/readyz")).await;
     }
