@@ -8,6 +8,7 @@
 pub mod bake;
 pub mod brdf;
 pub mod environment;
+pub mod inout;
 pub mod manifest;
 pub mod mesh;
 pub mod sh;

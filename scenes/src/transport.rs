@@ -651,7 +651,7 @@ impl TransportFile {
 
 /// The kinds of file that share the container (magic, version, JSON header, payload, CRC-32), by
 /// magic: how a reader names a file of another kind in its error.
-const KINDS: [([u8; 8], &str); 5] = [
+const KINDS: [([u8; 8], &str); 6] = [
     (TransportFile::MAGIC, "a wavelet-mode transport file"),
     (
         crate::triple::file::TripleTransportFile::MAGIC,
@@ -661,6 +661,10 @@ const KINDS: [([u8; 8], &str); 5] = [
     (
         crate::sh::file::ShTransportFile::MAGIC,
         "an SH-mode transport file",
+    ),
+    (
+        crate::inout::file::InOutTransportFile::MAGIC,
+        "an in–out-mode transport file",
     ),
     (
         crate::shard::PartFile::MAGIC,
@@ -854,6 +858,11 @@ impl Opened<'_> {
 /// Writes receivers' tints and geometry (the start of every payload over receivers).
 pub(crate) fn write_receivers(out: &mut Vec<u8>, tints: &[[f32; 3]], geometry: &ReceiverGeometry) {
     put(out, tints.as_flattened().iter().copied(), f32::to_le_bytes);
+    write_geometry(out, geometry);
+}
+
+/// Writes receivers' geometry (what [`read_geometry`] reads).
+pub(crate) fn write_geometry(out: &mut Vec<u8>, geometry: &ReceiverGeometry) {
     match geometry {
         ReceiverGeometry::Vertices {
             positions,
@@ -899,7 +908,7 @@ fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
     }
 }
 
-fn write_matrix(out: &mut Vec<u8>, t: &SparseTransport) {
+pub(crate) fn write_matrix(out: &mut Vec<u8>, t: &SparseTransport) {
     put(out, [t.channels()].into_iter(), u32::to_le_bytes);
     put(out, t.column_weights.iter().copied(), f32::to_le_bytes);
     put(out, [t.blocks.len() as u64].into_iter(), u64::to_le_bytes);
@@ -1005,6 +1014,16 @@ pub(crate) fn read_receivers(
         return Err(format!("{} tints for {n} receivers", tints.len()));
     }
     check_tints(&tints)?;
+    Ok((tints, read_geometry(r, meta)?))
+}
+
+/// Reads what [`write_geometry`] wrote for the `meta.receivers` receivers of `meta.receiver_kind`:
+/// positions and normals finite, triangle indices in range, coverage within [0, 1].
+pub(crate) fn read_geometry(
+    r: &mut Reader,
+    meta: &TransportMeta,
+) -> Result<ReceiverGeometry, String> {
+    let n = meta.receivers as usize;
     let geometry = match meta.receiver_kind {
         ReceiverKind::Vertices => {
             let positions = triples(r.f32s("positions")?, "positions")?;
@@ -1054,7 +1073,7 @@ pub(crate) fn read_receivers(
             ReceiverGeometry::Pixels { camera, coverage }
         }
     };
-    Ok((tints, geometry))
+    Ok(geometry)
 }
 
 fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
@@ -1089,7 +1108,7 @@ fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, St
 }
 
 /// Reads one matrix of `n` receivers (`what` names it in messages).
-fn read_matrix(
+pub(crate) fn read_matrix(
     r: &mut Reader,
     layout: CubemapLayout,
     n: usize,

@@ -311,13 +311,13 @@ impl Tracer {
 /// A point a receiver is shaded at.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct ShadingPoint {
-    position: Vec3,
-    normal: Vec3,
+    pub(crate) position: Vec3,
+    pub(crate) normal: Vec3,
     /// Geometric normal (ray offsets).
-    offset_normal: Vec3,
+    pub(crate) offset_normal: Vec3,
     /// Towards the viewer (pixel receivers), or `None` for view-independent diffuse.
-    wo: Option<Vec3>,
-    material: u16,
+    pub(crate) wo: Option<Vec3>,
+    pub(crate) material: u16,
 }
 
 /// Barycentric coordinates of `p` in triangle `tri`.
@@ -378,7 +378,7 @@ pub fn bakes_coloured_interreflection(scene: &Scene, settings: &BakeSettings) ->
 
 pub(crate) struct Context<'a> {
     scene: &'a Scene,
-    tracer: &'a Tracer,
+    pub(crate) tracer: &'a Tracer,
     layout: CubemapLayout,
     settings: &'a BakeSettings,
     solid_angles: Vec<f32>,
@@ -447,6 +447,47 @@ impl Context<'_> {
         }
     }
 
+    /// Visits every sample direction of a receiver's texel-domain row in the order, and with the
+    /// random stream, of [`Self::trace_row`]: `(texel, shading point, direction, weight)`, the weight
+    /// the texel's solid angle over its samples. `points` are the receiver's shading points, used
+    /// in turn (`None`, a camera ray that missed, skips its samples); texels wholly below every
+    /// point's horizon are skipped without drawing samples.
+    pub(crate) fn for_each_sample(
+        &self,
+        points: &[Option<ShadingPoint>],
+        rng: &mut Pcg64Mcg,
+        mut visit: impl FnMut(usize, &ShadingPoint, Vec3, f32),
+    ) {
+        let spt = self.settings.samples_per_texel;
+        let np = points.len();
+        let mut k = 0usize;
+        for t in 0..self.layout.texel_count() {
+            let centre = self.layout.texel_direction(t);
+            if points
+                .iter()
+                .flatten()
+                .all(|p| p.normal.dot(centre) < self.horizon)
+            {
+                continue;
+            }
+            let w = self.solid_angles[t] / spt as f32;
+            for s in 0..spt {
+                let (u, v) = stratified_sample(s, spt, rng);
+                let p = points[k % np];
+                k += 1;
+                let Some(p) = p else { continue };
+                let dir = self.layout.texel_direction_at(t, u as f64, v as f64);
+                visit(t, &p, dir, w);
+            }
+        }
+    }
+
+    /// The ray origin of a shading point (offset along its geometric normal).
+    #[inline]
+    pub(crate) fn ray_origin(&self, p: &ShadingPoint) -> Vec3 {
+        p.position + p.offset_normal * self.tracer.epsilon
+    }
+
     /// Direct texel-domain row of one receiver (`points`: its shading points; `None` for a camera ray
     /// that missed), plus the interreflection gather weights when `gather` is set.
     pub(crate) fn trace_row(
@@ -457,58 +498,37 @@ impl Context<'_> {
         gather: bool,
     ) -> GatherRow {
         row.fill(0.0);
-        let spt = self.settings.samples_per_texel;
         let mut hits: HashMap<u32, f32> = HashMap::new();
-        let mut k = 0usize;
         let mut rays = 0u64;
-        let np = points.len();
         if points.iter().all(|p| p.is_none()) {
             return Vec::new();
         }
-        for (t, out) in row.iter_mut().enumerate() {
-            let centre = self.layout.texel_direction(t);
-            if points
-                .iter()
-                .flatten()
-                .all(|p| p.normal.dot(centre) < self.horizon)
-            {
-                continue;
+        self.for_each_sample(points, rng, |t, p, dir, w| {
+            let f = self.brdf(p, dir);
+            if f == 0.0 {
+                return;
             }
-            let w = self.solid_angles[t] / spt as f32;
-            let mut acc = 0.0f32;
-            for s in 0..spt {
-                let (u, v) = stratified_sample(s, spt, rng);
-                let p = points[k % np];
-                k += 1;
-                let Some(p) = p else { continue };
-                let dir = self.layout.texel_direction_at(t, u as f64, v as f64);
-                let f = self.brdf(&p, dir);
-                if f == 0.0 {
-                    continue;
-                }
-                let weight = f * p.normal.dot(dir) * w;
-                let origin = p.position + p.offset_normal * self.tracer.epsilon;
-                rays += 1;
-                if gather {
-                    match self.tracer.closest(origin, dir) {
-                        None => acc += weight,
-                        // One-sided surfaces are black from behind: a back-face hit only occludes.
-                        Some(hit) if self.back_facing(hit.triangle, dir) => {}
-                        Some(hit) => {
-                            let x = origin + dir * hit.t;
-                            let bary = barycentric(self.scene, hit.triangle, x);
-                            let tri = self.scene.mesh.triangles[hit.triangle as usize];
-                            for (vi, b) in tri.iter().zip(bary) {
-                                *hits.entry(*vi).or_default() += weight * b;
-                            }
+            let weight = f * p.normal.dot(dir) * w;
+            let origin = self.ray_origin(p);
+            rays += 1;
+            if gather {
+                match self.tracer.closest(origin, dir) {
+                    None => row[t] += weight,
+                    // One-sided surfaces are black from behind: a back-face hit only occludes.
+                    Some(hit) if self.back_facing(hit.triangle, dir) => {}
+                    Some(hit) => {
+                        let x = origin + dir * hit.t;
+                        let bary = barycentric(self.scene, hit.triangle, x);
+                        let tri = self.scene.mesh.triangles[hit.triangle as usize];
+                        for (vi, b) in tri.iter().zip(bary) {
+                            *hits.entry(*vi).or_default() += weight * b;
                         }
                     }
-                } else if self.tracer.unoccluded(origin, dir) {
-                    acc += weight;
                 }
+            } else if self.tracer.unoccluded(origin, dir) {
+                row[t] += weight;
             }
-            *out = acc;
-        }
+        });
         self.rays.fetch_add(rays, Ordering::Relaxed);
         let mut g: GatherRow = hits.into_iter().collect();
         g.sort_unstable_by_key(|e| e.0);

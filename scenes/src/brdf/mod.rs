@@ -3,6 +3,7 @@
 //! Every BRDF here is **one-sided**: it is zero when the light or the view direction lies below the
 //! shading-normal hemisphere. Values are in sr⁻¹ (a Lambertian surface of albedo ρ has BRDF ρ/π).
 
+pub mod factor;
 pub mod family;
 pub mod lobe;
 pub mod table;
