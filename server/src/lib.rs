@@ -13,6 +13,7 @@ pub mod encode;
 pub mod evaluate;
 pub mod gpu;
 pub mod http;
+pub mod inout;
 pub mod lighting;
 pub mod raster;
 pub mod reference;

@@ -11,7 +11,7 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
-use relight_server::http::{sh_sibling, triple_sibling};
+use relight_server::http::{inout_sibling, sh_sibling, triple_sibling};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::render::{
     render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits, FrameMode,
@@ -265,7 +265,8 @@ enum Command {
         #[arg(long)]
         camera: Option<String>,
         /// wavelet (materials baked in) | triple (visibility only; materials swap at run time,
-        /// vertex receivers) | sh (spherical-harmonic transfer vectors, materials baked in)
+        /// vertex receivers) | sh (spherical-harmonic transfer vectors, materials baked in) |
+        /// inout (BRDF in–out factors, glossy under any view, vertex receivers)
         #[arg(long, default_value = "wavelet")]
         mode: String,
         /// The SH mode's order L (bands 0..=L, (L+1)² coefficients; 2 is the classic 9 terms,
@@ -280,6 +281,22 @@ enum Command {
         /// receivers, direct light), so that materials swap and highlights follow the camera.
         #[arg(long)]
         glossy_order: Option<u32>,
+        /// The in–out mode: the most BRDF factors a material keeps (each material keeps the
+        /// fewest within --factor-error; a cos–sin pair is never split).
+        #[arg(long, default_value_t = 16)]
+        terms_k: usize,
+        /// The in–out mode: the largest relative L2 error of a material's factorization (the
+        /// BRDF's, under the projected solid angle on both sides); a material that needs more
+        /// than --terms-k factors for it is refused, as are overrides beyond it at run time.
+        #[arg(long, default_value_t = 0.5)]
+        factor_error: f64,
+        /// The in–out mode: compress the factor transport by clustered PCA with this many
+        /// clusters (shared among the materials by vertex count) [default: no compression].
+        #[arg(long)]
+        clusters: Option<usize>,
+        /// The in–out mode with --clusters: principal vectors per cluster.
+        #[arg(long, default_value_t = 8)]
+        cpca_vectors: usize,
         #[command(flatten)]
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
@@ -329,7 +346,7 @@ enum Command {
         /// auto | cpu | gpu, as for `serve`.
         #[arg(long, default_value = "auto")]
         backend: BackendChoice,
-        /// wavelet | triple | sh
+        /// wavelet | triple | sh | inout
         #[arg(long, default_value = "wavelet")]
         mode: String,
         /// The triple mode's transport [default: the transport's sibling STEM.triple.rlt].
@@ -338,6 +355,9 @@ enum Command {
         /// The SH mode's transport [default: the transport's sibling STEM.sh.rlt].
         #[arg(long)]
         sh: Option<PathBuf>,
+        /// The in–out mode's transport [default: the transport's sibling STEM.inout.rlt].
+        #[arg(long)]
+        inout: Option<PathBuf>,
         /// The triple mode: swap a scene material, NAME=KIND:VALUE (ggx:0.2, rough_plastic:0.2,
         /// phong:50, lambertian); repeatable.
         #[arg(long = "material")]
@@ -420,6 +440,10 @@ fn main() -> Result<()> {
             order,
             unshadowed,
             glossy_order,
+            terms_k,
+            factor_error,
+            clusters,
+            cpca_vectors,
             bake: args,
             shard,
             out,
@@ -503,7 +527,49 @@ fn main() -> Result<()> {
                     );
                     return Ok(());
                 }
-                other => bail!("unknown mode {other:?}: expected wavelet, triple or sh"),
+                relight_server::render::INOUT => {
+                    if spec != ReceiverSpec::Vertices {
+                        bail!("the in–out mode bakes vertex receivers only (--receivers vertices)");
+                    }
+                    let inout = scenes::inout::InOutSettings {
+                        max_terms: terms_k,
+                        bound: factor_error,
+                        clustering: clusters.map(|clusters| scenes::inout::cpca::ClusterSettings {
+                            clusters,
+                            vectors: cpca_vectors,
+                        }),
+                    };
+                    let file = run_bake_inout(&scene, &args.settings(), &inout)?;
+                    file.write(&out)?;
+                    let factors: Vec<String> = file
+                        .meta
+                        .materials
+                        .keys()
+                        .zip(&file.materials)
+                        .map(|(name, m)| {
+                            format!("{name}: K = {} (error {:.3})", m.tables.len(), m.error)
+                        })
+                        .collect();
+                    let cpca = match &file.transport {
+                        scenes::inout::InOutTransport::Plain { .. } => String::new(),
+                        scenes::inout::InOutTransport::Clustered(c) => format!(
+                            ", {} clusters × {} vectors (relative error {:.4})",
+                            c.clusters(),
+                            c.vectors,
+                            c.error
+                        ),
+                    };
+                    println!(
+                        "wrote {} ({} vertices; {}{cpca}; {:.1} MB, {:.1} s)",
+                        out.display(),
+                        file.meta.receivers,
+                        factors.join(", "),
+                        file.transport.bytes() as f64 / 1e6,
+                        file.meta.bake_seconds
+                    );
+                    return Ok(());
+                }
+                other => bail!("unknown mode {other:?}: expected wavelet, triple, sh or inout"),
             }
             let file = run_bake(&scene, &spec, &args.settings())?;
             file.write(&out)?;
@@ -544,6 +610,7 @@ fn main() -> Result<()> {
             mode,
             triple,
             sh,
+            inout,
             materials,
             families,
         } => {
@@ -561,8 +628,11 @@ fn main() -> Result<()> {
                 }
                 Some(t)
             } else {
-                if !materials.is_empty() && mode != relight_server::render::SH {
-                    bail!("--material needs --mode triple or sh (the wavelet mode bakes materials in)");
+                if !materials.is_empty()
+                    && mode != relight_server::render::SH
+                    && mode != relight_server::render::INOUT
+                {
+                    bail!("--material needs --mode triple, sh or inout (the wavelet mode bakes materials in)");
                 }
                 None
             };
@@ -570,6 +640,17 @@ fn main() -> Result<()> {
                 let path = sh.unwrap_or_else(|| sh_sibling(&transport));
                 let t = scenes::sh::ShTransportFile::read(&path)
                     .with_context(|| format!("the SH mode's transport {}", path.display()))?;
+                if let Some(s) = &scene {
+                    t.check_scene(s)?;
+                }
+                Some(t)
+            } else {
+                None
+            };
+            let inout_file = if mode == relight_server::render::INOUT {
+                let path = inout.unwrap_or_else(|| inout_sibling(&transport));
+                let t = scenes::inout::InOutTransportFile::read(&path)
+                    .with_context(|| format!("the in–out mode's transport {}", path.display()))?;
                 if let Some(s) = &scene {
                     t.check_scene(s)?;
                 }
@@ -588,6 +669,7 @@ fn main() -> Result<()> {
                 .attach(ModeFiles {
                     triple: triple_file,
                     sh: sh_file,
+                    inout: inout_file,
                 })
                 .map_err(anyhow::Error::msg)?;
             if let Some(note) = scene.backend_note() {
@@ -758,6 +840,24 @@ pub fn run_bake_triple(scene: &Scene, settings: &BakeSettings) -> Result<TripleT
     Ok(file)
 }
 
+/// Bakes the in–out mode's factor transport with a progress bar on stderr.
+fn run_bake_inout(
+    scene: &Scene,
+    settings: &BakeSettings,
+    inout: &scenes::inout::InOutSettings,
+) -> Result<scenes::inout::InOutTransportFile> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "baking in–out factors {bar:40} {pos}/{len} vertices, {per_sec}, eta {eta}",
+        )
+        .unwrap(),
+    );
+    let file = scenes::inout::bake_inout(scene, settings, inout, &bar)?;
+    bar.finish_and_clear();
+    Ok(file)
+}
+
 /// Bakes the SH mode's transfer vectors with a progress bar on stderr.
 pub fn run_bake_sh(
     scene: &Scene,
@@ -814,6 +914,9 @@ fn bake_shard(
         ),
         relight_server::render::SH => bail!(
             "the SH mode's bake is not cut into shards yet: bake it whole (relight bake --mode sh)"
+        ),
+        relight_server::render::INOUT => bail!(
+            "the in–out mode's bake is not cut into shards yet: bake it whole (relight bake --mode inout)"
         ),
         other => bail!("unknown mode {other:?}: expected wavelet or triple"),
     };

@@ -57,7 +57,7 @@ pub enum RenderError {
     #[error(transparent)]
     Encode(#[from] EncodeError),
     /// No relighting mode of that name exists.
-    #[error("unknown mode {0:?} (modes: wavelet, triple, sh)")]
+    #[error("unknown mode {0:?} (modes: wavelet, triple, sh, inout)")]
     UnknownMode(String),
     /// The scene was not baked for the mode.
     #[error("the scene was not baked for the {mode} mode (its modes: {available})")]
@@ -271,6 +271,8 @@ pub struct LoadedScene {
     pub triple: Option<TripleScene>,
     /// The SH mode's transport, when the scene was baked for it.
     pub sh: Option<ShScene>,
+    /// The in–out mode's transport, when the scene was baked for it.
+    pub inout: Option<crate::inout::InOutScene>,
 }
 
 /// The transports of a scene's other modes, read beside its wavelet transport.
@@ -280,6 +282,8 @@ pub struct ModeFiles {
     pub triple: Option<scenes::triple::TripleTransportFile>,
     /// The SH mode's (`STEM.sh.rlt`).
     pub sh: Option<scenes::sh::ShTransportFile>,
+    /// The in–out mode's (`STEM.inout.rlt`).
+    pub inout: Option<scenes::inout::InOutTransportFile>,
 }
 
 impl ModeFiles {
@@ -287,7 +291,7 @@ impl ModeFiles {
     pub fn triple(triple: scenes::triple::TripleTransportFile) -> Self {
         Self {
             triple: Some(triple),
-            sh: None,
+            ..Self::default()
         }
     }
 }
@@ -298,6 +302,8 @@ pub const WAVELET: &str = "wavelet";
 pub const TRIPLE: &str = "triple";
 /// The SH mode's name: spherical-harmonic PRT (materials baked in, the low-frequency baseline).
 pub const SH: &str = "sh";
+/// The in–out mode's name: BRDF in–out factorization (glossy, any view, the view the cheap change).
+pub const INOUT: &str = "inout";
 
 /// Which mode renders a frame, with its run-time parameters.
 #[derive(Clone)]
@@ -321,6 +327,12 @@ pub enum FrameMode {
         /// it ([`crate::sh::ShScene::glossy_materials`]); `None`: the diffuse transfer.
         glossy: Option<Arc<Vec<Arc<crate::sh::glossy::GlossyMaterial>>>>,
     },
+    /// The in–out mode with these outgoing factors per scene material (name order; overrides
+    /// projected onto the baked incoming factors, [`crate::inout::InOutScene::materials`]).
+    InOut {
+        /// Per scene material.
+        materials: Arc<Vec<Arc<scenes::brdf::factor::FactorTables>>>,
+    },
 }
 
 impl FrameMode {
@@ -330,6 +342,7 @@ impl FrameMode {
             FrameMode::Wavelet => WAVELET,
             FrameMode::Triple { .. } => TRIPLE,
             FrameMode::Sh { .. } => SH,
+            FrameMode::InOut { .. } => INOUT,
         }
     }
 
@@ -355,6 +368,7 @@ impl LoadedScene {
             refused: None,
             triple: None,
             sh: None,
+            inout: None,
         }
     }
 
@@ -369,6 +383,11 @@ impl LoadedScene {
         }
         if let Some(t) = files.sh {
             if let Err(e) = self.attach_sh(t) {
+                refused.push(e);
+            }
+        }
+        if let Some(t) = files.inout {
+            if let Err(e) = self.attach_inout(t) {
                 refused.push(e);
             }
         }
@@ -420,6 +439,26 @@ impl LoadedScene {
         Ok(())
     }
 
+    /// Adds the in–out mode's transport, which must be of the same scene and basis as the wavelet
+    /// mode's (its mesh is its own, as the triple mode's is: the wavelet bake may be refined).
+    pub fn attach_inout(&mut self, inout: scenes::inout::InOutTransportFile) -> Result<(), String> {
+        let (w, t) = (&self.file.meta, &inout.meta);
+        if w.scene_hash != t.scene_hash {
+            return Err(format!(
+                "in–out transport of scene {:?} (hash {}) does not match the wavelet transport's scene {:?} (hash {})",
+                t.scene, t.scene_hash, w.scene, w.scene_hash
+            ));
+        }
+        if w.resolution != t.resolution {
+            return Err(format!(
+                "in–out basis 6×{}² differs from the wavelet basis 6×{}²",
+                t.resolution, w.resolution
+            ));
+        }
+        self.inout = Some(crate::inout::InOutScene::new(inout));
+        Ok(())
+    }
+
     /// Adds the triple-product mode's transport, which must be of the same scene, geometry and
     /// basis as the wavelet mode's.
     pub fn attach_triple(
@@ -468,6 +507,9 @@ impl LoadedScene {
         if self.sh.is_some() {
             modes.push(SH.to_string());
         }
+        if self.inout.is_some() {
+            modes.push(INOUT.to_string());
+        }
         modes
     }
 
@@ -477,6 +519,16 @@ impl LoadedScene {
             mode: SH.into(),
             available: self.modes().join(", "),
         })
+    }
+
+    /// The in–out mode's transport, or the error that says the scene was not baked for it.
+    pub fn inout_scene(&self) -> Result<&crate::inout::InOutScene, RenderError> {
+        self.inout
+            .as_ref()
+            .ok_or_else(|| RenderError::ModeNotBaked {
+                mode: INOUT.into(),
+                available: self.modes().join(", "),
+            })
     }
 
     /// The triple-product mode's transport, or the error that says the scene was not baked for it.
@@ -531,6 +583,16 @@ impl LoadedScene {
                     glossy: sh.glossy_materials(&overrides),
                 })
             }
+            INOUT => {
+                let inout = self.inout_scene()?;
+                let overrides = match material {
+                    None => Default::default(),
+                    Some(v) => parse_overrides(v, inout.baked_materials())?,
+                };
+                Ok(FrameMode::InOut {
+                    materials: inout.materials(&overrides)?,
+                })
+            }
             other => Err(RenderError::UnknownMode(other.to_string())),
         }
     }
@@ -551,6 +613,7 @@ impl LoadedScene {
                     refused: None,
                     triple: None,
                     sh: None,
+                    inout: None,
                 }
             }
             Err(e) => {
@@ -561,6 +624,7 @@ impl LoadedScene {
                     refused: Some(e.to_string()),
                     triple: None,
                     sh: None,
+                    inout: None,
                 }
             }
         }
@@ -946,6 +1010,26 @@ pub fn render_pixels(
         timings.evaluate = start.elapsed();
         let start = Instant::now();
         let f = &triple.file;
+        let frame = rasterize(
+            RasterMesh {
+                positions: &f.positions,
+                triangles: &f.triangles,
+            },
+            &radiance,
+            &camera,
+            samples(output),
+        );
+        let pixels = display_frame(frame, &camera, output, backdrop);
+        timings.rasterize = start.elapsed();
+        return Ok(pixels);
+    }
+    if let FrameMode::InOut { materials } = mode {
+        let inout = scene.inout_scene()?;
+        let start = Instant::now();
+        let radiance = inout.radiance(materials, lighting, camera.frame().origin)?;
+        timings.evaluate = start.elapsed();
+        let start = Instant::now();
+        let f = &inout.file;
         let frame = rasterize(
             RasterMesh {
                 positions: &f.positions,

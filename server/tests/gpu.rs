@@ -1154,8 +1154,8 @@ fn sh_kernel_matches_the_cpu() {
                     "pixels",
                     wavelet.clone(),
                     ModeFiles {
-                        triple: None,
                         sh: Some(sh.clone()),
+                        ..ModeFiles::default()
                     },
                 )
                 .unwrap();

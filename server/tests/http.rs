@@ -708,7 +708,7 @@ async fn openapi_document_covers_every_route() {
 async fn triple_mode_renders_swaps_materials_and_names_every_error() {
     let s = start_with(common::triple_state(limits())).await;
     let info: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
-    assert_eq!(info.modes, ["wavelet", "triple", "sh"]);
+    assert_eq!(info.modes, ["wavelet", "triple", "sh", "inout"]);
     assert_eq!(info.material_families["ggx"].parameter, "alpha");
     assert!(info.material_families["ggx"].grid.contains(&0.2));
     let flat: SceneInfo = s.get("/v1/scenes/flat").await.json().await.unwrap();
@@ -839,6 +839,71 @@ async fn triple_mode_renders_swaps_materials_and_names_every_error() {
         .await;
     assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// The in–out mode over HTTP: listed; with the baked Lambertian material (one factor) it renders
+/// the wavelet mode's frame; a recoloured material is projected onto the baked factors exactly; a
+/// glossy one they cannot hold is refused with its code.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn inout_mode_renders_projects_materials_and_names_its_errors() {
+    let s = start_with(common::triple_state(limits())).await;
+    let s = &s;
+    let render =
+        |body: Value| async move { s.post("/v1/scenes/plane/render", body.to_string()).await };
+    let lighting = json!({"kind": "environment", "name": "sunset", "terms": 300});
+    let output = json!({"format": "exr", "background": "black"});
+    let wavelet = render(json!({"lighting": lighting, "output": output}))
+        .await
+        .exr_rgb();
+    let inout = render(json!({"lighting": lighting, "output": output, "mode": "inout"}))
+        .await
+        .exr_rgb();
+    // The same rays; the wavelet file is 16-bit, the in–out file's one factor too.
+    let e = relative_l2(&inout, &wavelet);
+    assert!(e < 2e-3, "relative L2 {e}");
+    // Half the albedo in every channel: the same factor, half the light.
+    let half = json!({"m": {"type": "lambertian", "albedo": [0.3, 0.25, 0.2]}});
+    let dimmed =
+        render(json!({"lighting": lighting, "output": output, "mode": "inout", "material": half}))
+            .await
+            .exr_rgb();
+    let halved: Vec<f32> = inout.iter().map(|x| x * 0.5).collect();
+    let e = relative_l2(&dimmed, &halved);
+    assert!(e < 1e-5, "relative L2 {e}");
+    for (extra, status, code) in [
+        (
+            json!({"material": {"m": {"type": "phong", "exponent": 50}}}),
+            422,
+            "material_not_representable",
+        ),
+        (
+            json!({"material": {"nope": {"type": "lambertian", "albedo": [1, 1, 1]}}}),
+            404,
+            "unknown_material",
+        ),
+        (
+            json!({"material": {"m": {"type": "lambertian", "albedo": [2, 1, 1]}}}),
+            422,
+            "invalid_material",
+        ),
+    ] {
+        let mut body = json!({"lighting": lighting, "mode": "inout"});
+        body.as_object_mut()
+            .unwrap()
+            .extend(extra.as_object().unwrap().clone());
+        assert_eq!(
+            error(render(body.clone()).await).await,
+            (status, code.to_string()),
+            "{body}"
+        );
+    }
+    let r = s
+        .post(
+            "/v1/scenes/flat/render",
+            json!({"lighting": lighting, "mode": "inout"}).to_string(),
+        )
+        .await;
+    assert_eq!(error(r).await, (422, "mode_not_baked".to_string()));
 }
 
 /// Relative L2 distance of two frames' linear values.

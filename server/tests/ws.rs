@@ -555,3 +555,67 @@ async fn sh_mode_sessions_take_every_lighting_form() {
     send(&mut ws, json!({"type": "set_material", "seq": 9, "material": {"wall": {"type": "phong", "exponent": 8}}})).await;
     expect_error(&mut ws, "unknown_material").await;
 }
+
+/// The in–out mode in a session: a view change after a lighting change (the cheap path: the
+/// factor light is kept) gives the frame a fresh session renders in one go; a material the baked
+/// factors cannot hold gets its code and the session goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn inout_mode_sessions_keep_the_lighting_across_views() {
+    let state = common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let lighting = json!({"kind": "environment", "name": "sunset", "terms": 64});
+    let view = json!({"kind": "camera", "camera": {"origin": [1.5, 1.2, 1.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 50, "width": 64, "height": 48}});
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 1, "mode": "inout"}),
+    )
+    .await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
+    )
+    .await;
+    let mut frame = acked_frame(&mut ws).await;
+    while frame.0.control_seq != 2 {
+        frame = acked_frame(&mut ws).await;
+    }
+    send(&mut ws, json!({"type": "set_view", "seq": 3, "view": view})).await;
+    let (h, moved) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 3);
+    assert_ne!(moved, frame.1);
+    send(&mut ws, json!({"type": "set_material", "seq": 4, "material": {"m": {"type": "phong", "exponent": 50}}})).await;
+    expect_error(&mut ws, "material_not_representable").await;
+
+    let mut fresh = connect(&url).await;
+    hello(&mut fresh).await;
+    send(
+        &mut fresh,
+        json!({"type": "set_mode", "seq": 1, "mode": "inout"}),
+    )
+    .await;
+    send(
+        &mut fresh,
+        json!({"type": "set_view", "seq": 2, "view": view}),
+    )
+    .await;
+    send(
+        &mut fresh,
+        json!({"type": "set_lighting", "seq": 3, "lighting": lighting}),
+    )
+    .await;
+    let mut direct = acked_frame(&mut fresh).await;
+    while direct.0.control_seq != 3 {
+        direct = acked_frame(&mut fresh).await;
+    }
+    assert_eq!(
+        moved, direct.1,
+        "the cached view change equals a fresh frame"
+    );
+}

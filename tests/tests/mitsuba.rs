@@ -473,8 +473,8 @@ fn sh_mode_at_order_30_against_mitsuba_beside_the_wavelet_mode() {
     let mut loaded = LoadedScene::cpu(wavelet);
     loaded
         .attach(ModeFiles {
-            triple: None,
             sh: Some(sh),
+            ..ModeFiles::default()
         })
         .unwrap();
     let bunny = read_mask(&data("mitsuba/renders/mask_bunny.exr"));

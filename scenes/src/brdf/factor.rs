@@ -299,6 +299,51 @@ impl Factorization {
     }
 }
 
+/// Another material seen through a factorization's incoming factors: its best outgoing factors
+/// on the same `g_k` (the projection under the projected solid angle, which is what lets a baked
+/// transport `T_k` serve it), and the relative L2 error that leaves: zero for a BRDF in the
+/// span of the `g_k`; a recoloured baked material about its own factorization's error; others as
+/// good as the error says (the service refuses those beyond the bake's bound).
+pub fn project(material: &Material, incoming: &FactorTables) -> (FactorTables, f64) {
+    let w = radial_weights();
+    let r = RADIAL_CELLS;
+    let blocks = blocks(material);
+    let total: f64 = blocks
+        .iter()
+        .enumerate()
+        .map(|(m, b)| {
+            let pair = m > 0 && m < AZIMUTH_SAMPLES / 2;
+            b.norm_squared() * if pair { 2.0 } else { 1.0 }
+        })
+        .sum();
+    let mut kept = 0.0f64;
+    let mut outgoing = Vec::with_capacity(incoming.outgoing.len());
+    for (k, &(m, _)) in incoming.modes.iter().enumerate() {
+        let norm = azimuth_norm(m);
+        let q = nalgebra::DVector::from_fn(r, |a, _| {
+            incoming.incoming[k * r + a] as f64 * w[a].sqrt() / norm
+        });
+        let h = &blocks[m as usize] * q;
+        kept += h.norm_squared();
+        for c in 0..3 {
+            outgoing.extend((0..r).map(|a| (h[c * r + a] / w[a].sqrt() * norm) as f32));
+        }
+    }
+    let error = if total > 0.0 {
+        ((total - kept).max(0.0) / total).sqrt()
+    } else {
+        0.0
+    };
+    (
+        FactorTables {
+            modes: incoming.modes.clone(),
+            incoming: incoming.incoming.clone(),
+            outgoing,
+        },
+        error,
+    )
+}
+
 /// The radial tables of `K` factors, laid out to evaluate every factor of one direction at once
 /// (what the baker does per ray and the evaluator per vertex).
 #[derive(Clone, Debug, PartialEq)]
@@ -595,5 +640,31 @@ mod tests {
                 "{a:?} {b:?}"
             );
         }
+    }
+
+    /// Projecting the baked material onto its own factors gives them back; a colour change is
+    /// exact; a sharper lobe on a broad lobe's factors is refused by its error.
+    #[test]
+    fn projection_onto_the_incoming_factors() {
+        let baked = phong(10.0);
+        let f = Factorization::of(&baked, 64);
+        let k = f.terms_within(0.1, 64).unwrap();
+        let t = f.tables(k);
+        let (same, error) = project(&baked, &t);
+        assert!((error - f.relative_error(k)).abs() < 1e-4, "{error}");
+        for (a, b) in same.outgoing.iter().zip(&t.outgoing) {
+            assert!((a - b).abs() <= 1e-3 * b.abs().max(1e-2), "{a} {b}");
+        }
+        let recoloured = Material::Phong {
+            exponent: 10.0,
+            specular_reflectance: [0.1, 0.5, 0.2],
+            diffuse_reflectance: [0.4, 0.1, 0.3],
+        };
+        let (_, error) = project(&recoloured, &t);
+        let own = Factorization::of(&recoloured, 64).relative_error(k);
+        // The same lobe in other colours: the baked factors serve it about as well as its own.
+        assert!(error < own + 0.02, "{error} against its own {own}");
+        let (_, sharp) = project(&phong(200.0), &t);
+        assert!(sharp > 0.5, "{sharp}");
     }
 }

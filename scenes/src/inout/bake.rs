@@ -214,3 +214,55 @@ pub fn bake_inout(
         transport,
     })
 }
+
+/// The brute-force reference of the in–out mode: each vertex's radiance towards `eye` (RGB, the
+/// lighting's units) under texel radiance `lighting` (RGB per cubemap texel), integrated with the
+/// scene's full BRDFs over the same rays as [`factor_rows`] (`L(texel) V ρ(ω, ω_o) cos dω` per
+/// sample), so the fast path differs from it by the factorization, the Haar truncation and the
+/// clustering alone.
+pub fn reference_radiance(
+    scene: &Scene,
+    settings: &BakeSettings,
+    lighting: &[[f32; 3]],
+    eye: glam::Vec3,
+) -> Result<Vec<[f32; 3]>, BakeError> {
+    let layout = settings.validate()?;
+    if lighting.len() != layout.texel_count() {
+        return Err(BakeError::Settings(format!(
+            "{} lighting texels for a basis of {}",
+            lighting.len(),
+            layout.texel_count()
+        )));
+    }
+    let tracer = Tracer::new(scene);
+    let ctx = Context::new(scene, &tracer, layout, settings);
+    let brdfs: Vec<crate::brdf::Brdf> = scene
+        .materials
+        .iter()
+        .map(|(_, m)| crate::brdf::Brdf::new(m))
+        .collect();
+    Ok((0..scene.mesh.positions.len())
+        .into_par_iter()
+        .map(|v| {
+            let p = ctx.vertex_point(v);
+            let wo = (eye - p.position).normalize();
+            let (material, brdf) = (
+                &scene.materials[p.material as usize].1,
+                &brdfs[p.material as usize],
+            );
+            let mut rng = receiver_rng(settings.seed, 1, v);
+            let mut out = [0f64; 3];
+            ctx.for_each_sample(&[Some(p)], &mut rng, |t, p, dir, w| {
+                let c = p.normal.dot(dir);
+                if c <= 0.0 || !ctx.tracer.unoccluded(ctx.ray_origin(p), dir) {
+                    return;
+                }
+                let f = crate::brdf::lobe::true_brdf_rgb(material, brdf, p.normal, dir, wo);
+                for ch in 0..3 {
+                    out[ch] += (lighting[t][ch] * f[ch] * c * w) as f64;
+                }
+            });
+            out.map(|x| x as f32)
+        })
+        .collect())
+}

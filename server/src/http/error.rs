@@ -120,6 +120,10 @@ impl From<RenderError> for ApiError {
                     MaterialError::NotInFamily { .. } => {
                         (StatusCode::UNPROCESSABLE_ENTITY, "material_not_in_family")
                     }
+                    MaterialError::NotRepresentable { .. } => (
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        "material_not_representable",
+                    ),
                     MaterialError::Family { .. } => {
                         (StatusCode::INTERNAL_SERVER_ERROR, "family_unavailable")
                     }

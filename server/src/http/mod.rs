@@ -13,7 +13,7 @@ mod web;
 
 pub use error::ApiError;
 use metrics::Metrics;
-pub use state::{read_mode_files, sh_sibling, triple_sibling, AppState, Limits};
+pub use state::{inout_sibling, read_mode_files, sh_sibling, triple_sibling, AppState, Limits};
 
 use std::sync::Arc;
 use std::time::Duration;

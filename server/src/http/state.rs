@@ -29,6 +29,24 @@ pub fn sh_sibling(wavelet: &Path) -> std::path::PathBuf {
     sibling(wavelet, "sh")
 }
 
+/// `DIR/ID.inout.rlt` for `DIR/ID.rlt`: the in–out transport paired with a wavelet one.
+pub fn inout_sibling(wavelet: &Path) -> std::path::PathBuf {
+    sibling(wavelet, "inout")
+}
+
+/// The names of the other modes whose files lie beside a wavelet file.
+fn sibling_modes(wavelet: &Path) -> Vec<&'static str> {
+    [
+        (crate::render::TRIPLE, triple_sibling(wavelet)),
+        (crate::render::SH, sh_sibling(wavelet)),
+        (crate::render::INOUT, inout_sibling(wavelet)),
+    ]
+    .into_iter()
+    .filter(|(_, p)| p.exists())
+    .map(|(m, _)| m)
+    .collect()
+}
+
 fn sibling(wavelet: &Path, mode: &str) -> std::path::PathBuf {
     let stem = wavelet
         .file_stem()
@@ -65,6 +83,11 @@ pub fn read_mode_files(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {
         sh: read(
             sh_sibling(wavelet),
             scenes::sh::ShTransportFile::read,
+            &mut failed,
+        ),
+        inout: read(
+            inout_sibling(wavelet),
+            scenes::inout::InOutTransportFile::read,
             &mut failed,
         ),
     };
@@ -242,19 +265,14 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            if id.ends_with(".triple") || id.ends_with(".sh") {
+            if id.ends_with(".triple") || id.ends_with(".sh") || id.ends_with(".inout") {
                 continue; // read with its wavelet file
             }
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
                 match TransportFile::read_header(&p) {
                     Ok(meta) => {
-                        let info = self.other_shard_info(
-                            &id,
-                            &meta,
-                            triple_sibling(&p).exists(),
-                            sh_sibling(&p).exists(),
-                        );
+                        let info = self.other_shard_info(&id, &meta, &sibling_modes(&p));
                         self.other_shards.write().unwrap().insert(id, info);
                     }
                     Err(e) => failed.push((p.display().to_string(), e.to_string())),
@@ -360,16 +378,13 @@ impl AppState {
         &self,
         id: &str,
         meta: &scenes::transport::TransportMeta,
-        triple: bool,
-        sh: bool,
+        siblings: &[&str],
     ) -> SceneInfo {
-        let mut modes = vec![crate::render::WAVELET.to_string()];
-        if triple {
-            modes.push(crate::render::TRIPLE.to_string());
-        }
-        if sh {
-            modes.push(crate::render::SH.to_string());
-        }
+        let triple = siblings.contains(&crate::render::TRIPLE);
+        let modes = std::iter::once(crate::render::WAVELET)
+            .chain(siblings.iter().copied())
+            .map(String::from)
+            .collect();
         SceneInfo {
             id: id.to_string(),
             name: meta.scene.clone(),

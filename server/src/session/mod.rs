@@ -588,7 +588,7 @@ async fn resolve_mode(
 ) -> Result<FrameMode, HandleError> {
     let cache = match current {
         FrameMode::Triple { cache, .. } => Some(cache.clone()),
-        FrameMode::Wavelet | FrameMode::Sh { .. } => None,
+        FrameMode::Wavelet | FrameMode::Sh { .. } | FrameMode::InOut { .. } => None,
     };
     let (st, sc, name, material) = (
         state.clone(),

@@ -39,6 +39,15 @@ pub enum MaterialError {
         name: String,
         source: MembershipError,
     },
+    /// The in–out mode: the baked incoming factors represent the material only beyond the
+    /// bake's error bound.
+    #[error("material {name:?}: the scene's {factors} baked in–out factors represent it with a relative error of {error:.3}, above the bake's bound {bound} (rebake with this material, or use the triple mode)")]
+    NotRepresentable {
+        name: String,
+        error: f64,
+        bound: f64,
+        factors: usize,
+    },
     /// The family's tables could not be built or cached.
     #[error("BRDF family {family}: {message}")]
     Family {

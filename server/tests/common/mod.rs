@@ -98,8 +98,25 @@ pub fn plane_sh_diffuse() -> scenes::sh::ShTransportFile {
     .unwrap()
 }
 
-/// A state with the plane scene loaded as `plane` with the triple and SH modes, and again as
-/// `flat` without them.
+/// The plane scene's in–out transport at 8² per face, one ray per texel, every coefficient kept
+/// (its Lambertian material keeps one factor).
+pub fn plane_inout_transport() -> scenes::inout::InOutTransportFile {
+    scenes::inout::bake_inout(
+        &plane_scene(),
+        &BakeSettings {
+            resolution: 8,
+            samples_per_texel: 1,
+            truncation: scenes::transport::Truncation::None,
+            ..BakeSettings::default()
+        },
+        &scenes::inout::InOutSettings::default(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap()
+}
+
+/// A state with the plane scene loaded as `plane` with the triple, SH and in–out modes, and again
+/// as `flat` without them.
 pub fn triple_state(limits: Limits) -> AppState {
     let state = AppState::new(bundled_environments(), limits);
     state
@@ -109,6 +126,7 @@ pub fn triple_state(limits: Limits) -> AppState {
             relight_server::render::ModeFiles {
                 triple: Some(plane_triple_transport()),
                 sh: Some(plane_sh_transport()),
+                inout: Some(plane_inout_transport()),
             },
         )
         .unwrap();

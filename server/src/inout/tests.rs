@@ -1,0 +1,293 @@
+use super::*;
+use crate::triple::materials::MaterialError;
+use indicatif::ProgressBar;
+use protocol::haar::forward_cubemap;
+use protocol::CubemapLayout;
+use scenes::bake::{BakeSettings, ReceiverSpec};
+use scenes::brdf::Material;
+use scenes::inout::cpca::ClusterSettings;
+use scenes::inout::{bake_inout, InOutSettings};
+use scenes::transport::{Quantization, Truncation};
+use scenes::{Scene, SceneManifest};
+use std::collections::BTreeMap;
+
+/// A floor of `floor` material under a small grey roof, and a box on it: shadows, occluded
+/// glossy reflections.
+fn scene(floor: &str) -> Scene {
+    let manifest = format!(
+        r#"
+name = "inout-test"
+[[objects]]
+name = "floor"
+plane = {{ size = 4.0, subdivisions = 7 }}
+material = "floor"
+[[objects]]
+name = "roof"
+plane = {{ size = 0.8, subdivisions = 2 }}
+translation = [0.3, 0.25, 0.0]
+material = "grey"
+[materials.floor]
+{floor}
+[materials.grey]
+type = "lambertian"
+albedo = [0.5, 0.5, 0.5]
+"#
+    );
+    let manifest = SceneManifest::parse(&manifest, std::path::PathBuf::from("."), "t").unwrap();
+    Scene::from_manifest(manifest).unwrap()
+}
+
+const PHONG: &str = r#"type = "phong"
+exponent = 8.0
+specular_reflectance = [0.5, 0.45, 0.4]
+diffuse_reflectance = [0.3, 0.2, 0.1]"#;
+
+const LAMBERTIAN: &str = r#"type = "lambertian"
+albedo = [0.7, 0.4, 0.2]"#;
+
+fn settings() -> BakeSettings {
+    BakeSettings {
+        resolution: 8,
+        samples_per_texel: 4,
+        block_size: 64,
+        truncation: Truncation::None,
+        quantization: Quantization::F32,
+        ..BakeSettings::default()
+    }
+}
+
+/// A sky with a bright sun: every coefficient, and the texels it came from.
+fn lighting(layout: CubemapLayout) -> (Vec<[f32; 3]>, SparseLighting) {
+    let sun = glam::Vec3::new(0.5, 0.7, 0.2).normalize();
+    let texels: Vec<[f32; 3]> = (0..layout.texel_count())
+        .map(|t| {
+            let d = layout.texel_direction(t);
+            let sky = 0.2 + 0.6 * d.y.max(0.0);
+            let s = if d.dot(sun) > 0.93 { 20.0 } else { 0.0 };
+            [sky + s, sky * 0.9 + 0.8 * s, sky * 1.1 + 0.6 * s]
+        })
+        .collect();
+    let coeffs = forward_cubemap(layout, &texels);
+    (texels, SparseLighting::from_dense(layout, &coeffs))
+}
+
+fn relative_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        for c in 0..3 {
+            num += (x[c] as f64 - y[c] as f64).powi(2);
+            den += (y[c] as f64).powi(2);
+        }
+    }
+    (num / den).sqrt()
+}
+
+const EYES: [[f32; 3]; 3] = [[0.0, 1.5, 3.0], [2.5, 0.6, -1.0], [-0.4, 3.0, 0.3]];
+
+#[test]
+fn plain_transport_matches_the_brute_force_within_the_factorization_error() {
+    let scene = scene(PHONG);
+    let s = settings();
+    let inout = InOutSettings {
+        max_terms: 24,
+        bound: 0.2,
+        clustering: None,
+    };
+    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
+    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+    assert!(
+        worst > 0.05,
+        "the test needs a factorization error: {worst}"
+    );
+    let (texels, light) = lighting(file.transport.matrix().layout);
+    let loaded = InOutScene::new(file);
+    let materials = loaded.materials(&BTreeMap::new()).unwrap();
+    for eye in EYES {
+        let eye = glam::Vec3::from(eye);
+        let fast = loaded.radiance(&materials, &light, eye).unwrap();
+        let reference = scenes::inout::bake::reference_radiance(&scene, &s, &texels, eye).unwrap();
+        let e = relative_error(&fast, &reference);
+        // The rendered error stays within the BRDF's: light blurs what the factors miss.
+        assert!(
+            e <= worst,
+            "eye {eye}: {e:.4} against the factorization's {worst:.4}"
+        );
+        assert!(e > 1e-4, "eye {eye}: the factors are not exact ({e})");
+    }
+}
+
+#[test]
+fn clustered_transport_stays_within_the_sum_of_both_errors() {
+    let scene = scene(PHONG);
+    let s = settings();
+    let plain = InOutSettings {
+        max_terms: 24,
+        bound: 0.2,
+        clustering: None,
+    };
+    let clustered = InOutSettings {
+        clustering: Some(ClusterSettings {
+            clusters: 6,
+            vectors: 4,
+        }),
+        ..plain.clone()
+    };
+    let p = InOutScene::new(bake_inout(&scene, &s, &plain, &ProgressBar::hidden()).unwrap());
+    let file = bake_inout(&scene, &s, &clustered, &ProgressBar::hidden()).unwrap();
+    let scenes::inout::InOutTransport::Clustered(c) = &file.transport else {
+        panic!("clustered")
+    };
+    let cpca = c.error;
+    assert!(cpca > 1e-3, "the test needs a clustering error: {cpca}");
+    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+    let (texels, light) = lighting(file.transport.matrix().layout);
+    let q = InOutScene::new(file);
+    let materials = q.materials(&BTreeMap::new()).unwrap();
+    for eye in EYES {
+        let eye = glam::Vec3::from(eye);
+        let fast = q.radiance(&materials, &light, eye).unwrap();
+        let plain = p.radiance(&materials, &light, eye).unwrap();
+        let reference = scenes::inout::bake::reference_radiance(&scene, &s, &texels, eye).unwrap();
+        let e = relative_error(&fast, &reference);
+        assert!(
+            e <= worst + cpca,
+            "eye {eye}: {e:.4} against {worst:.4} + {cpca:.4}"
+        );
+        // Against the plain transport, the clustering's error alone.
+        let against_plain = relative_error(&fast, &plain);
+        assert!(
+            against_plain <= cpca && against_plain > 0.0,
+            "eye {eye}: {against_plain:.5} against the clustering's {cpca:.5}"
+        );
+    }
+}
+
+#[test]
+fn a_lambertian_material_with_one_factor_matches_the_wavelet_mode() {
+    let scene = scene(LAMBERTIAN);
+    let s = settings();
+    let file = bake_inout(
+        &scene,
+        &s,
+        &InOutSettings::default(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert_eq!(file.transport.factors(), 1);
+    let wavelet =
+        scenes::bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
+    let (_, light) = lighting(wavelet.transport.layout);
+    let expect = crate::relight(&wavelet, &light).unwrap();
+    let loaded = InOutScene::new(file);
+    let materials = loaded.materials(&BTreeMap::new()).unwrap();
+    for eye in EYES {
+        let got = loaded
+            .radiance(&materials, &light, glam::Vec3::from(eye))
+            .unwrap();
+        let e = relative_error(&got, &expect);
+        assert!(e < 1e-3, "{e}");
+    }
+}
+
+#[test]
+fn a_view_change_reuses_the_lighting_and_equals_a_fresh_frame() {
+    let scene = scene(PHONG);
+    let s = settings();
+    let inout = InOutSettings {
+        max_terms: 8,
+        bound: 0.5,
+        clustering: None,
+    };
+    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
+    let (_, light) = lighting(file.transport.matrix().layout);
+    let cached = InOutScene::new(file.clone());
+    let materials = cached.materials(&BTreeMap::new()).unwrap();
+    let first = cached.factor_light(&light).unwrap();
+    for eye in EYES {
+        let eye = glam::Vec3::from(eye);
+        let a = cached.radiance(&materials, &light, eye).unwrap();
+        assert!(std::sync::Arc::ptr_eq(
+            &first,
+            &cached.factor_light(&light).unwrap()
+        ));
+        let fresh = InOutScene::new(file.clone());
+        assert_eq!(a, fresh.radiance(&materials, &light, eye).unwrap());
+    }
+}
+
+#[test]
+fn overrides_are_projected_onto_the_baked_factors_or_refused() {
+    let scene = scene(PHONG);
+    let s = settings();
+    let inout = InOutSettings {
+        max_terms: 24,
+        bound: 0.2,
+        clustering: None,
+    };
+    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
+    let (texels, light) = lighting(file.transport.matrix().layout);
+    let loaded = InOutScene::new(file);
+    // A recoloured floor: the baked factors serve it; the frame agrees with the brute force of
+    // the new material.
+    let recoloured = Material::Phong {
+        exponent: 8.0,
+        specular_reflectance: [0.2, 0.5, 0.3],
+        diffuse_reflectance: [0.1, 0.3, 0.5],
+    };
+    let overrides = BTreeMap::from([("floor".to_string(), recoloured.clone())]);
+    let materials = loaded.materials(&overrides).unwrap();
+    let mut changed = scene.clone();
+    changed.materials[0].1 = recoloured;
+    let eye = glam::Vec3::from(EYES[0]);
+    let fast = loaded.radiance(&materials, &light, eye).unwrap();
+    let reference = scenes::inout::bake::reference_radiance(&changed, &s, &texels, eye).unwrap();
+    let e = relative_error(&fast, &reference);
+    assert!(e <= 0.2, "{e}");
+    // A sharp lobe the broad one's factors cannot hold.
+    let sharp = BTreeMap::from([(
+        "floor".to_string(),
+        Material::Phong {
+            exponent: 400.0,
+            specular_reflectance: [0.5; 3],
+            diffuse_reflectance: [0.0; 3],
+        },
+    )]);
+    match loaded.materials(&sharp) {
+        Err(MaterialError::NotRepresentable { name, error, .. }) => {
+            assert_eq!(name, "floor");
+            assert!(error > 0.2);
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn frames_converge_to_the_brute_force_as_factors_are_added() {
+    let scene = scene(PHONG);
+    let s = settings();
+    let eye = glam::Vec3::from(EYES[1]);
+    let mut last = f64::INFINITY;
+    for (k, bound) in [(8, 0.9), (24, 0.2), (64, 0.05), (128, 0.01)] {
+        let inout = InOutSettings {
+            max_terms: k,
+            bound,
+            clustering: None,
+        };
+        let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
+        let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+        let (texels, light) = lighting(file.transport.matrix().layout);
+        let loaded = InOutScene::new(file);
+        let materials = loaded.materials(&BTreeMap::new()).unwrap();
+        let fast = loaded.radiance(&materials, &light, eye).unwrap();
+        let reference = scenes::inout::bake::reference_radiance(&scene, &s, &texels, eye).unwrap();
+        let e = relative_error(&fast, &reference);
+        assert!(
+            e <= worst && e < last,
+            "K = {}: {e:.5} (factors {worst:.4}, before {last:.5})",
+            loaded.factors()
+        );
+        last = e;
+    }
+    // 34 factors: the BRDF to 1%, the frame to 0.34% here.
+    assert!(last < 0.005, "{last}");
+}
