@@ -20,13 +20,14 @@ use server::http::{AppState, Limits};
 use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, FrameMode};
 
 /// The targets, by the name of their corpus folder.
-pub const TARGETS: [&str; 9] = [
+pub const TARGETS: [&str; 10] = [
     "control_message",
     "render_request",
     "frame_header",
     "transport",
     "triple_transport",
     "sh_transport",
+    "inout_transport",
     "part_file",
     "environment",
     "api_keys",
@@ -42,6 +43,7 @@ pub fn run(name: &str, bytes: &[u8]) -> bool {
         "transport" => transport(bytes),
         "triple_transport" => triple_transport(bytes),
         "sh_transport" => sh_transport(bytes),
+        "inout_transport" => inout_transport(bytes),
         "part_file" => part_file(bytes),
         "environment" => environment(bytes),
         "api_keys" => api_keys(bytes),
@@ -320,6 +322,96 @@ pub fn sh_transport(bytes: &[u8]) -> bool {
         lighting: None,
         glossy: None,
     };
+    let frame = render_encoded(
+        &scene,
+        &mode,
+        &LightingSpec::Environment {
+            name: "sunset".into(),
+            rotation_deg: 20.0,
+            exposure_ev: 0.0,
+            terms: 100,
+            weighting: protocol::Weighting::Area,
+        },
+        None,
+        &protocol::api::OutputSpec {
+            format: protocol::api::ImageFormat::Exr,
+            ..Default::default()
+        },
+        &state().environments,
+        &LIMITS,
+    );
+    frame.is_ok()
+}
+
+/// An in–out-mode transport file, read as the server reads one, paired with the corpus scene when
+/// it was baked from it (as a sibling `STEM.inout.rlt` is), and rendered in the in–out mode with
+/// its baked materials and with every material overridden: a file that reads gives finite
+/// radiance from any view, and a frame, or a material's own refusal.
+pub fn inout_transport(bytes: &[u8]) -> bool {
+    let Ok(file) = scenes::inout::InOutTransportFile::from_bytes(bytes, "fuzz.inout.rlt") else {
+        return false;
+    };
+    let plane = state().scenes.read().unwrap()["plane"].clone();
+    let mut scene = server::render::LoadedScene::cpu(plane.file.clone());
+    if scene.attach_inout(file).is_err() {
+        return false;
+    }
+    let inout = scene.inout.as_ref().expect("attached");
+    let layout = inout.file.transport.matrix().layout;
+    let light = SparseLighting {
+        resolution: layout.resolution(),
+        terms: vec![
+            protocol::LightingTerm {
+                index: 0,
+                rgb: [1.0, 2.0, 3.0],
+            },
+            protocol::LightingTerm {
+                index: (layout.texel_count() - 1) as u32,
+                rgb: [0.5, -0.5, 0.25],
+            },
+        ],
+    };
+    let baked = inout
+        .materials(&Default::default())
+        .expect("the baked materials");
+    for eye in [
+        glam::Vec3::new(0.5, 2.0, 1.0),
+        glam::Vec3::new(-3.0, 0.1, 0.0),
+    ] {
+        let radiance = inout
+            .radiance(&baked, &light, eye)
+            .expect("lighting of the file's basis");
+        assert!(
+            radiance.iter().flatten().all(|v| v.is_finite()),
+            "an in–out file that reads gives finite radiance"
+        );
+    }
+    let phong = scenes::brdf::Material::Phong {
+        exponent: 4.0,
+        specular_reflectance: [0.3; 3],
+        diffuse_reflectance: [0.3; 3],
+    };
+    let overrides = inout
+        .file
+        .meta
+        .materials
+        .keys()
+        .map(|k| (k.clone(), phong.clone()))
+        .collect();
+    match inout.materials(&overrides) {
+        Ok(m) => {
+            let radiance = inout
+                .radiance(&m, &light, glam::Vec3::new(0.5, 2.0, 1.0))
+                .expect("lighting of the file's basis");
+            assert!(
+                radiance.iter().flatten().all(|v| v.is_finite()),
+                "projected materials give finite radiance"
+            );
+        }
+        Err(server::triple::materials::MaterialError::NotRepresentable { .. }) => {}
+        Err(e) => panic!("a valid override: {e}"),
+    }
+    let mode = FrameMode::InOut { materials: baked };
     let frame = render_encoded(
         &scene,
         &mode,

@@ -163,7 +163,7 @@ fn fuzz(target: &str) {
     // before the parser sees it: half the cases write the checksum the mutated bytes need.
     let checksummed = matches!(
         target,
-        "transport" | "triple_transport" | "sh_transport" | "part_file"
+        "transport" | "triple_transport" | "sh_transport" | "inout_transport" | "part_file"
     );
     proptest!(config, |(seed in 0..n, mutations in proptest::collection::vec(mutation(), 1..8), fix in any::<bool>())| {
         let mut bytes = apply(seeds[seed].clone(), &mutations);
@@ -242,6 +242,11 @@ fn triple_transport_files() {
 #[test]
 fn sh_transport_files() {
     fuzz("sh_transport");
+}
+
+#[test]
+fn inout_transport_files() {
+    fuzz("inout_transport");
 }
 
 #[test]

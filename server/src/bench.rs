@@ -86,6 +86,17 @@ pub enum Which {
         #[arg(long, default_value = "auto")]
         backend: BackendChoice,
     },
+    /// The in–out mode: the BRDF factorization's error by K, clustered PCA's error and bytes by
+    /// clusters and vectors, and frame times for lighting and view changes by vertex count and K.
+    Inout {
+        /// Vertex counts of the grown demo scene.
+        #[arg(long, value_delimiter = ',', default_values_t = [50_000u32, 100_000, 300_000])]
+        vertices: Vec<u32>,
+        /// Which parts: factors (the factorization table), cpca (the clustering table), frames
+        /// (frame times), mitsuba (the glossy bunny against Mitsuba at 185K vertices).
+        #[arg(long, value_delimiter = ',', default_values_t = ["factors".to_string(), "cpca".to_string(), "frames".to_string(), "mitsuba".to_string()])]
+        parts: Vec<String>,
+    },
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
     Latency,
@@ -140,6 +151,7 @@ pub fn run(which: Which) -> Result<()> {
                 .map(std::sync::Arc::new);
             crate::sh_bench::run(vertices, gpu)?
         }
+        Which::Inout { vertices, parts } => crate::inout_bench::run(&vertices, &parts)?,
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())

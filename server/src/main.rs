@@ -26,6 +26,7 @@ use scenes::{load_environment, Scene};
 mod bench;
 mod client;
 mod gpu_bench;
+mod inout_bench;
 mod load_cli;
 mod sh_bench;
 mod triple_bench;
@@ -61,7 +62,8 @@ struct BakeArgs {
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// none | threshold:X | topk:K [default: threshold:1e-6; the triple mode: topk:512]
+    /// none | threshold:X | topk:K [default: threshold:1e-6; the triple mode: topk:512; the
+    /// in–out mode: topk:256 per factor row]
     #[arg(long)]
     truncation: Option<Truncation>,
     /// Truncation of the RGB bounced-light matrix (coloured interreflection), none | threshold:X |
@@ -104,6 +106,14 @@ impl LightArgs {
 /// The triple-product mode's visibility truncation by default: the 512 largest coefficients a
 /// vertex (docs/BENCHMARKS.md: 1.8% from the untruncated rows, twice as fast).
 const TRIPLE_TRUNCATION: Truncation = Truncation::TopK(512);
+
+/// The in–out mode's clusters by default: one per this many vertices (docs/BENCHMARKS.md: 256
+/// clusters × 8 vectors on the demo's 15.5K vertices, 0.8% from the plain rows, 17% of the bytes).
+const VERTICES_PER_CLUSTER: usize = 64;
+
+/// The in–out mode's truncation by default: the 256 largest coefficients of each factor row (a
+/// vertex has `K` of them; docs/BENCHMARKS.md).
+const INOUT_TRUNCATION: Truncation = Truncation::TopK(256);
 
 impl BakeArgs {
     fn settings(&self) -> BakeSettings {
@@ -290,13 +300,19 @@ enum Command {
         /// than --terms-k factors for it is refused, as are overrides beyond it at run time.
         #[arg(long, default_value_t = 0.5)]
         factor_error: f64,
-        /// The in–out mode: compress the factor transport by clustered PCA with this many
-        /// clusters (shared among the materials by vertex count) [default: no compression].
-        #[arg(long)]
-        clusters: Option<usize>,
+        /// The in–out mode: compress the factor transport by clustered PCA with N clusters
+        /// (shared among the materials by vertex count), auto (one per 64 vertices) or none (the
+        /// plain per-vertex rows). docs/BENCHMARKS.md has the table the default comes from.
+        #[arg(long, default_value = "auto")]
+        clusters: String,
         /// The in–out mode with --clusters: principal vectors per cluster.
         #[arg(long, default_value_t = 8)]
         cpca_vectors: usize,
+        /// The in–out mode: bake the factors of another material for a scene material,
+        /// NAME=KIND:VALUE (as `render --material`); the file records it as the material baked,
+        /// and stays paired with the scene's other bakes (same geometry). Repeatable.
+        #[arg(long = "material")]
+        materials: Vec<String>,
         #[command(flatten)]
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
@@ -444,11 +460,34 @@ fn main() -> Result<()> {
             factor_error,
             clusters,
             cpca_vectors,
+            materials,
             bake: args,
             shard,
             out,
         } => {
-            let scene = Scene::load(&scene)?;
+            let mut scene = Scene::load(&scene)?;
+            if !materials.is_empty() && mode != relight_server::render::INOUT {
+                bail!("bake --material is the in–out mode's (--mode inout): other modes bake the manifest's materials, or swap them at run time");
+            }
+            for m in &materials {
+                let (name, material) = parse_shorthand(m).map_err(anyhow::Error::msg)?;
+                material.validate().map_err(anyhow::Error::msg)?;
+                let Some(slot) = scene.materials.iter_mut().find(|(n, _)| *n == name) else {
+                    bail!(
+                        "--material {m}: the scene has no material {name:?} (materials: {})",
+                        scene
+                            .materials
+                            .iter()
+                            .map(|(n, _)| n.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                };
+                slot.1 = material.clone();
+                // The header records the material baked; the scene hash stays the manifest's, so
+                // the file pairs with the scene's other bakes.
+                scene.manifest.materials.insert(name, material);
+            }
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
             if let Some(shard) = shard {
                 return bake_shard(&scene, &spec, &mode, &args, shard, &out);
@@ -531,15 +570,26 @@ fn main() -> Result<()> {
                     if spec != ReceiverSpec::Vertices {
                         bail!("the in–out mode bakes vertex receivers only (--receivers vertices)");
                     }
+                    let clusters = match clusters.as_str() {
+                        "none" => None,
+                        "auto" => Some(scene.mesh.positions.len().div_ceil(VERTICES_PER_CLUSTER)),
+                        n => Some(n.parse::<usize>().ok().filter(|&n| n > 0).with_context(
+                            || format!("--clusters {n:?}: expected a positive count, auto or none"),
+                        )?),
+                    };
                     let inout = scenes::inout::InOutSettings {
                         max_terms: terms_k,
                         bound: factor_error,
                         clustering: clusters.map(|clusters| scenes::inout::cpca::ClusterSettings {
-                            clusters,
+                            clusters: clusters.min(scenes::inout::cpca::MAX_CLUSTERS),
                             vectors: cpca_vectors,
                         }),
                     };
-                    let file = run_bake_inout(&scene, &args.settings(), &inout)?;
+                    let settings = BakeSettings {
+                        truncation: args.truncation.unwrap_or(INOUT_TRUNCATION),
+                        ..args.settings()
+                    };
+                    let file = run_bake_inout(&scene, &settings, &inout)?;
                     file.write(&out)?;
                     let factors: Vec<String> = file
                         .meta

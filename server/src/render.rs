@@ -331,7 +331,7 @@ pub enum FrameMode {
     /// projected onto the baked incoming factors, [`crate::inout::InOutScene::materials`]).
     InOut {
         /// Per scene material.
-        materials: Arc<Vec<Arc<scenes::brdf::factor::FactorTables>>>,
+        materials: Arc<Vec<Arc<crate::inout::ViewFactors>>>,
     },
 }
 

@@ -747,6 +747,143 @@ fn sh_mode_bakes_and_renders_from_the_cli() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The in–out mode from the command line: a bake of the manifest's material and one of a glossy
+/// material swapped in (`--material`), plain and clustered; renders that differ; the loader
+/// pairing the sibling; each refusal with its reason.
+#[test]
+fn inout_mode_bakes_and_renders_from_the_cli() {
+    let dir = std::env::temp_dir().join(format!("relight-cli-inout-{}", std::process::id()));
+    let transport = dir.join("scenes/plane.rlt");
+    let scene = baked_plane(&dir, &transport);
+    let inout = dir.join("scenes/plane.inout.rlt");
+    let out = bake_small(&scene, &inout, &["--mode", "inout"]);
+    assert!(out.contains("m: K = 1 (error 0.000)"), "{out}");
+    assert!(out.contains("clusters × 8 vectors"), "{out}");
+    let glossy = dir.join("glossy.inout.rlt");
+    let out = bake_small(
+        &scene,
+        &glossy,
+        &[
+            "--mode",
+            "inout",
+            "--material",
+            "m=phong:8",
+            "--clusters",
+            "none",
+        ],
+    );
+    assert!(
+        out.contains("m: K = ") && !out.contains("m: K = 1 "),
+        "{out}"
+    );
+    assert!(!out.contains("clusters"), "{out}");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let env = repo().join("scenes/assets/envs/sunset.exr");
+    let render = |png: &Path, extra: &[&str]| {
+        let mut args = vec!["--out".to_string(), s(png)];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        render_with(
+            &transport,
+            &scene,
+            &env,
+            200,
+            &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        )
+    };
+    let frames: Vec<Vec<u8>> = [
+        vec!["--mode", "inout"],
+        vec!["--mode", "inout", "--inout", glossy.to_str().unwrap()],
+        vec!["--mode", "inout", "--material", "m=lambertian"],
+    ]
+    .iter()
+    .enumerate()
+    .map(|(k, extra)| {
+        let png = dir.join(format!("inout{k}.png"));
+        let o = render(&png, extra);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        std::fs::read(&png).unwrap()
+    })
+    .collect();
+    assert_ne!(frames[0], frames[1], "the glossy bake shows");
+    assert_ne!(frames[0], frames[2], "a white Lambertian is another colour");
+    let o = render(
+        &dir.join("bad.png"),
+        &["--mode", "inout", "--material", "m=phong:200"],
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("baked in–out factors represent it"),
+        "{}",
+        stderr(&o)
+    );
+    for (args, reason) in [
+        (
+            vec![
+                "--mode",
+                "inout",
+                "--material",
+                "m=phong:500",
+                "--terms-k",
+                "4",
+                "--factor-error",
+                "0.1",
+            ],
+            "in–out factors leave a relative error",
+        ),
+        (
+            vec!["--material", "m=phong:8"],
+            "bake --material is the in–out mode's",
+        ),
+        (
+            vec!["--mode", "inout", "--material", "wall=phong:8"],
+            "the scene has no material \"wall\"",
+        ),
+        (
+            vec!["--mode", "inout", "--clusters", "0"],
+            "--clusters \"0\"",
+        ),
+        (
+            vec!["--mode", "inout", "--bounces", "1"],
+            "direct light only",
+        ),
+        (
+            vec!["--mode", "inout", "--terms-k", "0"],
+            "--terms-k must lie in",
+        ),
+        (
+            vec![
+                "--mode",
+                "inout",
+                "--receivers",
+                "pixels",
+                "--camera",
+                "top",
+            ],
+            "vertex receivers only",
+        ),
+    ] {
+        let mut all = vec!["bake", "--scene", scene.to_str().unwrap(), "--out"];
+        let bad = dir.join("bad.rlt");
+        all.push(bad.to_str().unwrap());
+        all.extend(args.iter().copied());
+        let o = relight(&all);
+        assert!(
+            !o.status.success() && stderr(&o).contains(reason),
+            "{args:?}: {}",
+            stderr(&o)
+        );
+    }
+    let state = relight_server::http::AppState::new(
+        relight_server::render::EnvironmentLibrary::default(),
+        relight_server::http::Limits::default(),
+    );
+    assert!(state.load_dir(&dir.join("scenes")).unwrap().is_empty());
+    assert_eq!(
+        state.scenes.read().unwrap()["plane"].modes(),
+        ["wavelet", "inout"]
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// A bake killed midway (SIGKILL, no chance to clean up) leaves the previous transport file as it
 /// was, byte for byte and loadable, and no temporary file beside it: the bake writes only once it
 /// has everything, to a temporary file that it renames into place.

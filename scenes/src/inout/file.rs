@@ -228,6 +228,15 @@ fn bounded(values: &[f32], what: &str) -> Result<(), String> {
     }
 }
 
+/// Refuses a matrix holding a value (or an i16 scale) beyond ±[`MAX_TABLE_VALUE`]: real rows are
+/// radiance transfer and stay far below; larger ones are damage, and would overflow a frame.
+fn bounded_matrix(m: &SparseTransport, what: &str) -> Result<(), String> {
+    m.blocks.iter().try_for_each(|b| match &b.values {
+        crate::transport::BlockValues::F32(v) => bounded(v, what),
+        crate::transport::BlockValues::I16 { scales, .. } => bounded(scales, what),
+    })
+}
+
 fn read_payload(header: Header, r: &mut Reader) -> Result<InOutTransportFile, String> {
     let Header {
         meta,
@@ -256,6 +265,13 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<InOutTransportFile, St
     else {
         unreachable!("vertex receivers read vertex geometry");
     };
+    // The local frames the factors are evaluated in are built from the normals.
+    if normals
+        .iter()
+        .any(|n| (n.iter().map(|c| c * c).sum::<f32>().sqrt() - 1.0).abs() > 1e-3)
+    {
+        return Err("a vertex normal is not of unit length".into());
+    }
     let vertex_material = r.array("vertex materials", u16::from_le_bytes)?;
     if vertex_material.len() != n {
         return Err(format!(
@@ -350,6 +366,7 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<InOutTransportFile, St
             })
         }
     };
+    bounded_matrix(transport.matrix(), "factor transport")?;
     Ok(InOutTransportFile {
         meta,
         bound: factor_bound,

@@ -18,7 +18,7 @@ pub mod scene;
 use glam::Vec3;
 use protocol::SparseLighting;
 use rayon::prelude::*;
-use scenes::brdf::factor::{local_frame, FactorTables};
+use scenes::brdf::factor::{local_frame, FactorTables, RADIAL_CELLS};
 use scenes::inout::InOutTransport;
 
 use crate::evaluate::{relight_transport, RelightError};
@@ -93,42 +93,135 @@ pub fn factor_light(
     }
 }
 
+/// A material's outgoing factors laid out for the view step: per radial cell, every factor's
+/// three channels side by side (`[(cell · K + k) · 3 + c]`), so a vertex reads two contiguous runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewFactors {
+    /// The factors' tables as baked or projected.
+    pub tables: FactorTables,
+    /// Per factor: its azimuthal frequency and whether it is the sine.
+    modes: Vec<(u32, bool)>,
+    /// The highest frequency.
+    max_frequency: u32,
+    /// `σ_k H_k,c` cell-major.
+    cells: Vec<f32>,
+}
+
+/// The most factors the view step's stack buffers hold ([`scenes::brdf::factor::MAX_FACTORS`]).
+const MAX_K: usize = scenes::brdf::factor::MAX_FACTORS;
+
+impl ViewFactors {
+    /// From a material's tables.
+    pub fn new(tables: FactorTables) -> Self {
+        let k = tables.len();
+        let r = RADIAL_CELLS;
+        let mut cells = vec![0f32; r * k * 3];
+        for f in 0..k {
+            for c in 0..3 {
+                for i in 0..r {
+                    cells[(i * k + f) * 3 + c] = tables.outgoing[(f * 3 + c) * r + i];
+                }
+            }
+        }
+        Self {
+            modes: tables.modes.clone(),
+            max_frequency: tables.modes.iter().map(|m| m.0).max().unwrap_or(0),
+            cells,
+            tables,
+        }
+    }
+
+    /// Factors, `K_m`.
+    pub fn len(&self) -> usize {
+        self.modes.len()
+    }
+
+    /// Whether the material has no factors (black).
+    pub fn is_empty(&self) -> bool {
+        self.modes.is_empty()
+    }
+
+    /// `Σ_k h_k(ω_o) ⊙ light(k)` for a unit local direction `d` (zero below the horizon): the
+    /// view step of one vertex. The same arithmetic as [`FactorTables::outgoing`] (tested).
+    #[inline]
+    pub fn reflect(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
+        // Most materials need few frequencies: a small buffer of azimuths is cheaper to set up
+        // per vertex than the largest.
+        if self.max_frequency < 16 {
+            self.reflect_with::<16>(d, light)
+        } else {
+            self.reflect_with::<{ MAX_K / 2 + 2 }>(d, light)
+        }
+    }
+
+    #[inline]
+    fn reflect_with<const M: usize>(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
+        if d.z <= 0.0 || self.modes.is_empty() {
+            return [0.0; 3];
+        }
+        let u = (1.0 - d.z).max(0.0).sqrt();
+        let x = (u * RADIAL_CELLS as f32 - 0.5).clamp(0.0, (RADIAL_CELLS - 1) as f32);
+        let i = (x as usize).min(RADIAL_CELLS - 2);
+        let t = x - i as f32;
+        // cos mφ, sin mφ by the recurrence, as far as the material needs.
+        let mut azimuth = [(0f32, 0f32); M];
+        let r = (d.x * d.x + d.y * d.y).sqrt();
+        let (c1, s1) = if r > 1e-12 {
+            (d.x / r, d.y / r)
+        } else {
+            (1.0, 0.0)
+        };
+        let (mut c, mut s) = (1.0f32, 0.0f32);
+        for a in azimuth.iter_mut().take(self.max_frequency as usize + 1) {
+            *a = (c, s);
+            (c, s) = (c * c1 - s * s1, s * c1 + c * s1);
+        }
+        let k = self.modes.len();
+        let (lo, hi) = (
+            &self.cells[i * k * 3..(i + 1) * k * 3],
+            &self.cells[(i + 1) * k * 3..(i + 2) * k * 3],
+        );
+        let mut acc = [0f32; 3];
+        for (f, &(m, sine)) in self.modes.iter().enumerate() {
+            let (c, s) = azimuth[m as usize];
+            let e = if sine { s } else { c };
+            let l = light(f);
+            for ch in 0..3 {
+                let (a, b) = (lo[f * 3 + ch], hi[f * 3 + ch]);
+                acc[ch] += (a + t * (b - a)) * e * l[ch];
+            }
+        }
+        acc
+    }
+}
+
 /// Each vertex's radiance towards `eye` (RGB): `Σ_k h_k(ω_o) ⊙ C_k(v)` with `ω_o` in the
 /// vertex's local frame, `outgoing[material]` its material's outgoing factors (the first `K_m`
 /// of the `k` factor planes of `light`, which [`factor_light`] made).
 pub fn exit(
     frames: &VertexFrames,
     vertex_material: &[u16],
-    outgoing: &[std::sync::Arc<FactorTables>],
+    outgoing: &[std::sync::Arc<ViewFactors>],
     light: &[[f32; 3]],
     k: usize,
     eye: Vec3,
 ) -> Vec<[f32; 3]> {
     let n = frames.positions.len();
+    debug_assert!(k <= MAX_K && light.len() >= k * n);
     let mut out = vec![[0f32; 3]; n];
-    out.par_chunks_mut(CHUNK).enumerate().for_each_init(
-        || (Vec::new(), vec![[0f32; 3]; k]),
-        |(scratch, h), (chunk, out)| {
+    out.par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(chunk, out)| {
             let first = chunk * CHUNK;
             for (i, o) in out.iter_mut().enumerate() {
                 let v = first + i;
                 let [t, b, nrm] = frames.frames[v];
-                let wo = (eye - frames.positions[v]).normalize_or_zero();
-                let local = Vec3::new(wo.dot(t), wo.dot(b), wo.dot(nrm));
-                let tables = &outgoing[vertex_material[v] as usize];
-                let km = tables.len();
-                tables.outgoing(local, scratch, &mut h[..km]);
-                let mut acc = [0f32; 3];
-                for (f, h) in h[..km].iter().enumerate() {
-                    let c = light[f * n + v];
-                    for ch in 0..3 {
-                        acc[ch] += h[ch] * c[ch];
-                    }
-                }
-                *o = acc;
+                let d = eye - frames.positions[v];
+                let local = Vec3::new(d.dot(t), d.dot(b), d.dot(nrm)) * d.length_recip();
+                let factors = &outgoing[vertex_material[v] as usize];
+                *o = factors.reflect(local, |f| light[f * n + v]);
             }
-        },
-    );
+        });
     out
 }
 

@@ -7,11 +7,11 @@ use std::sync::{Arc, Mutex};
 
 use glam::Vec3;
 use protocol::SparseLighting;
-use scenes::brdf::factor::{project, FactorTables};
+use scenes::brdf::factor::project;
 use scenes::brdf::Material;
 use scenes::inout::InOutTransportFile;
 
-use super::{exit, factor_light, VertexFrames};
+use super::{exit, factor_light, VertexFrames, ViewFactors};
 use crate::evaluate::RelightError;
 use crate::triple::materials::MaterialError;
 
@@ -32,9 +32,9 @@ pub struct InOutScene {
     /// Unit tints for the kernel, one per matrix receiver.
     ones: Vec<[f32; 3]>,
     /// Per material (name order), the outgoing factors as baked.
-    baked: Arc<Vec<Arc<FactorTables>>>,
+    baked: Arc<Vec<Arc<ViewFactors>>>,
     /// Overridden materials' projected factors, by material name and JSON.
-    projected: Mutex<HashMap<(String, String), Arc<FactorTables>>>,
+    projected: Mutex<HashMap<(String, String), Arc<ViewFactors>>>,
     /// The most recent lightings' factor light, newest last.
     lit: Mutex<Vec<Lit>>,
 }
@@ -49,7 +49,7 @@ impl InOutScene {
             baked: Arc::new(
                 file.materials
                     .iter()
-                    .map(|m| Arc::new(m.tables.clone()))
+                    .map(|m| Arc::new(ViewFactors::new(m.tables.clone())))
                     .collect(),
             ),
             projected: Mutex::default(),
@@ -69,7 +69,7 @@ impl InOutScene {
     pub fn materials(
         &self,
         overrides: &BTreeMap<String, Material>,
-    ) -> Result<Arc<Vec<Arc<FactorTables>>>, MaterialError> {
+    ) -> Result<Arc<Vec<Arc<ViewFactors>>>, MaterialError> {
         if overrides.is_empty() {
             return Ok(self.baked.clone());
         }
@@ -99,7 +99,7 @@ impl InOutScene {
                     factors: tables.len(),
                 });
             }
-            let tables = Arc::new(tables);
+            let tables = Arc::new(ViewFactors::new(tables));
             self.projected.lock().unwrap().insert(key, tables.clone());
             out[i] = tables;
         }
@@ -144,7 +144,7 @@ impl InOutScene {
     /// ([`Self::materials`]).
     pub fn radiance(
         &self,
-        materials: &[Arc<FactorTables>],
+        materials: &[Arc<ViewFactors>],
         lighting: &SparseLighting,
         eye: Vec3,
     ) -> Result<Vec<[f32; 3]>, RelightError> {

@@ -291,3 +291,95 @@ fn frames_converge_to_the_brute_force_as_factors_are_added() {
     // 34 factors: the BRDF to 1%, the frame to 0.34% here.
     assert!(last < 0.005, "{last}");
 }
+
+#[test]
+fn the_view_step_is_the_tables_outgoing_factors() {
+    let m = Material::Phong {
+        exponent: 10.0,
+        specular_reflectance: [0.5, 0.4, 0.3],
+        diffuse_reflectance: [0.1, 0.2, 0.3],
+    };
+    let f = scenes::brdf::factor::Factorization::of(&m, 24);
+    let tables = f.tables(f.factors.len());
+    let view = ViewFactors::new(tables.clone());
+    let light: Vec<[f32; 3]> = (0..tables.len())
+        .map(|k| [1.0 + k as f32, 0.5 - 0.1 * k as f32, 0.25])
+        .collect();
+    let mut scratch = Vec::new();
+    let mut h = vec![[0f32; 3]; tables.len()];
+    for d in [
+        glam::Vec3::Z,
+        glam::Vec3::new(0.3, -0.2, 0.93).normalize(),
+        glam::Vec3::new(-0.9, 0.1, 0.05).normalize(),
+        glam::Vec3::new(0.0, 1.0, -0.1).normalize(),
+    ] {
+        tables.outgoing(d, &mut scratch, &mut h);
+        let want: [f32; 3] =
+            std::array::from_fn(|c| (0..h.len()).map(|k| h[k][c] * light[k][c]).sum());
+        let got = view.reflect(d, |k| light[k]);
+        for c in 0..3 {
+            assert!(
+                (got[c] - want[c]).abs() <= 1e-5 * want[c].abs().max(1.0),
+                "{d}: {got:?} {want:?}"
+            );
+        }
+    }
+}
+
+/// The same scene and material in the in–out and triple modes: the two agree within the sum of
+/// their errors against the brute force (the in–out factorization's, which it reports, and the
+/// triple product's, measured here: exact for Phong up to its tables).
+#[test]
+fn the_inout_and_triple_modes_agree_within_their_errors() {
+    use crate::triple::{relight as triple_relight, select, LightingProducts, TripleMaterial};
+    let scene = scene(PHONG);
+    let s = settings();
+    let inout = InOutSettings {
+        max_terms: 24,
+        bound: 0.2,
+        clustering: None,
+    };
+    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
+    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+    let layout = file.transport.matrix().layout;
+    let (texels, light) = lighting(layout);
+    let loaded = InOutScene::new(file);
+    let materials = loaded.materials(&BTreeMap::new()).unwrap();
+    let visibility = scenes::triple::bake::bake_visibility(
+        &scene,
+        &BakeSettings {
+            quantization: Quantization::I16,
+            ..s.clone()
+        },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let triple: Vec<TripleMaterial> = scene
+        .materials
+        .iter()
+        .map(|(_, m)| TripleMaterial::tabulated(m, layout, 16, 0.0))
+        .collect();
+    let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
+    let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|p| p.to_array()).collect();
+    for eye in EYES {
+        let eye = glam::Vec3::from(eye);
+        let selection = select(
+            &positions,
+            &normals,
+            &scene.mesh.vertex_material,
+            &triple,
+            eye,
+        );
+        let mut products = LightingProducts::new(layout, &light);
+        products.prepare(&triple, &selection);
+        let t = triple_relight(&visibility, &selection, &products);
+        let io = loaded.radiance(&materials, &light, eye).unwrap();
+        let reference = scenes::inout::bake::reference_radiance(&scene, &s, &texels, eye).unwrap();
+        let triple_error = relative_error(&t, &reference);
+        let apart = relative_error(&io, &t);
+        assert!(
+            apart <= worst + triple_error,
+            "eye {eye}: {apart:.4} apart, against {worst:.4} + {triple_error:.4}"
+        );
+    }
+}
