@@ -267,8 +267,10 @@ fn fit_cluster(
         }
         z
     };
-    let mut rng = Pcg64Mcg::seed_from_u64(seed);
-    let omega = DMatrix::from_fn(dim, p, |_, _| rng.gen::<f64>() - 0.5);
+    // A random ±1 start (the hash of the cluster's seed, coefficient and column).
+    let omega = DMatrix::from_fn(dim, p, |i, j| {
+        sign(i as u64 ^ seed.rotate_left(17), j as u64 + (seed << 8)) as f64
+    });
     let mut q = apply(&omega);
     orthonormalize(&mut q);
     for _ in 0..POWER_STEPS {
@@ -297,6 +299,12 @@ fn fit_cluster(
     // Weights on the unit vectors, then scale each vector by its weights' RMS.
     let mut weights = vec![0f32; n * m];
     let mut residual = 0.0f64;
+    // μ · e_j and |μ|², once per cluster.
+    let mean_dot: Vec<f64> = units
+        .iter()
+        .map(|e| mean.iter().zip(e).map(|(a, b)| a * b).sum())
+        .collect();
+    let mean2: f64 = mean.iter().map(|x| x * x).sum();
     let raw: Vec<Vec<f64>> = members
         .iter()
         .map(|&v| {
@@ -311,11 +319,9 @@ fn fit_cluster(
                     w[j] += x * e[i];
                 }
             }
-            for (j, e) in units.iter().enumerate() {
-                let me: f64 = mean.iter().zip(e).map(|(a, b)| a * b).sum();
-                w[j] -= me;
+            for (w, me) in w.iter_mut().zip(&mean_dot) {
+                *w -= me;
             }
-            let mean2: f64 = mean.iter().map(|x| x * x).sum();
             let c2 = centred - 2.0 * x_dot_mean + mean2;
             residual += (c2 - w.iter().map(|x| x * x).sum::<f64>()).max(0.0);
             w
