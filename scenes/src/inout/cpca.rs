@@ -238,49 +238,83 @@ fn fit_cluster(
             norm,
         };
     }
-    // Y = (X − 1μᵀ) Z for a dense D × p matrix Z; Z ← (X − 1μᵀ)ᵀ Q.
-    let apply = |z: &DMatrix<f64>| -> DMatrix<f64> {
-        let mz: Vec<f64> = (0..z.ncols())
-            .map(|j| (0..dim).map(|i| mean[i] * z[(i, j)]).sum())
-            .collect();
-        DMatrix::from_fn(n, z.ncols(), |r, j| {
-            entries(rows, members[r], k, texels)
-                .map(|(i, x)| x as f64 * z[(i, j)])
-                .sum::<f64>()
-                - mz[j]
-        })
-    };
-    let apply_t = |q: &DMatrix<f64>| -> DMatrix<f64> {
-        let mut z = DMatrix::<f64>::zeros(dim, q.ncols());
-        let sums: Vec<f64> = (0..q.ncols()).map(|j| q.column(j).sum()).collect();
-        for (r, &v) in members.iter().enumerate() {
-            for (i, x) in entries(rows, v, k, texels) {
-                for j in 0..q.ncols() {
-                    z[(i, j)] += x as f64 * q[(r, j)];
+    // Y = (X − 1μᵀ) Z for a dense D × p matrix Z, and Z ← (X − 1μᵀ)ᵀ Q. Z is held transposed,
+    // `zt[i · p + j]`, so that an entry of a vertex's sparse vector meets one contiguous run.
+    let apply = |zt: &[f64]| -> DMatrix<f64> {
+        let mut mz = vec![0f64; p];
+        for (i, &mu) in mean.iter().enumerate() {
+            if mu != 0.0 {
+                for (a, z) in mz.iter_mut().zip(&zt[i * p..(i + 1) * p]) {
+                    *a += mu * z;
                 }
             }
         }
-        for j in 0..q.ncols() {
-            for i in 0..dim {
-                z[(i, j)] -= mean[i] * sums[j];
+        let mut y = DMatrix::<f64>::zeros(n, p);
+        let mut acc = vec![0f64; p];
+        for (r, &v) in members.iter().enumerate() {
+            acc.copy_from_slice(&mz);
+            acc.iter_mut().for_each(|a| *a = -*a);
+            for (i, x) in entries(rows, v, k, texels) {
+                let x = x as f64;
+                for (a, z) in acc.iter_mut().zip(&zt[i * p..(i + 1) * p]) {
+                    *a += x * z;
+                }
+            }
+            for (j, a) in acc.iter().enumerate() {
+                y[(r, j)] = *a;
             }
         }
-        z
+        y
+    };
+    let apply_t = |q: &DMatrix<f64>| -> Vec<f64> {
+        let mut zt = vec![0f64; dim * p];
+        let sums: Vec<f64> = (0..p).map(|j| q.column(j).sum()).collect();
+        for (r, &v) in members.iter().enumerate() {
+            let qr: Vec<f64> = (0..p).map(|j| q[(r, j)]).collect();
+            for (i, x) in entries(rows, v, k, texels) {
+                let x = x as f64;
+                for (z, q) in zt[i * p..(i + 1) * p].iter_mut().zip(&qr) {
+                    *z += x * q;
+                }
+            }
+        }
+        for (i, &mu) in mean.iter().enumerate() {
+            if mu != 0.0 {
+                for (z, s) in zt[i * p..(i + 1) * p].iter_mut().zip(&sums) {
+                    *z -= mu * s;
+                }
+            }
+        }
+        zt
     };
     // A random ±1 start (the hash of the cluster's seed, coefficient and column).
-    let omega = DMatrix::from_fn(dim, p, |i, j| {
-        sign(i as u64 ^ seed.rotate_left(17), j as u64 + (seed << 8)) as f64
-    });
+    let omega: Vec<f64> = (0..dim * p)
+        .map(|ij| {
+            let (i, j) = (ij / p, ij % p);
+            sign(i as u64 ^ seed.rotate_left(17), j as u64 + (seed << 8)) as f64
+        })
+        .collect();
     let mut q = apply(&omega);
     orthonormalize(&mut q);
     for _ in 0..POWER_STEPS {
-        let z = apply_t(&q);
-        q = apply(&z);
+        let zt = apply_t(&q);
+        q = apply(&zt);
         orthonormalize(&mut q);
     }
     // (X − 1μᵀ)ᵀ Q = Z; its top singular directions are the principal vectors.
-    let z = apply_t(&q);
-    let eig = (z.transpose() * &z).symmetric_eigen();
+    let zt = apply_t(&q);
+    let mut gram = DMatrix::<f64>::zeros(p, p);
+    for i in 0..dim {
+        let row = &zt[i * p..(i + 1) * p];
+        for a in 0..p {
+            if row[a] != 0.0 {
+                for b in 0..p {
+                    gram[(a, b)] += row[a] * row[b];
+                }
+            }
+        }
+    }
+    let eig = gram.symmetric_eigen();
     let mut order: Vec<usize> = (0..p).collect();
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
     let mut vectors = Vec::with_capacity(m);
@@ -288,9 +322,18 @@ fn fit_cluster(
     for &o in order.iter().take(m) {
         let s2 = eig.eigenvalues[o].max(0.0);
         let e: Vec<f64> = if s2 > 1e-30 {
-            let zv = &z * eig.eigenvectors.column(o);
+            let v = eig.eigenvectors.column(o);
             let s = s2.sqrt();
-            zv.iter().map(|x| x / s).collect()
+            (0..dim)
+                .map(|i| {
+                    zt[i * p..(i + 1) * p]
+                        .iter()
+                        .zip(v.iter())
+                        .map(|(z, v)| z * v)
+                        .sum::<f64>()
+                        / s
+                })
+                .collect()
         } else {
             vec![0.0; dim]
         };
