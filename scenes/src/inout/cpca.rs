@@ -8,10 +8,12 @@
 //! instead of `K` sparse rows per vertex.
 //!
 //! * **Clusters** never mix materials (their factors differ), and each material gets clusters in
-//!   proportion to its vertices (one at least). Within a material, k-means (k-means++ seeding from
-//!   the bake's seed, Lloyd iterations) runs on a 32-dimensional random projection of the vectors
-//!   (Johnson–Lindenstrauss: distances kept to a few percent, at a fraction of the cost of the full
-//!   dimension). Sloan et al. iterate clustering and PCA; one pass is what is done here.
+//!   proportion to its vertices (one at least). Within a material, k-means runs on a
+//!   32-dimensional random projection of the vectors (Johnson–Lindenstrauss: distances kept to a
+//!   few percent, at a fraction of the cost of the full dimension), seeded with runs of
+//!   consecutive vertices (neighbours in space) and moving each vertex only among nearby clusters,
+//!   so that it stays linear in the vertex count. Sloan et al. iterate clustering and PCA; one
+//!   pass is what is done here.
 //! * **Principal vectors** by randomized subspace iteration on the centred sparse vectors (two
 //!   power steps, oversampled by 4): the exact top-`M` subspace to well within the truncation
 //!   below, without a dense covariance of `K · 6N²` squared.
@@ -22,8 +24,6 @@
 
 use nalgebra::DMatrix;
 use protocol::CubemapLayout;
-use rand::{Rng, SeedableRng};
-use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 
 use crate::bake::{BakeError, BakeSettings};
@@ -110,48 +110,23 @@ fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
-/// k-means of `points` (`PROJECTED` values each) into at most `clusters`; returns each point's
-/// cluster, numbered from 0 (empty clusters are dropped).
-fn kmeans(points: &[[f32; PROJECTED]], clusters: usize, rng: &mut Pcg64Mcg) -> Vec<u32> {
+/// Clusters a point may move to: those this many places either side of its own, in the order
+/// the clusters start in (the points' order).
+const NEIGHBOURS: usize = 8;
+
+/// k-means of `points` (`PROJECTED` values each, in the vertices' Hilbert order) into at most
+/// `clusters`; returns each point's cluster, numbered from 0 (empty clusters are dropped).
+///
+/// The clusters start as equal runs of consecutive points (neighbours in space, as the vertex
+/// order is), and a Lloyd iteration moves a point only among its cluster's [`NEIGHBOURS`] on
+/// either side: `O(points · NEIGHBOURS)` an iteration instead of `O(points · clusters)`, which at
+/// a cluster per 64 vertices made plain k-means quadratic in the vertex count.
+fn kmeans(points: &[[f32; PROJECTED]], clusters: usize) -> Vec<u32> {
     let n = points.len();
     let clusters = clusters.clamp(1, n.max(1));
-    // k-means++ seeding.
-    let mut centres: Vec<[f32; PROJECTED]> = vec![points[rng.gen_range(0..n)]];
-    let mut nearest: Vec<f32> = points
-        .par_iter()
-        .map(|p| squared_distance(p, &centres[0]))
-        .collect();
-    while centres.len() < clusters {
-        let total: f64 = nearest.iter().map(|&d| d as f64).sum();
-        if total <= 0.0 {
-            break;
-        }
-        let mut target = rng.gen::<f64>() * total;
-        let mut pick = n - 1;
-        for (i, &d) in nearest.iter().enumerate() {
-            target -= d as f64;
-            if target <= 0.0 {
-                pick = i;
-                break;
-            }
-        }
-        let c = points[pick];
-        nearest
-            .par_iter_mut()
-            .zip(points)
-            .for_each(|(d, p)| *d = d.min(squared_distance(p, &c)));
-        centres.push(c);
-    }
-    let mut assignment = vec![0u32; n];
-    for _ in 0..LLOYD {
-        assignment.par_iter_mut().zip(points).for_each(|(a, p)| {
-            *a = centres
-                .iter()
-                .enumerate()
-                .map(|(c, q)| (c, squared_distance(p, q)))
-                .min_by(|x, y| x.1.total_cmp(&y.1))
-                .map_or(0, |x| x.0 as u32);
-        });
+    let mut assignment: Vec<u32> = (0..n).map(|i| (i * clusters / n.max(1)) as u32).collect();
+    let mut centres = vec![[0f32; PROJECTED]; clusters];
+    let update = |assignment: &[u32], centres: &mut [[f32; PROJECTED]]| {
         let mut sums = vec![[0f64; PROJECTED]; centres.len()];
         let mut counts = vec![0usize; centres.len()];
         for (a, p) in assignment.iter().zip(points) {
@@ -163,8 +138,26 @@ fn kmeans(points: &[[f32; PROJECTED]], clusters: usize, rng: &mut Pcg64Mcg) -> V
         for ((c, s), &m) in centres.iter_mut().zip(&sums).zip(&counts) {
             if m > 0 {
                 *c = std::array::from_fn(|d| (s[d] / m as f64) as f32);
+            } else {
+                // An emptied cluster takes no points back.
+                *c = [f32::INFINITY; PROJECTED];
             }
         }
+    };
+    update(&assignment, &mut centres);
+    for _ in 0..LLOYD {
+        assignment.par_iter_mut().zip(points).for_each(|(a, p)| {
+            let own = *a as usize;
+            let (lo, hi) = (
+                own.saturating_sub(NEIGHBOURS),
+                (own + NEIGHBOURS + 1).min(clusters),
+            );
+            *a = (lo..hi)
+                .map(|c| (c, squared_distance(p, &centres[c])))
+                .min_by(|x, y| x.1.total_cmp(&y.1))
+                .map_or(own as u32, |x| x.0 as u32);
+        });
+        update(&assignment, &mut centres);
     }
     // Renumber the clusters in use, in order of first appearance.
     let mut map = vec![u32::MAX; centres.len()];
@@ -432,7 +425,6 @@ pub fn compress(
         .unwrap_or(0);
     let mut cluster_of = vec![0u32; n];
     let mut members: Vec<Vec<usize>> = Vec::new();
-    let mut rng = Pcg64Mcg::seed_from_u64(bake.seed ^ 0xC1A5_7E55);
     for mat in 0..materials {
         let of: Vec<usize> = (0..n)
             .filter(|&v| vertex_material[v] as usize == mat)
@@ -443,7 +435,7 @@ pub fn compress(
         let share = ((settings.clusters as f64 * of.len() as f64 / n as f64).round() as usize)
             .clamp(1, of.len());
         let points: Vec<[f32; PROJECTED]> = of.iter().map(|&v| features[v]).collect();
-        let assignment = kmeans(&points, share, &mut rng);
+        let assignment = kmeans(&points, share);
         let base = members.len();
         let used = assignment.iter().max().map_or(0, |&a| a as usize + 1);
         members.extend((0..used).map(|_| Vec::new()));
