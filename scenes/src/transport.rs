@@ -100,6 +100,9 @@ impl Truncation {
                         b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0))
                     });
                     all.truncate(k as usize);
+                    // Rows a bake keeps (the in–out mode's, K a vertex) must not hold the whole
+                    // row's capacity: 48 KiB a row at 6×32².
+                    all.shrink_to_fit();
                     all.sort_unstable_by_key(|e| e.0);
                 }
                 all
