@@ -1008,40 +1008,28 @@ pub fn render_pixels(
         }
         let radiance = triple.radiance(materials, lighting, eye, &mut cache);
         timings.evaluate = start.elapsed();
-        let start = Instant::now();
         let f = &triple.file;
-        let frame = rasterize(
-            RasterMesh {
-                positions: &f.positions,
-                triangles: &f.triangles,
-            },
-            &radiance,
-            &camera,
-            samples(output),
-        );
-        let pixels = display_frame(frame, &camera, output, backdrop);
-        timings.rasterize = start.elapsed();
-        return Ok(pixels);
+        let mesh = RasterMesh {
+            positions: &f.positions,
+            triangles: &f.triangles,
+        };
+        return Ok(mesh_pixels(
+            mesh, &radiance, &camera, output, backdrop, timings,
+        ));
     }
     if let FrameMode::InOut { materials } = mode {
         let inout = scene.inout_scene()?;
         let start = Instant::now();
         let radiance = inout.radiance(materials, lighting, camera.frame().origin)?;
         timings.evaluate = start.elapsed();
-        let start = Instant::now();
         let f = &inout.file;
-        let frame = rasterize(
-            RasterMesh {
-                positions: &f.positions,
-                triangles: &f.triangles,
-            },
-            &radiance,
-            &camera,
-            samples(output),
-        );
-        let pixels = display_frame(frame, &camera, output, backdrop);
-        timings.rasterize = start.elapsed();
-        return Ok(pixels);
+        let mesh = RasterMesh {
+            positions: &f.positions,
+            triangles: &f.triangles,
+        };
+        return Ok(mesh_pixels(
+            mesh, &radiance, &camera, output, backdrop, timings,
+        ));
     }
     if let FrameMode::Sh {
         lighting: given,
@@ -1115,6 +1103,23 @@ pub fn render_pixels(
     let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
     timings.rasterize += start.elapsed();
     Ok(pixels)
+}
+
+/// A mode's own mesh rasterized on the CPU with its vertices' `radiance`, then displayed (timed
+/// as rasterization).
+fn mesh_pixels(
+    mesh: RasterMesh,
+    radiance: &[[f32; 3]],
+    camera: &Camera,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
+    timings: &mut Timings,
+) -> FramePixels {
+    let start = Instant::now();
+    let frame = rasterize(mesh, radiance, camera, samples(output));
+    let pixels = display_frame(frame, camera, output, backdrop);
+    timings.rasterize = start.elapsed();
+    pixels
 }
 
 /// A GPU frame's pixels, with its timings (`cpu_evaluate`: the CPU's share of the evaluation).

@@ -606,6 +606,37 @@ fn stratified_sample(s: u32, n: u32, rng: &mut Pcg64Mcg) -> (f32, f32) {
     }
 }
 
+/// The checks every direct-light vertex bake of a mode makes (the triple-product and in–out
+/// modes'): `vertices` within the scene's, no bounces (`light` says what the mode bakes), no
+/// adaptive refinement; the basis on success.
+pub(crate) fn check_direct_vertex_bake(
+    scene: &Scene,
+    settings: &BakeSettings,
+    vertices: &std::ops::Range<usize>,
+    mode: &str,
+    light: &str,
+) -> Result<CubemapLayout, BakeError> {
+    let layout = settings.validate()?;
+    let count = scene.mesh.positions.len();
+    if vertices.start > vertices.end || vertices.end > count {
+        return Err(BakeError::Settings(format!(
+            "vertices {}..{} outside the scene's {count}",
+            vertices.start, vertices.end
+        )));
+    }
+    if settings.bounces > 0 {
+        return Err(BakeError::Settings(format!(
+            "the {mode} mode bakes {light} only: bounces must be 0"
+        )));
+    }
+    if settings.adaptive_vertices.is_some() {
+        return Err(BakeError::Settings(format!(
+            "adaptive vertices are not available for the {mode} mode"
+        )));
+    }
+    Ok(layout)
+}
+
 pub(crate) fn receiver_rng(seed: u64, stream: u64, r: usize) -> Pcg64Mcg {
     let mix = seed
         .wrapping_mul(0x9E37_79B9_7F4A_7C15)

@@ -83,24 +83,13 @@ pub fn factor_rows(
     vertices: std::ops::Range<usize>,
     progress: &ProgressBar,
 ) -> Result<(Vec<SparseRow>, u64), BakeError> {
-    let layout = settings.validate()?;
-    let count = scene.mesh.positions.len();
-    if vertices.start > vertices.end || vertices.end > count {
-        return Err(BakeError::Settings(format!(
-            "vertices {}..{} outside the scene's {count}",
-            vertices.start, vertices.end
-        )));
-    }
-    if settings.bounces > 0 {
-        return Err(BakeError::Settings(
-            "the in–out mode bakes direct light only: bounces must be 0".into(),
-        ));
-    }
-    if settings.adaptive_vertices.is_some() {
-        return Err(BakeError::Settings(
-            "adaptive vertices are not available for the in–out mode".into(),
-        ));
-    }
+    let layout = crate::bake::check_direct_vertex_bake(
+        scene,
+        settings,
+        &vertices,
+        "in–out",
+        "direct light",
+    )?;
     if factors.len() != scene.materials.len() {
         return Err(BakeError::Settings(format!(
             "{} factorizations for {} materials",

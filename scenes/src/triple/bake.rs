@@ -51,24 +51,13 @@ pub fn visibility_range(
     vertices: std::ops::Range<usize>,
     progress: &ProgressBar,
 ) -> Result<(Vec<crate::bake::SparseRow>, u64), BakeError> {
-    let layout = settings.validate()?;
-    let count = scene.mesh.positions.len();
-    if vertices.start > vertices.end || vertices.end > count {
-        return Err(BakeError::Settings(format!(
-            "vertices {}..{} outside the scene's {count}",
-            vertices.start, vertices.end
-        )));
-    }
-    if settings.bounces > 0 {
-        return Err(BakeError::Settings(
-            "the triple-product mode bakes direct visibility only: bounces must be 0".into(),
-        ));
-    }
-    if settings.adaptive_vertices.is_some() {
-        return Err(BakeError::Settings(
-            "adaptive vertices are not available for the triple-product mode".into(),
-        ));
-    }
+    let layout = crate::bake::check_direct_vertex_bake(
+        scene,
+        settings,
+        &vertices,
+        "triple-product",
+        "direct visibility",
+    )?;
     if settings.quantization != Quantization::I16 {
         return Err(BakeError::Settings(
             "the triple-product mode stores visibility as 16-bit codes: quantization must be i16"

@@ -82,6 +82,31 @@ fn relative_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     (num / den).sqrt()
 }
 
+/// `scene` baked with `inout` at [`settings`], loaded: the scene, its materials as baked, the
+/// worst factorization error of its materials, and [`lighting`] of its basis.
+struct Baked {
+    loaded: InOutScene,
+    materials: std::sync::Arc<Vec<std::sync::Arc<ViewFactors>>>,
+    worst: f64,
+    texels: Vec<[f32; 3]>,
+    light: SparseLighting,
+}
+
+fn baked(scene: &Scene, inout: &InOutSettings) -> Baked {
+    let file = bake_inout(scene, &settings(), inout, &ProgressBar::hidden()).unwrap();
+    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+    let (texels, light) = lighting(file.transport.matrix().layout);
+    let loaded = InOutScene::new(file);
+    let materials = loaded.materials(&BTreeMap::new()).unwrap();
+    Baked {
+        loaded,
+        materials,
+        worst,
+        texels,
+        light,
+    }
+}
+
 const EYES: [[f32; 3]; 3] = [[0.0, 1.5, 3.0], [2.5, 0.6, -1.0], [-0.4, 3.0, 0.3]];
 
 #[test]
@@ -93,15 +118,17 @@ fn plain_transport_matches_the_brute_force_within_the_factorization_error() {
         bound: 0.2,
         clustering: None,
     };
-    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
-    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
+    let Baked {
+        loaded,
+        materials,
+        worst,
+        texels,
+        light,
+    } = baked(&scene, &inout);
     assert!(
         worst > 0.05,
         "the test needs a factorization error: {worst}"
     );
-    let (texels, light) = lighting(file.transport.matrix().layout);
-    let loaded = InOutScene::new(file);
-    let materials = loaded.materials(&BTreeMap::new()).unwrap();
     for eye in EYES {
         let eye = glam::Vec3::from(eye);
         let fast = loaded.radiance(&materials, &light, eye).unwrap();
@@ -273,11 +300,13 @@ fn frames_converge_to_the_brute_force_as_factors_are_added() {
             bound,
             clustering: None,
         };
-        let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
-        let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
-        let (texels, light) = lighting(file.transport.matrix().layout);
-        let loaded = InOutScene::new(file);
-        let materials = loaded.materials(&BTreeMap::new()).unwrap();
+        let Baked {
+            loaded,
+            materials,
+            worst,
+            texels,
+            light,
+        } = baked(&scene, &inout);
         let fast = loaded.radiance(&materials, &light, eye).unwrap();
         let reference = scenes::inout::bake::reference_radiance(&scene, &s, &texels, eye).unwrap();
         let e = relative_error(&fast, &reference);
@@ -339,12 +368,14 @@ fn the_inout_and_triple_modes_agree_within_their_errors() {
         bound: 0.2,
         clustering: None,
     };
-    let file = bake_inout(&scene, &s, &inout, &ProgressBar::hidden()).unwrap();
-    let worst = file.materials.iter().map(|m| m.error).fold(0.0, f64::max);
-    let layout = file.transport.matrix().layout;
-    let (texels, light) = lighting(layout);
-    let loaded = InOutScene::new(file);
-    let materials = loaded.materials(&BTreeMap::new()).unwrap();
+    let Baked {
+        loaded,
+        materials,
+        worst,
+        texels,
+        light,
+    } = baked(&scene, &inout);
+    let layout = loaded.file.transport.matrix().layout;
     let visibility = scenes::triple::bake::bake_visibility(
         &scene,
         &BakeSettings {
