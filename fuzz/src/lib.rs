@@ -322,25 +322,7 @@ pub fn sh_transport(bytes: &[u8]) -> bool {
         lighting: None,
         glossy: None,
     };
-    let frame = render_encoded(
-        &scene,
-        &mode,
-        &LightingSpec::Environment {
-            name: "sunset".into(),
-            rotation_deg: 20.0,
-            exposure_ev: 0.0,
-            terms: 100,
-            weighting: protocol::Weighting::Area,
-        },
-        None,
-        &protocol::api::OutputSpec {
-            format: protocol::api::ImageFormat::Exr,
-            ..Default::default()
-        },
-        &state().environments,
-        &LIMITS,
-    );
-    frame.is_ok()
+    renders_sunset(&scene, &mode)
 }
 
 /// An in–out-mode transport file, read as the server reads one, paired with the corpus scene when
@@ -412,9 +394,14 @@ pub fn inout_transport(bytes: &[u8]) -> bool {
         Err(e) => panic!("a valid override: {e}"),
     }
     let mode = FrameMode::InOut { materials: baked };
-    let frame = render_encoded(
-        &scene,
-        &mode,
+    renders_sunset(&scene, &mode)
+}
+
+/// Whether `scene` renders in `mode` under sunset (100 terms, EXR), as a request would.
+fn renders_sunset(scene: &server::render::LoadedScene, mode: &FrameMode) -> bool {
+    render_encoded(
+        scene,
+        mode,
         &LightingSpec::Environment {
             name: "sunset".into(),
             rotation_deg: 20.0,
@@ -429,8 +416,8 @@ pub fn inout_transport(bytes: &[u8]) -> bool {
         },
         &state().environments,
         &LIMITS,
-    );
-    frame.is_ok()
+    )
+    .is_ok()
 }
 
 /// A part of a sharded bake (`relight merge` reads them from shared storage): a part that reads
