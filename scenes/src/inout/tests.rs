@@ -1,7 +1,6 @@
 use super::cpca::ClusterSettings;
 use super::*;
 use crate::bake::{bake_texel_rows, compress_row, BakeError, BakeSettings, ReceiverSpec};
-use crate::manifest::SceneManifest;
 use crate::mesh::Scene;
 use crate::transport::{BlockValues, Quantization, TransportError, Truncation};
 use indicatif::ProgressBar;
@@ -19,30 +18,13 @@ fn settings() -> BakeSettings {
 
 /// A glossy floor (Phong) under a grey roof.
 fn glossy_scene(exponent: f32) -> Scene {
-    let manifest = format!(
-        r#"
-name = "glossy-floor"
-[[objects]]
-name = "floor"
-plane = {{ size = 4.0, subdivisions = 5 }}
-material = "shiny"
-[[objects]]
-name = "roof"
-plane = {{ size = 0.6 }}
-translation = [0.0, 0.1, 0.0]
-material = "grey"
-[materials.shiny]
-type = "phong"
-exponent = {exponent}
-specular_reflectance = [0.4, 0.4, 0.3]
-diffuse_reflectance = [0.3, 0.2, 0.1]
-[materials.grey]
-type = "lambertian"
-albedo = [0.5, 0.5, 0.5]
-"#
-    );
-    let manifest = SceneManifest::parse(&manifest, std::path::PathBuf::from("."), "t").unwrap();
-    Scene::from_manifest(manifest).unwrap()
+    crate::test_scenes::floor_under_roof(
+        5,
+        "shiny",
+        &format!(
+            "type = \"phong\"\nexponent = {exponent}\nspecular_reflectance = [0.4, 0.4, 0.3]\ndiffuse_reflectance = [0.3, 0.2, 0.1]"
+        ),
+    )
 }
 
 /// A plain matrix's row of receiver `r` as `(index, value)`.
