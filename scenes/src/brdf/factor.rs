@@ -356,31 +356,38 @@ pub struct FactorTables {
     pub outgoing: Vec<f32>,
 }
 
-/// Where a direction falls between cell centres: `(cell, weight of the next cell)`.
+/// Where a local direction of cosine `z` to the normal falls between the radial cell centres:
+/// `(cell, weight of the next cell)`.
 #[inline]
-fn radial_position(z: f32) -> (usize, f32) {
+pub fn radial_position(z: f32) -> (usize, f32) {
     let u = (1.0 - z).max(0.0).sqrt();
     let x = (u * RADIAL_CELLS as f32 - 0.5).clamp(0.0, (RADIAL_CELLS - 1) as f32);
     let i = (x as usize).min(RADIAL_CELLS - 2);
     (i, x - i as f32)
 }
 
-/// `cos mφ`, `sin mφ` of a local direction for `m = 0..=max` (the Chebyshev recurrence from the
-/// direction's `(x, y)`; at the pole, `φ = 0`).
+/// `cos mφ`, `sin mφ` of a local direction `d` for `m = 0..out.len()` (the Chebyshev recurrence
+/// from the direction's `(x, y)`; at the pole, `φ = 0`).
 #[inline]
-fn azimuths(d: Vec3, max: u32, out: &mut Vec<(f32, f32)>) {
+pub fn fill_azimuths(d: Vec3, out: &mut [(f32, f32)]) {
     let r = (d.x * d.x + d.y * d.y).sqrt();
     let (c1, s1) = if r > 1e-12 {
         (d.x / r, d.y / r)
     } else {
         (1.0, 0.0)
     };
-    out.clear();
     let (mut c, mut s) = (1.0f32, 0.0f32);
-    for _ in 0..=max {
-        out.push((c, s));
+    for o in out {
+        *o = (c, s);
         (c, s) = (c * c1 - s * s1, s * c1 + c * s1);
     }
+}
+
+/// [`fill_azimuths`] for `m = 0..=max` into a reused buffer.
+#[inline]
+fn azimuths(d: Vec3, max: u32, out: &mut Vec<(f32, f32)>) {
+    out.resize(max as usize + 1, (0.0, 0.0));
+    fill_azimuths(d, out);
 }
 
 impl FactorTables {

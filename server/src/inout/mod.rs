@@ -18,7 +18,9 @@ pub mod scene;
 use glam::Vec3;
 use protocol::SparseLighting;
 use rayon::prelude::*;
-use scenes::brdf::factor::{local_frame, FactorTables, RADIAL_CELLS};
+use scenes::brdf::factor::{
+    fill_azimuths, local_frame, radial_position, FactorTables, RADIAL_CELLS,
+};
 use scenes::inout::InOutTransport;
 
 use crate::evaluate::{relight_transport, RelightError};
@@ -159,23 +161,10 @@ impl ViewFactors {
         if d.z <= 0.0 || self.modes.is_empty() {
             return [0.0; 3];
         }
-        let u = (1.0 - d.z).max(0.0).sqrt();
-        let x = (u * RADIAL_CELLS as f32 - 0.5).clamp(0.0, (RADIAL_CELLS - 1) as f32);
-        let i = (x as usize).min(RADIAL_CELLS - 2);
-        let t = x - i as f32;
-        // cos mφ, sin mφ by the recurrence, as far as the material needs.
+        let (i, t) = radial_position(d.z);
+        // cos mφ, sin mφ, as far as the material needs.
         let mut azimuth = [(0f32, 0f32); M];
-        let r = (d.x * d.x + d.y * d.y).sqrt();
-        let (c1, s1) = if r > 1e-12 {
-            (d.x / r, d.y / r)
-        } else {
-            (1.0, 0.0)
-        };
-        let (mut c, mut s) = (1.0f32, 0.0f32);
-        for a in azimuth.iter_mut().take(self.max_frequency as usize + 1) {
-            *a = (c, s);
-            (c, s) = (c * c1 - s * s1, s * c1 + c * s1);
-        }
+        fill_azimuths(d, &mut azimuth[..=self.max_frequency as usize]);
         let k = self.modes.len();
         let (lo, hi) = (
             &self.cells[i * k * 3..(i + 1) * k * 3],
