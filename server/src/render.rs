@@ -455,7 +455,20 @@ impl LoadedScene {
                 t.resolution, w.resolution
             ));
         }
-        self.inout = Some(crate::inout::InOutScene::new(inout));
+        let mut scene = crate::inout::InOutScene::new(inout);
+        let vertices = w.receiver_kind == scenes::transport::ReceiverKind::Vertices;
+        if let (Some(gpu), true) = (&self.gpu, vertices) {
+            match crate::inout::gpu::GpuInOut::upload(gpu.context(), &scene.file) {
+                Ok(t) => {
+                    tracing::info!(scene = %self.file.meta.scene, gpu_mb = t.bytes() as f64 / 1e6, "in–out mode on the GPU");
+                    scene.gpu = Some(t);
+                }
+                Err(e) => {
+                    tracing::warn!(scene = %self.file.meta.scene, error = %e, "in–out mode stays on the CPU")
+                }
+            }
+        }
+        self.inout = Some(scene);
         Ok(())
     }
 
@@ -1020,7 +1033,23 @@ pub fn render_pixels(
     if let FrameMode::InOut { materials } = mode {
         let inout = scene.inout_scene()?;
         let start = Instant::now();
-        let radiance = inout.radiance(materials, lighting, camera.frame().origin)?;
+        let eye = camera.frame().origin;
+        if let (Some(gpu), Some(gpu_inout)) = (scene.live_gpu(), &inout.gpu) {
+            let inputs = crate::inout::gpu::InOutInputs {
+                lighting,
+                materials,
+                eye,
+            };
+            let prepared = start.elapsed();
+            match gpu.render_inout(gpu_inout, &inputs, &camera, output, backdrop) {
+                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
+                Err(e) => {
+                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU in–out frame failed; rendering it on the CPU");
+                    timings.gpu_fallback = Some(e.to_string());
+                }
+            }
+        }
+        let radiance = inout.radiance(materials, lighting, eye)?;
         timings.evaluate = start.elapsed();
         let f = &inout.file;
         let mesh = RasterMesh {

@@ -52,6 +52,22 @@ fn max_relative(a: &[[f32; 3]], b: &[[f32; 3]], floor: f32) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// Largest difference per receiver against the receiver's magnitude (its largest channel, floored
+/// at `floor` of the largest value): for lightings with negative lobes, where one channel of a
+/// receiver may sum to nearly zero and its rounding is that of the others.
+fn max_relative_to_receiver(a: &[[f32; 3]], b: &[[f32; 3]], floor: f32) -> f32 {
+    let peak = b.iter().flatten().fold(0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let size = y.iter().fold(0f32, |m, v| m.max(v.abs())).max(floor * peak);
+            (0..3)
+                .map(|c| (x[c] - y[c]).abs() / size)
+                .fold(0.0, f32::max)
+        })
+        .fold(0.0, f32::max)
+}
+
 fn random_lighting(columns: usize, resolution: u32, terms: usize, seed: u64) -> SparseLighting {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let mut idx: Vec<u32> = (0..columns as u32).collect();
@@ -1203,4 +1219,261 @@ fn sh_kernel_matches_the_cpu() {
             std::fs::remove_dir_all(dir).unwrap();
         }
     }
+}
+
+/// The plane scene with a glossy floor and a Lambertian roof, the floor subdivided finer (293
+/// vertices).
+fn glossy_plane_scene() -> scenes::Scene {
+    let manifest = common::PLANE_SCENE
+        .replace("subdivisions = 4", "subdivisions = 16")
+        .replacen("material = \"m\"", "material = \"gloss\"", 1)
+        + r#"
+[materials.gloss]
+type = "phong"
+exponent = 12.0
+specular_reflectance = [0.6, 0.5, 0.4]
+diffuse_reflectance = [0.2, 0.25, 0.3]
+"#;
+    scenes::Scene::from_manifest(
+        scenes::SceneManifest::parse(&manifest, PathBuf::from("."), "inline").unwrap(),
+    )
+    .unwrap()
+}
+
+/// The in–out mode's kernels against the CPU evaluator, frame after frame as a session edits one
+/// thing at a time (a first frame, a view change, a lighting change, a material swapped in, the
+/// first lighting back): within 1e-4 of the CPU for every vertex, for plain factor rows (f32 and
+/// quantized) and clustered ones, the factor matrix cut into several dispatches (a lowered binding
+/// size); and sessions under different lightings rendering at once. A view change uploads no
+/// lighting.
+#[test]
+fn inout_kernels_match_the_cpu() {
+    use relight_server::inout::gpu::{GpuInOut, InOutInputs};
+    use relight_server::inout::InOutScene;
+    use scenes::inout::cpca::ClusterSettings;
+    use scenes::inout::{bake_inout, InOutSettings};
+    use scenes::transport::Truncation;
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    ctx.limit_binding_size(64 << 10);
+    let ctx = Arc::new(ctx);
+    let scene = glossy_plane_scene();
+    let base = BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        block_size: 64,
+        ..BakeSettings::default()
+    };
+    let wavelet = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &base,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    // More than one tile of 256 rows: 30 clusters × 4 rows × K factors.
+    let clustered = Some(ClusterSettings {
+        clusters: 30,
+        vectors: 3,
+    });
+    for (truncation, quantization, clustering) in [
+        (Truncation::None, Quantization::F32, None),
+        (Truncation::TopK(60), Quantization::I16, None),
+        (Truncation::None, Quantization::I16, clustered),
+    ] {
+        let settings = BakeSettings {
+            truncation,
+            quantization,
+            ..base.clone()
+        };
+        let inout = InOutSettings {
+            clustering,
+            ..InOutSettings::default()
+        };
+        let file = bake_inout(&scene, &settings, &inout, &ProgressBar::hidden()).unwrap();
+        let case = format!("{truncation:?}, {quantization:?}, {clustering:?}");
+        // A scene of its own, so that its frame slots start with no lighting.
+        let gpu_scene = GpuScene::upload(&ctx, &wavelet).unwrap();
+        let gpu = GpuInOut::upload(&ctx, &file).unwrap();
+        eprintln!("{case}: {} relight dispatches", gpu.relight_dispatches());
+        assert!(gpu.relight_dispatches() > 1, "{case}");
+        let cpu = InOutScene::new(file);
+        assert!(cpu.factors() > 1, "{case}: {} factors", cpu.factors());
+        let baked = cpu.materials(&Default::default()).unwrap();
+        let swapped = cpu
+            .materials(
+                &[(
+                    "gloss".to_string(),
+                    scenes::brdf::Material::Phong {
+                        exponent: 10.0,
+                        specular_reflectance: [0.3, 0.5, 0.6],
+                        diffuse_reflectance: [0.1, 0.1, 0.1],
+                    },
+                )]
+                .into(),
+            )
+            .unwrap();
+        let (near, far) = (
+            glam::Vec3::new(0.3, 1.5, 1.2),
+            glam::Vec3::new(-2.0, 0.7, -1.0),
+        );
+        // (lighting seed, eye, materials, whether the lighting is new to the device).
+        let frames = [
+            (1, near, &baked, true),
+            (1, far, &baked, false),
+            (2, far, &baked, true),
+            (2, far, &swapped, false),
+            (1, near, &swapped, true),
+        ];
+        for (k, (seed, eye, materials, relit)) in frames.into_iter().enumerate() {
+            let lighting = random_lighting(6 * 64, 8, 150, seed);
+            let inputs = InOutInputs {
+                lighting: &lighting,
+                materials,
+                eye,
+            };
+            let uploaded = gpu_scene
+                .evaluate_inout(&gpu, &inputs)
+                .unwrap()
+                .coefficients_uploaded;
+            assert_eq!(
+                uploaded > 0,
+                relit,
+                "{case}, frame {k}: {uploaded} uploaded"
+            );
+            let on_gpu = gpu_scene.inout_radiance(&gpu, &inputs).unwrap();
+            let on_cpu = cpu.radiance(materials, &lighting, eye).unwrap();
+            assert_eq!(on_gpu.len(), on_cpu.len());
+            let err = max_relative_to_receiver(&on_gpu, &on_cpu, 1e-3);
+            assert!(
+                err < 1e-4,
+                "{case}, frame {k}: max relative difference {err}"
+            );
+            // Lit, and not trivially: some vertices face away from the eye or see only shadow.
+            assert!(on_cpu.iter().any(|c| c.iter().any(|&v| v > 0.0)));
+        }
+        // Sessions under different lightings and views at once: each frame is its own inputs'
+        // (the device state a frame relies on is held from its uploads to its submission).
+        std::thread::scope(|threads| {
+            for t in 0..4u64 {
+                let (gpu_scene, gpu, cpu, baked) = (&gpu_scene, &gpu, &cpu, &baked);
+                let case = &case;
+                threads.spawn(move || {
+                    for f in 0..4u64 {
+                        let lighting = random_lighting(6 * 64, 8, 150, 10 + (t + f) % 3);
+                        let eye = glam::Vec3::new(t as f32 - 1.5, 1.0 + 0.2 * f as f32, 1.0);
+                        let inputs = InOutInputs {
+                            lighting: &lighting,
+                            materials: baked,
+                            eye,
+                        };
+                        let on_gpu = gpu_scene.inout_radiance(gpu, &inputs).unwrap();
+                        let on_cpu = cpu.radiance(baked, &lighting, eye).unwrap();
+                        let err = max_relative_to_receiver(&on_gpu, &on_cpu, 1e-3);
+                        assert!(err < 1e-4, "{case}, thread {t}, frame {f}: {err}");
+                    }
+                });
+            }
+        });
+    }
+}
+
+/// A scene loaded with its in–out transport on a server with a GPU renders the in–out mode there:
+/// a lighting change and then a view change (which evaluates the view step only) come from the GPU
+/// (no fallback) and match the CPU's frames of the same requests as closely as the wavelet mode's
+/// GPU frames match the CPU rasterizer, or closer: the radiance agrees within 1e-4 (above), and
+/// the rasterizers differ only where a sample falls within rounding of an edge (a relative L2 of
+/// about 1.5e-5 here; held under 1e-3).
+#[test]
+fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
+    use relight_server::http::{AppState, Limits};
+    use relight_server::render::{render_encoded, LoadedScene};
+    let Some(ctx) = device(BUDGET) else { return };
+    let scene = glossy_plane_scene();
+    let settings = BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let wavelet = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let inout = scenes::inout::bake_inout(
+        &scene,
+        &settings,
+        &Default::default(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let mut state = AppState::new(common::bundled_environments(), Limits::default());
+    state.gpu = Some(Arc::new(ctx));
+    let on_gpu = state
+        .insert_scene(
+            "plane",
+            wavelet.clone(),
+            ModeFiles {
+                inout: Some(inout.clone()),
+                ..ModeFiles::default()
+            },
+        )
+        .unwrap();
+    assert!(on_gpu.inout.as_ref().unwrap().gpu.is_some());
+    let mut on_cpu = LoadedScene::cpu(wavelet);
+    on_cpu.attach_inout(inout).unwrap();
+    let lighting: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
+    )
+    .unwrap();
+    let output = OutputSpec {
+        format: ImageFormat::Exr,
+        background: Background::Black,
+        ..OutputSpec::default()
+    };
+    let dir = std::env::temp_dir().join(format!("relight-gpu-inout-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (k, origin) in [[0.0, 2.0, 2.0], [1.5, 1.2, -1.8]].into_iter().enumerate() {
+        let view: protocol::api::ViewSpec = serde_json::from_value(serde_json::json!({
+            "kind": "camera",
+            "camera": {"origin": origin, "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0],
+                       "fov_x_deg": 60.0, "width": 96, "height": 72}
+        }))
+        .unwrap();
+        let frame = |scene: &LoadedScene| {
+            let mode = scene
+                .frame_mode(Some("inout"), None, &state.families, None)
+                .unwrap();
+            render_encoded(
+                scene,
+                &mode,
+                &lighting,
+                Some(&view),
+                &output,
+                &state.environments,
+                &state.limits.frame(),
+            )
+            .unwrap()
+        };
+        let (g, c) = (frame(&on_gpu), frame(&on_cpu));
+        assert!(g.timings.gpu, "{:?}", g.timings.gpu_fallback);
+        assert!(!c.timings.gpu);
+        // The first frame uploads the lighting; the view change reuses the device's factor light.
+        assert_eq!(g.timings.gpu_coefficients_uploaded > 0, k == 0);
+        let read = |name: &str, bytes: &[u8]| {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes).unwrap();
+            relight_server::encode::read_exr(&path).unwrap()
+        };
+        let (g, c) = (read("gpu.exr", &g.bytes), read("cpu.exr", &c.bytes));
+        let peak = c.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
+        assert!(peak > 0.0);
+        let l2 = relative_l2(&g.rgb, &c.rgb);
+        eprintln!("in–out frame {k}: relative L2 {l2:.2e}");
+        assert!(l2 < 1e-3, "frame {k}: relative L2 {l2}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

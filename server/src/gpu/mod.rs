@@ -11,6 +11,7 @@
 //! [`layout::TiledTransport`]; frame slots, rasterization, tone mapping and readback are shared.
 
 pub mod layout;
+pub(crate) mod matrix;
 mod scene;
 
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -102,6 +103,9 @@ pub(crate) struct Pipelines {
     /// The SH mode's dot products (crate::sh::gpu).
     pub sh: wgpu::ComputePipeline,
     pub sh_layout: wgpu::BindGroupLayout,
+    /// The in–out mode's clustered combine and view step (crate::inout::gpu).
+    pub inout_combine: (wgpu::ComputePipeline, wgpu::BindGroupLayout),
+    pub inout_exit: (wgpu::ComputePipeline, wgpu::BindGroupLayout),
 }
 
 impl Pipelines {
@@ -756,6 +760,7 @@ impl Pipelines {
         });
         let (triple, triple_layout) = crate::triple::gpu::pipeline(device);
         let (sh, sh_layout) = crate::sh::gpu::pipeline(device);
+        let [inout_combine, inout_exit] = crate::inout::gpu::pipelines(device);
         Self {
             relight,
             relight_layout,
@@ -772,6 +777,8 @@ impl Pipelines {
             triple_layout,
             sh,
             sh_layout,
+            inout_combine,
+            inout_exit,
         }
     }
 }

@@ -17,10 +17,12 @@ use protocol::{Camera, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
 use super::layout::TiledTransport;
+use super::matrix::{GpuMatrix, RelightBindings};
 use super::{
     bind_buffers, buffer_init, GpuContext, GpuError, MeshBuffers, COLOR_FORMAT, DEPTH_FORMAT,
 };
 use crate::background::Backdrop;
+use crate::inout::gpu::{GpuInOut, InOutGuard, InOutInputs, SlotLighting};
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
 use crate::sh::gpu::GpuSh;
@@ -34,6 +36,24 @@ enum Evaluation<'a> {
     Triple(&'a GpuTriple, &'a TripleInputs<'a>),
     /// The SH mode: its transfer (of this scene's receivers) and the frame's lighting.
     Sh(&'a GpuSh, &'a ShLighting),
+    /// The in–out mode: its transport (on this scene's basis) and the frame's inputs.
+    InOut(&'a GpuInOut, &'a InOutInputs<'a>),
+}
+
+/// A mode's hold on its device state, from a frame's uploads to its submission.
+enum FrameGuard<'a> {
+    Triple(PoolGuard<'a>),
+    InOut(InOutGuard<'a>),
+}
+
+impl FrameGuard<'_> {
+    /// Forgets what the device holds (after a refused frame, whose uploads may be partial).
+    fn forget(&mut self) {
+        match self {
+            FrameGuard::Triple(g) => g.forget(),
+            FrameGuard::InOut(g) => g.forget(),
+        }
+    }
 }
 
 /// What a frame is rendered for: the view, the output and the background.
@@ -74,23 +94,6 @@ pub struct GpuFrame {
 enum Receivers {
     Vertices(MeshBuffers),
     Pixels { camera: Camera },
-}
-
-/// A chunk's buffers (kept alive by its bind groups, counted in the scene's bytes).
-struct ChunkBuffers {
-    tiles: wgpu::Buffer,
-    records: wgpu::Buffer,
-    values: wgpu::Buffer,
-    workgroups: u32,
-}
-
-/// One transport matrix on the device (the file's scalar matrix, then its RGB indirect one if
-/// any): its chunks, one dispatch each, in this order every frame.
-struct GpuMatrix {
-    chunks: Vec<ChunkBuffers>,
-    scales: wgpu::Buffer,
-    channels: u32,
-    quantized: bool,
 }
 
 /// `struct FrameParams` in the shaders.
@@ -170,6 +173,8 @@ struct FrameSlot {
     params: wgpu::Buffer,
     terms: wgpu::Buffer,
     changes: wgpu::Buffer,
+    /// The dense lighting vector (`vec4` per coefficient).
+    lighting: wgpu::Buffer,
     radiance: wgpu::Buffer,
     /// One camera uniform per sample, each with its raster bind group.
     cameras: Vec<(wgpu::Buffer, wgpu::BindGroup)>,
@@ -294,24 +299,7 @@ impl GpuScene {
             buffer_init(device, label, contents, usage)
         };
         let storage = wgpu::BufferUsages::STORAGE;
-        let matrices: Vec<GpuMatrix> = tiled
-            .iter()
-            .map(|t| GpuMatrix {
-                chunks: t
-                    .chunks
-                    .iter()
-                    .map(|c| ChunkBuffers {
-                        tiles: init("tiles", bytemuck::cast_slice(&c.tiles), storage),
-                        records: init("records", bytemuck::cast_slice(&c.records), storage),
-                        values: init("values", bytemuck::cast_slice(&c.values), storage),
-                        workgroups: c.tiles.len() as u32,
-                    })
-                    .collect(),
-                scales: init("scales", bytemuck::cast_slice(&t.scales), storage),
-                channels: t.channels,
-                quantized: t.entry_words == 1,
-            })
-            .collect();
+        let matrices: Vec<GpuMatrix> = tiled.iter().map(|t| GpuMatrix::upload(device, t)).collect();
         let tiled = &tiled[0];
         let tints: Vec<[f32; 4]> = file.tints.iter().map(|t| [t[0], t[1], t[2], 0.0]).collect();
         let tints = init("tints", bytemuck::cast_slice(&tints), storage);
@@ -369,19 +357,17 @@ impl GpuScene {
                 let relight_groups = matrices
                     .iter()
                     .map(|m| {
-                        m.chunks
-                            .iter()
-                            .map(|c| {
-                                group(
-                                    "relight",
-                                    &ctx.pipelines.relight_layout,
-                                    &[
-                                        &params, &c.tiles, &c.records, &c.values, &m.scales,
-                                        &terms, &lighting, &tints, &radiance,
-                                    ],
-                                )
-                            })
-                            .collect()
+                        m.bind(
+                            device,
+                            &ctx.pipelines,
+                            &RelightBindings {
+                                params: &params,
+                                terms: &terms,
+                                lighting: &lighting,
+                                tints: &tints,
+                                radiance: &radiance,
+                            },
+                        )
                     })
                     .collect();
                 let scatter_group = group(
@@ -423,6 +409,7 @@ impl GpuScene {
 
                     terms,
                     changes,
+                    lighting,
                     radiance,
                     cameras,
                     display_params,
@@ -550,6 +537,46 @@ impl GpuScene {
         self.frame(Evaluation::Wavelet(lighting), None)
     }
 
+    /// Renders one frame of the in–out mode: `inout` must be on this scene's basis (see
+    /// [`GpuScene::render`] for the rest). A frame under the lighting of the one before costs the
+    /// view step only.
+    pub fn render_inout(
+        &self,
+        inout: &GpuInOut,
+        inputs: &InOutInputs,
+        camera: &Camera,
+        output: &OutputSpec,
+        backdrop: &Backdrop,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(
+            Evaluation::InOut(inout, inputs),
+            Some(View {
+                camera: *camera,
+                output,
+                backdrop,
+            }),
+        )
+    }
+
+    /// The in–out mode's evaluation only, waiting for the GPU: for benchmarks.
+    pub fn evaluate_inout(
+        &self,
+        inout: &GpuInOut,
+        inputs: &InOutInputs,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(Evaluation::InOut(inout, inputs), None)
+    }
+
+    /// The in–out mode's radiance of every vertex (RGB), read back: for tests against
+    /// [`crate::inout::InOutScene::radiance`].
+    pub fn inout_radiance(
+        &self,
+        inout: &GpuInOut,
+        inputs: &InOutInputs,
+    ) -> Result<Vec<[f32; 3]>, GpuError> {
+        self.read_radiance(Evaluation::InOut(inout, inputs))
+    }
+
     /// The triple-product mode's gather only, waiting for the GPU: for benchmarks.
     pub fn evaluate_triple(
         &self,
@@ -583,6 +610,7 @@ impl GpuScene {
                 (&slot.radiance, self.receiver_count as u64 * 16)
             }
             Evaluation::Triple(t, _) => (&t.radiance, t.vertices() as u64 * 16),
+            Evaluation::InOut(t, _) => (&t.radiance, t.vertices() as u64 * 16),
         };
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("radiance readback"),
@@ -692,16 +720,17 @@ impl GpuScene {
         &self,
         slot: &mut FrameSlot,
         evaluation: &Evaluation,
-        guard: Option<&mut PoolGuard>,
+        guard: Option<&mut FrameGuard>,
         view: Option<&View>,
     ) -> Result<(wgpu::CommandEncoder, usize), GpuError> {
         if let Some(reason) = self.ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
         let vertices = matches!(self.receivers, Receivers::Vertices(_));
+        let mut inout_dispatches = None;
         let changes = match (evaluation, guard) {
             (Evaluation::Wavelet(lighting), _) => self.upload_lighting(slot, lighting)?,
-            (Evaluation::Triple(triple, inputs), Some(guard)) => {
+            (Evaluation::Triple(triple, inputs), Some(FrameGuard::Triple(guard))) => {
                 if !vertices {
                     return Err(GpuError::Failed(
                         "the triple-product mode on a pixel-receiver scene".into(),
@@ -709,7 +738,28 @@ impl GpuScene {
                 }
                 triple.upload_inputs(guard, inputs)?
             }
-            (Evaluation::Triple(..), None) => unreachable!("a triple frame holds its pool"),
+            (Evaluation::InOut(inout, inputs), Some(FrameGuard::InOut(guard))) => {
+                if !vertices {
+                    return Err(GpuError::Failed(
+                        "the in–out mode on a pixel-receiver scene".into(),
+                    ));
+                }
+                let relight = inout.lighting_changed(guard, inputs.lighting);
+                let changes = match relight {
+                    true => self.upload_lighting(slot, inputs.lighting)?,
+                    false => 0,
+                };
+                let lighting = relight.then_some(SlotLighting {
+                    params: &slot.params,
+                    terms: &slot.terms,
+                    lighting: &slot.lighting,
+                });
+                inout_dispatches = Some(inout.prepare(guard, inputs, lighting)?);
+                changes
+            }
+            (Evaluation::Triple(..) | Evaluation::InOut(..), _) => {
+                unreachable!("a triple or in–out frame holds its mode's state")
+            }
             (Evaluation::Sh(sh, lighting), _) => {
                 if sh.receivers() != self.receiver_count {
                     return Err(GpuError::Failed(format!(
@@ -753,6 +803,15 @@ impl GpuScene {
                 }),
             });
             match evaluation {
+                Evaluation::InOut(inout, _) => {
+                    if changes > 0 {
+                        pass.set_pipeline(&pipelines.scatter);
+                        pass.set_bind_group(0, &slot.scatter_group, &[]);
+                        pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
+                    }
+                    let dispatches = inout_dispatches.as_ref().expect("prepared above");
+                    inout.record(&mut pass, pipelines, dispatches);
+                }
                 Evaluation::Wavelet(_) => {
                     if changes > 0 {
                         pass.set_pipeline(&pipelines.scatter);
@@ -762,11 +821,7 @@ impl GpuScene {
                     // The scalar matrix writes every receiver's radiance; an RGB matrix after it
                     // adds to it (wgpu orders the dispatches' storage accesses).
                     for (matrix, groups) in self.matrices.iter().zip(&slot.relight_groups) {
-                        pass.set_pipeline(pipelines.relight_for(matrix.channels, matrix.quantized));
-                        for (chunk, group) in matrix.chunks.iter().zip(groups) {
-                            pass.set_bind_group(0, group, &[]);
-                            pass.dispatch_workgroups(chunk.workgroups, 1, 1);
-                        }
+                        matrix.record(&mut pass, pipelines, groups);
                     }
                 }
                 Evaluation::Triple(triple, _) => triple.record(&mut pass),
@@ -784,6 +839,7 @@ impl GpuScene {
         // The mesh and radiance to rasterize: the mode's.
         let mesh = match (evaluation, &self.receivers) {
             (Evaluation::Triple(t, _), _) => Some((&t.mesh, &t.radiance)),
+            (Evaluation::InOut(t, _), _) => Some((&t.mesh, &t.radiance)),
             (Evaluation::Wavelet(_) | Evaluation::Sh(..), Receivers::Vertices(mesh)) => {
                 Some((mesh, &slot.radiance))
             }
@@ -1016,7 +1072,16 @@ impl GpuScene {
             (encoder.finish(), changes)
         });
         let refused = pollster::block_on(scope.pop());
-        let (commands, changes) = encoded?;
+        let (commands, changes) = match encoded {
+            Ok(e) => e,
+            Err(e) => {
+                // What the mode's state says the device holds may not have been recorded.
+                if let Some(g) = guard.as_mut() {
+                    g.forget();
+                }
+                return Err(e);
+            }
+        };
         if let Some(e) = refused {
             // The slot's lighting state may not match its mirror any more: start it afresh.
             slot.mirror.iter_mut().for_each(|m| *m = [f32::NAN; 3]);
@@ -1205,10 +1270,11 @@ impl GpuScene {
 
 impl Evaluation<'_> {
     /// The triple-product pool's lock, held by a frame from its uploads to its submission.
-    fn lock(&self) -> Option<PoolGuard<'_>> {
+    fn lock(&self) -> Option<FrameGuard<'_>> {
         match self {
             Evaluation::Wavelet(_) | Evaluation::Sh(..) => None,
-            Evaluation::Triple(triple, _) => Some(triple.lock()),
+            Evaluation::Triple(triple, _) => Some(FrameGuard::Triple(triple.lock())),
+            Evaluation::InOut(inout, _) => Some(FrameGuard::InOut(inout.lock())),
         }
     }
 }

@@ -13,6 +13,7 @@
 //! The brute-force reference is [`scenes::inout::bake::reference_radiance`]: the full BRDF over
 //! the bake's own rays.
 
+pub mod gpu;
 pub mod scene;
 
 use glam::Vec3;
@@ -93,6 +94,17 @@ pub fn factor_light(
             Ok(out)
         }
     }
+}
+
+/// A lighting's terms as bits, sorted: equal keys, equal lighting (the factor light's caches).
+pub(crate) fn lighting_key(lighting: &SparseLighting) -> Vec<(u32, [u32; 3])> {
+    let mut key: Vec<(u32, [u32; 3])> = lighting
+        .terms
+        .iter()
+        .map(|t| (t.index, t.rgb.map(f32::to_bits)))
+        .collect();
+    key.sort_unstable();
+    key
 }
 
 /// A material's outgoing factors laid out for the view step: per radial cell, every factor's

@@ -11,7 +11,8 @@ use scenes::brdf::factor::project;
 use scenes::brdf::Material;
 use scenes::inout::InOutTransportFile;
 
-use super::{exit, factor_light, VertexFrames, ViewFactors};
+use super::gpu::GpuInOut;
+use super::{exit, factor_light, lighting_key, VertexFrames, ViewFactors};
 use crate::evaluate::RelightError;
 use crate::triple::materials::MaterialError;
 
@@ -37,6 +38,8 @@ pub struct InOutScene {
     projected: Mutex<HashMap<(String, String), Arc<ViewFactors>>>,
     /// The most recent lightings' factor light, newest last.
     lit: Mutex<Vec<Lit>>,
+    /// The transport on the GPU, when the scene's wavelet transport is there and this one fits.
+    pub gpu: Option<GpuInOut>,
 }
 
 impl InOutScene {
@@ -54,6 +57,7 @@ impl InOutScene {
             ),
             projected: Mutex::default(),
             lit: Mutex::default(),
+            gpu: None,
             file,
         }
     }
@@ -117,12 +121,7 @@ impl InOutScene {
         &self,
         lighting: &SparseLighting,
     ) -> Result<Arc<Vec<[f32; 3]>>, RelightError> {
-        let mut key: Vec<(u32, [u32; 3])> = lighting
-            .terms
-            .iter()
-            .map(|t| (t.index, t.rgb.map(f32::to_bits)))
-            .collect();
-        key.sort_unstable();
+        let key = lighting_key(lighting);
         if let Some((_, light)) = self.lit.lock().unwrap().iter().find(|(k, _)| *k == key) {
             return Ok(light.clone());
         }
