@@ -310,7 +310,8 @@ pub struct SceneInfo {
     pub modes: Vec<String>,
     /// The BRDF families materials can be swapped within, by kind (`phong`, `ggx`,
     /// `rough_plastic`; their materials are `phong`, `rough_conductor`, `rough_plastic`); empty
-    /// without the triple mode.
+    /// without the triple and in–out modes (the in–out mode takes the members its baked factors
+    /// represent, and refuses others with `material_not_representable`).
     #[serde(default)]
     pub material_families: std::collections::BTreeMap<String, MaterialFamilyInfo>,
     /// Materials by name, as baked into the transport (scene-format objects such as

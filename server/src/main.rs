@@ -469,25 +469,7 @@ fn main() -> Result<()> {
             if !materials.is_empty() && mode != relight_server::render::INOUT {
                 bail!("bake --material is the in–out mode's (--mode inout): other modes bake the manifest's materials, or swap them at run time");
             }
-            for m in &materials {
-                let (name, material) = parse_shorthand(m).map_err(anyhow::Error::msg)?;
-                material.validate().map_err(anyhow::Error::msg)?;
-                let Some(slot) = scene.materials.iter_mut().find(|(n, _)| *n == name) else {
-                    bail!(
-                        "--material {m}: the scene has no material {name:?} (materials: {})",
-                        scene
-                            .materials
-                            .iter()
-                            .map(|(n, _)| n.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    );
-                };
-                slot.1 = material.clone();
-                // The header records the material baked; the scene hash stays the manifest's, so
-                // the file pairs with the scene's other bakes.
-                scene.manifest.materials.insert(name, material);
-            }
+            bake_materials(&mut scene, &materials)?;
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
             if let Some(shard) = shard {
                 return bake_shard(&scene, &spec, &mode, &args, shard, &out);
@@ -570,21 +552,8 @@ fn main() -> Result<()> {
                     if spec != ReceiverSpec::Vertices {
                         bail!("the in–out mode bakes vertex receivers only (--receivers vertices)");
                     }
-                    let clusters = match clusters.as_str() {
-                        "none" => None,
-                        "auto" => Some(scene.mesh.positions.len().div_ceil(VERTICES_PER_CLUSTER)),
-                        n => Some(n.parse::<usize>().ok().filter(|&n| n > 0).with_context(
-                            || format!("--clusters {n:?}: expected a positive count, auto or none"),
-                        )?),
-                    };
-                    let inout = scenes::inout::InOutSettings {
-                        max_terms: terms_k,
-                        bound: factor_error,
-                        clustering: clusters.map(|clusters| scenes::inout::cpca::ClusterSettings {
-                            clusters: clusters.min(scenes::inout::cpca::MAX_CLUSTERS),
-                            vectors: cpca_vectors,
-                        }),
-                    };
+                    let inout =
+                        inout_settings(&scene, terms_k, factor_error, &clusters, cpca_vectors)?;
                     let settings = BakeSettings {
                         truncation: args.truncation.unwrap_or(INOUT_TRUNCATION),
                         ..args.settings()
@@ -891,6 +860,61 @@ pub fn run_bake_triple(scene: &Scene, settings: &BakeSettings) -> Result<TripleT
 }
 
 /// Bakes the in–out mode's factor transport with a progress bar on stderr.
+/// Swaps scene materials for a bake, each `NAME=KIND:VALUE` (`bake --material`): the file's header
+/// records the materials baked, and the scene hash stays the manifest's, so that the file pairs
+/// with the scene's other bakes.
+fn bake_materials(scene: &mut Scene, materials: &[String]) -> Result<()> {
+    for m in materials {
+        let (name, material) = parse_shorthand(m).map_err(anyhow::Error::msg)?;
+        material.validate().map_err(anyhow::Error::msg)?;
+        let Some(slot) = scene.materials.iter_mut().find(|(n, _)| *n == name) else {
+            bail!(
+                "--material {m}: the scene has no material {name:?} (materials: {})",
+                scene
+                    .materials
+                    .iter()
+                    .map(|(n, _)| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        };
+        slot.1 = material.clone();
+        scene.manifest.materials.insert(name, material);
+    }
+    Ok(())
+}
+
+/// The in–out bake's settings from the command line: `clusters` is `auto` (one per
+/// [`VERTICES_PER_CLUSTER`] vertices), `none` (plain rows) or a count.
+fn inout_settings(
+    scene: &Scene,
+    terms_k: usize,
+    factor_error: f64,
+    clusters: &str,
+    vectors: usize,
+) -> Result<scenes::inout::InOutSettings> {
+    let clusters = match clusters {
+        "none" => None,
+        "auto" => Some(scene.mesh.positions.len().div_ceil(VERTICES_PER_CLUSTER)),
+        n => Some(
+            n.parse::<usize>()
+                .ok()
+                .filter(|&n| n > 0)
+                .with_context(|| {
+                    format!("--clusters {n:?}: expected a positive count, auto or none")
+                })?,
+        ),
+    };
+    Ok(scenes::inout::InOutSettings {
+        max_terms: terms_k,
+        bound: factor_error,
+        clustering: clusters.map(|clusters| scenes::inout::cpca::ClusterSettings {
+            clusters: clusters.min(scenes::inout::cpca::MAX_CLUSTERS),
+            vectors,
+        }),
+    })
+}
+
 fn run_bake_inout(
     scene: &Scene,
     settings: &BakeSettings,
@@ -1197,6 +1221,10 @@ fn serve(args: &ServeArgs) -> Result<()> {
 /// The demo's SH order: 121 coefficients a vertex.
 const DEMO_SH_ORDER: u32 = 10;
 
+/// The demo's in–out material, and the factorization's error bound it is baked with.
+const DEMO_INOUT_MATERIAL: &str = "clay=ggx:0.6";
+const DEMO_INOUT_ERROR: f64 = 0.2;
+
 /// The demo scene's manifest, found beside the executable's source tree.
 pub fn demo_manifest() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo/scene.toml")
@@ -1292,6 +1320,37 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             "baked in {:.1} s -> {}",
             start.elapsed().as_secs_f64(),
             sh_path.display()
+        );
+    }
+    // The in–out mode's factor transport, beside them (about 12 s here): the bunny as the GGX
+    // conductor of α 0.6, within 20% in 5 factors, so that the demo also shows glossy relighting
+    // whose view changes cost a few multiply-adds a vertex. Materials near it swap in at run time.
+    let mut inout_scene = Scene::load(&demo_manifest())?;
+    bake_materials(&mut inout_scene, &[DEMO_INOUT_MATERIAL.to_string()])?;
+    let inout = inout_settings(&inout_scene, 16, DEMO_INOUT_ERROR, "auto", 8)?;
+    let inout_bake = BakeSettings {
+        samples_per_texel: 1,
+        truncation: INOUT_TRUNCATION,
+        ..BakeSettings::default()
+    };
+    let inout_path = relight_server::http::inout_sibling(&path);
+    let inout_fresh = scenes::inout::InOutTransportFile::read(&inout_path).is_ok_and(|f| {
+        f.check_scene(&inout_scene).is_ok()
+            && f.meta.bake == inout_bake
+            && f.bound == DEMO_INOUT_ERROR
+            && f.meta.materials == inout_scene.manifest.materials
+    });
+    if !inout_fresh {
+        let start = Instant::now();
+        println!(
+            "baking the in–out mode's factors of {} vertices ({DEMO_INOUT_MATERIAL})...",
+            inout_scene.mesh.positions.len()
+        );
+        run_bake_inout(&inout_scene, &inout_bake, &inout)?.write(&inout_path)?;
+        println!(
+            "baked in {:.1} s -> {}",
+            start.elapsed().as_secs_f64(),
+            inout_path.display()
         );
     }
     std::fs::create_dir_all(out)?;

@@ -488,12 +488,22 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   writeHash();
 }
 
+/// The modes that take material overrides at run time, in the order the panel prefers them.
+const MATERIAL_MODES = ["triple", "inout"];
+
 /// The material panel: per scene material, its family and parameter (on the family's grid) for the
 /// modes that swap materials; otherwise which modes the scene has.
 function renderMaterials(scene: SceneInfo): void {
   const families = Object.entries(scene.material_families);
   const note = document.createElement("p");
-  note.textContent = `Modes: ${scene.modes.join(", ")}. ` + (families.length > 0 ? "The triple mode swaps materials without a rebake:" : "Materials are baked into this scene's transport.");
+  const swapping = scene.modes.filter((m) => MATERIAL_MODES.includes(m));
+  note.textContent =
+    `Modes: ${scene.modes.join(", ")}. ` +
+    (families.length > 0
+      ? (swapping.includes("triple") ? "The triple mode swaps any material without a rebake" : "") +
+        (swapping.includes("inout") ? `${swapping.includes("triple") ? "; the" : "The"} in–out mode, those its baked factors represent` : "") +
+        ":"
+      : "Materials are baked into this scene's transport.");
   ui.materials.replaceChildren(note);
   if (families.length === 0) {
     return;
@@ -523,9 +533,10 @@ function renderMaterials(scene: SceneInfo): void {
         value.value = `${info.parameter} ${p}`;
         overrides[name] = { type: FAMILY_MATERIAL[kind] ?? kind, [info.parameter]: p };
       }
-      if (ui.mode.value !== "triple" && kind) {
-        ui.mode.value = "triple";
-        state.session?.setMode("triple");
+      // A mode that bakes its materials in cannot show the swap: change to one that can.
+      if (kind && !MATERIAL_MODES.includes(ui.mode.value) && swapping.length > 0) {
+        ui.mode.value = swapping[0]!;
+        state.session?.setMode(swapping[0]!);
       }
       state.session?.setMaterial(overrides);
     };

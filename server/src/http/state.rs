@@ -380,7 +380,10 @@ impl AppState {
         meta: &scenes::transport::TransportMeta,
         siblings: &[&str],
     ) -> SceneInfo {
-        let triple = siblings.contains(&crate::render::TRIPLE);
+        // The material families the modes that swap materials (triple, in–out) choose from.
+        let swaps = siblings
+            .iter()
+            .any(|m| [crate::render::TRIPLE, crate::render::INOUT].contains(m));
         let modes = std::iter::once(crate::render::WAVELET)
             .chain(siblings.iter().copied())
             .map(String::from)
@@ -396,7 +399,7 @@ impl AppState {
             receivers: meta.receivers,
             basis_resolution: meta.resolution,
             modes,
-            material_families: if triple {
+            material_families: if swaps {
                 Self::family_infos()
             } else {
                 Default::default()
@@ -420,7 +423,8 @@ impl AppState {
         }
     }
 
-    /// The triple mode's material families, as scene infos list them.
+    /// The material families of the modes that swap materials (the triple mode's library; the
+    /// in–out mode takes the members its factors represent), as scene infos list them.
     fn family_infos() -> BTreeMap<String, protocol::api::MaterialFamilyInfo> {
         FamilyLibrary::specs()
             .into_iter()
@@ -449,9 +453,9 @@ impl AppState {
             receivers: f.meta.receivers,
             basis_resolution: f.meta.resolution,
             modes: scene.modes(),
-            material_families: match &scene.triple {
-                None => Default::default(),
-                Some(_) => Self::family_infos(),
+            material_families: match scene.triple.is_some() || scene.inout.is_some() {
+                false => Default::default(),
+                true => Self::family_infos(),
             },
             materials: f
                 .meta
