@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use relight_server::evaluate::{bytes_read, relight_transport_with, InstructionSet};
 use relight_server::gpu::{BackendChoice, GpuContext};
 use relight_server::lighting::ProjectedEnvironment;
-use relight_server::raster::{rasterize, RasterMesh, Samples};
+use relight_server::raster::{rasterize, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::render::LoadedScene;
 use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
@@ -96,6 +96,10 @@ pub enum Which {
         /// (frame times), mitsuba (the glossy bunny against Mitsuba at 185K vertices).
         #[arg(long, value_delimiter = ',', default_values_t = ["factors".to_string(), "cpca".to_string(), "frames".to_string(), "mitsuba".to_string()])]
         parts: Vec<String>,
+        /// Where the frames' evaluation also runs, beside the CPU: auto (a hardware GPU if there
+        /// is one) | cpu (the CPU only) | gpu (any Vulkan adapter, lavapipe included).
+        #[arg(long, default_value = "auto")]
+        backend: BackendChoice,
     },
     /// WebSocket frame latency on loopback, split into evaluate, rasterize, encode and the rest, and a
     /// comparison of image encoders.
@@ -151,7 +155,16 @@ pub fn run(which: Which) -> Result<()> {
                 .map(std::sync::Arc::new);
             crate::sh_bench::run(vertices, gpu)?
         }
-        Which::Inout { vertices, parts } => crate::inout_bench::run(&vertices, &parts)?,
+        Which::Inout {
+            vertices,
+            parts,
+            backend,
+        } => {
+            let gpu = GpuContext::for_choice(backend, u64::MAX)
+                .context("--backend gpu")?
+                .map(std::sync::Arc::new);
+            crate::inout_bench::run(&vertices, &parts, gpu)?
+        }
         Which::Gpu { backend, frames } => crate::gpu_bench::run(backend, frames)?,
     }
     Ok(())
@@ -623,7 +636,8 @@ fn bench_approximation() -> Result<()> {
     );
     let scene = demo_scene(None)?;
     let (file, _) = bake_vertices(&scene, 1)?;
-    let mesh = RasterMesh::of(&file.geometry).expect("the demo bakes vertex receivers");
+    let mesh = relight_server::render::raster_mesh(&file.geometry)
+        .expect("the demo bakes vertex receivers");
     let camera = file.meta.cameras["front"];
     for env_name in ["sunset", "studio", "city", "apartment"] {
         let env = load_environment(
@@ -1029,7 +1043,8 @@ fn bench_latency() -> Result<()> {
 
     println!("\n## encoders on one 1024² frame of the demo (best of 5)");
     let (file, _) = bake_vertices(&scene, 1)?;
-    let mesh = RasterMesh::of(&file.geometry).expect("the demo bakes vertex receivers");
+    let mesh = relight_server::render::raster_mesh(&file.geometry)
+        .expect("the demo bakes vertex receivers");
     let mut camera = file.meta.cameras["front"];
     camera.width = 1024;
     camera.height = 1024;

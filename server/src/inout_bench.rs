@@ -5,6 +5,7 @@
 //! change, evaluation alone and the whole frame (evaluate, rasterize, encode at 512²), with the
 //! transport's bytes per vertex beside the triple mode's, in one run.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -14,6 +15,8 @@ use protocol::api::{ImageFormat, OutputSpec, ViewSpec};
 use protocol::environment::EnvironmentTransform;
 use protocol::{Camera, CubemapLayout, SparseLighting, Weighting};
 use relight_server::background::Backdrop;
+use relight_server::gpu::{GpuContext, GpuScene};
+use relight_server::inout::gpu::{GpuInOut, InOutInputs};
 use relight_server::inout::{exit, factor_light, InOutScene};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::reference::relative_l2;
@@ -48,8 +51,9 @@ fn best_ms(runs: usize, mut f: impl FnMut()) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Runs the `parts` named (factors, cpca, frames, mitsuba).
-pub fn run(vertex_counts: &[u32], parts: &[String]) -> Result<()> {
+/// Runs the `parts` named (factors, cpca, frames, mitsuba), the frames' evaluation also on `gpu`
+/// where one is given.
+pub fn run(vertex_counts: &[u32], parts: &[String], gpu: Option<Arc<GpuContext>>) -> Result<()> {
     if let Some(p) = parts
         .iter()
         .find(|p| !["factors", "cpca", "frames", "mitsuba"].contains(&p.as_str()))
@@ -66,7 +70,7 @@ pub fn run(vertex_counts: &[u32], parts: &[String]) -> Result<()> {
         cpca_table(&env.image)?;
     }
     if wants("frames") {
-        frame_times(vertex_counts, &env.image)?;
+        frame_times(vertex_counts, &env.image, gpu.as_ref())?;
     }
     if wants("mitsuba") {
         mitsuba()?;
@@ -304,15 +308,20 @@ fn file_of(
 }
 
 /// Frame times by vertex count and `K`.
-fn frame_times(vertex_counts: &[u32], image: &protocol::environment::LatLongImage) -> Result<()> {
+fn frame_times(
+    vertex_counts: &[u32],
+    image: &protocol::environment::LatLongImage,
+    gpu: Option<&Arc<GpuContext>>,
+) -> Result<()> {
     println!(
-        "## in–out: frame time by change (6×32², rows topk:256, 200 terms, 512² JPEG, both cores)"
+        "## in–out: frame time by change (6×32², rows topk:256, 200 terms, 512² JPEG, both cores; GPU: {})",
+        gpu.map_or("none".to_string(), |g| g.adapter().name.clone())
     );
     println!();
-    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only.");
+    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only. The GPU columns are the evaluation on the device, wall time from the call to the results (timestamps where the device has them), best of 4 or 8.");
     println!();
-    println!("| vertices | K | transport | B/vertex | lighting: evaluate ms | view: evaluate ms | lighting: frame ms | view: frame ms | view: rasterize + encode ms |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| vertices | K | transport | B/vertex | lighting: evaluate ms | view: evaluate ms | lighting: frame ms | view: frame ms | view: rasterize + encode ms | GPU lighting: evaluate ms | GPU view: evaluate ms |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let settings = BakeSettings {
         samples_per_texel: 1,
         truncation: INOUT_TRUNCATION,
@@ -478,21 +487,73 @@ fn frame_times(vertex_counts: &[u32], image: &protocol::environment::LatLongImag
                     raster_encode = raster_encode.min(total - t.evaluate.as_secs_f64() * 1e3);
                     i += 1;
                 });
+                let on_gpu = match gpu {
+                    Some(ctx) => {
+                        let (light, view) =
+                            gpu_evaluation(ctx, &scene, layout, inout, &materials, &lights, &eyes)?;
+                        format!("{light:.2} | {view:.2}")
+                    }
+                    None => "– | –".to_string(),
+                };
                 println!(
-                    "| {n} | {k} | {label} | {:.0} | {light_ms:.2} | {view_ms:.2} | {lighting_frame_ms:.1} | {view_frame_ms:.1} | {raster_encode:.1} |",
+                    "| {n} | {k} | {label} | {:.0} | {light_ms:.2} | {view_ms:.2} | {lighting_frame_ms:.1} | {view_frame_ms:.1} | {raster_encode:.1} | {on_gpu} |",
                     bytes as f64 / n as f64
                 );
             }
         }
         if let Some(bytes) = triple_bytes {
             println!(
-                "| {n} | – | triple (topk:512) | {:.0} | | | | | |",
+                "| {n} | – | triple (topk:512) | {:.0} | | | | | | | |",
                 bytes as f64 / n as f64
             );
         }
     }
     println!();
     Ok(())
+}
+
+/// The in–out evaluation on `ctx`, best wall times in ms: a lighting change (a new lighting each
+/// frame: the factor light and the view step) and a view change (the view step alone).
+fn gpu_evaluation(
+    ctx: &Arc<GpuContext>,
+    scene: &scenes::Scene,
+    layout: CubemapLayout,
+    inout: &InOutScene,
+    materials: &Arc<Vec<Arc<relight_server::inout::ViewFactors>>>,
+    lights: &[SparseLighting],
+    eyes: &[Vec3],
+) -> Result<(f64, f64)> {
+    let gpu_scene = GpuScene::upload(ctx, &crate::bench::empty_wavelet(scene, layout))?;
+    let gpu_inout = GpuInOut::upload(ctx, &inout.file)?;
+    let run = |lighting: &SparseLighting, eye: Vec3| {
+        let inputs = InOutInputs {
+            lighting,
+            materials,
+            eye,
+        };
+        gpu_scene.evaluate_inout(&gpu_inout, &inputs).map(|_| ())
+    };
+    // The first frame pays for first use of the buffers.
+    run(&lights[0], eyes[0])?;
+    let mut i = 1;
+    let mut failed = None;
+    let light_ms = best_ms(4, || {
+        if let Err(e) = run(&lights[i % lights.len()], eyes[0]) {
+            failed = Some(e);
+        }
+        i += 1;
+    });
+    let last = &lights[(i - 1) % lights.len()];
+    let view_ms = best_ms(8, || {
+        if let Err(e) = run(last, eyes[i % eyes.len()]) {
+            failed = Some(e);
+        }
+        i += 1;
+    });
+    match failed {
+        Some(e) => Err(e.into()),
+        None => Ok((light_ms, view_ms)),
+    }
 }
 
 /// The first channel of a single-channel EXR (the Mitsuba references' masks).

@@ -5,23 +5,22 @@
 //! [`evaluate::relight`] (sparse lighting × sparse transport, per receiver RGB radiance) →
 //! [`raster::rasterize`] for vertex receivers (antialiased, with coverage), or the pixels themselves
 //! for pixel receivers → [`background`] composited under the coverage → [`tonemap`] (exposure and
-//! tone curve) → [`encode`] (PNG, JPEG, or linear EXR).
+//! tone curve) → [`encode`] (PNG, JPEG, or linear EXR). The last four are the `relight-frame`
+//! crate's (server/frame), re-exported here.
+
+pub use frame::{background, encode, raster, tonemap};
 
 pub mod auth;
-pub mod background;
-pub mod encode;
 pub mod evaluate;
 pub mod gpu;
 pub mod http;
 pub mod inout;
 pub mod lighting;
-pub mod raster;
 pub mod reference;
 pub mod render;
 pub mod session;
 pub mod sh;
 pub mod shard;
-pub mod tonemap;
 pub mod triple;
 
 pub use evaluate::{relight, RelightError};

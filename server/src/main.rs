@@ -153,7 +153,7 @@ struct LightArgs {
     weighting: Weighting,
 }
 
-/// How frames are displayed: the output options of the API's `OutputSpec` (server/src/tonemap.rs).
+/// How frames are displayed: the output options of the API's `OutputSpec` (server/frame/src/tonemap.rs).
 #[derive(clap::Args, Clone)]
 pub(crate) struct DisplayArgs {
     /// Display exposure, stops: an offset from the automatic exposure, or the exposure itself

@@ -1134,6 +1134,21 @@ pub fn render_pixels(
     Ok(pixels)
 }
 
+/// The mesh of vertex receivers; `None` for pixel receivers, which have no mesh.
+pub fn raster_mesh(geometry: &ReceiverGeometry) -> Option<RasterMesh<'_>> {
+    match geometry {
+        ReceiverGeometry::Vertices {
+            positions,
+            triangles,
+            ..
+        } => Some(RasterMesh {
+            positions,
+            triangles,
+        }),
+        ReceiverGeometry::Pixels { .. } => None,
+    }
+}
+
 /// A mode's own mesh rasterized on the CPU with its vertices' `radiance`, then displayed (timed
 /// as rasterization).
 fn mesh_pixels(

@@ -16,7 +16,7 @@ use rand::{Rng, SeedableRng};
 use relight_server::background::Backdrop;
 use relight_server::gpu::layout::TiledTransport;
 use relight_server::gpu::{GpuContext, GpuError, GpuPixels, GpuScene};
-use relight_server::raster::{rasterize, Frame, RasterMesh, Samples};
+use relight_server::raster::{rasterize, Frame, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::relight;
 use relight_server::render::{resolve_camera, ModeFiles};
@@ -216,7 +216,7 @@ fn bounced_colour_is_relit_on_the_gpu_like_the_cpu() {
         &Backdrop::Transparent,
     );
     let reference = rasterize(
-        RasterMesh::of(&file.geometry).unwrap(),
+        relight_server::render::raster_mesh(&file.geometry).unwrap(),
         &cpu,
         &camera,
         Samples::Four,
@@ -429,7 +429,7 @@ fn gpu_rasterized_images_match_the_cpu_rasterizer() {
         let radiance = relight(&file, &lighting).unwrap();
         for (antialias, samples) in [(true, Samples::Four), (false, Samples::One)] {
             let cpu = rasterize(
-                RasterMesh::of(&file.geometry).unwrap(),
+                relight_server::render::raster_mesh(&file.geometry).unwrap(),
                 &radiance,
                 &camera,
                 samples,

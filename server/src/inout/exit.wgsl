@@ -4,8 +4,9 @@
 //
 // - h_k(ω_o) = lerp of the factor's two radial cells around u = √(1 − cos θ_o), times cos mφ or
 //   sin mφ, made by the angle-addition recurrence from (x, y)/r (φ = 0 at the pole);
-// - a material's factors are listed by ascending frequency, so the recurrence only steps forward;
-//   each names its plane k of the factor light (its place in the material's factorization).
+// - a material's factors are listed by ascending frequency (crate::inout::ViewFactors::order), so
+//   the recurrence only steps forward; each names its plane k of the factor light (its place in
+//   the material's factorization).
 
 struct Params {
     eye: vec4<f32>,
@@ -16,7 +17,8 @@ struct Params {
 }
 
 struct Material {
-    // Where the material's cells start in `cells`: [(cell · K_m + k) · 3 + c].
+    // Where the material's cells start in `cells`: [(cell · K_m + j) · 3 + c], j in the order of
+    // its factors in `modes`.
     cells: u32,
     // K_m.
     factors: u32,
@@ -85,7 +87,7 @@ fn exit(@builtin(global_invocation_id) id: vec3<u32>) {
             cs = vec2<f32>(cs.x * step.x - cs.y * step.y, cs.y * step.x + cs.x * step.y);
         }
         let azimuth = select(cs.x, cs.y, (e >> 31u) != 0u);
-        let lo = mat.cells + i * row + plane * 3u;
+        let lo = mat.cells + i * row + j * 3u;
         let a = cell(lo);
         let h = a + w * (cell(lo + row) - a);
         acc += h * azimuth * light[plane * n + v].xyz;

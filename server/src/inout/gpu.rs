@@ -422,19 +422,12 @@ impl GpuInOut {
                 _pad: 0,
             });
             // By ascending frequency, so that the kernel's recurrence steps forward only.
-            let mut order: Vec<(u32, bool, u32)> = m
-                .modes
-                .iter()
-                .enumerate()
-                .map(|(plane, &(f, sine))| (f, sine, plane as u32))
-                .collect();
-            order.sort_unstable();
             modes.extend(
-                order
+                m.order()
                     .iter()
                     .map(|&(f, sine, plane)| plane | f << 16 | u32::from(sine) << 31),
             );
-            cells.extend_from_slice(&m.cells);
+            cells.extend_from_slice(m.cells());
         }
         let device = &self.ctx.device;
         let storage = wgpu::BufferUsages::STORAGE;

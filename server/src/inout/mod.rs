@@ -107,39 +107,43 @@ pub(crate) fn lighting_key(lighting: &SparseLighting) -> Vec<(u32, [u32; 3])> {
     key
 }
 
-/// A material's outgoing factors laid out for the view step: per radial cell, every factor's
-/// three channels side by side (`[(cell · K + k) · 3 + c]`), so a vertex reads two contiguous runs.
+/// A material's outgoing factors laid out for the view step: the factors by ascending azimuthal
+/// frequency (so that one recurrence steps `cos mφ`, `sin mφ` forward across them), and per
+/// radial cell every factor's three channels side by side in that order
+/// (`[(cell · K + j) · 3 + c]`), so a vertex reads two contiguous runs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewFactors {
     /// The factors' tables as baked or projected.
     pub tables: FactorTables,
-    /// Per factor: its azimuthal frequency and whether it is the sine.
-    modes: Vec<(u32, bool)>,
-    /// The highest frequency.
-    max_frequency: u32,
-    /// `σ_k H_k,c` cell-major.
+    /// By ascending `(m, sine)`: the frequency, whether it is the sine, and the factor's place
+    /// `k` in the tables (its plane of the factor light).
+    order: Vec<(u32, bool, u32)>,
+    /// `σ_k H_k,c` cell-major, in `order`.
     cells: Vec<f32>,
 }
-
-/// The most factors the view step's stack buffers hold ([`scenes::brdf::factor::MAX_FACTORS`]).
-const MAX_K: usize = scenes::brdf::factor::MAX_FACTORS;
 
 impl ViewFactors {
     /// From a material's tables.
     pub fn new(tables: FactorTables) -> Self {
         let k = tables.len();
         let r = RADIAL_CELLS;
+        let mut order: Vec<(u32, bool, u32)> = tables
+            .modes
+            .iter()
+            .enumerate()
+            .map(|(plane, &(m, sine))| (m, sine, plane as u32))
+            .collect();
+        order.sort_unstable();
         let mut cells = vec![0f32; r * k * 3];
-        for f in 0..k {
+        for (j, &(_, _, f)) in order.iter().enumerate() {
             for c in 0..3 {
                 for i in 0..r {
-                    cells[(i * k + f) * 3 + c] = tables.outgoing[(f * 3 + c) * r + i];
+                    cells[(i * k + j) * 3 + c] = tables.outgoing[(f as usize * 3 + c) * r + i];
                 }
             }
         }
         Self {
-            modes: tables.modes.clone(),
-            max_frequency: tables.modes.iter().map(|m| m.0).max().unwrap_or(0),
+            order,
             cells,
             tables,
         }
@@ -147,48 +151,53 @@ impl ViewFactors {
 
     /// Factors, `K_m`.
     pub fn len(&self) -> usize {
-        self.modes.len()
+        self.order.len()
     }
 
     /// Whether the material has no factors (black).
     pub fn is_empty(&self) -> bool {
-        self.modes.is_empty()
+        self.order.is_empty()
+    }
+
+    /// The factors by ascending frequency: `(m, sine, k)`, `k` the factor's place in the tables.
+    pub fn order(&self) -> &[(u32, bool, u32)] {
+        &self.order
+    }
+
+    /// `σ_k H_k,c` per radial cell in [`Self::order`]: `[(cell · K + j) · 3 + c]`.
+    pub fn cells(&self) -> &[f32] {
+        &self.cells
     }
 
     /// `Σ_k h_k(ω_o) ⊙ light(k)` for a unit local direction `d` (zero below the horizon): the
-    /// view step of one vertex. The same arithmetic as [`FactorTables::outgoing`] (tested).
+    /// view step of one vertex. The azimuths are [`fill_azimuths`]' recurrence, stepped only as
+    /// far as the factors need; the same arithmetic as [`FactorTables::outgoing`] (tested).
     #[inline]
     pub fn reflect(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
-        // Most materials need few frequencies: a small buffer of azimuths is cheaper to set up
-        // per vertex than the largest.
-        if self.max_frequency < 16 {
-            self.reflect_with::<16>(d, light)
-        } else {
-            self.reflect_with::<{ MAX_K / 2 + 2 }>(d, light)
-        }
-    }
-
-    #[inline]
-    fn reflect_with<const M: usize>(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
-        if d.z <= 0.0 || self.modes.is_empty() {
+        if d.z <= 0.0 || self.order.is_empty() {
             return [0.0; 3];
         }
         let (i, t) = radial_position(d.z);
-        // cos mφ, sin mφ, as far as the material needs.
-        let mut azimuth = [(0f32, 0f32); M];
-        fill_azimuths(d, &mut azimuth[..=self.max_frequency as usize]);
-        let k = self.modes.len();
+        let mut step = [(0f32, 0f32); 2];
+        fill_azimuths(d, &mut step);
+        let (c1, s1) = step[1];
+        let (mut c, mut s) = (1f32, 0f32);
+        let mut frequency = 0;
+        let row = self.order.len() * 3;
         let (lo, hi) = (
-            &self.cells[i * k * 3..(i + 1) * k * 3],
-            &self.cells[(i + 1) * k * 3..(i + 2) * k * 3],
+            &self.cells[i * row..(i + 1) * row],
+            &self.cells[(i + 1) * row..(i + 2) * row],
         );
         let mut acc = [0f32; 3];
-        for (f, &(m, sine)) in self.modes.iter().enumerate() {
-            let (c, s) = azimuth[m as usize];
+        for (j, &(m, sine, f)) in self.order.iter().enumerate() {
+            while frequency < m {
+                (c, s) = (c * c1 - s * s1, s * c1 + c * s1);
+                frequency += 1;
+            }
             let e = if sine { s } else { c };
-            let l = light(f);
+            let l = light(f as usize);
             for ch in 0..3 {
-                let (a, b) = (lo[f * 3 + ch], hi[f * 3 + ch]);
+                let (a, b) = (lo[j * 3 + ch], hi[j * 3 + ch]);
                 acc[ch] += (a + t * (b - a)) * e * l[ch];
             }
         }
@@ -208,7 +217,7 @@ pub fn exit(
     eye: Vec3,
 ) -> Vec<[f32; 3]> {
     let n = frames.positions.len();
-    debug_assert!(k <= MAX_K && light.len() >= k * n);
+    debug_assert!(light.len() >= k * n);
     let mut out = vec![[0f32; 3]; n];
     out.par_chunks_mut(CHUNK)
         .enumerate()

@@ -107,23 +107,6 @@ pub struct RasterMesh<'a> {
     pub triangles: &'a [[u32; 3]],
 }
 
-impl<'a> RasterMesh<'a> {
-    /// The mesh of vertex receivers; `None` for pixel receivers, which have no mesh.
-    pub fn of(geometry: &'a scenes::transport::ReceiverGeometry) -> Option<Self> {
-        match geometry {
-            scenes::transport::ReceiverGeometry::Vertices {
-                positions,
-                triangles,
-                ..
-            } => Some(Self {
-                positions,
-                triangles,
-            }),
-            scenes::transport::ReceiverGeometry::Pixels { .. } => None,
-        }
-    }
-}
-
 /// Rows per band: bands rasterize in parallel without sharing pixels.
 const BAND: usize = 16;
 

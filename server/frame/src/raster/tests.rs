@@ -124,7 +124,7 @@ struct Demo {
 fn demo() -> Demo {
     let scene = scenes::Scene::load(&std::path::PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../scenes/demo/scene.toml"
+        "/../../scenes/demo/scene.toml"
     )))
     .unwrap();
     let m = &scene.mesh;
@@ -146,7 +146,7 @@ fn demo() -> Demo {
 fn the_demo_frames_have_no_holes() {
     let scene = scenes::Scene::load(&std::path::PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../scenes/demo/scene.toml"
+        "/../../scenes/demo/scene.toml"
     )))
     .unwrap();
     let tracer = scenes::bake::Tracer::new(&scene);
