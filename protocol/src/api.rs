@@ -308,6 +308,11 @@ pub struct SceneInfo {
     pub basis_resolution: u32,
     /// Rendering modes this scene supports.
     pub modes: Vec<String>,
+    /// Modes whose transport is being baked while the scene is served (the demo's first run bakes
+    /// them after the server starts): each joins `modes` when its bake is done, for sessions
+    /// opened after that. Clients poll the scene while this is not empty.
+    #[serde(default)]
+    pub pending_modes: Vec<String>,
     /// The BRDF families materials can be swapped within, by kind (`phong`, `ggx`,
     /// `rough_plastic`; their materials are `phong`, `rough_conductor`, `rough_plastic`); empty
     /// without the triple and in–out modes (the in–out mode takes the members its baked factors

@@ -793,9 +793,22 @@ fn main() -> Result<()> {
             no_serve,
             addr,
         } => {
-            demo(&cache, &out, terms)?;
-            if !no_serve {
-                serve(&ServeArgs {
+            let (wavelet, bakes) = demo(&cache, &out, terms)?;
+            if no_serve {
+                for bake in bakes {
+                    (bake.run)()?;
+                }
+            } else {
+                // The other modes bake while the server serves the wavelet mode: the page is up
+                // sooner, and each mode joins the scene when its bake is done.
+                let background = (!bakes.is_empty()).then(|| {
+                    Box::new(
+                        move |state: std::sync::Arc<relight_server::http::AppState>| {
+                            bake_in_background(&state, &wavelet, bakes)
+                        },
+                    ) as ServeWork
+                });
+                let args = ServeArgs {
                     scenes: cache,
                     environments: None,
                     addr,
@@ -815,10 +828,11 @@ fn main() -> Result<()> {
                     shard: None,
                     shard_members: None,
                     min_shards: None,
-                })?;
+                };
+                serve(&args, background)?;
             }
         }
-        Command::Serve { serve: args } => serve(&args)?,
+        Command::Serve { serve: args } => serve(&args, None)?,
         Command::Client { command } => client::run(command)?,
         Command::Load(args) => load_cli::run(args)?,
         Command::Bench { which } => bench::run(which)?,
@@ -1084,7 +1098,10 @@ fn render(
     )?)
 }
 
-fn serve(args: &ServeArgs) -> Result<()> {
+/// Work a server runs beside serving, once its scenes are loaded (the demo's later bakes).
+type ServeWork = Box<dyn FnOnce(std::sync::Arc<relight_server::http::AppState>) + Send>;
+
+fn serve(args: &ServeArgs, background: Option<ServeWork>) -> Result<()> {
     use relight_server::http::{self, AppState, Limits};
     let gpu = GpuContext::for_choice(args.backend, args.gpu_memory_mib << 20)
         .context("--backend gpu")?
@@ -1166,6 +1183,10 @@ fn serve(args: &ServeArgs) -> Result<()> {
         eprintln!("skipped {file}: {error}");
     }
     state.warm_families();
+    if let Some(work) = background {
+        let state = state.clone();
+        std::thread::spawn(move || work(state));
+    }
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(args.addr)
@@ -1230,7 +1251,162 @@ pub fn demo_manifest() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/demo/scene.toml")
 }
 
-fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
+/// One of the demo's bakes of another mode beside the wavelet transport.
+struct ModeBake {
+    /// The mode's name.
+    mode: &'static str,
+    /// Bakes and writes the mode's file.
+    run: Box<dyn FnOnce() -> Result<()> + Send>,
+}
+
+/// Runs `bakes` while `state` serves the demo: the scene lists them as pending, and each joins it
+/// (the scene reloaded from `wavelet` and its siblings) when done. A failed bake is reported and
+/// leaves the scene without that mode.
+fn bake_in_background(
+    state: &std::sync::Arc<relight_server::http::AppState>,
+    wavelet: &Path,
+    bakes: Vec<ModeBake>,
+) {
+    let id = wavelet
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default()
+        .to_string();
+    let mut pending: Vec<String> = bakes.iter().map(|b| b.mode.to_string()).collect();
+    state
+        .pending_modes
+        .write()
+        .unwrap()
+        .insert(id.clone(), pending.clone());
+    for bake in bakes {
+        match (bake.run)() {
+            Ok(()) => {
+                for (file, error) in state.load_scene(&id, wavelet) {
+                    eprintln!("reloading {file}: {error}");
+                }
+                if bake.mode == relight_server::render::TRIPLE {
+                    // Its BRDF families, as `serve` warms them for the scenes it starts with.
+                    state.warm_families();
+                }
+            }
+            Err(e) => eprintln!("the demo's {} bake failed: {e:#}", bake.mode),
+        }
+        pending.retain(|m| m != bake.mode);
+        let mut all = state.pending_modes.write().unwrap();
+        match pending.is_empty() {
+            true => all.remove(&id),
+            false => all.insert(id.clone(), pending.clone()),
+        };
+    }
+    println!("the demo scene has all its modes now");
+}
+
+/// Prints how long a bake took and where it went.
+fn baked(start: Instant, path: &Path) {
+    println!(
+        "baked in {:.1} s -> {}",
+        start.elapsed().as_secs_f64(),
+        path.display()
+    );
+}
+
+/// The demo's bakes of the triple, SH and in–out modes beside the wavelet transport at `path`:
+/// those whose cached files are missing or stale.
+fn demo_mode_bakes(scene: &Scene, path: &Path) -> Result<Vec<ModeBake>> {
+    let mut bakes = Vec::new();
+    let scene = std::sync::Arc::new(scene.clone());
+    // The triple-product mode's visibility (about 10 s here): `serve` pairs it with the wavelet
+    // transport, so the demo scene also renders glossy materials that follow the camera.
+    let triple_settings = BakeSettings {
+        samples_per_texel: 1,
+        truncation: TRIPLE_TRUNCATION,
+        ..BakeSettings::default()
+    };
+    let triple_path = triple_sibling(path);
+    let triple_fresh = TripleTransportFile::read(&triple_path)
+        .is_ok_and(|f| f.check_scene(&scene).is_ok() && f.meta.bake == triple_settings);
+    if !triple_fresh {
+        let scene = scene.clone();
+        bakes.push(ModeBake {
+            mode: relight_server::render::TRIPLE,
+            run: Box::new(move || {
+                let start = Instant::now();
+                println!(
+                    "baking the triple-product mode's visibility of {} vertices...",
+                    scene.mesh.positions.len()
+                );
+                run_bake_triple(&scene, &triple_settings)?.write(&triple_path)?;
+                baked(start, &triple_path);
+                Ok(())
+            }),
+        });
+    }
+    // The SH mode's transfer vectors at order 10 (about 10 s here), so that the browser compares
+    // the two bases on the same scene.
+    let sh_settings = BakeSettings {
+        samples_per_texel: 1,
+        ..BakeSettings::default()
+    };
+    let sh_path = relight_server::http::sh_sibling(path);
+    let sh_fresh = scenes::sh::ShTransportFile::read(&sh_path).is_ok_and(|f| {
+        f.check_scene(&scene).is_ok() && f.meta.bake == sh_settings && f.order == DEMO_SH_ORDER
+    });
+    if !sh_fresh {
+        let scene = scene.clone();
+        bakes.push(ModeBake {
+            mode: relight_server::render::SH,
+            run: Box::new(move || {
+                let start = Instant::now();
+                println!(
+                    "baking the SH mode's transfer of {} vertices at order {DEMO_SH_ORDER}...",
+                    scene.mesh.positions.len()
+                );
+                run_bake_sh(&scene, &ReceiverSpec::Vertices, &sh_settings, DEMO_SH_ORDER)?
+                    .write(&sh_path)?;
+                baked(start, &sh_path);
+                Ok(())
+            }),
+        });
+    }
+    // The in–out mode's factor transport (about 13 s here): the bunny as the GGX conductor of
+    // α 0.6, within 20% in 5 factors, so that the demo also shows glossy relighting whose view
+    // changes cost a few multiply-adds a vertex. Materials near it swap in at run time.
+    let mut inout_scene = Scene::load(&demo_manifest())?;
+    bake_materials(&mut inout_scene, &[DEMO_INOUT_MATERIAL.to_string()])?;
+    let inout = inout_settings(&inout_scene, 16, DEMO_INOUT_ERROR, "auto", 8)?;
+    let inout_bake = BakeSettings {
+        samples_per_texel: 1,
+        truncation: INOUT_TRUNCATION,
+        ..BakeSettings::default()
+    };
+    let inout_path = relight_server::http::inout_sibling(path);
+    let inout_fresh = scenes::inout::InOutTransportFile::read(&inout_path).is_ok_and(|f| {
+        f.check_scene(&inout_scene).is_ok()
+            && f.meta.bake == inout_bake
+            && f.bound == DEMO_INOUT_ERROR
+            && f.meta.materials == inout_scene.manifest.materials
+    });
+    if !inout_fresh {
+        bakes.push(ModeBake {
+            mode: relight_server::render::INOUT,
+            run: Box::new(move || {
+                let start = Instant::now();
+                println!(
+                    "baking the in–out mode's factors of {} vertices ({DEMO_INOUT_MATERIAL})...",
+                    inout_scene.mesh.positions.len()
+                );
+                run_bake_inout(&inout_scene, &inout_bake, &inout)?.write(&inout_path)?;
+                baked(start, &inout_path);
+                Ok(())
+            }),
+        });
+    }
+    Ok(bakes)
+}
+
+/// The demo's wavelet bake (cached in `cache`) and stills (into `out`); returns the wavelet file's
+/// path and the other modes' bakes still to run.
+fn demo(cache: &Path, out: &Path, terms: usize) -> Result<(PathBuf, Vec<ModeBake>)> {
     let scene = Scene::load(&demo_manifest())?;
     // Vertex receivers refined where shadows fall, to twice the scene's vertices, one ray per
     // texel: the frame from the reference camera is within 1.5 times the pixel mode's error of
@@ -1275,84 +1451,7 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             f
         }
     };
-    // The triple-product mode's visibility, beside it (about 9 s here): `serve` pairs the two, so
-    // the demo scene also renders glossy materials that follow the camera.
-    let triple_settings = BakeSettings {
-        samples_per_texel: 1,
-        truncation: TRIPLE_TRUNCATION,
-        ..BakeSettings::default()
-    };
-    let triple_path = triple_sibling(&path);
-    let triple_fresh = TripleTransportFile::read(&triple_path)
-        .is_ok_and(|f| f.check_scene(&scene).is_ok() && f.meta.bake == triple_settings);
-    if !triple_fresh {
-        let start = Instant::now();
-        println!(
-            "baking the triple-product mode's visibility of {} vertices...",
-            scene.mesh.positions.len()
-        );
-        run_bake_triple(&scene, &triple_settings)?.write(&triple_path)?;
-        println!(
-            "baked in {:.1} s -> {}",
-            start.elapsed().as_secs_f64(),
-            triple_path.display()
-        );
-    }
-    // The SH mode's transfer vectors at order 10, beside them (about 10 s here), so that the
-    // browser compares the two bases on the same scene.
-    let sh_settings = BakeSettings {
-        samples_per_texel: 1,
-        ..BakeSettings::default()
-    };
-    let sh_path = relight_server::http::sh_sibling(&path);
-    let sh_fresh = scenes::sh::ShTransportFile::read(&sh_path).is_ok_and(|f| {
-        f.check_scene(&scene).is_ok() && f.meta.bake == sh_settings && f.order == DEMO_SH_ORDER
-    });
-    if !sh_fresh {
-        let start = Instant::now();
-        println!(
-            "baking the SH mode's transfer of {} vertices at order {DEMO_SH_ORDER}...",
-            scene.mesh.positions.len()
-        );
-        run_bake_sh(&scene, &ReceiverSpec::Vertices, &sh_settings, DEMO_SH_ORDER)?
-            .write(&sh_path)?;
-        println!(
-            "baked in {:.1} s -> {}",
-            start.elapsed().as_secs_f64(),
-            sh_path.display()
-        );
-    }
-    // The in–out mode's factor transport, beside them (about 12 s here): the bunny as the GGX
-    // conductor of α 0.6, within 20% in 5 factors, so that the demo also shows glossy relighting
-    // whose view changes cost a few multiply-adds a vertex. Materials near it swap in at run time.
-    let mut inout_scene = Scene::load(&demo_manifest())?;
-    bake_materials(&mut inout_scene, &[DEMO_INOUT_MATERIAL.to_string()])?;
-    let inout = inout_settings(&inout_scene, 16, DEMO_INOUT_ERROR, "auto", 8)?;
-    let inout_bake = BakeSettings {
-        samples_per_texel: 1,
-        truncation: INOUT_TRUNCATION,
-        ..BakeSettings::default()
-    };
-    let inout_path = relight_server::http::inout_sibling(&path);
-    let inout_fresh = scenes::inout::InOutTransportFile::read(&inout_path).is_ok_and(|f| {
-        f.check_scene(&inout_scene).is_ok()
-            && f.meta.bake == inout_bake
-            && f.bound == DEMO_INOUT_ERROR
-            && f.meta.materials == inout_scene.manifest.materials
-    });
-    if !inout_fresh {
-        let start = Instant::now();
-        println!(
-            "baking the in–out mode's factors of {} vertices ({DEMO_INOUT_MATERIAL})...",
-            inout_scene.mesh.positions.len()
-        );
-        run_bake_inout(&inout_scene, &inout_bake, &inout)?.write(&inout_path)?;
-        println!(
-            "baked in {:.1} s -> {}",
-            start.elapsed().as_secs_f64(),
-            inout_path.display()
-        );
-    }
+    let bakes = demo_mode_bakes(&scene, &path)?;
     std::fs::create_dir_all(out)?;
     // The demo's stills come from the CPU path; the server it starts next picks its own backend.
     let file = LoadedScene::cpu(file);
@@ -1391,5 +1490,5 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<()> {
             );
         }
     }
-    Ok(())
+    Ok((path, bakes))
 }

@@ -1229,3 +1229,50 @@ async fn family_warm_up_is_counted_in_the_metrics() {
     }
     s.stop().await;
 }
+
+/// A scene served while its other modes bake (the demo's first run): its info lists the modes
+/// pending, and reloading it from its directory once a mode's sibling file is written adds the
+/// mode for new sessions and requests, while a session opened before keeps the scene it opened.
+#[tokio::test]
+async fn modes_baked_while_serving_join_the_scene() {
+    let dir = std::env::temp_dir().join(format!("relight-pending-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let wavelet = dir.join("plane.rlt");
+    common::plane_transport().write(&wavelet).unwrap();
+    let state = AppState::new(common::bundled_environments(), limits());
+    assert!(state.load_dir(&dir).unwrap().is_empty());
+    state
+        .pending_modes
+        .write()
+        .unwrap()
+        .insert("plane".into(), vec!["inout".into()]);
+    let s = start_with(state).await;
+    let info: Value = s.get("/v1/scenes/plane").await.json().await.unwrap();
+    assert_eq!(info["modes"], serde_json::json!(["wavelet"]));
+    assert_eq!(info["pending_modes"], serde_json::json!(["inout"]));
+    let before = s.state.scenes.read().unwrap()["plane"].clone();
+    let request = serde_json::json!({
+        "mode": "inout",
+        "lighting": {"kind": "environment", "name": "sunset", "terms": 100},
+    });
+    let r = s.post("/v1/scenes/plane/render", request.to_string()).await;
+    assert_eq!(error(r).await, (422, "mode_not_baked".into()));
+    // The bake lands: its file beside the wavelet one, the scene reloaded, the mode no longer
+    // pending.
+    common::plane_inout_transport()
+        .write(&relight_server::http::inout_sibling(&wavelet))
+        .unwrap();
+    assert!(s.state.load_scene("plane", &wavelet).is_empty());
+    s.state.pending_modes.write().unwrap().remove("plane");
+    let info: Value = s.get("/v1/scenes/plane").await.json().await.unwrap();
+    assert_eq!(info["modes"], serde_json::json!(["wavelet", "inout"]));
+    assert_eq!(info["pending_modes"], serde_json::json!([]));
+    let r = s.post("/v1/scenes/plane/render", request.to_string()).await;
+    assert_eq!(r.status(), 200);
+    assert!(
+        before.inout.is_none(),
+        "the scene opened before is unchanged"
+    );
+    s.stop().await;
+    std::fs::remove_dir_all(&dir).unwrap();
+}

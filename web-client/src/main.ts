@@ -486,7 +486,45 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   state.session = session;
   (window as unknown as { relight: unknown }).relight = { state, session };
   writeHash();
+  watchPendingModes(scene);
 }
+
+/// While some of the scene's modes are still baking (the demo's first run), polls the scene; when
+/// one joins, reopens the scene where the view and lighting are (a session keeps the scene it
+/// opened, so the new modes need a new one).
+let pendingPoll: number | undefined;
+function watchPendingModes(scene: SceneInfo): void {
+  window.clearTimeout(pendingPoll);
+  if ((scene.pending_modes ?? []).length === 0) {
+    return;
+  }
+  pendingPoll = window.setTimeout(async () => {
+    if (state.scene?.id !== scene.id) {
+      return;
+    }
+    try {
+      const now = await fetchJson<SceneInfo>(`/v1/scenes/${encodeURIComponent(scene.id)}`);
+      if (state.scene?.id !== scene.id) {
+        return;
+      }
+      if (now.modes.join() !== scene.modes.join()) {
+        writeHash();
+        await openScene(scene.id, readHash());
+      } else {
+        if ((now.pending_modes ?? []).join() !== (scene.pending_modes ?? []).join()) {
+          state.scene = now;
+          renderMaterials(now);
+        }
+        watchPendingModes(now);
+      }
+    } catch {
+      watchPendingModes(scene);
+    }
+  }, PENDING_POLL_MS);
+}
+
+/// How often a scene whose modes are baking is polled.
+const PENDING_POLL_MS = 3000;
 
 /// The modes that take material overrides at run time, in the order the panel prefers them.
 const MATERIAL_MODES = ["triple", "inout"];
@@ -497,8 +535,10 @@ function renderMaterials(scene: SceneInfo): void {
   const families = Object.entries(scene.material_families);
   const note = document.createElement("p");
   const swapping = scene.modes.filter((m) => MATERIAL_MODES.includes(m));
+  const pending = scene.pending_modes ?? [];
   note.textContent =
     `Modes: ${scene.modes.join(", ")}. ` +
+    (pending.length > 0 ? `Baking ${pending.join(", ")}: they join when done. ` : "") +
     (families.length > 0
       ? (swapping.includes("triple") ? "The triple mode swaps any material without a rebake" : "") +
         (swapping.includes("inout") ? `${swapping.includes("triple") ? "; the" : "The"} in–out mode, those its baked factors represent` : "") +

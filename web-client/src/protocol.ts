@@ -39,6 +39,8 @@ export interface SceneInfo {
   receivers: number;
   basis_resolution: number;
   modes: string[];
+  /// Modes being baked while the scene is served (the demo's first run); they join `modes` when done.
+  pending_modes?: string[];
   material_families: Record<string, MaterialFamilyInfo>;
   materials: Record<string, unknown>;
   cameras: Record<string, Camera>;

@@ -181,6 +181,8 @@ pub struct AppState {
     /// The browser client's built files (`web-client/dist`), served at `/`; `None` serves only the
     /// API.
     pub web_dir: Option<std::path::PathBuf>,
+    /// Per scene id, the modes being baked while it is served (see `SceneInfo::pending_modes`).
+    pub pending_modes: RwLock<BTreeMap<String, Vec<String>>>,
     /// Becomes `true` when the server starts shutting down.
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
 }
@@ -203,6 +205,7 @@ impl AppState {
             shard: None,
             other_shards: RwLock::default(),
             web_dir: None,
+            pending_modes: RwLock::default(),
             shutdown: tokio::sync::watch::Sender::new(false),
         }
     }
@@ -279,23 +282,32 @@ impl AppState {
                 }
                 continue;
             }
-            match TransportFile::read(&p) {
-                Ok(f) => {
-                    tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
-                    let (modes, unreadable) = read_mode_files(&p);
-                    failed.extend(unreadable);
-                    if let Err(e) = self.insert_scene(&id, f, modes) {
-                        tracing::error!(scene = %id, error = %e, "a mode's transport refused");
-                        failed.push((p.display().to_string(), e));
-                    }
-                }
-                Err(e) => {
-                    tracing::error!(file = %p.display(), error = %e, "skipping unreadable transport file");
-                    failed.push((p.display().to_string(), e.to_string()));
-                }
-            }
+            failed.extend(self.load_scene(&id, &p));
         }
         Ok(failed)
+    }
+
+    /// Loads (or reloads) scene `id` from its wavelet-mode file `path` and the sibling files of its
+    /// other modes, as [`Self::load_dir`] does for each; returns the `(file, error)` pairs that
+    /// failed. Sessions open on the scene keep what they opened; new ones see the reloaded scene.
+    pub fn load_scene(&self, id: &str, path: &Path) -> Vec<(String, String)> {
+        let mut failed = Vec::new();
+        match TransportFile::read(path) {
+            Ok(f) => {
+                tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
+                let (modes, unreadable) = read_mode_files(path);
+                failed.extend(unreadable);
+                if let Err(e) = self.insert_scene(id, f, modes) {
+                    tracing::error!(scene = %id, error = %e, "a mode's transport refused");
+                    failed.push((path.display().to_string(), e));
+                }
+            }
+            Err(e) => {
+                tracing::error!(file = %path.display(), error = %e, "skipping unreadable transport file");
+                failed.push((path.display().to_string(), e.to_string()));
+            }
+        }
+        failed
     }
 
     /// Adds (or replaces) scene `id`, on the GPU when the server has one and the scene fits, with
@@ -399,6 +411,7 @@ impl AppState {
             receivers: meta.receivers,
             basis_resolution: meta.resolution,
             modes,
+            pending_modes: Vec::new(),
             material_families: if swaps {
                 Self::family_infos()
             } else {
@@ -453,6 +466,13 @@ impl AppState {
             receivers: f.meta.receivers,
             basis_resolution: f.meta.resolution,
             modes: scene.modes(),
+            pending_modes: self
+                .pending_modes
+                .read()
+                .unwrap()
+                .get(id)
+                .cloned()
+                .unwrap_or_default(),
             material_families: match scene.triple.is_some() || scene.inout.is_some() {
                 false => Default::default(),
                 true => Self::family_infos(),
