@@ -318,7 +318,7 @@ fn frame_times(
         gpu.map_or("none".to_string(), |g| g.adapter().name.clone())
     );
     println!();
-    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only. The GPU columns are the evaluation on the device, wall time from the call to the results (timestamps where the device has them), best of 4 or 8.");
+    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only. The GPU columns are the evaluation on the device, wall time from the call to its completion (uploads, dispatches and the wait), best of 4 or 8.");
     println!();
     println!("| vertices | K | transport | B/vertex | lighting: evaluate ms | view: evaluate ms | lighting: frame ms | view: frame ms | view: rasterize + encode ms | GPU lighting: evaluate ms | GPU view: evaluate ms |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|");

@@ -174,13 +174,16 @@ impl ViewFactors {
     /// far as the factors need; the same arithmetic as [`FactorTables::outgoing`] (tested).
     #[inline]
     pub fn reflect(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
-        if d.z <= 0.0 || self.order.is_empty() {
+        self.reflect_at(&ViewPoint::of(d), light)
+    }
+
+    /// [`Self::reflect`] at a direction's [`ViewPoint`].
+    #[inline]
+    pub fn reflect_at(&self, p: &ViewPoint, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
+        if !p.above || self.order.is_empty() {
             return [0.0; 3];
         }
-        let (i, t) = radial_position(d.z);
-        let mut step = [(0f32, 0f32); 2];
-        fill_azimuths(d, &mut step);
-        let (c1, s1) = step[1];
+        let (i, t, c1, s1) = (p.cell, p.weight, p.cos, p.sin);
         let (mut c, mut s) = (1f32, 0f32);
         let mut frequency = 0;
         let row = self.order.len() * 3;
@@ -205,6 +208,44 @@ impl ViewFactors {
     }
 }
 
+/// Where a unit local direction falls in the outgoing factors' tables: its radial cell and the
+/// next cell's weight ([`radial_position`]), and `cos φ`, `sin φ` ([`fill_azimuths`]' first
+/// step). The part of the view step that does not depend on the material.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ViewPoint {
+    /// Whether the direction is above the horizon (`z > 0`); below it, the radiance is zero.
+    pub above: bool,
+    /// The radial cell.
+    pub cell: usize,
+    /// The next cell's weight.
+    pub weight: f32,
+    /// `cos φ` (1 at the pole).
+    pub cos: f32,
+    /// `sin φ` (0 at the pole).
+    pub sin: f32,
+}
+
+impl ViewPoint {
+    /// Of a unit local direction `d`.
+    #[inline]
+    pub fn of(d: Vec3) -> Self {
+        let (cell, weight) = radial_position(d.z);
+        let mut step = [(0f32, 0f32); 2];
+        fill_azimuths(d, &mut step);
+        Self {
+            above: d.z > 0.0,
+            cell,
+            weight,
+            cos: step[1].0,
+            sin: step[1].1,
+        }
+    }
+}
+
+/// Vertices whose view points [`exit`] makes together before their factor sums: independent
+/// square roots and divisions, which overlap, instead of one vertex's chain at a time.
+const VIEW_BATCH: usize = 16;
+
 /// Each vertex's radiance towards `eye` (RGB): `Σ_k h_k(ω_o) ⊙ C_k(v)` with `ω_o` in the
 /// vertex's local frame, `outgoing[material]` its material's outgoing factors (the first `K_m`
 /// of the `k` factor planes of `light`, which [`factor_light`] made).
@@ -222,14 +263,23 @@ pub fn exit(
     out.par_chunks_mut(CHUNK)
         .enumerate()
         .for_each(|(chunk, out)| {
-            let first = chunk * CHUNK;
-            for (i, o) in out.iter_mut().enumerate() {
-                let v = first + i;
-                let [t, b, nrm] = frames.frames[v];
-                let d = eye - frames.positions[v];
-                let local = Vec3::new(d.dot(t), d.dot(b), d.dot(nrm)) * d.length_recip();
-                let factors = &outgoing[vertex_material[v] as usize];
-                *o = factors.reflect(local, |f| light[f * n + v]);
+            let mut points = [ViewPoint::default(); VIEW_BATCH];
+            for (batch, out) in out.chunks_mut(VIEW_BATCH).enumerate() {
+                let first = chunk * CHUNK + batch * VIEW_BATCH;
+                let vertices = first..first + out.len();
+                for ((p, pos), &[t, b, nrm]) in points
+                    .iter_mut()
+                    .zip(&frames.positions[vertices.clone()])
+                    .zip(&frames.frames[vertices.clone()])
+                {
+                    let d = eye - *pos;
+                    *p =
+                        ViewPoint::of(Vec3::new(d.dot(t), d.dot(b), d.dot(nrm)) * d.length_recip());
+                }
+                for ((o, p), v) in out.iter_mut().zip(&points).zip(vertices) {
+                    let factors = &outgoing[vertex_material[v] as usize];
+                    *o = factors.reflect_at(p, |f| light[f * n + v]);
+                }
             }
         });
     out
