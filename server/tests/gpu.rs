@@ -68,6 +68,56 @@ fn max_relative_to_receiver(a: &[[f32; 3]], b: &[[f32; 3]], floor: f32) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// One frame of `scene` in `mode` through the whole pipeline (`render_encoded`) as a linear EXR
+/// over black, decoded, and its timings.
+fn exr_frame(
+    state: &relight_server::http::AppState,
+    scene: &relight_server::render::LoadedScene,
+    mode: &str,
+    material: Option<&serde_json::Value>,
+    lighting: &protocol::api::LightingSpec,
+    view: Option<&protocol::api::ViewSpec>,
+) -> (Frame, relight_server::render::Timings) {
+    static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let output = OutputSpec {
+        format: ImageFormat::Exr,
+        background: Background::Black,
+        ..OutputSpec::default()
+    };
+    let mode = scene
+        .frame_mode(Some(mode), material, &state.families, None)
+        .unwrap();
+    let encoded = relight_server::render::render_encoded(
+        scene,
+        &mode,
+        lighting,
+        view,
+        &output,
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    let path = std::env::temp_dir().join(format!(
+        "relight-gpu-frame-{}-{}.exr",
+        std::process::id(),
+        FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    std::fs::write(&path, &encoded.bytes).unwrap();
+    let frame = relight_server::encode::read_exr(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    (frame, encoded.timings)
+}
+
+/// A server state on `ctx`.
+fn gpu_state(ctx: Arc<GpuContext>) -> relight_server::http::AppState {
+    let mut state = relight_server::http::AppState::new(
+        common::bundled_environments(),
+        relight_server::http::Limits::default(),
+    );
+    state.gpu = Some(ctx);
+    state
+}
+
 fn random_lighting(columns: usize, resolution: u32, terms: usize, seed: u64) -> SparseLighting {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let mut idx: Vec<u32> = (0..columns as u32).collect();
@@ -1034,11 +1084,9 @@ fn triple_frame_on_the_gpu_like_the_cpu(
     wavelet: TransportFile,
     triple: scenes::triple::TripleTransportFile,
 ) {
-    use relight_server::http::{AppState, Limits};
-    use relight_server::render::{render_encoded, LoadedScene};
+    use relight_server::render::LoadedScene;
     let Some(ctx) = device(BUDGET) else { return };
-    let mut state = AppState::new(common::bundled_environments(), Limits::default());
-    state.gpu = Some(Arc::new(ctx));
+    let state = gpu_state(Arc::new(ctx));
     let scene = state
         .insert_scene("plane", wavelet, ModeFiles::triple(triple.clone()))
         .unwrap();
@@ -1051,38 +1099,12 @@ fn triple_frame_on_the_gpu_like_the_cpu(
         serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
     )
     .unwrap();
-    let output = OutputSpec {
-        format: ImageFormat::Exr,
-        background: Background::Black,
-        ..OutputSpec::default()
-    };
-    let frame = |scene: &LoadedScene| {
-        let mode = scene
-            .frame_mode(Some("triple"), Some(&material), &state.families, None)
-            .unwrap();
-        render_encoded(
-            scene,
-            &mode,
-            &lighting,
-            None,
-            &output,
-            &state.environments,
-            &state.limits.frame(),
-        )
-        .unwrap()
-    };
-    let (gpu, cpu) = (frame(&scene), frame(&cpu_scene));
-    assert!(gpu.timings.gpu, "{:?}", gpu.timings.gpu_fallback);
-    assert!(!cpu.timings.gpu);
-    assert!(gpu.timings.gpu_coefficients_uploaded > 0);
-    let dir = std::env::temp_dir().join(format!("relight-gpu-triple-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let read = |name: &str, bytes: &[u8]| {
-        let path = dir.join(name);
-        std::fs::write(&path, bytes).unwrap();
-        relight_server::encode::read_exr(&path).unwrap()
-    };
-    let (g, c) = (read("gpu.exr", &gpu.bytes), read("cpu.exr", &cpu.bytes));
+    let frame =
+        |scene: &LoadedScene| exr_frame(&state, scene, "triple", Some(&material), &lighting, None);
+    let ((g, gpu), (c, cpu)) = (frame(&scene), frame(&cpu_scene));
+    assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
+    assert!(!cpu.gpu);
+    assert!(gpu.gpu_coefficients_uploaded > 0);
     // The tolerance of `gpu_rasterized_images_match_the_cpu_rasterizer`, for the same reason: the
     // radiance agrees within 1e-4 (above), the rasterizers snap edges in their own arithmetic.
     let l2 = relative_l2(&g.rgb, &c.rgb);
@@ -1100,7 +1122,6 @@ fn triple_frame_on_the_gpu_like_the_cpu(
         l2 < 0.01 && close > 0.99,
         "relative L2 {l2}, {close} of pixels close"
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The SH mode's kernel against the CPU evaluator: vertex receivers with bounced colour and pixel
@@ -1108,8 +1129,7 @@ fn triple_frame_on_the_gpu_like_the_cpu(
 /// each receiver's radiance; and a pixel frame through the whole pipeline, GPU against CPU.
 #[test]
 fn sh_kernel_matches_the_cpu() {
-    use relight_server::http::{AppState, Limits};
-    use relight_server::render::{render_encoded, LoadedScene};
+    use relight_server::render::LoadedScene;
     use relight_server::sh::gpu::GpuSh;
     let Some(mut ctx) = device(BUDGET) else {
         return;
@@ -1163,8 +1183,7 @@ fn sh_kernel_matches_the_cpu() {
         assert!(gpu_scene.sh_radiance(&gpu_sh, &other).is_err());
 
         if let ReceiverSpec::Pixels(_) = spec {
-            let mut state = AppState::new(common::bundled_environments(), Limits::default());
-            state.gpu = Some(ctx.clone());
+            let state = gpu_state(ctx.clone());
             let on_gpu = state
                 .insert_scene(
                     "pixels",
@@ -1182,41 +1201,13 @@ fn sh_kernel_matches_the_cpu() {
                 serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
             )
             .unwrap();
-            let output = OutputSpec {
-                format: ImageFormat::Exr,
-                background: Background::Black,
-                ..OutputSpec::default()
-            };
-            let frame = |scene: &LoadedScene| {
-                let mode = scene
-                    .frame_mode(Some("sh"), None, &state.families, None)
-                    .unwrap();
-                render_encoded(
-                    scene,
-                    &mode,
-                    &spec,
-                    None,
-                    &output,
-                    &state.environments,
-                    &state.limits.frame(),
-                )
-                .unwrap()
-            };
-            let (g, c) = (frame(&on_gpu), frame(&on_cpu));
-            assert!(g.timings.gpu, "{:?}", g.timings.gpu_fallback);
-            assert!(!c.timings.gpu);
-            let dir = std::env::temp_dir().join(format!("relight-gpu-sh-{}", std::process::id()));
-            std::fs::create_dir_all(&dir).unwrap();
-            let read = |name: &str, bytes: &[u8]| {
-                let path = dir.join(name);
-                std::fs::write(&path, bytes).unwrap();
-                relight_server::encode::read_exr(&path).unwrap()
-            };
-            let (g, c) = (read("gpu.exr", &g.bytes), read("cpu.exr", &c.bytes));
+            let frame = |scene: &LoadedScene| exr_frame(&state, scene, "sh", None, &spec, None);
+            let ((g, gpu), (c, cpu)) = (frame(&on_gpu), frame(&on_cpu));
+            assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
+            assert!(!cpu.gpu);
             assert_eq!((g.width, g.height), (c.width, c.height));
             let worst = max_relative(&g.rgb, &c.rgb, 1e-3);
             assert!(worst < 1e-4, "pixel frame: {worst}");
-            std::fs::remove_dir_all(dir).unwrap();
         }
     }
 }
@@ -1387,8 +1378,7 @@ fn inout_kernels_match_the_cpu() {
 /// about 1.5e-5 here; held under 1e-3).
 #[test]
 fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
-    use relight_server::http::{AppState, Limits};
-    use relight_server::render::{render_encoded, LoadedScene};
+    use relight_server::render::LoadedScene;
     let Some(ctx) = device(BUDGET) else { return };
     let scene = glossy_plane_scene();
     let settings = BakeSettings {
@@ -1410,8 +1400,7 @@ fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
         &ProgressBar::hidden(),
     )
     .unwrap();
-    let mut state = AppState::new(common::bundled_environments(), Limits::default());
-    state.gpu = Some(Arc::new(ctx));
+    let state = gpu_state(Arc::new(ctx));
     let on_gpu = state
         .insert_scene(
             "plane",
@@ -1429,13 +1418,6 @@ fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
         serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
     )
     .unwrap();
-    let output = OutputSpec {
-        format: ImageFormat::Exr,
-        background: Background::Black,
-        ..OutputSpec::default()
-    };
-    let dir = std::env::temp_dir().join(format!("relight-gpu-inout-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
     for (k, origin) in [[0.0, 2.0, 2.0], [1.5, 1.2, -1.8]].into_iter().enumerate() {
         let view: protocol::api::ViewSpec = serde_json::from_value(serde_json::json!({
             "kind": "camera",
@@ -1443,37 +1425,17 @@ fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
                        "fov_x_deg": 60.0, "width": 96, "height": 72}
         }))
         .unwrap();
-        let frame = |scene: &LoadedScene| {
-            let mode = scene
-                .frame_mode(Some("inout"), None, &state.families, None)
-                .unwrap();
-            render_encoded(
-                scene,
-                &mode,
-                &lighting,
-                Some(&view),
-                &output,
-                &state.environments,
-                &state.limits.frame(),
-            )
-            .unwrap()
-        };
-        let (g, c) = (frame(&on_gpu), frame(&on_cpu));
-        assert!(g.timings.gpu, "{:?}", g.timings.gpu_fallback);
-        assert!(!c.timings.gpu);
+        let frame =
+            |scene: &LoadedScene| exr_frame(&state, scene, "inout", None, &lighting, Some(&view));
+        let ((g, gpu), (c, cpu)) = (frame(&on_gpu), frame(&on_cpu));
+        assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
+        assert!(!cpu.gpu);
         // The first frame uploads the lighting; the view change reuses the device's factor light.
-        assert_eq!(g.timings.gpu_coefficients_uploaded > 0, k == 0);
-        let read = |name: &str, bytes: &[u8]| {
-            let path = dir.join(name);
-            std::fs::write(&path, bytes).unwrap();
-            relight_server::encode::read_exr(&path).unwrap()
-        };
-        let (g, c) = (read("gpu.exr", &g.bytes), read("cpu.exr", &c.bytes));
+        assert_eq!(gpu.gpu_coefficients_uploaded > 0, k == 0);
         let peak = c.rgb.iter().flatten().fold(0f32, |m, v| m.max(*v));
         assert!(peak > 0.0);
         let l2 = relative_l2(&g.rgb, &c.rgb);
         eprintln!("in–out frame {k}: relative L2 {l2:.2e}");
         assert!(l2 < 1e-3, "frame {k}: relative L2 {l2}");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -482,6 +482,18 @@ impl GpuContext {
         *l = (*l).min(bytes);
     }
 
+    /// The largest buffer a kernel may bind whole (the smaller of the storage-binding and buffer
+    /// limits), or why the device is unusable: what a mode's upload checks first.
+    pub(crate) fn largest_binding(&self) -> Result<u64, GpuError> {
+        if let Some(reason) = self.lost() {
+            return Err(GpuError::DeviceLost(reason));
+        }
+        let limits = &self.limits;
+        Ok(limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size))
+    }
+
     /// The adapter.
     pub fn adapter(&self) -> &AdapterSummary {
         &self.summary

@@ -178,13 +178,8 @@ impl GpuInOut {
     /// Uploads `file`'s factor transport, mesh and vertex frames, if they fit the device's budget
     /// and limits.
     pub fn upload(ctx: &Arc<GpuContext>, file: &InOutTransportFile) -> Result<Self, GpuError> {
-        if let Some(reason) = ctx.lost() {
-            return Err(GpuError::DeviceLost(reason));
-        }
+        let binding = ctx.largest_binding()?;
         let limits = &ctx.limits;
-        let binding = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
         let matrix = file.transport.matrix();
         if matrix.channels() != 1 {
             return Err(GpuError::Failed(format!(

@@ -70,13 +70,7 @@ pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::B
 impl GpuSh {
     /// Uploads `file`'s transfer and tints, if they fit the device's budget and limits.
     pub fn upload(ctx: &Arc<GpuContext>, file: &ShTransportFile) -> Result<Self, GpuError> {
-        if let Some(reason) = ctx.lost() {
-            return Err(GpuError::DeviceLost(reason));
-        }
-        let limits = &ctx.limits;
-        let binding = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
+        let binding = ctx.largest_binding()?;
         let t = &file.transfer;
         let n = t.receivers as usize;
         let terms = t.terms();

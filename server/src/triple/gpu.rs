@@ -172,9 +172,7 @@ impl GpuTriple {
         positions: &[[f32; 3]],
         triangles: &[[u32; 3]],
     ) -> Result<Self, GpuError> {
-        if let Some(reason) = ctx.lost() {
-            return Err(GpuError::DeviceLost(reason));
-        }
+        let binding = ctx.largest_binding()?;
         if positions.len() != visibility.vertices() {
             return Err(GpuError::Failed(format!(
                 "{} positions for {} visibility rows",
@@ -182,10 +180,6 @@ impl GpuTriple {
                 visibility.vertices()
             )));
         }
-        let limits = &ctx.limits;
-        let binding = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
         let vertices = visibility.vertices();
         let texels = visibility.layout.texel_count() as u64;
         let slot_bytes = texels * 16;
