@@ -166,7 +166,7 @@ describe("the browser client", () => {
 
   test("a glossy material swapped in renders in the triple mode", async () => {
     const page = await open();
-    expect(await page.locator("#mode option").allTextContents()).toEqual(["wavelet", "triple"]);
+    expect(await page.locator("#mode option").allTextContents()).toEqual(["wavelet", "triple", "inout"]);
     const diffuse = await pixels(page);
     const n = await shown(page);
     const clay = page.locator("#materials label", { hasText: "clay" });
@@ -177,6 +177,33 @@ describe("the browser client", () => {
     expect(await page.textContent("#error")).toBe("");
     expect(difference(diffuse, await pixels(page))).toBeGreaterThan(2);
     await page.screenshot({ path: join(artifacts, "glossy.png") });
+    await page.close();
+  }, 120_000);
+
+  test("a material swapped in the in–out mode stays there, and one its factors cannot represent is refused", async () => {
+    const page = await open();
+    await page.selectOption("#mode", "inout");
+    await nextFrame(page, await shown(page));
+    const baked = await pixels(page);
+    const clay = page.locator("#materials label", { hasText: "clay" });
+    await clay.locator("select").selectOption("ggx");
+    // α 0.05, the grid's first member: far from the baked α 0.6.
+    await page.waitForFunction(() => (document.getElementById("error-material")!.textContent ?? "").length > 0);
+    expect(await page.textContent("#error-material")).toMatch(/^material_not_representable: .*\(set_material #\d+\)$/);
+    expect(await page.inputValue("#mode")).toBe("inout");
+    // α 0.8, near the baked lobe: projected onto its factors within the bound, and rendered.
+    const n = await shown(page);
+    const grid = [0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0];
+    await clay.locator("input[type=range]").evaluate((input, i) => {
+      (input as HTMLInputElement).value = String(i);
+      input.dispatchEvent(new Event("input"));
+    }, grid.indexOf(0.8));
+    await nextFrame(page, n);
+    expect(await clay.locator("output").textContent()).toBe("alpha 0.8");
+    expect(await page.inputValue("#mode")).toBe("inout");
+    expect(await page.textContent("#error")).toBe("");
+    expect(difference(baked, await pixels(page))).toBeGreaterThan(0.5);
+    await page.screenshot({ path: join(artifacts, "inout.png") });
     await page.close();
   }, 120_000);
 

@@ -21,8 +21,9 @@ function relightBinary(): string {
   return bin;
 }
 
-/// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds), for the wavelet and the
-/// triple-product modes, and serves it with the built client on an ephemeral loopback port.
+/// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds), for the wavelet, the
+/// triple-product and the in–out modes, and serves it with the built client on an ephemeral
+/// loopback port.
 export async function startServer(): Promise<RunningServer> {
   const bin = relightBinary();
   const dir = mkdtempSync(join(tmpdir(), "relight-e2e-"));
@@ -43,6 +44,18 @@ export async function startServer(): Promise<RunningServer> {
     "--resolution", "16",
     "--samples", "1",
     "--out", join(dir, "demo.triple.rlt"),
+  ], { stdio: ["ignore", "ignore", "inherit"] });
+  // Its in–out sibling: the bunny as the demo bakes it (GGX α 0.6 within 20%).
+  execFileSync(bin, [
+    "bake",
+    "--scene", join(root, "scenes/demo/scene.toml"),
+    "--receivers", "vertices",
+    "--mode", "inout",
+    "--material", "clay=ggx:0.6",
+    "--factor-error", "0.2",
+    "--resolution", "16",
+    "--samples", "1",
+    "--out", join(dir, "demo.inout.rlt"),
   ], { stdio: ["ignore", "ignore", "inherit"] });
   const child: ChildProcess = spawn(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], {
     stdio: ["ignore", "pipe", "inherit"],
