@@ -122,8 +122,9 @@ describe("the browser client", () => {
 
   test("a light painted on the panorama brightens the frame", async () => {
     const page = await open();
+    const count = await shown(page);
     await page.selectOption("#environment", "");
-    await nextFrame(page, await shown(page));
+    await nextFrame(page, count);
     const dark = await pixels(page);
     const n = await shown(page);
     // Straight above the scene (v near 0): shift-click on the panorama's top row.
@@ -182,8 +183,10 @@ describe("the browser client", () => {
 
   test("a material swapped in the in–out mode stays there, and one its factors cannot represent is refused", async () => {
     const page = await open();
+    // The count before the change: its frame may arrive before the next read of it.
+    const before = await shown(page);
     await page.selectOption("#mode", "inout");
-    await nextFrame(page, await shown(page));
+    await nextFrame(page, before);
     const baked = await pixels(page);
     const clay = page.locator("#materials label", { hasText: "clay" });
     await clay.locator("select").selectOption("ggx");
@@ -210,8 +213,9 @@ describe("the browser client", () => {
   test("a refused control message shows its error next to its panel", async () => {
     const page = await open();
     // In the triple mode, a GGX α off the family's grid (the panel offers only grid members).
+    const before = await shown(page);
     await page.selectOption("#mode", "triple");
-    await nextFrame(page, await shown(page));
+    await nextFrame(page, before);
     await page.evaluate(() =>
       (window as unknown as { relight: { session: { setMaterial(m: unknown): void } } }).relight.session.setMaterial({ clay: { type: "rough_conductor", alpha: 0.33 } }),
     );

@@ -27,36 +27,24 @@ function relightBinary(): string {
 export async function startServer(): Promise<RunningServer> {
   const bin = relightBinary();
   const dir = mkdtempSync(join(tmpdir(), "relight-e2e-"));
-  execFileSync(bin, [
-    "bake",
-    "--scene", join(root, "scenes/demo/scene.toml"),
-    "--receivers", "vertices",
-    "--resolution", "16",
-    "--samples", "1",
-    "--out", join(dir, "demo.rlt"),
-  ], { stdio: ["ignore", "ignore", "inherit"] });
-  // Its triple-product sibling: the same scene with swappable glossy materials.
-  execFileSync(bin, [
-    "bake",
-    "--scene", join(root, "scenes/demo/scene.toml"),
-    "--receivers", "vertices",
-    "--mode", "triple",
-    "--resolution", "16",
-    "--samples", "1",
-    "--out", join(dir, "demo.triple.rlt"),
-  ], { stdio: ["ignore", "ignore", "inherit"] });
-  // Its in–out sibling: the bunny as the demo bakes it (GGX α 0.6 within 20%).
-  execFileSync(bin, [
-    "bake",
-    "--scene", join(root, "scenes/demo/scene.toml"),
-    "--receivers", "vertices",
-    "--mode", "inout",
-    "--material", "clay=ggx:0.6",
-    "--factor-error", "0.2",
-    "--resolution", "16",
-    "--samples", "1",
-    "--out", join(dir, "demo.inout.rlt"),
-  ], { stdio: ["ignore", "ignore", "inherit"] });
+  // The wavelet transport, then its siblings: the triple-product mode (swappable glossy
+  // materials) and the in–out mode (the bunny as the demo bakes it, GGX α 0.6 within 20%).
+  const bakes: [string, string[]][] = [
+    ["demo.rlt", []],
+    ["demo.triple.rlt", ["--mode", "triple"]],
+    ["demo.inout.rlt", ["--mode", "inout", "--material", "clay=ggx:0.6", "--factor-error", "0.2"]],
+  ];
+  for (const [file, mode] of bakes) {
+    execFileSync(bin, [
+      "bake",
+      "--scene", join(root, "scenes/demo/scene.toml"),
+      "--receivers", "vertices",
+      ...mode,
+      "--resolution", "16",
+      "--samples", "1",
+      "--out", join(dir, file),
+    ], { stdio: ["ignore", "ignore", "inherit"] });
+  }
   const child: ChildProcess = spawn(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], {
     stdio: ["ignore", "pipe", "inherit"],
     env: { ...process.env, RUST_LOG: "warn" },
