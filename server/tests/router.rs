@@ -225,28 +225,40 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
     std::fs::create_dir_all(&scenes_dir).unwrap();
     // One small bake under six scene ids (a scene's id is its file's stem).
     let plane = common::plane_transport();
-    let ports = [free_port(), free_port()];
-    let servers: Vec<String> = ports.iter().map(|p| format!("127.0.0.1:{p}")).collect();
-    let spec = servers.join(",");
-    let shards: Vec<CatalogueShard> = (0..2)
-        .map(|index| {
-            CatalogueShard::new(Shard { index, count: 2 }, members(&spec, 2).unwrap(), None)
-                .unwrap()
-        })
-        .collect();
     let ids: Vec<String> = ["lobby", "atrium", "stage", "garden", "kitchen", "studio"]
         .map(String::from)
         .to_vec();
     for id in &ids {
         plane.write(&scenes_dir.join(format!("{id}.rlt"))).unwrap();
     }
-    let held: Vec<Vec<&String>> = shards
-        .iter()
-        .map(|s| ids.iter().filter(|id| s.holds(id)).collect())
-        .collect();
+    // The ring hashes the members' names, ports included, and the ports are the system's
+    // choice: about one draw in 30 gives one member all six ids. Such a draw tests nothing
+    // about routing, so draw again (bounded) until both shards hold a scene.
+    let mut draws = 0;
+    let (servers, shards, held) = loop {
+        draws += 1;
+        let servers: Vec<String> = [free_port(), free_port()]
+            .iter()
+            .map(|p| format!("127.0.0.1:{p}"))
+            .collect();
+        let spec = servers.join(",");
+        let shards: Vec<CatalogueShard> = (0..2)
+            .map(|index| {
+                CatalogueShard::new(Shard { index, count: 2 }, members(&spec, 2).unwrap(), None)
+                    .unwrap()
+            })
+            .collect();
+        let held: Vec<Vec<String>> = shards
+            .iter()
+            .map(|s| ids.iter().filter(|id| s.holds(id)).cloned().collect())
+            .collect();
+        if held.iter().all(|h| !h.is_empty()) || draws == 20 {
+            break (servers, shards, held);
+        }
+    };
     assert!(
         held.iter().all(|h| !h.is_empty()),
-        "both shards hold a scene: {held:?}"
+        "both shards hold a scene after {draws} draws of ports: {held:?}"
     );
 
     let replicas = start_replicas(&scenes_dir, &servers, &[]);
@@ -273,7 +285,7 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
                 .status();
             assert_eq!(
                 status == 200,
-                held[i].contains(&id),
+                held[i].contains(id),
                 "replica {i}, scene {id}: {status}"
             );
         }
@@ -384,7 +396,7 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
     }
     // An upload keyed by ?scene= is held by that scene's replica, so the scene's renders find it.
     let exr = std::fs::read(repo().join("scenes/assets/envs/studio.exr")).unwrap();
-    for id in [held[0][0], held[1][0]] {
+    for id in [&held[0][0], &held[1][0]] {
         let r = client
             .post(format!("{front}/v1/environments?scene={id}"))
             .body(exr.clone())
@@ -405,7 +417,7 @@ async fn nginx_routes_every_scene_to_the_replica_whose_shard_holds_it() {
         assert_eq!(render.status(), 200, "{id}: {:?}", render.text().await);
     }
     // An admin load of another shard's scene is refused by the replica it reached directly.
-    let foreign = held[1][0];
+    let foreign = &held[1][0];
     let r = client
         .post(format!("http://{}/v1/admin/scenes", servers[0]))
         .json(&serde_json::json!({"file": format!("{foreign}.rlt")}))
