@@ -454,7 +454,10 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
             .into_par_iter()
             .map(|k| {
                 let n = Vec3::from(normals[k]);
-                let wo = (eye - Vec3::from(positions[k])).normalize();
+                let wo = scenes::brdf::view_above_horizon(
+                    n,
+                    (eye - Vec3::from(positions[k])).normalize(),
+                );
                 let mut sum = [0.0f64; 3];
                 for t in 0..layout.texel_count() {
                     let v = vis_texels[k][t];

@@ -1233,7 +1233,7 @@ diffuse_reflectance = [0.2, 0.25, 0.3]
 
 /// The in–out mode's kernels against the CPU evaluator, frame after frame as a session edits one
 /// thing at a time (a first frame, a view change, a lighting change, a material swapped in, the
-/// first lighting back): within 1e-4 of the CPU for every vertex, for plain factor rows (f32 and
+/// first lighting back; a view below some vertices' horizon): within 1e-4 of the CPU for every vertex, for plain factor rows (f32 and
 /// quantized) and clustered ones, the factor matrix cut into several dispatches (a lowered binding
 /// size); and sessions under different lightings rendering at once. A view change uploads no
 /// lighting.
@@ -1305,13 +1305,17 @@ fn inout_kernels_match_the_cpu() {
                 .into(),
             )
             .unwrap();
-        let (near, far) = (
+        // `below` the glossy floor (y = 0) and the roof: every vertex sees it below its horizon
+        // and reads its BRDF at the horizon (`view_above_horizon`).
+        let (near, far, below) = (
             glam::Vec3::new(0.3, 1.5, 1.2),
             glam::Vec3::new(-2.0, 0.7, -1.0),
+            glam::Vec3::new(0.3, -0.4, 1.2),
         );
         // (lighting seed, eye, materials, whether the lighting is new to the device).
         let frames = [
             (1, near, &baked, true),
+            (1, below, &baked, false),
             (1, far, &baked, false),
             (2, far, &baked, true),
             (2, far, &swapped, false),

@@ -193,6 +193,38 @@ impl Material {
     }
 }
 
+/// The least view cosine at which a vertex's BRDF is read ([`view_above_horizon`]).
+pub const MIN_VIEW_COS: f32 = 1e-3;
+
+/// The view direction at which a **vertex** receiver's BRDF is read, for a unit view direction
+/// `wo` (from the vertex towards the eye) and unit shading normal `n`, both in one frame (world, or
+/// local with `n = +Z`): `wo` itself when `n · wo ≥ MIN_VIEW_COS`; otherwise `wo` raised, at its
+/// azimuth about `n`, to the elevation whose cosine is `MIN_VIEW_COS` (about 0.06° above the
+/// horizon). A view straight behind the normal takes the azimuth of `n`'s first orthonormal
+/// tangent (`Vec3::any_orthonormal_vector`).
+///
+/// Why: vertex normals are interpolated shading normals, so near a silhouette a triangle the
+/// camera sees has vertices whose normal already faces away. A one-sided BRDF read there gives
+/// zero, and the rasterizer's interpolation spreads that zero over the whole visible triangle: a
+/// dark rim that per-pixel renderers (Mitsuba, which shades each pixel's own interpolated normal)
+/// do not have. Read at the grazing direction instead, such a vertex carries on the radiance of
+/// the visible side. Every view-dependent mode (triple, in–out, SH glossy), on the CPU and the
+/// GPU, and their brute-force references read the BRDF here. Pixel receivers do not need it: a
+/// pixel's own normal faces the camera wherever the camera sees it, up to the geometric normal.
+pub fn view_above_horizon(n: glam::Vec3, wo: glam::Vec3) -> glam::Vec3 {
+    let mu = n.dot(wo);
+    if mu >= MIN_VIEW_COS {
+        return wo;
+    }
+    let along = wo - mu * n;
+    let tangent = if along.length_squared() > 1e-10 {
+        along.normalize()
+    } else {
+        n.any_orthonormal_vector()
+    };
+    tangent * (1.0 - MIN_VIEW_COS * MIN_VIEW_COS).sqrt() + n * MIN_VIEW_COS
+}
+
 /// A BRDF ready to evaluate, with its tables. Built once per material.
 #[derive(Clone, Debug)]
 pub enum Brdf {
@@ -697,5 +729,37 @@ mod tests {
         // At normal incidence the whole lobe is above the horizon: albedo (s + 2)/(s + 1) · ... ≈ 1.
         let a = albedo(&b, Vec3::Z);
         assert!((a - 1.0).abs() < 0.03, "albedo {a}");
+    }
+
+    #[test]
+    fn views_below_the_horizon_are_raised_to_it_at_their_azimuth() {
+        // exit.wgsl takes +Y for a view straight behind +Z.
+        assert_eq!(view_above_horizon(Vec3::Z, -Vec3::Z).normalize(), {
+            let y = Vec3::Z.any_orthonormal_vector();
+            (y * (1.0 - MIN_VIEW_COS * MIN_VIEW_COS).sqrt() + Vec3::Z * MIN_VIEW_COS).normalize()
+        });
+        assert_eq!(Vec3::Z.any_orthonormal_vector(), Vec3::Y);
+        let n = Vec3::new(0.2, 0.9, -0.3).normalize();
+        let above = Vec3::new(0.1, 0.8, 0.4).normalize();
+        assert_eq!(view_above_horizon(n, above), above);
+        let (t, b) = n.any_orthonormal_pair();
+        for wo in [
+            (t * 0.8 - n * 0.6).normalize(),
+            (t + b * 0.3).normalize(),
+            (b - n * 0.999).normalize(),
+            -n,
+        ] {
+            let raised = view_above_horizon(n, wo);
+            assert!((raised.length() - 1.0).abs() < 1e-6, "{raised}");
+            assert!((n.dot(raised) - MIN_VIEW_COS).abs() < 1e-6, "{raised}");
+            // The azimuth is kept: the tangent parts point the same way.
+            let (a, r) = (wo - n * n.dot(wo), raised - n * n.dot(raised));
+            if a.length() > 1e-4 {
+                assert!(
+                    a.normalize().dot(r.normalize()) > 1.0 - 1e-5,
+                    "{wo} -> {raised}"
+                );
+            }
+        }
     }
 }

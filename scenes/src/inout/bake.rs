@@ -234,7 +234,7 @@ pub fn reference_radiance(
         .into_par_iter()
         .map(|v| {
             let p = ctx.vertex_point(v);
-            let wo = (eye - p.position).normalize();
+            let wo = crate::brdf::view_above_horizon(p.normal, (eye - p.position).normalize());
             let (material, brdf) = (
                 &scene.materials[p.material as usize].1,
                 &brdfs[p.material as usize],

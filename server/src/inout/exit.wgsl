@@ -27,7 +27,7 @@ struct Material {
     _pad: u32,
 }
 
-const RADIAL_CELLS: u32 = 64u;
+// RADIAL_CELLS and MIN_VIEW_COS are prepended from the Rust constants (gpu.rs, exit_source).
 
 @group(0) @binding(0) var<uniform> params: Params;
 // Per vertex: position, tangent, bitangent, normal (world space).
@@ -57,9 +57,19 @@ fn exit(@builtin(global_invocation_id) id: vec3<u32>) {
     let b = frames[4u * v + 2u].xyz;
     let nrm = frames[4u * v + 3u].xyz;
     let d = params.eye.xyz - p;
-    let local = vec3<f32>(dot(d, t), dot(d, b), dot(d, nrm)) * inverseSqrt(dot(d, d));
+    var local = vec3<f32>(dot(d, t), dot(d, b), dot(d, nrm)) * inverseSqrt(dot(d, d));
+    // scenes::brdf::view_above_horizon with n = +Z: a view below MIN_VIEW_COS is raised to it at
+    // its azimuth (straight behind: the azimuth of +Y, glam's Vec3::Z.any_orthonormal_vector()).
+    if local.z < MIN_VIEW_COS {
+        let r2 = dot(local.xy, local.xy);
+        var along = vec2<f32>(0.0, 1.0);
+        if r2 > 1e-10 {
+            along = local.xy * inverseSqrt(r2);
+        }
+        local = vec3<f32>(along * sqrt(1.0 - MIN_VIEW_COS * MIN_VIEW_COS), MIN_VIEW_COS);
+    }
     let mat = materials[vertex_material[v]];
-    if local.z <= 0.0 || mat.factors == 0u {
+    if mat.factors == 0u {
         radiance[v] = vec4<f32>(0.0);
         return;
     }

@@ -82,11 +82,21 @@ pub(crate) fn pipelines(
         uniform_and_storage_pipeline(
             device,
             "inout exit",
-            include_str!("exit.wgsl"),
+            &exit_source(),
             "exit",
             &[false, false, false, false, false, false, true],
         ),
     ]
+}
+
+/// exit.wgsl with the constants it shares with the CPU view step, written from theirs.
+fn exit_source() -> String {
+    format!(
+        "const RADIAL_CELLS: u32 = {}u;\nconst MIN_VIEW_COS: f32 = {:?};\n{}",
+        scenes::brdf::factor::RADIAL_CELLS,
+        scenes::brdf::MIN_VIEW_COS,
+        include_str!("exit.wgsl")
+    )
 }
 
 /// The inputs of one frame.

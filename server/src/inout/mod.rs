@@ -22,6 +22,7 @@ use rayon::prelude::*;
 use scenes::brdf::factor::{
     fill_azimuths, local_frame, radial_position, FactorTables, RADIAL_CELLS,
 };
+use scenes::brdf::view_above_horizon;
 use scenes::inout::InOutTransport;
 
 use crate::evaluate::{relight_transport, RelightError};
@@ -169,9 +170,10 @@ impl ViewFactors {
         &self.cells
     }
 
-    /// `Σ_k h_k(ω_o) ⊙ light(k)` for a unit local direction `d` (zero below the horizon): the
-    /// view step of one vertex. The azimuths are [`fill_azimuths`]' recurrence, stepped only as
-    /// far as the factors need; the same arithmetic as [`FactorTables::outgoing`] (tested).
+    /// `Σ_k h_k(ω_o) ⊙ light(k)` for a vertex's unit local view direction `d`, read above the
+    /// horizon ([`view_above_horizon`]): the view step of one vertex. The azimuths are
+    /// [`fill_azimuths`]' recurrence, stepped only as far as the factors need; the same
+    /// arithmetic as [`FactorTables::outgoing`] at the raised direction (tested).
     #[inline]
     pub fn reflect(&self, d: Vec3, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
         self.reflect_at(&ViewPoint::of(d), light)
@@ -180,7 +182,7 @@ impl ViewFactors {
     /// [`Self::reflect`] at a direction's [`ViewPoint`].
     #[inline]
     pub fn reflect_at(&self, p: &ViewPoint, light: impl Fn(usize) -> [f32; 3]) -> [f32; 3] {
-        if !p.above || self.order.is_empty() {
+        if self.order.is_empty() {
             return [0.0; 3];
         }
         let (i, t, c1, s1) = (p.cell, p.weight, p.cos, p.sin);
@@ -213,8 +215,6 @@ impl ViewFactors {
 /// step). The part of the view step that does not depend on the material.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ViewPoint {
-    /// Whether the direction is above the horizon (`z > 0`); below it, the radiance is zero.
-    pub above: bool,
     /// The radial cell.
     pub cell: usize,
     /// The next cell's weight.
@@ -226,14 +226,15 @@ pub struct ViewPoint {
 }
 
 impl ViewPoint {
-    /// Of a unit local direction `d`.
+    /// Of a vertex's unit local view direction `d`, read above the horizon
+    /// ([`relight_scenes::brdf::view_above_horizon`]).
     #[inline]
     pub fn of(d: Vec3) -> Self {
+        let d = view_above_horizon(Vec3::Z, d);
         let (cell, weight) = radial_position(d.z);
         let mut step = [(0f32, 0f32); 2];
         fill_azimuths(d, &mut step);
         Self {
-            above: d.z > 0.0,
             cell,
             weight,
             cos: step[1].0,

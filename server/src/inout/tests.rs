@@ -207,12 +207,14 @@ fn a_lambertian_material_with_one_factor_matches_the_wavelet_mode() {
     let expect = crate::relight(&wavelet, &light).unwrap();
     let loaded = InOutScene::new(file);
     let materials = loaded.materials(&BTreeMap::new()).unwrap();
-    for eye in EYES {
+    // The last eye is below the floor and the roof: every vertex sees it below its horizon, and a
+    // Lambertian BRDF read at the horizon is what it is above (no dark silhouette rims).
+    for eye in EYES.into_iter().chain([[0.5, -0.5, 1.0]]) {
         let got = loaded
             .radiance(&materials, &light, glam::Vec3::from(eye))
             .unwrap();
         let e = relative_error(&got, &expect);
-        assert!(e < 1e-3, "{e}");
+        assert!(e < 1e-3, "{eye:?}: {e}");
     }
 }
 
@@ -321,6 +323,7 @@ fn frames_converge_to_the_brute_force_as_factors_are_added() {
     assert!(last < 0.005, "{last}");
 }
 
+/// Three views above the horizon and one below it.
 #[test]
 fn the_view_step_is_the_tables_outgoing_factors() {
     let m = Material::Phong {
@@ -342,7 +345,12 @@ fn the_view_step_is_the_tables_outgoing_factors() {
         glam::Vec3::new(-0.9, 0.1, 0.05).normalize(),
         glam::Vec3::new(0.0, 1.0, -0.1).normalize(),
     ] {
-        tables.outgoing(d, &mut scratch, &mut h);
+        // The tables are the BRDF (zero below the horizon); the view step reads them above it.
+        tables.outgoing(
+            scenes::brdf::view_above_horizon(glam::Vec3::Z, d),
+            &mut scratch,
+            &mut h,
+        );
         let want: [f32; 3] =
             std::array::from_fn(|c| (0..h.len()).map(|k| h[k][c] * light[k][c]).sum());
         let got = view.reflect(d, |k| light[k]);

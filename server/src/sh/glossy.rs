@@ -115,11 +115,8 @@ fn exit_radiance(
     n: Vec3,
     eye: Vec3,
 ) -> [f32; 3] {
-    let wo = (eye - p).normalize_or_zero();
+    let wo = scenes::brdf::view_above_horizon(n, (eye - p).normalize_or_zero());
     let mu = n.dot(wo);
-    if mu <= 0.0 {
-        return [0.0; 3];
-    }
     let (s, d) = m.brdf.weights(mu);
     let dc = (4.0 * std::f32::consts::PI).sqrt();
     let mut out: [f32; 3] = std::array::from_fn(|c| d[c] * dc * f[0][c]);
@@ -166,7 +163,7 @@ pub fn relight_glossy_reference(
         .enumerate()
         .map(|(v, row)| {
             let (p, n) = (Vec3::from(positions[v]), Vec3::from(normals[v]));
-            let wo = (eye - p).normalize_or_zero();
+            let wo = scenes::brdf::view_above_horizon(n, (eye - p).normalize_or_zero());
             let m = &materials[glossy.vertex_material[v] as usize];
             let mut out = [0f64; 3];
             for (t, &r) in row.iter().enumerate() {

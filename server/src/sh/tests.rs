@@ -166,11 +166,9 @@ mod glossy {
         let got = relight_glossy(&glossy, &positions, &normals, &materials, &l, eye);
         let expect = relight(&diffuse.transfer, &diffuse.tints, None, &l);
         let scale = expect.iter().flatten().fold(0f32, |m, v| m.max(v.abs()));
+        // Every vertex, those seen from behind included: their view is read at the horizon, where a
+        // Lambertian BRDF is what it is elsewhere.
         for (v, (a, b)) in got.iter().zip(&expect).enumerate() {
-            let wo = (eye - Vec3::from(positions[v])).normalize();
-            if Vec3::from(normals[v]).dot(wo) <= 0.0 {
-                continue; // seen from behind: black
-            }
             for c in 0..3 {
                 assert!(
                     (a[c] - b[c]).abs() < 2e-5 * scale,

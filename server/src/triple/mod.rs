@@ -32,6 +32,7 @@ use protocol::{CubemapLayout, SparseLighting};
 use rayon::prelude::*;
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
+use scenes::brdf::view_above_horizon;
 use scenes::triple::VisibilityRows;
 
 /// A material ready for the triple product: its reflection parameterization and lobe table.
@@ -81,8 +82,9 @@ pub struct VertexLobe {
 }
 
 /// The lobe selection for a camera at `eye` (world space): per vertex, its reflection direction's
-/// table rows and weights. A vertex facing away from the camera (`n · ω_o ≤ 0`) reflects nothing:
-/// its lobe scale and diffuse weight are zero (one-sided BRDFs).
+/// table rows and weights, with `ω_o` read above the vertex's horizon
+/// ([`scenes::brdf::view_above_horizon`]: a vertex whose normal turns from the camera at a
+/// silhouette reflects as at grazing view, not zero).
 pub fn select(
     positions: &[[f32; 3]],
     normals: &[[f32; 3]],
@@ -96,18 +98,9 @@ pub fn select(
         .zip(material_of.par_iter())
         .map(|((&p, &n), &m)| {
             let n = Vec3::from(n);
-            let wo = (eye - Vec3::from(p)).normalize_or_zero();
+            let wo = view_above_horizon(n, (eye - Vec3::from(p)).normalize_or_zero());
             let mu = n.dot(wo);
             let material = &materials[m as usize];
-            if mu <= 0.0 {
-                return VertexLobe {
-                    material: m,
-                    rows: [0; 4],
-                    weights: [1.0, 0.0, 0.0, 0.0],
-                    lobe_scale: [0.0; 3],
-                    diffuse: [0.0; 3],
-                };
-            }
             let r = 2.0 * mu * n - wo;
             let taps = material.table.reflections.bilinear_texels(r);
             let (lobe_scale, diffuse) = material.brdf.weights(mu);

@@ -220,7 +220,8 @@ fn highlight_sits_at_the_mirror_direction_and_follows_the_camera() {
 }
 
 /// The diffuse limit: a Lambertian material reflects the dot product of lighting and visibility
-/// times its albedo over π, which is what the wavelet mode evaluates.
+/// times its albedo over π, which is what the wavelet mode evaluates: at every vertex, those the
+/// camera sees from behind included (their BRDF is read at the horizon, `view_above_horizon`).
 #[test]
 fn lambertian_material_is_the_double_product() {
     let layout = CubemapLayout::new(8).unwrap();
@@ -247,9 +248,6 @@ fn lambertian_material_is_the_double_product() {
     let fast = relight(&visibility, &selection, &products);
     let dense = &products.coefficients;
     for (v, out) in fast.iter().enumerate() {
-        if selection[v].diffuse == [0.0; 3] {
-            continue; // facing away from the camera
-        }
         for c in 0..3 {
             let dot: f64 = visibility
                 .row(v)
