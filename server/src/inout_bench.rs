@@ -17,7 +17,7 @@ use protocol::{Camera, CubemapLayout, SparseLighting, Weighting};
 use relight_server::background::Backdrop;
 use relight_server::gpu::{GpuContext, GpuScene};
 use relight_server::inout::gpu::{GpuInOut, InOutInputs};
-use relight_server::inout::{exit, factor_light, InOutScene};
+use relight_server::inout::{exit, exit_per_vertex, factor_light, InOutScene};
 use relight_server::lighting::ProjectedEnvironment;
 use relight_server::reference::relative_l2;
 use relight_server::render::{render_pixels, FrameLimits, FrameMode, LoadedScene, Timings};
@@ -318,10 +318,10 @@ fn frame_times(
         gpu.map_or("none".to_string(), |g| g.adapter().name.clone())
     );
     println!();
-    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only. The GPU columns are the evaluation on the device, wall time from the call to its completion (uploads, dispatches and the wait), best of 4 or 8.");
+    println!("Every material Phong 10 with a coloured base (its 8 leading factors baked, the first K used: error 0.84, 0.57 and 0.36 of the bare lobe's, less with the base); CPCA as `bake` makes it by default (a cluster per 64 vertices, 8 vectors). A lighting change evaluates the factor light and the view step; a view change the view step only, beside the same step one vertex at a time (`exit_per_vertex`, the reference of the batched view points) and the speed-up of the batched step over it. The GPU columns are the evaluation on the device, wall time from the call to its completion (uploads, dispatches and the wait), best of 4 or 8.");
     println!();
-    println!("| vertices | K | transport | B/vertex | lighting: evaluate ms | view: evaluate ms | lighting: frame ms | view: frame ms | view: rasterize + encode ms | GPU lighting: evaluate ms | GPU view: evaluate ms |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| vertices | K | transport | B/vertex | lighting: evaluate ms | view: evaluate ms | view: per vertex ms | batched speed-up | lighting: frame ms | view: frame ms | view: rasterize + encode ms | GPU lighting: evaluate ms | GPU view: evaluate ms |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let settings = BakeSettings {
         samples_per_texel: 1,
         truncation: INOUT_TRUNCATION,
@@ -450,6 +450,18 @@ fn frame_times(
                     );
                     i += 1;
                 });
+                let mut i = 0;
+                let view_per_vertex_ms = best_ms(8, || {
+                    exit_per_vertex(
+                        &inout.frames,
+                        &inout.file.vertex_material,
+                        &materials,
+                        &lit,
+                        k,
+                        eyes[i % 4],
+                    );
+                    i += 1;
+                });
                 // Whole frames: a new lighting each (its cache misses), then new views of one.
                 let frame = |light: &SparseLighting, eye: Vec3, timings: &mut Timings| {
                     let pixels = render_pixels(
@@ -496,14 +508,15 @@ fn frame_times(
                     None => "– | –".to_string(),
                 };
                 println!(
-                    "| {n} | {k} | {label} | {:.0} | {light_ms:.2} | {view_ms:.2} | {lighting_frame_ms:.1} | {view_frame_ms:.1} | {raster_encode:.1} | {on_gpu} |",
-                    bytes as f64 / n as f64
+                    "| {n} | {k} | {label} | {:.0} | {light_ms:.2} | {view_ms:.2} | {view_per_vertex_ms:.2} | {:.2}x | {lighting_frame_ms:.1} | {view_frame_ms:.1} | {raster_encode:.1} | {on_gpu} |",
+                    bytes as f64 / n as f64,
+                    view_per_vertex_ms / view_ms
                 );
             }
         }
         if let Some(bytes) = triple_bytes {
             println!(
-                "| {n} | – | triple (topk:512) | {:.0} | | | | | | | |",
+                "| {n} | – | triple (topk:512) | {:.0} | | | | | | | | | |",
                 bytes as f64 / n as f64
             );
         }

@@ -275,17 +275,10 @@ impl GpuInOut {
             (group, light)
         });
         let vertex_frames = super::VertexFrames::new(&file.positions, &file.normals);
-        let frames: Vec<[f32; 4]> = vertex_frames
-            .positions
-            .iter()
-            .zip(&vertex_frames.frames)
-            .flat_map(|(p, f)| {
-                [
-                    p.extend(1.0),
-                    f[0].extend(0.0),
-                    f[1].extend(0.0),
-                    f[2].extend(0.0),
-                ]
+        let frames: Vec<[f32; 4]> = (0..vertex_frames.len())
+            .flat_map(|v| {
+                let [p, t, b, n] = vertex_frames.frame(v);
+                [p.extend(1.0), t.extend(0.0), b.extend(0.0), n.extend(0.0)]
             })
             .map(|v| v.to_array())
             .collect();

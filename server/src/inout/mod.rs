@@ -22,7 +22,7 @@ use rayon::prelude::*;
 use scenes::brdf::factor::{
     fill_azimuths, local_frame, radial_position, FactorTables, RADIAL_CELLS,
 };
-use scenes::brdf::view_above_horizon;
+use scenes::brdf::{view_above_horizon, MIN_VIEW_COS};
 use scenes::inout::InOutTransport;
 
 use crate::evaluate::{relight_transport, RelightError};
@@ -32,28 +32,145 @@ pub use scene::InOutScene;
 /// Vertices in a parallel task of the per-vertex steps.
 const CHUNK: usize = 4_096;
 
-/// The vertices' positions and local shading frames (world space).
+/// The vertices' positions and unit shading normals (world space), one plane per coordinate so
+/// that the view step reads 24 bytes a vertex in wide loads. A vertex's local frame is
+/// [`local_frame`] of its normal, made again by each view step (a dozen operations, cheaper than
+/// reading two more vectors).
 #[derive(Clone, Debug)]
 pub struct VertexFrames {
-    /// Positions.
-    pub positions: Vec<Vec3>,
-    /// `(tangent, bitangent, normal)` per vertex.
-    pub frames: Vec<[Vec3; 3]>,
+    /// Positions: x, y and z planes.
+    positions: [Vec<f32>; 3],
+    /// Unit normals: x, y and z planes.
+    normals: [Vec<f32>; 3],
 }
 
 impl VertexFrames {
     /// From positions and unit normals.
     pub fn new(positions: &[[f32; 3]], normals: &[[f32; 3]]) -> Self {
+        assert_eq!(positions.len(), normals.len());
+        let planes = |v: &[[f32; 3]]| std::array::from_fn(|c| v.iter().map(|p| p[c]).collect());
         Self {
-            positions: positions.iter().map(|&p| Vec3::from(p)).collect(),
-            frames: normals
-                .iter()
-                .map(|&n| {
-                    let n = Vec3::from(n);
-                    let (t, b) = local_frame(n);
-                    [t, b, n]
-                })
-                .collect(),
+            positions: planes(positions),
+            normals: planes(normals),
+        }
+    }
+
+    /// Vertices.
+    pub fn len(&self) -> usize {
+        self.positions[0].len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Vertex `v`'s position, tangent, bitangent and normal.
+    pub fn frame(&self, v: usize) -> [Vec3; 4] {
+        let p = Vec3::new(
+            self.positions[0][v],
+            self.positions[1][v],
+            self.positions[2][v],
+        );
+        let n = Vec3::new(self.normals[0][v], self.normals[1][v], self.normals[2][v]);
+        let (t, b) = local_frame(n);
+        [p, t, b, n]
+    }
+
+    /// The view points of vertices `first..first + out.len()` (at most [`VIEW_BATCH`]) for a
+    /// camera at `eye`: [`ViewPoint::of`] each vertex's unit view direction in its local frame,
+    /// computed lane by lane without branches, so that the compiler makes vector code of it (the
+    /// same arithmetic up to rounding; tested).
+    #[inline(always)]
+    fn view_points(&self, first: usize, eye: Vec3, out: &mut ViewPoints) {
+        let len = out.len;
+        let [px, py, pz] = &self.positions;
+        let [nx, ny, nz] = &self.normals;
+        let (px, py, pz) = (
+            &px[first..first + len],
+            &py[first..first + len],
+            &pz[first..first + len],
+        );
+        let (nx, ny, nz) = (
+            &nx[first..first + len],
+            &ny[first..first + len],
+            &nz[first..first + len],
+        );
+        let grazing = (1.0 - MIN_VIEW_COS * MIN_VIEW_COS).sqrt();
+        let cells = RADIAL_CELLS as f32;
+        for i in 0..len {
+            let (dx, dy, dz) = (eye.x - px[i], eye.y - py[i], eye.z - pz[i]);
+            let (nx, ny, nz) = (nx[i], ny[i], nz[i]);
+            // local_frame(n)
+            let sign = 1f32.copysign(nz);
+            let a = -1.0 / (sign + nz);
+            let b = nx * ny * a;
+            let (tx, ty, tz) = (1.0 + sign * nx * nx * a, sign * b, -sign * nx);
+            let (bx, by, bz) = (b, sign + ny * ny * a, -ny);
+            let length2 = dx * dx + dy * dy + dz * dz;
+            let inv = if length2 > 0.0 {
+                1.0 / length2.sqrt()
+            } else {
+                0.0
+            };
+            let mut x = (dx * tx + dy * ty + dz * tz) * inv;
+            let mut y = (dx * bx + dy * by + dz * bz) * inv;
+            let mut z = (dx * nx + dy * ny + dz * nz) * inv;
+            // view_above_horizon(+Z, ·)
+            let r2 = x * x + y * y;
+            let low = z < MIN_VIEW_COS;
+            let flat = r2 <= 1e-10;
+            let scale = grazing / r2.max(1e-30).sqrt();
+            let (rx, ry) = if flat {
+                (0.0, grazing)
+            } else {
+                (x * scale, y * scale)
+            };
+            if low {
+                (x, y, z) = (rx, ry, MIN_VIEW_COS);
+            }
+            // radial_position(z)
+            let u = (1.0 - z).max(0.0).sqrt();
+            let t = (u * cells - 0.5).clamp(0.0, cells - 1.0);
+            let cell = (t as u32).min(RADIAL_CELLS as u32 - 2);
+            out.cell[i] = cell;
+            out.weight[i] = t - cell as f32;
+            // fill_azimuths' first step
+            let r = (x * x + y * y).sqrt();
+            let pole = r <= 1e-12;
+            let inv_r = 1.0 / r.max(1e-30);
+            out.cos[i] = if pole { 1.0 } else { x * inv_r };
+            out.sin[i] = if pole { 0.0 } else { y * inv_r };
+        }
+    }
+}
+
+/// The view points of a batch of vertices, by lane ([`VertexFrames::view_points`]).
+struct ViewPoints {
+    len: usize,
+    cell: [u32; VIEW_BATCH],
+    weight: [f32; VIEW_BATCH],
+    cos: [f32; VIEW_BATCH],
+    sin: [f32; VIEW_BATCH],
+}
+
+impl ViewPoints {
+    fn new() -> Self {
+        Self {
+            len: 0,
+            cell: [0; VIEW_BATCH],
+            weight: [0.0; VIEW_BATCH],
+            cos: [0.0; VIEW_BATCH],
+            sin: [0.0; VIEW_BATCH],
+        }
+    }
+
+    fn get(&self, i: usize) -> ViewPoint {
+        ViewPoint {
+            cell: self.cell[i] as usize,
+            weight: self.weight[i],
+            cos: self.cos[i],
+            sin: self.sin[i],
         }
     }
 }
@@ -258,32 +375,50 @@ pub fn exit(
     k: usize,
     eye: Vec3,
 ) -> Vec<[f32; 3]> {
-    let n = frames.positions.len();
+    let n = frames.len();
     debug_assert!(light.len() >= k * n);
     let mut out = vec![[0f32; 3]; n];
     out.par_chunks_mut(CHUNK)
         .enumerate()
         .for_each(|(chunk, out)| {
-            let mut points = [ViewPoint::default(); VIEW_BATCH];
+            let mut points = ViewPoints::new();
             for (batch, out) in out.chunks_mut(VIEW_BATCH).enumerate() {
                 let first = chunk * CHUNK + batch * VIEW_BATCH;
-                let vertices = first..first + out.len();
-                for ((p, pos), &[t, b, nrm]) in points
-                    .iter_mut()
-                    .zip(&frames.positions[vertices.clone()])
-                    .zip(&frames.frames[vertices.clone()])
-                {
-                    let d = eye - *pos;
-                    *p =
-                        ViewPoint::of(Vec3::new(d.dot(t), d.dot(b), d.dot(nrm)) * d.length_recip());
-                }
-                for ((o, p), v) in out.iter_mut().zip(&points).zip(vertices) {
+                points.len = out.len();
+                frames.view_points(first, eye, &mut points);
+                for (i, o) in out.iter_mut().enumerate() {
+                    let v = first + i;
                     let factors = &outgoing[vertex_material[v] as usize];
-                    *o = factors.reflect_at(p, |f| light[f * n + v]);
+                    *o = factors.reflect_at(&points.get(i), |f| light[f * n + v]);
                 }
             }
         });
     out
+}
+
+/// [`exit`] one vertex at a time: each vertex's local frame and [`ViewPoint::of`] its view
+/// direction, then its factor sum. The reference the batched view points are held to (tests), and
+/// the bench's side-by-side baseline.
+pub fn exit_per_vertex(
+    frames: &VertexFrames,
+    vertex_material: &[u16],
+    outgoing: &[std::sync::Arc<ViewFactors>],
+    light: &[[f32; 3]],
+    k: usize,
+    eye: Vec3,
+) -> Vec<[f32; 3]> {
+    let n = frames.len();
+    debug_assert!(light.len() >= k * n);
+    (0..n)
+        .into_par_iter()
+        .with_min_len(CHUNK)
+        .map(|v| {
+            let [p, t, b, nrm] = frames.frame(v);
+            let d = (eye - p).normalize_or_zero();
+            let point = ViewPoint::of(Vec3::new(d.dot(t), d.dot(b), d.dot(nrm)));
+            outgoing[vertex_material[v] as usize].reflect_at(&point, |f| light[f * n + v])
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -422,3 +422,84 @@ fn the_inout_and_triple_modes_agree_within_their_errors() {
         );
     }
 }
+
+/// The view step's lane-by-lane view points are [`ViewPoint::of`] of each vertex's local view
+/// direction, for views above the horizon, below it (raised to it), straight behind the normal and
+/// along it, and normals of either sign of z (the two branches of `local_frame`).
+#[test]
+fn batched_view_points_are_the_scalar_ones() {
+    use glam::Vec3;
+    let mut normals = Vec::new();
+    let mut positions = Vec::new();
+    let mut state = 7u64;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    };
+    for _ in 0..61 {
+        let n = Vec3::new(next(), next(), next()).normalize();
+        positions.push([next(), next(), next()]);
+        normals.push(n.to_array());
+    }
+    let eye = Vec3::new(0.3, 2.0, -0.5);
+    // Straight behind and straight along the normal, and a normal of exactly -Z.
+    for (p, n) in [
+        (eye - Vec3::new(0.0, 0.6, 0.8), Vec3::new(0.0, 0.6, 0.8)),
+        (eye + Vec3::new(0.0, 0.6, 0.8), Vec3::new(0.0, 0.6, 0.8)),
+        (eye + Vec3::X, -Vec3::Z),
+    ] {
+        positions.push(p.to_array());
+        normals.push(n.to_array());
+    }
+    let frames = VertexFrames::new(&positions, &normals);
+    let mut points = ViewPoints::new();
+    let mut below = 0;
+    for first in (0..frames.len()).step_by(VIEW_BATCH) {
+        points.len = VIEW_BATCH.min(frames.len() - first);
+        frames.view_points(first, eye, &mut points);
+        for i in 0..points.len {
+            let [p, t, b, n] = frames.frame(first + i);
+            let d = (eye - p).normalize();
+            below += usize::from(d.dot(n) < 0.0);
+            let local = Vec3::new(d.dot(t), d.dot(b), d.dot(n));
+            let want = ViewPoint::of(local);
+            let got = points.get(i);
+            let (u, w) = (got.cell as f32 + got.weight, want.cell as f32 + want.weight);
+            assert!(
+                (u - w).abs() < 1e-4,
+                "vertex {}: {got:?} {want:?}",
+                first + i
+            );
+            // At the pole the azimuth is rounding's (and the factors of m > 0 vanish there).
+            if local.truncate().length() > 1e-4 {
+                assert!((got.cos - want.cos).abs() < 1e-5, "{got:?} {want:?}");
+                assert!((got.sin - want.sin).abs() < 1e-5, "{got:?} {want:?}");
+            }
+        }
+    }
+    assert!(below > 10, "{below} views below the horizon");
+}
+
+/// The batched view step is the per-vertex one, frame for frame, from above and from below.
+#[test]
+fn the_batched_view_step_is_the_per_vertex_one() {
+    let b = baked(&scene(PHONG), &InOutSettings::default());
+    let light = b.loaded.factor_light(&b.light).unwrap();
+    let file = &b.loaded.file;
+    for eye in EYES.into_iter().chain([[0.5, -0.5, 1.0]]) {
+        let eye = glam::Vec3::from(eye);
+        let k = b.loaded.factors();
+        let args = (
+            &b.loaded.frames,
+            &file.vertex_material[..],
+            &b.materials[..],
+        );
+        let batched = exit(args.0, args.1, args.2, &light, k, eye);
+        let single = exit_per_vertex(args.0, args.1, args.2, &light, k, eye);
+        let e = relative_error(&batched, &single);
+        assert!(e < 1e-5, "{eye}: {e}");
+        assert!(single.iter().flatten().any(|&x| x > 0.0));
+    }
+}
