@@ -292,6 +292,34 @@ pub struct BatchItem {
     pub error: Option<ErrorBody>,
 }
 
+/// An axis-aligned box in world space (scene units, +Y up).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bounds {
+    /// The least x, y and z.
+    pub min: [f32; 3],
+    /// The greatest x, y and z.
+    pub max: [f32; 3],
+}
+
+impl Bounds {
+    /// The box around `points`; `None` when there are none.
+    pub fn of(points: &[[f32; 3]]) -> Option<Self> {
+        let first = *points.first()?;
+        Some(points.iter().fold(
+            Self {
+                min: first,
+                max: first,
+            },
+            |b, p| Self {
+                min: std::array::from_fn(|c| b.min[c].min(p[c])),
+                max: std::array::from_fn(|c| b.max[c].max(p[c])),
+            },
+        ))
+    }
+}
+
 /// `GET /v1/scenes/{id}`.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -327,6 +355,11 @@ pub struct SceneInfo {
     pub cameras: std::collections::BTreeMap<String, Camera>,
     /// Default camera.
     pub default_camera: Option<String>,
+    /// The world-space box around the receivers' mesh (vertex scenes; absent for a fixed-view
+    /// pixel scene, and in a sharded replica's list for another replica's scene). Clients frame
+    /// the scene with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<Bounds>,
     /// Environments the server can light this scene with.
     pub environments: Vec<String>,
     /// Default environment.

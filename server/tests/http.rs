@@ -197,6 +197,14 @@ async fn scenes_render_and_errors() {
     assert!(list[0].modes.contains(&"wavelet".to_string()) && list[0].cameras.contains_key("top"));
     let one: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
     assert_eq!(one, list[0]);
+    // The box around the floor (2 × 2 at y = 0) and the roof (0.5 × 0.5 at y = 0.6).
+    assert_eq!(
+        one.bounds,
+        Some(protocol::api::Bounds {
+            min: [-1.0, 0.0, -1.0],
+            max: [1.0, 0.6, 1.0]
+        })
+    );
     assert_eq!(
         error(s.get("/v1/scenes/nope").await).await,
         (404, "unknown_scene".into())

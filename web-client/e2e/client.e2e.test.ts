@@ -245,6 +245,30 @@ describe("the browser client", () => {
     await page.close();
   }, 90_000);
 
+  test("double-click frames the scene and Home returns to the preset", async () => {
+    const page = await open();
+    const preset = await pixels(page);
+    let n = await shown(page);
+    await page.dblclick("#frame");
+    await nextFrame(page, n);
+    type Framed = { target: number[]; bounds: { min: number[]; max: number[] } | undefined };
+    const framed = await page.evaluate(() => {
+      const r = (window as unknown as { relight: { state: { orbit: { target: number[] }; scene: { bounds?: { min: number[]; max: number[] } } } } }).relight;
+      return { target: r.state.orbit.target, bounds: r.state.scene.bounds } as Framed;
+    });
+    expect(framed.bounds).toBeDefined();
+    for (let c = 0; c < 3; c++) {
+      expect(framed.target[c]).toBeCloseTo(0.5 * (framed.bounds!.min[c]! + framed.bounds!.max[c]!), 5);
+    }
+    expect(difference(await pixels(page), preset)).toBeGreaterThan(2);
+    await page.screenshot({ path: join(artifacts, "framed.png") });
+    n = await shown(page);
+    await page.keyboard.press("Home");
+    await nextFrame(page, n);
+    expect(difference(await pixels(page), preset)).toBe(0);
+    await page.close();
+  }, 90_000);
+
   test("the shareable URL restores the same frame", async () => {
     const page = await open();
     const n = await shown(page);

@@ -685,8 +685,12 @@ function bindInputs(): void {
     state.viewDirty = true;
   };
   ui.frame.ondblclick = () => {
-    state.orbit.reset();
-    state.viewDirty = true;
+    const bounds = state.scene?.bounds;
+    if (bounds && state.scene?.receiver_kind === "vertices") {
+      const [width, height] = frameSize();
+      state.orbit.frame(bounds, width, height);
+      state.viewDirty = true;
+    }
   };
 
   // The panorama: drag to rotate, shift-click to paint, drag a light to move it, wheel to resize.
@@ -768,6 +772,9 @@ function bindInputs(): void {
         }
         lightingEdited();
       }
+    } else if (e.key === "Home") {
+      state.orbit.reset();
+      state.viewDirty = true;
     } else if (e.key === "Delete" || e.key === "Backspace") {
       if (state.selectedLight >= 0) {
         remember();

@@ -31,6 +31,12 @@ export const FAMILY_MATERIAL: Record<string, string> = {
   rough_plastic: "rough_plastic",
 };
 
+/// An axis-aligned box in world space (protocol/src/api.rs, `Bounds`).
+export interface Bounds {
+  min: [number, number, number];
+  max: [number, number, number];
+}
+
 /// GET /v1/scenes/{id}.
 export interface SceneInfo {
   id: string;
@@ -45,6 +51,8 @@ export interface SceneInfo {
   materials: Record<string, unknown>;
   cameras: Record<string, Camera>;
   default_camera: string | null;
+  /// World-space box around the receivers' mesh (vertex scenes only).
+  bounds?: Bounds;
   environments: string[];
   default_environment: string | null;
   backend: string;

@@ -1,7 +1,12 @@
-// An orbit camera around a target: drag to orbit, wheel to zoom, double-click to return to the
-// preset it started from. World +Y is up (protocol/src/camera.rs).
+// An orbit camera around a target: drag to orbit, wheel to zoom, double-click to frame the scene,
+// Home to return to the preset it started from. World +Y is up, the field of view is horizontal
+// and the vertical one follows from the aspect: tan(fov_y / 2) = tan(fov_x / 2) · H / W
+// (protocol/src/camera.rs).
 
-import type { Camera } from "../protocol";
+import type { Bounds, Camera } from "../protocol";
+
+/// How much room `frame` leaves around the box's bounding sphere (1: it touches the frame).
+const FRAME_MARGIN = 1.05;
 
 export class OrbitCamera {
   target: [number, number, number] = [0, 0, 0];
@@ -30,6 +35,19 @@ export class OrbitCamera {
     this.yaw = Math.atan2(d[0]!, d[2]!);
     this.pitch = Math.asin(Math.max(-1, Math.min(1, d[1]! / this.distance)));
     this.fovDeg = c.fov_x_deg;
+  }
+
+  /// Frames `bounds` in a `width × height` frame from the current direction of view: the target
+  /// moves to the box's centre and the distance becomes the one at which the box's bounding sphere
+  /// fits the narrower field of view, with `FRAME_MARGIN` to spare.
+  frame(bounds: Bounds, width: number, height: number): void {
+    const centre = [0, 1, 2].map((c) => 0.5 * (bounds.min[c]! + bounds.max[c]!)) as [number, number, number];
+    const radius = 0.5 * Math.hypot(...[0, 1, 2].map((c) => bounds.max[c]! - bounds.min[c]!));
+    const tanX = Math.tan((this.fovDeg * Math.PI) / 360);
+    const tanHalf = Math.min(tanX, (tanX * height) / width);
+    const sinHalf = tanHalf / Math.hypot(1, tanHalf);
+    this.target = centre;
+    this.distance = Math.max(1e-3, (FRAME_MARGIN * radius) / sinHalf);
   }
 
   /// Turns by a drag of (dx, dy) pixels.
