@@ -233,9 +233,8 @@ fn cpca_table(image: &protocol::environment::LatLongImage) -> Result<()> {
         .iter()
         .map(|&e| base_scene.radiance(&materials, &light, e))
         .collect::<Result<_, _>>()?;
-    let ones = vec![[1.0f32; 3]; k * n];
     let plain_ms = best_ms(3, || {
-        factor_light(&base_scene.file.transport, n, &ones, &light).unwrap();
+        factor_light(&base_scene.file.transport, n, &light).unwrap();
     });
     println!(
         "| plain | – | 0 | 0 | {:.1} | {:.0} | {plain_ms:.2} | – |",
@@ -258,9 +257,8 @@ fn cpca_table(image: &protocol::environment::LatLongImage) -> Result<()> {
             let t = InOutTransport::Clustered(c);
             let bytes = t.bytes();
             let q = InOutScene::new(file_of(&scene, &settings, &factors, t));
-            let ones = vec![[1.0f32; 3]; q.file.transport.matrix().receivers as usize];
             let ms = best_ms(3, || {
-                factor_light(&q.file.transport, n, &ones, &light).unwrap();
+                factor_light(&q.file.transport, n, &light).unwrap();
             });
             let (mut num, mut den) = (0.0, 0.0);
             for (e, r) in eyes.iter().zip(&reference) {
@@ -422,11 +420,10 @@ fn frame_times(
                         Vec3::new(2.6 * a.sin(), 0.7, 2.6 * a.cos())
                     })
                     .collect();
-                let ones = vec![[1.0f32; 3]; inout.file.transport.matrix().receivers as usize];
                 // Evaluation alone.
                 let mut i = 0;
                 let light_ms = best_ms(4, || {
-                    let l = factor_light(&inout.file.transport, n, &ones, &lights[i % 4]).unwrap();
+                    let l = factor_light(&inout.file.transport, n, &lights[i % 4]).unwrap();
                     exit(
                         &inout.frames,
                         &inout.file.vertex_material,
@@ -437,7 +434,7 @@ fn frame_times(
                     );
                     i += 1;
                 });
-                let lit = factor_light(&inout.file.transport, n, &ones, &lights[0])?;
+                let lit = factor_light(&inout.file.transport, n, &lights[0])?;
                 let mut i = 0;
                 let view_ms = best_ms(8, || {
                     exit(

@@ -76,14 +76,35 @@ pub fn relight_transport_with(
     indirect: Option<&SparseTransport>,
     lighting: &SparseLighting,
 ) -> Result<Vec<[f32; 3]>, RelightError> {
-    assert!(isa.is_supported(), "this CPU cannot run {isa:?}");
-    lighting.validate_for(direct.layout.resolution())?;
     if tints.len() != direct.receivers as usize {
         return Err(RelightError::Tints {
             tints: tints.len(),
             receivers: direct.receivers as usize,
         });
     }
+    relight_matrices(isa, direct, Some(tints), indirect, lighting)
+}
+
+/// `Σ_i T_ri L_i` (RGB) of every receiver of a scalar matrix, untinted: the products of a matrix
+/// whose rows are not a receiver's radiance but a factor of it (the in–out mode's factor rows).
+pub fn relight_untinted(
+    direct: &SparseTransport,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    relight_matrices(InstructionSet::selected(), direct, None, None, lighting)
+}
+
+/// [`relight_transport_with`], with `tints` already checked against the receivers (`None`: unit
+/// tints).
+fn relight_matrices(
+    isa: InstructionSet,
+    direct: &SparseTransport,
+    tints: Option<&[[f32; 3]]>,
+    indirect: Option<&SparseTransport>,
+    lighting: &SparseLighting,
+) -> Result<Vec<[f32; 3]>, RelightError> {
+    assert!(isa.is_supported(), "this CPU cannot run {isa:?}");
+    lighting.validate_for(direct.layout.resolution())?;
     if direct.channels() != 1 {
         return Err(RelightError::Matrices("the direct matrix must be scalar"));
     }
@@ -123,12 +144,21 @@ pub fn relight_transport_with(
                 let n = block.receivers as usize;
                 acc.reset(n);
                 relight_block(isa, block, &terms, acc);
-                let tints = &tints[block.first_receiver as usize..][..n];
                 let [r, g, b] = [0, 1, 2].map(|c| &acc.channel(c)[..n]);
-                for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
-                    o.write([r[k] * t[0], g[k] * t[1], b[k] * t[2]]);
+                match tints {
+                    Some(tints) => {
+                        let tints = &tints[block.first_receiver as usize..][..n];
+                        for (k, (o, t)) in out.iter_mut().zip(tints).enumerate() {
+                            o.write([r[k] * t[0], g[k] * t[1], b[k] * t[2]]);
+                        }
+                    }
+                    None => {
+                        for (k, o) in out.iter_mut().enumerate() {
+                            o.write([r[k], g[k], b[k]]);
+                        }
+                    }
                 }
-                // SAFETY: every element was written just above (`out`, `tints` and the channels
+                // SAFETY: every element was written just above (`out`, the tints and the channels
                 // all hold the block's `n` receivers).
                 let out = unsafe { &mut *(out as *mut [_] as *mut [[f32; 3]]) };
                 if let Some(indirect) = indirect {
@@ -871,6 +901,12 @@ mod tests {
                     }
                 }
             }
+            // Untinted: what unit tints give, exactly.
+            let ones = vec![[1.0f32; 3]; n];
+            assert_eq!(
+                relight_untinted(&t, &lighting).unwrap(),
+                relight_transport(&t, &ones, None, &lighting).unwrap()
+            );
             // Every instruction set against an f64 sum on every block, every column lit, the last
             // column's last group included.
             let all: Vec<LightingTerm> = (0..c as u32)

@@ -25,7 +25,7 @@ use scenes::brdf::factor::{
 use scenes::brdf::{view_above_horizon, MIN_VIEW_COS};
 use scenes::inout::InOutTransport;
 
-use crate::evaluate::{relight_transport, RelightError};
+use crate::evaluate::{relight_untinted, RelightError};
 
 pub use scene::InOutScene;
 
@@ -176,20 +176,17 @@ impl ViewPoints {
 }
 
 /// `C_k(v) = T_k(v) · L` (RGB, the lighting's units times sr⁻¹ of the factors) for every factor
-/// and vertex, factor-major (`[k · V + v]`); `ones` holds at least as many unit tints as the
-/// transport's matrix has receivers.
+/// and vertex, factor-major (`[k · V + v]`).
 pub fn factor_light(
     transport: &InOutTransport,
     vertices: usize,
-    ones: &[[f32; 3]],
     lighting: &SparseLighting,
 ) -> Result<Vec<[f32; 3]>, RelightError> {
     let matrix = transport.matrix();
-    let tints = &ones[..matrix.receivers as usize];
     match transport {
-        InOutTransport::Plain { .. } => relight_transport(matrix, tints, None, lighting),
+        InOutTransport::Plain { .. } => relight_untinted(matrix, lighting),
         InOutTransport::Clustered(c) => {
-            let projected = relight_transport(matrix, tints, None, lighting)?;
+            let projected = relight_untinted(matrix, lighting)?;
             let (k, m) = (c.factors as usize, c.vectors as usize);
             let mut out = vec![[0f32; 3]; k * vertices];
             out.par_chunks_mut(CHUNK)

@@ -30,8 +30,6 @@ pub struct InOutScene {
     pub file: Arc<InOutTransportFile>,
     /// Positions and local frames of the vertices.
     pub frames: VertexFrames,
-    /// Unit tints for the kernel, one per matrix receiver.
-    ones: Vec<[f32; 3]>,
     /// Per material (name order), the outgoing factors as baked.
     baked: Arc<Vec<Arc<ViewFactors>>>,
     /// Overridden materials' projected factors, by material name and JSON.
@@ -48,7 +46,6 @@ impl InOutScene {
         let file: Arc<InOutTransportFile> = file.into();
         Self {
             frames: VertexFrames::new(&file.positions, &file.normals),
-            ones: vec![[1.0; 3]; file.transport.matrix().receivers as usize],
             baked: Arc::new(
                 file.materials
                     .iter()
@@ -128,7 +125,6 @@ impl InOutScene {
         let light = Arc::new(factor_light(
             &self.file.transport,
             self.file.positions.len(),
-            &self.ones,
             lighting,
         )?);
         let mut lit = self.lit.lock().unwrap();
