@@ -184,6 +184,9 @@ fn control_message_checks(msg: &ControlMessage) -> bool {
             let _ = scene.frame_mode(Some(mode), None, &state.families, None);
             true
         }
+        ControlMessage::SetBackdrop { backdrop, .. } => backdrop
+            .as_ref()
+            .is_none_or(|b| server::render::validate_backdrop(b, &state.environments).is_ok()),
         ControlMessage::Hello { .. } | ControlMessage::Ack { .. } => true,
     }
 }
@@ -197,6 +200,7 @@ fn flat_lighting(resolution: u32) -> LightingSpec {
                 rgb: [1.0; 3],
             }],
         },
+        backdrop: None,
     }
 }
 

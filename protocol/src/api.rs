@@ -52,6 +52,10 @@ pub enum LightingSpec {
     Coefficients {
         /// The coefficients.
         lighting: SparseLighting,
+        /// The environment the coefficients were computed from, which the `environment`
+        /// background then shows at full resolution instead of what the coefficients reconstruct.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        backdrop: Option<BackdropSpec>,
     },
     /// A named environment the server holds, projected and approximated on the server.
     Environment {
@@ -147,14 +151,34 @@ pub enum ToneCurve {
     Clamp,
 }
 
+/// The environment shown behind the scene for lighting given as coefficients
+/// ([`LightingSpec::Coefficients`], [`crate::stream::ControlMessage::SetBackdrop`]): a named or
+/// uploaded environment's full map, at a rotation and exposure, for coefficients the client
+/// computed from that environment, so that the `environment` background is the map itself rather
+/// than what the kept coefficients reconstruct.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BackdropSpec {
+    /// Environment name (`GET /v1/scenes/{id}` lists them) or the id of an uploaded one.
+    pub name: String,
+    /// Rotation about +Y, degrees, as [`LightingSpec::Environment`] takes it.
+    #[serde(default)]
+    pub rotation_deg: f32,
+    /// Exposure, stops (within ±64).
+    #[serde(default)]
+    pub exposure_ev: f32,
+}
+
 /// What shows where no surface covers a pixel.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Background {
     /// The lighting's environment at full resolution, at its rotation and exposure, when the
-    /// lighting names one (a named environment, in a session the last one `set_lighting` named);
-    /// otherwise, for lighting given as coefficients, what those coefficients reconstruct.
+    /// lighting names one (a named environment, or coefficients' `backdrop`; in a session the last
+    /// one `set_lighting` named, or the backdrop `set_backdrop` set since); otherwise, for lighting
+    /// given as coefficients, what those coefficients reconstruct.
     #[default]
     Environment,
     /// What the kept lighting coefficients reconstruct: the environment as the relighting sees it.

@@ -24,7 +24,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::api::{ImageFormat, LightingSpec, OutputSpec, SceneInfo, ViewSpec};
+use crate::api::{BackdropSpec, ImageFormat, LightingSpec, OutputSpec, SceneInfo, ViewSpec};
 use crate::lighting::LightingTerm;
 
 /// Client → server.
@@ -62,6 +62,18 @@ pub enum ControlMessage {
         seq: u32,
         /// The view.
         view: ViewSpec,
+    },
+    /// Sets what the `environment` background shows while the lighting stays as it is: the full
+    /// map of `backdrop`, or (`None`) what the lighting's coefficients reconstruct. A client that
+    /// computes coefficients from an environment sends it beside them (and again when its
+    /// rotation or exposure changes, which `update_lighting` deltas carry). A later `set_lighting`
+    /// replaces it, with the environment it names (or its coefficients' `backdrop`) or none.
+    SetBackdrop {
+        /// Sequence number.
+        seq: u32,
+        /// The environment shown.
+        #[serde(default)]
+        backdrop: Option<BackdropSpec>,
     },
     /// Replaces the output encoding.
     SetOutput {

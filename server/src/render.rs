@@ -128,6 +128,11 @@ impl EnvironmentLibrary {
         names.into_iter().collect()
     }
 
+    /// Whether `name` is a bundled or uploaded environment.
+    pub fn contains(&self, name: &str) -> bool {
+        self.paths.contains_key(name) || self.loaded.lock().unwrap().contains_key(name)
+    }
+
     /// Environments held in memory without a file (uploads).
     pub fn uploaded(&self) -> usize {
         let loaded = self.loaded.lock().unwrap();
@@ -758,9 +763,34 @@ impl NamedEnvironment {
                 rotation_deg: *rotation_deg,
                 exposure_ev: *exposure_ev,
             }),
+            LightingSpec::Coefficients {
+                backdrop: Some(b), ..
+            } => Some(Self {
+                name: b.name.clone(),
+                rotation_deg: b.rotation_deg,
+                exposure_ev: b.exposure_ev,
+            }),
             LightingSpec::Coefficients { .. } | LightingSpec::Sh { .. } => None,
         }
     }
+}
+
+/// Checks a session's backdrop: finite parameters, the exposure within ±64 stops (as a named
+/// environment's lighting), and an environment the library has.
+pub fn validate_backdrop(
+    backdrop: &protocol::api::BackdropSpec,
+    environments: &EnvironmentLibrary,
+) -> Result<(), RenderError> {
+    let (rotation, exposure) = (backdrop.rotation_deg, backdrop.exposure_ev);
+    if !rotation.is_finite() || !exposure.is_finite() || exposure.abs() > 64.0 {
+        return Err(RenderError::InvalidEnvironmentParameters(
+            "rotation_deg and exposure_ev must be finite, exposure within ±64".into(),
+        ));
+    }
+    if !environments.contains(&backdrop.name) {
+        return Err(RenderError::UnknownEnvironment(backdrop.name.clone()));
+    }
+    Ok(())
 }
 
 /// The backdrop `output` asks for: the full environment when `named` is set and the background is
@@ -814,7 +844,12 @@ pub fn resolve_lighting(
     environments: &EnvironmentLibrary,
 ) -> Result<SparseLighting, RenderError> {
     match spec {
-        LightingSpec::Coefficients { lighting } => Ok(lighting.clone()),
+        LightingSpec::Coefficients { lighting, backdrop } => {
+            if let Some(b) = backdrop {
+                validate_backdrop(b, environments)?;
+            }
+            Ok(lighting.clone())
+        }
         LightingSpec::Sh { lighting } => {
             lighting.validate()?;
             Ok(sh_on_cubemap(lighting, file.transport.layout))

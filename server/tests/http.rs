@@ -213,6 +213,16 @@ async fn scenes_render_and_errors() {
         error(s.get("/v1/nothing").await).await,
         (404, "not_found".into())
     );
+    // Coefficients whose backdrop the server does not hold.
+    let unknown_backdrop = json!({"lighting": {"kind": "coefficients", "lighting": {"resolution": 8, "terms": []}, "backdrop": {"name": "nowhere"}}});
+    assert_eq!(
+        error(
+            s.post("/v1/scenes/plane/render", unknown_backdrop.to_string())
+                .await
+        )
+        .await,
+        (404, "unknown_environment".into())
+    );
 
     // A render over HTTP is byte-identical to the same request through the shared pipeline (the CLI's).
     for format in [ImageFormat::Png, ImageFormat::Jpeg, ImageFormat::Exr] {

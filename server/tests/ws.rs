@@ -619,3 +619,124 @@ async fn inout_mode_sessions_keep_the_lighting_across_views() {
         "the cached view change equals a fresh frame"
     );
 }
+
+/// The first frame that reflects control message `seq` (earlier ones acknowledged and skipped),
+/// decoded from EXR: its radiance and coverage.
+async fn exr_frame_for(ws: &mut Socket, seq: u32) -> relight_server::raster::Frame {
+    loop {
+        let (h, img) = acked_frame(ws).await;
+        if h.control_seq >= seq {
+            assert_eq!(h.control_seq, seq);
+            return decode_exr(&img);
+        }
+    }
+}
+
+/// An EXR frame's radiance and coverage.
+fn decode_exr(bytes: &[u8]) -> relight_server::raster::Frame {
+    static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path = std::env::temp_dir().join(format!("relight-ws-{}-{k}.exr", std::process::id()));
+    std::fs::write(&path, bytes).unwrap();
+    let frame = relight_server::encode::read_exr(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    frame
+}
+
+/// `set_backdrop` shows an environment's full map behind coefficient lighting: where no surface
+/// covers a pixel, the frame is the one a session lit by that environment by name shows (same
+/// rotation and exposure), and where one does, the lighting's own; `null` brings back what the
+/// coefficients reconstruct, and a later `set_lighting` replaces the backdrop. Bad backdrops have
+/// their own codes and leave the session as it was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_backdrop_shows_the_full_environment_behind_coefficient_lighting() {
+    let url = start().await;
+    let exr = json!({"type": "set_output", "seq": 1, "output": {"format": "exr"}});
+    let backdrop = json!({"name": "sunset", "rotation_deg": 30.0, "exposure_ev": 0.5});
+    // By name: the full map behind the scene.
+    let mut named = connect(&url).await;
+    hello(&mut named).await;
+    send(&mut named, exr.clone()).await;
+    send(&mut named, json!({"type": "set_lighting", "seq": 2, "lighting": {"kind": "environment", "name": "sunset", "rotation_deg": 30.0, "exposure_ev": 0.5, "terms": 64}})).await;
+    let by_name = exr_frame_for(&mut named, 2).await;
+
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(&mut ws, exr).await;
+    let lighting = coefficients(&[(0, 1.0), (70, 0.5), (200, 2.0)]);
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
+    )
+    .await;
+    let approximation = exr_frame_for(&mut ws, 2).await;
+    send(
+        &mut ws,
+        json!({"type": "set_backdrop", "seq": 3, "backdrop": backdrop}),
+    )
+    .await;
+    let with_backdrop = exr_frame_for(&mut ws, 3).await;
+    send(&mut ws, json!({"type": "set_output", "seq": 4, "output": {"format": "exr", "background": "transparent"}})).await;
+    let coverage = exr_frame_for(&mut ws, 4).await.alpha;
+    let (mut open, mut covered) = (0, 0);
+    for (p, &a) in coverage.iter().enumerate() {
+        if a == 0.0 {
+            open += 1;
+            assert_eq!(with_backdrop.rgb[p], by_name.rgb[p], "open pixel {p}");
+        } else if a == 1.0 {
+            covered += 1;
+            assert_eq!(
+                with_backdrop.rgb[p], approximation.rgb[p],
+                "covered pixel {p}"
+            );
+        }
+    }
+    assert!(
+        open > 100 && covered > 100,
+        "{open} open, {covered} covered pixels"
+    );
+    // The map is not what three coefficients reconstruct.
+    assert_ne!(with_backdrop.rgb, approximation.rgb);
+
+    // Refused, each with its code; the session keeps its backdrop.
+    send(
+        &mut ws,
+        json!({"type": "set_output", "seq": 5, "output": {"format": "exr"}}),
+    )
+    .await;
+    assert_eq!(exr_frame_for(&mut ws, 5).await, with_backdrop);
+    send(
+        &mut ws,
+        json!({"type": "set_backdrop", "seq": 6, "backdrop": {"name": "nowhere"}}),
+    )
+    .await;
+    expect_error(&mut ws, "unknown_environment").await;
+    send(&mut ws, json!({"type": "set_backdrop", "seq": 7, "backdrop": {"name": "sunset", "exposure_ev": 100.0}})).await;
+    expect_error(&mut ws, "invalid_environment_parameters").await;
+    send(
+        &mut ws,
+        json!({"type": "set_backdrop", "seq": 8, "backdrop": {"name": "sunset", "turn": 1}}),
+    )
+    .await;
+    expect_error(&mut ws, "invalid_message").await;
+    // None: the approximation again.
+    send(
+        &mut ws,
+        json!({"type": "set_backdrop", "seq": 9, "backdrop": null}),
+    )
+    .await;
+    assert_eq!(exr_frame_for(&mut ws, 9).await, approximation);
+    // A new lighting replaces the backdrop: coefficients bring none.
+    send(
+        &mut ws,
+        json!({"type": "set_backdrop", "seq": 10, "backdrop": backdrop}),
+    )
+    .await;
+    assert_eq!(exr_frame_for(&mut ws, 10).await, with_backdrop);
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 11, "lighting": lighting}),
+    )
+    .await;
+    assert_eq!(exr_frame_for(&mut ws, 11).await, approximation);
+}

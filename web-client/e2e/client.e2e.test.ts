@@ -70,6 +70,22 @@ function difference(a: { data: number[] }, b: { data: number[] }): number {
   return s / a.data.length;
 }
 
+/// The fraction of horizontally adjacent pixel pairs in a region (fractions of the frame) whose
+/// green differs by more than 2 of 255: near 1 for a photograph, near 0 for a backdrop of flat cube
+/// texels.
+function detail(p: { width: number; height: number; data: number[] }, x0: number, y0: number, x1: number, y1: number): number {
+  let differing = 0;
+  let pairs = 0;
+  for (let y = Math.floor(y0 * p.height); y < Math.floor(y1 * p.height); y++) {
+    for (let x = Math.floor(x0 * p.width); x + 1 < Math.floor(x1 * p.width); x++) {
+      const o = 4 * (y * p.width + x);
+      differing += Math.abs(p.data[o + 1]! - p.data[o + 5]!) > 2 ? 1 : 0;
+      pairs++;
+    }
+  }
+  return differing / pairs;
+}
+
 /// Mean luminance of a region (fractions of the frame), 0-255.
 function luminance(p: { width: number; height: number; data: number[] }, x0 = 0, y0 = 0, x1 = 1, y1 = 1): number {
   let s = 0;
@@ -266,6 +282,25 @@ describe("the browser client", () => {
     await page.keyboard.press("Home");
     await nextFrame(page, n);
     expect(difference(await pixels(page), preset)).toBe(0);
+    await page.close();
+  }, 90_000);
+
+  test("the environment itself shows behind the scene, not the kept coefficients", async () => {
+    const page = await open();
+    // The sky above the ground, with the backdrop the client sends, then without it.
+    const withBackdrop = detail(await pixels(page), 0.05, 0.0, 0.95, 0.12);
+    await page.screenshot({ path: join(artifacts, "backdrop.png") });
+    const n = await shown(page);
+    await page.evaluate(() => {
+      const r = (window as unknown as { relight: { session: { setBackdrop(b: null): void } } }).relight;
+      r.session.setBackdrop(null);
+    });
+    await nextFrame(page, n);
+    const approximated = detail(await pixels(page), 0.05, 0.0, 0.95, 0.12);
+    console.log(`backdrop detail: environment ${withBackdrop.toFixed(3)}, approximation ${approximated.toFixed(3)}`);
+    // Measured 0.126 against 0.006 (the sunset sky is smooth, the flat texels flatter).
+    expect(withBackdrop).toBeGreaterThan(0.06);
+    expect(withBackdrop).toBeGreaterThan(5 * approximated);
     await page.close();
   }, 90_000);
 

@@ -7,7 +7,7 @@ import { OrbitCamera } from "./app/camera";
 import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
 import { Session } from "./app/session";
 import { basisFunction, type Weighting } from "./basis";
-import { FAMILY_MATERIAL, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
+import { FAMILY_MATERIAL, type BackdropSpec, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
 
 const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
 
@@ -104,6 +104,7 @@ function placeOf(kind: string | null): ErrorPlace {
   switch (kind) {
     case "update_lighting":
     case "set_lighting":
+    case "set_backdrop":
       return "lighting";
     case "set_view":
       return "view";
@@ -244,6 +245,13 @@ function renderLightList(): void {
   );
 }
 
+/// The environment the lighting is computed from, at its rotation and exposure: what shows behind
+/// the scene (null with painted lights alone, whose backdrop is what the coefficients rebuild).
+function backdrop(): BackdropSpec | null {
+  const s = state.setup;
+  return s.environment ? { name: s.environment, rotation_deg: s.rotationDeg, exposure_ev: s.exposureEv } : null;
+}
+
 /// Evaluates the lighting when it changed and sends the delta, at most one update ahead of the
 /// frames that reflect it (a drag never builds a queue).
 function pump(): void {
@@ -267,6 +275,8 @@ function pumpOnce(): void {
     const changes = lightingChanges(session.lighting, termsOf(result));
     const before = session.bytesSent;
     session.updateLighting(engine.layout.resolution, changes);
+    // Behind the scene, the environment itself rather than what the kept coefficients rebuild.
+    session.setBackdrop(backdrop());
     if (changes.length > 0) {
       state.pendingEdits.push([session.lastSent, state.editAt ?? performance.now()]);
       state.updateBytes.push(session.bytesSent - before);
@@ -464,7 +474,7 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   const protocol = location.protocol === "https:" ? "wss:" : "ws:";
   const session = new Session(`${protocol}//${location.host}/v1/scenes/${encodeURIComponent(id)}/stream`, {
     welcome: () => {
-      const output: OutputSpec = { format: "jpeg", quality: 90, background: "approximation", antialias: true };
+      const output: OutputSpec = { format: "jpeg", quality: 90, background: "environment", antialias: true };
       session.setOutput(output);
       if (ui.mode.value !== "wavelet") {
         session.setMode(ui.mode.value);
@@ -833,9 +843,9 @@ async function save(format: "png" | "exr"): Promise<void> {
   const [w, h] = frameSize();
   const body = {
     mode: ui.mode.value,
-    lighting: { kind: "coefficients", lighting: { resolution: scene.basis_resolution, terms: termsOf(result) } },
+    lighting: { kind: "coefficients", lighting: { resolution: scene.basis_resolution, terms: termsOf(result) }, backdrop: backdrop() ?? undefined },
     view: scene.receiver_kind === "vertices" ? { kind: "camera", camera: state.orbit.camera(w, h) } : { kind: "preset", name: ui.preset.value },
-    output: { format, background: "approximation", antialias: true },
+    output: { format, background: "environment", antialias: true },
   };
   const r = await fetch(`/v1/scenes/${encodeURIComponent(scene.id)}/render`, {
     method: "POST",

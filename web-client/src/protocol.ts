@@ -76,8 +76,16 @@ export type ViewSpec =
   | { kind: "camera"; camera: Camera };
 
 export type LightingSpec =
-  | { kind: "coefficients"; lighting: { resolution: number; terms: LightingTerm[] } }
+  | { kind: "coefficients"; lighting: { resolution: number; terms: LightingTerm[] }; backdrop?: BackdropSpec }
   | { kind: "environment"; name: string; rotation_deg?: number; exposure_ev?: number; terms?: number; weighting?: Weighting };
+
+/// The environment a session shows behind the scene while the lighting is coefficients (protocol
+/// `BackdropSpec`): the map the client computed them from.
+export interface BackdropSpec {
+  name: string;
+  rotation_deg: number;
+  exposure_ev: number;
+}
 
 /// Client → server (JSON text).
 export type ControlMessage =
@@ -86,6 +94,7 @@ export type ControlMessage =
   | { type: "update_lighting"; seq: number; resolution: number; changes: LightingTerm[] }
   | { type: "set_view"; seq: number; view: ViewSpec }
   | { type: "set_output"; seq: number; output: OutputSpec }
+  | { type: "set_backdrop"; seq: number; backdrop: BackdropSpec | null }
   | { type: "set_material"; seq: number; material: unknown }
   | { type: "set_mode"; seq: number; mode: string }
   | { type: "ack"; frame: number };

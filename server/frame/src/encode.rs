@@ -198,25 +198,32 @@ pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), EncodeError> {
     write_file(path, &encode_exr(frame, false)?)
 }
 
-/// Reads the RGB channels of an OpenEXR file as an opaque frame (for tests and comparisons).
+/// Reads an OpenEXR file as a frame: its RGB, and its alpha where it has one (1 where not). For
+/// tests and comparisons.
 pub fn read_exr(path: &Path) -> Result<Frame, EncodeError> {
     use exr::prelude::*;
+    type Pixels = (u32, Vec<[f32; 3]>, Vec<f32>);
     let img = read_first_rgba_layer_from_file(
         path,
         |res, _| {
-            (
-                res.width() as u32,
-                res.height() as u32,
-                vec![[0f32; 3]; res.width() * res.height()],
-            )
+            let n = res.width() * res.height();
+            (res.width() as u32, vec![[0f32; 3]; n], vec![1f32; n])
         },
-        |(w, _, px): &mut (u32, u32, Vec<[f32; 3]>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
-            px[pos.y() * *w as usize + pos.x()] = [r, g, b];
+        |(w, rgb, alpha): &mut Pixels, pos, (r, g, b, a): (f32, f32, f32, f32)| {
+            let p = pos.y() * *w as usize + pos.x();
+            rgb[p] = [r, g, b];
+            alpha[p] = a;
         },
     )
     .map_err(|e| error(path.display(), e))?;
-    let (width, height, rgb) = img.layer_data.channel_data.pixels;
-    Ok(Frame::opaque(width, height, rgb))
+    let size = img.layer_data.size;
+    let (width, rgb, alpha) = img.layer_data.channel_data.pixels;
+    Ok(Frame {
+        width,
+        height: size.height() as u32,
+        rgb,
+        alpha,
+    })
 }
 
 #[cfg(test)]

@@ -26,9 +26,9 @@ use self::pending::{Pending, TokenBucket};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_pixels, resolve_backdrop, resolve_lighting, resolve_sh_lighting, validate_output,
-    EnvironmentLibrary, FrameLimits, FrameMode, FramePixels, LoadedScene, NamedEnvironment,
-    RenderError, Timings,
+    render_pixels, resolve_backdrop, resolve_lighting, resolve_sh_lighting, validate_backdrop,
+    validate_output, EnvironmentLibrary, FrameLimits, FrameMode, FramePixels, LoadedScene,
+    NamedEnvironment, RenderError, Timings,
 };
 
 /// What a session renders.
@@ -38,8 +38,9 @@ struct SessionState {
     resolution: u32,
     view: Option<ViewSpec>,
     output: OutputSpec,
-    /// The environment the last `set_lighting` named (deltas are edits on top of it): what the
-    /// `environment` background shows. `None` after coefficients replaced the lighting.
+    /// The environment the last `set_lighting` named (deltas are edits on top of it), or the
+    /// backdrop `set_backdrop` set since: what the `environment` background shows. `None` after
+    /// coefficients replaced the lighting, until a `set_backdrop`.
     environment: Option<NamedEnvironment>,
     /// The SH mode's lighting from the last `set_lighting` when it named an environment or gave SH
     /// coefficients (the environment in full, or the coefficients as given); `None` once Haar
@@ -423,6 +424,10 @@ fn precheck(
         ControlMessage::SetOutput { seq, output } => {
             validate_output(output).map_err(|e| error_of(e, *seq))
         }
+        ControlMessage::SetBackdrop {
+            seq,
+            backdrop: Some(b),
+        } => validate_backdrop(b, &state.environments).map_err(|e| error_of(e, *seq)),
         _ => Ok(()),
     }
 }
@@ -534,6 +539,17 @@ async fn handle(
         ControlMessage::SetOutput { seq, output } => {
             // `precheck` validated the output.
             session.output = output;
+            session.control_seq = seq;
+            Ok(None)
+        }
+        ControlMessage::SetBackdrop { seq, backdrop } => {
+            // `precheck` validated the parameters and found the environment; loading its map (the
+            // first use of a bundled one reads its file) is the frame's.
+            session.environment = backdrop.map(|b| NamedEnvironment {
+                name: b.name,
+                rotation_deg: b.rotation_deg,
+                exposure_ev: b.exposure_ev,
+            });
             session.control_seq = seq;
             Ok(None)
         }

@@ -16,7 +16,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use protocol::api::{LightingSpec, OutputSpec, ViewSpec};
+use protocol::api::{BackdropSpec, LightingSpec, OutputSpec, ViewSpec};
 use protocol::stream::ControlMessage;
 use protocol::LightingTerm;
 
@@ -72,7 +72,8 @@ impl TokenBucket {
 pub(super) const MAX_PENDING_MODE_CHANGES: usize = 16;
 
 /// State changes received but not yet applied, coalesced. The parts of a session's state are
-/// independent (lighting, view, output, mode and material), so each part keeps only what its
+/// independent (lighting, backdrop, view, output, mode and material; a lighting replacement also
+/// replaces the backdrop, so it drops a held one), so each part keeps only what its
 /// latest messages leave: applying them part by part gives the state that applying every message
 /// in order would have given.
 #[derive(Debug, Default)]
@@ -82,6 +83,8 @@ pub(super) struct Pending {
     /// `update_lighting` changes after it, latest per coefficient, with the resolution they name
     /// and the last message's sequence number.
     pub(super) lighting_delta: Option<(u32, u32, BTreeMap<u32, [f32; 3]>)>,
+    /// The latest `set_backdrop` after the lighting replacement (which drops an earlier one).
+    pub(super) backdrop: Option<(u32, Option<BackdropSpec>)>,
     pub(super) view: Option<(u32, ViewSpec)>,
     pub(super) output: Option<(u32, OutputSpec)>,
     /// `set_mode` and `set_material` messages in order.
@@ -112,8 +115,14 @@ impl Pending {
         let merged = match msg {
             ControlMessage::SetLighting { seq, lighting } => {
                 self.latest_seq = Some(seq);
-                let superseded = u64::from(self.lighting_delta.take().is_some());
+                // A new lighting replaces the backdrop too.
+                let superseded = u64::from(self.lighting_delta.take().is_some())
+                    + u64::from(self.backdrop.take().is_some());
                 superseded + u64::from(self.set_lighting.replace((seq, lighting)).is_some())
+            }
+            ControlMessage::SetBackdrop { seq, backdrop } => {
+                self.latest_seq = Some(seq);
+                u64::from(self.backdrop.replace((seq, backdrop)).is_some())
             }
             ControlMessage::UpdateLighting {
                 seq,
@@ -179,8 +188,8 @@ impl Pending {
     }
 
     /// The sequence number of the latest message held, and the held messages, one per part in the
-    /// order parts are applied (lighting replacement, then its delta, view, output, mode and
-    /// material changes), leaving `self` empty; `None` when nothing is held.
+    /// order parts are applied (lighting replacement, then its delta, the backdrop, view, output,
+    /// mode and material changes), leaving `self` empty; `None` when nothing is held.
     pub(super) fn take(&mut self) -> Option<(u32, Vec<ControlMessage>)> {
         let latest = self.latest_seq.take()?;
         let mut out = Vec::new();
@@ -196,6 +205,9 @@ impl Pending {
                     .map(|(index, rgb)| LightingTerm { index, rgb })
                     .collect(),
             });
+        }
+        if let Some((seq, backdrop)) = self.backdrop.take() {
+            out.push(ControlMessage::SetBackdrop { seq, backdrop });
         }
         if let Some((seq, view)) = self.view.take() {
             out.push(ControlMessage::SetView { seq, view });
@@ -260,6 +272,7 @@ mod tests {
                 resolution: 8,
                 terms: vec![],
             },
+            backdrop: None,
         };
         p.push(ControlMessage::SetLighting {
             seq: 5,
@@ -280,6 +293,40 @@ mod tests {
                 update(6, &[(2, 1.0)])
             ]
         );
+    }
+
+    #[test]
+    fn a_lighting_replacement_drops_a_held_backdrop_and_one_after_it_applies_after_it() {
+        let backdrop = |seq: u32, name: &str| ControlMessage::SetBackdrop {
+            seq,
+            backdrop: Some(BackdropSpec {
+                name: name.into(),
+                rotation_deg: 0.0,
+                exposure_ev: 0.0,
+            }),
+        };
+        let set = ControlMessage::SetLighting {
+            seq: 2,
+            lighting: LightingSpec::Coefficients {
+                lighting: protocol::SparseLighting {
+                    resolution: 8,
+                    terms: vec![],
+                },
+                backdrop: None,
+            },
+        };
+        let mut p = Pending::default();
+        p.push(backdrop(1, "sunset"));
+        p.push(set.clone());
+        p.push(update(3, &[(1, 1.0)]));
+        p.push(backdrop(4, "studio"));
+        p.push(backdrop(5, "city"));
+        // The first backdrop replaced by the lighting, the second by the third.
+        assert_eq!(p.coalesced, 2);
+        let (latest, held) = p.take().unwrap();
+        assert_eq!(latest, 5);
+        // Applied in this order, the session ends where every message in order leaves it.
+        assert_eq!(held, vec![set, update(3, &[(1, 1.0)]), backdrop(5, "city")]);
     }
 
     #[test]

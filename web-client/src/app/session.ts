@@ -10,6 +10,7 @@ import {
   PROTOCOL_VERSION,
   type ControlMessage,
   type FrameHeader,
+  type BackdropSpec,
   type OutputSpec,
   type SceneInfo,
   type ServerMessage,
@@ -31,6 +32,8 @@ export class Session {
   private closed = false;
   private view: ViewSpec | null = null;
   private output: OutputSpec | null = null;
+  /// The backdrop last sent (`set_lighting` replaces it on the server; `restore` sends it again).
+  private backdrop: BackdropSpec | null = null;
   private mode: string | null = null;
   private material: unknown = null;
   /// The lighting as the server holds it (index → RGB), what update_lighting deltas are against.
@@ -81,6 +84,16 @@ export class Session {
   setOutput(output: OutputSpec): void {
     this.output = output;
     this.send({ type: "set_output", seq: this.next(), output });
+  }
+
+  /// Shows `backdrop`'s full map behind the scene (null: what the coefficients reconstruct); sent
+  /// only when it changed.
+  setBackdrop(backdrop: BackdropSpec | null): void {
+    if (JSON.stringify(backdrop) === JSON.stringify(this.backdrop)) {
+      return;
+    }
+    this.backdrop = backdrop;
+    this.send({ type: "set_backdrop", seq: this.next(), backdrop });
   }
 
   setMode(mode: string): void {
@@ -199,6 +212,10 @@ export class Session {
         seq: this.next(),
         lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms } },
       });
+    }
+    // After the lighting, which drops the server's backdrop.
+    if (this.backdrop) {
+      this.send({ type: "set_backdrop", seq: this.next(), backdrop: this.backdrop });
     }
   }
 }
