@@ -20,16 +20,18 @@ pub(crate) struct GpuMatrix {
     scales: wgpu::Buffer,
     pub channels: u32,
     pub quantized: bool,
+    /// Whether the (scalar) result is tinted per receiver; see [`GpuMatrix::untinted`].
+    pub tinted: bool,
 }
 
 /// What one frame's dispatches of a matrix read and write, besides the matrix: the frame's
 /// parameters, lit coefficient indices and dense lighting (a frame slot's), the per-receiver tints
-/// and the radiance written (`vec4` per receiver).
+/// (`None` for an untinted matrix) and the radiance written (`vec4` per receiver).
 pub(crate) struct RelightBindings<'a> {
     pub params: &'a wgpu::Buffer,
     pub terms: &'a wgpu::Buffer,
     pub lighting: &'a wgpu::Buffer,
-    pub tints: &'a wgpu::Buffer,
+    pub tints: Option<&'a wgpu::Buffer>,
     pub radiance: &'a wgpu::Buffer,
 }
 
@@ -52,7 +54,15 @@ impl GpuMatrix {
             scales: init("scales", bytemuck::cast_slice(&tiled.scales)),
             channels: tiled.channels,
             quantized: tiled.entry_words == 1,
+            tinted: true,
         }
+    }
+
+    /// The same matrix relit without tints (rows that are factors of a receiver's radiance).
+    pub fn untinted(mut self) -> Self {
+        assert_eq!(self.channels, 1, "only scalar matrices are tinted");
+        self.tinted = false;
+        self
     }
 
     /// Dispatches (chunks).
@@ -67,6 +77,11 @@ impl GpuMatrix {
         pipelines: &Pipelines,
         b: &RelightBindings,
     ) -> Vec<wgpu::BindGroup> {
+        assert_eq!(
+            b.tints.is_some(),
+            self.tinted,
+            "tints bound as the matrix is"
+        );
         self.chunks
             .iter()
             .map(|c| {
@@ -82,7 +97,7 @@ impl GpuMatrix {
                         &self.scales,
                         b.terms,
                         b.lighting,
-                        b.tints,
+                        b.tints.unwrap_or(&pipelines.no_tints),
                         b.radiance,
                     ],
                 )
@@ -97,7 +112,7 @@ impl GpuMatrix {
         pipelines: &Pipelines,
         groups: &[wgpu::BindGroup],
     ) {
-        pass.set_pipeline(pipelines.relight_for(self.channels, self.quantized));
+        pass.set_pipeline(pipelines.relight_for(self.channels, self.quantized, self.tinted));
         for (chunk, group) in self.chunks.iter().zip(groups) {
             pass.set_bind_group(0, group, &[]);
             pass.dispatch_workgroups(chunk.workgroups, 1, 1);

@@ -85,7 +85,9 @@ pub struct AdapterSummary {
 /// Compiled pipelines, shared by every scene on the device.
 pub(crate) struct Pipelines {
     /// The relight kernel's variants, see [`Pipelines::relight_for`].
-    pub relight: [wgpu::ComputePipeline; 4],
+    pub relight: [wgpu::ComputePipeline; 6],
+    /// What an untinted matrix binds for relight.wgsl's `tints` (16 bytes, never read).
+    pub no_tints: wgpu::Buffer,
     pub relight_layout: wgpu::BindGroupLayout,
     pub scatter: wgpu::ComputePipeline,
     pub scatter_layout: wgpu::BindGroupLayout,
@@ -110,9 +112,20 @@ pub(crate) struct Pipelines {
 
 impl Pipelines {
     /// The relight kernel for a matrix of `channels` values per entry (1 or 3), quantized (i16) or
-    /// f32.
-    pub fn relight_for(&self, channels: u32, quantized: bool) -> &wgpu::ComputePipeline {
-        &self.relight[usize::from(channels == 3) * 2 + usize::from(!quantized)]
+    /// f32, and (scalar matrices) tinted or not.
+    pub fn relight_for(
+        &self,
+        channels: u32,
+        quantized: bool,
+        tinted: bool,
+    ) -> &wgpu::ComputePipeline {
+        debug_assert!(tinted || channels == 1, "RGB matrices are never tinted");
+        let variant = match (channels == 3, tinted) {
+            (false, true) => 0,
+            (true, _) => 1,
+            (false, false) => 2,
+        };
+        &self.relight[variant * 2 + usize::from(!quantized)]
     }
 }
 
@@ -674,8 +687,11 @@ impl Pipelines {
             ],
         );
         let raster_layout = layout("raster", &[uniform(0, wgpu::ShaderStages::VERTEX)]);
+        // Variants in `relight_for`'s order: (scalar, tinted), RGB, (scalar, untinted); each
+        // quantized, then f32.
         let relight_variant = |k: usize| {
-            let (channels, quantized) = ([1.0, 3.0][k / 2], k.is_multiple_of(2));
+            let (channels, tinted) = [(1.0, true), (3.0, true), (1.0, false)][k / 2];
+            let quantized = k.is_multiple_of(2);
             compute_pipeline(
                 device,
                 "relight",
@@ -685,6 +701,7 @@ impl Pipelines {
                 &[
                     ("QUANTIZED", if quantized { 1.0 } else { 0.0 }),
                     ("CHANNELS", channels),
+                    ("TINTED", if tinted { 1.0 } else { 0.0 }),
                 ],
             )
         };
@@ -775,6 +792,12 @@ impl Pipelines {
         let [inout_combine, inout_exit] = crate::inout::gpu::pipelines(device);
         Self {
             relight,
+            no_tints: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("no tints"),
+                size: 16,
+                usage: wgpu::BufferUsages::STORAGE,
+                mapped_at_creation: false,
+            }),
             relight_layout,
             scatter,
             scatter_layout,

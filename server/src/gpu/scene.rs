@@ -364,7 +364,7 @@ impl GpuScene {
                                 params: &params,
                                 terms: &terms,
                                 lighting: &lighting,
-                                tints: &tints,
+                                tints: Some(&tints),
                                 radiance: &radiance,
                             },
                         )

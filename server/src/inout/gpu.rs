@@ -155,9 +155,8 @@ pub struct GpuInOut {
     /// Per vertex RGB radiance and a zero lane, written by `exit`. One buffer serves every frame:
     /// frames run in submission order.
     pub(crate) radiance: wgpu::Buffer,
+    /// The factor rows, relit untinted.
     matrix: GpuMatrix,
-    /// Unit tints, one per matrix receiver (the relight kernel tints what it writes).
-    ones: wgpu::Buffer,
     /// The matrix rows' dot products with the lighting; for a plain transport, the factor light.
     projected: wgpu::Buffer,
     /// A clustered transport's combine step: its bind group (writing `light`) and the factor light.
@@ -225,7 +224,7 @@ impl GpuInOut {
         let tiled = TiledTransport::new(matrix, limits.max_storage_buffer_binding_size)?;
         let weights = clustered.map_or(0, |c| c.weights.len() as u64 * 4);
         let bytes = tiled.bytes()
-            + 2 * receivers * 16
+            + receivers * 16
             + clustered.map_or(0, |_| light_bytes + n * 4)
             + weights
             + n * (64 + 4 + 16 + 12)
@@ -283,7 +282,6 @@ impl GpuInOut {
             .map(|v| v.to_array())
             .collect();
         let vertex_material: Vec<u32> = file.vertex_material.iter().map(|&m| m as u32).collect();
-        let ones = vec![[1f32; 4]; receivers as usize];
         Ok(Self {
             mesh: MeshBuffers::upload(device, &file.positions, &file.triangles),
             radiance: empty(
@@ -291,8 +289,7 @@ impl GpuInOut {
                 n * 16,
                 storage | wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_SRC,
             ),
-            matrix: GpuMatrix::upload(device, &tiled),
-            ones: init("inout ones", bytemuck::cast_slice(&ones), storage),
+            matrix: GpuMatrix::upload(device, &tiled).untinted(),
             projected,
             combine,
             exit_params: empty(
@@ -381,7 +378,7 @@ impl GpuInOut {
                     params: slot.params,
                     terms: slot.terms,
                     lighting: slot.lighting,
-                    tints: &self.ones,
+                    tints: None,
                     radiance: &self.projected,
                 },
             )

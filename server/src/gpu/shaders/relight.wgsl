@@ -8,7 +8,7 @@
 // no shared memory, no barriers, no atomics.
 //
 // The same kernel evaluates a scalar matrix (CHANNELS = 1: one value per entry for every channel;
-// the result is tinted and written) and an RGB matrix (CHANNELS = 3: entry k's channel c is value
+// the result is tinted, unless TINTED is off, and written) and an RGB matrix (CHANNELS = 3: entry k's channel c is value
 // 3k + c; the result is added, untinted, to what the scalar matrix's dispatch wrote).
 
 const TILE: u32 = 256u;
@@ -42,6 +42,9 @@ struct Tile {
 // each variant compiles without the others' branches.
 override QUANTIZED: bool = true;
 override CHANNELS: u32 = 1u;
+// Whether a scalar matrix's result is tinted: off for rows that are factors of a receiver's
+// radiance rather than the radiance (the in–out mode), which then bind a placeholder for `tints`.
+override TINTED: bool = true;
 
 // Value k of the chunk, before its scale.
 fn value(k: u32) -> f32 {
@@ -106,7 +109,11 @@ fn relight(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index
     if lid < tile.receivers {
         let g = tile.first_receiver + lid;
         if CHANNELS == 1u {
-            radiance[g] = vec4<f32>(acc.xyz * tints[g].xyz, 0.0);
+            var c = acc.xyz;
+            if TINTED {
+                c = c * tints[g].xyz;
+            }
+            radiance[g] = vec4<f32>(c, 0.0);
         } else {
             radiance[g] = radiance[g] + vec4<f32>(acc.xyz, 0.0);
         }
