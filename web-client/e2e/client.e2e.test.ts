@@ -304,6 +304,31 @@ describe("the browser client", () => {
     await page.close();
   }, 90_000);
 
+  test("a fixed-view (pixel) scene says its view is fixed, shows its camera's frame, and a drag leaves it", async () => {
+    const page = await open();
+    const n = await shown(page);
+    await page.selectOption("#scene", "pixels");
+    await nextFrame(page, n);
+    expect(await page.isVisible("#view-note")).toBe(true);
+    expect(await page.textContent("#view-note")).toMatch(/fixed camera/);
+    const before = await pixels(page);
+    // The baked camera's pixels, 128², lit.
+    expect([before.width, before.height]).toEqual([128, 128]);
+    expect(luminance(before)).toBeGreaterThan(10);
+    await page.screenshot({ path: join(artifacts, "pixels.png") });
+    const sent = await page.evaluate(() => (window as unknown as { relight: { session: { lastSent: number } } }).relight.session.lastSent);
+    const box = (await page.locator("#frame").boundingBox())!;
+    await page.mouse.move(box.x + box.width * 0.3, box.y + box.height * 0.5);
+    await page.mouse.down();
+    await page.mouse.move(box.x + box.width * 0.7, box.y + box.height * 0.4, { steps: 8 });
+    await page.mouse.up();
+    await page.waitForTimeout(500);
+    const after = await page.evaluate(() => (window as unknown as { relight: { session: { lastSent: number } } }).relight.session.lastSent);
+    expect(after).toBe(sent);
+    expect(difference(await pixels(page), before)).toBe(0);
+    await page.close();
+  }, 90_000);
+
   test("the shareable URL restores the same frame", async () => {
     const page = await open();
     const n = await shown(page);

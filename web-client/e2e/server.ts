@@ -2,7 +2,7 @@
 // build; RELIGHT_BIN overrides), serving a scene baked for the run and this client's dist/.
 
 import { spawn, execFileSync, type ChildProcess } from "node:child_process";
-import { mkdtempSync, existsSync, rmSync } from "node:fs";
+import { mkdtempSync, existsSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join, resolve } from "node:path";
 
@@ -22,8 +22,8 @@ function relightBinary(): string {
 }
 
 /// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds), for the wavelet, the
-/// triple-product and the in–out modes, and serves it with the built client on an ephemeral
-/// loopback port.
+/// triple-product and the in–out modes, and as the pixels of its front camera at 128² (the scene
+/// `pixels`), and serves them with the built client on an ephemeral loopback port.
 export async function startServer(): Promise<RunningServer> {
   const bin = relightBinary();
   const dir = mkdtempSync(join(tmpdir(), "relight-e2e-"));
@@ -45,6 +45,28 @@ export async function startServer(): Promise<RunningServer> {
       "--out", join(dir, file),
     ], { stdio: ["ignore", "ignore", "inherit"] });
   }
+  // The fixed-view scene: the demo's manifest with its assets' paths made absolute and its cameras
+  // at 128² (3 s to bake), outside the served folder.
+  const manifestDir = mkdtempSync(join(tmpdir(), "relight-e2e-manifest-"));
+  const manifest = join(manifestDir, "pixels.toml");
+  writeFileSync(
+    manifest,
+    readFileSync(join(root, "scenes/demo/scene.toml"), "utf8")
+      .replaceAll('"../assets/', `"${join(root, "scenes/assets")}/`)
+      .replace(/^width = 512$/gm, "width = 128")
+      .replace(/^height = 512$/gm, "height = 128"),
+  );
+  execFileSync(bin, [
+    "bake",
+    "--scene", manifest,
+    "--receivers", "pixels",
+    "--camera", "front",
+    "--resolution", "16",
+    "--samples", "1",
+    "--pixel-samples", "1",
+    "--out", join(dir, "pixels.rlt"),
+  ], { stdio: ["ignore", "ignore", "inherit"] });
+  rmSync(manifestDir, { recursive: true, force: true });
   const child: ChildProcess = spawn(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], {
     stdio: ["ignore", "pipe", "inherit"],
     env: { ...process.env, RUST_LOG: "warn" },

@@ -285,6 +285,10 @@ function pumpOnce(): void {
     ui.approximation.textContent = `${result.kept.length} of ${engine.layout.texelCount} coefficients, relative L2 error ${(100 * result.error).toFixed(2)}% against the full lighting (${result.ms.toFixed(1)} ms in the browser)`;
     drawCoefficients(result);
   }
+  if (state.viewDirty && state.scene?.receiver_kind === "pixels") {
+    // A fixed view: the preset the session was given is the only one; nothing to send.
+    state.viewDirty = false;
+  }
   if (session && session.isOpen && state.viewDirty && state.scene?.receiver_kind === "vertices") {
     state.viewDirty = false;
     const [w, h] = frameSize();
