@@ -435,30 +435,30 @@ fn frame_times(
                     i += 1;
                 });
                 let lit = factor_light(&inout.file.transport, n, &lights[0])?;
-                let mut i = 0;
-                let view_ms = best_ms(8, || {
-                    exit(
-                        &inout.frames,
-                        &inout.file.vertex_material,
-                        &materials,
-                        &lit,
-                        k,
-                        eyes[i % 4],
-                    );
-                    i += 1;
-                });
-                let mut i = 0;
-                let view_per_vertex_ms = best_ms(8, || {
-                    exit_per_vertex(
-                        &inout.frames,
-                        &inout.file.vertex_material,
-                        &materials,
-                        &lit,
-                        k,
-                        eyes[i % 4],
-                    );
-                    i += 1;
-                });
+                // The view step, batched and one vertex at a time, over the same four views.
+                type ViewStep = fn(
+                    &relight_server::inout::VertexFrames,
+                    &[u16],
+                    &[Arc<relight_server::inout::ViewFactors>],
+                    &[[f32; 3]],
+                    usize,
+                    Vec3,
+                ) -> Vec<[f32; 3]>;
+                let [view_ms, view_per_vertex_ms] =
+                    [exit as ViewStep, exit_per_vertex].map(|step| {
+                        let mut i = 0;
+                        best_ms(8, || {
+                            step(
+                                &inout.frames,
+                                &inout.file.vertex_material,
+                                &materials,
+                                &lit,
+                                k,
+                                eyes[i % 4],
+                            );
+                            i += 1;
+                        })
+                    });
                 // Whole frames: a new lighting each (its cache misses), then new views of one.
                 let frame = |light: &SparseLighting, eye: Vec3, timings: &mut Timings| {
                     let pixels = render_pixels(
