@@ -781,14 +781,20 @@ pub fn validate_backdrop(
     backdrop: &protocol::api::BackdropSpec,
     environments: &EnvironmentLibrary,
 ) -> Result<(), RenderError> {
-    let (rotation, exposure) = (backdrop.rotation_deg, backdrop.exposure_ev);
-    if !rotation.is_finite() || !exposure.is_finite() || exposure.abs() > 64.0 {
+    check_placement(backdrop.rotation_deg, backdrop.exposure_ev)?;
+    if !environments.contains(&backdrop.name) {
+        return Err(RenderError::UnknownEnvironment(backdrop.name.clone()));
+    }
+    Ok(())
+}
+
+/// An environment's rotation and exposure, as lighting and backdrops take them: finite, the
+/// exposure within ±64 stops.
+fn check_placement(rotation_deg: f32, exposure_ev: f32) -> Result<(), RenderError> {
+    if !rotation_deg.is_finite() || !exposure_ev.is_finite() || exposure_ev.abs() > 64.0 {
         return Err(RenderError::InvalidEnvironmentParameters(
             "rotation_deg and exposure_ev must be finite, exposure within ±64".into(),
         ));
-    }
-    if !environments.contains(&backdrop.name) {
-        return Err(RenderError::UnknownEnvironment(backdrop.name.clone()));
     }
     Ok(())
 }
@@ -861,11 +867,7 @@ pub fn resolve_lighting(
             terms,
             weighting,
         } => {
-            if !rotation_deg.is_finite() || !exposure_ev.is_finite() || exposure_ev.abs() > 64.0 {
-                return Err(RenderError::InvalidEnvironmentParameters(
-                    "rotation_deg and exposure_ev must be finite, exposure within ±64".into(),
-                ));
-            }
+            check_placement(*rotation_deg, *exposure_ev)?;
             if *terms as usize > protocol::lighting::MAX_LIGHTING_TERMS {
                 return Err(RenderError::InvalidEnvironmentParameters(format!(
                     "terms {terms} exceeds {}",
