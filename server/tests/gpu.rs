@@ -78,7 +78,6 @@ fn exr_frame(
     lighting: &protocol::api::LightingSpec,
     view: Option<&protocol::api::ViewSpec>,
 ) -> (Frame, relight_server::render::Timings) {
-    static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let output = OutputSpec {
         format: ImageFormat::Exr,
         background: Background::Black,
@@ -97,14 +96,7 @@ fn exr_frame(
         &state.limits.frame(),
     )
     .unwrap();
-    let path = std::env::temp_dir().join(format!(
-        "relight-gpu-frame-{}-{}.exr",
-        std::process::id(),
-        FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    std::fs::write(&path, &encoded.bytes).unwrap();
-    let frame = relight_server::encode::read_exr(&path).unwrap();
-    std::fs::remove_file(&path).unwrap();
+    let frame = relight_server::encode::decode_exr(&encoded.bytes).unwrap();
     (frame, encoded.timings)
 }
 

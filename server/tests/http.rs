@@ -92,14 +92,8 @@ impl Reply {
     }
     /// A 200 EXR frame's linear RGB values, channel after channel of each pixel.
     fn exr_rgb(self) -> Vec<f32> {
-        static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         assert_eq!(self.status, 200);
-        let k = FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let path =
-            std::env::temp_dir().join(format!("relight-http-{}-{k}.exr", std::process::id()));
-        std::fs::write(&path, &self.body).unwrap();
-        let frame = relight_server::encode::read_exr(&path).unwrap();
-        std::fs::remove_file(&path).unwrap();
+        let frame = relight_server::encode::decode_exr(&self.body).unwrap();
         frame.rgb.into_iter().flatten().collect()
     }
 }

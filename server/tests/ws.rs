@@ -627,20 +627,9 @@ async fn exr_frame_for(ws: &mut Socket, seq: u32) -> relight_server::raster::Fra
         let (h, img) = acked_frame(ws).await;
         if h.control_seq >= seq {
             assert_eq!(h.control_seq, seq);
-            return decode_exr(&img);
+            return relight_server::encode::decode_exr(&img).unwrap();
         }
     }
-}
-
-/// An EXR frame's radiance and coverage.
-fn decode_exr(bytes: &[u8]) -> relight_server::raster::Frame {
-    static FRAMES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let k = FRAMES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let path = std::env::temp_dir().join(format!("relight-ws-{}-{k}.exr", std::process::id()));
-    std::fs::write(&path, bytes).unwrap();
-    let frame = relight_server::encode::read_exr(&path).unwrap();
-    std::fs::remove_file(&path).unwrap();
-    frame
 }
 
 /// `set_backdrop` shows an environment's full map behind coefficient lighting: where no surface

@@ -201,21 +201,32 @@ pub fn write_exr(frame: &Frame, path: &Path) -> Result<(), EncodeError> {
 /// Reads an OpenEXR file as a frame: its RGB, and its alpha where it has one (1 where not). For
 /// tests and comparisons.
 pub fn read_exr(path: &Path) -> Result<Frame, EncodeError> {
+    let bytes = std::fs::read(path).map_err(|e| error(path.display(), e))?;
+    decode_exr(&bytes).map_err(|EncodeError::Encode { message, .. }| error(path.display(), message))
+}
+
+/// [`read_exr`] of an EXR image in memory (a frame as the API sends it).
+pub fn decode_exr(bytes: &[u8]) -> Result<Frame, EncodeError> {
     use exr::prelude::*;
     type Pixels = (u32, Vec<[f32; 3]>, Vec<f32>);
-    let img = read_first_rgba_layer_from_file(
-        path,
-        |res, _| {
-            let n = res.width() * res.height();
-            (res.width() as u32, vec![[0f32; 3]; n], vec![1f32; n])
-        },
-        |(w, rgb, alpha): &mut Pixels, pos, (r, g, b, a): (f32, f32, f32, f32)| {
-            let p = pos.y() * *w as usize + pos.x();
-            rgb[p] = [r, g, b];
-            alpha[p] = a;
-        },
-    )
-    .map_err(|e| error(path.display(), e))?;
+    let img = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .rgba_channels(
+            |res, _| {
+                let n = res.width() * res.height();
+                (res.width() as u32, vec![[0f32; 3]; n], vec![1f32; n])
+            },
+            |(w, rgb, alpha): &mut Pixels, pos, (r, g, b, a): (f32, f32, f32, f32)| {
+                let p = pos.y() * *w as usize + pos.x();
+                rgb[p] = [r, g, b];
+                alpha[p] = a;
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .from_buffered(std::io::Cursor::new(bytes))
+        .map_err(|e| error("EXR image", e))?;
     let size = img.layer_data.size;
     let (width, rgb, alpha) = img.layer_data.channel_data.pixels;
     Ok(Frame {
