@@ -29,6 +29,7 @@ mod gpu_bench;
 mod inout_bench;
 mod load_cli;
 mod sh_bench;
+mod study;
 mod triple_bench;
 
 #[derive(Parser)]
@@ -428,6 +429,9 @@ enum Command {
     /// Load-test a running server: many sessions and HTTP clients, latency, fairness and the
     /// server's CPU and memory (docs/BENCHMARKS.md, "Load").
     Load(load_cli::LoadArgs),
+    /// Haar wavelets against spherical harmonics on a scene: errors by terms kept, plots, crops
+    /// and bytes and time at equal error, written as a Markdown report (docs/study).
+    Study(study::StudyArgs),
     /// Benchmarks; print figures and ratios (see docs/BENCHMARKS.md).
     Bench {
         #[command(subcommand)]
@@ -835,6 +839,7 @@ fn main() -> Result<()> {
         Command::Serve { serve: args } => serve(&args, None)?,
         Command::Client { command } => client::run(command)?,
         Command::Load(args) => load_cli::run(args)?,
+        Command::Study(args) => study::run(args)?,
         Command::Bench { which } => bench::run(which)?,
     }
     Ok(())

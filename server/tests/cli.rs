@@ -1035,3 +1035,81 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
     assert!(stderr(&o).contains("0 ≤ INDEX < COUNT"), "{}", stderr(&o));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `relight study` on the demo scene at 6×8² and 16² pixels: the report links every plot and crop
+/// it wrote, the CSV holds every curve, and Haar with all `6N²` terms is the reference itself.
+#[test]
+fn the_study_writes_its_report_plots_crops_and_numbers() {
+    let out = std::env::temp_dir().join(format!("relight-study-{}", std::process::id()));
+    let out_s = out.to_str().unwrap();
+    let o = relight(&[
+        "study",
+        "--resolution",
+        "8",
+        "--pixels",
+        "16",
+        "--out",
+        out_s,
+    ]);
+    assert!(o.status.success(), "study failed: {}", stderr(&o));
+    let readme = std::fs::read_to_string(out.join("README.md")).unwrap();
+    let links: Vec<&str> = readme
+        .split("](")
+        .skip(1)
+        .map(|s| &s[..s.find(')').unwrap()])
+        .collect();
+    let svgs = links.iter().filter(|l| l.ends_with(".svg")).count();
+    let pngs = links.iter().filter(|l| l.ends_with(".png")).count();
+    // Two metrics for three receiver sets; four crops for each set's sharpest and broadest
+    // environment.
+    assert_eq!((svgs, pngs), (6, 24), "{links:?}");
+    for link in &links {
+        let bytes = std::fs::read(out.join(link)).unwrap_or_else(|e| panic!("{link}: {e}"));
+        if link.ends_with(".svg") {
+            assert!(bytes.starts_with(b"<svg"), "{link}");
+        } else if link.ends_with(".png") {
+            assert!(bytes.starts_with(b"\x89PNG"), "{link}");
+        }
+    }
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let mut curves = std::collections::BTreeMap::<(&str, &str, &str), Vec<(usize, f64)>>::new();
+    for r in &rows {
+        curves
+            .entry((r[0], r[1], r[2]))
+            .or_default()
+            .push((r[3].parse().unwrap(), r[4].parse().unwrap()));
+    }
+    // Three sets, six environments (the demo's four and two painted), four curves each.
+    assert_eq!(curves.len(), 3 * 6 * 4);
+    for ((set, env, basis), points) in &curves {
+        if *basis == "sh" {
+            let terms: Vec<usize> = points.iter().map(|p| p.0).collect();
+            assert_eq!(terms, (1..=31).map(|l| l * l).collect::<Vec<_>>());
+        } else {
+            let &(n, e) = points.last().unwrap();
+            assert_eq!(n, 6 * 64);
+            assert!(e < 1e-5, "{set} {env} {basis}: every term gives {e}");
+            assert!(
+                points[0].1 > 1e-3,
+                "{set} {env} {basis}: one term gives {}",
+                points[0].1
+            );
+        }
+    }
+    let o = relight(&["study", "--alpha", "2", "--out", out_s]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("--alpha must be within [0.01, 1]"),
+        "{}",
+        stderr(&o)
+    );
+    let o = relight(&["study", "--resolution", "7", "--out", out_s]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("resolution"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -205,6 +205,9 @@ pub struct TexelTransport {
     /// `receivers × 3 × 6N²` values (`indirect[(r · 3 + c) · 6N² + t]`); `None` when the bake folds
     /// all light into `rows`.
     pub indirect: Option<Vec<f32>>,
+    /// Pixel receivers: per pixel, the fraction of its camera rays that hit a surface (its rows
+    /// are premultiplied by it); `None` for vertex receivers.
+    pub coverage: Option<Vec<f32>>,
 }
 
 impl TexelTransport {
@@ -888,7 +891,10 @@ pub fn bake_texel_rows(
         .map(|_| std::sync::Mutex::new(Vec::new()))
         .collect();
     let TracedRows {
-        tints, coloured, ..
+        tints,
+        coloured,
+        coverage,
+        ..
     } = trace_rows(
         scene,
         spec,
@@ -913,6 +919,7 @@ pub fn bake_texel_rows(
         rows: flatten(rows),
         tints,
         indirect: coloured.then(|| flatten(indirect)),
+        coverage,
     })
 }
 
