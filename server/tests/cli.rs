@@ -1060,9 +1060,9 @@ fn the_study_writes_its_report_plots_crops_and_numbers() {
         .collect();
     let svgs = links.iter().filter(|l| l.ends_with(".svg")).count();
     let pngs = links.iter().filter(|l| l.ends_with(".png")).count();
-    // Two metrics for three receiver sets; four crops for each set's sharpest and broadest
+    // Two metrics for four receiver sets; four crops for each set's sharpest and broadest
     // environment.
-    assert_eq!((svgs, pngs), (6, 24), "{links:?}");
+    assert_eq!((svgs, pngs), (8, 32), "{links:?}");
     for link in &links {
         let bytes = std::fs::read(out.join(link)).unwrap_or_else(|e| panic!("{link}: {e}"));
         if link.ends_with(".svg") {
@@ -1084,8 +1084,8 @@ fn the_study_writes_its_report_plots_crops_and_numbers() {
             .or_default()
             .push((r[3].parse().unwrap(), r[4].parse().unwrap()));
     }
-    // Three sets, six environments (the demo's four and two painted), four curves each.
-    assert_eq!(curves.len(), 3 * 6 * 4);
+    // Four sets, six environments (the demo's four and two painted), four curves each.
+    assert_eq!(curves.len(), 4 * 6 * 4);
     for ((set, env, basis), points) in &curves {
         if *basis == "sh" {
             let terms: Vec<usize> = points.iter().map(|p| p.0).collect();

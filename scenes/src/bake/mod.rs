@@ -923,6 +923,56 @@ pub fn bake_texel_rows(
     })
 }
 
+/// [`bake_texel_rows`] of the scene's vertices seen from `eye` (world space): each vertex's
+/// row is `∫_texel f(ω_i, ω_o) V cos dω` with its material's full BRDF towards the fixed view
+/// `ω_o` (read above the vertex's horizon, [`crate::brdf::view_above_horizon`]), as pixel
+/// receivers bake a fixed view, so a glossy material's highlights are in the rows. Direct light
+/// only (`settings.bounces` must be 0); tints are the materials' [`Material::tint`]'s colour.
+///
+/// [`Material::tint`]: crate::brdf::Material::tint
+pub fn bake_texel_rows_viewed(
+    scene: &Scene,
+    settings: &BakeSettings,
+    eye: Vec3,
+) -> Result<TexelTransport, BakeError> {
+    let layout = settings.validate()?;
+    if settings.bounces > 0 {
+        return Err(BakeError::Settings(
+            "vertices seen from a fixed view are baked with direct light only".into(),
+        ));
+    }
+    let tracer = Tracer::new(scene);
+    let ctx = Context::new(scene, &tracer, layout, settings);
+    let texels = layout.texel_count();
+    let mesh = &scene.mesh;
+    let mut rows = vec![0f32; mesh.positions.len() * texels];
+    rows.par_chunks_mut(texels)
+        .enumerate()
+        .for_each(|(v, row)| {
+            let mut rng = receiver_rng(settings.seed, 1, v);
+            let mut point = ctx.vertex_point(v);
+            let wo = (eye - point.position).normalize_or(point.normal);
+            point.wo = Some(crate::brdf::view_above_horizon(point.normal, wo));
+            ctx.trace_row(&[Some(point)], &mut rng, row, false);
+        });
+    let tints: Vec<[f32; 3]> = scene
+        .materials
+        .iter()
+        .map(|(_, m)| split_colour(m.tint()).1)
+        .collect();
+    Ok(TexelTransport {
+        layout,
+        rows,
+        tints: mesh
+            .vertex_material
+            .iter()
+            .map(|&m| tints[m as usize])
+            .collect(),
+        indirect: None,
+        coverage: None,
+    })
+}
+
 /// Transforms one texel-domain row to Haar and truncates it.
 pub fn compress_row(layout: CubemapLayout, row: &[f32], truncation: Truncation) -> Vec<(u32, f32)> {
     truncation.apply(&haar::forward_cubemap(layout, row))
@@ -1221,3 +1271,6 @@ fn merge_channels(channels: [&[(u32, f32)]; 3]) -> Vec<(u32, [f32; 3])> {
         out.push((i, rgb));
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,9 +1,9 @@
 //! `relight study SCENE`: non-linear Haar wavelets against spherical harmonics on one scene, with
 //! plots and crops, written as a Markdown report (docs/study by default).
 //!
-//! Three receiver sets are baked from the same rays as untruncated f32 texel rows: the scene's
-//! vertices (its own materials), the pixels of its default camera (its own materials), and the
-//! same pixels with every material a rough plastic (GGX). Each set is relit under the scene's
+//! Four receiver sets are baked as untruncated f32 texel rows: the scene's vertices and the pixels
+//! of its default camera, each with the scene's own materials and with every material a rough
+//! plastic (GGX; the glossy vertices seen from that camera's eye, a fixed view). Each set is relit under the scene's
 //! environments and two painted ones with small bright sources, by the Haar approximation with
 //! plain (magnitude), area and transport weighting at term counts from 1 to all `6N²`, and by SH
 //! at every order from 0 to 30 (1 to 961 terms); each is measured against the texel sum by
@@ -23,7 +23,7 @@ use protocol::camera::Camera;
 use protocol::sh::{terms, CubemapSh, MAX_ORDER};
 use protocol::{CubemapLayout, Weighting};
 use relight_server::raster::{rasterize, Frame, RasterMesh, Samples};
-use scenes::bake::{bake_texel_rows, BakeSettings, ReceiverSpec};
+use scenes::bake::{bake_texel_rows, bake_texel_rows_viewed, BakeSettings, ReceiverSpec};
 use scenes::brdf::Material;
 use scenes::manifest::SceneManifest;
 use scenes::mesh::Scene;
@@ -209,37 +209,54 @@ pub fn run(args: StudyArgs) -> Result<()> {
         height: camera.height * 3,
         ..camera
     };
-    let kinds: [(&'static str, String, &Scene, ReceiverSpec); 3] = [
+    let glossy_title = format!("every material a rough plastic (GGX α {})", args.alpha);
+    let pixels = format!("pixel receivers ({}×{})", camera.width, camera.height);
+    let eye = glam::Vec3::from(camera.origin);
+    // (file name, title, scene, receivers, the fixed eye of glossy vertices)
+    let kinds: [(
+        &'static str,
+        String,
+        &Scene,
+        ReceiverSpec,
+        Option<glam::Vec3>,
+    ); 4] = [
         (
             "vertices-diffuse",
             "vertex receivers, the scene's materials".into(),
             &scene,
             ReceiverSpec::Vertices,
+            None,
+        ),
+        (
+            "vertices-glossy",
+            format!("vertex receivers seen from the camera, {glossy_title}"),
+            &glossy,
+            ReceiverSpec::Vertices,
+            Some(eye),
         ),
         (
             "pixels-diffuse",
-            format!(
-                "pixel receivers ({}×{}), the scene's materials",
-                camera.width, camera.height
-            ),
+            format!("{pixels}, the scene's materials"),
             &scene,
             ReceiverSpec::Pixels(camera),
+            None,
         ),
         (
             "pixels-glossy",
-            format!(
-                "pixel receivers ({}×{}), every material a rough plastic (GGX α {})",
-                camera.width, camera.height, args.alpha
-            ),
+            format!("{pixels}, {glossy_title}"),
             &glossy,
             ReceiverSpec::Pixels(camera),
+            None,
         ),
     ];
     let mut sets = Vec::new();
-    for (slug, title, scene, spec) in kinds {
+    for (slug, title, scene, spec, eye) in kinds {
         eprintln!("{slug}: baking");
         let start = Instant::now();
-        let texel = bake_texel_rows(scene, &spec, &settings)?;
+        let texel = match eye {
+            Some(eye) => bake_texel_rows_viewed(scene, &settings, eye)?,
+            None => bake_texel_rows(scene, &spec, &settings)?,
+        };
         let bake_s = start.elapsed().as_secs_f64();
         let grid = match &spec {
             ReceiverSpec::Pixels(c) => Some(PixelGrid {
@@ -337,13 +354,13 @@ pub fn run(args: StudyArgs) -> Result<()> {
             if let [haar, sh, sh_all] = &at_equal[..] {
                 crops.push(CropCase {
                     env: e,
-                    highlight: slug == "pixels-glossy",
+                    highlight: slug.ends_with("glossy"),
                     frames: [image(truth), image(haar), image(sh), image(sh_all)],
                 });
             }
             curves.push(env_curves);
         }
-        let equal_error = if grid.is_none() {
+        let equal_error = if slug == "vertices-diffuse" {
             equal_error(&set, &environments, &references, &curves)
         } else {
             Vec::new()

@@ -84,7 +84,7 @@ fn header(md: &mut String, study: &Study) {
     let _ = writeln!(
         md,
         "Written by `relight study` on {} at commit {commit}{}. Regenerate with \
-         `cargo run --release -p relight-server -- study{}` (about five minutes on two cores); \
+         `cargo run --release -p relight-server -- study{}` (about two minutes on two cores); \
          every number below is also in [results.csv](results.csv).\n",
         today(),
         if dirty {
