@@ -384,7 +384,8 @@ pub(crate) struct Context<'a> {
     pub(crate) tracer: &'a Tracer,
     layout: CubemapLayout,
     settings: &'a BakeSettings,
-    solid_angles: Vec<f32>,
+    /// A texel's area in face coordinates, `(2/N)²`.
+    face_area: f64,
     /// Per material: BRDF for pixel receivers, and the scalar factors folded into the transport of
     /// vertex (diffuse albedo) and pixel receivers ([`crate::brdf::Material::tint`]).
     brdfs: Vec<Brdf>,
@@ -411,11 +412,7 @@ impl Context<'_> {
             tracer,
             layout,
             settings,
-            solid_angles: layout
-                .solid_angles()
-                .into_iter()
-                .map(|w| w as f32)
-                .collect(),
+            face_area: (2.0 / layout.resolution() as f64).powi(2),
             brdfs: scene.materials.iter().map(|(_, m)| Brdf::new(m)).collect(),
             vertex_factors: scene
                 .materials
@@ -451,8 +448,11 @@ impl Context<'_> {
     }
 
     /// Visits every sample direction of a receiver's texel-domain row in the order, and with the
-    /// random stream, of [`Self::trace_row`]: `(texel, shading point, direction, weight)`, the weight
-    /// the texel's solid angle over its samples. `points` are the receiver's shading points, used
+    /// random stream, of [`Self::trace_row`]: `(texel, shading point, direction, weight)`. Samples
+    /// are stratified uniformly in the texel's face coordinates, and each weighs the solid-angle
+    /// density there times the texel's face area over its samples (sr): the weights' expectation
+    /// is the texel's solid angle, and the row an unbiased estimate of `∫_texel f V cos dω`.
+    /// `points` are the receiver's shading points, used
     /// in turn (`None`, a camera ray that missed, skips its samples); texels wholly below every
     /// point's horizon are skipped without drawing samples.
     pub(crate) fn for_each_sample(
@@ -473,14 +473,24 @@ impl Context<'_> {
             {
                 continue;
             }
-            let w = self.solid_angles[t] / spt as f32;
+            let (face, fs, ft) = self.layout.texel_coords(t);
             for s in 0..spt {
                 let (u, v) = stratified_sample(s, spt, rng);
                 let p = points[k % np];
                 k += 1;
                 let Some(p) = p else { continue };
-                let dir = self.layout.texel_direction_at(t, u as f64, v as f64);
-                visit(t, &p, dir, w);
+                // Uniform in face coordinates, so each sample weighs the solid angle its share
+                // of the texel's face area covers there: the estimate of ∫_texel … dω is unbiased.
+                let (a, b) = self.layout.face_coords(fs, ft, u as f64, v as f64);
+                let w = CubemapLayout::solid_angle_density(a, b) * self.face_area / spt as f64;
+                let d = face.direction(a, b);
+                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let dir = Vec3::new(
+                    (d[0] / len) as f32,
+                    (d[1] / len) as f32,
+                    (d[2] / len) as f32,
+                );
+                visit(t, &p, dir, w as f32);
             }
         }
     }

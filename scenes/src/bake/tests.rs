@@ -84,3 +84,57 @@ fn interreflection_is_refused_for_a_fixed_view() {
     let e = bake_texel_rows_viewed(&scene, &s, Vec3::Y).unwrap_err();
     assert!(e.to_string().contains("direct light only"), "{e}");
 }
+
+/// An unoccluded, upward-facing Lambertian vertex of albedo 1 has `T_t = ∫_texel cos/π dω`, which
+/// on the +Y face is `∫∫ (1 + a² + b²)⁻² / π da db` over the texel's face coordinates. Samples
+/// uniform in face coordinates weighted by the solid angle there estimate it without bias: with
+/// 16×16 strata, the mean of the plane's four vertices (independent streams) is within 0.15% of
+/// it in every texel at 6×8² (0.05% measured). Weighting every sample by the texel's mean solid
+/// angle instead was 0.39% off, a bias that more samples do not remove.
+#[test]
+fn texel_rows_of_an_open_plane_are_the_exact_cosine_integrals() {
+    use protocol::cubemap::CubeFace;
+    let manifest = r#"
+name = "open-plane"
+[[objects]]
+name = "floor"
+plane = { size = 2.0, subdivisions = 1 }
+material = "white"
+[materials.white]
+type = "lambertian"
+albedo = [1.0, 1.0, 1.0]
+"#;
+    let manifest =
+        crate::manifest::SceneManifest::parse(manifest, std::path::PathBuf::from("."), "t")
+            .unwrap();
+    let scene = crate::mesh::Scene::from_manifest(manifest).unwrap();
+    let s = BakeSettings {
+        samples_per_texel: 256,
+        ..settings()
+    };
+    let layout = s.validate().unwrap();
+    let rows = bake_texel_rows(&scene, &ReceiverSpec::Vertices, &s).unwrap();
+    let nodes = protocol::sh::gauss_legendre(16);
+    let mut worst = 0f64;
+    for t in 0..layout.texel_count() {
+        let (face, fs, ft) = layout.texel_coords(t);
+        if face != CubeFace::PosY {
+            continue;
+        }
+        let (a0, b0) = layout.face_coords(fs, ft, 0.0, 0.0);
+        let (a1, b1) = layout.face_coords(fs, ft, 1.0, 1.0);
+        let (ha, hb) = ((a1 - a0) / 2.0, (b1 - b0) / 2.0);
+        let mut exact = 0.0;
+        for &(x, wx) in &nodes {
+            for &(y, wy) in &nodes {
+                let (a, b) = (a0 + ha * (x + 1.0), b0 + hb * (y + 1.0));
+                exact += wx * wy * ha * hb * (1.0 + a * a + b * b).powi(-2);
+            }
+        }
+        exact /= std::f64::consts::PI;
+        let n = rows.receivers();
+        let mean = (0..n).map(|v| rows.row(v)[t] as f64).sum::<f64>() / n as f64;
+        worst = worst.max((mean / exact - 1.0).abs());
+    }
+    assert!(worst < 1.5e-3, "worst texel off by {worst}");
+}
