@@ -1,8 +1,8 @@
 // The client in a real headless Chromium (Debian's, driven by playwright-core) against the real
 // server. Screenshots go to e2e/artifacts/ (look at them).
 
-import { mkdirSync } from "node:fs";
-import { join } from "node:path";
+import { mkdirSync, readFileSync } from "node:fs";
+import { join, resolve } from "node:path";
 import { chromium, type Browser, type Page } from "playwright-core";
 import { afterAll, beforeAll, describe, expect, test } from "vitest";
 import { startServer, type RunningServer } from "./server";
@@ -94,6 +94,20 @@ function luminance(p: { width: number; height: number; data: number[] }, x0 = 0,
     for (let x = Math.floor(x0 * p.width); x < Math.floor(x1 * p.width); x++) {
       const o = 4 * (y * p.width + x);
       s += 0.2126 * p.data[o]! + 0.7152 * p.data[o + 1]! + 0.0722 * p.data[o + 2]!;
+      n++;
+    }
+  }
+  return s / n;
+}
+
+/// Mean red minus mean blue of a region (fractions of the frame), 0-255.
+function warmth(p: { width: number; height: number; data: number[] }, x0: number, y0: number, x1: number, y1: number): number {
+  let s = 0;
+  let n = 0;
+  for (let y = Math.floor(y0 * p.height); y < Math.floor(y1 * p.height); y++) {
+    for (let x = Math.floor(x0 * p.width); x < Math.floor(x1 * p.width); x++) {
+      const o = 4 * (y * p.width + x);
+      s += p.data[o]! - p.data[o + 2]!;
       n++;
     }
   }
@@ -194,6 +208,61 @@ describe("the browser client", () => {
     expect(await page.textContent("#error")).toBe("");
     expect(difference(diffuse, await pixels(page))).toBeGreaterThan(2);
     await page.screenshot({ path: join(artifacts, "glossy.png") });
+    await page.close();
+  }, 120_000);
+
+  test("a material's colour picker tints it", async () => {
+    const page = await open();
+    const clay = page.locator("#materials label", { hasText: "clay" });
+    const picker = clay.locator("input[type=color]");
+    expect(await picker.isDisabled()).toBe(true);
+    let n = await shown(page);
+    await clay.locator("select").selectOption("ggx");
+    await nextFrame(page, n);
+    expect(await picker.isDisabled()).toBe(false);
+    const white = await pixels(page);
+    n = await shown(page);
+    // A gold: the conductor's specular colour, linear (1, 0.57, 0.14).
+    await picker.evaluate((input) => {
+      (input as HTMLInputElement).value = "#ffc868";
+      input.dispatchEvent(new Event("input"));
+    });
+    await nextFrame(page, n);
+    expect(await page.textContent("#error")).toBe("");
+    expect(await page.textContent("#error-material")).toBe("");
+    // The bunny, in the middle of the frame, turns warm; the grey floor in the corner stays.
+    const gold = await pixels(page);
+    await page.screenshot({ path: join(artifacts, "gold.png") });
+    expect(warmth(gold, 0.4, 0.3, 0.6, 0.6) - warmth(white, 0.4, 0.3, 0.6, 0.6)).toBeGreaterThan(20);
+    expect(Math.abs(warmth(gold, 0.85, 0.85, 1, 1) - warmth(white, 0.85, 0.85, 1, 1))).toBeLessThan(3);
+
+    // Rough plastic's base is grey: no colour to pick.
+    await clay.locator("select").selectOption("rough_plastic");
+    expect(await picker.isDisabled()).toBe(true);
+    await page.close();
+  }, 120_000);
+
+  test("an environment dropped on the viewport uploads with its progress and lights the scene", async () => {
+    const page = await open();
+    const before = await pixels(page);
+    const n = await shown(page);
+    const bytes = readFileSync(resolve(import.meta.dirname, "../../scenes/assets/envs/city.exr")).toString("base64");
+    await page.evaluate((b64) => {
+      const raw = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+      const transfer = new DataTransfer();
+      transfer.items.add(new File([raw], "dropped-city.exr", { type: "application/octet-stream" }));
+      const viewport = document.getElementById("viewport")!;
+      viewport.dispatchEvent(new DragEvent("dragover", { dataTransfer: transfer, bubbles: true, cancelable: true }));
+      viewport.dispatchEvent(new DragEvent("drop", { dataTransfer: transfer, bubbles: true, cancelable: true }));
+    }, bytes);
+    await page.waitForFunction(() => (document.getElementById("environment") as HTMLSelectElement).selectedOptions[0]?.textContent?.startsWith("dropped-city.exr"));
+    await nextFrame(page, n);
+    expect(await page.textContent("#error-upload")).toBe("");
+    // The progress reached the whole file and was put away; the drop target's highlight is gone.
+    expect(await page.getAttribute("#upload-progress", "data-reported")).toBe("1");
+    expect(await page.isHidden("#upload-progress")).toBe(true);
+    expect(await page.getAttribute("#viewport", "class")).not.toContain("dropping");
+    expect(difference(before, await pixels(page))).toBeGreaterThan(1);
     await page.close();
   }, 120_000);
 

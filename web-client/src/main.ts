@@ -5,9 +5,10 @@
 import "./style.css";
 import { OrbitCamera } from "./app/camera";
 import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
+import { colourRole, familyMaterial, linearFromHex } from "./app/materials";
 import { Session } from "./app/session";
 import { basisFunction, type Weighting } from "./basis";
-import { FAMILY_MATERIAL, type BackdropSpec, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
+import { type BackdropSpec, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
 
 const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
 
@@ -21,6 +22,8 @@ const ui = {
   viewNote: $<HTMLDivElement>("view-note"),
   environment: $<HTMLSelectElement>("environment"),
   upload: $<HTMLInputElement>("upload"),
+  uploadProgress: $<HTMLProgressElement>("upload-progress"),
+  uploadStatus: $<HTMLOutputElement>("upload-status"),
   panorama: $<HTMLCanvasElement>("panorama"),
   rotation: $<HTMLInputElement>("rotation"),
   exposure: $<HTMLInputElement>("exposure"),
@@ -571,9 +574,17 @@ function renderMaterials(scene: SceneInfo): void {
     parameter.type = "range";
     parameter.disabled = true;
     const value = document.createElement("output");
+    const colour = document.createElement("input");
+    colour.type = "color";
+    colour.value = "#ffffff";
+    colour.disabled = true;
+    colour.setAttribute("aria-label", `${name} colour`);
     const apply = () => {
       const kind = family.value;
       const info = scene.material_families[kind];
+      const role = colourRole(kind);
+      colour.disabled = !info || role === null;
+      colour.title = info ? (role ?? `${kind}: no colour (its base is grey)`) : "";
       if (!info) {
         delete overrides[name];
         parameter.disabled = true;
@@ -585,7 +596,7 @@ function renderMaterials(scene: SceneInfo): void {
         parameter.step = "1";
         const p = info.grid[Number(parameter.value)] ?? info.grid[0]!;
         value.value = `${info.parameter} ${p}`;
-        overrides[name] = { type: FAMILY_MATERIAL[kind] ?? kind, [info.parameter]: p };
+        overrides[name] = familyMaterial(kind, info, p, linearFromHex(colour.value));
       }
       // A mode that bakes its materials in cannot show the swap: change to one that can.
       if (kind && !MATERIAL_MODES.includes(ui.mode.value) && swapping.length > 0) {
@@ -599,7 +610,8 @@ function renderMaterials(scene: SceneInfo): void {
       apply();
     };
     parameter.oninput = apply;
-    row.append(name, family, parameter, value);
+    colour.oninput = apply;
+    row.append(name, family, parameter, value, colour);
     ui.materials.append(row);
   }
 }
@@ -670,14 +682,22 @@ function bindInputs(): void {
       await upload(file);
     }
   };
-  ui.viewport.ondragover = (e) => e.preventDefault();
-  ui.viewport.ondrop = async (e) => {
-    e.preventDefault();
-    const file = e.dataTransfer?.files[0];
-    if (file) {
-      await upload(file);
-    }
-  };
+  // An environment file dropped on the viewport or the panorama is uploaded.
+  for (const target of [ui.viewport, ui.panorama]) {
+    target.ondragover = (e) => {
+      e.preventDefault();
+      target.classList.add("dropping");
+    };
+    target.ondragleave = () => target.classList.remove("dropping");
+    target.ondrop = async (e) => {
+      e.preventDefault();
+      target.classList.remove("dropping");
+      const file = e.dataTransfer?.files[0];
+      if (file) {
+        await upload(file);
+      }
+    };
+  }
 
   // The camera.
   let drag: { x: number; y: number } | null = null;
@@ -817,20 +837,65 @@ function sceneQuery(): string {
   return state.scene ? `&scene=${encodeURIComponent(state.scene.id)}` : "";
 }
 
-/// Uploads a dropped or picked environment and switches to it.
+/// POSTs `file` to `url`, reporting the bytes sent as they go (fetch cannot report an upload's
+/// progress); resolves with the response's status and body.
+function post(url: string, file: File, progress: (sent: number, total: number) => void): Promise<{ status: number; body: string }> {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open("POST", url);
+    xhr.setRequestHeader("content-type", "application/octet-stream");
+    xhr.upload.onprogress = (e) => progress(e.loaded, e.lengthComputable ? e.total : file.size);
+    xhr.upload.onload = () => progress(file.size, file.size);
+    xhr.onload = () => resolve({ status: xhr.status, body: xhr.responseText });
+    xhr.onerror = () => reject(new Error("the connection failed"));
+    xhr.send(file);
+  });
+}
+
+/// Megabytes, for the upload's status.
+const mb = (bytes: number) => `${(bytes / 1e6).toFixed(1)} MB`;
+
+/// Uploads a dropped or picked environment, with its progress, and switches to it.
 async function upload(file: File): Promise<void> {
   showError("", "upload");
-  // Uploads are held by the replica that receives them: send it to the current scene's.
-  const r = await fetch(`/v1/environments?${sceneQuery().slice(1)}`, { method: "POST", body: file, headers: { "content-type": "application/octet-stream" } });
-  if (!r.ok) {
-    showError(`upload of ${file.name} refused: ${await errorText(r)}`, "upload");
+  const bar = ui.uploadProgress;
+  const status = ui.uploadStatus;
+  bar.hidden = false;
+  bar.value = 0;
+  bar.dataset.reported = "0";
+  const progress = (sent: number, total: number) => {
+    const fraction = total > 0 ? Math.min(sent / total, 1) : 1;
+    bar.value = fraction;
+    bar.dataset.reported = String(Math.max(Number(bar.dataset.reported), fraction));
+    status.value =
+      fraction < 1 ? `Uploading ${file.name}: ${Math.round(fraction * 100)}% of ${mb(total)}` : `Decoding ${file.name} (${mb(file.size)}) on the server…`;
+  };
+  progress(0, file.size);
+  let response: { status: number; body: string };
+  try {
+    // Uploads are held by the replica that receives them: send it to the current scene's.
+    response = await post(`/v1/environments?${sceneQuery().slice(1)}`, file, progress);
+  } catch (e) {
+    response = { status: 0, body: JSON.stringify({ code: "network", message: e instanceof Error ? e.message : String(e) }) };
+  } finally {
+    bar.hidden = true;
+    status.value = "";
+  }
+  let body: { id?: string; code?: string; message?: string };
+  try {
+    body = JSON.parse(response.body);
+  } catch {
+    body = { code: String(response.status), message: response.body.slice(0, 200) };
+  }
+  if (response.status < 200 || response.status >= 300 || !body.id) {
+    showError(`upload of ${file.name} refused: ${body.code}: ${body.message}`, "upload");
     return;
   }
-  const body = await r.json();
-  const id = body.id as string;
+  const id = body.id;
   if (![...ui.environment.options].some((o) => o.value === id)) {
     ui.environment.append(new Option(`${file.name} (${id})`, id));
   }
+  ui.environment.value = id;
   remember();
   state.setup.environment = id;
   await loadEnvironment(id);
