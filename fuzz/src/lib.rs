@@ -448,6 +448,11 @@ pub fn part_file(bytes: &[u8]) -> bool {
             scenes::triple::TripleTransportFile::from_bytes(&file.to_bytes(), "merged")
                 .expect("a merged triple file reads back");
         }
+        Ok(Merged::Sh(file)) => {
+            assert_eq!(count, 1);
+            scenes::sh::ShTransportFile::from_bytes(&file.to_bytes(), "merged")
+                .expect("a merged SH file reads back");
+        }
         Err(MergeError::Missing { .. }) => assert!(count > 1),
         Err(e) => panic!("one part alone: {e}"),
     }

@@ -23,7 +23,8 @@
 //!                     materials (u16; triple mode, else empty); pixels: the camera (JSON bytes)
 //!                     tints (f32 ×3, the part's receivers; empty in the triple mode)
 //!                     coverage (f32, the part's pixels; empty for vertices)
-//!                     rows: offsets (u64, receivers + 1), coefficient indices (u32), values (f32)
+//!                     rows: offsets (u64, receivers + 1), coefficient indices (u32), values (f32);
+//!                     the SH mode's dense rows hold every index of `0 .. terms(order)`
 //!                     indirect flag (u32 array of one: 0 none, 1 present), then, if present, the
 //!                     RGB rows: offsets (u64), indices (u32), values (f32 ×3, red, green, blue)
 //! checksum   u32      CRC-32 (IEEE) of every byte before it
@@ -39,11 +40,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::bake::{self, BakeError, BakeSettings, RangeRows, ReceiverSpec};
 use crate::mesh::Scene;
+use crate::sh::bake::ShRows;
+use crate::sh::ShTransportFile;
 use crate::transport::{
     open, put, read_file, seal, triples, write_atomic, Reader, ReceiverGeometry, ReceiverKind,
     TransportError, TransportFile, TransportMeta,
 };
 use crate::triple::{TripleTransportFile, VisibilityRows};
+use protocol::sh::{check_order, terms};
 
 /// One of `count` equal parts, `index` counted from 0; written `index/count`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -103,14 +107,26 @@ pub enum PartMode {
     Wavelet,
     /// A triple-product transport file ([`TripleTransportFile`]).
     Triple,
+    /// An SH transport file of this order ([`ShTransportFile`]; shadowed, without glossy
+    /// matrices). Its dense rows are stored as every `(index, value)` of `0 .. terms(order)`.
+    Sh {
+        /// The SH order `L`.
+        order: u32,
+    },
 }
 
 impl PartMode {
-    fn name(self) -> &'static str {
+    fn name(self) -> String {
         match self {
-            PartMode::Wavelet => "wavelet",
-            PartMode::Triple => "triple",
+            PartMode::Wavelet => "wavelet".into(),
+            PartMode::Triple => "triple".into(),
+            PartMode::Sh { order } => format!("SH order {order}"),
         }
+    }
+
+    /// Whether its parts hold one tint per receiver (the triple mode's tints are the materials').
+    fn tinted(self) -> bool {
+        !matches!(self, PartMode::Triple)
     }
 }
 
@@ -187,6 +203,11 @@ pub fn bake_part(
                 scene.mesh.vertex_material.clone(),
             )
         }
+        PartMode::Sh { order } => {
+            let rows =
+                crate::sh::bake::sh_range(scene, spec, settings, order, range.clone(), progress)?;
+            (sh_part_rows(rows), Vec::new())
+        }
     };
     let geometry = bake::receiver_geometry(scene, spec);
     Ok(PartFile {
@@ -202,6 +223,53 @@ pub fn bake_part(
         vertex_material,
         rows,
     })
+}
+
+/// An SH part's rows as the part file stores them: every coefficient, dense.
+fn sh_part_rows(rows: ShRows) -> RangeRows {
+    let pairs = |row: &[f32]| -> Vec<(u32, f32)> {
+        row.iter()
+            .enumerate()
+            .map(|(i, &v)| (i as u32, v))
+            .collect()
+    };
+    RangeRows {
+        rows: rows.direct.iter().map(|r| pairs(r)).collect(),
+        indirect: rows.indirect.map(|rgb| {
+            rgb.iter()
+                .map(|planar| {
+                    let t = planar.len() / 3;
+                    (0..t)
+                        .map(|i| (i as u32, [planar[i], planar[t + i], planar[2 * t + i]]))
+                        .collect()
+                })
+                .collect()
+        }),
+        tints: rows.tints,
+        coverage: rows.coverage,
+        rays: rows.rays,
+        shared_rays: rows.shared_rays,
+    }
+}
+
+/// The dense SH rows of merged part rows (each checked on reading to hold every coefficient).
+fn sh_rows(rows: RangeRows) -> ShRows {
+    ShRows {
+        direct: rows
+            .rows
+            .into_iter()
+            .map(|r| r.into_iter().map(|(_, v)| v).collect())
+            .collect(),
+        indirect: rows.indirect.map(|rgb| {
+            rgb.into_iter()
+                .map(|r| (0..3).flat_map(|c| r.iter().map(move |e| e.1[c])).collect())
+                .collect()
+        }),
+        tints: rows.tints,
+        coverage: rows.coverage,
+        rays: rows.rays,
+        shared_rays: rows.shared_rays,
+    }
 }
 
 impl PartFile {
@@ -441,7 +509,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
             }
             let expected = match meta.mode {
                 PartMode::Triple => total,
-                PartMode::Wavelet => 0,
+                PartMode::Wavelet | PartMode::Sh { .. } => 0,
             };
             if materials.len() != expected
                 || materials
@@ -482,10 +550,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         }
     };
     let tints = triples(r.f32s("tints")?, "tints")?;
-    let expected_tints = match meta.mode {
-        PartMode::Wavelet => n,
-        PartMode::Triple => 0,
-    };
+    let expected_tints = if meta.mode.tinted() { n } else { 0 };
     if tints.len() != expected_tints {
         return Err(format!("{} tints for {n} receivers", tints.len()));
     }
@@ -504,15 +569,40 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         ReceiverKind::Vertices if coverage.is_empty() => None,
         ReceiverKind::Vertices => return Err("coverage for vertex receivers".into()),
     };
-    let coefficients = layout.texel_count();
-    let rows = read_rows(r, "rows", n, coefficients)?;
+    let coefficients = match meta.mode {
+        PartMode::Sh { order } => {
+            check_order(order).map_err(|e| e.to_string())?;
+            terms(order)
+        }
+        PartMode::Wavelet | PartMode::Triple => layout.texel_count(),
+    };
+    let rows: Vec<Vec<(u32, f32)>> = read_rows(r, "rows", n, coefficients)?;
     let indirect = match r.u32s("indirect flag")?[..] {
         [0] => None,
-        [1] if meta.mode == PartMode::Wavelet => {
-            Some(read_rows(r, "indirect rows", n, coefficients)?)
-        }
+        [1] if meta.mode.tinted() => Some(read_rows(r, "indirect rows", n, coefficients)?),
         _ => return Err("bad indirect flag".into()),
     };
+    // SH rows are dense (every coefficient of the order, in order) and within what an SH file
+    // holds, so that the merge writes a file that reads.
+    if matches!(meta.mode, PartMode::Sh { .. }) {
+        let dense = |len: usize| len == coefficients;
+        if !rows.iter().all(|r| dense(r.len()))
+            || !indirect.iter().flatten().all(|r| dense(r.len()))
+        {
+            return Err(format!("SH rows without all {coefficients} coefficients"));
+        }
+        let bound = crate::sh::file::MAX_TRANSFER;
+        let within = |v: f32| (-bound..=bound).contains(&v);
+        if !rows.iter().flatten().all(|e: &(u32, f32)| within(e.1))
+            || !indirect
+                .iter()
+                .flatten()
+                .flatten()
+                .all(|e: &(u32, [f32; 3])| e.1.into_iter().all(within))
+        {
+            return Err(format!("an SH transfer value beyond ±{bound:e}"));
+        }
+    }
     let (rays, shared_rays) = (whole.rays, meta.shared_rays);
     if shared_rays > rays {
         return Err(format!("{shared_rays} shared rays of {rays}"));
@@ -567,6 +657,8 @@ pub enum Merged {
     Wavelet(TransportFile),
     /// The triple-product mode's.
     Triple(TripleTransportFile),
+    /// The SH mode's.
+    Sh(ShTransportFile),
 }
 
 impl Merged {
@@ -575,6 +667,7 @@ impl Merged {
         match self {
             Merged::Wavelet(f) => &f.meta,
             Merged::Triple(f) => &f.meta,
+            Merged::Sh(f) => &f.meta,
         }
     }
 
@@ -583,6 +676,7 @@ impl Merged {
         match self {
             Merged::Wavelet(f) => f.write(path),
             Merged::Triple(f) => f.write(path),
+            Merged::Sh(f) => f.write(path),
         }
     }
 }
@@ -702,6 +796,7 @@ pub fn merge(parts: Vec<(String, PartFile)>) -> Result<Merged, MergeError> {
     }
     Ok(match mode {
         PartMode::Wavelet => Merged::Wavelet(all.assemble(meta, geometry)),
+        PartMode::Sh { order } => Merged::Sh(sh_rows(all).assemble(meta, order, geometry)),
         PartMode::Triple => {
             let layout = CubemapLayout::new(meta.resolution).expect("checked on read");
             let ReceiverGeometry::Vertices {

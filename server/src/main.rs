@@ -318,7 +318,8 @@ enum Command {
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
         /// a part file; `relight merge` assembles the parts into the single bake's transport file.
-        /// Not with interreflection for vertex receivers, nor with adaptive vertices.
+        /// The wavelet, triple and SH modes (not the in–out mode, nor SH with --unshadowed or
+        /// --glossy-order); not with interreflection for vertex receivers, nor adaptive vertices.
         #[arg(long)]
         shard: Option<scenes::shard::Shard>,
         /// Output transport file (.rlt; for the triple mode, by convention SCENE.triple.rlt beside
@@ -475,11 +476,17 @@ fn main() -> Result<()> {
             }
             bake_materials(&mut scene, &materials)?;
             let spec = receiver_spec(&scene, &receivers, camera.as_deref())?;
-            if let Some(shard) = shard {
-                return bake_shard(&scene, &spec, &mode, &args, shard, &out);
-            }
             if (unshadowed || glossy_order.is_some()) && mode != relight_server::render::SH {
                 bail!("--unshadowed and --glossy-order are the SH mode's (--mode sh)");
+            }
+            if let Some(shard) = shard {
+                if unshadowed {
+                    bail!("--unshadowed traces no rays: bake it whole, there is nothing to cut");
+                }
+                if glossy_order.is_some() {
+                    bail!("--glossy-order bakes are not cut into shards yet: bake them whole");
+                }
+                return bake_shard(&scene, &spec, &mode, order, &args, shard, &out);
             }
             match mode.as_str() {
                 relight_server::render::WAVELET => {}
@@ -991,6 +998,7 @@ fn bake_shard(
     scene: &Scene,
     spec: &ReceiverSpec,
     mode: &str,
+    order: u32,
     args: &BakeArgs,
     shard: scenes::shard::Shard,
     out: &Path,
@@ -1005,13 +1013,11 @@ fn bake_shard(
                 ..args.settings()
             },
         ),
-        relight_server::render::SH => bail!(
-            "the SH mode's bake is not cut into shards yet: bake it whole (relight bake --mode sh)"
-        ),
+        relight_server::render::SH => (PartMode::Sh { order }, args.settings()),
         relight_server::render::INOUT => bail!(
             "the in–out mode's bake is not cut into shards yet: bake it whole (relight bake --mode inout)"
         ),
-        other => bail!("unknown mode {other:?}: expected wavelet or triple"),
+        other => bail!("unknown mode {other:?}: expected wavelet, triple or sh"),
     };
     let bar = ProgressBar::new(0);
     bar.set_style(

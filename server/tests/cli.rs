@@ -955,18 +955,15 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
     let single = dir.join("single.rlt");
     let scene = baked_plane(&dir, &single);
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    for (mode, count) in [("wavelet", 3), ("triple", 2)] {
+    for (mode, count, order) in [("wavelet", 3, "10"), ("triple", 2, "10"), ("sh", 3, "3")] {
         let whole = dir.join(format!("{mode}.rlt"));
-        bake_small(&scene, &whole, &["--mode", mode, "--block-size", "7"]);
+        let args = ["--mode", mode, "--order", order, "--block-size", "7"];
+        bake_small(&scene, &whole, &args);
         let parts: Vec<PathBuf> = (0..count)
             .map(|i| {
                 let part = dir.join(format!("{mode}-part-{i}.rlt"));
                 let shard = format!("{i}/{count}");
-                let out = bake_small(
-                    &scene,
-                    &part,
-                    &["--mode", mode, "--block-size", "7", "--shard", &shard],
-                );
+                let out = bake_small(&scene, &part, &[&args[..], &["--shard", &shard]].concat());
                 assert!(out.contains(&format!("shard {shard}: receivers")), "{out}");
                 part
             })
@@ -1023,6 +1020,26 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("direct light only"), "{}", stderr(&o));
+    // The unshadowed SH transfer traces no rays: nothing to cut.
+    let o = relight(&[
+        "bake",
+        "--scene",
+        &s(&scene),
+        "--mode",
+        "sh",
+        "--unshadowed",
+        "--shard",
+        "0/2",
+        "--out",
+        &s(&dir.join("unshadowed-part.rlt")),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("nothing to cut"), "{}", stderr(&o));
+    let foreign = merge(&[part("wavelet", 0), part("sh", 1), part("wavelet", 2)]);
+    assert!(
+        foreign.contains("SH order 3 mode, not wavelet"),
+        "{foreign}"
+    );
     let o = relight(&[
         "bake",
         "--scene",

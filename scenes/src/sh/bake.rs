@@ -1,5 +1,6 @@
 //! Baking SH transfer vectors: the wavelet bake's texel rows, projected onto SH.
 
+use std::ops::Range;
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -12,7 +13,7 @@ use crate::bake::{
     RowSinks, TracedRows,
 };
 use crate::mesh::Scene;
-use crate::transport::ReceiverGeometry;
+use crate::transport::{ReceiverGeometry, TransportMeta};
 
 /// Bakes the SH mode's transport of `spec`'s receivers at `order`: each receiver's texel-domain
 /// rows (`∫_texel f V cos dω`, shadowed, with `settings.bounces` of interreflection, the very rows
@@ -32,6 +33,78 @@ pub fn bake_sh(
     progress: &ProgressBar,
 ) -> Result<ShTransportFile, BakeError> {
     let start = Instant::now();
+    let count = spec.receiver_count(scene);
+    let rows = sh_range(scene, spec, settings, order, 0..count, progress)?;
+    let meta = meta(scene, spec, settings, count, start, rows.rays);
+    Ok(rows.assemble(meta, order, receiver_geometry(scene, spec)))
+}
+
+/// The dense SH rows of a range of receivers: what a whole bake and a shard of one
+/// ([`crate::shard`]) both produce.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShRows {
+    /// Per receiver, its `terms(order)` scalar transfer coefficients.
+    pub direct: Vec<Vec<f32>>,
+    /// Per receiver, the RGB transfer of light bounced off coloured surfaces, channel-planar
+    /// (`3 · terms(order)`), when the bake has it.
+    pub indirect: Option<Vec<Vec<f32>>>,
+    /// Per receiver: the tint.
+    pub tints: Vec<[f32; 3]>,
+    /// Pixel receivers: per pixel, the fraction of its camera rays that hit a surface.
+    pub coverage: Option<Vec<f32>>,
+    /// Rays traced for these receivers, and for the vertex pre-pass when there is one.
+    pub rays: u64,
+    /// Of `rays`, the vertex pre-pass's (pixel receivers with interreflection; see
+    /// [`crate::bake::RangeRows::shared_rays`]).
+    pub shared_rays: u64,
+}
+
+impl ShRows {
+    /// The transport file of every receiver's rows: `meta.bake.block_size` receivers a block;
+    /// `geometry`'s pixel coverage is replaced by the rows' own.
+    pub fn assemble(
+        self,
+        meta: TransportMeta,
+        order: u32,
+        geometry: ReceiverGeometry,
+    ) -> ShTransportFile {
+        let block = meta.bake.block_size;
+        let transfer = ShTransfer::from_rows(order, 1, block, &self.direct);
+        let indirect = self
+            .indirect
+            .map(|rgb| ShTransfer::from_rows(order, 3, block, &rgb));
+        let geometry = match geometry {
+            ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
+                camera,
+                coverage: self
+                    .coverage
+                    .expect("pixel receivers report their coverage"),
+            },
+            vertices => vertices,
+        };
+        ShTransportFile {
+            meta,
+            order,
+            shadowed: true,
+            tints: self.tints,
+            geometry,
+            transfer,
+            indirect,
+            glossy: None,
+        }
+    }
+}
+
+/// [`ShRows`] of the receivers in `range` ([`bake_sh`] bakes them all); each receiver's rows are
+/// those a whole bake gives it. Refused where [`bake_sh`] refuses.
+pub fn sh_range(
+    scene: &Scene,
+    spec: &ReceiverSpec,
+    settings: &BakeSettings,
+    order: u32,
+    range: Range<usize>,
+    progress: &ProgressBar,
+) -> Result<ShRows, BakeError> {
     let layout = check_bake(scene, spec, settings)?;
     check_order(order).map_err(|e| BakeError::Settings(e.to_string()))?;
     if settings.adaptive_vertices.is_some() {
@@ -40,33 +113,33 @@ pub fn bake_sh(
         ));
     }
     let projection = CubemapSh::new(layout, order);
-    let count = spec.receiver_count(scene);
+    let first = range.start;
     let t = terms(order);
     let empty = |n: usize| -> Vec<Mutex<Vec<f32>>> { (0..n).map(|_| Default::default()).collect() };
-    let (direct, indirect) = (empty(count), empty(count));
+    let (direct, indirect) = (empty(range.len()), empty(range.len()));
     let TracedRows {
         tints,
         rays,
+        shared_rays,
         coloured,
         coverage,
-        ..
     } = trace_rows(
         scene,
         spec,
         settings,
         layout,
-        0..count,
+        range,
         progress,
         &RowSinks {
             direct: &|r, row| {
                 let mut out = vec![0f32; t];
                 projection.transfer(row, &mut out);
-                *direct[r].lock().unwrap() = out;
+                *direct[r - first].lock().unwrap() = out;
             },
             indirect: &|r, c, row| {
                 let mut out = vec![0f32; t];
                 projection.transfer(row, &mut out);
-                let mut rgb = indirect[r].lock().unwrap();
+                let mut rgb = indirect[r - first].lock().unwrap();
                 rgb.resize(3 * t, 0.0);
                 rgb[c * t..(c + 1) * t].copy_from_slice(&out);
             },
@@ -75,25 +148,13 @@ pub fn bake_sh(
     let rows = |m: Vec<Mutex<Vec<f32>>>| -> Vec<Vec<f32>> {
         m.into_iter().map(|r| r.into_inner().unwrap()).collect()
     };
-    let block = settings.block_size;
-    let transfer = ShTransfer::from_rows(order, 1, block, &rows(direct));
-    let indirect = coloured.then(|| ShTransfer::from_rows(order, 3, block, &rows(indirect)));
-    let geometry = match receiver_geometry(scene, spec) {
-        ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
-            camera,
-            coverage: coverage.expect("pixel receivers report their coverage"),
-        },
-        vertices => vertices,
-    };
-    Ok(ShTransportFile {
-        meta: meta(scene, spec, settings, count, start, rays),
-        order,
-        shadowed: true,
+    Ok(ShRows {
+        direct: rows(direct),
+        indirect: coloured.then(|| rows(indirect)),
         tints,
-        geometry,
-        transfer,
-        indirect,
-        glossy: None,
+        coverage,
+        rays,
+        shared_rays,
     })
 }
 

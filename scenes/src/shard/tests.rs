@@ -151,6 +151,89 @@ fn sharded_triple_bakes_merge_to_the_single_bake_byte_for_byte() {
     assert_same_bytes(&merged.to_bytes(), &single.to_bytes(), "merged");
 }
 
+/// SH bakes of vertices (blocks of 40 across the cuts) and of pixels with coloured
+/// interreflection (the RGB transfer) merge to the single bake byte for byte.
+#[test]
+fn sharded_sh_bakes_merge_to_the_single_bake_byte_for_byte() {
+    let scene = scene();
+    let bounces = BakeSettings {
+        bounces: 1,
+        ..settings()
+    };
+    for (spec, settings, count) in [
+        (ReceiverSpec::Vertices, settings(), 3),
+        (ReceiverSpec::Pixels(camera()), bounces, 4),
+    ] {
+        let order = 4;
+        let mut single =
+            crate::sh::bake_sh(&scene, &spec, &settings, order, &ProgressBar::hidden()).unwrap();
+        let Merged::Sh(merged) = sharded(&scene, &spec, &settings, PartMode::Sh { order }, count)
+        else {
+            panic!("an SH file")
+        };
+        assert_eq!(
+            merged.indirect.is_some(),
+            spec != ReceiverSpec::Vertices,
+            "the red floor's bounced light is coloured"
+        );
+        single.meta.bake_seconds = merged.meta.bake_seconds;
+        assert_same_bytes(
+            &merged.to_bytes(),
+            &single.to_bytes(),
+            &format!("{spec:?} in {count}"),
+        );
+    }
+}
+
+/// An SH part must hold every coefficient of its order, and parts of two orders are of two bakes.
+#[test]
+fn sh_parts_are_dense_and_of_one_order() {
+    let scene = scene();
+    let spec = ReceiverSpec::Vertices;
+    let part = |order, index| {
+        (
+            format!("order-{order}-{index}"),
+            bake_part(
+                &scene,
+                &spec,
+                &settings(),
+                PartMode::Sh { order },
+                Shard { index, count: 2 },
+                &ProgressBar::hidden(),
+            )
+            .unwrap(),
+        )
+    };
+    match merge(vec![part(3, 0), part(4, 1)]) {
+        Err(MergeError::Foreign { what, .. }) => {
+            assert_eq!(what, "SH order 4 mode, not SH order 3")
+        }
+        other => panic!("{:?}", other.map(|m| m.meta().clone())),
+    }
+    let (_, mut sparse) = part(3, 1);
+    sparse.rows.rows[2].remove(5);
+    match PartFile::from_bytes(&sparse.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert_eq!(what, "SH rows without all 16 coefficients")
+        }
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    }
+    let (_, mut huge) = part(3, 1);
+    huge.rows.rows[0][0].1 = 2e4;
+    match PartFile::from_bytes(&huge.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert_eq!(what, "an SH transfer value beyond ±1e4")
+        }
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    }
+    let (_, mut beyond) = part(3, 1);
+    beyond.meta.mode = PartMode::Sh { order: 31 };
+    match PartFile::from_bytes(&beyond.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => assert!(what.contains("31"), "{what}"),
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    }
+}
+
 #[test]
 fn bakes_that_cannot_be_cut_are_refused() {
     let scene = scene();
