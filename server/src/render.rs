@@ -278,6 +278,9 @@ pub struct LoadedScene {
     pub sh: Option<ShScene>,
     /// The in–out mode's transport, when the scene was baked for it.
     pub inout: Option<crate::inout::InOutScene>,
+    /// The world box around the receivers of a vertex scene (`None` for pixel receivers), found
+    /// once at load for `SceneInfo::bounds`.
+    pub bounds: Option<protocol::api::Bounds>,
 }
 
 /// The transports of a scene's other modes, read beside its wavelet transport.
@@ -364,11 +367,21 @@ impl FrameMode {
     }
 }
 
+/// The world box around a vertex transport's receivers; `None` for pixel receivers.
+fn bounds_of(file: &TransportFile) -> Option<protocol::api::Bounds> {
+    match &file.geometry {
+        ReceiverGeometry::Vertices { positions, .. } => protocol::api::Bounds::of(positions),
+        ReceiverGeometry::Pixels { .. } => None,
+    }
+}
+
 impl LoadedScene {
     /// A scene served by the CPU evaluator only.
     pub fn cpu(file: impl Into<Arc<TransportFile>>) -> Self {
+        let file = file.into();
         Self {
-            file: file.into(),
+            bounds: bounds_of(&file),
+            file,
             gpu: None,
             refused: None,
             triple: None,
@@ -626,23 +639,15 @@ impl LoadedScene {
             Ok(scene) => {
                 tracing::info!(scene = %file.meta.scene, gpu_mb = scene.bytes() as f64 / 1e6, "scene on the GPU");
                 Self {
-                    file,
                     gpu: Some(scene),
-                    refused: None,
-                    triple: None,
-                    sh: None,
-                    inout: None,
+                    ..Self::cpu(file)
                 }
             }
             Err(e) => {
                 tracing::warn!(scene = %file.meta.scene, error = %e, "scene stays on the CPU");
                 Self {
-                    file,
-                    gpu: None,
                     refused: Some(e.to_string()),
-                    triple: None,
-                    sh: None,
-                    inout: None,
+                    ..Self::cpu(file)
                 }
             }
         }

@@ -486,12 +486,7 @@ impl AppState {
                 .collect(),
             cameras: f.meta.cameras.clone(),
             default_camera: f.meta.default_camera.clone(),
-            bounds: match &f.geometry {
-                scenes::transport::ReceiverGeometry::Vertices { positions, .. } => {
-                    protocol::api::Bounds::of(positions)
-                }
-                scenes::transport::ReceiverGeometry::Pixels { .. } => None,
-            },
+            bounds: scene.bounds,
             environments: self.environments.names(),
             default_environment: f.meta.default_environment.clone(),
             transport_bytes: f.transport_bytes() as u64,
