@@ -413,4 +413,32 @@ describe("the browser client", () => {
     await page.close();
     await copy.close();
   }, 90_000);
+
+  test("the shareable URL restores a swapped material and its colour", async () => {
+    const page = await open();
+    const clay = page.locator("#materials label", { hasText: "clay" });
+    let n = await shown(page);
+    await clay.locator("select").selectOption("ggx");
+    await nextFrame(page, n);
+    n = await shown(page);
+    await clay.locator("input[type=range]").evaluate((input) => {
+      (input as HTMLInputElement).value = "3";
+      input.dispatchEvent(new Event("input"));
+    });
+    await clay.locator("input[type=color]").evaluate((input) => {
+      (input as HTMLInputElement).value = "#ffc868";
+      input.dispatchEvent(new Event("input"));
+    });
+    await nextFrame(page, n);
+    const original = await pixels(page);
+    const copy = await open(page.url());
+    const restored = copy.locator("#materials label", { hasText: "clay" });
+    expect(await copy.inputValue("#mode")).toBe("triple");
+    expect(await restored.locator("select").inputValue()).toBe("ggx");
+    expect(await restored.locator("output").textContent()).toBe("alpha 0.15");
+    expect(await restored.locator("input[type=color]").inputValue()).toBe("#ffc868");
+    expect(difference(await pixels(copy), original)).toBe(0);
+    await page.close();
+    await copy.close();
+  }, 150_000);
 });

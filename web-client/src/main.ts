@@ -5,7 +5,7 @@
 import "./style.css";
 import { OrbitCamera } from "./app/camera";
 import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
-import { colourRole, familyMaterial, linearFromHex } from "./app/materials";
+import { colourRole, familyMaterial, linearFromHex, type MaterialChoice } from "./app/materials";
 import { Session } from "./app/session";
 import { basisFunction, type Weighting } from "./basis";
 import { type BackdropSpec, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
@@ -49,6 +49,8 @@ interface Shared {
   preset?: string;
   orbit?: [number, number, number, number, number, number, number];
   setup?: LightingSetup;
+  /// The material panel's swaps, by scene material.
+  materials?: Record<string, MaterialChoice>;
 }
 
 const state = {
@@ -64,6 +66,10 @@ const state = {
     lights: [],
   } as LightingSetup,
   result: null as LightingResult | null,
+  /// The material panel's swaps, by scene material, and the overrides they make (sent with
+  /// `set_material`).
+  materials: {} as Record<string, MaterialChoice>,
+  overrides: {} as Record<string, Record<string, unknown>>,
   undo: [] as string[],
   redo: [] as string[],
   orbit: new OrbitCamera(),
@@ -165,6 +171,7 @@ function writeHash(): void {
     preset: ui.preset.value,
     orbit: [o.target[0], o.target[1], o.target[2], o.distance, o.yaw, o.pitch, o.fovDeg],
     setup: state.setup,
+    materials: Object.keys(state.materials).length > 0 ? state.materials : undefined,
   };
   history.replaceState(null, "", `#${encodeURIComponent(JSON.stringify(shared))}`);
 }
@@ -457,7 +464,7 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   state.engine = new LightingEngine(scene.basis_resolution);
   const weights = await fetchJson<{ resolution: number; weights: number[] }>(`/v1/scenes/${encodeURIComponent(id)}/transport-weights`);
   state.engine.transportWeights = Float32Array.from(weights.weights);
-  renderMaterials(scene);
+  renderMaterials(scene, shared.materials ?? {});
   ui.mode.replaceChildren(...scene.modes.map((m) => new Option(m, m)));
   ui.mode.value = shared.mode && scene.modes.includes(shared.mode) ? shared.mode : scene.modes[0]!;
   ui.preset.replaceChildren(...Object.keys(scene.cameras).map((c) => new Option(c, c)));
@@ -485,6 +492,9 @@ async function openScene(id: string, shared: Shared): Promise<void> {
       session.setOutput(output);
       if (ui.mode.value !== "wavelet") {
         session.setMode(ui.mode.value);
+      }
+      if (Object.keys(state.overrides).length > 0) {
+        session.setMaterial(state.overrides);
       }
       state.viewDirty = true;
       if (scene.receiver_kind === "pixels") {
@@ -530,7 +540,7 @@ function watchPendingModes(scene: SceneInfo): void {
       } else {
         if ((now.pending_modes ?? []).join() !== (scene.pending_modes ?? []).join()) {
           state.scene = now;
-          renderMaterials(now);
+          renderMaterials(now, state.materials);
         }
         watchPendingModes(now);
       }
@@ -546,9 +556,10 @@ const PENDING_POLL_MS = 3000;
 /// The modes that take material overrides at run time, in the order the panel prefers them.
 const MATERIAL_MODES = ["triple", "inout"];
 
-/// The material panel: per scene material, its family and parameter (on the family's grid) for the
-/// modes that swap materials; otherwise which modes the scene has.
-function renderMaterials(scene: SceneInfo): void {
+/// The material panel: per scene material, its family, parameter (on the family's grid) and colour
+/// for the modes that swap materials, starting from `initial` (a shared URL's); otherwise which
+/// modes the scene has.
+function renderMaterials(scene: SceneInfo, initial: Record<string, MaterialChoice>): void {
   const families = Object.entries(scene.material_families);
   const note = document.createElement("p");
   const swapping = scene.modes.filter((m) => MATERIAL_MODES.includes(m));
@@ -562,10 +573,11 @@ function renderMaterials(scene: SceneInfo): void {
         ":"
       : "Materials are baked into this scene's transport.");
   ui.materials.replaceChildren(note);
+  state.materials = {};
+  state.overrides = {};
   if (families.length === 0) {
     return;
   }
-  const overrides: Record<string, Record<string, unknown>> = {};
   for (const name of Object.keys(scene.materials)) {
     const row = document.createElement("label");
     const family = document.createElement("select");
@@ -579,14 +591,22 @@ function renderMaterials(scene: SceneInfo): void {
     colour.value = "#ffffff";
     colour.disabled = true;
     colour.setAttribute("aria-label", `${name} colour`);
-    const apply = () => {
+    const start = initial[name];
+    if (start && scene.material_families[start.family] && /^#[0-9a-f]{6}$/i.test(start.colour)) {
+      family.value = start.family;
+      parameter.value = String(start.index);
+      colour.value = start.colour;
+    }
+    /// Reads the row into the panel's state; `send`: and sends the overrides.
+    const apply = (send: boolean) => {
       const kind = family.value;
       const info = scene.material_families[kind];
       const role = colourRole(kind);
       colour.disabled = !info || role === null;
       colour.title = info ? (role ?? `${kind}: no colour (its base is grey)`) : "";
       if (!info) {
-        delete overrides[name];
+        delete state.overrides[name];
+        delete state.materials[name];
         parameter.disabled = true;
         value.value = "";
       } else {
@@ -594,23 +614,30 @@ function renderMaterials(scene: SceneInfo): void {
         parameter.min = "0";
         parameter.max = String(info.grid.length - 1);
         parameter.step = "1";
-        const p = info.grid[Number(parameter.value)] ?? info.grid[0]!;
+        const index = Math.min(Math.max(Math.round(Number(parameter.value)), 0), info.grid.length - 1);
+        const p = info.grid[index]!;
         value.value = `${info.parameter} ${p}`;
-        overrides[name] = familyMaterial(kind, info, p, linearFromHex(colour.value));
+        state.overrides[name] = familyMaterial(kind, info, p, linearFromHex(colour.value));
+        state.materials[name] = { family: kind, index, colour: colour.value };
+      }
+      if (!send) {
+        return;
       }
       // A mode that bakes its materials in cannot show the swap: change to one that can.
       if (kind && !MATERIAL_MODES.includes(ui.mode.value) && swapping.length > 0) {
         ui.mode.value = swapping[0]!;
         state.session?.setMode(swapping[0]!);
       }
-      state.session?.setMaterial(overrides);
+      state.session?.setMaterial(state.overrides);
+      writeHash();
     };
     family.onchange = () => {
       parameter.value = "0";
-      apply();
+      apply(true);
     };
-    parameter.oninput = apply;
-    colour.oninput = apply;
+    parameter.oninput = () => apply(true);
+    colour.oninput = () => apply(true);
+    apply(false);
     row.append(name, family, parameter, value, colour);
     ui.materials.append(row);
   }

@@ -4,6 +4,14 @@
 
 import { FAMILY_MATERIAL, type MaterialFamilyInfo } from "../protocol";
 
+/// A material panel row's choice, as a shared URL keeps it: the family, its parameter's index on
+/// the family's grid, and the swatch (`#rrggbb`).
+export interface MaterialChoice {
+  family: string;
+  index: number;
+  colour: string;
+}
+
 /// Linear RGB of an `<input type="color">` value (`#rrggbb`, sRGB-encoded), each channel rounded
 /// to 4 decimals so that the same swatch always makes the same material (the server caches
 /// projected materials by their JSON).
