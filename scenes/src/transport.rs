@@ -447,6 +447,22 @@ pub enum ReceiverGeometry {
     },
 }
 
+impl ReceiverGeometry {
+    /// This geometry with a bake's pixel `coverage` (pixel receivers; vertices are unchanged).
+    ///
+    /// # Panics
+    /// For pixel receivers without `coverage`: every bake of pixels reports it.
+    pub fn with_coverage(self, coverage: Option<Vec<f32>>) -> Self {
+        match self {
+            ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
+                camera,
+                coverage: coverage.expect("pixel receivers report their coverage"),
+            },
+            vertices => vertices,
+        }
+    }
+}
+
 /// The JSON header of a transport file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -1114,15 +1114,7 @@ impl RangeRows {
         let indirect = self.indirect.map(|rgb| {
             SparseTransport::from_rows(layout, &rgb, settings.block_size, settings.quantization)
         });
-        let geometry = match geometry {
-            ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
-                camera,
-                coverage: self
-                    .coverage
-                    .expect("pixel receivers report their coverage"),
-            },
-            vertices => vertices,
-        };
+        let geometry = geometry.with_coverage(self.coverage);
         TransportFile {
             meta,
             geometry,

@@ -73,15 +73,7 @@ impl ShRows {
         let indirect = self
             .indirect
             .map(|rgb| ShTransfer::from_rows(order, 3, block, &rgb));
-        let geometry = match geometry {
-            ReceiverGeometry::Pixels { camera, .. } => ReceiverGeometry::Pixels {
-                camera,
-                coverage: self
-                    .coverage
-                    .expect("pixel receivers report their coverage"),
-            },
-            vertices => vertices,
-        };
+        let geometry = geometry.with_coverage(self.coverage);
         ShTransportFile {
             meta,
             order,

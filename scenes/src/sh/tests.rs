@@ -380,8 +380,8 @@ fn irradiance_converges_with_the_order_for_every_bundled_environment() {
 #[test]
 fn unshadowed_transfer_is_the_bake_of_an_unoccluded_surface() {
     // A lone floor sees its whole upper hemisphere, so the ray-traced transfer is the analytic
-    // cosine's up to the bake's texel integration (4 stratified rays per 6×32² texel, uniform in
-    // face coordinates: a bias that shrinks as 1/N², 2% of T₂₂ at N = 8 and 0.13% at N = 32).
+    // cosine's up to the bake's Monte Carlo error (4 stratified rays per 6×32² texel, weighted by
+    // the solid angle where each falls: no bias).
     let floor = r#"
 name = "floor"
 [[objects]]
