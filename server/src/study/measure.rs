@@ -198,29 +198,6 @@ fn transpose(per_receiver: Vec<Vec<[f32; 3]>>, sizes: usize) -> Vec<Vec<[f32; 3]
         .collect()
 }
 
-/// The radiance of every receiver of `texel` under the texel radiance `lighting`, as the texel
-/// sum in f64: the reference every approximation is measured against.
-pub fn reference(texel: &TexelTransport, lighting: &[[f32; 3]]) -> Vec<[f32; 3]> {
-    (0..texel.receivers())
-        .into_par_iter()
-        .map(|r| {
-            let mut acc = [0f64; 3];
-            for (&v, l) in texel.row(r).iter().zip(lighting) {
-                for c in 0..3 {
-                    acc[c] += v as f64 * l[c] as f64;
-                }
-            }
-            let tint = texel.tints[r];
-            std::array::from_fn(|c| (acc[c] * tint[c] as f64) as f32)
-        })
-        .collect()
-}
-
-/// Relative L2 error `‖a − b‖ / ‖b‖` over every receiver's RGB (`b` the reference).
-pub fn relative_l2(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    relight_server::reference::relative_l2(a, b)
-}
-
 /// Relative gradient (H1 seminorm) error: `‖∇(a − b)‖ / ‖∇b‖`, the gradient being the
 /// differences across `neighbours`, over RGB. It weighs what the eye sees at shadow edges and
 /// highlights, where a low-pass basis rings or blurs.
@@ -281,6 +258,7 @@ mod tests {
     use super::*;
     use protocol::sh::ShLighting;
     use rand::{Rng, SeedableRng};
+    use relight_server::reference::relative_l2;
     use scenes::sh::ShTransfer;
     use scenes::transport::{Quantization, SparseTransport};
 
@@ -331,7 +309,13 @@ mod tests {
         let set = set(&texel);
         let light = lighting(texel.layout);
         let coefficients = haar::forward_cubemap(texel.layout, &light);
-        let truth = reference(&texel, &light);
+        let truth = relight_server::reference::brute_force(
+            &texel,
+            &protocol::HaarCubemap {
+                layout: texel.layout,
+                texels: light.clone(),
+            },
+        );
         let all = texel.layout.texel_count();
         for w in Weighting::ALL {
             let curve = set.haar_curve(&coefficients, w, &[all]);

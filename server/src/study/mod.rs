@@ -23,6 +23,7 @@ use protocol::camera::Camera;
 use protocol::sh::{terms, CubemapSh, MAX_ORDER};
 use protocol::{CubemapLayout, Weighting};
 use relight_server::raster::{rasterize, Frame, RasterMesh, Samples};
+use relight_server::reference::{brute_force, relative_l2};
 use scenes::bake::{bake_texel_rows, bake_texel_rows_viewed, BakeSettings, ReceiverSpec};
 use scenes::brdf::Material;
 use scenes::manifest::SceneManifest;
@@ -272,7 +273,7 @@ pub fn run(args: StudyArgs) -> Result<()> {
         };
         let references: Vec<Vec<[f32; 3]>> = environments
             .iter()
-            .map(|e| measure::reference(&texel, &e.projected.cubemap.texels))
+            .map(|e| brute_force(&texel, &e.projected.cubemap))
             .collect();
         let start = Instant::now();
         let set = ReceiverSet::new(&texel, &projection, neighbours);
@@ -306,16 +307,16 @@ pub fn run(args: StudyArgs) -> Result<()> {
             }
         };
         let (sharpest, broadest) = environments::extremes(&environments);
+        let sizes: Vec<usize> = HAAR_SIZES
+            .iter()
+            .copied()
+            .filter(|&n| n < layout.texel_count())
+            .chain([layout.texel_count()])
+            .collect();
         let mut curves = Vec::new();
         let mut crops = Vec::new();
         for (e, env) in environments.iter().enumerate() {
             let truth = &references[e];
-            let sizes: Vec<usize> = HAAR_SIZES
-                .iter()
-                .copied()
-                .filter(|&n| n < layout.texel_count())
-                .chain([layout.texel_count()])
-                .collect();
             let mut env_curves = Vec::new();
             let mut at_equal = Vec::new();
             for basis in Basis::ALL {
@@ -326,10 +327,7 @@ pub fn run(args: StudyArgs) -> Result<()> {
                     ),
                     Basis::Sh => ((0..=MAX_ORDER).map(terms).collect(), set.sh_curve(&env.sh)),
                 };
-                let l2 = radiance
-                    .iter()
-                    .map(|r| measure::relative_l2(r, truth))
-                    .collect();
+                let l2 = radiance.iter().map(|r| relative_l2(r, truth)).collect();
                 let h1 = radiance
                     .iter()
                     .map(|r| measure::relative_h1(r, truth, &set.neighbours))
@@ -456,7 +454,7 @@ fn equal_error(
                 )
                 .expect("the basis")
             });
-            let served_l2 = measure::relative_l2(&radiance, &references[e]);
+            let served_l2 = relative_l2(&radiance, &references[e]);
             let sh = sh_curve
                 .l2
                 .iter()
