@@ -471,6 +471,7 @@ fn frame_times(
                         &output,
                         &Backdrop::Black,
                         &FrameLimits::default(),
+                        None,
                         timings,
                     )
                     .unwrap();

@@ -1105,6 +1105,7 @@ fn render(
         output,
         &backdrop,
         &FrameLimits::default(),
+        None,
         &mut Timings::default(),
     )?)
 }

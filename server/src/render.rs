@@ -16,7 +16,7 @@ use crate::encode::{encode, encode_srgb8, EncodeError};
 use crate::evaluate::{relight, RelightError};
 use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
-use crate::raster::{rasterize, Frame, RasterMesh, Samples};
+use crate::raster::{rasterize, Frame, RasterCache, RasterMesh, Samples};
 use crate::sh::ShScene;
 use crate::tonemap::{self, Display};
 use crate::triple::gpu::GpuTriple;
@@ -1033,6 +1033,7 @@ pub fn render_pixels(
     output: &OutputSpec,
     backdrop: &Backdrop,
     limits: &FrameLimits,
+    cache: Option<&FrameCache>,
     timings: &mut Timings,
 ) -> Result<FramePixels, RenderError> {
     // The SH mode with its own SH lighting evaluates the Haar lighting only as a backdrop, at a
@@ -1045,13 +1046,17 @@ pub fn render_pixels(
         }
     );
     let camera = check_frame(&scene.file, lighting, evaluated, view, limits)?;
-    if let FrameMode::Triple { materials, cache } = mode {
+    if let FrameMode::Triple {
+        materials,
+        cache: products,
+    } = mode
+    {
         let triple = scene.triple_scene()?;
         let start = Instant::now();
         let eye = camera.frame().origin;
-        let mut cache = cache.lock().unwrap();
+        let mut products = products.lock().unwrap();
         if let (Some(gpu), Some(gpu_triple)) = (scene.live_gpu(), &triple.gpu) {
-            let inputs = triple.inputs(materials, lighting, eye, &mut cache);
+            let inputs = triple.inputs(materials, lighting, eye, &mut products);
             let prepared = start.elapsed();
             match gpu.render_triple(gpu_triple, &inputs, &camera, output, backdrop) {
                 Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
@@ -1061,7 +1066,7 @@ pub fn render_pixels(
                 }
             }
         }
-        let radiance = triple.radiance(materials, lighting, eye, &mut cache);
+        let radiance = triple.radiance(materials, lighting, eye, &mut products);
         timings.evaluate = start.elapsed();
         let f = &triple.file;
         let mesh = RasterMesh {
@@ -1069,7 +1074,7 @@ pub fn render_pixels(
             triangles: &f.triangles,
         };
         return Ok(mesh_pixels(
-            mesh, &radiance, &camera, output, backdrop, timings,
+            mesh, &radiance, &camera, output, backdrop, cache, timings,
         ));
     }
     if let FrameMode::InOut { materials } = mode {
@@ -1099,7 +1104,7 @@ pub fn render_pixels(
             triangles: &f.triangles,
         };
         return Ok(mesh_pixels(
-            mesh, &radiance, &camera, output, backdrop, timings,
+            mesh, &radiance, &camera, output, backdrop, cache, timings,
         ));
     }
     if let FrameMode::Sh {
@@ -1135,7 +1140,8 @@ pub fn render_pixels(
                 camera.frame().origin,
             );
             timings.evaluate = start.elapsed();
-            let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, timings);
+            let frame =
+                frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
             let start = Instant::now();
             let pixels = display_frame(frame, &camera, output, backdrop);
             timings.rasterize += start.elapsed();
@@ -1154,7 +1160,7 @@ pub fn render_pixels(
         }
         let radiance = sh.radiance(&lighting);
         timings.evaluate = start.elapsed();
-        let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, timings);
+        let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
         let start = Instant::now();
         let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
         timings.rasterize += start.elapsed();
@@ -1169,7 +1175,7 @@ pub fn render_pixels(
             }
         }
     }
-    let frame = cpu_frame(&scene.file, lighting, &camera, output, timings)?;
+    let frame = cpu_frame(&scene.file, lighting, &camera, output, cache, timings)?;
     let start = Instant::now();
     let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
     timings.rasterize += start.elapsed();
@@ -1199,10 +1205,11 @@ fn mesh_pixels(
     camera: &Camera,
     output: &OutputSpec,
     backdrop: &Backdrop,
+    cache: Option<&FrameCache>,
     timings: &mut Timings,
 ) -> FramePixels {
     let start = Instant::now();
-    let frame = rasterize(mesh, radiance, camera, samples(output));
+    let frame = rasterize_with(cache, mesh, radiance, camera, samples(output));
     let pixels = display_frame(frame, camera, output, backdrop);
     timings.rasterize = start.elapsed();
     pixels
@@ -1263,7 +1270,7 @@ pub fn render_frame(
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let camera = check_frame(file, lighting, true, view, limits)?;
-    cpu_frame(file, lighting, &camera, output, timings)
+    cpu_frame(file, lighting, &camera, output, None, timings)
 }
 
 /// The CPU path for a checked frame: relight, then rasterize vertex receivers from `camera`.
@@ -1272,6 +1279,7 @@ fn cpu_frame(
     lighting: &SparseLighting,
     camera: &Camera,
     output: &OutputSpec,
+    cache: Option<&FrameCache>,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let start = Instant::now();
@@ -1282,6 +1290,7 @@ fn cpu_frame(
         radiance,
         camera,
         output,
+        cache,
         timings,
     ))
 }
@@ -1293,6 +1302,7 @@ fn frame_of_radiance(
     radiance: Vec<[f32; 3]>,
     camera: &Camera,
     output: &OutputSpec,
+    cache: Option<&FrameCache>,
     timings: &mut Timings,
 ) -> Frame {
     let start = Instant::now();
@@ -1307,7 +1317,8 @@ fn frame_of_radiance(
             positions,
             triangles,
             ..
-        } => rasterize(
+        } => rasterize_with(
+            cache,
             RasterMesh {
                 positions,
                 triangles,
@@ -1319,6 +1330,50 @@ fn frame_of_radiance(
     };
     timings.rasterize = start.elapsed();
     frame
+}
+
+/// What a client's frames keep from one to the next (a WebSocket session's): the last visibility
+/// of its mode's mesh, so that a frame whose camera has not moved is only shaded. One-off frames
+/// (HTTP renders) have none.
+#[derive(Debug, Default)]
+pub struct FrameCache {
+    raster: Mutex<RasterCache>,
+}
+
+impl FrameCache {
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.raster
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .bytes()
+    }
+
+    /// Frames that reused a visibility, and frames that had to find one.
+    pub fn raster_hits_misses(&self) -> (u64, u64) {
+        let r = self.raster.lock().unwrap_or_else(|e| e.into_inner());
+        (r.hits, r.misses)
+    }
+}
+
+/// Rasterizes through `cache` when there is one.
+fn rasterize_with(
+    cache: Option<&FrameCache>,
+    mesh: RasterMesh,
+    radiance: &[[f32; 3]],
+    camera: &Camera,
+    samples: Samples,
+) -> Frame {
+    match cache {
+        // A panic while it was held left nothing half-written that matters: the key is set
+        // only with its visibility.
+        Some(c) => c
+            .raster
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .rasterize(mesh, radiance, camera, samples),
+        None => rasterize(mesh, radiance, camera, samples),
+    }
 }
 
 /// The samples a pixel `output` asks for.
@@ -1420,6 +1475,7 @@ pub fn render_encoded(
         output,
         &backdrop,
         limits,
+        None,
         &mut timings,
     )?;
     let start = Instant::now();

@@ -27,8 +27,8 @@ use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
     render_pixels, resolve_backdrop, resolve_lighting, resolve_sh_lighting, validate_backdrop,
-    validate_output, EnvironmentLibrary, FrameLimits, FrameMode, FramePixels, LoadedScene,
-    NamedEnvironment, RenderError, Timings,
+    validate_output, EnvironmentLibrary, FrameCache, FrameLimits, FrameMode, FramePixels,
+    LoadedScene, NamedEnvironment, RenderError, Timings,
 };
 
 /// What a session renders.
@@ -54,6 +54,11 @@ struct SessionState {
     mode_name: String,
     material: Option<serde_json::Value>,
     control_seq: u32,
+    /// What the session's frames reuse (its last visibility); shared by the snapshots, which
+    /// render one at a time. The session's scene outlives it, as [`RasterCache`] requires.
+    ///
+    /// [`RasterCache`]: crate::raster::RasterCache
+    cache: Arc<FrameCache>,
 }
 
 impl SessionState {
@@ -121,6 +126,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         mode_name: crate::render::WAVELET.into(),
         material: None,
         control_seq: 0,
+        cache: Arc::default(),
     };
     let mut dirty = false;
     let mut next_frame = 0u32;
@@ -361,6 +367,7 @@ fn render_snapshot(
         &s.output,
         &backdrop,
         limits,
+        Some(&s.cache),
         &mut timings,
     )?;
     Ok(RenderedPixels {

@@ -4,12 +4,18 @@
 //! positions), and each sample is shaded on its own: perspective-correct interpolation of the
 //! vertex radiance, a depth test on interpolated 1/view depth. The pixel is the mean of its samples,
 //! with uncovered samples contributing nothing: [`Frame::rgb`] is premultiplied by the coverage
-//! [`Frame::alpha`], which is what the background is composited under. Coverage is exact and
+//! [`Frame::alpha`], which is what the background is composited under.
+//!
+//! Rasterization is two passes: [`visibility`] finds, per pixel, which triangles its samples see
+//! and with what barycentric weights (nothing of the radiance), and [`Visibility::shade`] weighs
+//! the vertex radiance with them. A frame whose camera has not moved (a lighting edit) needs only
+//! the second, a few per cent of the first's time: [`RasterCache`] keeps a client's last
+//! visibility. Coverage is exact and
 //! watertight (`setup`: fixed-point vertices, integer edge functions, a top-left fill rule), so a
 //! closed mesh leaves no sample uncovered inside its silhouette. Back faces (one-sided surfaces seen
 //! from behind) are drawn black but still occlude and cover.
 //!
-//! [`rasterize`] walks each triangle's sample rows over exact spans, bands of rows in parallel;
+//! [`visibility`] walks each triangle's sample rows over exact spans, bands of rows in parallel;
 //! [`reference::rasterize_reference`] tests every sample of every bounding box in double precision,
 //! and tests hold the two together.
 
@@ -110,21 +116,25 @@ pub struct RasterMesh<'a> {
 /// Rows per band: bands rasterize in parallel without sharing pixels.
 const BAND: usize = 16;
 
-/// Every visible triangle of `mesh`, clipped and set up, in mesh order.
-pub(crate) fn screen_triangles(
-    mesh: RasterMesh,
-    radiance: &[[f32; 3]],
-    camera: &Camera,
-) -> Vec<ScreenTriangle> {
-    let vertices = setup::clip_vertices(mesh.positions, radiance, camera);
+/// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
+/// unit vector of its place in the source triangle.
+pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
+    let vertices = setup::clip_vertices(mesh.positions, camera);
+    const CHUNK: usize = 2048;
     let chunks: Vec<Vec<ScreenTriangle>> = mesh
         .triangles
-        .par_chunks(2048)
-        .map(|chunk| {
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| {
             let mut out = Vec::with_capacity(chunk.len());
-            for t in chunk {
-                let v = t.map(|i| vertices[i as usize]);
-                setup::screen_triangles(v, camera.width, camera.height, &mut out);
+            for (k, t) in chunk.iter().enumerate() {
+                let v: [setup::ClipVertex; 3] = std::array::from_fn(|corner| {
+                    let mut v = vertices[t[corner] as usize];
+                    v.weights[corner] = 1.0;
+                    v
+                });
+                let source = (c * CHUNK + k) as u32;
+                setup::screen_triangles(v, source, camera.width, camera.height, &mut out);
             }
             out
         })
@@ -162,15 +172,52 @@ fn span(t: &ScreenTriangle, ox: i64, y: i64) -> (i64, i64) {
 const EMPTY_SPAN: (i64, i64) = (i64::MAX / 2, i64::MIN / 2);
 
 /// Rasterizes `mesh` with per-vertex `radiance` from `camera` (whose size sets the frame's), with
-/// `samples` per pixel.
+/// `samples` per pixel: [`visibility`], then [`Visibility::shade`].
 pub fn rasterize(
     mesh: RasterMesh,
     radiance: &[[f32; 3]],
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
+    visibility(mesh, camera, samples).shade(mesh.triangles, radiance)
+}
+
+/// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
+/// the surfaces its samples saw, as fragments. A fragment is one front-facing mesh triangle and
+/// the barycentric weights of its three corners summed over the pixel's samples that saw it,
+/// divided by the sample count, so that the pixel's radiance is `Σ_fragments Σ_k w_k · L[corner
+/// k]`: the mean of its samples' perspective-correct interpolations, exactly as linear as they
+/// are. Samples on back faces cover but add nothing (they are drawn black). An interior pixel has
+/// one fragment, a pixel on an edge two to four.
+#[derive(Clone, Debug)]
+pub struct Visibility {
+    width: u32,
+    height: u32,
+    /// Triangles of the mesh it was made for (a check on [`Visibility::shade`]'s argument).
+    triangles: usize,
+    /// Per pixel, the fraction of its samples that a surface covers.
+    alpha: Vec<f32>,
+    /// Per pixel, how many fragments it has (at most the sample count).
+    counts: Vec<u8>,
+    /// Per band of [`BAND`] rows, its pixels' fragments in pixel order.
+    bands: Vec<Vec<Fragment>>,
+}
+
+/// One triangle's share of a pixel (see [`Visibility`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(16))]
+struct Fragment {
+    /// The mesh triangle.
+    triangle: u32,
+    /// Its corners' weights (in mesh order), already divided by the sample count.
+    weights: [f32; 3],
+}
+
+/// The visibility of `mesh` from `camera` with `samples` per pixel: coverage exact and watertight,
+/// the depth test on interpolated 1 / view depth, per sample.
+pub fn visibility(mesh: RasterMesh, camera: &Camera, samples: Samples) -> Visibility {
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let triangles = screen_triangles(mesh, radiance, camera);
+    let triangles = screen_triangles(mesh, camera);
     let bands = h.div_ceil(BAND);
     let mut binned: Vec<Vec<u32>> = vec![Vec::new(); bands];
     for (k, t) in triangles.iter().enumerate() {
@@ -182,52 +229,176 @@ pub fn rasterize(
             band.push(k as u32);
         }
     }
-    let mut rgb = vec![[0f32; 3]; w * h];
     let mut alpha = vec![0f32; w * h];
-    match samples {
-        Samples::One => rasterize_bands::<1>(&triangles, &binned, w, &mut rgb, &mut alpha),
-        Samples::Four => rasterize_bands::<4>(&triangles, &binned, w, &mut rgb, &mut alpha),
-    }
-    Frame {
+    let mut counts = vec![0u8; w * h];
+    let bands = match samples {
+        Samples::One => visibility_bands::<1>(&triangles, &binned, w, &mut alpha, &mut counts),
+        Samples::Four => visibility_bands::<4>(&triangles, &binned, w, &mut alpha, &mut counts),
+    };
+    Visibility {
         width: camera.width,
         height: camera.height,
-        rgb,
+        triangles: mesh.triangles.len(),
         alpha,
+        counts,
+        bands,
     }
 }
 
-/// Rasterizes every band in parallel with `N` samples a pixel. Each worker keeps one band's sample
-/// buffer for all the bands it takes: the resolve leaves it cleared for the next (a fresh buffer per
-/// band cost a megabyte of page faults and zeroing each at 1024²).
-fn rasterize_bands<const N: usize>(
+impl Visibility {
+    /// The frame of per-vertex `radiance` over the mesh triangles `triangles` (those this
+    /// visibility was made from).
+    ///
+    /// # Panics
+    /// When `triangles` is not as long as the mesh's, or `radiance` misses a vertex.
+    pub fn shade(&self, triangles: &[[u32; 3]], radiance: &[[f32; 3]]) -> Frame {
+        assert_eq!(
+            triangles.len(),
+            self.triangles,
+            "shaded with another mesh than its own"
+        );
+        let w = self.width as usize;
+        let mut rgb = vec![[0f32; 3]; self.alpha.len()];
+        rgb.par_chunks_mut(w * BAND)
+            .zip(self.counts.par_chunks(w * BAND))
+            .zip(self.bands.par_iter())
+            .for_each(|((rgb, counts), fragments)| {
+                let mut fragments = fragments.iter();
+                for (out, &n) in rgb.iter_mut().zip(counts) {
+                    let mut acc = [0f32; 3];
+                    for f in fragments.by_ref().take(n as usize) {
+                        let corners = triangles[f.triangle as usize];
+                        for (k, &v) in corners.iter().enumerate() {
+                            let l = radiance[v as usize];
+                            for c in 0..3 {
+                                acc[c] += f.weights[k] * l[c];
+                            }
+                        }
+                    }
+                    *out = acc;
+                }
+            });
+        Frame {
+            width: self.width,
+            height: self.height,
+            rgb,
+            alpha: self.alpha.clone(),
+        }
+    }
+
+    /// The bytes it holds.
+    pub fn bytes(&self) -> usize {
+        self.alpha.len() * (4 + 1)
+            + self
+                .bands
+                .iter()
+                .map(|b| b.capacity() * std::mem::size_of::<Fragment>())
+                .sum::<usize>()
+    }
+}
+
+/// The last [`Visibility`] a client's frames used, so that a frame whose camera has not moved
+/// (a lighting or material edit) is only shaded: one client's cache (a session's), used one frame
+/// at a time.
+///
+/// A mesh is known by its slices' addresses and lengths. So the caller must not change a mesh it
+/// has rasterized through the cache while that memory stays in use (a session holds its scene,
+/// whose meshes do not change, for as long as it lives).
+#[derive(Debug, Default)]
+pub struct RasterCache {
+    last: Option<(CacheKey, Visibility)>,
+    /// Frames that reused the cached visibility.
+    pub hits: u64,
+    /// Frames that had to find it.
+    pub misses: u64,
+}
+
+#[derive(Debug, PartialEq)]
+struct CacheKey {
+    positions: (usize, usize),
+    triangles: (usize, usize),
+    camera: Camera,
+    samples: Samples,
+}
+
+impl RasterCache {
+    /// [`rasterize`], with the visibility of the last call when it had the same mesh, camera and
+    /// samples.
+    pub fn rasterize(
+        &mut self,
+        mesh: RasterMesh,
+        radiance: &[[f32; 3]],
+        camera: &Camera,
+        samples: Samples,
+    ) -> Frame {
+        let key = CacheKey {
+            positions: (mesh.positions.as_ptr() as usize, mesh.positions.len()),
+            triangles: (mesh.triangles.as_ptr() as usize, mesh.triangles.len()),
+            camera: *camera,
+            samples,
+        };
+        match &self.last {
+            Some((k, _)) if *k == key => self.hits += 1,
+            _ => {
+                self.misses += 1;
+                // Drop the old one first: two at 1024² are 20-odd MB.
+                self.last = None;
+                self.last = Some((key, visibility(mesh, camera, samples)));
+            }
+        }
+        let (_, visibility) = self.last.as_ref().expect("just set");
+        visibility.shade(mesh.triangles, radiance)
+    }
+
+    /// The bytes the cached visibility holds.
+    pub fn bytes(&self) -> usize {
+        self.last.as_ref().map_or(0, |(_, v)| v.bytes())
+    }
+}
+
+/// Finds the visibility of every band in parallel with `N` samples a pixel, writing each band's
+/// coverage and fragment counts and returning its fragments. Each worker keeps one band's sample
+/// buffer for all the bands it takes: the resolve leaves it cleared for the next (a fresh buffer
+/// per band cost a megabyte of page faults and zeroing each at 1024²).
+fn visibility_bands<const N: usize>(
     triangles: &[ScreenTriangle],
     binned: &[Vec<u32>],
     w: usize,
-    rgb: &mut [[f32; 3]],
     alpha: &mut [f32],
-) {
-    rgb.par_chunks_mut(w * BAND)
-        .zip(alpha.par_chunks_mut(w * BAND))
+    counts: &mut [u8],
+) -> Vec<Vec<Fragment>> {
+    alpha
+        .par_chunks_mut(w * BAND)
+        .zip(counts.par_chunks_mut(w * BAND))
         .zip(binned.par_iter())
         .enumerate()
-        .for_each_init(Vec::new, |scratch, (band, ((rgb, alpha), tris))| {
+        .map_init(Vec::new, |scratch, (band, ((alpha, counts), tris))| {
             let band = Band {
                 triangles,
                 tris,
                 y0: (band * BAND) as i64,
                 width: w,
             };
-            band.rasterize::<N>(rgb, alpha, scratch);
-        });
+            band.rasterize::<N>(alpha, counts, scratch)
+        })
+        .collect()
 }
 
-/// The `N` samples of one pixel, each with the nearest surface's 1 / view depth so far (0: none)
-/// and its radiance, channel-planar so that the samples of a pixel are processed as one vector.
+/// The `N` samples of one pixel, each with the nearest surface's 1 / view depth so far (0: none),
+/// its barycentric weights and its tag ([`tag`]), channel-planar so that the samples of a pixel
+/// are processed as one vector.
 #[derive(Clone, Copy)]
 #[repr(C, align(16))]
 struct PixelSamples<const N: usize> {
     q: [f32; N],
-    rgb: [[f32; N]; 3],
+    weights: [[f32; N]; 3],
+    tag: [u32; N],
+}
+
+/// A screen triangle's tag in the sample buffer: its mesh triangle, the top bit set for a back
+/// face.
+fn tag(t: &ScreenTriangle) -> u32 {
+    t.source | (u32::from(!t.front) << 31)
 }
 
 /// A triangle's per-sample constants on one row: the weights of vertices 1 and 2 at the row's
@@ -241,14 +412,15 @@ struct RowLanes<const N: usize> {
     last: [f32; N],
 }
 
-/// Shades the samples of the pixel `x` pixels right of the triangle's origin, where covered and
-/// nearer: the portable kernel.
+/// Takes the samples of the pixel `x` pixels right of the triangle's origin, where covered and
+/// nearer, for the triangle tagged `tag`: the portable kernel.
 #[inline(always)]
 fn shade_pixel<const N: usize>(
     px: &mut PixelSamples<N>,
     lanes: &RowLanes<N>,
     t: &Interpolation,
     x: f32,
+    tag: u32,
 ) {
     let [p1, p2] = t.planes;
     let l1: [f32; N] = std::array::from_fn(|s| (lanes.l1[s] + p1[1] * x).max(0.0));
@@ -259,10 +431,11 @@ fn shade_pixel<const N: usize>(
         if (x >= lanes.first[s]) & (x <= lanes.last[s]) & (q[s] > px.q[s]) {
             let inverse = 1.0 / q[s];
             for c in 0..3 {
-                px.rgb[c][s] =
-                    (l0[s] * t.qc[0][c] + l1[s] * t.qc[1][c] + l2[s] * t.qc[2][c]) * inverse;
+                px.weights[c][s] =
+                    (l0[s] * t.qw[0][c] + l1[s] * t.qw[1][c] + l2[s] * t.qw[2][c]) * inverse;
             }
             px.q[s] = q[s];
+            px.tag[s] = tag;
         }
     }
 }
@@ -282,8 +455,10 @@ mod sse {
         lanes: &RowLanes<4>,
         t: &Interpolation,
         x: f32,
+        tag: u32,
     ) {
-        // SAFETY: SSE2 is part of x86-64; the loads and stores are of 16-byte-aligned [f32; 4]s.
+        // SAFETY: SSE2 is part of x86-64; the loads and stores are of 16-byte-aligned [f32; 4]s
+        // and [u32; 4]s.
         unsafe {
             let xv = _mm_set1_ps(x);
             let zero = _mm_setzero_ps();
@@ -329,11 +504,15 @@ mod sse {
             };
             let inverse = _mm_div_ps(_mm_set1_ps(1.0), q);
             for c in 0..3 {
-                let value = _mm_mul_ps(weigh(t.qc[0][c], t.qc[1][c], t.qc[2][c]), inverse);
-                let old = _mm_load_ps(px.rgb[c].as_ptr());
-                _mm_store_ps(px.rgb[c].as_mut_ptr(), select(value, old));
+                let value = _mm_mul_ps(weigh(t.qw[0][c], t.qw[1][c], t.qw[2][c]), inverse);
+                let old = _mm_load_ps(px.weights[c].as_ptr());
+                _mm_store_ps(px.weights[c].as_mut_ptr(), select(value, old));
             }
             _mm_store_ps(px.q.as_mut_ptr(), select(q, old_q));
+            let tags = px.tag.as_mut_ptr().cast::<__m128i>();
+            let old_tag = _mm_castsi128_ps(_mm_load_si128(tags));
+            let new_tag = _mm_castsi128_ps(_mm_set1_epi32(tag as i32));
+            _mm_store_si128(tags, _mm_castps_si128(select(new_tag, old_tag)));
         }
     }
 }
@@ -347,14 +526,15 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// Rasterizes the band with the `N`-sample pattern into its rows of `rgb` and `alpha`, with
-    /// `scratch` as the sample buffer (cleared on entry, left cleared).
+    /// Finds the band's visibility with the `N`-sample pattern: its rows of `alpha` and `counts`,
+    /// and its fragments, returned; `scratch` is the sample buffer (cleared on entry, left
+    /// cleared).
     fn rasterize<const N: usize>(
         &self,
-        rgb: &mut [[f32; 3]],
         alpha: &mut [f32],
+        counts: &mut [u8],
         scratch: &mut Vec<PixelSamples<N>>,
-    ) {
+    ) -> Vec<Fragment> {
         let positions: [[f32; 2]; N] = match N {
             1 => std::array::from_fn(|s| Samples::One.positions()[s]),
             _ => std::array::from_fn(|s| Samples::Four.positions()[s]),
@@ -362,11 +542,12 @@ impl Band<'_> {
         let fixed =
             positions.map(|[x, y]| ((x * SUBPIXEL as f32) as i64, (y * SUBPIXEL as f32) as i64));
         let w = self.width;
-        let rows = rgb.len() / w;
+        let rows = alpha.len() / w;
         let y1 = self.y0 + rows as i64 - 1;
         let empty = PixelSamples::<N> {
             q: [0.0; N],
-            rgb: [[0.0; N]; 3],
+            weights: [[0.0; N]; 3],
+            tag: [0; N],
         };
         if scratch.len() < rows * w {
             scratch.resize(rows * w, empty);
@@ -375,6 +556,7 @@ impl Band<'_> {
         for &k in self.tris {
             let t = &self.triangles[k as usize];
             let interp = Interpolation::of(t);
+            let tag = tag(t);
             let [p1, p2] = interp.planes;
             for j in t.rows.0.max(self.y0)..=t.rows.1.min(y1) {
                 // Each sample's exact span on this row, and their union.
@@ -410,37 +592,70 @@ impl Band<'_> {
                                 &*(&lanes as *const RowLanes<N>).cast::<RowLanes<4>>(),
                             )
                         };
-                        sse::shade_pixel(px, lanes, &interp, x);
+                        sse::shade_pixel(px, lanes, &interp, x, tag);
                         continue;
                     }
-                    shade_pixel(px, &lanes, &interp, x);
+                    shade_pixel(px, &lanes, &interp, x, tag);
                 }
             }
         }
-        // Resolve: the mean of the samples, uncovered ones counting as zero (their radiance is
-        // still the zero it started as).
+        // Resolve: coverage counts every covered sample, back faces included; each front-facing
+        // triangle the samples saw becomes one fragment with their weights summed.
         let scale = 1.0 / N as f32;
-        for ((out, a), px) in rgb.iter_mut().zip(alpha.iter_mut()).zip(pixels.iter_mut()) {
-            *out = px.rgb.map(|c| c.iter().sum::<f32>() * scale);
-            *a = px.q.iter().filter(|&&q| q > 0.0).count() as f32 * scale;
+        let mut fragments = Vec::with_capacity(rows * w + rows * w / 8);
+        for ((a, n), px) in alpha
+            .iter_mut()
+            .zip(counts.iter_mut())
+            .zip(pixels.iter_mut())
+        {
+            let first = fragments.len();
+            let mut covered = 0;
+            for s in 0..N {
+                if px.q[s] <= 0.0 {
+                    continue;
+                }
+                covered += 1;
+                if px.tag[s] >> 31 != 0 {
+                    continue;
+                }
+                let weights = [0, 1, 2].map(|c| px.weights[c][s] * scale);
+                match fragments[first..]
+                    .iter_mut()
+                    .find(|f: &&mut Fragment| f.triangle == px.tag[s])
+                {
+                    Some(f) => {
+                        for c in 0..3 {
+                            f.weights[c] += weights[c];
+                        }
+                    }
+                    None => fragments.push(Fragment {
+                        triangle: px.tag[s],
+                        weights,
+                    }),
+                }
+            }
+            *a = covered as f32 * scale;
+            *n = (fragments.len() - first) as u8;
             *px = empty;
         }
+        fragments
     }
 }
 
 /// A triangle's screen-space interpolation: barycentric weights are affine in the sample position,
 /// `λ_k = g_k + gx_k·x + gy_k·y` for vertices 1 and 2 (vertex 0 takes the rest, and weights are
 /// clamped at 0 against rounding), in pixels from the corner of the triangle's pixel box (small
-/// numbers, so single precision keeps them exact enough); perspective-correct radiance is
-/// `Σ λ_k q_k c_k / Σ λ_k q_k`, and `Σ λ_k q_k` is the interpolated 1 / view depth that the depth
-/// test compares.
+/// numbers, so single precision keeps them exact enough); the perspective-correct weights in the
+/// source triangle are `Σ λ_k q_k w_k / Σ λ_k q_k`, and `Σ λ_k q_k` is the interpolated 1 / view
+/// depth that the depth test compares.
 pub(crate) struct Interpolation {
     /// The pixel box's corner `(column, row)`.
     pub origin: (i64, i64),
     /// Per weight (vertices 1 and 2): value at the origin, x and y slopes per pixel.
     planes: [[f32; 3]; 2],
     q: [f32; 3],
-    qc: [[f32; 3]; 3],
+    /// Each vertex's barycentric weights times its `q`.
+    qw: [[f32; 3]; 3],
 }
 
 impl Interpolation {
@@ -462,7 +677,7 @@ impl Interpolation {
             origin,
             planes: [plane(2), plane(0)],
             q: t.q,
-            qc: std::array::from_fn(|k| t.rgb[k].map(|c| c * t.q[k])),
+            qw: std::array::from_fn(|k| t.weights[k].map(|c| c * t.q[k])),
         }
     }
 }

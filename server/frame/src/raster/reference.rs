@@ -28,7 +28,7 @@ pub fn rasterize_reference(
     let (w, h) = (camera.width as usize, camera.height as usize);
     let positions = samples.positions();
     let count = positions.len();
-    let triangles = screen_triangles(mesh, radiance, camera);
+    let triangles = screen_triangles(mesh, camera);
     // Per sample: nearest and second-nearest 1 / view depth, and the nearest's radiance.
     let mut first = vec![0f64; w * h * count];
     let mut second = vec![0f64; w * h * count];
@@ -52,8 +52,25 @@ pub fn rasterize_reference(
                     if q > first[k] {
                         second[k] = first[k];
                         first[k] = q;
+                        // Back faces are black; a front face's radiance is the source
+                        // triangle's corners' radiance at the sample's weights in it.
+                        let corners = mesh.triangles[t.source as usize];
                         shade[k] = std::array::from_fn(|c| {
-                            (0..3).map(|v| p[v] * t.rgb[v][c] as f64).sum::<f64>() / q
+                            if !t.front {
+                                return 0.0;
+                            }
+                            (0..3)
+                                .map(|v| {
+                                    let at: f64 = (0..3)
+                                        .map(|corner| {
+                                            t.weights[v][corner] as f64
+                                                * radiance[corners[corner] as usize][c] as f64
+                                        })
+                                        .sum();
+                                    p[v] * at
+                                })
+                                .sum::<f64>()
+                                / q
                         });
                     } else if q > second[k] {
                         second[k] = q;

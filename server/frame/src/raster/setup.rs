@@ -37,16 +37,14 @@ pub struct ClipVertex {
     pub x: f32,
     pub y: f32,
     pub w: f32,
-    /// Linear radiance (interpolated perspective-correctly).
-    pub rgb: [f32; 3],
+    /// Barycentric weights of the point in its source triangle, one per source corner
+    /// (interpolated perspective-correctly): a unit vector at a corner, a blend where clipping
+    /// cut an edge.
+    pub weights: [f32; 3],
 }
 
-/// Every vertex in clip space (radiance attached).
-pub fn clip_vertices(
-    positions: &[[f32; 3]],
-    radiance: &[[f32; 3]],
-    camera: &Camera,
-) -> Vec<ClipVertex> {
+/// Every vertex in clip space (weights zero: a triangle's corners set them).
+pub fn clip_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<ClipVertex> {
     use rayon::prelude::*;
     let frame = camera.frame();
     let t = frame.tan_half_fov;
@@ -55,14 +53,13 @@ pub fn clip_vertices(
     let up = frame.image_up / (t * aspect);
     positions
         .par_iter()
-        .zip(radiance)
-        .map(|(&p, &rgb)| {
+        .map(|&p| {
             let rel = Vec3::from(p) - frame.origin;
             ClipVertex {
                 x: rel.dot(right),
                 y: rel.dot(up),
                 w: rel.dot(frame.forward),
-                rgb,
+                weights: [0.0; 3],
             }
         })
         .collect()
@@ -100,7 +97,7 @@ fn cut(a: &ClipVertex, b: &ClipVertex, plane: usize) -> ClipVertex {
         x: lerp(a.x, b.x),
         y: lerp(a.y, b.y),
         w: lerp(a.w, b.w),
-        rgb: std::array::from_fn(|c| lerp(a.rgb[c], b.rgb[c])),
+        weights: std::array::from_fn(|c| lerp(a.weights[c], b.weights[c])),
     }
 }
 
@@ -117,8 +114,10 @@ pub struct ScreenTriangle {
     pub c: [i64; 3],
     /// 1 / view depth at each vertex.
     pub q: [f32; 3],
-    /// Radiance at each vertex (black for a back face).
-    pub rgb: [[f32; 3]; 3],
+    /// Each vertex's barycentric weights in the source triangle (its corners in mesh order).
+    pub weights: [[f32; 3]; 3],
+    /// The mesh triangle this one is (or is a clipped piece of).
+    pub source: u32,
     /// Whether the front face (counter-clockwise in the world) faces the camera.
     pub front: bool,
     /// Pixel rows and columns the triangle may cover (inclusive, clipped to the image).
@@ -150,9 +149,10 @@ fn to_pixels(v: &ClipVertex, width: u32, height: u32) -> (f32, f32) {
     )
 }
 
-/// Snaps three clip-space vertices (all inside the clip planes) and sets up their edge functions;
-/// `None` for a triangle of zero area on the grid or one outside the image.
-fn setup(v: [ClipVertex; 3], width: u32, height: u32) -> Option<ScreenTriangle> {
+/// Snaps three clip-space vertices (all inside the clip planes) of mesh triangle `source` and sets
+/// up their edge functions; `None` for a triangle of zero area on the grid or one outside the
+/// image.
+fn setup(v: [ClipVertex; 3], source: u32, width: u32, height: u32) -> Option<ScreenTriangle> {
     let snap = |x: f32| floor(x * SUBPIXEL as f32 + 0.5);
     let mut fixed = v.map(|v| {
         let (px, py) = to_pixels(&v, width, height);
@@ -208,21 +208,19 @@ fn setup(v: [ClipVertex; 3], width: u32, height: u32) -> Option<ScreenTriangle> 
         b,
         c,
         q,
-        rgb: if front {
-            v.map(|v| v.rgb)
-        } else {
-            [[0.0; 3]; 3]
-        },
+        weights: v.map(|v| v.weights),
+        source,
         front,
         rows,
         columns,
     })
 }
 
-/// The screen triangles of one world triangle: none (culled), one, or, when it had to be clipped,
-/// the fan of the clipped polygon.
+/// The screen triangles of mesh triangle `source` with corners `v` (in mesh order, their weights
+/// set): none (culled), one, or, when it had to be clipped, the fan of the clipped polygon.
 pub fn screen_triangles(
     v: [ClipVertex; 3],
+    source: u32,
     width: u32,
     height: u32,
     out: &mut Vec<ScreenTriangle>,
@@ -232,7 +230,7 @@ pub fn screen_triangles(
         return;
     }
     if codes[0] | codes[1] | codes[2] == 0 {
-        out.extend(setup(v, width, height));
+        out.extend(setup(v, source, width, height));
         return;
     }
     // Sutherland–Hodgman against each plane the triangle crosses.
@@ -258,6 +256,11 @@ pub fn screen_triangles(
         }
     }
     for i in 1..poly.len() - 1 {
-        out.extend(setup([poly[0], poly[i], poly[i + 1]], width, height));
+        out.extend(setup(
+            [poly[0], poly[i], poly[i + 1]],
+            source,
+            width,
+            height,
+        ));
     }
 }

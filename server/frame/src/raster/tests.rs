@@ -340,7 +340,8 @@ fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
         b: [0; 3],
         c: [0; 3],
         q: [0.5, 0.25, 0.125],
-        rgb: [[1.0, 2.0, 3.0], [0.5, 0.25, 4.0], [7.0, 0.0, 1.5]],
+        weights: [[1.0, 2.0, 3.0], [0.5, 0.25, 4.0], [7.0, 0.0, 1.5]],
+        source: 0,
         front: true,
         rows: (0, 16),
         columns: (0, 16),
@@ -361,17 +362,20 @@ fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
         };
         let start = PixelSamples::<4> {
             q: std::array::from_fn(|_| if random() < 0.3 { 0.0 } else { random() * 0.6 }),
-            rgb: std::array::from_fn(|_| std::array::from_fn(|_| random())),
+            weights: std::array::from_fn(|_| std::array::from_fn(|_| random())),
+            tag: std::array::from_fn(|_| (random() * 1e6) as u32),
         };
+        let tag = (random() * 1e6) as u32 | (u32::from(random() < 0.5) << 31);
         let x = (random() * 8.0).floor();
         let (mut a, mut b) = (start, start);
-        shade_pixel(&mut a, &lanes, &interp, x);
-        sse::shade_pixel(&mut b, &lanes, &interp, x);
+        shade_pixel(&mut a, &lanes, &interp, x, tag);
+        sse::shade_pixel(&mut b, &lanes, &interp, x, tag);
         assert_eq!(a.q.map(f32::to_bits), b.q.map(f32::to_bits));
         assert_eq!(
-            a.rgb.map(|c| c.map(f32::to_bits)),
-            b.rgb.map(|c| c.map(f32::to_bits))
+            a.weights.map(|c| c.map(f32::to_bits)),
+            b.weights.map(|c| c.map(f32::to_bits))
         );
+        assert_eq!(a.tag, b.tag);
     }
 }
 
@@ -427,4 +431,98 @@ fn small_triangles_at_the_image_borders_match_the_reference() {
             }
         }
     }
+}
+
+#[test]
+fn a_cached_visibility_shades_new_radiance_exactly_as_a_fresh_rasterization() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let relit: Vec<[f32; 3]> = radiance
+        .iter()
+        .map(|&[r, g, b]| [2.0 * g, 0.5 * r + b, r * r])
+        .collect();
+    let mut moved = camera;
+    moved.origin[0] += 0.1;
+    let mut cache = RasterCache::default();
+    for samples in [Samples::Four, Samples::One] {
+        for (camera, radiance) in [
+            (camera, &radiance),
+            (camera, &relit),
+            (moved, &relit),
+            (moved, &radiance),
+        ] {
+            let cached = cache.rasterize(mesh, radiance, &camera, samples);
+            let fresh = rasterize(mesh, radiance, &camera, samples);
+            assert_eq!(cached, fresh, "{samples:?}");
+        }
+    }
+    // Each camera and sample count was found once and reused once.
+    assert_eq!((cache.misses, cache.hits), (4, 4));
+    assert!(cache.bytes() > camera.width as usize * camera.height as usize * 5);
+    // Another mesh with the same camera is not the cached one.
+    let fewer = &triangles[..triangles.len() / 2];
+    let half = RasterMesh {
+        positions: &positions,
+        triangles: fewer,
+    };
+    let f = cache.rasterize(half, &radiance, &moved, Samples::One);
+    assert_eq!(cache.misses, 5);
+    assert_eq!(f, rasterize(half, &radiance, &moved, Samples::One));
+}
+
+#[test]
+fn a_pixel_has_one_fragment_per_front_triangle_its_samples_see() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let v = visibility(mesh, &camera, Samples::Four);
+    let fragments: usize = v.bands.iter().map(Vec::len).sum();
+    assert_eq!(
+        fragments,
+        v.counts.iter().map(|&n| n as usize).sum::<usize>()
+    );
+    assert!(v.counts.iter().all(|&n| n <= 4));
+    // A fully covered pixel's fragments' weights sum to one (they are its samples' barycentric
+    // weights, a quarter each); most covered pixels see one triangle (64% at the demo camera's
+    // 512², whose bunny triangles are a few pixels wide).
+    let mut at = 0;
+    let mut single = 0;
+    let mut covered = 0;
+    for (p, &n) in v.counts.iter().enumerate() {
+        let band = &v.bands[p / (camera.width as usize * BAND)];
+        if p % (camera.width as usize * BAND) == 0 {
+            at = 0;
+        }
+        let fs = &band[at..at + n as usize];
+        at += n as usize;
+        if v.alpha[p] == 1.0 && n > 0 {
+            covered += 1;
+            single += usize::from(n == 1);
+            let sum: f32 = fs.iter().flat_map(|f| f.weights).sum();
+            assert!((sum - 1.0).abs() < 1e-5, "pixel {p}: weights sum to {sum}");
+        }
+    }
+    assert!(
+        covered > 10_000 && single > covered / 2,
+        "{single} of {covered}"
+    );
+    assert_eq!(
+        v.shade(&triangles, &radiance),
+        rasterize(mesh, &radiance, &camera, Samples::Four)
+    );
 }
