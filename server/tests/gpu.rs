@@ -1435,3 +1435,62 @@ fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
         assert!(l2 < 1e-3, "frame {k}: relative L2 {l2}");
     }
 }
+
+/// The GPU lost in the middle of a load run: every session keeps getting frames, from the CPU, with
+/// no error and no edit left without a frame.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_under_load_keep_streaming_when_the_gpu_is_lost() {
+    use relight_server::http::{AppState, Limits};
+    let Some(ctx) = device(BUDGET) else { return };
+    let ctx = Arc::new(ctx);
+    let limits = Limits {
+        render_workers: 2,
+        ..Limits::default()
+    };
+    let mut state = AppState::new(common::bundled_environments(), limits);
+    state.gpu = Some(ctx.clone());
+    let state = Arc::new(state);
+    let scene = state
+        .insert_scene("plane", common::plane_transport(), Default::default())
+        .unwrap();
+    assert_eq!(scene.backend(), "gpu");
+    let addr = common::spawn(state.clone()).await;
+    let config = load::Config {
+        server: format!("http://{addr}"),
+        allow_host: None,
+        scene: None,
+        sessions: 4,
+        duration_s: 3.0,
+        rate_hz: 20.0,
+        ramp_up_s: 0.2,
+        scenario: load::Scenario::Steady,
+        size: 128,
+        format: "jpeg".into(),
+        token: None,
+    };
+    let harness = tokio::spawn(async move { load::run(&config, |_| {}).await });
+    // Let the sessions stream from the GPU for a while, then lose it under them.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while common::metric(&addr, "relight_gpu_frames_total").await < 8 {
+        assert!(std::time::Instant::now() < deadline, "no GPU frames");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let before = common::metric(&addr, "relight_frames_total").await;
+    ctx.destroy_device();
+    let lost_at = common::metric(&addr, "relight_gpu_frames_total").await;
+    let report = harness.await.unwrap().unwrap();
+    eprint!("{}", report.table());
+    assert_eq!(report.errors.total, 0, "{:?}", report.errors.by_code);
+    assert_eq!(report.edits.unreflected, 0, "every edit reaches a frame");
+    assert_eq!(common::metric(&addr, "relight_gpu_device_lost").await, 1);
+    // At most the frames in flight when it went were still counted on the GPU (a frame the
+    // loss failed is rendered again on the CPU, a fallback); everything after came from the CPU,
+    // at a rate that kept every session served.
+    let gpu_after = common::metric(&addr, "relight_gpu_frames_total").await - lost_at;
+    assert!(gpu_after <= 2, "{gpu_after} GPU frames after the loss");
+    let after = common::metric(&addr, "relight_frames_total").await - before;
+    assert!(after >= 4 * 10, "{after} frames after the loss");
+    assert!(report.frames.per_session_min >= 10.0, "{:?}", report.frames);
+    assert_eq!(scene.backend(), "cpu");
+}
