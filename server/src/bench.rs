@@ -1127,6 +1127,38 @@ fn bench_latency() -> Result<()> {
         }
         println!("| {name} | {best:.1} | {:.0} |", size as f64 / 1024.0);
     }
+
+    println!("\n## rasterization of the demo, fresh against a session's cached visibility");
+    println!("(front camera, new radiance each frame; median of 15, the two interleaved)");
+    println!("| image | samples | fresh ms | cached ms | ratio | visibility MiB |");
+    println!("|---|---|---|---|---|---|");
+    let relit: Vec<[f32; 3]> = radiance.iter().map(|&[r, g, b]| [g, b, r]).collect();
+    for side in [512, 1024] {
+        camera.width = side;
+        camera.height = side;
+        for samples in [Samples::One, Samples::Four] {
+            let mut cache = relight_server::raster::RasterCache::default();
+            cache.rasterize(mesh, &radiance, &camera, samples);
+            let (mut fresh, mut cached) = (Vec::new(), Vec::new());
+            for k in 0..15 {
+                let lit = if k % 2 == 0 { &relit } else { &radiance };
+                let start = Instant::now();
+                std::hint::black_box(rasterize(mesh, lit, &camera, samples));
+                fresh.push(start.elapsed().as_secs_f64() * 1e3);
+                let start = Instant::now();
+                std::hint::black_box(cache.rasterize(mesh, lit, &camera, samples));
+                cached.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            assert_eq!(cache.misses, 1, "the camera did not move");
+            let (fresh, cached) = (median(fresh), median(cached));
+            println!(
+                "| {side}² | {} | {fresh:.2} | {cached:.2} | {:.3} | {:.1} |",
+                samples.count(),
+                cached / fresh,
+                cache.bytes() as f64 / (1 << 20) as f64
+            );
+        }
+    }
     println!();
     Ok(())
 }

@@ -6,16 +6,15 @@
 //! with uncovered samples contributing nothing: [`Frame::rgb`] is premultiplied by the coverage
 //! [`Frame::alpha`], which is what the background is composited under.
 //!
-//! Rasterization is two passes: [`visibility`] finds, per pixel, which triangles its samples see
-//! and with what barycentric weights (nothing of the radiance), and [`Visibility::shade`] weighs
-//! the vertex radiance with them. A frame whose camera has not moved (a lighting edit) needs only
-//! the second, a few per cent of the first's time: [`RasterCache`] keeps a client's last
-//! visibility. Coverage is exact and
+//! A pixel's samples are first resolved into fragments: which front triangles they see, with
+//! their corners' barycentric weights summed (nothing of the radiance), then the fragments are
+//! shaded with the vertex radiance. [`RasterCache`] keeps a client's last fragments, so that a
+//! frame whose camera has not moved (a lighting edit) is only shaded, a tenth of the time. Coverage is exact and
 //! watertight (`setup`: fixed-point vertices, integer edge functions, a top-left fill rule), so a
 //! closed mesh leaves no sample uncovered inside its silhouette. Back faces (one-sided surfaces seen
 //! from behind) are drawn black but still occlude and cover.
 //!
-//! [`visibility`] walks each triangle's sample rows over exact spans, bands of rows in parallel;
+//! [`rasterize`] walks each triangle's sample rows over exact spans, bands of rows in parallel;
 //! [`reference::rasterize_reference`] tests every sample of every bounding box in double precision,
 //! and tests hold the two together.
 
@@ -172,14 +171,34 @@ fn span(t: &ScreenTriangle, ox: i64, y: i64) -> (i64, i64) {
 const EMPTY_SPAN: (i64, i64) = (i64::MAX / 2, i64::MIN / 2);
 
 /// Rasterizes `mesh` with per-vertex `radiance` from `camera` (whose size sets the frame's), with
-/// `samples` per pixel: [`visibility`], then [`Visibility::shade`].
+/// `samples` per pixel. Each pixel's fragments are shaded as they are found and not kept; a
+/// [`RasterCache`] keeps them.
 pub fn rasterize(
     mesh: RasterMesh,
     radiance: &[[f32; 3]],
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    visibility(mesh, camera, samples).shade(mesh.triangles, radiance)
+    let mut frame = empty_frame(camera);
+    find_visibility(
+        mesh,
+        camera,
+        samples,
+        Shading::new(mesh, radiance),
+        &mut frame,
+        None,
+    );
+    frame
+}
+
+fn empty_frame(camera: &Camera) -> Frame {
+    let pixels = camera.width as usize * camera.height as usize;
+    Frame {
+        width: camera.width,
+        height: camera.height,
+        rgb: vec![[0.0; 3]; pixels],
+        alpha: vec![0.0; pixels],
+    }
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -189,8 +208,8 @@ pub fn rasterize(
 /// k]`: the mean of its samples' perspective-correct interpolations, exactly as linear as they
 /// are. Samples on back faces cover but add nothing (they are drawn black). An interior pixel has
 /// one fragment, a pixel on an edge two to four.
-#[derive(Clone, Debug)]
-pub struct Visibility {
+#[derive(Clone, Debug, Default)]
+struct Visibility {
     width: u32,
     height: u32,
     /// Triangles of the mesh it was made for (a check on [`Visibility::shade`]'s argument).
@@ -213,9 +232,51 @@ struct Fragment {
     weights: [f32; 3],
 }
 
-/// The visibility of `mesh` from `camera` with `samples` per pixel: coverage exact and watertight,
-/// the depth test on interpolated 1 / view depth, per sample.
-pub fn visibility(mesh: RasterMesh, camera: &Camera, samples: Samples) -> Visibility {
+/// Per-vertex radiance over a mesh's triangles: what fragments are shaded with.
+#[derive(Clone, Copy)]
+struct Shading<'a> {
+    triangles: &'a [[u32; 3]],
+    radiance: &'a [[f32; 3]],
+}
+
+impl<'a> Shading<'a> {
+    fn new(mesh: RasterMesh<'a>, radiance: &'a [[f32; 3]]) -> Self {
+        Self {
+            triangles: mesh.triangles,
+            radiance,
+        }
+    }
+
+    /// A pixel's radiance from its fragments: the one place fragments are shaded, so that a
+    /// cached visibility shades exactly as a fresh pass.
+    #[inline(always)]
+    fn pixel(&self, fragments: &[Fragment]) -> [f32; 3] {
+        let mut acc = [0f32; 3];
+        for f in fragments {
+            let corners = self.triangles[f.triangle as usize];
+            for (k, &v) in corners.iter().enumerate() {
+                let l = self.radiance[v as usize];
+                for c in 0..3 {
+                    acc[c] += f.weights[k] * l[c];
+                }
+            }
+        }
+        acc
+    }
+}
+
+/// Finds the visibility of `mesh` from `camera` with `samples` per pixel (coverage exact and
+/// watertight, the depth test on interpolated 1 / view depth, per sample) and shades it into
+/// `frame` (of the camera's size, zeroed). With `kept`, the fragments are kept there, in the
+/// buffers it already has.
+fn find_visibility(
+    mesh: RasterMesh,
+    camera: &Camera,
+    samples: Samples,
+    shading: Shading,
+    frame: &mut Frame,
+    kept: Option<&mut Visibility>,
+) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let triangles = screen_triangles(mesh, camera);
     let bands = h.div_ceil(BAND);
@@ -229,20 +290,30 @@ pub fn visibility(mesh: RasterMesh, camera: &Camera, samples: Samples) -> Visibi
             band.push(k as u32);
         }
     }
-    let mut alpha = vec![0f32; w * h];
-    let mut counts = vec![0u8; w * h];
-    let bands = match samples {
-        Samples::One => visibility_bands::<1>(&triangles, &binned, w, &mut alpha, &mut counts),
-        Samples::Four => visibility_bands::<4>(&triangles, &binned, w, &mut alpha, &mut counts),
+    let pass = Pass {
+        triangles: &triangles,
+        binned: &binned,
+        width: w,
+        shading,
     };
-    Visibility {
-        width: camera.width,
-        height: camera.height,
-        triangles: mesh.triangles.len(),
-        alpha,
-        counts,
-        bands,
+    let Some(v) = kept else {
+        match samples {
+            Samples::One => pass.run::<1>(frame, None),
+            Samples::Four => pass.run::<4>(frame, None),
+        }
+        return;
+    };
+    v.width = camera.width;
+    v.height = camera.height;
+    v.triangles = mesh.triangles.len();
+    v.counts.resize(w * h, 0);
+    v.bands.resize_with(bands, Vec::new);
+    let kept = Some((v.counts.as_mut_slice(), v.bands.as_mut_slice()));
+    match samples {
+        Samples::One => pass.run::<1>(frame, kept),
+        Samples::Four => pass.run::<4>(frame, kept),
     }
+    v.alpha.clone_from(&frame.alpha);
 }
 
 impl Visibility {
@@ -251,31 +322,27 @@ impl Visibility {
     ///
     /// # Panics
     /// When `triangles` is not as long as the mesh's, or `radiance` misses a vertex.
-    pub fn shade(&self, triangles: &[[u32; 3]], radiance: &[[f32; 3]]) -> Frame {
+    fn shade(&self, triangles: &[[u32; 3]], radiance: &[[f32; 3]]) -> Frame {
         assert_eq!(
             triangles.len(),
             self.triangles,
             "shaded with another mesh than its own"
         );
+        let shading = Shading {
+            triangles,
+            radiance,
+        };
         let w = self.width as usize;
         let mut rgb = vec![[0f32; 3]; self.alpha.len()];
         rgb.par_chunks_mut(w * BAND)
             .zip(self.counts.par_chunks(w * BAND))
             .zip(self.bands.par_iter())
             .for_each(|((rgb, counts), fragments)| {
-                let mut fragments = fragments.iter();
+                let mut at = 0;
                 for (out, &n) in rgb.iter_mut().zip(counts) {
-                    let mut acc = [0f32; 3];
-                    for f in fragments.by_ref().take(n as usize) {
-                        let corners = triangles[f.triangle as usize];
-                        for (k, &v) in corners.iter().enumerate() {
-                            let l = radiance[v as usize];
-                            for c in 0..3 {
-                                acc[c] += f.weights[k] * l[c];
-                            }
-                        }
-                    }
-                    *out = acc;
+                    let n = n as usize;
+                    *out = shading.pixel(&fragments[at..at + n]);
+                    at += n;
                 }
             });
         Frame {
@@ -287,8 +354,9 @@ impl Visibility {
     }
 
     /// The bytes it holds.
-    pub fn bytes(&self) -> usize {
-        self.alpha.len() * (4 + 1)
+    fn bytes(&self) -> usize {
+        self.alpha.capacity() * 4
+            + self.counts.capacity()
             + self
                 .bands
                 .iter()
@@ -297,16 +365,17 @@ impl Visibility {
     }
 }
 
-/// The last [`Visibility`] a client's frames used, so that a frame whose camera has not moved
-/// (a lighting or material edit) is only shaded: one client's cache (a session's), used one frame
-/// at a time.
+/// The last visibility a client's frames used, so that a frame whose camera has not moved (a
+/// lighting or material edit) is only shaded: one client's cache (a session's), used one frame at
+/// a time. When the camera moves, the new visibility is found into the old one's buffers.
 ///
 /// A mesh is known by its slices' addresses and lengths. So the caller must not change a mesh it
 /// has rasterized through the cache while that memory stays in use (a session holds its scene,
 /// whose meshes do not change, for as long as it lives).
 #[derive(Debug, Default)]
 pub struct RasterCache {
-    last: Option<(CacheKey, Visibility)>,
+    key: Option<CacheKey>,
+    visibility: Visibility,
     /// Frames that reused the cached visibility.
     pub hits: u64,
     /// Frames that had to find it.
@@ -323,7 +392,7 @@ struct CacheKey {
 
 impl RasterCache {
     /// [`rasterize`], with the visibility of the last call when it had the same mesh, camera and
-    /// samples.
+    /// samples: the same frame, bit for bit.
     pub fn rasterize(
         &mut self,
         mesh: RasterMesh,
@@ -337,51 +406,93 @@ impl RasterCache {
             camera: *camera,
             samples,
         };
-        match &self.last {
-            Some((k, _)) if *k == key => self.hits += 1,
-            _ => {
-                self.misses += 1;
-                // Drop the old one first: two at 1024² are 20-odd MB.
-                self.last = None;
-                self.last = Some((key, visibility(mesh, camera, samples)));
-            }
+        if self.key.as_ref() == Some(&key) {
+            self.hits += 1;
+            return self.visibility.shade(mesh.triangles, radiance);
         }
-        let (_, visibility) = self.last.as_ref().expect("just set");
-        visibility.shade(mesh.triangles, radiance)
+        self.misses += 1;
+        // Unset while the new one is found: a panic midway leaves no key on half a visibility.
+        self.key = None;
+        let mut frame = empty_frame(camera);
+        find_visibility(
+            mesh,
+            camera,
+            samples,
+            Shading::new(mesh, radiance),
+            &mut frame,
+            Some(&mut self.visibility),
+        );
+        self.key = Some(key);
+        frame
     }
 
     /// The bytes the cached visibility holds.
     pub fn bytes(&self) -> usize {
-        self.last.as_ref().map_or(0, |(_, v)| v.bytes())
+        self.visibility.bytes()
     }
 }
 
-/// Finds the visibility of every band in parallel with `N` samples a pixel, writing each band's
-/// coverage and fragment counts and returning its fragments. Each worker keeps one band's sample
-/// buffer for all the bands it takes: the resolve leaves it cleared for the next (a fresh buffer
-/// per band cost a megabyte of page faults and zeroing each at 1024²).
-fn visibility_bands<const N: usize>(
-    triangles: &[ScreenTriangle],
-    binned: &[Vec<u32>],
-    w: usize,
-    alpha: &mut [f32],
-    counts: &mut [u8],
-) -> Vec<Vec<Fragment>> {
-    alpha
-        .par_chunks_mut(w * BAND)
-        .zip(counts.par_chunks_mut(w * BAND))
-        .zip(binned.par_iter())
-        .enumerate()
-        .map_init(Vec::new, |scratch, (band, ((alpha, counts), tris))| {
-            let band = Band {
-                triangles,
-                tris,
-                y0: (band * BAND) as i64,
-                width: w,
-            };
-            band.rasterize::<N>(alpha, counts, scratch)
-        })
-        .collect()
+/// One visibility pass over every band, in parallel.
+struct Pass<'a> {
+    triangles: &'a [ScreenTriangle],
+    binned: &'a [Vec<u32>],
+    width: usize,
+    shading: Shading<'a>,
+}
+
+impl<'a> Pass<'a> {
+    /// Band `k`, whose triangles are `tris`.
+    fn band<'b>(&self, k: usize, tris: &'b [u32]) -> Band<'b>
+    where
+        'a: 'b,
+    {
+        Band {
+            triangles: self.triangles,
+            tris,
+            y0: (k * BAND) as i64,
+            width: self.width,
+        }
+    }
+
+    /// Runs the bands with `N` samples a pixel into `frame`'s rows; with `kept`, each band's
+    /// fragment counts and fragments are kept there (one vector per band, reused). Each worker
+    /// keeps one band's sample buffer (and, when nothing is kept, one band's counts and
+    /// fragments) for all the bands it takes: fresh buffers per band cost megabytes of page
+    /// faults at 1024².
+    fn run<const N: usize>(
+        &self,
+        frame: &mut Frame,
+        kept: Option<(&mut [u8], &mut [Vec<Fragment>])>,
+    ) {
+        let rows = self.width * BAND;
+        let bands = frame
+            .rgb
+            .par_chunks_mut(rows)
+            .zip(frame.alpha.par_chunks_mut(rows))
+            .zip(self.binned.par_iter())
+            .enumerate();
+        let shading = &self.shading;
+        match kept {
+            Some((counts, fragments)) => bands
+                .zip(counts.par_chunks_mut(rows))
+                .zip(fragments.par_iter_mut())
+                .for_each_init(
+                    Vec::new,
+                    |scratch, (((k, ((rgb, alpha), tris)), counts), fragments)| {
+                        self.band(k, tris)
+                            .rasterize::<N>(rgb, alpha, counts, fragments, shading, scratch);
+                    },
+                ),
+            None => bands.for_each_init(
+                || (Vec::new(), Vec::new(), Vec::new()),
+                |(scratch, counts, fragments), (k, ((rgb, alpha), tris))| {
+                    counts.resize(rgb.len(), 0);
+                    self.band(k, tris)
+                        .rasterize::<N>(rgb, alpha, counts, fragments, shading, scratch);
+                },
+            ),
+        }
+    }
 }
 
 /// The `N` samples of one pixel, each with the nearest surface's 1 / view depth so far (0: none),
@@ -526,15 +637,18 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// Finds the band's visibility with the `N`-sample pattern: its rows of `alpha` and `counts`,
-    /// and its fragments, returned; `scratch` is the sample buffer (cleared on entry, left
-    /// cleared).
+    /// Finds the band's visibility with the `N`-sample pattern and shades it: its rows of `rgb`,
+    /// `alpha` and `counts` (as long as `alpha` or longer), and its `fragments` (cleared first);
+    /// `scratch` is the sample buffer (cleared on entry, left cleared).
     fn rasterize<const N: usize>(
         &self,
+        rgb: &mut [[f32; 3]],
         alpha: &mut [f32],
         counts: &mut [u8],
+        fragments: &mut Vec<Fragment>,
+        shading: &Shading,
         scratch: &mut Vec<PixelSamples<N>>,
-    ) -> Vec<Fragment> {
+    ) {
         let positions: [[f32; 2]; N] = match N {
             1 => std::array::from_fn(|s| Samples::One.positions()[s]),
             _ => std::array::from_fn(|s| Samples::Four.positions()[s]),
@@ -602,13 +716,32 @@ impl Band<'_> {
         // Resolve: coverage counts every covered sample, back faces included; each front-facing
         // triangle the samples saw becomes one fragment with their weights summed.
         let scale = 1.0 / N as f32;
-        let mut fragments = Vec::with_capacity(rows * w + rows * w / 8);
-        for ((a, n), px) in alpha
+        fragments.clear();
+        for (((out, a), n), px) in rgb
             .iter_mut()
+            .zip(alpha.iter_mut())
             .zip(counts.iter_mut())
             .zip(pixels.iter_mut())
         {
             let first = fragments.len();
+            // The common cases first: no sample covered (the background), and every sample on
+            // one front triangle (inside a triangle).
+            if px.q.iter().all(|&q| q <= 0.0) {
+                (*out, *a, *n) = ([0.0; 3], 0.0, 0);
+                continue;
+            }
+            let tag = px.tag[0];
+            if tag >> 31 == 0 && px.q.iter().all(|&q| q > 0.0) && px.tag.iter().all(|&t| t == tag) {
+                let weights = px.weights.map(|w| w.iter().sum::<f32>() * scale);
+                fragments.push(Fragment {
+                    triangle: tag,
+                    weights,
+                });
+                (*a, *n) = (1.0, 1);
+                *out = shading.pixel(&fragments[first..]);
+                *px = empty;
+                continue;
+            }
             let mut covered = 0;
             for s in 0..N {
                 if px.q[s] <= 0.0 {
@@ -636,9 +769,9 @@ impl Band<'_> {
             }
             *a = covered as f32 * scale;
             *n = (fragments.len() - first) as u8;
+            *out = shading.pixel(&fragments[first..]);
             *px = empty;
         }
-        fragments
     }
 }
 

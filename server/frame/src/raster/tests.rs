@@ -490,7 +490,9 @@ fn a_pixel_has_one_fragment_per_front_triangle_its_samples_see() {
         positions: &positions,
         triangles: &triangles,
     };
-    let v = visibility(mesh, &camera, Samples::Four);
+    let mut cache = RasterCache::default();
+    let fresh = cache.rasterize(mesh, &radiance, &camera, Samples::Four);
+    let v = &cache.visibility;
     let fragments: usize = v.bands.iter().map(Vec::len).sum();
     assert_eq!(
         fragments,
@@ -521,8 +523,6 @@ fn a_pixel_has_one_fragment_per_front_triangle_its_samples_see() {
         covered > 10_000 && single > covered / 2,
         "{single} of {covered}"
     );
-    assert_eq!(
-        v.shade(&triangles, &radiance),
-        rasterize(mesh, &radiance, &camera, Samples::Four)
-    );
+    assert_eq!(fresh, rasterize(mesh, &radiance, &camera, Samples::Four));
+    assert_eq!(v.shade(&triangles, &radiance), fresh);
 }
