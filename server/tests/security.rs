@@ -12,6 +12,8 @@ use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
+use common::contract::SendChecked;
+
 const KEYS: &str = r#"
 [[keys]]
 name = "viewer"
@@ -55,16 +57,19 @@ async fn http_requests_need_a_key_with_the_right_scope() {
     let c = reqwest::Client::new();
     let url = |p: &str| format!("http://{addr}{p}");
     // Health stays open for probes.
-    assert_eq!(c.get(url("/healthz")).send().await.unwrap().status(), 200);
     assert_eq!(
-        code(c.get(url("/v1/scenes")).send().await.unwrap()).await,
+        c.get(url("/healthz")).checked().await.unwrap().status(),
+        200
+    );
+    assert_eq!(
+        code(c.get(url("/v1/scenes")).checked().await.unwrap()).await,
         (401, "unauthorized".into())
     );
     assert_eq!(
         code(
             c.get(url("/v1/scenes"))
                 .bearer_auth("wrong-token-0123456789")
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )
@@ -74,7 +79,7 @@ async fn http_requests_need_a_key_with_the_right_scope() {
     let list: Vec<Value> = c
         .get(url("/v1/scenes"))
         .bearer_auth(VIEWER)
-        .send()
+        .checked()
         .await
         .unwrap()
         .json()
@@ -85,14 +90,14 @@ async fn http_requests_need_a_key_with_the_right_scope() {
         c.post(url("/v1/scenes/plane/render"))
             .bearer_auth(token)
             .body(render_body())
-            .send()
+            .checked()
     };
     assert_eq!(render(VIEWER).await.unwrap().status(), 200);
     assert_eq!(
         code(
             c.post(url("/v1/scenes/plane/render"))
                 .body(render_body())
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )
@@ -105,7 +110,7 @@ async fn http_requests_need_a_key_with_the_right_scope() {
             c.post(url("/v1/environments"))
                 .bearer_auth(VIEWER)
                 .body(vec![0u8; 16])
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )
@@ -116,7 +121,7 @@ async fn http_requests_need_a_key_with_the_right_scope() {
         code(
             c.delete(url("/v1/admin/scenes/plane"))
                 .bearer_auth(VIEWER)
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )
@@ -283,7 +288,7 @@ async fn scenes_load_and_unload_while_another_streams() {
         c.post(url("/v1/admin/scenes"))
             .bearer_auth(OPS)
             .body(json!({"file": file}).to_string())
-            .send()
+            .checked()
     };
     let r = load("second.rlt").await.unwrap();
     assert_eq!(r.status(), 200);
@@ -291,7 +296,7 @@ async fn scenes_load_and_unload_while_another_streams() {
         c.post(url("/v1/scenes/second/render"))
             .bearer_auth(OPS)
             .body(render_body())
-            .send()
+            .checked()
             .await
             .unwrap()
             .status(),
@@ -314,7 +319,7 @@ async fn scenes_load_and_unload_while_another_streams() {
     assert_eq!(
         c.delete(url("/v1/admin/scenes/plane"))
             .bearer_auth(OPS)
-            .send()
+            .checked()
             .await
             .unwrap()
             .status(),
@@ -324,7 +329,7 @@ async fn scenes_load_and_unload_while_another_streams() {
         code(
             c.get(url("/v1/scenes/plane"))
                 .bearer_auth(OPS)
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )
@@ -335,7 +340,7 @@ async fn scenes_load_and_unload_while_another_streams() {
         code(
             c.delete(url("/v1/admin/scenes/plane"))
                 .bearer_auth(OPS)
-                .send()
+                .checked()
                 .await
                 .unwrap()
         )

@@ -146,3 +146,41 @@ impl Contract {
             })
     }
 }
+
+/// The server's own document (what `GET /v1/openapi.json` serves), read once.
+pub fn served() -> &'static Contract {
+    static SERVED: std::sync::OnceLock<Contract> = std::sync::OnceLock::new();
+    SERVED.get_or_init(|| {
+        let doc = <relight_server::http::ApiDoc as utoipa::OpenApi>::openapi();
+        Contract::new(serde_json::to_value(doc).expect("the document serializes"))
+    })
+}
+
+/// `send` for a test's requests, with every response checked against [`served`] before the
+/// test sees it (the whole body is read first, then handed back unchanged).
+pub trait SendChecked {
+    fn checked(self) -> impl std::future::Future<Output = reqwest::Result<reqwest::Response>>;
+}
+
+impl SendChecked for reqwest::RequestBuilder {
+    async fn checked(self) -> reqwest::Result<reqwest::Response> {
+        let (client, request) = self.build_split();
+        let request = request?;
+        let (method, path) = (
+            request.method().to_string(),
+            request.url().path().to_string(),
+        );
+        let r = client.execute(request).await?;
+        let (status, headers, version) = (r.status(), r.headers().clone(), r.version());
+        let body = r.bytes().await?;
+        let content_type = headers
+            .get("content-type")
+            .map_or("", |v| v.to_str().unwrap_or_default());
+        served().check(&method, &path, status.as_u16(), content_type, &body);
+        let mut response = axum::http::Response::new(body);
+        *response.status_mut() = status;
+        *response.headers_mut() = headers;
+        *response.version_mut() = version;
+        Ok(reqwest::Response::from(response))
+    }
+}
