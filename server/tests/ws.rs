@@ -325,11 +325,27 @@ async fn clients_gone_mid_frame_free_their_sessions_within_a_second() {
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    // The server serves the next client as before.
+    // Nothing they kept between frames is still counted.
+    assert_eq!(
+        common::metric(&addr, "relight_session_cache_bytes").await,
+        0
+    );
+    // The server serves the next client as before, and counts the visibility its frame keeps
+    // (the default camera's 64² or more, four samples: at least a coverage value a pixel).
     let mut ws = connect(&url).await;
     hello(&mut ws).await;
     send(&mut ws, json!({"type": "set_lighting", "seq": 1, "lighting": {"kind": "environment", "name": "sunset", "terms": 300}})).await;
-    assert_eq!(expect_frame(&mut ws).await.0.control_seq, 1);
+    let (header, _) = expect_frame(&mut ws).await;
+    assert_eq!(header.control_seq, 1);
+    let kept = common::metric(&addr, "relight_session_cache_bytes").await;
+    let pixels = u64::from(header.width * header.height);
+    assert!(kept >= 4 * pixels, "{kept} bytes for {pixels} pixels");
+    drop(ws);
+    let gone = std::time::Instant::now();
+    while common::metric(&addr, "relight_session_cache_bytes").await != 0 {
+        assert!(gone.elapsed() < Duration::from_secs(1), "still counted");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

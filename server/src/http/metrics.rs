@@ -24,6 +24,8 @@ pub struct Metrics {
     gpu_fallbacks: AtomicU64,
     gpu_coefficients_uploaded: AtomicU64,
     pub(super) sessions: std::sync::atomic::AtomicI64,
+    /// Bytes the open sessions' frame caches hold (their last visibilities).
+    pub(crate) session_cache_bytes: std::sync::atomic::AtomicI64,
     /// BRDF families being read or built in the background (`AppState::warm_families`).
     pub(super) families_warming: std::sync::atomic::AtomicI64,
     evaluate: Histogram,
@@ -108,6 +110,8 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # HELP relight_session_updates_coalesced_total held session updates merged into a later one\n\
          # TYPE relight_session_updates_coalesced_total counter\nrelight_session_updates_coalesced_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
+         # HELP relight_session_cache_bytes bytes the open sessions keep between frames (the last visibility of each)\n\
+         # TYPE relight_session_cache_bytes gauge\nrelight_session_cache_bytes {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n\
          # HELP relight_brdf_families_warming BRDF families still being read or built at start\n\
          # TYPE relight_brdf_families_warming gauge\nrelight_brdf_families_warming {}\n",
@@ -118,6 +122,7 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
         g(&m.deferred_updates),
         g(&m.coalesced_updates),
         m.sessions.load(Ordering::Relaxed),
+        m.session_cache_bytes.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len(),
         m.families_warming.load(Ordering::Relaxed)
     );

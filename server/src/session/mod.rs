@@ -130,6 +130,8 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     };
     let mut dirty = false;
     let mut next_frame = 0u32;
+    // What the session's frame cache held when /metrics was last told.
+    let mut cache_bytes = 0i64;
     // Two stages, so that one frame encodes while the next renders (on the GPU, evaluation and
     // readback are then busy while the CPU encodes): `rendering` -> `pending` -> `encoding` -> sent.
     let mut rendering: Option<tokio::task::JoinHandle<Result<RenderedPixels, RenderError>>> = None;
@@ -308,6 +310,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             }
             result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
                 rendering = None;
+                cache_bytes = account_cache(&state, &session.cache, cache_bytes);
                 match result {
                     Ok(Ok(p)) => pending = Some(p),
                     Ok(Err(e)) => {
@@ -341,10 +344,25 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             }
         }
     }
+    state
+        .metrics
+        .session_cache_bytes
+        .fetch_sub(cache_bytes, std::sync::atomic::Ordering::Relaxed);
     state.sessions_changed(-1);
     if let (Some(auth), Some(name)) = (&state.auth, &peer.key) {
         auth.close_session(name);
     }
+}
+
+/// Tells /metrics what `cache` holds now, given what it was last told (`told`); returns the
+/// new figure.
+fn account_cache(state: &AppState, cache: &FrameCache, told: i64) -> i64 {
+    let now = cache.bytes() as i64;
+    state
+        .metrics
+        .session_cache_bytes
+        .fetch_add(now - told, std::sync::atomic::Ordering::Relaxed);
+    now
 }
 
 fn render_snapshot(
