@@ -11,7 +11,7 @@ use protocol::environment::{CubemapSampling, EnvironmentTransform, PaddedImage};
 use protocol::{Camera, CubemapLayout, LatLongImage, SparseLighting};
 use scenes::transport::{ReceiverGeometry, TransportFile};
 
-use crate::background::Backdrop;
+use crate::background::{Backdrop, BackdropCache};
 use crate::encode::{encode, encode_srgb8, EncodeError};
 use crate::evaluate::{relight, RelightError};
 use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
@@ -1143,7 +1143,7 @@ pub fn render_pixels(
             let frame =
                 frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
             let start = Instant::now();
-            let pixels = display_frame(frame, &camera, output, backdrop);
+            let pixels = display_frame(frame, &camera, output, backdrop, cache);
             timings.rasterize += start.elapsed();
             return Ok(pixels);
         }
@@ -1162,7 +1162,13 @@ pub fn render_pixels(
         timings.evaluate = start.elapsed();
         let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
         let start = Instant::now();
-        let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
+        let pixels = display_frame(
+        frame,
+        &camera_of(&scene.file, &camera),
+        output,
+        backdrop,
+        cache,
+    );
         timings.rasterize += start.elapsed();
         return Ok(pixels);
     }
@@ -1177,7 +1183,13 @@ pub fn render_pixels(
     }
     let frame = cpu_frame(&scene.file, lighting, &camera, output, cache, timings)?;
     let start = Instant::now();
-    let pixels = display_frame(frame, &camera_of(&scene.file, &camera), output, backdrop);
+    let pixels = display_frame(
+        frame,
+        &camera_of(&scene.file, &camera),
+        output,
+        backdrop,
+        cache,
+    );
     timings.rasterize += start.elapsed();
     Ok(pixels)
 }
@@ -1210,7 +1222,7 @@ fn mesh_pixels(
 ) -> FramePixels {
     let start = Instant::now();
     let frame = rasterize_with(cache, mesh, radiance, camera, samples(output));
-    let pixels = display_frame(frame, camera, output, backdrop);
+    let pixels = display_frame(frame, camera, output, backdrop, cache);
     timings.rasterize = start.elapsed();
     pixels
 }
@@ -1249,6 +1261,7 @@ fn display_frame(
     camera: &Camera,
     output: &OutputSpec,
     backdrop: &Backdrop,
+    cache: Option<&FrameCache>,
 ) -> FramePixels {
     let exposure = match output.format {
         ImageFormat::Exr => 1.0,
@@ -1256,7 +1269,14 @@ fn display_frame(
             tonemap::exposure_scale(&frame, output.auto_exposure(), output.exposure_ev)
         }
     };
-    backdrop.composite(&mut frame, camera);
+    match cache {
+        Some(c) => backdrop.composite_cached(
+            &mut frame,
+            camera,
+            &mut c.backdrop.lock().unwrap_or_else(|e| e.into_inner()),
+        ),
+        None => backdrop.composite(&mut frame, camera),
+    }
     FramePixels::Linear { frame, exposure }
 }
 
@@ -1333,20 +1353,19 @@ fn frame_of_radiance(
 }
 
 /// What a client's frames keep from one to the next (a WebSocket session's): the last visibility
-/// of its mode's mesh, so that a frame whose camera has not moved is only shaded. One-off frames
-/// (HTTP renders) have none.
+/// of its mode's mesh, so that a frame whose camera has not moved is only shaded, and the
+/// background's lookups under it. One-off frames (HTTP renders) have none.
 #[derive(Debug, Default)]
 pub struct FrameCache {
     raster: Mutex<RasterCache>,
+    backdrop: Mutex<BackdropCache>,
 }
 
 impl FrameCache {
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.raster
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .bytes()
+        self.raster.lock().unwrap_or_else(|e| e.into_inner()).bytes()
+            + self.backdrop.lock().unwrap_or_else(|e| e.into_inner()).bytes()
     }
 
     /// Frames that reused a visibility, and frames that had to find one.

@@ -74,80 +74,237 @@ impl Backdrop {
     /// Adds the background under `frame`'s coverage (seen by `camera`, whose size is the frame's)
     /// and makes the frame opaque; a transparent backdrop leaves it as it is.
     pub fn composite(&self, frame: &mut Frame, camera: &Camera) {
+        self.composite_with(frame, camera, None);
+    }
+
+    /// [`Backdrop::composite`], reusing the lookups of the last call through `cache` where the
+    /// camera, the map and its rotation (or the cubemap's layout) are the same and a row's
+    /// uncovered pixels too: the same frame, bit for bit. An exposure change or new cubemap
+    /// texels (a lighting edit under the approximation backdrop) still hits.
+    pub fn composite_cached(&self, frame: &mut Frame, camera: &Camera, cache: &mut BackdropCache) {
+        self.composite_with(frame, camera, Some(cache));
+    }
+
+    fn composite_with(
+        &self,
+        frame: &mut Frame,
+        camera: &Camera,
+        cache: Option<&mut BackdropCache>,
+    ) {
         if !self.is_opaque() {
             return;
         }
-        let (w, h) = (frame.width as usize, frame.height as usize);
-        let view = camera.frame();
-        let t = view.tan_half_fov;
-        let aspect = h as f32 / w as f32;
-        let lookup = LatLongLookup::of(self);
-        // The background radiance along direction `d` (any length).
-        let background = |d: Vec3| -> [f32; 3] {
-            match (&lookup, self) {
-                (Some(l), _) => l.radiance(d),
-                (None, Self::Cubemap { layout, texels }) => texels[layout.texel_of_direction(d)],
-                _ => [0.0; 3],
+        let w = frame.width as usize;
+        let key = match self {
+            Self::Transparent => return,
+            Self::Black => {
+                // Nothing to add: black under the coverage.
+                frame.alpha.fill(1.0);
+                return;
             }
+            Self::Environment {
+                image,
+                rotation_deg,
+                ..
+            } => BackdropKey {
+                map: Arc::as_ptr(image) as usize,
+                rotation: rotation_deg.to_bits(),
+                camera: *camera,
+            },
+            Self::Cubemap { layout, .. } => BackdropKey {
+                map: 0,
+                rotation: layout.resolution(),
+                camera: *camera,
+            },
         };
-        frame
+        let rows = frame
             .rgb
             .par_chunks_mut(w)
             .zip(frame.alpha.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(j, (rgb, alpha))| {
-                let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
-                let row = view.forward + view.image_up * (sy * t * aspect);
-                let direction = |i: usize| {
-                    let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
-                    row + view.right * (sx * t)
-                };
-                // Four pixels at a time: their map coordinates or cube texels as one vector.
-                #[cfg(not(target_arch = "x86_64"))]
-                let start = 0;
-                #[cfg(target_arch = "x86_64")]
-                let start = {
-                    let quads = w / 4;
-                    for q in 0..quads {
-                        let a = &alpha[4 * q..4 * q + 4];
-                        if a.iter().all(|&a| a >= 1.0) {
-                            continue;
-                        }
-                        let d: [Vec3; 4] = std::array::from_fn(|k| direction(4 * q + k));
-                        let bg: [[f32; 3]; 4] = match (&lookup, self) {
-                            (Some(l), _) => {
-                                let uv = sse::uv(&d, l.shift);
-                                std::array::from_fn(|k| l.sample(uv[k].0, uv[k].1))
-                            }
-                            (None, Self::Cubemap { layout, texels }) => {
-                                let t = sse::cube_texels(&d, layout.resolution());
-                                std::array::from_fn(|k| texels[t[k] as usize])
-                            }
-                            _ => [[0.0; 3]; 4],
-                        };
-                        for k in 0..4 {
-                            let rest = 1.0 - a[k];
-                            if rest > 0.0 {
-                                let p = &mut rgb[4 * q + k];
-                                for c in 0..3 {
-                                    p[c] += rest * bg[k][c];
-                                }
-                            }
+            .enumerate();
+        let Some(cache) = cache else {
+            rows.for_each_init(OpenRow::default, |open, (j, (rgb, alpha))| {
+                self.find_row(camera, j, alpha, open);
+                self.add_row(open, rgb, alpha);
+            });
+            return;
+        };
+        let h = frame.height as usize;
+        if cache.key.as_ref() != Some(&key) || cache.rows.len() != h {
+            cache.key = None;
+            cache.rows.resize_with(h, OpenRow::default);
+            for row in &mut cache.rows {
+                row.clear();
+            }
+        }
+        let found = std::sync::atomic::AtomicU64::new(0);
+        rows.zip(cache.rows.par_iter_mut())
+            .for_each(|((j, (rgb, alpha)), open)| {
+                if !open.fits(alpha) {
+                    self.find_row(camera, j, alpha, open);
+                    found.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                self.add_row(open, rgb, alpha);
+            });
+        cache.key = Some(key);
+        cache.rows_found += found.into_inner();
+    }
+
+    /// Row `j`'s uncovered pixels (coverage below 1) into `open`: their columns and each one's
+    /// background, unscaled radiance from the map or the cube texel.
+    fn find_row(&self, camera: &Camera, j: usize, alpha: &[f32], open: &mut OpenRow) {
+        open.clear();
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let view = camera.frame();
+        let t = view.tan_half_fov;
+        let aspect = h as f32 / w as f32;
+        // Unscaled: the scale is applied as the row is added, so that an exposure change reuses it.
+        let lookup = LatLongLookup::of(self).map(|l| LatLongLookup { scale: 1.0, ..l });
+        let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
+        let row = view.forward + view.image_up * (sy * t * aspect);
+        let direction = |i: usize| {
+            let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
+            row + view.right * (sx * t)
+        };
+        let mut keep = |i: usize, radiance: [f32; 3], texel: u32| {
+            if alpha[i] < 1.0 {
+                open.columns.push(i as u32);
+                match lookup {
+                    Some(_) => open.radiance.push(radiance),
+                    None => open.texels.push(texel),
+                }
+            }
+        };
+        // Four pixels at a time: their map coordinates or cube texels as one vector.
+        #[cfg(not(target_arch = "x86_64"))]
+        let start = 0;
+        #[cfg(target_arch = "x86_64")]
+        let start = {
+            let quads = w / 4;
+            for q in 0..quads {
+                if alpha[4 * q..4 * q + 4].iter().all(|&a| a >= 1.0) {
+                    continue;
+                }
+                let d: [Vec3; 4] = std::array::from_fn(|k| direction(4 * q + k));
+                match (&lookup, self) {
+                    (Some(l), _) => {
+                        let uv = sse::uv(&d, l.shift);
+                        for (k, &(u, v)) in uv.iter().enumerate() {
+                            keep(4 * q + k, l.sample(u, v), 0);
                         }
                     }
-                    quads * 4
-                };
-                for i in start..w {
-                    let rest = 1.0 - alpha[i];
-                    if rest > 0.0 {
-                        let bg = background(direction(i));
-                        for c in 0..3 {
-                            rgb[i][c] += rest * bg[c];
+                    (None, Self::Cubemap { layout, .. }) => {
+                        let t = sse::cube_texels(&d, layout.resolution());
+                        for (k, &t) in t.iter().enumerate() {
+                            keep(4 * q + k, [0.0; 3], t);
                         }
+                    }
+                    _ => {}
+                }
+            }
+            quads * 4
+        };
+        for i in start..w {
+            if alpha[i] >= 1.0 {
+                continue;
+            }
+            match (&lookup, self) {
+                (Some(l), _) => keep(i, l.radiance(direction(i)), 0),
+                (None, Self::Cubemap { layout, .. }) => {
+                    keep(i, [0.0; 3], layout.texel_of_direction(direction(i)) as u32)
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Adds `open`'s background under a row's coverage and makes the row opaque.
+    fn add_row(&self, open: &OpenRow, rgb: &mut [[f32; 3]], alpha: &mut [f32]) {
+        match self {
+            Self::Environment { scale, .. } => {
+                for (&i, radiance) in open.columns.iter().zip(&open.radiance) {
+                    let i = i as usize;
+                    let rest = 1.0 - alpha[i];
+                    let bg = radiance.map(|v| v * scale);
+                    for c in 0..3 {
+                        rgb[i][c] += rest * bg[c];
                     }
                 }
-                alpha.fill(1.0);
-            });
+            }
+            Self::Cubemap { texels, .. } => {
+                for (&i, &t) in open.columns.iter().zip(&open.texels) {
+                    let i = i as usize;
+                    let rest = 1.0 - alpha[i];
+                    let bg = texels[t as usize];
+                    for c in 0..3 {
+                        rgb[i][c] += rest * bg[c];
+                    }
+                }
+            }
+            Self::Black | Self::Transparent => {}
+        }
+        alpha.fill(1.0);
+    }
+}
+
+/// The background lookups of a still camera, kept between a client's frames (a session's): per
+/// row, the pixels the background shows through and what each one looks up.
+#[derive(Debug, Default)]
+pub struct BackdropCache {
+    key: Option<BackdropKey>,
+    rows: Vec<OpenRow>,
+    /// Rows whose lookups had to be found (all of them when the camera or the map moved).
+    pub rows_found: u64,
+}
+
+impl BackdropCache {
+    /// The bytes it holds.
+    pub fn bytes(&self) -> usize {
+        self.rows
+            .iter()
+            .map(|r| {
+                r.columns.capacity() * 4 + r.radiance.capacity() * 12 + r.texels.capacity() * 4
+            })
+            .sum()
+    }
+}
+
+/// What the lookups depend on beyond a row's coverage.
+#[derive(Debug, PartialEq)]
+struct BackdropKey {
+    /// The map's address (an `Arc` the backdrop holds), or 0 for a cubemap.
+    map: usize,
+    /// The rotation's bits, or the cubemap's resolution.
+    rotation: u32,
+    camera: Camera,
+}
+
+/// One row's uncovered pixels and their lookups.
+#[derive(Clone, Debug, Default)]
+struct OpenRow {
+    /// Columns whose coverage is below 1, ascending.
+    columns: Vec<u32>,
+    /// Per column, the map's radiance (environment backdrops), before the scale.
+    radiance: Vec<[f32; 3]>,
+    /// Per column, the cube texel (cubemap backdrops).
+    texels: Vec<u32>,
+}
+
+impl OpenRow {
+    fn clear(&mut self) {
+        self.columns.clear();
+        self.radiance.clear();
+        self.texels.clear();
+    }
+
+    /// Whether these are the columns of `alpha` below 1.
+    fn fits(&self, alpha: &[f32]) -> bool {
+        let mut open = alpha
+            .iter()
+            .enumerate()
+            .filter(|(_, &a)| a < 1.0)
+            .map(|(i, _)| i as u32);
+        self.columns.iter().all(|&c| open.next() == Some(c)) && open.next().is_none()
     }
 }
 
@@ -548,5 +705,95 @@ mod tests {
                 assert!((a[c] - b[c]).abs() < 1e-4);
             }
         }
+    }
+
+    #[test]
+    fn cached_lookups_composite_exactly_as_fresh_ones() {
+        let (w, h) = (64u32, 32u32);
+        let texels: Vec<[f32; 3]> = (0..w * h)
+            .map(|k| {
+                [
+                    (k % 13) as f32 * 0.1,
+                    (k % 7) as f32 * 0.2,
+                    1.0 + (k % 5) as f32,
+                ]
+            })
+            .collect();
+        let image = Arc::new(LatLongImage {
+            width: w,
+            height: h,
+            texels,
+        });
+        let camera = Camera {
+            origin: [0.0; 3],
+            target: [0.3, 0.1, -1.0],
+            up: [0.0, 1.0, 0.0],
+            fov_x_deg: 70.0,
+            width: 37,
+            height: 21,
+        };
+        // A frame with a covered disc, a partly covered ring and open corners.
+        let frame = |radius: f32| {
+            let mut f = Frame {
+                width: 37,
+                height: 21,
+                rgb: vec![[0.25, 0.5, 0.75]; 37 * 21],
+                alpha: vec![0.0; 37 * 21],
+            };
+            for j in 0..21 {
+                for i in 0..37 {
+                    let r = ((i as f32 - 18.0).powi(2) + (j as f32 - 10.0).powi(2)).sqrt();
+                    f.alpha[j * 37 + i] = ((radius - r) / 2.0).clamp(0.0, 1.0);
+                }
+            }
+            f
+        };
+        let environment = |rotation_deg: f32, scale: f32| Backdrop::Environment {
+            image: image.clone(),
+            rotation_deg,
+            scale,
+        };
+        let layout = CubemapLayout::new(8).unwrap();
+        let cube = |offset: f32| Backdrop::Cubemap {
+            layout,
+            texels: (0..layout.texel_count())
+                .map(|t| [t as f32 * 0.01 + offset, 1.0, offset])
+                .collect(),
+        };
+        // Rows whose uncovered pixels differ between the two radii: only those are looked up again.
+        let open = |f: &Frame, j: usize| -> Vec<bool> {
+            f.alpha[j * 37..(j + 1) * 37]
+                .iter()
+                .map(|&a| a < 1.0)
+                .collect()
+        };
+        let (small, large) = (frame(8.0), frame(9.0));
+        let changed = (0..21)
+            .filter(|&j| open(&small, j) != open(&large, j))
+            .count() as u64;
+        assert!(changed > 0 && changed < 21);
+        let mut moved = camera;
+        moved.target[0] += 0.2;
+        let mut cache = BackdropCache::default();
+        // (backdrop, camera, coverage radius, rows found afresh)
+        let steps = [
+            (environment(30.0, 1.0), camera, 8.0, 21),
+            (environment(30.0, 4.0), camera, 8.0, 0),
+            (environment(30.0, 4.0), camera, 9.0, changed),
+            (environment(45.0, 4.0), camera, 9.0, 21),
+            (environment(45.0, 4.0), moved, 9.0, 21),
+            (cube(0.0), moved, 9.0, 21),
+            (cube(2.0), moved, 9.0, 0),
+            (Backdrop::Black, moved, 9.0, 0),
+        ];
+        for (k, (backdrop, camera, radius, found)) in steps.iter().enumerate() {
+            let before = cache.rows_found;
+            let (mut fresh, mut cached) = (frame(*radius), frame(*radius));
+            backdrop.composite(&mut fresh, camera);
+            backdrop.composite_cached(&mut cached, camera, &mut cache);
+            assert_eq!(cached, fresh, "step {k}");
+            assert_eq!(cache.rows_found - before, *found, "step {k}");
+        }
+        assert!(cache.bytes() > 0);
     }
 }
