@@ -1163,12 +1163,12 @@ pub fn render_pixels(
         let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
         let start = Instant::now();
         let pixels = display_frame(
-        frame,
-        &camera_of(&scene.file, &camera),
-        output,
-        backdrop,
-        cache,
-    );
+            frame,
+            &camera_of(&scene.file, &camera),
+            output,
+            backdrop,
+            cache,
+        );
         timings.rasterize += start.elapsed();
         return Ok(pixels);
     }
@@ -1364,8 +1364,15 @@ pub struct FrameCache {
 impl FrameCache {
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.raster.lock().unwrap_or_else(|e| e.into_inner()).bytes()
-            + self.backdrop.lock().unwrap_or_else(|e| e.into_inner()).bytes()
+        self.raster
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .bytes()
+            + self
+                .backdrop
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .bytes()
     }
 
     /// Frames that reused a visibility, and frames that had to find one.

@@ -179,26 +179,34 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    let mut frame = empty_frame(camera);
+    new_frame(mesh, radiance, camera, samples, None)
+}
+
+/// A frame of the camera's size, rasterized by [`find_visibility`] (keeping the fragments in
+/// `kept` when given).
+fn new_frame(
+    mesh: RasterMesh,
+    radiance: &[[f32; 3]],
+    camera: &Camera,
+    samples: Samples,
+    kept: Option<&mut Visibility>,
+) -> Frame {
+    let pixels = camera.width as usize * camera.height as usize;
+    let mut frame = Frame {
+        width: camera.width,
+        height: camera.height,
+        rgb: vec![[0.0; 3]; pixels],
+        alpha: vec![0.0; pixels],
+    };
     find_visibility(
         mesh,
         camera,
         samples,
         Shading::new(mesh, radiance),
         &mut frame,
-        None,
+        kept,
     );
     frame
-}
-
-fn empty_frame(camera: &Camera) -> Frame {
-    let pixels = camera.width as usize * camera.height as usize;
-    Frame {
-        width: camera.width,
-        height: camera.height,
-        rgb: vec![[0.0; 3]; pixels],
-        alpha: vec![0.0; pixels],
-    }
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -413,15 +421,7 @@ impl RasterCache {
         self.misses += 1;
         // Unset while the new one is found: a panic midway leaves no key on half a visibility.
         self.key = None;
-        let mut frame = empty_frame(camera);
-        find_visibility(
-            mesh,
-            camera,
-            samples,
-            Shading::new(mesh, radiance),
-            &mut frame,
-            Some(&mut self.visibility),
-        );
+        let frame = new_frame(mesh, radiance, camera, samples, Some(&mut self.visibility));
         self.key = Some(key);
         frame
     }
