@@ -28,6 +28,7 @@ use crate::api::{BackdropSpec, ImageFormat, LightingSpec, OutputSpec, SceneInfo,
 use crate::lighting::LightingTerm;
 
 /// Client → server.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ControlMessage {
@@ -87,6 +88,7 @@ pub enum ControlMessage {
         /// Sequence number.
         seq: u32,
         /// Parameters, mode-specific.
+        #[cfg_attr(feature = "openapi", schema(value_type = Object))]
         material: serde_json::Value,
     },
     /// Selects the relighting mode.
@@ -104,6 +106,7 @@ pub enum ControlMessage {
 }
 
 /// Server → client (text).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServerMessage {

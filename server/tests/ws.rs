@@ -29,7 +29,15 @@ async fn connect(url: &str) -> Socket {
     tokio_tungstenite::connect_async(url).await.unwrap().0
 }
 
+/// Sends `v`, which the document's `ControlMessage` schema must accept unless `v` is one of the
+/// suite's deliberately bad messages (see [`send_raw`]).
 async fn send(ws: &mut Socket, v: Value) {
+    common::contract::served().check_component("ControlMessage", &v);
+    send_raw(ws, v).await;
+}
+
+/// Sends `v` unchecked.
+async fn send_raw(ws: &mut Socket, v: Value) {
     ws.send(Message::Text(v.to_string().into())).await.unwrap();
 }
 
@@ -46,7 +54,12 @@ async fn recv(ws: &mut Socket) -> Incoming {
             .unwrap()
             .unwrap();
         match m {
-            Message::Text(t) => return Incoming::Text(serde_json::from_str(&t).unwrap()),
+            Message::Text(t) => {
+                // Every message the suite sees is one the OpenAPI document describes.
+                let value: Value = serde_json::from_str(&t).unwrap();
+                common::contract::served().check_component("ServerMessage", &value);
+                return Incoming::Text(serde_json::from_value(value).unwrap());
+            }
             Message::Binary(b) => {
                 let (h, img) = FrameHeader::decode(&b).unwrap();
                 return Incoming::Frame(h, img.to_vec());
@@ -115,7 +128,7 @@ async fn session_flow_errors_and_delta_equals_full() {
     // Recoverable errors, each with its code and the message's seq.
     ws.send(Message::Text("{oops".into())).await.unwrap();
     expect_error(&mut ws, "invalid_json").await;
-    send(&mut ws, json!({"type": "levitate", "seq": 2})).await;
+    send_raw(&mut ws, json!({"type": "levitate", "seq": 2})).await;
     expect_error(&mut ws, "invalid_message").await;
     send(&mut ws, json!({"type": "update_lighting", "seq": 3, "resolution": 8, "changes": [{"index": 999, "rgb": [1, 1, 1]}]})).await;
     expect_error(&mut ws, "index_out_of_range").await;
@@ -718,7 +731,7 @@ async fn a_backdrop_shows_the_full_environment_behind_coefficient_lighting() {
     expect_error(&mut ws, "unknown_environment").await;
     send(&mut ws, json!({"type": "set_backdrop", "seq": 7, "backdrop": {"name": "sunset", "exposure_ev": 100.0}})).await;
     expect_error(&mut ws, "invalid_environment_parameters").await;
-    send(
+    send_raw(
         &mut ws,
         json!({"type": "set_backdrop", "seq": 8, "backdrop": {"name": "sunset", "turn": 1}}),
     )
@@ -744,4 +757,37 @@ async fn a_backdrop_shows_the_full_environment_behind_coefficient_lighting() {
     )
     .await;
     assert_eq!(exr_frame_for(&mut ws, 11).await, approximation);
+}
+
+#[test]
+fn the_document_refuses_the_messages_the_protocol_refuses() {
+    use protocol::stream::ControlMessage;
+    let contract = common::contract::served();
+    let refused = |schema: &str, v: &Value| {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            contract.check_component(schema, v)
+        }))
+        .is_err()
+    };
+    for bad in [
+        json!({"type": "levitate", "seq": 1}),
+        json!({"type": "ack"}),
+        json!({"type": "set_mode", "seq": 1, "mode": "sh", "extra": 1}),
+        json!({"type": "update_lighting", "seq": 1, "resolution": 8, "changes": [{"index": 1}]}),
+    ] {
+        assert!(serde_json::from_value::<ControlMessage>(bad.clone()).is_err());
+        assert!(refused("ControlMessage", &bad), "{bad}");
+    }
+    for bad in [
+        json!({"type": "error", "code": "x"}),
+        json!({"type": "welcome", "max_in_flight": 2}),
+        json!({"type": "frame"}),
+    ] {
+        assert!(serde_json::from_value::<ServerMessage>(bad.clone()).is_err());
+        assert!(refused("ServerMessage", &bad), "{bad}");
+    }
+    // And accepts what the protocol accepts.
+    let ok = json!({"type": "error", "code": "x", "message": "y", "seq": null});
+    assert!(serde_json::from_value::<ServerMessage>(ok.clone()).is_ok());
+    assert!(!refused("ServerMessage", &ok));
 }

@@ -290,7 +290,7 @@ pub(super) async fn render_batch(
         .into_response())
 }
 
-#[utoipa::path(get, path = "/v1/scenes/{id}/stream", params(("id" = String, Path, description = "scene id")), responses((status = 101, description = "WebSocket session; messages in protocol::stream"), (status = 403, description = "origin_not_allowed", body = ErrorBody), (status = 404, description = "unknown_scene", body = ErrorBody)))]
+#[utoipa::path(get, path = "/v1/scenes/{id}/stream", params(("id" = String, Path, description = "scene id")), responses((status = 101, description = "WebSocket session: text messages are the components ControlMessage (client to server) and ServerMessage (server to client); frames are binary, a 44-byte header (protocol::stream::FrameHeader) then the image"), (status = 403, description = "origin_not_allowed", body = ErrorBody), (status = 404, description = "unknown_scene", body = ErrorBody)))]
 pub(super) async fn stream(
     State(s): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,

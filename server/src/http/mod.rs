@@ -54,10 +54,38 @@ use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
         ErrorBody,
         protocol::SparseLighting,
         protocol::api::BatchRequest,
-        protocol::api::BatchItem
-    ))
+        protocol::api::BatchItem,
+        protocol::stream::ControlMessage,
+        protocol::stream::ServerMessage
+    )),
+    modifiers(&ClosedControlMessages)
 )]
 pub struct ApiDoc;
+
+/// The WebSocket control messages refuse unknown fields (`deny_unknown_fields` on the enum), which
+/// utoipa does not carry to the variants of an internally tagged enum: each variant's schema is
+/// closed here, so that the document refuses what the server refuses.
+struct ClosedControlMessages;
+
+impl utoipa::Modify for ClosedControlMessages {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::schema::{AdditionalProperties, Schema};
+        use utoipa::openapi::RefOr;
+        let Some(components) = openapi.components.as_mut() else {
+            return;
+        };
+        if let Some(RefOr::T(Schema::OneOf(messages))) =
+            components.schemas.get_mut("ControlMessage")
+        {
+            for variant in &mut messages.items {
+                if let RefOr::T(Schema::Object(object)) = variant {
+                    object.additional_properties =
+                        Some(Box::new(AdditionalProperties::FreeForm(false)));
+                }
+            }
+        }
+    }
+}
 
 #[utoipa::path(get, path = "/v1/openapi.json", responses((status = 200, description = "this document (OpenAPI 3.1)", content_type = "application/json")))]
 async fn openapi() -> Json<utoipa::openapi::OpenApi> {

@@ -66,6 +66,30 @@ impl Contract {
         );
     }
 
+    /// Checks `value` against the document's component schema `name` (the WebSocket messages,
+    /// which no route's responses describe). Panics with what disagrees.
+    pub fn check_component(&self, name: &str, value: &Value) {
+        let schema = serde_json::json!({
+            "$ref": format!("#/components/schemas/{name}"),
+            "components": self.doc["components"].clone(),
+        });
+        assert!(
+            self.doc["components"]["schemas"].get(name).is_some(),
+            "no {name} in the document's components"
+        );
+        let validator = jsonschema::validator_for(&schema)
+            .unwrap_or_else(|e| panic!("{name}: schema does not compile: {e}"));
+        let errors: Vec<String> = validator
+            .iter_errors(value)
+            .map(|e| format!("{}: {e}", e.instance_path()))
+            .collect();
+        assert!(
+            errors.is_empty(),
+            "{name}: message disagrees with the document:\n  {}\nmessage: {value}",
+            errors.join("\n  ")
+        );
+    }
+
     fn check_response(
         doc: &Value,
         operation_name: &str,
