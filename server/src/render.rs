@@ -1374,12 +1374,6 @@ impl FrameCache {
                 .unwrap_or_else(|e| e.into_inner())
                 .bytes()
     }
-
-    /// Frames that reused a visibility, and frames that had to find one.
-    pub fn raster_hits_misses(&self) -> (u64, u64) {
-        let r = self.raster.lock().unwrap_or_else(|e| e.into_inner());
-        (r.hits, r.misses)
-    }
 }
 
 /// Rasterizes through `cache` when there is one.

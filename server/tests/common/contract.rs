@@ -69,25 +69,12 @@ impl Contract {
     /// Checks `value` against the document's component schema `name` (the WebSocket messages,
     /// which no route's responses describe). Panics with what disagrees.
     pub fn check_component(&self, name: &str, value: &Value) {
-        let schema = serde_json::json!({
-            "$ref": format!("#/components/schemas/{name}"),
-            "components": self.doc["components"].clone(),
-        });
         assert!(
             self.doc["components"]["schemas"].get(name).is_some(),
             "no {name} in the document's components"
         );
-        let validator = jsonschema::validator_for(&schema)
-            .unwrap_or_else(|e| panic!("{name}: schema does not compile: {e}"));
-        let errors: Vec<String> = validator
-            .iter_errors(value)
-            .map(|e| format!("{}: {e}", e.instance_path()))
-            .collect();
-        assert!(
-            errors.is_empty(),
-            "{name}: message disagrees with the document:\n  {}\nmessage: {value}",
-            errors.join("\n  ")
-        );
+        let schema = serde_json::json!({"$ref": format!("#/components/schemas/{name}")});
+        validate(&self.doc, &schema, name, std::slice::from_ref(value));
     }
 
     fn check_response(
@@ -131,26 +118,7 @@ impl Contract {
                 .collect(),
             _ => return,
         };
-        // The schema with the document's components beside it, so that its `$ref`s resolve.
-        let mut rooted = schema.clone();
-        if let Value::Object(map) = &mut rooted {
-            map.insert("components".into(), doc["components"].clone());
-        } else {
-            panic!("{what}: schema is not an object");
-        }
-        let validator = jsonschema::validator_for(&rooted)
-            .unwrap_or_else(|e| panic!("{what}: documented schema does not compile: {e}"));
-        for value in values {
-            let errors: Vec<String> = validator
-                .iter_errors(&value)
-                .map(|e| format!("{}: {e}", e.instance_path()))
-                .collect();
-            assert!(
-                errors.is_empty(),
-                "{what}: body disagrees with the document:\n  {}\nbody: {value}",
-                errors.join("\n  ")
-            );
-        }
+        validate(doc, schema, &what, &values);
     }
 
     fn operation(&self, method: &str, path: &str) -> Option<(&str, &Value)> {
@@ -168,6 +136,30 @@ impl Contract {
                 let operation = item.get(method.to_ascii_lowercase())?;
                 matches.then_some((template.as_str(), operation))
             })
+    }
+}
+
+/// Validates each of `values` against `schema`, one of `doc`'s (its `$ref`s resolved against the
+/// document's components). Panics with what disagrees, naming it `what`.
+fn validate(doc: &Value, schema: &Value, what: &str, values: &[Value]) {
+    let mut rooted = schema.clone();
+    if let Value::Object(map) = &mut rooted {
+        map.insert("components".into(), doc["components"].clone());
+    } else {
+        panic!("{what}: schema is not an object");
+    }
+    let validator = jsonschema::validator_for(&rooted)
+        .unwrap_or_else(|e| panic!("{what}: documented schema does not compile: {e}"));
+    for value in values {
+        let errors: Vec<String> = validator
+            .iter_errors(value)
+            .map(|e| format!("{}: {e}", e.instance_path()))
+            .collect();
+        assert!(
+            errors.is_empty(),
+            "{what}: disagrees with the document:\n  {}\nvalue: {value}",
+            errors.join("\n  ")
+        );
     }
 }
 
