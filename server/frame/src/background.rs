@@ -10,6 +10,7 @@
 use std::sync::Arc;
 
 use glam::Vec3;
+use protocol::camera::CameraFrame;
 use protocol::{haar, Camera, CubemapLayout, LatLongImage, SparseLighting};
 use rayon::prelude::*;
 
@@ -117,6 +118,8 @@ impl Backdrop {
                 camera: *camera,
             },
         };
+        // Found once: every row's rays start from it.
+        let view = camera.frame();
         let rows = frame
             .rgb
             .par_chunks_mut(w)
@@ -124,7 +127,7 @@ impl Backdrop {
             .enumerate();
         let Some(cache) = cache else {
             rows.for_each_init(OpenRow::default, |open, (j, (rgb, alpha))| {
-                self.find_row(camera, j, alpha, open);
+                self.find_row(camera, &view, j, alpha, open);
                 self.add_row(open, rgb, alpha);
             });
             return;
@@ -141,7 +144,7 @@ impl Backdrop {
         rows.zip(cache.rows.par_iter_mut())
             .for_each(|((j, (rgb, alpha)), open)| {
                 if !open.fits(alpha) {
-                    self.find_row(camera, j, alpha, open);
+                    self.find_row(camera, &view, j, alpha, open);
                     found.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 }
                 self.add_row(open, rgb, alpha);
@@ -152,10 +155,17 @@ impl Backdrop {
 
     /// Row `j`'s uncovered pixels (coverage below 1) into `open`: their columns and each one's
     /// background, unscaled radiance from the map or the cube texel.
-    fn find_row(&self, camera: &Camera, j: usize, alpha: &[f32], open: &mut OpenRow) {
+    /// `view` is `camera`'s frame.
+    fn find_row(
+        &self,
+        camera: &Camera,
+        view: &CameraFrame,
+        j: usize,
+        alpha: &[f32],
+        open: &mut OpenRow,
+    ) {
         open.clear();
         let (w, h) = (camera.width as usize, camera.height as usize);
-        let view = camera.frame();
         let t = view.tan_half_fov;
         let aspect = h as f32 / w as f32;
         // Unscaled: the scale is applied as the row is added, so that an exposure change reuses it.

@@ -54,7 +54,8 @@ struct SessionState {
     mode_name: String,
     material: Option<serde_json::Value>,
     control_seq: u32,
-    /// What the session's frames reuse (its last visibility); shared by the snapshots, which
+    /// What the session's frames reuse (its last visibility and background lookups); shared by
+    /// the snapshots, which
     /// render one at a time. The session's scene outlives it, as [`RasterCache`] requires.
     ///
     /// [`RasterCache`]: crate::raster::RasterCache
