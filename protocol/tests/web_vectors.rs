@@ -1,7 +1,9 @@
 //! Test vectors of the lighting basis for the browser client's TypeScript port
 //! (`web-client/src/basis`): cubemap directions and solid angles, direction → texel, Haar indexing,
 //! lat-long lookups and the area-correct projection, forward and inverse Haar, the three weightings
-//! of the non-linear approximation, and its error; and the WebSocket frame header's bytes.
+//! of the non-linear approximation, and its error; the spherical harmonics (the functions at
+//! directions, the clamped-cosine lobe, Gauss–Legendre rules, a cubemap's texel means and its
+//! projection, rotation about +Y); and the WebSocket frame header's bytes.
 //!
 //! The committed `web-client/test/vectors.json` must equal what this code generates, so a change to
 //! the basis that the port does not follow fails here, and the port's tests fail against the new
@@ -22,6 +24,7 @@ use relight_protocol::haar::{
     forward_cubemap, inverse_cubemap, support_fractions, BasisFunction, HaarKind,
 };
 use relight_protocol::lighting::{approximate, relative_error};
+use relight_protocol::sh::{self, CubemapSh, ShRotation};
 use relight_protocol::{CubemapLayout, LatLongImage, Weighting};
 use serde_json::{json, Value};
 
@@ -182,6 +185,61 @@ fn vectors() -> Value {
             }));
         }
     }
+    // Spherical harmonics: f64 throughout but for the texel means and the coefficients (f32).
+    let mut evaluations: Vec<Value> = [
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, -2.0],
+        [0.0, 1.0, 0.0],
+        [3.0, 0.0, 0.0],
+    ]
+    .into_iter()
+    .chain((0..28).map(|_| {
+        [
+            2.0 * rng.unit() - 1.0,
+            2.0 * rng.unit() - 1.0,
+            2.0 * rng.unit() - 1.0,
+        ]
+    }))
+    .enumerate()
+    .map(|(k, d)| {
+        let order = if k % 8 == 0 { sh::MAX_ORDER } else { 6 };
+        let mut values = vec![0.0; sh::terms(order)];
+        sh::evaluate(order, d, &mut values);
+        json!({"direction": d, "order": order, "values": values})
+    })
+    .collect();
+    evaluations.truncate(32);
+    let sh_order = 4;
+    let means = CubemapSh::new(layout, sh_order);
+    let projected = means.project(&relight_protocol::cubemap::HaarCubemap {
+        layout,
+        texels: cubemap.clone(),
+    });
+    let rotations: Vec<Value> = [37.5f32, -200.0]
+        .into_iter()
+        .map(|degrees| {
+            let r = ShRotation::about_y(sh_order, degrees);
+            json!({
+                "degrees": degrees as f64,
+                "bands": (0..=sh_order).map(|l| r.band(l).to_vec()).collect::<Vec<_>>(),
+                "rotated": rgbs(&r.apply(&projected).coefficients),
+            })
+        })
+        .collect();
+    let rules: Vec<Value> = [2usize, 4, 7, 16]
+        .into_iter()
+        .map(|k| json!({"count": k, "rule": sh::gauss_legendre(k)}))
+        .collect();
+    let texel_means: Vec<f32> = (0..n).flat_map(|t| means.texel(t).to_vec()).collect();
+    let spherical_harmonics = json!({
+        "evaluations": evaluations,
+        "cosine_lobe": (0..=sh::MAX_ORDER).map(sh::cosine_lobe).collect::<Vec<f64>>(),
+        "gauss_legendre": rules,
+        "order": sh_order,
+        "texel_means": f32s(&texel_means),
+        "projection": rgbs(&projected.coefficients),
+        "rotations": rotations,
+    });
     let header = relight_protocol::stream::FrameHeader {
         frame: 7,
         control_seq: 0x0102_0304,
@@ -225,6 +283,7 @@ fn vectors() -> Value {
         },
         "transport_weights": f32s(&transport_weights),
         "approximations": approximations,
+        "spherical_harmonics": spherical_harmonics,
     })
 }
 

@@ -19,6 +19,16 @@ import {
   toCubemap,
   uvToDirection,
   approximateIndices,
+  CubemapSh,
+  gaussLegendre,
+  shBand,
+  shCosineLobe,
+  shEvaluate,
+  shIndex,
+  ShRotation,
+  shTerms,
+  shToOrder,
+  SH_MAX_ORDER,
   type Vec3,
   type Weighting,
 } from "../src/basis";
@@ -36,6 +46,15 @@ interface Vectors {
   haar: { texels: number[]; coefficients: number[]; random_coefficients: number[]; random_inverse: number[] };
   transport_weights: number[];
   approximations: { weighting: Weighting; terms: number; indices: number[]; relative_error: number }[];
+  spherical_harmonics: {
+    evaluations: { direction: number[]; order: number; values: number[] }[];
+    cosine_lobe: number[];
+    gauss_legendre: { count: number; rule: [number, number][] }[];
+    order: number;
+    texel_means: number[];
+    projection: number[];
+    rotations: { degrees: number; bands: number[][]; rotated: number[] }[];
+  };
 }
 
 const vectors: Vectors = JSON.parse(readFileSync(new URL("./vectors.json", import.meta.url), "utf8"));
@@ -213,5 +232,72 @@ describe("lighting on the wire", async () => {
     expect(parsed.type).toBe("update_lighting");
     expect(parsed.changes.map((c: { index: number; rgb: number[] }) => [c.index, c.rgb.map(Math.fround)])).toEqual(changes.map((c) => [c.index, c.rgb]));
     expect(text.length).toBeLessThan(JSON.stringify(message).length);
+  });
+});
+
+describe("spherical harmonics", () => {
+  const sh = vectors.spherical_harmonics;
+
+  test("indices and bands follow l² + l + m", () => {
+    expect(shTerms(2)).toBe(9);
+    expect(shTerms(SH_MAX_ORDER)).toBe(961);
+    for (let l = 0; l <= SH_MAX_ORDER; l++) {
+      for (let m = -l; m <= l; m++) {
+        expect(shBand(shIndex(l, m))).toBe(l);
+      }
+    }
+  });
+
+  test("the functions equal Rust's bit for bit, to order 30 and at the poles", () => {
+    // Square roots, products and sums only: correctly rounded in both, so the same bits.
+    expect(sh.evaluations.some((e) => e.order === SH_MAX_ORDER)).toBe(true);
+    for (const e of sh.evaluations) {
+      const out = new Float64Array(shTerms(e.order));
+      shEvaluate(e.order, e.direction, out);
+      expect(Array.from(out)).toEqual(e.values);
+    }
+  });
+
+  test("an order above 30 is refused", () => {
+    expect(() => shEvaluate(31, [0, 0, 1], new Float64Array(shTerms(31)))).toThrow(/above 30/);
+  });
+
+  test("the clamped-cosine lobe equals Rust's bit for bit", () => {
+    expect(sh.cosine_lobe.map((_, l) => shCosineLobe(l))).toEqual(sh.cosine_lobe);
+  });
+
+  test("Gauss–Legendre rules agree within 1e-15 (the first guess passes through cos)", () => {
+    for (const { count, rule } of sh.gauss_legendre) {
+      expect(maxRelative(gaussLegendre(count).flat(), rule.flat(), 1e-3)).toBeLessThan(1e-15);
+    }
+  });
+
+  test("texel means agree within 1e-12 of 1e-3 (pow's last bit moves only means near zero), the projection within 1e-6 relative", () => {
+    const projection = new CubemapSh(layout, sh.order);
+    expect(maxRelative(projection.means, sh.texel_means, 1e-3)).toBeLessThan(1e-12);
+    const projected = projection.project(f32(vectors.haar.texels));
+    expect(projected.order).toBe(sh.order);
+    expect(maxRelative(projected.coefficients, sh.projection, 1e-3)).toBeLessThan(1e-6);
+  });
+
+  test("rotations about +Y agree within 1e-14 per band matrix and 1e-6 on coefficients", () => {
+    const projected = { order: sh.order, coefficients: f32(sh.projection) };
+    for (const r of sh.rotations) {
+      const ours = ShRotation.aboutY(sh.order, r.degrees);
+      r.bands.forEach((band, l) => {
+        expect(ours.bands[l]!.length).toBe(band.length);
+        expect(maxRelative(ours.bands[l]!, band, 1)).toBeLessThan(1e-14);
+      });
+      expect(maxRelative(ours.apply(projected).coefficients, r.rotated, 1e-3)).toBeLessThan(1e-6);
+    }
+  });
+
+  test("a turn and its inverse give the coefficients back; a lower order is the first terms", () => {
+    const projected = { order: sh.order, coefficients: f32(sh.projection) };
+    const back = ShRotation.aboutY(sh.order, -53).apply(ShRotation.aboutY(sh.order, 53).apply(projected));
+    expect(maxRelative(back.coefficients, projected.coefficients, 1e-2)).toBeLessThan(1e-5);
+    const low = shToOrder(projected, 2);
+    expect(Array.from(low.coefficients)).toEqual(Array.from(projected.coefficients.subarray(0, 27)));
+    expect(shToOrder(low, 3).coefficients.subarray(27)).toEqual(new Float32Array(21));
   });
 });
