@@ -80,6 +80,10 @@ pub enum LightingSpec {
     Sh {
         /// The coefficients.
         lighting: crate::sh::ShLighting,
+        /// The environment the coefficients were projected from, which the `environment`
+        /// background then shows at full resolution (as for Haar coefficients).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        backdrop: Option<BackdropSpec>,
     },
 }
 
@@ -360,6 +364,11 @@ pub struct SceneInfo {
     pub basis_resolution: u32,
     /// Rendering modes this scene supports.
     pub modes: Vec<String>,
+    /// The SH mode's order (bands `0..=sh_order`), when the scene has that mode: SH lighting of
+    /// another order is truncated or padded with zeros to it. Absent without the mode, and in a
+    /// sharded replica's list for another replica's scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sh_order: Option<u32>,
     /// Modes whose transport is being baked while the scene is served (the demo's first run bakes
     /// them after the server starts): each joins `modes` when its bake is done, for sessions
     /// opened after that. Clients poll the scene while this is not empty.

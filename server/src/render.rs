@@ -770,6 +770,9 @@ impl NamedEnvironment {
             }),
             LightingSpec::Coefficients {
                 backdrop: Some(b), ..
+            }
+            | LightingSpec::Sh {
+                backdrop: Some(b), ..
             } => Some(Self {
                 name: b.name.clone(),
                 rotation_deg: b.rotation_deg,
@@ -861,8 +864,11 @@ pub fn resolve_lighting(
             }
             Ok(lighting.clone())
         }
-        LightingSpec::Sh { lighting } => {
+        LightingSpec::Sh { lighting, backdrop } => {
             lighting.validate()?;
+            if let Some(b) = backdrop {
+                validate_backdrop(b, environments)?;
+            }
             Ok(sh_on_cubemap(lighting, file.transport.layout))
         }
         LightingSpec::Environment {
@@ -919,7 +925,7 @@ pub fn resolve_sh_lighting(
     };
     Ok(match spec {
         LightingSpec::Coefficients { .. } => None,
-        LightingSpec::Sh { lighting } => {
+        LightingSpec::Sh { lighting, .. } => {
             lighting.validate()?;
             Some(Arc::new(lighting.to_order(sh.order())))
         }

@@ -1009,6 +1009,47 @@ async fn sh_mode_agrees_with_the_wavelet_mode_and_names_every_error() {
     .await)
     .await;
     let lambertian = frame(&baked, 0.0).await;
+
+    // SH coefficients with the environment they came from as their backdrop (what the browser's SH
+    // panel sends): the scene is lit by the coefficients, and the `environment` background shows
+    // the map itself, as for Haar coefficients, where the frame without it shows the coefficients'
+    // reconstruction.
+    let backed =
+        json!({"kind": "sh", "lighting": sh_light["lighting"], "backdrop": {"name": "sunset"}});
+    let with_map = json!({"format": "exr", "background": "environment", "antialias": false});
+    let shown = |lighting: &Value, mode: &str| {
+        let body =
+            json!({"lighting": lighting, "output": with_map, "mode": mode, "view": view(0.0)});
+        async move { exr(render(body).await).await }
+    };
+    let (backdrop, rebuilt, map) = (
+        shown(&backed, "sh").await,
+        shown(&sh_light, "sh").await,
+        shown(&sunset, "wavelet").await,
+    );
+    let (mut behind, mut lit) = (0, 0);
+    for ((b, r), m) in backdrop.chunks(3).zip(rebuilt.chunks(3)).zip(map.chunks(3)) {
+        if b == r {
+            lit += 1;
+        } else {
+            assert_eq!(b, m, "a background pixel is the map's");
+            behind += 1;
+        }
+    }
+    assert!(
+        behind > 100 && lit > 100,
+        "{behind} background and {lit} lit pixels"
+    );
+    let unknown = json!({"lighting": {"kind": "sh", "lighting": sh_light["lighting"], "backdrop": {"name": "nowhere"}}, "mode": "sh"});
+    assert_eq!(
+        error(render(unknown).await).await,
+        (404, "unknown_environment".to_string())
+    );
+    let info: SceneInfo = s.get("/v1/scenes/plane").await.json().await.unwrap();
+    assert_eq!(info.sh_order, Some(6));
+    let flat: SceneInfo = s.get("/v1/scenes/flat").await.json().await.unwrap();
+    assert_eq!(flat.sh_order, None);
+
     let d = relative_l2(&lambertian, &diffuse);
     assert!(
         d < 0.05,

@@ -411,6 +411,7 @@ impl AppState {
             receivers: meta.receivers,
             basis_resolution: meta.resolution,
             modes,
+            sh_order: None,
             pending_modes: Vec::new(),
             material_families: if swaps {
                 Self::family_infos()
@@ -467,6 +468,7 @@ impl AppState {
             receivers: f.meta.receivers,
             basis_resolution: f.meta.resolution,
             modes: scene.modes(),
+            sh_order: scene.sh.as_ref().map(|sh| sh.order()),
             pending_modes: self
                 .pending_modes
                 .read()

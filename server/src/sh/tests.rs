@@ -328,6 +328,7 @@ fn a_refined_wavelet_scene_takes_the_sh_mode_of_its_own_mesh() {
             order: 2,
             coefficients,
         },
+        backdrop: None,
     };
     let families = crate::triple::materials::FamilyLibrary::new(None);
     let mode = loaded
