@@ -197,7 +197,7 @@ describe("the browser client", () => {
 
   test("a glossy material swapped in renders in the triple mode", async () => {
     const page = await open();
-    expect(await page.locator("#mode option").allTextContents()).toEqual(["wavelet", "triple", "inout"]);
+    expect(await page.locator("#mode option").allTextContents()).toEqual(["wavelet", "triple", "sh", "inout"]);
     const diffuse = await pixels(page);
     const n = await shown(page);
     const clay = page.locator("#materials label", { hasText: "clay" });
@@ -353,6 +353,86 @@ describe("the browser client", () => {
     expect(difference(await pixels(page), preset)).toBe(0);
     await page.close();
   }, 90_000);
+
+  test("the SH mode is lit by coefficients the browser projects, as the server would, at the order chosen", async () => {
+    const page = await open();
+    const wavelet = await pixels(page);
+    let n = await shown(page);
+    await page.selectOption("#mode", "sh");
+    await nextFrame(page, n);
+    expect(await page.isVisible("#sh-controls")).toBe(true);
+    expect(await page.isVisible("#haar-controls")).toBe(false);
+    const error = async () => Number((await page.textContent("#approximation"))!.match(/error ([\d.]+)%/)![1]);
+    expect(await page.textContent("#approximation")).toMatch(/SH order 6: 49 coefficients/);
+    const at6 = await error();
+    const sh6 = await pixels(page);
+    await page.screenshot({ path: join(artifacts, "sh-order-6.png") });
+
+    // The server's own SH lighting of the same environment (projected from its full-resolution
+    // map, turned by its SH rotation), rendered over HTTP from the same camera.
+    const server = async () =>
+      page.evaluate(async () => {
+        const r = (window as unknown as { relight: { state: { scene: { id: string }; setup: { environment: string; rotationDeg: number; exposureEv: number }; orbit: { camera(w: number, h: number): unknown } } } }).relight;
+        const c = document.getElementById("frame") as HTMLCanvasElement;
+        const s = r.state.setup;
+        const body = {
+          mode: "sh",
+          lighting: { kind: "environment", name: s.environment, rotation_deg: s.rotationDeg, exposure_ev: s.exposureEv },
+          view: { kind: "camera", camera: r.state.orbit.camera(c.width, c.height) },
+          output: { format: "jpeg", quality: 90, background: "environment", antialias: true },
+        };
+        const response = await fetch(`/v1/scenes/${r.state.scene.id}/render`, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+        const bitmap = await createImageBitmap(await response.blob());
+        const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+        const ctx = canvas.getContext("2d")!;
+        ctx.drawImage(bitmap, 0, 0);
+        return { width: bitmap.width, height: bitmap.height, data: Array.from(ctx.getImageData(0, 0, bitmap.width, bitmap.height).data) };
+      });
+    const serverFrame = await server();
+    const agreement = difference(sh6, serverFrame);
+    console.log(`SH in the browser against the server's SH projection: ${agreement.toFixed(2)} of 255; against the wavelet frame ${difference(sh6, wavelet).toFixed(2)}`);
+    // The bundled maps are 512 wide, so the browser projects the very map the server does, through
+    // the same cubemap, texel means and rotation: the coefficients agree to f32 rounding, the
+    // frames to the JPEG code (measured 0.00).
+    expect(agreement).toBeLessThan(0.1);
+
+    // The 9-term irradiance map: a larger error and a different frame.
+    n = await shown(page);
+    await page.click("#sh-nine");
+    await nextFrame(page, n);
+    expect(await page.textContent("#approximation")).toMatch(/SH order 2: 9 coefficients/);
+    expect(await error()).toBeGreaterThan(at6);
+    const sh2 = await pixels(page);
+    expect(difference(sh2, sh6)).toBeGreaterThan(0.5);
+    expect(await page.inputValue("#sh-order")).toBe("2");
+    await page.screenshot({ path: join(artifacts, "sh-order-2.png") });
+
+    // A turn of the environment is a rotation of the coefficients, and matches the server's again.
+    n = await shown(page);
+    await setRange(page, "sh-order", 6);
+    await setRange(page, "rotation", 100);
+    await nextFrame(page, n);
+    expect(difference(await pixels(page), sh6)).toBeGreaterThan(2);
+    const turned = await pixels(page);
+    expect(difference(turned, await server())).toBeLessThan(0.1);
+
+    // The shareable URL restores the mode, the order and the frame.
+    const copy = await open(page.url());
+    expect(await copy.inputValue("#mode")).toBe("sh");
+    expect(await copy.inputValue("#sh-order")).toBe("6");
+    expect(difference(await pixels(copy), turned)).toBe(0);
+    await copy.close();
+
+    // Back to the wavelet mode, where the whole Haar lighting goes again: the frame is the one the
+    // same set-up gave before the SH mode.
+    n = await shown(page);
+    await setRange(page, "rotation", 0);
+    await page.selectOption("#mode", "wavelet");
+    await nextFrame(page, n);
+    expect(await page.textContent("#approximation")).toMatch(/200 of 1536 coefficients/);
+    expect(difference(await pixels(page), wavelet)).toBe(0);
+    await page.close();
+  }, 150_000);
 
   test("the environment itself shows behind the scene, not the kept coefficients", async () => {
     const page = await open();

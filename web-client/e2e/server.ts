@@ -22,17 +22,20 @@ function relightBinary(): string {
 }
 
 /// Bakes the demo scene at 6×16² (vertices, one ray a texel: a few seconds), for the wavelet, the
-/// triple-product and the in–out modes, and as the pixels of its front camera at 128² (the scene
+/// triple-product, the in–out and the SH modes, and as the pixels of its front camera at 128² (the scene
 /// `pixels`), and serves them with the built client on an ephemeral loopback port.
 export async function startServer(): Promise<RunningServer> {
   const bin = relightBinary();
   const dir = mkdtempSync(join(tmpdir(), "relight-e2e-"));
   // The wavelet transport, then its siblings: the triple-product mode (swappable glossy
-  // materials) and the in–out mode (the bunny as the demo bakes it, GGX α 0.6 within 20%).
+  // materials), the in–out mode (the bunny as the demo bakes it, GGX α 0.6 within 20%) and the SH
+  // mode.
   const bakes: [string, string[]][] = [
     ["demo.rlt", []],
     ["demo.triple.rlt", ["--mode", "triple"]],
     ["demo.inout.rlt", ["--mode", "inout", "--material", "clay=ggx:0.6", "--factor-error", "0.2"]],
+    // The SH mode at order 6 (49 terms), whose lighting the browser projects.
+    ["demo.sh.rlt", ["--mode", "sh", "--order", "6"]],
   ];
   for (const [file, mode] of bakes) {
     execFileSync(bin, [

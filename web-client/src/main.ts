@@ -4,10 +4,10 @@
 
 import "./style.css";
 import { OrbitCamera } from "./app/camera";
-import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup } from "./app/lighting";
+import { LightingEngine, lightingChanges, termsOf, type AreaLight, type LightingResult, type LightingSetup, type ShResult } from "./app/lighting";
 import { colourRole, familyMaterial, linearFromHex, type MaterialChoice } from "./app/materials";
 import { Session } from "./app/session";
-import { basisFunction, type Weighting } from "./basis";
+import { basisFunction, shTerms, SH_IRRADIANCE_ORDER, type ShLighting, type Weighting } from "./basis";
 import { type BackdropSpec, type FrameHeader, type OutputSpec, type SceneInfo } from "./protocol";
 
 const $ = <T extends HTMLElement>(id: string) => document.getElementById(id) as T;
@@ -29,6 +29,10 @@ const ui = {
   exposure: $<HTMLInputElement>("exposure"),
   terms: $<HTMLInputElement>("terms"),
   weighting: $<HTMLSelectElement>("weighting"),
+  haarControls: $<HTMLDivElement>("haar-controls"),
+  shControls: $<HTMLDivElement>("sh-controls"),
+  shOrder: $<HTMLInputElement>("sh-order"),
+  shNine: $<HTMLButtonElement>("sh-nine"),
   lights: $<HTMLDivElement>("lights"),
   approximation: $<HTMLParagraphElement>("approximation"),
   coefficients: $<HTMLCanvasElement>("coefficients"),
@@ -66,6 +70,8 @@ const state = {
     lights: [],
   } as LightingSetup,
   result: null as LightingResult | null,
+  /// The SH mode's last lighting, when the session is lit in SH.
+  shResult: null as ShResult | null,
   /// The material panel's swaps, by scene material, and the overrides they make (sent with
   /// `set_material`).
   materials: {} as Record<string, MaterialChoice>,
@@ -204,6 +210,9 @@ function syncLightingControls(): void {
   (document.getElementById("rotation-value") as HTMLOutputElement).value = `${s.rotationDeg.toFixed(1)}°`;
   (document.getElementById("exposure-value") as HTMLOutputElement).value = `${s.exposureEv.toFixed(1)} EV`;
   (document.getElementById("terms-value") as HTMLOutputElement).value = String(s.terms);
+  const order = shOrder();
+  ui.shOrder.value = String(order);
+  (document.getElementById("sh-order-value") as HTMLOutputElement).value = `${order} (${shTerms(order)} terms)`;
   ui.environment.value = s.environment ?? "";
   renderLightList();
 }
@@ -262,6 +271,28 @@ function backdrop(): BackdropSpec | null {
   return s.environment ? { name: s.environment, rotation_deg: s.rotationDeg, exposure_ev: s.exposureEv } : null;
 }
 
+/// Whether the session's lighting is SH coefficients the browser projects: the SH mode of a scene
+/// that lists its order.
+function shMode(): boolean {
+  return ui.mode.value === "sh" && state.scene?.sh_order !== undefined;
+}
+
+/// The SH order the lighting is sent at: the set-up's, within the scene's.
+function shOrder(): number {
+  const most = state.scene?.sh_order ?? 0;
+  return Math.min(Math.max(Math.round(state.setup.shOrder ?? most), 0), most);
+}
+
+/// Shows the controls of the basis the mode is lit in: Haar terms and weighting, or the SH order.
+function syncModeControls(): void {
+  const sh = shMode();
+  ui.haarControls.hidden = sh;
+  ui.shControls.hidden = !sh;
+  ui.shOrder.max = String(state.scene?.sh_order ?? 0);
+  ui.coefficients.title = sh ? "The SH lighting's mean radiance per texel, on the unfolded cubemap" : "Kept coefficients on the unfolded cubemap";
+  syncLightingControls();
+}
+
 /// Evaluates the lighting when it changed and sends the delta, at most one update ahead of the
 /// frames that reflect it (a drag never builds a queue).
 function pump(): void {
@@ -278,8 +309,21 @@ function pump(): void {
 function pumpOnce(): void {
   const session = state.session;
   const engine = state.engine;
-  if (session && engine && session.isOpen && state.lightingDirty && session.lastSent - session.lastReflected <= 1) {
+  if (session && engine && session.isOpen && state.lightingDirty && session.lastSent - session.lastReflected <= 1 && shMode()) {
     state.lightingDirty = false;
+    const result = engine.evaluateSh({ ...state.setup, shOrder: shOrder() }, state.scene!.sh_order!);
+    state.shResult = result;
+    const before = session.bytesSent;
+    session.setShLighting(result.lighting, backdrop());
+    state.pendingEdits.push([session.lastSent, state.editAt ?? performance.now()]);
+    state.updateBytes.push(session.bytesSent - before);
+    state.editAt = undefined;
+    const order = result.lighting.order;
+    ui.approximation.textContent = `SH order ${order}: ${shTerms(order)} coefficients, relative L2 error ${(100 * result.error).toFixed(2)}% against the full lighting (${result.ms.toFixed(1)} ms in the browser)`;
+    drawShLighting(result.lighting);
+  } else if (session && engine && session.isOpen && state.lightingDirty && session.lastSent - session.lastReflected <= 1) {
+    state.lightingDirty = false;
+    state.shResult = null;
     const result = engine.evaluate(state.setup);
     state.result = result;
     const changes = lightingChanges(session.lighting, termsOf(result));
@@ -409,6 +453,17 @@ function drawPanorama(): void {
   });
 }
 
+/// Where each face (+X, −X, +Y, −Y, +Z, −Z) lies on the unfolded cube, in face widths: a cross with
+/// +Y above, −Y below, then −X +Z +X −Z.
+const CROSS: [number, number][] = [
+  [2, 1],
+  [0, 1],
+  [1, 0],
+  [1, 2],
+  [1, 1],
+  [3, 1],
+];
+
 /// The kept coefficients on the unfolded cube (a cross: +Y above, −Y below, then −X +Z +X −Z), each
 /// face in the standard quadrant layout of the non-standard Haar transform.
 function drawCoefficients(result: LightingResult): void {
@@ -419,14 +474,7 @@ function drawCoefficients(result: LightingResult): void {
   canvas.height = 3 * n;
   const ctx = canvas.getContext("2d")!;
   const pixels = ctx.createImageData(4 * n, 3 * n);
-  const origin: [number, number][] = [
-    [2, 1],
-    [0, 1],
-    [1, 0],
-    [1, 2],
-    [1, 1],
-    [3, 1],
-  ];
+  const origin = CROSS;
   const kept = new Set(result.kept);
   const c = result.coefficients;
   let peak = 0;
@@ -454,6 +502,37 @@ function drawCoefficients(result: LightingResult): void {
   ctx.putImageData(pixels, 0, 0);
 }
 
+/// The SH lighting's texel means on the unfolded cube (the cross of drawCoefficients), tone-mapped
+/// against its brightest texel: what the kept bands rebuild.
+function drawShLighting(lighting: ShLighting): void {
+  const engine = state.engine!;
+  const n = engine.layout.resolution;
+  const texels = engine.shTexels(lighting);
+  const canvas = ui.coefficients;
+  canvas.width = 4 * n;
+  canvas.height = 3 * n;
+  const ctx = canvas.getContext("2d")!;
+  const pixels = ctx.createImageData(4 * n, 3 * n);
+  const origin = CROSS;
+  let peak = 0;
+  for (const v of texels) {
+    peak = Math.max(peak, v);
+  }
+  const scale = peak > 0 ? 4 / peak : 0;
+  for (let t = 0; t < texels.length / 3; t++) {
+    const face = Math.floor(t / (n * n));
+    const x = t % n;
+    const y = Math.floor((t % (n * n)) / n);
+    const [fx, fy] = origin[face]!;
+    const o = 4 * ((fy * n + y) * 4 * n + fx * n + x);
+    for (let k = 0; k < 3; k++) {
+      pixels.data[o + k] = displayValue(Math.max(0, texels[3 * t + k]! * scale));
+    }
+    pixels.data[o + 3] = 255;
+  }
+  ctx.putImageData(pixels, 0, 0);
+}
+
 // ---- scenes and the session ----------------------------------------------------------------
 
 async function openScene(id: string, shared: Shared): Promise<void> {
@@ -467,6 +546,7 @@ async function openScene(id: string, shared: Shared): Promise<void> {
   renderMaterials(scene, shared.materials ?? {});
   ui.mode.replaceChildren(...scene.modes.map((m) => new Option(m, m)));
   ui.mode.value = shared.mode && scene.modes.includes(shared.mode) ? shared.mode : scene.modes[0]!;
+  syncModeControls();
   ui.preset.replaceChildren(...Object.keys(scene.cameras).map((c) => new Option(c, c)));
   const preset = shared.preset && scene.cameras[shared.preset] ? shared.preset : scene.default_camera ?? Object.keys(scene.cameras)[0];
   if (preset) {
@@ -665,6 +745,9 @@ function bindInputs(): void {
   ui.scene.onchange = () => openScene(ui.scene.value, {}).catch((e) => showError(String(e)));
   ui.mode.onchange = () => {
     state.session?.setMode(ui.mode.value);
+    // The SH mode is lit in its own basis, the others in Haar's: send the lighting again.
+    syncModeControls();
+    state.lightingDirty = true;
     writeHash();
   };
   ui.preset.onchange = () => {
@@ -697,6 +780,12 @@ function bindInputs(): void {
   slider(ui.rotation, (v) => (state.setup.rotationDeg = v));
   slider(ui.exposure, (v) => (state.setup.exposureEv = v));
   slider(ui.terms, (v) => (state.setup.terms = v));
+  slider(ui.shOrder, (v) => (state.setup.shOrder = v));
+  ui.shNine.onclick = () => {
+    remember();
+    state.setup.shOrder = SH_IRRADIANCE_ORDER;
+    lightingEdited();
+  };
   ui.weighting.onchange = () => {
     remember();
     state.setup.weighting = ui.weighting.value as Weighting;
@@ -852,7 +941,11 @@ function bindInputs(): void {
       lightingEdited();
     } else if (e.key === "[" || e.key === "]") {
       remember();
-      state.setup.terms = Math.min(2000, Math.max(10, state.setup.terms + (e.key === "[" ? -10 : 10)));
+      if (shMode()) {
+        state.setup.shOrder = Math.min(state.scene!.sh_order!, Math.max(0, shOrder() + (e.key === "[" ? -1 : 1)));
+      } else {
+        state.setup.terms = Math.min(2000, Math.max(10, state.setup.terms + (e.key === "[" ? -10 : 10)));
+      }
       lightingEdited();
     }
   });
@@ -933,13 +1026,17 @@ async function upload(file: File): Promise<void> {
 async function save(format: "png" | "exr"): Promise<void> {
   const scene = state.scene;
   const result = state.result;
-  if (!scene || !result) {
+  const sh = state.shResult && shMode() ? state.shResult.lighting : null;
+  if (!scene || (!result && !sh)) {
     return;
   }
   const [w, h] = frameSize();
+  const lighting = sh
+    ? { kind: "sh", lighting: { order: sh.order, coefficients: Array.from({ length: sh.coefficients.length / 3 }, (_, i) => Array.from(sh.coefficients.subarray(3 * i, 3 * i + 3))) }, backdrop: backdrop() ?? undefined }
+    : { kind: "coefficients", lighting: { resolution: scene.basis_resolution, terms: termsOf(result!) }, backdrop: backdrop() ?? undefined };
   const body = {
     mode: ui.mode.value,
-    lighting: { kind: "coefficients", lighting: { resolution: scene.basis_resolution, terms: termsOf(result) }, backdrop: backdrop() ?? undefined },
+    lighting,
     view: scene.receiver_kind === "vertices" ? { kind: "camera", camera: state.orbit.camera(w, h) } : { kind: "preset", name: ui.preset.value },
     output: { format, background: "environment", antialias: true },
   };

@@ -45,6 +45,8 @@ export interface SceneInfo {
   receivers: number;
   basis_resolution: number;
   modes: string[];
+  /// The SH mode's order, when the scene has that mode (SH lighting is truncated or padded to it).
+  sh_order?: number;
   /// Modes being baked while the scene is served (the demo's first run); they join `modes` when done.
   pending_modes?: string[];
   material_families: Record<string, MaterialFamilyInfo>;
@@ -77,7 +79,8 @@ export type ViewSpec =
 
 export type LightingSpec =
   | { kind: "coefficients"; lighting: { resolution: number; terms: LightingTerm[] }; backdrop?: BackdropSpec }
-  | { kind: "environment"; name: string; rotation_deg?: number; exposure_ev?: number; terms?: number; weighting?: Weighting };
+  | { kind: "environment"; name: string; rotation_deg?: number; exposure_ev?: number; terms?: number; weighting?: Weighting }
+  | { kind: "sh"; lighting: { order: number; coefficients: [number, number, number][] }; backdrop?: BackdropSpec };
 
 /// The environment a session shows behind the scene while the lighting is coefficients (protocol
 /// `BackdropSpec`): the map the client computed them from.
@@ -187,6 +190,12 @@ function termsJson(terms: LightingTerm[]): string {
 export function encodeControl(message: ControlMessage): string {
   if (message.type === "update_lighting") {
     return `{"type":"update_lighting","seq":${message.seq},"resolution":${message.resolution},"changes":${termsJson(message.changes)}}`;
+  }
+  if (message.type === "set_lighting" && message.lighting.kind === "sh") {
+    const l = message.lighting.lighting;
+    const coefficients = l.coefficients.map((c) => `[${f32Json(c[0])},${f32Json(c[1])},${f32Json(c[2])}]`).join(",");
+    const backdrop = message.lighting.backdrop ? `,"backdrop":${JSON.stringify(message.lighting.backdrop)}` : "";
+    return `{"type":"set_lighting","seq":${message.seq},"lighting":{"kind":"sh","lighting":{"order":${l.order},"coefficients":[${coefficients}]}${backdrop}}}`;
   }
   if (message.type === "set_lighting" && message.lighting.kind === "coefficients") {
     const l = message.lighting.lighting;

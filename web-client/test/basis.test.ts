@@ -233,6 +233,18 @@ describe("lighting on the wire", async () => {
     expect(parsed.changes.map((c: { index: number; rgb: number[] }) => [c.index, c.rgb.map(Math.fround)])).toEqual(changes.map((c) => [c.index, c.rgb]));
     expect(text.length).toBeLessThan(JSON.stringify(message).length);
   });
+
+  test("SH set_lighting encodes every coefficient's f32 and the backdrop, as the protocol's ShLighting", () => {
+    const c = vectors.spherical_harmonics.projection.map(Math.fround);
+    const coefficients = Array.from({ length: c.length / 3 }, (_, i) => [c[3 * i]!, c[3 * i + 1]!, c[3 * i + 2]!] as [number, number, number]);
+    const backdrop = { name: "sunset", rotation_deg: 30, exposure_ev: -1 };
+    const message = { type: "set_lighting" as const, seq: 9, lighting: { kind: "sh" as const, lighting: { order: 4, coefficients }, backdrop } };
+    const parsed = JSON.parse(encodeControl(message));
+    expect(parsed).toEqual({ ...message, lighting: { ...message.lighting, lighting: { order: 4, coefficients: parsed.lighting.lighting.coefficients } } });
+    expect(parsed.lighting.lighting.coefficients.map((v: number[]) => v.map(Math.fround))).toEqual(coefficients);
+    const bare = JSON.parse(encodeControl({ ...message, lighting: { kind: "sh", lighting: { order: 4, coefficients } } }));
+    expect("backdrop" in bare.lighting).toBe(false);
+  });
 });
 
 describe("spherical harmonics", () => {

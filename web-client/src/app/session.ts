@@ -3,7 +3,7 @@
 // are acked as they are shown, so the server never queues more than its in-flight limit. A dropped
 // connection reconnects with backoff and sends the whole state again.
 
-import type { LightingTerm } from "../basis";
+import type { LightingTerm, ShLighting } from "../basis";
 import {
   decodeFrame,
   encodeControl,
@@ -36,8 +36,11 @@ export class Session {
   private backdrop: BackdropSpec | null = null;
   private mode: string | null = null;
   private material: unknown = null;
-  /// The lighting as the server holds it (index → RGB), what update_lighting deltas are against.
+  /// The lighting as the server holds it (index → RGB), what update_lighting deltas are against;
+  /// empty while the lighting is SH coefficients.
   readonly lighting = new Map<number, [number, number, number]>();
+  /// The SH coefficients last sent (the SH mode's lighting), until Haar coefficients replace them.
+  private sh: ShLighting | null = null;
   private resolution = 0;
   /// Send time of each control message by sequence number (for the network share of latency).
   readonly sentAt = new Map<number, number>();
@@ -107,11 +110,46 @@ export class Session {
   }
 
   /// Sends lighting changes (already applied to `lighting` by the caller) for basis `resolution`.
+  /// After SH lighting the server holds no Haar lighting a delta could apply to, so the whole
+  /// lighting goes as `set_lighting` (which drops the backdrop: the next `setBackdrop` sends it).
   updateLighting(resolution: number, changes: LightingTerm[]): void {
     this.resolution = resolution;
-    if (changes.length > 0) {
+    if (this.sh) {
+      this.sh = null;
+      this.backdrop = null;
+      this.sendHaar();
+    } else if (changes.length > 0) {
       this.send({ type: "update_lighting", seq: this.next(), resolution, changes });
     }
+  }
+
+  /// Sends SH coefficients (the SH mode's lighting, as the browser projected it) with the
+  /// environment they came from as their backdrop. The server's Haar lighting becomes their
+  /// reconstruction, so `lighting` is emptied: the next Haar update sends every term.
+  setShLighting(lighting: ShLighting, backdrop: BackdropSpec | null): void {
+    this.sh = lighting;
+    this.backdrop = backdrop;
+    this.lighting.clear();
+    this.sendSh();
+  }
+
+  private sendSh(): void {
+    const c = this.sh!.coefficients;
+    const coefficients = Array.from({ length: c.length / 3 }, (_, i) => [c[3 * i]!, c[3 * i + 1]!, c[3 * i + 2]!] as [number, number, number]);
+    this.send({
+      type: "set_lighting",
+      seq: this.next(),
+      lighting: { kind: "sh", lighting: { order: this.sh!.order, coefficients }, backdrop: this.backdrop ?? undefined },
+    });
+  }
+
+  private sendHaar(): void {
+    const terms = [...this.lighting].map(([index, rgb]) => ({ index, rgb }));
+    this.send({
+      type: "set_lighting",
+      seq: this.next(),
+      lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms } },
+    });
   }
 
   private next(): number {
@@ -205,13 +243,10 @@ export class Session {
     if (this.view) {
       this.send({ type: "set_view", seq: this.next(), view: this.view });
     }
-    if (this.resolution > 0) {
-      const terms = [...this.lighting].map(([index, rgb]) => ({ index, rgb }));
-      this.send({
-        type: "set_lighting",
-        seq: this.next(),
-        lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms } },
-      });
+    if (this.sh) {
+      this.sendSh();
+    } else if (this.resolution > 0) {
+      this.sendHaar();
     }
     // After the lighting, which drops the server's backdrop.
     if (this.backdrop) {
