@@ -174,9 +174,17 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
     let gpu_column = gpu
         .as_ref()
         .map_or(String::new(), |g| format!(" {} ms |", g.adapter().name));
-    println!("| order | terms | bytes/vertex | CPU ms |{gpu_column}");
     println!(
-        "|---|---|---|---|{}",
+        "Haar form: SH lighting's reconstruction on the {0}×{1}² cubemap, every Haar coefficient \
+         (`render::sh_on_cubemap`), which a session makes only when a frame needs it (another mode, a \
+         delta, the `approximation` background), where every SH `set_lighting` made it before 2026-12-20.",
+        6,
+        layout.resolution()
+    );
+    println!();
+    println!("| order | terms | bytes/vertex | CPU ms | Haar form ms |{gpu_column}");
+    println!(
+        "|---|---|---|---|---|{}",
         if gpu.is_some() { "---|" } else { "" }
     );
     let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
@@ -196,6 +204,9 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
         let cpu_ms = best_ms(5, || {
             std::hint::black_box(relight(&transfer, &tints, None, &lighting));
         });
+        let haar_ms = best_ms(5, || {
+            std::hint::black_box(relight_server::render::sh_on_cubemap(&lighting, layout));
+        });
         let gpu_ms = match &gpu {
             None => String::new(),
             Some(ctx) => {
@@ -213,7 +224,10 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
                 format!(" {ms:.2} |")
             }
         };
-        println!("| {order} | {t} | {} | {cpu_ms:.1} |{gpu_ms}", t * 4);
+        println!(
+            "| {order} | {t} | {} | {cpu_ms:.1} | {haar_ms:.1} |{gpu_ms}",
+            t * 4
+        );
     }
 
     // The glossy path at the same scale: the matrices (synthetic, symmetric positive values),

@@ -585,6 +585,119 @@ async fn sh_mode_sessions_take_every_lighting_form() {
     expect_error(&mut ws, "unknown_material").await;
 }
 
+/// SH coefficients in a session keep what every other use needs: the SH mode's frame is the one a
+/// request gives (the backdrop shown), another mode then renders their Haar form as a request for
+/// that mode does, and a Haar delta applies on top of that form. (Their Haar form is made only
+/// when one of these asks for it.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sh_coefficients_give_every_mode_and_delta_the_requests_frame() {
+    use relight_server::render::{render_encoded, sh_on_cubemap};
+    let state = Arc::new(common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        max_terms: 384,
+        ..Limits::default()
+    }));
+    let addr = common::spawn(state.clone()).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let mut coefficients = vec![[0.0f32; 3]; 9];
+    coefficients[0] = [3.0, 3.0, 3.2];
+    coefficients[2] = [1.0, 0.9, 0.8];
+    coefficients[3] = [0.6, 0.5, 0.2];
+    let sh = json!({"kind": "sh", "lighting": {"order": 2, "coefficients": coefficients}, "backdrop": {"name": "sunset", "rotation_deg": 20}});
+    let scene = state.scenes.read().unwrap()["plane"].clone();
+    let single = |mode: &str, lighting: &Value| {
+        let mode = scene
+            .frame_mode(Some(mode), None, &state.families, None)
+            .unwrap();
+        render_encoded(
+            &scene,
+            &mode,
+            &serde_json::from_value(lighting.clone()).unwrap(),
+            None,
+            &Default::default(),
+            &state.environments,
+            &state.limits.frame(),
+        )
+        .unwrap()
+        .bytes
+    };
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(&mut ws, json!({"type": "set_mode", "seq": 1, "mode": "sh"})).await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 2, "lighting": sh}),
+    )
+    .await;
+    assert_eq!(
+        frame_for(&mut ws, 2).await,
+        single("sh", &sh),
+        "the SH mode"
+    );
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 3, "mode": "wavelet"}),
+    )
+    .await;
+    assert_eq!(
+        frame_for(&mut ws, 3).await,
+        single("wavelet", &sh),
+        "the wavelet mode"
+    );
+
+    // A delta on the Haar form, back in the SH mode (which then projects the Haar lighting).
+    send(&mut ws, json!({"type": "set_mode", "seq": 4, "mode": "sh"})).await;
+    send(&mut ws, json!({"type": "update_lighting", "seq": 5, "resolution": 8, "changes": [{"index": 7, "rgb": [2.0, 1.0, 0.5]}]})).await;
+    let layout = scene.file.transport.layout;
+    let mut haar = sh_on_cubemap(
+        &serde_json::from_value(sh["lighting"].clone()).unwrap(),
+        layout,
+    );
+    haar.terms[7].rgb = [2.0, 1.0, 0.5];
+    assert_eq!(haar.terms[7].index, 7);
+    let edited = json!({"kind": "coefficients", "lighting": haar, "backdrop": sh["backdrop"]});
+    assert_eq!(
+        frame_for(&mut ws, 5).await,
+        single("sh", &edited),
+        "the delta"
+    );
+
+    // An unknown backdrop is refused with its code, and the session goes on as it was.
+    let unknown =
+        json!({"kind": "sh", "lighting": sh["lighting"], "backdrop": {"name": "nowhere"}});
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 6, "lighting": unknown}),
+    )
+    .await;
+    expect_error(&mut ws, "unknown_environment").await;
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 7, "view": {"kind": "preset", "name": "top"}}),
+    )
+    .await;
+    let view = json!({"kind": "preset", "name": "top"});
+    let mode = scene
+        .frame_mode(Some("sh"), None, &state.families, None)
+        .unwrap();
+    let top = render_encoded(
+        &scene,
+        &mode,
+        &serde_json::from_value(edited.clone()).unwrap(),
+        Some(&serde_json::from_value(view).unwrap()),
+        &Default::default(),
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    assert_eq!(
+        frame_for(&mut ws, 7).await,
+        top.bytes,
+        "the session went on"
+    );
+}
+
 /// The in–out mode in a session: a view change after a lighting change (the cheap path: the
 /// factor light is kept) gives the frame a fresh session renders in one go; a material the baked
 /// factors cannot hold gets its code and the session goes on.
@@ -649,16 +762,21 @@ async fn inout_mode_sessions_keep_the_lighting_across_views() {
     );
 }
 
-/// The first frame that reflects control message `seq` (earlier ones acknowledged and skipped),
-/// decoded from EXR: its radiance and coverage.
-async fn exr_frame_for(ws: &mut Socket, seq: u32) -> relight_server::raster::Frame {
+/// The first frame that reflects control message `seq` (earlier ones acknowledged and skipped).
+async fn frame_for(ws: &mut Socket, seq: u32) -> Vec<u8> {
     loop {
         let (h, img) = acked_frame(ws).await;
         if h.control_seq >= seq {
             assert_eq!(h.control_seq, seq);
-            return relight_server::encode::decode_exr(&img).unwrap();
+            return img;
         }
     }
+}
+
+/// The first frame that reflects control message `seq` (earlier ones acknowledged and skipped),
+/// decoded from EXR: its radiance and coverage.
+async fn exr_frame_for(ws: &mut Socket, seq: u32) -> relight_server::raster::Frame {
+    relight_server::encode::decode_exr(&frame_for(ws, seq).await).unwrap()
 }
 
 /// `set_backdrop` shows an environment's full map behind coefficient lighting: where no surface

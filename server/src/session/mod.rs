@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::ws::{Message, WebSocket};
-use protocol::api::{OutputSpec, ViewSpec};
+use protocol::api::{Background, LightingSpec, OutputSpec, ViewSpec};
 use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
 use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 
@@ -31,10 +31,46 @@ use crate::render::{
     LoadedScene, NamedEnvironment, RenderError, Timings,
 };
 
+/// The Haar form of SH lighting (its reconstruction at the texel centres, every coefficient:
+/// [`crate::render::sh_on_cubemap`], 3 ms at order 10 on 6×32², 19 ms at order 30), made on first
+/// use and shared by the session's snapshots. The SH mode's frames lit by the SH coefficients
+/// themselves, over a named backdrop or none, never need it; another mode, a delta or the
+/// `approximation` background makes it once.
+#[derive(Clone)]
+struct HaarOfSh {
+    sh: Arc<protocol::sh::ShLighting>,
+    layout: protocol::CubemapLayout,
+    haar: Arc<std::sync::OnceLock<BTreeMap<u32, [f32; 3]>>>,
+}
+
+impl HaarOfSh {
+    fn new(sh: &protocol::sh::ShLighting, layout: protocol::CubemapLayout) -> Self {
+        Self {
+            sh: Arc::new(sh.clone()),
+            layout,
+            haar: Arc::default(),
+        }
+    }
+
+    fn get(&self) -> &BTreeMap<u32, [f32; 3]> {
+        self.haar.get_or_init(|| {
+            crate::render::sh_on_cubemap(&self.sh, self.layout)
+                .terms
+                .iter()
+                .map(|t| (t.index, t.rgb))
+                .collect()
+        })
+    }
+}
+
 /// What a session renders.
 #[derive(Clone)]
 struct SessionState {
+    /// The Haar lighting (index → RGB), unless `haar_of_sh` stands for it.
     lighting: BTreeMap<u32, [f32; 3]>,
+    /// SH coefficients whose Haar form is the session's Haar lighting, made on first use (`None`
+    /// once Haar coefficients replaced or edited it).
+    haar_of_sh: Option<HaarOfSh>,
     resolution: u32,
     view: Option<ViewSpec>,
     output: OutputSpec,
@@ -63,11 +99,31 @@ struct SessionState {
 }
 
 impl SessionState {
+    /// The Haar lighting, made from the SH coefficients it stands for on first use.
+    fn haar(&self) -> &BTreeMap<u32, [f32; 3]> {
+        match &self.haar_of_sh {
+            Some(h) => h.get(),
+            None => &self.lighting,
+        }
+    }
+
+    /// Whether a frame needs the Haar lighting: every mode but the SH mode lit by SH coefficients
+    /// of its own, and the backgrounds that show what the lighting rebuilds.
+    fn frame_needs_haar(&self) -> bool {
+        let own_sh = matches!(self.mode, FrameMode::Sh { .. }) && self.sh_lighting.is_some();
+        let rebuilt_backdrop = match self.output.background {
+            Background::Black | Background::Transparent => false,
+            Background::Environment => self.environment.is_none(),
+            Background::Approximation => true,
+        };
+        !own_sh || rebuilt_backdrop
+    }
+
     fn sparse(&self) -> SparseLighting {
         SparseLighting {
             resolution: self.resolution,
             terms: self
-                .lighting
+                .haar()
                 .iter()
                 .map(|(&index, &rgb)| LightingTerm { index, rgb })
                 .collect(),
@@ -117,6 +173,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     let mut held = Pending::default();
     let mut session = SessionState {
         lighting: BTreeMap::new(),
+        haar_of_sh: None,
         resolution: scene.file.meta.resolution,
         view: None,
         output: OutputSpec::default(),
@@ -373,7 +430,14 @@ fn render_snapshot(
     limits: &FrameLimits,
 ) -> Result<RenderedPixels, RenderError> {
     let mut timings = Timings::default();
-    let lighting = s.sparse();
+    let lighting = if s.frame_needs_haar() {
+        s.sparse()
+    } else {
+        SparseLighting {
+            resolution: s.resolution,
+            terms: Vec::new(),
+        }
+    };
     let start = std::time::Instant::now();
     let backdrop = resolve_backdrop(&s.output, s.environment.as_ref(), &lighting, environments)?;
     timings.lighting = s.lighting_time + start.elapsed();
@@ -509,19 +573,39 @@ async fn handle(
             let named = NamedEnvironment::of(&lighting);
             let (st, sc) = (state.clone(), scene.clone());
             let start = std::time::Instant::now();
+            // SH coefficients for a scene with the SH mode: their Haar form waits for a frame
+            // that needs it (`HaarOfSh`).
+            let deferred = match (&lighting, &scene.sh) {
+                (LightingSpec::Sh { lighting, backdrop }, Some(_)) => {
+                    lighting.validate().map_err(|e| error_of(e.into(), seq))?;
+                    if let Some(b) = backdrop {
+                        validate_backdrop(b, &state.environments).map_err(|e| error_of(e, seq))?;
+                    }
+                    Some(HaarOfSh::new(lighting, scene.file.transport.layout))
+                }
+                _ => None,
+            };
             let resolved = tokio::task::spawn_blocking(move || {
-                let haar = resolve_lighting(&sc.file, &lighting, &st.environments)?;
+                let haar = match deferred {
+                    Some(_) => None,
+                    None => Some(resolve_lighting(&sc.file, &lighting, &st.environments)?),
+                };
                 let sh = resolve_sh_lighting(&sc, &lighting, &st.environments)?;
-                Ok::<_, RenderError>((haar, sh))
+                Ok::<_, RenderError>((haar, sh, deferred))
             })
             .await
             .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?
             .map_err(|e| error_of(e, seq))?;
-            let (resolved, sh) = resolved;
-            resolved
-                .validate_for(scene.file.meta.resolution)
-                .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
-            session.lighting = resolved.terms.iter().map(|t| (t.index, t.rgb)).collect();
+            let (resolved, sh, deferred) = resolved;
+            if let Some(resolved) = &resolved {
+                resolved
+                    .validate_for(scene.file.meta.resolution)
+                    .map_err(|e| error_of(RenderError::Lighting(e.into()), seq))?;
+            }
+            session.lighting = resolved
+                .map(|r| r.terms.iter().map(|t| (t.index, t.rgb)).collect())
+                .unwrap_or_default();
+            session.haar_of_sh = deferred;
             session.environment = named;
             session.sh_lighting = sh;
             session.lighting_time += start.elapsed();
@@ -531,7 +615,12 @@ async fn handle(
         ControlMessage::UpdateLighting { seq, changes, .. } => {
             // `precheck` validated the delta as a message of its own (resolution, range,
             // finiteness, duplicates); what is left is the whole lighting's size.
-            let mut next = session.lighting.clone();
+            let mut next = match session.haar_of_sh.clone() {
+                Some(h) => tokio::task::spawn_blocking(move || h.get().clone())
+                    .await
+                    .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?,
+                None => session.lighting.clone(),
+            };
             for t in &changes {
                 if t.rgb == [0.0; 3] {
                     next.remove(&t.index);
@@ -552,6 +641,7 @@ async fn handle(
                 ));
             }
             session.lighting = next;
+            session.haar_of_sh = None;
             session.sh_lighting = None;
             session.control_seq = seq;
             Ok(None)
