@@ -180,6 +180,40 @@ async fn session_flow_errors_and_delta_equals_full() {
     );
 }
 
+/// Control messages that arrive together (a browser's lighting update and its backdrop, written
+/// at once) are applied together: the next frame reflects both, and none shows the first alone (a
+/// lighting with the previous edit's backdrop). Twenty pairs: a session that raced the render
+/// against the second message would show a half-applied pair in about half of them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn messages_that_arrive_together_get_one_frame() {
+    let url = start().await;
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 1, "lighting": coefficients(&[(0, 1.0), (5, 0.3)])}),
+    )
+    .await;
+    assert_eq!(acked_frame(&mut ws).await.0.control_seq, 1);
+    for k in 0..20u32 {
+        let (update, backdrop) = (2 + 2 * k, 3 + 2 * k);
+        let messages = [
+            json!({"type": "update_lighting", "seq": update, "resolution": 8, "changes": [{"index": 5, "rgb": [0.1 + 0.05 * k as f32, 0.2, 0.3]}]}),
+            json!({"type": "set_backdrop", "seq": backdrop, "backdrop": {"name": "sunset", "rotation_deg": 10.0 * k as f32}}),
+        ];
+        for m in &messages {
+            common::contract::served().check_component("ControlMessage", m);
+            ws.feed(Message::Text(m.to_string().into())).await.unwrap();
+        }
+        ws.flush().await.unwrap();
+        let (h, _) = acked_frame(&mut ws).await;
+        assert_eq!(
+            h.control_seq, backdrop,
+            "pair {k}: the frame reflects both messages"
+        );
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bursts_coalesce_and_frames_in_flight_are_bounded() {
     let url = start().await;

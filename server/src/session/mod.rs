@@ -281,21 +281,12 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             (false, true) => Some(reads.ready_at()),
             (false, false) => Some(updates.ready_at().min(reads.ready_at())),
         };
+        // Biased, in this order: a finished render or encode moves on at once, and a message
+        // already read off the socket is applied before the next render starts, so that control
+        // messages sent together (an update and its backdrop) get one frame, not one each. The read
+        // limit bounds how long messages can hold a render back.
         tokio::select! {
-            permit = async { turn.as_mut().unwrap().await }, if turn.is_some() => {
-                turn = None;
-                // `None`: the pool is closed, the server is going down.
-                if let Some(permit) = permit {
-                    dirty = false;
-                    let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
-                    session.lighting_time = Duration::ZERO;
-                    rendering = Some(tokio::task::spawn_blocking(move || {
-                        let _permit = permit;
-                        render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
-                    }));
-                }
-            }
-            _ = tokio::time::sleep_until(wake.unwrap_or_else(std::time::Instant::now).into()), if wake.is_some() => {}
+            biased;
             _ = shutdown.changed() => {
                 // Let the frames in progress finish, then say why the session ends.
                 if let Some(task) = rendering.take() {
@@ -306,6 +297,40 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                 }
                 let _ = socket.send(Message::Close(Some(axum::extract::ws::CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
                 break;
+            }
+            result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
+                rendering = None;
+                cache_bytes = account_cache(&state, &session.cache, cache_bytes);
+                match result {
+                    Ok(Ok(p)) => pending = Some(p),
+                    Ok(Err(e)) => {
+                        let err = ApiError::from(e);
+                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
+                    }
+                    Err(e) => { tracing::error!(error = %e, "render task failed"); }
+                }
+            }
+            result = async { encoding.as_mut().unwrap().await }, if encoding.is_some() => {
+                encoding = None;
+                match result {
+                    Ok(Ok(f)) => {
+                        let t = &f.timings;
+                        let header = FrameHeader {
+                            frame: next_frame, control_seq: f.control_seq, width: f.width, height: f.height, format: f.format,
+                            evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32, lighting_us: t.lighting.as_micros() as u32,
+                        };
+                        let mut msg = header.encode().to_vec();
+                        msg.extend_from_slice(&f.bytes);
+                        next_frame += 1;
+                        state.metrics.record_frame(t);
+                        if socket.send(Message::Binary(msg.into())).await.is_err() { break; }
+                    }
+                    Ok(Err(e)) => {
+                        let err = ApiError::from(e);
+                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
+                    }
+                    Err(e) => { tracing::error!(error = %e, "encode task failed"); }
+                }
             }
             msg = tokio::time::timeout(Duration::from_secs(300), socket.recv()), if reading => {
                 let msg = match msg {
@@ -366,40 +391,20 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     }
                 }
             }
-            result = async { rendering.as_mut().unwrap().await }, if rendering.is_some() => {
-                rendering = None;
-                cache_bytes = account_cache(&state, &session.cache, cache_bytes);
-                match result {
-                    Ok(Ok(p)) => pending = Some(p),
-                    Ok(Err(e)) => {
-                        let err = ApiError::from(e);
-                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
-                    }
-                    Err(e) => { tracing::error!(error = %e, "render task failed"); }
+            permit = async { turn.as_mut().unwrap().await }, if turn.is_some() => {
+                turn = None;
+                // `None`: the pool is closed, the server is going down.
+                if let Some(permit) = permit {
+                    dirty = false;
+                    let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
+                    session.lighting_time = Duration::ZERO;
+                    rendering = Some(tokio::task::spawn_blocking(move || {
+                        let _permit = permit;
+                        render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
+                    }));
                 }
             }
-            result = async { encoding.as_mut().unwrap().await }, if encoding.is_some() => {
-                encoding = None;
-                match result {
-                    Ok(Ok(f)) => {
-                        let t = &f.timings;
-                        let header = FrameHeader {
-                            frame: next_frame, control_seq: f.control_seq, width: f.width, height: f.height, format: f.format,
-                            evaluate_us: t.evaluate.as_micros() as u32, rasterize_us: t.rasterize.as_micros() as u32, encode_us: t.encode.as_micros() as u32, lighting_us: t.lighting.as_micros() as u32,
-                        };
-                        let mut msg = header.encode().to_vec();
-                        msg.extend_from_slice(&f.bytes);
-                        next_frame += 1;
-                        state.metrics.record_frame(t);
-                        if socket.send(Message::Binary(msg.into())).await.is_err() { break; }
-                    }
-                    Ok(Err(e)) => {
-                        let err = ApiError::from(e);
-                        if send_error(&mut socket, err.code(), err.message().to_string(), Some(session.control_seq)).await.is_err() { break; }
-                    }
-                    Err(e) => { tracing::error!(error = %e, "encode task failed"); }
-                }
-            }
+            _ = tokio::time::sleep_until(wake.unwrap_or_else(std::time::Instant::now).into()), if wake.is_some() => {}
         }
     }
     state
