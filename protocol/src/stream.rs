@@ -56,6 +56,12 @@ pub enum ControlMessage {
         resolution: u32,
         /// New values.
         changes: Vec<LightingTerm>,
+        /// The environment the changed lighting was computed from, shown behind the scene as
+        /// `set_backdrop` would show it, in the same step: a drag that turns the environment then
+        /// sends one message an edit, and no frame shows the new lighting over the old backdrop.
+        /// Absent: the backdrop stays as it is.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        backdrop: Option<crate::api::BackdropSpec>,
     },
     /// Replaces the view.
     SetView {
@@ -305,7 +311,7 @@ mod tests {
     fn control_messages_parse_and_refuse_unknown_fields() {
         let m: ControlMessage = serde_json::from_str(r#"{"type":"update_lighting","seq":3,"resolution":32,"changes":[{"index":5,"rgb":[1,2,3]}]}"#).unwrap();
         assert!(
-            matches!(m, ControlMessage::UpdateLighting { seq: 3, resolution: 32, ref changes } if changes.len() == 1)
+            matches!(m, ControlMessage::UpdateLighting { seq: 3, resolution: 32, ref changes, backdrop: None } if changes.len() == 1)
         );
         assert!(
             serde_json::from_str::<ControlMessage>(r#"{"type":"ack","frame":1,"extra":0}"#)

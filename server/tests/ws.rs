@@ -214,6 +214,55 @@ async fn messages_that_arrive_together_get_one_frame() {
     }
 }
 
+/// A backdrop carried by `update_lighting` is the `set_backdrop` that would follow it: the same
+/// frame, in one message. An unknown one refuses the whole update, which changes nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_updates_backdrop_is_a_set_backdrop_in_the_same_step() {
+    let url = start().await;
+    let changes =
+        json!([{"index": 5, "rgb": [0.9, 0.2, 0.3]}, {"index": 40, "rgb": [0.1, 0.1, 0.4]}]);
+    let backdrop = json!({"name": "sunset", "rotation_deg": 40.0, "exposure_ev": 0.5});
+    let start_session = || async {
+        let mut ws = connect(&url).await;
+        hello(&mut ws).await;
+        send(&mut ws, json!({"type": "set_lighting", "seq": 1, "lighting": coefficients(&[(0, 1.0), (5, 0.3)])})).await;
+        assert_eq!(acked_frame(&mut ws).await.0.control_seq, 1);
+        ws
+    };
+    let mut one = start_session().await;
+    send(&mut one, json!({"type": "update_lighting", "seq": 2, "resolution": 8, "changes": changes, "backdrop": backdrop})).await;
+    let together = frame_for(&mut one, 2).await;
+    let mut two = start_session().await;
+    send(
+        &mut two,
+        json!({"type": "update_lighting", "seq": 2, "resolution": 8, "changes": changes}),
+    )
+    .await;
+    send(
+        &mut two,
+        json!({"type": "set_backdrop", "seq": 3, "backdrop": backdrop}),
+    )
+    .await;
+    assert_eq!(
+        frame_for(&mut two, 3).await,
+        together,
+        "one message or two, the same frame"
+    );
+
+    send(&mut one, json!({"type": "update_lighting", "seq": 3, "resolution": 8, "changes": [{"index": 0, "rgb": [9.0, 9.0, 9.0]}], "backdrop": {"name": "nowhere"}})).await;
+    expect_error(&mut one, "unknown_environment").await;
+    send(
+        &mut one,
+        json!({"type": "update_lighting", "seq": 4, "resolution": 8, "changes": []}),
+    )
+    .await;
+    assert_eq!(
+        frame_for(&mut one, 4).await,
+        together,
+        "the refused update changed nothing"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bursts_coalesce_and_frames_in_flight_are_bounded() {
     let url = start().await;

@@ -1,7 +1,9 @@
 // `npm run bench`: time from a lighting edit (an environment rotation, as a drag makes them) to the
 // updated frame on screen, in headless Chromium against the real server, at 512² and 1024²; and the
 // bytes each edit sends. Two rhythms: one edit after each frame (a slow drag) and one edit every
-// 16 ms (a fast drag, which the client coalesces: at most one update ahead of the frames).
+// 16 ms (a fast drag, which the client coalesces: at most one update ahead of the frames). Two
+// modes: the wavelet mode (Haar deltas) and the SH mode (the browser's SH coefficients, turned by
+// the SH rotation, sent whole).
 
 import { chromium } from "playwright-core";
 import { startServer } from "./server";
@@ -22,11 +24,13 @@ for (;;) {
   await new Promise((r) => setTimeout(r, 250));
 }
 const browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium", args: ["--headless", "--no-sandbox", "--disable-gpu"] });
-console.log("| frame | rhythm | edits | frames | edit to frame, median ms | p95 ms | bytes per edit, median |");
-console.log("|---|---|---|---|---|---|---|");
+console.log("| mode | frame | rhythm | edits | frames | edit to frame, median ms | p95 ms | bytes per edit, median |");
+console.log("|---|---|---|---|---|---|---|---|");
 try {
-  for (const size of [512, 1024]) {
-    for (const rhythm of ["after each frame", "every 16 ms"] as const) {
+  for (const [mode, size, rhythm] of (["wavelet", "sh"] as const).flatMap((m) =>
+    [512, 1024].flatMap((s) => (["after each frame", "every 16 ms"] as const).map((r) => [m, s, r] as const)),
+  )) {
+    {
       const page = await browser.newPage({ viewport: { width: 1400, height: 900 } });
       await page.goto(`${server.url}/?frame=${size}x${size}`);
       const settled = () =>
@@ -35,6 +39,11 @@ try {
           return r && Number(document.getElementById("frame")!.dataset.shown ?? 0) > 0 && !r.state.lightingDirty && r.session.lastReflected === r.session.lastSent;
         }, null, { timeout: 60_000 });
       await settled();
+      if (mode === "sh") {
+        await page.selectOption("#mode", "sh");
+        await page.waitForFunction(() => (window as any).relight.state.shResult !== null, null, { timeout: 60_000 });
+        await settled();
+      }
       await page.evaluate(() => {
         const r = (window as any).relight;
         r.state.latencies.length = 0;
@@ -59,7 +68,7 @@ try {
         const r = (window as any).relight;
         return { latencies: r.state.latencies as number[], bytes: r.state.updateBytes as number[], shown: Number(document.getElementById("frame")!.dataset.shown) };
       });
-      console.log(`| ${size}² | ${rhythm} | ${edits} | ${shown - start} | ${quantile(latencies, 0.5).toFixed(0)} | ${quantile(latencies, 0.95).toFixed(0)} | ${quantile(bytes, 0.5)} |`);
+      console.log(`| ${mode} | ${size}² | ${rhythm} | ${edits} | ${shown - start} | ${quantile(latencies, 0.5).toFixed(0)} | ${quantile(latencies, 0.95).toFixed(0)} | ${quantile(bytes, 0.5)} |`);
       await page.close();
     }
   }

@@ -328,9 +328,9 @@ function pumpOnce(): void {
     state.result = result;
     const changes = lightingChanges(session.lighting, termsOf(result));
     const before = session.bytesSent;
-    session.updateLighting(engine.layout.resolution, changes);
-    // Behind the scene, the environment itself rather than what the kept coefficients rebuild.
-    session.setBackdrop(backdrop());
+    // Behind the scene, the environment itself rather than what the kept coefficients rebuild,
+    // carried by the update that changes the lighting.
+    session.updateLighting(engine.layout.resolution, changes, backdrop());
     if (changes.length > 0) {
       state.pendingEdits.push([session.lastSent, state.editAt ?? performance.now()]);
       state.updateBytes.push(session.bytesSent - before);

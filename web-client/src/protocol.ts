@@ -94,7 +94,7 @@ export interface BackdropSpec {
 export type ControlMessage =
   | { type: "hello"; protocol_version: number; token?: string }
   | { type: "set_lighting"; seq: number; lighting: LightingSpec }
-  | { type: "update_lighting"; seq: number; resolution: number; changes: LightingTerm[] }
+  | { type: "update_lighting"; seq: number; resolution: number; changes: LightingTerm[]; backdrop?: BackdropSpec }
   | { type: "set_view"; seq: number; view: ViewSpec }
   | { type: "set_output"; seq: number; output: OutputSpec }
   | { type: "set_backdrop"; seq: number; backdrop: BackdropSpec | null }
@@ -189,7 +189,8 @@ function termsJson(terms: LightingTerm[]): string {
 /// A control message as JSON text, lighting values in their shortest f32 form.
 export function encodeControl(message: ControlMessage): string {
   if (message.type === "update_lighting") {
-    return `{"type":"update_lighting","seq":${message.seq},"resolution":${message.resolution},"changes":${termsJson(message.changes)}}`;
+    const backdrop = message.backdrop ? `,"backdrop":${JSON.stringify(message.backdrop)}` : "";
+    return `{"type":"update_lighting","seq":${message.seq},"resolution":${message.resolution},"changes":${termsJson(message.changes)}${backdrop}}`;
   }
   if (message.type === "set_lighting" && message.lighting.kind === "sh") {
     const l = message.lighting.lighting;
@@ -199,7 +200,8 @@ export function encodeControl(message: ControlMessage): string {
   }
   if (message.type === "set_lighting" && message.lighting.kind === "coefficients") {
     const l = message.lighting.lighting;
-    return `{"type":"set_lighting","seq":${message.seq},"lighting":{"kind":"coefficients","lighting":{"resolution":${l.resolution},"terms":${termsJson(l.terms)}}}}`;
+    const backdrop = message.lighting.backdrop ? `,"backdrop":${JSON.stringify(message.lighting.backdrop)}` : "";
+    return `{"type":"set_lighting","seq":${message.seq},"lighting":{"kind":"coefficients","lighting":{"resolution":${l.resolution},"terms":${termsJson(l.terms)}}${backdrop}}}`;
   }
   return JSON.stringify(message);
 }

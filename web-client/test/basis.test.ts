@@ -232,6 +232,9 @@ describe("lighting on the wire", async () => {
     expect(parsed.type).toBe("update_lighting");
     expect(parsed.changes.map((c: { index: number; rgb: number[] }) => [c.index, c.rgb.map(Math.fround)])).toEqual(changes.map((c) => [c.index, c.rgb]));
     expect(text.length).toBeLessThan(JSON.stringify(message).length);
+    expect("backdrop" in parsed).toBe(false);
+    const backdrop = { name: "sunset", rotation_deg: -12.5, exposure_ev: 1 };
+    expect(JSON.parse(encodeControl({ ...message, backdrop })).backdrop).toEqual(backdrop);
   });
 
   test("SH set_lighting encodes every coefficient's f32 and the backdrop, as the protocol's ShLighting", () => {

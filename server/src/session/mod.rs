@@ -504,13 +504,19 @@ fn precheck(
             seq,
             resolution,
             changes,
-        } => SparseLighting {
-            resolution: *resolution,
-            terms: changes.clone(),
+            backdrop,
+        } => {
+            SparseLighting {
+                resolution: *resolution,
+                terms: changes.clone(),
+            }
+            .validate_for(scene.file.meta.resolution)
+            .map_err(|e| error_of(RenderError::Lighting(e.into()), *seq))?;
+            match backdrop {
+                Some(b) => validate_backdrop(b, &state.environments).map_err(|e| error_of(e, *seq)),
+                None => Ok(()),
+            }
         }
-        .validate_for(scene.file.meta.resolution)
-        .map(|_| ())
-        .map_err(|e| error_of(RenderError::Lighting(e.into()), *seq)),
         ControlMessage::SetView { seq, view } => {
             crate::render::resolve_camera(&scene.file, Some(view), state.limits.max_image_side)
                 .map(|_| ())
@@ -617,7 +623,12 @@ async fn handle(
             session.control_seq = seq;
             Ok(None)
         }
-        ControlMessage::UpdateLighting { seq, changes, .. } => {
+        ControlMessage::UpdateLighting {
+            seq,
+            changes,
+            backdrop,
+            ..
+        } => {
             // `precheck` validated the delta as a message of its own (resolution, range,
             // finiteness, duplicates); what is left is the whole lighting's size.
             let mut next = match session.haar_of_sh.clone() {
@@ -644,6 +655,14 @@ async fn handle(
                     ),
                     seq,
                 ));
+            }
+            if let Some(b) = backdrop {
+                // `precheck` validated it, as `set_backdrop`'s.
+                session.environment = Some(NamedEnvironment {
+                    name: b.name,
+                    rotation_deg: b.rotation_deg,
+                    exposure_ev: b.exposure_ev,
+                });
             }
             session.lighting = next;
             session.haar_of_sh = None;

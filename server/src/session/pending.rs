@@ -128,8 +128,14 @@ impl Pending {
                 seq,
                 resolution,
                 changes,
+                backdrop,
             } => {
                 self.latest_seq = Some(seq);
+                // A backdrop that comes with the delta is held as a `set_backdrop` of its own: both
+                // apply before the next frame.
+                if let Some(b) = backdrop {
+                    self.backdrop = Some((seq, Some(b)));
+                }
                 match &mut self.lighting_delta {
                     Some((held_seq, held_resolution, held)) if *held_resolution == resolution => {
                         *held_seq = seq;
@@ -204,6 +210,7 @@ impl Pending {
                     .into_iter()
                     .map(|(index, rgb)| LightingTerm { index, rgb })
                     .collect(),
+                backdrop: None,
             });
         }
         if let Some((seq, backdrop)) = self.backdrop.take() {
@@ -240,7 +247,62 @@ mod tests {
                 .iter()
                 .map(|&(index, v)| LightingTerm { index, rgb: [v; 3] })
                 .collect(),
+            backdrop: None,
         }
+    }
+
+    #[test]
+    fn a_backdrop_held_with_a_delta_survives_later_deltas_and_a_replacement_drops_it() {
+        let backdrop = protocol::api::BackdropSpec {
+            name: "sunset".into(),
+            rotation_deg: 30.0,
+            exposure_ev: 0.0,
+        };
+        let mut p = Pending::default();
+        p.push(ControlMessage::UpdateLighting {
+            seq: 1,
+            resolution: 8,
+            changes: vec![LightingTerm {
+                index: 3,
+                rgb: [1.0; 3],
+            }],
+            backdrop: Some(backdrop.clone()),
+        });
+        p.push(update(2, &[(3, 2.0)]));
+        let (latest, out) = p.take().unwrap();
+        assert_eq!(latest, 2);
+        assert!(
+            matches!(
+                &out[..],
+                [
+                    ControlMessage::UpdateLighting { seq: 2, changes, backdrop: None, .. },
+                    ControlMessage::SetBackdrop { seq: 1, backdrop: Some(b) },
+                ] if changes.len() == 1 && changes[0].rgb == [2.0; 3] && *b == backdrop
+            ),
+            "{out:?}"
+        );
+
+        p.push(ControlMessage::UpdateLighting {
+            seq: 3,
+            resolution: 8,
+            changes: vec![],
+            backdrop: Some(backdrop),
+        });
+        p.push(ControlMessage::SetLighting {
+            seq: 4,
+            lighting: protocol::api::LightingSpec::Environment {
+                name: "studio".into(),
+                rotation_deg: 0.0,
+                exposure_ev: 0.0,
+                terms: 10,
+                weighting: protocol::Weighting::Area,
+            },
+        });
+        let (_, out) = p.take().unwrap();
+        assert!(
+            matches!(&out[..], [ControlMessage::SetLighting { seq: 4, .. }]),
+            "{out:?}"
+        );
     }
 
     #[test]

@@ -109,18 +109,28 @@ export class Session {
     this.send({ type: "set_material", seq: this.next(), material });
   }
 
-  /// Sends lighting changes (already applied to `lighting` by the caller) for basis `resolution`.
-  /// After SH lighting the server holds no Haar lighting a delta could apply to, so the whole
-  /// lighting goes as `set_lighting` (which drops the backdrop: the next `setBackdrop` sends it).
-  updateLighting(resolution: number, changes: LightingTerm[]): void {
+  /// Sends lighting changes (already applied to `lighting` by the caller) for basis `resolution`,
+  /// with `backdrop`, the environment they were computed from, in the same message when it moved:
+  /// no frame shows the new lighting over the old backdrop. After SH lighting the server holds no
+  /// Haar lighting a delta could apply to, so the whole lighting goes as `set_lighting`.
+  updateLighting(resolution: number, changes: LightingTerm[], backdrop: BackdropSpec | null): void {
     this.resolution = resolution;
     if (this.sh) {
       this.sh = null;
-      this.backdrop = null;
+      this.backdrop = backdrop;
       this.sendHaar();
-    } else if (changes.length > 0) {
-      this.send({ type: "update_lighting", seq: this.next(), resolution, changes });
+      return;
     }
+    const moved = JSON.stringify(backdrop) !== JSON.stringify(this.backdrop);
+    if (changes.length > 0) {
+      const carried = moved && backdrop ? backdrop : undefined;
+      this.send({ type: "update_lighting", seq: this.next(), resolution, changes, backdrop: carried });
+      if (carried) {
+        this.backdrop = carried;
+      }
+    }
+    // What the update did not carry: a backdrop dropped (null), or moved without a change.
+    this.setBackdrop(backdrop);
   }
 
   /// Sends SH coefficients (the SH mode's lighting, as the browser projected it) with the
@@ -143,12 +153,13 @@ export class Session {
     });
   }
 
+  /// The whole Haar lighting with the backdrop (`set_lighting` replaces both).
   private sendHaar(): void {
     const terms = [...this.lighting].map(([index, rgb]) => ({ index, rgb }));
     this.send({
       type: "set_lighting",
       seq: this.next(),
-      lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms } },
+      lighting: { kind: "coefficients", lighting: { resolution: this.resolution, terms }, backdrop: this.backdrop ?? undefined },
     });
   }
 
@@ -243,13 +254,12 @@ export class Session {
     if (this.view) {
       this.send({ type: "set_view", seq: this.next(), view: this.view });
     }
+    // The lighting carries the backdrop (a `set_lighting` replaces both).
     if (this.sh) {
       this.sendSh();
     } else if (this.resolution > 0) {
       this.sendHaar();
-    }
-    // After the lighting, which drops the server's backdrop.
-    if (this.backdrop) {
+    } else if (this.backdrop) {
       this.send({ type: "set_backdrop", seq: this.next(), backdrop: this.backdrop });
     }
   }
