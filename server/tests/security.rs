@@ -5,14 +5,13 @@ mod common;
 use std::sync::Arc;
 use std::time::Duration;
 
-use futures_util::{SinkExt, StreamExt};
 use relight_server::auth::Auth;
 use relight_server::http::{AppState, Limits};
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::Message;
 
-use common::contract::SendChecked;
+use common::contract::{SendChecked, WsChecked};
 
 const KEYS: &str = r#"
 [[keys]]
@@ -134,17 +133,14 @@ async fn http_requests_need_a_key_with_the_right_scope() {
 async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
     let (addr, _) = keyed_server(None).await;
     let url = format!("ws://{addr}/v1/scenes/plane/stream");
-    let hello =
-        |token: &str| json!({"type": "hello", "protocol_version": 1, "token": token}).to_string();
+    let hello = |token: &str| json!({"type": "hello", "protocol_version": 1, "token": token});
 
     // A wrong token: an error, then the server closes the session.
     let (mut ws, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
-    ws.send(Message::Text(hello("nope-nope-nope-nope").into()))
-        .await
-        .unwrap();
-    let m = ws.next().await.unwrap().unwrap();
+    ws.send_checked(hello("nope-nope-nope-nope")).await.unwrap();
+    let m = ws.next_checked().await.unwrap().unwrap();
     assert!(m.to_text().unwrap().contains("unauthorized"), "{m:?}");
-    let closed = tokio::time::timeout(Duration::from_secs(5), ws.next())
+    let closed = tokio::time::timeout(Duration::from_secs(5), ws.next_checked())
         .await
         .unwrap();
     assert!(
@@ -154,9 +150,9 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
 
     // The viewer's quota is one session.
     let (mut a, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
-    a.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+    a.send_checked(hello(VIEWER)).await.unwrap();
     assert!(a
-        .next()
+        .next_checked()
         .await
         .unwrap()
         .unwrap()
@@ -164,9 +160,9 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         .unwrap()
         .contains("welcome"));
     let (mut b, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
-    b.send(Message::Text(hello(VIEWER).into())).await.unwrap();
+    b.send_checked(hello(VIEWER)).await.unwrap();
     assert!(b
-        .next()
+        .next_checked()
         .await
         .unwrap()
         .unwrap()
@@ -184,13 +180,13 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
     // Closing the first frees the slot, once the server has seen the close (on a loaded machine
     // that can take a while, so the new session retries for up to ten seconds).
     a.close(None).await.unwrap();
-    while let Some(Ok(_)) = a.next().await {}
+    while let Some(Ok(_)) = a.next_checked().await {}
     drop(a);
     let deadline = std::time::Instant::now() + Duration::from_secs(10);
     let mut c = loop {
         let (mut c, _) = tokio_tungstenite::connect_async(&url).await.unwrap();
-        c.send(Message::Text(hello(VIEWER).into())).await.unwrap();
-        let reply = c.next().await.unwrap().unwrap();
+        c.send_checked(hello(VIEWER)).await.unwrap();
+        let reply = c.next_checked().await.unwrap().unwrap();
         let reply = reply.to_text().unwrap();
         if reply.contains("welcome") {
             break c;
@@ -205,16 +201,12 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
     // Rate limit: 5 updates a second with bursts of 10. A flood of 30 is held back, not refused:
     // no message gets an error, and a frame reflects the last one.
     for seq in 0..30 {
-        c.send(Message::Text(
-            json!({"type": "set_mode", "seq": seq, "mode": "wavelet"})
-                .to_string()
-                .into(),
-        ))
-        .await
-        .unwrap();
+        c.send_checked(json!({"type": "set_mode", "seq": seq, "mode": "wavelet"}))
+            .await
+            .unwrap();
     }
     loop {
-        let m = tokio::time::timeout(Duration::from_secs(20), c.next())
+        let m = tokio::time::timeout(Duration::from_secs(20), c.next_checked())
             .await
             .expect("a frame for the flood's last message")
             .unwrap()
@@ -222,11 +214,9 @@ async fn websocket_hello_checks_the_key_the_quota_and_the_origin() {
         match m {
             Message::Binary(b) => {
                 let (h, _) = protocol::stream::FrameHeader::decode(&b).unwrap();
-                c.send(Message::Text(
-                    json!({"type": "ack", "frame": h.frame}).to_string().into(),
-                ))
-                .await
-                .unwrap();
+                c.send_checked(json!({"type": "ack", "frame": h.frame}))
+                    .await
+                    .unwrap();
                 if h.control_seq == 29 {
                     break;
                 }
@@ -267,20 +257,14 @@ async fn scenes_load_and_unload_while_another_streams() {
         tokio_tungstenite::connect_async(format!("ws://{addr}/v1/scenes/plane/stream"))
             .await
             .unwrap();
-    ws.send(Message::Text(
-        json!({"type": "hello", "protocol_version": 1, "token": OPS})
-            .to_string()
-            .into(),
-    ))
-    .await
-    .unwrap();
-    ws.next().await.unwrap().unwrap();
-    let frame = |seq: u32| {
-        json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "city", "terms": 10 + seq}}).to_string()
-    };
-    ws.send(Message::Text(frame(1).into())).await.unwrap();
+    ws.send_checked(json!({"type": "hello", "protocol_version": 1, "token": OPS}))
+        .await
+        .unwrap();
+    ws.next_checked().await.unwrap().unwrap();
+    let frame = |seq: u32| json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "city", "terms": 10 + seq}});
+    ws.send_checked(frame(1)).await.unwrap();
     assert!(matches!(
-        ws.next().await.unwrap().unwrap(),
+        ws.next_checked().await.unwrap().unwrap(),
         Message::Binary(_)
     ));
 
@@ -347,14 +331,12 @@ async fn scenes_load_and_unload_while_another_streams() {
         .await,
         (404, "unknown_scene".into())
     );
-    ws.send(Message::Text(
-        json!({"type": "ack", "frame": 0}).to_string().into(),
-    ))
-    .await
-    .unwrap();
-    ws.send(Message::Text(frame(2).into())).await.unwrap();
+    ws.send_checked(json!({"type": "ack", "frame": 0}))
+        .await
+        .unwrap();
+    ws.send_checked(frame(2)).await.unwrap();
     assert!(matches!(
-        ws.next().await.unwrap().unwrap(),
+        ws.next_checked().await.unwrap().unwrap(),
         Message::Binary(_)
     ));
     std::fs::remove_dir_all(&dir).unwrap();

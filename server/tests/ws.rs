@@ -11,6 +11,8 @@ use relight_server::http::Limits;
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;
 
+use common::contract::WsChecked;
+
 type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
@@ -32,8 +34,7 @@ async fn connect(url: &str) -> Socket {
 /// Sends `v`, which the document's `ControlMessage` schema must accept unless `v` is one of the
 /// suite's deliberately bad messages (see [`send_raw`]).
 async fn send(ws: &mut Socket, v: Value) {
-    common::contract::served().check_component("ControlMessage", &v);
-    send_raw(ws, v).await;
+    ws.send_checked(v).await.unwrap();
 }
 
 /// Sends `v` unchecked.
@@ -48,18 +49,14 @@ enum Incoming {
 
 async fn recv(ws: &mut Socket) -> Incoming {
     loop {
-        let m = tokio::time::timeout(Duration::from_secs(20), ws.next())
+        // Every message the suite sees is one the OpenAPI document describes.
+        let m = tokio::time::timeout(Duration::from_secs(20), ws.next_checked())
             .await
             .expect("a message within 20 s")
             .unwrap()
             .unwrap();
         match m {
-            Message::Text(t) => {
-                // Every message the suite sees is one the OpenAPI document describes.
-                let value: Value = serde_json::from_str(&t).unwrap();
-                common::contract::served().check_component("ServerMessage", &value);
-                return Incoming::Text(serde_json::from_value(value).unwrap());
-            }
+            Message::Text(t) => return Incoming::Text(serde_json::from_str(&t).unwrap()),
             Message::Binary(b) => {
                 let (h, img) = FrameHeader::decode(&b).unwrap();
                 return Incoming::Frame(h, img.to_vec());

@@ -200,3 +200,63 @@ impl SendChecked for reqwest::RequestBuilder {
         Ok(reqwest::Response::from(response))
     }
 }
+
+/// The WebSocket counterpart of [`SendChecked`], for a test's sessions: control messages sent and
+/// text messages received are each checked against [`served`]'s `ControlMessage` and
+/// `ServerMessage` components (binary frames pass unchecked; their header is the protocol
+/// crate's). A test's deliberately bad messages go through the plain `send`.
+pub trait WsChecked {
+    /// Checks `message` against `ControlMessage`, then sends it.
+    fn send_checked(
+        &mut self,
+        message: Value,
+    ) -> impl std::future::Future<Output = Result<(), tokio_tungstenite::tungstenite::Error>>;
+    /// The next message; a text one is checked against `ServerMessage` first.
+    fn next_checked(
+        &mut self,
+    ) -> impl std::future::Future<
+        Output = Option<
+            Result<tokio_tungstenite::tungstenite::Message, tokio_tungstenite::tungstenite::Error>,
+        >,
+    >;
+}
+
+impl<S> WsChecked for S
+where
+    S: futures_util::Sink<
+            tokio_tungstenite::tungstenite::Message,
+            Error = tokio_tungstenite::tungstenite::Error,
+        > + futures_util::Stream<
+            Item = Result<
+                tokio_tungstenite::tungstenite::Message,
+                tokio_tungstenite::tungstenite::Error,
+            >,
+        > + Unpin,
+{
+    async fn send_checked(
+        &mut self,
+        message: Value,
+    ) -> Result<(), tokio_tungstenite::tungstenite::Error> {
+        use futures_util::SinkExt;
+        served().check_component("ControlMessage", &message);
+        self.send(tokio_tungstenite::tungstenite::Message::Text(
+            message.to_string().into(),
+        ))
+        .await
+    }
+
+    async fn next_checked(
+        &mut self,
+    ) -> Option<
+        Result<tokio_tungstenite::tungstenite::Message, tokio_tungstenite::tungstenite::Error>,
+    > {
+        use futures_util::StreamExt;
+        let m = self.next().await;
+        if let Some(Ok(tokio_tungstenite::tungstenite::Message::Text(t))) = &m {
+            let value: Value =
+                serde_json::from_str(t).expect("the server's text messages are JSON");
+            served().check_component("ServerMessage", &value);
+        }
+        m
+    }
+}
