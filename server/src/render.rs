@@ -807,6 +807,16 @@ fn check_placement(rotation_deg: f32, exposure_ev: f32) -> Result<(), RenderErro
     Ok(())
 }
 
+/// Whether `output`'s background shows what the lighting's Haar coefficients rebuild: the
+/// `approximation` background, and the `environment` one when no environment is named.
+pub fn backdrop_rebuilds_lighting(output: &OutputSpec, named: bool) -> bool {
+    match output.background {
+        Background::Black | Background::Transparent => false,
+        Background::Environment => !named,
+        Background::Approximation => true,
+    }
+}
+
 /// The backdrop `output` asks for: the full environment when `named` is set and the background is
 /// `environment`, otherwise what `lighting` reconstructs (or black, or nothing).
 pub fn resolve_backdrop(
@@ -1482,7 +1492,25 @@ pub fn render_encoded(
     let start = Instant::now();
     let named = NamedEnvironment::of(lighting);
     let spec = lighting;
-    let lighting = resolve_lighting(&scene.file, spec, environments)?;
+    // The SH mode lit by SH coefficients needs their Haar form only for a backdrop that rebuilds
+    // the lighting.
+    let own_sh = matches!(mode, FrameMode::Sh { lighting: None, .. })
+        && matches!(spec, LightingSpec::Sh { .. })
+        && scene.sh.is_some();
+    let lighting = if own_sh && !backdrop_rebuilds_lighting(output, named.is_some()) {
+        if let LightingSpec::Sh {
+            backdrop: Some(b), ..
+        } = spec
+        {
+            validate_backdrop(b, environments)?;
+        }
+        SparseLighting {
+            resolution: scene.file.meta.resolution,
+            terms: Vec::new(),
+        }
+    } else {
+        resolve_lighting(&scene.file, spec, environments)?
+    };
     let sh_mode;
     let mode = match mode {
         FrameMode::Sh { lighting: None, .. } => {

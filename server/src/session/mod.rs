@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::extract::ws::{Message, WebSocket};
-use protocol::api::{Background, LightingSpec, OutputSpec, ViewSpec};
+use protocol::api::{LightingSpec, OutputSpec, ViewSpec};
 use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
 use protocol::{LightingTerm, SparseLighting, PROTOCOL_VERSION};
 
@@ -26,9 +26,9 @@ use self::pending::{Pending, TokenBucket};
 use crate::auth::{AuthError, Scope};
 use crate::http::{ApiError, AppState};
 use crate::render::{
-    render_pixels, resolve_backdrop, resolve_lighting, resolve_sh_lighting, validate_backdrop,
-    validate_output, EnvironmentLibrary, FrameCache, FrameLimits, FrameMode, FramePixels,
-    LoadedScene, NamedEnvironment, RenderError, Timings,
+    backdrop_rebuilds_lighting, render_pixels, resolve_backdrop, resolve_lighting,
+    resolve_sh_lighting, validate_backdrop, validate_output, EnvironmentLibrary, FrameCache,
+    FrameLimits, FrameMode, FramePixels, LoadedScene, NamedEnvironment, RenderError, Timings,
 };
 
 /// The Haar form of SH lighting (its reconstruction at the texel centres, every coefficient:
@@ -111,12 +111,7 @@ impl SessionState {
     /// of its own, and the backgrounds that show what the lighting rebuilds.
     fn frame_needs_haar(&self) -> bool {
         let own_sh = matches!(self.mode, FrameMode::Sh { .. }) && self.sh_lighting.is_some();
-        let rebuilt_backdrop = match self.output.background {
-            Background::Black | Background::Transparent => false,
-            Background::Environment => self.environment.is_none(),
-            Background::Approximation => true,
-        };
-        !own_sh || rebuilt_backdrop
+        !own_sh || backdrop_rebuilds_lighting(&self.output, self.environment.is_some())
     }
 
     fn sparse(&self) -> SparseLighting {
