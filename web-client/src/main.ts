@@ -464,17 +464,28 @@ const CROSS: [number, number][] = [
   [3, 1],
 ];
 
+/// The coefficient canvas sized for the unfolded cube of faces n texels wide, and a blank image
+/// for it.
+function crossImage(n: number): { ctx: CanvasRenderingContext2D; pixels: ImageData } {
+  const canvas = ui.coefficients;
+  canvas.width = 4 * n;
+  canvas.height = 3 * n;
+  const ctx = canvas.getContext("2d")!;
+  return { ctx, pixels: ctx.createImageData(4 * n, 3 * n) };
+}
+
+/// Where texel (x, y) of `face` lies in crossImage's pixels: its RGBA offset.
+function crossOffset(n: number, face: number, x: number, y: number): number {
+  const [fx, fy] = CROSS[face]!;
+  return 4 * ((fy * n + y) * 4 * n + fx * n + x);
+}
+
 /// The kept coefficients on the unfolded cube (a cross: +Y above, −Y below, then −X +Z +X −Z), each
 /// face in the standard quadrant layout of the non-standard Haar transform.
 function drawCoefficients(result: LightingResult): void {
   const layout = state.engine!.layout;
   const n = layout.resolution;
-  const canvas = ui.coefficients;
-  canvas.width = 4 * n;
-  canvas.height = 3 * n;
-  const ctx = canvas.getContext("2d")!;
-  const pixels = ctx.createImageData(4 * n, 3 * n);
-  const origin = CROSS;
+  const { ctx, pixels } = crossImage(n);
   const kept = new Set(result.kept);
   const c = result.coefficients;
   let peak = 0;
@@ -488,11 +499,9 @@ function drawCoefficients(result: LightingResult): void {
     const side = 1 << f.level;
     const x = f.kind === "scaling" ? 0 : f.x + (f.kind === "vertical" ? 0 : side);
     const y = f.kind === "scaling" ? 0 : f.y + (f.kind === "horizontal" ? 0 : side);
-    const face = f.face;
     const magnitude = Math.hypot(c[3 * i]!, c[3 * i + 1]!, c[3 * i + 2]!);
     const v = magnitude > 0 ? Math.max(0, 1 + Math.log10(magnitude / peak) / 4) : 0;
-    const [fx, fy] = origin[face]!;
-    const o = 4 * ((fy * n + y) * 4 * n + fx * n + x);
+    const o = crossOffset(n, f.face, x, y);
     const on = kept.has(i);
     pixels.data[o] = on ? 255 * v : 40 * v;
     pixels.data[o + 1] = on ? 200 * v : 40 * v;
@@ -508,12 +517,7 @@ function drawShLighting(lighting: ShLighting): void {
   const engine = state.engine!;
   const n = engine.layout.resolution;
   const texels = engine.shTexels(lighting);
-  const canvas = ui.coefficients;
-  canvas.width = 4 * n;
-  canvas.height = 3 * n;
-  const ctx = canvas.getContext("2d")!;
-  const pixels = ctx.createImageData(4 * n, 3 * n);
-  const origin = CROSS;
+  const { ctx, pixels } = crossImage(n);
   let peak = 0;
   for (const v of texels) {
     peak = Math.max(peak, v);
@@ -523,8 +527,7 @@ function drawShLighting(lighting: ShLighting): void {
     const face = Math.floor(t / (n * n));
     const x = t % n;
     const y = Math.floor((t % (n * n)) / n);
-    const [fx, fy] = origin[face]!;
-    const o = 4 * ((fy * n + y) * 4 * n + fx * n + x);
+    const o = crossOffset(n, face, x, y);
     for (let k = 0; k < 3; k++) {
       pixels.data[o + k] = displayValue(Math.max(0, texels[3 * t + k]! * scale));
     }
