@@ -1158,10 +1158,9 @@ pub fn render_pixels(
             timings.evaluate = start.elapsed();
             let frame =
                 frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
-            let start = Instant::now();
-            let pixels = display_frame(frame, &camera, output, backdrop, cache);
-            timings.rasterize += start.elapsed();
-            return Ok(pixels);
+            return Ok(timed_display(
+                frame, &camera, output, backdrop, cache, timings,
+            ));
         }
         let lighting = sh.at_order(lighting);
         if let (Some(gpu), Some(gpu_sh)) = (scene.live_gpu(), &sh.gpu) {
@@ -1177,16 +1176,10 @@ pub fn render_pixels(
         let radiance = sh.radiance(&lighting);
         timings.evaluate = start.elapsed();
         let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
-        let start = Instant::now();
-        let pixels = display_frame(
-            frame,
-            &camera_of(&scene.file, &camera),
-            output,
-            backdrop,
-            cache,
-        );
-        timings.rasterize += start.elapsed();
-        return Ok(pixels);
+        let camera = camera_of(&scene.file, &camera);
+        return Ok(timed_display(
+            frame, &camera, output, backdrop, cache, timings,
+        ));
     }
     if let Some(gpu) = scene.live_gpu() {
         match gpu.render(lighting, &camera, output, backdrop) {
@@ -1198,16 +1191,10 @@ pub fn render_pixels(
         }
     }
     let frame = cpu_frame(&scene.file, lighting, &camera, output, cache, timings)?;
-    let start = Instant::now();
-    let pixels = display_frame(
-        frame,
-        &camera_of(&scene.file, &camera),
-        output,
-        backdrop,
-        cache,
-    );
-    timings.rasterize += start.elapsed();
-    Ok(pixels)
+    let camera = camera_of(&scene.file, &camera);
+    Ok(timed_display(
+        frame, &camera, output, backdrop, cache, timings,
+    ))
 }
 
 /// The mesh of vertex receivers; `None` for pixel receivers, which have no mesh.
@@ -1240,6 +1227,21 @@ fn mesh_pixels(
     let frame = rasterize_with(cache, mesh, radiance, camera, samples(output));
     let pixels = display_frame(frame, camera, output, backdrop, cache);
     timings.rasterize = start.elapsed();
+    pixels
+}
+
+/// [`display_frame`], its time added to the frame's rasterization.
+fn timed_display(
+    frame: Frame,
+    camera: &Camera,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
+    cache: Option<&FrameCache>,
+    timings: &mut Timings,
+) -> FramePixels {
+    let start = Instant::now();
+    let pixels = display_frame(frame, camera, output, backdrop, cache);
+    timings.rasterize += start.elapsed();
     pixels
 }
 
