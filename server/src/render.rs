@@ -1225,9 +1225,8 @@ fn mesh_pixels(
 ) -> FramePixels {
     let start = Instant::now();
     let frame = rasterize_with(cache, mesh, radiance, camera, samples(output));
-    let pixels = display_frame(frame, camera, output, backdrop, cache);
     timings.rasterize = start.elapsed();
-    pixels
+    timed_display(frame, camera, output, backdrop, cache, timings)
 }
 
 /// [`display_frame`], its time added to the frame's rasterization.

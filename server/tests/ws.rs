@@ -604,18 +604,7 @@ async fn sh_mode_sessions_take_every_lighting_form() {
     let url = format!("ws://{addr}/v1/scenes/plane/stream");
     let lighting =
         json!({"kind": "environment", "name": "studio", "rotation_deg": 30, "terms": 64});
-    let mut ws = connect(&url).await;
-    hello(&mut ws).await;
-    send(&mut ws, json!({"type": "set_mode", "seq": 1, "mode": "sh"})).await;
-    send(
-        &mut ws,
-        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
-    )
-    .await;
-    let mut frame = acked_frame(&mut ws).await;
-    while frame.0.control_seq != 2 {
-        frame = acked_frame(&mut ws).await;
-    }
+    let (mut ws, first) = sh_session(&url, &lighting).await;
     let scene = state.scenes.read().unwrap()["plane"].clone();
     let mode = scene
         .frame_mode(Some("sh"), None, &state.families, None)
@@ -630,15 +619,12 @@ async fn sh_mode_sessions_take_every_lighting_form() {
         &state.limits.frame(),
     )
     .unwrap();
-    assert_eq!(
-        frame.1, single.bytes,
-        "the session's frame is the request's"
-    );
+    assert_eq!(first, single.bytes, "the session's frame is the request's");
 
     send(&mut ws, json!({"type": "update_lighting", "seq": 3, "resolution": 8, "changes": [{"index": 0, "rgb": [40.0, 40.0, 40.0]}]})).await;
     let (h, brighter) = acked_frame(&mut ws).await;
     assert_eq!(h.control_seq, 3);
-    assert_ne!(brighter, frame.1);
+    assert_ne!(brighter, first);
 
     let mut coefficients = vec![[0.0f32; 3]; 9];
     coefficients[0] = [2.0, 2.0, 2.0];
@@ -702,19 +688,8 @@ async fn sh_coefficients_give_every_mode_and_delta_the_requests_frame() {
         .unwrap()
         .bytes
     };
-    let mut ws = connect(&url).await;
-    hello(&mut ws).await;
-    send(&mut ws, json!({"type": "set_mode", "seq": 1, "mode": "sh"})).await;
-    send(
-        &mut ws,
-        json!({"type": "set_lighting", "seq": 2, "lighting": sh}),
-    )
-    .await;
-    assert_eq!(
-        frame_for(&mut ws, 2).await,
-        single("sh", &sh),
-        "the SH mode"
-    );
+    let (mut ws, first) = sh_session(&url, &sh).await;
+    assert_eq!(first, single("sh", &sh), "the SH mode");
     send(
         &mut ws,
         json!({"type": "set_mode", "seq": 3, "mode": "wavelet"}),
@@ -840,6 +815,21 @@ async fn inout_mode_sessions_keep_the_lighting_across_views() {
         moved, direct.1,
         "the cached view change equals a fresh frame"
     );
+}
+
+/// A session in the SH mode (`set_mode` seq 1) lit by `lighting` (`set_lighting` seq 2), and the
+/// first frame that reflects both.
+async fn sh_session(url: &str, lighting: &Value) -> (Socket, Vec<u8>) {
+    let mut ws = connect(url).await;
+    hello(&mut ws).await;
+    send(&mut ws, json!({"type": "set_mode", "seq": 1, "mode": "sh"})).await;
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
+    )
+    .await;
+    let frame = frame_for(&mut ws, 2).await;
+    (ws, frame)
 }
 
 /// The first frame that reflects control message `seq` (earlier ones acknowledged and skipped).
