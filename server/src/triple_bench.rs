@@ -288,7 +288,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         })
         .map_err(anyhow::Error::msg)?;
         let seconds = start.elapsed().as_secs_f64();
-        let dense: usize = family.tables.iter().map(LobeTable::dense_bytes).sum();
+        let dense: usize = family.tables.iter().map(|t| t.dense_bytes()).sum();
         let entries: usize = family.tables.iter().map(|t| t.indices.len()).sum();
         let rows: usize = family
             .tables

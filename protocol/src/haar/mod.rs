@@ -153,7 +153,26 @@ impl HaarSample for f64 {
 impl HaarSample for [f32; 3] {
     #[inline]
     fn combine(a: Self, b: Self, c: Self, d: Self, sb: f32, sc: f32, sd: f32) -> Self {
-        std::array::from_fn(|i| f32::combine(a[i], b[i], c[i], d[i], sb, sc, sd))
+        // Written out, not `array::from_fn`: a crate that calls the transform from several codegen
+        // units without LTO kept the closure as a call per channel (2026-12-20).
+        [
+            f32::combine(a[0], b[0], c[0], d[0], sb, sc, sd),
+            f32::combine(a[1], b[1], c[1], d[1], sb, sc, sd),
+            f32::combine(a[2], b[2], c[2], d[2], sb, sc, sd),
+        ]
+    }
+}
+
+impl HaarSample for [f32; 4] {
+    /// Four lanes (RGB and a spare one) in one vector operation.
+    #[inline]
+    fn combine(a: Self, b: Self, c: Self, d: Self, sb: f32, sc: f32, sd: f32) -> Self {
+        [
+            f32::combine(a[0], b[0], c[0], d[0], sb, sc, sd),
+            f32::combine(a[1], b[1], c[1], d[1], sb, sc, sd),
+            f32::combine(a[2], b[2], c[2], d[2], sb, sc, sd),
+            f32::combine(a[3], b[3], c[3], d[3], sb, sc, sd),
+        ]
     }
 }
 
@@ -375,6 +394,35 @@ mod tests {
         let c = forward_cubemap(layout, &rgb);
         for (a, b) in c.iter().zip(&scalar) {
             assert!((a[0] - b).abs() < 1e-6 && (a[1] - 2.0 * b).abs() < 1e-5);
+        }
+    }
+
+    /// Each of the four lanes transforms exactly as that channel alone does, both ways.
+    #[test]
+    fn four_lanes_are_four_scalar_transforms() {
+        let layout = CubemapLayout::new(8).unwrap();
+        let lanes: [Vec<f32>; 4] = std::array::from_fn(|k| {
+            pseudo_random(layout.texel_count(), k as u64 + 3)
+                .iter()
+                .map(|&v| v as f32)
+                .collect()
+        });
+        let packed: Vec<[f32; 4]> = (0..layout.texel_count())
+            .map(|t| std::array::from_fn(|k| lanes[k][t]))
+            .collect();
+        let forward = forward_cubemap(layout, &packed);
+        let inverse = inverse_cubemap(layout, &forward);
+        for (k, lane) in lanes.iter().enumerate() {
+            let scalar = forward_cubemap(layout, lane);
+            assert!(
+                forward.iter().zip(&scalar).all(|(p, s)| p[k] == *s),
+                "lane {k}"
+            );
+            let back = inverse_cubemap(layout, &scalar);
+            assert!(
+                inverse.iter().zip(&back).all(|(p, s)| p[k] == *s),
+                "lane {k}"
+            );
         }
     }
 }

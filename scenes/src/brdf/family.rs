@@ -20,6 +20,7 @@
 //! ```
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use protocol::CubemapLayout;
 use serde::{Deserialize, Serialize};
@@ -241,8 +242,9 @@ impl FamilyMeta {
 pub struct FamilyFile {
     /// What the tables are.
     pub meta: FamilyMeta,
-    /// Per member (grid order).
-    pub tables: Vec<LobeTable>,
+    /// Per member (grid order), shared: a material that is a member holds its table without a
+    /// copy.
+    pub tables: Vec<Arc<LobeTable>>,
 }
 
 impl FamilyFile {
@@ -272,12 +274,12 @@ impl FamilyFile {
             .map(|&g| {
                 let shape = meta.family.kind.shape(g);
                 let grid = shape.reflection_grid(meta.reflection_resolution);
-                LobeTable::build(
+                Arc::new(LobeTable::build(
                     shape,
                     layout,
                     CubemapLayout::new(grid).expect("a power of two in 8..=64"),
                     meta.tolerance,
-                )
+                ))
             })
             .collect();
         Ok(Self { meta, tables })
@@ -302,7 +304,7 @@ impl FamilyFile {
 
     /// Bytes of every member's rows in memory.
     pub fn bytes(&self) -> usize {
-        self.tables.iter().map(LobeTable::bytes).sum()
+        self.tables.iter().map(|t| t.bytes()).sum()
     }
 
     /// Serializes the whole file.
@@ -377,7 +379,7 @@ fn read_payload(meta: FamilyMeta, r: &mut Reader) -> Result<FamilyFile, String> 
                 ));
             }
         }
-        tables.push(table);
+        tables.push(Arc::new(table));
     }
     Ok(FamilyFile { meta, tables })
 }

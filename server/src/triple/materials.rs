@@ -182,7 +182,7 @@ impl FamilyLibrary {
                             source,
                         })?;
                 let family = self.family(kind, layout)?;
-                Arc::new(family.tables[member].clone())
+                family.tables[member].clone()
             }
         };
         // Integrated once per colourless material; a colour change is then a scale.

@@ -194,13 +194,14 @@ impl LightingProducts {
             .map(|&(m, row)| {
                 let table = &materials[m as usize].table;
                 let lobe = row_texels(layout, table, row as usize);
-                let product: Vec<[f32; 3]> = texels
+                // Four lanes through the transform: the kernel's layout, and one vector
+                // operation a step.
+                let product: Vec<[f32; 4]> = texels
                     .iter()
                     .zip(&lobe)
-                    .map(|(l, &p)| l.map(|c| c * p))
+                    .map(|(l, &p)| [l[0] * p, l[1] * p, l[2] * p, 0.0])
                     .collect();
-                let haar = forward_cubemap(layout, &product);
-                ((m, row), haar.into_iter().map(pad).collect())
+                ((m, row), forward_cubemap(layout, &product))
             })
             .collect();
         let count = made.len();
@@ -266,13 +267,15 @@ pub fn relight(
             });
             let w = lobe.weights;
             let (mut diffuse, mut spec) = ([0.0f32; 4], [0.0f32; 4]);
+            // Indexing, not `rows.map(..)`: without LTO the closure's `array::map` stays a call of
+            // its own per coefficient (the loop ran 2-3x slower, 2026-12-20).
             for (&i, &code) in row.indices.iter().zip(row.codes) {
                 let (i, x) = (i as usize, code as f32);
-                let (l, p) = (light[i], rows.map(|r| r[i]));
+                let l = light[i];
+                let (p0, p1, p2, p3) = (rows[0][i], rows[1][i], rows[2][i], rows[3][i]);
                 for c in 0..4 {
                     diffuse[c] += x * l[c];
-                    spec[c] +=
-                        x * (w[0] * p[0][c] + w[1] * p[1][c] + w[2] * p[2][c] + w[3] * p[3][c]);
+                    spec[c] += x * (w[0] * p0[c] + w[1] * p1[c] + w[2] * p2[c] + w[3] * p3[c]);
                 }
             }
             std::array::from_fn(|c| {
