@@ -453,6 +453,32 @@ impl LoadedScene {
                 }
             }
         }
+        // The glossy path rasterizes the SH bake's own mesh, so it needs no same geometry.
+        if let (Some(gpu), Some(glossy)) = (&self.gpu, &scene.file.glossy) {
+            let ReceiverGeometry::Vertices {
+                positions,
+                normals,
+                triangles,
+            } = &scene.file.geometry
+            else {
+                return Err("glossy SH matrices for pixel receivers".into());
+            };
+            match crate::sh::glossy_gpu::GpuShGlossy::upload(
+                gpu.context(),
+                glossy,
+                positions,
+                normals,
+                triangles,
+            ) {
+                Ok(g) => {
+                    tracing::info!(scene = %self.file.meta.scene, gpu_mb = g.bytes() as f64 / 1e6, dispatches = g.chunks(), "SH glossy path on the GPU");
+                    scene.gpu_glossy = Some(g);
+                }
+                Err(e) => {
+                    tracing::warn!(scene = %self.file.meta.scene, error = %e, "SH glossy path stays on the CPU")
+                }
+            }
+        }
         self.sh = Some(scene);
         Ok(())
     }
@@ -1139,7 +1165,24 @@ pub fn render_pixels(
             }
         };
         if let (Some(materials), Some(matrices)) = (glossy, &sh.file.glossy) {
-            // The glossy path, on the CPU: the matrices at their own order, the view per vertex.
+            let eye = camera.frame().origin;
+            if let (Some(gpu), Some(gpu_glossy)) = (scene.live_gpu(), &sh.gpu_glossy) {
+                let lighting = lighting.to_order(matrices.order);
+                let inputs = crate::sh::glossy_gpu::GlossyInputs {
+                    lighting: &lighting,
+                    materials,
+                    eye,
+                };
+                let prepared = start.elapsed();
+                match gpu.render_sh_glossy(gpu_glossy, &inputs, &camera, output, backdrop) {
+                    Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
+                    Err(e) => {
+                        tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU SH glossy frame failed; rendering it on the CPU");
+                        timings.gpu_fallback = Some(e.to_string());
+                    }
+                }
+            }
+            // The glossy path on the CPU: the matrices at their own order, the view per vertex.
             let ReceiverGeometry::Vertices {
                 positions, normals, ..
             } = &sh.file.geometry
@@ -1147,14 +1190,8 @@ pub fn render_pixels(
                 unreachable!("glossy matrices are read for vertex receivers only");
             };
             let transferred = sh.transferred(lighting);
-            let radiance = crate::sh::glossy::exit(
-                matrices,
-                &transferred,
-                positions,
-                normals,
-                materials,
-                camera.frame().origin,
-            );
+            let radiance =
+                crate::sh::glossy::exit(matrices, &transferred, positions, normals, materials, eye);
             timings.evaluate = start.elapsed();
             let frame =
                 frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);

@@ -1204,6 +1204,167 @@ fn sh_kernel_matches_the_cpu() {
     }
 }
 
+/// The SH mode's glossy path on the GPU against the CPU's (`exit` of `transferred`): the plane
+/// scene with a Phong floor, the matrices at order 4 cut into several dispatches (a lowered
+/// binding size), within 1e-4 of every vertex's radiance for the baked materials and for a GGX
+/// conductor, a rough plastic and a Lambertian swapped in, from three eyes (one below the roof,
+/// whose vertices then read the BRDF above their horizon); a lighting of another order and too
+/// few materials are refused; and a whole frame through the service takes the GPU path and
+/// matches the CPU's frame.
+#[test]
+fn sh_glossy_path_matches_the_cpu() {
+    use glam::Vec3;
+    use relight_server::render::LoadedScene;
+    use relight_server::sh::glossy::{relight_glossy, GlossyMaterial};
+    use relight_server::sh::glossy_gpu::{GlossyInputs, GpuShGlossy};
+    use scenes::brdf::Material;
+    let Some(mut ctx) = device(BUDGET) else {
+        return;
+    };
+    ctx.limit_binding_size(200 << 10);
+    let ctx = Arc::new(ctx);
+    let scene = glossy_plane_scene();
+    let settings = BakeSettings {
+        resolution: 8,
+        samples_per_texel: 1,
+        block_size: 16,
+        ..BakeSettings::default()
+    };
+    let order = 4;
+    let wavelet = bake(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let mut sh = scenes::sh::bake_sh(
+        &scene,
+        &ReceiverSpec::Vertices,
+        &settings,
+        6,
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
+    let glossy =
+        scenes::sh::glossy::bake_glossy(&scene, &settings, order, &ProgressBar::hidden()).unwrap();
+    sh.glossy = Some(glossy.clone());
+    let scenes::transport::ReceiverGeometry::Vertices {
+        positions,
+        normals,
+        triangles,
+    } = &sh.geometry
+    else {
+        unreachable!("vertex receivers")
+    };
+    let gpu_scene = GpuScene::upload(&ctx, &wavelet).unwrap();
+    let gpu_glossy = GpuShGlossy::upload(&ctx, &glossy, positions, normals, triangles).unwrap();
+    assert!(
+        gpu_glossy.chunks() > 1,
+        "{} dispatches",
+        gpu_glossy.chunks()
+    );
+
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
+    let mut lighting = protocol::sh::ShLighting::zero(order);
+    for c in &mut lighting.coefficients {
+        *c = std::array::from_fn(|_| rng.gen_range(-0.3..0.5));
+    }
+    lighting.coefficients[0] = [3.0, 2.0, 1.5];
+    let baked: Vec<Material> = sh.meta.materials.values().cloned().collect();
+    let swaps = [
+        Material::RoughConductor {
+            alpha: 0.3,
+            specular_reflectance: [0.9, 0.6, 0.5],
+            eta: None,
+            k: None,
+        },
+        Material::RoughPlastic {
+            alpha: 0.2,
+            int_ior: 1.5,
+            diffuse_reflectance: 0.4,
+            specular_reflectance: 1.0,
+        },
+        Material::Lambertian {
+            albedo: [0.3, 0.6, 0.9],
+        },
+    ];
+    let sets: Vec<Vec<Material>> = std::iter::once(baked.clone())
+        .chain(swaps.iter().map(|m| vec![m.clone(); baked.len()]))
+        .collect();
+    for (k, set) in sets.iter().enumerate() {
+        let materials: Vec<Arc<GlossyMaterial>> = set
+            .iter()
+            .map(|m| Arc::new(GlossyMaterial::new(m, order)))
+            .collect();
+        for eye in [
+            Vec3::new(0.0, 2.0, 2.0),
+            Vec3::new(1.5, 1.0, -0.5),
+            Vec3::new(0.1, 0.3, 0.2),
+        ] {
+            let cpu = relight_glossy(&glossy, positions, normals, &materials, &lighting, eye);
+            let inputs = GlossyInputs {
+                lighting: &lighting,
+                materials: &materials,
+                eye,
+            };
+            let gpu = gpu_scene.sh_glossy_radiance(&gpu_glossy, &inputs).unwrap();
+            assert_eq!(gpu.len(), cpu.len());
+            let worst = max_relative(&gpu, &cpu, 1e-3);
+            assert!(worst < 1e-4, "material set {k}, eye {eye}: {worst}");
+        }
+    }
+    let materials: Vec<Arc<GlossyMaterial>> = baked
+        .iter()
+        .map(|m| Arc::new(GlossyMaterial::new(m, order)))
+        .collect();
+    let other = protocol::sh::ShLighting::zero(order + 1);
+    let refused = |lighting: &protocol::sh::ShLighting, materials: &[Arc<GlossyMaterial>]| {
+        let inputs = GlossyInputs {
+            lighting,
+            materials,
+            eye: Vec3::new(0.0, 2.0, 2.0),
+        };
+        gpu_scene.sh_glossy_radiance(&gpu_glossy, &inputs).is_err()
+    };
+    assert!(refused(&other, &materials), "a lighting of another order");
+    assert!(refused(&lighting, &materials[..1]), "too few materials");
+
+    // A whole frame through the service: the GPU path, and the CPU's frame.
+    let state = gpu_state(ctx.clone());
+    let on_gpu = state
+        .insert_scene(
+            "glossy",
+            wavelet.clone(),
+            ModeFiles {
+                sh: Some(sh.clone()),
+                ..ModeFiles::default()
+            },
+        )
+        .unwrap();
+    assert!(on_gpu.sh.as_ref().unwrap().gpu_glossy.is_some());
+    let mut on_cpu = LoadedScene::cpu(wavelet);
+    on_cpu.attach_sh(sh).unwrap();
+    let spec: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
+    )
+    .unwrap();
+    let material = serde_json::json!({"gloss": {"type": "rough_conductor", "alpha": 0.3}});
+    let frame = |scene: &LoadedScene| exr_frame(&state, scene, "sh", Some(&material), &spec, None);
+    let ((g, gpu), (c, cpu)) = (frame(&on_gpu), frame(&on_cpu));
+    assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
+    assert!(!cpu.gpu);
+    assert_eq!((g.width, g.height), (c.width, c.height));
+    // The rasterizers snap triangle edges in their own arithmetic (see
+    // `gpu_rasterized_images_match_the_cpu_rasterizer`); the radiance itself agrees within 1e-4
+    // (above).
+    let l2 = relative_l2(&g.rgb, &c.rgb);
+    assert!(
+        l2 < 0.01,
+        "GPU against CPU glossy SH frame: relative L2 {l2}"
+    );
+}
+
 /// The plane scene with a glossy floor and a Lambertian roof, the floor subdivided finer (293
 /// vertices).
 fn glossy_plane_scene() -> scenes::Scene {

@@ -105,6 +105,9 @@ pub(crate) struct Pipelines {
     /// The SH mode's dot products (crate::sh::gpu).
     pub sh: wgpu::ComputePipeline,
     pub sh_layout: wgpu::BindGroupLayout,
+    /// The SH mode's glossy path (crate::sh::glossy_gpu).
+    pub sh_glossy: wgpu::ComputePipeline,
+    pub sh_glossy_layout: wgpu::BindGroupLayout,
     /// The in–out mode's clustered combine and view step (crate::inout::gpu).
     pub inout_combine: (wgpu::ComputePipeline, wgpu::BindGroupLayout),
     pub inout_exit: (wgpu::ComputePipeline, wgpu::BindGroupLayout),
@@ -789,6 +792,7 @@ impl Pipelines {
         });
         let (triple, triple_layout) = crate::triple::gpu::pipeline(device);
         let (sh, sh_layout) = crate::sh::gpu::pipeline(device);
+        let (sh_glossy, sh_glossy_layout) = crate::sh::glossy_gpu::pipeline(device);
         let [inout_combine, inout_exit] = crate::inout::gpu::pipelines(device);
         Self {
             relight,
@@ -812,6 +816,8 @@ impl Pipelines {
             triple_layout,
             sh,
             sh_layout,
+            sh_glossy,
+            sh_glossy_layout,
             inout_combine,
             inout_exit,
         }

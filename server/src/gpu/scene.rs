@@ -25,6 +25,7 @@ use crate::background::Backdrop;
 use crate::inout::gpu::{GpuInOut, InOutGuard, InOutInputs, SlotLighting};
 use crate::raster::setup::NEAR;
 use crate::raster::{Frame, Samples};
+use crate::sh::glossy_gpu::{GlossyInputs, GpuShGlossy};
 use crate::sh::gpu::GpuSh;
 use crate::tonemap;
 use crate::triple::gpu::{GpuTriple, PoolGuard, TripleInputs};
@@ -36,6 +37,8 @@ enum Evaluation<'a> {
     Triple(&'a GpuTriple, &'a TripleInputs<'a>),
     /// The SH mode: its transfer (of this scene's receivers) and the frame's lighting.
     Sh(&'a GpuSh, &'a ShLighting),
+    /// The SH mode's glossy path: its matrices and mesh, and the frame's inputs.
+    ShGlossy(&'a GpuShGlossy, &'a GlossyInputs<'a>),
     /// The in–out mode: its transport (on this scene's basis) and the frame's inputs.
     InOut(&'a GpuInOut, &'a InOutInputs<'a>),
 }
@@ -517,6 +520,45 @@ impl GpuScene {
         )
     }
 
+    /// Renders one frame of the SH mode's glossy path, which rasterizes `glossy`'s own mesh (see
+    /// [`GpuScene::render`] for the rest).
+    pub fn render_sh_glossy(
+        &self,
+        glossy: &GpuShGlossy,
+        inputs: &GlossyInputs,
+        camera: &Camera,
+        output: &OutputSpec,
+        backdrop: &Backdrop,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(
+            Evaluation::ShGlossy(glossy, inputs),
+            Some(View {
+                camera: *camera,
+                output,
+                backdrop,
+            }),
+        )
+    }
+
+    /// The SH glossy path's radiance of every vertex (RGB), read back: for tests against
+    /// [`crate::sh::glossy::exit`].
+    pub fn sh_glossy_radiance(
+        &self,
+        glossy: &GpuShGlossy,
+        inputs: &GlossyInputs,
+    ) -> Result<Vec<[f32; 3]>, GpuError> {
+        self.read_radiance(Evaluation::ShGlossy(glossy, inputs))
+    }
+
+    /// The SH glossy path's evaluation only, waiting for the GPU: for benchmarks.
+    pub fn evaluate_sh_glossy(
+        &self,
+        glossy: &GpuShGlossy,
+        inputs: &GlossyInputs,
+    ) -> Result<GpuFrame, GpuError> {
+        self.frame(Evaluation::ShGlossy(glossy, inputs), None)
+    }
+
     /// The SH mode's evaluation only, waiting for the GPU: for benchmarks.
     pub fn evaluate_sh(&self, sh: &GpuSh, lighting: &ShLighting) -> Result<GpuFrame, GpuError> {
         self.frame(Evaluation::Sh(sh, lighting), None)
@@ -611,6 +653,7 @@ impl GpuScene {
             }
             Evaluation::Triple(t, _) => (&t.radiance, t.vertices() as u64 * 16),
             Evaluation::InOut(t, _) => (&t.radiance, t.vertices() as u64 * 16),
+            Evaluation::ShGlossy(g, _) => (&g.radiance, g.vertices() as u64 * 16),
         };
         let read = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("radiance readback"),
@@ -770,10 +813,19 @@ impl GpuScene {
                 }
                 lighting.coefficients.len()
             }
+            (Evaluation::ShGlossy(_, inputs), _) => {
+                if !vertices {
+                    return Err(GpuError::Failed(
+                        "the SH glossy path on a pixel-receiver scene".into(),
+                    ));
+                }
+                inputs.lighting.coefficients.len()
+            }
         };
         // The SH mode's bind groups, alive until the pass is recorded.
         let sh_groups = match evaluation {
             Evaluation::Sh(sh, lighting) => sh.bind(lighting, &slot.radiance)?,
+            Evaluation::ShGlossy(glossy, inputs) => glossy.bind(inputs)?,
             _ => Vec::new(),
         };
         // The camera of the pixels: the baked one for pixel receivers.
@@ -826,6 +878,9 @@ impl GpuScene {
                 }
                 Evaluation::Triple(triple, _) => triple.record(&mut pass),
                 Evaluation::Sh(..) => crate::sh::gpu::record(&mut pass, &pipelines.sh, &sh_groups),
+                Evaluation::ShGlossy(..) => {
+                    crate::sh::gpu::record(&mut pass, &pipelines.sh_glossy, &sh_groups)
+                }
             }
         }
         let (Some(view), Some(camera)) = (view, camera) else {
@@ -840,6 +895,7 @@ impl GpuScene {
         let mesh = match (evaluation, &self.receivers) {
             (Evaluation::Triple(t, _), _) => Some((&t.mesh, &t.radiance)),
             (Evaluation::InOut(t, _), _) => Some((&t.mesh, &t.radiance)),
+            (Evaluation::ShGlossy(g, _), _) => Some((&g.mesh, &g.radiance)),
             (Evaluation::Wavelet(_) | Evaluation::Sh(..), Receivers::Vertices(mesh)) => {
                 Some((mesh, &slot.radiance))
             }
@@ -1272,7 +1328,7 @@ impl Evaluation<'_> {
     /// The triple-product pool's lock, held by a frame from its uploads to its submission.
     fn lock(&self) -> Option<FrameGuard<'_>> {
         match self {
-            Evaluation::Wavelet(_) | Evaluation::Sh(..) => None,
+            Evaluation::Wavelet(_) | Evaluation::Sh(..) | Evaluation::ShGlossy(..) => None,
             Evaluation::Triple(triple, _) => Some(FrameGuard::Triple(triple.lock())),
             Evaluation::InOut(inout, _) => Some(FrameGuard::InOut(inout.lock())),
         }

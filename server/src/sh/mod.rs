@@ -18,6 +18,7 @@
 //! Haar-to-SH matrix ([`HaarToSh`]).
 
 pub mod glossy;
+pub mod glossy_gpu;
 pub mod gpu;
 pub mod scene;
 

@@ -9,6 +9,7 @@ use protocol::{CubemapLayout, SparseLighting};
 use scenes::sh::ShTransportFile;
 
 use super::glossy::GlossyMaterial;
+use super::glossy_gpu::GpuShGlossy;
 use super::gpu::GpuSh;
 use super::{relight, HaarToSh};
 use crate::lighting::ProjectedEnvironment;
@@ -22,6 +23,9 @@ pub struct ShScene {
     /// The transfer on the GPU, when the scene's wavelet transport is there too (whose frame
     /// slots, rasterizer and display stages the mode's frames use).
     pub gpu: Option<GpuSh>,
+    /// The glossy matrices on the GPU with the SH bake's own mesh, when the scene's wavelet
+    /// transport is there too (whose frame slots and display stages the mode's frames use).
+    pub gpu_glossy: Option<GpuShGlossy>,
     projections: OnceLock<Arc<Projections>>,
     /// The glossy path's `F = M L` of the most recent lightings (at most [`KEPT_TRANSFERRED`]),
     /// by the lighting's bits, newest last.
@@ -56,6 +60,7 @@ impl ShScene {
         Self {
             file: file.into(),
             gpu: None,
+            gpu_glossy: None,
             glossy_materials: Mutex::default(),
             transferred: Mutex::default(),
             projections: OnceLock::new(),
