@@ -234,11 +234,23 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
     // every vertex a Phong lobe, a full frame (F = M L, then the lobe towards the eye).
     println!();
     println!(
-        "## SH glossy path at {count} vertices, Phong exponent 10, CPU (best of 3): a lighting change (F = M L and the lobe), a view change (the lobe, F kept)"
+        "## SH glossy path at {count} vertices, Phong exponent 10 (best of 3): on the CPU a lighting change (F = M L and the lobe) and a view change (the lobe, F kept); on the GPU any change (M L and the lobe in one pass, device time)"
     );
     println!();
-    println!("| glossy order | terms | bytes/vertex | lighting change ms | view change ms |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "| glossy order | terms | bytes/vertex | lighting change ms | view change ms |{gpu_column}"
+    );
+    println!(
+        "|---|---|---|---|---|{}",
+        if gpu.is_some() { "---|" } else { "" }
+    );
+    let gpu_scene = match &gpu {
+        Some(ctx) => Some(GpuScene::upload(
+            ctx,
+            &crate::bench::empty_wavelet(&big, layout),
+        )?),
+        None => None,
+    };
     let positions: Vec<[f32; 3]> = big.mesh.positions.iter().map(|p| p.to_array()).collect();
     let normals: Vec<[f32; 3]> = big.mesh.normals.iter().map(|p| p.to_array()).collect();
     let phong = scenes::brdf::Material::Phong {
@@ -280,8 +292,37 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
                 eye,
             ));
         });
+        let gpu_ms = match (&gpu, &gpu_scene) {
+            (Some(ctx), Some(scene)) => {
+                let on_gpu = relight_server::sh::glossy_gpu::GpuShGlossy::upload(
+                    ctx,
+                    &glossy,
+                    &positions,
+                    &normals,
+                    &big.mesh.triangles,
+                )?;
+                let inputs = relight_server::sh::glossy_gpu::GlossyInputs {
+                    lighting: &lighting,
+                    materials: &materials,
+                    eye,
+                };
+                scene.evaluate_sh_glossy(&on_gpu, &inputs)?;
+                let ms = (0..3)
+                    .map(|_| {
+                        scene
+                            .evaluate_sh_glossy(&on_gpu, &inputs)
+                            .map(|f| f.evaluate)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?
+                    .into_iter()
+                    .map(|d| d.as_secs_f64() * 1e3)
+                    .fold(f64::INFINITY, f64::min);
+                format!(" {ms:.2} |")
+            }
+            _ => String::new(),
+        };
         println!(
-            "| {order} | {} | {} | {ms:.1} | {view_ms:.1} |",
+            "| {order} | {} | {} | {ms:.1} | {view_ms:.1} |{gpu_ms}",
             terms(order),
             packed * 4
         );
