@@ -1121,7 +1121,6 @@ fn triple_frame_on_the_gpu_like_the_cpu(
 /// each receiver's radiance; and a pixel frame through the whole pipeline, GPU against CPU.
 #[test]
 fn sh_kernel_matches_the_cpu() {
-    use relight_server::render::LoadedScene;
     use relight_server::sh::gpu::GpuSh;
     let Some(mut ctx) = device(BUDGET) else {
         return;
@@ -1175,33 +1174,50 @@ fn sh_kernel_matches_the_cpu() {
         assert!(gpu_scene.sh_radiance(&gpu_sh, &other).is_err());
 
         if let ReceiverSpec::Pixels(_) = spec {
-            let state = gpu_state(ctx.clone());
-            let on_gpu = state
-                .insert_scene(
-                    "pixels",
-                    wavelet.clone(),
-                    ModeFiles {
-                        sh: Some(sh.clone()),
-                        ..ModeFiles::default()
-                    },
-                )
-                .unwrap();
-            assert!(on_gpu.sh.as_ref().unwrap().gpu.is_some());
-            let mut on_cpu = LoadedScene::cpu(wavelet);
-            on_cpu.attach_sh(sh).unwrap();
-            let spec: protocol::api::LightingSpec = serde_json::from_value(
-                serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
-            )
-            .unwrap();
-            let frame = |scene: &LoadedScene| exr_frame(&state, scene, "sh", None, &spec, None);
-            let ((g, gpu), (c, cpu)) = (frame(&on_gpu), frame(&on_cpu));
-            assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
-            assert!(!cpu.gpu);
-            assert_eq!((g.width, g.height), (c.width, c.height));
+            let (g, c) = sh_frames(&ctx, wavelet, sh, None, |scene| {
+                assert!(scene.sh.as_ref().unwrap().gpu.is_some())
+            });
             let worst = max_relative(&g.rgb, &c.rgb, 1e-3);
             assert!(worst < 1e-4, "pixel frame: {worst}");
         }
     }
+}
+
+/// One SH-mode frame of `wavelet` with `sh` through the service (sunset turned 40°, `material`
+/// swapped in), on the GPU (whose loaded scene `on_gpu` checks) and on the CPU: their frames, once
+/// the GPU's is known to be the GPU's.
+fn sh_frames(
+    ctx: &Arc<GpuContext>,
+    wavelet: TransportFile,
+    sh: scenes::sh::ShTransportFile,
+    material: Option<&serde_json::Value>,
+    on_gpu: impl FnOnce(&relight_server::render::LoadedScene),
+) -> (Frame, Frame) {
+    use relight_server::render::LoadedScene;
+    let state = gpu_state(ctx.clone());
+    let gpu_scene = state
+        .insert_scene(
+            "sh",
+            wavelet.clone(),
+            ModeFiles {
+                sh: Some(sh.clone()),
+                ..ModeFiles::default()
+            },
+        )
+        .unwrap();
+    on_gpu(&gpu_scene);
+    let mut cpu_scene = LoadedScene::cpu(wavelet);
+    cpu_scene.attach_sh(sh).unwrap();
+    let spec: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
+    )
+    .unwrap();
+    let frame = |scene: &LoadedScene| exr_frame(&state, scene, "sh", material, &spec, None);
+    let ((g, gpu), (c, cpu)) = (frame(&gpu_scene), frame(&cpu_scene));
+    assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
+    assert!(!cpu.gpu);
+    assert_eq!((g.width, g.height), (c.width, c.height));
+    (g, c)
 }
 
 /// The SH mode's glossy path on the GPU against the CPU's (`exit` of `transferred`): the plane
@@ -1214,7 +1230,6 @@ fn sh_kernel_matches_the_cpu() {
 #[test]
 fn sh_glossy_path_matches_the_cpu() {
     use glam::Vec3;
-    use relight_server::render::LoadedScene;
     use relight_server::sh::glossy::{relight_glossy, GlossyMaterial};
     use relight_server::sh::glossy_gpu::{GlossyInputs, GpuShGlossy};
     use scenes::brdf::Material;
@@ -1331,36 +1346,17 @@ fn sh_glossy_path_matches_the_cpu() {
     assert!(refused(&lighting, &materials[..1]), "too few materials");
 
     // A whole frame through the service: the GPU path, and the CPU's frame.
-    let state = gpu_state(ctx.clone());
-    let on_gpu = state
-        .insert_scene(
-            "glossy",
-            wavelet.clone(),
-            ModeFiles {
-                sh: Some(sh.clone()),
-                ..ModeFiles::default()
-            },
-        )
-        .unwrap();
-    assert!(on_gpu.sh.as_ref().unwrap().gpu_glossy.is_some());
-    let mut on_cpu = LoadedScene::cpu(wavelet);
-    on_cpu.attach_sh(sh).unwrap();
-    let spec: protocol::api::LightingSpec = serde_json::from_value(
-        serde_json::json!({"kind": "environment", "name": "sunset", "rotation_deg": 40}),
-    )
-    .unwrap();
     let material = serde_json::json!({"gloss": {"type": "rough_conductor", "alpha": 0.3}});
-    let frame = |scene: &LoadedScene| exr_frame(&state, scene, "sh", Some(&material), &spec, None);
-    let ((g, gpu), (c, cpu)) = (frame(&on_gpu), frame(&on_cpu));
-    assert!(gpu.gpu, "{:?}", gpu.gpu_fallback);
-    assert!(!cpu.gpu);
-    assert_eq!((g.width, g.height), (c.width, c.height));
+    let (g, c) = sh_frames(&ctx, wavelet, sh, Some(&material), |scene| {
+        assert!(scene.sh.as_ref().unwrap().gpu_glossy.is_some())
+    });
     // The rasterizers snap triangle edges in their own arithmetic (see
     // `gpu_rasterized_images_match_the_cpu_rasterizer`); the radiance itself agrees within 1e-4
-    // (above).
+    // (above). Measured on lavapipe: 1.5e-5.
     let l2 = relative_l2(&g.rgb, &c.rgb);
+    eprintln!("glossy SH frame, GPU against CPU: relative L2 {l2:.2e}");
     assert!(
-        l2 < 0.01,
+        l2 < 1e-3,
         "GPU against CPU glossy SH frame: relative L2 {l2}"
     );
 }

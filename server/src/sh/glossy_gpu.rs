@@ -268,17 +268,7 @@ impl GpuShGlossy {
         let (materials, weights) = material_tables(inputs.materials, self.order)?;
         let device = &self.ctx.device;
         let storage = wgpu::BufferUsages::STORAGE;
-        let values: Vec<[f32; 4]> = lighting
-            .coefficients
-            .iter()
-            .map(|c| [c[0], c[1], c[2], 0.0])
-            .collect();
-        let light = buffer_init(
-            device,
-            "sh glossy lighting",
-            bytemuck::cast_slice(&values),
-            storage,
-        );
+        let light = super::gpu::lighting_buffer(device, lighting);
         let materials = buffer_init(
             device,
             "sh glossy materials",

@@ -176,17 +176,7 @@ impl GpuSh {
             )));
         }
         let device = &self.ctx.device;
-        let values: Vec<[f32; 4]> = lighting
-            .coefficients
-            .iter()
-            .map(|c| [c[0], c[1], c[2], 0.0])
-            .collect();
-        let light = buffer_init(
-            device,
-            "sh lighting",
-            bytemuck::cast_slice(&values),
-            wgpu::BufferUsages::STORAGE,
-        );
+        let light = lighting_buffer(device, lighting);
         let layout = &self.ctx.pipelines.sh_layout;
         Ok(self
             .chunks
@@ -211,7 +201,23 @@ impl GpuSh {
     }
 }
 
-/// Records one frame's dispatches (the groups of [`GpuSh::bind`]).
+/// A frame's SH lighting in a storage buffer of its own: RGB and a zero lane per coefficient.
+pub(crate) fn lighting_buffer(device: &wgpu::Device, lighting: &ShLighting) -> wgpu::Buffer {
+    let values: Vec<[f32; 4]> = lighting
+        .coefficients
+        .iter()
+        .map(|c| [c[0], c[1], c[2], 0.0])
+        .collect();
+    buffer_init(
+        device,
+        "sh lighting",
+        bytemuck::cast_slice(&values),
+        wgpu::BufferUsages::STORAGE,
+    )
+}
+
+/// Records one frame's dispatches (the groups of [`GpuSh::bind`] or
+/// [`super::glossy_gpu::GpuShGlossy::bind`]).
 pub(crate) fn record(
     pass: &mut wgpu::ComputePass,
     pipeline: &wgpu::ComputePipeline,
