@@ -1100,12 +1100,14 @@ pub fn render_pixels(
         if let (Some(gpu), Some(gpu_triple)) = (scene.live_gpu(), &triple.gpu) {
             let inputs = triple.inputs(materials, lighting, eye, &mut products);
             let prepared = start.elapsed();
-            match gpu.render_triple(gpu_triple, &inputs, &camera, output, backdrop) {
-                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
-                Err(e) => {
-                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU triple-product frame failed; rendering it on the CPU");
-                    timings.gpu_fallback = Some(e.to_string());
-                }
+            if let Some(p) = gpu_or_fallback(
+                gpu.render_triple(gpu_triple, &inputs, &camera, output, backdrop),
+                prepared,
+                &scene.file.meta.scene,
+                "triple-product frame",
+                timings,
+            ) {
+                return Ok(p);
             }
         }
         let radiance = triple.radiance(materials, lighting, eye, &mut products);
@@ -1130,12 +1132,14 @@ pub fn render_pixels(
                 eye,
             };
             let prepared = start.elapsed();
-            match gpu.render_inout(gpu_inout, &inputs, &camera, output, backdrop) {
-                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
-                Err(e) => {
-                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU in–out frame failed; rendering it on the CPU");
-                    timings.gpu_fallback = Some(e.to_string());
-                }
+            if let Some(p) = gpu_or_fallback(
+                gpu.render_inout(gpu_inout, &inputs, &camera, output, backdrop),
+                prepared,
+                &scene.file.meta.scene,
+                "in–out frame",
+                timings,
+            ) {
+                return Ok(p);
             }
         }
         let radiance = inout.radiance(materials, lighting, eye)?;
@@ -1174,12 +1178,14 @@ pub fn render_pixels(
                     eye,
                 };
                 let prepared = start.elapsed();
-                match gpu.render_sh_glossy(gpu_glossy, &inputs, &camera, output, backdrop) {
-                    Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
-                    Err(e) => {
-                        tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU SH glossy frame failed; rendering it on the CPU");
-                        timings.gpu_fallback = Some(e.to_string());
-                    }
+                if let Some(p) = gpu_or_fallback(
+                    gpu.render_sh_glossy(gpu_glossy, &inputs, &camera, output, backdrop),
+                    prepared,
+                    &scene.file.meta.scene,
+                    "SH glossy frame",
+                    timings,
+                ) {
+                    return Ok(p);
                 }
             }
             // The glossy path on the CPU: the matrices at their own order, the view per vertex.
@@ -1202,12 +1208,14 @@ pub fn render_pixels(
         let lighting = sh.at_order(lighting);
         if let (Some(gpu), Some(gpu_sh)) = (scene.live_gpu(), &sh.gpu) {
             let prepared = start.elapsed();
-            match gpu.render_sh(gpu_sh, &lighting, &camera, output, backdrop) {
-                Ok(f) => return Ok(gpu_pixels(f, prepared, timings)),
-                Err(e) => {
-                    tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU SH frame failed; rendering it on the CPU");
-                    timings.gpu_fallback = Some(e.to_string());
-                }
+            if let Some(p) = gpu_or_fallback(
+                gpu.render_sh(gpu_sh, &lighting, &camera, output, backdrop),
+                prepared,
+                &scene.file.meta.scene,
+                "SH frame",
+                timings,
+            ) {
+                return Ok(p);
             }
         }
         let radiance = sh.radiance(&lighting);
@@ -1219,12 +1227,14 @@ pub fn render_pixels(
         ));
     }
     if let Some(gpu) = scene.live_gpu() {
-        match gpu.render(lighting, &camera, output, backdrop) {
-            Ok(f) => return Ok(gpu_pixels(f, Duration::ZERO, timings)),
-            Err(e) => {
-                tracing::error!(scene = %scene.file.meta.scene, error = %e, "GPU frame failed; rendering it on the CPU");
-                timings.gpu_fallback = Some(e.to_string());
-            }
+        if let Some(p) = gpu_or_fallback(
+            gpu.render(lighting, &camera, output, backdrop),
+            Duration::ZERO,
+            &scene.file.meta.scene,
+            "frame",
+            timings,
+        ) {
+            return Ok(p);
         }
     }
     let frame = cpu_frame(&scene.file, lighting, &camera, output, cache, timings)?;
@@ -1282,6 +1292,25 @@ fn timed_display(
 }
 
 /// A GPU frame's pixels, with its timings (`cpu_evaluate`: the CPU's share of the evaluation).
+/// A GPU frame's pixels ([`gpu_pixels`]); or, when the GPU failed, `None` with the failure
+/// logged and recorded in `timings`, and the caller renders the frame on the CPU.
+fn gpu_or_fallback(
+    frame: Result<crate::gpu::GpuFrame, crate::gpu::GpuError>,
+    cpu_evaluate: Duration,
+    scene: &str,
+    what: &str,
+    timings: &mut Timings,
+) -> Option<FramePixels> {
+    match frame {
+        Ok(f) => Some(gpu_pixels(f, cpu_evaluate, timings)),
+        Err(e) => {
+            tracing::error!(scene = %scene, error = %e, "GPU {what} failed; rendering it on the CPU");
+            timings.gpu_fallback = Some(e.to_string());
+            None
+        }
+    }
+}
+
 fn gpu_pixels(f: GpuFrame, cpu_evaluate: Duration, timings: &mut Timings) -> FramePixels {
     timings.evaluate = cpu_evaluate + f.evaluate;
     timings.rasterize = f.rasterize;
