@@ -130,10 +130,11 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                 products.prepare(&materials, &selection);
                 gather(&selection, &products, 0);
                 for k in 1..eyes.len() {
-                    // Full change: new view and new lighting.
+                    // Full change: new view and new lighting (the products' buffers reused, as a
+                    // session's cache reuses them).
                     let t = Instant::now();
                     selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
-                    products = LightingProducts::new(layout, &lights[k]);
+                    products.set_lighting(&lights[k]);
                     products.prepare(&materials, &selection);
                     gather(&selection, &products, k as u64);
                     full.push(t.elapsed().as_secs_f64() * 1e3);
@@ -145,7 +146,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                     view.push(t.elapsed().as_secs_f64() * 1e3);
                     // Lighting only: the view's selection is kept.
                     let t = Instant::now();
-                    products = LightingProducts::new(layout, &lights[k - 1]);
+                    products.set_lighting(&lights[k - 1]);
                     products.prepare(&materials, &selection);
                     gather(&selection, &products, 100 + k as u64);
                     light.push(t.elapsed().as_secs_f64() * 1e3);

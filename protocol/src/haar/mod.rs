@@ -186,60 +186,97 @@ const STEP_SIGNS: [(f32, f32, f32); 4] = [
 
 /// Forward transform of one face: `texels` (N×N, row-major, rows top to bottom) to `coeffs` in local
 /// index order. `scratch` must hold N² samples.
+///
+/// No level copies its input: the first reads `texels`, and the scaling images of later levels
+/// alternate between the two halves of `scratch`. (A 16 KiB `copy_from_slice` between buffers whose
+/// addresses differ by a few bytes modulo 4 KiB ran at 2 GB/s on an AMD EPYC through glibc's
+/// `rep movsb`, eight times the transform's own arithmetic, 2026-12-20.)
 pub fn forward_face<T: HaarSample>(n: usize, texels: &[T], coeffs: &mut [T], scratch: &mut [T]) {
     assert!(n.is_power_of_two() && texels.len() == n * n && coeffs.len() == n * n);
-    scratch[..n * n].copy_from_slice(texels);
-    let mut size = n;
-    while size > 1 {
-        let half = size / 2;
-        let level_base = half * half; // 4^l with 2^l = half
-        for y in 0..half {
-            for x in 0..half {
-                let p00 = scratch[(2 * y) * size + 2 * x];
-                let p10 = scratch[(2 * y) * size + 2 * x + 1];
-                let p01 = scratch[(2 * y + 1) * size + 2 * x];
-                let p11 = scratch[(2 * y + 1) * size + 2 * x + 1];
-                let out = level_base + 3 * (y * half + x);
-                for (k, &(sb, sc, sd)) in STEP_SIGNS[1..].iter().enumerate() {
-                    coeffs[out + k] = T::combine(p00, p10, p01, p11, sb, sc, sd);
-                }
-                // The scaling values of the next level are packed at stride `half`, in place: the
-                // value for block (x, y) lands at y·half + x ≤ (2y)·size + 2x, never on an entry a
-                // later block in row-major order still has to read.
-                let (sb, sc, sd) = STEP_SIGNS[0];
-                scratch[y * half + x] = T::combine(p00, p10, p01, p11, sb, sc, sd);
-            }
-        }
-        size = half;
+    assert!(scratch.len() >= n * n);
+    if n == 1 {
+        coeffs[0] = texels[0];
+        return;
     }
-    coeffs[0] = scratch[0];
+    let (mut even, mut odd) = scratch[..n * n / 2].split_at_mut(n * n / 4);
+    forward_level(n, texels, coeffs, even);
+    let mut size = n / 2;
+    while size > 1 {
+        forward_level(size, even, coeffs, odd);
+        std::mem::swap(&mut even, &mut odd);
+        size /= 2;
+    }
+    coeffs[0] = even[0];
+}
+
+/// One level of the forward transform: the `size × size` scaling image `image` (row-major) to the
+/// level's wavelet coefficients in `coeffs` and the next level's `size/2 × size/2` image in `next`.
+#[inline]
+fn forward_level<T: HaarSample>(size: usize, image: &[T], coeffs: &mut [T], next: &mut [T]) {
+    let half = size / 2;
+    let level_base = half * half; // 4^l with 2^l = half
+    for y in 0..half {
+        for x in 0..half {
+            let p00 = image[(2 * y) * size + 2 * x];
+            let p10 = image[(2 * y) * size + 2 * x + 1];
+            let p01 = image[(2 * y + 1) * size + 2 * x];
+            let p11 = image[(2 * y + 1) * size + 2 * x + 1];
+            let out = level_base + 3 * (y * half + x);
+            for (k, &(sb, sc, sd)) in STEP_SIGNS[1..].iter().enumerate() {
+                coeffs[out + k] = T::combine(p00, p10, p01, p11, sb, sc, sd);
+            }
+            let (sb, sc, sd) = STEP_SIGNS[0];
+            next[y * half + x] = T::combine(p00, p10, p01, p11, sb, sc, sd);
+        }
+    }
 }
 
 /// Inverse transform of one face: `coeffs` in local index order to `texels` (N×N, row-major).
 /// `scratch` must hold N² samples.
+///
+/// The scaling images grow level by level in `texels` and `scratch` by turns, so that the last
+/// level lands in `texels` and none is copied (see [`forward_face`]).
 pub fn inverse_face<T: HaarSample>(n: usize, coeffs: &[T], texels: &mut [T], scratch: &mut [T]) {
     assert!(n.is_power_of_two() && texels.len() == n * n && coeffs.len() == n * n);
-    // `texels` holds the current scaling image (size × size, packed); grow it level by level.
-    texels[0] = coeffs[0];
+    assert!(scratch.len() >= n * n);
+    let levels = n.trailing_zeros();
+    // The image before level `l` lives in `texels` when `levels − l` is even.
+    let in_texels = |l: u32| (levels - l).is_multiple_of(2);
+    if in_texels(0) {
+        texels[0] = coeffs[0];
+    } else {
+        scratch[0] = coeffs[0];
+    }
     let mut size = 1;
-    while size < n {
-        let level_base = size * size;
-        let next = 2 * size;
-        for y in 0..size {
-            for x in 0..size {
-                let s = texels[y * size + x];
-                let c = level_base + 3 * (y * size + x);
-                let (h, v, d) = (coeffs[c], coeffs[c + 1], coeffs[c + 2]);
-                // The 4×4 step matrix is symmetric and orthogonal: its inverse is itself.
-                // Output k is texel (k & 1, k >> 1) of the block: p00, p10, p01, p11.
-                for (k, &(sb, sc, sd)) in STEP_SIGNS.iter().enumerate() {
-                    let (px, py) = (k & 1, k >> 1);
-                    scratch[(2 * y + py) * next + 2 * x + px] = T::combine(s, h, v, d, sb, sc, sd);
-                }
+    for l in 0..levels {
+        let (image, next): (&[T], &mut [T]) = if in_texels(l) {
+            (&*texels, &mut *scratch)
+        } else {
+            (&*scratch, &mut *texels)
+        };
+        inverse_level(size, coeffs, image, next);
+        size *= 2;
+    }
+}
+
+/// One level of the inverse transform: the `size × size` scaling image `image` and the level's
+/// wavelet coefficients in `coeffs` to the `2·size × 2·size` image in `next`.
+#[inline]
+fn inverse_level<T: HaarSample>(size: usize, coeffs: &[T], image: &[T], next: &mut [T]) {
+    let level_base = size * size;
+    let wide = 2 * size;
+    for y in 0..size {
+        for x in 0..size {
+            let s = image[y * size + x];
+            let c = level_base + 3 * (y * size + x);
+            let (h, v, d) = (coeffs[c], coeffs[c + 1], coeffs[c + 2]);
+            // The 4×4 step matrix is symmetric and orthogonal: its inverse is itself.
+            // Output k is texel (k & 1, k >> 1) of the block: p00, p10, p01, p11.
+            for (k, &(sb, sc, sd)) in STEP_SIGNS.iter().enumerate() {
+                let (px, py) = (k & 1, k >> 1);
+                next[(2 * y + py) * wide + 2 * x + px] = T::combine(s, h, v, d, sb, sc, sd);
             }
         }
-        texels[..next * next].copy_from_slice(&scratch[..next * next]);
-        size = next;
     }
 }
 

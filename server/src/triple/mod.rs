@@ -27,7 +27,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use glam::Vec3;
-use protocol::haar::{forward_cubemap, inverse_cubemap};
+use protocol::haar::{forward_face, inverse_cubemap, inverse_face};
 use protocol::{CubemapLayout, SparseLighting};
 use rayon::prelude::*;
 use scenes::brdf::lobe::ReflectionBrdf;
@@ -125,6 +125,11 @@ pub struct LightingProducts {
     texels: Vec<[f32; 3]>,
     /// Per (material, table row): the Haar coefficients of `L ⊙ ρ_row` (RGB and a zero lane).
     products: HashMap<RowKey, Vec<[f32; 4]>>,
+    /// Buffers of products dropped (by a new lighting, or past [`MAX_KEPT_PRODUCTS`]), reused by
+    /// the next [`Self::prepare`]: a lighting change replaces a thousand or more 96 KiB products,
+    /// and freeing and allocating them anew cost about as much again in page faults as computing
+    /// them (2026-12-20).
+    spare: Vec<Vec<[f32; 4]>>,
     /// The rows the selection last prepared for reads, sorted (the GPU pool fills from it).
     read: Vec<RowKey>,
 }
@@ -139,18 +144,30 @@ type RowKey = (u16, u32);
 impl LightingProducts {
     /// The lighting, dense; no products yet.
     pub fn new(layout: CubemapLayout, lighting: &SparseLighting) -> Self {
-        let mut coefficients = vec![[0.0f32; 3]; layout.texel_count()];
+        let mut products = Self {
+            layout,
+            coefficients: Vec::new(),
+            texels: Vec::new(),
+            products: HashMap::new(),
+            spare: Vec::new(),
+            read: Vec::new(),
+        };
+        products.set_lighting(lighting);
+        products
+    }
+
+    /// Replaces the lighting (in the same layout): every product is dropped, and its buffer kept
+    /// for the products of the new lighting.
+    pub fn set_lighting(&mut self, lighting: &SparseLighting) {
+        let mut coefficients = vec![[0.0f32; 3]; self.layout.texel_count()];
         for t in &lighting.terms {
             coefficients[t.index as usize] = t.rgb;
         }
-        let texels = inverse_cubemap(layout, &coefficients);
-        Self {
-            layout,
-            coefficients: coefficients.iter().map(|&c| pad(c)).collect(),
-            texels,
-            products: HashMap::new(),
-            read: Vec::new(),
-        }
+        self.texels = inverse_cubemap(self.layout, &coefficients);
+        self.coefficients = coefficients.iter().map(|&c| pad(c)).collect();
+        self.spare
+            .extend(self.products.drain().map(|(_, buffer)| buffer));
+        self.read.clear();
     }
 
     /// Products made so far.
@@ -179,34 +196,115 @@ impl LightingProducts {
         self.read = rows_read(selection);
         let read = &self.read;
         if self.products.len() + read.len() > MAX_KEPT_PRODUCTS {
-            self.products
-                .retain(|key, _| read.binary_search(key).is_ok());
+            let unread: Vec<RowKey> = self
+                .products
+                .keys()
+                .copied()
+                .filter(|key| read.binary_search(key).is_err())
+                .collect();
+            for key in unread {
+                let buffer = self.products.remove(&key).expect("a key just listed");
+                self.spare.push(buffer);
+            }
         }
         let wanted: Vec<RowKey> = read
             .iter()
             .copied()
             .filter(|key| !self.products.contains_key(key))
             .collect();
-        let layout = self.layout;
-        let texels = &self.texels;
-        let made: Vec<(RowKey, Vec<[f32; 4]>)> = wanted
-            .par_iter()
-            .map(|&(m, row)| {
-                let table = &materials[m as usize].table;
-                let lobe = row_texels(layout, table, row as usize);
-                // Four lanes through the transform: the kernel's layout, and one vector
-                // operation a step.
-                let product: Vec<[f32; 4]> = texels
-                    .iter()
-                    .zip(&lobe)
-                    .map(|(l, &p)| [l[0] * p, l[1] * p, l[2] * p, 0.0])
-                    .collect();
-                ((m, row), forward_cubemap(layout, &product))
-            })
+        let n = self.layout.texel_count();
+        let mut buffers: Vec<Vec<[f32; 4]>> = (0..wanted.len())
+            .map(|_| self.spare.pop().unwrap_or_else(|| vec![[0.0; 4]; n]))
             .collect();
-        let count = made.len();
-        self.products.extend(made);
+        self.spare
+            .truncate(MAX_KEPT_PRODUCTS.saturating_sub(self.products.len() + wanted.len()));
+        let (layout, texels) = (self.layout, &self.texels);
+        wanted.par_iter().zip(buffers.par_iter_mut()).for_each_init(
+            || ProductScratch::new(layout),
+            |scratch, (&(m, row), out)| {
+                let table = &materials[m as usize].table;
+                lighting_times_row(layout, texels, table.row(row as usize), out, scratch);
+            },
+        );
+        let count = wanted.len();
+        self.products.extend(wanted.into_iter().zip(buffers));
         count
+    }
+}
+
+/// One thread's buffers for [`lighting_times_row`].
+struct ProductScratch {
+    /// A table row's coefficients, dense (zero between rows).
+    row: Vec<f32>,
+    /// One face of the row in the texel domain, and the inverse transform's scratch.
+    lobe: Vec<f32>,
+    lobe_scratch: Vec<f32>,
+    /// One face of the product in the texel domain, and the forward transform's scratch.
+    product: Vec<[f32; 4]>,
+    product_scratch: Vec<[f32; 4]>,
+}
+
+impl ProductScratch {
+    fn new(layout: CubemapLayout) -> Self {
+        let face = (layout.resolution() * layout.resolution()) as usize;
+        Self {
+            row: vec![0.0; layout.texel_count()],
+            lobe: vec![0.0; face],
+            lobe_scratch: vec![0.0; face],
+            product: vec![[0.0; 4]; face],
+            product_scratch: vec![[0.0; 4]; face],
+        }
+    }
+}
+
+/// `out` = the Haar coefficients of `texels ⊙ row` (RGB and a zero lane), face by face. A face
+/// the row has no coefficient on is zero in the texel domain, and so is the product: its
+/// coefficients are zero without a transform (a Phong row touches 1.7-2.7 faces of six, a GGX
+/// row 5-6, measured on the service's tables at 6×32², 2026-12-20).
+fn lighting_times_row(
+    layout: CubemapLayout,
+    texels: &[[f32; 3]],
+    (indices, values): (&[u32], &[f32]),
+    out: &mut [[f32; 4]],
+    scratch: &mut ProductScratch,
+) {
+    let n = layout.resolution() as usize;
+    let face = n * n;
+    let mut faces = 0u8;
+    for (&i, &v) in indices.iter().zip(values) {
+        scratch.row[i as usize] = v;
+        faces |= 1 << (i as usize / face);
+    }
+    for f in 0..6 {
+        let range = f * face..(f + 1) * face;
+        if faces & (1 << f) == 0 {
+            out[range].fill([0.0; 4]);
+            continue;
+        }
+        inverse_face(
+            n,
+            &scratch.row[range.clone()],
+            &mut scratch.lobe,
+            &mut scratch.lobe_scratch,
+        );
+        for ((p, l), &x) in scratch
+            .product
+            .iter_mut()
+            .zip(&texels[range.clone()])
+            .zip(&scratch.lobe)
+        {
+            *p = [l[0] * x, l[1] * x, l[2] * x, 0.0];
+        }
+        // Four lanes through the transform: the kernel's layout, and one vector operation a step.
+        forward_face(
+            n,
+            &scratch.product,
+            &mut out[range],
+            &mut scratch.product_scratch,
+        );
+    }
+    for &i in indices {
+        scratch.row[i as usize] = 0.0;
     }
 }
 
@@ -230,16 +328,6 @@ fn rows_read(selection: &[VertexLobe]) -> Vec<RowKey> {
 /// RGB with a zero fourth lane.
 fn pad([r, g, b]: [f32; 3]) -> [f32; 4] {
     [r, g, b, 0.0]
-}
-
-/// A table row in the texel domain.
-fn row_texels(layout: CubemapLayout, table: &LobeTable, row: usize) -> Vec<f32> {
-    let mut coeffs = vec![0.0f32; layout.texel_count()];
-    let (indices, values) = table.row(row);
-    for (&i, &v) in indices.iter().zip(values) {
-        coeffs[i as usize] = v;
-    }
-    inverse_cubemap(layout, &coeffs)
 }
 
 /// Per vertex RGB exit radiance, the fast way: one pass over each vertex's visibility row, gathering
@@ -275,12 +363,15 @@ pub fn relight(
                 let (p0, p1, p2, p3) = (rows[0][i], rows[1][i], rows[2][i], rows[3][i]);
                 for c in 0..4 {
                     diffuse[c] += x * l[c];
-                    spec[c] += x * (w[0] * p0[c] + w[1] * p1[c] + w[2] * p2[c] + w[3] * p3[c]);
+                    spec[c] += x * ((w[0] * p0[c] + w[1] * p1[c]) + (w[2] * p2[c] + w[3] * p3[c]));
                 }
             }
-            std::array::from_fn(|c| {
-                row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c])
-            })
+            // The zero lane kept live: with only three lanes read after the loop, LLVM narrows
+            // the four-lane loads and multiply-adds to two lanes plus one, with shuffles between
+            // (the loop ran about 25% slower, 2026-12-20).
+            let (diffuse, spec) = std::hint::black_box((diffuse, spec));
+            [0, 1, 2]
+                .map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
         })
         .collect()
 }

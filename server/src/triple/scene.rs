@@ -127,11 +127,19 @@ impl TripleScene {
             );
             cache.selection = Some((view_key, selection));
         }
-        if cache.products.as_ref().map(|p| p.0) != Some(lighting_key) {
-            cache.products = Some((
-                lighting_key,
-                LightingProducts::new(f.visibility.layout, lighting),
-            ));
+        match &mut cache.products {
+            Some((key, _)) if *key == lighting_key => {}
+            // A new lighting: the products' buffers are reused for its products.
+            Some((key, products)) => {
+                products.set_lighting(lighting);
+                *key = lighting_key;
+            }
+            None => {
+                cache.products = Some((
+                    lighting_key,
+                    LightingProducts::new(f.visibility.layout, lighting),
+                ))
+            }
         }
         let selection = &cache.selection.as_ref().unwrap().1;
         let products = &mut cache.products.as_mut().unwrap().1;

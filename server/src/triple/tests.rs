@@ -1,4 +1,5 @@
 use super::*;
+use protocol::haar::forward_cubemap;
 use protocol::LightingTerm;
 use scenes::brdf::Material;
 
@@ -262,4 +263,77 @@ fn lambertian_material_is_the_double_product() {
             );
         }
     }
+}
+
+/// The products as `prepare` makes them (face by face, skipping faces a row has no coefficient on,
+/// into buffers a previous lighting left) equal the whole-cubemap product of the lighting's and the
+/// row's texels, `forward(inverse(L) ⊙ inverse(ρ_row))`, exactly: a narrow Phong lobe's rows touch
+/// one to three faces, a GGX lobe's nearly all six.
+#[test]
+fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(8, 16);
+    let materials = vec![
+        material(&phong(200.0), layout, 16),
+        material(
+            &Material::RoughConductor {
+                alpha: 0.3,
+                specular_reflectance: [0.9, 0.6, 0.5],
+                eta: None,
+                k: None,
+            },
+            layout,
+            8,
+        ),
+    ];
+    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.5, 1.0, 4.0),
+    );
+    let first = busy_lighting(layout);
+    let mut second = first.clone();
+    for t in &mut second.terms {
+        t.rgb = [t.rgb[2] * 0.5, t.rgb[0], -t.rgb[1]];
+    }
+    let mut products = LightingProducts::new(layout, &first);
+    products.prepare(&materials, &selection);
+    products.set_lighting(&second);
+    assert!(products.is_empty(), "a new lighting drops every product");
+    let made = products.prepare(&materials, &selection);
+    assert_eq!(made, rows_read(&selection).len());
+    let mut coefficients = vec![[0.0f32; 3]; layout.texel_count()];
+    for t in &second.terms {
+        coefficients[t.index as usize] = t.rgb;
+    }
+    let light = inverse_cubemap(layout, &coefficients);
+    let per_face = layout.texel_count() / 6;
+    let mut faces_skipped = [0usize; 2];
+    for &(m, row) in rows_read(&selection).iter() {
+        let table = &materials[m as usize].table;
+        let (indices, values) = table.row(row as usize);
+        let mut dense = vec![0.0f32; layout.texel_count()];
+        for (&i, &v) in indices.iter().zip(values) {
+            dense[i as usize] = v;
+        }
+        let lobe = inverse_cubemap(layout, &dense);
+        let texels: Vec<[f32; 4]> = light
+            .iter()
+            .zip(&lobe)
+            .map(|(l, &p)| [l[0] * p, l[1] * p, l[2] * p, 0.0])
+            .collect();
+        let expected = forward_cubemap(layout, &texels);
+        assert_eq!(
+            products.product((m, row)).unwrap(),
+            expected.as_slice(),
+            "material {m} row {row}"
+        );
+        faces_skipped[m as usize] += (0..6)
+            .filter(|f| !indices.iter().any(|&i| i as usize / per_face == *f))
+            .count();
+    }
+    assert!(faces_skipped[0] > 0, "no Phong row skipped a face");
 }
