@@ -453,16 +453,18 @@ impl LoadedScene {
                 }
             }
         }
-        // The glossy path rasterizes the SH bake's own mesh, so it needs no same geometry.
-        if let (Some(gpu), Some(glossy)) = (&self.gpu, &scene.file.glossy) {
-            let ReceiverGeometry::Vertices {
+        // The glossy path rasterizes the SH bake's own mesh, so it needs no same geometry. (Glossy
+        // matrices come with vertex receivers only: the file reader refuses them for pixels.)
+        if let (
+            Some(gpu),
+            Some(glossy),
+            ReceiverGeometry::Vertices {
                 positions,
                 normals,
                 triangles,
-            } = &scene.file.geometry
-            else {
-                return Err("glossy SH matrices for pixel receivers".into());
-            };
+            },
+        ) = (&self.gpu, &scene.file.glossy, &scene.file.geometry)
+        {
             match crate::sh::glossy_gpu::GpuShGlossy::upload(
                 gpu.context(),
                 glossy,
