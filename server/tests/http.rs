@@ -371,15 +371,30 @@ fn bad_transport_files_are_skipped_at_load() {
     let bytes = std::fs::read(dir.join("good.rlt")).unwrap();
     std::fs::write(dir.join("cut.rlt"), &bytes[..bytes.len() / 3]).unwrap();
     std::fs::write(dir.join("notes.txt"), "not a scene").unwrap();
+    // A mode's file without the wavelet file it is served with, and one beside its wavelet file.
+    std::fs::write(dir.join("lone.triple.rlt"), b"RLTRIPL").unwrap();
+    std::fs::write(dir.join("good.sh.rlt"), b"RLSH").unwrap();
     let state = AppState::new(common::bundled_environments(), Limits::default());
     let failed = state.load_dir(&dir).unwrap();
     assert_eq!(
         state.scenes.read().unwrap().keys().collect::<Vec<_>>(),
         vec!["good"]
     );
-    assert_eq!(failed.len(), 1);
+    assert_eq!(failed.len(), 3, "{failed:?}");
     assert!(
         failed[0].0.ends_with("cut.rlt") && failed[0].1.contains("truncated"),
+        "{failed:?}"
+    );
+    // The damaged SH sibling leaves its scene without the mode, with its own error.
+    assert!(
+        failed[1].0.ends_with("good.sh.rlt") && !failed[1].1.contains("wavelet-mode file"),
+        "{failed:?}"
+    );
+    assert!(
+        failed[2].0.ends_with("lone.triple.rlt")
+            && failed[2].1.contains("no wavelet-mode file")
+            && failed[2].1.contains("lone.rlt")
+            && failed[2].1.contains("triple mode"),
         "{failed:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

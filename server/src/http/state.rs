@@ -268,8 +268,24 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            if id.ends_with(".triple") || id.ends_with(".sh") || id.ends_with(".inout") {
-                continue; // read with its wavelet file
+            if let Some((stem, mode)) = [".triple", ".sh", ".inout"]
+                .iter()
+                .find_map(|suffix| Some((id.strip_suffix(suffix)?, &suffix[1..])))
+            {
+                // Read with its wavelet file; alone, it is reported rather than passed over.
+                let wavelet = p.with_file_name(format!("{stem}.rlt"));
+                if !wavelet.is_file() {
+                    failed.push((
+                        p.display().to_string(),
+                        format!(
+                            "no wavelet-mode file {} beside it: a scene's {mode} mode is served \
+                             with its wavelet transport (its cameras and lighting set-up); bake that \
+                             too (relight bake --mode wavelet)",
+                            wavelet.display()
+                        ),
+                    ));
+                }
+                continue;
             }
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
