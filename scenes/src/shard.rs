@@ -27,6 +27,9 @@
 //!                     the SH mode's dense rows hold every index of `0 .. terms(order)`
 //!                     indirect flag (u32 array of one: 0 none, 1 present), then, if present, the
 //!                     RGB rows: offsets (u64), indices (u32), values (f32 ×3, red, green, blue)
+//!                     the SH mode with a glossy order only: the part's vertices' packed glossy
+//!                     matrices (f32), vertex after vertex (the vertex materials above then hold
+//!                     every vertex's, as in the triple mode)
 //! checksum   u32      CRC-32 (IEEE) of every byte before it
 //! ```
 
@@ -41,7 +44,8 @@ use serde::{Deserialize, Serialize};
 use crate::bake::{self, BakeError, BakeSettings, RangeRows, ReceiverSpec};
 use crate::mesh::Scene;
 use crate::sh::bake::ShRows;
-use crate::sh::ShTransportFile;
+use crate::sh::glossy::{packed_len, MAX_GLOSSY_ORDER};
+use crate::sh::{GlossyTransfer, ShTransportFile};
 use crate::transport::{
     open, put, read_file, seal, triples, write_atomic, Reader, ReceiverGeometry, ReceiverKind,
     TransportError, TransportFile, TransportMeta,
@@ -107,11 +111,17 @@ pub enum PartMode {
     Wavelet,
     /// A triple-product transport file ([`TripleTransportFile`]).
     Triple,
-    /// An SH transport file of this order ([`ShTransportFile`]; shadowed, without glossy
-    /// matrices). Its dense rows are stored as every `(index, value)` of `0 .. terms(order)`.
+    /// An SH transport file of this order ([`ShTransportFile`]; shadowed), with glossy transfer
+    /// matrices where `glossy_order` is set. Its dense rows are stored as every `(index, value)`
+    /// of `0 .. terms(order)`.
     Sh {
         /// The SH order `L`.
         order: u32,
+        /// The order of the glossy transfer matrices baked beside the rows (vertex receivers,
+        /// direct light: [`crate::sh::glossy`]), if any. Absent from the header when there are
+        /// none, so such parts read as they did before glossy parts existed.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        glossy_order: Option<u32>,
     },
 }
 
@@ -120,7 +130,14 @@ impl PartMode {
         match self {
             PartMode::Wavelet => "wavelet".into(),
             PartMode::Triple => "triple".into(),
-            PartMode::Sh { order } => format!("SH order {order}"),
+            PartMode::Sh {
+                order,
+                glossy_order: None,
+            } => format!("SH order {order}"),
+            PartMode::Sh {
+                order,
+                glossy_order: Some(g),
+            } => format!("SH order {order} with glossy matrices of order {g}"),
         }
     }
 
@@ -157,8 +174,12 @@ pub struct PartFile {
     pub meta: PartMeta,
     /// The whole bake's receiver geometry (pixel receivers: the camera; coverage is in `rows`).
     pub geometry: ReceiverGeometry,
-    /// Triple mode: every vertex's material (indices into the header's materials); empty otherwise.
+    /// The triple mode, and the SH mode with glossy matrices: every vertex's material (indices
+    /// into the header's materials); empty otherwise.
     pub vertex_material: Vec<u16>,
+    /// The SH mode with glossy matrices: the part's vertices' packed matrices
+    /// ([`GlossyTransfer::values`] of its receiver range); empty otherwise.
+    pub glossy: Vec<f32>,
     /// The part's receivers' rows, tints (wavelet mode) and coverage (pixel receivers).
     pub rows: RangeRows,
 }
@@ -178,9 +199,10 @@ pub fn bake_part(
     let start = Instant::now();
     let total = spec.receiver_count(scene);
     let range = shard.range(total);
-    let (rows, vertex_material) = match mode {
+    let (rows, vertex_material, glossy) = match mode {
         PartMode::Wavelet => (
             bake::bake_range(scene, spec, settings, range.clone(), progress)?,
+            Vec::new(),
             Vec::new(),
         ),
         PartMode::Triple => {
@@ -201,12 +223,39 @@ pub fn bake_part(
                     shared_rays: 0,
                 },
                 scene.mesh.vertex_material.clone(),
+                Vec::new(),
             )
         }
-        PartMode::Sh { order } => {
+        PartMode::Sh {
+            order,
+            glossy_order,
+        } => {
             let rows =
                 crate::sh::bake::sh_range(scene, spec, settings, order, range.clone(), progress)?;
-            (sh_part_rows(rows), Vec::new())
+            let (vertex_material, glossy) = match glossy_order {
+                None => (Vec::new(), Vec::new()),
+                Some(g) => {
+                    if *spec != ReceiverSpec::Vertices {
+                        return Err(BakeError::Settings(
+                            "glossy transfer matrices are baked for vertex receivers only".into(),
+                        ));
+                    }
+                    // As `relight bake --glossy-order` bakes them: direct light only.
+                    let direct = BakeSettings {
+                        bounces: 0,
+                        ..settings.clone()
+                    };
+                    let values = crate::sh::glossy::glossy_range(
+                        scene,
+                        &direct,
+                        g,
+                        range.clone(),
+                        progress,
+                    )?;
+                    (scene.mesh.vertex_material.clone(), values)
+                }
+            };
+            (sh_part_rows(rows), vertex_material, glossy)
         }
     };
     let geometry = bake::receiver_geometry(scene, spec);
@@ -221,6 +270,7 @@ pub fn bake_part(
         },
         geometry,
         vertex_material,
+        glossy,
         rows,
     })
 }
@@ -339,6 +389,13 @@ impl PartFile {
                 put(&mut out, [1u32].into_iter(), u32::to_le_bytes);
                 write_rows(&mut out, rgb);
             }
+        }
+        if let PartMode::Sh {
+            glossy_order: Some(_),
+            ..
+        } = self.meta.mode
+        {
+            put(&mut out, self.glossy.iter().copied(), f32::to_le_bytes);
         }
         seal(Self::MAGIC, Self::VERSION, &header, &out)
     }
@@ -508,7 +565,11 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
                 return Err("non-finite vertex position or normal".into());
             }
             let expected = match meta.mode {
-                PartMode::Triple => total,
+                PartMode::Triple
+                | PartMode::Sh {
+                    glossy_order: Some(_),
+                    ..
+                } => total,
                 PartMode::Wavelet | PartMode::Sh { .. } => 0,
             };
             if materials.len() != expected
@@ -530,6 +591,13 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         ReceiverKind::Pixels => {
             if meta.mode == PartMode::Triple {
                 return Err("the triple-product mode has vertex receivers only".into());
+            }
+            if let PartMode::Sh {
+                glossy_order: Some(_),
+                ..
+            } = meta.mode
+            {
+                return Err("glossy transfer of pixel receivers".into());
             }
             let json = r.array("camera", |b: [u8; 1]| b[0])?;
             let camera: Camera =
@@ -570,7 +638,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         ReceiverKind::Vertices => return Err("coverage for vertex receivers".into()),
     };
     let coefficients = match meta.mode {
-        PartMode::Sh { order } => {
+        PartMode::Sh { order, .. } => {
             check_order(order).map_err(|e| e.to_string())?;
             terms(order)
         }
@@ -603,6 +671,34 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
             return Err(format!("an SH transfer value beyond ±{bound:e}"));
         }
     }
+    // Glossy matrices within what an SH file holds, as the rows are.
+    let glossy = match meta.mode {
+        PartMode::Sh {
+            glossy_order: Some(order),
+            ..
+        } => {
+            if order > MAX_GLOSSY_ORDER {
+                return Err(format!(
+                    "glossy order {order} above the maximum of {MAX_GLOSSY_ORDER}"
+                ));
+            }
+            let values = r.f32s("glossy transfer")?;
+            if values.len() != n * packed_len(order) {
+                return Err(format!(
+                    "glossy transfer: {} values for {n} vertices at order {order}",
+                    values.len()
+                ));
+            }
+            let bound = crate::sh::file::MAX_TRANSFER;
+            if !values.iter().all(|v| (-bound..=bound).contains(v)) {
+                return Err(format!(
+                    "glossy transfer: a value is not finite or beyond ±{bound:e}"
+                ));
+            }
+            values
+        }
+        _ => Vec::new(),
+    };
     let (rays, shared_rays) = (whole.rays, meta.shared_rays);
     if shared_rays > rays {
         return Err(format!("{shared_rays} shared rays of {rays}"));
@@ -611,6 +707,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
         meta,
         geometry,
         vertex_material,
+        glossy,
         rows: RangeRows {
             rows,
             indirect,
@@ -783,7 +880,9 @@ pub fn merge(parts: Vec<(String, PartFile)>) -> Result<Merged, MergeError> {
         rays: meta.rays,
         shared_rays: 0,
     };
+    let mut glossy = Vec::new();
     for part in parts {
+        glossy.extend(part.glossy);
         let r = part.rows;
         all.rows.extend(r.rows);
         all.tints.extend(r.tints);
@@ -796,7 +895,18 @@ pub fn merge(parts: Vec<(String, PartFile)>) -> Result<Merged, MergeError> {
     }
     Ok(match mode {
         PartMode::Wavelet => Merged::Wavelet(all.assemble(meta, geometry)),
-        PartMode::Sh { order } => Merged::Sh(sh_rows(all).assemble(meta, order, geometry)),
+        PartMode::Sh {
+            order,
+            glossy_order,
+        } => {
+            let mut file = sh_rows(all).assemble(meta, order, geometry);
+            file.glossy = glossy_order.map(|order| GlossyTransfer {
+                order,
+                vertex_material,
+                values: glossy,
+            });
+            Merged::Sh(file)
+        }
         PartMode::Triple => {
             let layout = CubemapLayout::new(meta.resolution).expect("checked on read");
             let ReceiverGeometry::Vertices {

@@ -318,8 +318,8 @@ enum Command {
         bake: BakeArgs,
         /// Bake only shard INDEX/COUNT of the receivers (a contiguous range, sizes within one) into
         /// a part file; `relight merge` assembles the parts into the single bake's transport file.
-        /// The wavelet, triple and SH modes (not the in–out mode, nor SH with --unshadowed or
-        /// --glossy-order); not with interreflection for vertex receivers, nor adaptive vertices.
+        /// The wavelet, triple and SH modes (with --glossy-order too; not the in–out mode, nor SH
+        /// with --unshadowed); not with interreflection for vertex receivers, nor adaptive vertices.
         #[arg(long)]
         shard: Option<scenes::shard::Shard>,
         /// Output transport file (.rlt; for the triple mode, by convention SCENE.triple.rlt beside
@@ -483,10 +483,15 @@ fn main() -> Result<()> {
                 if unshadowed {
                     bail!("--unshadowed traces no rays: bake it whole, there is nothing to cut");
                 }
-                if glossy_order.is_some() {
-                    bail!("--glossy-order bakes are not cut into shards yet: bake them whole");
-                }
-                return bake_shard(&scene, &spec, &mode, order, &args, shard, &out);
+                return bake_shard(
+                    &scene,
+                    &spec,
+                    &mode,
+                    (order, glossy_order),
+                    &args,
+                    shard,
+                    &out,
+                );
             }
             match mode.as_str() {
                 relight_server::render::WAVELET => {}
@@ -993,12 +998,12 @@ pub fn run_bake(
     Ok(file)
 }
 
-/// `relight bake --shard`: one part file.
+/// `relight bake --shard`: one part file (beside the mode, the SH mode's order and glossy order).
 fn bake_shard(
     scene: &Scene,
     spec: &ReceiverSpec,
     mode: &str,
-    order: u32,
+    (order, glossy_order): (u32, Option<u32>),
     args: &BakeArgs,
     shard: scenes::shard::Shard,
     out: &Path,
@@ -1013,7 +1018,13 @@ fn bake_shard(
                 ..args.settings()
             },
         ),
-        relight_server::render::SH => (PartMode::Sh { order }, args.settings()),
+        relight_server::render::SH => (
+            PartMode::Sh {
+                order,
+                glossy_order,
+            },
+            args.settings(),
+        ),
         relight_server::render::INOUT => bail!(
             "the in–out mode's bake is not cut into shards yet: bake it whole (relight bake --mode inout)"
         ),

@@ -955,13 +955,22 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
     let single = dir.join("single.rlt");
     let scene = baked_plane(&dir, &single);
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    for (mode, count, order) in [("wavelet", 3, "10"), ("triple", 2, "10"), ("sh", 3, "3")] {
-        let whole = dir.join(format!("{mode}.rlt"));
-        let args = ["--mode", mode, "--order", order, "--block-size", "7"];
-        bake_small(&scene, &whole, &args);
+    for (name, mode, count, order, glossy) in [
+        ("wavelet", "wavelet", 3, "10", None),
+        ("triple", "triple", 2, "10", None),
+        ("sh", "sh", 3, "3", None),
+        ("sh-glossy", "sh", 2, "3", Some("2")),
+    ] {
+        let whole = dir.join(format!("{name}.rlt"));
+        let mut args = vec!["--mode", mode, "--order", order, "--block-size", "7"];
+        if let Some(g) = glossy {
+            args.extend(["--glossy-order", g]);
+        }
+        let out = bake_small(&scene, &whole, &args);
+        assert_eq!(out.contains("glossy matrices"), glossy.is_some(), "{out}");
         let parts: Vec<PathBuf> = (0..count)
             .map(|i| {
-                let part = dir.join(format!("{mode}-part-{i}.rlt"));
+                let part = dir.join(format!("{name}-part-{i}.rlt"));
                 let shard = format!("{i}/{count}");
                 let out = bake_small(&scene, &part, &[&args[..], &["--shard", &shard]].concat());
                 assert!(out.contains(&format!("shard {shard}: receivers")), "{out}");
@@ -969,7 +978,7 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
             })
             .collect();
         // Parts in any order.
-        let merged = dir.join(format!("{mode}-merged.rlt"));
+        let merged = dir.join(format!("{name}-merged.rlt"));
         let mut args = vec!["merge".to_string(), "--out".into(), s(&merged)];
         args.extend(parts.iter().rev().map(|p| s(p)));
         let o = relight(&args.iter().map(String::as_str).collect::<Vec<_>>());
@@ -977,7 +986,7 @@ fn sharded_bakes_merge_into_the_single_bake_and_bad_parts_are_refused() {
         assert_eq!(
             without_bake_seconds(&std::fs::read(&merged).unwrap()),
             without_bake_seconds(&std::fs::read(&whole).unwrap()),
-            "{mode}: merged and single bakes differ beyond bake_seconds"
+            "{name}: merged and single bakes differ beyond bake_seconds"
         );
     }
     let part = |mode: &str, i: usize| s(&dir.join(format!("{mode}-part-{i}.rlt")));

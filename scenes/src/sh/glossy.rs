@@ -100,6 +100,24 @@ pub fn bake_glossy(
     order: u32,
     progress: &ProgressBar,
 ) -> Result<GlossyTransfer, BakeError> {
+    let count = scene.mesh.positions.len();
+    Ok(GlossyTransfer {
+        order,
+        vertex_material: scene.mesh.vertex_material.clone(),
+        values: glossy_range(scene, settings, order, 0..count, progress)?,
+    })
+}
+
+/// The packed matrices of vertices `range` ([`GlossyTransfer::values`] of those vertices), as
+/// [`bake_glossy`] bakes them: each vertex's depend on its index and the seed alone, so the
+/// matrices of a sharded bake's parts, put end to end, are the whole bake's.
+pub fn glossy_range(
+    scene: &Scene,
+    settings: &BakeSettings,
+    order: u32,
+    range: std::ops::Range<usize>,
+    progress: &ProgressBar,
+) -> Result<Vec<f32>, BakeError> {
     let layout = settings.validate()?;
     check_order(order).map_err(|e| BakeError::Settings(e.to_string()))?;
     if order > MAX_GLOSSY_ORDER {
@@ -122,11 +140,14 @@ pub fn bake_glossy(
     let mut ctx = Context::new(scene, &tracer, layout, settings);
     // The vertex "BRDF" becomes 1 (factor · 1/π with factor π): rows of ∫ V cos.
     ctx.vertex_factors = vec![std::f32::consts::PI; scene.materials.len()];
-    let count = scene.mesh.positions.len();
-    progress.set_length(count as u64);
+    assert!(
+        range.end <= scene.mesh.positions.len(),
+        "vertices {range:?}"
+    );
+    progress.set_length(range.len() as u64);
     let t = terms(order);
     let n = packed_len(order);
-    let matrices: Vec<Vec<f32>> = (0..count)
+    let matrices: Vec<Vec<f32>> = range
         .into_par_iter()
         .map_init(
             || vec![0f32; layout.texel_count()],
@@ -153,9 +174,5 @@ pub fn bake_glossy(
             },
         )
         .collect();
-    Ok(GlossyTransfer {
-        order,
-        vertex_material: scene.mesh.vertex_material.clone(),
-        values: matrices.concat(),
-    })
+    Ok(matrices.concat())
 }

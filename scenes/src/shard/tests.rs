@@ -160,17 +160,32 @@ fn sharded_sh_bakes_merge_to_the_single_bake_byte_for_byte() {
         bounces: 1,
         ..settings()
     };
-    for (spec, settings, count) in [
-        (ReceiverSpec::Vertices, settings(), 3),
-        (ReceiverSpec::Pixels(camera()), bounces, 4),
+    for (spec, settings, count, glossy_order) in [
+        (ReceiverSpec::Vertices, settings(), 3, None),
+        (ReceiverSpec::Pixels(camera()), bounces, 4, None),
+        // With glossy matrices, as `relight bake --glossy-order` adds them.
+        (ReceiverSpec::Vertices, settings(), 3, Some(3)),
     ] {
         let order = 4;
         let mut single =
             crate::sh::bake_sh(&scene, &spec, &settings, order, &ProgressBar::hidden()).unwrap();
-        let Merged::Sh(merged) = sharded(&scene, &spec, &settings, PartMode::Sh { order }, count)
-        else {
+        if let Some(g) = glossy_order {
+            let direct = BakeSettings {
+                bounces: 0,
+                ..settings.clone()
+            };
+            single.glossy = Some(
+                crate::sh::glossy::bake_glossy(&scene, &direct, g, &ProgressBar::hidden()).unwrap(),
+            );
+        }
+        let mode = PartMode::Sh {
+            order,
+            glossy_order,
+        };
+        let Merged::Sh(merged) = sharded(&scene, &spec, &settings, mode, count) else {
             panic!("an SH file")
         };
+        assert_eq!(merged.glossy.is_some(), glossy_order.is_some());
         assert_eq!(
             merged.indirect.is_some(),
             spec != ReceiverSpec::Vertices,
@@ -197,7 +212,10 @@ fn sh_parts_are_dense_and_of_one_order() {
                 &scene,
                 &spec,
                 &settings(),
-                PartMode::Sh { order },
+                PartMode::Sh {
+                    order,
+                    glossy_order: None,
+                },
                 Shard { index, count: 2 },
                 &ProgressBar::hidden(),
             )
@@ -227,7 +245,10 @@ fn sh_parts_are_dense_and_of_one_order() {
         other => panic!("{:?}", other.map(|p| p.meta)),
     }
     let (_, mut beyond) = part(3, 1);
-    beyond.meta.mode = PartMode::Sh { order: 31 };
+    beyond.meta.mode = PartMode::Sh {
+        order: 31,
+        glossy_order: None,
+    };
     match PartFile::from_bytes(&beyond.to_bytes(), "p") {
         Err(TransportError::Malformed { what, .. }) => assert!(what.contains("31"), "{what}"),
         other => panic!("{:?}", other.map(|p| p.meta)),
@@ -413,4 +434,79 @@ fn a_transport_header_reads_alone() {
         Err(TransportError::WrongKind { .. })
     ));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Glossy matrices in SH parts: of vertex receivers only, as many as the part's vertices at their
+/// order and within an SH file's bounds, and a part with them is of another bake than one without.
+#[test]
+fn glossy_sh_parts_are_checked() {
+    let scene = scene();
+    let part = |glossy_order, index| {
+        bake_part(
+            &scene,
+            &ReceiverSpec::Vertices,
+            &settings(),
+            PartMode::Sh {
+                order: 3,
+                glossy_order,
+            },
+            Shard { index, count: 2 },
+            &ProgressBar::hidden(),
+        )
+    };
+    match merge(vec![
+        ("plain".into(), part(None, 0).unwrap()),
+        ("glossy".into(), part(Some(2), 1).unwrap()),
+    ]) {
+        Err(MergeError::Foreign { what, .. }) => assert_eq!(
+            what,
+            "SH order 3 with glossy matrices of order 2 mode, not SH order 3"
+        ),
+        other => panic!("{:?}", other.map(|m| m.meta().clone())),
+    }
+    let malformed = |part: PartFile| match PartFile::from_bytes(&part.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => what,
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    };
+    let mut short = part(Some(2), 1).unwrap();
+    short.glossy.pop();
+    assert!(
+        malformed(short).starts_with("glossy transfer: "),
+        "a matrix value missing"
+    );
+    let mut huge = part(Some(2), 1).unwrap();
+    huge.glossy[7] = f32::NAN;
+    assert_eq!(
+        malformed(huge),
+        "glossy transfer: a value is not finite or beyond ±1e4"
+    );
+    let mut high = part(Some(2), 0).unwrap();
+    high.meta.mode = PartMode::Sh {
+        order: 3,
+        glossy_order: Some(9),
+    };
+    assert_eq!(malformed(high), "glossy order 9 above the maximum of 8");
+    let pixels = bake_part(
+        &scene,
+        &ReceiverSpec::Pixels(camera()),
+        &settings(),
+        PartMode::Sh {
+            order: 3,
+            glossy_order: Some(2),
+        },
+        Shard::WHOLE,
+        &ProgressBar::hidden(),
+    );
+    assert!(
+        matches!(&pixels, Err(BakeError::Settings(m)) if m.contains("vertex receivers only")),
+        "{:?}",
+        pixels.map(|p| p.meta)
+    );
+    // A part without glossy matrices reads as before they existed: its header names none.
+    let plain = part(None, 0).unwrap();
+    let header = String::from_utf8_lossy(&plain.to_bytes()).into_owned();
+    assert!(
+        !header.contains("glossy"),
+        "the header names no glossy order"
+    );
 }
