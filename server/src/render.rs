@@ -1112,13 +1112,17 @@ pub fn render_pixels(
                 return Ok(p);
             }
         }
-        let radiance = triple.radiance(materials, lighting, eye, &mut products);
-        timings.evaluate = start.elapsed();
         let f = &triple.file;
         let mesh = RasterMesh {
             positions: &f.positions,
             triangles: &f.triangles,
         };
+        // Under a still camera (a lighting or material edit), only the vertices the session's
+        // cached view reads: the same frame, from the products and gathers of what it sees.
+        let read = cache.and_then(|c| c.read_vertices(mesh, &camera, samples(output)));
+        let radiance =
+            triple.radiance_for(materials, lighting, eye, &mut products, read.as_deref());
+        timings.evaluate = start.elapsed();
         return Ok(mesh_pixels(
             mesh, &radiance, &camera, output, backdrop, cache, timings,
         ));
@@ -1447,6 +1451,20 @@ pub struct FrameCache {
 }
 
 impl FrameCache {
+    /// The vertices the next frame of `mesh` from `camera` reads, when it is the cached view
+    /// ([`RasterCache::read_vertices`]).
+    fn read_vertices(
+        &self,
+        mesh: RasterMesh,
+        camera: &Camera,
+        samples: Samples,
+    ) -> Option<Vec<bool>> {
+        self.raster
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .read_vertices(mesh, camera, samples)
+    }
+
     /// Bytes held.
     pub fn bytes(&self) -> usize {
         self.raster

@@ -483,12 +483,12 @@ async fn shutdown_closes_sessions_with_a_reason() {
 /// and materials get their codes and the session goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn triple_mode_sessions_swap_materials_and_reuse_their_cache() {
-    let state = common::triple_state(Limits {
+    let state = Arc::new(common::triple_state(Limits {
         render_workers: 2,
         max_in_flight: 2,
         ..Limits::default()
-    });
-    let addr = common::spawn(Arc::new(state)).await;
+    }));
+    let addr = common::spawn(state.clone()).await;
     let url = format!("ws://{addr}/v1/scenes/plane/stream");
     let lighting = json!({"kind": "environment", "name": "sunset", "terms": 64});
     let material = json!({"m": {"type": "rough_conductor", "alpha": 0.1}});
@@ -555,25 +555,67 @@ async fn triple_mode_sessions_swap_materials_and_reuse_their_cache() {
     let direct = direct.1;
     assert_eq!(moved, direct, "the cached view change equals a fresh frame");
 
+    // A lighting change under a still camera that sees a corner of the floor: the session
+    // evaluates only the vertices its cached view reads, and its frame is a single request's.
+    let corner = json!({"kind": "camera", "camera": {"origin": [1.6, 0.5, 1.6], "target": [0.7, 0, 0.7], "up": [0, 1, 0], "fov_x_deg": 30, "width": 64, "height": 48}});
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 7, "view": corner}),
+    )
+    .await;
+    let (h, _) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 7);
+    let turned = json!({"kind": "environment", "name": "studio", "rotation_deg": 50, "terms": 48});
+    send(
+        &mut ws,
+        json!({"type": "set_lighting", "seq": 8, "lighting": turned}),
+    )
+    .await;
+    let (h, still) = acked_frame(&mut ws).await;
+    assert_eq!(h.control_seq, 8);
+    let scene = state.scenes.read().unwrap()["plane"].clone();
+    let mode = scene
+        .frame_mode(Some("triple"), Some(&material), &state.families, None)
+        .unwrap();
+    let single = relight_server::render::render_encoded(
+        &scene,
+        &mode,
+        &serde_json::from_value(turned).unwrap(),
+        Some(&serde_json::from_value(corner).unwrap()),
+        &Default::default(),
+        &state.environments,
+        &state.limits.frame(),
+    )
+    .unwrap();
+    assert_eq!(
+        still, single.bytes,
+        "the still camera's frame is a single request's"
+    );
+
     // Back to the wavelet mode: the first frame again, and materials are refused there.
     send(
         &mut ws,
-        json!({"type": "set_mode", "seq": 7, "mode": "wavelet"}),
+        json!({"type": "set_mode", "seq": 9, "mode": "wavelet"}),
     )
     .await;
     send(
         &mut ws,
-        json!({"type": "set_view", "seq": 8, "view": {"kind": "preset", "name": "top"}}),
+        json!({"type": "set_lighting", "seq": 10, "lighting": lighting}),
+    )
+    .await;
+    send(
+        &mut ws,
+        json!({"type": "set_view", "seq": 11, "view": {"kind": "preset", "name": "top"}}),
     )
     .await;
     let mut last = acked_frame(&mut ws).await;
-    while last.0.control_seq != 8 {
+    while last.0.control_seq != 11 {
         last = acked_frame(&mut ws).await;
     }
     assert_eq!(last.1, wavelet);
     send(
         &mut ws,
-        json!({"type": "set_material", "seq": 9, "material": material}),
+        json!({"type": "set_material", "seq": 12, "material": material}),
     )
     .await;
     expect_error(&mut ws, "unsupported_for_mode").await;

@@ -193,7 +193,18 @@ impl LightingProducts {
     /// Makes the products `selection` reads that are not made yet; returns how many it made. Past
     /// [`MAX_KEPT_PRODUCTS`], products the selection does not read are dropped first.
     pub fn prepare(&mut self, materials: &[TripleMaterial], selection: &[VertexLobe]) -> usize {
-        self.read = rows_read(selection);
+        self.prepare_for(materials, selection, None)
+    }
+
+    /// [`Self::prepare`] for the vertices `read` marks only (all with `None`): what a frame whose
+    /// cached view reads those vertices needs ([`relight_for`]).
+    pub fn prepare_for(
+        &mut self,
+        materials: &[TripleMaterial],
+        selection: &[VertexLobe],
+        read: Option<&[bool]>,
+    ) -> usize {
+        self.read = rows_read(selection, read);
         let read = &self.read;
         if self.products.len() + read.len() > MAX_KEPT_PRODUCTS {
             let unread: Vec<RowKey> = self
@@ -308,11 +319,14 @@ fn lighting_times_row(
     }
 }
 
-/// The table rows `selection` reads (with a non-zero weight, for vertices with a lobe), sorted and
-/// without repeats.
-fn rows_read(selection: &[VertexLobe]) -> Vec<RowKey> {
+/// The table rows `selection` reads (with a non-zero weight, for vertices with a lobe, of those
+/// `read` marks), sorted and without repeats.
+fn rows_read(selection: &[VertexLobe], read: Option<&[bool]>) -> Vec<RowKey> {
     let mut rows: Vec<RowKey> = selection
         .iter()
+        .enumerate()
+        .filter(|&(v, _)| read.is_none_or(|r| r[v]))
+        .map(|(_, lobe)| lobe)
         .filter(|v| v.lobe_scale.iter().any(|&s| s != 0.0))
         .flat_map(|v| {
             (0..4)
@@ -338,10 +352,26 @@ pub fn relight(
     selection: &[VertexLobe],
     products: &LightingProducts,
 ) -> Vec<[f32; 3]> {
+    relight_for(visibility, selection, products, None)
+}
+
+/// [`relight`] at the vertices `read` marks (every vertex with `None`), zero at the others: a
+/// lighting or material edit under a still camera evaluates only what the cached view reads
+/// ([`crate::raster::RasterCache::read_vertices`]); [`LightingProducts::prepare_for`] with the
+/// same `read` must have made their products.
+pub fn relight_for(
+    visibility: &VisibilityRows,
+    selection: &[VertexLobe],
+    products: &LightingProducts,
+    read: Option<&[bool]>,
+) -> Vec<[f32; 3]> {
     let zero = vec![[0.0f32; 4]; products.layout.texel_count()];
     (0..visibility.vertices())
         .into_par_iter()
         .map(|v| {
+            if read.is_some_and(|r| !r[v]) {
+                return [0.0; 3];
+            }
             let row = visibility.row(v);
             let lobe = &selection[v];
             let light = &products.coefficients;

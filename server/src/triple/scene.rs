@@ -12,7 +12,7 @@ use scenes::triple::TripleTransportFile;
 
 use super::gpu::{GpuTriple, TripleInputs};
 use super::materials::{FamilyLibrary, MaterialError};
-use super::{relight, select, LightingProducts, TripleMaterial, VertexLobe};
+use super::{relight_for, select, LightingProducts, TripleMaterial, VertexLobe};
 
 /// A baked triple-product transport and the materials it was baked with (name order, the indices
 /// of [`TripleTransportFile::vertex_material`]).
@@ -90,8 +90,26 @@ impl TripleScene {
         eye: Vec3,
         cache: &mut TripleCache,
     ) -> Vec<[f32; 3]> {
-        let inputs = self.inputs(materials, lighting, eye, cache);
-        relight(&self.file.visibility, inputs.selection, inputs.products)
+        self.radiance_for(materials, lighting, eye, cache, None)
+    }
+
+    /// [`Self::radiance`] at the vertices `read` marks (all with `None`), zero at the others
+    /// ([`relight_for`]): a frame whose cached view reads only those.
+    pub fn radiance_for(
+        &self,
+        materials: &FrameMaterials,
+        lighting: &SparseLighting,
+        eye: Vec3,
+        cache: &mut TripleCache,
+        read: Option<&[bool]>,
+    ) -> Vec<[f32; 3]> {
+        let inputs = self.inputs_for(materials, lighting, eye, cache, read);
+        relight_for(
+            &self.file.visibility,
+            inputs.selection,
+            inputs.products,
+            read,
+        )
     }
 
     /// What a frame towards `eye` reads, brought up to date in `cache`: the lobe selection of the
@@ -102,6 +120,18 @@ impl TripleScene {
         lighting: &SparseLighting,
         eye: Vec3,
         cache: &'c mut TripleCache,
+    ) -> TripleInputs<'c> {
+        self.inputs_for(materials, lighting, eye, cache, None)
+    }
+
+    /// [`Self::inputs`] with the products of the vertices `read` marks only (all with `None`).
+    fn inputs_for<'c>(
+        &self,
+        materials: &FrameMaterials,
+        lighting: &SparseLighting,
+        eye: Vec3,
+        cache: &'c mut TripleCache,
+        read: Option<&[bool]>,
     ) -> TripleInputs<'c> {
         let f = &self.file;
         let view_key = {
@@ -143,7 +173,7 @@ impl TripleScene {
         }
         let selection = &cache.selection.as_ref().unwrap().1;
         let products = &mut cache.products.as_mut().unwrap().1;
-        products.prepare(&materials.materials, selection);
+        products.prepare_for(&materials.materials, selection, read);
         TripleInputs {
             selection,
             products,

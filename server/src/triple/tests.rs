@@ -304,7 +304,7 @@ fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
     products.set_lighting(&second);
     assert!(products.is_empty(), "a new lighting drops every product");
     let made = products.prepare(&materials, &selection);
-    assert_eq!(made, rows_read(&selection).len());
+    assert_eq!(made, rows_read(&selection, None).len());
     let mut coefficients = vec![[0.0f32; 3]; layout.texel_count()];
     for t in &second.terms {
         coefficients[t.index as usize] = t.rgb;
@@ -312,7 +312,7 @@ fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
     let light = inverse_cubemap(layout, &coefficients);
     let per_face = layout.texel_count() / 6;
     let mut faces_skipped = [0usize; 2];
-    for &(m, row) in rows_read(&selection).iter() {
+    for &(m, row) in rows_read(&selection, None).iter() {
         let table = &materials[m as usize].table;
         let (indices, values) = table.row(row as usize);
         let mut dense = vec![0.0f32; layout.texel_count()];
@@ -336,4 +336,36 @@ fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
             .count();
     }
     assert!(faces_skipped[0] > 0, "no Phong row skipped a face");
+}
+
+/// The gather and the products for a subset of vertices (what a still camera's cached view
+/// reads): the radiance there equals the whole mesh's, the others are zero, and only the rows the
+/// subset reads are made.
+#[test]
+fn a_subset_of_vertices_reads_its_own_rows_only() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(8, 16);
+    let visibility = open_sky_rows(layout, &normals, 2);
+    let materials = vec![material(&phong(200.0), layout, 16)];
+    let material_of = vec![0u16; positions.len()];
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.5, 1.0, 4.0),
+    );
+    let lighting = busy_lighting(layout);
+    let mut all = LightingProducts::new(layout, &lighting);
+    all.prepare(&materials, &selection);
+    let whole = relight(&visibility, &selection, &all);
+    // The vertices facing +Z, as a camera there would see them.
+    let read: Vec<bool> = normals.iter().map(|n| n[2] > 0.2).collect();
+    let mut some = LightingProducts::new(layout, &lighting);
+    let made = some.prepare_for(&materials, &selection, Some(&read));
+    assert!(made > 0 && made < all.len(), "{made} of {} rows", all.len());
+    let part = relight_for(&visibility, &selection, &some, Some(&read));
+    for (v, (&r, (a, b))) in read.iter().zip(whole.iter().zip(&part)).enumerate() {
+        assert_eq!(*b, if r { *a } else { [0.0; 3] }, "vertex {v}");
+    }
 }

@@ -426,6 +426,41 @@ impl RasterCache {
         frame
     }
 
+    /// The vertices whose radiance the next [`Self::rasterize`] of `mesh` from `camera` with
+    /// `samples` reads, when this cache holds that view's visibility (the corners of every
+    /// triangle with a fragment in it, `mask[v]`); `None` when the view is not the cached one (its
+    /// rasterization finds a new visibility, which may read any vertex). A frame shaded from
+    /// radiance that is right at these vertices, whatever it holds at the others, is the same
+    /// frame bit for bit: an evaluator may compute only these.
+    pub fn read_vertices(
+        &self,
+        mesh: RasterMesh,
+        camera: &Camera,
+        samples: Samples,
+    ) -> Option<Vec<bool>> {
+        let key = CacheKey {
+            positions: (mesh.positions.as_ptr() as usize, mesh.positions.len()),
+            triangles: (mesh.triangles.as_ptr() as usize, mesh.triangles.len()),
+            camera: *camera,
+            samples,
+        };
+        if self.key.as_ref() != Some(&key) {
+            return None;
+        }
+        let mut mask = vec![false; mesh.positions.len()];
+        let mut last = u32::MAX;
+        for fragment in self.visibility.bands.iter().flatten() {
+            // Neighbouring fragments are mostly of one triangle.
+            if fragment.triangle != last {
+                last = fragment.triangle;
+                for &v in &mesh.triangles[last as usize] {
+                    mask[v as usize] = true;
+                }
+            }
+        }
+        Some(mask)
+    }
+
     /// The bytes the cached visibility holds.
     pub fn bytes(&self) -> usize {
         self.visibility.bytes()

@@ -526,3 +526,47 @@ fn a_pixel_has_one_fragment_per_front_triangle_its_samples_see() {
     assert_eq!(fresh, rasterize(mesh, &radiance, &camera, Samples::Four));
     assert_eq!(v.shade(&triangles, &radiance), fresh);
 }
+
+/// The vertices a cached view reads: a frame shaded from radiance that is right only there (and
+/// huge elsewhere) is the frame bit for bit, the demo camera reads a part of the mesh only, and
+/// a view that is not the cached one has no answer.
+#[test]
+fn a_cached_view_reads_only_the_vertices_it_names() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let mut cache = RasterCache::default();
+    assert_eq!(cache.read_vertices(mesh, &camera, Samples::Four), None);
+    for samples in [Samples::Four, Samples::One] {
+        let full = cache.rasterize(mesh, &radiance, &camera, samples);
+        let read = cache.read_vertices(mesh, &camera, samples).unwrap();
+        let kept = read.iter().filter(|&&r| r).count();
+        assert!(
+            kept > 1000 && kept < positions.len() * 9 / 10,
+            "{kept} of {} vertices read",
+            positions.len()
+        );
+        let partial: Vec<[f32; 3]> = radiance
+            .iter()
+            .zip(&read)
+            .map(|(&c, &r)| if r { c } else { [1e30; 3] })
+            .collect();
+        assert_eq!(cache.rasterize(mesh, &partial, &camera, samples), full);
+        let mut moved = camera;
+        moved.target[1] += 0.05;
+        assert_eq!(cache.read_vertices(mesh, &moved, samples), None);
+        // Another sample count is another visibility.
+        let other = match samples {
+            Samples::Four => Samples::One,
+            Samples::One => Samples::Four,
+        };
+        assert_eq!(cache.read_vertices(mesh, &camera, other), None);
+    }
+}
