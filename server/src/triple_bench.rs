@@ -78,7 +78,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         brdf: std::sync::Arc::new(brdf),
         table: std::sync::Arc::new(table),
     }];
-    let (mut rows, mut truncation, mut gpu_rows) = (vec![], vec![], vec![]);
+    let (mut rows, mut truncation, mut gpu_rows, mut still) = (vec![], vec![], vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -213,6 +213,9 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
             if terms != 500 {
                 continue;
             }
+            still.push(still_camera(
+                &scene, &baked, &materials, &positions, &normals, &lights,
+            )?);
             // Visibility truncated to its k largest coefficients a vertex: error against the
             // untruncated rows (relative L2 over the vertices that face the camera) and frame time.
             let exact = relight(&visibility, &selection, &products);
@@ -243,6 +246,14 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         }
     }
     for r in rows {
+        println!("{r}");
+    }
+    println!();
+    println!("### lighting-only under a still camera (the scene's default camera, 512², four samples): every vertex, or those the session's cached view reads");
+    println!();
+    println!("| vertices | read | rows made, every vertex | rows made, read | every vertex ms | read ms | speed-up |");
+    println!("|---|---|---|---|---|---|---|");
+    for r in still {
         println!("{r}");
     }
     println!(
@@ -533,4 +544,67 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A lighting change under a still camera, timed both ways in turn (median of the changes): the
+/// products and gathers of every vertex, and of those the cached view reads
+/// ([`relight_server::raster::RasterCache::read_vertices`], a session's path); one table row.
+fn still_camera(
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+    materials: &[TripleMaterial],
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    lights: &[protocol::SparseLighting],
+) -> Result<String> {
+    use relight_server::raster::{RasterCache, RasterMesh, Samples};
+    use relight_server::triple::relight_for;
+    let camera = *scene
+        .manifest
+        .camera(None)
+        .ok_or_else(|| anyhow::anyhow!("the demo scene has no default camera"))?
+        .1;
+    let eye = Vec3::from(camera.origin);
+    let material_of = vec![0u16; positions.len()];
+    let selection = select(positions, normals, &material_of, materials, eye);
+    let mesh = RasterMesh {
+        positions,
+        triangles: &scene.mesh.triangles,
+    };
+    let layout = visibility.layout;
+    let mut products = LightingProducts::new(layout, &lights[0]);
+    products.prepare(materials, &selection);
+    let mut raster = RasterCache::default();
+    raster.rasterize(
+        mesh,
+        &relight(visibility, &selection, &products),
+        &camera,
+        Samples::Four,
+    );
+    let read = raster
+        .read_vertices(mesh, &camera, Samples::Four)
+        .expect("the view just rasterized");
+    let (mut every, mut seen, mut made) = (vec![], vec![], (0, 0));
+    for light in &lights[1..] {
+        let t = Instant::now();
+        products.set_lighting(light);
+        made.0 = products.prepare(materials, &selection);
+        std::hint::black_box(relight(visibility, &selection, &products));
+        every.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        products.set_lighting(light);
+        made.1 = products.prepare_for(materials, &selection, Some(&read));
+        std::hint::black_box(relight_for(visibility, &selection, &products, Some(&read)));
+        seen.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let (every, seen) = (median(every), median(seen));
+    let count = read.iter().filter(|&&r| r).count();
+    Ok(format!(
+        "| {} | {count} ({:.0}%) | {} | {} | {every:.1} | {seen:.1} | {:.2}x |",
+        positions.len(),
+        100.0 * count as f64 / positions.len() as f64,
+        made.0,
+        made.1,
+        every / seen,
+    ))
 }
