@@ -94,6 +94,21 @@ fn busy_lighting(layout: CubemapLayout) -> SparseLighting {
     }
 }
 
+/// A Phong lobe of `exponent` (on a 6×`grid`² reflection grid) and a GGX conductor (α 0.3, on
+/// 6×8²): materials 0 and 1.
+fn phong_and_ggx(layout: CubemapLayout, exponent: f32, grid: u32) -> Vec<TripleMaterial> {
+    let ggx = Material::RoughConductor {
+        alpha: 0.3,
+        specular_reflectance: [0.9, 0.8, 0.6],
+        eta: None,
+        k: None,
+    };
+    vec![
+        material(&phong(exponent), layout, grid),
+        material(&ggx, layout, 8),
+    ]
+}
+
 fn phong(exponent: f32) -> Material {
     Material::Phong {
         exponent,
@@ -119,19 +134,7 @@ fn fast_and_lazy_triple_products_equal_the_texel_domain_integral() {
     let layout = CubemapLayout::new(8).unwrap();
     let (positions, normals) = sphere(8, 16);
     let visibility = open_sky_rows(layout, &normals, 4);
-    let materials = vec![
-        material(&phong(30.0), layout, 8),
-        material(
-            &Material::RoughConductor {
-                alpha: 0.3,
-                specular_reflectance: [0.9, 0.8, 0.6],
-                eta: None,
-                k: None,
-            },
-            layout,
-            8,
-        ),
-    ];
+    let materials = phong_and_ggx(layout, 30.0, 8);
     let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
     let lighting = busy_lighting(layout);
     for eye in [Vec3::new(0.0, 0.5, 4.0), Vec3::new(-3.0, 1.0, -2.0)] {
@@ -273,19 +276,7 @@ fn lambertian_material_is_the_double_product() {
 fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
     let layout = CubemapLayout::new(8).unwrap();
     let (positions, normals) = sphere(8, 16);
-    let materials = vec![
-        material(&phong(200.0), layout, 16),
-        material(
-            &Material::RoughConductor {
-                alpha: 0.3,
-                specular_reflectance: [0.9, 0.6, 0.5],
-                eta: None,
-                k: None,
-            },
-            layout,
-            8,
-        ),
-    ];
+    let materials = phong_and_ggx(layout, 200.0, 16);
     let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
     let selection = select(
         &positions,
