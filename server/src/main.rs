@@ -1206,6 +1206,10 @@ fn serve(args: &ServeArgs, background: Option<ServeWork>) -> Result<()> {
         eprintln!("skipped {file}: {error}");
     }
     state.warm_families();
+    {
+        let state = state.clone();
+        std::thread::spawn(move || state.warm_environments());
+    }
     if let Some(work) = background {
         let state = state.clone();
         std::thread::spawn(move || work(state));

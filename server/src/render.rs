@@ -186,6 +186,22 @@ impl EnvironmentLibrary {
         Ok(p)
     }
 
+    /// Whether the named environment's projection onto `layout` at `rotation_deg` is cached (what
+    /// [`crate::http::AppState::warm_environments`] leaves behind).
+    pub fn is_projected(
+        &self,
+        name: &str,
+        layout: protocol::CubemapLayout,
+        rotation_deg: f32,
+    ) -> bool {
+        let key = ProjectionKey(
+            name.to_string(),
+            rotation_deg.to_bits(),
+            layout.resolution(),
+        );
+        self.projected.lock().unwrap().contains_key(&key)
+    }
+
     /// The named environment laid out for sampling, cached.
     fn padded(&self, name: &str) -> Result<Arc<PaddedImage>, RenderError> {
         if let Some(p) = self.padded.lock().unwrap().get(name) {

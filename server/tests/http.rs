@@ -1344,3 +1344,25 @@ async fn modes_baked_while_serving_join_the_scene() {
     s.stop().await;
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `serve` projects each scene's default environment at start (`AppState::warm_environments`):
+/// the projection a first session's lighting asks for is then cached. A scene naming an
+/// environment the library does not have is passed over.
+#[test]
+fn served_scenes_default_environments_are_projected_at_start() {
+    let state = AppState::new(common::bundled_environments(), Limits::default());
+    let mut lit = common::plane_transport();
+    lit.meta.default_environment = Some("sunset".into());
+    let layout = protocol::CubemapLayout::new(lit.meta.resolution).unwrap();
+    state.insert_scene("lit", lit, Default::default()).unwrap();
+    let mut unknown = common::plane_transport();
+    unknown.meta.environments = vec!["nowhere".into()];
+    state
+        .insert_scene("unknown", unknown, Default::default())
+        .unwrap();
+    assert!(!state.environments.is_projected("sunset", layout, 0.0));
+    state.warm_environments();
+    assert!(state.environments.is_projected("sunset", layout, 0.0));
+    assert!(!state.environments.is_projected("sunset", layout, 10.0));
+    assert!(!state.environments.is_projected("nowhere", layout, 0.0));
+}

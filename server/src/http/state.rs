@@ -349,6 +349,42 @@ impl AppState {
         }
     }
 
+    /// Projects each served scene's default environment (or its first) onto the scene's basis at
+    /// rotation 0, into the environment library's caches: the first session of a scene no longer
+    /// waits for its environment's sample positions and projection (about 130 ms for the demo's,
+    /// on 2026-12-20, which edits queued behind: a cold server's first 15 s of one steady session
+    /// had p99 77-83 ms, a warm one's 29-44). `serve` runs it on a background thread at start.
+    pub fn warm_environments(&self) {
+        let wanted: Vec<(String, protocol::CubemapLayout)> = self
+            .scenes
+            .read()
+            .unwrap()
+            .values()
+            .filter_map(|s| {
+                let meta = &s.file.meta;
+                let name = meta
+                    .default_environment
+                    .clone()
+                    .or_else(|| meta.environments.first().cloned())?;
+                Some((name, protocol::CubemapLayout::new(meta.resolution).ok()?))
+            })
+            .collect();
+        for (name, layout) in wanted {
+            if !self.environments.contains(&name) {
+                continue;
+            }
+            let start = std::time::Instant::now();
+            match self.environments.projected(&name, layout, 0.0) {
+                Ok(_) => {
+                    tracing::info!(environment = %name, resolution = layout.resolution(), ms = start.elapsed().as_secs_f64() * 1e3, "environment projected")
+                }
+                Err(e) => {
+                    tracing::warn!(environment = %name, error = %e, "environment not projected")
+                }
+            }
+        }
+    }
+
     /// Reads or builds, on a background thread, every BRDF family the loaded triple-mode scenes
     /// can ask for, so that the first glossy request does not wait for its tables (seconds to a
     /// minute, once per basis and machine; the cache directory keeps them).
