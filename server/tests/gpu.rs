@@ -1600,8 +1600,9 @@ async fn sessions_under_load_keep_streaming_when_the_gpu_is_lost() {
     use relight_server::http::{AppState, Limits};
     let Some(ctx) = device(BUDGET) else { return };
     let ctx = Arc::new(ctx);
+    let (limits_workers, sessions) = (2, 4);
     let limits = Limits {
-        render_workers: 2,
+        render_workers: limits_workers,
         ..Limits::default()
     };
     let mut state = AppState::new(common::bundled_environments(), limits);
@@ -1616,7 +1617,7 @@ async fn sessions_under_load_keep_streaming_when_the_gpu_is_lost() {
         server: format!("http://{addr}"),
         allow_host: None,
         scene: None,
-        sessions: 4,
+        sessions,
         duration_s: 3.0,
         rate_hz: 20.0,
         ramp_up_s: 0.2,
@@ -1641,11 +1642,18 @@ async fn sessions_under_load_keep_streaming_when_the_gpu_is_lost() {
     assert_eq!(report.errors.total, 0, "{:?}", report.errors.by_code);
     assert_eq!(report.edits.unreflected, 0, "every edit reaches a frame");
     assert_eq!(common::metric(&addr, "relight_gpu_device_lost").await, 1);
-    // At most the frames in flight when it went were still counted on the GPU (a frame the
-    // loss failed is rendered again on the CPU, a fallback); everything after came from the CPU,
-    // at a rate that kept every session served.
+    // Only the frames the GPU had finished before it went were still counted on it after: a
+    // frame is counted when it is sent, and between its render and its send it can hold a worker
+    // (rendering or encoding, `render_workers` of them) or wait for one (each session holds at
+    // most one rendered frame waiting to be encoded). A frame the loss failed is rendered again
+    // on the CPU, a fallback; everything after came from the CPU, at a rate that kept every
+    // session served.
+    let in_flight = limits_workers + sessions;
     let gpu_after = common::metric(&addr, "relight_gpu_frames_total").await - lost_at;
-    assert!(gpu_after <= 2, "{gpu_after} GPU frames after the loss");
+    assert!(
+        gpu_after <= in_flight as u64,
+        "{gpu_after} GPU frames after the loss, {in_flight} at most in flight"
+    );
     let after = common::metric(&addr, "relight_frames_total").await - before;
     assert!(after >= 4 * 10, "{after} frames after the loss");
     assert!(report.frames.per_session_min >= 10.0, "{:?}", report.frames);
