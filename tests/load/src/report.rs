@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::http_load::HttpOutcome;
 use crate::server_metrics::{Sample, ServerUsage};
-use crate::session::{Behaviour, FrameTime, Outcome};
+use crate::session::{Behaviour, FrameTime, Outcome, SlowestEdit};
 use crate::stats::{jain_fairness, queueing_bound_ms, Percentiles};
 use crate::{Config, Scenario};
 
@@ -43,6 +43,9 @@ pub struct Report {
     pub edits: Edits,
     /// The server's time per frame, mean over the measured sessions' frames, ms.
     pub frame_time_ms: FrameTimeMs,
+    /// The measured sessions' slowest edit: its latency, when it was sent and its frame's server
+    /// time, ms (none without edits).
+    pub slowest_edit: Option<SlowestEditMs>,
     /// Frame bytes received a second, all measured sessions.
     pub bytes_per_second: f64,
     /// Errors of every client, the disruptive one included.
@@ -92,6 +95,33 @@ pub struct FrameTimeMs {
     pub rasterize: f64,
     /// Encoding.
     pub encode: f64,
+}
+
+/// The slowest edit ([`SlowestEdit`]) in milliseconds: a latency far above its frame's server
+/// time was spent in a queue (other frames, other sessions, the client), one close to it on that
+/// frame's work.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct SlowestEditMs {
+    /// Edit → frame.
+    pub latency: f64,
+    /// Sent this many seconds after its session began (a session begins at its turn in the
+    /// ramp-up).
+    pub sent_at_s: f64,
+    /// Its frame's server time by stage.
+    pub frame: FrameTimeMs,
+}
+
+impl FrameTimeMs {
+    /// `time`'s stages over its frames, ms.
+    fn mean_of(time: &FrameTime) -> Self {
+        let mean = |us: u64| us as f64 / time.frames.max(1) as f64 / 1000.0;
+        Self {
+            lighting: mean(time.lighting_us),
+            evaluate: mean(time.evaluate_us),
+            rasterize: mean(time.rasterize_us),
+            encode: mean(time.encode_us),
+        }
+    }
 }
 
 /// Errors by code.
@@ -177,13 +207,15 @@ impl Report {
         for o in &measured {
             time.merge(&o.server_time);
         }
-        let mean = |us: u64| us as f64 / time.frames.max(1) as f64 / 1000.0;
-        let frame_time_ms = FrameTimeMs {
-            lighting: mean(time.lighting_us),
-            evaluate: mean(time.evaluate_us),
-            rasterize: mean(time.rasterize_us),
-            encode: mean(time.encode_us),
-        };
+        let frame_time_ms = FrameTimeMs::mean_of(&time);
+        let slowest_edit = measured
+            .iter()
+            .fold(None, |a, o| SlowestEdit::slower(a, o.slowest))
+            .map(|s| SlowestEditMs {
+                latency: s.latency_us as f64 / 1000.0,
+                sent_at_s: s.sent_at_s,
+                frame: FrameTimeMs::mean_of(&s.frame),
+            });
         let bytes_per_second = measured.iter().map(|o| o.per_second(o.bytes)).sum();
         let mut errors = Errors::default();
         let mut add = |code: &str, n: u64| {
@@ -248,6 +280,7 @@ impl Report {
             latency_ms,
             edits,
             frame_time_ms,
+            slowest_edit,
             bytes_per_second,
             errors,
             groups,
@@ -293,6 +326,14 @@ impl Report {
             "  server frame  lighting {:.1} ms, evaluate {:.1} ms, rasterize {:.1} ms, encode {:.1} ms (mean); {:.1} MB/s of frames",
             ft.lighting, ft.evaluate, ft.rasterize, ft.encode, self.bytes_per_second / 1e6
         );
+        if let Some(s) = &self.slowest_edit {
+            let f = &s.frame;
+            let _ = writeln!(
+                t,
+                "  slowest edit  {:.1} ms, sent {:.2} s in; its frame: lighting {:.1} ms, evaluate {:.1} ms, rasterize {:.1} ms, encode {:.1} ms",
+                s.latency, s.sent_at_s, f.lighting, f.evaluate, f.rasterize, f.encode
+            );
+        }
         for (name, g) in &self.groups {
             let _ = writeln!(
                 t,
@@ -415,5 +456,54 @@ pub(crate) mod tests {
             "{}",
             r.table()
         );
+    }
+
+    #[test]
+    fn the_slowest_edit_is_the_measured_sessions_slowest_with_its_frame_time() {
+        let slowest = |latency_ms: u64, evaluate_us: u64| {
+            Some(SlowestEdit {
+                latency_us: latency_ms * 1000,
+                sent_at_s: latency_ms as f64 / 100.0,
+                frame: FrameTime {
+                    frames: 1,
+                    lighting_us: 500,
+                    evaluate_us,
+                    rasterize_us: 2_000,
+                    encode_us: 1_500,
+                },
+            })
+        };
+        let mut a = outcome(300, &[10, 120], &[]);
+        a.slowest = slowest(120, 90_000);
+        let mut b = outcome(300, &[10, 80], &[]);
+        b.slowest = slowest(80, 4_000);
+        // The disruptive client's slower edit is not the measured sessions'.
+        let mut flooder = outcome(300, &[900], &[]);
+        flooder.slowest = slowest(900, 1_000);
+        let outcomes = vec![
+            (Behaviour::Steady, b),
+            (Behaviour::Steady, a),
+            (Behaviour::Flooder, flooder),
+        ];
+        let r = Report::new(&config(2), &[], outcomes, None, &[], 1.0);
+        let s = r.slowest_edit.unwrap();
+        assert_eq!((s.latency, s.sent_at_s), (120.0, 1.2));
+        assert_eq!(
+            (
+                s.frame.lighting,
+                s.frame.evaluate,
+                s.frame.rasterize,
+                s.frame.encode
+            ),
+            (0.5, 90.0, 2.0, 1.5)
+        );
+        assert!(
+            r.table().contains("slowest edit  120.0 ms, sent 1.20 s in; its frame: lighting 0.5 ms, evaluate 90.0 ms, rasterize 2.0 ms, encode 1.5 ms"),
+            "{}",
+            r.table()
+        );
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["slowest_edit"]["latency"], 120.0);
+        assert_eq!(json["slowest_edit"]["frame"]["evaluate"], 90.0);
     }
 }

@@ -84,6 +84,30 @@ pub struct Outcome {
     pub server_time: FrameTime,
     /// Frame bytes received (headers included).
     pub bytes: u64,
+    /// The edit that waited longest for its frame.
+    pub slowest: Option<SlowestEdit>,
+}
+
+/// The edit that waited longest for a frame reflecting it, and where that frame's time went: was
+/// the wait the server's work on that frame, or a queue in front of it?
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SlowestEdit {
+    /// Edit → frame, microseconds.
+    pub latency_us: u64,
+    /// When the edit was sent, seconds after the session began (its turn in the ramp-up).
+    pub sent_at_s: f64,
+    /// The server's time on the frame that reflected it (one frame).
+    pub frame: FrameTime,
+}
+
+impl SlowestEdit {
+    /// The slower of two, where there are any.
+    pub fn slower(a: Option<Self>, b: Option<Self>) -> Option<Self> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(if b.latency_us > a.latency_us { b } else { a }),
+            (a, b) => a.or(b),
+        }
+    }
 }
 
 impl Outcome {
@@ -327,6 +351,8 @@ async fn connection(
                         };
                         let now = Instant::now();
                         r.server_time.add(&h);
+                        let mut frame = FrameTime::default();
+                        frame.add(&h);
                         r.bytes += b.len() as u64;
                         if now < until {
                             r.frames += 1;
@@ -337,7 +363,16 @@ async fn connection(
                             let mut sent = sent.lock().unwrap();
                             while sent.front().is_some_and(|&(s, _)| s <= h.control_seq) {
                                 let (_, at) = sent.pop_front().unwrap();
-                                r.latencies_us.push((now - at).as_micros() as u64);
+                                let latency_us = (now - at).as_micros() as u64;
+                                r.latencies_us.push(latency_us);
+                                let edit = SlowestEdit {
+                                    latency_us,
+                                    sent_at_s: at
+                                        .saturating_duration_since(plan.start)
+                                        .as_secs_f64(),
+                                    frame,
+                                };
+                                r.slowest = SlowestEdit::slower(r.slowest, Some(edit));
                             }
                         }
                         let _ = tx.send(Command::Ack(h.frame));
@@ -427,6 +462,7 @@ async fn connection(
     out.bytes += r.bytes;
     out.edits += sent_edits;
     out.latencies_us.extend(r.latencies_us);
+    out.slowest = SlowestEdit::slower(out.slowest, r.slowest);
     if behaviour != Behaviour::SlowReader && close {
         out.unreflected += sent.lock().unwrap().len() as u64;
     }
@@ -441,6 +477,7 @@ struct ReaderOutcome {
     bytes: u64,
     frames: u64,
     latencies_us: Vec<u64>,
+    slowest: Option<SlowestEdit>,
     errors: Vec<String>,
 }
 
