@@ -1360,9 +1360,27 @@ fn served_scenes_default_environments_are_projected_at_start() {
     state
         .insert_scene("unknown", unknown, Default::default())
         .unwrap();
+    // A scene with the SH mode has its default environment projected onto its SH basis too.
+    let mut sh = common::plane_transport();
+    sh.meta.default_environment = Some("studio".into());
+    let sh = state
+        .insert_scene(
+            "sh",
+            sh,
+            relight_server::render::ModeFiles {
+                sh: Some(common::plane_sh_transport()),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    let sh = sh.sh.as_ref().unwrap();
     assert!(!state.environments.is_projected("sunset", layout, 0.0));
+    assert!(!sh.has_projected("studio"));
     state.warm_environments();
     assert!(state.environments.is_projected("sunset", layout, 0.0));
+    assert!(state.environments.is_projected("studio", layout, 0.0));
+    assert!(sh.has_projected("studio"));
+    assert!(!sh.has_projected("sunset"));
     assert!(!state.environments.is_projected("sunset", layout, 10.0));
     assert!(!state.environments.is_projected("nowhere", layout, 0.0));
 }

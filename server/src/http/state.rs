@@ -350,12 +350,15 @@ impl AppState {
     }
 
     /// Projects each served scene's default environment (or its first) onto the scene's basis at
-    /// rotation 0, into the environment library's caches: the first session of a scene no longer
-    /// waits for its environment's sample positions and projection (about 130 ms for the demo's,
-    /// on 2026-12-20, which edits queued behind: a cold server's first 15 s of one steady session
-    /// had p99 77-83 ms, a warm one's 29-44). `serve` runs it on a background thread at start.
+    /// rotation 0, into the environment library's caches, and for a scene with the SH mode onto
+    /// its SH basis too (a session resolves both when its lighting is set): the first session of a
+    /// scene no longer waits for its environment's sample positions and projections. On
+    /// 2026-12-20 the Haar projection of the demo's took about 130 ms, which edits queued behind
+    /// (a cold server's first 15 s of one steady session had p99 77-83 ms, a warm one's 29-44); on
+    /// 2026-12-24 the first `set_lighting` still spent 43-47 ms on the SH projection. `serve`
+    /// runs it on a background thread at start.
     pub fn warm_environments(&self) {
-        let wanted: Vec<(String, protocol::CubemapLayout)> = self
+        let wanted: Vec<(String, Arc<LoadedScene>)> = self
             .scenes
             .read()
             .unwrap()
@@ -366,17 +369,30 @@ impl AppState {
                     .default_environment
                     .clone()
                     .or_else(|| meta.environments.first().cloned())?;
-                Some((name, protocol::CubemapLayout::new(meta.resolution).ok()?))
+                Some((name, s.clone()))
             })
             .collect();
-        for (name, layout) in wanted {
+        for (name, scene) in wanted {
             if !self.environments.contains(&name) {
                 continue;
             }
+            let Ok(layout) = protocol::CubemapLayout::new(scene.file.meta.resolution) else {
+                continue;
+            };
             let start = std::time::Instant::now();
-            match self.environments.projected(&name, layout, 0.0) {
-                Ok(_) => {
-                    tracing::info!(environment = %name, resolution = layout.resolution(), ms = start.elapsed().as_secs_f64() * 1e3, "environment projected")
+            let projected = self
+                .environments
+                .projected(&name, layout, 0.0)
+                .map(|_| ())
+                .and_then(|()| match &scene.sh {
+                    Some(sh) => sh
+                        .environment(&name, 0.0, 0.0, &self.environments)
+                        .map(|_| ()),
+                    None => Ok(()),
+                });
+            match projected {
+                Ok(()) => {
+                    tracing::info!(environment = %name, resolution = layout.resolution(), sh = scene.sh.is_some(), ms = start.elapsed().as_secs_f64() * 1e3, "environment projected")
                 }
                 Err(e) => {
                     tracing::warn!(environment = %name, error = %e, "environment not projected")

@@ -130,6 +130,12 @@ impl ShScene {
         Ok(turned.scaled(2f32.powf(exposure_ev)))
     }
 
+    /// Whether the named environment's SH projection is kept (what
+    /// [`crate::http::AppState::warm_environments`] leaves behind).
+    pub fn has_projected(&self, name: &str) -> bool {
+        self.environments.lock().unwrap().contains_key(name)
+    }
+
     /// The glossy path's materials, per scene material in name order: the baked ones with
     /// `overrides` (by name) swapped in; `None` when the scene has no glossy matrices, or when no
     /// material is overridden and every baked one is Lambertian (the diffuse transfer, with its
