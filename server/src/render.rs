@@ -89,6 +89,16 @@ pub struct EnvironmentLibrary {
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 struct ProjectionKey(String, u32, u32);
 
+impl ProjectionKey {
+    fn new(name: &str, layout: protocol::CubemapLayout, rotation_deg: f32) -> Self {
+        Self(
+            name.to_string(),
+            rotation_deg.to_bits(),
+            layout.resolution(),
+        )
+    }
+}
+
 /// Projections kept before the cache is cleared.
 const PROJECTION_CACHE: usize = 64;
 /// Sample sets kept before that cache is cleared (a few megabytes each).
@@ -159,11 +169,7 @@ impl EnvironmentLibrary {
         layout: protocol::CubemapLayout,
         rotation_deg: f32,
     ) -> Result<Arc<ProjectedEnvironment>, RenderError> {
-        let key = ProjectionKey(
-            name.to_string(),
-            rotation_deg.to_bits(),
-            layout.resolution(),
-        );
+        let key = ProjectionKey::new(name, layout, rotation_deg);
         if let Some(p) = self.projected.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
@@ -194,11 +200,7 @@ impl EnvironmentLibrary {
         layout: protocol::CubemapLayout,
         rotation_deg: f32,
     ) -> bool {
-        let key = ProjectionKey(
-            name.to_string(),
-            rotation_deg.to_bits(),
-            layout.resolution(),
-        );
+        let key = ProjectionKey::new(name, layout, rotation_deg);
         self.projected.lock().unwrap().contains_key(&key)
     }
 
