@@ -19,11 +19,16 @@ use relight_server::sh::gpu::GpuSh;
 use relight_server::sh::{relight, HaarToSh};
 use scenes::bake::{bake, BakeSettings, ReceiverSpec};
 use scenes::load_environment;
+use scenes::sh::glossy::MAX_GLOSSY_ORDER;
 use scenes::sh::{bake_sh, ShTransfer, ShTransportFile};
 use scenes::transport::{Quantization, Truncation};
 
 /// Orders the benchmark measures.
 const ORDERS: [u32; 5] = [3, 5, 10, 20, 30];
+/// Glossy orders it measures: the bakeable ones, then above [`MAX_GLOSSY_ORDER`] to show its cost.
+const GLOSSY_ORDERS: [u32; 6] = [3, 5, 8, 10, 20, 30];
+/// The most glossy matrices one row of the benchmark holds, bytes.
+const GLOSSY_BUDGET_BYTES: u64 = 3_000_000_000;
 /// Haar term counts it measures.
 const HAAR_TERMS: [usize; 6] = [50, 100, 200, 500, 1000, 2000];
 
@@ -238,10 +243,15 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
     );
     println!();
     println!(
-        "| glossy order | terms | bytes/vertex | lighting change ms | view change ms |{gpu_column}"
+        "Orders above {MAX_GLOSSY_ORDER} (the most a bake writes) are measured to show why: their matrices at {count} vertices would not fit in memory, so they run on the first vertices that fit in {} GB and their times are scaled to {count} (the products are per vertex and the matrices far larger than any cache, so time is linear in vertices); the GPU path stops at order {MAX_GLOSSY_ORDER} too.",
+        GLOSSY_BUDGET_BYTES / 1_000_000_000
+    );
+    println!();
+    println!(
+        "| glossy order | terms | bytes/vertex | GB at {count} | measured on | lighting change ms | view change ms |{gpu_column}"
     );
     println!(
-        "|---|---|---|---|---|{}",
+        "|---|---|---|---|---|---|---|{}",
         if gpu.is_some() { "---|" } else { "" }
     );
     let gpu_scene = match &gpu {
@@ -258,12 +268,16 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
         specular_reflectance: [0.5; 3],
         diffuse_reflectance: [0.3; 3],
     };
-    for order in [3u32, 5, 8] {
+    for order in GLOSSY_ORDERS {
         let packed = scenes::sh::glossy::packed_len(order);
+        let bytes = (count * packed * 4) as u64;
+        let measured = count.min((GLOSSY_BUDGET_BYTES / (packed as u64 * 4)) as usize);
+        let scale = count as f64 / measured as f64;
+        let (positions, normals) = (&positions[..measured], &normals[..measured]);
         let glossy = scenes::sh::GlossyTransfer {
             order,
-            vertex_material: vec![0; count],
-            values: (0..count * packed)
+            vertex_material: vec![0; measured],
+            values: (0..measured * packed)
                 .map(|_| rng.gen_range(0.0..0.01))
                 .collect(),
         };
@@ -276,29 +290,32 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
             .iter_mut()
             .for_each(|c| *c = [0.5, 0.4, 0.3]);
         let eye = glam::Vec3::new(0.0, 0.6, 2.6);
-        let ms = best_ms(3, || {
-            std::hint::black_box(relight_server::sh::glossy::relight_glossy(
-                &glossy, &positions, &normals, &materials, &lighting, eye,
-            ));
-        });
+        let ms = scale
+            * best_ms(3, || {
+                std::hint::black_box(relight_server::sh::glossy::relight_glossy(
+                    &glossy, positions, normals, &materials, &lighting, eye,
+                ));
+            });
         let transferred = relight_server::sh::glossy::transferred(&glossy, &lighting);
-        let view_ms = best_ms(3, || {
-            std::hint::black_box(relight_server::sh::glossy::exit(
-                &glossy,
-                &transferred,
-                &positions,
-                &normals,
-                &materials,
-                eye,
-            ));
-        });
+        let view_ms = scale
+            * best_ms(3, || {
+                std::hint::black_box(relight_server::sh::glossy::exit(
+                    &glossy,
+                    &transferred,
+                    positions,
+                    normals,
+                    &materials,
+                    eye,
+                ));
+            });
         let gpu_ms = match (&gpu, &gpu_scene) {
+            (Some(_), Some(_)) if order > MAX_GLOSSY_ORDER => " — |".to_string(),
             (Some(ctx), Some(scene)) => {
                 let on_gpu = relight_server::sh::glossy_gpu::GpuShGlossy::upload(
                     ctx,
                     &glossy,
-                    &positions,
-                    &normals,
+                    positions,
+                    normals,
                     &big.mesh.triangles,
                 )?;
                 let inputs = relight_server::sh::glossy_gpu::GlossyInputs {
@@ -321,10 +338,16 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
             }
             _ => String::new(),
         };
+        let on = if measured == count {
+            "all".to_string()
+        } else {
+            format!("{measured}, ×{scale:.1}")
+        };
         println!(
-            "| {order} | {} | {} | {ms:.1} | {view_ms:.1} |{gpu_ms}",
+            "| {order} | {} | {} | {:.2} | {on} | {ms:.1} | {view_ms:.1} |{gpu_ms}",
             terms(order),
-            packed * 4
+            packed * 4,
+            bytes as f64 / 1e9
         );
     }
     Ok(())
