@@ -380,14 +380,21 @@ fn frame_times(
         };
         for k in [1usize, 4, 8].into_iter().filter(|&k| k <= kk) {
             let cut = first_factors(&factors, k);
-            let sub: Vec<Vec<(u32, f32)>> = (0..n)
-                .flat_map(|v| (0..k).map(move |j| (v, j)))
-                .map(|(v, j)| rows[v * kk + j].clone())
-                .collect();
-            let transports = [
-                ("plain", plain(layout, &rows, kk, k)),
-                (
-                    "CPCA",
+            // One transport at a time, and the rows of all `kk` factors borrowed rather than
+            // copied: at 300K vertices and K = 8 the rows alone are about 5 GB, and holding them,
+            // a copy and both transports at once did not fit in 24 GiB (2026-12-24).
+            for label in ["plain", "CPCA"] {
+                let transport = if label == "plain" {
+                    plain(layout, &rows, kk, k)
+                } else {
+                    let sub: std::borrow::Cow<[Vec<(u32, f32)>]> = if k == kk {
+                        std::borrow::Cow::Borrowed(&rows)
+                    } else {
+                        (0..n)
+                            .flat_map(|v| (0..k).map(move |j| (v, j)))
+                            .map(|(v, j)| rows[v * kk + j].clone())
+                            .collect()
+                    };
                     InOutTransport::Clustered(cpca::compress(
                         layout,
                         &sub,
@@ -398,10 +405,8 @@ fn frame_times(
                             vectors: 8,
                         },
                         &settings,
-                    )?),
-                ),
-            ];
-            for (label, transport) in transports {
+                    )?)
+                };
                 let bytes = transport.bytes();
                 let mut loaded = LoadedScene::cpu(crate::bench::empty_wavelet(&scene, layout));
                 let file = file_of(&scene, &settings, &cut, transport);
