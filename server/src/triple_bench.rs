@@ -331,13 +331,17 @@ fn relative_l2(test: &[[f32; 3]], reference: &[[f64; 3]]) -> f64 {
     (num / den).sqrt()
 }
 
+/// Orders of the SH glossy path `errors` sets beside the triple product: the bakeable ones.
+const SH_GLOSSY_ORDERS: [u32; 3] = [3, 5, 8];
+
 /// `relight bench triple-error`: per material, the triple-product mode's radiance at `sample`
 /// vertices of the demo grown to `vertices` (those facing a camera at the front preset), against
 /// `Σ_t L(t) V_v(t) f̄_t(ω_o)` with `f̄_t` the true BRDF's mean over texel `t` (4×4 samples), the full
 /// lighting and the untruncated visibility: the error of the reflection parameterization (exact
 /// tables, every coefficient), of truncation (the bake's visibility and the service's tables), and
 /// of the lighting approximation at 100, 200 and 500 terms, each against the step before, and the
-/// total against the brute force.
+/// total against the brute force; beside them, the SH mode's glossy path at
+/// [`SH_GLOSSY_ORDERS`] on the same exact rows and the whole lighting, its total error.
 pub fn errors(vertices: u32, sample: usize) -> Result<()> {
     use protocol::haar::inverse_cubemap;
     use scenes::brdf::lobe::true_brdf_rgb;
@@ -452,10 +456,58 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
         },
     ];
     let material_of = vec![0u16; picked.len()];
+    // The SH mode's glossy path beside it (Sloan 2002's transfer matrices, a lobe towards the
+    // eye) on the same rows: each picked vertex's matrix `Σ_t R(t) Ȳ_i(t) Ȳ_j(t)` from its exact
+    // texel row, as `scenes::sh::glossy` bakes them, and the whole environment projected to the
+    // same order; its only errors are SH's truncation of the lighting, the visibility and the
+    // lobe, and the reflection parameterization it shares with the triple product.
+    let sh_glossy: Vec<(u32, scenes::sh::GlossyTransfer, protocol::sh::ShLighting)> =
+        SH_GLOSSY_ORDERS
+            .iter()
+            .map(|&order| {
+                let projection = protocol::sh::CubemapSh::new(layout, order);
+                let t = protocol::sh::terms(order);
+                let values: Vec<f32> = vis_texels
+                    .par_iter()
+                    .flat_map_iter(|row| {
+                        let mut m = vec![0f32; scenes::sh::glossy::packed_len(order)];
+                        for (texel, &r) in row.iter().enumerate() {
+                            if r == 0.0 {
+                                continue;
+                            }
+                            let y = projection.texel(texel);
+                            let mut k = 0;
+                            for i in 0..t {
+                                for (mk, &yj) in m[k..k + t - i].iter_mut().zip(&y[i..]) {
+                                    *mk += r * y[i] * yj;
+                                }
+                                k += t - i;
+                            }
+                        }
+                        m
+                    })
+                    .collect();
+                let glossy = scenes::sh::GlossyTransfer {
+                    order,
+                    vertex_material: material_of.clone(),
+                    values,
+                };
+                (order, glossy, projection.project(&projected.cubemap))
+            })
+            .collect();
     println!("## triple product: error against the brute-force integral ({} vertices facing the camera of {}, 6×32², studio, front camera)", picked.len(), scene.mesh.positions.len());
     println!();
-    println!("| material | reflection grid | parameterization | on a grid twice as fine (at most 64) | truncation | 100 terms | 200 terms | 500 terms | total, 100 / 200 / 500 terms |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("The SH columns: the SH mode's glossy path (transfer matrices of the same exact rows, the whole environment at that order), its total error.");
+    println!();
+    let sh_columns: String = SH_GLOSSY_ORDERS
+        .iter()
+        .map(|o| format!(" SH glossy order {o} |"))
+        .collect();
+    println!("| material | reflection grid | parameterization | on a grid twice as fine (at most 64) | truncation | 100 terms | 200 terms | 500 terms | total, 100 / 200 / 500 terms |{sh_columns}");
+    println!(
+        "|---|---|---|---|---|---|---|---|---|{}",
+        "---|".repeat(SH_GLOSSY_ORDERS.len())
+    );
     let lights: Vec<_> = [100usize, 200, 500]
         .iter()
         .map(|&n| projected.approximate(n, Weighting::Area, None))
@@ -533,8 +585,20 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
             .iter()
             .map(|a| format!("{:.4}", relative_l2(a, &truth)))
             .collect();
+        let sh: String = sh_glossy
+            .iter()
+            .map(|(order, glossy, light)| {
+                let m = [Arc::new(relight_server::sh::glossy::GlossyMaterial::new(
+                    material, *order,
+                ))];
+                let radiance = relight_server::sh::glossy::relight_glossy(
+                    glossy, &positions, &normals, &m, light, eye,
+                );
+                format!(" {:.4} |", relative_l2(&radiance, &truth))
+            })
+            .collect();
         println!(
-            "| {name} | {} | {:.4} | {:.4} | {:.4} | {} | {} |",
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {} | {} |{sh}",
             exact[0].table.reflections.resolution(),
             relative_l2(&parameterized, &truth),
             relative_l2(&fine, &truth),
