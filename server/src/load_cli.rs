@@ -25,6 +25,11 @@ pub struct LoadArgs {
     /// Edits a second per steady session.
     #[arg(long, default_value_t = 30.0)]
     rate: f64,
+    /// Every n-th edit of a session orbits the camera (vertex scenes; 0: never). A frame that
+    /// reflects an orbit finds its view's fragments again, two to three times a lighting frame's
+    /// cost, so the mix sets what a server can deliver.
+    #[arg(long, default_value_t = 5)]
+    orbit_every: u32,
     /// steady | interactive | burst | slow-reader | churn | mixed
     #[arg(long, value_enum, default_value_t = Scenario::Steady)]
     scenario: Scenario,
@@ -81,6 +86,7 @@ pub fn run(args: LoadArgs) -> Result<()> {
             sessions,
             duration_s: args.duration,
             rate_hz: args.rate,
+            orbit_every: args.orbit_every,
             ramp_up_s: args.ramp_up,
             scenario: args.scenario,
             size: args.size,
@@ -116,9 +122,13 @@ pub fn run(args: LoadArgs) -> Result<()> {
     }
     if let Some(path) = &args.plot {
         let title = format!(
-            "relight load --scenario {}, {} Hz edits, {}² {}",
+            "relight load --scenario {}, {} Hz edits, {}, {}² {}",
             args.scenario.name(),
             args.rate,
+            match args.orbit_every {
+                0 => "no orbits".to_string(),
+                n => format!("an orbit every {n}"),
+            },
             args.size,
             args.format
         );

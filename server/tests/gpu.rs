@@ -1620,6 +1620,7 @@ async fn sessions_under_load_keep_streaming_when_the_gpu_is_lost() {
         sessions,
         duration_s: 3.0,
         rate_hz: 20.0,
+        orbit_every: 5,
         ramp_up_s: 0.2,
         scenario: load::Scenario::Steady,
         size: 128,

@@ -18,6 +18,7 @@ fn config(addr: &str, scenario: Scenario, sessions: usize, duration_s: f64) -> C
         sessions,
         duration_s,
         rate_hz: 20.0,
+        orbit_every: 5,
         ramp_up_s: 0.5,
         scenario,
         size: 128,

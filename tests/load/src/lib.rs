@@ -65,6 +65,9 @@ pub struct Config {
     pub duration_s: f64,
     /// Edits a second per steady session.
     pub rate_hz: f64,
+    /// Every n-th edit of a session orbits the camera (vertex scenes; 0: never; the CLI's default
+    /// is 5).
+    pub orbit_every: u32,
     /// Seconds over which sessions start.
     pub ramp_up_s: f64,
     /// The scenario.
@@ -169,6 +172,7 @@ pub async fn run(config: &Config, progress: impl Fn(Progress)) -> Result<Report,
                 scene: scene.clone(),
                 token: config.token.clone(),
                 size: config.size,
+                orbit_every: config.orbit_every,
                 output: output.clone(),
             })
         })

@@ -29,6 +29,8 @@ pub struct Report {
     pub ramp_up_s: f64,
     /// Edits a second per steady session.
     pub rate_hz: f64,
+    /// Every n-th edit orbits the camera (0: never).
+    pub orbit_every: u32,
     /// Frame side, pixels, and encoding.
     pub size: u32,
     /// `png` or `jpeg`.
@@ -273,6 +275,7 @@ impl Report {
             duration_s: config.duration_s,
             ramp_up_s,
             rate_hz: config.rate_hz,
+            orbit_every: config.orbit_every,
             size: config.size,
             format: config.format.clone(),
             queueing_bound_ms: queueing_bound_ms(measured.len(), per_second),
@@ -298,13 +301,17 @@ impl Report {
         let mib = |b: f64| b / (1024.0 * 1024.0);
         let _ = writeln!(
             t,
-            "relight load: {}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits, {}² {}",
+            "relight load: {}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits{}, {}² {}",
             self.scenario.name(),
             self.sessions,
             self.scenes.join(", "),
             self.duration_s,
             self.ramp_up_s,
             self.rate_hz,
+            match self.orbit_every {
+                0 => " (no orbits)".to_string(),
+                n => format!(" (an orbit every {n})"),
+            },
             self.size,
             self.format
         );
@@ -391,6 +398,7 @@ pub(crate) mod tests {
             sessions,
             duration_s: 10.0,
             rate_hz: 30.0,
+            orbit_every: 5,
             ramp_up_s: 1.0,
             scenario: Scenario::Burst,
             size: 512,

@@ -179,6 +179,8 @@ pub struct Target {
     pub token: Option<String>,
     /// Frame side, pixels (vertex scenes).
     pub size: u32,
+    /// Every n-th edit orbits the camera (vertex scenes; 0: never).
+    pub orbit_every: u32,
     /// `set_output` body.
     pub output: Value,
 }
@@ -564,7 +566,10 @@ impl Edits {
                 return json!({"type": "set_material", "seq": seq, "material": m});
             }
         }
-        if n.is_multiple_of(5) && target.scene.receiver_kind == "vertices" && self.camera.is_some()
+        if target.orbit_every > 0
+            && n.is_multiple_of(u64::from(target.orbit_every))
+            && target.scene.receiver_kind == "vertices"
+            && self.camera.is_some()
         {
             self.angle += 0.05;
             return json!({"type": "set_view", "seq": seq, "view": self.view(target.size)});
@@ -587,5 +592,67 @@ impl Edits {
         );
         self.previous = new;
         json!({"type": "update_lighting", "seq": seq, "resolution": self.resolution, "changes": changes})
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene() -> SceneInfo {
+        serde_json::from_value(json!({
+            "id": "plane", "name": "plane", "receiver_kind": "vertices", "receivers": 4,
+            "basis_resolution": 4, "modes": ["wavelet"], "materials": {},
+            "cameras": {"front": {"origin": [0.0, 1.0, 3.0], "target": [0.0, 0.0, 0.0],
+                "up": [0.0, 1.0, 0.0], "fov_x_deg": 40.0, "width": 640, "height": 480}},
+            "default_camera": "front", "environments": ["sunset"], "default_environment": "sunset",
+            "transport_bytes": 0
+        }))
+        .unwrap()
+    }
+
+    /// The kinds of the first `edits` edits a session sends with `orbit_every`.
+    fn kinds(orbit_every: u32, edits: u64) -> Vec<String> {
+        let scene = scene();
+        let target = Target {
+            stream_url: String::new(),
+            scene: scene.clone(),
+            token: None,
+            size: 128,
+            orbit_every,
+            output: json!({}),
+        };
+        let now = Instant::now();
+        let plan = Plan {
+            behaviour: Behaviour::Steady,
+            start: now,
+            until: now,
+            rate_hz: 30.0,
+            triple: None,
+            seed: 7,
+        };
+        let mut e = Edits::new(&scene, plan.seed);
+        (1..=edits)
+            .map(|n| {
+                e.next(n as u32, n, &target, &plan)["type"]
+                    .as_str()
+                    .unwrap()
+                    .to_string()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_nth_edit_orbits_the_camera_and_none_with_zero() {
+        let five = kinds(5, 20);
+        let orbits: Vec<usize> = (0..five.len()).filter(|&i| five[i] == "set_view").collect();
+        assert_eq!(orbits, [4, 9, 14, 19], "{five:?}");
+        assert!(five
+            .iter()
+            .all(|k| k == "set_view" || k == "update_lighting"));
+        let never = kinds(0, 20);
+        assert!(never.iter().all(|k| k == "update_lighting"), "{never:?}");
+        let every = kinds(1, 3);
+        assert!(every.iter().all(|k| k == "set_view"), "{every:?}");
     }
 }
