@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The load harness's full scenarios against a running server (default: the demo's, started with
 # `scripts/demo.sh`), for docs/BENCHMARKS.md ("Load"). Writes each report as JSON under
-# target/load/ and the sweep's plot to docs/load-steady.svg. About four minutes.
+# target/load/ and the sweeps' plots to docs/load-steady.svg (every fifth edit an orbit) and
+# docs/load-steady-lighting.svg (lighting edits only). About five minutes.
 #   scripts/load-bench.sh [SERVER_URL]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,10 +15,15 @@ run() {
     local name="$1"
     shift
     echo "== $name"
-    "$relight" load --server "$server" --json "$@" >"$out/$name.json" 2>"$out/$name.txt"
+    # With NICE=1 the harness runs at the lowest priority (word splitting intended).
+    ${NICE:+nice -n 19} "$relight" load --server "$server" --json "$@" >"$out/$name.json" 2>"$out/$name.txt"
     grep -v '^\[' "$out/$name.txt" | tr '\r' '\n' | grep -v '^\[' || true
 }
 run sweep-steady --sweep 1,8,32,128 --duration 15 --ramp-up 2 --plot docs/load-steady.svg
+# Throughput beyond capacity, lighting edits only, the harness at the lowest priority: on one
+# machine its own work (tens of thousands of edits to write, frames to read) would otherwise take
+# the cores from the server it measures.
+NICE=1 run sweep-steady-lighting --sweep 1,8,32,128 --orbit-every 0 --duration 15 --ramp-up 2 --plot docs/load-steady-lighting.svg
 run burst-8 --scenario burst --sessions 8 --duration 15 --ramp-up 2
 run slow-reader-8 --scenario slow-reader --sessions 8 --duration 15 --ramp-up 2
 run churn-8 --scenario churn --sessions 8 --duration 15 --ramp-up 2
