@@ -232,7 +232,7 @@ struct ServeArgs {
     #[arg(long, default_value_t = 2)]
     max_in_flight: u32,
     /// Control messages per second per WebSocket session.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = relight_server::http::DEFAULT_MAX_MESSAGES_PER_SECOND)]
     max_messages_per_second: u32,
     /// Origin a browser may open WebSocket sessions from (repeatable); default: localhost origins.
     #[arg(long = "allowed-origin")]
@@ -836,7 +836,7 @@ fn main() -> Result<()> {
                     max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
                     max_image_side: protocol::api::MAX_IMAGE_SIDE,
                     max_in_flight: 2,
-                    max_messages_per_second: 100,
+                    max_messages_per_second: relight_server::http::DEFAULT_MAX_MESSAGES_PER_SECOND,
                     keys: None,
                     allowed_origins: Vec::new(),
                     families: None,

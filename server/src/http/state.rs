@@ -94,6 +94,12 @@ pub fn read_mode_files(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {
     (files, failed)
 }
 
+/// The default of [`Limits::max_messages_per_second`]: above the update rate of a browser that
+/// edits once per frame shown on a 240 Hz display, so that no interactive client is held back
+/// (at 100, a client that edited once per frame had most of its edits held back once the server
+/// delivered over 100 frames a second: 1,059 of 1,697 in 15 s, 2026-12-24).
+pub const DEFAULT_MAX_MESSAGES_PER_SECOND: u32 = 250;
+
 /// Configurable limits, each answered with its own error.
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
@@ -138,7 +144,7 @@ impl Default for Limits {
             max_in_flight: 2,
             max_upload_bytes: 64 << 20,
             max_uploads: 64,
-            max_messages_per_second: 100,
+            max_messages_per_second: DEFAULT_MAX_MESSAGES_PER_SECOND,
             max_terms: protocol::lighting::MAX_LIGHTING_TERMS,
             max_image_side: protocol::api::MAX_IMAGE_SIDE,
             read_timeout: Duration::from_secs(30),
