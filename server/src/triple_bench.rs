@@ -466,26 +466,9 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
             .iter()
             .map(|&order| {
                 let projection = protocol::sh::CubemapSh::new(layout, order);
-                let t = protocol::sh::terms(order);
                 let values: Vec<f32> = vis_texels
                     .par_iter()
-                    .flat_map_iter(|row| {
-                        let mut m = vec![0f32; scenes::sh::glossy::packed_len(order)];
-                        for (texel, &r) in row.iter().enumerate() {
-                            if r == 0.0 {
-                                continue;
-                            }
-                            let y = projection.texel(texel);
-                            let mut k = 0;
-                            for i in 0..t {
-                                for (mk, &yj) in m[k..k + t - i].iter_mut().zip(&y[i..]) {
-                                    *mk += r * y[i] * yj;
-                                }
-                                k += t - i;
-                            }
-                        }
-                        m
-                    })
+                    .flat_map_iter(|row| scenes::sh::glossy::packed_matrix(&projection, row))
                     .collect();
                 let glossy = scenes::sh::GlossyTransfer {
                     order,

@@ -108,6 +108,29 @@ pub fn bake_glossy(
     })
 }
 
+/// One vertex's packed matrix ([`GlossyTransfer::packed`]) from its texel row of `∫_t V cos dω`
+/// on `projection`'s cubemap (`row[t]`, sr): `M_ij = Σ_t R(t) Ȳ_i(t) Ȳ_j(t)` with `Ȳ_i(t)` the
+/// basis function's mean over texel `t`, the upper triangle row by row.
+pub fn packed_matrix(projection: &CubemapSh, row: &[f32]) -> Vec<f32> {
+    let t = terms(projection.order());
+    let mut m = vec![0f32; packed_len(projection.order())];
+    for (texel, &r) in row.iter().enumerate() {
+        if r == 0.0 {
+            continue;
+        }
+        let y = projection.texel(texel);
+        let mut k = 0;
+        for i in 0..t {
+            let w = r * y[i];
+            for (mk, &yj) in m[k..k + t - i].iter_mut().zip(&y[i..]) {
+                *mk += w * yj;
+            }
+            k += t - i;
+        }
+    }
+    m
+}
+
 /// The packed matrices of vertices `range` ([`GlossyTransfer::values`] of those vertices), as
 /// [`bake_glossy`] bakes them: each vertex's depend on its index and the seed alone, so the
 /// matrices of a sharded bake's parts, put end to end, are the whole bake's.
@@ -145,8 +168,6 @@ pub fn glossy_range(
         "vertices {range:?}"
     );
     progress.set_length(range.len() as u64);
-    let t = terms(order);
-    let n = packed_len(order);
     let matrices: Vec<Vec<f32>> = range
         .into_par_iter()
         .map_init(
@@ -154,21 +175,7 @@ pub fn glossy_range(
             |row, v| {
                 let mut rng = receiver_rng(settings.seed, 1, v);
                 ctx.trace_row(&[Some(ctx.vertex_point(v))], &mut rng, row, false);
-                let mut m = vec![0f32; n];
-                for (texel, &r) in row.iter().enumerate() {
-                    if r == 0.0 {
-                        continue;
-                    }
-                    let y = projection.texel(texel);
-                    let mut k = 0;
-                    for i in 0..t {
-                        let w = r * y[i];
-                        for (mk, &yj) in m[k..k + t - i].iter_mut().zip(&y[i..]) {
-                            *mk += w * yj;
-                        }
-                        k += t - i;
-                    }
-                }
+                let m = packed_matrix(&projection, row);
                 progress.inc(1);
                 m
             },
