@@ -125,10 +125,7 @@ pub fn run(args: LoadArgs) -> Result<()> {
             "relight load --scenario {}, {} Hz edits, {}, {}² {}",
             args.scenario.name(),
             args.rate,
-            match args.orbit_every {
-                0 => "no orbits".to_string(),
-                n => format!("an orbit every {n}"),
-            },
+            load::report::orbit_mix(args.orbit_every),
             args.size,
             args.format
         );

@@ -126,6 +126,15 @@ impl FrameTimeMs {
     }
 }
 
+/// How often sessions orbit the camera, in words ([`Config::orbit_every`]): "no orbits" or "an
+/// orbit every N", for the table and the sweep's plot.
+pub fn orbit_mix(orbit_every: u32) -> String {
+    match orbit_every {
+        0 => "no orbits".to_string(),
+        n => format!("an orbit every {n}"),
+    }
+}
+
 /// Errors by code.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Errors {
@@ -301,17 +310,14 @@ impl Report {
         let mib = |b: f64| b / (1024.0 * 1024.0);
         let _ = writeln!(
             t,
-            "relight load: {}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits{}, {}² {}",
+            "relight load: {}, {} sessions on {} for {:.0} s (+{:.1} s ramp-up), {} Hz edits ({}), {}² {}",
             self.scenario.name(),
             self.sessions,
             self.scenes.join(", "),
             self.duration_s,
             self.ramp_up_s,
             self.rate_hz,
-            match self.orbit_every {
-                0 => " (no orbits)".to_string(),
-                n => format!(" (an orbit every {n})"),
-            },
+            orbit_mix(self.orbit_every),
             self.size,
             self.format
         );
