@@ -88,7 +88,7 @@ fn state() -> &'static AppState {
         .unwrap();
         let state = AppState::new(envs, Limits::default());
         let bytes = std::fs::read(corpus_dir("transport").join("plane.rlt")).unwrap();
-        let file = scenes::transport::TransportFile::from_bytes(&bytes, "plane.rlt").unwrap();
+        let file = scenes::wavelet::WaveletTransportFile::from_bytes(&bytes, "plane.rlt").unwrap();
         state
             .insert_scene("plane", file, Default::default())
             .unwrap();
@@ -253,7 +253,7 @@ pub fn frame_header(bytes: &[u8]) -> bool {
 /// A wavelet-mode transport file, read and loaded as the server loads a file dropped into its
 /// scenes folder.
 pub fn transport(bytes: &[u8]) -> bool {
-    let Ok(file) = scenes::transport::TransportFile::from_bytes(bytes, "fuzz.rlt") else {
+    let Ok(file) = scenes::wavelet::WaveletTransportFile::from_bytes(bytes, "fuzz.rlt") else {
         return false;
     };
     let loaded = state()
@@ -440,7 +440,7 @@ pub fn part_file(bytes: &[u8]) -> bool {
     match merge(vec![("fuzz.part.rlt".into(), part)]) {
         Ok(Merged::Wavelet(file)) => {
             assert_eq!(count, 1);
-            scenes::transport::TransportFile::from_bytes(&file.to_bytes(), "merged")
+            scenes::wavelet::WaveletTransportFile::from_bytes(&file.to_bytes(), "merged")
                 .expect("a merged wavelet file reads back");
         }
         Ok(Merged::Triple(file)) => {

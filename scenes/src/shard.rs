@@ -48,9 +48,10 @@ use crate::sh::glossy::{packed_len, MAX_GLOSSY_ORDER};
 use crate::sh::{GlossyTransfer, ShTransportFile};
 use crate::transport::{
     open, put, read_file, seal, triples, write_atomic, Reader, ReceiverGeometry, ReceiverKind,
-    TransportError, TransportFile, TransportMeta,
+    TransportError, TransportMeta,
 };
 use crate::triple::{TripleTransportFile, VisibilityRows};
+use crate::wavelet::WaveletTransportFile;
 use protocol::sh::{check_order, terms};
 
 /// One of `count` equal parts, `index` counted from 0; written `index/count`.
@@ -107,7 +108,7 @@ impl std::str::FromStr for Shard {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PartMode {
-    /// A wavelet-mode transport file ([`TransportFile`]).
+    /// A wavelet-mode transport file ([`WaveletTransportFile`]).
     Wavelet,
     /// A triple-product transport file ([`TripleTransportFile`]).
     Triple,
@@ -201,7 +202,7 @@ pub fn bake_part(
     let range = shard.range(total);
     let (rows, vertex_material, glossy) = match mode {
         PartMode::Wavelet => (
-            bake::bake_range(scene, spec, settings, range.clone(), progress)?,
+            crate::wavelet::bake_range(scene, spec, settings, range.clone(), progress)?,
             Vec::new(),
             Vec::new(),
         ),
@@ -751,7 +752,7 @@ pub enum MergeError {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Merged {
     /// The wavelet mode's.
-    Wavelet(TransportFile),
+    Wavelet(WaveletTransportFile),
     /// The triple-product mode's.
     Triple(TripleTransportFile),
     /// The SH mode's.

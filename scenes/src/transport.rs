@@ -1,27 +1,30 @@
-//! Sparse light transport and its versioned file format.
+//! Sparse light transport, receivers, and the versioned container every Relight file shares.
 //!
 //! # The matrix
 //! Transport maps lighting coefficients to receiver radiance:
 //! `radiance_r = tint_r ⊙ Σ_i T_ri L_i + Σ_i B_ri ⊙ L_i`
 //! (`L_i` RGB Haar coefficients of texel radiance; `T_ri` the Haar transform of receiver `r`'s direct
 //! texel transport `∫_texel f V cos dω`, scalar; `tint_r` RGB; `B_ri` the optional per-channel
-//! transport of light that bounced off coloured surfaces, see [`TransportFile::indirect`]). A
-//! [`SparseTransport`] holds either kind: one value per entry (scalar) or three (RGB, one per
-//! channel). Receivers are split into blocks of at most
-//! 65,536; each block stores its entries **column-major** (by lighting coefficient), so relighting
-//! with `n` lighting terms reads exactly `n` columns per block and nothing else, and accumulates into a
-//! block-sized buffer that stays in cache.
+//! transport of light that bounced off coloured surfaces, see
+//! [`crate::wavelet::WaveletTransportFile::indirect`]). A [`SparseTransport`] holds either kind: one
+//! value per entry (scalar) or three (RGB, one per channel). Receivers are split into blocks of at
+//! most 65,536; each block stores its entries **column-major** (by lighting coefficient), so
+//! relighting with `n` lighting terms reads exactly `n` columns per block and nothing else, and
+//! accumulates into a block-sized buffer that stays in cache. The wavelet mode's matrices and the
+//! in–out mode's factor matrix are of this kind.
 //!
-//! # The file (`.rlt`, little-endian)
+//! # The container (little-endian)
 //! ```text
-//! magic      8 bytes  "RLTRANS\0"
-//! version    u32      TransportFile::VERSION
+//! magic      8 bytes  the file's kind (KINDS lists them)
+//! version    u32      the kind's format version
 //! header_len u32      bytes of the JSON header
-//! header     JSON     TransportMeta (scene, scene hash, basis, receivers, bake settings, presets)
-//! payload    arrays   each a u64 element count followed by the elements (see write_payload)
+//! header     JSON     the kind's header (a TransportMeta, alone or inside it)
+//! payload    arrays   each a u64 element count followed by the elements (see put)
 //! checksum   u32      CRC-32 (IEEE) of every byte before it
 //! ```
-//! Files are written to a temporary file beside the target and renamed into place.
+//! Files are written to a temporary file beside the target and renamed into place. Each mode's
+//! file (`crate::wavelet::file`, `crate::triple::file`, `crate::sh::file`, `crate::inout::file`)
+//! says what its payload holds.
 
 use std::io::Write;
 use std::path::Path;
@@ -510,24 +513,6 @@ impl TransportMeta {
     }
 }
 
-/// A whole transport file in memory.
-#[derive(Clone, Debug, PartialEq)]
-pub struct TransportFile {
-    /// Header.
-    pub meta: TransportMeta,
-    /// Receiver geometry.
-    pub geometry: ReceiverGeometry,
-    /// Per receiver: the RGB factor applied after the scalar transport.
-    pub tints: Vec<[f32; 3]>,
-    /// The matrix: scalar, the receivers' direct transport (and, in scenes whose surfaces are all
-    /// grey, their interreflections too).
-    pub transport: SparseTransport,
-    /// RGB transport of the light that reached each receiver after bouncing off coloured surfaces
-    /// (receiver colour included, no tint applied), in blocks matching [`Self::transport`]'s. Baked
-    /// only with interreflections in a scene with a non-grey material; `None` otherwise.
-    pub indirect: Option<SparseTransport>,
-}
-
 /// Why a transport file could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -580,98 +565,13 @@ pub enum TransportError {
     },
 }
 
-impl TransportFile {
-    /// Magic bytes.
-    pub const MAGIC: [u8; 8] = *b"RLTRANS\0";
-    /// Format version this build writes and reads.
-    pub const VERSION: u32 = 3;
-
-    /// Serializes the whole file.
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let header = serde_json::to_vec(&self.meta).expect("meta serializes");
-        let mut payload = Vec::with_capacity(self.transport.bytes() + 1024);
-        write_payload(&mut payload, self);
-        seal(Self::MAGIC, Self::VERSION, &header, &payload)
-    }
-
-    /// Writes atomically: a temporary file in the same directory, synced, then renamed over `path`.
-    pub fn write(&self, path: &Path) -> Result<(), TransportError> {
-        write_atomic(path, &self.to_bytes())
-    }
-
-    /// Reads and fully validates a file.
-    pub fn read(path: &Path) -> Result<Self, TransportError> {
-        read_file(path, Self::from_bytes)
-    }
-
-    /// Parses and validates bytes; `name` is used in messages.
-    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, TransportError> {
-        let opened = open(bytes, Self::MAGIC, Self::VERSION, name)?;
-        opened.parse(|meta: TransportMeta, r| read_payload(r, meta))
-    }
-
-    /// Bytes of the transport matrices in memory (direct and indirect).
-    pub fn transport_bytes(&self) -> usize {
-        self.transport.bytes() + self.indirect.as_ref().map_or(0, |t| t.bytes())
-    }
-
-    /// Per coefficient: the transport-weighted selection weights of every matrix the file holds.
-    pub fn column_weights(&self) -> std::borrow::Cow<'_, [f32]> {
-        match &self.indirect {
-            None => std::borrow::Cow::Borrowed(&self.transport.column_weights),
-            Some(b) => std::borrow::Cow::Owned(
-                self.transport
-                    .column_weights
-                    .iter()
-                    .zip(&b.column_weights)
-                    .map(|(a, b)| a + b)
-                    .collect(),
-            ),
-        }
-    }
-
-    /// Reads only the JSON header of the file at `path` (magic, version and header checked; the
-    /// payload and its checksum are not read): what a listing of files needs.
-    pub fn read_header(path: &Path) -> Result<TransportMeta, TransportError> {
-        use std::io::Read;
-        let name = path.display().to_string();
-        let io = |source| TransportError::Io {
-            path: name.clone(),
-            source,
-        };
-        let mut f = std::fs::File::open(path).map_err(io)?;
-        let mut head = [0u8; 16];
-        f.read_exact(&mut head).map_err(io)?;
-        let len = u32::from_le_bytes(head[12..16].try_into().unwrap()) as usize;
-        // The container's checks on the first 16 bytes, with a header as long as it says.
-        if len > 16 << 20 {
-            return Err(TransportError::Malformed {
-                path: name,
-                what: format!("a {len}-byte header"),
-            });
-        }
-        let mut header = vec![0u8; len];
-        f.read_exact(&mut header).map_err(io)?;
-        let mut bytes = head.to_vec();
-        bytes.extend_from_slice(&header);
-        bytes.extend_from_slice(&[0; 4]);
-        let opened = open(&bytes, Self::MAGIC, Self::VERSION, &name)?;
-        serde_json::from_slice(opened.header).map_err(|e| TransportError::Malformed {
-            path: name.clone(),
-            what: format!("header: {e}"),
-        })
-    }
-
-    /// Refuses the file if it was baked from a different version of `scene`.
-    pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
-        self.meta.check_scene(scene)
-    }
-}
-
 /// The kinds of file that share the container (magic, version, JSON header, payload, CRC-32), by
 /// magic: how a reader names a file of another kind in its error.
 const KINDS: [([u8; 8], &str); 6] = [
-    (TransportFile::MAGIC, "a wavelet-mode transport file"),
+    (
+        crate::wavelet::WaveletTransportFile::MAGIC,
+        "a wavelet-mode transport file",
+    ),
     (
         crate::triple::file::TripleTransportFile::MAGIC,
         "a triple-product transport file",
@@ -751,7 +651,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TransportErr
 pub(crate) struct Opened<'a> {
     name: &'a str,
     len: usize,
-    header: &'a [u8],
+    pub(crate) header: &'a [u8],
     /// Payload without the checksum.
     payload: &'a [u8],
     stored: u32,
@@ -867,9 +767,8 @@ impl Opened<'_> {
     }
 }
 
-// Payload, in order: tints (f32 ×3), geometry (vertices: positions f32×3, normals f32×3, triangles
-// u32×3; pixels: camera in the header's JSON is not enough, so a JSON blob), the direct matrix, the
-// indirect flag (u32 array of one: 0 none, 1 present) and, if present, the indirect matrix.
+// Receivers: tints (f32 ×3), geometry (vertices: positions f32×3, normals f32×3, triangles u32×3;
+// pixels: the camera as a JSON blob, then coverage f32).
 // A matrix: channels (u32 array of one: 1 or 3), column weights (f32), block count (u64 array of
 // one), then per block: [first, receivers] (u32), column offsets (u32), rows (u16), values tag (u32
 // array of one: 0 f32, 1 i16), values (f32) or scales (f32) + codes (i16), channel-planar.
@@ -911,18 +810,6 @@ pub(crate) fn write_geometry(out: &mut Vec<u8>, geometry: &ReceiverGeometry) {
                 |b: u8| [b],
             );
             put(out, coverage.iter().copied(), f32::to_le_bytes);
-        }
-    }
-}
-
-fn write_payload(out: &mut Vec<u8>, f: &TransportFile) {
-    write_receivers(out, &f.tints, &f.geometry);
-    write_matrix(out, &f.transport);
-    match &f.indirect {
-        None => put(out, [0u32].into_iter(), u32::to_le_bytes),
-        Some(t) => {
-            put(out, [1u32].into_iter(), u32::to_le_bytes);
-            write_matrix(out, t);
         }
     }
 }
@@ -1093,37 +980,6 @@ pub(crate) fn read_geometry(
         }
     };
     Ok(geometry)
-}
-
-fn read_payload(r: &mut Reader, meta: TransportMeta) -> Result<TransportFile, String> {
-    let layout = CubemapLayout::new(meta.resolution).map_err(|e| e.to_string())?;
-    let n = meta.receivers as usize;
-    let (tints, geometry) = read_receivers(r, &meta)?;
-    let transport = read_matrix(r, layout, n, "transport")?;
-    if transport.channels() != 1 {
-        return Err("transport: the direct transport must be scalar".into());
-    }
-    let indirect = match r.u32s("indirect flag")?[..] {
-        [0] => None,
-        [1] => {
-            let t = read_matrix(r, layout, n, "indirect transport")?;
-            if t.channels() != 3 {
-                return Err("indirect transport: not RGB".into());
-            }
-            if !t.has_blocks_of(&transport) {
-                return Err("indirect transport: blocks differ from the direct transport's".into());
-            }
-            Some(t)
-        }
-        _ => return Err("bad indirect flag".into()),
-    };
-    Ok(TransportFile {
-        transport,
-        indirect,
-        meta,
-        geometry,
-        tints,
-    })
 }
 
 /// Reads one matrix of `n` receivers (`what` names it in messages).

@@ -16,9 +16,10 @@ use relight_server::lighting::ProjectedEnvironment;
 use relight_server::raster::{rasterize, Samples};
 use relight_server::reference::relative_l2;
 use relight_server::render::LoadedScene;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec, Tracer};
+use scenes::bake::{BakeSettings, ReceiverSpec, Tracer};
 use scenes::manifest::SceneManifest;
-use scenes::transport::{BlockValues, SparseTransport, TransportFile, Truncation};
+use scenes::transport::{BlockValues, SparseTransport, Truncation};
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 use scenes::{load_environment, Scene};
 
 /// Which benchmark.
@@ -194,12 +195,15 @@ pub(crate) fn demo_scene(vertices: Option<u32>) -> Result<Scene> {
 }
 
 /// Bakes vertex transport with default settings and `samples_per_texel` rays per texel.
-fn bake_vertices(scene: &Scene, samples_per_texel: u32) -> Result<(TransportFile, BakeSettings)> {
+fn bake_vertices(
+    scene: &Scene,
+    samples_per_texel: u32,
+) -> Result<(WaveletTransportFile, BakeSettings)> {
     let settings = BakeSettings {
         samples_per_texel,
         ..BakeSettings::default()
     };
-    let file = bake(
+    let file = bake_wavelet(
         scene,
         &ReceiverSpec::Vertices,
         &settings,
@@ -396,11 +400,11 @@ fn bench_bounces() -> Result<()> {
 pub(crate) fn cached(
     name: &str,
     scene: &Scene,
-    make: impl FnOnce() -> Result<TransportFile>,
-) -> Result<TransportFile> {
+    make: impl FnOnce() -> Result<WaveletTransportFile>,
+) -> Result<WaveletTransportFile> {
     let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
     let path = dir.join(name);
-    if let Ok(f) = TransportFile::read(&path) {
+    if let Ok(f) = WaveletTransportFile::read(&path) {
         if f.check_scene(scene).is_ok() {
             return Ok(f);
         }
@@ -417,8 +421,8 @@ pub(crate) fn bake_quiet(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,
-) -> Result<TransportFile> {
-    Ok(bake(scene, spec, settings, &ProgressBar::hidden())?)
+) -> Result<WaveletTransportFile> {
+    Ok(bake_wavelet(scene, spec, settings, &ProgressBar::hidden())?)
 }
 
 /// Read-only memory bandwidth, bytes/s, all cores: the best of five parallel sums over 512 MiB.
@@ -1168,7 +1172,7 @@ fn bench_latency() -> Result<()> {
 pub(crate) fn empty_wavelet(
     scene: &scenes::Scene,
     layout: protocol::CubemapLayout,
-) -> scenes::TransportFile {
+) -> scenes::WaveletTransportFile {
     let n = scene.mesh.positions.len();
     let rows = vec![Vec::<(u32, f32)>::new(); n];
     let transport = scenes::transport::SparseTransport::from_rows(
@@ -1177,7 +1181,7 @@ pub(crate) fn empty_wavelet(
         4096,
         scenes::transport::Quantization::I16,
     );
-    scenes::TransportFile {
+    scenes::WaveletTransportFile {
         meta: scenes::transport::TransportMeta {
             scene: "bench".into(),
             scene_hash: String::new(),

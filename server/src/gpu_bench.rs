@@ -16,12 +16,13 @@ use rayon::prelude::*;
 use relight_server::gpu::{layout, BackendChoice, GpuContext, GpuScene};
 use relight_server::lighting::ProjectedEnvironment;
 use scenes::bake::{BakeSettings, ReceiverSpec};
-use scenes::transport::{Quantization, ReceiverGeometry, SparseTransport, TransportFile};
+use scenes::transport::{Quantization, ReceiverGeometry, SparseTransport};
+use scenes::wavelet::WaveletTransportFile;
 
 use crate::bench::{bake_quiet, cached, demo_scene, read_bandwidth};
 
 /// `k` copies of a vertex-receiver file, each translated 3 units along x.
-fn replicate(file: &TransportFile, k: u32) -> TransportFile {
+fn replicate(file: &WaveletTransportFile, k: u32) -> WaveletTransportFile {
     let mut out = file.clone();
     let n = file.transport.receivers;
     out.transport.blocks = (0..k)
@@ -61,7 +62,7 @@ fn replicate(file: &TransportFile, k: u32) -> TransportFile {
 }
 
 /// A `w × h` pixel file tiled from `file`'s pixels `(i mod w0, j mod h0)`.
-fn tile_pixels(file: &TransportFile, w: u32, h: u32) -> TransportFile {
+fn tile_pixels(file: &WaveletTransportFile, w: u32, h: u32) -> WaveletTransportFile {
     let ReceiverGeometry::Pixels { camera, coverage } = &file.geometry else {
         unreachable!("a pixel bake")
     };
@@ -175,7 +176,7 @@ pub fn run(backend: BackendChoice, frames: usize) -> Result<()> {
         base.transport.layout,
         EnvironmentTransform::default(),
     );
-    let cases: Vec<(String, Box<dyn Fn() -> TransportFile>)> = vec![
+    let cases: Vec<(String, Box<dyn Fn() -> WaveletTransportFile>)> = vec![
         (
             format!("{}K vertices", base.meta.receivers * 4 / 1000),
             Box::new(|| replicate(&base, 4)),

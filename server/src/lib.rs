@@ -2,7 +2,8 @@
 //! rasterization and image encoding. The `relight` binary (src/main.rs) drives it.
 //!
 //! Flow of one frame: a [`protocol::SparseLighting`] (validated against the transport's basis) →
-//! [`evaluate::relight`] (sparse lighting × sparse transport, per receiver RGB radiance) →
+//! [`wavelet::relight`] (sparse lighting × sparse transport, per receiver RGB radiance; each mode
+//! has its folder: [`wavelet`], [`triple`], [`sh`], [`inout`]) →
 //! [`raster::rasterize`] for vertex receivers (antialiased, with coverage), or the pixels themselves
 //! for pixel receivers → [`background`] composited under the coverage → [`tonemap`] (exposure and
 //! tone curve) → [`encode`] (PNG, JPEG, or linear EXR). The last four are the `relight-frame`
@@ -22,6 +23,8 @@ pub mod session;
 pub mod sh;
 pub mod shard;
 pub mod triple;
+pub mod wavelet;
 
-pub use evaluate::{relight, RelightError};
+pub use evaluate::RelightError;
 pub use raster::{Frame, RasterMesh};
+pub use wavelet::relight;

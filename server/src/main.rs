@@ -18,9 +18,10 @@ use relight_server::render::{
     FramePixels, LoadedScene, ModeFiles, NamedEnvironment, Timings,
 };
 use relight_server::triple::materials::{parse_shorthand, FamilyLibrary};
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
-use scenes::transport::{Quantization, ReceiverGeometry, TransportFile, Truncation};
+use scenes::bake::{BakeSettings, ReceiverSpec};
+use scenes::transport::{Quantization, ReceiverGeometry, Truncation};
 use scenes::triple::TripleTransportFile;
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 use scenes::{load_environment, Scene};
 
 mod bench;
@@ -649,7 +650,7 @@ fn main() -> Result<()> {
             materials,
             families,
         } => {
-            let file = TransportFile::read(&transport)?;
+            let file = WaveletTransportFile::read(&transport)?;
             let scene = scene.map(|s| Scene::load(&s)).transpose()?;
             if let Some(s) = &scene {
                 file.check_scene(s)?;
@@ -987,13 +988,13 @@ pub fn run_bake(
     scene: &Scene,
     spec: &ReceiverSpec,
     settings: &BakeSettings,
-) -> Result<TransportFile> {
+) -> Result<WaveletTransportFile> {
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("baking {bar:40} {pos}/{len} receivers, {per_sec}, eta {eta}")
             .unwrap(),
     );
-    let file = bake(scene, spec, settings, &bar)?;
+    let file = bake_wavelet(scene, spec, settings, &bar)?;
     bar.finish_and_clear();
     Ok(file)
 }
@@ -1445,7 +1446,7 @@ fn demo(cache: &Path, out: &Path, terms: usize) -> Result<(PathBuf, Vec<ModeBake
         ..BakeSettings::default()
     };
     let path = cache.join("bunny-demo.vertices.rlt");
-    let fresh = match TransportFile::read(&path) {
+    let fresh = match WaveletTransportFile::read(&path) {
         Ok(f) if f.check_scene(&scene).is_ok() && f.meta.bake == settings => Some(f),
         Ok(_) => {
             println!("cached bake {} is stale; rebaking", path.display());

@@ -9,11 +9,12 @@ use std::time::{Duration, Instant};
 use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ViewSpec, MAX_IMAGE_SIDE};
 use protocol::environment::{CubemapSampling, EnvironmentTransform, PaddedImage};
 use protocol::{Camera, CubemapLayout, LatLongImage, SparseLighting};
-use scenes::transport::{ReceiverGeometry, TransportFile};
+use scenes::transport::ReceiverGeometry;
+use scenes::wavelet::WaveletTransportFile;
 
 use crate::background::{Backdrop, BackdropCache};
 use crate::encode::{encode, encode_srgb8, EncodeError};
-use crate::evaluate::{relight, RelightError};
+use crate::evaluate::RelightError;
 use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
 use crate::raster::{rasterize, Frame, RasterCache, RasterMesh, Samples};
@@ -22,6 +23,7 @@ use crate::tonemap::{self, Display};
 use crate::triple::gpu::GpuTriple;
 use crate::triple::materials::{parse_overrides, FamilyLibrary, MaterialError};
 use crate::triple::scene::{FrameMaterials, TripleCache, TripleScene};
+use crate::wavelet::relight;
 
 /// Why a frame could not be made. Each case maps to its own API error code.
 #[derive(Debug, thiserror::Error)]
@@ -285,7 +287,7 @@ impl Default for FrameLimits {
 #[derive(Debug)]
 pub struct LoadedScene {
     /// The transport, geometry and metadata.
-    pub file: Arc<TransportFile>,
+    pub file: Arc<WaveletTransportFile>,
     /// The scene on the GPU.
     pub gpu: Option<GpuScene>,
     /// Why the scene is on the CPU although a GPU was offered.
@@ -386,7 +388,7 @@ impl FrameMode {
 }
 
 /// The world box around a vertex transport's receivers; `None` for pixel receivers.
-fn bounds_of(file: &TransportFile) -> Option<protocol::api::Bounds> {
+fn bounds_of(file: &WaveletTransportFile) -> Option<protocol::api::Bounds> {
     match &file.geometry {
         ReceiverGeometry::Vertices { positions, .. } => protocol::api::Bounds::of(positions),
         ReceiverGeometry::Pixels { .. } => None,
@@ -395,7 +397,7 @@ fn bounds_of(file: &TransportFile) -> Option<protocol::api::Bounds> {
 
 impl LoadedScene {
     /// A scene served by the CPU evaluator only.
-    pub fn cpu(file: impl Into<Arc<TransportFile>>) -> Self {
+    pub fn cpu(file: impl Into<Arc<WaveletTransportFile>>) -> Self {
         let file = file.into();
         Self {
             bounds: bounds_of(&file),
@@ -676,7 +678,10 @@ impl LoadedScene {
 
     /// Uploads the scene to `gpu` when there is one; a scene that does not fit (memory budget,
     /// device limits) or a failed upload leaves it on the CPU, with the reason kept.
-    pub fn place(file: impl Into<Arc<TransportFile>>, gpu: Option<&Arc<GpuContext>>) -> Self {
+    pub fn place(
+        file: impl Into<Arc<WaveletTransportFile>>,
+        gpu: Option<&Arc<GpuContext>>,
+    ) -> Self {
         let file = file.into();
         let Some(ctx) = gpu else {
             return Self::cpu(file);
@@ -909,7 +914,7 @@ pub struct Timings {
 
 /// Turns a lighting spec into validated-ready sparse lighting for `file`'s basis.
 pub fn resolve_lighting(
-    file: &TransportFile,
+    file: &WaveletTransportFile,
     spec: &LightingSpec,
     environments: &EnvironmentLibrary,
 ) -> Result<SparseLighting, RenderError> {
@@ -1001,7 +1006,7 @@ pub fn resolve_sh_lighting(
 
 /// The camera a view asks for in `file`.
 pub fn resolve_camera(
-    file: &TransportFile,
+    file: &WaveletTransportFile,
     view: Option<&ViewSpec>,
     max_side: u32,
 ) -> Result<Camera, RenderError> {
@@ -1063,7 +1068,7 @@ pub fn resolve_camera(
 /// Checks `lighting` against the scene's basis and the frame limits (its term count when the frame
 /// evaluates it, `evaluated`), and resolves the camera.
 fn check_frame(
-    file: &TransportFile,
+    file: &WaveletTransportFile,
     lighting: &SparseLighting,
     evaluated: bool,
     view: Option<&ViewSpec>,
@@ -1355,7 +1360,7 @@ fn gpu_pixels(f: GpuFrame, cpu_evaluate: Duration, timings: &mut Timings) -> Fra
 }
 
 /// The camera whose rays a frame's pixels are: the baked one for pixel receivers.
-fn camera_of(file: &TransportFile, camera: &Camera) -> Camera {
+fn camera_of(file: &WaveletTransportFile, camera: &Camera) -> Camera {
     match &file.geometry {
         ReceiverGeometry::Pixels { camera, .. } => *camera,
         ReceiverGeometry::Vertices { .. } => *camera,
@@ -1389,7 +1394,7 @@ fn display_frame(
 
 /// Relights `file` on the CPU and produces the linear frame for `view`, before the background.
 pub fn render_frame(
-    file: &TransportFile,
+    file: &WaveletTransportFile,
     lighting: &SparseLighting,
     view: Option<&ViewSpec>,
     output: &OutputSpec,
@@ -1402,7 +1407,7 @@ pub fn render_frame(
 
 /// The CPU path for a checked frame: relight, then rasterize vertex receivers from `camera`.
 fn cpu_frame(
-    file: &TransportFile,
+    file: &WaveletTransportFile,
     lighting: &SparseLighting,
     camera: &Camera,
     output: &OutputSpec,

@@ -17,11 +17,12 @@ use relight_server::lighting::ProjectedEnvironment;
 use relight_server::reference::relative_l2;
 use relight_server::sh::gpu::GpuSh;
 use relight_server::sh::{relight, HaarToSh};
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::load_environment;
 use scenes::sh::glossy::MAX_GLOSSY_ORDER;
 use scenes::sh::{bake_sh, ShTransfer, ShTransportFile};
 use scenes::transport::{Quantization, Truncation};
+use scenes::wavelet::bake_wavelet;
 
 /// Orders the benchmark measures.
 const ORDERS: [u32; 5] = [3, 5, 10, 20, 30];
@@ -65,7 +66,7 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
         ..BakeSettings::default()
     };
     let start = Instant::now();
-    let exact = bake(
+    let exact = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,
@@ -77,7 +78,7 @@ pub fn run(vertices: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
         ..BakeSettings::default()
     };
     let start = Instant::now();
-    let served = bake(
+    let served = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &served_settings,

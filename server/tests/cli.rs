@@ -441,7 +441,7 @@ fn bake_with_coloured_bounces_takes_its_indirect_truncation() {
         &["--bounces", "1", "--indirect-truncation", "topk:16"],
     );
     assert!(stdout.contains("RGB entries of bounced colour"), "{stdout}");
-    let file = scenes::transport::TransportFile::read(&out).unwrap();
+    let file = scenes::wavelet::WaveletTransportFile::read(&out).unwrap();
     let indirect = file
         .indirect
         .expect("the red wall bakes an indirect matrix");
@@ -473,7 +473,7 @@ fn bake_refines_vertices_adaptively_up_to_the_budget() {
     let out = dir.join("adaptive.rlt");
     let stdout = bake_small(&scene, &out, &["--adaptive-vertices", "60"]);
     assert!(stdout.contains("(60 receivers"), "{stdout}");
-    let file = scenes::transport::TransportFile::read(&out).unwrap();
+    let file = scenes::wavelet::WaveletTransportFile::read(&out).unwrap();
     assert_eq!(file.meta.bake.adaptive_vertices, Some(60));
     let s = |p: &Path| p.to_str().unwrap().to_string();
     // Below the scene's own vertex count, or with interreflection: refused, saying why.
@@ -921,7 +921,7 @@ fn a_bake_killed_midway_leaves_the_previous_file_intact() {
         std::fs::read(&transport).unwrap() == before,
         "the previous file changed"
     );
-    scenes::transport::TransportFile::read(&transport).expect("the previous file still loads");
+    scenes::wavelet::WaveletTransportFile::read(&transport).expect("the previous file still loads");
     let names: Vec<String> = std::fs::read_dir(transport.parent().unwrap())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

@@ -21,8 +21,9 @@ use relight_server::reference::relative_l2;
 use relight_server::relight;
 use relight_server::render::{resolve_camera, ModeFiles};
 use relight_server::tonemap::{exposure_scale, Display};
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
-use scenes::transport::{Quantization, SparseTransport, TransportFile};
+use scenes::bake::{BakeSettings, ReceiverSpec};
+use scenes::transport::{Quantization, SparseTransport};
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 
 /// A device, or `None` (with a notice) where none exists and none is required.
 fn device(budget: u64) -> Option<GpuContext> {
@@ -130,7 +131,7 @@ fn random_lighting(columns: usize, resolution: u32, terms: usize, seed: u64) -> 
 }
 
 /// A file around a random transport (vertex receivers with no triangles).
-fn random_file(receivers: usize, block: u32, q: Quantization) -> TransportFile {
+fn random_file(receivers: usize, block: u32, q: Quantization) -> WaveletTransportFile {
     let mut file = common::plane_transport();
     let layout = file.transport.layout;
     let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
@@ -164,7 +165,11 @@ fn random_file(receivers: usize, block: u32, q: Quantization) -> TransportFile {
 }
 
 /// `file` with a random RGB indirect matrix in the same blocks as its scalar one.
-fn with_indirect(mut file: TransportFile, block: u32, q: Quantization) -> TransportFile {
+fn with_indirect(
+    mut file: WaveletTransportFile,
+    block: u32,
+    q: Quantization,
+) -> WaveletTransportFile {
     let layout = file.transport.layout;
     let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
     let rows: Vec<Vec<(u32, [f32; 3])>> = (0..file.meta.receivers)
@@ -297,14 +302,14 @@ fn delta_uploads_write_only_the_changed_coefficients() {
 }
 
 /// `scene` baked small: 8² per face, one ray per texel and pixel.
-fn small_bake(scene: &scenes::Scene, receivers: &ReceiverSpec) -> TransportFile {
+fn small_bake(scene: &scenes::Scene, receivers: &ReceiverSpec) -> WaveletTransportFile {
     let settings = BakeSettings {
         resolution: 8,
         samples_per_texel: 1,
         pixel_samples: 1,
         ..BakeSettings::default()
     };
-    bake(scene, receivers, &settings, &ProgressBar::hidden()).unwrap()
+    bake_wavelet(scene, receivers, &settings, &ProgressBar::hidden()).unwrap()
 }
 
 /// The largest difference between two 8-bit images, in codes.
@@ -434,14 +439,14 @@ fn displays(lighting: &SparseLighting) -> Vec<(OutputSpec, Backdrop)> {
 }
 
 /// The demo scene baked small.
-fn demo(receivers: ReceiverSpec) -> TransportFile {
+fn demo(receivers: ReceiverSpec) -> WaveletTransportFile {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let manifest =
         scenes::manifest::SceneManifest::load(&root.join("scenes/demo/scene.toml")).unwrap();
     small_bake(&scenes::Scene::from_manifest(manifest).unwrap(), &receivers)
 }
 
-fn sunset(file: &TransportFile) -> SparseLighting {
+fn sunset(file: &WaveletTransportFile) -> SparseLighting {
     let envs = common::bundled_environments();
     relight_server::render::resolve_lighting(
         file,
@@ -1073,7 +1078,7 @@ fn the_triple_mode_renders_on_the_gpu_like_the_cpu() {
 }
 
 fn triple_frame_on_the_gpu_like_the_cpu(
-    wavelet: TransportFile,
+    wavelet: WaveletTransportFile,
     triple: scenes::triple::TripleTransportFile,
 ) {
     use relight_server::render::LoadedScene;
@@ -1147,7 +1152,7 @@ fn sh_kernel_matches_the_cpu() {
             block_size: 16,
             ..BakeSettings::default()
         };
-        let wavelet = bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        let wavelet = bake_wavelet(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
         let sh =
             scenes::sh::bake_sh(&scene, &spec, &settings, order, &ProgressBar::hidden()).unwrap();
         let gpu_scene = GpuScene::upload(&ctx, &wavelet).unwrap();
@@ -1188,7 +1193,7 @@ fn sh_kernel_matches_the_cpu() {
 /// the GPU's is known to be the GPU's.
 fn sh_frames(
     ctx: &Arc<GpuContext>,
-    wavelet: TransportFile,
+    wavelet: WaveletTransportFile,
     sh: scenes::sh::ShTransportFile,
     material: Option<&serde_json::Value>,
     on_gpu: impl FnOnce(&relight_server::render::LoadedScene),
@@ -1246,7 +1251,7 @@ fn sh_glossy_path_matches_the_cpu() {
         ..BakeSettings::default()
     };
     let order = 4;
-    let wavelet = bake(
+    let wavelet = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,
@@ -1405,7 +1410,7 @@ fn inout_kernels_match_the_cpu() {
         block_size: 64,
         ..BakeSettings::default()
     };
-    let wavelet = bake(
+    let wavelet = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &base,
@@ -1539,7 +1544,7 @@ fn the_inout_mode_renders_on_the_gpu_like_the_cpu() {
         samples_per_texel: 1,
         ..BakeSettings::default()
     };
-    let wavelet = bake(
+    let wavelet = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,

@@ -5,21 +5,21 @@ use indicatif::ProgressBar;
 use protocol::api::{Background, ImageFormat, LightingSpec, OutputSpec, ToneCurve, ViewSpec};
 use protocol::Weighting;
 use relight_tests::repo;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
-use scenes::transport::TransportFile;
+use scenes::bake::{BakeSettings, ReceiverSpec};
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 use scenes::Scene;
 use server::render::{render_encoded, EnvironmentLibrary, FrameLimits, LoadedScene};
 use server::tonemap::Display;
 
 /// The demo scene baked small (the frames' exposure does not depend on the bake's noise).
-fn demo() -> (TransportFile, EnvironmentLibrary) {
+fn demo() -> (WaveletTransportFile, EnvironmentLibrary) {
     let scene = Scene::load(&repo().join("scenes/demo/scene.toml")).unwrap();
     let settings = BakeSettings {
         resolution: 16,
         samples_per_texel: 1,
         ..BakeSettings::default()
     };
-    let file = bake(
+    let file = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,

@@ -12,8 +12,9 @@
 use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use relight_tests::{data, masked_relative_l2, read_mask};
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::transport::{Quantization, Truncation};
+use scenes::wavelet::bake_wavelet;
 use scenes::{load_environment, Scene};
 use server::encode::read_exr;
 use server::lighting::ProjectedEnvironment;
@@ -28,14 +29,14 @@ fn green_mean(v: &[[f32; 3]], mask: &[f32]) -> f64 {
 
 /// Pixel transport of the reference camera for the reference scene, baked once for the tests
 /// that share it.
-fn reference_view() -> &'static scenes::TransportFile {
-    static FILE: std::sync::OnceLock<scenes::TransportFile> = std::sync::OnceLock::new();
+fn reference_view() -> &'static scenes::WaveletTransportFile {
+    static FILE: std::sync::OnceLock<scenes::WaveletTransportFile> = std::sync::OnceLock::new();
     FILE.get_or_init(|| bake_reference_view(&Scene::load(&data("mitsuba/scene.toml")).unwrap()))
 }
 
 /// Pixel transport of the reference camera: 32² basis, 4 rays per texel, 4 camera rays per pixel
 /// (box filter), untruncated and exact.
-fn bake_reference_view(scene: &Scene) -> scenes::TransportFile {
+fn bake_reference_view(scene: &Scene) -> scenes::WaveletTransportFile {
     let camera = *scene.manifest.camera(None).unwrap().1;
     let settings = BakeSettings {
         resolution: 32,
@@ -45,7 +46,7 @@ fn bake_reference_view(scene: &Scene) -> scenes::TransportFile {
         quantization: Quantization::F32,
         ..BakeSettings::default()
     };
-    bake(
+    bake_wavelet(
         scene,
         &ReceiverSpec::Pixels(camera),
         &settings,
@@ -304,7 +305,7 @@ fn vertex_frame_errors(adaptive: bool) -> (f64, f64, u32) {
         adaptive_vertices: adaptive.then_some(2 * scene.mesh.positions.len() as u32),
         ..BakeSettings::default()
     };
-    let file = bake(
+    let file = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,
@@ -455,7 +456,7 @@ fn sh_mode_at_order_30_against_mitsuba_beside_the_wavelet_mode() {
         samples_per_texel: 1,
         ..BakeSettings::default()
     };
-    let wavelet = bake(
+    let wavelet = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,

@@ -7,9 +7,10 @@ use protocol::{
     CubemapLayout, HaarCubemap, LatLongImage, LightingError, SparseLighting, Weighting,
 };
 use relight_tests::data;
-use scenes::bake::{bake, bake_texel_rows, BakeSettings, ReceiverSpec};
+use scenes::bake::{bake_texel_rows, BakeSettings, ReceiverSpec};
 use scenes::manifest::SceneManifest;
-use scenes::transport::{Quantization, TransportError, TransportFile, Truncation};
+use scenes::transport::{Quantization, TransportError, Truncation};
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 use scenes::{load_environment, Scene};
 use server::lighting::ProjectedEnvironment;
 use server::reference::{brute_force, relative_l2};
@@ -27,8 +28,8 @@ fn exact_settings(resolution: u32) -> BakeSettings {
 }
 
 /// Bakes vertex receivers without a progress bar.
-fn bake_vertices(scene: &Scene, settings: &BakeSettings) -> TransportFile {
-    bake(
+fn bake_vertices(scene: &Scene, settings: &BakeSettings) -> WaveletTransportFile {
+    bake_wavelet(
         scene,
         &ReceiverSpec::Vertices,
         settings,
@@ -234,11 +235,11 @@ fn transport_files_round_trip_and_refuse_damage() {
     file.write(&path).unwrap();
     // Nothing but the file is left behind.
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-    let back = TransportFile::read(&path).unwrap();
+    let back = WaveletTransportFile::read(&path).unwrap();
     assert_eq!(back, file);
     back.check_scene(&scene).unwrap();
     let bytes = std::fs::read(&path).unwrap();
-    let parse = |b: &[u8]| TransportFile::from_bytes(b, "t");
+    let parse = |b: &[u8]| WaveletTransportFile::from_bytes(b, "t");
     assert!(matches!(
         parse(&bytes[..bytes.len() - 100]),
         Err(TransportError::Truncated { .. })
@@ -382,7 +383,7 @@ fn coloured_interreflection_equals_brute_force_for_both_receiver_kinds() {
         ReceiverSpec::Pixels(corner_camera()),
     ] {
         let dense = bake_texel_rows(&scene, &spec, &settings).unwrap();
-        let file = bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        let file = bake_wavelet(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
         let indirect = file
             .indirect
             .as_ref()
@@ -494,7 +495,7 @@ fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks()
     };
     let file = bake_vertices(&scene, &settings);
     let bytes = file.to_bytes();
-    let back = TransportFile::from_bytes(&bytes, "t").unwrap();
+    let back = WaveletTransportFile::from_bytes(&bytes, "t").unwrap();
     assert_eq!(back, file);
     assert!(back.transport_bytes() > back.transport.bytes());
     // An indirect matrix cut into other blocks than the direct one's is refused on read.
@@ -506,7 +507,7 @@ fn transport_files_with_bounced_colour_round_trip_and_refuse_mismatched_blocks()
         100,
         Quantization::I16,
     ));
-    match TransportFile::from_bytes(&wrong.to_bytes(), "t") {
+    match WaveletTransportFile::from_bytes(&wrong.to_bytes(), "t") {
         Err(TransportError::Malformed { what, .. }) => {
             assert!(what.contains("blocks differ"), "{what}")
         }
@@ -563,7 +564,7 @@ fn an_interreflection_bake_beyond_memory_is_refused_before_it_starts() {
     let needed = scenes::bake::interreflection_bytes(&scene, &ReceiverSpec::Vertices, &settings);
     assert_eq!(needed, 4 * 1025 * 1025 * 6 * 128 * 128 * 4);
     let start = std::time::Instant::now();
-    match bake(
+    match bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,

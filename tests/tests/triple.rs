@@ -6,12 +6,13 @@ use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
 use protocol::CubemapLayout;
 use relight_tests::data;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::brdf::lobe::ReflectionBrdf;
 use scenes::brdf::table::LobeTable;
 use scenes::brdf::Material;
 use scenes::transport::{Quantization, Truncation};
 use scenes::triple::bake::bake_visibility;
+use scenes::wavelet::bake_wavelet;
 use scenes::{load_environment, Scene};
 use server::lighting::ProjectedEnvironment;
 use server::triple::{select, LightingProducts, TripleMaterial};
@@ -56,7 +57,7 @@ fn sunset(layout: CubemapLayout) -> ProjectedEnvironment {
 fn lambertian_triple_product_matches_the_wavelet_mode() {
     let scene = lambertian_scene();
     let settings = settings();
-    let wavelet = bake(
+    let wavelet = bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings,
@@ -155,8 +156,9 @@ fn visibility_bakes_refuse_what_the_mode_cannot_hold() {
 /// wrong-kind file is refused with its own error.
 #[test]
 fn triple_transport_files_round_trip_and_refuse_damage() {
-    use scenes::transport::{TransportError, TransportFile};
+    use scenes::transport::TransportError;
     use scenes::triple::TripleTransportFile;
+    use scenes::wavelet::WaveletTransportFile;
     let scene = lambertian_scene();
     let settings = BakeSettings {
         resolution: 8,
@@ -183,7 +185,7 @@ fn triple_transport_files_round_trip_and_refuse_damage() {
         TripleTransportFile::from_bytes(&bytes[..bytes.len() / 2], "f"),
         Err(TransportError::Truncated { .. })
     ));
-    let err = TransportFile::read(&path).unwrap_err();
+    let err = WaveletTransportFile::read(&path).unwrap_err();
     assert!(matches!(err, TransportError::WrongKind { .. }), "{err}");
     assert!(
         err.to_string().contains("a triple-product transport file"),

@@ -1,11 +1,13 @@
-//! The precompute baker: ray-traced light transport for vertex or pixel receivers.
+//! The precompute baker every mode shares: ray-traced light transport for vertex or pixel
+//! receivers, as texel-domain rows that each mode's bake turns into its own data.
 //!
 //! For receiver `r` and cubemap texel `t` the baker estimates the texel-domain transport
 //! `T_rt = ∫_texel f(ω, ω_o) V(x, ω) max(0, n·ω) dω` with `samples_per_texel` jittered (stratified
 //! where the count is a square) directions in the texel. Visibility uses first-hit-and-stop shadow
 //! rays; with `bounces > 0` closest-hit rays instead, whose hits gather the hit surface's own transport
-//! (diffuse interreflection, Sloan 2002's gather, in the texel domain). Each row is then transformed to
-//! Haar, truncated and quantized into a [`SparseTransport`].
+//! (diffuse interreflection, Sloan 2002's gather, in the texel domain). The wavelet mode
+//! ([`crate::wavelet::bake`]) then transforms each row to Haar, truncates and quantizes it into a
+//! [`crate::transport::SparseTransport`].
 //!
 //! * **Vertex receivers** shade every material as Lambertian with its
 //!   [`crate::brdf::Material::diffuse_albedo`] (view-independent).
@@ -18,8 +20,9 @@
 //! bounced takes the colour of every surface it met: with `bounces > 0` in a scene with a non-grey
 //! surface, channel `c` of the bounced light is propagated on its own,
 //! `B_c(r) = tint_c(r) Σ_y g_ry (tint_c(y) D(y) + B_c(y))` (`g_ry` the gather weights, `D` the scalar
-//! direct transport), and stored as the RGB [`TransportFile::indirect`] matrix; in a grey scene the
-//! channels are equal and the bounced light is folded into the scalar transport.
+//! direct transport), and stored as the RGB [`crate::wavelet::WaveletTransportFile::indirect`]
+//! matrix; in a grey scene the channels are equal and the bounced light is folded into the scalar
+//! transport.
 //!
 //! Results are deterministic for a fixed seed, whatever the thread count.
 
@@ -40,14 +43,9 @@ use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-mod refine;
-
 use crate::brdf::Brdf;
 use crate::mesh::Scene;
-use crate::transport::{
-    Quantization, ReceiverGeometry, ReceiverKind, SparseTransport, TransportFile, TransportMeta,
-    Truncation,
-};
+use crate::transport::{Quantization, ReceiverGeometry, ReceiverKind, TransportMeta, Truncation};
 
 /// Everything that controls a bake. Recorded in the transport file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -75,7 +73,7 @@ pub struct BakeSettings {
     /// Receivers per transport block (≤ 65,536).
     pub block_size: u32,
     /// Vertex receivers: refine the mesh where neighbouring vertices' transport differs, up to this
-    /// many vertices in all ([`refine`]); `None` bakes the scene's own vertices.
+    /// many vertices in all (the wavelet mode's refinement); `None` bakes the scene's own vertices.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub adaptive_vertices: Option<u32>,
 }
@@ -1011,51 +1009,6 @@ pub fn check_bake(
     Ok(layout)
 }
 
-/// Bakes a scene's transport for `spec` into a complete transport file.
-pub fn bake(
-    scene: &Scene,
-    spec: &ReceiverSpec,
-    settings: &BakeSettings,
-    progress: &ProgressBar,
-) -> Result<TransportFile, BakeError> {
-    let start = Instant::now();
-    if let (ReceiverSpec::Vertices, Some(budget)) = (spec, settings.adaptive_vertices) {
-        let layout = check_bake(scene, spec, settings)?;
-        let refined = refine::bake_refined(scene, settings, layout, budget, progress)?;
-        let transport = SparseTransport::from_rows(
-            layout,
-            &refined.rows,
-            settings.block_size,
-            settings.quantization,
-        );
-        return Ok(TransportFile {
-            meta: meta(
-                scene,
-                spec,
-                settings,
-                refined.positions.len(),
-                start,
-                refined.rays,
-            ),
-            geometry: ReceiverGeometry::Vertices {
-                positions: refined.positions,
-                normals: refined.normals,
-                triangles: refined.triangles,
-            },
-            tints: refined.tints,
-            transport,
-            indirect: None,
-        });
-    }
-    let count = spec.receiver_count(scene);
-    let rows = bake_range(scene, spec, settings, 0..count, progress)?;
-    let rays = rows.rays;
-    Ok(rows.assemble(
-        meta(scene, spec, settings, count, start, rays),
-        receiver_geometry(scene, spec),
-    ))
-}
-
 /// The receivers' geometry: the scene's own vertices, or the camera (with its pixels' coverage
 /// empty, to be filled by [`RangeRows::assemble`]).
 pub(crate) fn receiver_geometry(scene: &Scene, spec: &ReceiverSpec) -> ReceiverGeometry {
@@ -1098,33 +1051,6 @@ pub struct RangeRows {
     pub shared_rays: u64,
 }
 
-impl RangeRows {
-    /// The transport file of every receiver's rows: blocks and quantization as `meta.bake` says.
-    /// `geometry`'s pixel coverage is replaced by the rows' own.
-    pub fn assemble(self, meta: TransportMeta, geometry: ReceiverGeometry) -> TransportFile {
-        let layout = CubemapLayout::new(meta.resolution).expect("validated settings");
-        let settings = &meta.bake;
-        let transport = SparseTransport::from_rows(
-            layout,
-            &self.rows,
-            settings.block_size,
-            settings.quantization,
-        );
-        drop(self.rows);
-        let indirect = self.indirect.map(|rgb| {
-            SparseTransport::from_rows(layout, &rgb, settings.block_size, settings.quantization)
-        });
-        let geometry = geometry.with_coverage(self.coverage);
-        TransportFile {
-            meta,
-            geometry,
-            tints: self.tints,
-            transport,
-            indirect,
-        }
-    }
-}
-
 /// Whether a bake of `spec` with `settings` can be cut into receiver ranges baked apart: not with
 /// adaptive refinement (whose new vertices depend on every neighbour's transport), and not for
 /// vertex receivers with interreflection (whose gather needs every vertex's direct rows, so each
@@ -1146,79 +1072,6 @@ pub fn check_shardable(spec: &ReceiverSpec, settings: &BakeSettings) -> Result<(
         ));
     }
     Ok(())
-}
-
-/// Bakes the rows of the receivers in `receivers` (a sub-range of the spec's) with their tints,
-/// coverage and ray count. The whole range gives the rows of [`bake`]; any partition of it into
-/// ranges gives the same rows, bit for bit (each receiver's random stream depends only on the seed
-/// and its index). Ranges other than the whole must pass [`check_shardable`]. Adaptive refinement
-/// is [`bake`]'s alone.
-pub fn bake_range(
-    scene: &Scene,
-    spec: &ReceiverSpec,
-    settings: &BakeSettings,
-    receivers: std::ops::Range<usize>,
-    progress: &ProgressBar,
-) -> Result<RangeRows, BakeError> {
-    let layout = check_bake(scene, spec, settings)?;
-    let count = spec.receiver_count(scene);
-    if receivers.start > receivers.end || receivers.end > count {
-        return Err(BakeError::Settings(format!(
-            "receivers {}..{} outside the scene's {count}",
-            receivers.start, receivers.end
-        )));
-    }
-    if receivers != (0..count) || settings.adaptive_vertices.is_some() {
-        check_shardable(spec, settings)?;
-    }
-    let first = receivers.start;
-    let n = receivers.len();
-    let indirect_truncation = settings.indirect_truncation.unwrap_or(settings.truncation);
-    type Rows = Vec<std::sync::Mutex<Vec<(u32, f32)>>>;
-    let empty = |n: usize| -> Rows { (0..n).map(|_| Default::default()).collect() };
-    let (rows, indirect) = (empty(n), empty(n * 3));
-    let TracedRows {
-        tints,
-        rays,
-        shared_rays,
-        coloured,
-        coverage,
-    } = trace_rows(
-        scene,
-        spec,
-        settings,
-        layout,
-        receivers,
-        progress,
-        &RowSinks {
-            direct: &|r, row| {
-                *rows[r - first].lock().unwrap() = compress_row(layout, row, settings.truncation);
-            },
-            indirect: &|r, c, row| {
-                *indirect[(r - first) * 3 + c].lock().unwrap() =
-                    compress_row(layout, row, indirect_truncation);
-            },
-        },
-    );
-    let rows: Vec<Vec<(u32, f32)>> = rows.into_iter().map(|m| m.into_inner().unwrap()).collect();
-    let indirect = coloured.then(|| {
-        let channels: Vec<Vec<(u32, f32)>> = indirect
-            .into_iter()
-            .map(|m| m.into_inner().unwrap())
-            .collect();
-        channels
-            .par_chunks(3)
-            .map(|c| merge_channels([&c[0], &c[1], &c[2]]))
-            .collect()
-    });
-    Ok(RangeRows {
-        rows,
-        indirect,
-        tints,
-        coverage,
-        rays,
-        shared_rays,
-    })
 }
 
 /// The header of a bake of `receivers` receivers that started at `start`.
@@ -1248,29 +1101,6 @@ pub(crate) fn meta(
         bake_seconds: start.elapsed().as_secs_f64(),
         rays,
         materials: m.materials.clone(),
-    }
-}
-
-/// Merges one receiver's three truncated channel rows (indices ascending) into an RGB row: a
-/// coefficient is stored when any channel kept it, the other channels holding 0 there.
-fn merge_channels(channels: [&[(u32, f32)]; 3]) -> Vec<(u32, [f32; 3])> {
-    let mut out: Vec<(u32, [f32; 3])> = Vec::new();
-    let mut at = [0usize; 3];
-    loop {
-        let next = (0..3)
-            .filter_map(|c| channels[c].get(at[c]).map(|e| e.0))
-            .min();
-        let Some(i) = next else { return out };
-        let mut rgb = [0f32; 3];
-        for c in 0..3 {
-            if let Some(&(j, v)) = channels[c].get(at[c]) {
-                if j == i {
-                    rgb[c] = v;
-                    at[c] += 1;
-                }
-            }
-        }
-        out.push((i, rgb));
     }
 }
 

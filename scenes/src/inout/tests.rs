@@ -150,7 +150,7 @@ fn files_round_trip_and_refuse_damage() {
         let bytes = file.to_bytes();
         assert_eq!(InOutTransportFile::from_bytes(&bytes, "t").unwrap(), file);
         // Another kind's reader names this one.
-        match crate::transport::TransportFile::from_bytes(&bytes, "t") {
+        match crate::wavelet::WaveletTransportFile::from_bytes(&bytes, "t") {
             Err(TransportError::WrongKind { found, .. }) => assert!(found.contains("in–out")),
             other => panic!("{other:?}"),
         }

@@ -147,7 +147,7 @@ fn damaged_files_are_refused_each_with_its_reason() {
         ShTransportFile::from_bytes(&flipped, "t"),
         Err(TransportError::Checksum { .. })
     ));
-    let wavelet = crate::bake::bake(
+    let wavelet = crate::wavelet::bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings(0),
@@ -159,7 +159,7 @@ fn damaged_files_are_refused_each_with_its_reason() {
         err.to_string(),
         "w.rlt: a wavelet-mode transport file, not an SH-mode transport file"
     );
-    let err = crate::TransportFile::from_bytes(&bytes, "s.rlt").unwrap_err();
+    let err = crate::WaveletTransportFile::from_bytes(&bytes, "s.rlt").unwrap_err();
     assert_eq!(
         err.to_string(),
         "s.rlt: an SH-mode transport file, not a wavelet-mode transport file"

@@ -95,7 +95,8 @@ fn sharded_vertex_bakes_merge_to_the_single_bake_byte_for_byte() {
             quantization,
             ..settings()
         };
-        let mut single = bake::bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+        let mut single =
+            crate::wavelet::bake_wavelet(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
         assert!(single.transport.blocks.len() > 2);
         for count in [1, 3, 7] {
             let Merged::Wavelet(merged) =
@@ -121,7 +122,8 @@ fn sharded_pixel_bakes_with_coloured_interreflection_merge_to_the_single_bake() 
         bounces: 1,
         ..settings()
     };
-    let mut single = bake::bake(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
+    let mut single =
+        crate::wavelet::bake_wavelet(&scene, &spec, &settings, &ProgressBar::hidden()).unwrap();
     assert!(
         single.indirect.is_some(),
         "the red floor bounces coloured light"
@@ -385,7 +387,7 @@ fn damaged_parts_are_refused_with_their_own_errors() {
         other => panic!("{:?}", other.map(|p| p.meta)),
     }
     // A whole transport file is not a part.
-    let whole = bake::bake(
+    let whole = crate::wavelet::bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings(),
@@ -401,7 +403,7 @@ fn damaged_parts_are_refused_with_their_own_errors() {
 #[test]
 fn a_transport_header_reads_alone() {
     let scene = scene();
-    let file = bake::bake(
+    let file = crate::wavelet::bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &settings(),
@@ -411,12 +413,12 @@ fn a_transport_header_reads_alone() {
     let dir = std::env::temp_dir().join(format!("relight-header-{}", std::process::id()));
     let path = dir.join("scene.rlt");
     file.write(&path).unwrap();
-    assert_eq!(TransportFile::read_header(&path).unwrap(), file.meta);
+    assert_eq!(WaveletTransportFile::read_header(&path).unwrap(), file.meta);
     // Too short, or another kind of file, each with its own error.
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..20]).unwrap();
     assert!(matches!(
-        TransportFile::read_header(&path),
+        WaveletTransportFile::read_header(&path),
         Err(TransportError::Io { .. })
     ));
     let part = bake_part(
@@ -430,7 +432,7 @@ fn a_transport_header_reads_alone() {
     .unwrap();
     part.write(&path).unwrap();
     assert!(matches!(
-        TransportFile::read_header(&path),
+        WaveletTransportFile::read_header(&path),
         Err(TransportError::WrongKind { .. })
     ));
     std::fs::remove_dir_all(&dir).ok();

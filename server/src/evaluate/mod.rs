@@ -15,9 +15,7 @@ mod lanes;
 use lanes::{Lanes, Portable, StoredValue};
 use protocol::{LightingError, SparseLighting};
 use rayon::prelude::*;
-use scenes::transport::{
-    BlockValues, SparseTransport, TransportBlock, TransportFile, GROUP, MAX_BLOCK,
-};
+use scenes::transport::{BlockValues, SparseTransport, TransportBlock, GROUP, MAX_BLOCK};
 
 /// Why a frame could not be evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -33,21 +31,7 @@ pub enum RelightError {
     Matrices(&'static str),
 }
 
-/// Radiance of every receiver of a transport file (RGB, the lighting's units) under `lighting`:
-/// `out_r = tint_r ⊙ Σ_i T_ri L_i + Σ_i B_ri ⊙ L_i` (see [`scenes::transport`]).
-pub fn relight(
-    file: &TransportFile,
-    lighting: &SparseLighting,
-) -> Result<Vec<[f32; 3]>, RelightError> {
-    relight_transport(
-        &file.transport,
-        &file.tints,
-        file.indirect.as_ref(),
-        lighting,
-    )
-}
-
-/// [`relight`] on the parts of a file: the scalar `direct` matrix with its `tints`, and the RGB
+/// [`crate::wavelet::relight`] on the parts of a file: the scalar `direct` matrix with its `tints`, and the RGB
 /// `indirect` matrix if any (blocks matching `direct`'s). Validates the lighting against the
 /// transport's basis first.
 pub fn relight_transport(
@@ -241,7 +225,7 @@ impl Default for BlockAccumulator {
 }
 
 /// The vector instruction sets the CPU kernel is compiled for (the same generic kernel, see
-/// `lanes`). [`InstructionSet::fastest`] is what [`relight`] uses.
+/// `lanes`). [`InstructionSet::fastest`] is what [`relight_transport`] uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum InstructionSet {
     /// Plain Rust, any CPU.
@@ -275,13 +259,13 @@ impl InstructionSet {
         }
     }
 
-    /// The kernel [`relight`] and [`relight_transport`] use: the one [`InstructionSet::select`]
+    /// The kernel [`relight_transport`] uses: the one [`InstructionSet::select`]
     /// chose for this process, else [`InstructionSet::fastest`].
     pub fn selected() -> Self {
         *SELECTED.get_or_init(Self::fastest)
     }
 
-    /// Makes `self` the kernel of every later [`relight`] in this process (once, before the first
+    /// Makes `self` the kernel of every later [`relight_transport`] in this process (once, before the first
     /// frame: for CPUs where the widest vectors lower the clock, or to compare kernels).
     pub fn select(self) -> Result<(), KernelChoiceError> {
         if !self.is_supported() {

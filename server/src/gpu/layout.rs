@@ -19,7 +19,7 @@
 //! the low half of word `k / 2` when `k` is even), scaled by the block's per-column scale in
 //! `scales[t.scale_base + i]`; f32 values are one word each and `scales` is the single value 1.
 //!
-//! An RGB matrix ([`scenes::transport::TransportFile::indirect`]) has three values per entry: entry
+//! An RGB matrix ([`scenes::wavelet::WaveletTransportFile::indirect`]) has three values per entry: entry
 //! `k`'s channel `c` is value `3k + c`, with scale `scales[t.scale_base + 3i + c]`. Its kernel adds
 //! into the radiance the scalar matrix's kernel wrote (no tint).
 

@@ -14,10 +14,9 @@ use protocol::api::{ImageFormat, OutputSpec, ToneCurve};
 use protocol::lighting::MAX_LIGHTING_TERMS;
 use protocol::sh::ShLighting;
 use protocol::{Camera, SparseLighting};
-use scenes::transport::{ReceiverGeometry, TransportFile};
+use scenes::transport::ReceiverGeometry;
+use scenes::wavelet::WaveletTransportFile;
 
-use super::layout::TiledTransport;
-use super::matrix::{GpuMatrix, RelightBindings};
 use super::{
     bind_buffers, buffer_init, GpuContext, GpuError, MeshBuffers, COLOR_FORMAT, DEPTH_FORMAT,
 };
@@ -29,6 +28,7 @@ use crate::sh::glossy_gpu::{GlossyInputs, GpuShGlossy};
 use crate::sh::gpu::GpuSh;
 use crate::tonemap;
 use crate::triple::gpu::{GpuTriple, PoolGuard, TripleInputs};
+use crate::wavelet::gpu::{GpuWavelet, SlotBuffers};
 
 /// What fills a frame's radiance buffer: the wavelet mode's matrices under a lighting, or the
 /// triple-product mode's gather.
@@ -204,7 +204,8 @@ pub struct GpuScene {
     columns: u32,
     resolution: u32,
     entry_words: u32,
-    matrices: Vec<GpuMatrix>,
+    /// The wavelet mode's matrices (the scene's own transport).
+    wavelet: GpuWavelet,
     slots: Vec<Mutex<FrameSlot>>,
     last_slot: AtomicUsize,
     bytes: u64,
@@ -216,7 +217,7 @@ impl std::fmt::Debug for GpuScene {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GpuScene")
             .field("bytes", &self.bytes)
-            .field("matrices", &self.matrices.len())
+            .field("matrices", &self.wavelet.matrices())
             .finish()
     }
 }
@@ -226,15 +227,11 @@ const SLOTS: usize = 2;
 
 impl GpuScene {
     /// Uploads `file`'s transport and geometry, if they fit the device's budget and limits.
-    pub fn upload(ctx: &Arc<GpuContext>, file: &TransportFile) -> Result<Self, GpuError> {
+    pub fn upload(ctx: &Arc<GpuContext>, file: &WaveletTransportFile) -> Result<Self, GpuError> {
         if let Some(reason) = ctx.lost() {
             return Err(GpuError::DeviceLost(reason));
         }
-        let binding = ctx.limits.max_storage_buffer_binding_size;
-        let mut tiled = vec![TiledTransport::new(&file.transport, binding)?];
-        if let Some(indirect) = &file.indirect {
-            tiled.push(TiledTransport::new(indirect, binding)?);
-        }
+        let tiled = GpuWavelet::tile(file, ctx.limits.max_storage_buffer_binding_size)?;
         let receivers = file.transport.receivers as u64;
         let columns = tiled[0].columns as u64;
         let geometry_bytes = match &file.geometry {
@@ -293,8 +290,8 @@ impl GpuScene {
 
     fn build(
         ctx: &Arc<GpuContext>,
-        file: &TransportFile,
-        tiled: &[TiledTransport],
+        file: &WaveletTransportFile,
+        tiled: &[crate::gpu::layout::TiledTransport],
         bytes: u64,
     ) -> Result<Self, GpuError> {
         let device = &ctx.device;
@@ -302,10 +299,8 @@ impl GpuScene {
             buffer_init(device, label, contents, usage)
         };
         let storage = wgpu::BufferUsages::STORAGE;
-        let matrices: Vec<GpuMatrix> = tiled.iter().map(|t| GpuMatrix::upload(device, t)).collect();
+        let wavelet = GpuWavelet::upload(device, file, tiled);
         let tiled = &tiled[0];
-        let tints: Vec<[f32; 4]> = file.tints.iter().map(|t| [t[0], t[1], t[2], 0.0]).collect();
-        let tints = init("tints", bytemuck::cast_slice(&tints), storage);
         let receivers = match &file.geometry {
             ReceiverGeometry::Vertices {
                 positions,
@@ -356,23 +351,16 @@ impl GpuScene {
                     |label: &str, layout: &wgpu::BindGroupLayout, buffers: &[&wgpu::Buffer]| {
                         bind_buffers(device, label, layout, buffers)
                     };
-                // Bindings in the order of relight.wgsl's declarations.
-                let relight_groups = matrices
-                    .iter()
-                    .map(|m| {
-                        m.bind(
-                            device,
-                            &ctx.pipelines,
-                            &RelightBindings {
-                                params: &params,
-                                terms: &terms,
-                                lighting: &lighting,
-                                tints: Some(&tints),
-                                radiance: &radiance,
-                            },
-                        )
-                    })
-                    .collect();
+                let relight_groups = wavelet.bind(
+                    device,
+                    &ctx.pipelines,
+                    &SlotBuffers {
+                        params: &params,
+                        terms: &terms,
+                        lighting: &lighting,
+                        radiance: &radiance,
+                    },
+                );
                 let scatter_group = group(
                     "scatter",
                     &ctx.pipelines.scatter_layout,
@@ -434,7 +422,7 @@ impl GpuScene {
             columns: tiled.columns,
             resolution: file.transport.layout.resolution(),
             entry_words: tiled.entry_words,
-            matrices,
+            wavelet,
             slots,
             last_slot: AtomicUsize::new(0),
             bytes,
@@ -870,11 +858,8 @@ impl GpuScene {
                         pass.set_bind_group(0, &slot.scatter_group, &[]);
                         pass.dispatch_workgroups((changes as u32).div_ceil(64), 1, 1);
                     }
-                    // The scalar matrix writes every receiver's radiance; an RGB matrix after it
-                    // adds to it (wgpu orders the dispatches' storage accesses).
-                    for (matrix, groups) in self.matrices.iter().zip(&slot.relight_groups) {
-                        matrix.record(&mut pass, pipelines, groups);
-                    }
+                    self.wavelet
+                        .record(&mut pass, pipelines, &slot.relight_groups);
                 }
                 Evaluation::Triple(triple, _) => triple.record(&mut pass),
                 Evaluation::Sh(..) => crate::sh::gpu::record(&mut pass, &pipelines.sh, &sh_groups),

@@ -13,7 +13,7 @@ use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use protocol::api::{ErrorBody, RenderRequest, SceneInfo};
-use scenes::transport::TransportFile;
+use scenes::wavelet::WaveletTransportFile;
 
 use crate::auth::{bearer, Scope};
 use crate::render::{render_request, LoadedScene, RenderError};
@@ -646,7 +646,7 @@ pub(super) async fn admin_load_scene(
             ),
         ));
     }
-    let file = tokio::task::spawn_blocking(move || TransportFile::read(&path))
+    let file = tokio::task::spawn_blocking(move || WaveletTransportFile::read(&path))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
         .map_err(|e| match e {

@@ -8,8 +8,9 @@ use std::time::Duration;
 
 use axum::http::{header, HeaderMap, StatusCode};
 use protocol::api::SceneInfo;
-use scenes::transport::{ReceiverKind, TransportFile};
+use scenes::transport::ReceiverKind;
 use scenes::triple::TripleTransportFile;
+use scenes::wavelet::WaveletTransportFile;
 use tokio::sync::Semaphore;
 
 use crate::auth::{bearer, Auth, Scope};
@@ -295,7 +296,7 @@ impl AppState {
             }
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
-                match TransportFile::read_header(&p) {
+                match WaveletTransportFile::read_header(&p) {
                     Ok(meta) => {
                         let info = self.other_shard_info(&id, &meta, &sibling_modes(&p));
                         self.other_shards.write().unwrap().insert(id, info);
@@ -314,7 +315,7 @@ impl AppState {
     /// failed. Sessions open on the scene keep what they opened; new ones see the reloaded scene.
     pub fn load_scene(&self, id: &str, path: &Path) -> Vec<(String, String)> {
         let mut failed = Vec::new();
-        match TransportFile::read(path) {
+        match WaveletTransportFile::read(path) {
             Ok(f) => {
                 tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
                 let (modes, unreadable) = read_mode_files(path);
@@ -338,7 +339,7 @@ impl AppState {
     pub fn insert_scene(
         &self,
         id: &str,
-        file: TransportFile,
+        file: WaveletTransportFile,
         modes: ModeFiles,
     ) -> Result<Arc<LoadedScene>, String> {
         let mut scene = LoadedScene::place(file, self.gpu.as_ref());

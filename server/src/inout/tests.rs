@@ -202,7 +202,8 @@ fn a_lambertian_material_with_one_factor_matches_the_wavelet_mode() {
     .unwrap();
     assert_eq!(file.transport.factors(), 1);
     let wavelet =
-        scenes::bake(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden()).unwrap();
+        scenes::wavelet::bake_wavelet(&scene, &ReceiverSpec::Vertices, &s, &ProgressBar::hidden())
+            .unwrap();
     let (_, light) = lighting(wavelet.transport.layout);
     let expect = crate::relight(&wavelet, &light).unwrap();
     let loaded = InOutScene::new(file);

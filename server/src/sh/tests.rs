@@ -306,7 +306,7 @@ fn a_refined_wavelet_scene_takes_the_sh_mode_of_its_own_mesh() {
     let scene =
         Scene::from_manifest(SceneManifest::parse(SCENE, ".".into(), "t").unwrap()).unwrap();
     let n = scene.mesh.positions.len() as u32;
-    let refined = scenes::bake::bake(
+    let refined = scenes::wavelet::bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &BakeSettings {
@@ -357,7 +357,7 @@ fn a_refined_wavelet_scene_takes_the_sh_mode_of_its_own_mesh() {
     };
     // The SH frame is its own mesh's: the same as beside an unrefined wavelet bake.
     let mut unrefined = LoadedScene::cpu(
-        scenes::bake::bake(
+        scenes::wavelet::bake_wavelet(
             &scene,
             &ReceiverSpec::Vertices,
             &BakeSettings {

@@ -10,9 +10,9 @@ use std::sync::Arc;
 use indicatif::ProgressBar;
 use relight_server::http::{serve, AppState, Limits};
 use relight_server::render::EnvironmentLibrary;
-use scenes::bake::{bake, BakeSettings, ReceiverSpec};
+use scenes::bake::{BakeSettings, ReceiverSpec};
 use scenes::manifest::SceneManifest;
-use scenes::transport::TransportFile;
+use scenes::wavelet::{bake_wavelet, WaveletTransportFile};
 use scenes::Scene;
 
 /// A floor with a roof above it, a 64×48 preset camera, baked at 8² per face.
@@ -46,7 +46,7 @@ pub fn plane_scene() -> Scene {
 }
 
 /// The baked plane scene.
-pub fn plane_transport() -> TransportFile {
+pub fn plane_transport() -> WaveletTransportFile {
     bake_small(&plane_scene(), 0)
 }
 
@@ -138,9 +138,9 @@ pub fn triple_state(limits: Limits) -> AppState {
 
 /// The plane scene's wavelet transport with its vertices refined where shadows fall, to twice
 /// their number: a mesh other than the triple-product transport's.
-pub fn refined_plane_transport() -> TransportFile {
+pub fn refined_plane_transport() -> WaveletTransportFile {
     let scene = plane_scene();
-    bake(
+    bake_wavelet(
         &scene,
         &ReceiverSpec::Vertices,
         &BakeSettings {
@@ -155,8 +155,8 @@ pub fn refined_plane_transport() -> TransportFile {
 }
 
 /// Vertex transport at 8² per face, one ray per texel.
-fn bake_small(scene: &Scene, bounces: u32) -> TransportFile {
-    bake(
+fn bake_small(scene: &Scene, bounces: u32) -> WaveletTransportFile {
+    bake_wavelet(
         scene,
         &ReceiverSpec::Vertices,
         &BakeSettings {
@@ -172,7 +172,7 @@ fn bake_small(scene: &Scene, bounces: u32) -> TransportFile {
 
 /// The colour-bleeding corner scene of tests/data/corner (a white floor meeting a red wall) baked
 /// with two bounces of interreflection: a scalar matrix and an RGB indirect one.
-pub fn bounced_corner_transport() -> TransportFile {
+pub fn bounced_corner_transport() -> WaveletTransportFile {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/data/corner/scene.toml");
     bake_small(&Scene::load(&path).unwrap(), 2)
 }

@@ -31,7 +31,7 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{haar, CubemapLayout};
 use rayon::prelude::*;
 
-use super::{
+use crate::bake::{
     compress_row, receiver_rng, split_colour, BakeError, BakeSettings, Context, ShadingPoint,
     Tracer,
 };
@@ -371,7 +371,8 @@ fn finish(scene: &Scene, mesh: Refinement, rays: u64) -> RefinedBake {
 mod tests {
     use super::*;
     use crate::manifest::SceneManifest;
-    use crate::transport::{ReceiverGeometry, TransportFile};
+    use crate::transport::ReceiverGeometry;
+    use crate::wavelet::WaveletTransportFile;
 
     /// A 4×4 floor (a 17×17 grid) under a small square roof, low enough that its shadows under
     /// every probe sun (15° and more above the horizon) fall within a unit of the centre.
@@ -391,7 +392,7 @@ type = "lambertian"
 albedo = [0.8, 0.8, 0.8]
 "#;
 
-    fn refined_bake(budget: Option<u32>) -> (Scene, TransportFile) {
+    fn refined_bake(budget: Option<u32>) -> (Scene, WaveletTransportFile) {
         let manifest =
             SceneManifest::parse(SHADOWED_FLOOR, std::path::PathBuf::from("."), "t").unwrap();
         let scene = Scene::from_manifest(manifest).unwrap();
@@ -402,9 +403,9 @@ albedo = [0.8, 0.8, 0.8]
             adaptive_vertices: budget,
             ..BakeSettings::default()
         };
-        let file = super::super::bake(
+        let file = crate::wavelet::bake_wavelet(
             &scene,
-            &super::super::ReceiverSpec::Vertices,
+            &crate::bake::ReceiverSpec::Vertices,
             &settings,
             &ProgressBar::hidden(),
         )
@@ -412,7 +413,7 @@ albedo = [0.8, 0.8, 0.8]
         (scene, file)
     }
 
-    fn mesh(file: &TransportFile) -> (&[[f32; 3]], &[[u32; 3]]) {
+    fn mesh(file: &WaveletTransportFile) -> (&[[f32; 3]], &[[u32; 3]]) {
         match &file.geometry {
             ReceiverGeometry::Vertices {
                 positions,
@@ -511,9 +512,9 @@ albedo = [0.8, 0.8, 0.8]
             ..BakeSettings::default()
         };
         assert!(matches!(
-            super::super::bake(
+            crate::wavelet::bake_wavelet(
                 &scene,
-                &super::super::ReceiverSpec::Vertices,
+                &crate::bake::ReceiverSpec::Vertices,
                 &settings,
                 &ProgressBar::hidden()
             ),
