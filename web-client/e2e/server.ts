@@ -70,29 +70,61 @@ export async function startServer(): Promise<RunningServer> {
     "--out", join(dir, "pixels.rlt"),
   ], { stdio: ["ignore", "ignore", "inherit"] });
   rmSync(manifestDir, { recursive: true, force: true });
-  const child: ChildProcess = spawn(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], {
+  return serveWith(bin, ["serve", "--scenes", dir, "--web", join(root, "web-client/dist"), "--addr", "127.0.0.1:0"], 60_000, [dir]);
+}
+
+/// Runs the README's main command as a new user's first run does: `relight demo` with an empty
+/// cache, which bakes the demo's wavelet transport, serves it (with this client's dist/) and bakes
+/// its other modes while it serves. Resolves once it serves; `output()` is what it printed so far.
+export async function startDemo(): Promise<RunningServer & { output(): string }> {
+  const dir = mkdtempSync(join(tmpdir(), "relight-e2e-demo-"));
+  return serveWith(
+    relightBinary(),
+    ["demo", "--cache", join(dir, "cache"), "--out", join(dir, "out"), "--addr", "127.0.0.1:0"],
+    300_000,
+    [dir],
+  );
+}
+
+/// Spawns `bin args` and resolves with its URL once it prints that it serves (within `timeoutMs`);
+/// stopping it removes `dirs`.
+async function serveWith(
+  bin: string,
+  args: string[],
+  timeoutMs: number,
+  dirs: string[],
+): Promise<RunningServer & { output(): string }> {
+  const child: ChildProcess = spawn(bin, args, {
     stdio: ["ignore", "pipe", "inherit"],
     env: { ...process.env, RUST_LOG: "warn" },
   });
+  let out = "";
+  child.stdout!.on("data", (chunk: Buffer) => {
+    out += chunk.toString();
+  });
   const url = await new Promise<string>((resolveUrl, reject) => {
-    let out = "";
-    const timer = setTimeout(() => reject(new Error(`the server did not start: ${out}`)), 60_000);
-    child.stdout!.on("data", (chunk: Buffer) => {
-      out += chunk.toString();
+    const timer = setTimeout(() => reject(new Error(`the server did not start: ${out}`)), timeoutMs);
+    child.stdout!.on("data", () => {
       const m = out.match(/on (http:\/\/127\.0\.0\.1:\d+)/);
       if (m) {
         clearTimeout(timer);
         resolveUrl(m[1]!);
       }
     });
-    child.on("exit", (code) => reject(new Error(`the server exited with ${code}: ${out}`)));
+    child.on("exit", (code) => {
+      clearTimeout(timer);
+      reject(new Error(`the server exited with ${code}: ${out}`));
+    });
   });
   return {
     url,
     stop: async () => {
       child.kill("SIGTERM");
       await new Promise((r) => child.once("exit", r));
-      rmSync(dir, { recursive: true, force: true });
+      for (const d of dirs) {
+        rmSync(d, { recursive: true, force: true });
+      }
     },
+    output: () => out,
   };
 }
