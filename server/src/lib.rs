@@ -15,6 +15,7 @@ pub mod auth;
 pub mod evaluate;
 pub mod gpu;
 pub mod http;
+pub mod idle;
 pub mod inout;
 pub mod lighting;
 pub mod reference;

@@ -1287,8 +1287,9 @@ struct ModeBake {
     run: Box<dyn FnOnce() -> Result<()> + Send>,
 }
 
-/// Runs `bakes` while `state` serves the demo: the scene lists them as pending, and each joins it
-/// (the scene reloaded from `wavelet` and its siblings) when done. A failed bake is reported and
+/// Runs `bakes` while `state` serves the demo, on the idle pool ([`relight_server::idle`]): the
+/// scene lists them as pending, and each joins it (the scene reloaded from `wavelet` and its
+/// siblings) when done. A failed bake is reported and
 /// leaves the scene without that mode.
 fn bake_in_background(
     state: &std::sync::Arc<relight_server::http::AppState>,
@@ -1307,7 +1308,8 @@ fn bake_in_background(
         .unwrap()
         .insert(id.clone(), pending.clone());
     for bake in bakes {
-        match (bake.run)() {
+        // At the lowest priority: the frames of the sessions already open come first.
+        match relight_server::idle::run(bake.run) {
             Ok(()) => {
                 for (file, error) in state.load_scene(&id, wavelet) {
                     eprintln!("reloading {file}: {error}");

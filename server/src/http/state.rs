@@ -429,19 +429,23 @@ impl AppState {
         let kinds = [FamilyKind::Ggx, FamilyKind::RoughPlastic, FamilyKind::Phong];
         let warming = &self.metrics.families_warming;
         warming.fetch_add((layouts.len() * kinds.len()) as i64, Ordering::Relaxed);
+        // On the idle pool: the frames of open sessions come first. A request that needs a
+        // family still being built waits for it (the build has every core the frames leave).
         std::thread::spawn(move || {
-            for resolution in layouts {
-                let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
-                for kind in kinds {
-                    if let Err(e) = state.families.family(kind, layout) {
-                        tracing::error!(family = kind.name(), error = %e, "BRDF family unavailable");
+            crate::idle::run(|| {
+                for resolution in layouts {
+                    let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
+                    for kind in kinds {
+                        if let Err(e) = state.families.family(kind, layout) {
+                            tracing::error!(family = kind.name(), error = %e, "BRDF family unavailable");
+                        }
+                        state
+                            .metrics
+                            .families_warming
+                            .fetch_sub(1, Ordering::Relaxed);
                     }
-                    state
-                        .metrics
-                        .families_warming
-                        .fetch_sub(1, Ordering::Relaxed);
                 }
-            }
+            })
         });
     }
 
