@@ -17,7 +17,9 @@ use crate::encode::{encode, encode_srgb8, EncodeError};
 use crate::evaluate::RelightError;
 use crate::gpu::{GpuContext, GpuFrame, GpuPixels, GpuScene};
 use crate::lighting::ProjectedEnvironment;
-use crate::raster::{rasterize, Frame, RasterCache, RasterMesh, Samples};
+use crate::raster::{
+    rasterize, rasterize_through, Frame, RasterCache, RasterMesh, Samples, SharedViews,
+};
 use crate::sh::ShScene;
 use crate::tonemap::{self, Display};
 use crate::triple::gpu::GpuTriple;
@@ -301,7 +303,14 @@ pub struct LoadedScene {
     /// The world box around the receivers of a vertex scene (`None` for pixel receivers), found
     /// once at load for `SceneInfo::bounds`.
     pub bounds: Option<protocol::api::Bounds>,
+    /// The views more than one frame of this scene needed (a preset, every new session's first
+    /// view), their visibility shared by every client: frames of the scene's meshes from those
+    /// cameras are only shaded. Up to [`SHARED_VIEW_BYTES`].
+    pub views: SharedViews,
 }
+
+/// The shared views' budget per scene: about 20 views at 512², or 5 at 1024², of the demo.
+pub const SHARED_VIEW_BYTES: usize = 128 << 20;
 
 /// The transports of a scene's other modes, read beside its wavelet transport.
 #[derive(Debug, Default)]
@@ -407,6 +416,7 @@ impl LoadedScene {
             triple: None,
             sh: None,
             inout: None,
+            views: SharedViews::new(SHARED_VIEW_BYTES),
         }
     }
 
@@ -1147,7 +1157,14 @@ pub fn render_pixels(
             triple.radiance_for(materials, lighting, eye, &mut products, read.as_deref());
         timings.evaluate = start.elapsed();
         return Ok(mesh_pixels(
-            mesh, &radiance, &camera, output, backdrop, cache, timings,
+            mesh,
+            &radiance,
+            &camera,
+            output,
+            backdrop,
+            cache,
+            &scene.views,
+            timings,
         ));
     }
     if let FrameMode::InOut { materials } = mode {
@@ -1179,7 +1196,14 @@ pub fn render_pixels(
             triangles: &f.triangles,
         };
         return Ok(mesh_pixels(
-            mesh, &radiance, &camera, output, backdrop, cache, timings,
+            mesh,
+            &radiance,
+            &camera,
+            output,
+            backdrop,
+            cache,
+            &scene.views,
+            timings,
         ));
     }
     if let FrameMode::Sh {
@@ -1228,8 +1252,15 @@ pub fn render_pixels(
             let radiance =
                 crate::sh::glossy::exit(matrices, &transferred, positions, normals, materials, eye);
             timings.evaluate = start.elapsed();
-            let frame =
-                frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
+            let frame = frame_of_radiance(
+                &sh.file.geometry,
+                radiance,
+                &camera,
+                output,
+                cache,
+                Some(&scene.views),
+                timings,
+            );
             return Ok(timed_display(
                 frame, &camera, output, backdrop, cache, timings,
             ));
@@ -1249,7 +1280,15 @@ pub fn render_pixels(
         }
         let radiance = sh.radiance(&lighting);
         timings.evaluate = start.elapsed();
-        let frame = frame_of_radiance(&sh.file.geometry, radiance, &camera, output, cache, timings);
+        let frame = frame_of_radiance(
+            &sh.file.geometry,
+            radiance,
+            &camera,
+            output,
+            cache,
+            Some(&scene.views),
+            timings,
+        );
         let camera = camera_of(&scene.file, &camera);
         return Ok(timed_display(
             frame, &camera, output, backdrop, cache, timings,
@@ -1266,7 +1305,15 @@ pub fn render_pixels(
             return Ok(p);
         }
     }
-    let frame = cpu_frame(&scene.file, lighting, &camera, output, cache, timings)?;
+    let frame = cpu_frame(
+        &scene.file,
+        lighting,
+        &camera,
+        output,
+        cache,
+        Some(&scene.views),
+        timings,
+    )?;
     let camera = camera_of(&scene.file, &camera);
     Ok(timed_display(
         frame, &camera, output, backdrop, cache, timings,
@@ -1290,6 +1337,7 @@ pub fn raster_mesh(geometry: &ReceiverGeometry) -> Option<RasterMesh<'_>> {
 
 /// A mode's own mesh rasterized on the CPU with its vertices' `radiance`, then displayed (timed
 /// as rasterization).
+#[allow(clippy::too_many_arguments)]
 fn mesh_pixels(
     mesh: RasterMesh,
     radiance: &[[f32; 3]],
@@ -1297,10 +1345,11 @@ fn mesh_pixels(
     output: &OutputSpec,
     backdrop: &Backdrop,
     cache: Option<&FrameCache>,
+    views: &SharedViews,
     timings: &mut Timings,
 ) -> FramePixels {
     let start = Instant::now();
-    let frame = rasterize_with(cache, mesh, radiance, camera, samples(output));
+    let frame = rasterize_with(cache, Some(views), mesh, radiance, camera, samples(output));
     timings.rasterize = start.elapsed();
     timed_display(frame, camera, output, backdrop, cache, timings)
 }
@@ -1402,7 +1451,7 @@ pub fn render_frame(
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let camera = check_frame(file, lighting, true, view, limits)?;
-    cpu_frame(file, lighting, &camera, output, None, timings)
+    cpu_frame(file, lighting, &camera, output, None, None, timings)
 }
 
 /// The CPU path for a checked frame: relight, then rasterize vertex receivers from `camera`.
@@ -1412,6 +1461,7 @@ fn cpu_frame(
     camera: &Camera,
     output: &OutputSpec,
     cache: Option<&FrameCache>,
+    views: Option<&SharedViews>,
     timings: &mut Timings,
 ) -> Result<Frame, RenderError> {
     let start = Instant::now();
@@ -1423,6 +1473,7 @@ fn cpu_frame(
         camera,
         output,
         cache,
+        views,
         timings,
     ))
 }
@@ -1435,6 +1486,7 @@ fn frame_of_radiance(
     camera: &Camera,
     output: &OutputSpec,
     cache: Option<&FrameCache>,
+    views: Option<&SharedViews>,
     timings: &mut Timings,
 ) -> Frame {
     let start = Instant::now();
@@ -1451,6 +1503,7 @@ fn frame_of_radiance(
             ..
         } => rasterize_with(
             cache,
+            views,
             RasterMesh {
                 positions,
                 triangles,
@@ -1502,23 +1555,25 @@ impl FrameCache {
     }
 }
 
-/// Rasterizes through `cache` when there is one.
+/// Rasterizes through `cache` when there is one, and through the scene's shared `views`.
 fn rasterize_with(
     cache: Option<&FrameCache>,
+    views: Option<&SharedViews>,
     mesh: RasterMesh,
     radiance: &[[f32; 3]],
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    match cache {
+    match (cache, views) {
         // A panic while it was held left nothing half-written that matters: the key is set
         // only with its visibility.
-        Some(c) => c
+        (Some(c), views) => c
             .raster
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .rasterize(mesh, radiance, camera, samples),
-        None => rasterize(mesh, radiance, camera, samples),
+            .rasterize_shared(views, mesh, radiance, camera, samples),
+        (None, Some(views)) => rasterize_through(views, mesh, radiance, camera, samples),
+        (None, None) => rasterize(mesh, radiance, camera, samples),
     }
 }
 

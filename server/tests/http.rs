@@ -1384,3 +1384,58 @@ fn served_scenes_default_environments_are_projected_at_start() {
     assert!(!state.environments.is_projected("sunset", layout, 10.0));
     assert!(!state.environments.is_projected("nowhere", layout, 0.0));
 }
+
+/// Renders of one view share its visibility: the first is rasterized and remembered, the second
+/// rasterized and kept, later ones (any lighting) only shaded, and every frame is byte for byte
+/// the frame a server that never saw the view renders.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn renders_of_one_view_share_its_visibility_and_the_same_frames() {
+    let s = start().await;
+    let metric = |name: &'static str| {
+        let s = &s;
+        async move {
+            let text = s.get("/metrics").await.text().await.unwrap();
+            text.lines()
+                .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))
+                .unwrap_or_else(|| panic!("{name} missing"))
+                .parse::<u64>()
+                .unwrap()
+        }
+    };
+    async fn render(s: &Server, req: &RenderRequest) -> Vec<u8> {
+        let r = s
+            .post("/v1/scenes/plane/render", serde_json::to_vec(req).unwrap())
+            .await;
+        assert_eq!(r.status(), 200);
+        r.bytes().await.unwrap().to_vec()
+    }
+    let a = env_request(ImageFormat::Exr);
+    let mut b = a.clone();
+    b.lighting = LightingSpec::Environment {
+        name: "sunset".into(),
+        rotation_deg: 120.0,
+        exposure_ev: 0.5,
+        terms: 60,
+        weighting: Weighting::Area,
+    };
+    let first = render(&s, &a).await;
+    assert_eq!(
+        (
+            metric("relight_shared_view_bytes").await,
+            metric("relight_shared_view_hits_total").await
+        ),
+        (0, 0),
+        "a view seen once is not kept"
+    );
+    assert_eq!(render(&s, &a).await, first);
+    assert!(metric("relight_shared_view_bytes").await > 0);
+    let shaded = render(&s, &b).await;
+    assert_eq!(metric("relight_shared_view_hits_total").await, 1);
+    assert_eq!(render(&s, &a).await, first);
+    assert_eq!(metric("relight_shared_view_hits_total").await, 2);
+    // A server that never saw the view rasterizes the same frame.
+    let fresh = start().await;
+    assert_eq!(render(&fresh, &b).await, shaded);
+    fresh.stop().await;
+    s.stop().await;
+}

@@ -110,7 +110,7 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # HELP relight_session_updates_coalesced_total held session updates merged into a later one\n\
          # TYPE relight_session_updates_coalesced_total counter\nrelight_session_updates_coalesced_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
-         # HELP relight_session_cache_bytes bytes the open sessions keep between frames (the last visibility of each)\n\
+         # HELP relight_session_cache_bytes bytes the open sessions keep between frames (the last visibility of each, when not a shared view)\n\
          # TYPE relight_session_cache_bytes gauge\nrelight_session_cache_bytes {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n\
          # HELP relight_brdf_families_warming BRDF families still being read or built at start\n\
@@ -160,6 +160,16 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
                 .replace('\n', "\\n");
             let _ = writeln!(text, "relight_scene_gpu_bytes{{scene=\"{id}\"}} {bytes}");
         }
+        let scenes = s.scenes.read().unwrap();
+        let _ = write!(
+            text,
+            "# HELP relight_shared_view_bytes bytes of the views the scenes' clients share (visibility kept once for all)\n\
+             # TYPE relight_shared_view_bytes gauge\nrelight_shared_view_bytes {}\n\
+             # HELP relight_shared_view_hits_total frames shaded from a shared view instead of rasterized\n\
+             # TYPE relight_shared_view_hits_total counter\nrelight_shared_view_hits_total {}\n",
+            scenes.values().map(|s| s.views.bytes()).sum::<usize>(),
+            scenes.values().map(|s| s.views.hits()).sum::<u64>(),
+        );
     }
     m.evaluate.render(
         "relight_evaluate_seconds",

@@ -20,12 +20,14 @@
 
 pub mod reference;
 pub mod setup;
+mod shared;
 
 use protocol::Camera;
 use rayon::prelude::*;
 
 pub use reference::rasterize_reference;
 use setup::{ScreenTriangle, SUBPIXEL};
+pub use shared::{rasterize_through, SharedViews};
 
 /// A linear-radiance RGB image with coverage, rows top to bottom.
 #[derive(Clone, Debug, PartialEq)]
@@ -383,19 +385,33 @@ impl Visibility {
 #[derive(Debug, Default)]
 pub struct RasterCache {
     key: Option<CacheKey>,
-    visibility: Visibility,
+    /// Its own, or one a [`SharedViews`] lends (shared: a new view is then found into new
+    /// buffers).
+    visibility: std::sync::Arc<Visibility>,
     /// Frames that reused the cached visibility.
     pub hits: u64,
     /// Frames that had to find it.
     pub misses: u64,
 }
 
-#[derive(Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 struct CacheKey {
     positions: (usize, usize),
     triangles: (usize, usize),
     camera: Camera,
     samples: Samples,
+}
+
+impl CacheKey {
+    /// The view of `mesh` (known by its slices' addresses and lengths) from `camera`.
+    fn of(mesh: RasterMesh, camera: &Camera, samples: Samples) -> Self {
+        Self {
+            positions: (mesh.positions.as_ptr() as usize, mesh.positions.len()),
+            triangles: (mesh.triangles.as_ptr() as usize, mesh.triangles.len()),
+            camera: *camera,
+            samples,
+        }
+    }
 }
 
 impl RasterCache {
@@ -408,20 +424,42 @@ impl RasterCache {
         camera: &Camera,
         samples: Samples,
     ) -> Frame {
-        let key = CacheKey {
-            positions: (mesh.positions.as_ptr() as usize, mesh.positions.len()),
-            triangles: (mesh.triangles.as_ptr() as usize, mesh.triangles.len()),
-            camera: *camera,
-            samples,
-        };
+        self.rasterize_shared(None, mesh, radiance, camera, samples)
+    }
+
+    /// [`Self::rasterize`], and when the view is not this cache's, `shared`'s visibility of it
+    /// if it has one (a hit; the same frame, bit for bit). A view this cache finds is offered to
+    /// `shared` ([`SharedViews`] keeps the views more than one frame has needed).
+    pub fn rasterize_shared(
+        &mut self,
+        shared: Option<&SharedViews>,
+        mesh: RasterMesh,
+        radiance: &[[f32; 3]],
+        camera: &Camera,
+        samples: Samples,
+    ) -> Frame {
+        let key = CacheKey::of(mesh, camera, samples);
         if self.key.as_ref() == Some(&key) {
             self.hits += 1;
+            return self.visibility.shade(mesh.triangles, radiance);
+        }
+        if let Some(v) = shared.and_then(|s| s.get(&key)) {
+            self.hits += 1;
+            self.visibility = v;
+            self.key = Some(key);
             return self.visibility.shade(mesh.triangles, radiance);
         }
         self.misses += 1;
         // Unset while the new one is found: a panic midway leaves no key on half a visibility.
         self.key = None;
-        let frame = new_frame(mesh, radiance, camera, samples, Some(&mut self.visibility));
+        if std::sync::Arc::get_mut(&mut self.visibility).is_none() {
+            self.visibility = Default::default();
+        }
+        let visibility = std::sync::Arc::get_mut(&mut self.visibility).expect("just made unique");
+        let frame = new_frame(mesh, radiance, camera, samples, Some(visibility));
+        if let Some(s) = shared {
+            s.offer(&key, &self.visibility);
+        }
         self.key = Some(key);
         frame
     }
@@ -438,13 +476,7 @@ impl RasterCache {
         camera: &Camera,
         samples: Samples,
     ) -> Option<Vec<bool>> {
-        let key = CacheKey {
-            positions: (mesh.positions.as_ptr() as usize, mesh.positions.len()),
-            triangles: (mesh.triangles.as_ptr() as usize, mesh.triangles.len()),
-            camera: *camera,
-            samples,
-        };
-        if self.key.as_ref() != Some(&key) {
+        if self.key.as_ref() != Some(&CacheKey::of(mesh, camera, samples)) {
             return None;
         }
         let mut mask = vec![false; mesh.positions.len()];
@@ -461,9 +493,13 @@ impl RasterCache {
         Some(mask)
     }
 
-    /// The bytes the cached visibility holds.
+    /// The bytes the cached visibility holds, when it is this cache's own (0 while it is a view a
+    /// [`SharedViews`] keeps, which counts it).
     pub fn bytes(&self) -> usize {
-        self.visibility.bytes()
+        match std::sync::Arc::strong_count(&self.visibility) {
+            1 => self.visibility.bytes(),
+            _ => 0,
+        }
     }
 }
 

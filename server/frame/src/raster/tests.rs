@@ -570,3 +570,121 @@ fn a_cached_view_reads_only_the_vertices_it_names() {
         assert_eq!(cache.read_vertices(mesh, &camera, other), None);
     }
 }
+
+#[test]
+fn shared_views_serve_other_clients_the_same_frames_and_keep_only_views_seen_twice() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let relit: Vec<[f32; 3]> = radiance.iter().map(|&[r, g, b]| [g, b, r]).collect();
+    let shared = SharedViews::new(1 << 30);
+    let mut clients: Vec<RasterCache> = (0..4).map(|_| RasterCache::default()).collect();
+    // The first client's view is sighted, not kept; the second client's frame of it is found and
+    // kept; the third and fourth only shade it. Every frame is the fresh one, bit for bit.
+    for (k, client) in clients.iter_mut().enumerate() {
+        let lit = if k % 2 == 0 { &radiance } else { &relit };
+        let frame = client.rasterize_shared(Some(&shared), mesh, lit, &camera, Samples::Four);
+        assert_eq!(
+            frame,
+            rasterize(mesh, lit, &camera, Samples::Four),
+            "client {k}"
+        );
+        assert_eq!(shared.views(), usize::from(k >= 1), "after client {k}");
+    }
+    assert_eq!(
+        clients
+            .iter()
+            .map(|c| (c.misses, c.hits))
+            .collect::<Vec<_>>(),
+        [(1, 0), (1, 0), (0, 1), (0, 1)]
+    );
+    assert_eq!(shared.hits(), 2);
+    // A client that moves on finds its new view into new buffers (its old ones are shared), and
+    // the kept view is unchanged for the others.
+    let mut moved = camera;
+    moved.origin[0] += 0.1;
+    let frame = clients[2].rasterize_shared(Some(&shared), mesh, &relit, &moved, Samples::Four);
+    assert_eq!(frame, rasterize(mesh, &relit, &moved, Samples::Four));
+    let frame = clients[3].rasterize_shared(Some(&shared), mesh, &relit, &camera, Samples::Four);
+    assert_eq!(frame, rasterize(mesh, &relit, &camera, Samples::Four));
+    assert_eq!(shared.views(), 1, "a view seen once is not kept");
+    // One-off frames: the first is sighted, the second kept, the third shaded from it.
+    let one_off = SharedViews::new(1 << 30);
+    for k in 0..3 {
+        let frame = rasterize_through(&one_off, mesh, &radiance, &moved, Samples::One);
+        assert_eq!(
+            frame,
+            rasterize(mesh, &radiance, &moved, Samples::One),
+            "{k}"
+        );
+        assert_eq!(
+            (one_off.views(), one_off.hits()),
+            [(0, 0), (1, 0), (1, 1)][k]
+        );
+    }
+}
+
+#[test]
+fn shared_views_stay_within_their_budget_the_least_recently_used_going_first() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let mut small = camera;
+    (small.width, small.height) = (64, 64);
+    let view = |k: usize| {
+        let mut c = small;
+        c.origin[1] += 0.01 * k as f32;
+        c
+    };
+    // The size of one kept 64² view, from a shared cache that keeps anything.
+    let probe = SharedViews::new(usize::MAX);
+    for _ in 0..2 {
+        rasterize_through(&probe, mesh, &radiance, &view(0), Samples::Four);
+    }
+    let size = probe.bytes();
+    assert!(size > 0);
+    // Room for two views (sizes differ a little between views; three never fit).
+    let shared = SharedViews::new(2 * size + size / 2);
+    let seen_twice = |k: usize| {
+        for _ in 0..2 {
+            let frame = rasterize_through(&shared, mesh, &radiance, &view(k), Samples::Four);
+            assert_eq!(frame, rasterize(mesh, &radiance, &view(k), Samples::Four));
+        }
+    };
+    seen_twice(0);
+    seen_twice(1);
+    assert_eq!(shared.views(), 2);
+    // View 0 used again, then view 2 kept: view 1, the least recently used, makes room.
+    let hits = shared.hits();
+    rasterize_through(&shared, mesh, &radiance, &view(0), Samples::Four);
+    assert_eq!(shared.hits(), hits + 1);
+    seen_twice(2);
+    assert_eq!(shared.views(), 2);
+    assert!(shared.bytes() <= 2 * size + size / 2);
+    let hits = shared.hits();
+    rasterize_through(&shared, mesh, &radiance, &view(0), Samples::Four);
+    rasterize_through(&shared, mesh, &radiance, &view(2), Samples::Four);
+    assert_eq!(shared.hits(), hits + 2, "views 0 and 2 are kept");
+    rasterize_through(&shared, mesh, &radiance, &view(1), Samples::Four);
+    assert_eq!(shared.hits(), hits + 2, "view 1 was evicted");
+    // A view larger than the whole budget is never kept.
+    let tiny = SharedViews::new(size / 2);
+    for _ in 0..3 {
+        rasterize_through(&tiny, mesh, &radiance, &view(0), Samples::Four);
+    }
+    assert_eq!((tiny.views(), tiny.bytes()), (0, 0));
+}
