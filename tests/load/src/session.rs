@@ -501,7 +501,15 @@ struct Edits {
     previous: Vec<u32>,
     camera: Option<Camera>,
     environment: String,
+    /// The orbit's angle about the target's vertical (radians): 0, the default view, until the
+    /// first orbit.
     angle: f32,
+    /// Whether the first orbit was made.
+    orbiting: bool,
+    /// Where this session's orbit starts (radians), its own: sessions open on the scene's default
+    /// view, as browsers do, then each turns its own way, so no two share a view after the first
+    /// (a server that keeps views its clients share serves only what real users would share).
+    orbit_start: f32,
 }
 
 /// Coefficients each lighting edit sets.
@@ -520,14 +528,18 @@ impl Edits {
             .clone()
             .or_else(|| scene.environments.first().cloned())
             .unwrap_or_default();
+        let mut rng = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let orbit_start = (next(&mut rng) % 1_000_000) as f32 * (std::f32::consts::TAU / 1e6);
         Self {
-            rng: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+            rng,
             resolution: scene.basis_resolution,
             coefficients: 6 * scene.basis_resolution * scene.basis_resolution,
             previous: Vec::new(),
             camera,
             environment,
             angle: 0.0,
+            orbiting: false,
+            orbit_start,
         }
     }
 
@@ -571,7 +583,11 @@ impl Edits {
             && target.scene.receiver_kind == "vertices"
             && self.camera.is_some()
         {
-            self.angle += 0.05;
+            // The first orbit leaves the default view for this session's own path.
+            self.angle = match std::mem::replace(&mut self.orbiting, true) {
+                false => self.orbit_start + 0.05,
+                true => self.angle + 0.05,
+            };
             return json!({"type": "set_view", "seq": seq, "view": self.view(target.size)});
         }
         let new: Vec<u32> = (0..TERMS_PER_EDIT)
@@ -640,6 +656,52 @@ mod tests {
                     .to_string()
             })
             .collect()
+    }
+
+    #[test]
+    fn sessions_open_on_the_default_view_and_then_orbit_views_of_their_own() {
+        let scene = scene();
+        let target = Target {
+            stream_url: String::new(),
+            scene: scene.clone(),
+            token: None,
+            size: 128,
+            orbit_every: 1,
+            output: json!({}),
+        };
+        let now = Instant::now();
+        let views = |seed: u64| {
+            let plan = Plan {
+                behaviour: Behaviour::Steady,
+                start: now,
+                until: now,
+                rate_hz: 30.0,
+                triple: None,
+                seed,
+            };
+            let mut e = Edits::new(&scene, seed);
+            let first = e.view(target.size);
+            let orbits: Vec<Value> = (1..=20)
+                .map(|n| e.next(n as u32, n, &target, &plan)["view"].clone())
+                .collect();
+            (first, orbits)
+        };
+        let sessions: Vec<(Value, Vec<Value>)> = (0..8).map(views).collect();
+        for (first, orbits) in &sessions {
+            assert_eq!(
+                first, &sessions[0].0,
+                "every session opens on the default view"
+            );
+            assert!(orbits.iter().all(|v| v != first));
+        }
+        for (i, a) in sessions.iter().enumerate() {
+            for b in &sessions[i + 1..] {
+                assert!(
+                    a.1.iter().all(|v| !b.1.contains(v)),
+                    "two sessions share a view"
+                );
+            }
+        }
     }
 
     #[test]
