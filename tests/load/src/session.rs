@@ -627,27 +627,35 @@ mod tests {
         .unwrap()
     }
 
-    /// The kinds of the first `edits` edits a session sends with `orbit_every`.
-    fn kinds(orbit_every: u32, edits: u64) -> Vec<String> {
-        let scene = scene();
-        let target = Target {
+    /// A target of [`scene`] at 128² whose sessions orbit every `orbit_every` edits.
+    fn target(orbit_every: u32) -> Target {
+        Target {
             stream_url: String::new(),
-            scene: scene.clone(),
+            scene: scene(),
             token: None,
             size: 128,
             orbit_every,
             output: json!({}),
-        };
+        }
+    }
+
+    /// A steady session's plan with `seed`.
+    fn plan(seed: u64) -> Plan {
         let now = Instant::now();
-        let plan = Plan {
+        Plan {
             behaviour: Behaviour::Steady,
             start: now,
             until: now,
             rate_hz: 30.0,
             triple: None,
-            seed: 7,
-        };
-        let mut e = Edits::new(&scene, plan.seed);
+            seed,
+        }
+    }
+
+    /// The kinds of the first `edits` edits a session sends with `orbit_every`.
+    fn kinds(orbit_every: u32, edits: u64) -> Vec<String> {
+        let (target, plan) = (target(orbit_every), plan(7));
+        let mut e = Edits::new(&target.scene, plan.seed);
         (1..=edits)
             .map(|n| {
                 e.next(n as u32, n, &target, &plan)["type"]
@@ -660,26 +668,10 @@ mod tests {
 
     #[test]
     fn sessions_open_on_the_default_view_and_then_orbit_views_of_their_own() {
-        let scene = scene();
-        let target = Target {
-            stream_url: String::new(),
-            scene: scene.clone(),
-            token: None,
-            size: 128,
-            orbit_every: 1,
-            output: json!({}),
-        };
-        let now = Instant::now();
+        let target = target(1);
         let views = |seed: u64| {
-            let plan = Plan {
-                behaviour: Behaviour::Steady,
-                start: now,
-                until: now,
-                rate_hz: 30.0,
-                triple: None,
-                seed,
-            };
-            let mut e = Edits::new(&scene, seed);
+            let plan = plan(seed);
+            let mut e = Edits::new(&target.scene, seed);
             let first = e.view(target.size);
             let orbits: Vec<Value> = (1..=20)
                 .map(|n| e.next(n as u32, n, &target, &plan)["view"].clone())
