@@ -150,8 +150,10 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
                 u8::from(gpu.lost().is_some())
             );
         }
+        // One look at the scenes for the per-scene figures and the shared views' totals.
+        let scenes = s.scenes.read().unwrap();
         let _ = writeln!(text, "# TYPE relight_scene_gpu_bytes gauge");
-        for (id, scene) in s.scenes.read().unwrap().iter() {
+        for (id, scene) in scenes.iter() {
             let bytes = scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes());
             // Label values escape backslash, quote and newline (Prometheus text format).
             let id = id
@@ -160,7 +162,6 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
                 .replace('\n', "\\n");
             let _ = writeln!(text, "relight_scene_gpu_bytes{{scene=\"{id}\"}} {bytes}");
         }
-        let scenes = s.scenes.read().unwrap();
         let _ = write!(
             text,
             "# HELP relight_shared_view_bytes bytes of the views the scenes' clients share (visibility kept once for all)\n\
