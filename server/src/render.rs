@@ -1150,21 +1150,22 @@ pub fn render_pixels(
             positions: &f.positions,
             triangles: &f.triangles,
         };
-        // Under a still camera (a lighting or material edit), only the vertices the session's
-        // cached view reads: the same frame, from the products and gathers of what it sees.
-        let read = cache.and_then(|c| c.read_vertices(mesh, &camera, samples(output)));
-        let radiance =
-            triple.radiance_for(materials, lighting, eye, &mut products, read.as_deref());
-        timings.evaluate = start.elapsed();
-        return Ok(mesh_pixels(
+        let setup = start.elapsed();
+        // Only the vertices the frame's view reads (a third of the bunny's, from the front): the
+        // same frame, from the products and gathers of what it sees.
+        return Ok(mesh_pixels_reading(
             mesh,
-            &radiance,
             &camera,
             output,
             backdrop,
-            cache,
-            &scene.views,
+            (cache, &scene.views),
             timings,
+            |read| {
+                let start = Instant::now();
+                let radiance =
+                    triple.radiance_for(materials, lighting, eye, &mut products, Some(read));
+                (radiance, setup + start.elapsed())
+            },
         ));
     }
     if let FrameMode::InOut { materials } = mode {
@@ -1354,6 +1355,46 @@ fn mesh_pixels(
     timed_display(frame, camera, output, backdrop, cache, timings)
 }
 
+/// [`mesh_pixels`] for radiance that `evaluate` computes only at the vertices the view reads (the
+/// mask it is given; it may leave anything at the others), returning it with its time: the view's
+/// fragments are found first (or taken from the client's cache or the scene's shared views), then
+/// evaluated and shaded. The same frame, bit for bit, as [`mesh_pixels`] of radiance right
+/// everywhere.
+fn mesh_pixels_reading(
+    mesh: RasterMesh,
+    camera: &Camera,
+    output: &OutputSpec,
+    backdrop: &Backdrop,
+    (cache, views): (Option<&FrameCache>, &SharedViews),
+    timings: &mut Timings,
+    evaluate: impl FnOnce(&[bool]) -> (Vec<[f32; 3]>, Duration),
+) -> FramePixels {
+    let start = Instant::now();
+    let samples = samples(output);
+    let mut own = RasterCache::default();
+    let mut held;
+    let raster = match cache {
+        // A panic while it was held left nothing half-written that matters (see
+        // [`rasterize_with`]).
+        Some(c) => {
+            held = c.raster.lock().unwrap_or_else(|e| e.into_inner());
+            &mut *held
+        }
+        None => &mut own,
+    };
+    raster.find_view(Some(views), mesh, camera, samples);
+    let read = raster
+        .read_vertices(mesh, camera, samples)
+        .expect("the view just found");
+    let found = start.elapsed();
+    let (radiance, evaluated) = evaluate(&read);
+    timings.evaluate = evaluated;
+    let start = Instant::now();
+    let frame = raster.rasterize_shared(Some(views), mesh, &radiance, camera, samples);
+    timings.rasterize = found + start.elapsed();
+    timed_display(frame, camera, output, backdrop, cache, timings)
+}
+
 /// [`display_frame`], its time added to the frame's rasterization.
 fn timed_display(
     frame: Frame,
@@ -1527,20 +1568,6 @@ pub struct FrameCache {
 }
 
 impl FrameCache {
-    /// The vertices the next frame of `mesh` from `camera` reads, when it is the cached view
-    /// ([`RasterCache::read_vertices`]).
-    fn read_vertices(
-        &self,
-        mesh: RasterMesh,
-        camera: &Camera,
-        samples: Samples,
-    ) -> Option<Vec<bool>> {
-        self.raster
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .read_vertices(mesh, camera, samples)
-    }
-
     /// Bytes held.
     pub fn bytes(&self) -> usize {
         self.raster

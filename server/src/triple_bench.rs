@@ -78,7 +78,8 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         brdf: std::sync::Arc::new(brdf),
         table: std::sync::Arc::new(table),
     }];
-    let (mut rows, mut truncation, mut gpu_rows, mut still) = (vec![], vec![], vec![], vec![]);
+    let (mut rows, mut truncation, mut gpu_rows) = (vec![], vec![], vec![]);
+    let (mut still, mut moving) = (vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -216,6 +217,9 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
             still.push(still_camera(
                 &scene, &baked, &materials, &positions, &normals, &lights,
             )?);
+            moving.push(moving_camera(
+                &scene, &baked, &materials, &positions, &normals, &lights[0], &eyes,
+            )?);
             // Visibility truncated to its k largest coefficients a vertex: error against the
             // untruncated rows (relative L2 over the vertices that face the camera) and frame time.
             let exact = relight(&visibility, &selection, &products);
@@ -254,6 +258,14 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
     println!("| vertices | read | rows made, every vertex | rows made, read | every vertex ms | read ms | speed-up |");
     println!("|---|---|---|---|---|---|---|");
     for r in still {
+        println!("{r}");
+    }
+    println!();
+    println!("### view-only under a moving camera (the default camera's lens at the orbit's eyes, 512², four samples): every vertex, or those the new view reads (its fragments found first, then shaded)");
+    println!();
+    println!("| vertices | read | every vertex ms | read ms | speed-up | find view ms | shade ms | find and shade in one pass ms |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in moving {
         println!("{r}");
     }
     println!(
@@ -591,6 +603,93 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// View changes along the orbit's `eyes` (the scene's default camera moved there), timed both ways
+/// in turn (medians of the changes), each with products of its own for `light`: the selection,
+/// products and gathers of every vertex, and of those the new view reads, found first
+/// ([`relight_server::raster::RasterCache::find_view`], every CPU triple frame's path); with the
+/// rasterizer's share: finding the view, shading it, and the one pass that does both. One row.
+#[allow(clippy::too_many_arguments)]
+fn moving_camera(
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+    materials: &[TripleMaterial],
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    light: &protocol::SparseLighting,
+    eyes: &[Vec3],
+) -> Result<String> {
+    use relight_server::raster::{rasterize, RasterCache, RasterMesh, Samples};
+    use relight_server::triple::relight_for;
+    let lens = *scene
+        .manifest
+        .camera(None)
+        .ok_or_else(|| anyhow::anyhow!("the demo scene has no default camera"))?
+        .1;
+    let camera = |eye: Vec3| protocol::Camera {
+        origin: eye.to_array(),
+        ..lens
+    };
+    let material_of = vec![0u16; positions.len()];
+    let mesh = RasterMesh {
+        positions,
+        triangles: &scene.mesh.triangles,
+    };
+    let layout = visibility.layout;
+    let (mut every_products, mut read_products) = (
+        LightingProducts::new(layout, light),
+        LightingProducts::new(layout, light),
+    );
+    let selection = select(positions, normals, &material_of, materials, eyes[0]);
+    every_products.prepare(materials, &selection);
+    read_products.prepare(materials, &selection);
+    let mut raster = RasterCache::default();
+    let (mut every, mut seen, mut find, mut shade, mut fused, mut counts) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for &eye in &eyes[1..] {
+        let t = Instant::now();
+        let selection = select(positions, normals, &material_of, materials, eye);
+        every_products.prepare(materials, &selection);
+        let radiance = relight(visibility, &selection, &every_products);
+        every.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        std::hint::black_box(rasterize(mesh, &radiance, &camera(eye), Samples::Four));
+        fused.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        raster.find_view(None, mesh, &camera(eye), Samples::Four);
+        let read = raster
+            .read_vertices(mesh, &camera(eye), Samples::Four)
+            .expect("the view just found");
+        find.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let selection = relight_server::triple::select_for(
+            positions,
+            normals,
+            &material_of,
+            materials,
+            eye,
+            Some(&read),
+        );
+        read_products.prepare_for(materials, &selection, Some(&read));
+        let radiance = relight_for(visibility, &selection, &read_products, Some(&read));
+        seen.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        std::hint::black_box(raster.rasterize(mesh, &radiance, &camera(eye), Samples::Four));
+        shade.push(t.elapsed().as_secs_f64() * 1e3);
+        counts.push(read.iter().filter(|&&r| r).count());
+    }
+    let (every, seen) = (median(every), median(seen));
+    let count = counts.iter().sum::<usize>() / counts.len();
+    Ok(format!(
+        "| {} | {count} ({:.0}%) | {every:.1} | {seen:.1} | {:.2}x | {:.1} | {:.1} | {:.1} |",
+        positions.len(),
+        100.0 * count as f64 / positions.len() as f64,
+        every / seen,
+        median(find),
+        median(shade),
+        median(fused),
+    ))
 }
 
 /// A lighting change under a still camera, timed both ways in turn (median of the changes): the

@@ -92,11 +92,34 @@ pub fn select(
     materials: &[TripleMaterial],
     eye: Vec3,
 ) -> Vec<VertexLobe> {
+    select_for(positions, normals, material_of, materials, eye, None)
+}
+
+/// [`select`] for the vertices `read` marks (all with `None`); the others read nothing (no rows,
+/// zero weights and scales), which [`relight_for`] with the same `read` never looks at.
+pub fn select_for(
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    material_of: &[u16],
+    materials: &[TripleMaterial],
+    eye: Vec3,
+    read: Option<&[bool]>,
+) -> Vec<VertexLobe> {
     positions
         .par_iter()
         .zip(normals.par_iter())
         .zip(material_of.par_iter())
-        .map(|((&p, &n), &m)| {
+        .enumerate()
+        .map(|(v, ((&p, &n), &m))| {
+            if read.is_some_and(|r| !r[v]) {
+                return VertexLobe {
+                    material: m,
+                    rows: [0; 4],
+                    weights: [0.0; 4],
+                    lobe_scale: [0.0; 3],
+                    diffuse: [0.0; 3],
+                };
+            }
             let n = Vec3::from(n);
             let wo = view_above_horizon(n, (eye - Vec3::from(p)).normalize_or_zero());
             let mu = n.dot(wo);
@@ -366,44 +389,85 @@ pub fn relight_for(
     read: Option<&[bool]>,
 ) -> Vec<[f32; 3]> {
     let zero = vec![[0.0f32; 4]; products.layout.texel_count()];
-    (0..visibility.vertices())
-        .into_par_iter()
-        .map(|v| {
-            if read.is_some_and(|r| !r[v]) {
-                return [0.0; 3];
+    let radiance = |v: usize| {
+        let row = visibility.row(v);
+        let lobe = &selection[v];
+        let light = products.coefficients.as_slice();
+        let specular = lobe.lobe_scale.iter().any(|&s| s != 0.0);
+        let rows: [&[[f32; 4]]; 4] = std::array::from_fn(|k| {
+            if specular && lobe.weights[k] != 0.0 {
+                products.products[&(lobe.material, lobe.rows[k])].as_slice()
+            } else {
+                zero.as_slice()
             }
-            let row = visibility.row(v);
-            let lobe = &selection[v];
-            let light = &products.coefficients;
-            let specular = lobe.lobe_scale.iter().any(|&s| s != 0.0);
-            let rows: [&[[f32; 4]]; 4] = std::array::from_fn(|k| {
-                if specular && lobe.weights[k] != 0.0 {
-                    products.products[&(lobe.material, lobe.rows[k])].as_slice()
-                } else {
-                    zero.as_slice()
-                }
-            });
-            let w = lobe.weights;
-            let (mut diffuse, mut spec) = ([0.0f32; 4], [0.0f32; 4]);
-            // Indexing, not `rows.map(..)`: without LTO the closure's `array::map` stays a call of
-            // its own per coefficient (the loop ran 2-3x slower, 2026-12-20).
-            for (&i, &code) in row.indices.iter().zip(row.codes) {
-                let (i, x) = (i as usize, code as f32);
-                let l = light[i];
-                let (p0, p1, p2, p3) = (rows[0][i], rows[1][i], rows[2][i], rows[3][i]);
-                for c in 0..4 {
-                    diffuse[c] += x * l[c];
-                    spec[c] += x * ((w[0] * p0[c] + w[1] * p1[c]) + (w[2] * p2[c] + w[3] * p3[c]));
-                }
+        });
+        let sums = (row.indices, row.codes, light, rows, lobe.weights);
+        // A conductor has no diffuse part and a Lambertian surface no lobe: each loop loads
+        // only what its vertex's terms read (five loads an entry, four, or one).
+        let (diffuse, spec) = match (specular, lobe.diffuse.iter().any(|&d| d != 0.0)) {
+            (true, true) => gather::<true, true>(sums),
+            (true, false) => gather::<true, false>(sums),
+            (false, true) => gather::<false, true>(sums),
+            (false, false) => return [0.0; 3],
+        };
+        [0, 1, 2].map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
+    };
+    let Some(read) = read else {
+        return (0..visibility.vertices())
+            .into_par_iter()
+            .map(radiance)
+            .collect();
+    };
+    // The vertices read, listed, so that the threads split the work and not the mesh (a view's
+    // vertices lie in runs of the mesh's order).
+    let listed: Vec<u32> = (0..visibility.vertices() as u32)
+        .filter(|&v| read[v as usize])
+        .collect();
+    let found: Vec<[f32; 3]> = listed.par_iter().map(|&v| radiance(v as usize)).collect();
+    let mut out = vec![[0.0f32; 3]; visibility.vertices()];
+    for (&v, c) in listed.iter().zip(found) {
+        out[v as usize] = c;
+    }
+    out
+}
+
+/// A vertex's visibility entries, the dense lighting, its four rows' products and their weights.
+type GatherInputs<'a> = (
+    &'a [u16],
+    &'a [i16],
+    &'a [[f32; 4]],
+    [&'a [[f32; 4]]; 4],
+    [f32; 4],
+);
+
+/// One vertex's sums over its visibility entries `(i, x)`: `Σ x L̂_i` (with `DIFFUSE`, else zero)
+/// and `Σ x Σ_k w_k P̂_{k,i}` (with `SPECULAR`, else zero), RGB and the zero lane.
+#[inline(always)]
+fn gather<const SPECULAR: bool, const DIFFUSE: bool>(
+    (indices, codes, light, rows, w): GatherInputs,
+) -> ([f32; 4], [f32; 4]) {
+    let (mut diffuse, mut spec) = ([0.0f32; 4], [0.0f32; 4]);
+    // Indexing, not `rows.map(..)`: without LTO the closure's `array::map` stays a call of its own
+    // per coefficient (the loop ran 2-3x slower, 2026-12-20).
+    for (&i, &code) in indices.iter().zip(codes) {
+        let (i, x) = (i as usize, code as f32);
+        if DIFFUSE {
+            let l = light[i];
+            for c in 0..4 {
+                diffuse[c] += x * l[c];
             }
-            // The zero lane kept live: with only three lanes read after the loop, LLVM narrows
-            // the four-lane loads and multiply-adds to two lanes plus one, with shuffles between
-            // (the loop ran about 25% slower, 2026-12-20).
-            let (diffuse, spec) = std::hint::black_box((diffuse, spec));
-            [0, 1, 2]
-                .map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
-        })
-        .collect()
+        }
+        if SPECULAR {
+            let (p0, p1, p2, p3) = (rows[0][i], rows[1][i], rows[2][i], rows[3][i]);
+            for c in 0..4 {
+                spec[c] += x * ((w[0] * p0[c] + w[1] * p1[c]) + (w[2] * p2[c] + w[3] * p3[c]));
+            }
+        }
+    }
+    // The zero lane kept live: with only three lanes read after the loop, LLVM narrows the
+    // four-lane loads and multiply-adds to two lanes plus one, with shuffles between (the loop
+    // ran about 25% slower, 2026-12-20).
+    std::hint::black_box((diffuse, spec))
 }
 
 /// Per vertex RGB exit radiance, the paper's way: the lazy triple product of the lighting, the

@@ -12,7 +12,7 @@ use scenes::triple::TripleTransportFile;
 
 use super::gpu::{GpuTriple, TripleInputs};
 use super::materials::{FamilyLibrary, MaterialError};
-use super::{relight_for, select, LightingProducts, TripleMaterial, VertexLobe};
+use super::{relight_for, select_for, LightingProducts, TripleMaterial, VertexLobe};
 
 /// A baked triple-product transport and the materials it was baked with (name order, the indices
 /// of [`TripleTransportFile::vertex_material`]).
@@ -136,7 +136,7 @@ impl TripleScene {
         let f = &self.file;
         let view_key = {
             let mut h = std::collections::hash_map::DefaultHasher::new();
-            (materials.key, eye.to_array().map(f32::to_bits)).hash(&mut h);
+            (materials.key, eye.to_array().map(f32::to_bits), read).hash(&mut h);
             h.finish()
         };
         let lighting_key = {
@@ -148,12 +148,13 @@ impl TripleScene {
             h.finish()
         };
         if cache.selection.as_ref().map(|s| s.0) != Some(view_key) {
-            let selection = select(
+            let selection = select_for(
                 &f.positions,
                 &f.normals,
                 &f.vertex_material,
                 &materials.materials,
                 eye,
+                read,
             );
             cache.selection = Some((view_key, selection));
         }

@@ -329,9 +329,9 @@ fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
     assert!(faces_skipped[0] > 0, "no Phong row skipped a face");
 }
 
-/// The gather and the products for a subset of vertices (what a still camera's cached view
-/// reads): the radiance there equals the whole mesh's, the others are zero, and only the rows the
-/// subset reads are made.
+/// The selection, the gather and the products for a subset of vertices (what a frame's view
+/// reads): the radiance there equals the whole mesh's, bit for bit, the others are zero, and only
+/// the rows the subset reads are made.
 #[test]
 fn a_subset_of_vertices_reads_its_own_rows_only() {
     let layout = CubemapLayout::new(8).unwrap();
@@ -352,11 +352,28 @@ fn a_subset_of_vertices_reads_its_own_rows_only() {
     let whole = relight(&visibility, &selection, &all);
     // The vertices facing +Z, as a camera there would see them.
     let read: Vec<bool> = normals.iter().map(|n| n[2] > 0.2).collect();
-    let mut some = LightingProducts::new(layout, &lighting);
-    let made = some.prepare_for(&materials, &selection, Some(&read));
-    assert!(made > 0 && made < all.len(), "{made} of {} rows", all.len());
-    let part = relight_for(&visibility, &selection, &some, Some(&read));
-    for (v, (&r, (a, b))) in read.iter().zip(whole.iter().zip(&part)).enumerate() {
-        assert_eq!(*b, if r { *a } else { [0.0; 3] }, "vertex {v}");
+    let selected = select_for(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.5, 1.0, 4.0),
+        Some(&read),
+    );
+    for (v, &r) in read.iter().enumerate() {
+        if r {
+            assert_eq!(selected[v], selection[v], "vertex {v}");
+        } else {
+            assert_eq!((selected[v].weights, selected[v].lobe_scale), ([0.0; 4], [0.0; 3]));
+        }
+    }
+    for selection in [&selection, &selected] {
+        let mut some = LightingProducts::new(layout, &lighting);
+        let made = some.prepare_for(&materials, selection, Some(&read));
+        assert!(made > 0 && made < all.len(), "{made} of {} rows", all.len());
+        let part = relight_for(&visibility, selection, &some, Some(&read));
+        for (v, (&r, (a, b))) in read.iter().zip(whole.iter().zip(&part)).enumerate() {
+            assert_eq!(*b, if r { *a } else { [0.0; 3] }, "vertex {v}");
+        }
     }
 }

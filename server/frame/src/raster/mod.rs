@@ -181,14 +181,14 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    new_frame(mesh, radiance, camera, samples, None)
+    new_frame(mesh, Some(radiance), camera, samples, None)
 }
 
 /// A frame of the camera's size, rasterized by [`find_visibility`] (keeping the fragments in
-/// `kept` when given).
+/// `kept` when given); black where `radiance` is `None` (a view found before its radiance).
 fn new_frame(
     mesh: RasterMesh,
-    radiance: &[[f32; 3]],
+    radiance: Option<&[[f32; 3]]>,
     camera: &Camera,
     samples: Samples,
     kept: Option<&mut Visibility>,
@@ -242,15 +242,16 @@ struct Fragment {
     weights: [f32; 3],
 }
 
-/// Per-vertex radiance over a mesh's triangles: what fragments are shaded with.
+/// Per-vertex radiance over a mesh's triangles: what fragments are shaded with (none: black, for a
+/// pass that only finds a view's fragments).
 #[derive(Clone, Copy)]
 struct Shading<'a> {
     triangles: &'a [[u32; 3]],
-    radiance: &'a [[f32; 3]],
+    radiance: Option<&'a [[f32; 3]]>,
 }
 
 impl<'a> Shading<'a> {
-    fn new(mesh: RasterMesh<'a>, radiance: &'a [[f32; 3]]) -> Self {
+    fn new(mesh: RasterMesh<'a>, radiance: Option<&'a [[f32; 3]]>) -> Self {
         Self {
             triangles: mesh.triangles,
             radiance,
@@ -262,10 +263,13 @@ impl<'a> Shading<'a> {
     #[inline(always)]
     fn pixel(&self, fragments: &[Fragment]) -> [f32; 3] {
         let mut acc = [0f32; 3];
+        let Some(radiance) = self.radiance else {
+            return acc;
+        };
         for f in fragments {
             let corners = self.triangles[f.triangle as usize];
             for (k, &v) in corners.iter().enumerate() {
-                let l = self.radiance[v as usize];
+                let l = radiance[v as usize];
                 for c in 0..3 {
                     acc[c] += f.weights[k] * l[c];
                 }
@@ -340,7 +344,7 @@ impl Visibility {
         );
         let shading = Shading {
             triangles,
-            radiance,
+            radiance: Some(radiance),
         };
         let w = self.width as usize;
         let mut rgb = vec![[0f32; 3]; self.alpha.len()];
@@ -438,16 +442,46 @@ impl RasterCache {
         camera: &Camera,
         samples: Samples,
     ) -> Frame {
+        match self.take_view(shared, mesh, Some(radiance), camera, samples) {
+            Some(frame) => frame,
+            None => self.visibility.shade(mesh.triangles, radiance),
+        }
+    }
+
+    /// Makes the view of `mesh` from `camera` with `samples` this cache's, before its radiance is
+    /// known: `shared`'s when it keeps it, else found (and offered to `shared`) without shading.
+    /// Then [`Self::read_vertices`] answers for it, and the next [`Self::rasterize_shared`] of it
+    /// only shades: a frame can evaluate just the vertices its view reads, whatever the view.
+    pub fn find_view(
+        &mut self,
+        shared: Option<&SharedViews>,
+        mesh: RasterMesh,
+        camera: &Camera,
+        samples: Samples,
+    ) {
+        self.take_view(shared, mesh, None, camera, samples);
+    }
+
+    /// The view made this cache's: `None` when it was (a hit), or `shared` kept it; else it is
+    /// found, with its frame shaded from `radiance` as it is found (black without).
+    fn take_view(
+        &mut self,
+        shared: Option<&SharedViews>,
+        mesh: RasterMesh,
+        radiance: Option<&[[f32; 3]]>,
+        camera: &Camera,
+        samples: Samples,
+    ) -> Option<Frame> {
         let key = CacheKey::of(mesh, camera, samples);
         if self.key.as_ref() == Some(&key) {
             self.hits += 1;
-            return self.visibility.shade(mesh.triangles, radiance);
+            return None;
         }
         if let Some(v) = shared.and_then(|s| s.get(&key)) {
             self.hits += 1;
             self.visibility = v;
             self.key = Some(key);
-            return self.visibility.shade(mesh.triangles, radiance);
+            return None;
         }
         self.misses += 1;
         // Unset while the new one is found: a panic midway leaves no key on half a visibility.
@@ -461,7 +495,7 @@ impl RasterCache {
             s.offer(&key, &self.visibility);
         }
         self.key = Some(key);
-        frame
+        Some(frame)
     }
 
     /// The vertices whose radiance the next [`Self::rasterize`] of `mesh` from `camera` with

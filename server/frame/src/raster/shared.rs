@@ -154,7 +154,7 @@ pub fn rasterize_through(
         return rasterize(mesh, radiance, camera, samples);
     }
     let mut visibility = Visibility::default();
-    let frame = new_frame(mesh, radiance, camera, samples, Some(&mut visibility));
+    let frame = new_frame(mesh, Some(radiance), camera, samples, Some(&mut visibility));
     shared.keep(&key, &Arc::new(visibility));
     frame
 }

@@ -571,6 +571,54 @@ fn a_cached_view_reads_only_the_vertices_it_names() {
     }
 }
 
+/// A view found before its radiance: the cache then names the vertices it reads, and the frame
+/// shaded from radiance right only at those is the fresh rasterization, bit for bit, for a new
+/// view as for the cached one; a view another client found is taken from the shared views.
+#[test]
+fn a_view_found_before_its_radiance_reads_only_what_it_names() {
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let shared = SharedViews::new(64 << 20);
+    let mut cache = RasterCache::default();
+    let mut moved = camera;
+    moved.origin[0] += 0.7;
+    for (k, view) in [camera, moved, moved, camera].into_iter().enumerate() {
+        for samples in [Samples::Four, Samples::One] {
+            cache.find_view(Some(&shared), mesh, &view, samples);
+            let read = cache.read_vertices(mesh, &view, samples).unwrap();
+            let partial: Vec<[f32; 3]> = radiance
+                .iter()
+                .zip(&read)
+                .map(|(&c, &r)| if r { c } else { [1e30; 3] })
+                .collect();
+            let (hits, misses) = (cache.hits, cache.misses);
+            let frame = cache.rasterize_shared(Some(&shared), mesh, &partial, &view, samples);
+            assert_eq!(
+                frame,
+                rasterize(mesh, &radiance, &view, samples),
+                "view {k}"
+            );
+            // Shading the found view is a hit: it is not found again.
+            assert_eq!((cache.hits, cache.misses), (hits + 1, misses), "view {k}");
+        }
+    }
+    // Every view was found by this cache (the shared views keep those seen twice), so a second
+    // client takes the camera's from them.
+    assert_eq!(cache.misses, 8);
+    let mut other = RasterCache::default();
+    other.find_view(Some(&shared), mesh, &camera, Samples::One);
+    assert_eq!((other.hits, other.misses), (1, 0));
+    assert!(other.read_vertices(mesh, &camera, Samples::One).is_some());
+}
+
 #[test]
 fn shared_views_serve_other_clients_the_same_frames_and_keep_only_views_seen_twice() {
     let Demo {
