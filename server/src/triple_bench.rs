@@ -122,70 +122,88 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                 .iter()
                 .map(|p| p.approximate(terms, Weighting::Area, None))
                 .collect::<Result<Vec<_>, _>>()?;
-            // Each change, timed from the edit to the radiance: the selection and products on the
-            // CPU, then the gather on the CPU or the GPU.
-            let changes = |gather: &mut dyn FnMut(&[VertexLobe], &LightingProducts, u64)| {
-                let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
-                let mut selection = select(&positions, &normals, &material_of, &materials, eyes[0]);
-                let mut products = LightingProducts::new(layout, &lights[0]);
-                products.prepare(&materials, &selection);
-                gather(&selection, &products, 0);
-                for k in 1..eyes.len() {
-                    // Full change: new view and new lighting (the products' buffers reused, as a
-                    // session's cache reuses them).
-                    let t = Instant::now();
-                    selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
-                    products.set_lighting(&lights[k]);
-                    products.prepare(&materials, &selection);
-                    gather(&selection, &products, k as u64);
-                    full.push(t.elapsed().as_secs_f64() * 1e3);
-                    // View only: the products of this lighting are kept.
-                    let t = Instant::now();
-                    selection = select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
-                    products.prepare(&materials, &selection);
-                    gather(&selection, &products, k as u64);
-                    view.push(t.elapsed().as_secs_f64() * 1e3);
-                    // Lighting only: the view's selection is kept.
-                    let t = Instant::now();
-                    products.set_lighting(&lights[k - 1]);
-                    products.prepare(&materials, &selection);
-                    gather(&selection, &products, 100 + k as u64);
-                    light.push(t.elapsed().as_secs_f64() * 1e3);
-                }
-                (median(full), median(view), median(light))
-            };
-            let (full, view, light) = changes(&mut |selection, products, _| {
+            // Each change, timed from the edit to the radiance: the selection on the CPU, the
+            // products on the CPU (`on_cpu`) or the GPU, then the gather on the CPU or the GPU.
+            let changes =
+                |on_cpu: bool, gather: &mut dyn FnMut(&[VertexLobe], &LightingProducts, u64)| {
+                    let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
+                    let mut selection =
+                        select(&positions, &normals, &material_of, &materials, eyes[0]);
+                    let mut products = LightingProducts::new(layout, &lights[0]);
+                    let prepare = |products: &mut LightingProducts, selection: &[VertexLobe]| {
+                        products.prepare_rows(&materials, selection, None, |_| on_cpu);
+                    };
+                    prepare(&mut products, &selection);
+                    gather(&selection, &products, 0);
+                    for k in 1..eyes.len() {
+                        // Full change: new view and new lighting (the products' buffers reused, as a
+                        // session's cache reuses them).
+                        let t = Instant::now();
+                        selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
+                        products.set_lighting(&lights[k]);
+                        prepare(&mut products, &selection);
+                        gather(&selection, &products, k as u64);
+                        full.push(t.elapsed().as_secs_f64() * 1e3);
+                        // View only: the products of this lighting are kept.
+                        let t = Instant::now();
+                        selection =
+                            select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
+                        prepare(&mut products, &selection);
+                        gather(&selection, &products, k as u64);
+                        view.push(t.elapsed().as_secs_f64() * 1e3);
+                        // Lighting only: the view's selection is kept.
+                        let t = Instant::now();
+                        products.set_lighting(&lights[k - 1]);
+                        prepare(&mut products, &selection);
+                        gather(&selection, &products, 100 + k as u64);
+                        light.push(t.elapsed().as_secs_f64() * 1e3);
+                    }
+                    (median(full), median(view), median(light))
+                };
+            let (full, view, light) = changes(true, &mut |selection, products, _| {
                 std::hint::black_box(relight(&baked, selection, products));
             });
             if let Some(gpu) = &gpu {
                 let (scene, triple) = gpu_scene(gpu, &scene, &baked)?;
-                let mut failed = None;
-                let mut device_ms = vec![];
-                let times = changes(&mut |selection, products, key| {
-                    let inputs = TripleInputs {
-                        selection,
-                        products,
-                        lighting_key: key,
-                    };
-                    match scene.evaluate_triple(&triple, &inputs) {
-                        Ok(f) => device_ms.push(f.evaluate.as_secs_f64() * 1e3),
-                        Err(e) => failed = Some(e),
-                    }
-                });
-                gpu_rows.push(match failed {
-                    Some(e) => format!("| {} | {terms} | failed: {e} | | | |", positions.len()),
-                    None => format!(
-                        "| {} | {terms} | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} |",
-                        positions.len(),
-                        times.0,
-                        full / times.0,
-                        times.1,
-                        view / times.1,
-                        times.2,
-                        light / times.2,
-                        median(device_ms),
-                    ),
-                });
+                // The products made on the CPU and uploaded, then made on the device.
+                let ways = match triple.makes_products(&materials[0].table) {
+                    true => &[true, false][..],
+                    false => &[true][..],
+                };
+                for &on_cpu in ways {
+                    let mut failed = None;
+                    let mut device_ms = vec![];
+                    let times = changes(on_cpu, &mut |selection, products, key| {
+                        let inputs = TripleInputs {
+                            materials: &materials,
+                            selection,
+                            products,
+                            lighting_key: key,
+                        };
+                        match scene.evaluate_triple(&triple, &inputs) {
+                            Ok(f) => device_ms.push(f.evaluate.as_secs_f64() * 1e3),
+                            Err(e) => failed = Some(e),
+                        }
+                    });
+                    let made = if on_cpu { "CPU" } else { "device" };
+                    gpu_rows.push(match failed {
+                        Some(e) => format!(
+                            "| {} | {terms} | {made} | failed: {e} | | | |",
+                            positions.len()
+                        ),
+                        None => format!(
+                            "| {} | {terms} | {made} | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} |",
+                            positions.len(),
+                            times.0,
+                            full / times.0,
+                            times.1,
+                            view / times.1,
+                            times.2,
+                            light / times.2,
+                            median(device_ms),
+                        ),
+                    });
+                }
             }
             // The last view and lighting the changes left.
             let last = eyes.len() - 2;
@@ -275,14 +293,14 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
     if let Some(gpu) = &gpu {
         println!();
         println!(
-            "### the same changes with the gather on the GPU ({}): ms from the edit to the radiance (speed-up over the CPU rows above), and the gather's device time",
+            "### the same changes with the gather on the GPU ({}), the products made on the CPU and uploaded or made on the device: ms from the edit to the radiance (speed-up over the CPU rows above), and the device's time (products and gather)",
             gpu.adapter().name
         );
         println!();
         println!(
-            "| vertices | terms | full ms | view-only ms | lighting-only ms | gather ms (device) |"
+            "| vertices | terms | products made on | full ms | view-only ms | lighting-only ms | device ms |"
         );
-        println!("|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|");
         for r in gpu_rows {
             println!("{r}");
         }

@@ -913,7 +913,15 @@ fn a_frame_beyond_the_device_limits_fails_alone() {
 
 /// Random visibility rows (ascending indices, ± values) for `vertices` vertices of a 6×8² basis.
 fn random_visibility(vertices: usize, seed: u64) -> scenes::triple::VisibilityRows {
-    let layout = protocol::CubemapLayout::new(8).unwrap();
+    random_visibility_at(protocol::CubemapLayout::new(8).unwrap(), vertices, seed)
+}
+
+/// [`random_visibility`] over `layout`.
+fn random_visibility_at(
+    layout: protocol::CubemapLayout,
+    vertices: usize,
+    seed: u64,
+) -> scenes::triple::VisibilityRows {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let rows: Vec<Vec<(u32, f32)>> = (0..vertices)
         .map(|_| {
@@ -1003,7 +1011,9 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
     .map(|m| TripleMaterial::tabulated(m, layout, 8, 0.0))
     .collect();
     // (lighting seed, selection rows): a first frame; a view change overlapping it; the same frame
-    // again; a lighting change; a view reading 80 rows of which few are held.
+    // again; a lighting change; a view reading 80 rows of which few are held. Products made on the
+    // CPU and uploaded, then made on the device from its copy of the tables (products.wgsl), each
+    // way with a pool of its own.
     let frames = [
         (1, 0..30),
         (1, 20..50),
@@ -1011,37 +1021,65 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
         (2, 20..50),
         (2, 100..140),
     ];
-    let mut uploads = Vec::new();
-    let mut products = None::<(u64, LightingProducts)>;
-    for (k, (seed, rows)) in frames.into_iter().enumerate() {
-        let lighting = random_lighting(layout.texel_count(), 8, 200, seed);
-        if products.as_ref().map(|p| p.0) != Some(seed) {
-            products = Some((seed, LightingProducts::new(layout, &lighting)));
-        }
-        let p = &mut products.as_mut().unwrap().1;
-        let selection = random_selection(vertices, rows, k as u64 / 2);
-        p.prepare(&materials, &selection);
-        let inputs = TripleInputs {
-            selection: &selection,
-            products: p,
-            lighting_key: seed,
+    // The tables (1.2 MB) exceed the 128 KiB bindings: there the CPU makes every product. The
+    // device makes them where its bindings hold the tables.
+    assert!(!materials.iter().any(|m| triple.makes_products(&m.table)));
+    let whole = Arc::new(device(BUDGET).expect("a device was found above"));
+    let whole_scene =
+        GpuScene::upload(&whole, &random_file(vertices, 3_000, Quantization::I16)).unwrap();
+    for on_device in [false, true] {
+        let (ctx, scene) = match on_device {
+            false => (&ctx, &scene),
+            true => (&whole, &whole_scene),
         };
-        uploads.push(
-            scene
-                .evaluate_triple(&triple, &inputs)
-                .unwrap()
-                .coefficients_uploaded,
+        let triple = GpuTriple::upload(ctx, &visibility, &vec![[0.0; 3]; vertices], &[]).unwrap();
+        assert_eq!(
+            materials.iter().all(|m| triple.makes_products(&m.table)),
+            on_device
         );
-        let cpu = triple_relight(&visibility, &selection, p);
-        let gpu = scene.triple_radiance(&triple, &inputs).unwrap();
-        let err = max_relative(&gpu, &cpu, 1e-2);
-        assert!(err < 1e-4, "frame {k}: max relative difference {err}");
-        // Vertices facing away are black.
-        assert!(gpu.iter().step_by(11).all(|c| *c == [0.0; 3]));
+        let mut uploads = Vec::new();
+        let mut products = None::<(u64, LightingProducts)>;
+        for (k, (seed, rows)) in frames.clone().into_iter().enumerate() {
+            let lighting = random_lighting(layout.texel_count(), 8, 200, seed);
+            if products.as_ref().map(|p| p.0) != Some(seed) {
+                products = Some((seed, LightingProducts::new(layout, &lighting)));
+            }
+            let p = &mut products.as_mut().unwrap().1;
+            let selection = random_selection(vertices, rows, k as u64 / 2);
+            let made = p.prepare_rows(&materials, &selection, None, |_| !on_device);
+            assert_eq!(
+                made == 0,
+                on_device || k == 2,
+                "frame {k}: {made} made on the CPU"
+            );
+            let inputs = TripleInputs {
+                materials: &materials,
+                selection: &selection,
+                products: p,
+                lighting_key: seed,
+            };
+            uploads.push(
+                scene
+                    .evaluate_triple(&triple, &inputs)
+                    .unwrap()
+                    .coefficients_uploaded,
+            );
+            let mut reference = LightingProducts::new(layout, &lighting);
+            reference.prepare(&materials, &selection);
+            let cpu = triple_relight(&visibility, &selection, &reference);
+            let gpu = scene.triple_radiance(&triple, &inputs).unwrap();
+            let err = max_relative(&gpu, &cpu, 1e-2);
+            assert!(
+                err < 1e-4,
+                "frame {k}, products on the device {on_device}: max relative difference {err}"
+            );
+            // Vertices facing away are black.
+            assert!(gpu.iter().step_by(11).all(|c| *c == [0.0; 3]));
+        }
+        // Rows × 2 materials: 60 products; 40 new (20 held, the 40 unread ones evicted for room);
+        // none; 60 for the new lighting; 80 (all 60 held evicted).
+        assert_eq!(uploads, [60, 40, 0, 60, 80], "on the device {on_device}");
     }
-    // Rows × 2 materials: 60 products; 40 new (20 held, the 40 unread ones evicted for room); none;
-    // 60 for the new lighting; 80 (all 60 held evicted).
-    assert_eq!(uploads, [60, 40, 0, 60, 80]);
     // A view reading more products than the pool holds is refused (the service renders that frame
     // on the CPU).
     let lighting = random_lighting(layout.texel_count(), 8, 200, 3);
@@ -1049,6 +1087,7 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
     let selection = random_selection(vertices, 0..60, 9);
     p.prepare(&materials, &selection);
     let inputs = TripleInputs {
+        materials: &materials,
         selection: &selection,
         products: &p,
         lighting_key: 3,
@@ -1058,6 +1097,62 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
         err.to_string().contains("120 lighting × BRDF products") && err.to_string().contains("84"),
         "{err}"
     );
+}
+
+/// Products made on the device (products.wgsl) at the face sizes its workgroup arrays are sized for
+/// (16² and 32², the service's): the gather over them within 1e-4 of the CPU's over the CPU's
+/// products, for a Phong and a GGX table whose rows touch few faces and most of them.
+#[test]
+fn triple_products_on_the_device_match_the_cpu_at_every_face_size() {
+    use relight_server::triple::gpu::{GpuTriple, TripleInputs};
+    use relight_server::triple::{relight as triple_relight, LightingProducts, TripleMaterial};
+    let Some(ctx) = device(BUDGET) else {
+        return;
+    };
+    let ctx = Arc::new(ctx);
+    let vertices = 200;
+    let scene = GpuScene::upload(&ctx, &random_file(vertices, 3_000, Quantization::I16)).unwrap();
+    for n in [16, 32] {
+        let layout = protocol::CubemapLayout::new(n).unwrap();
+        let visibility = random_visibility_at(layout, vertices, n as u64);
+        let triple = GpuTriple::upload(&ctx, &visibility, &vec![[0.0; 3]; vertices], &[]).unwrap();
+        let materials: Vec<TripleMaterial> = [
+            scenes::brdf::Material::Phong {
+                exponent: 200.0,
+                specular_reflectance: [0.5, 0.4, 0.3],
+                diffuse_reflectance: [0.2, 0.2, 0.2],
+            },
+            scenes::brdf::Material::RoughConductor {
+                alpha: 0.3,
+                specular_reflectance: [0.9, 0.8, 0.6],
+                eta: None,
+                k: None,
+            },
+        ]
+        .iter()
+        .map(|m| TripleMaterial::tabulated(m, layout, 8, 0.01))
+        .collect();
+        assert!(materials.iter().all(|m| triple.makes_products(&m.table)));
+        let lighting = random_lighting(layout.texel_count(), n, 300, 5);
+        let selection = random_selection(vertices, 0..40, 1);
+        let mut on_device = LightingProducts::new(layout, &lighting);
+        assert_eq!(
+            on_device.prepare_rows(&materials, &selection, None, |_| false),
+            0
+        );
+        let inputs = TripleInputs {
+            materials: &materials,
+            selection: &selection,
+            products: &on_device,
+            lighting_key: 1,
+        };
+        let gpu = scene.triple_radiance(&triple, &inputs).unwrap();
+        let mut reference = LightingProducts::new(layout, &lighting);
+        reference.prepare(&materials, &selection);
+        let cpu = triple_relight(&visibility, &selection, &reference);
+        let err = max_relative(&gpu, &cpu, 1e-2);
+        assert!(err < 1e-4, "6×{n}²: max relative difference {err}");
+    }
 }
 
 /// A scene loaded with its triple-product transport on a server with a GPU renders the triple mode

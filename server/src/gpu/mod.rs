@@ -102,6 +102,9 @@ pub(crate) struct Pipelines {
     /// The triple-product mode's gather (crate::triple::gpu).
     pub triple: wgpu::ComputePipeline,
     pub triple_layout: wgpu::BindGroupLayout,
+    /// The triple-product mode's lighting × BRDF-row products (crate::triple::gpu).
+    pub triple_products: wgpu::ComputePipeline,
+    pub triple_products_layout: wgpu::BindGroupLayout,
     /// The SH mode's dot products (crate::sh::gpu).
     pub sh: wgpu::ComputePipeline,
     pub sh_layout: wgpu::BindGroupLayout,
@@ -790,7 +793,8 @@ impl Pipelines {
             multiview_mask: None,
             cache: None,
         });
-        let (triple, triple_layout) = crate::triple::gpu::pipeline(device);
+        let [(triple, triple_layout), (triple_products, triple_products_layout)] =
+            crate::triple::gpu::pipelines(device);
         let (sh, sh_layout) = crate::sh::gpu::pipeline(device);
         let (sh_glossy, sh_glossy_layout) = crate::sh::glossy_gpu::pipeline(device);
         let [inout_combine, inout_exit] = crate::inout::gpu::pipelines(device);
@@ -814,6 +818,8 @@ impl Pipelines {
             display_layout,
             triple,
             triple_layout,
+            triple_products,
+            triple_products_layout,
             sh,
             sh_layout,
             sh_glossy,

@@ -759,6 +759,7 @@ impl GpuScene {
         }
         let vertices = matches!(self.receivers, Receivers::Vertices(_));
         let mut inout_dispatches = None;
+        let mut triple_dispatches = None;
         let changes = match (evaluation, guard) {
             (Evaluation::Wavelet(lighting), _) => self.upload_lighting(slot, lighting)?,
             (Evaluation::Triple(triple, inputs), Some(FrameGuard::Triple(guard))) => {
@@ -767,7 +768,9 @@ impl GpuScene {
                         "the triple-product mode on a pixel-receiver scene".into(),
                     ));
                 }
-                triple.upload_inputs(guard, inputs)?
+                let (changes, dispatches) = triple.upload_inputs(guard, inputs)?;
+                triple_dispatches = Some(dispatches);
+                changes
             }
             (Evaluation::InOut(inout, inputs), Some(FrameGuard::InOut(guard))) => {
                 if !vertices {
@@ -861,7 +864,10 @@ impl GpuScene {
                     self.wavelet
                         .record(&mut pass, pipelines, &slot.relight_groups);
                 }
-                Evaluation::Triple(triple, _) => triple.record(&mut pass),
+                Evaluation::Triple(triple, _) => triple.record(
+                    &mut pass,
+                    triple_dispatches.as_ref().expect("uploaded above"),
+                ),
                 Evaluation::Sh(..) => crate::sh::gpu::record(&mut pass, &pipelines.sh, &sh_groups),
                 Evaluation::ShGlossy(..) => {
                     crate::sh::gpu::record(&mut pass, &pipelines.sh_glossy, &sh_groups)

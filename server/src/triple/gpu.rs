@@ -7,10 +7,13 @@
 //!   device's largest storage binding (one dispatch per chunk): per entry one word, the 16-bit
 //!   coefficient index and the 16-bit code; per vertex its range and scale;
 //! - the dense lighting (RGB and a zero lane per coefficient) of the frame last rendered;
-//! - a pool of product slots: each holds one lighting × BRDF-row product `P̂_r` (a dense Haar vector,
-//!   made on the CPU by [`super::LightingProducts::prepare`]), for the lighting the pool was filled
-//!   for. A view change uploads only the products its new reflection directions need; a lighting
-//!   change refills the pool;
+//! - the lighting in the texel domain, and the lobe tables of the materials last rendered (up to
+//!   [`MAX_TABLES`], the least recently used dropped first);
+//! - a pool of product slots: each holds one lighting × BRDF-row product `P̂_r` (a dense Haar vector)
+//!   for the lighting the pool was filled for, made on the device from the table's row by
+//!   `products.wgsl` (faces up to 32²; on the CPU by [`super::LightingProducts::prepare`] and
+//!   uploaded otherwise). A view change makes only the products its new reflection directions
+//!   need; a lighting change remakes what the view reads;
 //! - per vertex its [`Lobe`]: four slots, their bilinear weights, the lobe scale and diffuse weight.
 //!
 //! The pool is shared by the sessions of a scene: sessions with different lighting take turns, each
@@ -20,9 +23,10 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use scenes::brdf::table::LobeTable;
 use scenes::triple::VisibilityRows;
 
-use super::{LightingProducts, RowKey, VertexLobe, MAX_KEPT_PRODUCTS};
+use super::{LightingProducts, RowKey, TripleMaterial, VertexLobe, MAX_KEPT_PRODUCTS};
 use crate::gpu::{
     bind_buffers, buffer_init, uniform_and_storage_pipeline, GpuContext, GpuError, MeshBuffers,
 };
@@ -57,6 +61,44 @@ struct Lobe {
     diffuse: [f32; 4],
 }
 
+/// `struct Params` in products.wgsl: fixed at upload.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ProductParams {
+    n: u32,
+    levels: u32,
+    texels: u32,
+    slots_per_binding: u32,
+}
+
+/// The largest face products.wgsl transforms (its workgroup arrays).
+const MAX_PRODUCT_FACE: u32 = 32;
+
+/// Lobe tables kept on the device (a frame's materials, and those of frames before).
+pub const MAX_TABLES: usize = 8;
+
+/// A lobe table on the device, for products.wgsl.
+struct GpuTable {
+    /// Kept so that its address, the cache's key, stays its own.
+    _table: Arc<LobeTable>,
+    offsets: wgpu::Buffer,
+    entries: wgpu::Buffer,
+    bytes: u64,
+    /// The frame count when last used.
+    used: u64,
+}
+
+/// The tables on the device, by the address of their [`LobeTable`].
+#[derive(Default)]
+struct Tables {
+    held: HashMap<usize, GpuTable>,
+    frames: u64,
+}
+
+/// The product dispatches of one frame, recorded before its gather: per table, its bind group and
+/// jobs (a job: one face of one row's product).
+pub(crate) struct ProductDispatches(Vec<(wgpu::BindGroup, u32)>);
+
 /// Threads per workgroup of the gather (gather.wgsl's `@workgroup_size`).
 const WORKGROUP: u32 = 64;
 
@@ -78,6 +120,8 @@ struct Chunk {
 /// lighting, last prepared ([`LightingProducts::prepare`]) for this selection, identified by
 /// `lighting_key` (equal keys, equal lighting and materials).
 pub struct TripleInputs<'a> {
+    /// Per scene material (the indices of the selection), with its lobe table.
+    pub materials: &'a [TripleMaterial],
     /// Per vertex.
     pub selection: &'a [VertexLobe],
     /// The lighting and its products.
@@ -128,6 +172,12 @@ pub struct GpuTriple {
     texels: u32,
     lobes: wgpu::Buffer,
     lighting: wgpu::Buffer,
+    /// The lighting in the texel domain (RGB and a zero lane), for products.wgsl.
+    lighting_texels: wgpu::Buffer,
+    product_params: wgpu::Buffer,
+    /// The face resolution of the lighting basis.
+    face: u32,
+    tables: Mutex<Tables>,
     /// The pool's slots, `slots_per_binding` in each buffer (unused buffers are one word).
     products: [wgpu::Buffer; PRODUCT_BINDINGS as usize],
     slots_per_binding: u32,
@@ -147,18 +197,30 @@ impl std::fmt::Debug for GpuTriple {
     }
 }
 
-/// The gather's pipeline and bind group layout (built once per device, with the other kernels).
-pub(crate) fn pipeline(device: &wgpu::Device) -> (wgpu::ComputePipeline, wgpu::BindGroupLayout) {
+/// The gather's and the products' pipelines and bind group layouts (built once per device, with
+/// the other kernels).
+pub(crate) fn pipelines(
+    device: &wgpu::Device,
+) -> [(wgpu::ComputePipeline, wgpu::BindGroupLayout); 2] {
     // Binding 5, the radiance, is written; the rest are read.
     let mut writable = [false; 9];
     writable[4] = true;
-    uniform_and_storage_pipeline(
+    let gather = uniform_and_storage_pipeline(
         device,
         "triple gather",
         include_str!("gather.wgsl"),
         "gather",
         &writable,
-    )
+    );
+    // Bindings 5 to 8, the product pool, are written.
+    let products = uniform_and_storage_pipeline(
+        device,
+        "triple products",
+        include_str!("products.wgsl"),
+        "products",
+        &[false, false, false, false, true, true, true, true],
+    );
+    [gather, products]
 }
 
 impl GpuTriple {
@@ -214,7 +276,7 @@ impl GpuTriple {
         let fixed = visibility.entries() as u64 * 4
             + vertices as u64 * (16 + 64 + 16 + 12)
             + triangles.len() as u64 * 12
-            + slot_bytes;
+            + 2 * slot_bytes;
         let affordable = ctx
             .budget()
             .saturating_sub(ctx.allocated())
@@ -296,6 +358,19 @@ impl GpuTriple {
             texels: texels as u32,
             lobes: empty("triple lobes", vertices as u64 * 64),
             lighting: empty("triple lighting", slot_bytes),
+            lighting_texels: empty("triple lighting texels", slot_bytes),
+            product_params: init(
+                "triple product params",
+                bytemuck::bytes_of(&ProductParams {
+                    n: visibility.layout.resolution(),
+                    levels: visibility.layout.resolution().trailing_zeros(),
+                    texels: texels as u32,
+                    slots_per_binding: slots_per_binding as u32,
+                }),
+                wgpu::BufferUsages::UNIFORM,
+            ),
+            face: visibility.layout.resolution(),
+            tables: Mutex::new(Tables::default()),
             products: std::array::from_fn(|b| {
                 let slots = capacity
                     .saturating_sub(b as u64 * slots_per_binding)
@@ -333,19 +408,101 @@ impl GpuTriple {
         self.vertices
     }
 
+    /// Whether this device makes the products of `table`'s rows (products.wgsl): faces up to
+    /// 32², and the table within one storage binding. The CPU makes the others.
+    pub fn makes_products(&self, table: &LobeTable) -> bool {
+        let binding = self.ctx.largest_binding().unwrap_or(0);
+        self.face <= MAX_PRODUCT_FACE
+            && table.layout.resolution() == self.face
+            && table.indices.len() as u64 * 8 <= binding
+            && table.offsets.len() as u64 * 4 <= binding
+    }
+
+    /// Whether a frame should have this device make `table`'s products: where it can
+    /// ([`Self::makes_products`]) and is a hardware GPU. On a software adapter (lavapipe, the
+    /// CPU's own cores) the CPU's products are faster: a lighting change's 1,527 products took 416
+    /// ms on lavapipe against 30 ms on the CPU, 11K vertices, 2026-12-24 (docs/BENCHMARKS.md).
+    pub fn prefers_device_products(&self, table: &LobeTable) -> bool {
+        !self.ctx.adapter().software && self.makes_products(table)
+    }
+
+    /// `table` on the device, uploaded when it is not (dropping the least recently used tables
+    /// past [`MAX_TABLES`], or to make room in the memory budget).
+    fn table<'t>(
+        &self,
+        tables: &'t mut Tables,
+        table: &Arc<LobeTable>,
+    ) -> Result<&'t GpuTable, GpuError> {
+        let key = Arc::as_ptr(table) as usize;
+        let frames = tables.frames;
+        if !tables.held.contains_key(&key) {
+            let bytes = table.offsets.len() as u64 * 4 + table.indices.len() as u64 * 8;
+            loop {
+                let full = tables.held.len() >= MAX_TABLES;
+                if !full && self.ctx.reserve(bytes).is_ok() {
+                    break;
+                }
+                let Some(&oldest) = tables
+                    .held
+                    .iter()
+                    .min_by_key(|(_, t)| t.used)
+                    .map(|(k, _)| k)
+                else {
+                    // Nothing left to drop: the budget itself refuses it.
+                    self.ctx.reserve(bytes)?;
+                    break;
+                };
+                let dropped = tables.held.remove(&oldest).expect("a held key");
+                self.ctx.release(dropped.bytes);
+            }
+            let entries: Vec<[u32; 2]> = table
+                .indices
+                .iter()
+                .zip(&table.values)
+                .map(|(&i, v)| [i, v.to_bits()])
+                .collect();
+            let device = &self.ctx.device;
+            let storage = wgpu::BufferUsages::STORAGE;
+            tables.held.insert(
+                key,
+                GpuTable {
+                    _table: table.clone(),
+                    offsets: buffer_init(
+                        device,
+                        "lobe table offsets",
+                        bytemuck::cast_slice(&table.offsets),
+                        storage,
+                    ),
+                    entries: buffer_init(
+                        device,
+                        "lobe table entries",
+                        bytemuck::cast_slice(&entries),
+                        storage,
+                    ),
+                    bytes,
+                    used: frames,
+                },
+            );
+        }
+        let held = tables.held.get_mut(&key).expect("just made");
+        held.used = frames;
+        Ok(held)
+    }
+
     /// Takes the pool for one frame.
     pub(crate) fn lock(&self) -> PoolGuard<'_> {
         PoolGuard(self.pool.lock().unwrap())
     }
 
     /// Writes what `inputs` needs that the device lacks: the lighting and every product of a new
-    /// lighting, or the products a new view reads; then every vertex's lobe. Returns the products
-    /// uploaded.
+    /// lighting, or the products a new view reads (those the CPU made, uploaded; the others made
+    /// by the dispatches returned, to record before the gather); then every vertex's lobe.
+    /// Returns the products written and the dispatches.
     pub(crate) fn upload_inputs(
         &self,
         guard: &mut PoolGuard,
         inputs: &TripleInputs,
-    ) -> Result<usize, GpuError> {
+    ) -> Result<(usize, ProductDispatches), GpuError> {
         let pool = &mut *guard.0;
         if inputs.selection.len() != self.vertices as usize
             || inputs.products.coefficients.len() != self.texels as usize
@@ -365,6 +522,13 @@ impl GpuTriple {
                 0,
                 bytemuck::cast_slice(&inputs.products.coefficients),
             );
+            let texels: Vec<[f32; 4]> = inputs
+                .products
+                .texels()
+                .iter()
+                .map(|&c| super::pad(c))
+                .collect();
+            queue.write_buffer(&self.lighting_texels, 0, bytemuck::cast_slice(&texels));
             pool.empty();
             pool.lighting_key = Some(inputs.lighting_key);
         }
@@ -396,21 +560,72 @@ impl GpuTriple {
             }
         }
         let slot_bytes = self.texels as u64 * 16;
+        // Per material, the jobs of the products the device makes.
+        let mut jobs: Vec<Vec<[u32; 4]>> = vec![Vec::new(); inputs.materials.len()];
+        let per_face = self.face * self.face;
         for key in &missing {
-            let product = inputs.products.product(*key).ok_or_else(|| {
-                GpuError::Failed(format!(
+            let slot = pool.free.pop().expect("room was made above");
+            pool.slot_of.insert(*key, slot);
+            if let Some(product) = inputs.products.product(*key) {
+                let (b, local) = (slot / self.slots_per_binding, slot % self.slots_per_binding);
+                queue.write_buffer(
+                    &self.products[b as usize],
+                    local as u64 * slot_bytes,
+                    bytemuck::cast_slice(product),
+                );
+                continue;
+            }
+            let material = inputs.materials.get(key.0 as usize).ok_or_else(|| {
+                GpuError::Failed(format!("material {} of {}", key.0, inputs.materials.len()))
+            })?;
+            if !self.makes_products(&material.table) {
+                return Err(GpuError::Failed(format!(
                     "product of material {} row {} was not prepared",
                     key.0, key.1
-                ))
-            })?;
-            let slot = pool.free.pop().expect("room was made above");
-            let (b, local) = (slot / self.slots_per_binding, slot % self.slots_per_binding);
-            queue.write_buffer(
-                &self.products[b as usize],
-                local as u64 * slot_bytes,
-                bytemuck::cast_slice(product),
-            );
-            pool.slot_of.insert(*key, slot);
+                )));
+            }
+            let (indices, _) = material.table.row(key.1 as usize);
+            let mut faces = [0u32; 6];
+            for &i in indices {
+                faces[(i / per_face) as usize] = 1;
+            }
+            jobs[key.0 as usize].extend((0..6).map(|f| [key.1, slot, f, faces[f as usize]]));
+        }
+        let mut dispatches = Vec::new();
+        let mut tables = self.tables.lock().unwrap_or_else(|e| e.into_inner());
+        tables.frames += 1;
+        for (m, jobs) in jobs.iter().enumerate() {
+            if jobs.is_empty() {
+                continue;
+            }
+            let table = self.table(&mut tables, &inputs.materials[m].table)?;
+            let [p0, p1, p2, p3] = &self.products;
+            for part in jobs.chunks(MAX_WORKGROUPS as usize) {
+                let job_buffer = buffer_init(
+                    &self.ctx.device,
+                    "triple product jobs",
+                    bytemuck::cast_slice(part),
+                    wgpu::BufferUsages::STORAGE,
+                );
+                let buffers = [
+                    &self.product_params,
+                    &job_buffer,
+                    &table.offsets,
+                    &table.entries,
+                    &self.lighting_texels,
+                    p0,
+                    p1,
+                    p2,
+                    p3,
+                ];
+                let group = bind_buffers(
+                    &self.ctx.device,
+                    "triple products",
+                    &self.ctx.pipelines.triple_products_layout,
+                    &buffers,
+                );
+                dispatches.push((group, part.len() as u32));
+            }
         }
         let lobes: Vec<Lobe> = inputs
             .selection
@@ -434,13 +649,21 @@ impl GpuTriple {
         if !lobes.is_empty() {
             queue.write_buffer(&self.lobes, 0, bytemuck::cast_slice(&lobes));
         }
-        Ok(missing.len())
+        Ok((missing.len(), ProductDispatches(dispatches)))
     }
 
-    /// Records the gather of every chunk into `pass`, writing [`GpuTriple::radiance`].
-    pub(crate) fn record(&self, pass: &mut wgpu::ComputePass) {
+    /// Records `products` (the frame's product dispatches), then the gather of every chunk, into
+    /// `pass`, writing [`GpuTriple::radiance`].
+    pub(crate) fn record(&self, pass: &mut wgpu::ComputePass, products: &ProductDispatches) {
         let radiance = &self.radiance;
         let pipelines = &self.ctx.pipelines;
+        if !products.0.is_empty() {
+            pass.set_pipeline(&pipelines.triple_products);
+            for (group, jobs) in &products.0 {
+                pass.set_bind_group(0, group, &[]);
+                pass.dispatch_workgroups(*jobs, 1, 1);
+            }
+        }
         pass.set_pipeline(&pipelines.triple);
         for chunk in &self.chunks {
             let [p0, p1, p2, p3] = &self.products;
@@ -470,6 +693,8 @@ impl GpuTriple {
 
 impl Drop for GpuTriple {
     fn drop(&mut self) {
-        self.ctx.release(self.bytes);
+        let tables = self.tables.get_mut().unwrap_or_else(|e| e.into_inner());
+        let held: u64 = tables.held.values().map(|t| t.bytes).sum();
+        self.ctx.release(self.bytes + held);
     }
 }

@@ -208,6 +208,11 @@ impl LightingProducts {
         self.products.get(&(material, row)).map(Vec::as_slice)
     }
 
+    /// The lighting in the texel domain, in texel order.
+    pub(crate) fn texels(&self) -> &[[f32; 3]] {
+        &self.texels
+    }
+
     /// The rows the selection of the last [`Self::prepare`] reads, sorted, without repeats.
     pub(crate) fn rows_read(&self) -> &[RowKey] {
         &self.read
@@ -227,6 +232,19 @@ impl LightingProducts {
         selection: &[VertexLobe],
         read: Option<&[bool]>,
     ) -> usize {
+        self.prepare_rows(materials, selection, read, |_| true)
+    }
+
+    /// [`Self::prepare_for`], making the products of the materials `make` names only: the GPU makes
+    /// the others from its copy of their tables ([`gpu::GpuTriple::makes_products`]). The rows
+    /// read are listed for every material.
+    pub fn prepare_rows(
+        &mut self,
+        materials: &[TripleMaterial],
+        selection: &[VertexLobe],
+        read: Option<&[bool]>,
+        make: impl Fn(u16) -> bool,
+    ) -> usize {
         self.read = rows_read(selection, read);
         let read = &self.read;
         if self.products.len() + read.len() > MAX_KEPT_PRODUCTS {
@@ -244,7 +262,7 @@ impl LightingProducts {
         let wanted: Vec<RowKey> = read
             .iter()
             .copied()
-            .filter(|key| !self.products.contains_key(key))
+            .filter(|key| make(key.0) && !self.products.contains_key(key))
             .collect();
         let n = self.layout.texel_count();
         let mut buffers: Vec<Vec<[f32; 4]>> = (0..wanted.len())

@@ -103,7 +103,7 @@ impl TripleScene {
         cache: &mut TripleCache,
         read: Option<&[bool]>,
     ) -> Vec<[f32; 3]> {
-        let inputs = self.inputs_for(materials, lighting, eye, cache, read);
+        let inputs = self.inputs_for(materials, lighting, eye, cache, read, |_| true);
         relight_for(
             &self.file.visibility,
             inputs.selection,
@@ -114,24 +114,42 @@ impl TripleScene {
 
     /// What a frame towards `eye` reads, brought up to date in `cache`: the lobe selection of the
     /// view and the lighting products it needs (the CPU's part of a GPU frame).
+    ///
+    /// The scene's GPU makes the products of the materials it should
+    /// ([`GpuTriple::prefers_device_products`]); the CPU makes the others (all of them without a
+    /// GPU).
     pub fn inputs<'c>(
         &self,
-        materials: &FrameMaterials,
+        materials: &'c FrameMaterials,
         lighting: &SparseLighting,
         eye: Vec3,
         cache: &'c mut TripleCache,
     ) -> TripleInputs<'c> {
-        self.inputs_for(materials, lighting, eye, cache, None)
+        let on_cpu: Vec<bool> = materials
+            .materials
+            .iter()
+            .map(|m| {
+                !self
+                    .gpu
+                    .as_ref()
+                    .is_some_and(|g| g.prefers_device_products(&m.table))
+            })
+            .collect();
+        self.inputs_for(materials, lighting, eye, cache, None, |m| {
+            on_cpu[m as usize]
+        })
     }
 
-    /// [`Self::inputs`] with the products of the vertices `read` marks only (all with `None`).
+    /// [`Self::inputs`] with the products of the vertices `read` marks only (all with `None`),
+    /// those of the materials `make` names made on the CPU.
     fn inputs_for<'c>(
         &self,
-        materials: &FrameMaterials,
+        materials: &'c FrameMaterials,
         lighting: &SparseLighting,
         eye: Vec3,
         cache: &'c mut TripleCache,
         read: Option<&[bool]>,
+        make: impl Fn(u16) -> bool,
     ) -> TripleInputs<'c> {
         let f = &self.file;
         let view_key = {
@@ -174,8 +192,9 @@ impl TripleScene {
         }
         let selection = &cache.selection.as_ref().unwrap().1;
         let products = &mut cache.products.as_mut().unwrap().1;
-        products.prepare_for(&materials.materials, selection, read);
+        products.prepare_rows(&materials.materials, selection, read, make);
         TripleInputs {
+            materials: &materials.materials,
             selection,
             products,
             lighting_key,

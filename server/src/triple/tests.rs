@@ -364,7 +364,10 @@ fn a_subset_of_vertices_reads_its_own_rows_only() {
         if r {
             assert_eq!(selected[v], selection[v], "vertex {v}");
         } else {
-            assert_eq!((selected[v].weights, selected[v].lobe_scale), ([0.0; 4], [0.0; 3]));
+            assert_eq!(
+                (selected[v].weights, selected[v].lobe_scale),
+                ([0.0; 4], [0.0; 3])
+            );
         }
     }
     for selection in [&selection, &selected] {
