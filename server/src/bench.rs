@@ -945,17 +945,26 @@ fn bench_latency() -> Result<()> {
         let mut rows = Vec::new();
         let mut seq = 1u32;
         // (side, output, its label, the edit): antialiasing and the filmic curve are the defaults;
-        // a drag sets a new rotation of the named environment every frame.
+        // a rotation drag sets a new rotation of the named environment every frame, an orbit drag
+        // a new camera (the front preset's lens and height, turned about the bunny), whose
+        // visibility and background lookups are found anew.
+        #[derive(Clone, Copy, PartialEq)]
+        enum Edit {
+            Delta,
+            Rotation,
+            Orbit,
+        }
         let mut cases = Vec::new();
         for side in [512u32, 1024] {
             for (format, name) in [("png", "png"), ("jpeg", "jpeg q90")] {
-                cases.push((side, serde_json::json!({"format": format, "quality": 90}), name, false));
+                cases.push((side, serde_json::json!({"format": format, "quality": 90}), name, Edit::Delta));
             }
-            cases.push((side, serde_json::json!({"format": "png", "antialias": false}), "png, 1 sample", false));
-            cases.push((side, serde_json::json!({"format": "png", "tonemap": "clamp", "background": "black"}), "png, clamp, black", false));
-            cases.push((side, serde_json::json!({"format": "jpeg", "quality": 90}), "jpeg q90", true));
+            cases.push((side, serde_json::json!({"format": "png", "antialias": false}), "png, 1 sample", Edit::Delta));
+            cases.push((side, serde_json::json!({"format": "png", "tonemap": "clamp", "background": "black"}), "png, clamp, black", Edit::Delta));
+            cases.push((side, serde_json::json!({"format": "jpeg", "quality": 90}), "jpeg q90", Edit::Rotation));
+            cases.push((side, serde_json::json!({"format": "jpeg", "quality": 90}), "jpeg q90", Edit::Orbit));
         }
-        for (side, output, name, drag) in cases {
+        for (side, output, name, edit) in cases {
             ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "preset", "name": "front", "width": side, "height": side}}))).await?;
             seq += 1;
             ws.send(text(serde_json::json!({"type": "set_output", "seq": seq, "output": output}))).await?;
@@ -964,11 +973,18 @@ fn bench_latency() -> Result<()> {
             for i in 0..12 {
                 ws.send(text(serde_json::json!({"type": "ack", "frame": last_frame}))).await?;
                 let start = Instant::now();
-                if drag {
-                    ws.send(text(serde_json::json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "sunset", "rotation_deg": 3.7 * (i + 1) as f32 + side as f32 * 1e-3, "terms": 200}}))).await?;
-                } else {
-                    let v = if i % 2 == 0 { 0.5 } else { 0.7 };
-                    ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [v, v, v]}]}))).await?;
+                match edit {
+                    Edit::Rotation => {
+                        ws.send(text(serde_json::json!({"type": "set_lighting", "seq": seq, "lighting": {"kind": "environment", "name": "sunset", "rotation_deg": 3.7 * (i + 1) as f32 + side as f32 * 1e-3, "terms": 200}}))).await?;
+                    }
+                    Edit::Orbit => {
+                        let a = 0.05 * (i + 1) as f32 + side as f32 * 1e-5;
+                        ws.send(text(serde_json::json!({"type": "set_view", "seq": seq, "view": {"kind": "camera", "camera": {"origin": [2.6 * a.sin(), 0.6, 2.6 * a.cos()], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 35, "width": side, "height": side}}}))).await?;
+                    }
+                    Edit::Delta => {
+                        let v = if i % 2 == 0 { 0.5 } else { 0.7 };
+                        ws.send(text(serde_json::json!({"type": "update_lighting", "seq": seq, "resolution": 32, "changes": [{"index": 5, "rgb": [v, v, v]}]}))).await?;
+                    }
                 }
                 // Frames for the view/output changes may arrive first; wait for this edit's.
                 loop {
@@ -994,7 +1010,11 @@ fn bench_latency() -> Result<()> {
                 seq += 1;
             }
             let (t, l, e, r, c, x) = (median(total), median(light), median(eval), median(raster), median(enc), median(rest));
-            let edit = if drag { "rotation drag" } else { "coefficient delta" };
+            let edit = match edit {
+                Edit::Delta => "coefficient delta",
+                Edit::Rotation => "rotation drag",
+                Edit::Orbit => "orbit drag",
+            };
             rows.push(format!("| {side}² | {name} | {edit} | {t:.1} | {l:.2} | {e:.2} | {r:.2} | {c:.2} | {x:.2} | {:.0} |", bytes as f64 / 1024.0));
         }
         // Back to coefficient lighting for the streaming figure.
