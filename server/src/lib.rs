@@ -25,6 +25,7 @@ pub mod sh;
 pub mod shard;
 pub mod triple;
 pub mod wavelet;
+pub mod workers;
 
 pub use evaluate::RelightError;
 pub use raster::{Frame, RasterMesh};

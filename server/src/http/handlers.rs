@@ -171,13 +171,15 @@ async fn render_one(
     let state = s.clone();
     let format = req.output.format;
     let frame = tokio::task::spawn_blocking(move || {
-        render_request(
-            &scene,
-            &req,
-            &state.families,
-            &state.environments,
-            &state.limits.frame(),
-        )
+        state.frame_pools.run(|| {
+            render_request(
+                &scene,
+                &req,
+                &state.families,
+                &state.environments,
+                &state.limits.frame(),
+            )
+        })
     })
     .await
     .map_err(|e| {

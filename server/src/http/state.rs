@@ -167,6 +167,9 @@ pub struct AppState {
     pub limits: Limits,
     /// The worker pool: a permit per render or encode running (`Limits::render_workers`).
     pub(crate) workers: Arc<Semaphore>,
+    /// A thread pool for each worker permit ([`crate::workers`]): frames and encodes holding a
+    /// permit run their parallel loops there.
+    pub(crate) frame_pools: Arc<crate::workers::FramePools>,
     /// Sessions line up here for their next render, so that at most one session render waits for
     /// a worker at a time: the frames already rendered (waiting to be encoded) go first, and a
     /// session takes its state when its turn comes, not when it joined the line.
@@ -204,6 +207,7 @@ impl AppState {
             families: FamilyLibrary::default(),
             limits,
             workers: Arc::new(Semaphore::new(limits.render_workers.max(1))),
+            frame_pools: Arc::new(crate::workers::FramePools::new(limits.render_workers)),
             session_render_turns: Arc::new(Semaphore::new(1)),
             metrics: Metrics::default(),
             auth: None,

@@ -246,7 +246,8 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                         .acquire()
                         .await
                         .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
-                    tokio::task::spawn_blocking(move || encode_pixels(p))
+                    let pools = st.frame_pools.clone();
+                    tokio::task::spawn_blocking(move || pools.run(|| encode_pixels(p)))
                         .await
                         .unwrap_or_else(|e| {
                             Err(RenderError::InvalidView(format!("encode failed: {e}")))
@@ -395,7 +396,9 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     session.lighting_time = Duration::ZERO;
                     rendering = Some(tokio::task::spawn_blocking(move || {
                         let _permit = permit;
-                        render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
+                        st.frame_pools.run(|| {
+                            render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
+                        })
                     }));
                 }
             }
