@@ -972,6 +972,31 @@ fn random_selection(
         .collect()
 }
 
+/// A Phong material of `exponent` and a GGX conductor (α 0.3), tabulated over `layout` to
+/// `tolerance`.
+fn phong_and_ggx(
+    layout: protocol::CubemapLayout,
+    exponent: f32,
+    tolerance: f32,
+) -> Vec<relight_server::triple::TripleMaterial> {
+    [
+        scenes::brdf::Material::Phong {
+            exponent,
+            specular_reflectance: [0.5, 0.4, 0.3],
+            diffuse_reflectance: [0.2, 0.2, 0.2],
+        },
+        scenes::brdf::Material::RoughConductor {
+            alpha: 0.3,
+            specular_reflectance: [0.9, 0.8, 0.6],
+            eta: None,
+            k: None,
+        },
+    ]
+    .iter()
+    .map(|m| relight_server::triple::TripleMaterial::tabulated(m, layout, 8, tolerance))
+    .collect()
+}
+
 /// The triple-product gather on the GPU against the CPU's, frame after frame as a session edits one
 /// thing at a time: within 1e-4 of the CPU for every vertex, with visibility in several chunks, a
 /// view change uploading only the products it adds, a repeated frame uploading nothing, a lighting
@@ -980,7 +1005,7 @@ fn random_selection(
 #[test]
 fn triple_gather_on_the_gpu_matches_the_cpu() {
     use relight_server::triple::gpu::{GpuTriple, TripleInputs};
-    use relight_server::triple::{relight as triple_relight, LightingProducts, TripleMaterial};
+    use relight_server::triple::{relight as triple_relight, LightingProducts};
     let Some(mut ctx) = device(BUDGET) else {
         return;
     };
@@ -994,22 +1019,7 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
     let scene = GpuScene::upload(&ctx, &random_file(vertices, 3_000, Quantization::I16)).unwrap();
     let triple = GpuTriple::upload(&ctx, &visibility, &vec![[0.0; 3]; vertices], &[]).unwrap();
     assert_eq!((triple.chunks(), triple.capacity()), (5, 84));
-    let materials: Vec<TripleMaterial> = [
-        scenes::brdf::Material::Phong {
-            exponent: 30.0,
-            specular_reflectance: [0.5, 0.4, 0.3],
-            diffuse_reflectance: [0.2, 0.2, 0.2],
-        },
-        scenes::brdf::Material::RoughConductor {
-            alpha: 0.3,
-            specular_reflectance: [0.9, 0.8, 0.6],
-            eta: None,
-            k: None,
-        },
-    ]
-    .iter()
-    .map(|m| TripleMaterial::tabulated(m, layout, 8, 0.0))
-    .collect();
+    let materials = phong_and_ggx(layout, 30.0, 0.0);
     // (lighting seed, selection rows): a first frame; a view change overlapping it; the same frame
     // again; a lighting change; a view reading 80 rows of which few are held. Products made on the
     // CPU and uploaded, then made on the device from its copy of the tables (products.wgsl), each
@@ -1105,7 +1115,7 @@ fn triple_gather_on_the_gpu_matches_the_cpu() {
 #[test]
 fn triple_products_on_the_device_match_the_cpu_at_every_face_size() {
     use relight_server::triple::gpu::{GpuTriple, TripleInputs};
-    use relight_server::triple::{relight as triple_relight, LightingProducts, TripleMaterial};
+    use relight_server::triple::{relight as triple_relight, LightingProducts};
     let Some(ctx) = device(BUDGET) else {
         return;
     };
@@ -1116,22 +1126,7 @@ fn triple_products_on_the_device_match_the_cpu_at_every_face_size() {
         let layout = protocol::CubemapLayout::new(n).unwrap();
         let visibility = random_visibility_at(layout, vertices, n as u64);
         let triple = GpuTriple::upload(&ctx, &visibility, &vec![[0.0; 3]; vertices], &[]).unwrap();
-        let materials: Vec<TripleMaterial> = [
-            scenes::brdf::Material::Phong {
-                exponent: 200.0,
-                specular_reflectance: [0.5, 0.4, 0.3],
-                diffuse_reflectance: [0.2, 0.2, 0.2],
-            },
-            scenes::brdf::Material::RoughConductor {
-                alpha: 0.3,
-                specular_reflectance: [0.9, 0.8, 0.6],
-                eta: None,
-                k: None,
-            },
-        ]
-        .iter()
-        .map(|m| TripleMaterial::tabulated(m, layout, 8, 0.01))
-        .collect();
+        let materials = phong_and_ggx(layout, 200.0, 0.01);
         assert!(materials.iter().all(|m| triple.makes_products(&m.table)));
         let lighting = random_lighting(layout.texel_count(), n, 300, 5);
         let selection = random_selection(vertices, 0..40, 1);
