@@ -623,6 +623,15 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
     Ok(())
 }
 
+/// The demo scene's default camera.
+fn default_camera(scene: &scenes::Scene) -> Result<protocol::Camera> {
+    Ok(*scene
+        .manifest
+        .camera(None)
+        .ok_or_else(|| anyhow::anyhow!("the demo scene has no default camera"))?
+        .1)
+}
+
 /// View changes along the orbit's `eyes` (the scene's default camera moved there), timed both ways
 /// in turn (medians of the changes), each with products of its own for `light`: the selection,
 /// products and gathers of every vertex, and of those the new view reads, found first
@@ -640,11 +649,7 @@ fn moving_camera(
 ) -> Result<String> {
     use relight_server::raster::{rasterize, RasterCache, RasterMesh, Samples};
     use relight_server::triple::relight_for;
-    let lens = *scene
-        .manifest
-        .camera(None)
-        .ok_or_else(|| anyhow::anyhow!("the demo scene has no default camera"))?
-        .1;
+    let lens = default_camera(scene)?;
     let camera = |eye: Vec3| protocol::Camera {
         origin: eye.to_array(),
         ..lens
@@ -723,11 +728,7 @@ fn still_camera(
 ) -> Result<String> {
     use relight_server::raster::{RasterCache, RasterMesh, Samples};
     use relight_server::triple::relight_for;
-    let camera = *scene
-        .manifest
-        .camera(None)
-        .ok_or_else(|| anyhow::anyhow!("the demo scene has no default camera"))?
-        .1;
+    let camera = default_camera(scene)?;
     let eye = Vec3::from(camera.origin);
     let material_of = vec![0u16; positions.len()];
     let selection = select(positions, normals, &material_of, materials, eye);
