@@ -4,8 +4,15 @@
 //! through the operating system's scheduler, not by queueing their loops' chunks behind each
 //! other's in one pool (where a frame's loop waited for another frame's chunks, which rayon does
 //! not preempt). Alone, a frame still has every core.
+//!
+//! Frames of a session that floods (its updates arrive faster than its update limit lets them be
+//! applied, see `session::pending`) are *background* frames instead: they take no worker permit
+//! but the one background permit (`AppState::background_frames`), and run on a pool of their own
+//! whose threads are at the lowest priority (`SCHED_IDLE`), like [`crate::idle`]'s. So a flood gets the cores only when the
+//! interactive sessions' frames leave them idle: its frames can neither hold a worker another
+//! session waits for nor share the cores with another session's frame as an equal.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Pools handed out one frame at a time, up to one per worker permit.
 #[derive(Debug)]
@@ -15,6 +22,8 @@ pub struct FramePools {
     /// Pools made so far (at most `workers`).
     made: Mutex<usize>,
     workers: usize,
+    /// The background frames' pool, made when the first background frame needs it.
+    background: OnceLock<Option<rayon::ThreadPool>>,
 }
 
 impl FramePools {
@@ -24,6 +33,25 @@ impl FramePools {
             free: Mutex::new(Vec::new()),
             made: Mutex::new(0),
             workers: workers.max(1),
+            background: OnceLock::new(),
+        }
+    }
+
+    /// Runs a background frame's `work` on the background pool (a thread per core, each under
+    /// `SCHED_IDLE`), blocking the calling thread until it is done. The caller holds the background permit,
+    /// so one background frame runs at a time. Where that pool's threads cannot start, on rayon's
+    /// global pool.
+    pub fn run_background<R: Send>(&self, work: impl FnOnce() -> R + Send) -> R {
+        let pool = self.background.get_or_init(|| {
+            rayon::ThreadPoolBuilder::new()
+                .thread_name(|i| format!("relight-background-frame-{i}"))
+                .start_handler(|_| crate::idle::lower_this_threads_priority())
+                .build()
+                .ok()
+        });
+        match pool {
+            Some(pool) => pool.install(work),
+            None => work(),
         }
     }
 
@@ -118,5 +146,29 @@ mod tests {
         assert!([pa, pb].contains(&pool_of(&again)));
         assert_eq!(*pools.made.lock().unwrap(), 2);
         assert_eq!(pools.lock_free().len(), 2);
+    }
+
+    /// A background frame's loops run on the background pool's threads, every one under
+    /// `SCHED_IDLE`, and leave the worker permits' pools alone.
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn background_frames_loop_at_the_idle_policy_on_their_own_pool() {
+        let pools = FramePools::new(2);
+        let seen: Vec<(String, libc::c_int)> = pools.run_background(|| {
+            (0..256)
+                .into_par_iter()
+                .map(|_| {
+                    // SAFETY: `sched_getscheduler` takes a plain integer and touches no memory.
+                    let policy = unsafe { libc::sched_getscheduler(0) };
+                    let name = std::thread::current().name().unwrap_or("").to_string();
+                    (name, policy)
+                })
+                .collect()
+        });
+        assert!(seen.iter().all(
+            |(name, policy)| name.starts_with("relight-background-frame-")
+                && *policy == libc::SCHED_IDLE
+        ));
+        assert_eq!(*pools.made.lock().unwrap(), 0);
     }
 }

@@ -395,6 +395,57 @@ async fn an_interactive_client_over_the_update_limit_loses_nothing() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooding_sessions_frames_go_to_the_background_and_a_steady_ones_do_not() {
+    // 50 updates a second: a session sending more than that for a tenth of a second floods.
+    let state = common::plane_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        max_messages_per_second: 50,
+        ..Limits::default()
+    });
+    let addr = common::spawn(Arc::new(state)).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let background = || common::metric(&addr, "relight_background_frames_total");
+
+    // Steady: an edit every 50 ms (20 a second), each frame acked.
+    let mut steady = connect(&url).await;
+    hello(&mut steady).await;
+    for seq in 1..=8u32 {
+        send(&mut steady, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": seq, "rgb": [1.0, 1.0, 1.0]}]})).await;
+        let (h, _) = acked_frame(&mut steady).await;
+        assert_eq!(h.control_seq, seq);
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(
+        background().await,
+        0,
+        "a steady session's frames are interactive"
+    );
+
+    // A flood: 200 edits back to back, frames acked as they come; every edit still reaches a frame.
+    let mut flood = connect(&url).await;
+    hello(&mut flood).await;
+    for seq in 1..=200u32 {
+        send(&mut flood, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": seq % 50, "rgb": [0.5, 1.0, 1.0]}]})).await;
+    }
+    let mut last = acked_frame(&mut flood).await.0;
+    while last.control_seq != 200 {
+        last = acked_frame(&mut flood).await.0;
+    }
+    let flooded = background().await;
+    assert!(flooded > 0, "the flood's frames ran in the background");
+
+    // A second after the flood, the same session's edits are interactive again, and the steady
+    // session's never left.
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    send(&mut flood, json!({"type": "update_lighting", "seq": 201, "resolution": 8, "changes": [{"index": 1, "rgb": [0.0, 0.0, 0.0]}]})).await;
+    assert_eq!(acked_frame(&mut flood).await.0.control_seq, 201);
+    send(&mut steady, json!({"type": "update_lighting", "seq": 9, "resolution": 8, "changes": [{"index": 9, "rgb": [1.0, 1.0, 1.0]}]})).await;
+    assert_eq!(acked_frame(&mut steady).await.0.control_seq, 9);
+    assert_eq!(background().await, flooded);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_gone_mid_frame_free_their_sessions_within_a_second() {
     let state = common::plane_state(Limits {
         render_workers: 2,

@@ -20,6 +20,8 @@ pub struct Metrics {
     pub(crate) deferred_updates: AtomicU64,
     /// Held session updates merged into a later one (latest wins).
     pub(crate) coalesced_updates: AtomicU64,
+    /// Session frames rendered at background priority (the session was flooding).
+    pub(crate) background_frames: AtomicU64,
     gpu_frames: AtomicU64,
     gpu_fallbacks: AtomicU64,
     gpu_coefficients_uploaded: AtomicU64,
@@ -109,6 +111,8 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # TYPE relight_session_updates_deferred_total counter\nrelight_session_updates_deferred_total {}\n\
          # HELP relight_session_updates_coalesced_total held session updates merged into a later one\n\
          # TYPE relight_session_updates_coalesced_total counter\nrelight_session_updates_coalesced_total {}\n\
+         # HELP relight_background_frames_total session frames rendered at background priority, their session flooding its update limit\n\
+         # TYPE relight_background_frames_total counter\nrelight_background_frames_total {}\n\
          # TYPE relight_sessions gauge\nrelight_sessions {}\n\
          # HELP relight_session_cache_bytes bytes the open sessions keep between frames (the last visibility of each, when not a shared view)\n\
          # TYPE relight_session_cache_bytes gauge\nrelight_session_cache_bytes {}\n\
@@ -121,6 +125,7 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
         g(&m.dropped_frames),
         g(&m.deferred_updates),
         g(&m.coalesced_updates),
+        g(&m.background_frames),
         m.sessions.load(Ordering::Relaxed),
         m.session_cache_bytes.load(Ordering::Relaxed),
         s.scenes.read().unwrap().len(),

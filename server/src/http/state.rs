@@ -174,6 +174,9 @@ pub struct AppState {
     /// a worker at a time: the frames already rendered (waiting to be encoded) go first, and a
     /// session takes its state when its turn comes, not when it joined the line.
     pub(crate) session_render_turns: Arc<Semaphore>,
+    /// The one background permit: a flooding session's render or encode holds it instead of a
+    /// worker permit and runs on the background pool ([`crate::workers`]), one at a time.
+    pub(crate) background_frames: Arc<Semaphore>,
     pub(crate) metrics: Metrics,
     /// API keys; `None` accepts every request (loopback only).
     pub auth: Option<Auth>,
@@ -209,6 +212,7 @@ impl AppState {
             workers: Arc::new(Semaphore::new(limits.render_workers.max(1))),
             frame_pools: Arc::new(crate::workers::FramePools::new(limits.render_workers)),
             session_render_turns: Arc::new(Semaphore::new(1)),
+            background_frames: Arc::new(Semaphore::new(1)),
             metrics: Metrics::default(),
             auth: None,
             allowed_origins: Vec::new(),

@@ -153,10 +153,65 @@ struct EncodedFrame {
     format: protocol::api::ImageFormat,
 }
 
-/// A session's wait for a worker: its place in the line of session renders, then the permit.
+/// A session's wait for a worker: its place in the line of session renders, then the permit; or,
+/// for a background frame, the background permit.
 type RenderTurn = std::pin::Pin<
-    Box<dyn std::future::Future<Output = Option<tokio::sync::OwnedSemaphorePermit>> + Send>,
+    Box<dyn std::future::Future<Output = Option<(tokio::sync::OwnedSemaphorePermit, Lane)>> + Send>,
 >;
+
+/// Where a session's frame runs: on a worker, or, while the session floods, in the background.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Lane {
+    /// A worker permit and its pool, at the server's priority.
+    Interactive,
+    /// The background permit and the nice-19 pool ([`crate::workers`]).
+    Background,
+}
+
+/// How long after it last sent faster than its update limit a session's frames stay in the
+/// background lane: long enough that a steady flood never leaves it between two of its bursts.
+const FLOODING_LASTS: Duration = Duration::from_secs(1);
+
+impl Lane {
+    /// The lane for a session that last sent faster than its update limit at `flooded_at`.
+    fn for_session(flooded_at: Option<std::time::Instant>) -> Self {
+        match flooded_at {
+            Some(t) if t.elapsed() < FLOODING_LASTS => Lane::Background,
+            _ => Lane::Interactive,
+        }
+    }
+
+    /// Waits for this lane's permit; a render in the interactive lane waits in the line of
+    /// session renders first (`in_line`), an encode does not (rendered frames go first).
+    fn turn(self, state: &AppState, in_line: bool) -> RenderTurn {
+        match self {
+            Lane::Interactive => {
+                let (turns, workers) = (state.session_render_turns.clone(), state.workers.clone());
+                Box::pin(async move {
+                    let _line = match in_line {
+                        true => Some(turns.acquire_owned().await.ok()?),
+                        false => None,
+                    };
+                    Some((workers.acquire_owned().await.ok()?, Lane::Interactive))
+                })
+            }
+            Lane::Background => {
+                let background = state.background_frames.clone();
+                Box::pin(
+                    async move { Some((background.acquire_owned().await.ok()?, Lane::Background)) },
+                )
+            }
+        }
+    }
+
+    /// Runs a frame's `work` on this lane's pool.
+    fn run<R: Send>(self, state: &AppState, work: impl FnOnce() -> R + Send) -> R {
+        match self {
+            Lane::Interactive => state.frame_pools.run(work),
+            Lane::Background => state.frame_pools.run_background(work),
+        }
+    }
+}
 
 /// Runs one session until the client closes it or the server shuts down.
 pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene: Arc<LoadedScene>) {
@@ -166,6 +221,12 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     let mut updates = TokenBucket::new(rate, 2.0 * rate);
     let mut reads = TokenBucket::new(10.0 * rate, 20.0 * rate);
     let mut held = Pending::default();
+    // Whether the session floods: its updates arriving faster than the update limit's sustained
+    // rate, over a tenth of a second (the update bucket itself lets twice the rate through for a
+    // second before it holds anything back, long enough for a flood to take the workers). While
+    // it floods, and for `FLOODING_LASTS` after, its frames go to the background lane.
+    let mut flood = TokenBucket::new(rate, (0.1 * rate).max(4.0));
+    let mut flooded_at: Option<std::time::Instant> = None;
     let mut session = SessionState {
         lighting: BTreeMap::new(),
         haar_of_sh: None,
@@ -240,18 +301,20 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         if encoding.is_none() {
             if let Some(p) = pending.take() {
                 let st = state.clone();
+                let lane = Lane::for_session(flooded_at);
                 encoding = Some(tokio::spawn(async move {
-                    let _permit = st
-                        .workers
-                        .acquire()
+                    let (permit, lane) = lane
+                        .turn(&st, false)
                         .await
-                        .map_err(|_| RenderError::InvalidView("server shutting down".into()))?;
-                    let pools = st.frame_pools.clone();
-                    tokio::task::spawn_blocking(move || pools.run(|| encode_pixels(p)))
-                        .await
-                        .unwrap_or_else(|e| {
-                            Err(RenderError::InvalidView(format!("encode failed: {e}")))
-                        })
+                        .ok_or_else(|| RenderError::InvalidView("server shutting down".into()))?;
+                    tokio::task::spawn_blocking(move || {
+                        let _permit = permit;
+                        lane.run(&st, || encode_pixels(p))
+                    })
+                    .await
+                    .unwrap_or_else(|e| {
+                        Err(RenderError::InvalidView(format!("encode failed: {e}")))
+                    })
                 }));
             }
         }
@@ -262,12 +325,9 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             && in_flight < max_in_flight
             && turn.is_none()
         {
-            // Join the line for a worker; the state is taken when the turn comes.
-            let (turns, workers) = (state.session_render_turns.clone(), state.workers.clone());
-            turn = Some(Box::pin(async move {
-                let _line = turns.acquire_owned().await.ok()?;
-                workers.acquire_owned().await.ok()
-            }));
+            // Join the line for a worker (or wait for the background permit); the state is taken
+            // when the turn comes.
+            turn = Some(Lane::for_session(flooded_at).turn(&state, true));
         }
         // Read while the read limit and the held changes leave room; otherwise wake when they do.
         let reading = reads.ready() && held.has_room();
@@ -355,6 +415,11 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                         if send_error(&mut socket, &code, message, seq).await.is_err() { break; }
                         continue;
                     }
+                    if flood.ready() {
+                        flood.take(1.0);
+                    } else {
+                        flooded_at = Some(std::time::Instant::now());
+                    }
                     if !held.is_empty() || !updates.ready() {
                         // Over the update limit: held, and applied with what follows it.
                         state.metrics.deferred_updates.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -390,13 +455,16 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             permit = async { turn.as_mut().unwrap().await }, if turn.is_some() => {
                 turn = None;
                 // `None`: the pool is closed, the server is going down.
-                if let Some(permit) = permit {
+                if let Some((permit, lane)) = permit {
                     dirty = false;
+                    if lane == Lane::Background {
+                        state.metrics.background_frames.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
                     let (st, sc, snapshot) = (state.clone(), scene.clone(), session.clone());
                     session.lighting_time = Duration::ZERO;
                     rendering = Some(tokio::task::spawn_blocking(move || {
                         let _permit = permit;
-                        st.frame_pools.run(|| {
+                        lane.run(&st, || {
                             render_snapshot(&sc, &snapshot, &st.environments, &st.limits.frame())
                         })
                     }));

@@ -330,8 +330,8 @@ impl Report {
         );
         let _ = writeln!(
             t,
-            "  edits         {} sent, {} never reflected; server: {} held back by its rate limit, {} merged, {} without a frame of their own",
-            self.edits.sent, self.edits.unreflected, u.updates_deferred, u.updates_coalesced, u.updates_superseded
+            "  edits         {} sent, {} never reflected; server: {} held back by its rate limit, {} merged, {} without a frame of their own; {} frames in the background (flooding)",
+            self.edits.sent, self.edits.unreflected, u.updates_deferred, u.updates_coalesced, u.updates_superseded, u.background_frames
         );
         let ft = &self.frame_time_ms;
         let _ = writeln!(

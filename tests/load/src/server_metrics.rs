@@ -1,5 +1,6 @@
 //! Samples the server's `/metrics` while the load runs: its CPU time and resident memory, and the
-//! session counters that say how it coped (updates held back and merged, frames coalesced).
+//! session counters that say how it coped (updates held back and merged, frames coalesced, frames
+//! of flooding sessions put in the background).
 
 use std::time::Duration;
 
@@ -23,6 +24,8 @@ pub struct Sample {
     pub coalesced: f64,
     /// `relight_dropped_frames_total`: updates that never got a frame of their own.
     pub superseded: f64,
+    /// `relight_background_frames_total`: frames of sessions that flooded their update limit.
+    pub background_frames: f64,
 }
 
 impl Sample {
@@ -41,6 +44,7 @@ impl Sample {
             deferred: value("relight_session_updates_deferred_total"),
             coalesced: value("relight_session_updates_coalesced_total"),
             superseded: value("relight_dropped_frames_total"),
+            background_frames: value("relight_background_frames_total"),
         }
     }
 }
@@ -70,6 +74,8 @@ pub struct ServerUsage {
     pub updates_coalesced: f64,
     /// Updates that never got a frame of their own (a later one reached the frame first).
     pub updates_superseded: f64,
+    /// Frames the server rendered in the background lane (their session flooding), during the run.
+    pub background_frames: f64,
 }
 
 impl ServerUsage {
@@ -121,6 +127,7 @@ impl ServerUsage {
             updates_deferred: last.deferred - first.deferred,
             updates_coalesced: last.coalesced - first.coalesced,
             updates_superseded: last.superseded - first.superseded,
+            background_frames: last.background_frames - first.background_frames,
         }
     }
 }
@@ -161,7 +168,8 @@ mod tests {
     fn samples_parse_and_summarize() {
         let text = "# TYPE process_cpu_seconds_total counter\nprocess_cpu_seconds_total 12.5\n\
                     process_resident_memory_bytes 1000\nrelight_sessions 8\n\
-                    relight_session_updates_coalesced_total 3\n";
+                    relight_session_updates_coalesced_total 3\n\
+                    relight_background_frames_total 7\n";
         let s = Sample::parse(text, 1.0);
         assert_eq!(
             (
@@ -169,9 +177,10 @@ mod tests {
                 s.resident_bytes,
                 s.sessions,
                 s.coalesced,
-                s.deferred
+                s.deferred,
+                s.background_frames
             ),
-            (12.5, 1000.0, 8.0, 3.0, 0.0)
+            (12.5, 1000.0, 8.0, 3.0, 0.0, 7.0)
         );
         let samples: Vec<Sample> = (0..5)
             .map(|i| Sample {
