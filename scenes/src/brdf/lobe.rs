@@ -6,12 +6,23 @@
 //! instead of a 4D one (normal × view). Every material here is written as
 //!
 //! ```text
-//! f(ω_i, ω_o) ≈ s(μ_o) · lobe(ω_i · r) + d(μ_o)        (μ_o = n · ω_o, RGB s and d)
+//! f(ω_i, ω_o) ≈ s(μ_o) · lobe(ω_i · a) + d(μ_o)        (μ_o = n · ω_o, RGB s and d)
 //! ```
 //!
 //! * `lobe` is the material's lobe in the configuration where the normal, the view and `r`
-//!   coincide (normal incidence), a function of the angle to `r` only, so one table row per `r`
-//!   serves every normal;
+//!   coincide (normal incidence), a function of the angle to its axis `a` only, so one table row
+//!   per axis direction serves every normal;
+//! * `a` is `r` leaned away from the normal by `t(μ_o)` radians in the plane of the normal and the
+//!   view ([`ReflectionBrdf::axis`]). For lobes symmetric about `r` (Phong) `t = 0`. A GGX lobe's
+//!   bulk sits beyond the mirror direction as the view tilts (the off-specular peak), so the rough
+//!   conductor's `t(μ_o)` is fitted per view elevation to the true lobe (least squares over
+//!   incident directions, weighted by the cosine); the table is the same, only the row a vertex
+//!   reads moves. The rough plastic's lobe does not lean: its flat diffuse weight and its lobe err
+//!   in opposite directions, and leaning the lobe (fitted to the coat alone, or to the whole BRDF)
+//!   lowered the BRDF's own error but raised the radiance error under an environment
+//!   (`relight bench triple-error`: 0.142 → 0.146-0.151; the Mitsuba bunny 0.0242 → 0.0250);
+//!   matching the lobe's first moment across the plane of incidence instead leaned it too far
+//!   (0.164, and GGX α 0.2 0.357 → 0.645);
 //! * `s(μ_o)` (RGB) scales it so that the lobe's directional albedo `∫ s · lobe · max(n · ω_i, 0) dω_i`
 //!   equals the true specular part's `∫ f_spec cos θ_i dω_i` at every view elevation: under uniform
 //!   light the approximation is exact, and the Fresnel, shadowing-masking and normalization changes
@@ -27,7 +38,8 @@
 //!
 //! What this costs: Phong is exact (its lobe is symmetric about `r`). GGX lobes (the rough
 //! conductor and the rough plastic's coat) are not: at grazing views the true lobe stretches and
-//! leans off the mirror direction, which a lobe of the angle to `r` cannot do. The rough plastic's
+//! leans off the mirror direction; the leaned axis follows the lean, but a lobe isotropic about one
+//! axis cannot stretch. The rough plastic's
 //! diffuse base has the coat's transmittance `T(μ_i)` in it, which is replaced by its
 //! cosine-weighted mean (exact albedo, flat in `ω_i`). [`parameterization_error`] measures both.
 
@@ -143,15 +155,125 @@ impl LobeShape {
     }
 }
 
-/// A material in the reflection parameterization: lobe, lobe scale and diffuse weight.
+/// A material in the reflection parameterization: lobe, lobe axis, lobe scale and diffuse weight.
 #[derive(Clone, Debug)]
 pub struct ReflectionBrdf {
     /// The lobe.
     pub shape: LobeShape,
+    /// `t(μ_o)` at the [`VIEW_BINS`] elevations: radians the lobe's axis leans from the mirror
+    /// direction away from the normal ([`Self::axis`]); zero for lobes symmetric about it.
+    pub lobe_tilt: Vec<f32>,
     /// `s(μ_o)` at the [`VIEW_BINS`] elevations.
     pub lobe_scale: Vec<[f32; 3]>,
     /// `d(μ_o)` (sr⁻¹) at the [`VIEW_BINS`] elevations.
     pub diffuse: Vec<[f32; 3]>,
+}
+
+/// The mirror direction of `wo` about `n` leaned away from `n` by `tilt` radians, in their plane
+/// (unit vectors; `mu = n · wo`). At normal incidence, where that plane is not defined, `r` itself.
+pub fn leaned_mirror(n: Vec3, wo: Vec3, mu: f32, tilt: f32) -> Vec3 {
+    let r = 2.0 * mu * n - wo;
+    if tilt == 0.0 {
+        return r;
+    }
+    // r = cos θ n + sin θ u, u the unit tangent towards r; the axis is at θ + tilt.
+    let tangent = r - mu * n;
+    let sin_theta = tangent.length();
+    if sin_theta < 1e-6 {
+        return r;
+    }
+    let u = tangent / sin_theta;
+    let (sin_t, cos_t) = tilt.sin_cos();
+    // cos(θ + t) and sin(θ + t) from cos θ = μ.
+    n * (mu * cos_t - sin_theta * sin_t) + u * (sin_theta * cos_t + mu * sin_t)
+}
+
+/// The lean of a GGX conductor's lobe axis at view elevation `mu` (radians away from the normal):
+/// the one that minimizes `∫ (s·lobe(ω_i · a) − f)² cos θ_i dω_i`, `f` the true BRDF (green) and
+/// `s` matching its albedo for that axis, by a scan of [−0.3, 0.45] rad in 0.05 rad steps and a
+/// golden-section search between the best step's neighbours (the error need not be unimodal over
+/// the whole range). The true BRDF is sampled once on a polar grid about the mirror direction that
+/// covers the lobe's reach and the farthest lean; outside it the lobe is negligible.
+fn fitted_tilt(brdf: &Brdf, shape: LobeShape, mu: f32) -> f32 {
+    let (wo, r) = view_and_mirror(mu);
+    let reach = (shape.reach(1e-4) + 0.5).min(std::f32::consts::PI);
+    let (nt, np) = (96u32, 96u32);
+    let (t, b) = r.any_orthonormal_pair();
+    // (direction, cos θ_i · dω, true BRDF (green)), over the cap about r.
+    let mut samples = Vec::with_capacity((nt * np) as usize);
+    let dt = reach / nt as f32;
+    let dp = 2.0 * std::f32::consts::PI / np as f32;
+    for it in 0..nt {
+        let theta = (it as f32 + 0.5) * dt;
+        let (st, ct) = theta.sin_cos();
+        for ip in 0..np {
+            let phi = (ip as f32 + 0.5) * dp;
+            let w = r * ct + t * (st * phi.cos()) + b * (st * phi.sin());
+            if w.z <= 0.0 {
+                continue;
+            }
+            samples.push((w, w.z * st * dt * dp, true_specular(brdf, w, wo)[1]));
+        }
+    }
+    let truth_albedo: f64 = samples.iter().map(|s| (s.1 * s.2) as f64).sum();
+    if truth_albedo <= 0.0 {
+        return 0.0;
+    }
+    let error = |tilt: f32| {
+        let axis = leaned_mirror(Vec3::Z, wo, mu, tilt);
+        let lobe: Vec<f32> = samples.iter().map(|s| shape.value(s.0.dot(axis))).collect();
+        let albedo: f64 = samples
+            .iter()
+            .zip(&lobe)
+            .map(|(s, l)| (s.1 * l) as f64)
+            .sum();
+        if albedo <= 0.0 {
+            return f64::INFINITY;
+        }
+        let scale = (truth_albedo / albedo) as f32;
+        samples
+            .iter()
+            .zip(&lobe)
+            .map(|(s, l)| (s.1 * (scale * l - s.2).powi(2)) as f64)
+            .sum::<f64>()
+    };
+    let (from, to, steps) = (-0.3f32, 0.45f32, 15);
+    let step = (to - from) / steps as f32;
+    let coarse = (0..=steps)
+        .map(|k| from + k as f32 * step)
+        .min_by(|a, b| error(*a).total_cmp(&error(*b)))
+        .expect("steps");
+    let (mut lo, mut hi) = (coarse - step, coarse + step);
+    let g = 0.5 * (5f32.sqrt() - 1.0);
+    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+    let (mut e1, mut e2) = (error(x1), error(x2));
+    for _ in 0..18 {
+        if e1 <= e2 {
+            hi = x2;
+            (x2, e2) = (x1, e1);
+            x1 = hi - g * (hi - lo);
+            e1 = error(x1);
+        } else {
+            lo = x1;
+            (x1, e1) = (x2, e2);
+            x2 = lo + g * (hi - lo);
+            e2 = error(x2);
+        }
+    }
+    let best = 0.5 * (lo + hi);
+    // Keep the mirror direction where leaning does not beat it.
+    if error(best) < error(0.0) {
+        best
+    } else {
+        0.0
+    }
+}
+
+/// The bin below `mu_o` and the weight of the one above, for linear interpolation.
+fn view_bin(mu_o: f32) -> (usize, f32) {
+    let x = mu_o.clamp(0.0, 1.0) * (VIEW_BINS - 1) as f32;
+    let i = (x as usize).min(VIEW_BINS - 2);
+    (i, x - i as f32)
 }
 
 fn bin_cosine(i: usize) -> f32 {
@@ -262,6 +384,7 @@ impl ReflectionBrdf {
         };
         Self {
             shape: neutral.shape,
+            lobe_tilt: neutral.lobe_tilt.clone(),
             lobe_scale: neutral
                 .lobe_scale
                 .iter()
@@ -276,6 +399,12 @@ impl ReflectionBrdf {
 
     /// The reflection parameterization of `material` (lobe scales by numerical integration).
     pub fn new(material: &Material) -> Self {
+        Self::with_axis(material, true)
+    }
+
+    /// [`Self::new`], with the lobe's axis leaned where that fits the true lobe better (`lean`) or
+    /// always the mirror direction.
+    fn with_axis(material: &Material, lean: bool) -> Self {
         let brdf = Brdf::new(material);
         let shape = match &brdf {
             Brdf::Lambertian => LobeShape::None,
@@ -304,6 +433,13 @@ impl ReflectionBrdf {
                 }
             })
             .collect();
+        // Only the rough conductor leans: see the module's notes for the rough plastic.
+        let lobe_tilt: Vec<f32> = match shape {
+            LobeShape::Ggx { coat_eta: None, .. } if lean => (0..VIEW_BINS)
+                .map(|i| fitted_tilt(&brdf, shape, bin_cosine(i)))
+                .collect(),
+            _ => vec![0.0; VIEW_BINS],
+        };
         let lobe_scale = (0..VIEW_BINS)
             .map(|i| {
                 if shape == LobeShape::None {
@@ -311,12 +447,13 @@ impl ReflectionBrdf {
                 }
                 let mu = bin_cosine(i);
                 let (wo, r) = view_and_mirror(mu);
+                let axis = leaned_mirror(Vec3::Z, wo, mu, lobe_tilt[i]);
                 let (nt, np) = (768, 256);
                 let truth = sphere_integral_about(r, nt, np, |wi| {
                     true_specular(&brdf, wi, wo).map(|f| f * wi.z.max(0.0))
                 });
-                let lobe = sphere_integral_about(r, nt, np, |wi| {
-                    [shape.value(wi.dot(r)) * wi.z.max(0.0); 3]
+                let lobe = sphere_integral_about(axis, nt, np, |wi| {
+                    [shape.value(wi.dot(axis)) * wi.z.max(0.0); 3]
                 });
                 truth.map(|t| {
                     if lobe[0] > 0.0 {
@@ -329,6 +466,7 @@ impl ReflectionBrdf {
             .collect();
         Self {
             shape,
+            lobe_tilt,
             lobe_scale,
             diffuse,
         }
@@ -336,11 +474,18 @@ impl ReflectionBrdf {
 
     /// `(s(μ_o), d(μ_o))`, linearly interpolated between the tabulated elevations.
     pub fn weights(&self, mu_o: f32) -> ([f32; 3], [f32; 3]) {
-        let x = mu_o.clamp(0.0, 1.0) * (VIEW_BINS - 1) as f32;
-        let i = (x as usize).min(VIEW_BINS - 2);
-        let t = x - i as f32;
+        let (i, t) = view_bin(mu_o);
         let lerp = |v: &[[f32; 3]]| std::array::from_fn(|c| v[i][c] * (1.0 - t) + v[i + 1][c] * t);
         (lerp(&self.lobe_scale), lerp(&self.diffuse))
+    }
+
+    /// The lobe's axis for unit normal `n` and view `wo` (`mu = n · wo`, the view above the
+    /// horizon): the mirror direction leaned by `t(μ_o)`, linearly interpolated between the
+    /// tabulated elevations. The table row a vertex reads is the one about this direction.
+    pub fn axis(&self, n: Vec3, wo: Vec3, mu: f32) -> Vec3 {
+        let (i, t) = view_bin(mu);
+        let tilt = self.lobe_tilt[i] * (1.0 - t) + self.lobe_tilt[i + 1] * t;
+        leaned_mirror(n, wo, mu, tilt)
     }
 
     /// The approximate BRDF (sr⁻¹, RGB) this parameterization stands for, for unit `n`, `wi`, `wo`;
@@ -350,9 +495,9 @@ impl ReflectionBrdf {
         if ci <= 0.0 || co <= 0.0 {
             return [0.0; 3];
         }
-        let r = 2.0 * co * n - wo;
+        let axis = self.axis(n, wo, co);
         let (s, d) = self.weights(co);
-        let lobe = self.shape.value(r.dot(wi));
+        let lobe = self.shape.value(axis.dot(wi));
         std::array::from_fn(|c| s[c] * lobe + d[c])
     }
 }
@@ -381,8 +526,12 @@ pub fn true_brdf_rgb(material: &Material, brdf: &Brdf, n: Vec3, wi: Vec3, wo: Ve
 /// point light (radius 0) compares the BRDFs themselves, which for sharp lobes counts what no
 /// texel-resolution map can show; the light of one texel of the lighting cubemap is the fair scale.
 pub fn parameterization_error(material: &Material, mu_o: f32, light_radius: f32) -> f64 {
+    error_of(&ReflectionBrdf::new(material), material, mu_o, light_radius)
+}
+
+/// [`parameterization_error`] of the parameterization `approx` of `material`.
+fn error_of(approx: &ReflectionBrdf, material: &Material, mu_o: f32, light_radius: f32) -> f64 {
     let brdf = Brdf::new(material);
-    let approx = ReflectionBrdf::new(material);
     let (wo, r) = view_and_mirror(mu_o);
     // Blur by averaging over a fixed set of offsets within the cone.
     let offsets: Vec<Vec3> = if light_radius > 0.0 {
@@ -502,6 +651,50 @@ mod tests {
             let e = parameterization_error(&ggx(alpha), 1.0, 0.0);
             assert!(e < 0.02, "ggx {alpha} at normal incidence: {e}");
         }
+    }
+
+    /// GGX conductors' lobes lean off the mirror direction, away from the normal, and leaning lowers their
+    /// error against the true BRDF at every view elevation off normal incidence (by 4% or more at
+    /// 0.7); Phong's and the rough plastic's never lean. The leaned axis stays in the plane of the normal and the view, at the mirror
+    /// direction's angle to the normal plus the lean.
+    #[test]
+    fn ggx_lobes_lean_off_the_mirror_direction_and_fit_better_for_it() {
+        let texel = 0.5 * std::f32::consts::FRAC_PI_2 / 32.0;
+        for m in [ggx(0.1), ggx(0.2), ggx(0.5)] {
+            let leaned = ReflectionBrdf::new(&m);
+            let mirror = ReflectionBrdf::with_axis(&m, false);
+            assert!(mirror.lobe_tilt.iter().all(|&t| t == 0.0));
+            for mu in [0.85f32, 0.7, 0.5] {
+                let (i, _) = view_bin(mu);
+                assert!(
+                    (0.01..0.45).contains(&leaned.lobe_tilt[i]),
+                    "{m:?} at {mu}: {}",
+                    leaned.lobe_tilt[i]
+                );
+                let (e_leaned, e_mirror) = (
+                    error_of(&leaned, &m, mu, texel),
+                    error_of(&mirror, &m, mu, texel),
+                );
+                // Broad lobes gain little at middle elevations (GGX α 0.5 at 0.5: under 1%).
+                let gain = if mu == 0.7 { 0.96 } else { 1.0 };
+                assert!(
+                    e_leaned < gain * e_mirror,
+                    "{m:?} at {mu}: leaned {e_leaned:.4}, mirror {e_mirror:.4}"
+                );
+            }
+        }
+        for m in [phong(30.0), plastic(0.2)] {
+            assert!(ReflectionBrdf::new(&m).lobe_tilt.iter().all(|&t| t == 0.0));
+        }
+        let n = Vec3::new(0.3, 0.9, 0.1).normalize();
+        let wo = Vec3::new(0.8, 0.4, -0.3).normalize();
+        let mu = n.dot(wo);
+        assert_eq!(leaned_mirror(n, wo, mu, 0.0), 2.0 * mu * n - wo);
+        let a = leaned_mirror(n, wo, mu, 0.2);
+        assert!((a.length() - 1.0).abs() < 1e-5);
+        assert!(a.dot(n.cross(wo)).abs() < 1e-5, "in the plane of n and wo");
+        assert!((a.dot(n).acos() - (mu.acos() + 0.2)).abs() < 1e-4);
+        assert_eq!(leaned_mirror(n, n, 1.0, 0.2), n, "normal incidence keeps r");
     }
 
     /// The table the docs quote: the reflection parameterization's error against the true BRDF

@@ -6,8 +6,9 @@
 //! ```
 //!
 //! for the vertex's material in the reflection parameterization (`s`, `d` and the lobe of
-//! [`scenes::brdf::lobe::ReflectionBrdf`], `λ_l` the lobe's Funk–Hecke coefficients), `r_v` the view
-//! mirrored about the normal and `μ_o` the view's cosine. Any material and any parameter value
+//! [`scenes::brdf::lobe::ReflectionBrdf`], `λ_l` the lobe's Funk–Hecke coefficients), `r_v` the
+//! lobe's axis (the view mirrored about the normal, leaned by `t(μ_o)`,
+//! [`ReflectionBrdf::axis`]) and `μ_o` the view's cosine. Any material and any parameter value
 //! works (the lobe's coefficients are computed, not tabulated), at the matrices' low order: SH
 //! blurs a lobe narrower than about `π / L`. [`relight_glossy_reference`] integrates the same
 //! parameterized BRDF against the texel rows the matrices were made from, for the tests.
@@ -121,7 +122,7 @@ fn exit_radiance(
     let dc = (4.0 * std::f32::consts::PI).sqrt();
     let mut out: [f32; 3] = std::array::from_fn(|c| d[c] * dc * f[0][c]);
     if !m.lambda.is_empty() {
-        let r = 2.0 * mu * n - wo;
+        let r = m.brdf.axis(n, wo, mu);
         let order = m.lambda.len() as u32 - 1;
         evaluate(order, [r.x as f64, r.y as f64, r.z as f64], y);
         let mut lobe = [0f64; 3];

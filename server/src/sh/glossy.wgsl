@@ -25,7 +25,8 @@ struct Params {
 }
 
 struct Material {
-    // Where the material's s(μ) table starts in `weights` (VIEW_BINS RGB triples, then d(μ)'s).
+    // Where the material's s(μ) table starts in `weights` (VIEW_BINS RGB triples, then d(μ)'s,
+    // then VIEW_BINS lobe tilts t(μ)).
     tables: u32,
     // Where its Funk–Hecke coefficients λ_l start in `weights` (order + 1 of them).
     lambda: u32,
@@ -124,7 +125,18 @@ fn exit(@builtin(global_invocation_id) id: vec3<u32>) {
     let terms = (order + 1u) * (order + 1u);
     var g: array<f32, MAX_TERMS>;
     if mat.lobe != 0u {
-        let r = normalize(2.0 * mu * n - wo);
+        // The lobe's axis: the mirror direction leaned away from n by t(μ_o),
+        // scenes::brdf::lobe::ReflectionBrdf::axis.
+        let t_at = mat.tables + 6u * VIEW_BINS + bin;
+        let tilt = weights[t_at] * (1.0 - t) + weights[t_at + 1u] * t;
+        var r = 2.0 * mu * n - wo;
+        let tangent = r - mu * n;
+        let sin_theta = length(tangent);
+        if tilt != 0.0 && sin_theta >= 1e-6 {
+            let u = tangent / sin_theta;
+            r = n * (mu * cos(tilt) - sin_theta * sin(tilt)) + u * (sin_theta * cos(tilt) + mu * sin(tilt));
+        }
+        r = normalize(r);
         // cos(mφ) sinᵐθ and sin(mφ) sinᵐθ: the real and imaginary parts of (x + i y)^m.
         var cm: array<f32, MAX_BANDS>;
         var sm: array<f32, MAX_BANDS>;

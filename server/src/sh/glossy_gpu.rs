@@ -321,8 +321,9 @@ impl GpuShGlossy {
     }
 }
 
-/// The kernel's `materials` and `weights`: per material its `s(μ)` and `d(μ)` tables
-/// ([`ReflectionBrdf::weights`]) and its Funk–Hecke coefficients at `order`.
+/// The kernel's `materials` and `weights`: per material its `s(μ)`, `d(μ)` and `t(μ)` tables
+/// ([`ReflectionBrdf::weights`], [`ReflectionBrdf::axis`]) and its Funk–Hecke coefficients at
+/// `order`.
 fn material_tables(
     materials: &[Arc<GlossyMaterial>],
     order: u32,
@@ -331,15 +332,20 @@ fn material_tables(
     let mut weights = Vec::new();
     for m in materials {
         let ReflectionBrdf {
+            lobe_tilt,
             lobe_scale,
             diffuse,
             ..
         } = &m.brdf;
-        if lobe_scale.len() != VIEW_BINS || diffuse.len() != VIEW_BINS {
+        if lobe_scale.len() != VIEW_BINS
+            || diffuse.len() != VIEW_BINS
+            || lobe_tilt.len() != VIEW_BINS
+        {
             return Err(GpuError::Failed(format!(
-                "a material's view tables have {} and {} bins, not {VIEW_BINS}",
+                "a material's view tables have {}, {} and {} bins, not {VIEW_BINS}",
                 lobe_scale.len(),
-                diffuse.len()
+                diffuse.len(),
+                lobe_tilt.len()
             )));
         }
         let lobe = !m.lambda.is_empty();
@@ -351,6 +357,7 @@ fn material_tables(
         }
         let tables = weights.len() as u32;
         weights.extend(lobe_scale.iter().chain(diffuse).flatten());
+        weights.extend(lobe_tilt);
         let lambda = weights.len() as u32;
         weights.extend(&m.lambda);
         entries.push(MaterialEntry {

@@ -1,8 +1,8 @@
 //! The triple-product mode on the CPU: lighting × visibility × BRDF per vertex, for any view and any
 //! material of a family, without rebaking (Ng, Ramamoorthi and Hanrahan 2004).
 //!
-//! Per vertex `v` with reflection direction `r_v` (the view mirrored about its normal) and view
-//! cosine `μ_v`, the exit radiance is (see [`scenes::brdf::lobe`] for the BRDF's form and
+//! Per vertex `v` with lobe axis `r_v` (the view mirrored about its normal, leaned by the material's
+//! `t(μ_v)`, [`ReflectionBrdf::axis`]) and view cosine `μ_v`, the exit radiance is (see [`scenes::brdf::lobe`] for the BRDF's form and
 //! [`scenes::visibility`] for the rows)
 //!
 //! ```text
@@ -124,8 +124,10 @@ pub fn select_for(
             let wo = view_above_horizon(n, (eye - Vec3::from(p)).normalize_or_zero());
             let mu = n.dot(wo);
             let material = &materials[m as usize];
-            let r = 2.0 * mu * n - wo;
-            let taps = material.table.reflections.bilinear_texels(r);
+            let taps = material
+                .table
+                .reflections
+                .bilinear_texels(material.brdf.axis(n, wo, mu));
             let (lobe_scale, diffuse) = material.brdf.weights(mu);
             VertexLobe {
                 material: m,
