@@ -164,7 +164,7 @@ type RenderTurn = std::pin::Pin<
 enum Lane {
     /// A worker permit and its pool, at the server's priority.
     Interactive,
-    /// The background permit and the nice-19 pool ([`crate::workers`]).
+    /// The background permit and the `SCHED_IDLE` pool ([`crate::workers`]).
     Background,
 }
 
@@ -227,6 +227,10 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     // it floods, and for `FLOODING_LASTS` after, its frames go to the background lane.
     let mut flood = TokenBucket::new(rate, (0.1 * rate).max(4.0));
     let mut flooded_at: Option<std::time::Instant> = None;
+    // While it floods, the session reads its socket at most twice as fast as it applies updates:
+    // what it reads beyond that would only be merged, and parsing it costs the cores the other
+    // sessions' frames need. The rest waits in the socket (TCP back-pressure), nothing is lost.
+    let mut flood_reads = TokenBucket::new(2.0 * rate, (0.2 * rate).max(4.0));
     let mut session = SessionState {
         lighting: BTreeMap::new(),
         haar_of_sh: None,
@@ -330,12 +334,17 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
             turn = Some(Lane::for_session(flooded_at).turn(&state, true));
         }
         // Read while the read limit and the held changes leave room; otherwise wake when they do.
-        let reading = reads.ready() && held.has_room();
+        let flooding = Lane::for_session(flooded_at) == Lane::Background;
+        let reading = reads.ready() && (!flooding || flood_reads.ready()) && held.has_room();
+        let reads_at = match flooding {
+            true => reads.ready_at().max(flood_reads.ready_at()),
+            false => reads.ready_at(),
+        };
         let wake = match (reading, held.is_empty()) {
             (true, true) => None,
             (true, false) => Some(updates.ready_at()),
-            (false, true) => Some(reads.ready_at()),
-            (false, false) => Some(updates.ready_at().min(reads.ready_at())),
+            (false, true) => Some(reads_at),
+            (false, false) => Some(updates.ready_at().min(reads_at)),
         };
         // Biased, in this order: a finished render or encode moves on at once, and a message
         // already read off the socket is applied before the next render starts, so that control
@@ -401,6 +410,9 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     _ => continue,
                 };
                 reads.take(1.0);
+                if flooding {
+                    flood_reads.take(1.0);
+                }
                 if text.len() > state.limits.max_body_bytes {
                     let _ = send_error(&mut socket, "message_too_large", format!("{} bytes exceed {}", text.len(), state.limits.max_body_bytes), None).await;
                     continue;
