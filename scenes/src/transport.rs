@@ -924,7 +924,8 @@ pub(crate) fn read_receivers(
 }
 
 /// Reads what [`write_geometry`] wrote for the `meta.receivers` receivers of `meta.receiver_kind`:
-/// positions and normals finite, triangle indices in range, coverage within [0, 1].
+/// positions and normals finite, normals of unit length (or zero), triangle indices in range,
+/// coverage within [0, 1].
 pub(crate) fn read_geometry(
     r: &mut Reader,
     meta: &TransportMeta,
@@ -952,6 +953,14 @@ pub(crate) fn read_geometry(
                 .all(|v| v.is_finite())
             {
                 return Err("a vertex position or normal is not finite".into());
+            }
+            // Bakes write unit normals (or zero, for a vertex no triangle uses); a finite normal of
+            // another length lit NaN frames (fuzz/corpus/sh_transport/regressions).
+            if normals.iter().any(|n| {
+                let l2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+                l2 != 0.0 && !(0.998..=1.002).contains(&l2)
+            }) {
+                return Err("a vertex normal is not of unit length".into());
             }
             ReceiverGeometry::Vertices {
                 positions,
