@@ -5,12 +5,12 @@
 //! other's in one pool (where a frame's loop waited for another frame's chunks, which rayon does
 //! not preempt). Alone, a frame still has every core.
 //!
-//! Frames of a session that floods (its updates arrive faster than its update limit lets them be
-//! applied, see `session::pending`) are *background* frames instead: they take no worker permit
-//! but the one background permit (`AppState::background_frames`), and run on a pool of their own
-//! whose threads are at the lowest priority (`SCHED_IDLE`), like [`crate::idle`]'s. So a flood gets the cores only when the
-//! interactive sessions' frames leave them idle: its frames can neither hold a worker another
-//! session waits for nor share the cores with another session's frame as an equal.
+//! Frames of a session that floods (its updates arrive faster than its update limit for a tenth of
+//! a second, see `session::run`) are *background* frames instead: they take no worker permit but
+//! the one background permit (`AppState::background_frames`), and run on a pool of their own whose
+//! threads are at the lowest priority (`SCHED_IDLE`), like [`crate::idle`]'s. So a flood gets the
+//! cores only when the interactive sessions' frames leave them idle: its frames can neither hold a
+//! worker another session waits for nor share the cores with another session's frame as an equal.
 
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -38,8 +38,8 @@ impl FramePools {
     }
 
     /// Runs a background frame's `work` on the background pool (a thread per core, each under
-    /// `SCHED_IDLE`), blocking the calling thread until it is done. The caller holds the background permit,
-    /// so one background frame runs at a time. Where that pool's threads cannot start, on rayon's
+    /// `SCHED_IDLE`), blocking the calling thread until it is done. The caller holds the
+    /// background permit, so one background frame runs at a time. Where that pool's threads cannot start, on rayon's
     /// global pool.
     pub fn run_background<R: Send>(&self, work: impl FnOnce() -> R + Send) -> R {
         let pool = self.background.get_or_init(|| {
