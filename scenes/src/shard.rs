@@ -547,24 +547,7 @@ fn read_payload(meta: PartMeta, r: &mut Reader) -> Result<PartFile, String> {
             let normals = triples(r.f32s("normals")?, "normals")?;
             let triangles = triples(r.u32s("triangles")?, "triangles")?;
             let materials = r.array("vertex materials", u16::from_le_bytes)?;
-            if positions.len() != total || normals.len() != total {
-                return Err(format!(
-                    "{} positions and {} normals for {total} vertex receivers",
-                    positions.len(),
-                    normals.len()
-                ));
-            }
-            if triangles.iter().flatten().any(|&i| i as usize >= total) {
-                return Err("triangle index out of range".into());
-            }
-            if positions
-                .iter()
-                .chain(&normals)
-                .flatten()
-                .any(|v| !v.is_finite())
-            {
-                return Err("non-finite vertex position or normal".into());
-            }
+            crate::transport::check_vertex_geometry(&positions, &normals, &triangles, total)?;
             let expected = match meta.mode {
                 PartMode::Triple
                 | PartMode::Sh {

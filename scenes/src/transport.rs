@@ -923,6 +923,44 @@ pub(crate) fn read_receivers(
     Ok((tints, read_geometry(r, meta)?))
 }
 
+/// Checks a vertex receiver set as every reader of one must (whole files and part files alike):
+/// `n` positions and normals, all finite, normals of unit length (±0.1% in squared length) or zero,
+/// and triangle indices below `n`.
+pub(crate) fn check_vertex_geometry(
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    n: usize,
+) -> Result<(), String> {
+    if positions.len() != n || normals.len() != n {
+        return Err(format!(
+            "{} positions and {} normals for {n} vertex receivers",
+            positions.len(),
+            normals.len()
+        ));
+    }
+    if triangles.iter().flatten().any(|&i| i as usize >= n) {
+        return Err("triangle index out of range".into());
+    }
+    if !positions
+        .iter()
+        .chain(normals)
+        .flatten()
+        .all(|v| v.is_finite())
+    {
+        return Err("a vertex position or normal is not finite".into());
+    }
+    // Bakes write unit normals (or zero, for a vertex no triangle uses); a finite normal of another
+    // length lit NaN frames (fuzz/corpus/sh_transport/regressions).
+    if normals.iter().any(|n| {
+        let l2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+        l2 != 0.0 && !(0.998..=1.002).contains(&l2)
+    }) {
+        return Err("a vertex normal is not of unit length".into());
+    }
+    Ok(())
+}
+
 /// Reads what [`write_geometry`] wrote for the `meta.receivers` receivers of `meta.receiver_kind`:
 /// positions and normals finite, normals of unit length (or zero), triangle indices in range,
 /// coverage within [0, 1].
@@ -936,32 +974,7 @@ pub(crate) fn read_geometry(
             let positions = triples(r.f32s("positions")?, "positions")?;
             let normals = triples(r.f32s("normals")?, "normals")?;
             let triangles = triples(r.u32s("triangles")?, "triangles")?;
-            if positions.len() != n || normals.len() != n {
-                return Err(format!(
-                    "{} positions and {} normals for {n} vertex receivers",
-                    positions.len(),
-                    normals.len()
-                ));
-            }
-            if triangles.iter().flatten().any(|&i| i as usize >= n) {
-                return Err("triangle index out of range".into());
-            }
-            if !positions
-                .iter()
-                .chain(&normals)
-                .flatten()
-                .all(|v| v.is_finite())
-            {
-                return Err("a vertex position or normal is not finite".into());
-            }
-            // Bakes write unit normals (or zero, for a vertex no triangle uses); a finite normal of
-            // another length lit NaN frames (fuzz/corpus/sh_transport/regressions).
-            if normals.iter().any(|n| {
-                let l2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
-                l2 != 0.0 && !(0.998..=1.002).contains(&l2)
-            }) {
-                return Err("a vertex normal is not of unit length".into());
-            }
+            check_vertex_geometry(&positions, &normals, &triangles, n)?;
             ReceiverGeometry::Vertices {
                 positions,
                 normals,

@@ -386,6 +386,19 @@ fn damaged_parts_are_refused_with_their_own_errors() {
         }
         other => panic!("{:?}", other.map(|p| p.meta)),
     }
+    // A part whose vertex normal is finite but not of unit length (it lit NaN frames in a whole
+    // file; part files share the check).
+    let mut stretched = part.clone();
+    let ReceiverGeometry::Vertices { normals, .. } = &mut stretched.geometry else {
+        unreachable!("a vertex bake's part holds vertex geometry");
+    };
+    normals[0] = [0.0, 0.0, 1.7e38];
+    match PartFile::from_bytes(&stretched.to_bytes(), "p") {
+        Err(TransportError::Malformed { what, .. }) => {
+            assert!(what.contains("unit length"), "{what}")
+        }
+        other => panic!("{:?}", other.map(|p| p.meta)),
+    }
     // A whole transport file is not a part.
     let whole = crate::wavelet::bake_wavelet(
         &scene,
