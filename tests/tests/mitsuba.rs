@@ -175,13 +175,16 @@ fn glossy_pixel_relighting_matches_mitsuba_reference() {
 /// camera at 256² with every lighting term, against the pixel mode for the same view (whose
 /// transport holds the exact BRDF for that one camera).
 ///
-/// Measured 2026-12-16: bunny 0.0242 against the pixel mode's 0.0158 (1.53x; the aim is
-/// 1.5x). With the same visibility and the Lambertian bunny the triple mode is 0.0144 against the
-/// diffuse reference, as good as the pixel mode, and neither the table's tolerance (1e-3: 0.0242)
-/// nor a finer reflection grid (6×32²: 0.0241) moves the glossy figure: the excess is the
-/// reflection parameterization of the rough plastic (the normal-incidence GGX lobe, and the
-/// diffuse part taken flat over incidence). The bounds hold today's figures: the diffuse case
-/// within 1.5x of the pixel mode, the glossy case within 1.6x.
+/// Measured 2026-12-24: bunny 0.0236 against the pixel mode's 0.0158 (1.49x; the aim is
+/// 1.5x), since the GGX lobe reads a narrower member's table (α 0.15) with a leaned axis
+/// (`scenes::brdf::lobe`); the plastic's own lobe about the mirror direction read 0.0242 (1.53x).
+/// With the same visibility and the Lambertian bunny the triple mode is 0.0143 against the
+/// diffuse reference, better than the pixel mode, and with the exact BRDF summed per vertex over
+/// the texels (no reflection parameterization) the glossy bunny is 0.0141: what is left over the
+/// pixel mode is the parameterization (the lobe isotropic about one axis, and the diffuse part
+/// taken flat over incidence), not the per-vertex shading. Neither the table's tolerance (1e-3)
+/// nor a finer reflection grid (6×32²) moved the glossy figure. The bounds are the aim: both
+/// cases within 1.5x of the pixel mode.
 #[test]
 fn triple_mode_glossy_bunny_stays_near_the_pixel_mode() {
     use server::raster::{rasterize, RasterMesh, Samples};
@@ -275,7 +278,7 @@ fn triple_mode_glossy_bunny_stays_near_the_pixel_mode() {
         "diffuse bunny: triple {ed:.4}, pixel {pd:.4}"
     );
     assert!(
-        eb <= 1.6 * pb,
+        eb <= 1.5 * pb,
         "glossy bunny: triple {eb:.4}, pixel {pb:.4}"
     );
     assert!((mb - 1.0).abs() < 0.02, "glossy bunny mean ratio {mb}");

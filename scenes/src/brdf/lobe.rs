@@ -9,20 +9,28 @@
 //! f(ω_i, ω_o) ≈ s(μ_o) · lobe(ω_i · a) + d(μ_o)        (μ_o = n · ω_o, RGB s and d)
 //! ```
 //!
-//! * `lobe` is the material's lobe in the configuration where the normal, the view and `r`
-//!   coincide (normal incidence), a function of the angle to its axis `a` only, so one table row
-//!   per axis direction serves every normal;
+//! * `lobe` is a lobe in the configuration where the normal, the view and `r` coincide (normal
+//!   incidence), a function of the angle to its axis `a` only, so one table row per axis
+//!   direction serves every normal. It is the material's own, or for GGX that of a narrower member
+//!   of its family (down to a third of its α, on a reflection grid no finer than its own, so a
+//!   frame reads and makes as many rows): away from normal incidence the true lobe narrows across
+//!   the plane of incidence while its peak rises, and an isotropic lobe of the material's own α is
+//!   too broad there. The narrower member is taken where it errs least over view elevations
+//!   (each weighted by its cosine, the share of a convex object's projected area seen at that
+//!   elevation) and nowhere more than [`NARROWING_SLACK`] above the own lobe, which is exact at
+//!   normal incidence. A rough conductor's narrower members err too much at normal incidence, so
+//!   conductors keep their own lobe; the rough plastic α 0.2 (base 0.5 to 0.8) reads α 0.15, its
+//!   diffuse base hiding the coat's error near the normal;
 //! * `a` is `r` leaned away from the normal by `t(μ_o)` radians in the plane of the normal and the
 //!   view ([`ReflectionBrdf::axis`]). For lobes symmetric about `r` (Phong) `t = 0`. A GGX lobe's
-//!   bulk sits beyond the mirror direction as the view tilts (the off-specular peak), so the rough
-//!   conductor's `t(μ_o)` is fitted per view elevation to the true lobe (least squares over
-//!   incident directions, weighted by the cosine); the table is the same, only the row a vertex
-//!   reads moves. The rough plastic's lobe does not lean: its flat diffuse weight and its lobe err
-//!   in opposite directions, and leaning the lobe (fitted to the coat alone, or to the whole BRDF)
-//!   lowered the BRDF's own error but raised the radiance error under an environment
-//!   (`relight bench triple-error`: 0.142 → 0.146-0.151; the Mitsuba bunny 0.0242 → 0.0250);
-//!   matching the lobe's first moment across the plane of incidence instead leaned it too far
-//!   (0.164, and GGX α 0.2 0.357 → 0.645);
+//!   bulk sits beyond the mirror direction as the view tilts (the off-specular peak), so for GGX
+//!   `t(μ_o)` is fitted per view elevation to the true lobe (least squares over incident
+//!   directions, weighted by the cosine); the table is the same, only the row a vertex reads
+//!   moves. Measured with `relight bench triple-error` (docs/BENCHMARKS.md): leaning took the
+//!   parameterization error of GGX α 0.1 / 0.2 / 0.5 from 0.270 / 0.357 / 0.450 to 0.244 /
+//!   0.344 / 0.329; the narrower member and the lean took the rough plastic's from 0.142 to
+//!   0.111. Leaning the plastic's own lobe alone made it worse (0.146-0.151): its flat diffuse
+//!   weight (below) and its too-broad lobe err in opposite directions;
 //! * `s(μ_o)` (RGB) scales it so that the lobe's directional albedo `∫ s · lobe · max(n · ω_i, 0) dω_i`
 //!   equals the true specular part's `∫ f_spec cos θ_i dω_i` at every view elevation: under uniform
 //!   light the approximation is exact, and the Fresnel, shadowing-masking and normalization changes
@@ -37,17 +45,29 @@
 //! every BRDF (zero below the normal's horizon) comes from that cosine too.
 //!
 //! What this costs: Phong is exact (its lobe is symmetric about `r`). GGX lobes (the rough
-//! conductor and the rough plastic's coat) are not: at grazing views the true lobe stretches and
-//! leans off the mirror direction; the leaned axis follows the lean, but a lobe isotropic about one
-//! axis cannot stretch. The rough plastic's
+//! conductor and the rough plastic's coat) are not: at grazing views the true lobe narrows across
+//! the plane of incidence, stretches along it and leans off the mirror direction; the leaned axis
+//! follows the lean, and the plastic's narrower member the narrowing on average, but a lobe
+//! isotropic about one axis cannot be anisotropic. (A lobe whose width followed the view
+//! elevation, fitted per elevation, lowered the error a further 30-60% in a brute-force test of
+//! `bench triple-error`'s set-up, exact at normal incidence: GGX α 0.1 / 0.2 / 0.5 to 0.17 / 0.22
+//! / 0.14, the plastic to 0.059. It would read two members' rows at every vertex and make the
+//! products of both.) The rough plastic's
 //! diffuse base has the coat's transmittance `T(μ_i)` in it, which is replaced by its
-//! cosine-weighted mean (exact albedo, flat in `ω_i`). [`parameterization_error`] measures both.
+//! cosine-weighted mean (exact albedo, flat in `ω_i`); with the plastic's own lobe, keeping
+//! `T(μ_i)` exact raised the error (0.142 → 0.154), the lobe's and the flat weight's errors
+//! partly cancelling. [`parameterization_error`] measures what is left.
 
+use super::family::FamilyKind;
 use super::{Brdf, Material};
 use glam::Vec3;
 
 /// View elevations tabulated for `s` and `d`: `μ_o = i / (VIEW_BINS − 1)`.
 pub const VIEW_BINS: usize = 32;
+
+/// The coarsest reflection grid the service tabulates lobes on (faces of 16²,
+/// [`LobeShape::reflection_grid`]'s `min`).
+pub const MIN_REFLECTION_GRID: u32 = 16;
 
 /// The lobe's shape, a function of the cosine to the reflection direction.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -188,15 +208,24 @@ pub fn leaned_mirror(n: Vec3, wo: Vec3, mu: f32, tilt: f32) -> Vec3 {
     n * (mu * cos_t - sin_theta * sin_t) + u * (sin_theta * cos_t + mu * sin_t)
 }
 
-/// The lean of a GGX conductor's lobe axis at view elevation `mu` (radians away from the normal):
-/// the one that minimizes `∫ (s·lobe(ω_i · a) − f)² cos θ_i dω_i`, `f` the true BRDF (green) and
-/// `s` matching its albedo for that axis, by a scan of [−0.3, 0.45] rad in 0.05 rad steps and a
-/// golden-section search between the best step's neighbours (the error need not be unimodal over
-/// the whole range). The true BRDF is sampled once on a polar grid about the mirror direction that
-/// covers the lobe's reach and the farthest lean; outside it the lobe is negligible.
-fn fitted_tilt(brdf: &Brdf, shape: LobeShape, mu: f32) -> f32 {
+/// Each candidate lobe's fit to `brdf`'s specular part at view elevation `mu`: the lean of its
+/// axis (radians away from the normal) that minimizes `∫ (s·lobe(ω_i · a) − f)² cos θ_i dω_i`,
+/// `f` the true BRDF's specular part (green) and `s` matching its albedo for that axis and lobe,
+/// and that error relative to the whole BRDF's `∫ (f + d)² cos θ_i dω_i`, `d` the flat diffuse
+/// weight `diffuse` (sr⁻¹, green): what a lobe's error is worth beside the diffuse part. The lean comes from a scan of [−0.3, 0.45] rad in 0.05 rad
+/// steps and a golden-section search between the best step's neighbours (the error need not be
+/// unimodal over the whole range); a lean that does not beat the mirror direction is zero. The
+/// true BRDF is sampled once on a polar grid about the mirror direction that covers `reach` (rad)
+/// and the farthest lean; outside it the lobe is negligible.
+fn fitted_axes(
+    brdf: &Brdf,
+    candidates: &[LobeShape],
+    reach: f32,
+    diffuse: f32,
+    mu: f32,
+) -> Vec<(f32, f64)> {
     let (wo, r) = view_and_mirror(mu);
-    let reach = (shape.reach(1e-4) + 0.5).min(std::f32::consts::PI);
+    let reach = (reach + 0.5).min(std::f32::consts::PI);
     let (nt, np) = (96u32, 96u32);
     let (t, b) = r.any_orthonormal_pair();
     // (direction, cos θ_i · dω, true BRDF (green)), over the cap about r.
@@ -216,57 +245,98 @@ fn fitted_tilt(brdf: &Brdf, shape: LobeShape, mu: f32) -> f32 {
         }
     }
     let truth_albedo: f64 = samples.iter().map(|s| (s.1 * s.2) as f64).sum();
+    // The whole BRDF's: the specular part with the flat diffuse weight over the cap, and the
+    // diffuse weight alone over the rest of the hemisphere (`∫ cos dω = π`).
+    let cap: f64 = samples.iter().map(|s| s.1 as f64).sum();
+    let truth_energy: f64 = samples
+        .iter()
+        .map(|s| (s.1 * (s.2 + diffuse).powi(2)) as f64)
+        .sum::<f64>()
+        + (diffuse as f64).powi(2) * (std::f64::consts::PI - cap).max(0.0);
     if truth_albedo <= 0.0 {
-        return 0.0;
+        return vec![(0.0, 0.0); candidates.len()];
     }
-    let error = |tilt: f32| {
-        let axis = leaned_mirror(Vec3::Z, wo, mu, tilt);
-        let lobe: Vec<f32> = samples.iter().map(|s| shape.value(s.0.dot(axis))).collect();
-        let albedo: f64 = samples
-            .iter()
-            .zip(&lobe)
-            .map(|(s, l)| (s.1 * l) as f64)
-            .sum();
-        if albedo <= 0.0 {
-            return f64::INFINITY;
-        }
-        let scale = (truth_albedo / albedo) as f32;
-        samples
-            .iter()
-            .zip(&lobe)
-            .map(|(s, l)| (s.1 * (scale * l - s.2).powi(2)) as f64)
-            .sum::<f64>()
+    candidates
+        .iter()
+        .map(|&shape| {
+            let error = |tilt: f32| {
+                let axis = leaned_mirror(Vec3::Z, wo, mu, tilt);
+                let lobe: Vec<f32> = samples.iter().map(|s| shape.value(s.0.dot(axis))).collect();
+                let albedo: f64 = samples
+                    .iter()
+                    .zip(&lobe)
+                    .map(|(s, l)| (s.1 * l) as f64)
+                    .sum();
+                if albedo <= 0.0 {
+                    return f64::INFINITY;
+                }
+                let scale = (truth_albedo / albedo) as f32;
+                samples
+                    .iter()
+                    .zip(&lobe)
+                    .map(|(s, l)| (s.1 * (scale * l - s.2).powi(2)) as f64)
+                    .sum::<f64>()
+            };
+            let (from, to, steps) = (-0.3f32, 0.45f32, 15);
+            let step = (to - from) / steps as f32;
+            let coarse = (0..=steps)
+                .map(|k| from + k as f32 * step)
+                .min_by(|a, b| error(*a).total_cmp(&error(*b)))
+                .expect("steps");
+            let (mut lo, mut hi) = (coarse - step, coarse + step);
+            let g = 0.5 * (5f32.sqrt() - 1.0);
+            let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+            let (mut e1, mut e2) = (error(x1), error(x2));
+            for _ in 0..18 {
+                if e1 <= e2 {
+                    hi = x2;
+                    (x2, e2) = (x1, e1);
+                    x1 = hi - g * (hi - lo);
+                    e1 = error(x1);
+                } else {
+                    lo = x1;
+                    (x1, e1) = (x2, e2);
+                    x2 = lo + g * (hi - lo);
+                    e2 = error(x2);
+                }
+            }
+            let best = 0.5 * (lo + hi);
+            // Keep the mirror direction where leaning does not beat it.
+            let (e_best, e_mirror) = (error(best), error(0.0));
+            if e_best < e_mirror {
+                (best, e_best / truth_energy)
+            } else {
+                (0.0, e_mirror / truth_energy)
+            }
+        })
+        .collect()
+}
+
+/// How much more relative error than the material's own lobe a narrower table lobe may have at any
+/// view elevation (L2 under a point light, relative to the whole BRDF). At normal incidence the own
+/// lobe is exact and a narrower one is not: a conductor's narrower members err by 0.18-0.41 there
+/// (GGX α 0.5 reading α 0.4, α 0.1 reading α 0.075), so they keep their own; the rough plastic's
+/// diffuse base hides most of its coat's (α 0.2 reading α 0.15: 0.054 with a base of 0.5).
+const NARROWING_SLACK: f64 = 0.1;
+
+/// The lobes a GGX material's table may be: its own and the narrower members of its family
+/// ([`FamilyKind::default_grid`]) down to a third of its α whose reflection grid is no finer than
+/// its own at [`MIN_REFLECTION_GRID`] (a table of as many rows, so a frame makes as many
+/// products); other lobes only their own.
+fn table_candidates(own: LobeShape) -> Vec<LobeShape> {
+    let LobeShape::Ggx { alpha, coat_eta } = own else {
+        return vec![own];
     };
-    let (from, to, steps) = (-0.3f32, 0.45f32, 15);
-    let step = (to - from) / steps as f32;
-    let coarse = (0..=steps)
-        .map(|k| from + k as f32 * step)
-        .min_by(|a, b| error(*a).total_cmp(&error(*b)))
-        .expect("steps");
-    let (mut lo, mut hi) = (coarse - step, coarse + step);
-    let g = 0.5 * (5f32.sqrt() - 1.0);
-    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut e1, mut e2) = (error(x1), error(x2));
-    for _ in 0..18 {
-        if e1 <= e2 {
-            hi = x2;
-            (x2, e2) = (x1, e1);
-            x1 = hi - g * (hi - lo);
-            e1 = error(x1);
-        } else {
-            lo = x1;
-            (x1, e1) = (x2, e2);
-            x2 = lo + g * (hi - lo);
-            e2 = error(x2);
-        }
-    }
-    let best = 0.5 * (lo + hi);
-    // Keep the mirror direction where leaning does not beat it.
-    if error(best) < error(0.0) {
-        best
-    } else {
-        0.0
-    }
+    let grid = own.reflection_grid(MIN_REFLECTION_GRID);
+    let mut shapes: Vec<LobeShape> = FamilyKind::Ggx
+        .default_grid()
+        .into_iter()
+        .filter(|&a| a < alpha && 3.0 * a >= alpha)
+        .map(|a| LobeShape::Ggx { alpha: a, coat_eta })
+        .filter(|s| s.reflection_grid(MIN_REFLECTION_GRID) <= grid)
+        .collect();
+    shapes.push(own);
+    shapes
 }
 
 /// The bin below `mu_o` and the weight of the one above, for linear interpolation.
@@ -399,14 +469,13 @@ impl ReflectionBrdf {
 
     /// The reflection parameterization of `material` (lobe scales by numerical integration).
     pub fn new(material: &Material) -> Self {
-        Self::with_axis(material, true)
+        Self::fitted(material, true)
     }
 
-    /// [`Self::new`], with the lobe's axis leaned where that fits the true lobe better (`lean`) or
-    /// always the mirror direction.
-    fn with_axis(material: &Material, lean: bool) -> Self {
+    /// [`Self::new`] (`fit`), or with the material's own lobe about the mirror direction.
+    fn fitted(material: &Material, fit: bool) -> Self {
         let brdf = Brdf::new(material);
-        let shape = match &brdf {
+        let own = match &brdf {
             Brdf::Lambertian => LobeShape::None,
             Brdf::Phong(p) => LobeShape::Phong {
                 exponent: p.exponent,
@@ -420,7 +489,7 @@ impl ReflectionBrdf {
                 coat_eta: Some(p.eta),
             },
         };
-        let diffuse = (0..VIEW_BINS)
+        let diffuse: Vec<[f32; 3]> = (0..VIEW_BINS)
             .map(|i| {
                 let mu = bin_cosine(i);
                 match (&brdf, material) {
@@ -433,12 +502,34 @@ impl ReflectionBrdf {
                 }
             })
             .collect();
-        // Only the rough conductor leans: see the module's notes for the rough plastic.
-        let lobe_tilt: Vec<f32> = match shape {
-            LobeShape::Ggx { coat_eta: None, .. } if lean => (0..VIEW_BINS)
-                .map(|i| fitted_tilt(&brdf, shape, bin_cosine(i)))
-                .collect(),
-            _ => vec![0.0; VIEW_BINS],
+        // GGX lobes: the table lobe and the leans that fit the true lobe best over view
+        // elevations, each elevation's relative squared error weighted by its cosine (the share
+        // of a convex object's projected area seen at that elevation).
+        let (shape, lobe_tilt) = match own {
+            LobeShape::Ggx { .. } if fit => {
+                let candidates = table_candidates(own);
+                let reach = own.reach(1e-4);
+                let fits: Vec<Vec<(f32, f64)>> = (0..VIEW_BINS)
+                    .map(|i| fitted_axes(&brdf, &candidates, reach, diffuse[i][1], bin_cosine(i)))
+                    .collect();
+                let score = |c: usize| -> f64 {
+                    (0..VIEW_BINS)
+                        .map(|i| bin_cosine(i) as f64 * fits[i][c].1)
+                        .sum()
+                };
+                // A narrower lobe must not err visibly more than the own lobe at any elevation.
+                let own_index = candidates.len() - 1;
+                let admissible = |c: usize| {
+                    fits.iter()
+                        .all(|f| f[c].1.sqrt() <= f[own_index].1.sqrt() + NARROWING_SLACK)
+                };
+                let best = (0..candidates.len())
+                    .filter(|&c| admissible(c))
+                    .min_by(|&a, &b| score(a).total_cmp(&score(b)))
+                    .expect("the own lobe is a candidate");
+                (candidates[best], fits.iter().map(|f| f[best].0).collect())
+            }
+            _ => (own, vec![0.0; VIEW_BINS]),
         };
         let lobe_scale = (0..VIEW_BINS)
             .map(|i| {
@@ -653,39 +744,67 @@ mod tests {
         }
     }
 
-    /// GGX conductors' lobes lean off the mirror direction, away from the normal, and leaning lowers their
-    /// error against the true BRDF at every view elevation off normal incidence (by 4% or more at
-    /// 0.7); Phong's and the rough plastic's never lean. The leaned axis stays in the plane of the normal and the view, at the mirror
-    /// direction's angle to the normal plus the lean.
+    /// A GGX lobe's axis leans off the mirror direction, away from the normal, and the rough
+    /// plastic's lobe is a narrower member's (a table of no more rows), the conductors' their
+    /// own: together this lowers their error against the true BRDF at every view elevation off
+    /// normal incidence, by 4% or more at 0.7. Phong's lobe is its own about the mirror direction.
+    /// The leaned axis stays in the plane of the normal and the view, at the mirror direction's
+    /// angle to the normal plus the lean.
     #[test]
-    fn ggx_lobes_lean_off_the_mirror_direction_and_fit_better_for_it() {
+    fn ggx_lobes_lean_and_the_plastics_narrows_and_they_fit_better_for_it() {
         let texel = 0.5 * std::f32::consts::FRAC_PI_2 / 32.0;
-        for m in [ggx(0.1), ggx(0.2), ggx(0.5)] {
-            let leaned = ReflectionBrdf::new(&m);
-            let mirror = ReflectionBrdf::with_axis(&m, false);
-            assert!(mirror.lobe_tilt.iter().all(|&t| t == 0.0));
-            for mu in [0.85f32, 0.7, 0.5] {
+        for (m, table_alpha) in [
+            (ggx(0.1), 0.1),
+            (ggx(0.2), 0.2),
+            (ggx(0.5), 0.5),
+            (plastic(0.2), 0.15),
+        ] {
+            let fitted = ReflectionBrdf::new(&m);
+            let own = ReflectionBrdf::fitted(&m, false);
+            assert!(own.lobe_tilt.iter().all(|&t| t == 0.0));
+            let LobeShape::Ggx { alpha, coat_eta } = fitted.shape else {
+                panic!("{m:?}: {:?}", fitted.shape)
+            };
+            assert_eq!(alpha, table_alpha, "{m:?}");
+            assert!(matches!(own.shape, LobeShape::Ggx { coat_eta: c, .. } if c == coat_eta));
+            assert!(
+                fitted.shape.reflection_grid(MIN_REFLECTION_GRID)
+                    <= own.shape.reflection_grid(MIN_REFLECTION_GRID)
+            );
+            let narrowed = fitted.shape != own.shape;
+            for mu in [1.0f32, 0.85, 0.7, 0.5] {
                 let (i, _) = view_bin(mu);
-                assert!(
-                    (0.01..0.45).contains(&leaned.lobe_tilt[i]),
-                    "{m:?} at {mu}: {}",
-                    leaned.lobe_tilt[i]
+                if mu < 1.0 {
+                    assert!(
+                        (0.01..0.45).contains(&fitted.lobe_tilt[i]),
+                        "{m:?} at {mu}: {}",
+                        fitted.lobe_tilt[i]
+                    );
+                }
+                let (e_fitted, e_own) = (
+                    error_of(&fitted, &m, mu, texel),
+                    error_of(&own, &m, mu, texel),
                 );
-                let (e_leaned, e_mirror) = (
-                    error_of(&leaned, &m, mu, texel),
-                    error_of(&mirror, &m, mu, texel),
-                );
+                if mu >= 0.85 && narrowed {
+                    // Near the normal, where the own lobe is (nearly) exact, the narrower one
+                    // stays close (the plastic at 0.85: 0.066 against 0.060).
+                    assert!(
+                        e_fitted <= e_own + 0.02,
+                        "{m:?} at {mu}: fitted {e_fitted:.4}, own lobe {e_own:.4}"
+                    );
+                    continue;
+                }
                 // Broad lobes gain little at middle elevations (GGX α 0.5 at 0.5: under 1%).
                 let gain = if mu == 0.7 { 0.96 } else { 1.0 };
                 assert!(
-                    e_leaned < gain * e_mirror,
-                    "{m:?} at {mu}: leaned {e_leaned:.4}, mirror {e_mirror:.4}"
+                    e_fitted < gain * e_own || (mu == 1.0 && e_fitted <= e_own),
+                    "{m:?} at {mu}: fitted {e_fitted:.4}, own lobe {e_own:.4}"
                 );
             }
         }
-        for m in [phong(30.0), plastic(0.2)] {
-            assert!(ReflectionBrdf::new(&m).lobe_tilt.iter().all(|&t| t == 0.0));
-        }
+        let phong = ReflectionBrdf::new(&phong(30.0));
+        assert_eq!(phong.shape, LobeShape::Phong { exponent: 30.0 });
+        assert!(phong.lobe_tilt.iter().all(|&t| t == 0.0));
         let n = Vec3::new(0.3, 0.9, 0.1).normalize();
         let wo = Vec3::new(0.8, 0.4, -0.3).normalize();
         let mu = n.dot(wo);

@@ -20,7 +20,7 @@ use scenes::brdf::Material;
 use super::TripleMaterial;
 
 /// Face resolution of the reflection-direction grid of every family table.
-pub const REFLECTION_RESOLUTION: u32 = 16;
+pub const REFLECTION_RESOLUTION: u32 = scenes::brdf::lobe::MIN_REFLECTION_GRID;
 /// Relative L2 truncation tolerance of every family table row.
 pub const TABLE_TOLERANCE: f32 = 1e-2;
 
@@ -171,18 +171,16 @@ impl FamilyLibrary {
                 name: name.into(),
                 message,
             })?;
-        let table = match FamilyKind::of(material) {
-            None => self.empty_table(layout),
+        let family = match FamilyKind::of(material) {
+            None => None,
             Some(kind) => {
                 let spec = FamilySpec::default_for(kind);
-                let member =
-                    spec.member_of(material)
-                        .map_err(|source| MaterialError::NotInFamily {
-                            name: name.into(),
-                            source,
-                        })?;
-                let family = self.family(kind, layout)?;
-                family.tables[member].clone()
+                spec.member_of(material)
+                    .map_err(|source| MaterialError::NotInFamily {
+                        name: name.into(),
+                        source,
+                    })?;
+                Some((kind, spec))
             }
         };
         // Integrated once per colourless material; a colour change is then a scale.
@@ -197,6 +195,19 @@ impl FamilyLibrary {
                     self.brdfs.lock().unwrap().insert(key, b.clone());
                     b
                 }
+            }
+        };
+        let table = match family {
+            None => self.empty_table(layout),
+            Some((kind, spec)) => {
+                // The member whose lobe the parameterization reads: the material's own or a
+                // narrower one of the same family ([`ReflectionBrdf::new`]).
+                let member = spec
+                    .grid
+                    .iter()
+                    .position(|&v| kind.shape(v) == base.shape)
+                    .expect("a parameterization's table lobe is a member of its family");
+                self.family(kind, layout)?.tables[member].clone()
             }
         };
         Ok(TripleMaterial {
