@@ -445,6 +445,51 @@ async fn a_flooding_sessions_frames_go_to_the_background_and_a_steady_ones_do_no
     assert_eq!(background().await, flooded);
 }
 
+/// A session whose own message took the server a while (a material's first use: its reflection
+/// parameterization is integrated, about half a second) does not flood: what its steady client
+/// sent meanwhile waited in the socket and arrives at once, but at the client's own pace it was
+/// under the update limit, so its frames stay interactive and every edit reaches one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn edits_that_waited_for_a_slow_message_are_not_a_flood() {
+    let state = Arc::new(common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        max_messages_per_second: 50,
+        ..Limits::default()
+    }));
+    let addr = common::spawn(state.clone()).await;
+    let url = format!("ws://{addr}/v1/scenes/plane/stream");
+    let mut ws = connect(&url).await;
+    hello(&mut ws).await;
+    send(
+        &mut ws,
+        json!({"type": "set_mode", "seq": 1, "mode": "triple"}),
+    )
+    .await;
+    assert_eq!(acked_frame(&mut ws).await.0.control_seq, 1);
+    // The material is new to the server; 20 edits a second follow it for a second, unread while
+    // the server integrates the material.
+    let started = std::time::Instant::now();
+    send(&mut ws, json!({"type": "set_material", "seq": 2, "material": {"m": {"type": "rough_conductor", "alpha": 0.6}}})).await;
+    for seq in 3..=22u32 {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        send(&mut ws, json!({"type": "update_lighting", "seq": seq, "resolution": 8, "changes": [{"index": seq, "rgb": [1.0, 1.0, 1.0]}]})).await;
+    }
+    let mut last = acked_frame(&mut ws).await.0;
+    while last.control_seq != 22 {
+        last = acked_frame(&mut ws).await.0;
+    }
+    assert!(
+        started.elapsed() > Duration::from_millis(1000),
+        "the edits were sent over a second"
+    );
+    assert_eq!(
+        common::metric(&addr, "relight_background_frames_total").await,
+        0,
+        "a steady session's frames are interactive"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_gone_mid_frame_free_their_sessions_within_a_second() {
     let state = common::plane_state(Limits {

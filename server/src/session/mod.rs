@@ -440,7 +440,17 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     }
                     updates.take(1.0);
                 }
-                match handle(control, &mut peer, &mut session, &state, &id, &scene).await {
+                let handling = std::time::Instant::now();
+                let handled = handle(control, &mut peer, &mut session, &state, &id, &scene).await;
+                // While a message holds the session up (a material's first use takes half a
+                // second), what the client sends waits in the socket and then arrives at once: it
+                // was sent at the client's pace, not in a burst. The flood bucket gets back what
+                // its rate allows over that time beyond this message's own token, so a steady
+                // client does not read as a flood, and no message earns more than it spends.
+                if changes_frame {
+                    flood.credit((rate * handling.elapsed().as_secs_f64() - 1.0).max(0.0));
+                }
+                match handled {
                     Ok(reply) => {
                         if let Some(reply) = reply {
                             if send_json(&mut socket, &reply).await.is_err() { break; }

@@ -27,6 +27,8 @@ pub(super) struct TokenBucket {
     burst: f64,
     tokens: f64,
     refilled: Instant,
+    /// Tokens [`Self::credit`] granted above `burst`, kept until they are taken.
+    extra: f64,
 }
 
 impl TokenBucket {
@@ -37,14 +39,24 @@ impl TokenBucket {
             burst,
             tokens: burst,
             refilled: Instant::now(),
+            extra: 0.0,
         }
     }
 
     fn refill(&mut self) {
         let now = Instant::now();
-        self.tokens =
-            (self.tokens + (now - self.refilled).as_secs_f64() * self.rate).min(self.burst);
+        self.extra = self.extra.min((self.tokens - self.burst).max(0.0));
+        self.tokens = (self.tokens + (now - self.refilled).as_secs_f64() * self.rate)
+            .min(self.burst + self.extra);
         self.refilled = now;
+    }
+
+    /// Adds `n` tokens, beyond the burst if need be, kept until taken: what the bucket would have
+    /// let through over a time its owner did not draw on it.
+    pub(super) fn credit(&mut self, n: f64) {
+        self.refill();
+        self.tokens += n;
+        self.extra = (self.tokens - self.burst).max(0.0);
     }
 
     /// Whether a token is there now (without taking it).
@@ -441,5 +453,28 @@ mod tests {
         assert!(b.ready());
         b.take(2.0);
         assert!(!b.ready(), "the burst caps the balance at 2");
+    }
+
+    #[test]
+    fn a_credit_goes_beyond_the_burst_until_it_is_taken() {
+        // A slow refill (one token in 100 s) leaves the balance to the credit.
+        let mut b = TokenBucket::new(0.01, 2.0);
+        b.take(2.0);
+        assert!(!b.ready());
+        b.credit(5.0);
+        for _ in 0..5 {
+            assert!(b.ready());
+            b.take(1.0);
+        }
+        assert!(!b.ready(), "five tokens of credit, five taken");
+        // Credit on a full bucket lifts it above its burst once; refilling never does.
+        let mut b = TokenBucket::new(1000.0, 2.0);
+        b.credit(3.0);
+        b.take(4.0);
+        assert!(b.ready(), "five tokens, four taken");
+        b.take(1.0);
+        std::thread::sleep(Duration::from_millis(20));
+        b.take(2.0);
+        assert!(!b.ready(), "refilled to the burst of 2, not beyond");
     }
 }
