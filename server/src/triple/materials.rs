@@ -9,7 +9,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use protocol::CubemapLayout;
 use scenes::brdf::family::{FamilyFile, FamilyKind, FamilyMeta, FamilySpec, MembershipError};
@@ -73,7 +73,7 @@ pub struct FamilyLibrary {
     families: Mutex<HashMap<(FamilyKind, u32), FamilySlot>>,
     /// Reflection parameterizations of colourless materials ([`ReflectionBrdf::neutral`]), by
     /// their JSON.
-    brdfs: Mutex<HashMap<String, Arc<ReflectionBrdf>>>,
+    brdfs: Mutex<HashMap<String, Arc<OnceLock<Arc<ReflectionBrdf>>>>>,
     empty: Mutex<HashMap<u32, Arc<LobeTable>>>,
 }
 
@@ -186,17 +186,12 @@ impl FamilyLibrary {
         // Integrated once per colourless material; a colour change is then a scale.
         let neutral = ReflectionBrdf::neutral(material);
         let key = serde_json::to_string(&neutral).expect("materials serialize");
-        let base = {
-            let cached = self.brdfs.lock().unwrap().get(&key).cloned();
-            match cached {
-                Some(b) => b,
-                None => {
-                    let b = Arc::new(ReflectionBrdf::new(&neutral));
-                    self.brdfs.lock().unwrap().insert(key, b.clone());
-                    b
-                }
-            }
-        };
+        // One slot per material, so that sessions asking for a new material at once wait for
+        // one integration instead of each making its own (half a second or more each).
+        let slot = self.brdfs.lock().unwrap().entry(key).or_default().clone();
+        let base = slot
+            .get_or_init(|| Arc::new(ReflectionBrdf::new(&neutral)))
+            .clone();
         let table = match family {
             None => self.empty_table(layout),
             Some((kind, spec)) => {
