@@ -19,8 +19,9 @@
 //!   (each weighted by its cosine, the share of a convex object's projected area seen at that
 //!   elevation) and nowhere more than [`NARROWING_SLACK`] above the own lobe, which is exact at
 //!   normal incidence. A rough conductor's narrower members err too much at normal incidence, so
-//!   conductors keep their own lobe; the rough plastic α 0.2 (base 0.5 to 0.8) reads α 0.15, its
-//!   diffuse base hiding the coat's error near the normal;
+//!   conductors keep their own lobe up to α 0.8 (α 1 reads α 0.8); the rough plastic's diffuse
+//!   base hides its coat's error near the normal, and with a base of 0.5 every member from α 0.1
+//!   reads a narrower one (α 0.2 reads α 0.15, α 0.5 reads α 0.25, α 1 reads α 0.4);
 //! * `a` is `r` leaned away from the normal by `t(μ_o)` radians in the plane of the normal and the
 //!   view ([`ReflectionBrdf::axis`]). For lobes symmetric about `r` (Phong) `t = 0`. A GGX lobe's
 //!   bulk sits beyond the mirror direction as the view tilts (the off-specular peak), so for GGX
@@ -315,8 +316,9 @@ fn fitted_axes(
 /// How much more relative error than the material's own lobe a narrower table lobe may have at any
 /// view elevation (L2 under a point light, relative to the whole BRDF). At normal incidence the own
 /// lobe is exact and a narrower one is not: a conductor's narrower members err by 0.18-0.41 there
-/// (GGX α 0.5 reading α 0.4, α 0.1 reading α 0.075), so they keep their own; the rough plastic's
-/// diffuse base hides most of its coat's (α 0.2 reading α 0.15: 0.054 with a base of 0.5).
+/// (GGX α 0.5 reading α 0.4, α 0.1 reading α 0.075), so up to α 0.8 they keep their own; the rough
+/// plastic's diffuse base hides most of its coat's (α 0.2 reading α 0.15: 0.054 with a base of
+/// 0.5).
 const NARROWING_SLACK: f64 = 0.1;
 
 /// The lobes a GGX material's table may be: its own and the narrower members of its family
