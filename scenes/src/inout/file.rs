@@ -265,11 +265,9 @@ fn read_payload(header: Header, r: &mut Reader) -> Result<InOutTransportFile, St
     else {
         unreachable!("vertex receivers read vertex geometry");
     };
-    // The local frames the factors are evaluated in are built from the normals.
-    if normals
-        .iter()
-        .any(|n| (n.iter().map(|c| c * c).sum::<f32>().sqrt() - 1.0).abs() > 1e-3)
-    {
+    // The local frames the factors are evaluated in are built from the normals: `read_geometry`
+    // refuses every length but one and zero, and a zero normal has no frame.
+    if normals.contains(&[0.0; 3]) {
         return Err("a vertex normal is not of unit length".into());
     }
     let vertex_material = r.array("vertex materials", u16::from_le_bytes)?;
