@@ -59,7 +59,7 @@
 //! `T(μ_i)` exact raised the error (0.142 → 0.154), the lobe's and the flat weight's errors
 //! partly cancelling. [`parameterization_error`] measures what is left.
 
-use super::family::FamilyKind;
+use super::family::{FamilyKind, FamilySpec};
 use super::{Brdf, Material};
 use glam::Vec3;
 
@@ -321,20 +321,25 @@ fn fitted_axes(
 /// 0.5).
 const NARROWING_SLACK: f64 = 0.1;
 
-/// The lobes a GGX material's table may be: its own and the narrower members of its family
-/// ([`FamilyKind::default_grid`]) down to a third of its α whose reflection grid is no finer than
-/// its own at [`MIN_REFLECTION_GRID`] (a table of as many rows, so a frame makes as many
-/// products); other lobes only their own.
-fn table_candidates(own: LobeShape) -> Vec<LobeShape> {
-    let LobeShape::Ggx { alpha, coat_eta } = own else {
+/// The lobes the table of a GGX material of family `kind` may be: its own and the narrower members
+/// of its family ([`FamilySpec::default_for`], whose tables the service holds) down to a third of
+/// its α whose reflection grid is no finer than its own at [`MIN_REFLECTION_GRID`] (a table of as
+/// many rows, so a frame makes as many products); other lobes, and GGX lobes of another coat than
+/// their family's, only their own.
+fn table_candidates(kind: Option<FamilyKind>, own: LobeShape) -> Vec<LobeShape> {
+    // A lobe its family's members are not of (a coat of another index) has only its own.
+    let (Some(kind), LobeShape::Ggx { alpha, .. }) = (kind, own) else {
         return vec![own];
     };
+    if kind.shape(alpha) != own {
+        return vec![own];
+    }
     let grid = own.reflection_grid(MIN_REFLECTION_GRID);
-    let mut shapes: Vec<LobeShape> = FamilyKind::Ggx
-        .default_grid()
+    let mut shapes: Vec<LobeShape> = FamilySpec::default_for(kind)
+        .grid
         .into_iter()
         .filter(|&a| a < alpha && 3.0 * a >= alpha)
-        .map(|a| LobeShape::Ggx { alpha: a, coat_eta })
+        .map(|a| kind.shape(a))
         .filter(|s| s.reflection_grid(MIN_REFLECTION_GRID) <= grid)
         .collect();
     shapes.push(own);
@@ -509,7 +514,7 @@ impl ReflectionBrdf {
         // of a convex object's projected area seen at that elevation).
         let (shape, lobe_tilt) = match own {
             LobeShape::Ggx { .. } if fit => {
-                let candidates = table_candidates(own);
+                let candidates = table_candidates(FamilyKind::of(material), own);
                 let reach = own.reach(1e-4);
                 let fits: Vec<Vec<(f32, f64)>> = (0..VIEW_BINS)
                     .map(|i| fitted_axes(&brdf, &candidates, reach, diffuse[i][1], bin_cosine(i)))
