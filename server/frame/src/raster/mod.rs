@@ -14,9 +14,11 @@
 //! closed mesh leaves no sample uncovered inside its silhouette. Back faces (one-sided surfaces seen
 //! from behind) are drawn black but still occlude and cover.
 //!
-//! [`rasterize`] walks each triangle's sample rows over exact spans, bands of rows in parallel;
-//! [`reference::rasterize_reference`] tests every sample of every bounding box in double precision,
-//! and tests hold the two together.
+//! [`rasterize`] draws bands of rows in parallel; in a band it tests every sample of a narrow
+//! triangle's box (most of a detailed mesh's cover a few pixels) and walks a wider one's exact
+//! spans row by row, both in integers and so to the same frame bit for bit;
+//! [`reference::rasterize_reference`] tests every sample of every bounding box in double
+//! precision, and tests hold the two together.
 
 pub mod reference;
 pub mod setup;
@@ -117,6 +119,10 @@ pub struct RasterMesh<'a> {
 /// Rows per band: bands rasterize in parallel without sharing pixels.
 const BAND: usize = 16;
 
+/// Triangles narrower than this many columns have every sample of their box tested
+/// ([`Band::fill_box`]); wider ones walk their spans ([`Band::fill_spans`]).
+const BOX_COLUMNS: i64 = 16;
+
 /// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
 /// unit vector of its place in the source triangle.
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
@@ -143,33 +149,99 @@ pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenT
     chunks.concat()
 }
 
-/// The columns `i` of triangle `t` covered by its samples at fixed-point `(SUBPIXEL·i + ox, y)`:
-/// for each edge, `E(i) = step·i + at0 ≥ 1` with `step = a·SUBPIXEL`, solved exactly. Within the
-/// triangle's columns, or [`EMPTY_SPAN`].
-#[inline(always)]
-fn span(t: &ScreenTriangle, ox: i64, y: i64) -> (i64, i64) {
-    let (mut lo, mut hi) = t.columns;
-    for e in 0..3 {
-        let step = t.a[e] * SUBPIXEL;
-        let at0 = t.a[e] * ox + t.b[e] * y + t.c[e];
-        if step > 0 {
-            // ⌈(1 − at0) / step⌉
-            lo = lo.max(-(at0 - 1).div_euclid(step));
-        } else if step < 0 {
-            // ⌊(at0 − 1) / −step⌋
-            hi = hi.min((at0 - 1).div_euclid(-step));
-        } else if at0 < 1 {
-            return EMPTY_SPAN;
+/// The columns `i` of triangle `t` covered by its `N` samples on each row in turn, exactly and
+/// without a division a row. On a row, sample `s` at fixed point `(SUBPIXEL·i + ox_s, y)` is
+/// inside edge `e` when `E(i) = step·i + at0 ≥ 1` (`step = a_e·SUBPIXEL`, `at0 = a_e·ox_s + b_e·y +
+/// c_e`): for `step > 0` that is `i ≥ −⌊(at0 − 1) / step⌋`, for `step < 0` `i ≤ ⌊(at0 − 1) / −step⌋`,
+/// for `step = 0` every column or none. Each edge keeps, per sample, that floor and its remainder;
+/// the next row adds `b_e·SUBPIXEL` to every `at0`, so the floor and remainder step by that
+/// increment's own (exact integer arithmetic, the same spans as dividing on every row; tested
+/// against the reference rasterizer, which tests every sample).
+struct SpanWalk<const N: usize> {
+    edges: [EdgeWalk<N>; 3],
+    /// The triangle's columns.
+    columns: (i64, i64),
+}
+
+/// One edge of a [`SpanWalk`]: `⌊(at0_s − 1) / divisor⌋` and its remainder in `[0, divisor)` for
+/// each sample `s` on the current row.
+#[derive(Clone, Copy)]
+struct EdgeWalk<const N: usize> {
+    /// The sign of the edge's column step: +1 bounds the spans below, −1 above, 0 not at all (its
+    /// divisor is then 1, so the floor is `at0 − 1` itself, and a negative one empties the row).
+    sign: i64,
+    /// `|step|`, or 1.
+    divisor: i64,
+    /// `⌊b·SUBPIXEL / divisor⌋` and the remainder: a row's step.
+    row_quotient: i64,
+    row_remainder: i64,
+    quotient: [i64; N],
+    remainder: [i64; N],
+}
+
+impl<const N: usize> SpanWalk<N> {
+    /// The walk of `t`'s samples at fixed-point offsets `fixed` (within a pixel) from row `j`.
+    fn new(t: &ScreenTriangle, fixed: &[(i64, i64); N], j: i64) -> Self {
+        let edges = std::array::from_fn(|e| {
+            let step = t.a[e] * SUBPIXEL;
+            let divisor = step.abs().max(1);
+            let row = t.b[e] * SUBPIXEL;
+            let below: [i64; N] = std::array::from_fn(|s| {
+                t.a[e] * fixed[s].0 + t.b[e] * (j * SUBPIXEL + fixed[s].1) + t.c[e] - 1
+            });
+            EdgeWalk {
+                sign: step.signum(),
+                divisor,
+                row_quotient: row.div_euclid(divisor),
+                row_remainder: row.rem_euclid(divisor),
+                quotient: below.map(|n| n.div_euclid(divisor)),
+                remainder: below.map(|n| n.rem_euclid(divisor)),
+            }
+        });
+        Self {
+            edges,
+            columns: t.columns,
         }
     }
-    if hi < lo {
-        EMPTY_SPAN
-    } else {
-        (lo, hi)
+
+    /// Each sample's span on the current row (`(lo, hi)`, empty when `hi < lo`), within the
+    /// triangle's columns.
+    #[inline(always)]
+    fn spans(&self) -> [(i64, i64); N] {
+        std::array::from_fn(|s| {
+            let (mut lo, mut hi) = self.columns;
+            for e in &self.edges {
+                let f = e.quotient[s];
+                lo = lo.max(if e.sign > 0 { -f } else { i64::MIN });
+                hi = hi.min(if e.sign < 0 || (e.sign == 0 && f < 0) {
+                    f
+                } else {
+                    i64::MAX
+                });
+            }
+            if hi < lo {
+                EMPTY_SPAN
+            } else {
+                (lo, hi)
+            }
+        })
+    }
+
+    /// On to the next row.
+    #[inline(always)]
+    fn next_row(&mut self) {
+        for e in &mut self.edges {
+            for s in 0..N {
+                let r = e.remainder[s] + e.row_remainder;
+                let carry = r >= e.divisor;
+                e.remainder[s] = if carry { r - e.divisor } else { r };
+                e.quotient[s] += e.row_quotient + i64::from(carry);
+            }
+        }
     }
 }
 
-/// [`span`]'s answer for no sample: outside every column.
+/// An empty span: outside every column, so that it leaves a union of spans as it is.
 const EMPTY_SPAN: (i64, i64) = (i64::MAX / 2, i64::MIN / 2);
 
 /// Rasterizes `mesh` with per-vertex `radiance` from `camera` (whose size sets the frame's), with
@@ -207,6 +279,37 @@ fn new_frame(
         Shading::new(mesh, radiance),
         &mut frame,
         kept,
+        BOX_COLUMNS,
+    );
+    frame
+}
+
+/// [`rasterize`] with triangles narrower than `box_columns` drawn by their boxes, wider ones by
+/// their spans: the two ways give the same frame, bit for bit.
+#[cfg(test)]
+fn rasterize_boxed(
+    mesh: RasterMesh,
+    radiance: &[[f32; 3]],
+    camera: &Camera,
+    samples: Samples,
+    box_columns: i64,
+) -> Frame {
+    let pixels = camera.width as usize * camera.height as usize;
+    let mut frame = Frame {
+        width: camera.width,
+        height: camera.height,
+        rgb: vec![[0.0; 3]; pixels],
+        alpha: vec![0.0; pixels],
+    };
+    let shading = Shading::new(mesh, Some(radiance));
+    find_visibility(
+        mesh,
+        camera,
+        samples,
+        shading,
+        &mut frame,
+        None,
+        box_columns,
     );
     frame
 }
@@ -290,6 +393,7 @@ fn find_visibility(
     shading: Shading,
     frame: &mut Frame,
     kept: Option<&mut Visibility>,
+    box_columns: i64,
 ) {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let triangles = screen_triangles(mesh, camera);
@@ -316,6 +420,7 @@ fn find_visibility(
         binned: &binned,
         width: w,
         shading,
+        box_columns,
     };
     let Some(v) = kept else {
         match samples {
@@ -550,6 +655,8 @@ struct Pass<'a> {
     binned: &'a [Vec<u32>],
     width: usize,
     shading: Shading<'a>,
+    /// See [`Band::box_columns`].
+    box_columns: i64,
 }
 
 impl<'a> Pass<'a> {
@@ -563,6 +670,7 @@ impl<'a> Pass<'a> {
             tris,
             y0: (k * BAND) as i64,
             width: self.width,
+            box_columns: self.box_columns,
         }
     }
 
@@ -625,18 +733,41 @@ fn tag(t: &ScreenTriangle) -> u32 {
 }
 
 /// A triangle's per-sample constants on one row: the weights of vertices 1 and 2 at the row's
-/// pixel 0 and the covered span, in pixels from the triangle's origin.
+/// pixel 0, in pixels from the triangle's origin.
 #[derive(Clone, Copy)]
 #[repr(C, align(16))]
 struct RowLanes<const N: usize> {
     l1: [f32; N],
     l2: [f32; N],
+}
+
+impl<const N: usize> RowLanes<N> {
+    /// On row `y` (pixels below the triangle's origin), for samples at `positions` in a pixel.
+    #[inline(always)]
+    fn at(t: &Interpolation, positions: &[[f32; 2]; N], y: f32) -> Self {
+        let [p1, p2] = t.planes;
+        Self {
+            l1: std::array::from_fn(|s| {
+                p1[0] + p1[1] * positions[s][0] + p1[2] * (y + positions[s][1])
+            }),
+            l2: std::array::from_fn(|s| {
+                p2[0] + p2[1] * positions[s][0] + p2[2] * (y + positions[s][1])
+            }),
+        }
+    }
+}
+
+/// Each sample's covered span on one row, in pixels from the triangle's origin (`first > last`:
+/// none).
+#[derive(Clone, Copy)]
+#[repr(C, align(16))]
+struct RowSpans<const N: usize> {
     first: [f32; N],
     last: [f32; N],
 }
 
-/// Takes the samples of the pixel `x` pixels right of the triangle's origin, where covered and
-/// nearer, for the triangle tagged `tag`: the portable kernel.
+/// Takes the samples of the pixel `x` pixels right of the triangle's origin that are `covered`
+/// and nearer, for the triangle tagged `tag`: the portable kernel.
 #[inline(always)]
 fn shade_pixel<const N: usize>(
     px: &mut PixelSamples<N>,
@@ -644,6 +775,7 @@ fn shade_pixel<const N: usize>(
     t: &Interpolation,
     x: f32,
     tag: u32,
+    covered: [bool; N],
 ) {
     let [p1, p2] = t.planes;
     let l1: [f32; N] = std::array::from_fn(|s| (lanes.l1[s] + p1[1] * x).max(0.0));
@@ -651,7 +783,7 @@ fn shade_pixel<const N: usize>(
     let l0: [f32; N] = std::array::from_fn(|s| (1.0 - l1[s] - l2[s]).max(0.0));
     let q: [f32; N] = std::array::from_fn(|s| l0[s] * t.q[0] + l1[s] * t.q[1] + l2[s] * t.q[2]);
     for s in 0..N {
-        if (x >= lanes.first[s]) & (x <= lanes.last[s]) & (q[s] > px.q[s]) {
+        if covered[s] & (q[s] > px.q[s]) {
             let inverse = 1.0 / q[s];
             for c in 0..3 {
                 px.weights[c][s] =
@@ -669,9 +801,113 @@ fn shade_pixel<const N: usize>(
 mod sse {
     use std::arch::x86_64::*;
 
-    use super::{Interpolation, PixelSamples, RowLanes};
+    use super::{Interpolation, PixelSamples, RowLanes, RowSpans, ScreenTriangle, SUBPIXEL};
 
-    /// [`super::shade_pixel`] for four samples; the same arithmetic in the same order.
+    /// A narrow triangle's three edge functions at a pixel's four samples, in 32-bit lanes: their
+    /// values at the current row's first column of its box, and their steps a column and a row.
+    pub(super) struct BoxEdges {
+        at: [__m128i; 3],
+        column: [__m128i; 3],
+        row: [__m128i; 3],
+    }
+
+    impl BoxEdges {
+        /// `t`'s edges at the samples (fixed-point offsets `fixed` in a pixel) of pixel `origin`
+        /// (column, row), for a walk over `size` (columns, rows) pixels from it; `None` when a
+        /// value the walk reaches (a step past the last column and row included) does not fit
+        /// in 32 bits.
+        #[inline(always)]
+        pub(super) fn new(
+            t: &ScreenTriangle,
+            fixed: &[(i64, i64); 4],
+            origin: (i64, i64),
+            size: (i64, i64),
+        ) -> Option<Self> {
+            let mut at = [[0i32; 4]; 3];
+            for e in 0..3 {
+                let (dx, dy) = (t.a[e] * SUBPIXEL, t.b[e] * SUBPIXEL);
+                for s in 0..4 {
+                    let v = t.a[e] * (origin.0 * SUBPIXEL + fixed[s].0)
+                        + t.b[e] * (origin.1 * SUBPIXEL + fixed[s].1)
+                        + t.c[e];
+                    if v.abs() + dx.abs() * size.0 + dy.abs() * size.1 > i32::MAX as i64 {
+                        return None;
+                    }
+                    at[e][s] = v as i32;
+                }
+            }
+            // SAFETY: SSE2 is part of x86-64; the values fit in 32 bits (checked above; the steps
+            // are at most the values' reach).
+            unsafe {
+                Some(Self {
+                    at: at.map(|v| _mm_setr_epi32(v[0], v[1], v[2], v[3])),
+                    column: std::array::from_fn(|e| _mm_set1_epi32((t.a[e] * SUBPIXEL) as i32)),
+                    row: std::array::from_fn(|e| _mm_set1_epi32((t.b[e] * SUBPIXEL) as i32)),
+                })
+            }
+        }
+
+        /// Calls `take(pixel, i, covered)` for each pixel of `row` (the current row's, from the
+        /// box's first column; `i` counts from it) that a sample of the triangle is inside, with
+        /// those samples' lane mask; then steps to the next row.
+        #[inline(always)]
+        pub(super) fn row(
+            &mut self,
+            row: &mut [PixelSamples<4>],
+            mut take: impl FnMut(&mut PixelSamples<4>, i64, __m128),
+        ) {
+            let mut edges = self.at;
+            for (i, px) in row.iter_mut().enumerate() {
+                let covered = inside(&edges);
+                // SAFETY: SSE2 is part of x86-64.
+                unsafe {
+                    if _mm_movemask_ps(covered) != 0 {
+                        take(px, i as i64, covered);
+                    }
+                    for e in 0..3 {
+                        edges[e] = _mm_add_epi32(edges[e], self.column[e]);
+                    }
+                }
+            }
+            for e in 0..3 {
+                // SAFETY: SSE2 is part of x86-64.
+                self.at[e] = unsafe { _mm_add_epi32(self.at[e], self.row[e]) };
+            }
+        }
+    }
+
+    /// The samples whose span holds column `x` (a lane mask).
+    #[inline(always)]
+    pub(super) fn within(spans: &RowSpans<4>, x: f32) -> __m128 {
+        // SAFETY: SSE2 is part of x86-64; the loads are of 16-byte-aligned [f32; 4]s.
+        unsafe {
+            let xv = _mm_set1_ps(x);
+            _mm_and_ps(
+                _mm_cmpge_ps(xv, _mm_load_ps(spans.first.as_ptr())),
+                _mm_cmple_ps(xv, _mm_load_ps(spans.last.as_ptr())),
+            )
+        }
+    }
+
+    /// The samples inside all three edges whose values at them are `edges` (exact integers: a
+    /// sample is inside when every value is positive; a lane mask).
+    #[inline(always)]
+    pub(super) fn inside(edges: &[__m128i; 3]) -> __m128 {
+        // SAFETY: SSE2 is part of x86-64.
+        unsafe {
+            let zero = _mm_setzero_si128();
+            _mm_castsi128_ps(_mm_and_si128(
+                _mm_and_si128(
+                    _mm_cmpgt_epi32(edges[0], zero),
+                    _mm_cmpgt_epi32(edges[1], zero),
+                ),
+                _mm_cmpgt_epi32(edges[2], zero),
+            ))
+        }
+    }
+
+    /// [`super::shade_pixel`] for four samples, `covered` a lane mask; the same arithmetic in the
+    /// same order.
     #[inline(always)]
     pub(super) fn shade_pixel(
         px: &mut PixelSamples<4>,
@@ -679,6 +915,7 @@ mod sse {
         t: &Interpolation,
         x: f32,
         tag: u32,
+        covered: __m128,
     ) {
         // SAFETY: SSE2 is part of x86-64; the loads and stores are of 16-byte-aligned [f32; 4]s
         // and [u32; 4]s.
@@ -712,13 +949,7 @@ mod sse {
             };
             let q = weigh(t.q[0], t.q[1], t.q[2]);
             let old_q = _mm_load_ps(px.q.as_ptr());
-            let take = _mm_and_ps(
-                _mm_and_ps(
-                    _mm_cmpge_ps(xv, _mm_load_ps(lanes.first.as_ptr())),
-                    _mm_cmple_ps(xv, _mm_load_ps(lanes.last.as_ptr())),
-                ),
-                _mm_cmpgt_ps(q, old_q),
-            );
+            let take = _mm_and_ps(covered, _mm_cmpgt_ps(q, old_q));
             if _mm_movemask_ps(take) == 0 {
                 return;
             }
@@ -746,6 +977,9 @@ struct Band<'a> {
     tris: &'a [u32],
     y0: i64,
     width: usize,
+    /// Triangles narrower than this many columns are drawn by [`Band::fill_box`], wider ones by
+    /// [`Band::fill_spans`] ([`BOX_COLUMNS`]; the tests vary it).
+    box_columns: i64,
 }
 
 impl Band<'_> {
@@ -781,48 +1015,11 @@ impl Band<'_> {
         let pixels = &mut scratch[..rows * w];
         for &k in self.tris {
             let t = &self.triangles[k as usize];
-            let interp = Interpolation::of(t);
-            let tag = tag(t);
-            let [p1, p2] = interp.planes;
-            for j in t.rows.0.max(self.y0)..=t.rows.1.min(y1) {
-                // Each sample's exact span on this row, and their union.
-                let spans: [(i64, i64); N] =
-                    std::array::from_fn(|s| span(t, fixed[s].0, j * SUBPIXEL + fixed[s].1));
-                let lo = spans.iter().map(|s| s.0).min().unwrap();
-                let hi = spans.iter().map(|s| s.1).max().unwrap();
-                if hi < lo {
-                    continue;
-                }
-                // Per sample: the weights at the row's pixel 0 (relative to the triangle's origin)
-                // and the span relative to it.
-                let y = (j - interp.origin.1) as f32;
-                let lanes = RowLanes::<N> {
-                    l1: std::array::from_fn(|s| {
-                        p1[0] + p1[1] * positions[s][0] + p1[2] * (y + positions[s][1])
-                    }),
-                    l2: std::array::from_fn(|s| {
-                        p2[0] + p2[1] * positions[s][0] + p2[2] * (y + positions[s][1])
-                    }),
-                    first: spans.map(|s| (s.0 - interp.origin.0) as f32),
-                    last: spans.map(|s| (s.1 - interp.origin.0) as f32),
-                };
-                let row = &mut pixels[(j - self.y0) as usize * w..][..w];
-                for (i, px) in (lo..=hi).zip(&mut row[lo as usize..=hi as usize]) {
-                    let x = (i - interp.origin.0) as f32;
-                    #[cfg(target_arch = "x86_64")]
-                    if N == 4 {
-                        // SAFETY: with N = 4 the types are the same.
-                        let (px, lanes) = unsafe {
-                            (
-                                &mut *(px as *mut PixelSamples<N>).cast::<PixelSamples<4>>(),
-                                &*(&lanes as *const RowLanes<N>).cast::<RowLanes<4>>(),
-                            )
-                        };
-                        sse::shade_pixel(px, lanes, &interp, x, tag);
-                        continue;
-                    }
-                    shade_pixel(px, &lanes, &interp, x, tag);
-                }
+            let rows = (t.rows.0.max(self.y0), t.rows.1.min(y1));
+            if t.columns.1 - t.columns.0 < self.box_columns {
+                self.fill_box(t, rows, &positions, &fixed, pixels);
+            } else {
+                self.fill_spans(t, rows, &positions, &fixed, pixels);
             }
         }
         // Resolve: coverage counts every covered sample, back faces included; each front-facing
@@ -883,6 +1080,108 @@ impl Band<'_> {
             *n = (fragments.len() - first) as u8;
             *out = shading.pixel(&fragments[first..]);
             *px = empty;
+        }
+    }
+}
+
+impl Band<'_> {
+    /// Takes the samples of `t` on `rows` (of this band) into `pixels` (the band's), walking each
+    /// sample's exact span row by row ([`SpanWalk`]): for triangles wider than
+    /// [`BOX_COLUMNS`].
+    fn fill_spans<const N: usize>(
+        &self,
+        t: &ScreenTriangle,
+        rows: (i64, i64),
+        positions: &[[f32; 2]; N],
+        fixed: &[(i64, i64); N],
+        pixels: &mut [PixelSamples<N>],
+    ) {
+        let interp = Interpolation::of(t);
+        let tag = tag(t);
+        let mut walk = SpanWalk::new(t, fixed, rows.0);
+        for j in rows.0..=rows.1 {
+            // Each sample's exact span on this row, and their union.
+            let spans = walk.spans();
+            walk.next_row();
+            let lo = spans.iter().map(|s| s.0).min().unwrap();
+            let hi = spans.iter().map(|s| s.1).max().unwrap();
+            if hi < lo {
+                continue;
+            }
+            let lanes = RowLanes::at(&interp, positions, (j - interp.origin.1) as f32);
+            let bounds = RowSpans::<N> {
+                first: spans.map(|s| (s.0 - interp.origin.0) as f32),
+                last: spans.map(|s| (s.1 - interp.origin.0) as f32),
+            };
+            let row = &mut pixels[(j - self.y0) as usize * self.width..][..self.width];
+            for (i, px) in (lo..=hi).zip(&mut row[lo as usize..=hi as usize]) {
+                let x = (i - interp.origin.0) as f32;
+                #[cfg(target_arch = "x86_64")]
+                if N == 4 {
+                    // SAFETY: with N = 4 the types are the same.
+                    let (px, lanes, bounds) = unsafe {
+                        (
+                            &mut *(px as *mut PixelSamples<N>).cast::<PixelSamples<4>>(),
+                            &*(&lanes as *const RowLanes<N>).cast::<RowLanes<4>>(),
+                            &*(&bounds as *const RowSpans<N>).cast::<RowSpans<4>>(),
+                        )
+                    };
+                    sse::shade_pixel(px, lanes, &interp, x, tag, sse::within(bounds, x));
+                    continue;
+                }
+                let covered =
+                    std::array::from_fn(|s| (x >= bounds.first[s]) & (x <= bounds.last[s]));
+                shade_pixel(px, &lanes, &interp, x, tag, covered);
+            }
+        }
+    }
+
+    /// Takes the samples of `t` on `rows` (of this band) into `pixels` (the band's), testing
+    /// every sample of its columns against its edge functions: for a narrow triangle (most of a
+    /// detailed mesh's cover a few pixels) that costs less than finding its spans. The SSE2 path
+    /// steps the exact edge values in 32-bit lanes, where they fit.
+    fn fill_box<const N: usize>(
+        &self,
+        t: &ScreenTriangle,
+        rows: (i64, i64),
+        positions: &[[f32; 2]; N],
+        fixed: &[(i64, i64); N],
+        pixels: &mut [PixelSamples<N>],
+    ) {
+        let interp = Interpolation::of(t);
+        let tag = tag(t);
+        let (i0, i1) = t.columns;
+        #[cfg(target_arch = "x86_64")]
+        if N == 4 {
+            let fixed4: &[(i64, i64); 4] = fixed[..].try_into().expect("N = 4");
+            let positions4: &[[f32; 2]; 4] = positions[..].try_into().expect("N = 4");
+            let size = (i1 - i0 + 1, rows.1 - rows.0 + 1);
+            if let Some(mut edges) = sse::BoxEdges::new(t, fixed4, (i0, rows.0), size) {
+                for j in rows.0..=rows.1 {
+                    let lanes = RowLanes::at(&interp, positions4, (j - interp.origin.1) as f32);
+                    let at = (j - self.y0) as usize * self.width;
+                    let row = &mut pixels[at + i0 as usize..=at + i1 as usize];
+                    // SAFETY: with N = 4 the types are the same (a slice cast keeps its length).
+                    let row =
+                        unsafe { &mut *(row as *mut [PixelSamples<N>] as *mut [PixelSamples<4>]) };
+                    edges.row(row, |px, i, covered| {
+                        let x = (i0 + i - interp.origin.0) as f32;
+                        sse::shade_pixel(px, &lanes, &interp, x, tag, covered);
+                    });
+                }
+                return;
+            }
+        }
+        for j in rows.0..=rows.1 {
+            let lanes = RowLanes::at(&interp, positions, (j - interp.origin.1) as f32);
+            let at = (j - self.y0) as usize * self.width;
+            for (i, px) in (i0..=i1).zip(&mut pixels[at + i0 as usize..=at + i1 as usize]) {
+                let covered = std::array::from_fn(|s| {
+                    t.covers(SUBPIXEL * i + fixed[s].0, SUBPIXEL * j + fixed[s].1)
+                });
+                let x = (i - interp.origin.0) as f32;
+                shade_pixel(px, &lanes, &interp, x, tag, covered);
+            }
         }
     }
 }

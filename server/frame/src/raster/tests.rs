@@ -245,6 +245,51 @@ fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
 }
 
 #[test]
+fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
+    // Every triangle by its spans, every one by its box (the 32-bit SSE2 walk where its edge
+    // values fit, the portable test of each sample where they do not), and the mix the
+    // rasterizer uses: the same frames, from the cameras of the test against the reference.
+    let Demo {
+        positions,
+        triangles,
+        radiance,
+        camera: front,
+    } = demo();
+    let mesh = RasterMesh {
+        positions: &positions,
+        triangles: &triangles,
+    };
+    let mut grazing = front;
+    grazing.origin = [3.0, 0.05, 0.4];
+    grazing.width = 200;
+    grazing.height = 150;
+    let mut inside = front;
+    inside.origin = [0.3, -0.45, 1.2];
+    inside.target = [0.0, -0.2, 0.0];
+    inside.width = 160;
+    inside.height = 120;
+    for camera in [front, grazing, inside] {
+        for samples in [Samples::One, Samples::Four] {
+            let spans = rasterize_boxed(mesh, &radiance, &camera, samples, 0);
+            let boxes = rasterize_boxed(mesh, &radiance, &camera, samples, i64::MAX);
+            let mixed = rasterize(mesh, &radiance, &camera, samples);
+            assert!(spans.alpha.iter().filter(|&&a| a > 0.0).count() > spans.alpha.len() / 10);
+            for (name, frame) in [("boxes", &boxes), ("mixed", &mixed)] {
+                assert_eq!(frame.alpha, spans.alpha, "{samples:?} {name} coverage");
+                let bits = |f: &Frame| {
+                    f.rgb
+                        .iter()
+                        .flatten()
+                        .map(|v| v.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                assert!(bits(frame) == bits(&spans), "{samples:?} {name} radiance");
+            }
+        }
+    }
+}
+
+#[test]
 fn a_plane_through_the_near_plane_covers_the_image_below_the_horizon() {
     // Standing on an infinite-looking floor: its triangles reach behind the camera and far past
     // the image, so every one of them is clipped; the lower half must still be covered fully.
@@ -357,6 +402,8 @@ fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
         let lanes = RowLanes::<4> {
             l1: std::array::from_fn(|_| random() - 0.2),
             l2: std::array::from_fn(|_| random() - 0.2),
+        };
+        let spans = RowSpans::<4> {
             first: std::array::from_fn(|_| (random() * 4.0).floor()),
             last: std::array::from_fn(|_| (random() * 8.0).floor()),
         };
@@ -368,8 +415,9 @@ fn the_sse_kernel_matches_the_portable_one_bit_for_bit() {
         let tag = (random() * 1e6) as u32 | (u32::from(random() < 0.5) << 31);
         let x = (random() * 8.0).floor();
         let (mut a, mut b) = (start, start);
-        shade_pixel(&mut a, &lanes, &interp, x, tag);
-        sse::shade_pixel(&mut b, &lanes, &interp, x, tag);
+        let covered = std::array::from_fn(|s| (x >= spans.first[s]) & (x <= spans.last[s]));
+        shade_pixel(&mut a, &lanes, &interp, x, tag, covered);
+        sse::shade_pixel(&mut b, &lanes, &interp, x, tag, sse::within(&spans, x));
         assert_eq!(a.q.map(f32::to_bits), b.q.map(f32::to_bits));
         assert_eq!(
             a.weights.map(|c| c.map(f32::to_bits)),
