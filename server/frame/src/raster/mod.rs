@@ -126,7 +126,7 @@ const BOX_COLUMNS: i64 = 16;
 /// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
 /// unit vector of its place in the source triangle.
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
-    let vertices = setup::clip_vertices(mesh.positions, camera);
+    let vertices = setup::project_vertices(mesh.positions, camera);
     const CHUNK: usize = 2048;
     let chunks: Vec<Vec<ScreenTriangle>> = mesh
         .triangles
@@ -135,11 +135,7 @@ pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenT
         .map(|(c, chunk)| {
             let mut out = Vec::with_capacity(chunk.len());
             for (k, t) in chunk.iter().enumerate() {
-                let v: [setup::ClipVertex; 3] = std::array::from_fn(|corner| {
-                    let mut v = vertices[t[corner] as usize];
-                    v.weights[corner] = 1.0;
-                    v
-                });
+                let v = t.map(|v| &vertices[v as usize]);
                 let source = (c * CHUNK + k) as u32;
                 setup::screen_triangles(v, source, camera.width, camera.height, &mut out);
             }

@@ -43,8 +43,19 @@ pub struct ClipVertex {
     pub weights: [f32; 3],
 }
 
-/// Every vertex in clip space (weights zero: a triangle's corners set them).
-pub fn clip_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<ClipVertex> {
+/// A vertex as every triangle at it needs it, found once a vertex rather than once a corner: in
+/// clip space (weights zero: a triangle's corners set them), its clip-plane outcode and, when it is
+/// inside every plane, its position snapped to the fixed-point grid and its 1 / view depth.
+#[derive(Clone, Copy, Debug)]
+pub struct ProjectedVertex {
+    pub clip: ClipVertex,
+    code: u8,
+    fixed: [i64; 2],
+    q: f32,
+}
+
+/// Every vertex projected for `camera`.
+pub fn project_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<ProjectedVertex> {
     use rayon::prelude::*;
     let frame = camera.frame();
     let t = frame.tan_half_fov;
@@ -55,11 +66,22 @@ pub fn clip_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<ClipVertex>
         .par_iter()
         .map(|&p| {
             let rel = Vec3::from(p) - frame.origin;
-            ClipVertex {
+            let clip = ClipVertex {
                 x: rel.dot(right),
                 y: rel.dot(up),
                 w: rel.dot(frame.forward),
                 weights: [0.0; 3],
+            };
+            let code = outcode(&clip);
+            let (fixed, q) = match code {
+                0 => (snap(&clip, camera.width, camera.height), 1.0 / clip.w),
+                _ => ([0; 2], 0.0),
+            };
+            ProjectedVertex {
+                clip,
+                code,
+                fixed,
+                q,
             }
         })
         .collect()
@@ -149,16 +171,32 @@ fn to_pixels(v: &ClipVertex, width: u32, height: u32) -> (f32, f32) {
     )
 }
 
+/// A clip-space vertex (inside the clip planes) on the fixed-point grid.
+fn snap(v: &ClipVertex, width: u32, height: u32) -> [i64; 2] {
+    let snap = |x: f32| floor(x * SUBPIXEL as f32 + 0.5);
+    let (px, py) = to_pixels(v, width, height);
+    [snap(px), snap(py)]
+}
+
 /// Snaps three clip-space vertices (all inside the clip planes) of mesh triangle `source` and sets
 /// up their edge functions; `None` for a triangle of zero area on the grid or one outside the
 /// image.
 fn setup(v: [ClipVertex; 3], source: u32, width: u32, height: u32) -> Option<ScreenTriangle> {
-    let snap = |x: f32| floor(x * SUBPIXEL as f32 + 0.5);
-    let mut fixed = v.map(|v| {
-        let (px, py) = to_pixels(&v, width, height);
-        [snap(px), snap(py)]
-    });
-    let mut v = v;
+    let fixed = v.map(|v| snap(&v, width, height));
+    let q = v.map(|v| 1.0 / v.w);
+    setup_snapped(fixed, q, v.map(|v| v.weights), source, width, height)
+}
+
+/// [`setup`] of vertices already snapped (`fixed`), with their 1 / view depths `q` and
+/// barycentric weights in the source triangle.
+fn setup_snapped(
+    mut fixed: [[i64; 2]; 3],
+    mut q: [f32; 3],
+    mut weights: [[f32; 3]; 3],
+    source: u32,
+    width: u32,
+    height: u32,
+) -> Option<ScreenTriangle> {
     let area = (fixed[1][0] - fixed[0][0]) * (fixed[2][1] - fixed[0][1])
         - (fixed[1][1] - fixed[0][1]) * (fixed[2][0] - fixed[0][0]);
     if area == 0 {
@@ -168,7 +206,8 @@ fn setup(v: [ClipVertex; 3], source: u32, width: u32, height: u32) -> Option<Scr
     let front = area < 0;
     if area < 0 {
         fixed.swap(1, 2);
-        v.swap(1, 2);
+        q.swap(1, 2);
+        weights.swap(1, 2);
     }
     let mut a = [0i64; 3];
     let mut b = [0i64; 3];
@@ -201,14 +240,13 @@ fn setup(v: [ClipVertex; 3], source: u32, width: u32, height: u32) -> Option<Scr
     if rows.0 > rows.1 || columns.0 > columns.1 {
         return None;
     }
-    let q = v.map(|v| 1.0 / v.w);
     Some(ScreenTriangle {
         fixed,
         a,
         b,
         c,
         q,
-        weights: v.map(|v| v.weights),
+        weights,
         source,
         front,
         rows,
@@ -216,23 +254,29 @@ fn setup(v: [ClipVertex; 3], source: u32, width: u32, height: u32) -> Option<Scr
     })
 }
 
-/// The screen triangles of mesh triangle `source` with corners `v` (in mesh order, their weights
-/// set): none (culled), one, or, when it had to be clipped, the fan of the clipped polygon.
+/// The screen triangles of mesh triangle `source` with corners `corners` (in mesh order): none
+/// (culled), one, or, when it had to be clipped, the fan of the clipped polygon.
 pub fn screen_triangles(
-    v: [ClipVertex; 3],
+    corners: [&ProjectedVertex; 3],
     source: u32,
     width: u32,
     height: u32,
     out: &mut Vec<ScreenTriangle>,
 ) {
-    let codes = v.map(|v| outcode(&v));
+    const UNIT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let codes = corners.map(|v| v.code);
     if codes[0] & codes[1] & codes[2] != 0 {
         return;
     }
     if codes[0] | codes[1] | codes[2] == 0 {
-        out.extend(setup(v, source, width, height));
+        let (fixed, q) = (corners.map(|v| v.fixed), corners.map(|v| v.q));
+        out.extend(setup_snapped(fixed, q, UNIT, source, width, height));
         return;
     }
+    let v: [ClipVertex; 3] = std::array::from_fn(|k| ClipVertex {
+        weights: UNIT[k],
+        ..corners[k].clip
+    });
     // Sutherland–Hodgman against each plane the triangle crosses.
     let mut poly: Vec<ClipVertex> = v.to_vec();
     for plane in 0..PLANES {
