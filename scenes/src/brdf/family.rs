@@ -97,6 +97,31 @@ impl FamilyKind {
         }
     }
 
+    /// The member with parameter `value` and every other parameter at its default: the material
+    /// a request's `{"type": ..., "<parameter>": value}` names (its colours white or the
+    /// manifest's defaults, a conductor without a complex index).
+    pub fn member(self, value: f32) -> Material {
+        match self {
+            FamilyKind::Phong => Material::Phong {
+                exponent: value,
+                specular_reflectance: super::default_phong_specular(),
+                diffuse_reflectance: [0.0; 3],
+            },
+            FamilyKind::Ggx => Material::RoughConductor {
+                alpha: value,
+                specular_reflectance: super::default_rgb_one(),
+                eta: None,
+                k: None,
+            },
+            FamilyKind::RoughPlastic => Material::RoughPlastic {
+                alpha: value,
+                int_ior: super::default_ior(),
+                diffuse_reflectance: super::default_diffuse(),
+                specular_reflectance: super::default_specular(),
+            },
+        }
+    }
+
     /// The kind of family `material` could belong to (none for Lambertian materials, which need
     /// no table).
     pub fn of(material: &Material) -> Option<Self> {
@@ -397,6 +422,23 @@ mod tests {
             resolution: 8,
             reflection_resolution: 8,
             tolerance: 1e-2,
+        }
+    }
+
+    #[test]
+    fn a_member_is_what_a_body_naming_only_its_parameter_reads_as() {
+        for (kind, name) in [
+            (FamilyKind::Phong, "phong"),
+            (FamilyKind::Ggx, "rough_conductor"),
+            (FamilyKind::RoughPlastic, "rough_plastic"),
+        ] {
+            let spec = FamilySpec::default_for(kind);
+            for (i, &v) in spec.grid.iter().enumerate() {
+                let body = serde_json::json!({"type": name, kind.parameter(): v});
+                let read: Material = serde_json::from_value(body).unwrap();
+                assert_eq!(kind.member(v), read, "{name} {v}");
+                assert_eq!(spec.member_of(&read), Ok(i));
+            }
         }
     }
 

@@ -177,7 +177,7 @@ impl LobeShape {
 }
 
 /// A material in the reflection parameterization: lobe, lobe axis, lobe scale and diffuse weight.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ReflectionBrdf {
     /// The lobe.
     pub shape: LobeShape,

@@ -28,7 +28,8 @@ pub struct Metrics {
     pub(super) sessions: std::sync::atomic::AtomicI64,
     /// Bytes the open sessions' frame caches hold (their last visibilities).
     pub(crate) session_cache_bytes: std::sync::atomic::AtomicI64,
-    /// BRDF families being read or built in the background (`AppState::warm_families`).
+    /// BRDF families being read or built in the background, or their members' parameterizations
+    /// integrated (`AppState::warm_families`).
     pub(super) families_warming: std::sync::atomic::AtomicI64,
     evaluate: Histogram,
     rasterize: Histogram,
@@ -117,7 +118,7 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
          # HELP relight_session_cache_bytes bytes the open sessions keep between frames (the last visibility of each, when not a shared view)\n\
          # TYPE relight_session_cache_bytes gauge\nrelight_session_cache_bytes {}\n\
          # TYPE relight_scenes gauge\nrelight_scenes {}\n\
-         # HELP relight_brdf_families_warming BRDF families still being read or built at start\n\
+         # HELP relight_brdf_families_warming BRDF families still being read or built at start, or their members' reflection parameterizations integrated\n\
          # TYPE relight_brdf_families_warming gauge\nrelight_brdf_families_warming {}\n",
         g(&m.requests),
         g(&m.errors),

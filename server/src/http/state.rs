@@ -418,7 +418,11 @@ impl AppState {
 
     /// Reads or builds, on a background thread, every BRDF family the loaded triple-mode scenes
     /// can ask for, so that the first glossy request does not wait for its tables (seconds to a
-    /// minute, once per basis and machine; the cache directory keeps them).
+    /// minute, once per basis and machine; the cache directory keeps them); then integrates each
+    /// family member's reflection parameterization at its default parameters
+    /// (`FamilyLibrary::warm_members`), so that a session's first swap to a member does not wait
+    /// half a second or more for it. `relight_brdf_families_warming` counts the families not yet
+    /// through both.
     pub fn warm_families(self: &Arc<Self>) {
         let layouts: std::collections::BTreeSet<u32> = self
             .scenes
@@ -439,19 +443,38 @@ impl AppState {
         warming.fetch_add((layouts.len() * kinds.len()) as i64, Ordering::Relaxed);
         // On the idle pool: the frames of open sessions come first. A request that needs a
         // family still being built waits for it (the build has every core the frames leave).
+        // Every family's tables first (a triple request needs its family's), then the members'
+        // parameterizations, which do not depend on the basis.
         std::thread::spawn(move || {
             crate::idle::run(|| {
-                for resolution in layouts {
+                let last = layouts.len() - 1;
+                for (i, resolution) in layouts.into_iter().enumerate() {
                     let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
                     for kind in kinds {
                         if let Err(e) = state.families.family(kind, layout) {
                             tracing::error!(family = kind.name(), error = %e, "BRDF family unavailable");
                         }
-                        state
-                            .metrics
-                            .families_warming
-                            .fetch_sub(1, Ordering::Relaxed);
+                        if i < last {
+                            state
+                                .metrics
+                                .families_warming
+                                .fetch_sub(1, Ordering::Relaxed);
+                        }
                     }
+                }
+                for kind in kinds {
+                    let start = std::time::Instant::now();
+                    let integrated = state.families.warm_members(kind);
+                    tracing::info!(
+                        family = kind.name(),
+                        integrated,
+                        seconds = start.elapsed().as_secs_f64(),
+                        "BRDF family members' parameterizations ready"
+                    );
+                    state
+                        .metrics
+                        .families_warming
+                        .fetch_sub(1, Ordering::Relaxed);
                 }
             })
         });

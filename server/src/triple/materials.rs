@@ -74,6 +74,8 @@ pub struct FamilyLibrary {
     /// Reflection parameterizations of colourless materials ([`ReflectionBrdf::neutral`]), by
     /// their JSON.
     brdfs: Mutex<HashMap<String, Arc<OnceLock<Arc<ReflectionBrdf>>>>>,
+    /// Parameterizations integrated ([`Self::integrations`]).
+    integrations: std::sync::atomic::AtomicUsize,
     empty: Mutex<HashMap<u32, Arc<LobeTable>>>,
 }
 
@@ -92,6 +94,7 @@ impl FamilyLibrary {
             tolerance,
             families: Mutex::default(),
             brdfs: Mutex::default(),
+            integrations: Default::default(),
             empty: Mutex::default(),
         }
     }
@@ -183,15 +186,7 @@ impl FamilyLibrary {
                 Some((kind, spec))
             }
         };
-        // Integrated once per colourless material; a colour change is then a scale.
-        let neutral = ReflectionBrdf::neutral(material);
-        let key = serde_json::to_string(&neutral).expect("materials serialize");
-        // One slot per material, so that sessions asking for a new material at once wait for
-        // one integration instead of each making its own (half a second or more each).
-        let slot = self.brdfs.lock().unwrap().entry(key).or_default().clone();
-        let base = slot
-            .get_or_init(|| Arc::new(ReflectionBrdf::new(&neutral)))
-            .clone();
+        let base = self.colourless_parameterization(material);
         let table = match family {
             None => self.empty_table(layout),
             Some((kind, spec)) => {
@@ -209,6 +204,60 @@ impl FamilyLibrary {
             brdf: Arc::new(ReflectionBrdf::recoloured(&base, material)),
             table,
         })
+    }
+
+    /// The reflection parameterization of `material` without its colours
+    /// ([`ReflectionBrdf::neutral`]), integrated on its first use and then kept: a colour change
+    /// is a scale of it ([`ReflectionBrdf::recoloured`]). One slot per material, so that sessions
+    /// asking for a new material at once wait for one integration instead of each making its own
+    /// (half a second or more each).
+    pub fn colourless_parameterization(&self, material: &Material) -> Arc<ReflectionBrdf> {
+        let neutral = ReflectionBrdf::neutral(material);
+        self.parameterization_slot(&neutral)
+            .get_or_init(|| self.integrate(&neutral))
+            .clone()
+    }
+
+    /// Integrates the reflection parameterization of every member of `kind`'s family at its
+    /// default parameters ([`FamilyKind::member`]: what a client naming only the family's
+    /// parameter asks for) that no request has yet, so that a session's first swap to one does
+    /// not wait for it (0.5-0.8 s each). Returns how many it integrated. Runs on the calling
+    /// thread's rayon pool (the server's idle pool at start) and holds no slot while it
+    /// integrates: a request for the same member meanwhile integrates it at its own priority
+    /// rather than wait for a background thread, and the first to finish is kept.
+    pub fn warm_members(&self, kind: FamilyKind) -> usize {
+        use rayon::prelude::*;
+        FamilySpec::default_for(kind)
+            .grid
+            .par_iter()
+            .filter(|&&v| {
+                let neutral = ReflectionBrdf::neutral(&kind.member(v));
+                let slot = self.parameterization_slot(&neutral);
+                if slot.get().is_some() {
+                    return false;
+                }
+                slot.set(self.integrate(&neutral)).is_ok()
+            })
+            .count()
+    }
+
+    /// Reflection parameterizations integrated so far (by requests and by [`Self::warm_members`],
+    /// including any made twice).
+    pub fn integrations(&self) -> usize {
+        self.integrations.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The slot of the colourless material `neutral`'s parameterization.
+    fn parameterization_slot(&self, neutral: &Material) -> Arc<OnceLock<Arc<ReflectionBrdf>>> {
+        let key = serde_json::to_string(neutral).expect("materials serialize");
+        self.brdfs.lock().unwrap().entry(key).or_default().clone()
+    }
+
+    /// `neutral`'s parameterization, integrated (counted in [`Self::integrations`]).
+    fn integrate(&self, neutral: &Material) -> Arc<ReflectionBrdf> {
+        self.integrations
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Arc::new(ReflectionBrdf::new(neutral))
     }
 
     fn empty_table(&self, layout: CubemapLayout) -> Arc<LobeTable> {
@@ -306,5 +355,44 @@ pub fn parse_shorthand(s: &str) -> Result<(String, Material), String> {
 impl Default for FamilyLibrary {
     fn default() -> Self {
         Self::new(None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warmed_members_are_integrated_once_and_then_served_in_any_colour() {
+        let library = FamilyLibrary::new(None);
+        let kind = FamilyKind::Phong;
+        let grid = FamilySpec::default_for(kind).grid;
+        // One member asked for before the warm-up is not integrated again.
+        library.colourless_parameterization(&kind.member(grid[3]));
+        assert_eq!(library.warm_members(kind), grid.len() - 1);
+        assert_eq!(library.integrations(), grid.len());
+        assert_eq!(library.warm_members(kind), 0);
+        for &v in &grid {
+            let Material::Phong { exponent, .. } = kind.member(v) else {
+                unreachable!("a Phong member")
+            };
+            let coloured = Material::Phong {
+                exponent,
+                specular_reflectance: [0.1, 0.2, 0.3],
+                diffuse_reflectance: [0.4, 0.3, 0.2],
+            };
+            let warm = library.colourless_parameterization(&coloured);
+            if v == grid[5] {
+                assert_eq!(
+                    *warm,
+                    ReflectionBrdf::new(&ReflectionBrdf::neutral(&coloured))
+                );
+            }
+        }
+        assert_eq!(
+            library.integrations(),
+            grid.len(),
+            "a warmed member was integrated again"
+        );
     }
 }
