@@ -15,8 +15,9 @@
 //! from behind) are drawn black but still occlude and cover.
 //!
 //! [`rasterize`] draws bands of rows in parallel; in a band it tests every sample of a narrow
-//! triangle's box (most of a detailed mesh's cover a few pixels) and walks a wider one's exact
-//! spans row by row, both in integers and so to the same frame bit for bit;
+//! triangle's box with four samples a pixel (most of a detailed mesh's triangles cover a few
+//! pixels) and walks the exact spans of the others row by row, both in integers and so to the
+//! same frame bit for bit;
 //! [`reference::rasterize_reference`] tests every sample of every bounding box in double
 //! precision, and tests hold the two together.
 
@@ -119,8 +120,11 @@ pub struct RasterMesh<'a> {
 /// Rows per band: bands rasterize in parallel without sharing pixels.
 const BAND: usize = 16;
 
-/// Triangles narrower than this many columns have every sample of their box tested
-/// ([`Band::fill_box`]); wider ones walk their spans ([`Band::fill_spans`]).
+/// With four samples a pixel (on x86-64), triangles narrower than this many columns have every
+/// sample of their box tested ([`Band::fill_box`]); wider ones, and every triangle with one
+/// sample a pixel, walk their spans ([`Band::fill_spans`]). Fresh 512² views of the demo along
+/// an orbit took about a fifth less CPU time than with spans alone, 1024² ones 5-10% less; with
+/// one sample a pixel boxes gained nothing at 512² and lost at 1024².
 const BOX_COLUMNS: i64 = 16;
 
 /// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
@@ -973,8 +977,9 @@ struct Band<'a> {
     tris: &'a [u32],
     y0: i64,
     width: usize,
-    /// Triangles narrower than this many columns are drawn by [`Band::fill_box`], wider ones by
-    /// [`Band::fill_spans`] ([`BOX_COLUMNS`]; the tests vary it).
+    /// With four samples, triangles narrower than this many columns are drawn by
+    /// [`Band::fill_box`], wider ones by [`Band::fill_spans`] ([`BOX_COLUMNS`]; the tests vary
+    /// it).
     box_columns: i64,
 }
 
@@ -1012,11 +1017,18 @@ impl Band<'_> {
         for &k in self.tris {
             let t = &self.triangles[k as usize];
             let rows = (t.rows.0.max(self.y0), t.rows.1.min(y1));
-            if t.columns.1 - t.columns.0 < self.box_columns {
-                self.fill_box(t, rows, &positions, &fixed, pixels);
-            } else {
-                self.fill_spans(t, rows, &positions, &fixed, pixels);
+            #[cfg(target_arch = "x86_64")]
+            if N == 4 && t.columns.1 - t.columns.0 < self.box_columns {
+                // SAFETY: with N = 4 the types are the same (a slice cast keeps its length).
+                let pixels4 =
+                    unsafe { &mut *(pixels as *mut [PixelSamples<N>] as *mut [PixelSamples<4>]) };
+                let positions4: &[[f32; 2]; 4] = positions[..].try_into().expect("N = 4");
+                let fixed4: &[(i64, i64); 4] = fixed[..].try_into().expect("N = 4");
+                if self.fill_box(t, rows, positions4, fixed4, pixels4) {
+                    continue;
+                }
             }
+            self.fill_spans(t, rows, &positions, &fixed, pixels);
         }
         // Resolve: coverage counts every covered sample, back faces included; each front-facing
         // triangle the samples saw becomes one fragment with their weights summed.
@@ -1082,8 +1094,7 @@ impl Band<'_> {
 
 impl Band<'_> {
     /// Takes the samples of `t` on `rows` (of this band) into `pixels` (the band's), walking each
-    /// sample's exact span row by row ([`SpanWalk`]): for triangles wider than
-    /// [`BOX_COLUMNS`].
+    /// sample's exact span row by row ([`SpanWalk`]).
     fn fill_spans<const N: usize>(
         &self,
         t: &ScreenTriangle,
@@ -1132,53 +1143,39 @@ impl Band<'_> {
         }
     }
 
-    /// Takes the samples of `t` on `rows` (of this band) into `pixels` (the band's), testing
-    /// every sample of its columns against its edge functions: for a narrow triangle (most of a
-    /// detailed mesh's cover a few pixels) that costs less than finding its spans. The SSE2 path
-    /// steps the exact edge values in 32-bit lanes, where they fit.
-    fn fill_box<const N: usize>(
+    /// Takes the four samples a pixel of `t` on `rows` (of this band) into `pixels` (the band's),
+    /// testing every sample of its columns against its edge functions, stepped exactly in SSE2's
+    /// 32-bit lanes: for a narrow triangle (most of a detailed mesh's cover a few pixels) that
+    /// costs less than finding its spans. `false`, with nothing drawn, where an edge value the
+    /// walk reaches does not fit in 32 bits.
+    #[cfg(target_arch = "x86_64")]
+    fn fill_box(
         &self,
         t: &ScreenTriangle,
         rows: (i64, i64),
-        positions: &[[f32; 2]; N],
-        fixed: &[(i64, i64); N],
-        pixels: &mut [PixelSamples<N>],
-    ) {
+        positions: &[[f32; 2]; 4],
+        fixed: &[(i64, i64); 4],
+        pixels: &mut [PixelSamples<4>],
+    ) -> bool {
+        let (i0, i1) = t.columns;
+        let size = (i1 - i0 + 1, rows.1 - rows.0 + 1);
+        let Some(mut edges) = sse::BoxEdges::new(t, fixed, (i0, rows.0), size) else {
+            return false;
+        };
         let interp = Interpolation::of(t);
         let tag = tag(t);
-        let (i0, i1) = t.columns;
-        #[cfg(target_arch = "x86_64")]
-        if N == 4 {
-            let fixed4: &[(i64, i64); 4] = fixed[..].try_into().expect("N = 4");
-            let positions4: &[[f32; 2]; 4] = positions[..].try_into().expect("N = 4");
-            let size = (i1 - i0 + 1, rows.1 - rows.0 + 1);
-            if let Some(mut edges) = sse::BoxEdges::new(t, fixed4, (i0, rows.0), size) {
-                for j in rows.0..=rows.1 {
-                    let lanes = RowLanes::at(&interp, positions4, (j - interp.origin.1) as f32);
-                    let at = (j - self.y0) as usize * self.width;
-                    let row = &mut pixels[at + i0 as usize..=at + i1 as usize];
-                    // SAFETY: with N = 4 the types are the same (a slice cast keeps its length).
-                    let row =
-                        unsafe { &mut *(row as *mut [PixelSamples<N>] as *mut [PixelSamples<4>]) };
-                    edges.row(row, |px, i, covered| {
-                        let x = (i0 + i - interp.origin.0) as f32;
-                        sse::shade_pixel(px, &lanes, &interp, x, tag, covered);
-                    });
-                }
-                return;
-            }
-        }
         for j in rows.0..=rows.1 {
             let lanes = RowLanes::at(&interp, positions, (j - interp.origin.1) as f32);
             let at = (j - self.y0) as usize * self.width;
-            for (i, px) in (i0..=i1).zip(&mut pixels[at + i0 as usize..=at + i1 as usize]) {
-                let covered = std::array::from_fn(|s| {
-                    t.covers(SUBPIXEL * i + fixed[s].0, SUBPIXEL * j + fixed[s].1)
-                });
-                let x = (i - interp.origin.0) as f32;
-                shade_pixel(px, &lanes, &interp, x, tag, covered);
-            }
+            edges.row(
+                &mut pixels[at + i0 as usize..=at + i1 as usize],
+                |px, i, covered| {
+                    let x = (i0 + i - interp.origin.0) as f32;
+                    sse::shade_pixel(px, &lanes, &interp, x, tag, covered);
+                },
+            );
         }
+        true
     }
 }
 

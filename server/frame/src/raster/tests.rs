@@ -246,9 +246,9 @@ fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
 
 #[test]
 fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
-    // Every triangle by its spans, every one by its box (the 32-bit SSE2 walk where its edge
-    // values fit, the portable test of each sample where they do not), and the mix the
-    // rasterizer uses: the same frames, from the cameras of the test against the reference.
+    // Every triangle by its spans, every one by its box (with four samples, the 32-bit SSE2 walk
+    // where its edge values fit; its spans where they do not, and with one sample), and the mix
+    // the rasterizer uses: the same frames, from the cameras of the test against the reference.
     let Demo {
         positions,
         triangles,
