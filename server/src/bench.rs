@@ -1183,6 +1183,37 @@ fn bench_latency() -> Result<()> {
             );
         }
     }
+
+    println!("\n## fresh views of the demo along an orbit (a session's cache, the front camera turned 0.05 rad about the vertical a frame)");
+    println!("(60 frames; the process's CPU time over them, a hundredth of a second's resolution)");
+    println!("| image | samples | ms, median | CPU ms a frame |");
+    println!("|---|---|---|---|");
+    let cpu = || relight_server::http::ProcessUsage::read().map_or(f64::NAN, |u| u.cpu_seconds);
+    for side in [512, 1024] {
+        camera.width = side;
+        camera.height = side;
+        for samples in [Samples::One, Samples::Four] {
+            let mut cache = relight_server::raster::RasterCache::default();
+            let mut wall = Vec::new();
+            const FRAMES: usize = 60;
+            let before = cpu();
+            for k in 0..FRAMES {
+                let mut turned = camera;
+                let turn = glam::Quat::from_rotation_y(k as f32 * 0.05);
+                turned.origin = (turn * glam::Vec3::from(camera.origin)).into();
+                let start = Instant::now();
+                std::hint::black_box(cache.rasterize(mesh, &radiance, &turned, samples));
+                wall.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            let per_frame = (cpu() - before) * 1e3 / FRAMES as f64;
+            assert_eq!(cache.misses, FRAMES as u64, "every view is new");
+            println!(
+                "| {side}² | {} | {:.2} | {per_frame:.1} |",
+                samples.count(),
+                median(wall)
+            );
+        }
+    }
     println!();
     Ok(())
 }

@@ -210,17 +210,17 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
 /// The process's own CPU time and resident memory, as Prometheus's standard `process_*` metrics
 /// name them, from Linux's `/proc/self` (`None` elsewhere).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct ProcessUsage {
-    /// User plus system CPU time, seconds.
-    pub(crate) cpu_seconds: f64,
+pub struct ProcessUsage {
+    /// User plus system CPU time, seconds (a hundredth's resolution).
+    pub cpu_seconds: f64,
     /// Resident set size, bytes.
-    pub(crate) resident_bytes: u64,
+    pub resident_bytes: u64,
 }
 
 impl ProcessUsage {
     /// Reads `/proc/self/stat` (fields 14 and 15, utime and stime, in clock ticks of `USER_HZ`,
     /// which Linux fixes at 100 for user space) and `/proc/self/status` (`VmRSS`, in kB).
-    pub(crate) fn read() -> Option<Self> {
+    pub fn read() -> Option<Self> {
         let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
         let status = std::fs::read_to_string("/proc/self/status").ok()?;
         Self::parse(&stat, &status)
