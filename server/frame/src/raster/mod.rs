@@ -253,17 +253,19 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    new_frame(mesh, Some(radiance), camera, samples, None)
+    new_frame(mesh, Some(radiance), camera, samples, None, BOX_COLUMNS)
 }
 
 /// A frame of the camera's size, rasterized by [`find_visibility`] (keeping the fragments in
-/// `kept` when given); black where `radiance` is `None` (a view found before its radiance).
+/// `kept` when given, narrow triangles drawn by their boxes as [`Band::box_columns`] says); black
+/// where `radiance` is `None` (a view found before its radiance).
 fn new_frame(
     mesh: RasterMesh,
     radiance: Option<&[[f32; 3]]>,
     camera: &Camera,
     samples: Samples,
     kept: Option<&mut Visibility>,
+    box_columns: i64,
 ) -> Frame {
     let pixels = camera.width as usize * camera.height as usize;
     let mut frame = Frame {
@@ -279,7 +281,7 @@ fn new_frame(
         Shading::new(mesh, radiance),
         &mut frame,
         kept,
-        BOX_COLUMNS,
+        box_columns,
     );
     frame
 }
@@ -294,24 +296,7 @@ fn rasterize_boxed(
     samples: Samples,
     box_columns: i64,
 ) -> Frame {
-    let pixels = camera.width as usize * camera.height as usize;
-    let mut frame = Frame {
-        width: camera.width,
-        height: camera.height,
-        rgb: vec![[0.0; 3]; pixels],
-        alpha: vec![0.0; pixels],
-    };
-    let shading = Shading::new(mesh, Some(radiance));
-    find_visibility(
-        mesh,
-        camera,
-        samples,
-        shading,
-        &mut frame,
-        None,
-        box_columns,
-    );
-    frame
+    new_frame(mesh, Some(radiance), camera, samples, None, box_columns)
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -602,7 +587,14 @@ impl RasterCache {
             self.visibility = Default::default();
         }
         let visibility = std::sync::Arc::get_mut(&mut self.visibility).expect("just made unique");
-        let frame = new_frame(mesh, radiance, camera, samples, Some(visibility));
+        let frame = new_frame(
+            mesh,
+            radiance,
+            camera,
+            samples,
+            Some(visibility),
+            BOX_COLUMNS,
+        );
         if let Some(s) = shared {
             s.offer(&key, &self.visibility);
         }

@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 
 use protocol::Camera;
 
-use super::{new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, Visibility};
+use super::{new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, Visibility, BOX_COLUMNS};
 
 /// Views found once and not kept, remembered (as keys only) so that a second sighting admits
 /// them.
@@ -154,7 +154,14 @@ pub fn rasterize_through(
         return rasterize(mesh, radiance, camera, samples);
     }
     let mut visibility = Visibility::default();
-    let frame = new_frame(mesh, Some(radiance), camera, samples, Some(&mut visibility));
+    let frame = new_frame(
+        mesh,
+        Some(radiance),
+        camera,
+        samples,
+        Some(&mut visibility),
+        BOX_COLUMNS,
+    );
     shared.keep(&key, &Arc::new(visibility));
     frame
 }

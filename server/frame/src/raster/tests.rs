@@ -190,10 +190,25 @@ fn the_demo_frames_have_no_holes() {
     }
 }
 
+/// The demo's camera `front`, and two harder views of its scene: from a grazing angle (slivers,
+/// long spans, clipping) and standing on the ground among the triangles that cross the near plane.
+fn hard_views(front: Camera) -> [Camera; 3] {
+    let mut grazing = front;
+    grazing.origin = [3.0, 0.05, 0.4];
+    grazing.width = 200;
+    grazing.height = 150;
+    let mut inside = front;
+    inside.origin = [0.3, -0.45, 1.2];
+    inside.target = [0.0, -0.2, 0.0];
+    inside.width = 160;
+    inside.height = 120;
+    [front, grazing, inside]
+}
+
 #[test]
 fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
     // The bundled bunny on the demo's ground, radiance varying smoothly over the vertices, seen
-    // by the demo camera and from a grazing angle (slivers, long spans, clipping).
+    // by the demo camera and from the harder views.
     let Demo {
         positions,
         triangles,
@@ -204,17 +219,7 @@ fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
         positions: &positions,
         triangles: &triangles,
     };
-    let mut grazing = front;
-    grazing.origin = [3.0, 0.05, 0.4];
-    grazing.width = 200;
-    grazing.height = 150;
-    let mut inside = front;
-    // Standing on the ground among the triangles that cross the near plane.
-    inside.origin = [0.3, -0.45, 1.2];
-    inside.target = [0.0, -0.2, 0.0];
-    inside.width = 160;
-    inside.height = 120;
-    for camera in [front, grazing, inside] {
+    for camera in hard_views(front) {
         for samples in [Samples::One, Samples::Four] {
             let fast = rasterize(mesh, &radiance, &camera, samples);
             let slow = rasterize_reference(mesh, &radiance, &camera, samples);
@@ -259,16 +264,7 @@ fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
         positions: &positions,
         triangles: &triangles,
     };
-    let mut grazing = front;
-    grazing.origin = [3.0, 0.05, 0.4];
-    grazing.width = 200;
-    grazing.height = 150;
-    let mut inside = front;
-    inside.origin = [0.3, -0.45, 1.2];
-    inside.target = [0.0, -0.2, 0.0];
-    inside.width = 160;
-    inside.height = 120;
-    for camera in [front, grazing, inside] {
+    for camera in hard_views(front) {
         for samples in [Samples::One, Samples::Four] {
             let spans = rasterize_boxed(mesh, &radiance, &camera, samples, 0);
             let boxes = rasterize_boxed(mesh, &radiance, &camera, samples, i64::MAX);
