@@ -121,6 +121,15 @@ struct Demo {
     camera: Camera,
 }
 
+impl Demo {
+    fn mesh(&self) -> RasterMesh<'_> {
+        RasterMesh {
+            positions: &self.positions,
+            triangles: &self.triangles,
+        }
+    }
+}
+
 fn demo() -> Demo {
     let scene = scenes::Scene::load(&std::path::PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -209,20 +218,12 @@ fn hard_views(front: Camera) -> [Camera; 3] {
 fn fast_rasterizer_matches_the_reference_on_a_real_scene() {
     // The bundled bunny on the demo's ground, radiance varying smoothly over the vertices, seen
     // by the demo camera and from the harder views.
-    let Demo {
-        positions,
-        triangles,
-        radiance,
-        camera: front,
-    } = demo();
-    let mesh = RasterMesh {
-        positions: &positions,
-        triangles: &triangles,
-    };
-    for camera in hard_views(front) {
+    let demo = demo();
+    let (mesh, radiance) = (demo.mesh(), &demo.radiance);
+    for camera in hard_views(demo.camera) {
         for samples in [Samples::One, Samples::Four] {
-            let fast = rasterize(mesh, &radiance, &camera, samples);
-            let slow = rasterize_reference(mesh, &radiance, &camera, samples);
+            let fast = rasterize(mesh, radiance, &camera, samples);
+            let slow = rasterize_reference(mesh, radiance, &camera, samples);
             let covered = slow.frame.alpha.iter().filter(|&&a| a > 0.0).count();
             assert!(covered > slow.frame.alpha.len() / 10, "{covered} covered");
             let ties = slow.ties.iter().filter(|&&t| t).count();
@@ -254,21 +255,13 @@ fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
     // Every triangle by its spans, every one by its box (with four samples, the 32-bit SSE2 walk
     // where its edge values fit; its spans where they do not, and with one sample), and the mix
     // the rasterizer uses: the same frames, from the cameras of the test against the reference.
-    let Demo {
-        positions,
-        triangles,
-        radiance,
-        camera: front,
-    } = demo();
-    let mesh = RasterMesh {
-        positions: &positions,
-        triangles: &triangles,
-    };
-    for camera in hard_views(front) {
+    let demo = demo();
+    let (mesh, radiance) = (demo.mesh(), &demo.radiance);
+    for camera in hard_views(demo.camera) {
         for samples in [Samples::One, Samples::Four] {
-            let spans = rasterize_boxed(mesh, &radiance, &camera, samples, 0);
-            let boxes = rasterize_boxed(mesh, &radiance, &camera, samples, i64::MAX);
-            let mixed = rasterize(mesh, &radiance, &camera, samples);
+            let spans = rasterize_boxed(mesh, radiance, &camera, samples, 0);
+            let boxes = rasterize_boxed(mesh, radiance, &camera, samples, i64::MAX);
+            let mixed = rasterize(mesh, radiance, &camera, samples);
             assert!(spans.alpha.iter().filter(|&&a| a > 0.0).count() > spans.alpha.len() / 10);
             for (name, frame) in [("boxes", &boxes), ("mixed", &mixed)] {
                 assert_eq!(frame.alpha, spans.alpha, "{samples:?} {name} coverage");
