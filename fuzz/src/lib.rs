@@ -302,7 +302,10 @@ pub fn sh_transport(bytes: &[u8]) -> bool {
             .keys()
             .map(|k| (k.clone(), phong.clone()))
             .collect();
-        let materials = sh.glossy_materials(&overrides).expect("glossy matrices");
+        let library = server::triple::materials::FamilyLibrary::new(None);
+        let materials = sh
+            .glossy_materials(&overrides, &library)
+            .expect("glossy matrices");
         let scenes::transport::ReceiverGeometry::Vertices {
             positions, normals, ..
         } = &sh.file.geometry

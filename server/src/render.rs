@@ -669,7 +669,7 @@ impl LoadedScene {
                 };
                 Ok(FrameMode::Sh {
                     lighting: None,
-                    glossy: sh.glossy_materials(&overrides),
+                    glossy: sh.glossy_materials(&overrides, library),
                 })
             }
             INOUT => {

@@ -30,9 +30,14 @@ pub struct GlossyMaterial {
 }
 
 impl GlossyMaterial {
-    /// `material` at the matrices' `order`.
+    /// `material` at the matrices' `order`, its parameterization integrated here.
     pub fn new(material: &Material, order: u32) -> Self {
-        let brdf = ReflectionBrdf::new(material);
+        Self::of(ReflectionBrdf::new(material), order)
+    }
+
+    /// A material of parameterization `brdf` at the matrices' `order` (the service takes `brdf`
+    /// from its family library, where a colour change costs no integration).
+    pub fn of(brdf: ReflectionBrdf, order: u32) -> Self {
         let lambda = match brdf.shape {
             LobeShape::None => Vec::new(),
             shape => zonal_coefficients(order, 512, |z| shape.value(z as f32) as f64)

@@ -140,9 +140,14 @@ impl ShScene {
     /// `overrides` (by name) swapped in; `None` when the scene has no glossy matrices, or when no
     /// material is overridden and every baked one is Lambertian (the diffuse transfer, with its
     /// higher order and bounced light, serves those).
+    ///
+    /// A material's reflection parameterization comes from `library`, which integrates each
+    /// colourless material once (and warms the families' members at start): a new colour is a
+    /// scale of it. No lock is held while one is integrated.
     pub fn glossy_materials(
         &self,
         overrides: &std::collections::BTreeMap<String, scenes::brdf::Material>,
+        library: &crate::triple::materials::FamilyLibrary,
     ) -> Option<Arc<Vec<Arc<GlossyMaterial>>>> {
         let glossy = self.file.glossy.as_ref()?;
         let baked = &self.file.meta.materials;
@@ -151,17 +156,20 @@ impl ShScene {
         if overrides.is_empty() && baked.values().all(lambertian) {
             return None;
         }
-        let mut cache = self.glossy_materials.lock().unwrap();
         Some(Arc::new(
             baked
                 .iter()
                 .map(|(name, m)| {
                     let m = overrides.get(name).unwrap_or(m);
                     let key = serde_json::to_string(m).expect("materials serialize");
-                    cache
-                        .entry(key)
-                        .or_insert_with(|| Arc::new(GlossyMaterial::new(m, glossy.order)))
-                        .clone()
+                    if let Some(kept) = self.glossy_materials.lock().unwrap().get(&key) {
+                        return kept.clone();
+                    }
+                    let colourless = library.colourless_parameterization(m);
+                    let brdf = scenes::brdf::lobe::ReflectionBrdf::recoloured(&colourless, m);
+                    let made = Arc::new(GlossyMaterial::of(brdf, glossy.order));
+                    let mut kept = self.glossy_materials.lock().unwrap();
+                    kept.entry(key).or_insert(made).clone()
                 })
                 .collect(),
         ))

@@ -264,6 +264,44 @@ mod glossy {
     }
 
     #[test]
+    fn a_glossy_material_in_a_new_colour_is_integrated_once_for_every_colour() {
+        // The service's glossy materials take their parameterization from the family library:
+        // one integration for every colour of a material, the same material as integrating it
+        // directly (to the recolouring's rounding).
+        let scene = scene();
+        let order = 3;
+        let mut file = super::file(4, 0, 64);
+        file.glossy =
+            Some(bake_glossy(&scene, &settings(), order, &ProgressBar::hidden()).unwrap());
+        let sh = crate::sh::ShScene::new(file);
+        let library = crate::triple::materials::FamilyLibrary::new(None);
+        let phong = |red: f32| Material::Phong {
+            exponent: 20.0,
+            specular_reflectance: [red, 0.3, 0.2],
+            diffuse_reflectance: [0.1, 0.2, 0.3],
+        };
+        for red in [0.2, 0.4, 0.6] {
+            let overrides = [("red".to_string(), phong(red))].into_iter().collect();
+            let materials = sh.glossy_materials(&overrides, &library).unwrap();
+            let names: Vec<&String> = sh.file.meta.materials.keys().collect();
+            let served = &materials[names.iter().position(|n| *n == "red").unwrap()];
+            let direct = GlossyMaterial::new(&phong(red), order);
+            assert_eq!(served.lambda, direct.lambda);
+            assert_eq!(served.brdf.shape, direct.brdf.shape);
+            for (a, b) in served.brdf.lobe_scale.iter().zip(&direct.brdf.lobe_scale) {
+                for c in 0..3 {
+                    assert!(
+                        (a[c] - b[c]).abs() <= 1e-5 * b[c].abs().max(1e-3),
+                        "{a:?} {b:?}"
+                    );
+                }
+            }
+        }
+        // The grey material is Lambertian: its parameterization is one more integration.
+        assert_eq!(library.integrations(), 2, "one per colourless material");
+    }
+
+    #[test]
     fn the_scene_keeps_the_recent_lightings_transferred_light() {
         let scene = scene();
         let order = 3;
