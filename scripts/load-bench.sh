@@ -11,6 +11,16 @@ out=target/load
 mkdir -p "$out"
 cargo build --release -p relight-server --quiet
 relight=target/release/relight
+# A server warms its BRDF families and their members in the background at start (about 15 s for
+# the demo): wait for it, so that the first runs do not share the cores with that work.
+if command -v curl >/dev/null; then
+    for _ in $(seq 1 240); do
+        if curl -fs "$server/metrics" | grep -q '^relight_brdf_families_warming 0$'; then
+            break
+        fi
+        sleep 0.5
+    done
+fi
 run() {
     local name="$1"
     shift
