@@ -1273,14 +1273,7 @@ async fn transport_weights_are_the_servers_exactly() {
 #[tokio::test]
 async fn family_warm_up_is_counted_in_the_metrics() {
     let s = start_with(common::triple_state(limits())).await;
-    let warming = || async {
-        let text = s.get("/metrics").await.text().await.unwrap();
-        text.lines()
-            .find_map(|l| l.strip_prefix("relight_brdf_families_warming "))
-            .unwrap()
-            .parse::<i64>()
-            .unwrap()
-    };
+    let warming = || families_warming(&s);
     assert_eq!(warming().await, 0);
     s.state.warm_families();
     // Three families for the one basis, counted before the thread starts; building the first (GGX,
@@ -1296,6 +1289,65 @@ async fn family_warm_up_is_counted_in_the_metrics() {
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
     }
     s.stop().await;
+}
+
+/// A server whose only glossy scene is in the SH mode (glossy matrices, no triple bake) builds no
+/// family tables but warms the members' parameterizations, counted the same way; with neither, it
+/// warms nothing.
+#[tokio::test]
+async fn glossy_sh_scenes_warm_the_family_members_alone() {
+    let state = AppState::new(common::bundled_environments(), limits());
+    let modes = relight_server::render::ModeFiles {
+        sh: Some(common::plane_sh_transport()),
+        ..Default::default()
+    };
+    state
+        .insert_scene("plane", common::plane_transport(), modes)
+        .unwrap();
+    let s = start_with(state).await;
+    s.state.warm_families();
+    // Counted before the thread starts.
+    let started = families_warming(&s).await;
+    assert!((1..=3).contains(&started), "{started}");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while families_warming(&s).await > 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "members still warming"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    use scenes::brdf::family::{FamilyKind, FamilySpec};
+    let members: usize = FamilyKind::ALL
+        .into_iter()
+        .map(|k| FamilySpec::default_for(k).grid.len())
+        .sum();
+    assert_eq!(s.state.families.integrations(), members);
+    s.stop().await;
+
+    // Diffuse SH matrices alone: nothing to warm (a warm-up would be counted at once).
+    let state = AppState::new(common::bundled_environments(), limits());
+    let modes = relight_server::render::ModeFiles {
+        sh: Some(common::plane_sh_diffuse()),
+        ..Default::default()
+    };
+    state
+        .insert_scene("plane", common::plane_transport(), modes)
+        .unwrap();
+    let s = start_with(state).await;
+    s.state.warm_families();
+    assert_eq!(families_warming(&s).await, 0);
+    s.stop().await;
+}
+
+/// `/metrics`' count of BRDF families still warming.
+async fn families_warming(s: &Server) -> i64 {
+    let text = s.get("/metrics").await.text().await.unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix("relight_brdf_families_warming "))
+        .unwrap()
+        .parse()
+        .unwrap()
 }
 
 /// A scene served while its other modes bake (the demo's first run): its info lists the modes

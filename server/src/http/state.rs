@@ -418,21 +418,26 @@ impl AppState {
 
     /// Reads or builds, on a background thread, every BRDF family the loaded triple-mode scenes
     /// can ask for, so that the first glossy request does not wait for its tables (seconds to a
-    /// minute, once per basis and machine; the cache directory keeps them); then integrates each
-    /// family member's reflection parameterization at its default parameters
-    /// (`FamilyLibrary::warm_members`), so that a session's first swap to a member does not wait
-    /// half a second or more for it. `relight_brdf_families_warming` counts the families not yet
-    /// through both.
+    /// minute, once per basis and machine; the cache directory keeps them); then, where a triple
+    /// scene or an SH scene with glossy matrices is loaded, integrates each family member's
+    /// reflection parameterization at its default parameters (`FamilyLibrary::warm_members`), so
+    /// that a session's first swap to a member does not wait half a second or more for it.
+    /// `relight_brdf_families_warming` counts the families not yet through both.
     pub fn warm_families(self: &Arc<Self>) {
-        let layouts: std::collections::BTreeSet<u32> = self
-            .scenes
-            .read()
-            .unwrap()
-            .values()
-            .filter_map(|s| s.triple.as_ref())
-            .map(|t| t.file.visibility.layout.resolution())
-            .collect();
-        if layouts.is_empty() {
+        let (layouts, glossy_sh) = {
+            let scenes = self.scenes.read().unwrap();
+            let layouts: std::collections::BTreeSet<u32> = scenes
+                .values()
+                .filter_map(|s| s.triple.as_ref())
+                .map(|t| t.file.visibility.layout.resolution())
+                .collect();
+            // The SH mode's glossy path reads the members' parameterizations too (no tables).
+            let glossy_sh = scenes
+                .values()
+                .any(|s| s.sh.as_ref().is_some_and(|sh| sh.file.glossy.is_some()));
+            (layouts, glossy_sh)
+        };
+        if layouts.is_empty() && !glossy_sh {
             return;
         }
         let state = self.clone();
@@ -440,14 +445,18 @@ impl AppState {
         // Phong last: its sharpest members take longest.
         let kinds = [FamilyKind::Ggx, FamilyKind::RoughPlastic, FamilyKind::Phong];
         let warming = &self.metrics.families_warming;
-        warming.fetch_add((layouts.len() * kinds.len()) as i64, Ordering::Relaxed);
+        // A family counts once per basis, its members with the last (or alone, without tables).
+        warming.fetch_add(
+            (layouts.len().max(1) * kinds.len()) as i64,
+            Ordering::Relaxed,
+        );
         // On the idle pool: the frames of open sessions come first. A request that needs a
         // family still being built waits for it (the build has every core the frames leave).
         // Every family's tables first (a triple request needs its family's), then the members'
         // parameterizations, which do not depend on the basis.
         std::thread::spawn(move || {
             crate::idle::run(|| {
-                let last = layouts.len() - 1;
+                let last = layouts.len().saturating_sub(1);
                 for (i, resolution) in layouts.into_iter().enumerate() {
                     let layout = protocol::CubemapLayout::new(resolution).expect("a loaded basis");
                     for kind in kinds {
