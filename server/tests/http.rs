@@ -1273,21 +1273,9 @@ async fn transport_weights_are_the_servers_exactly() {
 #[tokio::test]
 async fn family_warm_up_is_counted_in_the_metrics() {
     let s = start_with(common::triple_state(limits())).await;
-    let warming = || families_warming(&s);
-    assert_eq!(warming().await, 0);
+    assert_eq!(families_warming(&s).await, 0);
     s.state.warm_families();
-    // Three families for the one basis, counted before the thread starts; building the first (GGX,
-    // twelve members) takes far longer than this request.
-    let started = warming().await;
-    assert!((1..=3).contains(&started), "{started}");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    while warming().await > 0 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "families still warming"
-        );
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-    }
+    warm_up_counted_then_done(&s).await;
     s.stop().await;
 }
 
@@ -1296,27 +1284,21 @@ async fn family_warm_up_is_counted_in_the_metrics() {
 /// warms nothing.
 #[tokio::test]
 async fn glossy_sh_scenes_warm_the_family_members_alone() {
-    let state = AppState::new(common::bundled_environments(), limits());
-    let modes = relight_server::render::ModeFiles {
-        sh: Some(common::plane_sh_transport()),
-        ..Default::default()
+    // The plane served with the wavelet mode and `sh` alone.
+    let serve_with = |sh: scenes::sh::ShTransportFile| {
+        let state = AppState::new(common::bundled_environments(), limits());
+        let modes = relight_server::render::ModeFiles {
+            sh: Some(sh),
+            ..Default::default()
+        };
+        state
+            .insert_scene("plane", common::plane_transport(), modes)
+            .unwrap();
+        start_with(state)
     };
-    state
-        .insert_scene("plane", common::plane_transport(), modes)
-        .unwrap();
-    let s = start_with(state).await;
+    let s = serve_with(common::plane_sh_transport()).await;
     s.state.warm_families();
-    // Counted before the thread starts.
-    let started = families_warming(&s).await;
-    assert!((1..=3).contains(&started), "{started}");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    while families_warming(&s).await > 0 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "members still warming"
-        );
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-    }
+    warm_up_counted_then_done(&s).await;
     use scenes::brdf::family::{FamilyKind, FamilySpec};
     let members: usize = FamilyKind::ALL
         .into_iter()
@@ -1326,18 +1308,25 @@ async fn glossy_sh_scenes_warm_the_family_members_alone() {
     s.stop().await;
 
     // Diffuse SH matrices alone: nothing to warm (a warm-up would be counted at once).
-    let state = AppState::new(common::bundled_environments(), limits());
-    let modes = relight_server::render::ModeFiles {
-        sh: Some(common::plane_sh_diffuse()),
-        ..Default::default()
-    };
-    state
-        .insert_scene("plane", common::plane_transport(), modes)
-        .unwrap();
-    let s = start_with(state).await;
+    let s = serve_with(common::plane_sh_diffuse()).await;
     s.state.warm_families();
     assert_eq!(families_warming(&s).await, 0);
     s.stop().await;
+}
+
+/// After `warm_families`: the three families of one basis are counted before its thread starts
+/// (their work takes far longer than a request), and the count falls to zero within 300 s.
+async fn warm_up_counted_then_done(s: &Server) {
+    let started = families_warming(s).await;
+    assert!((1..=3).contains(&started), "{started}");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while families_warming(s).await > 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "families still warming"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
 }
 
 /// `/metrics`' count of BRDF families still warming.
