@@ -3,7 +3,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawnSync } from 'node:child_process';
-import { existsSync, readFileSync, writeFileSync, mkdtempSync } from 'node:fs';
+import { existsSync, readFileSync, writeFileSync, mkdtempSync, rmSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { dirname, join } from 'node:path';
 import { fileURLToPath } from 'node:url';
@@ -25,8 +25,12 @@ test('dockerlint accepts the Dockerfile', () => {
 test('dockerlint refuses a broken Dockerfile (the check can fail)', () => {
   const dir = mkdtempSync(join(tmpdir(), 'relight-dockerlint-'));
   const broken = join(dir, 'Dockerfile');
-  writeFileSync(broken, 'RUN echo no base image\nEXPOSE 8080/sctp\n');
-  assert.notEqual(lint(broken).status, 0);
+  try {
+    writeFileSync(broken, 'RUN echo no base image\nEXPOSE 8080/sctp\n');
+    assert.notEqual(lint(broken).status, 0);
+  } finally {
+    rmSync(dir, { recursive: true, force: true });
+  }
 });
 
 test('every COPY from the build context names files of the repository', () => {
