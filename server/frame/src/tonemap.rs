@@ -22,6 +22,9 @@ use rayon::prelude::*;
 
 use crate::raster::Frame;
 
+#[cfg(target_arch = "x86_64")]
+mod lanes;
+
 /// Rec. 709 luminance weights of linear RGB.
 pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
 
@@ -146,44 +149,36 @@ fn display_lut() -> &'static [u8; DISPLAY_LUT_SIZE + 1] {
     })
 }
 
-/// `log2(1 + k/256)` for `k` in 0..=256: with the exponent bits, `log2` of any positive float to
-/// about 1e-5.
-fn log2_table() -> &'static [f32; 257] {
-    static TABLE: std::sync::OnceLock<[f32; 257]> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| std::array::from_fn(|k| (1.0 + k as f64 / 256.0).log2() as f32))
-}
-
-/// `log2(x)` for normal positive `x`, from its exponent and a table of the mantissa's logarithm.
-#[inline(always)]
-fn fast_log2(x: f32, table: &[f32; 257]) -> f32 {
-    let bits = x.to_bits();
-    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
-    let mantissa = bits & 0x7f_ffff;
-    let k = (mantissa >> 15) as usize;
-    let f = (mantissa & 0x7fff) as f32 * (1.0 / 32768.0);
-    exponent as f32 + table[k] + (table[k + 1] - table[k]) * f
-}
-
 /// The frame's key (see the module docs): `None` when no covered pixel has positive luminance.
 pub fn frame_key(frame: &Frame) -> Option<f32> {
-    let table = log2_table();
     let (weight, sum) = frame
         .rgb
         .par_chunks(8192)
         .zip(frame.alpha.par_chunks(8192))
         .map(|(rgb, alpha)| {
-            let (mut weight, mut sum) = (0f64, 0f64);
-            for (p, &a) in rgb.iter().zip(alpha) {
-                let y = LUMINANCE[0] * p[0] + LUMINANCE[1] * p[1] + LUMINANCE[2] * p[2];
-                if a > 0.0 && y > 0.0 && y.is_finite() {
-                    weight += a as f64;
-                    sum += a as f64 * fast_log2((y / a).max(f32::MIN_POSITIVE), table) as f64;
-                }
-            }
-            (weight, sum)
+            #[cfg(target_arch = "x86_64")]
+            let (weight, sum, done) = lanes::key_sums(lanes::InstructionSet::best(), rgb, alpha);
+            #[cfg(not(target_arch = "x86_64"))]
+            let (weight, sum, done) = (0.0, 0.0, 0);
+            let (tail_weight, tail_sum) = key_sums_scalar(&rgb[done..], &alpha[done..]);
+            (weight + tail_weight, sum + tail_sum)
         })
         .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
     (weight > 0.0).then(|| (sum / weight).exp2() as f32)
+}
+
+/// The key's sums `(Σ a, Σ a · log2(Y / a))` over the pixels with coverage `a > 0` and a finite
+/// luminance `Y > 0`, one pixel at a time (the reference of the vector kernels, and their tail).
+fn key_sums_scalar(rgb: &[[f32; 3]], alpha: &[f32]) -> (f64, f64) {
+    let (mut weight, mut sum) = (0f64, 0f64);
+    for (p, &a) in rgb.iter().zip(alpha) {
+        let y = LUMINANCE[0] * p[0] + LUMINANCE[1] * p[1] + LUMINANCE[2] * p[2];
+        if a > 0.0 && y > 0.0 && y.is_finite() {
+            weight += a as f64;
+            sum += a as f64 * log2_polynomial((y / a).max(f32::MIN_POSITIVE)) as f64;
+        }
+    }
+    (weight, sum)
 }
 
 /// The exposure multiplier for `frame` (before compositing the background) under `curve` with
@@ -258,21 +253,22 @@ impl Display {
                         [0.0; 3]
                     }
                 };
-                let mut done = 0;
                 #[cfg(target_arch = "x86_64")]
-                if self.curve == ToneCurve::Filmic {
-                    let quads = px.len() / 4;
-                    for q in 0..quads {
-                        let rgb: [[f32; 3]; 4] =
-                            std::array::from_fn(|k| straight(&px[4 * q + k], a[4 * q + k]));
-                        let codes = sse::filmic(self.scale, &rgb);
-                        for k in 0..4 {
-                            let o = &mut o[(4 * q + k) * channels..][..channels];
-                            o[..3].copy_from_slice(&codes[k]);
-                        }
-                    }
-                    done = quads * 4;
-                }
+                let done = {
+                    let curve = match self.curve {
+                        ToneCurve::Filmic => lanes::Curve::Filmic(&display_lut()[..]),
+                        ToneCurve::Clamp => lanes::Curve::Clamp(&srgb_lut()[..]),
+                    };
+                    let set = lanes::InstructionSet::best();
+                    let pixels = lanes::Pixels {
+                        rgb: px,
+                        alpha: a,
+                        straight: alpha,
+                    };
+                    lanes::codes_row(set, curve, self.scale, pixels, o, channels)
+                };
+                #[cfg(not(target_arch = "x86_64"))]
+                let done = 0;
                 for i in done..px.len() {
                     let o = &mut o[i * channels..][..channels];
                     o[..3].copy_from_slice(&self.codes(straight(&px[i], a[i])));
@@ -284,94 +280,6 @@ impl Display {
                 }
             });
         out
-    }
-}
-
-/// The filmic curve four pixels at a time in SSE2 (every x86-64 CPU has it): the served arithmetic
-/// of [`Display::codes`] in the same order, lane by lane.
-#[cfg(target_arch = "x86_64")]
-mod sse {
-    use std::arch::x86_64::*;
-
-    use super::*;
-
-    #[inline(always)]
-    pub(super) fn filmic(scale: f32, rgb: &[[f32; 3]; 4]) -> [[u8; 3]; 4] {
-        // SAFETY: SSE2 is part of x86-64; every load and store is of local arrays.
-        unsafe {
-            let k = _mm_set1_ps(scale);
-            let channel =
-                |c: usize| _mm_mul_ps(_mm_setr_ps(rgb[0][c], rgb[1][c], rgb[2][c], rgb[3][c]), k);
-            let exposed = [channel(0), channel(1), channel(2)];
-            let matrix = |m: &[[f32; 3]; 3], v: &[__m128; 3]| -> [__m128; 3] {
-                std::array::from_fn(|r| {
-                    _mm_add_ps(
-                        _mm_add_ps(
-                            _mm_mul_ps(_mm_set1_ps(m[r][0]), v[0]),
-                            _mm_mul_ps(_mm_set1_ps(m[r][1]), v[1]),
-                        ),
-                        _mm_mul_ps(_mm_set1_ps(m[r][2]), v[2]),
-                    )
-                })
-            };
-            let inset = matrix(&AGX_INSET, &exposed);
-            let sigmoid = inset.map(|x| sigmoid(x));
-            let outset = matrix(&agx_outset(), &sigmoid);
-            let lut = display_lut();
-            let mut codes = [[0u8; 3]; 4];
-            for (c, o) in outset.iter().enumerate() {
-                let v = _mm_add_ps(
-                    _mm_mul_ps(*o, _mm_set1_ps(DISPLAY_LUT_SIZE as f32)),
-                    _mm_set1_ps(0.5),
-                );
-                let v = _mm_min_ps(
-                    _mm_max_ps(v, _mm_setzero_ps()),
-                    _mm_set1_ps(DISPLAY_LUT_SIZE as f32),
-                );
-                let mut index = [0i32; 4];
-                _mm_storeu_si128(index.as_mut_ptr().cast(), _mm_cvttps_epi32(v));
-                for lane in 0..4 {
-                    codes[lane][c] = lut[index[lane] as usize];
-                }
-            }
-            codes
-        }
-    }
-
-    /// [`agx_sigmoid_served`] of four values.
-    #[inline(always)]
-    unsafe fn sigmoid(x: __m128) -> __m128 {
-        // max(NaN, m) is m, as f32::max.
-        let x = _mm_max_ps(x, _mm_set1_ps(1e-10));
-        let bits = _mm_castps_si128(x);
-        let exponent = _mm_sub_epi32(
-            _mm_and_si128(_mm_srli_epi32(bits, 23), _mm_set1_epi32(0xff)),
-            _mm_set1_epi32(127),
-        );
-        let mantissa = _mm_or_si128(
-            _mm_and_si128(bits, _mm_set1_epi32(0x7f_ffff)),
-            _mm_set1_epi32(0x3f80_0000),
-        );
-        let t = _mm_sub_ps(_mm_castsi128_ps(mantissa), _mm_set1_ps(1.0));
-        let horner = |coefficients: &[f32], t: __m128, tail: __m128| {
-            let mut p = _mm_set1_ps(coefficients[0]);
-            for &c in &coefficients[1..] {
-                p = _mm_add_ps(_mm_mul_ps(p, t), _mm_set1_ps(c));
-            }
-            _mm_add_ps(_mm_mul_ps(p, t), tail)
-        };
-        let c = LOG2_MANTISSA;
-        let reversed = [c[5], c[4], c[3], c[2], c[1], c[0]];
-        // (((c5 t + c4) t + … + c0) t + 0, then + exponent.
-        let p = horner(&reversed, t, _mm_setzero_ps());
-        let log2 = _mm_add_ps(_mm_cvtepi32_ps(exponent), p);
-        let t = _mm_mul_ps(
-            _mm_sub_ps(log2, _mm_set1_ps(AGX_MIN_EV)),
-            _mm_set1_ps(1.0 / (AGX_MAX_EV - AGX_MIN_EV)),
-        );
-        let t = _mm_min_ps(_mm_max_ps(t, _mm_setzero_ps()), _mm_set1_ps(1.0));
-        let s = AGX_SIGMOID;
-        horner(&s[..6], t, _mm_set1_ps(s[6]))
     }
 }
 
@@ -456,26 +364,92 @@ mod tests {
         }
     }
 
+    /// Radiance for the kernel tests: log-spread values from 2⁻²⁰ to 2¹⁰, tinted, with zeros,
+    /// NaN, infinities and negatives among them; coverage 0, 1, fractional, NaN.
+    fn hostile_pixels(count: usize) -> (Vec<[f32; 3]>, Vec<f32>) {
+        let mut state = 5u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32
+        };
+        let mut rgb = Vec::with_capacity(count);
+        let mut alpha = Vec::with_capacity(count);
+        for i in 0..count {
+            let x = 2f32.powf(-20.0 + 30.0 * r());
+            rgb.push(match i % 11 {
+                0 => [0.0; 3],
+                1 => [f32::NAN, x, x],
+                2 => [f32::INFINITY, x, 0.1 * x],
+                3 => [-x, x, x],
+                _ => [x, x * r(), x * r()],
+            });
+            alpha.push(match i % 7 {
+                0 => 0.0,
+                1 => 1.0,
+                2 => f32::NAN,
+                _ => r(),
+            });
+        }
+        (rgb, alpha)
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn the_sse_filmic_kernel_is_the_scalar_one() {
+    fn every_vector_kernel_gives_the_scalar_codes_bit_for_bit() {
+        // An odd count, so that each kernel leaves a tail, and runs that start mid-frame.
+        let (rgb, alpha) = hostile_pixels(20_011);
+        for set in lanes::InstructionSet::supported() {
+            for curve in [ToneCurve::Filmic, ToneCurve::Clamp] {
+                for scale in [0.73, 12.0] {
+                    let d = Display { curve, scale };
+                    for straight in [false, true] {
+                        let channels = if straight { 4 } else { 3 };
+                        let mut out = vec![0u8; rgb.len() * channels];
+                        let table = match curve {
+                            ToneCurve::Filmic => lanes::Curve::Filmic(&display_lut()[..]),
+                            ToneCurve::Clamp => lanes::Curve::Clamp(&srgb_lut()[..]),
+                        };
+                        let (px, a) = (&rgb[3..], &alpha[3..]);
+                        let pixels = lanes::Pixels {
+                            rgb: px,
+                            alpha: a,
+                            straight,
+                        };
+                        let done = lanes::codes_row(
+                            set,
+                            table,
+                            scale,
+                            pixels,
+                            &mut out[3 * channels..],
+                            channels,
+                        );
+                        assert!(done + 16 > px.len() && done > 0, "{set:?}: {done}");
+                        for (i, (p, &a)) in px.iter().zip(a).take(done).enumerate() {
+                            let p = match straight {
+                                false => *p,
+                                true if a > 0.0 => p.map(|v| v / a),
+                                true => [0.0; 3],
+                            };
+                            let at = (3 + i) * channels;
+                            assert_eq!(
+                                out[at..at + 3],
+                                d.codes(p),
+                                "{set:?} {curve:?} {scale} {straight}: pixel {i} {p:?}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_are_within_one_code_of_the_exact_curves() {
+        // Through the row function, with and without alpha, tails included.
         let d = Display {
             curve: ToneCurve::Filmic,
             scale: 0.73,
         };
-        let mut state = 5u32;
-        let mut r = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            2f32.powf(-20.0 + 30.0 * ((state >> 8) as f32 / (1 << 24) as f32))
-        };
-        for _ in 0..20_000 {
-            let rgb: [[f32; 3]; 4] = std::array::from_fn(|_| [r(), r() * 0.1, r()]);
-            let fast = sse::filmic(d.scale, &rgb);
-            for k in 0..4 {
-                assert_eq!(fast[k], d.codes(rgb[k]), "{:?}", rgb[k]);
-            }
-        }
-        // Through the row function, with and without alpha: within a code of the exact curve.
         let frame = Frame {
             width: 7,
             height: 3,
@@ -501,12 +475,30 @@ mod tests {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
-    fn fast_log2_is_accurate() {
-        let table = log2_table();
+    fn every_vector_key_agrees_with_the_scalar_sums() {
+        let (rgb, alpha) = hostile_pixels(20_011);
+        let (weight, sum) = key_sums_scalar(&rgb, &alpha);
+        assert!(weight > 1000.0);
+        for set in lanes::InstructionSet::supported() {
+            let (w, s, done) = lanes::key_sums(set, &rgb, &alpha);
+            let (tw, ts) = key_sums_scalar(&rgb[done..], &alpha[done..]);
+            assert!(done + 16 > rgb.len(), "{set:?}");
+            assert!(((w + tw) - weight).abs() <= 1e-6 * weight, "{set:?}");
+            assert!(
+                ((s + ts) - sum).abs() <= 1e-6 * sum.abs(),
+                "{set:?}: {} vs {sum}",
+                s + ts
+            );
+        }
+    }
+
+    #[test]
+    fn log2_polynomial_is_accurate() {
         for i in 0..10_000 {
             let x = 2f32.powf(-30.0 + i as f32 * 0.006_1);
-            assert!((fast_log2(x, table) - x.log2()).abs() < 1e-5, "{x}");
+            assert!((log2_polynomial(x) - x.log2()).abs() < 5e-6, "{x}");
         }
     }
 
