@@ -18,6 +18,7 @@ pub mod http;
 pub mod idle;
 pub mod inout;
 pub mod lighting;
+pub mod modes;
 pub mod reference;
 pub mod render;
 pub mod session;

@@ -11,8 +11,8 @@ use protocol::environment::EnvironmentTransform;
 use protocol::{CubemapLayout, LatLongImage, Weighting};
 use relight_server::evaluate::InstructionSet;
 use relight_server::gpu::{BackendChoice, GpuContext};
-use relight_server::http::{inout_sibling, sh_sibling, triple_sibling};
 use relight_server::lighting::ProjectedEnvironment;
+use relight_server::modes::sibling;
 use relight_server::render::{
     render_pixels, resolve_backdrop, resolve_lighting, EnvironmentLibrary, FrameLimits, FrameMode,
     FramePixels, LoadedScene, ModeFiles, NamedEnvironment, Timings,
@@ -656,7 +656,8 @@ fn main() -> Result<()> {
                 file.check_scene(s)?;
             }
             let triple_file = if mode == relight_server::render::TRIPLE {
-                let path = triple.unwrap_or_else(|| triple_sibling(&transport));
+                let path =
+                    triple.unwrap_or_else(|| sibling(&transport, relight_server::render::TRIPLE));
                 let t = TripleTransportFile::read(&path)
                     .with_context(|| format!("the triple mode's transport {}", path.display()))?;
                 if let Some(s) = &scene {
@@ -673,7 +674,7 @@ fn main() -> Result<()> {
                 None
             };
             let sh_file = if mode == relight_server::render::SH {
-                let path = sh.unwrap_or_else(|| sh_sibling(&transport));
+                let path = sh.unwrap_or_else(|| sibling(&transport, relight_server::render::SH));
                 let t = scenes::sh::ShTransportFile::read(&path)
                     .with_context(|| format!("the SH mode's transport {}", path.display()))?;
                 if let Some(s) = &scene {
@@ -684,7 +685,8 @@ fn main() -> Result<()> {
                 None
             };
             let inout_file = if mode == relight_server::render::INOUT {
-                let path = inout.unwrap_or_else(|| inout_sibling(&transport));
+                let path =
+                    inout.unwrap_or_else(|| sibling(&transport, relight_server::render::INOUT));
                 let t = scenes::inout::InOutTransportFile::read(&path)
                     .with_context(|| format!("the in–out mode's transport {}", path.display()))?;
                 if let Some(s) = &scene {
@@ -1352,7 +1354,7 @@ fn demo_mode_bakes(scene: &Scene, path: &Path) -> Result<Vec<ModeBake>> {
         truncation: TRIPLE_TRUNCATION,
         ..BakeSettings::default()
     };
-    let triple_path = triple_sibling(path);
+    let triple_path = sibling(path, relight_server::render::TRIPLE);
     let triple_fresh = TripleTransportFile::read(&triple_path)
         .is_ok_and(|f| f.check_scene(&scene).is_ok() && f.meta.bake == triple_settings);
     if !triple_fresh {
@@ -1377,7 +1379,7 @@ fn demo_mode_bakes(scene: &Scene, path: &Path) -> Result<Vec<ModeBake>> {
         samples_per_texel: 1,
         ..BakeSettings::default()
     };
-    let sh_path = relight_server::http::sh_sibling(path);
+    let sh_path = sibling(path, relight_server::render::SH);
     let sh_fresh = scenes::sh::ShTransportFile::read(&sh_path).is_ok_and(|f| {
         f.check_scene(&scene).is_ok() && f.meta.bake == sh_settings && f.order == DEMO_SH_ORDER
     });
@@ -1409,7 +1411,7 @@ fn demo_mode_bakes(scene: &Scene, path: &Path) -> Result<Vec<ModeBake>> {
         truncation: INOUT_TRUNCATION,
         ..BakeSettings::default()
     };
-    let inout_path = relight_server::http::inout_sibling(path);
+    let inout_path = sibling(path, relight_server::render::INOUT);
     let inout_fresh = scenes::inout::InOutTransportFile::read(&inout_path).is_ok_and(|f| {
         f.check_scene(&inout_scene).is_ok()
             && f.meta.bake == inout_bake

@@ -602,6 +602,28 @@ impl LoadedScene {
         modes
     }
 
+    /// Whether a mode of the scene swaps materials from the material families
+    /// ([`crate::modes::MATERIAL_MODES`]): its info then lists them.
+    pub fn swaps_materials(&self) -> bool {
+        self.modes()
+            .iter()
+            .any(|m| crate::modes::MATERIAL_MODES.contains(&m.as_str()))
+    }
+
+    /// The basis resolution (face side) the scene's BRDF lobe tables are read on, where a mode
+    /// reads them (the triple-product mode's).
+    pub fn lobe_table_resolution(&self) -> Option<u32> {
+        self.triple
+            .as_ref()
+            .map(|t| t.file.visibility.layout.resolution())
+    }
+
+    /// Whether a mode of the scene reads the family members' reflection parameterizations (the
+    /// triple-product mode, and the SH mode's glossy path, which has no tables).
+    pub fn reads_family_members(&self) -> bool {
+        self.triple.is_some() || self.sh.as_ref().is_some_and(|sh| sh.file.glossy.is_some())
+    }
+
     /// The SH mode's transport, or the error that says the scene was not baked for it.
     pub fn sh_scene(&self) -> Result<&ShScene, RenderError> {
         self.sh.as_ref().ok_or_else(|| RenderError::ModeNotBaked {

@@ -1369,7 +1369,10 @@ async fn modes_baked_while_serving_join_the_scene() {
     // The bake lands: its file beside the wavelet one, the scene reloaded, the mode no longer
     // pending.
     common::plane_inout_transport()
-        .write(&relight_server::http::inout_sibling(&wavelet))
+        .write(&relight_server::modes::sibling(
+            &wavelet,
+            relight_server::render::INOUT,
+        ))
         .unwrap();
     assert!(s.state.load_scene("plane", &wavelet).is_empty());
     s.state.pending_modes.write().unwrap().remove("plane");

@@ -663,7 +663,7 @@ pub(super) async fn admin_load_scene(
         })?;
     let wavelet = dir.join(name);
     let (modes, unreadable) =
-        tokio::task::spawn_blocking(move || super::state::read_mode_files(&wavelet))
+        tokio::task::spawn_blocking(move || crate::render::ModeFiles::read_beside(&wavelet))
             .await
             .map_err(|e| {
                 ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())

@@ -14,10 +14,7 @@ mod web;
 pub use error::ApiError;
 use metrics::Metrics;
 pub use metrics::ProcessUsage;
-pub use state::{
-    inout_sibling, read_mode_files, sh_sibling, triple_sibling, AppState, Limits,
-    DEFAULT_MAX_MESSAGES_PER_SECOND,
-};
+pub use state::{AppState, Limits, DEFAULT_MAX_MESSAGES_PER_SECOND};
 
 use std::sync::Arc;
 use std::time::Duration;

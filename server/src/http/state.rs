@@ -9,7 +9,6 @@ use std::time::Duration;
 use axum::http::{header, HeaderMap, StatusCode};
 use protocol::api::SceneInfo;
 use scenes::transport::ReceiverKind;
-use scenes::triple::TripleTransportFile;
 use scenes::wavelet::WaveletTransportFile;
 use tokio::sync::Semaphore;
 
@@ -19,81 +18,6 @@ use crate::render::{EnvironmentLibrary, LoadedScene, ModeFiles};
 use crate::triple::materials::FamilyLibrary;
 
 use super::{ApiError, Metrics};
-
-/// `DIR/ID.triple.rlt` for `DIR/ID.rlt`: the triple-product transport paired with a wavelet one.
-pub fn triple_sibling(wavelet: &Path) -> std::path::PathBuf {
-    sibling(wavelet, "triple")
-}
-
-/// `DIR/ID.sh.rlt` for `DIR/ID.rlt`: the SH transport paired with a wavelet one.
-pub fn sh_sibling(wavelet: &Path) -> std::path::PathBuf {
-    sibling(wavelet, "sh")
-}
-
-/// `DIR/ID.inout.rlt` for `DIR/ID.rlt`: the in–out transport paired with a wavelet one.
-pub fn inout_sibling(wavelet: &Path) -> std::path::PathBuf {
-    sibling(wavelet, "inout")
-}
-
-/// The names of the other modes whose files lie beside a wavelet file.
-fn sibling_modes(wavelet: &Path) -> Vec<&'static str> {
-    [
-        (crate::render::TRIPLE, triple_sibling(wavelet)),
-        (crate::render::SH, sh_sibling(wavelet)),
-        (crate::render::INOUT, inout_sibling(wavelet)),
-    ]
-    .into_iter()
-    .filter(|(_, p)| p.exists())
-    .map(|(m, _)| m)
-    .collect()
-}
-
-fn sibling(wavelet: &Path, mode: &str) -> std::path::PathBuf {
-    let stem = wavelet
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("scene");
-    wavelet.with_file_name(format!("{stem}.{mode}.rlt"))
-}
-
-/// The other modes' transports beside the wavelet transport at `wavelet` (those that exist), and
-/// the `(file, error)` of each that could not be read (its mode is left out).
-pub fn read_mode_files(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {
-    fn read<T>(
-        path: std::path::PathBuf,
-        read: fn(&Path) -> Result<T, scenes::transport::TransportError>,
-        failed: &mut Vec<(String, String)>,
-    ) -> Option<T> {
-        if !path.exists() {
-            return None;
-        }
-        read(&path)
-            .map_err(|e| {
-                tracing::error!(file = %path.display(), error = %e, "skipping unreadable transport");
-                failed.push((path.display().to_string(), e.to_string()));
-            })
-            .ok()
-    }
-    let mut failed = Vec::new();
-    let files = ModeFiles {
-        triple: read(
-            triple_sibling(wavelet),
-            TripleTransportFile::read,
-            &mut failed,
-        ),
-        sh: read(
-            sh_sibling(wavelet),
-            scenes::sh::ShTransportFile::read,
-            &mut failed,
-        ),
-        inout: read(
-            inout_sibling(wavelet),
-            scenes::inout::InOutTransportFile::read,
-            &mut failed,
-        ),
-    };
-    (files, failed)
-}
 
 /// The default of [`Limits::max_messages_per_second`]: above the update rate of a browser that
 /// edits once per frame shown on a 240 Hz display, so that no interactive client is held back
@@ -283,12 +207,8 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            if let Some((stem, mode)) = [".triple", ".sh", ".inout"]
-                .iter()
-                .find_map(|suffix| Some((id.strip_suffix(suffix)?, &suffix[1..])))
-            {
+            if let Some((wavelet, mode)) = crate::modes::host_of(&p) {
                 // Read with its wavelet file; alone, it is reported rather than passed over.
-                let wavelet = p.with_file_name(format!("{stem}.rlt"));
                 if !wavelet.is_file() {
                     failed.push((
                         p.display().to_string(),
@@ -306,7 +226,8 @@ impl AppState {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
                 match WaveletTransportFile::read_header(&p) {
                     Ok(meta) => {
-                        let info = self.other_shard_info(&id, &meta, &sibling_modes(&p));
+                        let info =
+                            self.other_shard_info(&id, &meta, &crate::modes::siblings_present(&p));
                         self.other_shards.write().unwrap().insert(id, info);
                     }
                     Err(e) => failed.push((p.display().to_string(), e.to_string())),
@@ -326,7 +247,7 @@ impl AppState {
         match WaveletTransportFile::read(path) {
             Ok(f) => {
                 tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
-                let (modes, unreadable) = read_mode_files(path);
+                let (modes, unreadable) = ModeFiles::read_beside(path);
                 failed.extend(unreadable);
                 if let Err(e) = self.insert_scene(id, f, modes) {
                     tracing::error!(scene = %id, error = %e, "a mode's transport refused");
@@ -424,20 +345,18 @@ impl AppState {
     /// that a session's first swap to a member does not wait half a second or more for it.
     /// `relight_brdf_families_warming` counts the families not yet through both.
     pub fn warm_families(self: &Arc<Self>) {
-        let (layouts, glossy_sh) = {
+        let (layouts, members) = {
             let scenes = self.scenes.read().unwrap();
             let layouts: std::collections::BTreeSet<u32> = scenes
                 .values()
-                .filter_map(|s| s.triple.as_ref())
-                .map(|t| t.file.visibility.layout.resolution())
+                .filter_map(|s| s.lobe_table_resolution())
                 .collect();
-            // The SH mode's glossy path reads the members' parameterizations too (no tables).
-            let glossy_sh = scenes
-                .values()
-                .any(|s| s.sh.as_ref().is_some_and(|sh| sh.file.glossy.is_some()));
-            (layouts, glossy_sh)
+            // A mode may read the members' parameterizations without tables (the SH mode's
+            // glossy path).
+            let members = scenes.values().any(|s| s.reads_family_members());
+            (layouts, members)
         };
-        if layouts.is_empty() && !glossy_sh {
+        if layouts.is_empty() && !members {
             return;
         }
         let state = self.clone();
@@ -511,10 +430,10 @@ impl AppState {
         meta: &scenes::transport::TransportMeta,
         siblings: &[&str],
     ) -> SceneInfo {
-        // The material families the modes that swap materials (triple, in–out) choose from.
+        // The material families the modes that swap materials choose from.
         let swaps = siblings
             .iter()
-            .any(|m| [crate::render::TRIPLE, crate::render::INOUT].contains(m));
+            .any(|m| crate::modes::MATERIAL_MODES.contains(m));
         let modes = std::iter::once(crate::render::WAVELET)
             .chain(siblings.iter().copied())
             .map(String::from)
@@ -595,7 +514,7 @@ impl AppState {
                 .get(id)
                 .cloned()
                 .unwrap_or_default(),
-            material_families: match scene.triple.is_some() || scene.inout.is_some() {
+            material_families: match scene.swaps_materials() {
                 false => Default::default(),
                 true => Self::family_infos(),
             },

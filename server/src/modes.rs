@@ -1,0 +1,108 @@
+//! Which files a scene's relighting modes are read from, and what the service asks of a scene's
+//! modes, in one place: the HTTP and session code ask here and in [`crate::render::LoadedScene`],
+//! so that adding a mode touches neither.
+//!
+//! A scene `ID` is its wavelet mode's file `ID.rlt` (the host: identity, cameras, environments)
+//! and, beside it, one file `ID.MODE.rlt` for each other mode it was baked for
+//! ([`SIBLING_MODES`]).
+
+use std::path::{Path, PathBuf};
+
+use crate::render::{ModeFiles, INOUT, SH, TRIPLE};
+
+/// The modes read from files beside the wavelet mode's, in the order a scene lists them.
+pub const SIBLING_MODES: [&str; 3] = [TRIPLE, SH, INOUT];
+
+/// The modes that swap materials from the material families (a scene with one of them lists the
+/// families in its info).
+pub const MATERIAL_MODES: [&str; 2] = [TRIPLE, INOUT];
+
+/// `DIR/ID.MODE.rlt` for the wavelet mode's `DIR/ID.rlt`: the file of `mode` paired with it.
+pub fn sibling(wavelet: &Path, mode: &str) -> PathBuf {
+    let stem = wavelet
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scene");
+    wavelet.with_file_name(format!("{stem}.{mode}.rlt"))
+}
+
+/// The other modes whose files lie beside the wavelet file `wavelet`.
+pub fn siblings_present(wavelet: &Path) -> Vec<&'static str> {
+    SIBLING_MODES
+        .into_iter()
+        .filter(|m| sibling(wavelet, m).exists())
+        .collect()
+}
+
+/// For a file `DIR/ID.MODE.rlt` of another mode than the wavelet one, its wavelet file
+/// `DIR/ID.rlt` and the mode; `None` for a wavelet file (or any other name).
+pub fn host_of(path: &Path) -> Option<(PathBuf, &'static str)> {
+    let stem = path.file_stem()?.to_str()?;
+    SIBLING_MODES.into_iter().find_map(|mode| {
+        let id = stem.strip_suffix(mode)?.strip_suffix('.')?;
+        Some((path.with_file_name(format!("{id}.rlt")), mode))
+    })
+}
+
+impl ModeFiles {
+    /// The other modes' transports beside the wavelet transport at `wavelet` (those that exist),
+    /// and the `(file, error)` of each that could not be read (its mode is left out).
+    pub fn read_beside(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {
+        fn read<T>(
+            path: PathBuf,
+            read: fn(&Path) -> Result<T, scenes::transport::TransportError>,
+            failed: &mut Vec<(String, String)>,
+        ) -> Option<T> {
+            if !path.exists() {
+                return None;
+            }
+            read(&path)
+                .map_err(|e| {
+                    tracing::error!(file = %path.display(), error = %e, "skipping unreadable transport");
+                    failed.push((path.display().to_string(), e.to_string()));
+                })
+                .ok()
+        }
+        let mut failed = Vec::new();
+        let files = ModeFiles {
+            triple: read(
+                sibling(wavelet, TRIPLE),
+                scenes::triple::TripleTransportFile::read,
+                &mut failed,
+            ),
+            sh: read(
+                sibling(wavelet, SH),
+                scenes::sh::ShTransportFile::read,
+                &mut failed,
+            ),
+            inout: read(
+                sibling(wavelet, INOUT),
+                scenes::inout::InOutTransportFile::read,
+                &mut failed,
+            ),
+        };
+        (files, failed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn siblings_and_their_hosts_round_trip() {
+        let wavelet = Path::new("/scenes/bunny.vertices.rlt");
+        for mode in SIBLING_MODES {
+            let file = sibling(wavelet, mode);
+            assert_eq!(
+                file,
+                PathBuf::from(format!("/scenes/bunny.vertices.{mode}.rlt"))
+            );
+            assert_eq!(host_of(&file), Some((wavelet.to_path_buf(), mode)));
+        }
+        // A wavelet file, and names that only look like siblings, have no host.
+        assert_eq!(host_of(wavelet), None);
+        assert_eq!(host_of(Path::new("/scenes/bunnytriple.rlt")), None);
+        assert_eq!(host_of(Path::new("/scenes/triple.rlt")), None);
+    }
+}
