@@ -189,10 +189,10 @@ impl AppState {
         matches!(host, "localhost" | "127.0.0.1" | "[::1]")
     }
 
-    /// Loads every wavelet-mode `.rlt` file in `dir` (id = file stem), each with its triple-product
-    /// sibling `ID.triple.rlt` when there is one; with a [`Self::shard`], only the shard's scenes.
-    /// Bad files are reported and skipped (a bad sibling leaves its scene without the triple
-    /// mode); returns the `(file, error)` pairs that failed.
+    /// Loads every wavelet-mode `.rlt` file in `dir` (id = file stem), each with the files of its
+    /// other modes beside it (`ID.MODE.rlt`, [`crate::modes`]); with a [`Self::shard`], only the
+    /// shard's scenes. Bad files are reported and skipped (a bad mode file leaves its scene
+    /// without that mode); returns the `(file, error)` pairs that failed.
     pub fn load_dir(&self, dir: &Path) -> std::io::Result<Vec<(String, String)>> {
         let mut failed = Vec::new();
         let mut entries: Vec<_> = std::fs::read_dir(dir)?

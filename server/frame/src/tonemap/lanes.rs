@@ -99,7 +99,8 @@ impl InstructionSet {
         })
     }
 
-    /// This one and every narrower one (the tests run each).
+    /// The best one and every narrower one (the tests run each; the variants are declared
+    /// narrowest first).
     #[cfg(test)]
     pub(super) fn supported() -> Vec<Self> {
         [Self::Sse2, Self::Avx2, Self::Avx512]
@@ -236,17 +237,13 @@ unsafe fn codes<L: Lanes>(
             }
             v = matrix::<L>(&outset, &inset);
         }
-        let values = v;
-        let mut index = [L::truncate(values[0]); 3];
-        for c in 0..3 {
-            let x = L::add(L::mul(values[c], L::splat(step)), L::splat(0.5));
-            let x = L::min(L::max(x, L::splat(0.0)), L::splat(last));
-            index[c] = L::truncate(x);
-        }
-        // The table lookups one lane at a time (gathers measured no faster on Zen 5).
+        // The table index, rounded and clamped to the table; the lookups one lane at a time
+        // (gathers measured no faster on Zen 5).
         let mut lanes = [[0i32; MAX_LANES]; 3];
         for c in 0..3 {
-            L::store_i(lanes[c].as_mut_ptr(), index[c]);
+            let x = L::add(L::mul(v[c], L::splat(step)), L::splat(0.5));
+            let x = L::min(L::max(x, L::splat(0.0)), L::splat(last));
+            L::store_i(lanes[c].as_mut_ptr(), L::truncate(x));
         }
         let out = out.as_mut_ptr().add(run * n * channels);
         for k in 0..n {
