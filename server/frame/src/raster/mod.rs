@@ -130,23 +130,79 @@ const BOX_COLUMNS: i64 = 16;
 /// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
 /// unit vector of its place in the source triangle.
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
-    let vertices = setup::project_vertices(mesh.positions, camera);
+    let mut buffers = SetupBuffers::default();
+    buffers.set_up(mesh, camera);
+    buffers.triangles
+}
+
+/// The buffers a view is set up in: its projected vertices, its screen triangles and their bins.
+/// A [`RasterCache`] keeps them from one view to the next, since buffers new each frame (ten
+/// megabytes of screen triangles for the demo at 512²) cost a page fault a page to fill, and as
+/// much again to hand back.
+#[derive(Debug, Default)]
+struct SetupBuffers {
+    vertices: Vec<setup::ProjectedVertex>,
+    /// Per chunk of mesh triangles, its screen triangles (set up in parallel).
+    chunks: Vec<Vec<ScreenTriangle>>,
+    /// The chunks' screen triangles in mesh order.
+    triangles: Vec<ScreenTriangle>,
+    /// Per band of [`BAND`] rows, the indices in `triangles` of those that reach it.
+    binned: Vec<Vec<u32>>,
+}
+
+impl SetupBuffers {
+    /// Mesh triangles set up per parallel task.
     const CHUNK: usize = 2048;
-    let chunks: Vec<Vec<ScreenTriangle>> = mesh
-        .triangles
-        .par_chunks(CHUNK)
-        .enumerate()
-        .map(|(c, chunk)| {
-            let mut out = Vec::with_capacity(chunk.len());
-            for (k, t) in chunk.iter().enumerate() {
-                let v = t.map(|v| &vertices[v as usize]);
-                let source = (c * CHUNK + k) as u32;
-                setup::screen_triangles(v, source, camera.width, camera.height, &mut out);
+
+    /// Sets up every visible triangle of `mesh` from `camera` into `triangles` (clipped, in mesh
+    /// order, each corner's weights the unit vector of its place in the source triangle).
+    fn set_up(&mut self, mesh: RasterMesh, camera: &Camera) {
+        setup::project_vertices(mesh.positions, camera, &mut self.vertices);
+        let chunks = mesh.triangles.len().div_ceil(Self::CHUNK);
+        self.chunks.resize_with(chunks, Vec::new);
+        let vertices = &self.vertices;
+        mesh.triangles
+            .par_chunks(Self::CHUNK)
+            .zip(self.chunks.par_iter_mut())
+            .enumerate()
+            .for_each(|(c, (chunk, out))| {
+                out.clear();
+                for (k, t) in chunk.iter().enumerate() {
+                    let v = t.map(|v| &vertices[v as usize]);
+                    let source = (c * Self::CHUNK + k) as u32;
+                    setup::screen_triangles(v, source, camera.width, camera.height, out);
+                }
+            });
+        self.triangles.clear();
+        for chunk in &self.chunks {
+            self.triangles.extend_from_slice(chunk);
+        }
+    }
+
+    /// Bins `triangles` by the bands of `height` rows they reach: front faces first, back faces
+    /// after. Most back faces lie behind the front faces of their own mesh, and a sample they no
+    /// longer win skips its weights and stores (a fresh 512² view of the demo rasterized 12%
+    /// faster, 2026-12-24). The frame does not depend on the order: a sample keeps the nearest
+    /// surface (only faces that coincide, at one depth on one sample, would go to the first
+    /// drawn).
+    fn bin(&mut self, height: usize) {
+        let bands = height.div_ceil(BAND);
+        self.binned.truncate(bands);
+        self.binned.iter_mut().for_each(Vec::clear);
+        self.binned.resize_with(bands, Vec::new);
+        let fronts = self.triangles.iter().enumerate().filter(|(_, t)| t.front);
+        let backs = self.triangles.iter().enumerate().filter(|(_, t)| !t.front);
+        for (k, t) in fronts.chain(backs) {
+            for band in self
+                .binned
+                .iter_mut()
+                .take(t.rows.1 as usize / BAND + 1)
+                .skip(t.rows.0 as usize / BAND)
+            {
+                band.push(k as u32);
             }
-            out
-        })
-        .collect();
-    chunks.concat()
+        }
+    }
 }
 
 /// The columns `i` of triangle `t` covered by its `N` samples on each row in turn, exactly and
@@ -253,37 +309,15 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    new_frame(mesh, Some(radiance), camera, samples, None, BOX_COLUMNS)
-}
-
-/// A frame of the camera's size, rasterized by [`find_visibility`] (keeping the fragments in
-/// `kept` when given, narrow triangles drawn by their boxes as [`Band::box_columns`] says); black
-/// where `radiance` is `None` (a view found before its radiance).
-fn new_frame(
-    mesh: RasterMesh,
-    radiance: Option<&[[f32; 3]]>,
-    camera: &Camera,
-    samples: Samples,
-    kept: Option<&mut Visibility>,
-    box_columns: i64,
-) -> Frame {
-    let pixels = camera.width as usize * camera.height as usize;
-    let mut frame = Frame {
-        width: camera.width,
-        height: camera.height,
-        rgb: vec![[0.0; 3]; pixels],
-        alpha: vec![0.0; pixels],
-    };
-    find_visibility(
+    new_frame(
         mesh,
+        Some(radiance),
         camera,
         samples,
-        Shading::new(mesh, radiance),
-        &mut frame,
-        kept,
-        box_columns,
-    );
-    frame
+        None,
+        &mut SetupBuffers::default(),
+        BOX_COLUMNS,
+    )
 }
 
 /// [`rasterize`] with triangles narrower than `box_columns` drawn by their boxes, wider ones by
@@ -296,7 +330,15 @@ fn rasterize_boxed(
     samples: Samples,
     box_columns: i64,
 ) -> Frame {
-    new_frame(mesh, Some(radiance), camera, samples, None, box_columns)
+    new_frame(
+        mesh,
+        Some(radiance),
+        camera,
+        samples,
+        None,
+        &mut SetupBuffers::default(),
+        box_columns,
+    )
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -367,52 +409,45 @@ impl<'a> Shading<'a> {
     }
 }
 
-/// Finds the visibility of `mesh` from `camera` with `samples` per pixel (coverage exact and
-/// watertight, the depth test on interpolated 1 / view depth, per sample) and shades it into
-/// `frame` (of the camera's size, zeroed). With `kept`, the fragments are kept there, in the
-/// buffers it already has.
-fn find_visibility(
+/// A frame of the camera's size: finds the visibility of `mesh` from `camera` with `samples` per
+/// pixel (coverage exact and watertight, the depth test on interpolated 1 / view depth, per
+/// sample) and shades it from `radiance` (black without: a view found before its radiance). With
+/// `kept`, the fragments are kept there, in the buffers it already has; the view is set up in
+/// `buffers`; triangles narrower than `box_columns` are drawn by their boxes
+/// ([`Band::box_columns`]).
+fn new_frame(
     mesh: RasterMesh,
+    radiance: Option<&[[f32; 3]]>,
     camera: &Camera,
     samples: Samples,
-    shading: Shading,
-    frame: &mut Frame,
     kept: Option<&mut Visibility>,
+    buffers: &mut SetupBuffers,
     box_columns: i64,
-) {
+) -> Frame {
+    let pixels = camera.width as usize * camera.height as usize;
+    let mut frame = Frame {
+        width: camera.width,
+        height: camera.height,
+        rgb: vec![[0.0; 3]; pixels],
+        alpha: vec![0.0; pixels],
+    };
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let triangles = screen_triangles(mesh, camera);
-    let bands = h.div_ceil(BAND);
-    let mut binned: Vec<Vec<u32>> = vec![Vec::new(); bands];
-    // Front faces first, back faces after: most back faces lie behind the front faces of their
-    // own mesh, and a sample they no longer win skips its weights and stores (a fresh 512² view
-    // of the demo rasterized 12% faster, 2026-12-24). The frame does not depend on the order: a
-    // sample keeps the nearest surface (only faces that coincide, at one depth on one sample,
-    // would go to the first drawn).
-    let fronts = triangles.iter().enumerate().filter(|(_, t)| t.front);
-    let backs = triangles.iter().enumerate().filter(|(_, t)| !t.front);
-    for (k, t) in fronts.chain(backs) {
-        for band in binned
-            .iter_mut()
-            .take(t.rows.1 as usize / BAND + 1)
-            .skip(t.rows.0 as usize / BAND)
-        {
-            band.push(k as u32);
-        }
-    }
+    buffers.set_up(mesh, camera);
+    buffers.bin(h);
+    let bands = buffers.binned.len();
     let pass = Pass {
-        triangles: &triangles,
-        binned: &binned,
+        triangles: &buffers.triangles,
+        binned: &buffers.binned,
         width: w,
-        shading,
+        shading: Shading::new(mesh, radiance),
         box_columns,
     };
     let Some(v) = kept else {
         match samples {
-            Samples::One => pass.run::<1>(frame, None),
-            Samples::Four => pass.run::<4>(frame, None),
+            Samples::One => pass.run::<1>(&mut frame, None),
+            Samples::Four => pass.run::<4>(&mut frame, None),
         }
-        return;
+        return frame;
     };
     v.width = camera.width;
     v.height = camera.height;
@@ -421,10 +456,11 @@ fn find_visibility(
     v.bands.resize_with(bands, Vec::new);
     let kept = Some((v.counts.as_mut_slice(), v.bands.as_mut_slice()));
     match samples {
-        Samples::One => pass.run::<1>(frame, kept),
-        Samples::Four => pass.run::<4>(frame, kept),
+        Samples::One => pass.run::<1>(&mut frame, kept),
+        Samples::Four => pass.run::<4>(&mut frame, kept),
     }
     v.alpha.clone_from(&frame.alpha);
+    frame
 }
 
 impl Visibility {
@@ -489,6 +525,8 @@ pub struct RasterCache {
     /// Its own, or one a [`SharedViews`] lends (shared: a new view is then found into new
     /// buffers).
     visibility: std::sync::Arc<Visibility>,
+    /// What its views are set up in.
+    buffers: SetupBuffers,
     /// Frames that reused the cached visibility.
     pub hits: u64,
     /// Frames that had to find it.
@@ -593,6 +631,7 @@ impl RasterCache {
             camera,
             samples,
             Some(visibility),
+            &mut self.buffers,
             BOX_COLUMNS,
         );
         if let Some(s) = shared {

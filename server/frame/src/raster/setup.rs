@@ -54,8 +54,8 @@ pub struct ProjectedVertex {
     q: f32,
 }
 
-/// Every vertex projected for `camera`.
-pub fn project_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<ProjectedVertex> {
+/// Every vertex projected for `camera`, into `out` (replacing what it held, in the memory it has).
+pub fn project_vertices(positions: &[[f32; 3]], camera: &Camera, out: &mut Vec<ProjectedVertex>) {
     use rayon::prelude::*;
     let frame = camera.frame();
     let t = frame.tan_half_fov;
@@ -84,7 +84,7 @@ pub fn project_vertices(positions: &[[f32; 3]], camera: &Camera) -> Vec<Projecte
                 q,
             }
         })
-        .collect()
+        .collect_into_vec(out);
 }
 
 /// The clip planes, as `d(v) ≥ 0` inside.
