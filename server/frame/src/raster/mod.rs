@@ -132,33 +132,72 @@ const BOX_COLUMNS: i64 = 16;
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
     let mut buffers = SetupBuffers::default();
     buffers.set_up(mesh, camera);
-    buffers.triangles
+    buffers.chunks.concat()
 }
 
 /// The buffers a view is set up in: its projected vertices, its screen triangles and their bins.
-/// A [`RasterCache`] keeps them from one view to the next, since buffers new each frame (ten
-/// megabytes of screen triangles for the demo at 512²) cost a page fault a page to fill, and as
-/// much again to hand back.
+/// Frames take them from a few kept between frames ([`SetupBuffers::take`]), whoever's frames
+/// they were: buffers new each frame (ten megabytes of screen triangles for the demo) cost a page
+/// fault a page to fill and, on a thread of its own, as much again to hand back (a fresh 512² view
+/// on one thread took 24 CPU ms instead of 14, 2026-12-24), and buffers kept per client would hold
+/// that much for every session.
 #[derive(Debug, Default)]
 struct SetupBuffers {
     vertices: Vec<setup::ProjectedVertex>,
-    /// Per chunk of mesh triangles, its screen triangles (set up in parallel).
+    /// Per chunk of [`Self::CHUNK`] mesh triangles (set up in parallel), its screen triangles:
+    /// triangle `i` of chunk `c` is known as `c << INDEX_BITS | i` ([`screen_triangle`]).
     chunks: Vec<Vec<ScreenTriangle>>,
-    /// The chunks' screen triangles in mesh order.
-    triangles: Vec<ScreenTriangle>,
-    /// Per band of [`BAND`] rows, the indices in `triangles` of those that reach it.
+    /// Per band of [`BAND`] rows, the screen triangles that reach it.
     binned: Vec<Vec<u32>>,
 }
+
+/// Bits of a screen triangle's id that number it in its chunk; the others number the chunk.
+const INDEX_BITS: u32 = 14;
+
+// A mesh triangle clipped by the five planes is a fan of at most six screen triangles.
+const _: () = assert!(SetupBuffers::CHUNK * 6 <= 1 << INDEX_BITS);
+
+/// The screen triangle known as `id` among `chunks` ([`SetupBuffers::chunks`]).
+#[inline(always)]
+fn screen_triangle(chunks: &[Vec<ScreenTriangle>], id: u32) -> &ScreenTriangle {
+    &chunks[(id >> INDEX_BITS) as usize][(id & ((1 << INDEX_BITS) - 1)) as usize]
+}
+
+/// Set-up buffers kept between frames: as many as frames set up views at once, up to
+/// [`SetupBuffers::KEPT`].
+static SPARE_SETUPS: std::sync::Mutex<Vec<SetupBuffers>> = std::sync::Mutex::new(Vec::new());
 
 impl SetupBuffers {
     /// Mesh triangles set up per parallel task.
     const CHUNK: usize = 2048;
 
-    /// Sets up every visible triangle of `mesh` from `camera` into `triangles` (clipped, in mesh
+    /// Buffers kept between frames at most.
+    const KEPT: usize = 4;
+
+    /// Buffers another frame used (with their memory), or new ones.
+    fn take() -> Self {
+        let mut spare = SPARE_SETUPS.lock().unwrap_or_else(|e| e.into_inner());
+        spare.pop().unwrap_or_default()
+    }
+
+    /// Keeps these for the next frame's [`Self::take`] (unless [`Self::KEPT`] are kept already).
+    fn give_back(self) {
+        let mut spare = SPARE_SETUPS.lock().unwrap_or_else(|e| e.into_inner());
+        if spare.len() < Self::KEPT {
+            spare.push(self);
+        }
+    }
+
+    /// Sets up every visible triangle of `mesh` from `camera` into `chunks` (clipped, in mesh
     /// order, each corner's weights the unit vector of its place in the source triangle).
     fn set_up(&mut self, mesh: RasterMesh, camera: &Camera) {
+        assert!(
+            mesh.triangles.len().div_ceil(Self::CHUNK) <= 1 << (32 - INDEX_BITS),
+            "more triangles than screen triangle ids can number"
+        );
         setup::project_vertices(mesh.positions, camera, &mut self.vertices);
         let chunks = mesh.triangles.len().div_ceil(Self::CHUNK);
+        self.chunks.truncate(chunks);
         self.chunks.resize_with(chunks, Vec::new);
         let vertices = &self.vertices;
         mesh.triangles
@@ -173,33 +212,32 @@ impl SetupBuffers {
                     setup::screen_triangles(v, source, camera.width, camera.height, out);
                 }
             });
-        self.triangles.clear();
-        for chunk in &self.chunks {
-            self.triangles.extend_from_slice(chunk);
-        }
     }
 
-    /// Bins `triangles` by the bands of `height` rows they reach: front faces first, back faces
-    /// after. Most back faces lie behind the front faces of their own mesh, and a sample they no
-    /// longer win skips its weights and stores (a fresh 512² view of the demo rasterized 12%
-    /// faster, 2026-12-24). The frame does not depend on the order: a sample keeps the nearest
-    /// surface (only faces that coincide, at one depth on one sample, would go to the first
-    /// drawn).
+    /// Bins the screen triangles by the bands of `height` rows they reach: front faces first,
+    /// back faces after. Most back faces lie behind the front faces of their own mesh, and a
+    /// sample they no longer win skips its weights and stores (a fresh 512² view of the demo
+    /// rasterized 12% faster, 2026-12-24). The frame does not depend on the order: a sample keeps
+    /// the nearest surface (only faces that coincide, at one depth on one sample, would go to the
+    /// first drawn).
     fn bin(&mut self, height: usize) {
         let bands = height.div_ceil(BAND);
         self.binned.truncate(bands);
         self.binned.iter_mut().for_each(Vec::clear);
         self.binned.resize_with(bands, Vec::new);
-        let fronts = self.triangles.iter().enumerate().filter(|(_, t)| t.front);
-        let backs = self.triangles.iter().enumerate().filter(|(_, t)| !t.front);
-        for (k, t) in fronts.chain(backs) {
-            for band in self
-                .binned
-                .iter_mut()
-                .take(t.rows.1 as usize / BAND + 1)
-                .skip(t.rows.0 as usize / BAND)
-            {
-                band.push(k as u32);
+        for front in [true, false] {
+            for (c, chunk) in self.chunks.iter().enumerate() {
+                for (i, t) in chunk.iter().enumerate().filter(|(_, t)| t.front == front) {
+                    let id = (c as u32) << INDEX_BITS | i as u32;
+                    for band in self
+                        .binned
+                        .iter_mut()
+                        .take(t.rows.1 as usize / BAND + 1)
+                        .skip(t.rows.0 as usize / BAND)
+                    {
+                        band.push(id);
+                    }
+                }
             }
         }
     }
@@ -309,15 +347,7 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    new_frame(
-        mesh,
-        Some(radiance),
-        camera,
-        samples,
-        None,
-        &mut SetupBuffers::default(),
-        BOX_COLUMNS,
-    )
+    new_frame(mesh, Some(radiance), camera, samples, None, BOX_COLUMNS)
 }
 
 /// [`rasterize`] with triangles narrower than `box_columns` drawn by their boxes, wider ones by
@@ -330,15 +360,7 @@ fn rasterize_boxed(
     samples: Samples,
     box_columns: i64,
 ) -> Frame {
-    new_frame(
-        mesh,
-        Some(radiance),
-        camera,
-        samples,
-        None,
-        &mut SetupBuffers::default(),
-        box_columns,
-    )
+    new_frame(mesh, Some(radiance), camera, samples, None, box_columns)
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -412,8 +434,8 @@ impl<'a> Shading<'a> {
 /// A frame of the camera's size: finds the visibility of `mesh` from `camera` with `samples` per
 /// pixel (coverage exact and watertight, the depth test on interpolated 1 / view depth, per
 /// sample) and shades it from `radiance` (black without: a view found before its radiance). With
-/// `kept`, the fragments are kept there, in the buffers it already has; the view is set up in
-/// `buffers`; triangles narrower than `box_columns` are drawn by their boxes
+/// `kept`, the fragments are kept there, in the buffers it already has; triangles narrower than
+/// `box_columns` are drawn by their boxes
 /// ([`Band::box_columns`]).
 fn new_frame(
     mesh: RasterMesh,
@@ -421,7 +443,6 @@ fn new_frame(
     camera: &Camera,
     samples: Samples,
     kept: Option<&mut Visibility>,
-    buffers: &mut SetupBuffers,
     box_columns: i64,
 ) -> Frame {
     let pixels = camera.width as usize * camera.height as usize;
@@ -432,11 +453,12 @@ fn new_frame(
         alpha: vec![0.0; pixels],
     };
     let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut buffers = SetupBuffers::take();
     buffers.set_up(mesh, camera);
     buffers.bin(h);
     let bands = buffers.binned.len();
     let pass = Pass {
-        triangles: &buffers.triangles,
+        triangles: &buffers.chunks,
         binned: &buffers.binned,
         width: w,
         shading: Shading::new(mesh, radiance),
@@ -447,6 +469,7 @@ fn new_frame(
             Samples::One => pass.run::<1>(&mut frame, None),
             Samples::Four => pass.run::<4>(&mut frame, None),
         }
+        buffers.give_back();
         return frame;
     };
     v.width = camera.width;
@@ -459,6 +482,7 @@ fn new_frame(
         Samples::One => pass.run::<1>(&mut frame, kept),
         Samples::Four => pass.run::<4>(&mut frame, kept),
     }
+    buffers.give_back();
     v.alpha.clone_from(&frame.alpha);
     frame
 }
@@ -525,8 +549,6 @@ pub struct RasterCache {
     /// Its own, or one a [`SharedViews`] lends (shared: a new view is then found into new
     /// buffers).
     visibility: std::sync::Arc<Visibility>,
-    /// What its views are set up in.
-    buffers: SetupBuffers,
     /// Frames that reused the cached visibility.
     pub hits: u64,
     /// Frames that had to find it.
@@ -631,7 +653,6 @@ impl RasterCache {
             camera,
             samples,
             Some(visibility),
-            &mut self.buffers,
             BOX_COLUMNS,
         );
         if let Some(s) = shared {
@@ -682,7 +703,7 @@ impl RasterCache {
 
 /// One visibility pass over every band, in parallel.
 struct Pass<'a> {
-    triangles: &'a [ScreenTriangle],
+    triangles: &'a [Vec<ScreenTriangle>],
     binned: &'a [Vec<u32>],
     width: usize,
     shading: Shading<'a>,
@@ -1004,7 +1025,7 @@ mod sse {
 
 /// One band of rows and the triangles that reach it.
 struct Band<'a> {
-    triangles: &'a [ScreenTriangle],
+    triangles: &'a [Vec<ScreenTriangle>],
     tris: &'a [u32],
     y0: i64,
     width: usize,
@@ -1046,7 +1067,7 @@ impl Band<'_> {
         }
         let pixels = &mut scratch[..rows * w];
         for &k in self.tris {
-            let t = &self.triangles[k as usize];
+            let t = screen_triangle(self.triangles, k);
             let rows = (t.rows.0.max(self.y0), t.rows.1.min(y1));
             #[cfg(target_arch = "x86_64")]
             if N == 4 && t.columns.1 - t.columns.0 < self.box_columns {

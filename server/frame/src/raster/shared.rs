@@ -18,10 +18,7 @@ use std::sync::{Arc, Mutex};
 
 use protocol::Camera;
 
-use super::{
-    new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, SetupBuffers, Visibility,
-    BOX_COLUMNS,
-};
+use super::{new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, Visibility, BOX_COLUMNS};
 
 /// Views found once and not kept, remembered (as keys only) so that a second sighting admits
 /// them.
@@ -163,7 +160,6 @@ pub fn rasterize_through(
         camera,
         samples,
         Some(&mut visibility),
-        &mut SetupBuffers::default(),
         BOX_COLUMNS,
     );
     shared.keep(&key, &Arc::new(visibility));
