@@ -197,7 +197,6 @@ impl SetupBuffers {
         );
         setup::project_vertices(mesh.positions, camera, &mut self.vertices);
         let chunks = mesh.triangles.len().div_ceil(Self::CHUNK);
-        self.chunks.truncate(chunks);
         self.chunks.resize_with(chunks, Vec::new);
         let vertices = &self.vertices;
         mesh.triangles

@@ -773,3 +773,31 @@ fn shared_views_stay_within_their_budget_the_least_recently_used_going_first() {
     }
     assert_eq!((tiny.views(), tiny.bytes()), (0, 0));
 }
+
+/// A frame set up in the buffers a larger view left behind (more chunks of screen triangles, more
+/// bands) draws its own mesh only: exactly the reference's coverage.
+#[test]
+fn set_up_buffers_a_larger_view_left_behind_draw_nothing_of_it() {
+    let demo = demo();
+    let positions = [[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.0, 0.5, 0.0]];
+    let small = RasterMesh {
+        positions: &positions,
+        triangles: &[[0, 1, 2]],
+    };
+    let view = camera([0.0, 0.0, 3.0], [0.0; 3], 64);
+    let reference = rasterize_reference(small, &[[1.0; 3]; 3], &view, Samples::Four);
+    // The demo from its camera at 512², then at the small view's size (its triangles reach every
+    // row and column of it), then the small mesh; the buffers are most likely the demo's (the
+    // last given back is the first taken), so four times.
+    let mut near = demo.camera;
+    (near.width, near.height) = (64, 64);
+    for _ in 0..4 {
+        for camera in [demo.camera, near] {
+            let large = rasterize(demo.mesh(), &demo.radiance, &camera, Samples::Four);
+            let covered = large.alpha.iter().filter(|&&a| a > 0.0).count();
+            assert!(covered > large.alpha.len() / 4, "{covered}");
+        }
+        let frame = rasterize(small, &[[1.0; 3]; 3], &view, Samples::Four);
+        assert_eq!(frame.alpha, reference.frame.alpha);
+    }
+}
