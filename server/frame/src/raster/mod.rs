@@ -502,19 +502,29 @@ impl Visibility {
             triangles,
             radiance: Some(radiance),
         };
-        let w = self.width as usize;
-        let mut rgb = vec![[0f32; 3]; self.alpha.len()];
-        rgb.par_chunks_mut(w * BAND)
+        let (w, pixels) = (self.width as usize, self.alpha.len());
+        assert!(
+            self.counts.len() == pixels && self.bands.len() == pixels.div_ceil(w * BAND),
+            "a visibility of its own size"
+        );
+        // Every pixel is written once below, so not zeroed first (the zeroing was 3% of the
+        // server's CPU under 128 lighting-only sessions, 2026-12-24).
+        let mut rgb: Vec<[f32; 3]> = Vec::with_capacity(pixels);
+        rgb.spare_capacity_mut()[..pixels]
+            .par_chunks_mut(w * BAND)
             .zip(self.counts.par_chunks(w * BAND))
             .zip(self.bands.par_iter())
             .for_each(|((rgb, counts), fragments)| {
                 let mut at = 0;
                 for (out, &n) in rgb.iter_mut().zip(counts) {
                     let n = n as usize;
-                    *out = shading.pixel(&fragments[at..at + n]);
+                    out.write(shading.pixel(&fragments[at..at + n]));
                     at += n;
                 }
             });
+        // SAFETY: the bands' chunks above cover the first `pixels` elements (as many chunks as
+        // bands, `counts` as long as them, asserted), and each element was written.
+        unsafe { rgb.set_len(pixels) };
         Frame {
             width: self.width,
             height: self.height,
