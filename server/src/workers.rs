@@ -8,7 +8,7 @@
 //! has every core. A frame that starts while another is in progress takes a *narrow* pool of one
 //! thread: the cores are already shared between frames, and a frame on one thread pays no
 //! fork-join and no switching between its threads and the other frame's (on the 2-core machine of
-//! 2026-12-24, 8 steady sessions got 14-35% more frames a second at a lower p99, docs/BENCHMARKS.md
+//! 2026-12-24, 8 steady sessions got 6-36% more frames a second at a lower p99, docs/BENCHMARKS.md
 //! "Frames under load"). There are up to one pool of each kind per worker permit, made as frames
 //! first need them.
 //!

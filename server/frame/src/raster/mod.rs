@@ -434,8 +434,7 @@ impl<'a> Shading<'a> {
 /// pixel (coverage exact and watertight, the depth test on interpolated 1 / view depth, per
 /// sample) and shades it from `radiance` (black without: a view found before its radiance). With
 /// `kept`, the fragments are kept there, in the buffers it already has; triangles narrower than
-/// `box_columns` are drawn by their boxes
-/// ([`Band::box_columns`]).
+/// `box_columns` are drawn by their boxes ([`Band::box_columns`]).
 fn new_frame(
     mesh: RasterMesh,
     radiance: Option<&[[f32; 3]]>,
