@@ -1,6 +1,6 @@
 # The Relight server with its browser client, for the GPU (Vulkan) or CPU backend.
 #
-#   docker build -f deploy/Dockerfile -t relight .
+#   docker build -f deploy/Dockerfile --build-arg RELIGHT_COMMIT="$(git rev-parse --short=12 HEAD)" -t relight .
 #   docker run -p 8080:8080 -v "$PWD/cache/demo:/scenes:ro" -e RELIGHT_API_KEYS="$(cat keys.toml)" relight
 #
 # Stages: `server` builds the relight binary (Rust, the workspace's lock file), `web` builds the
@@ -22,6 +22,8 @@ COPY scenes scenes
 COPY server server
 COPY tests tests
 COPY fuzz fuzz
+# The commit `/metrics` names (`relight_build_info`): the build context leaves out .git.
+ARG RELIGHT_COMMIT=unknown
 RUN cargo build --release --locked -p relight-server --bin relight
 
 FROM node:20-bookworm-slim AS web

@@ -1174,6 +1174,7 @@ fn serve(args: &ServeArgs, background: Option<ServeWork>) -> Result<()> {
         },
     );
     let keyed = auth.is_some();
+    state.build.commit = env!("RELIGHT_COMMIT").to_string();
     state.auth = auth;
     state.allowed_origins = args.allowed_origins.clone();
     state.scenes_dir = Some(args.scenes.clone());

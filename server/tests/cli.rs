@@ -96,6 +96,22 @@ fn render_with(transport: &Path, scene: &Path, env: &Path, terms: usize, extra: 
     relight(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
+/// `GET {url}/metrics` with a bare HTTP/1.1 request (the server is on loopback, without keys).
+fn metrics_text(url: &str) -> String {
+    use std::io::{Read, Write};
+    let addr = url.trim_start_matches("http://").trim_end_matches('/');
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        stream,
+        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = String::new();
+    stream.read_to_string(&mut response).unwrap();
+    assert!(response.starts_with("HTTP/1.1 200"), "{response}");
+    response
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -233,6 +249,27 @@ fn studio_client_renders_through_the_server_like_the_cli() {
         .find(|w| w.starts_with("http://"))
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
+
+    // The binary names the commit it was built from: what a load run tells builds apart by.
+    let commit = Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .current_dir(repo())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map_or("unknown".to_string(), |o| {
+            String::from_utf8_lossy(&o.stdout).trim().to_string()
+        });
+    let metrics = metrics_text(&url);
+    let build = format!(
+        "relight_build_info{{version=\"{}\",commit=\"{}\"}} 1",
+        env!("CARGO_PKG_VERSION"),
+        std::env::var("RELIGHT_COMMIT").unwrap_or(commit)
+    );
+    assert!(
+        metrics.lines().any(|l| l == build),
+        "{build} not in {metrics}"
+    );
 
     let env = repo().join("scenes/assets/envs/sunset.exr");
     let out = dir.join("out");

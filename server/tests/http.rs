@@ -336,6 +336,21 @@ async fn scenes_render_and_errors() {
             .unwrap()
     };
     assert_eq!(value("relight_frames_total"), 6.0);
+    // Which build answers (the state's own: a binary names its commit), and since when.
+    let build = format!(
+        "relight_build_info{{version=\"{}\",commit=\"unknown\"}} 1",
+        env!("CARGO_PKG_VERSION")
+    );
+    assert!(metrics.lines().any(|l| l == build), "{metrics}");
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    let started = value("process_start_time_seconds");
+    assert!(
+        started <= now + 1.0 && started > now - 86_400.0,
+        "{started}"
+    );
     assert!(value("relight_request_errors_total") >= 15.0);
     assert_eq!(value("relight_scenes"), 1.0);
     // Timing histograms count every frame, cumulatively up to +Inf.

@@ -103,7 +103,19 @@ impl Metrics {
 pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse {
     let m = &s.metrics;
     let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    // Label values escape backslash, quote and newline (Prometheus text format).
+    let label = |v: &str| {
+        v.replace('\\', "\\\\")
+            .replace('"', "\\\"")
+            .replace('\n', "\\n")
+    };
     let mut text = format!(
+        "# HELP relight_build_info the build serving: its version and commit\n\
+         # TYPE relight_build_info gauge\nrelight_build_info{{version=\"{}\",commit=\"{}\"}} 1\n",
+        label(&s.build.version),
+        label(&s.build.commit),
+    );
+    text += &format!(
         "# TYPE relight_requests_total counter\nrelight_requests_total {}\n\
          # TYPE relight_request_errors_total counter\nrelight_request_errors_total {}\n\
          # TYPE relight_frames_total counter\nrelight_frames_total {}\n\
@@ -161,12 +173,11 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
         let _ = writeln!(text, "# TYPE relight_scene_gpu_bytes gauge");
         for (id, scene) in scenes.iter() {
             let bytes = scene.gpu.as_ref().map_or(0, |g| g.reserved_bytes());
-            // Label values escape backslash, quote and newline (Prometheus text format).
-            let id = id
-                .replace('\\', "\\\\")
-                .replace('"', "\\\"")
-                .replace('\n', "\\n");
-            let _ = writeln!(text, "relight_scene_gpu_bytes{{scene=\"{id}\"}} {bytes}");
+            let _ = writeln!(
+                text,
+                "relight_scene_gpu_bytes{{scene=\"{}\"}} {bytes}",
+                label(id)
+            );
         }
         let _ = write!(
             text,
@@ -203,36 +214,56 @@ pub(super) async fn metrics(State(s): State<Arc<AppState>>) -> impl IntoResponse
              # TYPE process_resident_memory_bytes gauge\nprocess_resident_memory_bytes {}\n",
             process.cpu_seconds, process.resident_bytes
         );
+        if let Some(started) = process.start_time_seconds {
+            let _ = write!(
+                text,
+                "# HELP process_start_time_seconds start time of the server process since the Unix epoch\n\
+                 # TYPE process_start_time_seconds gauge\nprocess_start_time_seconds {started:.2}\n",
+            );
+        }
     }
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
 }
 
-/// The process's own CPU time and resident memory, as Prometheus's standard `process_*` metrics
-/// name them, from Linux's `/proc/self` (`None` elsewhere).
+/// The process's own CPU time, resident memory and start time, as Prometheus's standard
+/// `process_*` metrics name them, from Linux's `/proc` (`None` elsewhere).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ProcessUsage {
     /// User plus system CPU time, seconds (a hundredth's resolution).
     pub cpu_seconds: f64,
     /// Resident set size, bytes.
     pub resident_bytes: u64,
+    /// When the process started, seconds since the Unix epoch (a hundredth's resolution; `None`
+    /// without the boot time).
+    pub start_time_seconds: Option<f64>,
 }
 
 impl ProcessUsage {
-    /// Reads `/proc/self/stat` (fields 14 and 15, utime and stime, in clock ticks of `USER_HZ`,
-    /// which Linux fixes at 100 for user space) and `/proc/self/status` (`VmRSS`, in kB).
+    /// Reads `/proc/self/stat` (fields 14 and 15, utime and stime, and 22, the start time after
+    /// boot, in clock ticks of `USER_HZ`, which Linux fixes at 100 for user space),
+    /// `/proc/self/status` (`VmRSS`, in kB) and `/proc/stat` (`btime`, the boot time in Unix
+    /// seconds).
     pub fn read() -> Option<Self> {
         let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
         let status = std::fs::read_to_string("/proc/self/status").ok()?;
-        Self::parse(&stat, &status)
+        let boot = std::fs::read_to_string("/proc/stat").ok();
+        Self::parse(&stat, &status, boot.as_deref())
     }
 
-    fn parse(stat: &str, status: &str) -> Option<Self> {
+    fn parse(stat: &str, status: &str, boot: Option<&str>) -> Option<Self> {
         // The command name (field 2) is in parentheses and may hold spaces: count after its end.
         let after_name = &stat[stat.rfind(')')? + 1..];
         let fields: Vec<&str> = after_name.split_whitespace().collect();
-        // after_name starts at field 3 (state), so utime (14) and stime (15) are at 11 and 12.
+        // after_name starts at field 3 (state), so utime (14) and stime (15) are at 11 and 12,
+        // starttime (22) at 19.
         let ticks: u64 =
             fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+        let started_ticks: Option<u64> = fields.get(19).and_then(|f| f.parse().ok());
+        let boot_s: Option<u64> = boot.and_then(|b| {
+            b.lines()
+                .find_map(|l| l.strip_prefix("btime "))
+                .and_then(|v| v.trim().parse().ok())
+        });
         let rss_kb: u64 = status
             .lines()
             .find_map(|l| l.strip_prefix("VmRSS:"))?
@@ -244,6 +275,9 @@ impl ProcessUsage {
         Some(Self {
             cpu_seconds: ticks as f64 / 100.0,
             resident_bytes: rss_kb * 1024,
+            start_time_seconds: boot_s
+                .zip(started_ticks)
+                .map(|(b, t)| b as f64 + t as f64 / 100.0),
         })
     }
 }
@@ -256,15 +290,31 @@ mod tests {
     fn process_usage_parses_proc_self_with_a_spaced_command_name() {
         let stat = "4242 (relight (x) y) S 1 4242 4242 0 -1 4194560 1234 0 0 0 250 75 0 0 20 0 9 0 100 1000 2000";
         let status = "Name:\trelight\nVmPeak:\t  9000 kB\nVmRSS:\t  51200 kB\nThreads:\t9\n";
+        let boot = "cpu  1 2 3\nbtime 1766000000\nprocesses 42\n";
         assert_eq!(
-            ProcessUsage::parse(stat, status),
+            ProcessUsage::parse(stat, status, Some(boot)),
             Some(ProcessUsage {
                 cpu_seconds: 3.25,
-                resident_bytes: 51200 * 1024
+                resident_bytes: 51200 * 1024,
+                start_time_seconds: Some(1_766_000_001.0),
             })
         );
-        assert_eq!(ProcessUsage::parse("garbage", status), None);
+        assert_eq!(
+            ProcessUsage::parse(stat, status, None).map(|p| p.start_time_seconds),
+            Some(None)
+        );
+        assert_eq!(ProcessUsage::parse("garbage", status, Some(boot)), None);
         let now = ProcessUsage::read().expect("this test runs on Linux");
         assert!(now.resident_bytes > 1 << 20 && now.cpu_seconds >= 0.0);
+        // This process started within the last day, and not in the future.
+        let unix_now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        let started = now.start_time_seconds.expect("Linux has a boot time");
+        assert!(
+            started <= unix_now + 1.0 && started > unix_now - 86_400.0,
+            "{started} {unix_now}"
+        );
     }
 }

@@ -14,7 +14,7 @@ mod web;
 pub use error::ApiError;
 use metrics::Metrics;
 pub use metrics::ProcessUsage;
-pub use state::{AppState, Limits, DEFAULT_MAX_MESSAGES_PER_SECOND};
+pub use state::{AppState, BuildInfo, Limits, DEFAULT_MAX_MESSAGES_PER_SECOND};
 
 use std::sync::Arc;
 use std::time::Duration;

@@ -122,6 +122,27 @@ pub struct AppState {
     pub pending_modes: RwLock<BTreeMap<String, Vec<String>>>,
     /// Becomes `true` when the server starts shutting down.
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
+    /// Which build is serving (`/metrics`'s `relight_build_info`).
+    pub build: BuildInfo,
+}
+
+/// A build's version and commit, as `/metrics` reports them (`relight_build_info`), so that a
+/// load run or a dashboard can tell which build answered.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BuildInfo {
+    /// The crate version.
+    pub version: String,
+    /// The commit it was built from (the `relight` binary's build script finds it), or `unknown`.
+    pub commit: String,
+}
+
+impl Default for BuildInfo {
+    fn default() -> Self {
+        Self {
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            commit: "unknown".to_string(),
+        }
+    }
 }
 
 impl AppState {
@@ -146,6 +167,7 @@ impl AppState {
             web_dir: None,
             pending_modes: RwLock::default(),
             shutdown: tokio::sync::watch::Sender::new(false),
+            build: BuildInfo::default(),
         }
     }
 

@@ -388,6 +388,19 @@ impl Report {
             mib(u.resident_bytes_per_s),
             u.samples
         );
+        if let Some(b) = &u.build {
+            let _ = writeln!(
+                t,
+                "  build         relight {} (commit {}), up {:.0} s at the first reading{}",
+                b.version,
+                b.commit,
+                u.uptime_at_start_s,
+                match u.restarts {
+                    0 => String::new(),
+                    n => format!("; its process changed {n} times during the run"),
+                }
+            );
+        }
         t
     }
 }
