@@ -174,18 +174,37 @@ impl SetupBuffers {
     /// Buffers kept between frames at most.
     const KEPT: usize = 4;
 
+    /// Bytes of buffers kept between frames at most: four sets of the demo's (about 12 MiB each at
+    /// any image size). A mesh too large for them (a 300K-vertex bake's set is over 100 MB) has
+    /// its buffers made anew each frame, which costs little beside rasterizing it.
+    const KEPT_BYTES: usize = 64 << 20;
+
     /// Buffers another frame used (with their memory), or new ones.
     fn take() -> Self {
         let mut spare = SPARE_SETUPS.lock().unwrap_or_else(|e| e.into_inner());
         spare.pop().unwrap_or_default()
     }
 
-    /// Keeps these for the next frame's [`Self::take`] (unless [`Self::KEPT`] are kept already).
+    /// Keeps these for the next frame's [`Self::take`], unless [`Self::KEPT`] are kept already or
+    /// they would take the kept bytes past [`Self::KEPT_BYTES`].
     fn give_back(self) {
         let mut spare = SPARE_SETUPS.lock().unwrap_or_else(|e| e.into_inner());
-        if spare.len() < Self::KEPT {
+        let kept: usize = spare.iter().map(Self::bytes).sum();
+        if spare.len() < Self::KEPT && kept + self.bytes() <= Self::KEPT_BYTES {
             spare.push(self);
         }
+    }
+
+    /// The bytes its buffers hold.
+    fn bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.vertices.capacity() * size_of::<setup::ProjectedVertex>()
+            + self.chunks.capacity() * size_of::<Vec<ScreenTriangle>>()
+            + (self.chunks.iter())
+                .map(|c| c.capacity() * size_of::<ScreenTriangle>())
+                .sum::<usize>()
+            + self.binned.capacity() * size_of::<Vec<u32>>()
+            + self.binned.iter().map(|b| b.capacity() * 4).sum::<usize>()
     }
 
     /// Sets up every visible triangle of `mesh` from `camera` into `chunks` (clipped, in mesh

@@ -801,3 +801,33 @@ fn set_up_buffers_a_larger_view_left_behind_draw_nothing_of_it() {
         assert_eq!(frame.alpha, reference.frame.alpha);
     }
 }
+
+/// Set-up buffers are kept between frames only up to their byte budget: a mesh's whose set alone
+/// is over it are dropped, and the demo's (several sets at once) fit.
+#[test]
+fn set_up_buffers_are_kept_within_their_budget() {
+    let demo = demo();
+    let mut set = SetupBuffers::default();
+    set.set_up(demo.mesh(), &demo.camera);
+    set.bin(demo.camera.height as usize);
+    let bytes = set.bytes();
+    let triangles: usize = set.chunks.iter().map(Vec::len).sum();
+    assert!(bytes >= triangles * std::mem::size_of::<ScreenTriangle>());
+    assert!(
+        SetupBuffers::KEPT * bytes <= SetupBuffers::KEPT_BYTES,
+        "{bytes} bytes a set of the demo's"
+    );
+    // A set over the budget: not kept (other tests' sets come and go in the same pool, so the
+    // check is that this one is not among those kept).
+    let mut large = SetupBuffers::default();
+    large.vertices.reserve_exact(SetupBuffers::KEPT_BYTES / 8);
+    assert!(large.bytes() > SetupBuffers::KEPT_BYTES);
+    let address = large.vertices.as_ptr() as usize;
+    large.give_back();
+    let spare = SPARE_SETUPS.lock().unwrap();
+    assert!(spare
+        .iter()
+        .all(|s| s.vertices.as_ptr() as usize != address));
+    assert!(spare.iter().map(SetupBuffers::bytes).sum::<usize>() <= SetupBuffers::KEPT_BYTES);
+    assert!(spare.len() <= SetupBuffers::KEPT);
+}
