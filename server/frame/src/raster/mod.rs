@@ -174,7 +174,7 @@ impl SetupBuffers {
     /// Buffers kept between frames at most.
     const KEPT: usize = 4;
 
-    /// Bytes of buffers kept between frames at most: four sets of the demo's (about 12 MiB each at
+    /// Bytes of buffers kept between frames at most: four sets of the demo's (about 14 MiB each at
     /// any image size). A mesh too large for them (a 300K-vertex bake's set is over 100 MB) has
     /// its buffers made anew each frame, which costs little beside rasterizing it.
     const KEPT_BYTES: usize = 64 << 20;
