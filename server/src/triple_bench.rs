@@ -13,6 +13,7 @@ use protocol::{CubemapLayout, Weighting};
 use rayon::prelude::*;
 use relight_server::gpu::{GpuContext, GpuScene};
 use relight_server::lighting::ProjectedEnvironment;
+use relight_server::raster::vertices_facing;
 use relight_server::triple::gpu::{GpuTriple, TripleInputs};
 use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
 use relight_server::triple::{
@@ -99,6 +100,15 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
         let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|p| p.to_array()).collect();
         let material_of = vec![0u16; positions.len()];
+        let mesh = relight_server::raster::RasterMesh {
+            positions: &positions,
+            triangles: &scene.mesh.triangles,
+        };
+        let lens = default_camera(&scene)?;
+        let camera = |eye: Vec3| protocol::Camera {
+            origin: eye.to_array(),
+            ..lens
+        };
         let eyes: Vec<Vec3> = (0..6)
             .map(|k| {
                 let a = k as f32 * 0.35;
@@ -123,44 +133,59 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                 .map(|p| p.approximate(terms, Weighting::Area, None))
                 .collect::<Result<Vec<_>, _>>()?;
             // Each change, timed from the edit to the radiance: the selection on the CPU, the
-            // products on the CPU (`on_cpu`) or the GPU, then the gather on the CPU or the GPU.
+            // products on the CPU (`on_cpu`) or the GPU, then the gather on the CPU or the GPU; of
+            // every vertex, or (`facing`) of those that may face the view, as a GPU frame's
+            // (`raster::vertices_facing` of the scene's default camera moved to the eye).
             let changes =
-                |on_cpu: bool, gather: &mut dyn FnMut(&[VertexLobe], &LightingProducts, u64)| {
+                |on_cpu: bool,
+                 facing: bool,
+                 gather: &mut dyn FnMut(&[VertexLobe], &LightingProducts, u64)| {
                     let (mut full, mut view, mut light) = (vec![], vec![], vec![]);
-                    let mut selection =
-                        select(&positions, &normals, &material_of, &materials, eyes[0]);
-                    let mut products = LightingProducts::new(layout, &lights[0]);
-                    let prepare = |products: &mut LightingProducts, selection: &[VertexLobe]| {
-                        products.prepare_rows(&materials, selection, None, |_| on_cpu);
+                    let look = |eye: Vec3| {
+                        let read = facing.then(|| vertices_facing(mesh, &camera(eye)));
+                        let selection = relight_server::triple::select_for(
+                            &positions,
+                            &normals,
+                            &material_of,
+                            &materials,
+                            eye,
+                            read.as_deref(),
+                        );
+                        (selection, read)
                     };
-                    prepare(&mut products, &selection);
-                    gather(&selection, &products, 0);
+                    let prepare = |products: &mut LightingProducts,
+                               (selection, read): &(Vec<VertexLobe>, Option<Vec<bool>>)| {
+                    products.prepare_rows(&materials, selection, read.as_deref(), |_| on_cpu);
+                };
+                    let mut looked = look(eyes[0]);
+                    let mut products = LightingProducts::new(layout, &lights[0]);
+                    prepare(&mut products, &looked);
+                    gather(&looked.0, &products, 0);
                     for k in 1..eyes.len() {
                         // Full change: new view and new lighting (the products' buffers reused, as a
                         // session's cache reuses them).
                         let t = Instant::now();
-                        selection = select(&positions, &normals, &material_of, &materials, eyes[k]);
+                        looked = look(eyes[k]);
                         products.set_lighting(&lights[k]);
-                        prepare(&mut products, &selection);
-                        gather(&selection, &products, k as u64);
+                        prepare(&mut products, &looked);
+                        gather(&looked.0, &products, k as u64);
                         full.push(t.elapsed().as_secs_f64() * 1e3);
                         // View only: the products of this lighting are kept.
                         let t = Instant::now();
-                        selection =
-                            select(&positions, &normals, &material_of, &materials, eyes[k - 1]);
-                        prepare(&mut products, &selection);
-                        gather(&selection, &products, k as u64);
+                        looked = look(eyes[k - 1]);
+                        prepare(&mut products, &looked);
+                        gather(&looked.0, &products, k as u64);
                         view.push(t.elapsed().as_secs_f64() * 1e3);
                         // Lighting only: the view's selection is kept.
                         let t = Instant::now();
                         products.set_lighting(&lights[k - 1]);
-                        prepare(&mut products, &selection);
-                        gather(&selection, &products, 100 + k as u64);
+                        prepare(&mut products, &looked);
+                        gather(&looked.0, &products, 100 + k as u64);
                         light.push(t.elapsed().as_secs_f64() * 1e3);
                     }
                     (median(full), median(view), median(light))
                 };
-            let (full, view, light) = changes(true, &mut |selection, products, _| {
+            let (full, view, light) = changes(true, false, &mut |selection, products, _| {
                 std::hint::black_box(relight(&baked, selection, products));
             });
             if let Some(gpu) = &gpu {
@@ -170,10 +195,10 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                     true => &[true, false][..],
                     false => &[true][..],
                 };
-                for &on_cpu in ways {
+                for (&on_cpu, facing) in ways.iter().flat_map(|w| [(w, false), (w, true)]) {
                     let mut failed = None;
                     let mut device_ms = vec![];
-                    let times = changes(on_cpu, &mut |selection, products, key| {
+                    let times = changes(on_cpu, facing, &mut |selection, products, key| {
                         let inputs = TripleInputs {
                             materials: &materials,
                             selection,
@@ -186,13 +211,28 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                         }
                     });
                     let made = if on_cpu { "CPU" } else { "device" };
+                    let gathered = match facing {
+                        true => {
+                            let facing: usize = (eyes.iter())
+                                .map(|&e| {
+                                    vertices_facing(mesh, &camera(e))
+                                        .iter()
+                                        .filter(|&&f| f)
+                                        .count()
+                                })
+                                .sum();
+                            let share = facing as f64 / (eyes.len() * positions.len()) as f64;
+                            format!("facing the view ({:.0}%)", 100.0 * share)
+                        }
+                        false => "every vertex".to_string(),
+                    };
                     gpu_rows.push(match failed {
                         Some(e) => format!(
-                            "| {} | {terms} | {made} | failed: {e} | | | |",
+                            "| {} | {terms} | {made} | {gathered} | failed: {e} | | | |",
                             positions.len()
                         ),
                         None => format!(
-                            "| {} | {terms} | {made} | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} |",
+                            "| {} | {terms} | {made} | {gathered} | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} ({:.2}x) | {:.1} |",
                             positions.len(),
                             times.0,
                             full / times.0,
@@ -293,14 +333,14 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
     if let Some(gpu) = &gpu {
         println!();
         println!(
-            "### the same changes with the gather on the GPU ({}), the products made on the CPU and uploaded or made on the device: ms from the edit to the radiance (speed-up over the CPU rows above), and the device's time (products and gather)",
+            "### the same changes with the gather on the GPU ({}), the products made on the CPU and uploaded or made on the device, for every vertex or those that may face the view (a GPU frame's, `raster::vertices_facing`): ms from the edit to the radiance (speed-up over the CPU rows above, which gather every vertex), and the device's time (products and gather)",
             gpu.adapter().name
         );
         println!();
         println!(
-            "| vertices | terms | products made on | full ms | view-only ms | lighting-only ms | device ms |"
+            "| vertices | terms | products made on | vertices gathered | full ms | view-only ms | lighting-only ms | device ms |"
         );
-        println!("|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|");
         for r in gpu_rows {
             println!("{r}");
         }

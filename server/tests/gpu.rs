@@ -1211,6 +1211,131 @@ fn triple_frame_on_the_gpu_like_the_cpu(
     );
 }
 
+/// A GPU triple frame gathers only the vertices that may face its view
+/// (`raster::vertices_facing`; the device rasterizes after the gather, so the frame cannot ask which
+/// vertices the view reads): the same frame, bit for bit, linear and tone mapped, as one gathered at
+/// every vertex, from a view of the whole scene, a close view of one corner and a view from below
+/// (back faces only); its radiance is the every-vertex gather's at the vertices kept and zero at the
+/// others.
+#[test]
+fn gpu_triple_frames_gather_only_the_vertices_facing_the_view() {
+    use relight_server::raster::{vertices_facing, RasterMesh};
+    use relight_server::render::{
+        render_pixels, resolve_lighting, FrameMode, FramePixels, Timings,
+    };
+    use relight_server::triple::scene::TripleCache;
+    let Some(ctx) = device(BUDGET) else { return };
+    let state = gpu_state(Arc::new(ctx));
+    let scene = state
+        .insert_scene(
+            "plane",
+            common::plane_transport(),
+            ModeFiles::triple(common::plane_triple_transport()),
+        )
+        .unwrap();
+    let material = serde_json::json!({"m": {"type": "rough_conductor", "alpha": 0.1, "specular_reflectance": [0.9, 0.6, 0.5]}});
+    let mode = scene
+        .frame_mode(Some("triple"), Some(&material), &state.families, None)
+        .unwrap();
+    let FrameMode::Triple { materials, .. } = &mode else {
+        unreachable!("the triple mode")
+    };
+    let spec: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
+    )
+    .unwrap();
+    let lighting = resolve_lighting(&scene.file, &spec, &state.environments).unwrap();
+    let triple = scene.triple.as_ref().unwrap();
+    let (gpu, gpu_triple) = (scene.gpu.as_ref().unwrap(), triple.gpu.as_ref().unwrap());
+    let mesh = RasterMesh {
+        positions: &triple.file.positions,
+        triangles: &triple.file.triangles,
+    };
+    let vertices = mesh.positions.len();
+    // (origin, target, vertices facing).
+    let views = [
+        ([0.0, 2.0, 2.0], [0.0, 0.0, 0.0], vertices),
+        ([0.7, 0.25, 0.7], [1.0, 0.0, 1.0], 4),
+        ([0.3, -1.5, 0.4], [0.0, 0.0, 0.0], 0),
+    ];
+    for (k, (origin, target, expected)) in views.into_iter().enumerate() {
+        let camera = Camera {
+            origin,
+            target,
+            up: [0.0, 1.0, 0.0],
+            fov_x_deg: 60.0,
+            width: 96,
+            height: 72,
+        };
+        let facing = vertices_facing(mesh, &camera);
+        assert_eq!(
+            facing.iter().filter(|&&f| f).count(),
+            expected,
+            "view {k}: vertices facing of {vertices}"
+        );
+        let view = protocol::api::ViewSpec::Camera { camera };
+        let eye = glam::Vec3::from(origin);
+        for format in [ImageFormat::Exr, ImageFormat::Png] {
+            let output = OutputSpec {
+                format,
+                background: Background::Black,
+                ..OutputSpec::default()
+            };
+            let mut timings = Timings::default();
+            let served = render_pixels(
+                &scene,
+                &mode,
+                &lighting,
+                Some(&view),
+                &output,
+                &Backdrop::Black,
+                &state.limits.frame(),
+                None,
+                &mut timings,
+            )
+            .unwrap();
+            assert!(timings.gpu, "{:?}", timings.gpu_fallback);
+            let mut cache = TripleCache::default();
+            let inputs = triple.inputs(materials, &lighting, eye, &mut cache, None);
+            let every = gpu
+                .render_triple(gpu_triple, &inputs, &camera, &output, &Backdrop::Black)
+                .unwrap();
+            match (served, every.pixels) {
+                (FramePixels::Linear { frame, .. }, GpuPixels::Linear(all)) => {
+                    assert!(frame.alpha.iter().any(|&a| a > 0.0), "view {k}: covered");
+                    assert_eq!(frame.alpha, all.alpha, "view {k}: coverage");
+                    let differ = (frame.rgb.iter().zip(&all.rgb)).filter(|(a, b)| a != b);
+                    assert_eq!(differ.count(), 0, "view {k}: linear pixels differ");
+                }
+                (FramePixels::Srgb8 { rgba, .. }, GpuPixels::Srgb8(all)) => {
+                    let differ = rgba.chunks(4).zip(all.chunks(4)).filter(|(a, b)| a != b);
+                    assert_eq!(differ.count(), 0, "view {k}: tone-mapped pixels differ");
+                }
+                _ => panic!("view {k}: {format:?} frames of different kinds"),
+            }
+        }
+        let mut every_cache = TripleCache::default();
+        let every = gpu
+            .triple_radiance(
+                gpu_triple,
+                &triple.inputs(materials, &lighting, eye, &mut every_cache, None),
+            )
+            .unwrap();
+        let mut facing_cache = TripleCache::default();
+        let kept = gpu
+            .triple_radiance(
+                gpu_triple,
+                &triple.inputs(materials, &lighting, eye, &mut facing_cache, Some(&facing)),
+            )
+            .unwrap();
+        for v in 0..vertices {
+            let want = if facing[v] { every[v] } else { [0.0; 3] };
+            assert_eq!(kept[v], want, "view {k}, vertex {v}");
+        }
+        assert!(every.iter().any(|c| *c != [0.0; 3]));
+    }
+}
+
 /// The SH mode's kernel against the CPU evaluator: vertex receivers with bounced colour and pixel
 /// receivers, each transfer cut into several dispatches (a lowered binding size), within 1e-4 of
 /// each receiver's radiance; and a pixel frame through the whole pipeline, GPU against CPU.

@@ -113,7 +113,9 @@ impl TripleScene {
     }
 
     /// What a frame towards `eye` reads, brought up to date in `cache`: the lobe selection of the
-    /// view and the lighting products it needs (the CPU's part of a GPU frame).
+    /// view and the lighting products it needs (the CPU's part of a GPU frame), for the vertices
+    /// `read` marks (all with `None`; the others get zero lobes, and the gather zero radiance:
+    /// a frame whose view reads none of them, as [`crate::raster::vertices_facing`] finds).
     ///
     /// The scene's GPU makes the products of the materials it should
     /// ([`GpuTriple::prefers_device_products`]); the CPU makes the others (all of them without a
@@ -124,6 +126,7 @@ impl TripleScene {
         lighting: &SparseLighting,
         eye: Vec3,
         cache: &'c mut TripleCache,
+        read: Option<&[bool]>,
     ) -> TripleInputs<'c> {
         let on_cpu: Vec<bool> = materials
             .materials
@@ -135,7 +138,7 @@ impl TripleScene {
                     .is_some_and(|g| g.prefers_device_products(&m.table))
             })
             .collect();
-        self.inputs_for(materials, lighting, eye, cache, None, |m| {
+        self.inputs_for(materials, lighting, eye, cache, read, |m| {
             on_cpu[m as usize]
         })
     }

@@ -21,6 +21,7 @@
 //! [`reference::rasterize_reference`] tests every sample of every bounding box in double
 //! precision, and tests hold the two together.
 
+pub mod facing;
 pub mod reference;
 pub mod setup;
 mod shared;
@@ -28,6 +29,7 @@ mod shared;
 use protocol::Camera;
 use rayon::prelude::*;
 
+pub use facing::vertices_facing;
 pub use reference::rasterize_reference;
 use setup::{ScreenTriangle, SUBPIXEL};
 pub use shared::{rasterize_through, SharedViews};

@@ -831,3 +831,103 @@ fn set_up_buffers_are_kept_within_their_budget() {
     assert!(spare.iter().map(SetupBuffers::bytes).sum::<usize>() <= SetupBuffers::KEPT_BYTES);
     assert!(spare.len() <= SetupBuffers::KEPT);
 }
+
+/// The vertices found facing a view without rasterizing it hold every vertex its rasterization
+/// reads, both sample counts, from the demo's camera, the hard views (slivers at a grazing angle,
+/// triangles through the near plane), an orbit around the bunny and views from below the ground
+/// and from inside the bunny; and they leave out most of what the rasterization does not read.
+#[test]
+fn vertices_facing_a_view_hold_every_vertex_it_reads() {
+    let demo = demo();
+    let mesh = demo.mesh();
+    let mut cameras = hard_views(demo.camera).to_vec();
+    for k in 0..12 {
+        let a = k as f32 * std::f32::consts::TAU / 12.0;
+        let mut c = demo.camera;
+        c.origin = [1.6 * a.sin(), 0.3 + 0.4 * (a * 2.0).cos(), 1.6 * a.cos()];
+        c.target = [0.0, 0.1, 0.0];
+        c.width = 96 + 16 * k as u32;
+        c.height = 72 + 8 * k as u32;
+        cameras.push(c);
+    }
+    let mut below = demo.camera;
+    below.origin = [0.2, -1.5, 0.9];
+    below.target = [0.0, 0.0, 0.0];
+    let mut inside = demo.camera;
+    inside.origin = [0.0, 0.1, 0.0];
+    inside.target = [0.0, 0.1, 1.0];
+    cameras.extend([below, inside]);
+    let n = demo.positions.len();
+    let mut cache = RasterCache::default();
+    for (k, camera) in cameras.iter().enumerate() {
+        let facing = vertices_facing(mesh, camera);
+        for samples in [Samples::Four, Samples::One] {
+            cache.find_view(None, mesh, camera, samples);
+            let read = cache.read_vertices(mesh, camera, samples).unwrap();
+            let missed: Vec<usize> = (0..n).filter(|&v| read[v] && !facing[v]).collect();
+            assert_eq!(
+                missed,
+                [] as [usize; 0],
+                "camera {k} {samples:?}: read, not facing"
+            );
+        }
+    }
+    // From the demo's camera: a sizeable cut, not every vertex.
+    let count = |m: &[bool]| m.iter().filter(|&&r| r).count();
+    let facing = count(&vertices_facing(mesh, &demo.camera));
+    cache.find_view(None, mesh, &demo.camera, Samples::Four);
+    let read = count(
+        &cache
+            .read_vertices(mesh, &demo.camera, Samples::Four)
+            .unwrap(),
+    );
+    eprintln!("facing {facing}, read {read} of {n}");
+    assert!(
+        read <= facing && facing < n * 6 / 10,
+        "{facing} facing of {n}"
+    );
+}
+
+/// Where the facing test draws its lines, on single triangles in front of a 100² camera looking
+/// down −z: a front face in the image is kept; the same triangle wound the other way (a back
+/// face) is left out, unless it reaches behind the near plane; a triangle seen edge-on (zero
+/// area) is kept; one wholly beyond the image's right side is left out past the margin and kept
+/// within it.
+#[test]
+fn the_facing_test_keeps_what_snapping_or_clipping_could_show() {
+    let camera = camera([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], 100);
+    // At depth 1 the image spans x, y in [−tan 30°, tan 30°]: one pixel is 2·tan 30° / 100.
+    let pixel = 2.0 * 30f32.to_radians().tan() / 100.0;
+    let keeps = |positions: &[[f32; 3]]| {
+        let mesh = RasterMesh {
+            positions,
+            triangles: &[[0, 1, 2]],
+        };
+        vertices_facing(mesh, &camera) == [true; 3]
+    };
+    let front = [[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]];
+    let back = [front[0], front[2], front[1]];
+    assert!(keeps(&front));
+    assert!(!keeps(&back));
+    // Reaching behind the near plane (the eye is at z = 1): kept, however it is wound.
+    let through = [[-0.1, -0.1, 0.0], [0.0, -0.1, 1.5], [0.1, 0.1, 0.0]];
+    assert!(keeps(&through) && keeps(&[through[0], through[2], through[1]]));
+    // Edge-on: the three corners on one line through the image.
+    assert!(keeps(&[[-0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]));
+    // Back, but by less than a corner's snapping could undo: a sliver a tenth of a pixel wide.
+    let w = 0.1 * pixel;
+    assert!(keeps(&[[0.0, -0.1, 0.0], [0.0, 0.1, 0.0], [w, 0.0, 0.0]]));
+    assert!(!keeps(&[
+        [0.0, -0.1, 0.0],
+        [0.0, 0.1, 0.0],
+        [20.0 * w, 0.0, 0.0]
+    ]));
+    // Beyond the right side: 3 pixels out is left out, 1 pixel out is within the margin.
+    let edge = 50.0 * pixel;
+    let right = |gap: f32| {
+        let x = edge + gap * pixel;
+        [[x, -0.1, 0.0], [x + 0.1, -0.1, 0.0], [x + 0.05, 0.1, 0.0]]
+    };
+    assert!(!keeps(&right(3.0)));
+    assert!(keeps(&right(1.0)));
+}
