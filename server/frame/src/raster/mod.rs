@@ -129,6 +129,22 @@ const BAND: usize = 16;
 /// one sample a pixel boxes gained nothing at 512² and lost at 1024².
 const BOX_COLUMNS: i64 = 16;
 
+/// How a pass draws its triangles. Each way gives the same frame bit for bit; the tests vary them.
+#[derive(Clone, Copy, Debug)]
+struct Drawing {
+    /// With four samples, triangles narrower than this many columns are drawn by
+    /// [`Band::fill_box`], wider ones by [`Band::fill_spans`].
+    box_columns: i64,
+    /// Back faces hidden behind what a band's front faces left are skipped ([`Nearest`]).
+    skip_hidden_backs: bool,
+}
+
+/// How frames are drawn.
+const DRAWING: Drawing = Drawing {
+    box_columns: BOX_COLUMNS,
+    skip_hidden_backs: true,
+};
+
 /// Every visible triangle of `mesh`, clipped and set up, in mesh order, each corner's weights the
 /// unit vector of its place in the source triangle.
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
@@ -367,20 +383,19 @@ pub fn rasterize(
     camera: &Camera,
     samples: Samples,
 ) -> Frame {
-    new_frame(mesh, Some(radiance), camera, samples, None, BOX_COLUMNS)
+    new_frame(mesh, Some(radiance), camera, samples, None, DRAWING)
 }
 
-/// [`rasterize`] with triangles narrower than `box_columns` drawn by their boxes, wider ones by
-/// their spans: the two ways give the same frame, bit for bit.
+/// [`rasterize`] drawn as `drawing` says: each way gives the same frame, bit for bit.
 #[cfg(test)]
-fn rasterize_boxed(
+fn rasterize_drawn(
     mesh: RasterMesh,
     radiance: &[[f32; 3]],
     camera: &Camera,
     samples: Samples,
-    box_columns: i64,
+    drawing: Drawing,
 ) -> Frame {
-    new_frame(mesh, Some(radiance), camera, samples, None, box_columns)
+    new_frame(mesh, Some(radiance), camera, samples, None, drawing)
 }
 
 /// What a camera sees of a mesh, independent of the radiance on it: per pixel its coverage and
@@ -454,15 +469,15 @@ impl<'a> Shading<'a> {
 /// A frame of the camera's size: finds the visibility of `mesh` from `camera` with `samples` per
 /// pixel (coverage exact and watertight, the depth test on interpolated 1 / view depth, per
 /// sample) and shades it from `radiance` (black without: a view found before its radiance). With
-/// `kept`, the fragments are kept there, in the buffers it already has; triangles narrower than
-/// `box_columns` are drawn by their boxes ([`Band::box_columns`]).
+/// `kept`, the fragments are kept there, in the buffers it already has; triangles are drawn as
+/// `drawing` says.
 fn new_frame(
     mesh: RasterMesh,
     radiance: Option<&[[f32; 3]]>,
     camera: &Camera,
     samples: Samples,
     kept: Option<&mut Visibility>,
-    box_columns: i64,
+    drawing: Drawing,
 ) -> Frame {
     let pixels = camera.width as usize * camera.height as usize;
     let mut frame = Frame {
@@ -481,7 +496,7 @@ fn new_frame(
         binned: &buffers.binned,
         width: w,
         shading: Shading::new(mesh, radiance),
-        box_columns,
+        drawing,
     };
     let Some(v) = kept else {
         match samples {
@@ -676,14 +691,7 @@ impl RasterCache {
             self.visibility = Default::default();
         }
         let visibility = std::sync::Arc::get_mut(&mut self.visibility).expect("just made unique");
-        let frame = new_frame(
-            mesh,
-            radiance,
-            camera,
-            samples,
-            Some(visibility),
-            BOX_COLUMNS,
-        );
+        let frame = new_frame(mesh, radiance, camera, samples, Some(visibility), DRAWING);
         if let Some(s) = shared {
             s.offer(&key, &self.visibility);
         }
@@ -736,8 +744,7 @@ struct Pass<'a> {
     binned: &'a [Vec<u32>],
     width: usize,
     shading: Shading<'a>,
-    /// See [`Band::box_columns`].
-    box_columns: i64,
+    drawing: Drawing,
 }
 
 impl<'a> Pass<'a> {
@@ -751,7 +758,7 @@ impl<'a> Pass<'a> {
             tris,
             y0: (k * BAND) as i64,
             width: self.width,
-            box_columns: self.box_columns,
+            drawing: self.drawing,
         }
     }
 
@@ -1052,16 +1059,70 @@ mod sse {
     }
 }
 
+/// What a band's front faces left: per run of [`Nearest::COLUMNS`] pixels of each row, the least
+/// 1 / view depth its samples hold (0 where one is uncovered), so that a back face behind all of
+/// it is skipped. Most back faces of a closed mesh are: along an orbit of the served demo at 512²,
+/// 84% of a band's back faces were skipped, and fresh views took 8-15% less CPU time
+/// (docs/BENCHMARKS.md). The frame is the same bit for bit, since a sample takes a surface only
+/// when it is strictly nearer than what it holds.
+struct Nearest {
+    /// Runs a row.
+    runs: usize,
+    least: Vec<f32>,
+}
+
+impl Nearest {
+    /// Pixels a run.
+    const COLUMNS: usize = 4;
+
+    /// Of a band's sample buffer `pixels`, rows of `width`.
+    fn of<const N: usize>(pixels: &[PixelSamples<N>], width: usize) -> Self {
+        let least = pixels
+            .chunks(width)
+            .flat_map(|row| {
+                row.chunks(Self::COLUMNS).map(|run| {
+                    // Lane by lane first (one vector minimum a pixel), then across the lanes.
+                    let lanes = run.iter().fold([f32::INFINITY; N], |m, p| {
+                        std::array::from_fn(|s| if p.q[s] < m[s] { p.q[s] } else { m[s] })
+                    });
+                    lanes
+                        .into_iter()
+                        .fold(f32::INFINITY, |m, q| if q < m { q } else { m })
+                })
+            })
+            .collect();
+        Self {
+            runs: width.div_ceil(Self::COLUMNS),
+            least,
+        }
+    }
+
+    /// Whether every sample of `t`'s box on the band's rows `rows` (counted from the band's
+    /// first) holds a surface nearer than any point of `t`. 1 / view depth is affine over the
+    /// triangle, so its greatest is at a corner; the kernels' barycentrics, clamped at zero, may
+    /// exceed it by a rounding, which the margin covers.
+    fn hides(&self, t: &ScreenTriangle, rows: (i64, i64)) -> bool {
+        let far = t.q.iter().fold(0f32, |m, &q| m.max(q)) * (1.0 + 1e-5);
+        let runs = (
+            t.columns.0 as usize / Self::COLUMNS,
+            t.columns.1 as usize / Self::COLUMNS,
+        );
+        (rows.0..=rows.1).all(|r| {
+            let row = r as usize * self.runs;
+            self.least[row + runs.0..=row + runs.1]
+                .iter()
+                .all(|&q| q > far)
+        })
+    }
+}
+
 /// One band of rows and the triangles that reach it.
 struct Band<'a> {
     triangles: &'a [Vec<ScreenTriangle>],
     tris: &'a [u32],
     y0: i64,
     width: usize,
-    /// With four samples, triangles narrower than this many columns are drawn by
-    /// [`Band::fill_box`], wider ones by [`Band::fill_spans`] ([`BOX_COLUMNS`]; the tests vary
-    /// it).
-    box_columns: i64,
+    drawing: Drawing,
 }
 
 impl Band<'_> {
@@ -1095,11 +1156,20 @@ impl Band<'_> {
             scratch.resize(rows * w, empty);
         }
         let pixels = &mut scratch[..rows * w];
+        let mut nearest = None;
         for &k in self.tris {
             let t = screen_triangle(self.triangles, k);
             let rows = (t.rows.0.max(self.y0), t.rows.1.min(y1));
+            // The band's back faces come after its front faces ([`SetupBuffers::bin`]): one
+            // behind what the front faces left everywhere in its box changes nothing.
+            if !t.front && self.drawing.skip_hidden_backs {
+                let nearest = nearest.get_or_insert_with(|| Nearest::of(pixels, w));
+                if nearest.hides(t, (rows.0 - self.y0, rows.1 - self.y0)) {
+                    continue;
+                }
+            }
             #[cfg(target_arch = "x86_64")]
-            if N == 4 && t.columns.1 - t.columns.0 < self.box_columns {
+            if N == 4 && t.columns.1 - t.columns.0 < self.drawing.box_columns {
                 // SAFETY: with N = 4 the types are the same (a slice cast keeps its length).
                 let pixels4 =
                     unsafe { &mut *(pixels as *mut [PixelSamples<N>] as *mut [PixelSamples<4>]) };

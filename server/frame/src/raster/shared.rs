@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 
 use protocol::Camera;
 
-use super::{new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, Visibility, BOX_COLUMNS};
+use super::{new_frame, rasterize, CacheKey, Frame, RasterMesh, Samples, Visibility, DRAWING};
 
 /// Views found once and not kept, remembered (as keys only) so that a second sighting admits
 /// them.
@@ -160,7 +160,7 @@ pub fn rasterize_through(
         camera,
         samples,
         Some(&mut visibility),
-        BOX_COLUMNS,
+        DRAWING,
     );
     shared.keep(&key, &Arc::new(visibility));
     frame

@@ -259,8 +259,12 @@ fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
     let (mesh, radiance) = (demo.mesh(), &demo.radiance);
     for camera in hard_views(demo.camera) {
         for samples in [Samples::One, Samples::Four] {
-            let spans = rasterize_boxed(mesh, radiance, &camera, samples, 0);
-            let boxes = rasterize_boxed(mesh, radiance, &camera, samples, i64::MAX);
+            let drawn = |box_columns| Drawing {
+                box_columns,
+                ..DRAWING
+            };
+            let spans = rasterize_drawn(mesh, radiance, &camera, samples, drawn(0));
+            let boxes = rasterize_drawn(mesh, radiance, &camera, samples, drawn(i64::MAX));
             let mixed = rasterize(mesh, radiance, &camera, samples);
             assert!(spans.alpha.iter().filter(|&&a| a > 0.0).count() > spans.alpha.len() / 10);
             for (name, frame) in [("boxes", &boxes), ("mixed", &mixed)] {
@@ -930,4 +934,98 @@ fn the_facing_test_keeps_what_snapping_or_clipping_could_show() {
     };
     assert!(!keeps(&right(3.0)));
     assert!(keeps(&right(1.0)));
+}
+
+/// Back faces behind what a band's front faces left are skipped: the same frames bit for bit as
+/// drawing every one, by boxes and by spans, from the hard views, an orbit of the bunny and views
+/// from below the ground (where back faces show, black) and from inside the bunny.
+#[test]
+fn skipping_hidden_back_faces_draws_the_same_frames_bit_for_bit() {
+    let demo = demo();
+    let (mesh, radiance) = (demo.mesh(), &demo.radiance);
+    let mut cameras = hard_views(demo.camera).to_vec();
+    for k in 0..6 {
+        let a = k as f32 * std::f32::consts::TAU / 6.0;
+        let mut c = demo.camera;
+        c.origin = [1.4 * a.sin(), 0.2 + 0.3 * a.cos(), 1.4 * a.cos()];
+        c.target = [0.0, 0.1, 0.0];
+        c.width = 120;
+        c.height = 90;
+        cameras.push(c);
+    }
+    let mut below = demo.camera;
+    below.origin = [0.2, -1.5, 0.9];
+    below.target = [0.0, 0.0, 0.0];
+    let mut inside = demo.camera;
+    inside.origin = [0.0, 0.1, 0.0];
+    inside.target = [0.0, 0.1, 1.0];
+    cameras.extend([below, inside]);
+    for (k, camera) in cameras.iter().enumerate() {
+        for samples in [Samples::One, Samples::Four] {
+            for box_columns in [0, BOX_COLUMNS] {
+                let drawn = |skip_hidden_backs| Drawing {
+                    box_columns,
+                    skip_hidden_backs,
+                };
+                let every = rasterize_drawn(mesh, radiance, camera, samples, drawn(false));
+                let skipped = rasterize_drawn(mesh, radiance, camera, samples, drawn(true));
+                assert!(every.alpha.iter().any(|&a| a > 0.0), "camera {k}: covered");
+                assert_eq!(
+                    skipped.alpha, every.alpha,
+                    "camera {k} {samples:?} coverage"
+                );
+                let differ = (skipped.rgb.iter().zip(&every.rgb))
+                    .filter(|(a, b)| a.map(f32::to_bits) != b.map(f32::to_bits))
+                    .count();
+                assert_eq!(
+                    differ, 0,
+                    "camera {k} {samples:?} boxes below {box_columns}"
+                );
+            }
+        }
+    }
+}
+
+/// What hides a back face: every sample of its box on the band's rows holds a surface strictly
+/// nearer than the face's nearest corner. One uncovered sample, or one surface behind or level
+/// with that corner, and the face is drawn.
+#[test]
+fn a_back_face_is_hidden_only_behind_every_sample_of_its_box() {
+    let width = 20;
+    let held = |q: f32| PixelSamples::<4> {
+        q: [q; 4],
+        weights: [[0.0; 4]; 3],
+        tag: [0; 4],
+    };
+    let mut pixels = vec![held(0.5); width * 2];
+    // Row 1, column 13: one sample uncovered.
+    pixels[width + 13].q[2] = 0.0;
+    // Row 0, column 5: one sample farther, at 1 / depth 0.3.
+    pixels[5].q[1] = 0.3;
+    // A back face over columns `columns` and rows `rows`, its corners at 1 / depth `q`.
+    let face = |columns: (i64, i64), rows: (i64, i64), q: [f32; 3]| ScreenTriangle {
+        fixed: [[0; 2]; 3],
+        a: [0; 3],
+        b: [0; 3],
+        c: [0; 3],
+        q,
+        weights: [[0.0; 3]; 3],
+        source: 0,
+        front: false,
+        rows,
+        columns,
+    };
+    let nearest = Nearest::of(&pixels, width);
+    let hides = |columns, rows, q| nearest.hides(&face(columns, rows, q), rows);
+    // Behind everything in columns 8-11 of both rows.
+    assert!(hides((8, 11), (0, 1), [0.2, 0.4, 0.45]));
+    // Its nearest corner level with what the samples hold: drawn (the margin keeps what might
+    // reach it).
+    assert!(!hides((8, 11), (0, 1), [0.2, 0.5, 0.45]));
+    // The uncovered sample in its box: drawn, on row 1 only.
+    assert!(!hides((12, 14), (0, 1), [0.1; 3]));
+    assert!(hides((12, 14), (0, 0), [0.1; 3]));
+    // The farther sample of column 5: behind 0.5 but before 0.3, drawn; behind both, hidden.
+    assert!(!hides((4, 6), (0, 0), [0.4; 3]));
+    assert!(hides((4, 6), (0, 0), [0.25; 3]));
 }
