@@ -658,6 +658,53 @@ pub(crate) struct Opened<'a> {
     computed: u32,
 }
 
+/// Reads only the JSON header of the container of kind `magic` at `path` (magic, version and
+/// header checked; the payload and its checksum are not read): its [`TransportMeta`], which is
+/// the header itself, or with `field`, that field of it (the kinds whose headers say more).
+pub(crate) fn read_header(
+    path: &Path,
+    magic: [u8; 8],
+    version: u32,
+    field: Option<&str>,
+) -> Result<TransportMeta, TransportError> {
+    use std::io::Read;
+    let name = path.display().to_string();
+    let io = |source| TransportError::Io {
+        path: name.clone(),
+        source,
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut head = [0u8; 16];
+    f.read_exact(&mut head).map_err(io)?;
+    let len = u32::from_le_bytes(head[12..16].try_into().unwrap()) as usize;
+    // The container's checks on the first 16 bytes, with a header as long as it says.
+    if len > 16 << 20 {
+        return Err(TransportError::Malformed {
+            path: name,
+            what: format!("a {len}-byte header"),
+        });
+    }
+    let mut header = vec![0u8; len];
+    f.read_exact(&mut header).map_err(io)?;
+    let mut bytes = head.to_vec();
+    bytes.extend_from_slice(&header);
+    bytes.extend_from_slice(&[0; 4]);
+    let opened = open(&bytes, magic, version, &name)?;
+    let malformed = |e: serde_json::Error| TransportError::Malformed {
+        path: name.clone(),
+        what: format!("header: {e}"),
+    };
+    match field {
+        None => serde_json::from_slice(opened.header).map_err(malformed),
+        Some(field) => {
+            let mut header: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_slice(opened.header).map_err(malformed)?;
+            let meta = header.remove(field).unwrap_or(serde_json::Value::Null);
+            serde_json::from_value(meta).map_err(malformed)
+        }
+    }
+}
+
 /// Checks magic, version and header length of a container of kind `magic`.
 pub(crate) fn open<'a>(
     bytes: &'a [u8],

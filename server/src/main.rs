@@ -323,8 +323,9 @@ enum Command {
         /// with --unshadowed); not with interreflection for vertex receivers, nor adaptive vertices.
         #[arg(long)]
         shard: Option<scenes::shard::Shard>,
-        /// Output transport file (.rlt; for the triple mode, by convention SCENE.triple.rlt beside
-        /// the wavelet mode's SCENE.rlt, which `serve` pairs it with), or part file with --shard.
+        /// Output transport file (.rlt; for the other modes, by convention SCENE.MODE.rlt beside
+        /// the wavelet mode's SCENE.rlt, which `serve` pairs it with, or serves alone when the
+        /// scene was baked without the wavelet mode), or part file with --shard.
         #[arg(long)]
         out: PathBuf,
     },
@@ -340,7 +341,9 @@ enum Command {
     },
     /// Relight a baked transport under an environment and write an image.
     Render {
-        /// Transport file.
+        /// Transport file: the wavelet mode's SCENE.rlt, or a mode's SCENE.MODE.rlt (which stands
+        /// for its scene: SCENE.rlt and the mode files beside it, or for a scene baked without
+        /// the wavelet mode, the mode's file alone).
         #[arg(long)]
         transport: PathBuf,
         /// Scene manifest: resolves environment names and checks the transport is current.
@@ -650,11 +653,21 @@ fn main() -> Result<()> {
             materials,
             families,
         } => {
-            let file = WaveletTransportFile::read(&transport)?;
+            // A mode's file (ID.MODE.rlt) stands for its scene: its wavelet file ID.rlt, or, for a
+            // scene baked without the wavelet mode, its modes' files alone.
+            let transport = relight_server::modes::host_of(&transport)
+                .map_or(transport, |(wavelet, _)| wavelet);
             let scene = scene.map(|s| Scene::load(&s)).transpose()?;
-            if let Some(s) = &scene {
-                file.check_scene(s)?;
-            }
+            let file = match (transport.is_file(), mode == relight_server::render::WAVELET) {
+                (false, false) => None,
+                _ => {
+                    let file = WaveletTransportFile::read(&transport)?;
+                    if let Some(s) = &scene {
+                        file.check_scene(s)?;
+                    }
+                    Some(file)
+                }
+            };
             let triple_file = if mode == relight_server::render::TRIPLE {
                 let path =
                     triple.unwrap_or_else(|| sibling(&transport, relight_server::render::TRIPLE));
@@ -702,14 +715,24 @@ fn main() -> Result<()> {
             let gpu = GpuContext::for_choice(backend, u64::MAX)
                 .context("--backend gpu")?
                 .map(std::sync::Arc::new);
-            let mut scene = LoadedScene::place(file, gpu.as_ref());
-            scene
-                .attach(ModeFiles {
-                    triple: triple_file,
-                    sh: sh_file,
-                    inout: inout_file,
-                })
-                .map_err(anyhow::Error::msg)?;
+            let files = ModeFiles {
+                triple: triple_file,
+                sh: sh_file,
+                inout: inout_file,
+            };
+            let scene = match file {
+                Some(file) => {
+                    let mut scene = LoadedScene::place(file, gpu.as_ref());
+                    scene.attach(files).map_err(anyhow::Error::msg)?;
+                    scene
+                }
+                None => {
+                    let (scene, attached) = LoadedScene::place_modes(files, gpu.as_ref())
+                        .context("no transport of the mode was read")?;
+                    attached.map_err(anyhow::Error::msg)?;
+                    scene
+                }
+            };
             if let Some(note) = scene.backend_note() {
                 eprintln!("backend: {} ({note})", scene.backend());
             }

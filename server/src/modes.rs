@@ -4,9 +4,16 @@
 //!
 //! A scene `ID` is its wavelet mode's file `ID.rlt` (the host: identity, cameras, environments)
 //! and, beside it, one file `ID.MODE.rlt` for each other mode it was baked for
-//! ([`SIBLING_MODES`]).
+//! ([`SIBLING_MODES`]). A scene baked without the wavelet mode has no `ID.rlt`: its host is then
+//! made from its first mode's file ([`ModeFiles::host`]: the same header, its receivers, no
+//! matrix), and the scene lists only the modes it was baked for.
 
 use std::path::{Path, PathBuf};
+
+use scenes::transport::{
+    Quantization, ReceiverGeometry, SparseTransport, TransportError, TransportMeta,
+};
+use scenes::WaveletTransportFile;
 
 use crate::render::{ModeFiles, INOUT, SH, TRIPLE};
 
@@ -44,7 +51,52 @@ pub fn host_of(path: &Path) -> Option<(PathBuf, &'static str)> {
     })
 }
 
+/// The header of the file of `mode` at `path`, read without its payload (what a listing of
+/// another shard's scenes needs).
+pub fn read_header(path: &Path, mode: &str) -> Result<TransportMeta, TransportError> {
+    match mode {
+        TRIPLE => scenes::triple::TripleTransportFile::read_header(path),
+        SH => scenes::sh::ShTransportFile::read_header(path),
+        INOUT => scenes::inout::InOutTransportFile::read_header(path),
+        _ => WaveletTransportFile::read_header(path),
+    }
+}
+
 impl ModeFiles {
+    /// A host for a scene baked without the wavelet mode: the header and receivers of its first
+    /// mode's file in [`SIBLING_MODES`] order, with an empty matrix (no receiver reads a lighting
+    /// coefficient), for the other modes to attach to. `None` when it holds no file.
+    pub fn host(&self) -> Option<WaveletTransportFile> {
+        let vertices =
+            |p: &[[f32; 3]], n: &[[f32; 3]], t: &[[u32; 3]]| ReceiverGeometry::Vertices {
+                positions: p.to_vec(),
+                normals: n.to_vec(),
+                triangles: t.to_vec(),
+            };
+        let (meta, geometry) = match (&self.triple, &self.sh, &self.inout) {
+            (Some(t), _, _) => (&t.meta, vertices(&t.positions, &t.normals, &t.triangles)),
+            (None, Some(s), _) => (&s.meta, s.geometry.clone()),
+            (None, None, Some(i)) => (&i.meta, vertices(&i.positions, &i.normals, &i.triangles)),
+            (None, None, None) => return None,
+        };
+        let receivers = match &geometry {
+            ReceiverGeometry::Vertices { positions, .. } => positions.len(),
+            ReceiverGeometry::Pixels { camera, .. } => (camera.width * camera.height) as usize,
+        };
+        let layout = protocol::CubemapLayout::new(meta.resolution).ok()?;
+        let rows = vec![Vec::<(u32, f32)>::new(); receivers];
+        Some(WaveletTransportFile {
+            meta: TransportMeta {
+                receivers: receivers as u32,
+                ..meta.clone()
+            },
+            geometry,
+            tints: vec![[1.0; 3]; receivers],
+            transport: SparseTransport::from_rows(layout, &rows, 4096, Quantization::I16),
+            indirect: None,
+        })
+    }
+
     /// The other modes' transports beside the wavelet transport at `wavelet` (those that exist),
     /// and the `(file, error)` of each that could not be read (its mode is left out).
     pub fn read_beside(wavelet: &Path) -> (ModeFiles, Vec<(String, String)>) {

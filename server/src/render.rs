@@ -288,8 +288,12 @@ impl Default for FrameLimits {
 /// cannot) and, when the server has a GPU and the scene fits it, its copy on the device.
 #[derive(Debug)]
 pub struct LoadedScene {
-    /// The transport, geometry and metadata.
+    /// The transport, geometry and metadata: the wavelet mode's file, or for a scene baked
+    /// without that mode ([`Self::wavelet`] false), a host of its other modes' header and
+    /// receivers with no matrix ([`ModeFiles::host`]).
     pub file: Arc<WaveletTransportFile>,
+    /// Whether the scene was baked for the wavelet mode (its file is [`Self::file`]).
+    pub wavelet: bool,
     /// The scene on the GPU.
     pub gpu: Option<GpuScene>,
     /// Why the scene is on the CPU although a GPU was offered.
@@ -411,6 +415,7 @@ impl LoadedScene {
         Self {
             bounds: bounds_of(&file),
             file,
+            wavelet: true,
             gpu: None,
             refused: None,
             triple: None,
@@ -418,6 +423,20 @@ impl LoadedScene {
             inout: None,
             views: SharedViews::new(SHARED_VIEW_BYTES),
         }
+    }
+
+    /// A scene baked without the wavelet mode, from its other modes' `files` alone: [`Self::place`]
+    /// of the host made from the first of them ([`ModeFiles::host`]), then [`Self::attach`] of all
+    /// (whose refusal, of a mode that does not match the others, comes back beside the scene).
+    /// `None` when `files` holds no transport.
+    pub fn place_modes(
+        files: ModeFiles,
+        gpu: Option<&Arc<GpuContext>>,
+    ) -> Option<(Self, Result<(), String>)> {
+        let mut scene = Self::place(files.host()?, gpu);
+        scene.wavelet = false;
+        let attached = scene.attach(files);
+        Some((scene, attached))
     }
 
     /// Adds the other modes' transports; each that does not match the wavelet transport is
@@ -589,7 +608,10 @@ impl LoadedScene {
 
     /// The modes the scene was baked for.
     pub fn modes(&self) -> Vec<String> {
-        let mut modes = vec![WAVELET.to_string()];
+        let mut modes = Vec::new();
+        if self.wavelet {
+            modes.push(WAVELET.to_string());
+        }
         if self.triple.is_some() {
             modes.push(TRIPLE.to_string());
         }
@@ -600,6 +622,17 @@ impl LoadedScene {
             modes.push(INOUT.to_string());
         }
         modes
+    }
+
+    /// The mode of a request or session that names none: the wavelet mode, or for a scene baked
+    /// without it, the first it lists.
+    pub fn default_mode(&self) -> &'static str {
+        match (self.wavelet, &self.triple, &self.sh) {
+            (true, _, _) => WAVELET,
+            (false, Some(_), _) => TRIPLE,
+            (false, None, Some(_)) => SH,
+            (false, None, None) => INOUT,
+        }
     }
 
     /// Whether a mode of the scene swaps materials from the material families
@@ -652,7 +685,7 @@ impl LoadedScene {
             })
     }
 
-    /// The mode a request names (default: wavelet), with its material overrides (an object from
+    /// The mode a request names (default: [`Self::default_mode`]), with its material overrides (an object from
     /// the scene's material names to materials, see [`crate::triple::materials`]); `cache` is the
     /// session's (`None`: a fresh one).
     pub fn frame_mode(
@@ -662,8 +695,14 @@ impl LoadedScene {
         library: &FamilyLibrary,
         cache: Option<Arc<Mutex<TripleCache>>>,
     ) -> Result<FrameMode, RenderError> {
-        match mode.unwrap_or(WAVELET) {
+        match mode.unwrap_or(self.default_mode()) {
             WAVELET => {
+                if !self.wavelet {
+                    return Err(RenderError::ModeNotBaked {
+                        mode: WAVELET.into(),
+                        available: self.modes().join(", "),
+                    });
+                }
                 if material.is_some() {
                     return Err(RenderError::UnsupportedForMode("the wavelet mode bakes materials into the transport; no material parameter can change at run time (the triple mode can)".into()));
                 }

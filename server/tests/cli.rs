@@ -534,7 +534,7 @@ fn bake_refines_vertices_adaptively_up_to_the_budget() {
 
 /// `relight bake --mode triple` and `relight render --mode triple --material`: a swapped glossy
 /// member renders, its family is cached on disk, bad materials and modes are refused with their
-/// reasons, and `serve`'s loader pairs `ID.triple.rlt` with `ID.rlt`.
+/// reasons, `serve`'s loader pairs `ID.triple.rlt` with `ID.rlt`, and the triple file renders alone.
 #[test]
 fn triple_mode_bakes_renders_and_swaps_materials_from_the_cli() {
     let dir = std::env::temp_dir().join(format!("relight-cli-triple-{}", std::process::id()));
@@ -573,6 +573,42 @@ fn triple_mode_bakes_renders_and_swaps_materials_from_the_cli() {
     );
     let cached: Vec<_> = std::fs::read_dir(&families).unwrap().collect();
     assert_eq!(cached.len(), 1, "the ggx family file");
+
+    // Baked without the wavelet mode: the triple file alone renders the same frame, named by
+    // itself or by its scene's wavelet file that is not there; the wavelet mode is not baked.
+    let alone = dir.join("alone");
+    std::fs::create_dir_all(&alone).unwrap();
+    std::fs::copy(&triple, alone.join("plane.triple.rlt")).unwrap();
+    for named in ["plane.triple.rlt", "plane.rlt"] {
+        let png = alone.join(format!("{named}.png"));
+        let mut args = vec![
+            "--out".to_string(),
+            s(&png),
+            "--families".into(),
+            s(&families),
+        ];
+        args.extend(["--mode".to_string(), "triple".into()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = render_with(&alone.join(named), &scene, &env, 100, &args);
+        assert!(o.status.success(), "{named}: {}", stderr(&o));
+        assert_eq!(
+            std::fs::read(&png).unwrap(),
+            std::fs::read(&lambertian).unwrap(),
+            "{named}"
+        );
+    }
+    let o = render_with(
+        &alone.join("plane.triple.rlt"),
+        &scene,
+        &env,
+        100,
+        &["--out", &s(&alone.join("w.png"))],
+    );
+    assert!(
+        !o.status.success() && stderr(&o).contains("plane.rlt"),
+        "{}",
+        stderr(&o)
+    );
 
     for (extra, reason) in [
         (

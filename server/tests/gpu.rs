@@ -1336,6 +1336,46 @@ fn gpu_triple_frames_gather_only_the_vertices_facing_the_view() {
     }
 }
 
+/// A scene baked without the wavelet mode is on the GPU too: its host (the triple file's header and
+/// receivers, no matrix) is uploaded, and its triple frames come from the GPU, the same frames bit
+/// for bit as the scene's served with its wavelet file.
+#[test]
+fn a_scene_without_the_wavelet_mode_renders_its_triple_frames_on_the_gpu() {
+    let Some(ctx) = device(BUDGET) else { return };
+    let state = gpu_state(Arc::new(ctx));
+    let triple = common::plane_triple_transport();
+    let hosted = state
+        .insert_scene(
+            "plane",
+            common::plane_transport(),
+            ModeFiles::triple(triple.clone()),
+        )
+        .unwrap();
+    let alone = state
+        .insert_modes("solo", ModeFiles::triple(triple))
+        .unwrap();
+    assert!(
+        !alone.wavelet
+            && alone.live_gpu().is_some()
+            && alone.triple.as_ref().unwrap().gpu.is_some()
+    );
+    let material = serde_json::json!({"m": {"type": "rough_conductor", "alpha": 0.1, "specular_reflectance": [0.9, 0.6, 0.5]}});
+    let lighting: protocol::api::LightingSpec = serde_json::from_value(
+        serde_json::json!({"kind": "environment", "name": "sunset", "terms": 300}),
+    )
+    .unwrap();
+    let frame = |scene| exr_frame(&state, scene, "triple", Some(&material), &lighting, None);
+    let ((a, at), (b, bt)) = (frame(&hosted), frame(&alone));
+    assert!(
+        at.gpu && bt.gpu,
+        "{:?} {:?}",
+        at.gpu_fallback,
+        bt.gpu_fallback
+    );
+    assert!(b.alpha.iter().any(|&x| x > 0.0));
+    assert!(a == b, "the frames differ");
+}
+
 /// The SH mode's kernel against the CPU evaluator: vertex receivers with bounced colour and pixel
 /// receivers, each transfer cut into several dispatches (a lowered binding size), within 1e-4 of
 /// each receiver's radiance; and a pixel frame through the whole pipeline, GPU against CPU.

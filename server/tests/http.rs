@@ -7,7 +7,7 @@ use std::sync::Arc;
 use protocol::api::{ImageFormat, LightingSpec, OutputSpec, RenderRequest, SceneInfo};
 use protocol::Weighting;
 use relight_server::http::{serve, AppState, Limits};
-use relight_server::render::render_encoded;
+use relight_server::render::{render_encoded, FrameMode, RenderError};
 use serde_json::{json, Value};
 use std::path::PathBuf;
 
@@ -386,16 +386,56 @@ fn bad_transport_files_are_skipped_at_load() {
     let bytes = std::fs::read(dir.join("good.rlt")).unwrap();
     std::fs::write(dir.join("cut.rlt"), &bytes[..bytes.len() / 3]).unwrap();
     std::fs::write(dir.join("notes.txt"), "not a scene").unwrap();
-    // A mode's file without the wavelet file it is served with, and one beside its wavelet file.
+    // A damaged mode's file without a wavelet file, and one beside its wavelet file.
     std::fs::write(dir.join("lone.triple.rlt"), b"RLTRIPL").unwrap();
     std::fs::write(dir.join("good.sh.rlt"), b"RLSH").unwrap();
+    // A scene baked for the triple and SH modes only, and one of whose two modes' files one is
+    // damaged: each is served from the modes' files it has.
+    let triple = common::plane_triple_transport();
+    triple.write(&dir.join("solo.triple.rlt")).unwrap();
+    common::plane_sh_transport()
+        .write(&dir.join("solo.sh.rlt"))
+        .unwrap();
+    triple.write(&dir.join("half.triple.rlt")).unwrap();
+    std::fs::write(dir.join("half.sh.rlt"), b"RLSHPRT").unwrap();
+    // Scenes of one other mode each: the host is made from each kind of file.
+    common::plane_sh_transport()
+        .write(&dir.join("shade.sh.rlt"))
+        .unwrap();
+    let inout = common::plane_inout_transport();
+    inout.write(&dir.join("dyed.inout.rlt")).unwrap();
     let state = AppState::new(common::bundled_environments(), Limits::default());
     let failed = state.load_dir(&dir).unwrap();
     assert_eq!(
         state.scenes.read().unwrap().keys().collect::<Vec<_>>(),
-        vec!["good"]
+        vec!["dyed", "good", "half", "shade", "solo"]
     );
-    assert_eq!(failed.len(), 3, "{failed:?}");
+    let scenes = state.scenes.read().unwrap();
+    let (solo, half) = (&scenes["solo"], &scenes["half"]);
+    assert_eq!(solo.modes(), ["triple", "sh"]);
+    assert_eq!(half.modes(), ["triple"]);
+    assert_eq!(scenes["good"].modes(), ["wavelet"]);
+    assert_eq!(scenes["shade"].modes(), ["sh"]);
+    assert_eq!(scenes["dyed"].modes(), ["inout"]);
+    let default = |id: &str| scenes[id].frame_mode(None, None, &state.families, None);
+    assert!(matches!(default("shade"), Ok(FrameMode::Sh { .. })));
+    assert!(matches!(default("dyed"), Ok(FrameMode::InOut { .. })));
+    assert_eq!(
+        scenes["dyed"].file.meta.receivers as usize,
+        inout.positions.len()
+    );
+    // Without a mode named, its first; the wavelet mode is not baked.
+    let mode = |name| solo.frame_mode(name, None, &state.families, None);
+    assert!(matches!(mode(None), Ok(FrameMode::Triple { .. })));
+    assert!(matches!(
+        mode(Some("wavelet")),
+        Err(RenderError::ModeNotBaked { .. })
+    ));
+    assert_eq!(solo.file.meta.cameras, triple.meta.cameras);
+    assert_eq!(solo.file.meta.receivers as usize, triple.positions.len());
+    let solo_name = solo.file.meta.scene.clone();
+    drop(scenes);
+    assert_eq!(failed.len(), 4, "{failed:?}");
     assert!(
         failed[0].0.ends_with("cut.rlt") && failed[0].1.contains("truncated"),
         "{failed:?}"
@@ -405,11 +445,28 @@ fn bad_transport_files_are_skipped_at_load() {
         failed[1].0.ends_with("good.sh.rlt") && !failed[1].1.contains("wavelet-mode file"),
         "{failed:?}"
     );
+    // A replica whose shard does not hold the scene without a wavelet file lists it from its
+    // first mode's header, with the modes it was baked for.
+    let other = (0..2)
+        .map(|index| {
+            let shard = scenes::shard::Shard { index, count: 2 };
+            let members = vec!["a:8080".to_string(), "b:8080".to_string()];
+            relight_server::shard::CatalogueShard::new(shard, members, None).unwrap()
+        })
+        .find(|c| !c.holds("solo"))
+        .unwrap();
+    let mut replica = AppState::new(common::bundled_environments(), Limits::default());
+    replica.shard = Some(other);
+    replica.load_dir(&dir).unwrap();
+    assert!(!replica.scenes.read().unwrap().contains_key("solo"));
+    let listed = replica.other_shards.read().unwrap()["solo"].clone();
+    assert_eq!(listed.modes, ["triple", "sh"]);
+    assert_eq!(listed.name, solo_name);
+    // The damaged SH file of the scene without a wavelet file, as beside one.
+    assert!(failed[2].0.ends_with("half.sh.rlt"), "{failed:?}");
+    // The damaged file alone: its reader's error, and no scene.
     assert!(
-        failed[2].0.ends_with("lone.triple.rlt")
-            && failed[2].1.contains("no wavelet-mode file")
-            && failed[2].1.contains("lone.rlt")
-            && failed[2].1.contains("triple mode"),
+        failed[3].0.ends_with("lone.triple.rlt") && failed[3].1.contains("truncated"),
         "{failed:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -248,6 +248,11 @@ async fn scenes_load_and_unload_while_another_streams() {
         .write(&dir.join("second.rlt"))
         .unwrap();
     std::fs::write(dir.join("broken.rlt"), b"RLTRANS\0 nope").unwrap();
+    // Scenes baked without the wavelet mode: one whole, one damaged.
+    common::plane_triple_transport()
+        .write(&dir.join("solo.triple.rlt"))
+        .unwrap();
+    std::fs::write(dir.join("torn.triple.rlt"), b"RLTRIPL\0 nope").unwrap();
     let (addr, _) = keyed_server(Some(dir.clone())).await;
     let c = reqwest::Client::new();
     let url = |p: &str| format!("http://{addr}{p}");
@@ -289,6 +294,32 @@ async fn scenes_load_and_unload_while_another_streams() {
     assert_eq!(
         code(load("broken.rlt").await.unwrap()).await,
         (422, "invalid_transport".into())
+    );
+    // A mode's file loads its scene, here from the modes' files alone.
+    let r = load("solo.triple.rlt").await.unwrap();
+    assert_eq!(r.status(), 200);
+    let info: protocol::api::SceneInfo = r.json().await.unwrap();
+    assert_eq!(
+        (info.id.as_str(), info.modes),
+        ("solo", vec!["triple".to_string()])
+    );
+    assert_eq!(
+        c.post(url("/v1/scenes/solo/render"))
+            .bearer_auth(OPS)
+            .body(render_body())
+            .checked()
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
+    assert_eq!(
+        code(load("torn.triple.rlt").await.unwrap()).await,
+        (422, "invalid_transport".into())
+    );
+    assert_eq!(
+        code(load("absent.triple.rlt").await.unwrap()).await,
+        (404, "file_not_found".into())
     );
     assert_eq!(
         code(load("missing.rlt").await.unwrap()).await,

@@ -727,6 +727,80 @@ async fn triple_mode_sessions_swap_materials_and_reuse_their_cache() {
     expect_error(&mut flat, "mode_not_baked").await;
 }
 
+/// A scene baked without the wavelet mode (its triple-product file alone): a session opens in its
+/// first mode, whose frame is the triple mode's frame of the same scene served with its wavelet
+/// file, byte for byte; the wavelet mode is refused as not baked, and the session goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_of_a_scene_without_the_wavelet_mode_opens_in_its_first_mode() {
+    let state = common::triple_state(Limits {
+        render_workers: 2,
+        max_in_flight: 2,
+        ..Limits::default()
+    });
+    state
+        .insert_modes(
+            "solo",
+            relight_server::render::ModeFiles::triple(common::plane_triple_transport()),
+        )
+        .unwrap();
+    let addr = common::spawn(Arc::new(state)).await;
+    let lighting = json!({"kind": "environment", "name": "sunset", "terms": 64});
+
+    let mut solo = connect(&format!("ws://{addr}/v1/scenes/solo/stream")).await;
+    send(&mut solo, json!({"type": "hello", "protocol_version": 1})).await;
+    match recv(&mut solo).await {
+        Incoming::Text(ServerMessage::Welcome { scene, .. }) => {
+            assert_eq!(
+                (scene.id.as_str(), scene.modes),
+                ("solo", vec!["triple".to_string()])
+            );
+        }
+        _ => panic!("expected welcome"),
+    }
+    send(
+        &mut solo,
+        json!({"type": "set_lighting", "seq": 1, "lighting": lighting}),
+    )
+    .await;
+    let (_, first) = acked_frame(&mut solo).await;
+
+    let mut plane = connect(&format!("ws://{addr}/v1/scenes/plane/stream")).await;
+    hello(&mut plane).await;
+    send(
+        &mut plane,
+        json!({"type": "set_mode", "seq": 1, "mode": "triple"}),
+    )
+    .await;
+    send(
+        &mut plane,
+        json!({"type": "set_lighting", "seq": 2, "lighting": lighting}),
+    )
+    .await;
+    let mut last = acked_frame(&mut plane).await;
+    while last.0.control_seq != 2 {
+        last = acked_frame(&mut plane).await;
+    }
+    assert_eq!(
+        first, last.1,
+        "the triple frame, with or without the wavelet file"
+    );
+
+    send(
+        &mut solo,
+        json!({"type": "set_mode", "seq": 2, "mode": "wavelet"}),
+    )
+    .await;
+    expect_error(&mut solo, "mode_not_baked").await;
+    send(
+        &mut solo,
+        json!({"type": "set_view", "seq": 3, "view": {"kind": "camera", "camera": {"origin": [1.5, 1.2, 1.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_x_deg": 50, "width": 64, "height": 48}}}),
+    )
+    .await;
+    let (h, moved) = acked_frame(&mut solo).await;
+    assert_eq!(h.control_seq, 3);
+    assert_ne!(moved, first);
+}
+
 /// The SH mode in a session: a named environment lights it in full (the frame a single request
 /// gives), a Haar delta switches it to the projection of the session's Haar lighting, SH
 /// coefficients light it directly, and a bad SH message gets its code while the session goes on.

@@ -123,6 +123,12 @@ impl TripleTransportFile {
         open(bytes, Self::MAGIC, Self::VERSION, name)?.parse(read_payload)
     }
 
+    /// Reads only the header of the file at `path` (magic, version and header checked; the
+    /// payload and its checksum are not read): what a listing of files needs.
+    pub fn read_header(path: &Path) -> Result<TransportMeta, TransportError> {
+        crate::transport::read_header(path, Self::MAGIC, Self::VERSION, None)
+    }
+
     /// Refuses the file if it was baked from a different version of `scene`.
     pub fn check_scene(&self, scene: &crate::mesh::Scene) -> Result<(), TransportError> {
         self.meta.check_scene(scene)

@@ -97,33 +97,7 @@ impl WaveletTransportFile {
     /// Reads only the JSON header of the file at `path` (magic, version and header checked; the
     /// payload and its checksum are not read): what a listing of files needs.
     pub fn read_header(path: &Path) -> Result<TransportMeta, TransportError> {
-        use std::io::Read;
-        let name = path.display().to_string();
-        let io = |source| TransportError::Io {
-            path: name.clone(),
-            source,
-        };
-        let mut f = std::fs::File::open(path).map_err(io)?;
-        let mut head = [0u8; 16];
-        f.read_exact(&mut head).map_err(io)?;
-        let len = u32::from_le_bytes(head[12..16].try_into().unwrap()) as usize;
-        // The container's checks on the first 16 bytes, with a header as long as it says.
-        if len > 16 << 20 {
-            return Err(TransportError::Malformed {
-                path: name,
-                what: format!("a {len}-byte header"),
-            });
-        }
-        let mut header = vec![0u8; len];
-        f.read_exact(&mut header).map_err(io)?;
-        let mut bytes = head.to_vec();
-        bytes.extend_from_slice(&header);
-        bytes.extend_from_slice(&[0; 4]);
-        let opened = open(&bytes, Self::MAGIC, Self::VERSION, &name)?;
-        serde_json::from_slice(opened.header).map_err(|e| TransportError::Malformed {
-            path: name.clone(),
-            what: format!("header: {e}"),
-        })
+        crate::transport::read_header(path, Self::MAGIC, Self::VERSION, None)
     }
 
     /// Refuses the file if it was baked from a different version of `scene`.

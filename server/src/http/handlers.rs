@@ -606,7 +606,7 @@ struct LoadScene {
     file: String,
 }
 
-#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}", content_type = "application/json"), responses((status = 200, description = "the scene, loaded", body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 409, description = "no_scenes_dir; not_in_shard: the scene belongs to another replica's shard", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
+#[utoipa::path(post, path = "/v1/admin/scenes", request_body(content = String, description = "{\"file\": \"name.rlt\"}: a scene's wavelet file, or one of its other modes' (name.MODE.rlt), which loads the scene whole (from its modes' files alone if it was baked without the wavelet mode)", content_type = "application/json"), responses((status = 200, description = "the scene, loaded", body = SceneInfo), (status = 404, description = "file_not_found", body = ErrorBody), (status = 409, description = "no_scenes_dir; not_in_shard: the scene belongs to another replica's shard", body = ErrorBody), (status = 422, description = "invalid_file_name, invalid_transport", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody), (status = 413, description = "body_too_large", body = ErrorBody), (status = 408, description = "body_timeout: the body did not arrive in time", body = ErrorBody)))]
 pub(super) async fn admin_load_scene(
     State(s): State<Arc<AppState>>,
     headers: HeaderMap,
@@ -631,8 +631,11 @@ pub(super) async fn admin_load_scene(
             "give a bare file name ending in .rlt",
         ));
     }
-    let path = dir.join(name);
-    let id = name
+    let named = dir.join(name);
+    // A mode's file names its scene, whose wavelet file (if it was baked for that mode) is read
+    // with it: a reload of the whole scene.
+    let path = crate::modes::host_of(&named).map_or(named.clone(), |(wavelet, _)| wavelet);
+    let id = path
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or_default()
@@ -647,6 +650,9 @@ pub(super) async fn admin_load_scene(
                 shard.shard
             ),
         ));
+    }
+    if !path.is_file() {
+        return admin_load_modes(&s, &id, named, path).await;
     }
     let file = tokio::task::spawn_blocking(move || WaveletTransportFile::read(&path))
         .await
@@ -682,6 +688,44 @@ pub(super) async fn admin_load_scene(
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;
     tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API");
     Ok(Json(s.info(&id, &scene)))
+}
+
+/// [`admin_load_scene`] of a scene baked without the wavelet mode (no `wavelet` file): from its
+/// modes' files, of which the request `named` one.
+async fn admin_load_modes(
+    s: &Arc<AppState>,
+    id: &str,
+    named: std::path::PathBuf,
+    wavelet: std::path::PathBuf,
+) -> Result<Json<SceneInfo>, ApiError> {
+    if !named.is_file() {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "file_not_found",
+            format!("no file {}", named.display()),
+        ));
+    }
+    let internal = |e: tokio::task::JoinError| {
+        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
+    };
+    let (modes, unreadable) =
+        tokio::task::spawn_blocking(move || crate::render::ModeFiles::read_beside(&wavelet))
+            .await
+            .map_err(internal)?;
+    if let Some((_, e)) = unreadable.into_iter().next() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_transport",
+            e,
+        ));
+    }
+    let (st, sid) = (s.clone(), id.to_string());
+    let scene = tokio::task::spawn_blocking(move || st.insert_modes(&sid, modes))
+        .await
+        .map_err(internal)?
+        .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;
+    tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API, without the wavelet mode");
+    Ok(Json(s.info(id, &scene)))
 }
 
 #[utoipa::path(delete, path = "/v1/admin/scenes/{id}", params(("id" = String, Path, description = "scene id")), responses((status = 204, description = "unloaded"), (status = 404, description = "unknown_scene", body = ErrorBody), (status = 401, description = "missing or unknown API key", body = ErrorBody), (status = 403, description = "the key lacks the scope or scene", body = ErrorBody)))]

@@ -229,43 +229,63 @@ impl AppState {
             let Some(id) = p.file_stem().and_then(|s| s.to_str()).map(str::to_string) else {
                 continue;
             };
-            if let Some((wavelet, mode)) = crate::modes::host_of(&p) {
-                // Read with its wavelet file; alone, it is reported rather than passed over.
-                if !wavelet.is_file() {
-                    failed.push((
-                        p.display().to_string(),
-                        format!(
-                            "no wavelet-mode file {} beside it: a scene's {mode} mode is served \
-                             with its wavelet transport (its cameras and lighting set-up); bake that \
-                             too (relight bake --mode wavelet)",
-                            wavelet.display()
-                        ),
-                    ));
+            // A scene is loaded from its wavelet file, with the other modes' files beside it; one
+            // baked without the wavelet mode, from the first of its modes' files.
+            let (id, wavelet, header) = match crate::modes::host_of(&p) {
+                None => (id, p.clone(), (p.clone(), crate::render::WAVELET)),
+                Some((wavelet, mode)) => {
+                    let first = crate::modes::siblings_present(&wavelet).first() == Some(&mode);
+                    if wavelet.is_file() || !first {
+                        continue;
+                    }
+                    let Some(id) = wavelet.file_stem().and_then(|s| s.to_str()) else {
+                        continue;
+                    };
+                    (id.to_string(), wavelet.clone(), (p.clone(), mode))
                 }
-                continue;
-            }
+            };
             if let Some(shard) = self.shard.as_ref().filter(|s| !s.holds(&id)) {
                 tracing::debug!(scene = %id, holder = shard.holder_of(&id), "another shard's scene");
-                match WaveletTransportFile::read_header(&p) {
+                match crate::modes::read_header(&header.0, header.1) {
                     Ok(meta) => {
-                        let info =
-                            self.other_shard_info(&id, &meta, &crate::modes::siblings_present(&p));
+                        let info = self.other_shard_info(
+                            &id,
+                            &meta,
+                            wavelet.is_file(),
+                            &crate::modes::siblings_present(&wavelet),
+                        );
                         self.other_shards.write().unwrap().insert(id, info);
                     }
-                    Err(e) => failed.push((p.display().to_string(), e.to_string())),
+                    Err(e) => failed.push((header.0.display().to_string(), e.to_string())),
                 }
                 continue;
             }
-            failed.extend(self.load_scene(&id, &p));
+            failed.extend(self.load_scene(&id, &wavelet));
         }
         Ok(failed)
     }
 
     /// Loads (or reloads) scene `id` from its wavelet-mode file `path` and the sibling files of its
-    /// other modes, as [`Self::load_dir`] does for each; returns the `(file, error)` pairs that
-    /// failed. Sessions open on the scene keep what they opened; new ones see the reloaded scene.
+    /// other modes, as [`Self::load_dir`] does for each (without `path`, from the siblings alone:
+    /// a scene baked without the wavelet mode); returns the `(file, error)` pairs that failed.
+    /// Sessions open on the scene keep what they opened; new ones see the reloaded scene.
     pub fn load_scene(&self, id: &str, path: &Path) -> Vec<(String, String)> {
         let mut failed = Vec::new();
+        if !path.exists() {
+            let (modes, unreadable) = ModeFiles::read_beside(path);
+            let read = modes.host().is_some();
+            failed.extend(unreadable);
+            match self.insert_modes(id, modes) {
+                Ok(_) => tracing::info!(scene = %id, "loaded scene without the wavelet mode"),
+                // Every mode's file unreadable: `failed` says why.
+                Err(_) if !read && !failed.is_empty() => {}
+                Err(e) => {
+                    tracing::error!(scene = %id, error = %e, "a mode's transport refused");
+                    failed.push((path.display().to_string(), e));
+                }
+            }
+            return failed;
+        }
         match WaveletTransportFile::read(path) {
             Ok(f) => {
                 tracing::info!(scene = %id, receivers = f.meta.receivers, mb = f.transport_bytes() as f64 / 1e6, "loaded scene");
@@ -305,6 +325,21 @@ impl AppState {
             None => Ok(scene),
             Some(e) => Err(e),
         }
+    }
+
+    /// [`Self::insert_scene`] of a scene baked without the wavelet mode, from its other modes'
+    /// files alone ([`LoadedScene::place_modes`]); an error when `modes` holds none (nothing is
+    /// added) or one is refused (the scene is added without it).
+    pub fn insert_modes(&self, id: &str, modes: ModeFiles) -> Result<Arc<LoadedScene>, String> {
+        let (scene, attached) = LoadedScene::place_modes(modes, self.gpu.as_ref())
+            .ok_or("no transport file of any mode: bake the scene (relight bake)")?;
+        tracing::info!(scene = %id, modes = ?scene.modes(), "scene modes");
+        let scene = Arc::new(scene);
+        self.scenes
+            .write()
+            .unwrap()
+            .insert(id.to_string(), scene.clone());
+        attached.map(|()| scene)
     }
 
     /// Projects each served scene's default environment (or its first) onto the scene's basis at
@@ -450,13 +485,14 @@ impl AppState {
         &self,
         id: &str,
         meta: &scenes::transport::TransportMeta,
+        wavelet: bool,
         siblings: &[&str],
     ) -> SceneInfo {
         // The material families the modes that swap materials choose from.
         let swaps = siblings
             .iter()
             .any(|m| crate::modes::MATERIAL_MODES.contains(m));
-        let modes = std::iter::once(crate::render::WAVELET)
+        let modes = (wavelet.then_some(crate::render::WAVELET).into_iter())
             .chain(siblings.iter().copied())
             .map(String::from)
             .collect();

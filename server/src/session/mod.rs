@@ -231,6 +231,18 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
     // what it reads beyond that would only be merged, and parsing it costs the cores the other
     // sessions' frames need. The rest waits in the socket (TCP back-pressure), nothing is lost.
     let mut flood_reads = TokenBucket::new(2.0 * rate, (0.2 * rate).max(4.0));
+    // The scene's default mode: the wavelet mode, or a scene baked without it, its first.
+    let mode_name = scene.default_mode();
+    let mode = match mode_name {
+        crate::render::WAVELET => FrameMode::Wavelet,
+        name => match resolve_mode(&state, &scene, &FrameMode::Wavelet, name, None, 0).await {
+            Ok(mode) => mode,
+            Err((code, message, _)) => {
+                let _ = send_error(&mut socket, &code, message, None).await;
+                return;
+            }
+        },
+    };
     let mut session = SessionState {
         lighting: BTreeMap::new(),
         haar_of_sh: None,
@@ -240,8 +252,8 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
         environment: None,
         sh_lighting: None,
         lighting_time: Duration::ZERO,
-        mode: FrameMode::Wavelet,
-        mode_name: crate::render::WAVELET.into(),
+        mode,
+        mode_name: mode_name.into(),
         material: None,
         control_seq: 0,
         cache: Arc::default(),
