@@ -59,6 +59,9 @@ pub enum Which {
         /// Cubemap face resolution of the lighting basis.
         #[arg(long, default_value_t = 32)]
         resolution: u32,
+        /// Lighting term counts.
+        #[arg(long, value_delimiter = ',', default_values_t = [100usize, 500])]
+        terms: Vec<usize>,
         /// Where the gather also runs, beside the CPU: auto (a hardware GPU if there is one) |
         /// cpu (the CPU only) | gpu (any Vulkan adapter, lavapipe included).
         #[arg(long, default_value = "auto")]
@@ -142,12 +145,13 @@ pub fn run(which: Which) -> Result<()> {
         Which::Triple {
             vertices,
             resolution,
+            terms,
             backend,
         } => {
             let gpu = GpuContext::for_choice(backend, u64::MAX)
                 .context("--backend gpu")?
                 .map(std::sync::Arc::new);
-            crate::triple_bench::run(&vertices, resolution, gpu)?
+            crate::triple_bench::run(&vertices, resolution, &terms, gpu)?
         }
         Which::TripleError { vertices, sample } => crate::triple_bench::errors(vertices, sample)?,
         Which::Sh { vertices, backend } => {

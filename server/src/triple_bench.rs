@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use glam::Vec3;
 use indicatif::ProgressBar;
 use protocol::environment::EnvironmentTransform;
@@ -48,7 +48,18 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Runs the benchmark at `vertices` (the demo scene grown, every material a GGX conductor), with
 /// the GPU gather beside the CPU's where `gpu` is given.
-pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>) -> Result<()> {
+pub fn run(
+    vertex_counts: &[u32],
+    resolution: u32,
+    term_counts: &[usize],
+    gpu: Option<Arc<GpuContext>>,
+) -> Result<()> {
+    // The still and moving cameras and the truncation are measured at one term count: 500, or
+    // the most asked for.
+    let detail = match term_counts.contains(&500) {
+        true => 500,
+        false => *term_counts.iter().max().context("no term count")?,
+    };
     println!("## triple product: frame time by change (6×{resolution}², GGX α 0.2, table tolerance {TABLE_TOLERANCE})");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let env = load_environment(&root.join("scenes/assets/envs/studio.exr"))?;
@@ -127,7 +138,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
         };
         let projections: Vec<ProjectedEnvironment> =
             (0..6).map(|k| project(20.0 * k as f32)).collect();
-        for terms in [100usize, 500] {
+        for &terms in term_counts {
             let lights = projections
                 .iter()
                 .map(|p| p.approximate(terms, Weighting::Area, None))
@@ -269,7 +280,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
                 baked.bytes() as f64 / positions.len() as f64,
                 lazy / full,
             ));
-            if terms != 500 {
+            if terms != detail {
                 continue;
             }
             still.push(still_camera(
@@ -347,7 +358,7 @@ pub fn run(vertex_counts: &[u32], resolution: u32, gpu: Option<Arc<GpuContext>>)
     }
     println!();
     println!(
-        "### visibility truncated to k coefficients a vertex (500 lighting terms, cached products)"
+        "### visibility truncated to k coefficients a vertex ({detail} lighting terms, cached products)"
     );
     println!();
     println!("| vertices | k | visibility B/vertex | relative L2 vs untruncated | relight ms |");
