@@ -63,6 +63,11 @@ pub fn read_header(path: &Path, mode: &str) -> Result<TransportMeta, TransportEr
 }
 
 impl ModeFiles {
+    /// Whether it holds no mode's file.
+    pub fn is_empty(&self) -> bool {
+        self.triple.is_none() && self.sh.is_none() && self.inout.is_none()
+    }
+
     /// A host for a scene baked without the wavelet mode: the header and receivers of its first
     /// mode's file in [`SIBLING_MODES`] order, with an empty matrix (no receiver reads a lighting
     /// coefficient), for the other modes to attach to. `None` when it holds no file.

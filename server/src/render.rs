@@ -685,9 +685,9 @@ impl LoadedScene {
             })
     }
 
-    /// The mode a request names (default: [`Self::default_mode`]), with its material overrides (an object from
-    /// the scene's material names to materials, see [`crate::triple::materials`]); `cache` is the
-    /// session's (`None`: a fresh one).
+    /// The mode a request names (default: [`Self::default_mode`]), with its material overrides
+    /// (an object from the scene's material names to materials, see
+    /// [`crate::triple::materials`]); `cache` is the session's (`None`: a fresh one).
     pub fn frame_mode(
         &self,
         mode: Option<&str>,

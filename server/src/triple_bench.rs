@@ -41,6 +41,10 @@ fn gpu_scene(
     Ok((gpu_scene, triple))
 }
 
+/// Vertex texels (vertices × 6N²) up to which the bench keeps untruncated visibility rows: 100K
+/// vertices at 6×64² (about 2.5 · 10⁹) fit in this machine's memory.
+const UNTRUNCATED_TEXELS: usize = 3_000_000_000;
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -100,12 +104,20 @@ pub fn run(
         for (_, m) in scene.materials.iter_mut() {
             *m = material.clone();
         }
+        // Untruncated (every coefficient above 1e-6), and as `bake --mode triple` keeps it. Rows
+        // of more than UNTRUNCATED_TEXELS vertex texels in all are baked to their 1,024 largest
+        // coefficients instead (300K vertices at 6×64² untruncated took past this machine's 24 GiB),
+        // and the truncation table is left out.
+        let untruncated = n as usize * 6 * (resolution * resolution) as usize <= UNTRUNCATED_TEXELS;
         let settings = BakeSettings {
             resolution,
             samples_per_texel: 1,
+            truncation: match untruncated {
+                true => BakeSettings::default().truncation,
+                false => scenes::transport::Truncation::TopK(1024),
+            },
             ..BakeSettings::default()
         };
-        // Untruncated (every coefficient above 1e-6), and as `bake --mode triple` keeps it.
         let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden())?;
         let baked = visibility.top_k(512);
         let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
@@ -289,6 +301,13 @@ pub fn run(
             moving.push(moving_camera(
                 &scene, &baked, &materials, &positions, &normals, &lights[0], &eyes,
             )?);
+            if !untruncated {
+                truncation.push(format!(
+                    "| {} | (not measured: the untruncated rows were not kept) | | | |",
+                    positions.len()
+                ));
+                continue;
+            }
             // Visibility truncated to its k largest coefficients a vertex: error against the
             // untruncated rows (relative L2 over the vertices that face the camera) and frame time.
             let exact = relight(&visibility, &selection, &products);

@@ -279,18 +279,15 @@ async fn scenes_load_and_unload_while_another_streams() {
             .body(json!({"file": file}).to_string())
             .checked()
     };
-    let r = load("second.rlt").await.unwrap();
-    assert_eq!(r.status(), 200);
-    assert_eq!(
-        c.post(url("/v1/scenes/second/render"))
+    let render = |id: &str| {
+        c.post(url(&format!("/v1/scenes/{id}/render")))
             .bearer_auth(OPS)
             .body(render_body())
             .checked()
-            .await
-            .unwrap()
-            .status(),
-        200
-    );
+    };
+    let r = load("second.rlt").await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(render("second").await.unwrap().status(), 200);
     assert_eq!(
         code(load("broken.rlt").await.unwrap()).await,
         (422, "invalid_transport".into())
@@ -303,16 +300,7 @@ async fn scenes_load_and_unload_while_another_streams() {
         (info.id.as_str(), info.modes),
         ("solo", vec!["triple".to_string()])
     );
-    assert_eq!(
-        c.post(url("/v1/scenes/solo/render"))
-            .bearer_auth(OPS)
-            .body(render_body())
-            .checked()
-            .await
-            .unwrap()
-            .status(),
-        200
-    );
+    assert_eq!(render("solo").await.unwrap().status(), 200);
     assert_eq!(
         code(load("torn.triple.rlt").await.unwrap()).await,
         (422, "invalid_transport".into())

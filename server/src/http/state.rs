@@ -273,7 +273,7 @@ impl AppState {
         let mut failed = Vec::new();
         if !path.exists() {
             let (modes, unreadable) = ModeFiles::read_beside(path);
-            let read = modes.host().is_some();
+            let read = !modes.is_empty();
             failed.extend(unreadable);
             match self.insert_modes(id, modes) {
                 Ok(_) => tracing::info!(scene = %id, "loaded scene without the wavelet mode"),
@@ -314,17 +314,24 @@ impl AppState {
         modes: ModeFiles,
     ) -> Result<Arc<LoadedScene>, String> {
         let mut scene = LoadedScene::place(file, self.gpu.as_ref());
-        let refused = scene.attach(modes).err();
+        let attached = scene.attach(modes);
+        self.insert(id, scene, attached)
+    }
+
+    /// Adds `scene` as `id`; `attached` is whether all its modes were accepted.
+    fn insert(
+        &self,
+        id: &str,
+        scene: LoadedScene,
+        attached: Result<(), String>,
+    ) -> Result<Arc<LoadedScene>, String> {
         tracing::info!(scene = %id, modes = ?scene.modes(), "scene modes");
         let scene = Arc::new(scene);
         self.scenes
             .write()
             .unwrap()
             .insert(id.to_string(), scene.clone());
-        match refused {
-            None => Ok(scene),
-            Some(e) => Err(e),
-        }
+        attached.map(|()| scene)
     }
 
     /// [`Self::insert_scene`] of a scene baked without the wavelet mode, from its other modes'
@@ -333,13 +340,7 @@ impl AppState {
     pub fn insert_modes(&self, id: &str, modes: ModeFiles) -> Result<Arc<LoadedScene>, String> {
         let (scene, attached) = LoadedScene::place_modes(modes, self.gpu.as_ref())
             .ok_or("no transport file of any mode: bake the scene (relight bake)")?;
-        tracing::info!(scene = %id, modes = ?scene.modes(), "scene modes");
-        let scene = Arc::new(scene);
-        self.scenes
-            .write()
-            .unwrap()
-            .insert(id.to_string(), scene.clone());
-        attached.map(|()| scene)
+        self.insert(id, scene, attached)
     }
 
     /// Projects each served scene's default environment (or its first) onto the scene's basis at

@@ -836,6 +836,30 @@ fn set_up_buffers_are_kept_within_their_budget() {
     assert!(spare.len() <= SetupBuffers::KEPT);
 }
 
+/// The hard views of the demo's camera `front`, an orbit of `orbit` cameras around the bunny at
+/// several heights and image sizes, a view from below the ground (where back faces show) and one
+/// from inside the bunny.
+fn views_around_the_bunny(front: Camera, orbit: usize) -> Vec<Camera> {
+    let mut cameras = hard_views(front).to_vec();
+    for k in 0..orbit {
+        let a = k as f32 * std::f32::consts::TAU / orbit as f32;
+        let mut c = front;
+        c.origin = [1.6 * a.sin(), 0.3 + 0.4 * (a * 2.0).cos(), 1.6 * a.cos()];
+        c.target = [0.0, 0.1, 0.0];
+        c.width = 96 + 16 * k as u32;
+        c.height = 72 + 8 * k as u32;
+        cameras.push(c);
+    }
+    let mut below = front;
+    below.origin = [0.2, -1.5, 0.9];
+    below.target = [0.0, 0.0, 0.0];
+    let mut inside = front;
+    inside.origin = [0.0, 0.1, 0.0];
+    inside.target = [0.0, 0.1, 1.0];
+    cameras.extend([below, inside]);
+    cameras
+}
+
 /// The vertices found facing a view without rasterizing it hold every vertex its rasterization
 /// reads, both sample counts, from the demo's camera, the hard views (slivers at a grazing angle,
 /// triangles through the near plane), an orbit around the bunny and views from below the ground
@@ -844,23 +868,7 @@ fn set_up_buffers_are_kept_within_their_budget() {
 fn vertices_facing_a_view_hold_every_vertex_it_reads() {
     let demo = demo();
     let mesh = demo.mesh();
-    let mut cameras = hard_views(demo.camera).to_vec();
-    for k in 0..12 {
-        let a = k as f32 * std::f32::consts::TAU / 12.0;
-        let mut c = demo.camera;
-        c.origin = [1.6 * a.sin(), 0.3 + 0.4 * (a * 2.0).cos(), 1.6 * a.cos()];
-        c.target = [0.0, 0.1, 0.0];
-        c.width = 96 + 16 * k as u32;
-        c.height = 72 + 8 * k as u32;
-        cameras.push(c);
-    }
-    let mut below = demo.camera;
-    below.origin = [0.2, -1.5, 0.9];
-    below.target = [0.0, 0.0, 0.0];
-    let mut inside = demo.camera;
-    inside.origin = [0.0, 0.1, 0.0];
-    inside.target = [0.0, 0.1, 1.0];
-    cameras.extend([below, inside]);
+    let cameras = views_around_the_bunny(demo.camera, 12);
     let n = demo.positions.len();
     let mut cache = RasterCache::default();
     for (k, camera) in cameras.iter().enumerate() {
@@ -943,23 +951,7 @@ fn the_facing_test_keeps_what_snapping_or_clipping_could_show() {
 fn skipping_hidden_back_faces_draws_the_same_frames_bit_for_bit() {
     let demo = demo();
     let (mesh, radiance) = (demo.mesh(), &demo.radiance);
-    let mut cameras = hard_views(demo.camera).to_vec();
-    for k in 0..6 {
-        let a = k as f32 * std::f32::consts::TAU / 6.0;
-        let mut c = demo.camera;
-        c.origin = [1.4 * a.sin(), 0.2 + 0.3 * a.cos(), 1.4 * a.cos()];
-        c.target = [0.0, 0.1, 0.0];
-        c.width = 120;
-        c.height = 90;
-        cameras.push(c);
-    }
-    let mut below = demo.camera;
-    below.origin = [0.2, -1.5, 0.9];
-    below.target = [0.0, 0.0, 0.0];
-    let mut inside = demo.camera;
-    inside.origin = [0.0, 0.1, 0.0];
-    inside.target = [0.0, 0.1, 1.0];
-    cameras.extend([below, inside]);
+    let cameras = views_around_the_bunny(demo.camera, 6);
     for (k, camera) in cameras.iter().enumerate() {
         for samples in [Samples::One, Samples::Four] {
             for box_columns in [0, BOX_COLUMNS] {
