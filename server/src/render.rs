@@ -1193,16 +1193,11 @@ pub fn render_pixels(
         let start = Instant::now();
         let eye = camera.frame().origin;
         let mut products = products.lock().unwrap();
-        let f = &triple.file;
-        let mesh = RasterMesh {
-            positions: &f.positions,
-            triangles: &f.triangles,
-        };
         if let (Some(gpu), Some(gpu_triple)) = (scene.live_gpu(), &triple.gpu) {
             // The device rasterizes after the gather, so the frame cannot ask which vertices its
             // view reads: those that may face it (about half the bunny's from the front), the
             // same frame bit for bit (server/tests/gpu.rs).
-            let facing = crate::raster::vertices_facing(mesh, &camera);
+            let facing = triple.facing(&camera, &mut products);
             let inputs = triple.inputs(materials, lighting, eye, &mut products, Some(&facing));
             let prepared = start.elapsed();
             if let Some(p) = gpu_or_fallback(
@@ -1215,6 +1210,11 @@ pub fn render_pixels(
                 return Ok(p);
             }
         }
+        let f = &triple.file;
+        let mesh = RasterMesh {
+            positions: &f.positions,
+            triangles: &f.triangles,
+        };
         let setup = start.elapsed();
         // Only the vertices the frame's view reads (a third of the bunny's, from the front): the
         // same frame, from the products and gathers of what it sees.

@@ -1258,6 +1258,7 @@ fn gpu_triple_frames_gather_only_the_vertices_facing_the_view() {
         ([0.7, 0.25, 0.7], [1.0, 0.0, 1.0], 4),
         ([0.3, -1.5, 0.4], [0.0, 0.0, 0.0], 0),
     ];
+    let mut session = TripleCache::default();
     for (k, (origin, target, expected)) in views.into_iter().enumerate() {
         let camera = Camera {
             origin,
@@ -1273,6 +1274,11 @@ fn gpu_triple_frames_gather_only_the_vertices_facing_the_view() {
             expected,
             "view {k}: vertices facing of {vertices}"
         );
+        // A session keeps them for its next frame from the same camera (and finds a new
+        // camera's: `session` held the previous view's).
+        let kept = triple.facing(&camera, &mut session);
+        assert_eq!(*kept, *facing);
+        assert!(Arc::ptr_eq(&kept, &triple.facing(&camera, &mut session)));
         let view = protocol::api::ViewSpec::Camera { camera };
         let eye = glam::Vec3::from(origin);
         for format in [ImageFormat::Exr, ImageFormat::Png] {

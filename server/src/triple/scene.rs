@@ -6,7 +6,7 @@ use std::hash::{Hash, Hasher};
 use std::sync::Arc;
 
 use glam::Vec3;
-use protocol::SparseLighting;
+use protocol::{Camera, SparseLighting};
 use scenes::brdf::Material;
 use scenes::triple::TripleTransportFile;
 
@@ -35,12 +35,14 @@ pub struct FrameMaterials {
 }
 
 /// What a session keeps between frames: the lighting products of its current lighting and
-/// materials, and the lobe selection of its current view and materials. A view change keeps the
-/// products (and makes those the new view needs); a lighting change keeps the selection.
+/// materials, and the lobe selection of its current view and materials (and, for its GPU frames,
+/// the vertices that may face its camera). A view change keeps the products (and makes those the
+/// new view needs); a lighting change keeps the selection.
 #[derive(Default)]
 pub struct TripleCache {
     products: Option<(u64, LightingProducts)>,
     selection: Option<(u64, Vec<VertexLobe>)>,
+    facing: Option<(Camera, Arc<[bool]>)>,
 }
 
 impl TripleScene {
@@ -50,6 +52,24 @@ impl TripleScene {
             file: file.into(),
             gpu: None,
         }
+    }
+
+    /// The vertices that may face `camera` ([`crate::raster::vertices_facing`] of the scene's
+    /// mesh), kept in `cache` for the session's next frame from the same camera (a lighting or
+    /// material edit): what a GPU frame selects, makes products for and gathers.
+    pub fn facing(&self, camera: &Camera, cache: &mut TripleCache) -> Arc<[bool]> {
+        if let Some((kept, facing)) = &cache.facing {
+            if kept == camera {
+                return facing.clone();
+            }
+        }
+        let mesh = crate::raster::RasterMesh {
+            positions: &self.file.positions,
+            triangles: &self.file.triangles,
+        };
+        let facing: Arc<[bool]> = crate::raster::vertices_facing(mesh, camera).into();
+        cache.facing = Some((*camera, facing.clone()));
+        facing
     }
 
     /// The scene's materials as baked, by name.
