@@ -288,6 +288,18 @@ async fn scenes_load_and_unload_while_another_streams() {
     let r = load("second.rlt").await.unwrap();
     assert_eq!(r.status(), 200);
     assert_eq!(render("second").await.unwrap().status(), 200);
+    // A mode's file beside its wavelet file reloads the scene whole, with that mode.
+    common::plane_triple_transport()
+        .write(&dir.join("second.triple.rlt"))
+        .unwrap();
+    for file in ["second.triple.rlt", "second.rlt"] {
+        let info: protocol::api::SceneInfo = load(file).await.unwrap().json().await.unwrap();
+        assert_eq!(
+            (info.id.as_str(), info.modes),
+            ("second", vec!["wavelet".to_string(), "triple".to_string()]),
+            "{file}"
+        );
+    }
     assert_eq!(
         code(load("broken.rlt").await.unwrap()).await,
         (422, "invalid_transport".into())

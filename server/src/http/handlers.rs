@@ -654,6 +654,7 @@ pub(super) async fn admin_load_scene(
     if !path.is_file() {
         return admin_load_modes(&s, &id, named, path).await;
     }
+    let wavelet = path.clone();
     let file = tokio::task::spawn_blocking(move || WaveletTransportFile::read(&path))
         .await
         .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
@@ -667,20 +668,7 @@ pub(super) async fn admin_load_scene(
                 e.to_string(),
             ),
         })?;
-    let wavelet = dir.join(name);
-    let (modes, unreadable) =
-        tokio::task::spawn_blocking(move || crate::render::ModeFiles::read_beside(&wavelet))
-            .await
-            .map_err(|e| {
-                ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
-            })?;
-    if let Some((_, e)) = unreadable.into_iter().next() {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_transport",
-            e,
-        ));
-    }
+    let modes = read_modes_beside(wavelet).await?;
     let (st, sid) = (s.clone(), id.clone());
     let scene = tokio::task::spawn_blocking(move || st.insert_scene(&sid, file, modes))
         .await
@@ -688,6 +676,27 @@ pub(super) async fn admin_load_scene(
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;
     tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API");
     Ok(Json(s.info(&id, &scene)))
+}
+
+/// The other modes' files beside the wavelet file `wavelet` (which need not exist), every one
+/// readable, or `invalid_transport` naming the first that is not.
+async fn read_modes_beside(
+    wavelet: std::path::PathBuf,
+) -> Result<crate::render::ModeFiles, ApiError> {
+    let (modes, unreadable) =
+        tokio::task::spawn_blocking(move || crate::render::ModeFiles::read_beside(&wavelet))
+            .await
+            .map_err(|e| {
+                ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
+            })?;
+    match unreadable.into_iter().next() {
+        Some((_, e)) => Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_transport",
+            e,
+        )),
+        None => Ok(modes),
+    }
 }
 
 /// [`admin_load_scene`] of a scene baked without the wavelet mode (no `wavelet` file): from its
@@ -705,24 +714,11 @@ async fn admin_load_modes(
             format!("no file {}", named.display()),
         ));
     }
-    let internal = |e: tokio::task::JoinError| {
-        ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string())
-    };
-    let (modes, unreadable) =
-        tokio::task::spawn_blocking(move || crate::render::ModeFiles::read_beside(&wavelet))
-            .await
-            .map_err(internal)?;
-    if let Some((_, e)) = unreadable.into_iter().next() {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_transport",
-            e,
-        ));
-    }
+    let modes = read_modes_beside(wavelet).await?;
     let (st, sid) = (s.clone(), id.to_string());
     let scene = tokio::task::spawn_blocking(move || st.insert_modes(&sid, modes))
         .await
-        .map_err(internal)?
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", e.to_string()))?
         .map_err(|e| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_transport", e))?;
     tracing::info!(scene = %id, backend = scene.backend(), "scene loaded through the admin API, without the wavelet mode");
     Ok(Json(s.info(id, &scene)))
