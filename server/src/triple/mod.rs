@@ -296,6 +296,8 @@ struct ProductScratch {
     /// One face of the product in the texel domain, and the forward transform's scratch.
     product: Vec<[f32; 4]>,
     product_scratch: Vec<[f32; 4]>,
+    /// One face of the product's coefficients, before they are streamed out.
+    coefficients: Vec<[f32; 4]>,
 }
 
 impl ProductScratch {
@@ -307,6 +309,7 @@ impl ProductScratch {
             lobe_scratch: vec![0.0; face],
             product: vec![[0.0; 4]; face],
             product_scratch: vec![[0.0; 4]; face],
+            coefficients: vec![[0.0; 4]; face],
         }
     }
 }
@@ -332,7 +335,8 @@ fn lighting_times_row(
     for f in 0..6 {
         let range = f * face..(f + 1) * face;
         if faces & (1 << f) == 0 {
-            out[range].fill([0.0; 4]);
+            scratch.coefficients.fill([0.0; 4]);
+            stream_copy(&mut out[range], &scratch.coefficients);
             continue;
         }
         inverse_face(
@@ -353,33 +357,121 @@ fn lighting_times_row(
         forward_face(
             n,
             &scratch.product,
-            &mut out[range],
+            &mut scratch.coefficients,
             &mut scratch.product_scratch,
         );
+        stream_copy(&mut out[range], &scratch.coefficients);
     }
     for &i in indices {
         scratch.row[i as usize] = 0.0;
     }
 }
 
+/// `dst = src`, with stores that bypass the caches where the target allows: a lighting change
+/// writes a thousand or more products of 96-384 KiB, far more than the caches hold, and a plain
+/// store first reads each line it writes.
+fn stream_copy(dst: &mut [[f32; 4]], src: &[[f32; 4]]) {
+    assert_eq!(dst.len(), src.len());
+    #[cfg(target_arch = "x86_64")]
+    if (dst.as_ptr() as usize).is_multiple_of(16) {
+        use std::arch::x86_64::{_mm_loadu_ps, _mm_sfence, _mm_stream_ps};
+        // SAFETY: SSE is part of x86-64; `dst` is 16-byte aligned and as long as `src`, so every
+        // store is an aligned one inside `dst`, and every load inside `src`.
+        unsafe {
+            for (d, s) in dst.iter_mut().zip(src) {
+                _mm_stream_ps(d.as_mut_ptr(), _mm_loadu_ps(s.as_ptr()));
+            }
+            // Streaming stores are weakly ordered: fence them before another thread reads them.
+            _mm_sfence();
+        }
+        return;
+    }
+    dst.copy_from_slice(src);
+}
+
 /// The table rows `selection` reads (with a non-zero weight, for vertices with a lobe, of those
-/// `read` marks), sorted and without repeats.
+/// `read` marks), sorted and without repeats: marked in a dense [`RowSpace`] and listed in its
+/// order, `O(vertices + rows)` (a sort of every vertex's four keys took about 15 ms at 300K
+/// vertices, 2026-12-25).
 fn rows_read(selection: &[VertexLobe], read: Option<&[bool]>) -> Vec<RowKey> {
-    let mut rows: Vec<RowKey> = selection
-        .iter()
-        .enumerate()
-        .filter(|&(v, _)| read.is_none_or(|r| r[v]))
-        .map(|(_, lobe)| lobe)
-        .filter(|v| v.lobe_scale.iter().any(|&s| s != 0.0))
-        .flat_map(|v| {
-            (0..4)
-                .filter(move |&i| v.weights[i] != 0.0)
-                .map(move |i| (v.material, v.rows[i]))
-        })
-        .collect();
-    rows.sort_unstable();
-    rows.dedup();
-    rows
+    let space = RowSpace::of(selection);
+    let mut marked = vec![false; space.len()];
+    for (v, lobe) in selection.iter().enumerate() {
+        if read.is_some_and(|r| !r[v]) || !has_lobe(lobe) {
+            continue;
+        }
+        for k in 0..4 {
+            if lobe.weights[k] != 0.0 {
+                marked[space.key(lobe.material, lobe.rows[k])] = true;
+            }
+        }
+    }
+    space.keys_marked(&marked)
+}
+
+/// Whether a vertex's lobe is scaled above zero (it reads table rows).
+fn has_lobe(lobe: &VertexLobe) -> bool {
+    lobe.lobe_scale.iter().any(|&s| s != 0.0)
+}
+
+/// The (material, row) keys a selection can name, numbered densely: material `m`'s rows
+/// `0..=max_m` (the largest row any vertex of `m` names) from `starts[m]` on, in key order.
+struct RowSpace {
+    starts: Vec<usize>,
+}
+
+impl RowSpace {
+    fn of(selection: &[VertexLobe]) -> Self {
+        let mut ends: Vec<usize> = Vec::new();
+        for lobe in selection {
+            let m = lobe.material as usize;
+            if m >= ends.len() {
+                ends.resize(m + 1, 0);
+            }
+            let top = lobe.rows.iter().max().map_or(0, |&r| r as usize + 1);
+            ends[m] = ends[m].max(top);
+        }
+        let mut starts = Vec::with_capacity(ends.len() + 1);
+        starts.push(0);
+        for end in ends {
+            starts.push(starts.last().copied().unwrap_or(0) + end);
+        }
+        Self { starts }
+    }
+
+    /// Keys in all.
+    fn len(&self) -> usize {
+        self.starts.last().copied().unwrap_or(0)
+    }
+
+    /// The dense number of `(material, row)`, which the selection names.
+    #[inline]
+    fn key(&self, material: u16, row: u32) -> usize {
+        self.starts[material as usize] + row as usize
+    }
+
+    /// The dense number of `(material, row)`, if the selection can name it.
+    fn find(&self, material: u16, row: u32) -> Option<usize> {
+        let m = material as usize;
+        let k = self.starts.get(m)? + row as usize;
+        (k < *self.starts.get(m + 1)?).then_some(k)
+    }
+
+    /// The keys `marked` holds, in key order.
+    fn keys_marked(&self, marked: &[bool]) -> Vec<RowKey> {
+        let mut keys = Vec::new();
+        for m in 0..self.starts.len() - 1 {
+            let start = self.starts[m];
+            for (row, _) in marked[start..self.starts[m + 1]]
+                .iter()
+                .enumerate()
+                .filter(|(_, &x)| x)
+            {
+                keys.push((m as u16, row as u32));
+            }
+        }
+        keys
+    }
 }
 
 /// RGB with a zero fourth lane.
@@ -409,14 +501,27 @@ pub fn relight_for(
     read: Option<&[bool]>,
 ) -> Vec<[f32; 3]> {
     let zero = vec![[0.0f32; 4]; products.layout.texel_count()];
+    // The products by dense key, found once a frame rather than hashed four times a vertex.
+    let space = RowSpace::of(selection);
+    let mut made: Vec<Option<&[[f32; 4]]>> = vec![None; space.len()];
+    for (&(m, row), product) in &products.products {
+        if let Some(k) = space.find(m, row) {
+            made[k] = Some(product.as_slice());
+        }
+    }
     let radiance = |v: usize| {
         let row = visibility.row(v);
         let lobe = &selection[v];
         let light = products.coefficients.as_slice();
-        let specular = lobe.lobe_scale.iter().any(|&s| s != 0.0);
+        let specular = has_lobe(lobe);
         let rows: [&[[f32; 4]]; 4] = std::array::from_fn(|k| {
             if specular && lobe.weights[k] != 0.0 {
-                products.products[&(lobe.material, lobe.rows[k])].as_slice()
+                made[space.key(lobe.material, lobe.rows[k])].unwrap_or_else(|| {
+                    panic!(
+                        "no product of material {} row {}: prepare the selection first",
+                        lobe.material, lobe.rows[k]
+                    )
+                })
             } else {
                 zero.as_slice()
             }
@@ -432,23 +537,46 @@ pub fn relight_for(
         };
         [0, 1, 2].map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
     };
-    let Some(read) = read else {
-        return (0..visibility.vertices())
-            .into_par_iter()
-            .map(radiance)
-            .collect();
-    };
-    // The vertices read, listed, so that the threads split the work and not the mesh (a view's
-    // vertices lie in runs of the mesh's order).
-    let listed: Vec<u32> = (0..visibility.vertices() as u32)
-        .filter(|&v| read[v as usize])
-        .collect();
-    let found: Vec<[f32; 3]> = listed.par_iter().map(|&v| radiance(v as usize)).collect();
+    let order = gather_order(&space, selection, read);
+    let found: Vec<[f32; 3]> = order.par_iter().map(|&v| radiance(v as usize)).collect();
     let mut out = vec![[0.0f32; 3]; visibility.vertices()];
-    for (&v, c) in listed.iter().zip(found) {
+    for (&v, c) in order.iter().zip(found) {
         out[v as usize] = c;
     }
     out
+}
+
+/// The vertices `read` marks (every vertex with `None`), grouped by the cell of the reflection
+/// grid their lobe falls in (its first row, [`protocol::CubemapLayout::bilinear_texels`]), in mesh
+/// order within a group; vertices without a lobe last. Consecutive vertices then read the same four
+/// products, which stay in cache: in mesh order, 64 consecutive vertices of the 100K-vertex demo
+/// read 28 products, grouped 6, and the gather at 6×64² took about a third less time
+/// (2026-12-25). A counting sort, `O(vertices + rows)`; the threads split the list, not the mesh.
+fn gather_order(space: &RowSpace, selection: &[VertexLobe], read: Option<&[bool]>) -> Vec<u32> {
+    let lobeless = space.len();
+    let bucket = |lobe: &VertexLobe| match has_lobe(lobe) {
+        true => space.key(lobe.material, lobe.rows[0]),
+        false => lobeless,
+    };
+    let listed = |v: usize| read.is_none_or(|r| r[v]);
+    let mut starts = vec![0u32; lobeless + 2];
+    for (v, lobe) in selection.iter().enumerate() {
+        if listed(v) {
+            starts[bucket(lobe) + 1] += 1;
+        }
+    }
+    for k in 1..starts.len() {
+        starts[k] += starts[k - 1];
+    }
+    let mut order = vec![0u32; starts[lobeless + 1] as usize];
+    for (v, lobe) in selection.iter().enumerate() {
+        if listed(v) {
+            let slot = &mut starts[bucket(lobe)];
+            order[*slot as usize] = v as u32;
+            *slot += 1;
+        }
+    }
+    order
 }
 
 /// A vertex's visibility entries, the dense lighting, its four rows' products and their weights.

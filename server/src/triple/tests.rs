@@ -380,3 +380,112 @@ fn a_subset_of_vertices_reads_its_own_rows_only() {
         }
     }
 }
+
+/// The rows a selection reads, listed from a dense marking, equal the sorted and deduplicated list
+/// of every read vertex's weighted rows (the definition), for every vertex and for a subset, over
+/// two materials with reflection grids of different sizes.
+#[test]
+fn rows_read_lists_the_weighted_rows_of_the_vertices_read() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(8, 16);
+    let materials = phong_and_ggx(layout, 30.0, 16);
+    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 3 % 2) as u16).collect();
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(-1.0, 2.0, 3.0),
+    );
+    let half: Vec<bool> = normals.iter().map(|n| n[0] > 0.0).collect();
+    for read in [None, Some(half.as_slice())] {
+        let mut expected: Vec<RowKey> = selection
+            .iter()
+            .enumerate()
+            .filter(|&(v, lobe)| read.is_none_or(|r| r[v]) && has_lobe(lobe))
+            .flat_map(|(_, lobe)| {
+                (0..4)
+                    .filter(|&k| lobe.weights[k] != 0.0)
+                    .map(|k| (lobe.material, lobe.rows[k]))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        expected.sort_unstable();
+        expected.dedup();
+        assert!(expected.iter().any(|k| k.0 == 1), "both materials read");
+        assert_eq!(rows_read(&selection, read), expected);
+    }
+    assert!(rows_read(&[], None).is_empty());
+}
+
+/// The gather's order lists every vertex read once, grouped by its lobe's first row (the cell of
+/// the reflection grid) in key order, the vertices of a group in mesh order, and those without a
+/// lobe last.
+#[test]
+fn the_gather_visits_each_vertex_read_once_grouped_by_its_reflection_cell() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(12, 24);
+    let mut materials = phong_and_ggx(layout, 30.0, 8);
+    materials.push(material(
+        &Material::Lambertian {
+            albedo: [0.5, 0.5, 0.5],
+        },
+        layout,
+        8,
+    ));
+    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 3) as u16).collect();
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.5, 1.0, 4.0),
+    );
+    assert!(
+        selection.iter().any(|l| !has_lobe(l)),
+        "a vertex without a lobe"
+    );
+    let space = RowSpace::of(&selection);
+    let key = |v: u32| {
+        let lobe = &selection[v as usize];
+        match has_lobe(lobe) {
+            true => space.key(lobe.material, lobe.rows[0]),
+            false => space.len(),
+        }
+    };
+    let some: Vec<bool> = (0..positions.len()).map(|v| v % 5 != 2).collect();
+    for read in [None, Some(some.as_slice())] {
+        let order = gather_order(&space, &selection, read);
+        let mut listed = order.clone();
+        listed.sort_unstable();
+        let expected: Vec<u32> = (0..positions.len() as u32)
+            .filter(|&v| read.is_none_or(|r| r[v as usize]))
+            .collect();
+        assert_eq!(listed, expected, "each vertex read, once");
+        for w in order.windows(2) {
+            assert!(
+                (key(w[0]), w[0]) < (key(w[1]), w[1]),
+                "vertices {} then {}",
+                w[0],
+                w[1]
+            );
+        }
+        let groups = order.windows(2).filter(|w| key(w[0]) != key(w[1])).count() + 1;
+        assert!(groups > 10 && groups < order.len() / 2, "{groups} groups");
+    }
+}
+
+/// Streamed copies equal plain ones, into aligned and unaligned targets.
+#[test]
+fn streamed_copies_equal_plain_ones() {
+    let src: Vec<[f32; 4]> = (0..1000)
+        .map(|i| [i as f32, -(i as f32), 0.5 * i as f32, f32::MIN_POSITIVE])
+        .collect();
+    let mut buffer = vec![0.0f32; 4 * src.len() + 4];
+    for offset in 0..4 {
+        let dst: &mut [[f32; 4]] = buffer[offset..offset + 4 * src.len()].as_chunks_mut().0;
+        stream_copy(dst, &src);
+        assert_eq!(dst, src.as_slice(), "offset {offset}");
+        dst.fill([0.0; 4]);
+    }
+}
