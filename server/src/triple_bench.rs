@@ -17,7 +17,8 @@ use relight_server::raster::vertices_facing;
 use relight_server::triple::gpu::{GpuTriple, TripleInputs};
 use relight_server::triple::materials::{REFLECTION_RESOLUTION, TABLE_TOLERANCE};
 use relight_server::triple::{
-    relight, relight_lazy, select, LightingProducts, TripleMaterial, VertexLobe,
+    relight, relight_in_order, relight_lazy, select, GatherOrder, LightingProducts, TripleMaterial,
+    VertexLobe,
 };
 use scenes::bake::BakeSettings;
 use scenes::brdf::family::{FamilyFile, FamilyKind, FamilyMeta, FamilySpec};
@@ -95,7 +96,7 @@ pub fn run(
         table: std::sync::Arc::new(table),
     }];
     let (mut rows, mut truncation, mut gpu_rows) = (vec![], vec![], vec![]);
-    let (mut still, mut moving) = (vec![], vec![]);
+    let (mut still, mut moving, mut orders) = (vec![], vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -295,6 +296,27 @@ pub fn run(
             if terms != detail {
                 continue;
             }
+            // The gather over every vertex, in mesh order and grouped by reflection cell, taking
+            // turns (the same radiance either way).
+            let (mut by_mesh, mut by_cell) = (vec![], vec![]);
+            for _ in 0..5 {
+                for (order, times) in [
+                    (GatherOrder::Mesh, &mut by_mesh),
+                    (GatherOrder::ByCell, &mut by_cell),
+                ] {
+                    let t = Instant::now();
+                    std::hint::black_box(relight_in_order(
+                        &baked, &selection, &products, None, order,
+                    ));
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            let (by_mesh, by_cell) = (median(by_mesh), median(by_cell));
+            orders.push(format!(
+                "| {} | {terms} | {by_mesh:.1} | {by_cell:.1} | {:.2}x |",
+                positions.len(),
+                by_mesh / by_cell
+            ));
             still.push(still_camera(
                 &scene, &baked, &materials, &positions, &normals, &lights,
             )?);
@@ -338,6 +360,14 @@ pub fn run(
         }
     }
     for r in rows {
+        println!("{r}");
+    }
+    println!();
+    println!("### the gather over every vertex by the order it visits them ({detail} lighting terms, cached products)");
+    println!();
+    println!("| vertices | terms | mesh order ms | grouped by reflection cell ms | speed-up |");
+    println!("|---|---|---|---|---|");
+    for r in orders {
         println!("{r}");
     }
     println!();

@@ -500,6 +500,27 @@ pub fn relight_for(
     products: &LightingProducts,
     read: Option<&[bool]>,
 ) -> Vec<[f32; 3]> {
+    relight_in_order(visibility, selection, products, read, GatherOrder::ByCell)
+}
+
+/// The order a gather visits the vertices in. Each vertex's sum is the same in any order, and so is
+/// the radiance, bit for bit; the time is not.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GatherOrder {
+    /// Mesh order (the benchmark's yardstick).
+    Mesh,
+    /// Grouped by the cell of the reflection grid the lobe falls in ([`relight_for`]'s).
+    ByCell,
+}
+
+/// [`relight_for`], visiting the vertices in `order`.
+pub fn relight_in_order(
+    visibility: &VisibilityRows,
+    selection: &[VertexLobe],
+    products: &LightingProducts,
+    read: Option<&[bool]>,
+    order: GatherOrder,
+) -> Vec<[f32; 3]> {
     let zero = vec![[0.0f32; 4]; products.layout.texel_count()];
     // The products by dense key, found once a frame rather than hashed four times a vertex.
     let space = RowSpace::of(selection);
@@ -537,7 +558,12 @@ pub fn relight_for(
         };
         [0, 1, 2].map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
     };
-    let order = gather_order(&space, selection, read);
+    let order = match order {
+        GatherOrder::ByCell => gather_order(&space, selection, read),
+        GatherOrder::Mesh => (0..visibility.vertices() as u32)
+            .filter(|&v| read.is_none_or(|r| r[v as usize]))
+            .collect(),
+    };
     let found: Vec<[f32; 3]> = order.par_iter().map(|&v| radiance(v as usize)).collect();
     let mut out = vec![[0.0f32; 3]; visibility.vertices()];
     for (&v, c) in order.iter().zip(found) {

@@ -378,6 +378,15 @@ fn a_subset_of_vertices_reads_its_own_rows_only() {
         for (v, (&r, (a, b))) in read.iter().zip(whole.iter().zip(&part)).enumerate() {
             assert_eq!(*b, if r { *a } else { [0.0; 3] }, "vertex {v}");
         }
+        // In mesh order, the same radiance bit for bit.
+        let in_mesh_order = relight_in_order(
+            &visibility,
+            selection,
+            &some,
+            Some(&read),
+            GatherOrder::Mesh,
+        );
+        assert_eq!(in_mesh_order, part);
     }
 }
 
