@@ -28,12 +28,17 @@ struct Row {
     _pad: u32,
 }
 
-// What a vertex reads for the current view (`VertexLobe` on the CPU, with slots for table rows).
+// What a vertex reads for the current view (`VertexLobe` on the CPU, with slots for table rows),
+// and which vertex it is. The lobes of a chunk come in the gather's order, not the mesh's: grouped
+// by the cell of the reflection grid the lobe falls in, so that neighbouring threads read the same
+// four products, and the vertices without a lobe (those a view does not face) last, in whole
+// workgroups that end at once. Thread t of a chunk takes lobe `first_vertex + t`.
 struct Lobe {
     slots: vec4<u32>,
     weights: vec4<f32>,
     lobe_scale: vec4<f32>, // s(μ_o), RGB
-    diffuse: vec4<f32>,    // d(μ_o), RGB, sr⁻¹
+    diffuse: vec3<f32>,    // d(μ_o), RGB, sr⁻¹
+    vertex: u32,           // the vertex (an index into `radiance`; `rows` from the chunk's first)
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -60,13 +65,12 @@ fn product(b: u32, j: u32) -> vec4<f32> {
 
 @compute @workgroup_size(64)
 fn gather(@builtin(global_invocation_id) id: vec3<u32>) {
-    let local = id.x;
-    if local >= params.vertices {
+    if id.x >= params.vertices {
         return;
     }
-    let v = params.first_vertex + local;
-    let row = rows[local];
-    let lobe = lobes[v];
+    let lobe = lobes[params.first_vertex + id.x];
+    let v = lobe.vertex;
+    let row = rows[v - params.first_vertex];
     let w = lobe.weights;
     var diffuse = vec4<f32>(0.0);
     var spec = vec4<f32>(0.0);
@@ -81,11 +85,11 @@ fn gather(@builtin(global_invocation_id) id: vec3<u32>) {
             spec += x * (w.x * product(b.x, base.x + i) + w.y * product(b.y, base.y + i)
                 + w.z * product(b.z, base.z + i) + w.w * product(b.w, base.w + i));
         }
-    } else if any(lobe.diffuse.xyz != vec3<f32>(0.0)) {
+    } else if any(lobe.diffuse != vec3<f32>(0.0)) {
         for (var k = row.start; k < row.end; k++) {
             let e = entries[k];
             diffuse += f32(bitcast<i32>(e) >> 16u) * lighting[e & 0xffffu];
         }
     }
-    radiance[v] = vec4<f32>(row.scale * (lobe.lobe_scale.xyz * spec.xyz + lobe.diffuse.xyz * diffuse.xyz), 0.0);
+    radiance[v] = vec4<f32>(row.scale * (lobe.lobe_scale.xyz * spec.xyz + lobe.diffuse * diffuse.xyz), 0.0);
 }

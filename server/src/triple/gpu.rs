@@ -14,7 +14,9 @@
 //!   `products.wgsl` (faces up to 32²; on the CPU by [`super::LightingProducts::prepare`] and
 //!   uploaded otherwise). A view change makes only the products its new reflection directions
 //!   need; a lighting change remakes what the view reads;
-//! - per vertex its [`Lobe`]: four slots, their bilinear weights, the lobe scale and diffuse weight.
+//! - per vertex its [`Lobe`]: four slots, their bilinear weights, the lobe scale and diffuse weight,
+//!   and its vertex: the lobes of a chunk are uploaded in the CPU gather's order (grouped by
+//!   reflection cell, [`super::relight_for`]), so that neighbouring threads read the same products.
 //!
 //! The pool is shared by the sessions of a scene: sessions with different lighting take turns, each
 //! refilling what it needs. Frames are ordered on the device's queue, and a frame holds the pool's
@@ -26,7 +28,10 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use scenes::brdf::table::LobeTable;
 use scenes::triple::VisibilityRows;
 
-use super::{LightingProducts, RowKey, TripleMaterial, VertexLobe, MAX_KEPT_PRODUCTS};
+use super::{
+    gather_order_within, has_lobe, LightingProducts, RowKey, RowSpace, TripleMaterial, VertexLobe,
+    MAX_KEPT_PRODUCTS,
+};
 use crate::gpu::{
     bind_buffers, buffer_init, uniform_and_storage_pipeline, GpuContext, GpuError, MeshBuffers,
 };
@@ -58,7 +63,8 @@ struct Lobe {
     slots: [u32; 4],
     weights: [f32; 4],
     lobe_scale: [f32; 4],
-    diffuse: [f32; 4],
+    diffuse: [f32; 3],
+    vertex: u32,
 }
 
 /// `struct Params` in products.wgsl: fixed at upload.
@@ -113,6 +119,8 @@ struct Chunk {
     params: wgpu::Buffer,
     rows: wgpu::Buffer,
     entries: wgpu::Buffer,
+    /// The chunk's vertices: `first..first + vertices`.
+    first: u32,
     vertices: u32,
 }
 
@@ -340,6 +348,7 @@ impl GpuTriple {
                     ),
                     rows: init("triple rows", bytemuck::cast_slice(&rows), storage),
                     entries: init("triple entries", bytemuck::cast_slice(&entries), storage),
+                    first: range.start as u32,
                     vertices: range.len() as u32,
                 }
             })
@@ -627,25 +636,47 @@ impl GpuTriple {
                 dispatches.push((group, part.len() as u32));
             }
         }
-        let lobes: Vec<Lobe> = inputs
-            .selection
+        // The slots by dense (material, row) number: four hash lookups a vertex took about 30 ms
+        // of a 300K-vertex frame's CPU time.
+        let space = RowSpace::of(inputs.selection);
+        let mut slot_of = vec![None; space.len()];
+        for (&(m, row), &slot) in &pool.slot_of {
+            if let Some(k) = space.find(m, row) {
+                slot_of[k] = Some(slot);
+            }
+        }
+        // In the gather's order within each chunk (grouped by reflection cell, so that a
+        // workgroup's threads read the same four products, and the vertices without a lobe, those
+        // a view does not face among them, fill whole workgroups at the end), each naming its vertex.
+        let ranges: Vec<std::ops::Range<usize>> = (self.chunks.iter())
+            .map(|c| c.first as usize..(c.first + c.vertices) as usize)
+            .collect();
+        let order = gather_order_within(&space, inputs.selection, &ranges);
+        let lobes: Vec<Lobe> = order
             .iter()
-            .map(|v| {
-                let specular = v.lobe_scale.iter().any(|&s| s != 0.0);
-                Lobe {
-                    slots: std::array::from_fn(|k| {
-                        if specular && v.weights[k] != 0.0 {
-                            pool.slot_of[&(v.material, v.rows[k])]
-                        } else {
-                            0
-                        }
-                    }),
+            .map(|&vertex| {
+                let v = &inputs.selection[vertex as usize];
+                let specular = has_lobe(v);
+                let mut slots = [0u32; 4];
+                for k in 0..4 {
+                    if specular && v.weights[k] != 0.0 {
+                        slots[k] = slot_of[space.key(v.material, v.rows[k])].ok_or_else(|| {
+                            GpuError::Failed(format!(
+                                "no product slot for material {} row {}",
+                                v.material, v.rows[k]
+                            ))
+                        })?;
+                    }
+                }
+                Ok(Lobe {
+                    slots,
                     weights: std::array::from_fn(|k| if specular { v.weights[k] } else { 0.0 }),
                     lobe_scale: [v.lobe_scale[0], v.lobe_scale[1], v.lobe_scale[2], 0.0],
-                    diffuse: [v.diffuse[0], v.diffuse[1], v.diffuse[2], 0.0],
-                }
+                    diffuse: v.diffuse,
+                    vertex,
+                })
             })
-            .collect();
+            .collect::<Result<_, GpuError>>()?;
         if !lobes.is_empty() {
             queue.write_buffer(&self.lobes, 0, bytemuck::cast_slice(&lobes));
         }

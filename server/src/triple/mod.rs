@@ -644,6 +644,22 @@ fn gather<const SPECULAR: bool, const DIFFUSE: bool>(
     std::hint::black_box((diffuse, spec))
 }
 
+/// [`gather_order`] within each of `ranges` (consecutive ranges of vertices from 0, covering the
+/// selection): each range's vertices, grouped by reflection cell, range after range (the GPU's
+/// chunks of rows, one dispatch each).
+fn gather_order_within(
+    space: &RowSpace,
+    selection: &[VertexLobe],
+    ranges: &[std::ops::Range<usize>],
+) -> Vec<u32> {
+    let mut within: Vec<Vec<u32>> = ranges.iter().map(|r| Vec::with_capacity(r.len())).collect();
+    for v in gather_order(space, selection, None) {
+        let range = ranges.partition_point(|r| r.end <= v as usize);
+        within[range].push(v);
+    }
+    within.concat()
+}
+
 /// Per vertex RGB exit radiance, the paper's way: the lazy triple product of the lighting, the
 /// vertex's visibility row and each of its table rows, per channel.
 pub fn relight_lazy(

@@ -498,3 +498,44 @@ fn streamed_copies_equal_plain_ones() {
         dst.fill([0.0; 4]);
     }
 }
+
+/// Within chunks (the GPU's), the gather's order keeps each chunk's vertices in its own segment,
+/// grouped by reflection cell there as the whole mesh's order is.
+#[test]
+fn the_gather_order_within_chunks_keeps_each_chunk_in_its_segment() {
+    let layout = CubemapLayout::new(8).unwrap();
+    let (positions, normals) = sphere(12, 24);
+    let materials = phong_and_ggx(layout, 30.0, 8);
+    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
+    let selection = select(
+        &positions,
+        &normals,
+        &material_of,
+        &materials,
+        Vec3::new(0.5, 1.0, 4.0),
+    );
+    let space = RowSpace::of(&selection);
+    let n = positions.len();
+    let whole = std::iter::once(0..n).collect::<Vec<_>>();
+    let chunkings: [&[std::ops::Range<usize>]; 3] =
+        [&whole, &[0..100, 100..101, 101..n], &[0..0, 0..n]];
+    for ranges in chunkings {
+        let order = gather_order_within(&space, &selection, ranges);
+        let mut at = 0;
+        for range in ranges {
+            let segment = &order[at..at + range.len()];
+            let key = |v: u32| {
+                let lobe = &selection[v as usize];
+                match has_lobe(lobe) {
+                    true => space.key(lobe.material, lobe.rows[0]),
+                    false => space.len(),
+                }
+            };
+            let mut sorted: Vec<u32> = (range.start as u32..range.end as u32).collect();
+            sorted.sort_by_key(|&v| (key(v), v));
+            assert_eq!(segment, sorted.as_slice(), "chunk {range:?}");
+            at += range.len();
+        }
+        assert_eq!(at, order.len());
+    }
+}
