@@ -450,6 +450,15 @@ impl RowSpace {
         self.starts[material as usize] + row as usize
     }
 
+    /// The gather's group of a vertex ([`gather_order`]): its first row's dense number (the cell
+    /// of the reflection grid its lobe falls in), or [`Self::len`] without a lobe.
+    fn cell(&self, lobe: &VertexLobe) -> usize {
+        match has_lobe(lobe) {
+            true => self.key(lobe.material, lobe.rows[0]),
+            false => self.len(),
+        }
+    }
+
     /// The dense number of `(material, row)`, if the selection can name it.
     fn find(&self, material: u16, row: u32) -> Option<usize> {
         let m = material as usize;
@@ -580,10 +589,7 @@ pub fn relight_in_order(
 /// (2026-12-25). A counting sort, `O(vertices + rows)`; the threads split the list, not the mesh.
 fn gather_order(space: &RowSpace, selection: &[VertexLobe], read: Option<&[bool]>) -> Vec<u32> {
     let lobeless = space.len();
-    let bucket = |lobe: &VertexLobe| match has_lobe(lobe) {
-        true => space.key(lobe.material, lobe.rows[0]),
-        false => lobeless,
-    };
+    let bucket = |lobe: &VertexLobe| space.cell(lobe);
     let listed = |v: usize| read.is_none_or(|r| r[v]);
     let mut starts = vec![0u32; lobeless + 2];
     for (v, lobe) in selection.iter().enumerate() {

@@ -94,6 +94,17 @@ fn busy_lighting(layout: CubemapLayout) -> SparseLighting {
     }
 }
 
+/// The lobe selection of a `rings × segments` sphere seen from (0.5, 1, 4), vertex `v` of material
+/// `v % materials.len()`.
+fn sphere_selection(rings: u32, segments: u32, materials: &[TripleMaterial]) -> Vec<VertexLobe> {
+    let (positions, normals) = sphere(rings, segments);
+    let material_of: Vec<u16> = (0..positions.len())
+        .map(|v| (v % materials.len()) as u16)
+        .collect();
+    let eye = Vec3::new(0.5, 1.0, 4.0);
+    select(&positions, &normals, &material_of, materials, eye)
+}
+
 /// A Phong lobe of `exponent` (on a 6×`grid`² reflection grid) and a GGX conductor (α 0.3, on
 /// 6×8²): materials 0 and 1.
 fn phong_and_ggx(layout: CubemapLayout, exponent: f32, grid: u32) -> Vec<TripleMaterial> {
@@ -275,16 +286,8 @@ fn lambertian_material_is_the_double_product() {
 #[test]
 fn products_equal_the_whole_cubemap_product_after_a_lighting_change() {
     let layout = CubemapLayout::new(8).unwrap();
-    let (positions, normals) = sphere(8, 16);
     let materials = phong_and_ggx(layout, 200.0, 16);
-    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
-    let selection = select(
-        &positions,
-        &normals,
-        &material_of,
-        &materials,
-        Vec3::new(0.5, 1.0, 4.0),
-    );
+    let selection = sphere_selection(8, 16, &materials);
     let first = busy_lighting(layout);
     let mut second = first.clone();
     for t in &mut second.terms {
@@ -433,7 +436,6 @@ fn rows_read_lists_the_weighted_rows_of_the_vertices_read() {
 #[test]
 fn the_gather_visits_each_vertex_read_once_grouped_by_its_reflection_cell() {
     let layout = CubemapLayout::new(8).unwrap();
-    let (positions, normals) = sphere(12, 24);
     let mut materials = phong_and_ggx(layout, 30.0, 8);
     materials.push(material(
         &Material::Lambertian {
@@ -442,32 +444,19 @@ fn the_gather_visits_each_vertex_read_once_grouped_by_its_reflection_cell() {
         layout,
         8,
     ));
-    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 3) as u16).collect();
-    let selection = select(
-        &positions,
-        &normals,
-        &material_of,
-        &materials,
-        Vec3::new(0.5, 1.0, 4.0),
-    );
+    let selection = sphere_selection(12, 24, &materials);
     assert!(
         selection.iter().any(|l| !has_lobe(l)),
         "a vertex without a lobe"
     );
     let space = RowSpace::of(&selection);
-    let key = |v: u32| {
-        let lobe = &selection[v as usize];
-        match has_lobe(lobe) {
-            true => space.key(lobe.material, lobe.rows[0]),
-            false => space.len(),
-        }
-    };
-    let some: Vec<bool> = (0..positions.len()).map(|v| v % 5 != 2).collect();
+    let key = |v: u32| space.cell(&selection[v as usize]);
+    let some: Vec<bool> = (0..selection.len()).map(|v| v % 5 != 2).collect();
     for read in [None, Some(some.as_slice())] {
         let order = gather_order(&space, &selection, read);
         let mut listed = order.clone();
         listed.sort_unstable();
-        let expected: Vec<u32> = (0..positions.len() as u32)
+        let expected: Vec<u32> = (0..selection.len() as u32)
             .filter(|&v| read.is_none_or(|r| r[v as usize]))
             .collect();
         assert_eq!(listed, expected, "each vertex read, once");
@@ -504,18 +493,10 @@ fn streamed_copies_equal_plain_ones() {
 #[test]
 fn the_gather_order_within_chunks_keeps_each_chunk_in_its_segment() {
     let layout = CubemapLayout::new(8).unwrap();
-    let (positions, normals) = sphere(12, 24);
     let materials = phong_and_ggx(layout, 30.0, 8);
-    let material_of: Vec<u16> = (0..positions.len()).map(|v| (v % 2) as u16).collect();
-    let selection = select(
-        &positions,
-        &normals,
-        &material_of,
-        &materials,
-        Vec3::new(0.5, 1.0, 4.0),
-    );
+    let selection = sphere_selection(12, 24, &materials);
     let space = RowSpace::of(&selection);
-    let n = positions.len();
+    let n = selection.len();
     let whole = std::iter::once(0..n).collect::<Vec<_>>();
     let chunkings: [&[std::ops::Range<usize>]; 3] =
         [&whole, &[0..100, 100..101, 101..n], &[0..0, 0..n]];
@@ -524,15 +505,8 @@ fn the_gather_order_within_chunks_keeps_each_chunk_in_its_segment() {
         let mut at = 0;
         for range in ranges {
             let segment = &order[at..at + range.len()];
-            let key = |v: u32| {
-                let lobe = &selection[v as usize];
-                match has_lobe(lobe) {
-                    true => space.key(lobe.material, lobe.rows[0]),
-                    false => space.len(),
-                }
-            };
             let mut sorted: Vec<u32> = (range.start as u32..range.end as u32).collect();
-            sorted.sort_by_key(|&v| (key(v), v));
+            sorted.sort_by_key(|&v| (space.cell(&selection[v as usize]), v));
             assert_eq!(segment, sorted.as_slice(), "chunk {range:?}");
             at += range.len();
         }
