@@ -96,7 +96,7 @@ pub fn run(
         table: std::sync::Arc::new(table),
     }];
     let (mut rows, mut truncation, mut gpu_rows) = (vec![], vec![], vec![]);
-    let (mut still, mut moving, mut orders) = (vec![], vec![], vec![]);
+    let (mut still, mut moving, mut orders, mut sessions) = (vec![], vec![], vec![], vec![]);
     println!();
     println!("| vertices | terms | visibility B/vertex | full ms | view-only ms | lighting-only ms | lazy (paper) ms | lazy / full |");
     println!("|---|---|---|---|---|---|---|---|");
@@ -119,7 +119,12 @@ pub fn run(
             },
             ..BakeSettings::default()
         };
-        let visibility = bake_visibility(&scene, &settings, &ProgressBar::hidden())?;
+        // Rows baked to their 1,024 largest coefficients are kept under target/bench-cache (a
+        // 300K-vertex bake at 6×64² takes about 17 minutes here); untruncated ones would be GiBs.
+        let visibility = match untruncated {
+            true => bake_visibility(&scene, &settings, &ProgressBar::hidden())?,
+            false => cached_visibility(&scene, &settings)?,
+        };
         let baked = visibility.top_k(512);
         let positions: Vec<[f32; 3]> = scene.mesh.positions.iter().map(|p| p.to_array()).collect();
         let normals: Vec<[f32; 3]> = scene.mesh.normals.iter().map(|p| p.to_array()).collect();
@@ -323,6 +328,9 @@ pub fn run(
             moving.push(moving_camera(
                 &scene, &baked, &materials, &positions, &normals, &lights[0], &eyes,
             )?);
+            sessions.push(full_change_in_session(
+                &scene, &baked, &materials, &positions, &normals, &lights, &eyes,
+            )?);
             if !untruncated {
                 truncation.push(format!(
                     "| {} | (not measured: the untruncated rows were not kept) | | | |",
@@ -384,6 +392,14 @@ pub fn run(
     println!("| vertices | read | every vertex ms | read ms | speed-up | find view ms | shade ms | find and shade in one pass ms |");
     println!("|---|---|---|---|---|---|---|---|");
     for r in moving {
+        println!("{r}");
+    }
+    println!();
+    println!("### full change (view and lighting) in a session (the default camera's lens at the orbit's eyes, 512², four samples): every vertex, or those the new view reads (found first), each with its frame shaded");
+    println!();
+    println!("| vertices | read | every vertex ms | read ms | speed-up | find view ms |");
+    println!("|---|---|---|---|---|---|");
+    for r in sessions {
         println!("{r}");
     }
     println!(
@@ -723,6 +739,31 @@ pub fn errors(vertices: u32, sample: usize) -> Result<()> {
     Ok(())
 }
 
+/// [`bake_visibility`] of `scene` with `settings`, read from target/bench-cache when the file
+/// there is of the same scene (geometry hash) and settings, else baked and written there.
+fn cached_visibility(
+    scene: &scenes::Scene,
+    settings: &BakeSettings,
+) -> Result<scenes::triple::VisibilityRows> {
+    use scenes::triple::{bake_triple, TripleTransportFile};
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/bench-cache");
+    let path = dir.join(format!(
+        "triple-{}-{}.rlt",
+        scene.mesh.positions.len(),
+        settings.resolution
+    ));
+    if let Ok(f) = TripleTransportFile::read(&path) {
+        if f.check_scene(scene).is_ok() && f.meta.bake == *settings {
+            return Ok(f.visibility);
+        }
+    }
+    eprintln!("baking {} (cached in {})", path.display(), dir.display());
+    let f = bake_triple(scene, settings, &ProgressBar::hidden())?;
+    std::fs::create_dir_all(&dir)?;
+    f.write(&path)?;
+    Ok(f.visibility)
+}
+
 /// The demo scene's default camera.
 fn default_camera(scene: &scenes::Scene) -> Result<protocol::Camera> {
     Ok(*scene
@@ -812,6 +853,79 @@ fn moving_camera(
         median(find),
         median(shade),
         median(fused),
+    ))
+}
+
+/// Full changes (a new view and a new lighting at each of the orbit's `eyes`), timed both ways in
+/// turn (medians): the selection, products and gather of every vertex, then its frame drawn; and a
+/// session's path, the new view's fragments found first, then the selection, products and gather
+/// of the vertices they read, and the fragments shaded. One row.
+#[allow(clippy::too_many_arguments)]
+fn full_change_in_session(
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+    materials: &[TripleMaterial],
+    positions: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    lights: &[protocol::SparseLighting],
+    eyes: &[Vec3],
+) -> Result<String> {
+    use relight_server::raster::{rasterize, RasterCache, RasterMesh, Samples};
+    use relight_server::triple::{relight_for, select_for};
+    let lens = default_camera(scene)?;
+    let camera = |eye: Vec3| protocol::Camera {
+        origin: eye.to_array(),
+        ..lens
+    };
+    let material_of = vec![0u16; positions.len()];
+    let mesh = RasterMesh {
+        positions,
+        triangles: &scene.mesh.triangles,
+    };
+    let layout = visibility.layout;
+    let (mut every_products, mut read_products) = (
+        LightingProducts::new(layout, &lights[0]),
+        LightingProducts::new(layout, &lights[0]),
+    );
+    let mut raster = RasterCache::default();
+    let (mut every, mut seen, mut find, mut counts) = (vec![], vec![], vec![], vec![]);
+    for (eye, light) in eyes.iter().copied().zip(lights.iter().cycle().skip(1)) {
+        let t = Instant::now();
+        let selection = select(positions, normals, &material_of, materials, eye);
+        every_products.set_lighting(light);
+        every_products.prepare(materials, &selection);
+        let radiance = relight(visibility, &selection, &every_products);
+        std::hint::black_box(rasterize(mesh, &radiance, &camera(eye), Samples::Four));
+        every.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        raster.find_view(None, mesh, &camera(eye), Samples::Four);
+        let read = raster
+            .read_vertices(mesh, &camera(eye), Samples::Four)
+            .expect("the view just found");
+        find.push(t.elapsed().as_secs_f64() * 1e3);
+        let selection = select_for(
+            positions,
+            normals,
+            &material_of,
+            materials,
+            eye,
+            Some(&read),
+        );
+        read_products.set_lighting(light);
+        read_products.prepare_for(materials, &selection, Some(&read));
+        let radiance = relight_for(visibility, &selection, &read_products, Some(&read));
+        std::hint::black_box(raster.rasterize(mesh, &radiance, &camera(eye), Samples::Four));
+        seen.push(t.elapsed().as_secs_f64() * 1e3);
+        counts.push(read.iter().filter(|&&r| r).count());
+    }
+    let (every, seen) = (median(every), median(seen));
+    let count = counts.iter().sum::<usize>() / counts.len();
+    Ok(format!(
+        "| {} | {count} ({:.0}%) | {every:.1} | {seen:.1} | {:.2}x | {:.1} |",
+        positions.len(),
+        100.0 * count as f64 / positions.len() as f64,
+        every / seen,
+        median(find),
     ))
 }
 
