@@ -31,7 +31,7 @@ use rayon::prelude::*;
 
 pub use facing::vertices_facing;
 pub use reference::rasterize_reference;
-use setup::{ScreenTriangle, SUBPIXEL};
+use setup::{CornerWeights, PackedTriangle, ScreenTriangle, SUBPIXEL};
 pub use shared::{rasterize_through, SharedViews};
 
 /// A linear-radiance RGB image with coverage, rows top to bottom.
@@ -150,12 +150,14 @@ const DRAWING: Drawing = Drawing {
 pub(crate) fn screen_triangles(mesh: RasterMesh, camera: &Camera) -> Vec<ScreenTriangle> {
     let mut buffers = SetupBuffers::default();
     buffers.set_up(mesh, camera);
-    buffers.chunks.concat()
+    (buffers.chunks.iter())
+        .flat_map(|c| c.triangles.iter().map(|t| t.unpack(&c.clipped)))
+        .collect()
 }
 
 /// The buffers a view is set up in: its projected vertices, its screen triangles and their bins.
 /// Frames take them from a few kept between frames ([`SetupBuffers::take`]), whoever's frames
-/// they were: buffers new each frame (ten megabytes of screen triangles for the demo) cost a page
+/// they were: buffers new each frame (megabytes of screen triangles for the demo) cost a page
 /// fault a page to fill and, on a thread of its own, as much again to hand back (a fresh 512² view
 /// on one thread took 24 CPU ms instead of 14, 2026-12-24), and buffers kept per client would hold
 /// that much for every session.
@@ -164,7 +166,7 @@ struct SetupBuffers {
     vertices: Vec<setup::ProjectedVertex>,
     /// Per chunk of [`Self::CHUNK`] mesh triangles (set up in parallel), its screen triangles:
     /// triangle `i` of chunk `c` is known as `c << INDEX_BITS | i` ([`screen_triangle`]).
-    chunks: Vec<Vec<ScreenTriangle>>,
+    chunks: Vec<Chunk>,
     /// Per band of [`BAND`] rows, the screen triangles that reach it.
     binned: Vec<Vec<u32>>,
 }
@@ -175,10 +177,32 @@ const INDEX_BITS: u32 = 14;
 // A mesh triangle clipped by the five planes is a fan of at most six screen triangles.
 const _: () = assert!(SetupBuffers::CHUNK * 6 <= 1 << INDEX_BITS);
 
-/// The screen triangle known as `id` among `chunks` ([`SetupBuffers::chunks`]).
+/// The screen triangles of one chunk of mesh triangles, packed, and the corner weights of those
+/// that clipping cut.
+#[derive(Debug, Default)]
+struct Chunk {
+    triangles: Vec<PackedTriangle>,
+    clipped: Vec<CornerWeights>,
+}
+
+impl Extend<ScreenTriangle> for Chunk {
+    fn extend<I: IntoIterator<Item = ScreenTriangle>>(&mut self, triangles: I) {
+        for t in triangles {
+            self.triangles
+                .push(PackedTriangle::pack(&t, &mut self.clipped));
+        }
+    }
+}
+
+/// The screen triangle known as `id` among `chunks` ([`SetupBuffers::chunks`]), packed, and its
+/// chunk's clipped corner weights.
 #[inline(always)]
-fn screen_triangle(chunks: &[Vec<ScreenTriangle>], id: u32) -> &ScreenTriangle {
-    &chunks[(id >> INDEX_BITS) as usize][(id & ((1 << INDEX_BITS) - 1)) as usize]
+fn screen_triangle(chunks: &[Chunk], id: u32) -> (&PackedTriangle, &[CornerWeights]) {
+    let chunk = &chunks[(id >> INDEX_BITS) as usize];
+    (
+        &chunk.triangles[(id & ((1 << INDEX_BITS) - 1)) as usize],
+        &chunk.clipped,
+    )
 }
 
 /// Set-up buffers kept between frames: as many as frames set up views at once, up to
@@ -192,9 +216,9 @@ impl SetupBuffers {
     /// Buffers kept between frames at most.
     const KEPT: usize = 4;
 
-    /// Bytes of buffers kept between frames at most: four sets of the demo's (about 14 MiB each at
-    /// any image size). A mesh too large for them (a 300K-vertex bake's set is over 100 MB) has
-    /// its buffers made anew each frame, which costs little beside rasterizing it.
+    /// Bytes of buffers kept between frames at most: four sets of the demo's (about 8.5 MB each at
+    /// any image size), or one of a 300K-vertex bake's (50 MB). A mesh too large for them has its
+    /// buffers made anew each frame, which costs little beside rasterizing it.
     const KEPT_BYTES: usize = 64 << 20;
 
     /// Buffers another frame used (with their memory), or new ones.
@@ -217,9 +241,12 @@ impl SetupBuffers {
     fn bytes(&self) -> usize {
         use std::mem::size_of;
         self.vertices.capacity() * size_of::<setup::ProjectedVertex>()
-            + self.chunks.capacity() * size_of::<Vec<ScreenTriangle>>()
+            + self.chunks.capacity() * size_of::<Chunk>()
             + (self.chunks.iter())
-                .map(|c| c.capacity() * size_of::<ScreenTriangle>())
+                .map(|c| {
+                    c.triangles.capacity() * size_of::<PackedTriangle>()
+                        + c.clipped.capacity() * size_of::<CornerWeights>()
+                })
                 .sum::<usize>()
             + self.binned.capacity() * size_of::<Vec<u32>>()
             + self.binned.iter().map(|b| b.capacity() * 4).sum::<usize>()
@@ -234,14 +261,15 @@ impl SetupBuffers {
         );
         setup::project_vertices(mesh.positions, camera, &mut self.vertices);
         let chunks = mesh.triangles.len().div_ceil(Self::CHUNK);
-        self.chunks.resize_with(chunks, Vec::new);
+        self.chunks.resize_with(chunks, Chunk::default);
         let vertices = &self.vertices;
         mesh.triangles
             .par_chunks(Self::CHUNK)
             .zip(self.chunks.par_iter_mut())
             .enumerate()
             .for_each(|(c, (chunk, out))| {
-                out.clear();
+                out.triangles.clear();
+                out.clipped.clear();
                 for (k, t) in chunk.iter().enumerate() {
                     let v = t.map(|v| &vertices[v as usize]);
                     let source = (c * Self::CHUNK + k) as u32;
@@ -263,13 +291,15 @@ impl SetupBuffers {
         self.binned.resize_with(bands, Vec::new);
         for front in [true, false] {
             for (c, chunk) in self.chunks.iter().enumerate() {
-                for (i, t) in chunk.iter().enumerate().filter(|(_, t)| t.front == front) {
+                let facing = chunk.triangles.iter().enumerate();
+                for (i, t) in facing.filter(|(_, t)| t.front() == front) {
                     let id = (c as u32) << INDEX_BITS | i as u32;
+                    let rows = t.rows();
                     for band in self
                         .binned
                         .iter_mut()
-                        .take(t.rows.1 as usize / BAND + 1)
-                        .skip(t.rows.0 as usize / BAND)
+                        .take(rows.1 as usize / BAND + 1)
+                        .skip(rows.0 as usize / BAND)
                     {
                         band.push(id);
                     }
@@ -740,7 +770,7 @@ impl RasterCache {
 
 /// One visibility pass over every band, in parallel.
 struct Pass<'a> {
-    triangles: &'a [Vec<ScreenTriangle>],
+    triangles: &'a [Chunk],
     binned: &'a [Vec<u32>],
     width: usize,
     shading: Shading<'a>,
@@ -1097,15 +1127,16 @@ impl Nearest {
         }
     }
 
-    /// Whether every sample of `t`'s box on the band's rows `rows` (counted from the band's
-    /// first) holds a surface nearer than any point of `t`. 1 / view depth is affine over the
-    /// triangle, so its greatest is at a corner; the kernels' barycentrics, clamped at zero, may
+    /// Whether every sample of a triangle's box (its `columns` on the band's rows `rows`, counted
+    /// from the band's first) holds a surface nearer than any point of the triangle, whose corners
+    /// are at 1 / view depth `q`. 1 / view depth is affine over the triangle, so its greatest is
+    /// at a corner; the kernels' barycentrics, clamped at zero, may
     /// exceed it by a rounding, which the margin covers.
-    fn hides(&self, t: &ScreenTriangle, rows: (i64, i64)) -> bool {
-        let far = t.q.iter().fold(0f32, |m, &q| m.max(q)) * (1.0 + 1e-5);
+    fn hides(&self, q: &[f32; 3], columns: (i64, i64), rows: (i64, i64)) -> bool {
+        let far = q.iter().fold(0f32, |m, &q| m.max(q)) * (1.0 + 1e-5);
         let runs = (
-            t.columns.0 as usize / Self::COLUMNS,
-            t.columns.1 as usize / Self::COLUMNS,
+            columns.0 as usize / Self::COLUMNS,
+            columns.1 as usize / Self::COLUMNS,
         );
         (rows.0..=rows.1).all(|r| {
             let row = r as usize * self.runs;
@@ -1118,7 +1149,7 @@ impl Nearest {
 
 /// One band of rows and the triangles that reach it.
 struct Band<'a> {
-    triangles: &'a [Vec<ScreenTriangle>],
+    triangles: &'a [Chunk],
     tris: &'a [u32],
     y0: i64,
     width: usize,
@@ -1158,16 +1189,19 @@ impl Band<'_> {
         let pixels = &mut scratch[..rows * w];
         let mut nearest = None;
         for &k in self.tris {
-            let t = screen_triangle(self.triangles, k);
-            let rows = (t.rows.0.max(self.y0), t.rows.1.min(y1));
+            let (packed, clipped) = screen_triangle(self.triangles, k);
+            let rows = packed.rows();
+            let rows = (rows.0.max(self.y0), rows.1.min(y1));
             // The band's back faces come after its front faces ([`SetupBuffers::bin`]): one
             // behind what the front faces left everywhere in its box changes nothing.
-            if !t.front && self.drawing.skip_hidden_backs {
+            if !packed.front() && self.drawing.skip_hidden_backs {
                 let nearest = nearest.get_or_insert_with(|| Nearest::of(pixels, w));
-                if nearest.hides(t, (rows.0 - self.y0, rows.1 - self.y0)) {
+                let box_rows = (rows.0 - self.y0, rows.1 - self.y0);
+                if nearest.hides(&packed.q, packed.columns(), box_rows) {
                     continue;
                 }
             }
+            let t = &packed.unpack(clipped);
             #[cfg(target_arch = "x86_64")]
             if N == 4 && t.columns.1 - t.columns.0 < self.drawing.box_columns {
                 // SAFETY: with N = 4 the types are the same (a slice cast keeps its length).

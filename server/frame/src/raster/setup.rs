@@ -124,7 +124,7 @@ fn cut(a: &ClipVertex, b: &ClipVertex, plane: usize) -> ClipVertex {
 }
 
 /// A triangle on the fixed-point grid, wound to positive area, with its edge functions.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ScreenTriangle {
     /// Fixed-point vertex coordinates (1/[`SUBPIXEL`] pixel).
     pub fixed: [[i64; 2]; 3],
@@ -209,17 +209,7 @@ fn setup_snapped(
         q.swap(1, 2);
         weights.swap(1, 2);
     }
-    let mut a = [0i64; 3];
-    let mut b = [0i64; 3];
-    let mut c = [0i64; 3];
-    for k in 0..3 {
-        let (p, q) = (fixed[k], fixed[(k + 1) % 3]);
-        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
-        a[k] = -dy;
-        b[k] = dx;
-        let top_left = dy < 0 || (dy == 0 && dx > 0);
-        c[k] = dy * p[0] - dx * p[1] + i64::from(top_left);
-    }
+    let (a, b, c) = edge_functions(&fixed);
     let (x0, x1) = (
         fixed.iter().map(|p| p[0]).min().unwrap(),
         fixed.iter().map(|p| p[0]).max().unwrap(),
@@ -254,6 +244,124 @@ fn setup_snapped(
     })
 }
 
+/// The edge functions `(a, b, c)` of a triangle wound to positive area, the fill rule folded into
+/// `c` ([`ScreenTriangle::a`]).
+#[inline(always)]
+fn edge_functions(fixed: &[[i64; 2]; 3]) -> ([i64; 3], [i64; 3], [i64; 3]) {
+    let mut a = [0i64; 3];
+    let mut b = [0i64; 3];
+    let mut c = [0i64; 3];
+    for k in 0..3 {
+        let (p, q) = (fixed[k], fixed[(k + 1) % 3]);
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+        a[k] = -dy;
+        b[k] = dx;
+        let top_left = dy < 0 || (dy == 0 && dx > 0);
+        c[k] = dy * p[0] - dx * p[1] + i64::from(top_left);
+    }
+    (a, b, c)
+}
+
+/// Barycentric weights of a corner's place in the source triangle, corner by corner.
+pub type CornerWeights = [[f32; 3]; 3];
+
+/// The corners of an unclipped triangle: each its own corner of the source.
+const UNIT: CornerWeights = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+/// The same, with corners 1 and 2 swapped (a front face, wound to positive area on the image).
+const UNIT_SWAPPED: CornerWeights = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]];
+
+/// A [`ScreenTriangle`] as a view's set-up keeps it, in one 64-byte line instead of 208 bytes: its
+/// snapped corners, 1 / view depths, source and pixel box; the edge functions are found again
+/// from the corners where it is drawn ([`PackedTriangle::unpack`], exactly the same triangle).
+/// Most triangles of a detailed mesh cover a few samples, and their set-up, binning and drawing
+/// read and write them once each: at 300K vertices a 512² view sets up 450,000 of them, 94 MB
+/// unpacked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(64))]
+pub struct PackedTriangle {
+    /// [`ScreenTriangle::fixed`]: within ±2³⁰ (the guard band).
+    fixed: [[i32; 2]; 3],
+    /// [`ScreenTriangle::q`].
+    pub q: [f32; 3],
+    /// The mesh triangle, the top bit set for a back face.
+    pub tag: u32,
+    /// The corners' weights: [`UNIT`] (0), [`UNIT_SWAPPED`] (1), or entry `weights − 2` of the
+    /// clipped triangles' weights kept beside (a clipped piece's).
+    weights: u32,
+    /// [`ScreenTriangle::rows`] and [`ScreenTriangle::columns`] (image sides fit in 16 bits).
+    rows: [u16; 2],
+    columns: [u16; 2],
+}
+
+impl PackedTriangle {
+    /// `t` packed, its corners' weights pushed onto `clipped` unless they are a unit case.
+    ///
+    /// # Panics
+    /// When a pixel row or column is past 16 bits (an image side over 65,536).
+    pub fn pack(t: &ScreenTriangle, clipped: &mut Vec<CornerWeights>) -> Self {
+        let weights = if t.weights == UNIT {
+            0
+        } else if t.weights == UNIT_SWAPPED {
+            1
+        } else {
+            clipped.push(t.weights);
+            clipped.len() as u32 + 1
+        };
+        let side = |v: i64| u16::try_from(v).expect("a pixel of an image side under 65,536");
+        debug_assert!(t.fixed.iter().flatten().all(|x| x.abs() < 1 << 31));
+        Self {
+            fixed: t.fixed.map(|p| p.map(|x| x as i32)),
+            q: t.q,
+            tag: t.source | (u32::from(!t.front) << 31),
+            weights,
+            rows: [side(t.rows.0), side(t.rows.1)],
+            columns: [side(t.columns.0), side(t.columns.1)],
+        }
+    }
+
+    /// Whether it is the front face of its mesh triangle.
+    #[inline(always)]
+    pub fn front(&self) -> bool {
+        self.tag >> 31 == 0
+    }
+
+    /// [`ScreenTriangle::rows`].
+    #[inline(always)]
+    pub fn rows(&self) -> (i64, i64) {
+        (self.rows[0] as i64, self.rows[1] as i64)
+    }
+
+    /// [`ScreenTriangle::columns`].
+    #[inline(always)]
+    pub fn columns(&self) -> (i64, i64) {
+        (self.columns[0] as i64, self.columns[1] as i64)
+    }
+
+    /// The screen triangle it packs, with `clipped` the weights [`Self::pack`] pushed.
+    #[inline(always)]
+    pub fn unpack(&self, clipped: &[CornerWeights]) -> ScreenTriangle {
+        let fixed = self.fixed.map(|p| p.map(i64::from));
+        let (a, b, c) = edge_functions(&fixed);
+        ScreenTriangle {
+            fixed,
+            a,
+            b,
+            c,
+            q: self.q,
+            weights: match self.weights {
+                0 => UNIT,
+                1 => UNIT_SWAPPED,
+                k => clipped[k as usize - 2],
+            },
+            source: self.tag & !(1 << 31),
+            front: self.front(),
+            rows: self.rows(),
+            columns: self.columns(),
+        }
+    }
+}
+
 /// The screen triangles of mesh triangle `source` with corners `corners` (in mesh order): none
 /// (culled), one, or, when it had to be clipped, the fan of the clipped polygon.
 pub fn screen_triangles(
@@ -261,9 +369,8 @@ pub fn screen_triangles(
     source: u32,
     width: u32,
     height: u32,
-    out: &mut Vec<ScreenTriangle>,
+    out: &mut impl Extend<ScreenTriangle>,
 ) {
-    const UNIT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let codes = corners.map(|v| v.code);
     if codes[0] & codes[1] & codes[2] != 0 {
         return;

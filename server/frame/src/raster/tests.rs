@@ -815,8 +815,8 @@ fn set_up_buffers_are_kept_within_their_budget() {
     set.set_up(demo.mesh(), &demo.camera);
     set.bin(demo.camera.height as usize);
     let bytes = set.bytes();
-    let triangles: usize = set.chunks.iter().map(Vec::len).sum();
-    assert!(bytes >= triangles * std::mem::size_of::<ScreenTriangle>());
+    let triangles: usize = set.chunks.iter().map(|c| c.triangles.len()).sum();
+    assert!(bytes >= triangles * std::mem::size_of::<PackedTriangle>());
     assert!(
         SetupBuffers::KEPT * bytes <= SetupBuffers::KEPT_BYTES,
         "{bytes} bytes a set of the demo's"
@@ -995,20 +995,8 @@ fn a_back_face_is_hidden_only_behind_every_sample_of_its_box() {
     // Row 0, column 5: one sample farther, at 1 / depth 0.3.
     pixels[5].q[1] = 0.3;
     // A back face over columns `columns` and rows `rows`, its corners at 1 / depth `q`.
-    let face = |columns: (i64, i64), rows: (i64, i64), q: [f32; 3]| ScreenTriangle {
-        fixed: [[0; 2]; 3],
-        a: [0; 3],
-        b: [0; 3],
-        c: [0; 3],
-        q,
-        weights: [[0.0; 3]; 3],
-        source: 0,
-        front: false,
-        rows,
-        columns,
-    };
     let nearest = Nearest::of(&pixels, width);
-    let hides = |columns, rows, q| nearest.hides(&face(columns, rows, q), rows);
+    let hides = |columns, rows, q: [f32; 3]| nearest.hides(&q, columns, rows);
     // Behind everything in columns 8-11 of both rows.
     assert!(hides((8, 11), (0, 1), [0.2, 0.4, 0.45]));
     // Its nearest corner level with what the samples hold: drawn (the margin keeps what might
@@ -1020,4 +1008,53 @@ fn a_back_face_is_hidden_only_behind_every_sample_of_its_box() {
     // The farther sample of column 5: behind 0.5 but before 0.3, drawn; behind both, hidden.
     assert!(!hides((4, 6), (0, 0), [0.4; 3]));
     assert!(hides((4, 6), (0, 0), [0.25; 3]));
+}
+
+/// A packed screen triangle unpacks to the one it packed, field for field: unclipped front and
+/// back faces (their corners' weights the two unit cases) and clipped pieces (weights kept
+/// beside), from the demo's hard views and from a floor that every triangle of is clipped.
+#[test]
+fn packed_screen_triangles_unpack_to_the_same_triangles() {
+    let demo = demo();
+    let s = 1000.0;
+    let floor = [[-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s], [-s, 0.0, -s]];
+    let on_floor = Camera {
+        origin: [0.0, 1.0, 0.0],
+        target: [0.0, 1.0, -3.0],
+        up: [0.0, 1.0, 0.0],
+        fov_x_deg: 60.0,
+        width: 64,
+        height: 64,
+    };
+    let floor_mesh = RasterMesh {
+        positions: &floor,
+        triangles: &[[0, 1, 2], [0, 2, 3]],
+    };
+    let views = hard_views(demo.camera).map(|v| (demo.mesh(), v));
+    let (mut unit, mut swapped, mut clipped) = (0, 0, 0);
+    for (mesh, camera) in views.into_iter().chain([(floor_mesh, on_floor)]) {
+        let triangles = screen_triangles(mesh, &camera);
+        assert!(!triangles.is_empty());
+        let (mut kept, before) = (vec![], clipped);
+        for t in &triangles {
+            let packed = PackedTriangle::pack(t, &mut kept);
+            assert_eq!(packed.front(), t.front);
+            assert_eq!((packed.rows(), packed.columns()), (t.rows, t.columns));
+            assert_eq!(&packed.unpack(&kept), t);
+            match t.weights {
+                [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] => unit += 1,
+                [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]] => swapped += 1,
+                _ => clipped += 1,
+            }
+        }
+        assert_eq!(
+            kept.len(),
+            clipped - before,
+            "clipped pieces' weights kept beside"
+        );
+    }
+    assert!(
+        unit > 0 && swapped > 0 && clipped > 0,
+        "{unit} {swapped} {clipped}"
+    );
 }
