@@ -191,6 +191,11 @@ const STEP_SIGNS: [(f32, f32, f32); 4] = [
 /// alternate between the two halves of `scratch`. (A 16 KiB `copy_from_slice` between buffers whose
 /// addresses differ by a few bytes modulo 4 KiB ran at 2 GB/s on an AMD EPYC through glibc's
 /// `rep movsb`, eight times the transform's own arithmetic, 2026-12-20.)
+///
+/// Always inlined, as are [`inverse_face`] and the levels: a caller compiled for a wider
+/// instruction set than the build's (the triple mode's products, for AVX2) then runs the
+/// transform in it.
+#[inline(always)]
 pub fn forward_face<T: HaarSample>(n: usize, texels: &[T], coeffs: &mut [T], scratch: &mut [T]) {
     assert!(n.is_power_of_two() && texels.len() == n * n && coeffs.len() == n * n);
     assert!(scratch.len() >= n * n);
@@ -211,7 +216,7 @@ pub fn forward_face<T: HaarSample>(n: usize, texels: &[T], coeffs: &mut [T], scr
 
 /// One level of the forward transform: the `size × size` scaling image `image` (row-major) to the
 /// level's wavelet coefficients in `coeffs` and the next level's `size/2 × size/2` image in `next`.
-#[inline]
+#[inline(always)]
 fn forward_level<T: HaarSample>(size: usize, image: &[T], coeffs: &mut [T], next: &mut [T]) {
     let half = size / 2;
     let level_base = half * half; // 4^l with 2^l = half
@@ -236,6 +241,7 @@ fn forward_level<T: HaarSample>(size: usize, image: &[T], coeffs: &mut [T], next
 ///
 /// The scaling images grow level by level in `texels` and `scratch` by turns, so that the last
 /// level lands in `texels` and none is copied (see [`forward_face`]).
+#[inline(always)]
 pub fn inverse_face<T: HaarSample>(n: usize, coeffs: &[T], texels: &mut [T], scratch: &mut [T]) {
     assert!(n.is_power_of_two() && texels.len() == n * n && coeffs.len() == n * n);
     assert!(scratch.len() >= n * n);
@@ -261,7 +267,7 @@ pub fn inverse_face<T: HaarSample>(n: usize, coeffs: &[T], texels: &mut [T], scr
 
 /// One level of the inverse transform: the `size × size` scaling image `image` and the level's
 /// wavelet coefficients in `coeffs` to the `2·size × 2·size` image in `next`.
-#[inline]
+#[inline(always)]
 fn inverse_level<T: HaarSample>(size: usize, coeffs: &[T], image: &[T], next: &mut [T]) {
     let level_base = size * size;
     let wide = 2 * size;

@@ -318,7 +318,42 @@ impl ProductScratch {
 /// the row has no coefficient on is zero in the texel domain, and so is the product: its
 /// coefficients are zero without a transform (a Phong row touches 1.7-2.7 faces of six, a GGX
 /// row 5-6, measured on the service's tables at 6×32², 2026-12-20).
+///
+/// Compiled for AVX2 as well, and that copy taken where the CPU has it (the release build targets
+/// baseline x86-64, whose vectors are SSE2's four lanes): the transforms then do two texels an
+/// instruction, and a lighting change's 1,536 products at 6×64² took about a quarter less time
+/// (docs/BENCHMARKS.md). Neither copy fuses a multiply and an add, so both give the same bits.
 fn lighting_times_row(
+    layout: CubemapLayout,
+    texels: &[[f32; 3]],
+    row: (&[u32], &[f32]),
+    out: &mut [[f32; 4]],
+    scratch: &mut ProductScratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2, just detected.
+        return unsafe { lighting_times_row_avx2(layout, texels, row, out, scratch) };
+    }
+    lighting_times_row_portable(layout, texels, row, out, scratch)
+}
+
+/// [`lighting_times_row_portable`] compiled for AVX2 (it and the transforms are inlined here).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lighting_times_row_avx2(
+    layout: CubemapLayout,
+    texels: &[[f32; 3]],
+    row: (&[u32], &[f32]),
+    out: &mut [[f32; 4]],
+    scratch: &mut ProductScratch,
+) {
+    lighting_times_row_portable(layout, texels, row, out, scratch)
+}
+
+/// [`lighting_times_row`] for whichever instruction set its caller is compiled for.
+#[inline(always)]
+fn lighting_times_row_portable(
     layout: CubemapLayout,
     texels: &[[f32; 3]],
     (indices, values): (&[u32], &[f32]),
@@ -560,9 +595,9 @@ pub fn relight_in_order(
         // A conductor has no diffuse part and a Lambertian surface no lobe: each loop loads
         // only what its vertex's terms read (five loads an entry, four, or one).
         let (diffuse, spec) = match (specular, lobe.diffuse.iter().any(|&d| d != 0.0)) {
-            (true, true) => gather::<true, true>(sums),
-            (true, false) => gather::<true, false>(sums),
-            (false, true) => gather::<false, true>(sums),
+            (true, true) => gather_fastest::<true, true>(sums),
+            (true, false) => gather_fastest::<true, false>(sums),
+            (false, true) => gather_fastest::<false, true>(sums),
             (false, false) => return [0.0; 3],
         };
         [0, 1, 2].map(|c| row.scale * (lobe.lobe_scale[c] * spec[c] + lobe.diffuse[c] * diffuse[c]))
@@ -619,6 +654,29 @@ type GatherInputs<'a> = (
     [&'a [[f32; 4]]; 4],
     [f32; 4],
 );
+
+/// [`gather`], compiled for AVX2 as well and that copy taken where the CPU has it, as
+/// [`lighting_times_row`] is: the same arithmetic and bits, about 8% less time at 300K vertices
+/// under 6×64² (docs/BENCHMARKS.md).
+fn gather_fastest<const SPECULAR: bool, const DIFFUSE: bool>(
+    inputs: GatherInputs,
+) -> ([f32; 4], [f32; 4]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2, just detected.
+        return unsafe { gather_avx2::<SPECULAR, DIFFUSE>(inputs) };
+    }
+    gather::<SPECULAR, DIFFUSE>(inputs)
+}
+
+/// [`gather`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gather_avx2<const SPECULAR: bool, const DIFFUSE: bool>(
+    inputs: GatherInputs,
+) -> ([f32; 4], [f32; 4]) {
+    gather::<SPECULAR, DIFFUSE>(inputs)
+}
 
 /// One vertex's sums over its visibility entries `(i, x)`: `Σ x L̂_i` (with `DIFFUSE`, else zero)
 /// and `Σ x Σ_k w_k P̂_{k,i}` (with `SPECULAR`, else zero), RGB and the zero lane.

@@ -513,3 +513,79 @@ fn the_gather_order_within_chunks_keeps_each_chunk_in_its_segment() {
         assert_eq!(at, order.len());
     }
 }
+
+/// Numbers in [−1, 1) from a fixed seed (the tests' own, no crate needed).
+fn noise(seed: u64, n: usize) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 23) as f32) - 1.0
+        })
+        .collect()
+}
+
+/// The copies of the products and the gather that this CPU runs (AVX2 where it has it) give the
+/// bits of the portable ones, at the service's resolutions.
+#[test]
+fn the_products_and_gathers_this_cpu_runs_equal_the_portable_ones_bit_for_bit() {
+    for resolution in [8, 32, 64] {
+        let layout = CubemapLayout::new(resolution).unwrap();
+        let n = layout.texel_count();
+        let texels: Vec<[f32; 3]> = noise(1, 3 * n).as_chunks().0.to_vec();
+        // A sparse row over five faces, as a GGX row is.
+        let values = noise(2, n / 3);
+        let indices: Vec<u32> = (0..n / 3).map(|k| (3 * k + k % 2) as u32).collect();
+        let (mut fastest, mut portable) = (vec![[0.0f32; 4]; n], vec![[0.0f32; 4]; n]);
+        let mut scratch = ProductScratch::new(layout);
+        lighting_times_row(
+            layout,
+            &texels,
+            (&indices, &values),
+            &mut fastest,
+            &mut scratch,
+        );
+        lighting_times_row_portable(
+            layout,
+            &texels,
+            (&indices, &values),
+            &mut portable,
+            &mut scratch,
+        );
+        assert!(fastest.iter().any(|p| p[0] != 0.0));
+        assert_eq!(fastest, portable, "products at 6×{resolution}²");
+
+        let entries = 700;
+        let indices: Vec<u16> = (0..entries).map(|k| (k * 31 % n) as u16).collect();
+        let codes: Vec<i16> = noise(3, entries)
+            .iter()
+            .map(|x| (x * 32767.0) as i16)
+            .collect();
+        let products: Vec<Vec<[f32; 4]>> = (0..5)
+            .map(|k| noise(4 + k, 4 * n).as_chunks().0.to_vec())
+            .collect();
+        let rows = [0, 1, 2, 3].map(|k| products[k + 1].as_slice());
+        let inputs = (
+            indices.as_slice(),
+            codes.as_slice(),
+            products[0].as_slice(),
+            rows,
+            [0.1, 0.2, 0.3, 0.4],
+        );
+        let bits = |(a, b): ([f32; 4], [f32; 4])| (a.map(f32::to_bits), b.map(f32::to_bits));
+        assert_eq!(
+            bits(gather_fastest::<true, true>(inputs)),
+            bits(gather::<true, true>(inputs))
+        );
+        assert_eq!(
+            bits(gather_fastest::<true, false>(inputs)),
+            bits(gather::<true, false>(inputs))
+        );
+        assert_eq!(
+            bits(gather_fastest::<false, true>(inputs)),
+            bits(gather::<false, true>(inputs))
+        );
+    }
+}
