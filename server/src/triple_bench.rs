@@ -325,11 +325,12 @@ pub fn run(
             still.push(still_camera(
                 &scene, &baked, &materials, &positions, &normals, &lights,
             )?);
+            let vertices = (positions.as_slice(), normals.as_slice());
             moving.push(moving_camera(
-                &scene, &baked, &materials, &positions, &normals, &lights[0], &eyes,
+                &scene, &baked, &materials, vertices, &lights[0], &eyes,
             )?);
             sessions.push(full_change_in_session(
-                &scene, &baked, &materials, &positions, &normals, &lights, &eyes,
+                &scene, &baked, &materials, vertices, &lights, &eyes,
             )?);
             if !untruncated {
                 truncation.push(format!(
@@ -773,103 +774,40 @@ fn default_camera(scene: &scenes::Scene) -> Result<protocol::Camera> {
         .1)
 }
 
-/// View changes along the orbit's `eyes` (the scene's default camera moved there), timed both ways
-/// in turn (medians of the changes), each with products of its own for `light`: the selection,
-/// products and gathers of every vertex, and of those the new view reads, found first
-/// ([`relight_server::raster::RasterCache::find_view`], every CPU triple frame's path); with the
-/// rasterizer's share: finding the view, shading it, and the one pass that does both. One row.
-#[allow(clippy::too_many_arguments)]
-fn moving_camera(
-    scene: &scenes::Scene,
-    visibility: &scenes::triple::VisibilityRows,
-    materials: &[TripleMaterial],
-    positions: &[[f32; 3]],
-    normals: &[[f32; 3]],
-    light: &protocol::SparseLighting,
-    eyes: &[Vec3],
-) -> Result<String> {
-    use relight_server::raster::{rasterize, RasterCache, RasterMesh, Samples};
-    use relight_server::triple::relight_for;
-    let lens = default_camera(scene)?;
-    let camera = |eye: Vec3| protocol::Camera {
-        origin: eye.to_array(),
-        ..lens
-    };
-    let material_of = vec![0u16; positions.len()];
-    let mesh = RasterMesh {
-        positions,
-        triangles: &scene.mesh.triangles,
-    };
-    let layout = visibility.layout;
-    let (mut every_products, mut read_products) = (
-        LightingProducts::new(layout, light),
-        LightingProducts::new(layout, light),
-    );
-    let selection = select(positions, normals, &material_of, materials, eyes[0]);
-    every_products.prepare(materials, &selection);
-    read_products.prepare(materials, &selection);
-    let mut raster = RasterCache::default();
-    let (mut every, mut seen, mut find, mut shade, mut fused, mut counts) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
-    for &eye in &eyes[1..] {
-        let t = Instant::now();
-        let selection = select(positions, normals, &material_of, materials, eye);
-        every_products.prepare(materials, &selection);
-        let radiance = relight(visibility, &selection, &every_products);
-        every.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        std::hint::black_box(rasterize(mesh, &radiance, &camera(eye), Samples::Four));
-        fused.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        raster.find_view(None, mesh, &camera(eye), Samples::Four);
-        let read = raster
-            .read_vertices(mesh, &camera(eye), Samples::Four)
-            .expect("the view just found");
-        find.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        let selection = relight_server::triple::select_for(
-            positions,
-            normals,
-            &material_of,
-            materials,
-            eye,
-            Some(&read),
-        );
-        read_products.prepare_for(materials, &selection, Some(&read));
-        let radiance = relight_for(visibility, &selection, &read_products, Some(&read));
-        seen.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        std::hint::black_box(raster.rasterize(mesh, &radiance, &camera(eye), Samples::Four));
-        shade.push(t.elapsed().as_secs_f64() * 1e3);
-        counts.push(read.iter().filter(|&&r| r).count());
-    }
-    let (every, seen) = (median(every), median(seen));
-    let count = counts.iter().sum::<usize>() / counts.len();
-    Ok(format!(
-        "| {} | {count} ({:.0}%) | {every:.1} | {seen:.1} | {:.2}x | {:.1} | {:.1} | {:.1} |",
-        positions.len(),
-        100.0 * count as f64 / positions.len() as f64,
-        every / seen,
-        median(find),
-        median(shade),
-        median(fused),
-    ))
+/// What [`orbit`] measured at each eye after the first, in milliseconds: the selection, products
+/// and gather of every vertex (`every`), its frame rasterized in one pass (`fused`); a session's
+/// path: the new view's fragments found (`find`), the selection, products and gather of the
+/// vertices they read (`read`), and their frame shaded (`shade`); and how many vertices it read.
+#[derive(Default)]
+struct OrbitTimes {
+    every: Vec<f64>,
+    fused: Vec<f64>,
+    find: Vec<f64>,
+    read: Vec<f64>,
+    shade: Vec<f64>,
+    counts: Vec<usize>,
 }
 
-/// Full changes (a new view and a new lighting at each of the orbit's `eyes`), timed both ways in
-/// turn (medians): the selection, products and gather of every vertex, then its frame drawn; and a
-/// session's path, the new view's fragments found first, then the selection, products and gather
-/// of the vertices they read, and the fragments shaded. One row.
-#[allow(clippy::too_many_arguments)]
-fn full_change_in_session(
+impl OrbitTimes {
+    /// The vertices read (mean) and their share of `vertices`, as a table's cells.
+    fn read_cells(&self, vertices: usize) -> String {
+        let count = self.counts.iter().sum::<usize>() / self.counts.len();
+        format!("{count} ({:.0}%)", 100.0 * count as f64 / vertices as f64)
+    }
+}
+
+/// The default camera moved along the orbit's `eyes`, every vertex and a session's way in turn at
+/// each (see [`OrbitTimes`]), from products made at the first eye for `lights[0]`. With one
+/// lighting only the view changes; with more, each eye after the first also takes the next of
+/// them (a full change).
+fn orbit(
     scene: &scenes::Scene,
     visibility: &scenes::triple::VisibilityRows,
     materials: &[TripleMaterial],
-    positions: &[[f32; 3]],
-    normals: &[[f32; 3]],
+    (positions, normals): (&[[f32; 3]], &[[f32; 3]]),
     lights: &[protocol::SparseLighting],
     eyes: &[Vec3],
-) -> Result<String> {
+) -> Result<OrbitTimes> {
     use relight_server::raster::{rasterize, RasterCache, RasterMesh, Samples};
     use relight_server::triple::{relight_for, select_for};
     let lens = default_camera(scene)?;
@@ -887,22 +825,32 @@ fn full_change_in_session(
         LightingProducts::new(layout, &lights[0]),
         LightingProducts::new(layout, &lights[0]),
     );
+    let selection = select(positions, normals, &material_of, materials, eyes[0]);
+    every_products.prepare(materials, &selection);
+    read_products.prepare(materials, &selection);
     let mut raster = RasterCache::default();
-    let (mut every, mut seen, mut find, mut counts) = (vec![], vec![], vec![], vec![]);
-    for (eye, light) in eyes.iter().copied().zip(lights.iter().cycle().skip(1)) {
+    let mut times = OrbitTimes::default();
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    for (k, &eye) in eyes.iter().enumerate().skip(1) {
+        let light = (lights.len() > 1).then(|| &lights[k % lights.len()]);
         let t = Instant::now();
         let selection = select(positions, normals, &material_of, materials, eye);
-        every_products.set_lighting(light);
+        if let Some(light) = light {
+            every_products.set_lighting(light);
+        }
         every_products.prepare(materials, &selection);
         let radiance = relight(visibility, &selection, &every_products);
+        times.every.push(ms(t));
+        let t = Instant::now();
         std::hint::black_box(rasterize(mesh, &radiance, &camera(eye), Samples::Four));
-        every.push(t.elapsed().as_secs_f64() * 1e3);
+        times.fused.push(ms(t));
         let t = Instant::now();
         raster.find_view(None, mesh, &camera(eye), Samples::Four);
         let read = raster
             .read_vertices(mesh, &camera(eye), Samples::Four)
             .expect("the view just found");
-        find.push(t.elapsed().as_secs_f64() * 1e3);
+        times.find.push(ms(t));
+        let t = Instant::now();
         let selection = select_for(
             positions,
             normals,
@@ -911,21 +859,78 @@ fn full_change_in_session(
             eye,
             Some(&read),
         );
-        read_products.set_lighting(light);
+        if let Some(light) = light {
+            read_products.set_lighting(light);
+        }
         read_products.prepare_for(materials, &selection, Some(&read));
         let radiance = relight_for(visibility, &selection, &read_products, Some(&read));
+        times.read.push(ms(t));
+        let t = Instant::now();
         std::hint::black_box(raster.rasterize(mesh, &radiance, &camera(eye), Samples::Four));
-        seen.push(t.elapsed().as_secs_f64() * 1e3);
-        counts.push(read.iter().filter(|&&r| r).count());
+        times.shade.push(ms(t));
+        times.counts.push(read.iter().filter(|&&r| r).count());
     }
-    let (every, seen) = (median(every), median(seen));
-    let count = counts.iter().sum::<usize>() / counts.len();
+    Ok(times)
+}
+
+/// View changes along the orbit's `eyes` under `light` ([`orbit`]), medians of the changes: every
+/// vertex against the vertices the new view reads (found first, every CPU triple frame's path),
+/// with the rasterizer's share: finding the view, shading it, and the one pass that does both.
+/// One row.
+fn moving_camera(
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+    materials: &[TripleMaterial],
+    vertices: (&[[f32; 3]], &[[f32; 3]]),
+    light: &protocol::SparseLighting,
+    eyes: &[Vec3],
+) -> Result<String> {
+    let times = orbit(
+        scene,
+        visibility,
+        materials,
+        vertices,
+        std::slice::from_ref(light),
+        eyes,
+    )?;
+    let (every, read) = (median(times.every.clone()), median(times.read.clone()));
     Ok(format!(
-        "| {} | {count} ({:.0}%) | {every:.1} | {seen:.1} | {:.2}x | {:.1} |",
-        positions.len(),
-        100.0 * count as f64 / positions.len() as f64,
-        every / seen,
-        median(find),
+        "| {} | {} | {every:.1} | {read:.1} | {:.2}x | {:.1} | {:.1} | {:.1} |",
+        vertices.0.len(),
+        times.read_cells(vertices.0.len()),
+        every / read,
+        median(times.find),
+        median(times.shade),
+        median(times.fused),
+    ))
+}
+
+/// Full changes (a new view and a new lighting at each of the orbit's `eyes`, [`orbit`]), medians:
+/// every vertex with its frame drawn, against a session's path (the new view's fragments found
+/// first, then the vertices they read, then the fragments shaded). One row.
+fn full_change_in_session(
+    scene: &scenes::Scene,
+    visibility: &scenes::triple::VisibilityRows,
+    materials: &[TripleMaterial],
+    vertices: (&[[f32; 3]], &[[f32; 3]]),
+    lights: &[protocol::SparseLighting],
+    eyes: &[Vec3],
+) -> Result<String> {
+    assert!(lights.len() > 1, "a full change takes a new lighting");
+    let times = orbit(scene, visibility, materials, vertices, lights, eyes)?;
+    let sum = |parts: &[&Vec<f64>]| -> Vec<f64> {
+        (0..parts[0].len())
+            .map(|k| parts.iter().map(|p| p[k]).sum())
+            .collect()
+    };
+    let every = median(sum(&[&times.every, &times.fused]));
+    let read = median(sum(&[&times.find, &times.read, &times.shade]));
+    Ok(format!(
+        "| {} | {} | {every:.1} | {read:.1} | {:.2}x | {:.1} |",
+        vertices.0.len(),
+        times.read_cells(vertices.0.len()),
+        every / read,
+        median(times.find),
     ))
 }
 
