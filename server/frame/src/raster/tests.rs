@@ -282,11 +282,13 @@ fn boxes_and_spans_draw_the_same_frames_bit_for_bit() {
     }
 }
 
-#[test]
-fn a_plane_through_the_near_plane_covers_the_image_below_the_horizon() {
-    // Standing on an infinite-looking floor: its triangles reach behind the camera and far past
-    // the image, so every one of them is clipped; the lower half must still be covered fully.
-    let cam = Camera {
+/// Standing on an infinite-looking floor (two triangles 2 km wide, the camera 1 above them,
+/// 64² looking along it): its triangles reach behind the camera and far past the image, so every
+/// one of them is clipped.
+fn standing_on_a_floor() -> ([[f32; 3]; 4], Camera) {
+    let s = 1000.0;
+    let positions = [[-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s], [-s, 0.0, -s]];
+    let camera = Camera {
         origin: [0.0, 1.0, 0.0],
         target: [0.0, 1.0, -3.0],
         up: [0.0, 1.0, 0.0],
@@ -294,13 +296,21 @@ fn a_plane_through_the_near_plane_covers_the_image_below_the_horizon() {
         width: 64,
         height: 64,
     };
-    let s = 1000.0;
-    let positions = [[-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s], [-s, 0.0, -s]];
+    (positions, camera)
+}
+
+/// The floor's two triangles ([`standing_on_a_floor`]).
+const FLOOR: [[u32; 3]; 2] = [[0, 1, 2], [0, 2, 3]];
+
+#[test]
+fn a_plane_through_the_near_plane_covers_the_image_below_the_horizon() {
+    // Every triangle is clipped; the lower half must still be covered fully.
+    let (positions, cam) = standing_on_a_floor();
     let radiance = [[1.0; 3]; 4];
     let f = rasterize(
         RasterMesh {
             positions: &positions,
-            triangles: &[[0, 1, 2], [0, 2, 3]],
+            triangles: &FLOOR,
         },
         &radiance,
         &cam,
@@ -1016,19 +1026,10 @@ fn a_back_face_is_hidden_only_behind_every_sample_of_its_box() {
 #[test]
 fn packed_screen_triangles_unpack_to_the_same_triangles() {
     let demo = demo();
-    let s = 1000.0;
-    let floor = [[-s, 0.0, s], [s, 0.0, s], [s, 0.0, -s], [-s, 0.0, -s]];
-    let on_floor = Camera {
-        origin: [0.0, 1.0, 0.0],
-        target: [0.0, 1.0, -3.0],
-        up: [0.0, 1.0, 0.0],
-        fov_x_deg: 60.0,
-        width: 64,
-        height: 64,
-    };
+    let (floor, on_floor) = standing_on_a_floor();
     let floor_mesh = RasterMesh {
         positions: &floor,
-        triangles: &[[0, 1, 2], [0, 2, 3]],
+        triangles: &FLOOR,
     };
     let views = hard_views(demo.camera).map(|v| (demo.mesh(), v));
     let (mut unit, mut swapped, mut clipped) = (0, 0, 0);
