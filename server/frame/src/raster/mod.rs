@@ -834,7 +834,7 @@ impl<'a> Pass<'a> {
 }
 
 /// The `N` samples of one pixel, each with the nearest surface's 1 / view depth so far (0: none),
-/// its barycentric weights and its tag ([`tag`]), channel-planar so that the samples of a pixel
+/// its barycentric weights and its tag ([`ScreenTriangle::tag`]), channel-planar so that the samples of a pixel
 /// are processed as one vector.
 #[derive(Clone, Copy)]
 #[repr(C, align(16))]
@@ -842,12 +842,6 @@ struct PixelSamples<const N: usize> {
     q: [f32; N],
     weights: [[f32; N]; 3],
     tag: [u32; N],
-}
-
-/// A screen triangle's tag in the sample buffer: its mesh triangle, the top bit set for a back
-/// face.
-fn tag(t: &ScreenTriangle) -> u32 {
-    t.source | (u32::from(!t.front) << 31)
 }
 
 /// A triangle's per-sample constants on one row: the weights of vertices 1 and 2 at the row's
@@ -1289,7 +1283,7 @@ impl Band<'_> {
         pixels: &mut [PixelSamples<N>],
     ) {
         let interp = Interpolation::of(t);
-        let tag = tag(t);
+        let tag = t.tag();
         let mut walk = SpanWalk::new(t, fixed, rows.0);
         for j in rows.0..=rows.1 {
             // Each sample's exact span on this row, and their union.
@@ -1348,7 +1342,7 @@ impl Band<'_> {
             return false;
         };
         let interp = Interpolation::of(t);
-        let tag = tag(t);
+        let tag = t.tag();
         for j in rows.0..=rows.1 {
             let lanes = RowLanes::at(&interp, positions, (j - interp.origin.1) as f32);
             let at = (j - self.y0) as usize * self.width;

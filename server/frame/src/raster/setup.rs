@@ -148,6 +148,13 @@ pub struct ScreenTriangle {
 }
 
 impl ScreenTriangle {
+    /// Its tag in the sample buffer and in [`PackedTriangle::tag`]: its mesh triangle, the top bit
+    /// set for a back face.
+    #[inline(always)]
+    pub fn tag(&self) -> u32 {
+        self.source | (u32::from(!self.front) << 31)
+    }
+
     /// Whether fixed-point sample `(x, y)` is inside (the fill rule).
     #[inline]
     pub fn covers(&self, x: i64, y: i64) -> bool {
@@ -284,7 +291,7 @@ pub struct PackedTriangle {
     fixed: [[i32; 2]; 3],
     /// [`ScreenTriangle::q`].
     pub q: [f32; 3],
-    /// The mesh triangle, the top bit set for a back face.
+    /// [`ScreenTriangle::tag`]: the mesh triangle, the top bit set for a back face.
     pub tag: u32,
     /// The corners' weights: [`UNIT`] (0), [`UNIT_SWAPPED`] (1), or entry `weights − 2` of the
     /// clipped triangles' weights kept beside (a clipped piece's).
@@ -313,7 +320,7 @@ impl PackedTriangle {
         Self {
             fixed: t.fixed.map(|p| p.map(|x| x as i32)),
             q: t.q,
-            tag: t.source | (u32::from(!t.front) << 31),
+            tag: t.tag(),
             weights,
             rows: [side(t.rows.0), side(t.rows.1)],
             columns: [side(t.columns.0), side(t.columns.1)],
