@@ -21,6 +21,9 @@ use crate::render::{render_request, LoadedScene, RenderError};
 use super::body::{parse_json, LimitedBody, RequestBody, UploadBody};
 use super::{ApiError, AppState};
 
+/// Bytes a WebSocket session reads from its socket at a time (see [`stream`]'s upgrade).
+const WS_READ_BUFFER_BYTES: usize = 16 * 1024;
+
 #[utoipa::path(get, path = "/healthz", responses((status = 200, description = "the process serves requests", content_type = "text/plain")))]
 pub(super) async fn healthz() -> &'static str {
     "ok"
@@ -332,6 +335,11 @@ pub(super) async fn stream(
     match ws {
         Ok(ws) => ws
             .max_message_size(s.limits.max_body_bytes)
+            // Each read of the socket zeroes this much of tungstenite's buffer first (128 KiB by
+            // default): control messages are a few hundred bytes, and a client editing 30 times
+            // a second made that memset 1% of the server's CPU at 128 sessions (2026-12-25). A
+            // larger message takes several reads.
+            .read_buffer_size(WS_READ_BUFFER_BYTES)
             .on_upgrade(move |socket| crate::session::run(socket, s, id, scene)),
         Err(r) => {
             ApiError::new(r.status(), "websocket_upgrade_required", r.body_text()).into_response()
