@@ -102,13 +102,20 @@ const LIMITS: FrameLimits = FrameLimits {
     max_image_side: 96,
 };
 
-/// A WebSocket control message, parsed as the session parses it, then checked as the session
+/// A WebSocket control message, parsed as the session parses it ([`ControlMessage::parse`], which
+/// must give what serde's derived parser gives, message or error), then checked as the session
 /// checks it; a parsed message serializes and parses back to itself.
 pub fn control_message(bytes: &[u8]) -> bool {
     let Ok(text) = std::str::from_utf8(bytes) else {
         return false;
     };
-    let Ok(msg) = serde_json::from_str::<ControlMessage>(text) else {
+    let parsed = ControlMessage::parse(text);
+    match (&parsed, serde_json::from_str::<ControlMessage>(text)) {
+        (Ok(a), Ok(b)) => assert_eq!(a, &b, "the direct parse of {text}"),
+        (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string(), "the errors for {text}"),
+        (a, b) => panic!("{text}: the session's parse gave {a:?}, the derived parser {b:?}"),
+    }
+    let Ok(msg) = parsed else {
         return false;
     };
     // A number too large for its f32 field parses as an infinity, which JSON cannot write back

@@ -111,6 +111,58 @@ pub enum ControlMessage {
     },
 }
 
+impl ControlMessage {
+    /// Parses a control message from JSON text: exactly what `serde_json::from_str` gives, the
+    /// same message or the same error, only faster for `update_lighting`, the message a client
+    /// sends for every edit. serde's derived parser of a tagged enum copies the whole message into
+    /// a tree of its own before it reads the variant; the direct parse of an `update_lighting`
+    /// body took a third of the time for a 32-term delta, and that copy was 2-3% of the server's
+    /// CPU at 128 sessions editing 30 times a second (2026-12-25).
+    ///
+    /// The direct parse accepts only what the derived one accepts, with the same values (an
+    /// object of just the variant's fields, its tag the string `"update_lighting"`); anything
+    /// else, every error included, goes to the derived parser, so errors read as they always did.
+    /// A test and the control-message fuzz target hold the two together.
+    pub fn parse(text: &str) -> Result<Self, serde_json::Error> {
+        if let Ok(UpdateLightingBody {
+            seq,
+            resolution,
+            changes,
+            backdrop,
+            ..
+        }) = serde_json::from_str(text)
+        {
+            return Ok(Self::UpdateLighting {
+                seq,
+                resolution,
+                changes,
+                backdrop,
+            });
+        }
+        serde_json::from_str(text)
+    }
+}
+
+/// [`ControlMessage::UpdateLighting`] on the wire, tag included, parsed directly.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UpdateLightingBody {
+    #[serde(rename = "type")]
+    _tag: UpdateLightingTag,
+    seq: u32,
+    resolution: u32,
+    changes: Vec<LightingTerm>,
+    #[serde(default)]
+    backdrop: Option<crate::api::BackdropSpec>,
+}
+
+/// The one tag [`UpdateLightingBody`] takes.
+#[derive(Deserialize)]
+enum UpdateLightingTag {
+    #[serde(rename = "update_lighting")]
+    UpdateLighting,
+}
+
 /// Server → client (text).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -256,6 +308,65 @@ impl FrameHeader {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `ControlMessage::parse` and serde's derived parser agree on every text: the same message,
+    /// or errors that read the same.
+    #[test]
+    fn the_direct_parse_gives_what_the_derived_parser_gives() {
+        let delta =
+            r#""seq": 7, "resolution": 8, "changes": [{"index": 3, "rgb": [0.5, 1, 2e-3]}]"#;
+        let texts = [
+            format!(r#"{{"type": "update_lighting", {delta}}}"#),
+            format!(r#"{{{delta}, "type": "update_lighting"}}"#),
+            r#"{"seq": 1, "type": "update_lighting", "resolution": 8, "changes": []}"#.into(),
+            format!(r#"{{"type": "update_lighting", {delta}, "backdrop": null}}"#),
+            format!(
+                r#"{{"type": "update_lighting", {delta}, "backdrop": {{"name": "sunset", "rotation_deg": 30}}}}"#
+            ),
+            format!(r#"{{"type": "update_lighting", {delta}, "backdrop": {{"name": 3}}}}"#),
+            format!(r#"{{"type": "update_lighting", {delta}, "extra": 1}}"#),
+            format!(r#"{{"type": "update_lighting", {delta}, "seq": 8}}"#),
+            format!(r#"{{"type": "update_lighting", {delta}, "type": "update_lighting"}}"#),
+            format!(r#"{{"type": "update_lighting", {delta}, "type": "ack"}}"#),
+            format!(r#"{{"type": "ack", {delta}}}"#),
+            format!(r#"{{"type": "Update_lighting", {delta}}}"#),
+            format!(r#"{{"type": 2, {delta}}}"#),
+            format!(r#"{{"type": null, {delta}}}"#),
+            format!(r#"{{{delta}}}"#),
+            format!(r#"{{"type": "update_lighting", {delta}}} x"#),
+            format!(r#" {{"type": "update_lighting", {delta}}} "#),
+            format!(r#"[{{"type": "update_lighting", {delta}}}]"#),
+            r#"{"type": "update_lighting", "seq": 7, "resolution": 8}"#.into(),
+            r#"{"type": "update_lighting", "seq": 7.0, "resolution": 8, "changes": []}"#.into(),
+            r#"{"type": "update_lighting", "seq": -1, "resolution": 8, "changes": []}"#.into(),
+            r#"{"type": "update_lighting", "seq": 4294967296, "resolution": 8, "changes": []}"#.into(),
+            r#"{"type": "update_lighting", "seq": 1, "resolution": 8, "changes": {}}"#.into(),
+            r#"{"type": "update_lighting", "seq": 1, "resolution": 8, "changes": [{"index": 1, "rgb": [1, 2]}]}"#.into(),
+            r#"{"type": "update_lighting", "seq": 1, "resolution": 8, "changes": [{"index": 1, "rgb": [1e39, 0, 0]}]}"#.into(),
+            r#"{"type": "update_lighting", "seq": 1, "resolution": 8, "changes": [{"index": 1, "rgb": [1, 0, 0], "x": 0}]}"#.into(),
+            r#"{"type": "update_lighting", "seq": 1, "resolution": 8, "changes": [{"index": 1, "rgb": [0.1, 0.2, 0.30000001192092896]}]}"#.into(),
+            r#"{"type": "ack", "frame": 3}"#.into(),
+            r#"{"type": "hello", "protocol_version": 2}"#.into(),
+            r#"{"type": "set_view", "seq": 2, "view": {"kind": "preset", "name": "front"}}"#.into(),
+            r#"{"type": "set_lighting", "seq": 2, "lighting": {"kind": "environment", "name": "sunset", "terms": 9}}"#.into(),
+            "{oops".into(),
+            "".into(),
+        ];
+        let mut direct = 0;
+        for text in &texts {
+            let derived = serde_json::from_str::<ControlMessage>(text);
+            let parsed = ControlMessage::parse(text);
+            match (&parsed, &derived) {
+                (Ok(a), Ok(b)) => assert_eq!(a, b, "{text}"),
+                (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string(), "{text}"),
+                _ => panic!("{text}: parse gave {parsed:?}, the derived parser {derived:?}"),
+            }
+            direct += usize::from(serde_json::from_str::<UpdateLightingBody>(text).is_ok());
+        }
+        // The direct parse itself took the seven well-formed deltas: tag first, last and between,
+        // a null and a named backdrop, spaces around, and a float that rounds to f32.
+        assert_eq!(direct, 7);
+    }
 
     #[test]
     fn header_bytes_are_exact() {

@@ -429,7 +429,7 @@ pub async fn run(mut socket: WebSocket, state: Arc<AppState>, id: String, scene:
                     let _ = send_error(&mut socket, "message_too_large", format!("{} bytes exceed {}", text.len(), state.limits.max_body_bytes), None).await;
                     continue;
                 }
-                let control: ControlMessage = match serde_json::from_str(&text) {
+                let control = match ControlMessage::parse(&text) {
                     Ok(c) => c,
                     Err(e) => { let _ = send_error(&mut socket, if e.is_syntax() || e.is_eof() { "invalid_json" } else { "invalid_message" }, e.to_string(), None).await; continue; }
                 };
@@ -526,6 +526,29 @@ fn account_cache(state: &AppState, cache: &FrameCache, told: i64) -> i64 {
         .session_cache_bytes
         .fetch_add(now - told, std::sync::atomic::Ordering::Relaxed);
     now
+}
+
+/// How many terms `lighting` has after `changes` (no index twice; an all-zero change removes its
+/// term).
+fn terms_after(lighting: &BTreeMap<u32, [f32; 3]>, changes: &[LightingTerm]) -> usize {
+    changes.iter().fold(lighting.len(), |n, t| {
+        match (lighting.contains_key(&t.index), t.rgb == [0.0; 3]) {
+            (true, true) => n - 1,
+            (false, false) => n + 1,
+            _ => n,
+        }
+    })
+}
+
+/// Applies `changes` to `lighting`: an all-zero change removes its term, any other sets it.
+fn apply_changes(lighting: &mut BTreeMap<u32, [f32; 3]>, changes: &[LightingTerm]) {
+    for t in changes {
+        if t.rgb == [0.0; 3] {
+            lighting.remove(&t.index);
+        } else {
+            lighting.insert(t.index, t.rgb);
+        }
+    }
 }
 
 fn render_snapshot(
@@ -730,25 +753,24 @@ async fn handle(
             ..
         } => {
             // `precheck` validated the delta as a message of its own (resolution, range,
-            // finiteness, duplicates); what is left is the whole lighting's size.
-            let mut next = match session.haar_of_sh.clone() {
-                Some(h) => tokio::task::spawn_blocking(move || h.get().clone())
-                    .await
-                    .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?,
-                None => session.lighting.clone(),
+            // finiteness, duplicates); what is left is the whole lighting's size, counted before
+            // anything changes, so that a refused delta leaves the lighting as it was. The
+            // lighting is edited in place: a copy a message was 2-3% of the server's CPU under
+            // 128 sessions editing 30 times a second (2026-12-25).
+            let haar_of_sh = match session.haar_of_sh.clone() {
+                Some(h) => Some(
+                    tokio::task::spawn_blocking(move || h.get().clone())
+                        .await
+                        .map_err(|e| ("internal".to_string(), e.to_string(), Some(seq)))?,
+                ),
+                None => None,
             };
-            for t in &changes {
-                if t.rgb == [0.0; 3] {
-                    next.remove(&t.index);
-                } else {
-                    next.insert(t.index, t.rgb);
-                }
-            }
-            if next.len() > protocol::lighting::MAX_LIGHTING_TERMS {
+            let count = terms_after(haar_of_sh.as_ref().unwrap_or(&session.lighting), &changes);
+            if count > protocol::lighting::MAX_LIGHTING_TERMS {
                 return Err(error_of(
                     RenderError::Lighting(
                         protocol::LightingError::TooManyTerms {
-                            count: next.len(),
+                            count,
                             max: protocol::lighting::MAX_LIGHTING_TERMS,
                         }
                         .into(),
@@ -756,6 +778,11 @@ async fn handle(
                     seq,
                 ));
             }
+            if let Some(haar) = haar_of_sh {
+                session.lighting = haar;
+                session.haar_of_sh = None;
+            }
+            apply_changes(&mut session.lighting, &changes);
             if let Some(b) = backdrop {
                 // `precheck` validated it, as `set_backdrop`'s.
                 session.environment = Some(NamedEnvironment {
@@ -764,8 +791,6 @@ async fn handle(
                     exposure_ev: b.exposure_ev,
                 });
             }
-            session.lighting = next;
-            session.haar_of_sh = None;
             session.sh_lighting = None;
             session.control_seq = seq;
             Ok(None)
