@@ -8,9 +8,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
-use protocol::api::SceneInfo;
-use protocol::stream::{FrameHeader, ServerMessage};
-use protocol::Camera;
+use protocol::api::{SceneInfo, ViewSpec};
+use protocol::stream::{ControlMessage, FrameHeader, ServerMessage};
+use protocol::{Camera, LightingTerm};
 use serde_json::{json, Value};
 use tokio::sync::mpsc;
 use tokio::time::Instant;
@@ -421,9 +421,11 @@ async fn connection(
                 _ = ticker.tick(), if Instant::now() < until && behaviour != Behaviour::Interactive => Command::Edit,
                 c = rx.recv() => c.unwrap_or(Command::Stop),
             };
+            // Typed messages, serialized straight to text: 128 sessions send about 4,000 a
+            // second, and building each as a JSON value first took half the harness's CPU.
             let message = match command {
                 Command::Stop => break,
-                Command::Ack(frame) => json!({"type": "ack", "frame": frame}),
+                Command::Ack(frame) => ControlMessage::Ack { frame },
                 Command::Edit => {
                     if Instant::now() >= until {
                         continue;
@@ -434,7 +436,8 @@ async fn connection(
                     edits.next(seq, sent_edits, target, plan)
                 }
             };
-            let send = sink.send(Message::Text(message.to_string().into()));
+            let text = serde_json::to_string(&message).expect("a control message serializes");
+            let send = sink.send(Message::Text(text.into()));
             match tokio::time::timeout_at(drain_end, send).await {
                 Ok(Ok(())) => {}
                 Ok(Err(_)) => {
@@ -549,9 +552,13 @@ impl Edits {
 
     /// The scene's default camera orbited by the current angle about its target's vertical, at
     /// `size`² (the aspect of the preset kept on the longer side).
-    fn view(&self, size: u32) -> Value {
+    fn view(&self, size: u32) -> ViewSpec {
         let Some(c) = &self.camera else {
-            return json!({"kind": "preset", "name": "default"});
+            return ViewSpec::Preset {
+                name: "default".into(),
+                width: None,
+                height: None,
+            };
         };
         let (s, co) = self.angle.sin_cos();
         let d = [c.origin[0] - c.target[0], c.origin[2] - c.target[2]];
@@ -565,17 +572,25 @@ impl Edits {
         } else {
             ((size * c.width / c.height.max(1)).max(1), size)
         };
-        json!({"kind": "camera", "camera": {
-            "origin": origin, "target": c.target, "up": c.up, "fov_x_deg": c.fov_x_deg,
-            "width": width, "height": height}})
+        ViewSpec::Camera {
+            camera: Camera {
+                origin,
+                width,
+                height,
+                ..*c
+            },
+        }
     }
 
     /// Edit number `n` (1, 2, …) with sequence number `seq`.
-    fn next(&mut self, seq: u32, n: u64, target: &Target, plan: &Plan) -> Value {
+    fn next(&mut self, seq: u32, n: u64, target: &Target, plan: &Plan) -> ControlMessage {
         if let Some(triple) = &plan.triple {
             if n.is_multiple_of(10) {
                 let m = &triple.materials[(n / 10) as usize % triple.materials.len()];
-                return json!({"type": "set_material", "seq": seq, "material": m});
+                return ControlMessage::SetMaterial {
+                    seq,
+                    material: m.clone(),
+                };
             }
         }
         if target.orbit_every > 0
@@ -588,26 +603,35 @@ impl Edits {
                 false => self.orbit_start + 0.05,
                 true => self.angle + 0.05,
             };
-            return json!({"type": "set_view", "seq": seq, "view": self.view(target.size)});
+            return ControlMessage::SetView {
+                seq,
+                view: self.view(target.size),
+            };
         }
-        let new: Vec<u32> = (0..TERMS_PER_EDIT)
+        let mut new: Vec<u32> = (0..TERMS_PER_EDIT)
             .map(|_| (next(&mut self.rng) % self.coefficients as u64) as u32)
-            .collect::<std::collections::BTreeSet<_>>()
-            .into_iter()
             .collect();
-        let mut changes: Vec<Value> = self
-            .previous
-            .iter()
-            .filter(|i| !new.contains(i))
-            .map(|i| json!({"index": i, "rgb": [0.0, 0.0, 0.0]}))
+        new.sort_unstable();
+        new.dedup();
+        let mut changes: Vec<LightingTerm> = (self.previous.iter())
+            .filter(|i| new.binary_search(i).is_err())
+            .map(|&index| LightingTerm {
+                index,
+                rgb: [0.0; 3],
+            })
             .collect();
         let v = 0.05 + (next(&mut self.rng) % 100) as f32 * 0.001;
-        changes.extend(
-            new.iter()
-                .map(|i| json!({"index": i, "rgb": [v, v * 0.9, v * 0.8]})),
-        );
+        changes.extend(new.iter().map(|&index| LightingTerm {
+            index,
+            rgb: [v, v * 0.9, v * 0.8],
+        }));
         self.previous = new;
-        json!({"type": "update_lighting", "seq": seq, "resolution": self.resolution, "changes": changes})
+        ControlMessage::UpdateLighting {
+            seq,
+            resolution: self.resolution,
+            changes,
+            backdrop: None,
+        }
     }
 }
 
@@ -658,10 +682,8 @@ mod tests {
         let mut e = Edits::new(&target.scene, plan.seed);
         (1..=edits)
             .map(|n| {
-                e.next(n as u32, n, &target, &plan)["type"]
-                    .as_str()
-                    .unwrap()
-                    .to_string()
+                let edit = serde_json::to_value(e.next(n as u32, n, &target, &plan)).unwrap();
+                edit["type"].as_str().unwrap().to_string()
             })
             .collect()
     }
@@ -673,12 +695,15 @@ mod tests {
             let plan = plan(seed);
             let mut e = Edits::new(&target.scene, seed);
             let first = e.view(target.size);
-            let orbits: Vec<Value> = (1..=20)
-                .map(|n| e.next(n as u32, n, &target, &plan)["view"].clone())
+            let orbits: Vec<ViewSpec> = (1..=20)
+                .map(|n| match e.next(n as u32, n, &target, &plan) {
+                    ControlMessage::SetView { view, .. } => view,
+                    other => panic!("an orbit, not {other:?}"),
+                })
                 .collect();
             (first, orbits)
         };
-        let sessions: Vec<(Value, Vec<Value>)> = (0..8).map(views).collect();
+        let sessions: Vec<(ViewSpec, Vec<ViewSpec>)> = (0..8).map(views).collect();
         for (first, orbits) in &sessions {
             assert_eq!(
                 first, &sessions[0].0,
