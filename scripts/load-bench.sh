@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The load harness's full scenarios against a running server (default: the demo's, started with
 # `scripts/demo.sh`), for docs/BENCHMARKS.md ("Load"). Writes each report as JSON under
-# target/load/ and the sweeps' plots to docs/load-steady.svg (every fifth edit an orbit) and
-# docs/load-steady-lighting.svg (lighting edits only). About five minutes.
+# target/load/ and the sweeps' plots to docs/load-steady.svg (every fifth edit an orbit),
+# docs/load-steady-lighting.svg (lighting edits only) and docs/load-steady-orbits.svg (every edit
+# an orbit). About seven minutes.
 #   scripts/load-bench.sh [SERVER_URL]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +35,10 @@ run sweep-steady --sweep 1,8,32,128 --duration 15 --ramp-up 2 --plot docs/load-s
 # machine its own work (tens of thousands of edits to write, frames to read) would otherwise take
 # the cores from the server it measures.
 NICE=1 run sweep-steady-lighting --sweep 1,8,32,128 --orbit-every 0 --duration 15 --ramp-up 2 --plot docs/load-steady-lighting.svg
+# Every edit an orbit, the harness at the lowest priority: each frame finds a new view whatever the
+# load, so the frames' mix does not change with the sessions (with every fifth edit an orbit, the
+# sessions beyond capacity get fewer frames, each of which carries an orbit).
+NICE=1 run sweep-steady-orbits --sweep 1,2,4,8,32,128 --orbit-every 1 --duration 15 --ramp-up 2 --plot docs/load-steady-orbits.svg
 run burst-8 --scenario burst --sessions 8 --duration 15 --ramp-up 2
 run slow-reader-8 --scenario slow-reader --sessions 8 --duration 15 --ramp-up 2
 run churn-8 --scenario churn --sessions 8 --duration 15 --ramp-up 2
