@@ -126,11 +126,12 @@ impl FrameTimeMs {
     }
 }
 
-/// How often sessions orbit the camera, in words ([`Config::orbit_every`]): "no orbits" or "an
-/// orbit every N", for the table and the sweep's plot.
+/// How often sessions orbit the camera, in words ([`Config::orbit_every`]): "no orbits", "every
+/// edit an orbit" or "an orbit every N", for the table and the sweep's plot.
 pub fn orbit_mix(orbit_every: u32) -> String {
     match orbit_every {
         0 => "no orbits".to_string(),
+        1 => "every edit an orbit".to_string(),
         n => format!("an orbit every {n}"),
     }
 }
