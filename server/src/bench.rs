@@ -1218,6 +1218,28 @@ fn bench_latency() -> Result<()> {
             );
         }
     }
+
+    println!("\n## the background's map lookups for a new camera or rotation (every pixel of the front camera's frame, sunset, one thread, best of 7)");
+    println!("| image | one at a time ms | four lanes ms | ratio |");
+    println!("|---|---|---|---|");
+    let sunset = load_environment(
+        &scene
+            .manifest
+            .resolve(&scene.manifest.environments["sunset"]),
+    )?;
+    let backdrop = relight_server::background::Backdrop::Environment {
+        image: std::sync::Arc::new(sunset.image),
+        rotation_deg: 30.0,
+        scale: 1.0,
+    };
+    for side in [512, 1024] {
+        camera.width = side;
+        camera.height = side;
+        let (one, four) = backdrop
+            .time_map_lookups(&camera, 7)
+            .expect("an environment backdrop");
+        println!("| {side}² | {one:.2} | {four:.2} | {:.2} |", four / one);
+    }
     println!();
     Ok(())
 }

@@ -199,9 +199,9 @@ impl Backdrop {
                 let d: [Vec3; 4] = std::array::from_fn(|k| direction(4 * q + k));
                 match (&lookup, self) {
                     (Some(l), _) => {
-                        let uv = sse::uv(&d, l.shift);
-                        for (k, &(u, v)) in uv.iter().enumerate() {
-                            keep(4 * q + k, l.sample(u, v), 0);
+                        let rgb = sse::sample(l, &sse::uv(&d, l.shift));
+                        for (k, &rgb) in rgb.iter().enumerate() {
+                            keep(4 * q + k, rgb, 0);
                         }
                     }
                     (None, Self::Cubemap { layout, .. }) => {
@@ -255,6 +255,51 @@ impl Backdrop {
             Self::Black | Self::Transparent => {}
         }
         alpha.fill(1.0);
+    }
+}
+
+impl Backdrop {
+    /// For `relight bench latency`: the map lookups of every pixel of `camera`'s frame (their
+    /// directions' `(u, v)` found first, outside the timing), one at a time and four lanes at a
+    /// time as frames make them, each the best of `rounds`, ms on one thread; `None` for a
+    /// backdrop without a map. Both give the same bits (a test holds them so).
+    pub fn time_map_lookups(&self, camera: &Camera, rounds: usize) -> Option<(f64, f64)> {
+        let l = LatLongLookup::of(self)?;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let view = camera.frame();
+        let t = view.tan_half_fov;
+        let aspect = h as f32 / w as f32;
+        /// Four pixels' map coordinates.
+        type FourPlaces = [(f32, f32); 4];
+        let places: Vec<FourPlaces> = (0..h)
+            .flat_map(|j| (0..w / 4).map(move |q| (j, q)))
+            .map(|(j, q)| {
+                let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
+                std::array::from_fn(|k| {
+                    let sx = 2.0 * ((4 * q + k) as f32 + 0.5) / w as f32 - 1.0;
+                    let d =
+                        view.forward + view.image_up * (sy * t * aspect) + view.right * (sx * t);
+                    fast_uv(d, l.shift)
+                })
+            })
+            .collect();
+        let best = |f: &dyn Fn(&FourPlaces) -> [[f32; 3]; 4]| {
+            (0..rounds.max(1))
+                .map(|_| {
+                    let start = std::time::Instant::now();
+                    for four in &places {
+                        std::hint::black_box(f(four));
+                    }
+                    start.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let one_at_a_time = best(&|four| four.map(|(u, v)| l.sample(u, v)));
+        #[cfg(target_arch = "x86_64")]
+        let four_lanes = best(&|four| sse::sample(&l, four));
+        #[cfg(not(target_arch = "x86_64"))]
+        let four_lanes = one_at_a_time;
+        Some((one_at_a_time, four_lanes))
     }
 }
 
@@ -457,6 +502,8 @@ mod sse {
 
     use glam::Vec3;
 
+    use super::LatLongLookup;
+
     /// `atan2(y, x)` of four lanes, as [`super::fast_atan2`].
     #[inline(always)]
     unsafe fn atan2(y: __m128, x: __m128) -> __m128 {
@@ -547,6 +594,66 @@ mod sse {
             _mm_storeu_ps(ss.as_mut_ptr(), s);
             _mm_storeu_ps(ts.as_mut_ptr(), t);
             std::array::from_fn(|k| fs[k] as u32 * n * n + ts[k] as u32 * n + ss[k] as u32)
+        }
+    }
+
+    /// [`LatLongLookup::sample`] at four `(u, v)` (each in [0, 1]², as [`uv`] gives them): the
+    /// texel coordinates and weights four lanes at a time, the bilinear blend three channels at a
+    /// time, the same arithmetic in the same order, so the same bits. A new camera or rotation
+    /// looks up every uncovered pixel: with the scalar lookup this was a tenth of a fresh 512²
+    /// view's CPU time in the served demo along an orbit (2026-12-25).
+    #[inline(always)]
+    pub(super) fn sample(l: &LatLongLookup, uv: &[(f32, f32); 4]) -> [[f32; 3]; 4] {
+        let (w, h) = (l.image.width as usize, l.image.height as usize);
+        // SAFETY: SSE2 is part of x86-64; the stores are of local arrays. The lanes convert to
+        // i32 exactly: x + 1 lies in [½, W + ½] and y in [0, H − 1].
+        unsafe {
+            let u = _mm_setr_ps(uv[0].0, uv[1].0, uv[2].0, uv[3].0);
+            let v = _mm_setr_ps(uv[0].1, uv[1].1, uv[2].1, uv[3].1);
+            let one = _mm_set1_ps(1.0);
+            let x = _mm_sub_ps(_mm_mul_ps(u, _mm_set1_ps(w as f32)), _mm_set1_ps(0.5));
+            let top_row = _mm_set1_ps((h - 1) as f32);
+            let y = _mm_min_ps(
+                _mm_max_ps(_mm_mul_ps(v, top_row), _mm_setzero_ps()),
+                top_row,
+            );
+            let shifted = _mm_add_ps(x, one);
+            let xi = _mm_cvttps_epi32(shifted);
+            let fx = _mm_sub_ps(shifted, _mm_cvtepi32_ps(xi));
+            let last = _mm_set1_epi32(h as i32 - 2);
+            let yt = _mm_cvttps_epi32(y);
+            // min(trunc(y), H − 2) in SSE2's 32-bit compares.
+            let below = _mm_cmplt_epi32(yt, last);
+            let y0 = _mm_or_si128(_mm_and_si128(below, yt), _mm_andnot_si128(below, last));
+            let fy = _mm_sub_ps(y, _mm_cvtepi32_ps(y0));
+            let (mut xis, mut y0s, mut fxs, mut fys) = ([0i32; 4], [0i32; 4], [0f32; 4], [0f32; 4]);
+            _mm_storeu_si128(xis.as_mut_ptr().cast(), xi);
+            _mm_storeu_si128(y0s.as_mut_ptr().cast(), y0);
+            _mm_storeu_ps(fxs.as_mut_ptr(), fx);
+            _mm_storeu_ps(fys.as_mut_ptr(), fy);
+            let scale = _mm_set1_ps(l.scale);
+            std::array::from_fn(|k| {
+                let xi = xis[k] as usize;
+                let x0 = if xi == 0 { w - 1 } else { xi - 1 };
+                let x1 = if x0 + 1 == w { 0 } else { x0 + 1 };
+                let row = y0s[k] as usize * w;
+                let t = |i: usize| {
+                    let t = l.image.texels[i];
+                    _mm_setr_ps(t[0], t[1], t[2], 0.0)
+                };
+                let (a, b) = (t(row + x0), t(row + x1));
+                let (c, e) = (t(row + w + x0), t(row + w + x1));
+                let (fx, fy) = (_mm_set1_ps(fxs[k]), _mm_set1_ps(fys[k]));
+                let top = _mm_add_ps(a, _mm_mul_ps(_mm_sub_ps(b, a), fx));
+                let bottom = _mm_add_ps(c, _mm_mul_ps(_mm_sub_ps(e, c), fx));
+                let blend = _mm_mul_ps(
+                    _mm_add_ps(top, _mm_mul_ps(_mm_sub_ps(bottom, top), fy)),
+                    scale,
+                );
+                let mut out = [0f32; 4];
+                _mm_storeu_ps(out.as_mut_ptr(), blend);
+                [out[0], out[1], out[2]]
+            })
         }
     }
 
@@ -670,6 +777,54 @@ mod tests {
                         (u.to_bits(), v.to_bits()),
                         "{}",
                         d[k]
+                    );
+                }
+            }
+        }
+    }
+
+    /// Four lanes at once give the scalar lookup's bits, at random places, on the map's edges
+    /// (u 0 and 1, the wrap across the seam; v 0 and 1) and on texel centres, on maps of odd and
+    /// even sides, with a scale.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_sse_sample_is_the_scalar_one() {
+        let mut state = 29u32;
+        let mut r = || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32
+        };
+        for (w, h) in [(2u32, 2u32), (7, 3), (64, 32), (513, 257)] {
+            let texels: Vec<[f32; 3]> = (0..w * h).map(|_| [r(), r() * 4.0, r() * 0.5]).collect();
+            let backdrop = Backdrop::Environment {
+                image: Arc::new(LatLongImage {
+                    width: w,
+                    height: h,
+                    texels,
+                }),
+                rotation_deg: 0.0,
+                scale: 1.7,
+            };
+            let l = LatLongLookup::of(&backdrop).unwrap();
+            let centre = |i: u32, n: u32| (i as f32 + 0.5) / n as f32;
+            let mut places: Vec<(f32, f32)> = (0..4000).map(|_| (r(), r())).collect();
+            places.extend([(0.0, 0.0), (1.0, 1.0), (0.0, 1.0), (1.0, 0.0)]);
+            places.extend([
+                (0.5 / w as f32, 0.5),
+                (1.0 - 0.5 / w as f32, 0.5),
+                (1e-7, 0.99),
+            ]);
+            places.extend((0..w.min(64)).map(|i| (centre(i, w), centre(i % h, h))));
+            for four in places.chunks(4) {
+                let uv: [(f32, f32); 4] = std::array::from_fn(|k| four[k % four.len()]);
+                let fast = sse::sample(&l, &uv);
+                for k in 0..4 {
+                    let want = l.sample(uv[k].0, uv[k].1);
+                    assert_eq!(
+                        fast[k].map(f32::to_bits),
+                        want.map(f32::to_bits),
+                        "{w}×{h} at {:?}",
+                        uv[k]
                     );
                 }
             }
