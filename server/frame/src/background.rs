@@ -689,6 +689,15 @@ mod sse {
 mod tests {
     use super::*;
 
+    /// Reproducible numbers in [0, 1) (a 32-bit LCG from `seed`), the tests' random inputs.
+    fn uniform(seed: u32) -> impl FnMut() -> f32 {
+        let mut state = seed;
+        move || {
+            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
+            (state >> 8) as f32 / (1 << 24) as f32
+        }
+    }
+
     /// A row's open columns as bits agree with the columns below 1 one at a time, for rows of
     /// any length (whole words and a partial one) and coverage 0, 1, just below 1, above 1,
     /// negative and NaN; and a row fits only the coverage it was set from.
@@ -736,11 +745,8 @@ mod tests {
 
     #[test]
     fn fast_lookups_agree_with_the_protocol_mapping() {
-        let mut state = 11u32;
-        let mut r = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut u = uniform(11);
+        let mut r = || u() * 2.0 - 1.0;
         for _ in 0..20_000 {
             let d = Vec3::new(r(), r(), r());
             if d.length() < 1e-3 {
@@ -760,11 +766,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_sse_lookup_is_the_scalar_one() {
-        let mut state = 17u32;
-        let mut r = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut u = uniform(17);
+        let mut r = || u() * 2.0 - 1.0;
         for _ in 0..20_000 {
             let mut d: [Vec3; 4] = std::array::from_fn(|_| Vec3::new(r(), r(), r()));
             d[3] = Vec3::new(0.0, r(), 0.0);
@@ -789,11 +792,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_sse_sample_is_the_scalar_one() {
-        let mut state = 29u32;
-        let mut r = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1 << 24) as f32
-        };
+        let mut r = uniform(29);
         for (w, h) in [(2u32, 2u32), (7, 3), (64, 32), (513, 257)] {
             let texels: Vec<[f32; 3]> = (0..w * h).map(|_| [r(), r() * 4.0, r() * 0.5]).collect();
             let backdrop = Backdrop::Environment {
@@ -834,11 +833,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_sse_cube_texels_are_the_protocol_ones() {
-        let mut state = 23u32;
-        let mut r = || {
-            state = state.wrapping_mul(1664525).wrapping_add(1013904223);
-            (state >> 8) as f32 / (1 << 24) as f32 * 2.0 - 1.0
-        };
+        let mut u = uniform(23);
+        let mut r = || u() * 2.0 - 1.0;
         for n in [8, 32, 128] {
             let layout = CubemapLayout::new(n).unwrap();
             for _ in 0..20_000 {
