@@ -755,8 +755,8 @@ async fn handle(
             // `precheck` validated the delta as a message of its own (resolution, range,
             // finiteness, duplicates); what is left is the whole lighting's size, counted before
             // anything changes, so that a refused delta leaves the lighting as it was. The
-            // lighting is edited in place: a copy a message was 2-3% of the server's CPU under
-            // 128 sessions editing 30 times a second (2026-12-25).
+            // lighting is edited in place: copying and dropping it for every message was about 2%
+            // of the server's CPU under 128 sessions editing 30 times a second (2026-12-25).
             let haar_of_sh = match session.haar_of_sh.clone() {
                 Some(h) => Some(
                     tokio::task::spawn_blocking(move || h.get().clone())
