@@ -166,17 +166,10 @@ impl Backdrop {
     ) {
         open.clear();
         open.set_open(alpha);
-        let (w, h) = (camera.width as usize, camera.height as usize);
-        let t = view.tan_half_fov;
-        let aspect = h as f32 / w as f32;
+        let w = camera.width as usize;
         // Unscaled: the scale is applied as the row is added, so that an exposure change reuses it.
         let lookup = LatLongLookup::of(self).map(|l| LatLongLookup { scale: 1.0, ..l });
-        let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
-        let row = view.forward + view.image_up * (sy * t * aspect);
-        let direction = |i: usize| {
-            let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
-            row + view.right * (sx * t)
-        };
+        let direction = row_rays(camera, view, j);
         let mut keep = |i: usize, radiance: [f32; 3], texel: u32| {
             if alpha[i] < 1.0 {
                 open.columns.push(i as u32);
@@ -267,20 +260,12 @@ impl Backdrop {
         let l = LatLongLookup::of(self)?;
         let (w, h) = (camera.width as usize, camera.height as usize);
         let view = camera.frame();
-        let t = view.tan_half_fov;
-        let aspect = h as f32 / w as f32;
         /// Four pixels' map coordinates.
         type FourPlaces = [(f32, f32); 4];
         let places: Vec<FourPlaces> = (0..h)
-            .flat_map(|j| (0..w / 4).map(move |q| (j, q)))
-            .map(|(j, q)| {
-                let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
-                std::array::from_fn(|k| {
-                    let sx = 2.0 * ((4 * q + k) as f32 + 0.5) / w as f32 - 1.0;
-                    let d =
-                        view.forward + view.image_up * (sy * t * aspect) + view.right * (sx * t);
-                    fast_uv(d, l.shift)
-                })
+            .flat_map(|j| {
+                let ray = row_rays(camera, &view, j);
+                (0..w / 4).map(move |q| std::array::from_fn(|k| fast_uv(ray(4 * q + k), l.shift)))
             })
             .collect();
         let best = |f: &dyn Fn(&FourPlaces) -> [[f32; 3]; 4]| {
@@ -300,6 +285,21 @@ impl Backdrop {
         #[cfg(not(target_arch = "x86_64"))]
         let four_lanes = one_at_a_time;
         Some((one_at_a_time, four_lanes))
+    }
+}
+
+/// The ray through the centre of each pixel `i` of row `j` of `camera`'s frame, whose frame is
+/// `view` (world space, not of unit length; the row's part found once).
+fn row_rays(camera: &Camera, view: &CameraFrame, j: usize) -> impl Fn(usize) -> Vec3 {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let t = view.tan_half_fov;
+    let aspect = h as f32 / w as f32;
+    let sy = 1.0 - 2.0 * (j as f32 + 0.5) / h as f32;
+    let row = view.forward + view.image_up * (sy * t * aspect);
+    let right = view.right;
+    move |i: usize| {
+        let sx = 2.0 * (i as f32 + 0.5) / w as f32 - 1.0;
+        row + right * (sx * t)
     }
 }
 
