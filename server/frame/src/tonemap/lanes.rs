@@ -72,6 +72,10 @@ pub(super) trait Lanes: Copy {
 /// The widest [`Lanes::N`].
 pub(super) const MAX_LANES: usize = 16;
 
+/// Pixels whose table indices [`codes_row`] finds before it looks them up (a multiple of every
+/// [`Lanes::N`]): 12 KiB of indices, well within the first-level cache.
+const CODES_BLOCK: usize = 1024;
+
 /// Vectors of the key's sums kept in f32 lanes before they are added into f64: up to 1,024
 /// pixels a lane-sum, whose rounding (about 1e-7 of the sum) is far below what an exposure shows.
 pub(super) const KEY_BATCH: usize = 64;
@@ -216,40 +220,47 @@ unsafe fn codes<L: Lanes>(
         }
     };
     let outset = super::agx_outset();
-    for run in 0..runs {
-        // No closures here: they would not inherit the caller's target features.
-        let mut v = L::load_rgb(rgb.as_ptr().add(run * n).cast());
-        if straight {
-            let a = L::load(alpha.as_ptr().add(run * n));
-            let zero = L::splat(0.0);
-            for x in &mut v {
-                *x = L::where_less(zero, a, L::div(*x, a));
+    // In blocks of runs: first every run's table indices (vector code only, so that the
+    // out-of-order core overlaps the runs' long dependency chains), then the lookups, one lane at
+    // a time (gathers measured no faster on Zen 5).
+    let mut indices = [[0i32; CODES_BLOCK]; 3];
+    let runs_a_block = CODES_BLOCK / n;
+    for first in (0..runs).step_by(runs_a_block) {
+        let block = runs_a_block.min(runs - first);
+        for r in 0..block {
+            let run = first + r;
+            // No closures here: they would not inherit the caller's target features.
+            let mut v = L::load_rgb(rgb.as_ptr().add(run * n).cast());
+            if straight {
+                let a = L::load(alpha.as_ptr().add(run * n));
+                let zero = L::splat(0.0);
+                for x in &mut v {
+                    *x = L::where_less(zero, a, L::div(*x, a));
+                }
+            }
+            if let Curve::Filmic(_) = curve {
+                let k = L::splat(scale);
+                for x in &mut v {
+                    *x = L::mul(*x, k);
+                }
+                let mut inset = matrix::<L>(&AGX_INSET, &v);
+                for x in &mut inset {
+                    *x = agx_sigmoid::<L>(*x);
+                }
+                v = matrix::<L>(&outset, &inset);
+            }
+            // The table index, rounded and clamped to the table.
+            for (c, plane) in indices.iter_mut().enumerate() {
+                let x = L::add(L::mul(v[c], L::splat(step)), L::splat(0.5));
+                let x = L::min(L::max(x, L::splat(0.0)), L::splat(last));
+                L::store_i(plane.as_mut_ptr().add(r * n), L::truncate(x));
             }
         }
-        if let Curve::Filmic(_) = curve {
-            let k = L::splat(scale);
-            for x in &mut v {
-                *x = L::mul(*x, k);
-            }
-            let mut inset = matrix::<L>(&AGX_INSET, &v);
-            for x in &mut inset {
-                *x = agx_sigmoid::<L>(*x);
-            }
-            v = matrix::<L>(&outset, &inset);
-        }
-        // The table index, rounded and clamped to the table; the lookups one lane at a time
-        // (gathers measured no faster on Zen 5).
-        let mut lanes = [[0i32; MAX_LANES]; 3];
-        for c in 0..3 {
-            let x = L::add(L::mul(v[c], L::splat(step)), L::splat(0.5));
-            let x = L::min(L::max(x, L::splat(0.0)), L::splat(last));
-            L::store_i(lanes[c].as_mut_ptr(), L::truncate(x));
-        }
-        let out = out.as_mut_ptr().add(run * n * channels);
-        for k in 0..n {
-            for (c, lane) in lanes.iter().enumerate() {
+        let out = out.as_mut_ptr().add(first * n * channels);
+        for k in 0..block * n {
+            for (c, plane) in indices.iter().enumerate() {
                 // In range: the index is clamped to the table's last entry.
-                *out.add(k * channels + c) = *lut.get_unchecked(lane[k] as usize);
+                *out.add(k * channels + c) = *lut.get_unchecked(plane[k] as usize);
             }
         }
     }
