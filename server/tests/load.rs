@@ -57,6 +57,15 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
         steady.latency_ms.p99
     );
     assert!(steady.server_usage.samples >= 2 && steady.server_usage.resident_bytes_max > 0.0);
+    // Every fifth edit orbits: the frames that found a new view are at most the orbits sent (one
+    // each at most, fewer where frames merged them), and some.
+    let orbits = steady.edits.sent / 5 + 8;
+    assert!(
+        steady.frames.new_views > 0 && steady.frames.new_views <= orbits,
+        "{} new views of {} frames, at most {orbits} orbits",
+        steady.frames.new_views,
+        steady.frames.total
+    );
 
     for scenario in [Scenario::Burst, Scenario::SlowReader, Scenario::Churn] {
         let r = load::run(&config(&addr, scenario, 4, 2.0), |_| {})
@@ -106,6 +115,7 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
         );
     }
     assert_eq!(json["errors"]["total"], 0, "{json}");
+    assert!(json["frames"]["new_views"].is_u64(), "{json}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("edit → frame"));
 
     // Every session has gone, the slow reader's included.

@@ -75,6 +75,10 @@ pub struct Frames {
     pub per_session_max: f64,
     /// Jain's fairness index of the per-session rates.
     pub fairness: f64,
+    /// Of `total`, the frames that found a new view (the first to reflect an orbit; the others
+    /// reuse their session's visibility): a frame's cost depends on it, and beyond capacity,
+    /// where a frame reflects several edits, more frames carry an orbit.
+    pub new_views: u64,
 }
 
 /// Edits sent and what became of them.
@@ -204,6 +208,7 @@ impl Report {
             per_session_mean: per_second / rates.len().max(1) as f64,
             per_session_max: rates.iter().copied().fold(0.0, f64::max),
             fairness: jain_fairness(&rates),
+            new_views: measured.iter().map(|o| o.new_views).sum(),
         };
         let latency_ms = Percentiles::of_micros(
             measured
@@ -322,8 +327,9 @@ impl Report {
             self.size,
             self.format
         );
-        let _ = writeln!(t, "  frames        {:>10} total, {:.1}/s; per session {:.1} min, {:.1} mean, {:.1} max; fairness {:.3}",
-            f.total, f.per_second, f.per_session_min, f.per_session_mean, f.per_session_max, f.fairness);
+        let _ = writeln!(t, "  frames        {:>10} total, {:.1}/s, {} with a new view ({:.0}%); per session {:.1} min, {:.1} mean, {:.1} max; fairness {:.3}",
+            f.total, f.per_second, f.new_views, 100.0 * f.new_views as f64 / f.total.max(1) as f64,
+            f.per_session_min, f.per_session_mean, f.per_session_max, f.fairness);
         let _ = writeln!(
             t,
             "  edit → frame  p50 {:.1} ms, p95 {:.1} ms, p99 {:.1} ms, max {:.1} ms over {} edits (queueing bound {:.1} ms)",

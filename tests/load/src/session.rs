@@ -65,6 +65,9 @@ pub const DRAIN: Duration = Duration::from_secs(3);
 pub struct Outcome {
     /// Frames received before the session stopped editing.
     pub frames: u64,
+    /// Of those, the frames that found a new view: the first to reflect an orbit of the camera
+    /// (its visibility found again), where the others reuse their session's.
+    pub new_views: u64,
     /// Time it was connected and editing, seconds.
     pub active_s: f64,
     /// Edit → first frame reflecting it, microseconds, for every edit that got one.
@@ -309,8 +312,9 @@ async fn connection(
     }
     let set_up_seq = seq;
 
-    // Edits sent and not yet reflected by a frame, oldest first.
-    let sent: Arc<Mutex<VecDeque<(u32, Instant)>>> = Arc::default();
+    // Edits sent and not yet reflected by a frame, oldest first: sequence number, when sent,
+    // and whether it moved the camera.
+    let sent: Arc<Mutex<VecDeque<(u32, Instant, bool)>>> = Arc::default();
     let (tx, mut rx) = mpsc::unbounded_channel::<Command>();
     let behaviour = plan.behaviour;
     let drain_end = until + DRAIN;
@@ -356,15 +360,13 @@ async fn connection(
                         let mut frame = FrameTime::default();
                         frame.add(&h);
                         r.bytes += b.len() as u64;
-                        if now < until {
-                            r.frames += 1;
-                            live.frames.fetch_add(1, Ordering::Relaxed);
-                        }
                         shown_set_up |= h.control_seq >= set_up_seq;
+                        let mut new_view = false;
                         {
                             let mut sent = sent.lock().unwrap();
-                            while sent.front().is_some_and(|&(s, _)| s <= h.control_seq) {
-                                let (_, at) = sent.pop_front().unwrap();
+                            while sent.front().is_some_and(|&(s, _, _)| s <= h.control_seq) {
+                                let (_, at, moved) = sent.pop_front().unwrap();
+                                new_view |= moved;
                                 let latency_us = (now - at).as_micros() as u64;
                                 r.latencies_us.push(latency_us);
                                 let edit = SlowestEdit {
@@ -376,6 +378,11 @@ async fn connection(
                                 };
                                 r.slowest = SlowestEdit::slower(r.slowest, Some(edit));
                             }
+                        }
+                        if now < until {
+                            r.frames += 1;
+                            r.new_views += u64::from(new_view);
+                            live.frames.fetch_add(1, Ordering::Relaxed);
                         }
                         let _ = tx.send(Command::Ack(h.frame));
                         if behaviour == Behaviour::Interactive && shown_set_up {
@@ -433,8 +440,10 @@ async fn connection(
                     }
                     seq += 1;
                     sent_edits += 1;
-                    sent.lock().unwrap().push_back((seq, Instant::now()));
-                    edits.next(seq, sent_edits, target, plan)
+                    let edit = edits.next(seq, sent_edits, target, plan);
+                    let moved = matches!(edit, ControlMessage::SetView { .. });
+                    sent.lock().unwrap().push_back((seq, Instant::now(), moved));
+                    edit
                 }
             };
             let text = serde_json::to_string(&message).expect("a control message serializes");
@@ -464,6 +473,7 @@ async fn connection(
     drop(sink);
     live.connected.fetch_sub(1, Ordering::Relaxed);
     out.frames += r.frames;
+    out.new_views += r.new_views;
     out.server_time.merge(&r.server_time);
     out.bytes += r.bytes;
     out.edits += sent_edits;
@@ -482,6 +492,7 @@ struct ReaderOutcome {
     server_time: FrameTime,
     bytes: u64,
     frames: u64,
+    new_views: u64,
     latencies_us: Vec<u64>,
     slowest: Option<SlowestEdit>,
     errors: Vec<String>,
