@@ -7,8 +7,8 @@ use crate::Report;
 
 /// The plot of `reports`, one per session count, as a self-contained SVG document.
 pub fn sweep_svg(reports: &[Report], title: &str) -> String {
-    let (w, h) = (720.0, 420.0);
-    let (left, right, top, bottom) = (70.0, 70.0, 40.0, 50.0);
+    let (w, h) = (720.0, 436.0);
+    let (left, right, top, bottom) = (70.0, 70.0, 40.0, 66.0);
     let (pw, ph) = (w - left - right, h - top - bottom);
     let sessions: Vec<f64> = reports.iter().map(|r| r.sessions.max(1) as f64).collect();
     let (s_min, s_max) = (
@@ -96,7 +96,12 @@ pub fn sweep_svg(reports: &[Report], title: &str) -> String {
         ("p95", "#d95f02", |r| r.latency_ms.p95, false),
         ("p99", "#7570b3", |r| r.latency_ms.p99, false),
         ("queueing bound", "#e7298a", |r| r.queueing_bound_ms, false),
-        ("frames/s (right)", "#666", |r| r.frames.per_second, true),
+        (
+            "frames/s (right); under the sessions, the frames that found a new view",
+            "#666",
+            |r| r.frames.per_second,
+            true,
+        ),
     ];
     for (i, (name, colour, value, fps)) in series.iter().enumerate() {
         let points: Vec<String> = reports
@@ -120,6 +125,22 @@ pub fn sweep_svg(reports: &[Report], title: &str) -> String {
         for p in &points {
             let (x, y) = p.split_once(',').unwrap();
             let _ = writeln!(s, r#"<circle cx="{x}" cy="{y}" r="3" fill="{colour}"/>"#);
+        }
+        // Where sessions orbit, each run's share of frames that found a new view, under its
+        // session count: what a frame costs moves with it.
+        if *fps {
+            for (r, &n) in reports.iter().zip(&sessions) {
+                if r.orbit_every == 0 || r.frames.total == 0 {
+                    continue;
+                }
+                let share = 100.0 * r.frames.new_views as f64 / r.frames.total as f64;
+                let _ = writeln!(
+                    s,
+                    r#"<text x="{:.1}" y="{}" text-anchor="middle" fill="{colour}">{share:.0}% new views</text>"#,
+                    lx(n),
+                    top + ph + 34.0
+                );
+            }
         }
         let ly0 = top + 14.0 + 16.0 * i as f64;
         let _ = writeln!(
@@ -172,5 +193,32 @@ mod tests {
             let points = polyline.split('"').nth(1).unwrap();
             assert_eq!(points.split(' ').count(), 3, "{polyline}");
         }
+        // The config orbits every fifth edit; these sessions found no new view.
+        assert_eq!(svg.matches(">0% new views</text>").count(), 3);
+    }
+
+    #[test]
+    fn each_run_of_an_orbiting_sweep_shows_its_share_of_new_views() {
+        let reports: Vec<Report> = [(8usize, 30u64), (32, 95)]
+            .iter()
+            .map(|&(n, new_views)| {
+                let outcomes = (0..n)
+                    .map(|_| {
+                        let mut o = outcome(100, &[10, 12], &[]);
+                        o.new_views = new_views;
+                        (Behaviour::Steady, o)
+                    })
+                    .collect();
+                Report::new(&config(n), &[], outcomes, None, &[], 1.0)
+            })
+            .collect();
+        let svg = sweep_svg(&reports, "orbits");
+        assert!(svg.contains(">30% new views</text>"), "{svg}");
+        assert!(svg.contains(">95% new views</text>"), "{svg}");
+        let mut lighting = reports;
+        for r in &mut lighting {
+            r.orbit_every = 0;
+        }
+        assert!(!sweep_svg(&lighting, "lighting").contains("new views"));
     }
 }
