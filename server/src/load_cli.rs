@@ -5,6 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
+use load::capacity::{CapacityReport, CapacitySearch, CapacityTarget};
 use load::{Config, Report, Scenario};
 
 /// `relight load`.
@@ -49,9 +50,21 @@ pub struct LoadArgs {
     /// --sessions; the JSON is then an array of reports.
     #[arg(long)]
     sweep: Option<String>,
-    /// With --sweep: write an SVG plot of latency percentiles and frames a second against sessions.
+    /// With --sweep or --capacity: write an SVG plot of latency percentiles and frames a second
+    /// against sessions.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Find the capacity instead of running --sessions: the most steady sessions that each get
+    /// their edit rate (within 3%) at a p99 within --capacity-p99-ms, with no error, by runs at
+    /// 1, 2, 4, ... sessions and then by bisection. The JSON is then the capacity and every run.
+    #[arg(long, conflicts_with = "sweep")]
+    capacity: bool,
+    /// With --capacity: the p99 edit → frame latency a run may have, ms.
+    #[arg(long, default_value_t = 50.0)]
+    capacity_p99_ms: f64,
+    /// With --capacity: the most sessions tried.
+    #[arg(long, default_value_t = 256)]
+    capacity_most: usize,
     /// A non-loopback host this run may load.
     #[arg(long)]
     allow_host: Option<String>,
@@ -73,12 +86,23 @@ pub fn run(args: LoadArgs) -> Result<()> {
             .collect::<Result<_>>()?,
         None => vec![args.sessions],
     };
-    if args.plot.is_some() && args.sweep.is_none() {
-        bail!("--plot needs --sweep");
+    if args.plot.is_some() && args.sweep.is_none() && !args.capacity {
+        bail!("--plot needs --sweep or --capacity");
+    }
+    if args.capacity && args.scenario != Scenario::Steady {
+        bail!("--capacity measures steady sessions: leave --scenario out or make it steady");
     }
     let runtime = tokio::runtime::Runtime::new()?;
     let mut reports: Vec<Report> = Vec::new();
-    for &sessions in &counts {
+    let target = CapacityTarget::new(args.rate, args.capacity_p99_ms);
+    let mut search = CapacitySearch::new(args.capacity_most);
+    let mut counts = counts.into_iter();
+    loop {
+        let next = match args.capacity {
+            true => search.next(),
+            false => counts.next(),
+        };
+        let Some(sessions) = next else { break };
         let config = Config {
             server: args.server.clone(),
             allow_host: args.allow_host.clone(),
@@ -104,7 +128,17 @@ pub fn run(args: LoadArgs) -> Result<()> {
             let _ = err.flush();
         }))?;
         eprintln!();
-        let table = report.table();
+        let mut table = report.table();
+        if args.capacity {
+            let met = target.met_by(&report);
+            search.record(sessions, met);
+            table.push_str(&format!(
+                "  capacity      {sessions} sessions {} the target: at least {:.1} frames a second each, p99 at most {:.1} ms, no error\n",
+                if met { "meet" } else { "miss" },
+                target.frames_per_session,
+                target.p99_ms
+            ));
+        }
         if args.json {
             eprint!("{table}");
         } else {
@@ -112,8 +146,35 @@ pub fn run(args: LoadArgs) -> Result<()> {
         }
         reports.push(report);
     }
+    if args.capacity {
+        let line = format!(
+            "capacity: {}{} steady sessions get {} Hz each within p99 {} ms ({}, {}² {})",
+            search.capacity(),
+            if search.reached_most() {
+                " or more"
+            } else {
+                ""
+            },
+            args.rate,
+            args.capacity_p99_ms,
+            load::report::orbit_mix(args.orbit_every),
+            args.size,
+            args.format
+        );
+        match args.json {
+            true => eprintln!("{line}"),
+            false => println!("{line}"),
+        }
+    }
     if args.json {
-        let json = if args.sweep.is_some() {
+        let json = if args.capacity {
+            serde_json::to_string_pretty(&CapacityReport {
+                capacity: search.capacity(),
+                at_most: search.reached_most(),
+                target,
+                runs: reports.clone(),
+            })?
+        } else if args.sweep.is_some() {
             serde_json::to_string_pretty(&reports)?
         } else {
             serde_json::to_string_pretty(&reports[0])?
@@ -129,7 +190,10 @@ pub fn run(args: LoadArgs) -> Result<()> {
             args.size,
             args.format
         );
-        std::fs::write(path, load::plot::sweep_svg(&reports, &title))
+        // A capacity search's runs in order of sessions, as a sweep's.
+        let mut runs = reports.clone();
+        runs.sort_by_key(|r| r.sessions);
+        std::fs::write(path, load::plot::sweep_svg(&runs, &title))
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}", path.display());
     }

@@ -118,6 +118,79 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
     assert!(json["frames"]["new_views"].is_u64(), "{json}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("edit → frame"));
 
+    // The capacity search, up to two sessions: one run, then two if one met the target.
+    let server = format!("http://{addr}");
+    let out = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
+            .args([
+                "load",
+                "--server",
+                &server,
+                "--capacity",
+                "--capacity-most",
+                "2",
+            ])
+            .args([
+                "--capacity-p99-ms",
+                "1000",
+                "--rate",
+                "20",
+                "--duration",
+                "3",
+            ])
+            .args(["--ramp-up", "0", "--size", "64", "--json"])
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let runs: Vec<u64> = (json["runs"].as_array().unwrap().iter())
+        .map(|r| r["sessions"].as_u64().unwrap())
+        .collect();
+    let capacity = json["capacity"].as_u64().unwrap();
+    assert_eq!(
+        (runs.as_slice(), json["at_most"].as_bool()),
+        match capacity {
+            0 => (&[1][..], Some(false)),
+            1 => (&[1, 2][..], Some(false)),
+            _ => (&[1, 2][..], Some(true)),
+        },
+        "{json}"
+    );
+    // Two light sessions at 64² get their 20 frames a second (less 3%) on any machine the tests
+    // run on: a small part of what the eight sessions at 128² above take.
+    assert_eq!(capacity, 2, "{stderr}");
+    assert!(
+        stderr.contains("capacity: 2 or more steady sessions"),
+        "{stderr}"
+    );
+    // Only steady sessions are searched.
+    let server = format!("http://{addr}");
+    let out = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
+            .args([
+                "load",
+                "--server",
+                &server,
+                "--capacity",
+                "--scenario",
+                "burst",
+            ])
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--capacity measures steady sessions"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
     // Every session has gone, the slow reader's included.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
     while common::metric(&addr, "relight_sessions").await != 0 {

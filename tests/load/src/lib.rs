@@ -11,6 +11,7 @@
 //!
 //! Only loopback servers are loaded unless the caller names the host ([`target::check_target`]).
 
+pub mod capacity;
 pub mod http_load;
 pub mod plot;
 pub mod report;
