@@ -3,7 +3,7 @@
 # `scripts/demo.sh`), for docs/BENCHMARKS.md ("Load"). Writes each report as JSON under
 # target/load/ and the sweeps' plots to docs/load-steady.svg (every fifth edit an orbit),
 # docs/load-steady-lighting.svg (lighting edits only) and docs/load-steady-orbits.svg (every edit
-# an orbit). About seven minutes.
+# an orbit), and the capacity search's result (target/load/capacity.json). About nine minutes.
 #   scripts/load-bench.sh [SERVER_URL]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +31,8 @@ run() {
     grep -v '^\[' "$out/$name.txt" | tr '\r' '\n' | grep -v '^\[' || true
 }
 run sweep-steady --sweep 1,8,32,128 --duration 15 --ramp-up 2 --plot docs/load-steady.svg
+# The capacity: the most steady sessions that each get their 30 edits a second within p99 50 ms.
+run capacity --capacity --duration 15 --ramp-up 2
 # Throughput beyond capacity, lighting edits only, the harness at the lowest priority: on one
 # machine its own work (tens of thousands of edits to write, frames to read) would otherwise take
 # the cores from the server it measures.
