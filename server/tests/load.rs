@@ -27,6 +27,23 @@ fn config(addr: &str, scenario: Scenario, sessions: usize, duration_s: f64) -> C
     }
 }
 
+/// `relight load --server http://{addr}` with `args`, small frames from the start (no ramp-up, 64²)
+/// and the JSON report on standard output, run to its end.
+async fn relight_load(addr: &str, args: &[&str]) -> std::process::Output {
+    let server = format!("http://{addr}");
+    let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+    tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
+            .args(["load", "--server", &server])
+            .args(&args)
+            .args(["--ramp-up", "0", "--size", "64", "--json"])
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
     let state = common::plane_state(Limits {
@@ -80,24 +97,7 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
         );
     }
     // The command line: the JSON report on standard output, the table on standard error.
-    let server = format!("http://{addr}");
-    let out = tokio::task::spawn_blocking(move || {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
-            .args(["load", "--server", &server, "--sessions", "2"])
-            .args([
-                "--duration",
-                "1",
-                "--ramp-up",
-                "0",
-                "--size",
-                "64",
-                "--json",
-            ])
-            .output()
-            .unwrap()
-    })
-    .await
-    .unwrap();
+    let out = relight_load(&addr, &["--sessions", "2", "--duration", "1"]).await;
     assert!(
         out.status.success(),
         "{}",
@@ -119,31 +119,21 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("edit → frame"));
 
     // The capacity search, up to two sessions: one run, then two if one met the target.
-    let server = format!("http://{addr}");
-    let out = tokio::task::spawn_blocking(move || {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
-            .args([
-                "load",
-                "--server",
-                &server,
-                "--capacity",
-                "--capacity-most",
-                "2",
-            ])
-            .args([
-                "--capacity-p99-ms",
-                "1000",
-                "--rate",
-                "20",
-                "--duration",
-                "3",
-            ])
-            .args(["--ramp-up", "0", "--size", "64", "--json"])
-            .output()
-            .unwrap()
-    })
-    .await
-    .unwrap();
+    let out = relight_load(
+        &addr,
+        &[
+            "--capacity",
+            "--capacity-most",
+            "2",
+            "--capacity-p99-ms",
+            "1000",
+            "--rate",
+            "20",
+            "--duration",
+            "3",
+        ],
+    )
+    .await;
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -168,22 +158,7 @@ async fn the_smoke_scenarios_run_errorless_fair_and_bounded() {
         "{stderr}"
     );
     // Only steady sessions are searched.
-    let server = format!("http://{addr}");
-    let out = tokio::task::spawn_blocking(move || {
-        std::process::Command::new(env!("CARGO_BIN_EXE_relight"))
-            .args([
-                "load",
-                "--server",
-                &server,
-                "--capacity",
-                "--scenario",
-                "burst",
-            ])
-            .output()
-            .unwrap()
-    })
-    .await
-    .unwrap();
+    let out = relight_load(&addr, &["--capacity", "--scenario", "burst"]).await;
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("--capacity measures steady sessions"),
