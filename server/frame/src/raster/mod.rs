@@ -441,8 +441,11 @@ struct Visibility {
     height: u32,
     /// Triangles of the mesh it was made for (a check on [`Visibility::shade`]'s argument).
     triangles: usize,
-    /// Per pixel, the fraction of its samples that a surface covers.
-    alpha: Vec<f32>,
+    /// Samples a pixel.
+    samples: usize,
+    /// Per pixel, how many of its samples a surface covers: its coverage times `samples`, a
+    /// quarter of the bytes of the coverage itself.
+    covered: Vec<u8>,
     /// Per pixel, how many fragments it has (at most the sample count).
     counts: Vec<u8>,
     /// Per band of [`BAND`] rows, its pixels' fragments in pixel order.
@@ -547,7 +550,12 @@ fn new_frame(
         Samples::Four => pass.run::<4>(&mut frame, kept),
     }
     buffers.give_back();
-    v.alpha.clone_from(&frame.alpha);
+    // The coverage is a count of samples over their number, so the count is exact.
+    v.samples = samples.count();
+    let n = v.samples as f32;
+    v.covered.clear();
+    v.covered
+        .extend(frame.alpha.iter().map(|&a| (a * n).round() as u8));
     frame
 }
 
@@ -567,7 +575,7 @@ impl Visibility {
             triangles,
             radiance: Some(radiance),
         };
-        let (w, pixels) = (self.width as usize, self.alpha.len());
+        let (w, pixels) = (self.width as usize, self.covered.len());
         assert!(
             self.counts.len() == pixels && self.bands.len() == pixels.div_ceil(w * BAND),
             "a visibility of its own size"
@@ -594,13 +602,20 @@ impl Visibility {
             width: self.width,
             height: self.height,
             rgb,
-            alpha: self.alpha.clone(),
+            alpha: self.coverage(),
         }
+    }
+
+    /// Per pixel, the fraction of its samples that a surface covers: the frame's alpha, with the
+    /// bits a fresh pass gives it (the count times the reciprocal of the sample count).
+    fn coverage(&self) -> Vec<f32> {
+        let scale = 1.0 / self.samples as f32;
+        self.covered.iter().map(|&c| c as f32 * scale).collect()
     }
 
     /// The bytes it holds.
     fn bytes(&self) -> usize {
-        self.alpha.capacity() * 4
+        self.covered.capacity()
             + self.counts.capacity()
             + self
                 .bands

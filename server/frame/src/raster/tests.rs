@@ -563,7 +563,7 @@ fn a_pixel_has_one_fragment_per_front_triangle_its_samples_see() {
         }
         let fs = &band[at..at + n as usize];
         at += n as usize;
-        if v.alpha[p] == 1.0 && n > 0 {
+        if v.covered[p] as usize == v.samples && n > 0 {
             covered += 1;
             single += usize::from(n == 1);
             let sum: f32 = fs.iter().flat_map(|f| f.weights).sum();
