@@ -65,13 +65,24 @@ pub fn sweep_svg(reports: &[Report], title: &str) -> String {
             fy(fv) + 4.0
         );
     }
-    for &n in &sessions {
+    for (r, &n) in reports.iter().zip(&sessions) {
         let _ = writeln!(
             s,
             r#"<text x="{:.1}" y="{}" text-anchor="middle">{n}</text>"#,
             lx(n),
             top + ph + 18.0
         );
+        // Where sessions orbit, the run's share of frames that found a new view, under its
+        // session count: what a frame costs moves with it.
+        if r.orbit_every > 0 && r.frames.total > 0 {
+            let _ = writeln!(
+                s,
+                r##"<text x="{:.1}" y="{}" text-anchor="middle" fill="#666">{:.0}% new views</text>"##,
+                lx(n),
+                top + ph + 34.0,
+                r.frames.new_view_percent()
+            );
+        }
     }
     let _ = writeln!(
         s,
@@ -125,22 +136,6 @@ pub fn sweep_svg(reports: &[Report], title: &str) -> String {
         for p in &points {
             let (x, y) = p.split_once(',').unwrap();
             let _ = writeln!(s, r#"<circle cx="{x}" cy="{y}" r="3" fill="{colour}"/>"#);
-        }
-        // Where sessions orbit, each run's share of frames that found a new view, under its
-        // session count: what a frame costs moves with it.
-        if *fps {
-            for (r, &n) in reports.iter().zip(&sessions) {
-                if r.orbit_every == 0 || r.frames.total == 0 {
-                    continue;
-                }
-                let share = 100.0 * r.frames.new_views as f64 / r.frames.total as f64;
-                let _ = writeln!(
-                    s,
-                    r#"<text x="{:.1}" y="{}" text-anchor="middle" fill="{colour}">{share:.0}% new views</text>"#,
-                    lx(n),
-                    top + ph + 34.0
-                );
-            }
         }
         let ly0 = top + 14.0 + 16.0 * i as f64;
         let _ = writeln!(

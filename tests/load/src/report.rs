@@ -81,6 +81,13 @@ pub struct Frames {
     pub new_views: u64,
 }
 
+impl Frames {
+    /// The share of frames that found a new view, per cent (0 without frames).
+    pub fn new_view_percent(&self) -> f64 {
+        100.0 * self.new_views as f64 / self.total.max(1) as f64
+    }
+}
+
 /// Edits sent and what became of them.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Edits {
@@ -328,7 +335,7 @@ impl Report {
             self.format
         );
         let _ = writeln!(t, "  frames        {:>10} total, {:.1}/s, {} with a new view ({:.0}%); per session {:.1} min, {:.1} mean, {:.1} max; fairness {:.3}",
-            f.total, f.per_second, f.new_views, 100.0 * f.new_views as f64 / f.total.max(1) as f64,
+            f.total, f.per_second, f.new_views, f.new_view_percent(),
             f.per_session_min, f.per_session_mean, f.per_session_max, f.fairness);
         let _ = writeln!(
             t,
